@@ -201,6 +201,8 @@ class CurrentIdConfig(Section):
                        "Rayleigh law)", gt=0.1, le=100.0)
     drift_iterations: int = P(10, "-", "re-fits of the centres of the drift-corrected positions "
                               "(0: regress the raw centres)", ge=0, le=100)
+    settle_s: float = P(20.0, "s", "time skipped at the start of the circle manoeuvre, while the turn settles",
+                        ge=0.0, le=600.0)
 
 
 class MainsNoiseConfig(Section):
@@ -334,6 +336,8 @@ class ControlConfig(Section):
 
 
 class MissionConfig(Section):
+    current_id_enable: bool = Field(True, description="MISSION_START flies the circle manoeuvre first and "
+                                    "identifies the current from it (the paper's procedure), then the items")
     current_id_rudder_rad: float = P(0.45, "rad", "rudder held during the circle manoeuvre (paper)",
                                      gt=0.0, le=0.5236)
     current_id_rpm: float = P(500.0, "rpm", "shaft speed during the circle manoeuvre", gt=0.0, le=5000.0)
@@ -349,6 +353,9 @@ class MissionConfig(Section):
                                 ge=0.0, le=3600.0)
     nav_loss_abort_s: float = P(5.0, "s", "ABORT when the navigation estimate has been unusable this long",
                                 gt=0.0, le=600.0)
+    ahrs_timeout_s: float = P(5.0, "s", "no AHRS sample for this long (wall clock): failsafe ABORT; longer than the "
+                              "MTi driver's reconnect, so a cable pulled and put back only pauses the outputs",
+                              gt=0.1, le=600.0)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -446,6 +453,26 @@ class AutopilotConfig(Section):
         return self
 
 
+class GcsConfig(Section):
+    """The ground-station face (app/services/gcs.py): to QGroundControl, MAVProxy and MAVSDK the app is the
+    vehicle (DESIGN: MAVLink, both faces; facts.md 6)."""
+
+    sysid: int = P(1, "-", "the vehicle's MAVLink system id toward the ground stations", ge=1, le=254)
+    compid: int = P(1, "-", "its component (1: MAV_COMP_ID_AUTOPILOT1; QGroundControl builds a vehicle only "
+                    "from component 1)", ge=1, le=255)
+    allowed_sysids: tuple[int, ...] = Field(
+        (255, 245), description="ground-station system ids allowed to command, set parameters and missions "
+        "(255: QGroundControl, MAVProxy; 245: MAVSDK); others are ignored and counted")
+    heartbeat_rate_hz: float = P(1.0, "Hz", "HEARTBEAT rate (MAVSDK drops a vehicle after 3 s without one)",
+                                 ge=1.0, le=10.0)
+    failsafe_timeout_s: float = P(5.0, "s", "no HEARTBEAT from any allowed ground station for this long: GCS "
+                                  "link lost (FS_GCS_TIMEOUT_S)", ge=1.0, le=600.0)
+    failsafe_action: int = P(0, "-", "on GCS link loss: 0 carry on, 1 abort, 2 surface (FS_GCS_ACTION)",
+                             ge=0, le=2)
+    param_file: str = Field("out/params.toml", description="where accepted PARAM_SET values persist (a "
+                            "restart loads them); relative paths from the working folder")
+
+
 class LinksConfig(Section):
     mti_uri: str = "serial:/dev/ttyUSB0:115200"
     mti: MtiLinkConfig = MtiLinkConfig()
@@ -453,7 +480,10 @@ class LinksConfig(Section):
     gps: GpsLinkConfig = GpsLinkConfig()
     autopilot_uri: str = "udpout:127.0.0.1:14555"
     autopilot: AutopilotConfig = AutopilotConfig()
-    gcs_uri: str = "udpout:127.0.0.1:14550"
+    gcs_uris: tuple[str, ...] = Field(("udpout:127.0.0.1:14550",),
+                                      description="ground-station links, one or more (QGroundControl and "
+                                      "MAVProxy listen on udp 14550)")
+    gcs: GcsConfig = GcsConfig()
 
 
 class Config(Section):

@@ -392,6 +392,25 @@ class Mission:
         return self._go(t_s, MissionState.CURRENT_ID,
                         f"{reason}: rudder {m.current_id_rudder_rad:.3f} rad at {m.current_id_rpm:g} rpm for {how}")
 
+    def surface(self, t_s: float, reason: str) -> Transition | None:
+        """End the mission early and come up (COMPLETE drives to the surface, then stops). Only while a
+        mission or the circle manoeuvre is being flown; None otherwise."""
+        if self.state not in (MissionState.RUNNING, MissionState.CURRENT_ID):
+            return None
+        return self._go(t_s, MissionState.COMPLETE, reason)
+
+    def configure(self, guidance: GuidanceConfig, mission: MissionConfig, control: ControlConfig) -> None:
+        """New settings in flight (ground-station parameters): the leg being flown keeps its radius, the next
+        legs, the references' rate limits and the failsafes take the new values at once."""
+        self.gcfg, self.mcfg, self.ccfg = guidance, mission, control
+        self.los.lookahead_m = guidance.lookahead_m
+        self.los.acceptance_radius_m = guidance.acceptance_radius_m
+        self.heading_ref.set_rate(guidance.heading_rate_limit_degps)
+        self.depth_ref.rate_mps = guidance.depth_rate_limit_mps
+        self.depth_ref.max_depth_m = guidance.max_depth_m
+        self._abort_override = ActuatorOverride(rudder_rad=0.0, stern_plane_rad=mission.abort_stern_plane_rad,
+                                                thruster_on=False)
+
     def abort(self, t_s: float, reason: str) -> Transition | None:
         """Any failsafe: thruster off, planes to surface. Idempotent (None if already aborted)."""
         if self.state == MissionState.ABORT:

@@ -33,6 +33,12 @@ class Pilot:
         self.mission = Mission.from_config(cfg)
         self.autopilot = Autopilot(cfg.control)
 
+    def configure(self, cfg: Config) -> None:
+        """New settings in flight (ground-station parameters); the state machine and the loops carry on."""
+        self.cfg = cfg
+        self.mission.configure(cfg.guidance, cfg.mission, cfg.control)
+        self.autopilot.configure(cfg.control)
+
     def load(self, items: tuple[MissionItem, ...] | list[MissionItem], t_s: float = 0.0) -> list[MissionIssue]:
         return self.mission.load(items, t_s)
 

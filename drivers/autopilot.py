@@ -73,6 +73,16 @@ class LinkEvent:
     silence_s: float  # for lost: time since the last heartbeat; for regained: length of the outage
 
 
+def command_period_index(t_s: float, rate_hz: float) -> int:
+    """The command period a sample at navigation time ``t_s`` falls in, at ``rate_hz`` commands a second.
+
+    The app answers the *first* AHRS sample of each period with one actuator command to the autopilot
+    (``Autopilot.send_command``), so the command stream's rate comes from the sample timeline, not from a
+    wall-clock timer; the SITL's lockstep (``sim/sitl.py``) waits for that answer at the same samples, so
+    both sides compute this same function. The 1e-6 absorbs float rounding of k * dT * rate."""
+    return math.floor(t_s * rate_hz + 1e-6)
+
+
 def command_to_pwm(value: float, act: ActuatorPwmConfig) -> int:
     """Actuator value (rad or rpm) to PWM: linear from trim to max (positive) or to min (negative),
     clipped at +-full_scale; ``reversed`` swaps the sides. A NaN value gives the trim."""
@@ -154,7 +164,23 @@ class Autopilot:
         return ap
 
     # -- lifecycle --------------------------------------------------------------------------------
+    async def run(self) -> None:
+        """The driver's loops in one TaskGroup of its own, until cancelled (for an app that supervises its
+        tasks: a loop that fails brings this coroutine down with it instead of dying unnoticed)."""
+        if self._owns_link and not self.link.transport_up:
+            await self.link.open()
+        rx = self.link.subscribe(_RX_TYPES, sysid=self.cfg.target_sysid, maxsize=512)
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._rx_loop(rx), name="autopilot-rx")
+                tg.create_task(self._heartbeat_loop(), name="autopilot-heartbeat")
+                tg.create_task(self._command_loop(), name="autopilot-commands")
+                tg.create_task(self._monitor_loop(), name="autopilot-link-monitor")
+        finally:
+            rx.close()
+
     async def start(self) -> None:
+        """The loops as background tasks (``stop()`` ends them): for tests and tools without a TaskGroup."""
         if self._owns_link and not self.link.transport_up:
             await self.link.open()
         rx = self.link.subscribe(_RX_TYPES, sysid=self.cfg.target_sysid, maxsize=512)
@@ -185,8 +211,19 @@ class Autopilot:
         await self.stop()
 
     # -- commands ---------------------------------------------------------------------------------
+    def send_command(self, cmd: ActuatorCommand) -> None:
+        """Send this command now, once (the app calls it at the first AHRS sample of each command period,
+        ``command_period_index``). It stops the wall-clock stream of ``set_command``: with samples flowing the
+        stream follows the sample timeline, and when they stop so do the commands, and the autopilot's
+        override timeout takes over."""
+        self._command = None
+        self._command_wall_s = self.clock()
+        if self.link.transport_up:
+            self._send_command_once(cmd)
+
     def set_command(self, cmd: ActuatorCommand) -> None:
-        """The command to stream from now on (the stream itself runs at the fixed rate)."""
+        """The command to stream from now on at the fixed wall-clock rate (``command_rate_hz``): for when
+        there are no AHRS samples to pace the stream (an AHRS failsafe holding ABORT's outputs)."""
         self._command = cmd
         self._command_wall_s = self.clock()
         self._stale_reported = False

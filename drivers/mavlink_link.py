@@ -257,6 +257,8 @@ class MavlinkLink:
             self._reconnect_task = self._loop.create_task(self._reconnect_loop())
 
     async def _reconnect_loop(self) -> None:
+        # the link's own background task (started from a reader callback): it must never die unnoticed,
+        # so anything it meets is logged and retried, never raised into the void
         try:
             while not self._closing:
                 await asyncio.sleep(self.reconnect_interval_s)
@@ -264,6 +266,9 @@ class MavlinkLink:
                     await self._connect()
                 except LinkError as e:
                     log.debug("%s", e)
+                    continue
+                except Exception:
+                    log.exception("%s link %s: reconnect failed unexpectedly; retrying", self.name, self.uri)
                     continue
                 self.stats.reconnects += 1
                 log.warning("%s link %s reopened", self.name, self.uri)

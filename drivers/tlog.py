@@ -41,11 +41,15 @@ Messages per sample (a group shares one record timestamp; its last message compl
   origin alt - down; vn, ve, vd. The mission origin goes first, once, as GPS_GLOBAL_ORIGIN (1e-7 deg,
   mm); the writer rounds the origin to that resolution before converting, so the reader's conversion is
   the exact inverse.
-* ``NavEstimate``: STATUSTEXT (first estimate of a strategy only), NAMED_VALUE_FLOAT ``"cur_spd"`` (m/s)
-  and ``"cur_dir"`` (rad, where the water flows to), DEBUG_FLOAT_ARRAY ``"nav"`` array_id 3 (data = u, v,
-  r, heading, std_north, std_east, health), GLOBAL_POSITION_INT when lat/lon are finite (1e-7 deg), then
-  LOCAL_POSITION_NED (x, y, z = north, east, down; vx, vy = (u, v) rotated by heading, vz 0). The
-  covariance matrix is not logged.
+* ``NavEstimate``: STATUSTEXT (first estimate of a strategy only), then (``write_nav(full=True)``, the
+  default) NAMED_VALUE_FLOAT ``"cur_spd"`` (m/s) and ``"cur_dir"`` (rad, where the water flows to),
+  DEBUG_FLOAT_ARRAY ``"nav"`` array_id 4 (data = u, v, r, heading, std_north, std_east, health, current
+  speed, current direction, and north and east less their float32 values, so the reader restores them
+  to ~1e-11 m), GLOBAL_POSITION_INT when lat/lon are finite (1e-7 deg), then LOCAL_POSITION_NED (x, y,
+  z = north, east, down as float32; vx, vy = (u, v) rotated by heading, vz 0). ``full=False`` (the app's
+  log of every strategy at the AHRS rate) writes only the DEBUG_FLOAT_ARRAY and LOCAL_POSITION_NED; the
+  reader then takes lat/lon from north/east and the origin. Files with array_id 3 (no current, no
+  remainders: the current in the NAMED_VALUE_FLOATs) read as well. The covariance matrix is not logged.
 
 Every float field round-trips within float32; integers within their MAVLink scaling. Dialect: the
 messages are built with pymavlink's v20 ``ardupilotmega`` module; reading goes through pymavlink's
@@ -70,6 +74,7 @@ import numpy as np
 import drivers  # noqa: F401  (sets MAVLINK20 before pymavlink's mavutil is imported)
 from app.geo import Origin
 from app.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, NavEstimate
+from drivers.mavframe import FramePacker
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
@@ -78,6 +83,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2
 if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # mavutil was imported before drivers set MAVLINK20
     os.environ["MAVLINK20"] = "1"
     mavutil.set_dialect(mavutil.current_dialect)
+
+_US = struct.Struct(">Q")
+_F32 = struct.Struct("<f")
+_FN: dict[int, struct.Struct] = {}
+_F2 = struct.Struct("<2f")
+_PACKERS: dict[Any, FramePacker] = {}
 
 TLOG_EPOCH_S = 1_704_067_200  # 2024-01-01T00:00:00Z: where t_s = 0 lands in the tlog
 TLOG_EPOCH_US = TLOG_EPOCH_S * 1_000_000
@@ -95,9 +106,15 @@ WATER_DENSITY_KGPM3 = 1025.0
 GRAVITY_MPS2 = 9.81
 
 ARRAY_TRUTH = 1
-ARRAY_MTI = 2
-ARRAY_NAV = 3
+ARRAY_MTI = 2  # free accel, status word, counter, SampleTimeFine (older files)
+ARRAY_MTI2 = 6  # the same, then the float32 remainders of roll, pitch, heading and the quaternion
+ARRAY_GPS = 5  # latitude, longitude as float32 triples (exact doubles)
+ARRAY_CMD = 7  # the float32 remainders of rudder, stern plane, rpm (exact doubles with the controls)
+ARRAY_NAV = 3  # u, v, r, heading, std N, std E, health (the current in NAMED_VALUE_FLOATs)
+ARRAY_NAV2 = 4  # the same, then current speed, direction, and north, east less their float32
 _DFA_LEN = 58  # DEBUG_FLOAT_ARRAY.data length
+STATUSTEXT_LEN = 50
+_DFA_ZEROS = [0.0] * _DFA_LEN
 
 _HIGHRES_FIELDS_ACC_GYRO_MAG = 0x1FF
 _UINT16_UNKNOWN = 65535
@@ -231,9 +248,52 @@ def _join_u32(hi: float, lo: float) -> int:
     return (int(hi) << 16) | int(lo)
 
 
+def _split3(v: float) -> tuple[float, float, float]:
+    """``v`` as three float32 that add up to it exactly in double: the top 24 bits, the next 24, the rest
+    (a double has 53). MAVLink's float fields then carry a double without loss (the tick's inputs, so a
+    replay of the log gives the estimates bit for bit), for any |v| above about 1e-23 (below, the last
+    bits fall under float32's normal range: physically zero for every quantity logged this way)."""
+    if not math.isfinite(v):
+        return v, 0.0, 0.0
+    hi = _f32(v)
+    r = v - hi  # exact in double
+    mid = _f32(r)
+    return hi, mid, _f32(r - mid)
+
+
+def _rests(values: tuple[float, ...]) -> list[float]:
+    """``[mid, lo]`` of ``_split3`` for each value, flat: the float32 of the value itself (``hi``) is what a
+    float field holds, so only the remainders need a place. Three struct round trips for all the values
+    (the recorder logs a dozen doubles per AHRS sample; one round trip per value costs as much as a frame)."""
+    n = len(values)
+    f = _FN.get(n)
+    if f is None:
+        f = _FN[n] = struct.Struct(f"<{n}f")
+    try:
+        hi = f.unpack(f.pack(*values))
+    except OverflowError:  # beyond float32's range: one by one (_split3 keeps the value in hi)
+        return [p for v in values for p in _split3(v)[1:]]
+    r = [v - h if math.isfinite(v) else 0.0 for v, h in zip(values, hi, strict=True)]
+    mid = f.unpack(f.pack(*r))
+    lo = f.unpack(f.pack(*[a - b for a, b in zip(r, mid, strict=True)]))
+    out: list[float] = []
+    for m, lw in zip(mid, lo, strict=True):
+        out += (m, lw)
+    return out
+
+
+def _join3(hi: float, mid: float, lo: float) -> float:
+    return (hi + mid) + lo  # each sum exact: the parts do not overlap
+
+
+def _f32(v: float) -> float:
+    """``v`` as float32 holds it (what a float field of a MAVLink message carries)."""
+    return _F32.unpack(_F32.pack(v))[0] if math.isfinite(v) else v
+
+
 def _dfa(values: Iterable[float]) -> list[float]:
-    data = [float(v) for v in values]
-    return data + [0.0] * (_DFA_LEN - len(data))
+    data = list(values)
+    return data + _DFA_ZEROS[len(data):]
 
 
 def _quantised_origin(origin: Origin) -> Origin:
@@ -259,6 +319,7 @@ class TlogWriter:
         self._mav = mav2.MAVLink(None, srcSystem=TLOG_SYSID, srcComponent=COMP_SAMPLES)
         self._nav_components: dict[str, int] = {}
         self._seq: dict[int, int] = {}
+        self._text_id = 0
         self.records = 0
 
     # -- context manager --------------------------------------------------------------------------
@@ -286,6 +347,16 @@ class TlogWriter:
         self._f.write(struct.pack(">Q", us) + buf)
         self.records += 1
 
+    def _emit(self, us: int, component: int, msg_class: Any, *args: Any) -> None:
+        """``_put`` of ``msg_class(*args)`` without building the message (``drivers.mavframe``: same bytes)."""
+        packer = _PACKERS.get(msg_class)
+        if packer is None:
+            packer = _PACKERS[msg_class] = FramePacker(msg_class)
+        seq = self._seq.get(component, 0)
+        self._seq[component] = (seq + 1) % 256
+        self._f.write(_US.pack(us) + packer.pack(seq, TLOG_SYSID, component, *args))
+        self.records += 1
+
     def write_message(self, t_s: float, msg: Any) -> None:
         """Log any MAVLink message at ``t_s``: a received (or already packed) one byte for byte, with its
         own source ids; a freshly built one is packed here from COMP_SAMPLES."""
@@ -297,14 +368,29 @@ class TlogWriter:
         else:
             self._put(us, msg, COMP_SAMPLES)
 
+    def write_text(self, t_s: float, severity: int, text: str) -> None:
+        """A STATUSTEXT line from COMP_SAMPLES (mission transitions, notices, events); longer than 50 bytes it
+        goes in MAVLink 2 chunks (one ``id``, ``chunk_seq`` 0, 1, ...; a chunk under 50 bytes ends it)."""
+        us = t_s_to_tlog_us(t_s)
+        data = text.encode("utf-8", errors="replace")
+        if len(data) <= STATUSTEXT_LEN:
+            self._emit(us, COMP_SAMPLES, mav2.MAVLink_statustext_message, severity, data, 0, 0)
+            return
+        self._text_id = self._text_id % 65535 + 1
+        chunks = [data[i:i + STATUSTEXT_LEN] for i in range(0, len(data), STATUSTEXT_LEN)]
+        if len(chunks[-1]) == STATUSTEXT_LEN:
+            chunks.append(b"")
+        for k, chunk in enumerate(chunks[:256]):
+            self._emit(us, COMP_SAMPLES, mav2.MAVLink_statustext_message, severity, chunk, self._text_id, k)
+
     def _ensure_origin(self, us: int) -> Origin:
         if self._origin is None:
             raise TlogError(f"{self.path}: writing truth or positions needs the mission origin: "
                             "TlogWriter(path, origin=app.geo.Origin(lat_deg, lon_deg))")
         if not self._origin_written:
             o = self._origin
-            self._put(us, mav2.MAVLink_gps_global_origin_message(
-                _deg_e7(o.lat_deg), _deg_e7(o.lon_deg), round(o.alt_m * 1e3), us), COMP_SAMPLES)
+            self._emit(us, COMP_SAMPLES, mav2.MAVLink_gps_global_origin_message,
+                       _deg_e7(o.lat_deg), _deg_e7(o.lon_deg), round(o.alt_m * 1e3), us)
             self._origin_written = True
         return self._origin
 
@@ -319,18 +405,17 @@ class TlogWriter:
         ax, ay, az = s.accel_frd_mps2
         gx, gy, gz = s.gyro_frd_radps
         mx, my, mz = s.mag_frd
-        self._put(us, mav2.MAVLink_highres_imu_message(
-            us, ax, ay, az, gx, gy, gz, mx, my, mz, 0.0, 0.0, 0.0, 0.0, _HIGHRES_FIELDS_ACC_GYRO_MAG, 0),
-            COMP_SAMPLES)
-        self._put(us, mav2.MAVLink_attitude_message(ms, s.roll_rad, s.pitch_rad, s.heading_rad, gx, gy, gz),
-                  COMP_SAMPLES)
-        self._put(us, mav2.MAVLink_debug_float_array_message(
-            us, b"mti", ARRAY_MTI,
-            _dfa((*s.free_accel_ned_mps2, *_split_u32(s.status_word), float(s.packet_counter & 0xFFFF),
-                  *_split_u32(s.sample_time_fine)))), COMP_SAMPLES)
+        self._emit(us, COMP_SAMPLES, mav2.MAVLink_highres_imu_message,
+                   us, ax, ay, az, gx, gy, gz, mx, my, mz, 0.0, 0.0, 0.0, 0.0, _HIGHRES_FIELDS_ACC_GYRO_MAG, 0)
+        self._emit(us, COMP_SAMPLES, mav2.MAVLink_attitude_message,
+                   ms, s.roll_rad, s.pitch_rad, s.heading_rad, gx, gy, gz)
         qw, qx, qy, qz = s.quat_wxyz
-        self._put(us, mav2.MAVLink_attitude_quaternion_message(ms, qw, qx, qy, qz, gx, gy, gz,
-                                                               [0.0, 0.0, 0.0, 0.0]), COMP_SAMPLES)
+        rest = _rests((s.roll_rad, s.pitch_rad, s.heading_rad, qw, qx, qy, qz))
+        self._emit(us, COMP_SAMPLES, mav2.MAVLink_debug_float_array_message, us, b"mti", ARRAY_MTI2,
+                   _dfa((*s.free_accel_ned_mps2, *_split_u32(s.status_word), float(s.packet_counter & 0xFFFF),
+                         *_split_u32(s.sample_time_fine), *rest)))
+        self._emit(us, COMP_SAMPLES, mav2.MAVLink_attitude_quaternion_message,
+                   ms, qw, qx, qy, qz, gx, gy, gz, [0.0, 0.0, 0.0, 0.0])
 
     def write_gps(self, fix: GpsFix) -> None:
         us = t_s_to_tlog_us(fix.t_s)
@@ -339,21 +424,26 @@ class TlogWriter:
         cog = round(fix.course_deg * 100.0) % 36000 if math.isfinite(fix.course_deg) else _UINT16_UNKNOWN
         sats = _SATS_UNKNOWN if fix.num_sats < 0 else min(int(fix.num_sats), 254)
         alt_mm = round(fix.alt_m * 1e3) if math.isfinite(fix.alt_m) else 0
-        self._put(us, mav2.MAVLink_gps_raw_int_message(
-            utc_us, fix_type, _deg_e7(fix.lat_deg), _deg_e7(fix.lon_deg), alt_mm,
-            _u16_or_unknown(fix.hdop, 100.0), _UINT16_UNKNOWN, _u16_or_unknown(fix.speed_mps, 100.0),
-            cog, sats), COMP_SAMPLES)
+        self._emit(us, COMP_SAMPLES, mav2.MAVLink_debug_float_array_message, us, b"gps", ARRAY_GPS,
+                   _dfa((*_split3(fix.lat_deg), *_split3(fix.lon_deg))))
+        self._emit(us, COMP_SAMPLES, mav2.MAVLink_gps_raw_int_message,
+                   utc_us, fix_type, _deg_e7(fix.lat_deg), _deg_e7(fix.lon_deg), alt_mm,
+                   _u16_or_unknown(fix.hdop, 100.0), _UINT16_UNKNOWN, _u16_or_unknown(fix.speed_mps, 100.0),
+                   cog, sats)
 
     def write_depth(self, s: DepthSample) -> None:
         us = t_s_to_tlog_us(s.t_s)
-        self._put(us, mav2.MAVLink_scaled_pressure_message(
-            self._boot_ms(us), depth_to_press_abs_hpa(s.depth_m), 0.0, 0, 0), COMP_SAMPLES)
+        self._emit(us, COMP_SAMPLES, mav2.MAVLink_scaled_pressure_message,
+                   self._boot_ms(us), depth_to_press_abs_hpa(s.depth_m), 0.0, 0, 0)
 
     def write_command(self, c: ActuatorCommand) -> None:
         us = t_s_to_tlog_us(c.t_s)
+        self._emit(us, COMP_SAMPLES, mav2.MAVLink_debug_float_array_message, us, b"cmd", ARRAY_CMD,
+                   _dfa(_rests((c.rudder_rad, c.stern_plane_rad, c.thruster_rpm))))
+        # the float32 controls are the doubles' top parts (the message rounds them to float32)
         controls = [c.rudder_rad, c.stern_plane_rad, c.thruster_rpm, 1.0 if c.thruster_on else 0.0,
                     0.0, 0.0, 0.0, 0.0]
-        self._put(us, mav2.MAVLink_actuator_control_target_message(us, 0, controls), COMP_SAMPLES)
+        self._emit(us, COMP_SAMPLES, mav2.MAVLink_actuator_control_target_message, us, 0, controls)
 
     def write_truth(self, s: TruthLike) -> None:
         us = t_s_to_tlog_us(s.t_s)
@@ -361,17 +451,15 @@ class TlogWriter:
         lat, lon = origin.to_geodetic(s.north_m, s.east_m)
         ur, vr, wr = (float(x) for x in s.nu_r_mps)
         cn, ce, cd = (float(x) for x in s.current_ned_mps)
-        self._put(us, mav2.MAVLink_debug_float_array_message(
-            us, b"truth", ARRAY_TRUTH,
-            _dfa((ur, vr, wr, cn, ce, cd, s.wave_heading_rad, s.rudder_rad, s.stern_plane_rad, s.rpm))),
-            COMP_TRUTH)
+        self._emit(us, COMP_TRUTH, mav2.MAVLink_debug_float_array_message, us, b"truth", ARRAY_TRUTH,
+                   _dfa((ur, vr, wr, cn, ce, cd, s.wave_heading_rad, s.rudder_rad, s.stern_plane_rad, s.rpm)))
         q = euler_to_quat_wxyz(s.roll_rad, s.pitch_rad, s.heading_rad)
         ax, ay, az = (float(x) for x in s.accel_ned_mps2)
         gx, gy, gz = (float(x) for x in s.gyro_frd_radps)
         vn, ve, vd = (float(x) for x in s.vel_ned_mps)
-        self._put(us, mav2.MAVLink_sim_state_message(
-            q[0], q[1], q[2], q[3], s.roll_rad, s.pitch_rad, s.heading_rad, ax, ay, az, gx, gy, gz,
-            lat, lon, origin.alt_m - s.down_m, 0.0, 0.0, vn, ve, vd, _deg_e7(lat), _deg_e7(lon)), COMP_TRUTH)
+        self._emit(us, COMP_TRUTH, mav2.MAVLink_sim_state_message,
+                   q[0], q[1], q[2], q[3], s.roll_rad, s.pitch_rad, s.heading_rad, ax, ay, az, gx, gy, gz,
+                   lat, lon, origin.alt_m - s.down_m, 0.0, 0.0, vn, ve, vd, _deg_e7(lat), _deg_e7(lon))
 
     def _nav_component(self, strategy: str, us: int) -> int:
         comp = self._nav_components.get(strategy)
@@ -385,32 +473,36 @@ class TlogWriter:
         if comp > COMP_NAV_LAST:
             raise TlogError(f"more than {COMP_NAV_LAST - COMP_NAV_FIRST + 1} nav strategies in one tlog")
         self._nav_components[strategy] = comp
-        self._put(us, mav2.MAVLink_statustext_message(mav2.MAV_SEVERITY_INFO, text.encode()), comp)
+        self._emit(us, comp, mav2.MAVLink_statustext_message, mav2.MAV_SEVERITY_INFO, text.encode())
         return comp
 
-    def write_nav(self, e: NavEstimate) -> None:
+    def write_nav(self, e: NavEstimate, full: bool = True) -> None:
+        """One estimate. ``full``: also GLOBAL_POSITION_INT and the NAMED_VALUE_FLOATs (what MAVExplorer and
+        people look at); without it just the DEBUG_FLOAT_ARRAY and LOCAL_POSITION_NED that the reader needs,
+        for the app's log of every strategy at the AHRS rate (lat/lon follow from north/east and the origin)."""
         us = t_s_to_tlog_us(e.t_s)
         ms = self._boot_ms(us)
         comp = self._nav_component(e.strategy, us)
-        self._put(us, mav2.MAVLink_named_value_float_message(ms, b"cur_spd", e.current_speed_mps), comp)
-        self._put(us, mav2.MAVLink_named_value_float_message(ms, b"cur_dir", e.current_dir_rad), comp)
-        self._put(us, mav2.MAVLink_debug_float_array_message(
-            us, b"nav", ARRAY_NAV,
-            _dfa((e.u_mps, e.v_mps, e.r_radps, e.heading_rad, e.std_north_m, e.std_east_m, float(e.health)))),
-            comp)
+        if full:
+            self._emit(us, comp, mav2.MAVLink_named_value_float_message, ms, b"cur_spd", e.current_speed_mps)
+            self._emit(us, comp, mav2.MAVLink_named_value_float_message, ms, b"cur_dir", e.current_dir_rad)
+        x, y = _F2.unpack(_F2.pack(e.north_m, e.east_m))
+        # float32 holds north/east to ~0.1 mm at km; the remainders restore them to ~1e-11 m for replay checks
+        self._emit(us, comp, mav2.MAVLink_debug_float_array_message, us, b"nav", ARRAY_NAV2,
+                   _dfa((e.u_mps, e.v_mps, e.r_radps, e.heading_rad, e.std_north_m, e.std_east_m, float(e.health),
+                         e.current_speed_mps, e.current_dir_rad, e.north_m - x, e.east_m - y)))
         c, s = math.cos(e.heading_rad), math.sin(e.heading_rad)
         vn = c * e.u_mps - s * e.v_mps
         ve = s * e.u_mps + c * e.v_mps
-        if math.isfinite(e.lat_deg) and math.isfinite(e.lon_deg):
+        if full and math.isfinite(e.lat_deg) and math.isfinite(e.lon_deg):
             def cms(v: float) -> int:
                 return int(min(max(round(v * 100.0), -32767), 32767)) if math.isfinite(v) else 0
             hdg = round(math.degrees(e.heading_rad) * 100.0) % 36000 if math.isfinite(e.heading_rad) \
                 else _UINT16_UNKNOWN
             alt_mm = round(-e.down_m * 1e3) if math.isfinite(e.down_m) else 0
-            self._put(us, mav2.MAVLink_global_position_int_message(
-                ms, _deg_e7(e.lat_deg), _deg_e7(e.lon_deg), alt_mm, alt_mm, cms(vn), cms(ve), 0, hdg), comp)
-        self._put(us, mav2.MAVLink_local_position_ned_message(ms, e.north_m, e.east_m, e.down_m, vn, ve, 0.0),
-                  comp)
+            self._emit(us, comp, mav2.MAVLink_global_position_int_message,
+                       ms, _deg_e7(e.lat_deg), _deg_e7(e.lon_deg), alt_mm, alt_mm, cms(vn), cms(ve), 0, hdg)
+        self._emit(us, comp, mav2.MAVLink_local_position_ned_message, ms, x, y, e.down_m, vn, ve, 0.0)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -438,6 +530,7 @@ class TlogContents:
     commands: list[ActuatorCommand] = field(default_factory=list)
     truth: list[TruthRecord] = field(default_factory=list)
     nav: list[NavEstimate] = field(default_factory=list)
+    texts: list[tuple[float, int, str]] = field(default_factory=list)  # STATUSTEXT of COMP_SAMPLES: t_s, severity
     origin: Origin | None = None
     message_counts: Counter[str] = field(default_factory=Counter)
     records: int = 0
@@ -494,6 +587,7 @@ def read_tlog(path: str | Path, require: Iterable[str] = (), origin: Origin | No
     # Per source: the messages of the group being assembled, keyed by type, with their record time.
     pending: dict[tuple[int, int], dict[str, tuple[int, Any]]] = {}
     end_of_good = 0
+    chunks: dict[int, list[str]] = {}  # STATUSTEXT id -> the chunks so far
     last_us: int | None = None
     incomplete = 0
     try:
@@ -522,20 +616,30 @@ def read_tlog(path: str | Path, require: Iterable[str] = (), origin: Origin | No
                     else:
                         out.imu.append(imu)
                     group.clear()
-                elif mtype in ("HIGHRES_IMU", "ATTITUDE", "DEBUG_FLOAT_ARRAY"):
+                elif mtype in ("HIGHRES_IMU", "ATTITUDE"):
                     group[mtype] = (us, msg)
+                elif mtype == "DEBUG_FLOAT_ARRAY":
+                    group[f"DFA{msg.array_id}"] = (us, msg)
                 elif mtype == "GPS_RAW_INT":
-                    out.gps.append(_gps_from(us, msg))
+                    out.gps.append(_gps_from(us, msg, _same(group, f"DFA{ARRAY_GPS}", us)))
                 elif mtype == "SCALED_PRESSURE":
                     out.depth.append(DepthSample(t_s=tlog_us_to_t_s(us),
                                                  depth_m=press_abs_hpa_to_depth_m(msg.press_abs)))
                 elif mtype == "ACTUATOR_CONTROL_TARGET":
-                    c = msg.controls
+                    c = list(msg.controls)
+                    rest = _same(group, f"DFA{ARRAY_CMD}", us)
+                    if rest is not None:  # the doubles the tick used, to the bit
+                        d = rest.data
+                        c[0], c[1], c[2] = _join3(c[0], d[0], d[1]), _join3(c[1], d[2], d[3]), _join3(c[2], d[4], d[5])
                     out.commands.append(ActuatorCommand(t_s=tlog_us_to_t_s(us), thruster_rpm=c[2],
                                                         rudder_rad=c[0], stern_plane_rad=c[1],
                                                         thruster_on=c[3] > 0.5))
                 elif mtype == "GPS_GLOBAL_ORIGIN":
                     file_origin = Origin(msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1e3)
+                elif mtype == "STATUSTEXT":
+                    text = _statustext(msg, chunks)
+                    if text is not None:
+                        out.texts.append((tlog_us_to_t_s(us), int(msg.severity), text))
             elif comp == COMP_TRUTH:
                 if mtype == "DEBUG_FLOAT_ARRAY":
                     group[mtype] = (us, msg)
@@ -561,7 +665,7 @@ def read_tlog(path: str | Path, require: Iterable[str] = (), origin: Origin | No
                         if name not in out.warnings:
                             out.warnings.append(f"nav estimates from component {comp} without a "
                                                 f"'{NAV_STRATEGY_PREFIX}' STATUSTEXT: named {name!r}")
-                    est = _nav_from(group, us, msg, name)
+                    est = _nav_from(group, us, msg, name, out.origin or file_origin)
                     if est is None:
                         incomplete += 1
                     else:
@@ -605,6 +709,20 @@ def read_tlog(path: str | Path, require: Iterable[str] = (), origin: Origin | No
     return out
 
 
+def _statustext(msg: Any, chunks: dict[int, list[str]]) -> str | None:
+    """A whole STATUSTEXT line: a lone one, or the chunks of one ``id`` joined once one under 50 bytes ends it."""
+    raw = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
+    text = raw.rstrip("\0")
+    ident = int(getattr(msg, "id", 0) or 0)
+    if ident == 0:
+        return text
+    parts = chunks.setdefault(ident, [])
+    parts.append(text)
+    if len(raw.encode("utf-8", "replace")) < STATUSTEXT_LEN or len(text) < len(raw):
+        return "".join(chunks.pop(ident))
+    return None
+
+
 def _same(group: dict[str, tuple[int, Any]], key: str, us: int) -> Any | None:
     got = group.get(key)
     return got[1] if got is not None and got[0] == us else None
@@ -623,15 +741,19 @@ def _imu_from(group: dict[str, tuple[int, Any]], us: int, aq: Any) -> ImuSample 
         roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
         pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
         yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    dfa = _same(group, "DEBUG_FLOAT_ARRAY", us)
+    dfa = _same(group, f"DFA{ARRAY_MTI2}", us) or _same(group, f"DFA{ARRAY_MTI}", us)
     free = (0.0, 0.0, 0.0)
     status = counter = stf = 0
-    if dfa is not None and dfa.array_id == ARRAY_MTI:
+    if dfa is not None:
         d = dfa.data
         free = (d[0], d[1], d[2])
         status = _join_u32(d[3], d[4])
         counter = int(d[5])
         stf = _join_u32(d[6], d[7])
+        if dfa.array_id == ARRAY_MTI2 and att is not None:  # the doubles the driver delivered, to the bit
+            r = d[8:22]
+            roll, pitch, yaw = _join3(roll, r[0], r[1]), _join3(pitch, r[2], r[3]), _join3(yaw, r[4], r[5])
+            quat = tuple(_join3(q, r[6 + 2 * i], r[7 + 2 * i]) for i, q in enumerate(quat))  # type: ignore[assignment]
     return ImuSample(t_s=tlog_us_to_t_s(us), quat_wxyz=quat, roll_rad=roll, pitch_rad=pitch,
                      heading_rad=yaw, gyro_frd_radps=(hr.xgyro, hr.ygyro, hr.zgyro),
                      accel_frd_mps2=(hr.xacc, hr.yacc, hr.zacc),
@@ -639,12 +761,15 @@ def _imu_from(group: dict[str, tuple[int, Any]], us: int, aq: Any) -> ImuSample 
                      packet_counter=counter, sample_time_fine=stf)
 
 
-def _gps_from(us: int, m: Any) -> GpsFix:
+def _gps_from(us: int, m: Any, exact: Any = None) -> GpsFix:
     quality = _FIX_TYPE_TO_GGA.get(int(m.fix_type), 1)
     lat: float = m.lat / 1e7
     lon: float = m.lon / 1e7
     if m.fix_type <= 1 and m.lat == 0 and m.lon == 0:
         lat = lon = float("nan")
+    if exact is not None:  # the fix's doubles as the receiver's text gave them (1e-7 deg is about 1 cm)
+        d = exact.data
+        lat, lon = _join3(d[0], d[1], d[2]), _join3(d[3], d[4], d[5])
     utc = (m.time_usec - TLOG_EPOCH_US) / 1e6 if m.time_usec else float("nan")
     return GpsFix(t_s=tlog_us_to_t_s(us), lat_deg=lat, lon_deg=lon, alt_m=m.alt / 1e3, fix_quality=quality,
                   num_sats=m.satellites_visible if m.satellites_visible != _SATS_UNKNOWN else 0,
@@ -671,17 +796,31 @@ def _truth_from(group: dict[str, tuple[int, Any]], us: int, m: Any, origin: Orig
         stern_plane_rad=extra[8], rpm=extra[9])
 
 
-def _nav_from(group: dict[str, tuple[int, Any]], us: int, m: Any, strategy: str) -> NavEstimate | None:
+def _nav_from(group: dict[str, tuple[int, Any]], us: int, m: Any, strategy: str,
+              origin: Origin | None = None) -> NavEstimate | None:
     dfa = _same(group, "DEBUG_FLOAT_ARRAY", us)
-    spd = _same(group, "cur_spd", us)
-    cdir = _same(group, "cur_dir", us)
-    if dfa is None or dfa.array_id != ARRAY_NAV or spd is None or cdir is None:
+    if dfa is None or dfa.array_id not in (ARRAY_NAV, ARRAY_NAV2):
         return None
     d = dfa.data
+    north, east = float(m.x), float(m.y)
+    if dfa.array_id == ARRAY_NAV2:
+        vc, beta = d[7], d[8]
+        north += d[9]
+        east += d[10]
+    else:
+        spd = _same(group, "cur_spd", us)
+        cdir = _same(group, "cur_dir", us)
+        if spd is None or cdir is None:
+            return None
+        vc, beta = spd.value, cdir.value
     gpi = _same(group, "GLOBAL_POSITION_INT", us)
-    lat = gpi.lat / 1e7 if gpi is not None else float("nan")
-    lon = gpi.lon / 1e7 if gpi is not None else float("nan")
-    return NavEstimate(t_s=tlog_us_to_t_s(us), strategy=strategy, north_m=m.x, east_m=m.y, heading_rad=d[3],
-                       u_mps=d[0], v_mps=d[1], r_radps=d[2], current_speed_mps=spd.value,
-                       current_dir_rad=cdir.value, std_north_m=d[4], std_east_m=d[5], down_m=m.z,
+    if gpi is not None:
+        lat, lon = gpi.lat / 1e7, gpi.lon / 1e7
+    elif origin is not None:
+        lat, lon = origin.to_geodetic(north, east)
+    else:
+        lat = lon = float("nan")
+    return NavEstimate(t_s=tlog_us_to_t_s(us), strategy=strategy, north_m=north, east_m=east, heading_rad=d[3],
+                       u_mps=d[0], v_mps=d[1], r_radps=d[2], current_speed_mps=vc,
+                       current_dir_rad=beta, std_north_m=d[4], std_east_m=d[5], down_m=m.z,
                        lat_deg=lat, lon_deg=lon, health=int(d[6]))

@@ -904,3 +904,63 @@ def encode_imu_sample(sample: ImuSample, xdis: Sequence[int] = IMU_XDIS, *, pack
     """The whole MTData2 frame a device would send for ``sample`` (see ``imu_sample_to_mtdata2``)."""
     packets = imu_sample_to_mtdata2(sample, xdis, packet_counter=packet_counter, dt_s=dt_s)
     return encode_frame(MID.MT_DATA2, encode_mtdata2(packets))
+
+
+class ImuFrameEncoder:
+    """``encode_imu_sample`` for one output configuration, worked out once: the same bytes, in one
+    ``struct`` call per sample (the SITL streams 100 frames a simulated second, at up to 50 times real time).
+
+    Takes the float32 configurations of the types an ``ImuSample`` carries without an interval (counter,
+    time, status, quaternion, acceleration, free acceleration, rate of turn, magnetic field) in any frame;
+    anything else (Euler angles, DeltaV/DeltaQ, fixed-point precisions) goes through ``encode_imu_sample``."""
+
+    _FAST = frozenset((DataId.PACKET_COUNTER, DataId.SAMPLE_TIME_FINE, DataId.STATUS_WORD, DataId.QUATERNION,
+                       DataId.ACCELERATION, DataId.FREE_ACCELERATION, DataId.RATE_OF_TURN, DataId.MAGNETIC_FIELD))
+
+    def __init__(self, xdis: Sequence[int]) -> None:
+        self.xdis = tuple(xdis)
+        self.fast = all((x & XDI_TYPE_MASK) in self._FAST and (
+            (x & XDI_TYPE_MASK) in INTEGER_FORMATS or (x & XDI_PRECISION_MASK) == Precision.FLOAT32)
+            and (x & XDI_COORD_MASK) != 0xC for x in self.xdis)
+        self._plan: list[tuple[DataId, CoordSys]] = []
+        fmt = [">"]
+        size = 0
+        for x in self.xdis if self.fast else ():
+            t = DataId(x & XDI_TYPE_MASK)
+            if t in INTEGER_FORMATS:
+                code = INTEGER_FORMATS[t].lstrip(">")
+                n_bytes = struct.calcsize(">" + code)
+            else:
+                code = f"{FLOAT_COMPONENTS[t]}f"
+                n_bytes = 4 * FLOAT_COMPONENTS[t]
+            fmt.append(f"HB{code}")
+            size += 3 + n_bytes
+            self._plan.append((t, CoordSys(x & XDI_COORD_MASK)))
+        self._struct = struct.Struct("".join(fmt)) if self.fast else None
+        self._head = (encode_frame(MID.MT_DATA2, bytes(size))[:-1 - size]) if self.fast else b""
+
+    def encode(self, sample: ImuSample, packet_counter: int | None = None, dt_s: float = 0.01) -> bytes:
+        if not self.fast:
+            return encode_imu_sample(sample, self.xdis, packet_counter=packet_counter, dt_s=dt_s)
+        vals: list[float | int] = []
+        for x, (t, coord) in zip(self.xdis, self._plan, strict=True):
+            vals.append(x)
+            if t == DataId.PACKET_COUNTER:
+                vals += (2, (sample.packet_counter if packet_counter is None else packet_counter) & 0xFFFF)
+            elif t == DataId.SAMPLE_TIME_FINE:
+                vals += (4, sample_time_fine_of(sample.t_s))
+            elif t == DataId.STATUS_WORD:
+                vals += (4, sample.status_word & 0xFFFFFFFF)
+            elif t == DataId.QUATERNION:
+                vals.append(16)
+                vals += quat_ned_frd_to_local_s(sample.quat_wxyz, coord)
+            elif t == DataId.FREE_ACCELERATION:
+                vals.append(12)
+                vals += vec_ned_to_local(sample.free_accel_ned_mps2, coord)
+            else:
+                v = sample.accel_frd_mps2 if t == DataId.ACCELERATION else (
+                    sample.gyro_frd_radps if t == DataId.RATE_OF_TURN else sample.mag_frd)
+                vals += (12, v[0], -v[1], -v[2])  # FRD -> sensor (x forward, y left, z up)
+        assert self._struct is not None
+        body = self._head + self._struct.pack(*vals)
+        return body + bytes(((-sum(body[1:])) & 0xFF,))

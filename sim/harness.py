@@ -1,9 +1,13 @@
-"""The in-process closed loop: plant, environment, sensors, a controller and estimators, no I/O.
+"""The in-process closed loop: the world (``sim/world.py``: plant, environment, sensors) and the vehicle
+tick (``app/vehicle.py``: mission, guidance, autopilot and the navigation strategies) in a for-loop, no I/O.
 
-One step per AHRS period (0.01 s): the environment advances, the truth is sampled, the sensor models
-produce the same message types the drivers do, the controller turns them into an ActuatorCommand,
-every estimator steps on the same inputs, and the NLDM integrates the command over the step.
-Everything random comes from one ``numpy.random.Generator`` seeded per run: same seed, same bits.
+One step per AHRS period (0.01 s): the world senses (the sensor models produce the same message types
+the drivers do), the tick turns the samples into an ActuatorCommand and every strategy's estimate, and
+the NLDM integrates the command over the step. The tick is the one the app, the SITL and the replay run.
+A scenario flown open loop (a rudder/rpm schedule) or by a test's own controller gives the tick its
+command from outside (``VehicleTick.step(command=...)``); a mission (``MissionController``) is flown by
+the tick's own pilot. Everything random comes from one ``numpy.random.Generator`` seeded per run: same
+seed, same bits.
 """
 
 from __future__ import annotations
@@ -13,25 +17,19 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Protocol
 
-import numba
 import numpy as np
 
 from app.config import Config, replace
 from app.geo import Origin
 from app.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, NavEstimate
-from sim.environment import Environment, EnvSample
-from sim.nldm import Nldm, X, ground_motion
+from app.vehicle import Arm, StartMission, SteerInput, TickOutput, VehicleTick
+from sim.nldm import Nldm
 from sim.scenarios import Scenario
-from sim.sensors import SensorSuite
 from sim.truth import TruthSample
+from sim.world import TC, TRUTH_COLUMNS, World, scenario_config
 
-TRUTH_COLUMNS: tuple[str, ...] = (
-    "t_s", "north_m", "east_m", "down_m", "roll_rad", "pitch_rad", "heading_rad",
-    "u_mps", "v_mps", "w_mps", "ur_mps", "vr_mps", "wr_mps", "p_radps", "q_radps", "r_radps",
-    "current_north_mps", "current_east_mps", "current_speed_mps", "current_dir_rad", "wave_heading_rad",
-    "rpm", "rudder_rad", "stern_plane_rad", "rpm_cmd", "rudder_cmd_rad", "stern_plane_cmd_rad",
-)
-TC = {name: i for i, name in enumerate(TRUTH_COLUMNS)}
+__all__ = ["TC", "TRUTH_COLUMNS", "Controller", "DepthKeeper", "Estimator", "Harness", "MissionController",
+           "OpenLoopController", "RunResult", "StepContext", "make_estimators", "scenario_config", "strategy_init"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -141,14 +139,6 @@ class RunResult:
         return float(self.truth[-1, 0]) if len(self.truth) else 0.0
 
 
-def scenario_config(cfg: Config, scenario: Scenario) -> Config:
-    """The run's config: the scenario's environment laid over the vehicle file."""
-    return replace(cfg, {"environment": {
-        "current": {"speed_mps": scenario.current_speed_mps, "direction_deg": scenario.current_dir_deg},
-        "waves": {"sea_state": scenario.sea_state},
-    }})
-
-
 def strategy_init(scenario: Scenario, *, current_speed_mps: float | None = None,
                   current_dir_deg: float | None = None):  # -> app.nav.strategy.StrategyInit
     """What the estimators are told at the start: the start pose, and the current as identified before the
@@ -184,35 +174,23 @@ def make_estimators(cfg: Config, scenario: Scenario, names: Iterable[str], origi
     return out
 
 
-def _truth_sample(x: np.ndarray, gm: np.ndarray, env: EnvSample, t_s: float) -> TruthSample:
-    return TruthSample(
-        t_s=t_s, north_m=float(x[X.N]), east_m=float(x[X.E]), down_m=float(x[X.D]),
-        roll_rad=float(x[X.PHI]), pitch_rad=float(x[X.THETA]), heading_rad=float(x[X.PSI]),
-        vel_ned_mps=gm[0:3].copy(), accel_ned_mps2=gm[3:6].copy(), gyro_frd_radps=x[X.P:X.R + 1].copy(),
-        nu_r_mps=x[X.UR:X.WR + 1].copy(), current_ned_mps=env.current_ned_mps,
-        wave_heading_rad=env.wave_heading_rad, rudder_rad=float(x[X.DELTA_R]),
-        stern_plane_rad=float(x[X.DELTA_S]), rpm=float(x[X.RPM]),
-    )
-
-
 class Harness:
-    """Flies one scenario with one seed. ``controller`` None: the scenario's open-loop schedule."""
+    """Flies one scenario with one seed. ``controller`` None: the scenario's open-loop schedule; a
+    ``MissionController``: the tick's pilot flies the scenario's mission; any other controller gives the
+    tick its command at every step."""
 
     def __init__(self, cfg: Config, scenario: Scenario, *, seed: int | None = None,
                  controller: Controller | None = None, estimators: dict[str, Estimator] | None = None,
                  plant: Nldm | None = None, keep_truth_samples: bool = False, nav: Iterable[str] = (),
                  nav_current_speed_mps: float | None = None, nav_current_dir_deg: float | None = None,
                  nav_cfg: Config | None = None, nav_noise=None) -> None:
-        self.cfg = scenario_config(cfg, scenario)
+        self.world = World(cfg, scenario, seed=seed, plant=plant)
+        self.cfg = self.world.cfg
         self.scenario = scenario
-        self.seed = self.cfg.sim.seed if seed is None else seed
-        self.dt_s = self.cfg.sim.dt_s
-        self.plant = plant or Nldm.from_config(self.cfg.vehicle)
-        self.rng = np.random.default_rng(self.seed)
-        self.origin = Origin(self.cfg.sensors.gps.origin_lat_deg, self.cfg.sensors.gps.origin_lon_deg)
-        g = self.cfg.vehicle.hull.gravity_mps2
-        self.env = Environment(self.cfg.environment, self.rng, self.dt_s, gravity_mps2=g)
-        self.sensors = SensorSuite(self.cfg.sensors, self.rng, self.dt_s, self.origin, gravity_mps2=g)
+        self.seed = self.world.seed
+        self.dt_s = self.world.dt_s
+        self.plant = self.world.plant
+        self.origin = self.world.origin
         if controller is None:
             if scenario.schedule is None:
                 raise ValueError(f"scenario {scenario.name} has no open-loop schedule: give a controller")
@@ -225,140 +203,119 @@ class Harness:
                                                    current_speed_mps=nav_current_speed_mps,
                                                    current_dir_deg=nav_current_dir_deg, noise=nav_noise))
         self.keep_truth_samples = keep_truth_samples
-        init = scenario.initial
-        self.x = self.plant.initial_state(north_m=init.north_m, east_m=init.east_m, down_m=init.depth_m,
-                                          heading_rad=math.radians(init.heading_deg), u_mps=init.u_mps,
-                                          rpm=init.rpm)
+        self._vehicle_cfg = cfg
+        self.tick = self._make_tick()
+
+    def _make_tick(self) -> VehicleTick:
+        """The vehicle tick on the harness's estimators (built at ``run``: a caller may replace them first)."""
+        mc = self.controller if isinstance(self.controller, MissionController) else None
+        steer = mc.steer_on if mc is not None and mc.steer_on != "truth" else None
+        if steer is not None and steer not in self.estimators:
+            raise ValueError(f"steer_on {steer!r}: no such estimator in the harness ({', '.join(self.estimators)})")
+        return VehicleTick(mc.pilot.cfg if mc is not None else self._vehicle_cfg,
+                           pilot=mc.pilot if mc is not None else False, estimators=self.estimators, steer_on=steer,
+                           origin=self.origin, init=strategy_init(self.scenario))
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.world.x
 
     def run(self, progress: Callable[[float], None] | None = None,
             hooks: Iterable[Callable[[StepContext, ActuatorCommand], None]] = ()) -> RunResult:
+        if self.tick.estimators != self.estimators:  # replaced after construction
+            self.tick = self._make_tick()
+        world, tick = self.world, self.tick
         n_steps = round(self.scenario.duration_s / self.dt_s)
         truth = np.empty((n_steps, len(TRUTH_COLUMNS)))
         res = RunResult(scenario=self.scenario, seed=self.seed, dt_s=self.dt_s, truth=truth, origin=self.origin,
                         nav={k: [] for k in self.estimators})
-        x = self.x
-        x_next = np.empty_like(x)
-        xdot = np.empty_like(x)
-        gm = np.empty(9)
-        cmd_vec = np.zeros(3)
         last_depth: DepthSample | None = None
         hooks = tuple(hooks)
-        plant, env_model, sensors = self.plant, self.env, self.sensors
+        mc = self.controller if isinstance(self.controller, MissionController) else None
+        if mc is not None:
+            mc.begin(tick)
         every = max(1, n_steps // 200)
         for k in range(n_steps):
-            t = k * self.dt_s
-            env = env_model.step(t, float(x[X.D]))
-            plant.xdot(x, cmd_vec, env.current_ned_mps, env.wave_body_mps, out=xdot)
-            ground_motion(x, xdot, env.current_ned_mps, env.wave_body_mps, gm)
-            ts = _truth_sample(x, gm, env, t)
-            imu = sensors.ahrs.sample(ts)
-            gps = sensors.gps.sample(ts)
-            if gps is not None and not self.scenario.gps_allowed(t):
-                gps = None
-            depth = sensors.depth.sample(ts)
+            ws = world.sense()
+            t, imu, gps, depth = ws.t_s, ws.imu, ws.gps, ws.depth
             if depth is not None:
                 last_depth = depth
                 res.depth.append(depth)
             res.imu.append(imu)
             if gps is not None:
                 res.gps.append(gps)
-            last_nav = {name: est[-1] for name, est in res.nav.items() if est} if res.nav else {}
-            ctx = StepContext(t_s=t, imu=imu, gps=gps, depth=depth, last_depth=last_depth, truth=ts, nav=last_nav)
-            cmd = self.controller(ctx)
+            ctx = StepContext(t_s=t, imu=imu, gps=gps, depth=depth, last_depth=last_depth, truth=ws.truth,
+                              nav=tick.last_nav)
+            fixes = (gps,) if gps is not None else ()
+            depths = (depth,) if depth is not None else ()
+            if mc is not None:
+                out = tick.step(imu, fixes, depths, steer=mc.steer(ctx))
+                mc.observe(out)
+            else:
+                out = tick.step(imu, fixes, depths, command=self.controller(ctx))
+            cmd = out.command
             res.commands.append(cmd)
-            for name, est in self.estimators.items():
-                res.nav[name].append(est.step(imu, cmd, gps))
+            for name, est in out.nav.items():
+                res.nav[name].append(est)
             for h in hooks:
                 h(ctx, cmd)
             if self.keep_truth_samples:
-                res.truth_samples.append(ts)
-            cmd_vec[0] = cmd.rudder_rad
-            cmd_vec[1] = cmd.stern_plane_rad
-            cmd_vec[2] = cmd.thruster_rpm if cmd.thruster_on else 0.0
-            _record(truth[k], t, x, gm, env.current_ned_mps, env.current_speed_mps, env.current_dir_rad,
-                    env.wave_heading_rad, cmd_vec)
-            plant.step(x, cmd_vec, env.current_ned_mps, env.wave_body_mps, self.dt_s, x_next)
-            x, x_next = x_next, x
+                res.truth_samples.append(ws.truth)
+            world.set_command(cmd.rudder_rad, cmd.stern_plane_rad, cmd.thruster_rpm if cmd.thruster_on else 0.0)
+            world.record(truth[k])
+            world.advance()
             if progress is not None and k % every == 0:
                 progress(t)
-        self.x = x
         return res
 
 
-@numba.njit(cache=True)
-def _record(row: np.ndarray, t: float, x: np.ndarray, gm: np.ndarray, current_ned: np.ndarray, current_speed: float,
-            current_dir: float, wave_heading: float, cmd_vec: np.ndarray) -> None:
-    """One row of TRUTH_COLUMNS (compiled: it runs at every step)."""
-    row[0] = t
-    row[1:7] = x[0:6]
-    row[7:10] = gm[6:9]
-    row[10:16] = x[6:12]
-    row[16] = current_ned[0]
-    row[17] = current_ned[1]
-    row[18] = current_speed
-    row[19] = current_dir
-    row[20] = wave_heading
-    row[21] = x[14]
-    row[22] = x[12]
-    row[23] = x[13]
-    row[24] = cmd_vec[2]
-    row[25] = cmd_vec[0]
-    row[26] = cmd_vec[1]
-
-
-class _StartNav:
-    """Where the vehicle is told it starts, for the steps before the steering estimate's first output."""
-
-    def __init__(self, scenario: Scenario) -> None:
-        init = scenario.initial
-        self.north_m, self.east_m, self.down_m = init.north_m, init.east_m, init.depth_m
-        self.heading_rad = math.radians(init.heading_deg)
-
-
 class MissionController:
-    """Flies the scenario's waypoints with the app's pilot (``app.pilot``: mission, guidance, autopilot).
+    """The scenario's waypoints flown by the vehicle tick's pilot (``app.pilot``: mission, guidance, autopilot).
 
     ``steer_on`` is ``"truth"`` (the plant's position: the switch to steer on truth) or the name of an
     estimator in the harness, whose latest ``NavEstimate`` the guidance then steers on. The autopilot's
-    inner loops always use the sensors (AHRS, depth). Armed and started at the first step.
+    inner loops always use the sensors (AHRS, depth). Armed and started at the first step, without the
+    circle manoeuvre (the scenarios tell the filters the current as identified before the mission). Keeps
+    the mission's log and, with ``record``, the heading reference at every step.
     """
 
     def __init__(self, cfg: Config, scenario: Scenario, *, steer_on: str = "truth", record: bool = True) -> None:
         from app.mission import MissionLog
         from app.pilot import Pilot
 
-        self.pilot = Pilot(cfg)
+        self.pilot = Pilot(replace(cfg, {"mission": {"current_id_enable": False}}))
         self.warnings = self.pilot.load(scenario.waypoints)
         self.steer_on = steer_on
         self.log = MissionLog()
         self.record = record
         # per step: t_s, heading_ref_rad, heading_ref_rate_radps, mission state, active item
         self.reference: list[tuple[float, float, float, int, int]] = []
-        self._start_nav = _StartNav(scenario)
-        self._started = False
 
     @property
     def mission(self):  # -> app.mission.Mission
         return self.pilot.mission
 
-    def __call__(self, ctx: StepContext) -> ActuatorCommand:
-        m = self.pilot.mission
-        if not self._started:
-            m.arm(ctx.t_s, "armed: scenario start")
-            m.start(ctx.t_s, "mission start: scenario start")
-            self._started = True
+    def begin(self, tick: VehicleTick) -> None:
+        """Arm and start at the first step (the events go through the tick, as a ground station's would)."""
+        for ev in (Arm(source="scenario start"), StartMission(source="scenario start")):
+            r = tick.apply(ev, t_s=0.0)
+            if not r.accepted:
+                raise RuntimeError(f"scenario start: {r.text}")
+
+    def steer(self, ctx: StepContext) -> SteerInput | None:
+        """Steering on truth: the plant's position and speed through the water; else the tick's estimate."""
         if self.steer_on == "truth":
-            nav = ctx.truth
-            u = float(ctx.truth.nu_r_mps[0])
-        else:
-            est = ctx.nav.get(self.steer_on)
-            nav = est if est is not None else self._start_nav
-            u = est.u_mps if est is not None else math.nan
-        depth = ctx.last_depth.depth_m if ctx.last_depth is not None else 0.0
-        out = self.pilot.step(ctx.t_s, ctx.imu, depth, nav, u)
-        self.log.add(out.mission)
+            return SteerInput(ctx.truth, float(ctx.truth.nu_r_mps[0]))
+        return None
+
+    def observe(self, out: TickOutput) -> None:
+        m = out.mission
+        assert m is not None
+        self.log.add(m)
         if self.record:
-            r = out.mission.reference
-            self.reference.append((ctx.t_s, r.heading_ref_rad, r.heading_ref_rate_radps, int(out.mission.state),
-                                   out.mission.current_seq))
-        return out.command
+            r = m.reference
+            self.reference.append((out.t_s, r.heading_ref_rad, r.heading_ref_rate_radps, int(m.state),
+                                   m.current_seq))
+
+    def __call__(self, ctx: StepContext) -> ActuatorCommand:
+        raise TypeError("a MissionController is flown by the harness's vehicle tick, not called")

@@ -39,7 +39,7 @@ from app.nav.calibration_data import (
     EmProblem,
     FilterNoise,
     build_em_problem,
-    filter_noise,
+    load_filter_noise,
 )
 from tools.cli import ToolError
 
@@ -237,17 +237,11 @@ def summary_table(c: Calibrated) -> str:
 
 
 def load_calibration(path: str | Path, *, use_increments: bool = True) -> FilterNoise:
-    """Read a calibration file into what the MA-INS takes (``calibration_data.calibrated_strategy``)."""
-    from app.nav.calibration_io import CalibrationError, read_calibration
-
+    """Read a calibration file into what the MA-INS takes (``calibration_data.load_filter_noise``); a refused
+    file is a ToolError."""
     try:
-        cal = read_calibration(path)
-        names = cal.measurement_names if cal.measurement_names is not None else None
-        if cal.state_names is not None and tuple(cal.state_names[:len(STATE_NAMES)]) != STATE_NAMES:
-            raise CalibrationError(f"{path}: state_names {list(cal.state_names)} are not the VDNM's "
-                                   f"{list(STATE_NAMES)}")
-        return filter_noise(cal.Q, cal.R, names, use_increments=use_increments)
-    except (CalibrationError, ValueError) as e:
+        return load_filter_noise(path, use_increments=use_increments)
+    except (OSError, ValueError) as e:
         raise ToolError(f"calibration {path}: {e}") from None
 
 

@@ -1,46 +1,78 @@
 """The ``hrc-auv`` command line: one entry point, a subcommand per tool.
 
-Each tool module in ``SUBCOMMANDS`` exposes ``register(subparsers)``, which adds its parser and sets
-``func`` to a callable ``(args) -> int`` (the exit status). Usage errors exit with status 2.
+Each tool module named in ``SUBCOMMANDS`` exposes ``register(subparsers)``, which adds its parser and sets
+``func`` to a callable ``(args) -> int`` (the exit status). Usage errors exit with status 2. Only the module
+of the subcommand asked for is imported (``--help`` lists them all from the table without importing any),
+so ``hrc-auv --help`` answers at once and ``hrc-auv run`` does not load the simulator.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import inspect
 import sys
+from collections.abc import Sequence
 
-# subcommand modules, in the order ``--help`` lists them
-SUBCOMMANDS: tuple[str, ...] = (
-    "tools.simulate",
-    "tools.bench",
-    "tools.demo",
-    "tools.ks2d_tool",
-    "tools.identify_current",
-    "tools.step_response",
-    "tools.decode",
-    "tools.calibrate",
-    "tools.em_eval",
-    "tools.current_sweep",
-    "tools.evaluate",
-)
+# subcommand -> (module, one-line help), in the order ``--help`` lists them
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("tools.run", "the companion app: MTi, GPS, autopilot, navigation, mission and ground stations"),
+    "sitl": ("tools.sitl", "the vehicle in software (SITL process) with the app flying it"),
+    "gcs": ("tools.gcs", "a scriptable ground station: fly a plan, get and set parameters, watch"),
+    "simulate": ("tools.simulate", "fly a scenario in-process (plant, sensors, estimators)"),
+    "evaluate": ("tools.evaluate", "a scenario over many seeds: navigation figures per strategy (SPEC 14)"),
+    "calibrate": ("tools.calibrate", "EM calibration of the MA-INS's Q and R from a tlog"),
+    "em-eval": ("tools.em_eval", "EM-calibrated vs data-sheet Q and R on held-out seeds (RMS position ratio)"),
+    "identify-current": ("tools.identify_current", "sea current from a logged circle manoeuvre"),
+    "current-sweep": ("tools.current_sweep", "S3 sweep: the current identified from GPS, model residual, INS"),
+    "step-response": ("tools.step_response", "heading step and depth hold of the autopilot on the NLDM"),
+    "ks2d": ("tools.ks2d_tool", "two-sample 2D Kolmogorov-Smirnov test of two CSV point sets"),
+    "decode": ("tools.decode", "decode a raw Xbus or NMEA capture (binary, text or hex dump)"),
+    "bench": ("tools.bench", "benchmarks, each as a ratio against a reference timed in the same run"),
+    "demo": ("tools.demo", "a first look: a short mission flown through the whole stack"),
+}
 
 
 class ToolError(Exception):
     """A refused input or option: printed as one clear line, exit status 2, nothing half-written."""
 
 
-def build_parser() -> argparse.ArgumentParser:
+def chosen(argv: Sequence[str], names: Sequence[str]) -> str | None:
+    """The subcommand named in ``argv`` (its first word that is not an option), if it is one of ``names``."""
+    for a in argv:
+        if not a.startswith("-"):
+            return a if a in names else None
+    return None
+
+
+def add_lazy(sub: argparse._SubParsersAction, table: dict[str, tuple[str, str]], argv: Sequence[str]) -> None:
+    """Register the subcommand ``argv`` asks for from its module, and the others as bare entries with their
+    help line (enough for ``--help`` and for argparse's "invalid choice" message)."""
+    pick = chosen(argv, list(table))
+    for name, (module, helptext) in table.items():
+        if name == pick:
+            register = importlib.import_module(module).register
+            if len(inspect.signature(register).parameters) > 1:  # a command with subcommands of its own
+                register(sub, list(argv)[list(argv).index(name) + 1:])
+            else:
+                register(sub)
+        else:
+            sub.add_parser(name, help=helptext, add_help=False)
+
+
+def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="hrc-auv", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in SUBCOMMANDS:
-        importlib.import_module(name).register(sub)
+    add_lazy(sub, SUBCOMMANDS, argv)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
+    if not hasattr(args, "func"):  # a bare entry: the module was not loaded (cannot happen once chosen)
+        parser.error(f"{args.command}: not available")
     try:
         return int(args.func(args) or 0)
     except ToolError as e:

@@ -45,7 +45,7 @@ from tools.cli import ToolError
 SOURCES = ("gps", "ins", "model-residual")
 MIN_RUDDER_RAD = 0.05  # a rudder held below this is steering, not the circle manoeuvre
 RUDDER_TOL_RAD = 1e-3  # changes below this (float32 logging) are the same rudder
-SETTLE_S = 20.0  # default time skipped after the rudder is set, while the turn settles
+SETTLE_S = CurrentIdConfig.model_fields["settle_s"].default  # skipped after the rudder is set (nav.current_id)
 
 
 @dataclass(frozen=True, slots=True)

@@ -73,6 +73,13 @@ class Autopilot:
         self._rudder_closed = True
         self._stern_closed = True
 
+    def configure(self, cfg: ControlConfig) -> None:
+        """New gains and drive settings in flight (parameters from the ground station); state carries on."""
+        self.cfg = cfg
+        self.heading_pid.configure(cfg.heading)
+        self.depth_pid.configure(cfg.depth)
+        self.pitch_pid.configure(cfg.pitch)
+
     def reset(self, rudder_rad: float = 0.0, stern_plane_rad: float = 0.0) -> None:
         """Start from the actuators' present positions (bumpless), integrals emptied."""
         self.heading_pid.reset(output=rudder_rad)

@@ -49,15 +49,22 @@ class Pid:
     """One PID channel. ``update`` is the only thing that advances its state."""
 
     def __init__(self, cfg: PidConfig) -> None:
+        self.integral = 0.0
+        self.output = 0.0
+        self.configure(cfg)
+        self.t_last_s = math.nan
+        self._terms: tuple[float, float, float, float, float, float, bool, bool, bool] | None = None
+
+    def configure(self, cfg: PidConfig) -> None:
+        """Take new gains and limits (a parameter change in flight); the integral and the output carry on,
+        clipped to the new limits, so the actuator does not jump."""
         self.cfg = cfg
         # the gains as plain floats: update() runs at every AHRS sample
         self._kp, self._ki, self._kd, self._kf = cfg.kp, cfg.ki, cfg.kd, cfg.feedforward
         self._u_max, self._i_max = cfg.output_limit, cfg.integrator_limit
         self._rate, self._band = cfg.output_rate_limit, cfg.integral_band
-        self.integral = 0.0
-        self.output = 0.0
-        self.t_last_s = math.nan
-        self._terms: tuple[float, float, float, float, float, float, bool, bool, bool] | None = None
+        self.integral = _clip(self.integral, -self._i_max, self._i_max)
+        self.output = _clip(self.output, -self._u_max, self._u_max)
 
     @property
     def last(self) -> PidTerms | None:

@@ -24,9 +24,7 @@ class HeadingRateLimiter:
     """Rate-limited heading reference; angles in rad clockwise from north, output in [-pi, pi)."""
 
     def __init__(self, rate_limit_degps: float) -> None:
-        if not (math.isfinite(rate_limit_degps) and rate_limit_degps > 0.0):
-            raise ValueError(f"heading rate limit must be a positive number of deg/s, got {rate_limit_degps}")
-        self.rate_radps = min(math.radians(rate_limit_degps), HARD_LIMIT_RADPS)
+        self.set_rate(rate_limit_degps)
         self.heading_rad = math.nan
         self.rate_out_radps = 0.0
         self.t_last_s = math.nan
@@ -34,6 +32,12 @@ class HeadingRateLimiter:
     @classmethod
     def from_config(cls, cfg: GuidanceConfig) -> HeadingRateLimiter:
         return cls(cfg.heading_rate_limit_degps)
+
+    def set_rate(self, rate_limit_degps: float) -> None:
+        """A new rate limit (capped at the hard limit whatever is asked); the reference goes on from where it is."""
+        if not (math.isfinite(rate_limit_degps) and rate_limit_degps > 0.0):
+            raise ValueError(f"heading rate limit must be a positive number of deg/s, got {rate_limit_degps}")
+        self.rate_radps = min(math.radians(rate_limit_degps), HARD_LIMIT_RADPS)
 
     @property
     def initialised(self) -> bool:

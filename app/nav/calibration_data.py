@@ -64,6 +64,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -72,11 +73,11 @@ from numpy.typing import NDArray
 from app.config import Config, replace
 from app.geo import Origin
 from app.messages import NAV_STATE_DIM, ActuatorCommand, GpsFix, ImuSample, NavState
+from app.nav.base import StrategyInit
 from app.nav.em import StateSpaceModel
 from app.nav.ins import INS_REJECTED, InsIdx, StrapdownIns
 from app.nav.mains import MainsFilter, MainsStrategy, initial_covariance
 from app.nav.model3dof import actuator_step, pack3
-from app.nav.strategy import StrategyInit
 from app.nav.vdnm import N_Z, DiscreteVdnm, Vdnm, pack_model
 from app.vehicle_model import steady_surge_speed_mps
 
@@ -552,3 +553,19 @@ def calibrated_strategy(cfg: Config, origin: Origin, init: StrategyInit, noise: 
                        **kwargs)  # type: ignore[arg-type]
     st.filter.set_rdiag(noise.r_diag_for(cfg2))
     return st
+
+
+def load_filter_noise(path: str | Path, *, use_increments: bool = True) -> FilterNoise:
+    """A calibration file (``hrc-auv calibrate``) as what the MA-INS takes; ``CalibrationError`` (a ValueError)
+    names the file and what is wrong with it."""
+    from app.nav.calibration_io import CalibrationError, read_calibration
+
+    cal = read_calibration(path)
+    names = cal.measurement_names if cal.measurement_names is not None else None
+    if cal.state_names is not None and tuple(cal.state_names[:len(STATE_NAMES)]) != STATE_NAMES:
+        raise CalibrationError(f"{path}: state_names {list(cal.state_names)} are not the VDNM's "
+                               f"{list(STATE_NAMES)}")
+    try:
+        return filter_noise(cal.Q, cal.R, names, use_increments=use_increments)
+    except ValueError as e:
+        raise CalibrationError(f"{path}: {e}") from None

@@ -544,3 +544,53 @@ def model_residual_positions(measured_north_m: Any, measured_east_m: Any, model_
     if mn.size == 0:
         raise CurrentIdError("no positions")
     return mn - (on - on[0]), me - (oe - oe[0])
+
+
+class CircleFixes:
+    """The circle manoeuvre's positions as the vehicle collects them onboard, then the identification.
+
+    ``start(t_s)`` when the manoeuvre begins, ``add(t_s, north_m, east_m)`` for every GPS fix during it
+    (the first ``cfg.settle_s`` are skipped while the turn settles; a fix not after the previous one is
+    ignored, as a receiver may repeat an epoch), ``identify()`` when it ends: ``identify_current`` on what
+    was collected (``CurrentIdError`` says why it could not). Pure: the caller gives the times.
+    """
+
+    def __init__(self, cfg: CurrentIdConfig | None = None) -> None:
+        self.cfg = cfg or CurrentIdConfig()
+        self.t_start_s = math.nan
+        self._t: list[float] = []
+        self._n: list[float] = []
+        self._e: list[float] = []
+
+    @property
+    def active(self) -> bool:
+        return math.isfinite(self.t_start_s)
+
+    def __len__(self) -> int:
+        return len(self._t)
+
+    def start(self, t_s: float) -> None:
+        self.t_start_s = float(t_s)
+        self._t.clear()
+        self._n.clear()
+        self._e.clear()
+
+    def add(self, t_s: float, north_m: float, east_m: float) -> None:
+        if not self.active or t_s < self.t_start_s + self.cfg.settle_s:
+            return
+        if not (math.isfinite(t_s) and math.isfinite(north_m) and math.isfinite(east_m)):
+            return
+        if self._t and t_s <= self._t[-1]:
+            return
+        self._t.append(float(t_s))
+        self._n.append(float(north_m))
+        self._e.append(float(east_m))
+
+    def identify(self) -> CurrentIdResult:
+        """The current from the collected fixes; the collection ends either way."""
+        t, n, e = np.array(self._t), np.array(self._n), np.array(self._e)
+        self.t_start_s = math.nan
+        if t.size < 3:
+            raise CurrentIdError(f"only {t.size} GPS fixes during the circle manoeuvre (after the first "
+                                 f"{self.cfg.settle_s:g} s): no fix under water, or the GPS was lost")
+        return identify_current(t, n, e, self.cfg)

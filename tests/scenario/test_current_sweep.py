@@ -81,10 +81,10 @@ def test_unaided_ins_is_refused_with_its_reason_or_far_off(sweep: list[SweepRow]
 
 
 @pytest.fixture
-def cli(monkeypatch: pytest.MonkeyPatch):
+def cli():
+    """The real entry point (it imports only the module of the subcommand it is given)."""
     import tools.cli
 
-    monkeypatch.setattr(tools.cli, "SUBCOMMANDS", ("tools.current_sweep",))
     return tools.cli.main
 
 

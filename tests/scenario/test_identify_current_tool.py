@@ -23,11 +23,10 @@ ORIGIN = Origin(23.15, -82.36)
 
 
 @pytest.fixture
-def cli(monkeypatch: pytest.MonkeyPatch):
-    """The real entry point with the tools these tests drive (others are not their concern)."""
+def cli():
+    """The real entry point (it imports only the module of the subcommand it is given)."""
     import tools.cli
 
-    monkeypatch.setattr(tools.cli, "SUBCOMMANDS", ("tools.identify_current", "tools.simulate"))
     return tools.cli.main
 
 

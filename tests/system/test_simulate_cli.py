@@ -83,7 +83,7 @@ def test_tlog_reads_back_with_pymavlink_to_the_same_samples(two_runs: tuple[Path
 ])
 def test_bad_options_exit_2_and_leave_nothing(tmp_path: Path, args: list[str], needle: str) -> None:
     out = tmp_path / "bad"
-    proc = subprocess.run([sys.executable, "-m", "app", "simulate", "S3", "--out", str(out), *args],
+    proc = subprocess.run([sys.executable, "-m", "tools.cli", "simulate", "S3", "--out", str(out), *args],
                           capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert proc.returncode == 2
     assert needle in proc.stderr

@@ -173,11 +173,10 @@ def test_bad_samples_are_refused() -> None:
 
 
 @pytest.fixture
-def cli(monkeypatch: pytest.MonkeyPatch):
-    """The real entry point with only this tool registered (other tools are not this test's concern)."""
+def cli():
+    """The real entry point (it imports only the module of the subcommand it is given)."""
     import tools.cli
 
-    monkeypatch.setattr(tools.cli, "SUBCOMMANDS", ("tools.ks2d_tool",))
     return tools.cli.main
 
 

@@ -76,27 +76,33 @@ def nav_estimate(t_s: float, strategy: str, lat_lon: bool = True) -> NavEstimate
 
 
 finite32 = st.floats(min_value=-1e4, max_value=1e4, allow_nan=False, width=64)
+# an attitude: zero, or not so small that its last bits fall below float32's normal range (1e-38 * 2^48)
+angle = st.floats(min_value=-4.0, max_value=4.0, allow_nan=False).filter(lambda v: v == 0.0 or abs(v) > 1e-20)
 
 
 @settings(max_examples=40, deadline=None)
-@given(t_s=st.floats(min_value=0.0, max_value=1e6), vals=st.lists(finite32, min_size=19, max_size=19),
+@given(t_s=st.floats(min_value=0.0, max_value=1e6), att=st.lists(angle, min_size=7, max_size=7),
+       vals=st.lists(finite32, min_size=12, max_size=12),
        status=st.integers(0, 2**32 - 1), counter=st.integers(0, 2**16 - 1), stf=st.integers(0, 2**32 - 1))
-def test_imu_round_trip_within_float32(tmp_path_factory: pytest.TempPathFactory, t_s: float,
-                                       vals: list[float],
-                                       status: int, counter: int, stf: int) -> None:
+def test_imu_round_trip_vectors_float32_attitude_exact(tmp_path_factory: pytest.TempPathFactory, t_s: float,
+                                                        att: list[float], vals: list[float],
+                                                        status: int, counter: int, stf: int) -> None:
+    """The MTi's own float32 vectors come back as sent; the attitude the driver computes in double (the
+    ENU -> NED quaternion and the Euler angles) comes back to the bit, so a replay sees the tick's inputs."""
     path = tmp_path_factory.mktemp("imu") / "imu.tlog"
-    s = ImuSample(t_s=t_s, quat_wxyz=tuple(vals[0:4]), roll_rad=vals[4], pitch_rad=vals[5],
-                  heading_rad=vals[6],
-                  gyro_frd_radps=tuple(vals[7:10]), accel_frd_mps2=tuple(vals[10:13]),
-                  free_accel_ned_mps2=tuple(vals[13:16]), mag_frd=tuple(vals[16:19]), status_word=status,
+    s = ImuSample(t_s=t_s, quat_wxyz=tuple(att[0:4]), roll_rad=att[4], pitch_rad=att[5],
+                  heading_rad=att[6],
+                  gyro_frd_radps=tuple(vals[0:3]), accel_frd_mps2=tuple(vals[3:6]),
+                  free_accel_ned_mps2=tuple(vals[6:9]), mag_frd=tuple(vals[9:12]), status_word=status,
                   packet_counter=counter, sample_time_fine=stf)
     with TlogWriter(path) as w:
         w.write_imu(s)
     (got,) = read_tlog(path, require=("imu",)).imu
     assert abs(got.t_s - t_s) <= T_RES_S
-    for name in ("quat_wxyz", "roll_rad", "pitch_rad", "heading_rad", "gyro_frd_radps", "accel_frd_mps2",
-                 "free_accel_ned_mps2", "mag_frd"):
+    for name in ("gyro_frd_radps", "accel_frd_mps2", "free_accel_ned_mps2", "mag_frd"):
         assert_f32(getattr(got, name), getattr(s, name))
+    for name in ("quat_wxyz", "roll_rad", "pitch_rad", "heading_rad"):
+        assert getattr(got, name) == getattr(s, name), name
     assert (got.status_word, got.packet_counter, got.sample_time_fine) == (status, counter, stf)
 
 
@@ -115,7 +121,8 @@ def test_gps_round_trip_within_mavlink_scaling(tmp_path: Path) -> None:
     got = read_tlog(tmp_path / "gps.tlog", require=("gps",)).gps
     assert len(got) == len(fixes)
     g = got[0]
-    assert abs(g.lat_deg - 23.15123456) <= DEG_E7_RES and abs(g.lon_deg + 82.35987654) <= DEG_E7_RES
+    # GPS_RAW_INT carries 1e-7 deg for other readers; the position the tick used comes back to the bit
+    assert (g.lat_deg, g.lon_deg) == (23.15123456, -82.35987654)
     assert abs(g.alt_m + 1.2345) <= 0.5e-3
     assert abs(g.hdop - 1.27) <= 0.005 and abs(g.speed_mps - 1.934) <= 0.005
     assert 0.0 <= g.course_deg < 360.0 and abs(math.remainder(g.course_deg - 359.996, 360.0)) <= 0.005
@@ -151,8 +158,8 @@ def test_command_round_trip(tmp_path: Path) -> None:
     assert len(got) == len(cmds)
     for g, c in zip(got, cmds, strict=True):
         assert abs(g.t_s - c.t_s) <= T_RES_S
-        assert_f32((g.thruster_rpm, g.rudder_rad, g.stern_plane_rad),
-                   (c.thruster_rpm, c.rudder_rad, c.stern_plane_rad))
+        # the controls are float32; the doubles the strategies stepped on come back to the bit
+        assert (g.thruster_rpm, g.rudder_rad, g.stern_plane_rad) == (c.thruster_rpm, c.rudder_rad, c.stern_plane_rad)
         assert g.thruster_on == c.thruster_on
 
 

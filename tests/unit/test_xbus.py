@@ -569,3 +569,27 @@ def test_property_test_garbage_really_contains_preambles() -> None:
         seen["fa"] += sum(g.count(0xFA) for g, _ in parts)
         seen["rejected"] += dec.counters.bad_checksum + dec.counters.truncated
     assert seen["fa"] > 0 and seen["rejected"] > 0
+
+
+def test_compiled_imu_encoder_gives_the_generic_bytes_in_every_frame() -> None:
+    import dataclasses
+    import random
+
+    from drivers.xbus import IMU_XDIS, XDI_TYPE_MASK, CoordSys, DataId, ImuFrameEncoder, encode_imu_sample, xdi
+    from sim.mti_emulator import synthetic_samples
+
+    rng = random.Random(7)
+    gen = synthetic_samples(100.0)
+    for coord in CoordSys:
+        xdis = tuple(xdi(DataId(x & XDI_TYPE_MASK), coord=coord) for x in IMU_XDIS)
+        enc = ImuFrameEncoder(xdis)
+        assert enc.fast
+        for k in range(200):
+            s = dataclasses.replace(next(gen), status_word=rng.getrandbits(32),
+                                    free_accel_ned_mps2=(rng.uniform(-1, 1), rng.uniform(-1, 1), 9.7))
+            assert enc.encode(s, packet_counter=k) == encode_imu_sample(s, xdis, packet_counter=k), (coord, k)
+    # a configuration it does not compile still encodes, through the generic path
+    slow = ImuFrameEncoder((xdi(DataId.EULER_ANGLES), xdi(DataId.DELTA_V)))
+    s = next(gen)
+    assert not slow.fast
+    assert slow.encode(s, 3) == encode_imu_sample(s, slow.xdis, packet_counter=3)

@@ -1,0 +1,384 @@
+"""The companion app (``hrc-auv run``, ``python -m app``): the drivers and the services of one vehicle in one
+``asyncio.TaskGroup``, from the config, until SIGINT or SIGTERM.
+
+What runs (DESIGN: app/services):
+
+    MTi (Xbus, serial)  --ImuSample-->  nav: the vehicle tick  --command-->  autopilot (MAVLink)
+    GPS (NMEA, serial)  --GpsFix----->    (mission, guidance,   <--depth---
+                                           autopilot, MA-INS...)
+                                              |  bus
+                            ground stations (MAVLink, QGC/MAVProxy/MAVSDK) <-> gcs     recorder -> run.tlog
+
+Supervision: every task is in the one TaskGroup. A device reader that fails unexpectedly (the drivers
+already reconnect on their own: this is for bugs and surprises) is reported (log and a STATUSTEXT) and
+restarted after ``RESTART_DELAY_S``, at most ``MAX_RESTARTS`` times in ``RESTART_WINDOW_S``; the tick, the
+recorder and a reader that keeps failing bring the app down cleanly (exit status 1) instead. Nothing
+runs outside the group.
+
+Shutdown (SIGINT, SIGTERM, or a fatal failure): thruster off and fins neutral sent to the autopilot, the
+overrides released (so the autopilot's own RC takes over at once), the tlog flushed and closed, exit 0
+within about a second.
+
+Outputs in the run folder (``--out``, default ``out/runs/<UTC time>``): ``run.tlog`` (the recorder),
+``config.json`` (the resolved config of this run), ``params.toml`` (the parameter values at start),
+``app.log``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import datetime as dt
+import json
+import logging
+import math
+import signal
+import sys
+import time
+from collections.abc import Awaitable, Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from app.config import Config, ConfigError, load_config, replace
+
+log = logging.getLogger("app")
+
+RESTART_DELAY_S = 1.0
+MAX_RESTARTS = 5
+RESTART_WINDOW_S = 60.0
+SHUTDOWN_DRAIN_S = 0.3  # time given to the links to get the last commands out
+STRATEGIES_DEFAULT = ("mains", "baseline")
+
+
+class AppError(Exception):
+    """A refused start (bad option, bad mission file, a port that cannot be opened): one clear line, exit 2."""
+
+
+class _ShutdownRequestError(Exception):
+    """Raised in the TaskGroup to end it on a signal."""
+
+
+# --------------------------------------------------------------------------------------------------
+# Command line
+# --------------------------------------------------------------------------------------------------
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--profile", action="append", default=None,
+                   help="config profile(s) layered over the vehicle file: vehicle (default) or sitl, or a TOML path")
+    p.add_argument("--config", default=None, help="vehicle TOML (default config/hrc_auv.toml)")
+    p.add_argument("--mti", default=None, metavar="URI", help="the MTi's port, e.g. serial:/dev/ttyUSB0:115200")
+    p.add_argument("--gps", default=None, metavar="URI", help="the GPS's port, e.g. serial:/dev/ttyUSB1:4800")
+    p.add_argument("--autopilot", default=None, metavar="URI", help="the autopilot's MAVLink link, e.g. "
+                   "serial:/dev/ttyAMA0:921600 or udpout:127.0.0.1:14555")
+    p.add_argument("--gcs", action="append", default=None, metavar="URI",
+                   help="a ground-station link (repeatable; default from the profile: udpout:127.0.0.1:14550)")
+    p.add_argument("--mission", default=None, metavar="FILE", help="a QGC .plan or WPL file loaded as if uploaded")
+    p.add_argument("--arm-and-start", action="store_true",
+                   help="arm and start the mission as soon as navigation is initialised (the first GPS fix)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="a ground-station parameter for this run (e.g. CID_DURATION_S=120), not persisted")
+    p.add_argument("--param-file", default=None, help="where accepted PARAM_SETs persist (default: "
+                   "links.gcs.param_file)")
+    p.add_argument("--strategies", default=",".join(STRATEGIES_DEFAULT),
+                   help="navigation strategies to run, the first steers (default %(default)s; also ins, "
+                   "vdnm-open-loop)")
+    p.add_argument("--calibration", default=None, help="EM calibration file (hrc-auv calibrate) for the MA-INS")
+    p.add_argument("--out", default=None, help="run folder (default out/runs/<UTC time>)")
+    p.add_argument("--time-scale", type=float, default=1.0,
+                   help="the SITL's speed (N times real time): the silence timeouts of the sample streams "
+                   "(AHRS, GPS) are divided by it; the links' heartbeat timeouts are not")
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+
+
+def parse_params(items: Sequence[str]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for it in items:
+        name, sep, value = it.partition("=")
+        if not sep or not name.strip():
+            raise AppError(f"--param {it!r}: expected NAME=VALUE, e.g. CID_DURATION_S=120")
+        try:
+            out[name.strip().upper()] = float(value)
+        except ValueError:
+            raise AppError(f"--param {it!r}: {value!r} is not a number") from None
+    return out
+
+
+def build_config(args: argparse.Namespace) -> tuple[Config, Any, dict[str, float], Path]:
+    """The run's config: vehicle file, profiles, the URIs given, the persisted parameters, then --param."""
+    from app.params import ParamTable, config_with_params, read_param_file
+
+    profiles = args.profile if args.profile is not None else ["vehicle"]
+    try:
+        cfg = load_config(args.config, profiles=profiles)
+    except ConfigError as e:
+        raise AppError(str(e)) from None
+    links: dict[str, Any] = {}
+    for key, val in (("mti_uri", args.mti), ("gps_uri", args.gps), ("autopilot_uri", args.autopilot)):
+        if val is not None:
+            links[key] = val
+    if args.gcs is not None:
+        links["gcs_uris"] = list(args.gcs)
+    try:
+        if links:
+            cfg = replace(cfg, {"links": links})
+        from drivers.uri import UriError, parse_uri
+
+        for uri in (cfg.links.mti_uri, cfg.links.gps_uri, cfg.links.autopilot_uri, *cfg.links.gcs_uris):
+            parse_uri(uri)
+    except (ConfigError, UriError) as e:
+        raise AppError(str(e)) from None
+    if not (args.time_scale >= 1.0 and math.isfinite(args.time_scale)):
+        raise AppError(f"--time-scale {args.time_scale}: allowed [1, inf) (1: real time)")
+    param_file = Path(args.param_file or cfg.links.gcs.param_file)
+    try:
+        # the parameters a ground station set on an earlier run, then this run's --param
+        values = {**read_param_file(param_file), **parse_params(args.param)}
+        cfg = config_with_params(cfg, values)
+    except ConfigError as e:  # ParamError is one: the id, the value and the range
+        raise AppError(str(e)) from None
+    return cfg, ParamTable.from_config(cfg), values, param_file
+
+
+def run_folder(out: str | None) -> Path:
+    if out:
+        return Path(out)
+    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    return Path("out") / "runs" / stamp
+
+
+# --------------------------------------------------------------------------------------------------
+# The app
+# --------------------------------------------------------------------------------------------------
+
+
+class App:
+    """One vehicle's drivers and services (module docstring). ``run()`` until a signal or a fatal failure."""
+
+    def __init__(self, cfg: Config, *, run_dir: Path, strategies: Sequence[str], params: Any,
+                 param_file: Path, mission_file: str | None = None, arm_and_start: bool = False,
+                 calibration: str | None = None, time_scale: float = 1.0) -> None:
+        self.cfg = cfg
+        self.run_dir = run_dir
+        self.strategies = tuple(strategies)
+        self.params = params
+        self.param_file = param_file
+        self.mission_file = mission_file
+        self.arm_and_start = arm_and_start
+        self.calibration = calibration
+        self.time_scale = time_scale
+        self.failed: list[str] = []
+        self.restarts: dict[str, list[float]] = {}
+        self._stop = asyncio.Event()
+
+    def _scaled(self) -> Config:
+        """Silence timeouts of the sample streams divided by the SITL's speed (``--time-scale``)."""
+        s = self.time_scale
+        if s == 1.0:
+            return self.cfg
+        c = self.cfg
+        return replace(c, {"links": {"mti": {"stale_timeout_s": c.links.mti.stale_timeout_s / s},
+                                     "gps": {"stale_timeout_s": max(0.2, c.links.gps.stale_timeout_s / s)}}})
+
+    def request_stop(self) -> None:
+        self._stop.set()
+
+    async def run(self) -> int:
+        from app.nav.calibration_data import load_filter_noise
+        from app.services.bus import Bus
+        from app.services.gcs import GcsService
+        from app.services.nav import NavService
+        from app.services.recorder import Recorder
+        from app.vehicle import UploadMission, VehicleTick
+        from drivers.autopilot import Autopilot
+        from drivers.gps import GpsDevice
+        from drivers.mavlink_link import LinkError, MavlinkLink
+        from drivers.mti import MtiDevice
+
+        cfg = self._scaled()
+        noise = None
+        if self.calibration is not None:
+            try:
+                noise = load_filter_noise(self.calibration)
+            except ValueError as e:
+                raise AppError(f"--calibration {self.calibration}: {e}") from None
+        bus = Bus()
+        tick = VehicleTick(cfg, strategies=self.strategies, steer_on=self.strategies[0], noise=noise)
+        autopilot = Autopilot.from_config(cfg)
+        nav = NavService(cfg, tick, bus, autopilot=autopilot, time_scale=self.time_scale,
+                         arm_and_start=self.arm_and_start)
+        mti = MtiDevice.from_config(cfg, on_event=nav.on_mti_event)
+        gps = GpsDevice.from_config(cfg, nav.nav_clock, on_event=nav.on_gps_event)
+        autopilot.nav_clock = nav.nav_clock
+        recorder = Recorder(bus, self.run_dir / "run.tlog", tick.origin)
+        if self.mission_file is not None:
+            from app.mission import MissionError
+            from app.mission_files import read_mission
+
+            try:
+                plan = read_mission(self.mission_file)
+            except MissionError as e:
+                recorder.close()
+                raise AppError(f"--mission {self.mission_file}: {e}") from None
+            r = nav.apply(UploadMission(plan.items, source="cli"))
+            if not r.accepted:
+                recorder.close()
+                raise AppError(f"--mission {self.mission_file}: {r.text}")
+        g = cfg.links.gcs
+        gcs_links = [MavlinkLink(u, source_system=g.sysid, source_component=g.compid, name=f"gcs {u}")
+                     for u in cfg.links.gcs_uris]
+        try:
+            await autopilot.link.open()
+            for link in gcs_links:
+                await link.open()
+        except LinkError as e:
+            recorder.close()
+            raise AppError(str(e)) from None
+        gcs = GcsService(nav, gcs_links, bus, cfg, self.params, self.param_file)
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, self.request_stop)
+        log.info("app: MTi %s, GPS %s, autopilot %s, ground stations %s; strategies %s; run folder %s",
+                 cfg.links.mti_uri, cfg.links.gps_uri, cfg.links.autopilot_uri, ", ".join(cfg.links.gcs_uris),
+                 ",".join(self.strategies), self.run_dir)
+        status = 0
+        try:
+            async with asyncio.TaskGroup() as tg:
+                # restartable: the device readers and the ground-station face
+                tg.create_task(self._restarting("mti", lambda: nav.run_imu(mti), nav), name="mti")
+                tg.create_task(self._restarting("gps", lambda: nav.run_gps(gps), nav), name="gps")
+                tg.create_task(self._restarting("autopilot", autopilot.run, nav), name="autopilot")
+                tg.create_task(self._restarting("autopilot-events", nav.run_autopilot_events, nav),
+                               name="autopilot-events")
+                tg.create_task(self._restarting("gcs", gcs.run, nav), name="gcs")
+                # fatal: the tick, the watchdog and the recorder
+                tg.create_task(self._fatal("tick", nav.run_tick()), name="tick")
+                tg.create_task(self._fatal("watchdog", nav.run_watchdog()), name="watchdog")
+                tg.create_task(self._fatal("recorder", recorder.run()), name="recorder")
+                tg.create_task(self._until_stopped(), name="stop")
+        except* _ShutdownRequestError:
+            log.info("app: stopping on request")
+        except* Exception as eg:
+            for e in eg.exceptions:
+                log.error("app: stopping after a failure: %s: %s", type(e).__name__, e)
+            status = 1
+        finally:
+            await self._shutdown(autopilot, recorder, gcs_links, mti, gps)
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                loop.remove_signal_handler(sig)
+        self._write_summary(nav, bus, status)
+        return status
+
+    async def _until_stopped(self) -> None:
+        await self._stop.wait()
+        raise _ShutdownRequestError
+
+    async def _fatal(self, name: str, coro: Awaitable[None]) -> None:
+        try:
+            await coro
+        except asyncio.CancelledError:
+            raise
+        except Exception:
+            log.exception("app: %s failed: the app stops", name)
+            self.failed.append(name)
+            raise
+
+    async def _restarting(self, name: str, factory: Callable[[], Awaitable[None]], nav: Any) -> None:
+        from app.vehicle import Severity
+
+        while True:
+            try:
+                await factory()
+                return
+            except asyncio.CancelledError:
+                raise
+            except Exception as e:
+                now = time.monotonic()
+                times = [t for t in self.restarts.get(name, []) if now - t < RESTART_WINDOW_S] + [now]
+                self.restarts[name] = times
+                log.exception("app: %s failed", name)
+                if len(times) > MAX_RESTARTS:
+                    nav.say(Severity.CRITICAL, f"{name} failed {len(times)} times in {RESTART_WINDOW_S:g} s: "
+                            f"the app stops ({type(e).__name__}: {e})")
+                    self.failed.append(name)
+                    raise
+                nav.say(Severity.ERROR, f"{name} failed ({type(e).__name__}: {e}); restarting it")
+                await asyncio.sleep(RESTART_DELAY_S)
+
+    async def _shutdown(self, autopilot: Any, recorder: Any, gcs_links: list[Any], mti: Any, gps: Any) -> None:
+        """Thruster off, fins neutral, overrides released; the tlog flushed and closed; links closed."""
+        from app.messages import ActuatorCommand
+
+        with contextlib.suppress(Exception):
+            t = 0.0
+            autopilot.send_command(ActuatorCommand(t_s=t, thruster_rpm=0.0, rudder_rad=0.0, stern_plane_rad=0.0,
+                                                   thruster_on=False))
+            autopilot.release()
+        await asyncio.sleep(SHUTDOWN_DRAIN_S)
+        recorder.close()
+        mti.close()
+        gps.close()
+        for link in (autopilot.link, *gcs_links):
+            with contextlib.suppress(Exception):
+                await link.close()
+        log.info("app: outputs neutral, overrides released, %s closed", recorder.path)
+
+    def _write_summary(self, nav: Any, bus: Any, status: int) -> None:
+        s = nav.stats
+        info = {"status": status, "failed": self.failed, "samples": s.samples, "imu_dropped": s.imu_dropped,
+                "commands_sent": s.commands_sent, "tick_max_ms": round(1e3 * s.tick_max_s, 3),
+                "ahrs_failsafes": s.ahrs_failsafes, "autopilot_failsafes": s.autopilot_failsafes,
+                "bus_drops": bus.drops(), "tick": dict(vars(nav.tick.counters)),
+                "state": nav.tick.state.name}
+        with contextlib.suppress(OSError):
+            (self.run_dir / "summary.json").write_text(json.dumps(info, indent=2) + "\n")
+
+
+def _setup_logging(run_dir: Path, level: str) -> None:
+    fmt = logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
+    root = logging.getLogger()
+    root.setLevel(level)
+    for h in list(root.handlers):
+        root.removeHandler(h)
+    err = logging.StreamHandler(sys.stderr)
+    err.setFormatter(fmt)
+    root.addHandler(err)
+    fh = logging.FileHandler(run_dir / "app.log")
+    fh.setFormatter(fmt)
+    root.addHandler(fh)
+
+
+def run_from_args(args: argparse.Namespace) -> int:
+    try:
+        cfg, table, _values, param_file = build_config(args)
+        strategies = [s.strip() for s in args.strategies.split(",") if s.strip()]
+        from app.nav.strategy import STRATEGIES
+
+        bad = [s for s in strategies if s not in STRATEGIES]
+        if not strategies or bad or len(set(strategies)) != len(strategies):
+            raise AppError(f"--strategies {args.strategies}: give distinct names among {', '.join(STRATEGIES)}")
+        run_dir = run_folder(args.out)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        _setup_logging(run_dir, args.log_level)
+        (run_dir / "config.json").write_text(cfg.model_dump_json(indent=2) + "\n")
+        from app.params import write_param_file
+
+        write_param_file(run_dir / "params.toml", table.values())
+        app = App(cfg, run_dir=run_dir, strategies=strategies, params=table, param_file=param_file,
+                  mission_file=args.mission, arm_and_start=args.arm_and_start, calibration=args.calibration,
+                  time_scale=args.time_scale)
+        return asyncio.run(app.run())
+    except AppError as e:
+        print(f"hrc-auv run: error: {e}", file=sys.stderr)
+        return 2
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m app", description=__doc__.splitlines()[0])
+    add_arguments(p)
+    return run_from_args(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

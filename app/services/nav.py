@@ -1,0 +1,371 @@
+"""The app's 100 Hz path: devices in, the vehicle tick, the autopilot out (and the vehicle as the services see it).
+
+Tasks (each supervised in the app's TaskGroup, ``app/main.py``):
+
+- ``run_imu``: the MTi driver's samples into a queue (bounded; a full queue drops the oldest sample, counts
+  it and says so: the tick fell seconds behind);
+- ``run_gps``: the GPS driver's fixes into the tick's inbox (the driver places them on the navigation
+  timeline with ``nav_clock``: the t_s of the last sample the tick processed);
+- ``run_tick``: for each AHRS sample, the inbox (GPS fixes, the autopilot's depth readings) and the sample
+  go through ``VehicleTick.step``; at the first sample of each command period
+  (``drivers.autopilot.command_period_index``) the command goes to the autopilot at once
+  (``Autopilot.send_command``); then the output is published on the bus (``Topic.TICK``, ``Topic.RECORD``,
+  and ``Topic.MISSION`` / ``Topic.NOTICE`` when it carries transitions, item reports or notices). The
+  MTi reader and the tick run in two tasks so that a GPS fix or depth reading that arrived with a sample
+  is in the inbox before that sample is stepped, whatever order the event loop woke the readers in
+  (the SITL's lockstep relies on it: it writes a step's fix and depth before its AHRS sample);
+- ``run_watchdog``: failsafes on the wall clock (DESIGN: timers facing links): AHRS silent for
+  ``mission.ahrs_timeout_s`` -> ``Failsafe("ahrs")`` ABORT, and while silent the abort outputs are streamed
+  to the autopilot on its wall-clock stream (there are no samples to pace it); the autopilot link lost ->
+  ABORT (its override timeout neutralises the outputs on its side); GPS lost or back -> said, navigation
+  carries on on the MA-INS. Device events of the MTi and GPS drivers are said as notices too.
+
+``NavService`` is the ``VehicleView`` of the other services: ``status()``, ``apply(event)``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from app.config import Config
+from app.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, MissionItem
+from app.mission import MissionState
+from app.services.bus import Bus, Topic
+from app.services.status import AppliedEvent, DeviceHealth, VehicleStatus
+from app.vehicle import (
+    Arm,
+    EventResult,
+    Failsafe,
+    FailsafeAction,
+    Notice,
+    Severity,
+    StartMission,
+    TickOutput,
+    VehicleEvent,
+    VehicleTick,
+)
+from drivers.autopilot import command_period_index
+
+log = logging.getLogger(__name__)
+
+IMU_QUEUE_SAMPLES = 2000  # 20 s at 100 Hz: the tick would have to stall that long before a sample is lost
+WATCHDOG_PERIOD_S = 0.1
+
+
+@dataclass(frozen=True, slots=True)
+class TickRecord:
+    """One AHRS sample's step as the recorder logs it: what went in, in the order it went in, and what came out."""
+
+    imu: ImuSample
+    gps: tuple[GpsFix, ...]
+    depth: tuple[DepthSample, ...]
+    out: TickOutput
+
+
+@dataclass
+class NavStats:
+    samples: int = 0
+    imu_dropped: int = 0  # the tick's queue overflowed
+    commands_sent: int = 0
+    tick_max_s: float = 0.0  # longest step (wall), for people chasing latency
+    ahrs_failsafes: int = 0
+    autopilot_failsafes: int = 0
+
+
+class NavService:
+    """The tick's owner (module docstring). ``autopilot`` None: a bench run without one (commands dropped)."""
+
+    def __init__(self, cfg: Config, tick: VehicleTick, bus: Bus, *, autopilot: Any = None,
+                 time_scale: float = 1.0, clock: Callable[[], float] = time.monotonic,
+                 arm_and_start: bool = False) -> None:
+        self.cfg = cfg
+        self.tick = tick
+        self.bus = bus
+        self.autopilot = autopilot
+        self.clock = clock
+        self.time_scale = time_scale
+        self.arm_and_start = arm_and_start
+        self.stats = NavStats()
+        self._imu_q: asyncio.Queue[ImuSample] = asyncio.Queue(maxsize=IMU_QUEUE_SAMPLES)
+        self._gps_in: list[GpsFix] = []
+        self._depth_sub: Any = autopilot.subscribe_depth(maxsize=256) if autopilot is not None else None
+        self._last_period = -(2**62)
+        self.last_imu_wall_s = math.nan
+        self.last_gps: GpsFix | None = None
+        self.last_gps_wall_s = math.nan
+        self.last_depth_wall_s = math.nan
+        self.gps_connected = False
+        self.mti_connected = False
+        self._ahrs_failsafe = False
+        self.failsafe = ""
+        self._started = False
+        self._tasks: set[asyncio.Task[Any]] = set()
+        self.command_rate_hz = cfg.links.autopilot.command_rate_hz
+
+    # -- the navigation timeline for the drivers --------------------------------------------------
+    def nav_clock(self) -> float:
+        """t_s of the last sample the tick processed (NaN before the first): where a fix or a depth that
+        arrives now is placed."""
+        return self.tick.t_s
+
+    # -- VehicleView ------------------------------------------------------------------------------
+    @property
+    def mission_items(self) -> tuple[MissionItem, ...]:
+        return self.tick.mission_items
+
+    def apply(self, event: VehicleEvent) -> EventResult:
+        was_armed = self.tick.armed
+        res = self.tick.apply(event)
+        if isinstance(event, Failsafe) and event.action != FailsafeAction.CONTINUE and self.tick.armed:
+            self.failsafe = f"{event.kind}: {event.reason}"  # CRITICAL to the ground stations until it clears
+        t = self.tick.t_s if math.isfinite(self.tick.t_s) else 0.0
+        self.bus.publish(Topic.EVENT, AppliedEvent(t, event, res))
+        self._publish_pending()
+        if res.accepted and self.autopilot is not None and self.tick.armed != was_armed:
+            self._background(self._arm_autopilot(self.tick.armed))
+        return res
+
+    def _background(self, coro: Any) -> None:
+        """A short command to a device (arming the autopilot), outside the 100 Hz path; its failure is
+        handled inside it, and anything else is logged when it ends (never lost)."""
+        task = asyncio.get_running_loop().create_task(coro)
+        self._tasks.add(task)
+
+        def done(t: asyncio.Task[Any]) -> None:
+            self._tasks.discard(t)
+            if not t.cancelled() and t.exception() is not None:
+                log.error("nav: background command failed: %r", t.exception())
+
+        task.add_done_callback(done)
+
+    async def _arm_autopilot(self, arm: bool) -> None:
+        """The autopilot follows the vehicle's arming (its outputs sit at trim while disarmed). If it refuses
+        to arm, the vehicle aborts and says why: a mission must not run on outputs that cannot move."""
+        from drivers.autopilot import AutopilotError
+
+        ap = self.autopilot
+        if ap is None or ap.armed is arm:
+            return
+        try:
+            await (ap.arm() if arm else ap.disarm())
+        except AutopilotError as e:
+            if arm and self.tick.armed:
+                self.tick.apply(Failsafe("autopilot", f"the autopilot did not arm: {e}", FailsafeAction.ABORT))
+                self.say(Severity.CRITICAL, f"autopilot did not arm ({e}): ABORT")
+            else:
+                self.say(Severity.WARNING, f"autopilot did not {'arm' if arm else 'disarm'}: {e}")
+            return
+        self.say(Severity.INFO, f"autopilot {'armed' if arm else 'disarmed'}")
+
+    def _publish_pending(self) -> None:
+        """Notices and transitions an event produced between samples reach the bus at once."""
+        for n in self.tick.take_notices():
+            self.bus.publish(Topic.NOTICE, n)
+
+    def say(self, severity: Severity, text: str) -> None:
+        t = self.tick.t_s if math.isfinite(self.tick.t_s) else 0.0
+        self.bus.publish(Topic.NOTICE, Notice(t, severity, text))
+        log.log(logging.WARNING if severity <= Severity.WARNING else logging.INFO, "%s", text)
+
+    def status(self) -> VehicleStatus:
+        tick = self.tick
+        now = self.clock()
+        est = tick.estimate
+        m = tick.last_mission
+        stale = self.cfg.mission.ahrs_timeout_s / self.time_scale
+        imu_age = now - self.last_imu_wall_s
+        gps_age = now - self.last_gps_wall_s
+        depth_age = now - self.last_depth_wall_s
+        ahrs = DeviceHealth(present=self.mti_connected or math.isfinite(self.last_imu_wall_s), enabled=True,
+                            healthy=imu_age < min(1.0, stale), detail="" if imu_age < 1.0 else "no AHRS sample")
+        gps_timeout = self.cfg.nav.gps_timeout_s / self.time_scale
+        gps_h = DeviceHealth(present=self.gps_connected or self.last_gps is not None, enabled=self.cfg.nav.use_gps,
+                             healthy=gps_age < gps_timeout and self.last_gps is not None and self.last_gps.valid,
+                             detail="" if gps_age < gps_timeout else "no GPS fix (submerged or lost)")
+        ap = self.autopilot
+        ap_up = bool(ap is not None and ap.link_up)
+        depth_h = DeviceHealth(present=ap is not None, enabled=ap is not None,
+                               healthy=depth_age < 2.0 and math.isfinite(tick.depth_m))
+        ap_h = DeviceHealth(present=ap is not None, enabled=ap is not None, healthy=ap_up,
+                            detail="" if ap_up else "no autopilot heartbeat")
+        o = tick.origin
+        if tick.home is not None:
+            hlat, hlon = o.to_geodetic(*tick.home)
+        elif tick.init is not None:
+            hlat, hlon = o.to_geodetic(tick.init.north_m, tick.init.east_m)
+        else:
+            hlat, hlon = o.lat_deg, o.lon_deg
+        var = math.nan
+        if est is not None and est.covariance is not None:
+            var = float(est.covariance[-1, -1])
+        reached = tuple(r.seq for r in tick.pilot.mission.reports if r.outcome == "reached") \
+            if tick.pilot is not None else ()
+        return VehicleStatus(
+            t_s=tick.t_s, state=tick.state, armed=tick.armed, current_seq=m.current_seq if m is not None else -1,
+            mission_count=len(tick.mission_items), estimate=est, imu=tick.last_imu, gps=self.last_gps,
+            depth_m=tick.depth_m, command=tick.last_command,
+            battery_v=float(ap.battery_v) if ap is not None else math.nan, ahrs=ahrs, gps_health=gps_h,
+            depth=depth_h, autopilot=ap_h, origin=o, home_lat_deg=hlat, home_lon_deg=hlon,
+            failsafe=self.failsafe, current_speed_var_m2ps2=var, reached=reached)
+
+    # -- tasks ------------------------------------------------------------------------------------
+    async def run_imu(self, mti: Any) -> None:
+        """The MTi driver's samples into the tick's queue."""
+        q = self._imu_q
+        async for s in mti:
+            if q.full():
+                q.get_nowait()
+                self.stats.imu_dropped += 1
+                if self.stats.imu_dropped == 1 or self.stats.imu_dropped % 1000 == 0:
+                    self.say(Severity.ERROR, f"navigation fell behind: {self.stats.imu_dropped} AHRS samples dropped")
+            q.put_nowait(s)
+
+    def put_imu(self, s: ImuSample) -> None:
+        """A sample from elsewhere (a bench, a test) into the tick's queue."""
+        self._imu_q.put_nowait(s)
+
+    async def run_gps(self, gps: Any) -> None:
+        async for fix in gps.fixes():
+            self._gps_in.append(fix)
+            self.last_gps = fix
+            self.last_gps_wall_s = self.clock()
+            self.bus.publish(Topic.GPS, fix)
+
+    def put_gps(self, fix: GpsFix) -> None:
+        self._gps_in.append(fix)
+        self.last_gps = fix
+        self.last_gps_wall_s = self.clock()
+
+    async def run_tick(self) -> None:
+        q = self._imu_q
+        while True:
+            imu = await q.get()
+            self.step(imu)
+
+    def step(self, imu: ImuSample) -> TickOutput:
+        """One sample through the tick and out (module docstring); the step ``run_tick`` runs."""
+        t0 = time.perf_counter()
+        gps = tuple(self._gps_in)
+        self._gps_in.clear()
+        depth = self._drain_depth()
+        tick = self.tick
+        out = tick.step(imu, gps, depth)
+        period = command_period_index(imu.t_s, self.command_rate_hz)
+        if period != self._last_period:
+            self._last_period = period
+            if self.autopilot is not None:
+                self.autopilot.send_command(out.command)
+                self.stats.commands_sent += 1
+        self.stats.samples += 1
+        self.last_imu_wall_s = self.clock()
+        if self._ahrs_failsafe:
+            self._ahrs_failsafe = False
+            self.say(Severity.WARNING, "AHRS samples again: the vehicle stays in "
+                     f"{tick.state.name} until commanded")
+        bus = self.bus
+        bus.publish(Topic.TICK, out)
+        bus.publish(Topic.RECORD, TickRecord(imu, gps, depth, out))
+        m = out.mission
+        if out.notices or out.current_id is not None or (m is not None and (m.transitions or m.reports)):
+            bus.publish(Topic.MISSION, out)
+            for n in out.notices:
+                bus.publish(Topic.NOTICE, n)
+            if m is not None:
+                for tr in m.transitions:
+                    log.info("mission: %s", tr)
+                    if tr.to_state != MissionState.ABORT:
+                        self.failsafe = ""
+        if self.arm_and_start and not self._started and tick.initialised:
+            # after this sample's record: the events act from the next sample, and the log says so
+            self._started = True
+            for ev in (Arm(source="--arm-and-start"), StartMission(source="--arm-and-start")):
+                r = self.apply(ev)
+                if not r.accepted:
+                    self.say(Severity.ERROR, f"--arm-and-start: {r.text}")
+        dt = time.perf_counter() - t0
+        if dt > self.stats.tick_max_s:
+            self.stats.tick_max_s = dt
+        return out
+
+    def _drain_depth(self) -> tuple[DepthSample, ...]:
+        sub = self._depth_sub
+        if sub is None:
+            return ()
+        out = []
+        while True:
+            d = sub.get_nowait()
+            if d is None:
+                break
+            if math.isfinite(d.t_s):  # a reading before the first AHRS sample has no place on the timeline
+                out.append(d)
+        if out:
+            self.last_depth_wall_s = self.clock()
+        return tuple(out)
+
+    async def run_watchdog(self) -> None:
+        """Wall-clock failsafes (module docstring)."""
+        ahrs_timeout = self.cfg.mission.ahrs_timeout_s / self.time_scale
+        started = self.clock()
+        while True:
+            await asyncio.sleep(WATCHDOG_PERIOD_S)
+            now = self.clock()
+            last = self.last_imu_wall_s if math.isfinite(self.last_imu_wall_s) else started
+            silent = now - last
+            if silent > ahrs_timeout and not self._ahrs_failsafe and math.isfinite(self.last_imu_wall_s):
+                self._ahrs_failsafe = True
+                self.stats.ahrs_failsafes += 1
+                why = f"no AHRS sample for {silent:.1f} s (mission.ahrs_timeout_s = {ahrs_timeout:g} s)"
+                self.apply(Failsafe("ahrs", why, FailsafeAction.ABORT))
+                self.say(Severity.CRITICAL, f"AHRS lost: {why}: ABORT, thruster off, planes to rise")
+                if self.autopilot is not None:
+                    self.autopilot.set_command(self.abort_command())
+
+    def abort_command(self) -> ActuatorCommand:
+        """What ABORT puts out with no samples to run the autopilot on: thruster off, rudder centred, the
+        stern plane at the abort angle (rise)."""
+        t = self.tick.t_s if math.isfinite(self.tick.t_s) else 0.0
+        return ActuatorCommand(t_s=t, thruster_rpm=0.0, rudder_rad=0.0,
+                               stern_plane_rad=self.tick.cfg.mission.abort_stern_plane_rad, thruster_on=False)
+
+    async def run_autopilot_events(self) -> None:
+        """The autopilot link's events: lost -> ABORT (said); regained -> said, the vehicle stays safe."""
+        ap = self.autopilot
+        if ap is None:
+            return
+        with ap.subscribe_events() as sub:
+            async for ev in sub:
+                self.bus.publish(Topic.LINK, ev)
+                if ev.kind == "lost":
+                    self.stats.autopilot_failsafes += 1
+                    why = f"no autopilot heartbeat for {ev.silence_s:.1f} s"
+                    self.apply(Failsafe("autopilot", why, FailsafeAction.ABORT))
+                    self.say(Severity.CRITICAL, f"autopilot link lost: {why}: ABORT (the autopilot's override "
+                             "timeout neutralises the outputs)")
+                elif ev.kind == "regained":
+                    self.say(Severity.WARNING, f"autopilot link regained after {ev.silence_s:.1f} s; the vehicle "
+                             f"stays in {self.tick.state.name} until commanded")
+                else:
+                    self.say(Severity.INFO, "autopilot link up")
+
+    def on_mti_event(self, ev: Any) -> None:
+        kind = str(ev.kind)
+        self.mti_connected = kind in ("connected", "reconnected")
+        sev = Severity.INFO if kind == "connected" else Severity.WARNING
+        self.bus.publish(Topic.LINK, ev)
+        self.say(sev, f"AHRS {kind}" + (f": {ev.detail}" if ev.detail else ""))
+
+    def on_gps_event(self, ev: Any) -> None:
+        kind = str(ev.kind)
+        was = self.gps_connected
+        self.gps_connected = kind in ("connected", "reconnected")
+        self.bus.publish(Topic.LINK, ev)
+        if kind in ("disconnected", "stale") and was:
+            self.say(Severity.WARNING, f"GPS lost ({kind}: {ev.detail}): navigation goes on on the MA-INS")
+        elif kind in ("connected", "reconnected"):
+            self.say(Severity.INFO, f"GPS {kind}" + (f": {ev.detail}" if ev.detail else ""))

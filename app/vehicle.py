@@ -1,0 +1,556 @@
+"""The vehicle tick: one pure step per AHRS sample, the same for the in-process harness, the app, the SITL
+and the replay (DESIGN "One step per AHRS sample, shared by every caller").
+
+    out = tick.step(imu_k, gps=fixes_since_last, depth=depths_since_last)
+
+The order of work in one step, a contract:
+
+1. The inputs that arrived since the last sample are queued by their ``t_s``; each GPS fix and depth
+   reading goes with the *first AHRS sample at or after its t_s* (one rule, ``PLACEMENT_TOL_S``). A fix
+   that arrives after its sample was processed goes with the first sample processed after it (it cannot
+   go back); when several fixes fall on one sample the newest is used and the others are counted as
+   superseded. Depth: the newest reading placed at or before this sample.
+2. Navigation is initialised, if it is not yet, from the first valid fix placed (position) and this
+   sample's AHRS heading, the current from the config (``nav.current_speed0_mps``,
+   ``nav.current_direction_deg``), unless a start was given (``init``: the harness's scenarios).
+3. The pilot (mission, guidance, autopilot: ``app.pilot``) steps on sample k and the *steering
+   strategy's estimate of sample k-1* (position and heading; depth always from the pressure sensor),
+   giving command k. An external command (open-loop test manoeuvres) replaces the pilot's.
+4. Every navigation strategy steps on (sample k, command k, the fix placed on k).
+5. The circle manoeuvre's fixes are collected while CURRENT_ID; when it ends the current is identified
+   onboard (``app.nav.current_id.CircleFixes``) and the strategies restart from their present estimate
+   with the identified current (speed, direction, standard error).
+
+Events from the ground station, the command line or the app's failsafes (``Arm``, ``StartMission``,
+``UploadMission``, ``SetParams``, ``Failsafe``, ...) go through ``apply(event)`` *between* samples: they
+take effect at the time of the last sample processed (``t_s``) and act from the next sample on, and the
+answer (``EventResult``) comes back at once, so a ground station's command is acknowledged even when the
+AHRS is silent. A recorder that logs each event after the sample it followed lets a replay apply it at
+the same place.
+
+Pure: no I/O, no clock, no asyncio. ``Outcome`` and ``Severity`` copy MAVLink's MAV_RESULT and
+MAV_SEVERITY numbers (a test pins them to pymavlink's).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import Any
+
+from app.config import Config, ConfigError, replace
+from app.geo import Origin
+from app.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, MissionItem, NavEstimate
+from app.mission import CommandRefusedError, MissionError, MissionOutput, MissionResult, MissionState
+from app.nav.base import NavStrategy, StrategyInit
+from app.nav.current_id import CircleFixes, CurrentIdError, CurrentIdResult
+from app.pilot import Pilot
+
+# A fix or depth reading goes with the first AHRS sample whose t_s is at least its own, less this (the
+# sensors' clocks are sampled on the same 10 kHz timeline; this absorbs float rounding of k * dT).
+PLACEMENT_TOL_S = 1e-9
+
+
+class Outcome(IntEnum):
+    """The answer to an event: MAVLink MAV_RESULT's numbers (pinned to pymavlink by a test)."""
+
+    ACCEPTED = 0
+    TEMPORARILY_REJECTED = 1
+    DENIED = 2
+    UNSUPPORTED = 3
+    FAILED = 4
+
+
+class Severity(IntEnum):
+    """How much a notice matters: MAVLink MAV_SEVERITY's numbers (pinned to pymavlink by a test)."""
+
+    EMERGENCY = 0
+    ALERT = 1
+    CRITICAL = 2
+    ERROR = 3
+    WARNING = 4
+    NOTICE = 5
+    INFO = 6
+    DEBUG = 7
+
+
+class FailsafeAction(IntEnum):
+    """What a failsafe does (``FS_GCS_ACTION`` takes these numbers)."""
+
+    CONTINUE = 0  # say so, carry on
+    ABORT = 1  # thruster off, planes to rise (mission ABORT)
+    SURFACE = 2  # end the mission and come up on the thruster (mission COMPLETE)
+
+
+# --------------------------------------------------------------------------------------------------
+# Events into the vehicle
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class Arm:
+    source: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class Disarm:
+    source: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class StartMission:
+    """Fly the mission from its first item (the circle manoeuvre first when ``mission.current_id_enable``).
+    Only the whole mission is flown: ``first_seq`` other than 0 is refused."""
+
+    first_seq: int = 0
+    source: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class StartCurrentId:
+    """The circle manoeuvre on demand (ARMED only); ``then_start``: the mission follows it."""
+
+    then_start: bool = False
+    source: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class Abort:
+    reason: str = "abort commanded"
+    source: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class UploadMission:
+    """A new mission (validated; refused with its MAV_MISSION_RESULT, the mission held before is kept)."""
+
+    items: tuple[MissionItem, ...]
+    source: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class ClearMission:
+    source: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class SetParams:
+    """Config values changed in flight: nested overrides of ``Config`` (validated against the schema)."""
+
+    overrides: Mapping[str, Any]
+    source: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class Failsafe:
+    """A failsafe the app's services detected (AHRS, autopilot link, ground-station link)."""
+
+    kind: str  # "ahrs", "autopilot", "gcs", ...
+    reason: str
+    action: FailsafeAction = FailsafeAction.ABORT
+    source: str = "failsafe"
+
+
+VehicleEvent = Arm | Disarm | StartMission | StartCurrentId | Abort | UploadMission | ClearMission | SetParams \
+    | Failsafe
+
+
+@dataclass(frozen=True, slots=True)
+class EventResult:
+    outcome: Outcome
+    text: str
+    mission_result: MissionResult = MissionResult.ACCEPTED  # for UploadMission / ClearMission
+
+    @property
+    def accepted(self) -> bool:
+        return self.outcome == Outcome.ACCEPTED
+
+
+@dataclass(frozen=True, slots=True)
+class Notice:
+    """Something the vehicle says (STATUSTEXT to the ground station, a line in the log)."""
+
+    t_s: float
+    severity: Severity
+    text: str
+
+
+# --------------------------------------------------------------------------------------------------
+# The step's output
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class SteerInput:
+    """What the guidance steers on instead of the estimate (the harness's "steer on truth")."""
+
+    nav: Any  # has north_m, east_m, down_m, heading_rad
+    u_mps: float = math.nan
+
+
+@dataclass(frozen=True, slots=True)
+class TickOutput:
+    t_s: float
+    command: ActuatorCommand
+    nav: dict[str, NavEstimate]  # this sample's estimate of every strategy (empty before initialisation)
+    mission: MissionOutput | None  # None when the command was given from outside
+    gps: GpsFix | None  # the fix placed on this sample
+    depth_m: float  # the depth reading in use (NaN before the first)
+    notices: tuple[Notice, ...] = ()
+    current_id: CurrentIdResult | None = None  # the identification that ended at this sample
+
+
+@dataclass
+class TickCounters:
+    samples: int = 0
+    gps_placed: int = 0
+    gps_superseded: int = 0  # several fixes on one sample: the older ones
+    gps_late: int = 0  # arrived after their sample had been processed
+    gps_invalid: int = 0  # no fix (quality 0) or not finite
+    depth_placed: int = 0
+    events: int = 0
+    events_refused: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class _NavPoint:
+    north_m: float
+    east_m: float
+    down_m: float
+    heading_rad: float
+
+
+def _neutral(t_s: float) -> ActuatorCommand:
+    return ActuatorCommand(t_s=t_s, thruster_rpm=0.0, rudder_rad=0.0, stern_plane_rad=0.0, thruster_on=False)
+
+
+class VehicleTick:
+    """One vehicle's per-sample step (module docstring).
+
+    ``strategies``: names for ``app.nav.strategy.make_strategy``, built at initialisation; or ``estimators``,
+    already built (the harness's own). ``steer_on``: the strategy whose estimate the guidance steers on.
+    ``init``: the navigation start (else the first fix); ``noise``: an EM calibration for the MA-INS
+    (``app.nav.calibration_data.FilterNoise``). ``pilot``: False for a tick without mission and autopilot
+    (every step then needs an external command); a ``Pilot`` to use one built elsewhere.
+    """
+
+    def __init__(self, cfg: Config, *, strategies: Sequence[str] = ("mains",), steer_on: str | None = None,
+                 init: StrategyInit | None = None, noise: Any = None, pilot: Pilot | bool = True,
+                 estimators: Mapping[str, NavStrategy] | None = None, origin: Origin | None = None) -> None:
+        self.cfg = cfg
+        gps = cfg.sensors.gps
+        self.origin = origin or Origin(gps.origin_lat_deg, gps.origin_lon_deg)
+        self.pilot: Pilot | None = pilot if isinstance(pilot, Pilot) else (Pilot(cfg) if pilot else None)
+        self.names: tuple[str, ...] = tuple(estimators) if estimators is not None else tuple(strategies)
+        self.steer_on = steer_on if steer_on is not None else (self.names[0] if self.names else None)
+        if self.steer_on is not None and self.steer_on not in self.names:
+            raise ValueError(f"steer_on {self.steer_on!r} is not one of the strategies {list(self.names)}")
+        self.noise = noise
+        self.estimators: dict[str, NavStrategy] = dict(estimators) if estimators is not None else {}
+        self.init: StrategyInit | None = init
+        if estimators is None and init is not None:
+            self._build(init)
+        self.t_s = math.nan  # time of the last sample processed: the vehicle's "now"
+        self.last_imu: ImuSample | None = None
+        self.last_nav: dict[str, NavEstimate] = {}
+        self.last_gps: GpsFix | None = None  # the last valid fix placed
+        self.depth_m = math.nan
+        self.last_command: ActuatorCommand | None = None
+        self.last_mission: MissionOutput | None = None
+        self.home: tuple[float, float] | None = None  # launch point (north, east): where the mission started
+        self.current_id: CurrentIdResult | None = None
+        self.circle = CircleFixes(cfg.nav.current_id)
+        self.counters = TickCounters()
+        self._gps_queue: list[GpsFix] = []
+        self._depth_queue: list[DepthSample] = []
+        self._notices: list[Notice] = []
+
+    # ---------------------------------------------------------------- navigation start
+
+    @property
+    def initialised(self) -> bool:
+        """Navigation has a start (given, or the first fix); a tick without strategies needs none."""
+        return bool(self.estimators) or self.init is not None or not self.names
+
+    def _build(self, init: StrategyInit) -> None:
+        from app.nav.strategy import make_strategy
+
+        self.init = init
+        out: dict[str, NavStrategy] = {}
+        for name in self.names:
+            if name == "mains" and self.noise is not None:
+                from app.nav.calibration_data import calibrated_strategy
+
+                out[name] = calibrated_strategy(self.cfg, self.origin, init, self.noise, name=name)
+            else:
+                out[name] = make_strategy(name, self.cfg, self.origin, init)
+        self.estimators = out
+
+    def _restart_with_current(self, t_s: float, res: CurrentIdResult) -> None:
+        """The strategies start again from the steering estimate with the identified current."""
+        est = self.last_nav.get(self.steer_on) if self.steer_on else None
+        base = self.init or StrategyInit()
+        if est is None:
+            return
+        cmd = self.last_command
+        init = StrategyInit(t_s=t_s, north_m=est.north_m, east_m=est.east_m, heading_rad=est.heading_rad,
+                            u_mps=est.u_mps if math.isfinite(est.u_mps) else base.u_mps,
+                            v_mps=est.v_mps if math.isfinite(est.v_mps) else 0.0,
+                            r_radps=est.r_radps if math.isfinite(est.r_radps) else 0.0,
+                            rpm=(cmd.thruster_rpm if cmd is not None and cmd.thruster_on else 0.0),
+                            rudder_rad=cmd.rudder_rad if cmd is not None else 0.0,
+                            current_speed_mps=res.V_c_mps, current_dir_rad=math.radians(res.beta_c_deg),
+                            current_speed_std_mps=max(res.V_c_se_mps, 1e-3))
+        self._build(init)
+
+    # ---------------------------------------------------------------- events
+
+    def notice(self, severity: Severity, text: str) -> None:
+        self._notices.append(Notice(self.t_s if math.isfinite(self.t_s) else 0.0, severity, text))
+
+    def take_notices(self) -> tuple[Notice, ...]:
+        """The notices not yet handed out (those an event produced between samples: the next step's output
+        would carry them otherwise)."""
+        out = tuple(self._notices)
+        self._notices.clear()
+        return out
+
+    @property
+    def state(self) -> MissionState:
+        return self.pilot.mission.state if self.pilot is not None else MissionState.IDLE
+
+    @property
+    def armed(self) -> bool:
+        return self.state != MissionState.IDLE
+
+    def apply(self, event: VehicleEvent, t_s: float | None = None) -> EventResult:
+        """Apply one event now (at ``t_s``, default the last sample's time); the answer at once."""
+        t = t_s if t_s is not None else (self.t_s if math.isfinite(self.t_s) else 0.0)
+        self.counters.events += 1
+        res = self._apply(event, t)
+        if not res.accepted:
+            self.counters.events_refused += 1
+        return res
+
+    def _apply(self, ev: VehicleEvent, t: float) -> EventResult:
+        ok = Outcome.ACCEPTED
+        src = f" ({ev.source})" if ev.source else ""
+        if isinstance(ev, SetParams):
+            try:
+                cfg = replace(self.cfg, dict(ev.overrides))
+            except ConfigError as e:
+                return EventResult(Outcome.DENIED, f"parameters refused: {e}")
+            self.cfg = cfg
+            if self.pilot is not None:
+                self.pilot.configure(cfg)
+            self.circle.cfg = cfg.nav.current_id
+            return EventResult(ok, "parameters set")
+        if self.pilot is None:
+            return EventResult(Outcome.UNSUPPORTED, "this vehicle tick has no mission (external commands)")
+        m = self.pilot.mission
+        try:
+            if isinstance(ev, Arm):
+                if m.state in (MissionState.ARMED, MissionState.CURRENT_ID, MissionState.RUNNING):
+                    return EventResult(ok, f"already armed ({m.state.name})")
+                m.arm(t, f"armed{src}")
+                return EventResult(ok, "armed")
+            if isinstance(ev, Disarm):
+                if m.state == MissionState.IDLE:
+                    return EventResult(ok, "already disarmed")
+                if m.state in (MissionState.RUNNING, MissionState.CURRENT_ID):
+                    return EventResult(Outcome.DENIED, f"disarm refused while {m.state.name}: abort first")
+                m.disarm(t, f"disarmed{src}")
+                return EventResult(ok, "disarmed")
+            if isinstance(ev, StartMission):
+                if ev.first_seq != 0:
+                    return EventResult(Outcome.DENIED, f"mission start at item {ev.first_seq} refused: "
+                                       "only the whole mission is flown (first = 0)")
+                if m.state in (MissionState.RUNNING, MissionState.CURRENT_ID):
+                    return EventResult(ok, f"mission already {m.state.name}")
+                if not self.initialised:
+                    return EventResult(Outcome.TEMPORARILY_REJECTED,
+                                       "mission start refused: navigation not initialised (no GPS fix yet)")
+                if self.cfg.mission.current_id_enable:
+                    m.start_current_id(t, then_start=True, reason=f"mission start{src}: circle manoeuvre first")
+                    self.circle.start(t)
+                else:
+                    m.start(t, f"mission start{src}")
+                return EventResult(ok, "mission started")
+            if isinstance(ev, StartCurrentId):
+                if m.state == MissionState.CURRENT_ID:
+                    return EventResult(ok, "circle manoeuvre already flying")
+                if not self.initialised:
+                    return EventResult(Outcome.TEMPORARILY_REJECTED,
+                                       "circle manoeuvre refused: navigation not initialised (no GPS fix yet)")
+                m.start_current_id(t, then_start=ev.then_start, reason=f"current identification{src}")
+                self.circle.start(t)
+                return EventResult(ok, "circle manoeuvre started")
+            if isinstance(ev, Abort):
+                tr = m.abort(t, f"{ev.reason}{src}")
+                return EventResult(ok, "aborted" if tr is not None else "already aborted")
+            if isinstance(ev, Failsafe):
+                return self._failsafe(ev, t)
+            if isinstance(ev, UploadMission):
+                warnings = m.load(ev.items, t)
+                for w in warnings:
+                    self.notice(Severity.WARNING, f"mission: {w}")
+                return EventResult(ok, f"mission of {len(ev.items)} items accepted"
+                                   + (f" ({len(warnings)} warnings)" if warnings else ""))
+            if isinstance(ev, ClearMission):
+                m.clear()
+                return EventResult(ok, "mission cleared")
+        except MissionError as e:
+            return EventResult(Outcome.DENIED, str(e), mission_result=e.code)
+        except CommandRefusedError as e:
+            return EventResult(Outcome.DENIED, str(e))
+        return EventResult(Outcome.UNSUPPORTED, f"unknown event {type(ev).__name__}")
+
+    def _failsafe(self, ev: Failsafe, t: float) -> EventResult:
+        assert self.pilot is not None
+        m = self.pilot.mission
+        text = f"failsafe {ev.kind}: {ev.reason}"
+        if m.state == MissionState.IDLE:  # disarmed: nothing moves, nothing to abort or surface from
+            self.notice(Severity.WARNING, text + " (disarmed: nothing to do)")
+            return EventResult(Outcome.ACCEPTED, text)
+        if ev.action == FailsafeAction.ABORT:
+            m.abort(t, text)
+        elif ev.action == FailsafeAction.SURFACE:
+            if m.surface(t, text) is None:
+                self.notice(Severity.WARNING, text + " (nothing to surface from)")
+        else:
+            self.notice(Severity.WARNING, text + " (carrying on)")
+        return EventResult(Outcome.ACCEPTED, text)
+
+    # ---------------------------------------------------------------- the step
+
+    def _place(self, t: float, gps: Sequence[GpsFix], depth: Sequence[DepthSample]) -> GpsFix | None:
+        c = self.counters
+        if gps:
+            self._gps_queue.extend(gps)
+        due: GpsFix | None = None
+        if self._gps_queue:
+            keep = []
+            for f in self._gps_queue:
+                if f.t_s <= t + PLACEMENT_TOL_S:
+                    if not f.valid:
+                        c.gps_invalid += 1
+                        continue
+                    if math.isfinite(self.t_s) and f.t_s <= self.t_s + PLACEMENT_TOL_S:
+                        c.gps_late += 1
+                    if due is not None:
+                        c.gps_superseded += 1
+                        if f.t_s < due.t_s:
+                            continue
+                    due = f
+                else:
+                    keep.append(f)
+            self._gps_queue = keep
+        if depth:
+            self._depth_queue.extend(depth)
+        if self._depth_queue:
+            keep_d = []
+            for d in self._depth_queue:
+                if d.t_s <= t + PLACEMENT_TOL_S:
+                    if math.isfinite(d.depth_m):
+                        self.depth_m = d.depth_m
+                        c.depth_placed += 1
+                else:
+                    keep_d.append(d)
+            self._depth_queue = keep_d
+        if due is not None:
+            c.gps_placed += 1
+        return due
+
+    def step(self, imu: ImuSample, gps: Sequence[GpsFix] = (), depth: Sequence[DepthSample] = (), *,
+             command: ActuatorCommand | None = None, steer: SteerInput | None = None) -> TickOutput:
+        """One AHRS sample (module docstring). ``command``: an external command instead of the pilot's;
+        ``steer``: what the guidance steers on instead of the steering strategy's estimate."""
+        t = imu.t_s
+        self.counters.samples += 1
+        fix = self._place(t, gps, depth)
+        if fix is not None:
+            self.last_gps = fix
+        if not self.estimators and self.names and fix is not None:
+            n, e = self.origin.to_ned(fix.lat_deg, fix.lon_deg)
+            self._build(StrategyInit(t_s=t, north_m=n, east_m=e, heading_rad=imu.heading_rad))
+            self.notice(Severity.INFO, f"navigation initialised at the GPS fix {fix.lat_deg:.6f}, {fix.lon_deg:.6f}")
+
+        mission_out: MissionOutput | None = None
+        if command is None:
+            if self.pilot is None:
+                raise ValueError("a tick without a pilot needs an external command at every step")
+            nav, u = self._steering(imu, steer)
+            was = self.pilot.mission.state
+            po = self.pilot.step(t, imu, self.depth_m if math.isfinite(self.depth_m) else 0.0, nav, u)
+            mission_out, command = po.mission, po.command
+            if was != MissionState.RUNNING and mission_out.state == MissionState.RUNNING and self.home is None:
+                self.home = (nav.north_m, nav.east_m)
+        self.last_command = command
+        self.last_mission = mission_out
+
+        estimates: dict[str, NavEstimate] = {}
+        for name, est in self.estimators.items():
+            estimates[name] = est.step(imu, command, fix)
+
+        identified: CurrentIdResult | None = None
+        if self.circle.active and fix is not None:
+            n, e = self.origin.to_ned(fix.lat_deg, fix.lon_deg)
+            self.circle.add(fix.t_s, n, e)
+        if self.circle.active and mission_out is not None and mission_out.state != MissionState.CURRENT_ID:
+            identified = self._identify(t, mission_out.state)
+        self.t_s = t
+        self.last_imu = imu
+        self.last_nav = estimates
+        if identified is not None:
+            self._restart_with_current(t, identified)
+        notices = tuple(self._notices)
+        self._notices.clear()
+        return TickOutput(t_s=t, command=command, nav=estimates, mission=mission_out, gps=fix,
+                          depth_m=self.depth_m, notices=notices, current_id=identified)
+
+    def _identify(self, t: float, state: MissionState) -> CurrentIdResult | None:
+        if state not in (MissionState.RUNNING, MissionState.ARMED):
+            self.circle.t_start_s = math.nan  # the manoeuvre was cut short (abort, disarm): nothing to fit
+            self.notice(Severity.WARNING, f"circle manoeuvre cut short ({state.name}): current not identified")
+            return None
+        try:
+            res = self.circle.identify()
+        except CurrentIdError as e:
+            self.notice(Severity.WARNING, f"current not identified: {e}; navigation keeps "
+                        f"{self.cfg.nav.current_speed0_mps:g} m/s to {self.cfg.nav.current_direction_deg:g} deg")
+            return None
+        self.current_id = res
+        self.notice(Severity.INFO, f"current identified: {res.V_c_mps:.3f} +- {res.V_c_se_mps:.3f} m/s to "
+                    f"{res.beta_c_deg:.1f} +- {res.beta_c_se_deg:.1f} deg from {res.n_centres_used} centres")
+        return res
+
+    def _steering(self, imu: ImuSample, steer: SteerInput | None) -> tuple[Any, float]:
+        if steer is not None:
+            return steer.nav, steer.u_mps
+        depth = self.depth_m if math.isfinite(self.depth_m) else 0.0
+        est = self.last_nav.get(self.steer_on) if self.steer_on is not None else None
+        if est is not None:
+            return _NavPoint(est.north_m, est.east_m, depth, est.heading_rad), est.u_mps
+        if self.init is not None:  # before the steering strategy's first estimate: where it was told it starts
+            return _NavPoint(self.init.north_m, self.init.east_m, depth, self.init.heading_rad), math.nan
+        if self.last_gps is not None:
+            n, e = self.origin.to_ned(self.last_gps.lat_deg, self.last_gps.lon_deg)
+            return _NavPoint(n, e, depth, imu.heading_rad), math.nan
+        return _NavPoint(0.0, 0.0, depth, imu.heading_rad), math.nan
+
+    # ---------------------------------------------------------------- read-outs
+
+    @property
+    def estimate(self) -> NavEstimate | None:
+        """The steering strategy's latest estimate (what the vehicle reports as its position)."""
+        return self.last_nav.get(self.steer_on) if self.steer_on is not None else None
+
+    @property
+    def mission_items(self) -> tuple[MissionItem, ...]:
+        return self.pilot.mission.items if self.pilot is not None else ()
+
+    def neutral_command(self) -> ActuatorCommand:
+        return _neutral(self.t_s if math.isfinite(self.t_s) else 0.0)
+

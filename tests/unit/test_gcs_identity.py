@@ -1,0 +1,155 @@
+"""The ground-station face's identity and what ground stations do on connect: HEARTBEAT, AUTOPILOT_VERSION,
+PING, MAVFTP, STATUSTEXT chunks, strangers ignored; and every MAVLink number the project copies, pinned to
+pymavlink's."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import Awaitable, Callable
+
+from mavlink_loopback import Stack, serving
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from app import mission_files
+from app.config import load_config
+from app.messages import MissionCommand
+from app.mission import MissionResult
+from app.services import gcs_telemetry
+from app.services.bus import Topic
+from app.vehicle import Notice, Outcome, Severity
+
+CFG = load_config(overrides={"links": {"gcs": {"heartbeat_rate_hz": 10.0}}})
+ENCODINGS = mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+
+
+def run(coro_fn: Callable[[], Awaitable[None]], timeout_s: float = 10.0) -> None:
+    asyncio.run(asyncio.wait_for(coro_fn(), timeout_s))
+
+
+def test_copied_mavlink_numbers_equal_pymavlinks() -> None:
+    """GIVEN the enums the pure cores copy from MAVLink THEN each value is pymavlink's."""
+    for o in Outcome:
+        assert o.value == getattr(mavlink, f"MAV_RESULT_{o.name}"), o
+    for s in Severity:
+        assert s.value == getattr(mavlink, f"MAV_SEVERITY_{s.name}"), s
+    for r in MissionResult:
+        assert r.value == getattr(mavlink, f"MAV_MISSION_{r.name}"), r
+    assert len(MissionResult) == len([e for e in mavlink.enums["MAV_MISSION_RESULT"].values()
+                                      if not e.name.endswith("ENUM_END")])
+    for c in MissionCommand:
+        assert c.value == getattr(mavlink, f"MAV_CMD_{c.name}"), c
+    assert mission_files.FRAME_GLOBAL == mavlink.MAV_FRAME_GLOBAL
+    assert mission_files.FRAME_MISSION == mavlink.MAV_FRAME_MISSION
+    assert mission_files.FRAME_GLOBAL_RELATIVE_ALT == mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT
+    assert mission_files.FRAME_GLOBAL_INT == mavlink.MAV_FRAME_GLOBAL_INT
+    assert mission_files.FRAME_GLOBAL_RELATIVE_ALT_INT == mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    assert mission_files.MAV_TYPE_SUBMARINE == mavlink.MAV_TYPE_SUBMARINE
+    assert mission_files.MAV_AUTOPILOT_GENERIC == mavlink.MAV_AUTOPILOT_GENERIC
+
+
+def test_heartbeat_says_submarine_armed_and_the_mission_state() -> None:
+    """GIVEN the service WHEN a ground station listens THEN HEARTBEATs come from component 1 as a generic
+    submarine without the custom-mode flag; custom_mode follows the mission state (IDLE 0, ARMED 1, ABORT 5),
+    SAFETY_ARMED while armed, system_status STANDBY then CRITICAL on ABORT."""
+    async def scenario() -> None:
+        s = Stack(CFG)
+        gcs = s.gcs[0]
+        async with serving(s.service):
+            hb = await gcs.expect("HEARTBEAT")
+            assert hb.get_srcSystem() == CFG.links.gcs.sysid and hb.get_srcComponent() == 1
+            assert hb.type == mavlink.MAV_TYPE_SUBMARINE and hb.autopilot == mavlink.MAV_AUTOPILOT_GENERIC
+            assert hb.custom_mode == 0 and hb.system_status == mavlink.MAV_STATE_STANDBY
+            assert not hb.base_mode & (mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+            assert hb.get_header().mlen > 0 and gcs.received[0].get_msgbuf()[0] == 0xFD  # MAVLink 2
+            sent = len(gcs.received)
+            assert await gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+            before_ack = gcs.received[sent:gcs.mark]
+            hb = [m for m in before_ack if m.get_type() == "HEARTBEAT"][-1]  # at once on the change, not at 10 Hz
+            assert hb.custom_mode == 1 and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+            assert not hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            assert await gcs.command(mavlink.MAV_CMD_DO_FLIGHTTERMINATION, 1) == mavlink.MAV_RESULT_ACCEPTED
+            hb = await gcs.expect("HEARTBEAT", timeout_s=2.5)
+            assert hb.custom_mode == 5 and hb.system_status == mavlink.MAV_STATE_CRITICAL
+        s.close()
+
+    run(scenario)
+
+
+def test_autopilot_version_on_both_requests_with_one_parameter_encoding() -> None:
+    async def scenario() -> None:
+        s = Stack(CFG)
+        gcs = s.gcs[0]
+        async with serving(s.service):
+            versions = []
+            for cmd, p1 in ((mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
+                            (mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)):
+                assert await gcs.command(cmd, p1, math.nan, math.nan) == mavlink.MAV_RESULT_ACCEPTED
+                versions.append(await gcs.expect("AUTOPILOT_VERSION"))
+        for v in versions:
+            caps = v.capabilities
+            for bit in (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT, mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
+                        mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2):
+                assert caps & bit
+            assert caps & ENCODINGS == mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST  # exactly one encoding
+            assert v.flight_sw_version == gcs_telemetry.flight_sw_version(gcs_telemetry.package_version())
+            assert v.uid == versions[0].uid != 0
+        major, minor = (int(x) for x in gcs_telemetry.package_version().split(".")[:2])
+        assert versions[0].flight_sw_version >> 24 == major and (versions[0].flight_sw_version >> 16) & 0xFF == minor
+        assert gcs_telemetry.vehicle_uid(CFG.vehicle.name, 1) == versions[0].uid  # stable: same name, same sysid
+        s.close()
+
+    run(scenario)
+
+
+def test_ping_ftp_nak_and_long_statustext() -> None:
+    """GIVEN what MAVSDK and MAVProxy send on connect WHEN a PING request and a MAVFTP OpenFileRO arrive THEN
+    the PING is answered to its sender, the FTP request gets a NAK FileNotFound echoing its opcode and seq + 1;
+    and a notice longer than 50 bytes goes out in STATUSTEXT chunks that join to the text."""
+    async def scenario() -> None:
+        s = Stack(CFG)
+        gcs = s.gcs[0]
+        async with serving(s.service):
+            gcs.send(mavlink.MAVLink_ping_message(123456789, 42, 0, 0))
+            pong = await gcs.expect("PING")
+            assert (pong.time_usec, pong.seq, pong.target_system, pong.target_component) == (123456789, 42, 255, 190)
+            req = [0] * 251
+            req[0], req[1], req[3], req[4] = 7, 1, mavlink.MAV_FTP_OPCODE_OPENFILERO, 18
+            req[12:30] = list(b"@PARAM/param.pck\x00\x00")
+            gcs.send(mavlink.MAVLink_file_transfer_protocol_message(0, 1, 1, req))
+            nak = await gcs.expect("FILE_TRANSFER_PROTOCOL")
+            p = nak.payload
+            assert p[0] | (p[1] << 8) == 0x0107 + 1 and p[3] == mavlink.MAV_FTP_OPCODE_NAK
+            assert p[5] == mavlink.MAV_FTP_OPCODE_OPENFILERO and p[4] == 1
+            assert p[12] == mavlink.MAV_FTP_ERR_FILENOTFOUND
+            assert s.service.stats.ftp_naks == 1 and s.service.stats.pings == 1
+            text = "current identified: 0.213 +- 0.012 m/s to 101.4 +- 2.1 deg from 1412 centres, well done"
+            mark = len(gcs.received)
+            s.bus.publish(Topic.NOTICE, Notice(0.0, Severity.INFO, text))
+            await gcs.expect("STATUSTEXT", lambda m: m.id != 0 and len(m.text) < 50, start=mark)
+            chunks = gcs.matching("STATUSTEXT", lambda m: m.id != 0, start=mark)
+            assert [c.chunk_seq for c in chunks] == [0, 1] and len({c.id for c in chunks}) == 1
+            assert "".join(c.text for c in chunks) == text and chunks[0].severity == mavlink.MAV_SEVERITY_INFO
+        s.close()
+
+    run(scenario)
+
+
+def test_a_system_not_allowed_is_ignored_and_counted() -> None:
+    """GIVEN a ground station with a sysid not in links.gcs.allowed_sysids WHEN it arms, sets a parameter and
+    asks for the parameters THEN nothing answers it, nothing changes, and its messages are counted."""
+    async def scenario() -> None:
+        s = Stack(CFG, gcs_sysid=77)
+        gcs = s.gcs[0]
+        async with serving(s.service):
+            await gcs.expect("HEARTBEAT")  # the vehicle's heartbeat reaches everyone
+            gcs.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            gcs.send(mavlink.MAVLink_param_set_message(1, 1, b"HDG_KP", 0.9, mavlink.MAV_PARAM_TYPE_REAL32))
+            gcs.send(mavlink.MAVLink_param_request_list_message(1, 1))
+            await asyncio.sleep(0.2)
+            assert not gcs.matching("COMMAND_ACK", start=0) and not gcs.matching("PARAM_VALUE", start=0)
+            assert not s.vehicle.tick.armed and s.params.value("HDG_KP") == CFG.control.heading.kp
+            assert s.service.stats.ignored_sysids[77] >= 3 and s.service.stats.ignored_commands == 3
+        s.close()
+
+    run(scenario)

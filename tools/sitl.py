@@ -1,0 +1,487 @@
+"""``hrc-auv sitl``: the vehicle in software, flown by the app, as ArduPilot's SITL is by its autopilot.
+
+Two processes, as on the vehicle: the SITL (``python -m sim.sitl``: the NLDM, the environment and the
+sensor models behind an MTi and a GPS on pseudo-terminals and an autopilot on UDP) and the app
+(``python -m app --profile sitl``, pointed at them; the same code as on the vehicle). This command starts
+both, watches the app on a ground-station link of its own (and the truth on the SITL's progress lines),
+shows a progress line, ends when the mission completes (plus ``--after-complete-s`` of simulated time, so a
+submerged vehicle surfaces and gets its fixes), at ``--duration-s`` of simulated time, or on Ctrl-C, stops
+both cleanly (the app first: it neutralises its outputs), and prints the mission's outcome and the
+navigation metrics against the truth, the table ``hrc-auv simulate`` prints.
+
+What is flown: ``--scenario S2|S5`` (its plan, loaded by the app as if uploaded, armed and started at once;
+the circle manoeuvre first when CID_ENABLE is 1), ``--mission FILE`` (the same with any plan, in S2's sea
+by default), or ``--no-mission`` (the vehicle waits disarmed at the surface for a ground station to upload a
+mission, arm and start it: QGroundControl or MAVProxy on udp 14550, ``hrc-auv gcs fly``, MAVSDK).
+Speeds: ``--speed 1`` real time, ``--speed N`` N times faster, ``--speed max`` lockstep (the SITL waits for
+the app's answer to each command period: same seed, same run, whatever the load).
+
+Outputs in ``--out``: ``app/`` (the app's run.tlog, config.json, params.toml, app.log), ``sim/`` (the
+simulator's truth tlog sim.tlog, truth.csv), and beside them ``truth.csv``, ``nav.csv`` (every strategy's
+estimate at the AHRS rate: ``hrc-auv simulate``'s columns), ``track.png``, ``nav.png``, ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import ctypes
+import json
+import math
+import os
+import selectors
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from tools.cli import ToolError
+
+STRATEGIES_ALL = ("mains", "baseline", "ins", "vdnm-open-loop")
+DEFAULT_GCS = "udpout:127.0.0.1:14550"
+READY_TIMEOUT_S = 120.0  # the SITL compiles the plant on a cold cache
+STOP_TIMEOUT_S = 10.0
+PROGRESS_PERIOD_S = 1.0
+MISSION_SCENARIOS = ("S2", "S5", "a-to-e", "submerged")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sitl", help="the vehicle in software (SITL process) with the app flying it",
+                       description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    what = p.add_mutually_exclusive_group()
+    what.add_argument("--scenario", default=None, help="S2 (a-to-e) or S5 (submerged): its plan is flown")
+    what.add_argument("--mission", default=None, metavar="FILE", help="a QGC .plan / WPL file to fly (S2's sea)")
+    what.add_argument("--no-mission", action="store_true",
+                      help="wait disarmed at the surface for a ground station to fly a mission")
+    p.add_argument("--seed", type=int, default=None, help="the run's seed (the same sea as hrc-auv simulate)")
+    p.add_argument("--current-speed-mps", type=float, default=None)
+    p.add_argument("--current-dir-deg", type=float, default=None, help="where the water flows to, deg")
+    p.add_argument("--sea-state", type=int, default=None)
+    p.add_argument("--speed", default="1", help="1 (real time), N (N times faster) or max (lockstep); default 1")
+    p.add_argument("--duration-s", type=float, default=None, help="simulated time at most, s")
+    p.add_argument("--after-complete-s", type=float, default=60.0,
+                   help="simulated time flown on after COMPLETE (surfacing, fixes), default %(default)s s")
+    p.add_argument("--gcs", action="append", default=None, metavar="URI",
+                   help=f"the app's ground-station link(s) (default {DEFAULT_GCS}: QGC and MAVProxy listen there)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="a vehicle parameter for this run (e.g. CID_ENABLE=0, CID_DURATION_S=300)")
+    p.add_argument("--strategies", default=",".join(STRATEGIES_ALL), help="the app's navigation strategies")
+    p.add_argument("--out", default="out/sitl", help="output folder (default %(default)s)")
+    p.add_argument("--no-plot", action="store_true", help="skip track.png and nav.png")
+    p.add_argument("--json", action="store_true", help="print a one-line JSON summary at the end")
+    p.set_defaults(func=run)
+
+
+# --------------------------------------------------------------------------------------------------
+# Processes
+# --------------------------------------------------------------------------------------------------
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
+    """Linux: the child gets SIGTERM when this process dies, however it dies (kill -9 included)."""
+    with contextlib.suppress(Exception):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+def start_process(cmd: list[str], log_path: Path, *, stdout_pipe: bool) -> subprocess.Popen[bytes]:
+    """A child in its own session (the terminal's Ctrl-C reaches only this command, which stops the children
+    in order), its stderr to ``log_path``."""
+    err = open(log_path, "wb")  # noqa: SIM115  (owned by the child's lifetime; closed with it)
+    try:
+        return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE if stdout_pipe else err,
+                                stderr=err, start_new_session=True, preexec_fn=_die_with_parent)
+    finally:
+        err.close()
+
+
+def stop_process(proc: subprocess.Popen[bytes] | None, timeout_s: float = STOP_TIMEOUT_S) -> int | None:
+    """SIGINT, then SIGKILL if it does not end in ``timeout_s``; its exit status."""
+    if proc is None:
+        return None
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
+@dataclass
+class Progress:
+    """What the progress line shows, from the SITL's truth and the app's telemetry."""
+
+    t_s: float = 0.0
+    rtf: float = math.nan
+    truth_ne: tuple[float, float] | None = None
+    state: str = "?"
+    item: str = "-"
+    est_error_m: float = math.nan
+    complete_at_s: float | None = None
+    events: list[dict[str, Any]] = field(default_factory=list)
+
+
+class JsonLines:
+    """The SITL's stdout: JSON lines read without blocking."""
+
+    def __init__(self, stream: IO[bytes]) -> None:
+        self.stream = stream
+        os.set_blocking(stream.fileno(), False)
+        self.buf = b""
+        self.closed = False
+
+    def read(self) -> list[dict[str, Any]]:
+        out: list[dict[str, Any]] = []
+        try:
+            chunk = os.read(self.stream.fileno(), 65536)
+        except BlockingIOError:
+            return out
+        if not chunk:
+            self.closed = True
+        self.buf += chunk
+        *lines, self.buf = self.buf.split(b"\n")
+        for ln in lines:
+            with contextlib.suppress(ValueError):
+                obj = json.loads(ln)
+                if isinstance(obj, dict):
+                    out.append(obj)
+        return out
+
+
+# --------------------------------------------------------------------------------------------------
+# The run
+# --------------------------------------------------------------------------------------------------
+
+
+def _scenario_name(args: argparse.Namespace) -> str:
+    if args.scenario is not None:
+        name = args.scenario
+        if name.upper() not in ("S2", "S5") and name not in MISSION_SCENARIOS:
+            raise ToolError(f"--scenario {name}: the SITL flies missions (S2, S5, --mission FILE or --no-mission); "
+                            "open-loop scenarios (S1, S3, S4) fly in-process: hrc-auv simulate")
+        return name
+    return "S2"
+
+
+def build_commands(args: argparse.Namespace, out: Path, links_dir: Path, ap_port: int, mon_port: int,
+                   plan: Path | None) -> tuple[list[str], list[str]]:
+    py = sys.executable
+    sim = [py, "-m", "sim.sitl", "--scenario", _scenario_name(args), "--speed", args.speed,
+           "--mti-link", str(links_dir / "mti"), "--gps-link", str(links_dir / "gps"),
+           "--autopilot-listen", f"udpin:127.0.0.1:{ap_port}", "--out", str(out / "sim"), "--stop-on-stdin-eof"]
+    if plan is not None:
+        sim += ["--mission", str(plan)]
+    elif args.no_mission:
+        sim += ["--no-mission"]
+    for opt in ("seed", "current_speed_mps", "current_dir_deg", "sea_state", "duration_s"):
+        v = getattr(args, opt)
+        if v is not None:
+            sim += [f"--{opt.replace('_', '-')}", str(v)]
+    speed = args.speed.strip().lower()
+    scale = 1.0 if speed == "max" else float(speed)
+    app = [py, "-m", "app", "--profile", "sitl", "--mti", f"serial:{links_dir / 'mti'}:115200",
+           "--gps", f"serial:{links_dir / 'gps'}:4800", "--autopilot", f"udpout:127.0.0.1:{ap_port}",
+           "--gcs", f"udpout:127.0.0.1:{mon_port}", "--out", str(out / "app"), "--strategies", args.strategies,
+           "--param-file", str(out / "params.toml"), "--time-scale", repr(scale)]
+    for g in (args.gcs if args.gcs is not None else [DEFAULT_GCS]):
+        app += ["--gcs", g]
+    for prm in args.param:
+        app += ["--param", prm]
+    if plan is not None:
+        app += ["--mission", str(plan), "--arm-and-start"]
+    return sim, app
+
+
+def _check(args: argparse.Namespace) -> None:
+    s = args.speed.strip().lower()
+    if s != "max":
+        try:
+            v = float(s)
+        except ValueError:
+            raise ToolError(f"--speed {args.speed}: 1, a number N > 0 or max") from None
+        if not (v > 0 and math.isfinite(v)):
+            raise ToolError(f"--speed {args.speed}: must be > 0")
+    if args.duration_s is not None and not args.duration_s > 0:
+        raise ToolError(f"--duration-s {args.duration_s}: must be > 0")
+    if args.after_complete_s < 0:
+        raise ToolError(f"--after-complete-s {args.after_complete_s}: must be >= 0")
+    bad = [s for s in args.strategies.split(",") if s.strip() not in STRATEGIES_ALL]
+    if bad:
+        raise ToolError(f"--strategies {args.strategies}: unknown {', '.join(bad)}; known {', '.join(STRATEGIES_ALL)}")
+
+
+def _plan_file(args: argparse.Namespace, out: Path) -> Path | None:
+    """The plan the app flies: --mission as given, a scenario's as a file (S5 re-depthed), none for --no-mission."""
+    if args.no_mission:
+        return None
+    if args.mission is not None:
+        p = Path(args.mission)
+        if not p.is_file():
+            raise ToolError(f"--mission {p}: no such file")
+        return p.resolve()
+    from app.config import load_config
+    from app.mission_files import MissionPlan, write_mission
+    from sim.scenarios import get_scenario
+
+    cfg = load_config()
+    try:
+        sc = get_scenario(_scenario_name(args), cfg)
+    except KeyError as e:
+        raise ToolError(str(e.args[0])) from None
+    plan = out / "mission.plan"
+    write_mission(plan, MissionPlan(items=sc.waypoints))
+    return plan.resolve()
+
+
+def _line(p: Progress) -> str:
+    err = f"{p.est_error_m:6.1f} m" if math.isfinite(p.est_error_m) else "     - "
+    rtf = f"x{p.rtf:5.1f}" if math.isfinite(p.rtf) else "x  -  "
+    return f"t={p.t_s:8.1f} s {rtf} real time  {p.state:<10} item {p.item:<7} estimate vs truth {err}"
+
+
+def run(args: argparse.Namespace) -> int:
+    _check(args)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ToolError(f"--out {out}: exists and is not a folder")
+    for sub in ("app", "sim"):
+        if (out / sub).exists():
+            shutil.rmtree(out / sub)
+    out.mkdir(parents=True, exist_ok=True)
+    plan = _plan_file(args, out)
+    links_dir = Path(tempfile.mkdtemp(prefix="hrc-auv-sitl-"))
+    ap_port, mon_port = free_udp_port(), free_udp_port()
+    sim_cmd, app_cmd = build_commands(args, out, links_dir, ap_port, mon_port, plan)
+    (out / "sim").mkdir(exist_ok=True)
+    sitl = app = None
+    prog = Progress()
+    stopped_by = "end"
+    tty = sys.stderr.isatty() and not args.json
+    try:
+        sitl = start_process(sim_cmd, out / "sim.log", stdout_pipe=True)
+        assert sitl.stdout is not None
+        lines = JsonLines(sitl.stdout)
+        ready = _wait_for(lines, sitl, "ready", READY_TIMEOUT_S, out / "sim.log")
+        app = start_process(app_cmd, out / "app.log", stdout_pipe=False)
+        if not args.json:
+            print(f"SITL ready (MTi {ready.get('mti')}, GPS {ready.get('gps')}, autopilot {ready.get('autopilot')}); "
+                  f"app started; ground stations: {', '.join(args.gcs or [DEFAULT_GCS])}", file=sys.stderr)
+        stopped_by = _watch(args, lines, sitl, app, mon_port, prog, tty)
+    except KeyboardInterrupt:
+        stopped_by = "interrupted"
+    finally:
+        app_rc = stop_process(app)
+        sim_rc = stop_process(sitl)
+        if tty:
+            print(file=sys.stderr)
+        shutil.rmtree(links_dir, ignore_errors=True)
+    info: dict[str, Any] = {"stopped_by": stopped_by, "app_exit": app_rc, "sim_exit": sim_rc, "out": str(out)}
+    try:
+        info.update(_results(args, out, plan))
+    except (OSError, ValueError) as e:
+        info["error"] = f"no results: {e}"
+    (out / "summary.json").write_text(json.dumps(_jsonable(info), indent=2) + "\n")
+    if args.json:
+        print(json.dumps(_jsonable(info)))
+    else:
+        _print(info)
+    failed = stopped_by in ("app exited", "sim exited") or "error" in info
+    return 1 if failed else 0
+
+
+def _wait_for(lines: JsonLines, proc: subprocess.Popen[bytes], event: str, timeout_s: float,
+              log_path: Path) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout_s
+    sel = selectors.DefaultSelector()
+    sel.register(lines.stream, selectors.EVENT_READ)
+    try:
+        while time.monotonic() < deadline:
+            sel.select(0.2)
+            for obj in lines.read():
+                if obj.get("event") == event:
+                    return obj
+            if proc.poll() is not None or lines.closed:
+                tail = log_path.read_text(errors="replace")[-2000:] if log_path.exists() else ""
+                raise ToolError(f"the SITL exited (status {proc.poll()}) before it was ready:\n{tail}")
+    finally:
+        sel.close()
+    raise ToolError(f"the SITL was not ready within {timeout_s:g} s (see {log_path})")
+
+
+def _watch(args: argparse.Namespace, lines: JsonLines, sitl: subprocess.Popen[bytes],
+           app: subprocess.Popen[bytes], mon_port: int, prog: Progress, tty: bool) -> str:
+    from app.config import load_config
+    from tools.gcs_client import GcsClient
+
+    origin = _origin(load_config())
+    last_print = 0.0
+    seen_flying = False
+    with GcsClient(f"udpin:127.0.0.1:{mon_port}", source_system=250) as client:
+        while True:
+            for obj in lines.read():
+                ev = obj.get("event")
+                if ev == "progress":
+                    prog.t_s = float(obj.get("t_s", prog.t_s))
+                    prog.rtf = float(obj.get("rtf", math.nan))
+                    prog.truth_ne = (float(obj["north_m"]), float(obj["east_m"]))
+                elif ev == "end":
+                    return "duration"
+            client.poll(0.1)
+            st = client.state
+            if st.mission_state is not None:
+                prog.state = st.mission_state.name
+                if prog.state in ("CURRENT_ID", "RUNNING"):
+                    seen_flying = True
+                if prog.state == "COMPLETE" and seen_flying and prog.complete_at_s is None:
+                    prog.complete_at_s = prog.t_s
+            if st.mission_seq is not None:
+                prog.item = f"{st.mission_seq}/{st.mission_total}" if st.mission_total else str(st.mission_seq)
+            if st.position is not None and prog.truth_ne is not None:
+                n, e = origin.to_ned(st.position.lat_deg, st.position.lon_deg)
+                prog.est_error_m = math.hypot(n - prog.truth_ne[0], e - prog.truth_ne[1])
+            if prog.complete_at_s is not None and prog.t_s >= prog.complete_at_s + args.after_complete_s:
+                return "mission complete"
+            if app.poll() is not None:
+                return "app exited"
+            if sitl.poll() is not None:
+                return "sim exited"
+            now = time.monotonic()
+            if now - last_print >= PROGRESS_PERIOD_S and not args.json:
+                last_print = now
+                print(("\r" if tty else "") + _line(prog), end="" if tty else "\n", file=sys.stderr, flush=True)
+
+
+# --------------------------------------------------------------------------------------------------
+# Results: the app's estimates against the SITL's truth
+# --------------------------------------------------------------------------------------------------
+
+
+def _results(args: argparse.Namespace, out: Path, plan: Path | None) -> dict[str, Any]:
+    from app.config import load_config
+    from drivers.tlog import read_tlog
+    from sim.harness import RunResult
+    from sim.scenarios import get_scenario
+    from sim.world import TRUTH_COLUMNS
+    from tools.simulate import NAV_COLUMNS, write_nav_csv, write_nav_png, write_track_png
+
+    truth_path = out / "sim" / "truth.csv"
+    truth = np.loadtxt(truth_path, delimiter=",", skiprows=1, ndmin=2)
+    if truth.shape[1] != len(TRUTH_COLUMNS) or truth.shape[0] == 0:
+        raise ValueError(f"{truth_path}: no truth rows")
+    shutil.copyfile(truth_path, out / "truth.csv")
+    contents = read_tlog(out / "app" / "run.tlog")
+    nav = contents.nav_by_strategy()
+    cfg = load_config()
+    dt = cfg.sim.dt_s
+    sc = get_scenario(_scenario_name(args), cfg)
+    sc = sc.with_overrides(current_speed_mps=args.current_speed_mps, current_dir_deg=args.current_dir_deg)
+    info: dict[str, Any] = {"scenario": sc.name if plan is None or args.scenario else f"mission:{plan.name}",
+                            "seed": args.seed, "speed": args.speed, "app_warnings": contents.warnings[:5]}
+    sim_summary = out / "sim" / "summary.json"
+    if sim_summary.exists():
+        s = json.loads(sim_summary.read_text())
+        info["sim"] = {k: s.get(k) for k in ("sim_time_s", "wall_time_s", "rtf", "answers", "answer_timeouts",
+                                             "steps") if k in s}
+    info["mission"] = _mission_outcome(contents)
+    if not nav:
+        info["nav"] = {}
+        return info
+    # the estimates on the truth's sample grid (both on the AHRS timeline, one row per 0.01 s)
+    k_truth = np.rint(truth[:, 0] / dt).astype(np.int64)
+    per: dict[str, dict[int, Any]] = {name: {round(e.t_s / dt): e for e in ests} for name, ests in nav.items()}
+    common = [i for i, k in enumerate(k_truth) if all(k in m for m in per.values())]
+    if not common:
+        raise ValueError("no truth row has every strategy's estimate (did navigation start?)")
+    rows = truth[common]
+    res = RunResult(scenario=sc, seed=args.seed or cfg.sim.seed, dt_s=dt, truth=rows,
+                    origin=contents.origin or _origin(cfg), gps=[f for f in contents.gps if f.valid],
+                    nav={name: [m[int(k)] for k in k_truth[common]] for name, m in per.items()})
+    write_nav_csv(out / "nav.csv", res, 1.0 / dt)
+    assert NAV_COLUMNS  # nav.csv has simulate's columns
+    if not args.no_plot:
+        write_track_png(out / "track.png", res, f"SITL {info['scenario']}: the truth")
+        write_nav_png(out / "nav.png", res, f"SITL {info['scenario']}: the app's navigation against truth")
+    info["sim_time_s"] = float(rows[-1, 0])
+    info["distance_m"] = round(res.distance_m, 2)
+    info["nav"] = {name: m.to_dict() for name, m in res.metrics().items()}
+    info["_metrics"] = list(res.metrics().values())
+    return info
+
+
+def _origin(cfg: Any) -> Any:
+    from app.geo import Origin
+
+    g = cfg.sensors.gps
+    return Origin(g.origin_lat_deg, g.origin_lon_deg)
+
+
+def _mission_outcome(contents: Any) -> dict[str, Any]:
+    """Items and transitions as the app logged them (its STATUSTEXT lines)."""
+    import re
+
+    items, transitions = [], []
+    state = None
+    for _t, _sev, text in contents.texts:
+        if text.startswith("mission: item "):
+            m = re.match(r"mission: item (\d+) (\w+) at t=([\d.]+) s(?:, closest ([\d.]+) m)?", text)
+            if m:
+                items.append({"seq": int(m.group(1)), "outcome": m.group(2), "t_s": float(m.group(3)),
+                              "closest_m": float(m.group(4)) if m.group(4) else None})
+        elif text.startswith("mission: t="):
+            transitions.append(text.removeprefix("mission: "))
+            m = re.search(r"-> (\w+):", text)
+            if m:
+                state = m.group(1)
+    return {"final_state": state, "items": items, "transitions": transitions}
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items() if not k.startswith("_")}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, np.floating | np.integer):
+        return _jsonable(x.item())
+    return x
+
+
+def _print(info: dict[str, Any]) -> None:
+    from app.nav.metrics import metrics_table
+
+    print(f"\nSITL run ({info.get('stopped_by')}): {info.get('scenario', '?')}, seed {info.get('seed')}, "
+          f"speed {info.get('speed')}")
+    sim = info.get("sim") or {}
+    if sim:
+        print(f"  simulated {sim.get('sim_time_s')} s in {sim.get('wall_time_s')} s wall (x{sim.get('rtf')}); "
+              f"answers {sim.get('answers')}, timeouts {sim.get('answer_timeouts')}")
+    m = info.get("mission") or {}
+    print(f"\nmission ({m.get('final_state')}):")
+    for it in m.get("items", []):
+        closest = "-" if it["closest_m"] is None else f"{it['closest_m']:.1f} m"
+        print(f"  item {it['seq']:>2} {it['outcome']:<9} t = {it['t_s']:>8.1f} s  closest {closest}")
+    if info.get("_metrics"):
+        print("\nnavigation against truth:")
+        print(metrics_table(info["_metrics"]))
+    if "error" in info:
+        print(f"\n{info['error']}")
+    out = info.get("out")
+    print(f"\noutputs: {out}/ (app/run.tlog: the app's log; sim/sim.tlog: the truth; truth.csv, nav.csv, "
+          "track.png, nav.png, summary.json)")
