@@ -67,3 +67,135 @@ class FramePacker:
             args = args + tuple((0,) * self._arrays[i] if i in self._arrays else 0
                                 for i in range(len(args), self._n_args))
         return self.frame(seq, sysid, compid, *self._order(args))
+
+
+# --------------------------------------------------------------------------------------------------
+# Reading: tlog records decoded without pymavlink's per-message objects
+# --------------------------------------------------------------------------------------------------
+
+
+class LiteMessage:
+    """A decoded MAVLink message with pymavlink's field names and accessors (``get_type()``,
+    ``get_srcSystem()``, ``get_srcComponent()``, ``_timestamp``), for readers that go through millions."""
+
+    __slots__ = ("__dict__", "_comp", "_sys", "_timestamp", "_type")
+
+    def get_type(self) -> str:
+        return self._type
+
+    def get_srcSystem(self) -> int:
+        return self._sys
+
+    def get_srcComponent(self) -> int:
+        return self._comp
+
+
+class _Decoder:
+    """One message type's payload to field values (arrays regrouped, char arrays as str, as pymavlink)."""
+
+    __slots__ = ("crc_extra", "fields", "name", "size", "unpack")
+
+    def __init__(self, cls: Any) -> None:
+        types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+        self.name = cls.msgname
+        self.unpack = cls.unpacker.unpack
+        self.size = cls.unpacker.size
+        self.crc_extra = bytes((cls.crc_extra,))
+        plan = []
+        for f, n in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True):
+            plan.append((f, 0 if types[f] == "char" else n, types[f] == "char"))
+        self.fields = tuple(plan)
+
+    def decode(self, payload: bytes) -> dict[str, Any]:
+        if len(payload) < self.size:  # MAVLink 2 trims trailing zeros
+            payload = payload + bytes(self.size - len(payload))
+        vals = self.unpack(payload[:self.size])
+        out: dict[str, Any] = {}
+        i = 0
+        for f, n, is_char in self.fields:
+            if n:
+                out[f] = list(vals[i:i + n])
+                i += n
+            else:
+                v = vals[i]
+                if is_char:
+                    v = v.split(b"\0", 1)[0].decode("utf-8", "replace")
+                out[f] = v
+                i += 1
+        return out
+
+
+_DECODERS: dict[int, _Decoder | None] = {}
+
+
+def _decoder(msgid: int) -> _Decoder | None:
+    d = _DECODERS.get(msgid, False)
+    if d is False:
+        from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+        cls = mav2.mavlink_map.get(msgid)
+        d = _DECODERS[msgid] = _Decoder(cls) if cls is not None else None
+    return d  # type: ignore[return-value]
+
+
+END = object()  # iter_tlog's last item: the offset reached
+
+
+def iter_tlog(data: bytes, keep: Any = None) -> Any:
+    """The records of a tlog's bytes, in order: ``(message or None, end offset)``; None for a record that
+    does not check (bad CRC, garbage: the reader then looks for the next record that does, byte by byte, as
+    pymavlink's robust parsing), then ``(END, offset)``: where the complete records end (a cut last record
+    ends the iteration; the caller compares that offset with the size). MAVLink 2 and 1 frames; signed
+    MAVLink 2 frames keep their signature unchecked. ``keep(msgid, compid)``: decode only the records it
+    accepts (the others are stepped over unchecked and not yielded: a reader of the estimates need not
+    decode a million AHRS records)."""
+    n = len(data)
+    i = 0
+    from_bytes = int.from_bytes
+    while i + 9 <= n:
+        us = from_bytes(data[i:i + 8], "big")
+        j = i + 8
+        stx = data[j]
+        msg = None
+        end = -1
+        if stx == 0xFD and j + 10 <= n:
+            length, incompat = data[j + 1], data[j + 2]
+            end = j + 10 + length + 2 + (13 if incompat & 0x01 else 0)
+            if end <= n:
+                msgid = data[j + 7] | (data[j + 8] << 8) | (data[j + 9] << 16)
+                if keep is not None and not keep(msgid, data[j + 6]):
+                    i = end
+                    continue
+                dec = _decoder(msgid)
+                crc = data[j + 10 + length] | (data[j + 11 + length] << 8)
+                if dec is not None and _mcrf4xx(data[j + 1:j + 10 + length] + dec.crc_extra, 0xFFFF) == crc:
+                    msg = LiteMessage()
+                    msg.__dict__.update(dec.decode(data[j + 10:j + 10 + length]))
+                    msg._type, msg._sys, msg._comp = dec.name, data[j + 5], data[j + 6]
+        elif stx == 0xFE and j + 6 <= n:
+            length = data[j + 1]
+            end = j + 6 + length + 2
+            if end <= n:
+                if keep is not None and not keep(data[j + 5], data[j + 4]):
+                    i = end
+                    continue
+                dec = _decoder(data[j + 5])
+                crc = data[j + 6 + length] | (data[j + 7 + length] << 8)
+                if dec is not None and _mcrf4xx(data[j + 1:j + 6 + length] + dec.crc_extra, 0xFFFF) == crc:
+                    msg = LiteMessage()
+                    msg.__dict__.update(dec.decode(data[j + 6:j + 6 + length]))
+                    msg._type, msg._sys, msg._comp = dec.name, data[j + 3], data[j + 4]
+        if end > n:
+            break  # the last record is cut off
+        if msg is not None:
+            msg._timestamp = us / 1e6
+            yield msg, end
+            i = end
+            continue
+        yield None, i
+        # resynchronise: the next byte from which a record (8-byte time, then a start byte) could begin
+        k = i + 1
+        while k + 9 <= n and data[k + 8] not in (0xFD, 0xFE):
+            k += 1
+        i = k
+    yield END, i  # where the records that check end (records stepped over by ``keep`` included)

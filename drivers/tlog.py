@@ -74,7 +74,7 @@ import numpy as np
 import drivers  # noqa: F401  (sets MAVLINK20 before pymavlink's mavutil is imported)
 from app.geo import Origin
 from app.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, NavEstimate
-from drivers.mavframe import FramePacker
+from drivers.mavframe import END, FramePacker, iter_tlog
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
@@ -563,14 +563,47 @@ def _pending_key(msg: Any) -> tuple[int, int]:
     return msg.get_srcSystem(), msg.get_srcComponent()
 
 
+def _keeper(streams: Iterable[str] | None) -> Any:
+    """``iter_tlog``'s filter for the records the named streams need (None: every record)."""
+    if streams is None:
+        return None
+    want = set(streams)
+    unknown = want - set(STREAMS) - {"texts"}
+    if unknown:
+        raise TlogError(f"unknown tlog stream(s) {', '.join(sorted(unknown))}; known: {', '.join(STREAMS)}, texts")
+    ids = mav2
+    samples = {ids.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, ids.MAVLINK_MSG_ID_STATUSTEXT}
+    if "imu" in want:
+        samples |= {ids.MAVLINK_MSG_ID_HIGHRES_IMU, ids.MAVLINK_MSG_ID_ATTITUDE, ids.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+                    ids.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY}
+    if "gps" in want:
+        samples |= {ids.MAVLINK_MSG_ID_GPS_RAW_INT, ids.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY}
+    if "depth" in want:
+        samples.add(ids.MAVLINK_MSG_ID_SCALED_PRESSURE)
+    if "commands" in want:
+        samples |= {ids.MAVLINK_MSG_ID_ACTUATOR_CONTROL_TARGET, ids.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY}
+    truth, nav = "truth" in want, "nav" in want
+
+    def keep(msgid: int, comp: int) -> bool:
+        if comp == COMP_SAMPLES:
+            return msgid in samples
+        if comp == COMP_TRUTH:
+            return truth
+        return nav and COMP_NAV_FIRST <= comp <= COMP_NAV_LAST
+
+    return keep
+
+
 def read_tlog(path: str | Path, require: Iterable[str] = (), origin: Origin | None = None,
-              allow_truncated: bool = True) -> TlogContents:
+              allow_truncated: bool = True, streams: Iterable[str] | None = None) -> TlogContents:
     """Read a tlog written by ``TlogWriter`` back into the project's samples.
 
     ``require`` names streams (keys of ``STREAMS``) that must be present, else TlogError names their
     messages. With none asked, a file holding none of the streams is an error. A file cut short keeps
     the samples before the cut and sets ``truncated`` / ``truncated_at_byte`` (TlogError instead when
     ``allow_truncated`` is false). ``origin`` overrides the file's GPS_GLOBAL_ORIGIN for the truth.
+    ``streams``: read only these (keys of ``STREAMS``, and ``"texts"``), skipping the rest undecoded
+    (``records`` then counts the records decoded); the default reads everything.
     """
     p = Path(path)
     if not p.is_file():
@@ -579,10 +612,10 @@ def read_tlog(path: str | Path, require: Iterable[str] = (), origin: Origin | No
     if origin is not None:
         out.origin = _quantised_origin(origin)
     file_origin: Origin | None = None
-    # pymavlink's sequential tlog reader. mavutil.mavlink_connection(path) picks the mmap indexer for an
-    # existing file, which raises AttributeError when a record is cut off (pymavlink 2.4.50); files this
-    # module writes read with either (tests/unit/test_tlog.py checks mavlink_connection).
-    conn = mavutil.mavlogfile(str(p), robust_parsing=True)
+    # drivers.mavframe.iter_tlog decodes the records without pymavlink's message objects (a run's tlog holds
+    # about a dozen records per AHRS sample: a million in half an hour); pymavlink's own readers read these
+    # files too (tests/unit/test_tlog.py checks mavlink_connection)
+    records = iter_tlog(p.read_bytes(), _keeper(streams))
     nav_names: dict[int, str] = {}
     # Per source: the messages of the group being assembled, keyed by type, with their record time.
     pending: dict[tuple[int, int], dict[str, tuple[int, Any]]] = {}
@@ -590,16 +623,21 @@ def read_tlog(path: str | Path, require: Iterable[str] = (), origin: Origin | No
     chunks: dict[int, list[str]] = {}  # STATUSTEXT id -> the chunks so far
     last_us: int | None = None
     incomplete = 0
+    in_garbage = False
     try:
-        while True:
-            msg = conn.recv_msg()
-            if msg is None:
+        for msg, end in records:
+            if msg is END:
+                if not in_garbage:
+                    end_of_good = max(end_of_good, end)
                 break
-            mtype = msg.get_type()
-            if mtype == "BAD_DATA":
-                out.bad_records += 1
+            if msg is None:
+                if not in_garbage:  # one corrupted stretch is one bad record, however it is resynchronised
+                    out.bad_records += 1
+                in_garbage = True
                 continue
-            end_of_good = conn.f.tell()
+            in_garbage = False
+            mtype = msg.get_type()
+            end_of_good = end
             out.records += 1
             out.message_counts[mtype] += 1
             us = round(msg._timestamp * 1e6)
@@ -673,10 +711,8 @@ def read_tlog(path: str | Path, require: Iterable[str] = (), origin: Origin | No
                     group.clear()
     except TlogError:
         raise
-    except Exception as e:  # pymavlink raises assorted errors on foreign files; name the file and place
+    except Exception as e:  # a foreign file can hold anything; name the file and the place
         raise TlogError(f"{p}: unreadable as a MAVLink tlog near byte {end_of_good}: {e}") from e
-    finally:
-        conn.close()
     if file_origin is not None and out.origin is None:
         out.origin = file_origin
     if end_of_good < out.file_size:

@@ -14,7 +14,13 @@
   is answered with COMMAND_ACK; a HEARTBEAT goes out at once when the armed state changes.
 * Telemetry: HEARTBEAT at ``heartbeat_rate_hz`` (1 Hz; MAV_TYPE_SUBMARINE, ArduPilot, SAFETY_ARMED in base_mode), and at
   ``telemetry_rate_hz`` SERVO_OUTPUT_RAW, SYS_STATUS (battery voltage) and SCALED_PRESSURE from a settable
-  depth source (the SITL feeds the plant's depth; ``drivers.tlog.depth_to_press_abs_hpa``).
+  depth source (``drivers.tlog.depth_to_press_abs_hpa``). With ``pressure_on_telemetry=False`` the wall-clock
+  loop leaves SCALED_PRESSURE out and ``send_scaled_pressure(depth_m)`` sends one when told: the SITL sends
+  each depth sample of its sensor model at that sample's moment on the simulated timeline.
+* Counting the app's answers: ``actuator_messages`` counts the RC_CHANNELS_OVERRIDE accepted and the
+  DO_SET_SERVO received; ``await wait_actuator_messages(n, timeout_s)`` returns once it reaches ``n`` (the
+  SITL's lockstep waits on it). ``clock`` (injectable) stamps overrides for RC_OVERRIDE_TIME: the SITL passes
+  its simulated clock, so the timeout runs in simulated seconds whatever the speed.
 
 In-process: ``AutopilotEmulator(...)``, ``await start()``, read ``pwm_outputs()`` each plant step.
 Standalone: ``python -m sim.autopilot_emulator --listen udpin:127.0.0.1:14555 [--override-timeout-s S] ...``
@@ -84,7 +90,7 @@ class AutopilotEmulator:
     sysid it accepts, and the actuators' trims and limits for the outputs they use (others: 1100/1500/1900)."""
 
     def __init__(self, cfg: AutopilotConfig, listen_uri: str, *, clock: Callable[[], float] = time.monotonic,
-                 servo_functions: dict[int, int] | None = None) -> None:
+                 servo_functions: dict[int, int] | None = None, pressure_on_telemetry: bool = True) -> None:
         self.cfg = cfg
         self.sysid = cfg.emulator.sysid
         self.compid = 1
@@ -108,7 +114,9 @@ class AutopilotEmulator:
         self._set_servo: list[tuple[int, float] | None] = [None] * N_OUTPUTS
         self.armed = False
         self._depth_source: Callable[[], float] = lambda: 0.0
+        self.pressure_on_telemetry = pressure_on_telemetry
         self.stats = EmulatorStats()
+        self._actuator_waiters: list[tuple[int, asyncio.Future[None]]] = []
         self._t0 = clock()
         self._tasks: list[asyncio.Task[None]] = []
 
@@ -124,6 +132,45 @@ class AutopilotEmulator:
 
     def set_depth_m(self, depth_m: float) -> None:
         self._depth_source = lambda: depth_m
+
+    def send_scaled_pressure(self, depth_m: float) -> bool:
+        """Send one SCALED_PRESSURE for ``depth_m`` (m, positive down) now; False when it could not go out
+        (the udpin link has not heard the app yet)."""
+        return self.link.send(self._scaled_pressure(depth_m, self.clock()))
+
+    def _scaled_pressure(self, depth_m: float, now: float) -> Any:
+        boot_ms = int((now - self._t0) * 1e6) // 1000  # as SERVO_OUTPUT_RAW's time_usec, in ms
+        return mav2.MAVLink_scaled_pressure_message(boot_ms & 0xFFFFFFFF, depth_to_press_abs_hpa(depth_m), 0.0, 2000)
+
+    # -- the app's answers, counted ----------------------------------------------------------------
+    @property
+    def actuator_messages(self) -> int:
+        """Actuator commands received from the app: overrides accepted plus DO_SET_SERVO (accepted or refused)."""
+        s = self.stats
+        return s.overrides_accepted + s.set_servo_accepted + s.set_servo_refused
+
+    async def wait_actuator_messages(self, count: int, timeout_s: float) -> bool:
+        """Wait until ``actuator_messages`` reaches ``count``; False after ``timeout_s`` (wall) without."""
+        if self.actuator_messages >= count:
+            return True
+        fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        waiter = (count, fut)
+        self._actuator_waiters.append(waiter)
+        try:
+            async with asyncio.timeout(timeout_s):
+                await fut
+            return True
+        except TimeoutError:
+            return False
+        finally:
+            with contextlib.suppress(ValueError):
+                self._actuator_waiters.remove(waiter)
+
+    def _actuator_message(self) -> None:
+        n = self.actuator_messages
+        for count, fut in self._actuator_waiters:
+            if n >= count and not fut.done():
+                fut.set_result(None)
 
     def _source_channel(self, out_index: int) -> int | None:
         func = self.functions[out_index]
@@ -165,9 +212,11 @@ class AutopilotEmulator:
         t = self.clock() if now is None else now
         return tuple(self.output_pwm(n + 1, t) for n in range(N_OUTPUTS))
 
-    def plant_inputs(self, now: float | None = None) -> tuple[float, float, float]:
-        """(thruster_rpm, rudder_rad, stern_plane_rad) the outputs command through the actuators' PWM maps."""
-        pwm = self.pwm_outputs(now)
+    def plant_inputs(self, now: float | None = None, pwm: tuple[int, ...] | None = None) -> tuple[float, float, float]:
+        """(thruster_rpm, rudder_rad, stern_plane_rad) the outputs command through the actuators' PWM maps;
+        ``pwm``: outputs already read with ``pwm_outputs`` (the SITL logs them too), else read now."""
+        if pwm is None:
+            pwm = self.pwm_outputs(now)
         c = self.cfg
         return (pwm_to_command(pwm[c.thruster.channel - 1], c.thruster),
                 pwm_to_command(pwm[c.rudder.channel - 1], c.rudder),
@@ -226,6 +275,7 @@ class AutopilotEmulator:
                     continue
                 release = v == 65534
             self._override[ch - 1] = None if release else (v, now)
+        self._actuator_message()  # after the override is in force: a waiter then reads its PWM
 
     def _ack(self, msg: Any, command: int, result: int) -> None:
         self.link.send(mav2.MAVLink_command_ack_message(command, result, 0, 0, msg.get_srcSystem(),
@@ -250,10 +300,12 @@ class AutopilotEmulator:
             pwm = round(msg.param2) if finite else 0
             if not 1 <= out <= N_OUTPUTS or self.functions[out - 1] not in DO_SET_SERVO_FUNCTIONS:
                 self.stats.set_servo_refused += 1
+                self._actuator_message()
                 self._ack(msg, cmd, MAV_RESULT_FAILED)
                 return
             self._set_servo[out - 1] = (pwm, self.clock())
             self.stats.set_servo_accepted += 1
+            self._actuator_message()
             self._ack(msg, cmd, MAV_RESULT_ACCEPTED)
         else:
             self.stats.unsupported_commands += 1
@@ -283,9 +335,8 @@ class AutopilotEmulator:
             self.link.send(mav2.MAVLink_servo_output_raw_message(up_us & 0xFFFFFFFF, 0, *pwm[:8], *pwm[8:16]))
             mv = round(self.battery_v * 1000.0) if math.isfinite(self.battery_v) else 65535
             self.link.send(mav2.MAVLink_sys_status_message(0, 0, 0, 0, min(mv, 65535), -1, -1, 0, 0, 0, 0, 0, 0))
-            depth = float(self._depth_source())
-            self.link.send(mav2.MAVLink_scaled_pressure_message((up_us // 1000) & 0xFFFFFFFF,
-                                                                depth_to_press_abs_hpa(depth), 0.0, 2000))
+            if self.pressure_on_telemetry:
+                self.link.send(self._scaled_pressure(float(self._depth_source()), now))
             await asyncio.sleep(period)
 
 

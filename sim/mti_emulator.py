@@ -20,7 +20,8 @@ Behaviour, after the MTi low-level protocol:
   echoes the configuration set. It is kept across unplug and power cycles, as the device stores it.
   Any other message: Error 0x04 INVALID_MESSAGE.
 - ``send_sample(sample)`` (call it at ``source_rate_hz``): in Measurement, writes one MTData2 frame with
-  the configured packets (``drivers.xbus.encode_imu_sample``: float32 ENU by default, as shipped),
+  the configured packets (``drivers.xbus.encode_imu_sample``'s bytes, through its compiled form
+  ``ImuFrameEncoder``: float32 ENU by default, as shipped),
   each packet at its configured rate. Writes never block: what the pty cannot take is dropped and
   counted, as bytes on a serial line nobody reads are lost.
 
@@ -33,11 +34,14 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import fcntl
 import logging
 import math
 import os
 import struct
 import tempfile
+import termios
+import time
 import tty
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -53,12 +57,12 @@ from drivers.xbus import (
     XDI_COORD_MASK,
     XDI_TYPE_MASK,
     ErrorCode,
+    ImuFrameEncoder,
     XbusError,
     XbusFrame,
     XbusStreamDecoder,
     decode_output_configuration,
     encode_frame,
-    encode_imu_sample,
     encode_output_configuration,
     quat_from_euler_zyx,
 )
@@ -88,6 +92,9 @@ class EmulatorStats:
     errors_sent: int = 0
     frames_sent: int = 0  # MTData2 frames written whole
     dropped_bytes: int = 0  # what the pty would not take
+    measurement_requests: int = 0  # GoToMeasurement received: the app configured the device (the SITL starts on it)
+    encode_s: float = 0.0  # wall seconds spent encoding MTData2 (for the SITL's profile)
+    write_s: float = 0.0  # and writing it to the pty
 
 
 class MtiEmulator:
@@ -119,6 +126,7 @@ class MtiEmulator:
         self._boot_timer: asyncio.TimerHandle | None = None
         self._sample_index = 0
         self._counter = 0
+        self._encoders: dict[tuple[int, ...], ImuFrameEncoder] = {}
 
     # -- the cable ---------------------------------------------------------------------------------
 
@@ -173,6 +181,16 @@ class MtiEmulator:
             self.link_path.unlink()
         self.stats.unplugs += 1
         log.info("MTi emulator unplugged from %s", self.link_path)
+
+    def unread_bytes(self) -> int:
+        """Bytes the app has not read yet from the pty (its line discipline's queue; a write may take a moment
+        to get there): a run that ends waits for this to reach 0, so the app gets the last samples."""
+        if self._slave is None:
+            return 0
+        try:
+            return int(struct.unpack("i", fcntl.ioctl(self._slave, termios.FIONREAD, b"\0\0\0\0"))[0])
+        except OSError:
+            return 0
 
     def power_cycle(self) -> None:
         """Reboot the device with the cable in: it sends WakeUp and, unanswered, starts measuring again."""
@@ -248,6 +266,7 @@ class MtiEmulator:
             self.state = EmulatorState.CONFIG
             self._write(encode_frame(MID.GO_TO_CONFIG_ACK))
         elif mid == MID.GO_TO_MEASUREMENT:
+            self.stats.measurement_requests += 1
             self.state = EmulatorState.MEASUREMENT
             self._sample_index = 0
             self._write(encode_frame(MID.GO_TO_MEASUREMENT_ACK))
@@ -306,10 +325,17 @@ class MtiEmulator:
                 divisor = max(divisor, d)
         if not xdis:
             return False
-        frame = encode_imu_sample(sample, xdis, packet_counter=self._counter,
-                                  dt_s=divisor / self.source_rate_hz)
+        t0 = time.perf_counter()
+        key = tuple(xdis)
+        enc = self._encoders.get(key)
+        if enc is None:  # one compiled encoder per packet set (a few, with per-packet rates)
+            enc = self._encoders[key] = ImuFrameEncoder(key)
+        frame = enc.encode(sample, packet_counter=self._counter, dt_s=divisor / self.source_rate_hz)
         self._counter = (self._counter + 1) & 0xFFFF
+        t1 = time.perf_counter()
         ok = self._write(frame)
+        self.stats.encode_s += t1 - t0
+        self.stats.write_s += time.perf_counter() - t1
         if ok:
             self.stats.frames_sent += 1
         return ok

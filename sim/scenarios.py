@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -268,3 +269,30 @@ def get_scenario(name: str, cfg: Config) -> Scenario:
     if key not in SCENARIOS:
         raise KeyError(f"unknown scenario {name!r}; known: {', '.join(sorted(set(SCENARIOS)))}")
     return SCENARIOS[key](cfg)
+
+
+def plan_scenario(base: Scenario, path: str | Path, cfg: Config) -> Scenario:
+    """``base``'s environment flying the plan at ``path``: it starts at the plan's home (else its first item),
+    heading down the first leg, and lasts the planned path at cruise speed with margin, plus the stops.
+    The one rule for ``hrc-auv simulate --mission`` and the SITL's ``--mission``, so both fly the same run.
+    ``MissionError`` (a ValueError) names a refused plan or item."""
+    from app.geo import Origin
+    from app.mission import MissionError, MissionResult, validate_mission
+    from app.mission_files import read_mission
+
+    plan = read_mission(path)
+    origin = Origin(cfg.sensors.gps.origin_lat_deg, cfg.sensors.gps.origin_lon_deg)
+    items, _ = validate_mission(plan.items, cfg.guidance, origin)
+    pts = [(it.north_m, it.east_m) for it in items if math.isfinite(it.north_m)]
+    if not pts:
+        raise MissionError(-1, "waypoints", MissionResult.ERROR, "no waypoint to fly")
+    start = origin.to_ned(plan.home_lat_deg, plan.home_lon_deg) if plan.has_home else pts[0]
+    nxt = next((q for q in pts if math.dist(q, start) > 1.0), pts[0])
+    heading = math.degrees(math.atan2(nxt[1] - start[1], nxt[0] - start[0]))
+    length = sum(math.dist(a, b) for a, b in zip([start, *pts], pts, strict=False))
+    duration = 1.4 * length / cfg.nav.u0_mps + sum(it.hold_s for it in items) + 300.0
+    name = Path(path).name
+    return replace(base, name=f"mission:{name}", description=f"{name} flown in {base.name}'s environment",
+                   waypoints=plan.items, schedule=None, duration_s=duration,
+                   initial=InitialState(north_m=start[0], east_m=start[1], heading_deg=heading,
+                                        rpm=cfg.control.thruster_rpm))

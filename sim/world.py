@@ -40,6 +40,12 @@ TRUTH_COLUMNS: tuple[str, ...] = (
 TC = {name: i for i, name in enumerate(TRUTH_COLUMNS)}
 
 
+def truth_csv_line(row: np.ndarray) -> str:
+    """One truth.csv line of a ``TRUTH_COLUMNS`` row: repr-exact floats, so two runs with one seed give
+    byte-identical files (``hrc-auv simulate`` and the SITL write the same format)."""
+    return ",".join(map(repr, row.tolist())) + "\n"
+
+
 def scenario_config(cfg: Config, scenario: Scenario) -> Config:
     """The run's config: the scenario's environment laid over the vehicle file."""
     return replace(cfg, {"environment": {

@@ -261,6 +261,8 @@ def run_fly(args: argparse.Namespace) -> int:
             sysid = client.connect(args.connect_timeout_s)
             summary["sysid"] = sysid
             printer.say(f"connected to vehicle {sysid}: {fmt_state(client.state)}")
+            pos = client.wait_position(args.connect_timeout_s)
+            printer.say(f"vehicle position {pos.lat_deg:.6f}, {pos.lon_deg:.6f}: navigation running")
             printer.printed_state = (client.state.mission_state, client.state.armed, client.state.system_status)
             for pid, value in assignments:
                 got = client.param_set(pid, value)

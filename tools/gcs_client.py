@@ -39,6 +39,7 @@ PARAM_ID_MAX_LEN = 16
 MISSION_TYPE = mav.MAV_MISSION_TYPE_MISSION
 DEG_E7 = 1e7  # MISSION_ITEM_INT and GLOBAL_POSITION_INT carry degrees * 1e7
 TEXT_LINGER_S = 0.5  # how long a refusal waits for the vehicle's STATUSTEXT explaining it
+BUSY_RETRY_S = 0.5  # between the tries of a command the vehicle answered TEMPORARILY_REJECTED
 STATUSTEXT_CHUNK_LEN = 50  # a STATUSTEXT chunk this long may be continued in the next one
 
 
@@ -233,7 +234,8 @@ class GcsClient:
 
     def __init__(self, link_uri: str = DEFAULT_LINK, *, source_system: int = 255,
                  source_component: int = mav.MAV_COMP_ID_MISSIONPLANNER, target_system: int | None = None,
-                 timeout_s: float = 1.0, retries: int = 5, send_heartbeat: bool = True) -> None:
+                 timeout_s: float = 1.0, retries: int = 5, send_heartbeat: bool = True,
+                 busy_wait_s: float = 30.0) -> None:
         if timeout_s <= 0 or retries < 1:
             raise ValueError(f"timeout_s {timeout_s} must be > 0 and retries {retries} at least 1")
         self.link_uri = link_uri
@@ -242,6 +244,7 @@ class GcsClient:
         self.timeout_s = timeout_s
         self.retries = retries
         self.send_heartbeat = send_heartbeat
+        self.busy_wait_s = busy_wait_s  # how long a command answered TEMPORARILY_REJECTED is asked again
         self.state = VehicleState(sysid=target_system)
         self._t0 = time.monotonic()
         self._next_heartbeat_s = 0.0
@@ -314,6 +317,16 @@ class GcsClient:
         events = list(self._events)
         self._events.clear()
         return events
+
+    def wait_position(self, timeout_s: float) -> Position:
+        """The vehicle's first estimated position (GLOBAL_POSITION_INT: it sends none before its navigation
+        has started); GcsTimeoutError when none comes."""
+        if self.state.position is not None:
+            return self.state.position
+        if self.wait_message("GLOBAL_POSITION_INT", timeout_s) is None or self.state.position is None:
+            raise GcsTimeoutError(f"no position from the vehicle within {timeout_s:g} s (navigation not started: "
+                                  "no GPS fix?)")
+        return self.state.position
 
     def wait_message(self, msg_type: str, timeout_s: float, condition: Callable[[Any], bool] | None = None) -> Any:
         """The next ``msg_type`` from the vehicle (that ``condition`` accepts) within ``timeout_s``, else None."""
@@ -661,13 +674,21 @@ class GcsClient:
         def is_ack(m: Any) -> bool:
             return m.get_type() == "COMMAND_ACK" and m.command == command and self._to_me(m)
 
-        for confirmation in range(self.retries):
+        busy_until = time.monotonic() + self.busy_wait_s
+        confirmation = 0
+        while confirmation < self.retries:
             self._conn.mav.command_long_send(self.target_system, VEHICLE_COMPONENT, command, confirmation, *p)
             ack = self._wait(is_ack, self.timeout_s)
             while ack is not None and ack.result == mav.MAV_RESULT_IN_PROGRESS:
                 ack = self._wait(is_ack, self.timeout_s * self.retries)
+            if ack is not None and ack.result == mav.MAV_RESULT_TEMPORARILY_REJECTED and \
+                    time.monotonic() < busy_until:
+                # "not now" (e.g. navigation not initialised yet): ask again shortly, as a person would
+                self.poll(BUSY_RETRY_S)
+                continue
             if ack is not None:
                 return int(ack.result)
+            confirmation += 1
         raise GcsTimeoutError(f"{enum_name('MAV_CMD', command)}: no COMMAND_ACK after {self.retries} tries",
                               self._texts_since(mark))
 

@@ -21,6 +21,7 @@ from app.config import Config, ConfigError, load_config
 from sim.harness import TRUTH_COLUMNS, Harness, MissionController, RunResult
 from sim.nldm_reference import rotation_ned_from_body
 from sim.scenarios import SCENARIOS, Scenario, get_scenario
+from sim.world import truth_csv_line
 from tools.cli import ToolError
 
 MAX_DURATION_S = 24 * 3600.0
@@ -154,34 +155,14 @@ def write_nav_png(path: Path, res: RunResult, title: str) -> None:
 
 
 def mission_scenario(base: Scenario, path: str, cfg: Config) -> Scenario:
-    """``base``'s environment flying the plan at ``path``: starts at the plan's home (else its first item),
-    heading down the first leg; lasts the planned path at cruise speed with margin, plus the stops."""
-    from dataclasses import replace as dc_replace
-
-    from app.geo import Origin
-    from app.mission import MissionError, validate_mission
-    from app.mission_files import read_mission
-    from sim.scenarios import InitialState
+    """``base``'s environment flying the plan at ``path`` (``sim.scenarios.plan_scenario``)."""
+    from app.mission import MissionError
+    from sim.scenarios import plan_scenario
 
     try:
-        plan = read_mission(path)
-        origin = Origin(cfg.sensors.gps.origin_lat_deg, cfg.sensors.gps.origin_lon_deg)
-        items, _ = validate_mission(plan.items, cfg.guidance, origin)
+        return plan_scenario(base, path, cfg)
     except MissionError as e:
         raise ToolError(f"--mission {path}: {e}") from None
-    pts = [(it.north_m, it.east_m) for it in items if math.isfinite(it.north_m)]
-    if not pts:
-        raise ToolError(f"--mission {path}: no waypoint to fly")
-    start = origin.to_ned(plan.home_lat_deg, plan.home_lon_deg) if plan.has_home else pts[0]
-    nxt = next((p for p in pts if math.dist(p, start) > 1.0), pts[0])
-    heading = math.degrees(math.atan2(nxt[1] - start[1], nxt[0] - start[0]))
-    length = sum(math.dist(a, b) for a, b in zip([start, *pts], pts, strict=False))
-    stops = sum(it.hold_s for it in items)
-    duration = 1.4 * length / cfg.nav.u0_mps + stops + 300.0
-    return dc_replace(base, name=f"mission:{Path(path).name}", description=f"{Path(path).name} flown in {base.name}'s "
-                      "environment", waypoints=plan.items, schedule=None, duration_s=duration,
-                      initial=InitialState(north_m=start[0], east_m=start[1], heading_deg=heading,
-                                           rpm=cfg.control.thruster_rpm))
 
 
 def build_scenario(args: argparse.Namespace, cfg: Config) -> Scenario:
@@ -208,9 +189,8 @@ def write_truth_csv(path: Path, res: RunResult, rate_hz: float) -> None:
     rows = res.truth[decimation(res, rate_hz)]
     with open(path, "w", newline="") as f:
         f.write(",".join(TRUTH_COLUMNS) + "\n")
-        # repr-exact floats: two runs with one seed give byte-identical files
         for row in rows:
-            f.write(",".join(repr(float(v)) for v in row) + "\n")
+            f.write(truth_csv_line(row))
 
 
 def write_track_png(path: Path, res: RunResult, title: str) -> None:

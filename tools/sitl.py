@@ -102,7 +102,8 @@ def start_process(cmd: list[str], log_path: Path, *, stdout_pipe: bool) -> subpr
     in order), its stderr to ``log_path``."""
     err = open(log_path, "wb")  # noqa: SIM115  (owned by the child's lifetime; closed with it)
     try:
-        return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE if stdout_pipe else err,
+        # stdin a pipe this process holds: a child that watches it (the SITL) ends when this process does
+        return subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE if stdout_pipe else err,
                                 stderr=err, start_new_session=True, preexec_fn=_die_with_parent)
     finally:
         err.close()
@@ -327,7 +328,7 @@ def _wait_for(lines: JsonLines, proc: subprocess.Popen[bytes], event: str, timeo
 def _watch(args: argparse.Namespace, lines: JsonLines, sitl: subprocess.Popen[bytes],
            app: subprocess.Popen[bytes], mon_port: int, prog: Progress, tty: bool) -> str:
     from app.config import load_config
-    from tools.gcs_client import GcsClient
+    from tools.gcs_client import GcsClient, GcsError
 
     origin = _origin(load_config())
     last_print = 0.0
@@ -342,6 +343,9 @@ def _watch(args: argparse.Namespace, lines: JsonLines, sitl: subprocess.Popen[by
                     prog.truth_ne = (float(obj["north_m"]), float(obj["east_m"]))
                 elif ev == "end":
                     return "duration"
+            if client.state.sysid is None:
+                with contextlib.suppress(GcsError):
+                    client.connect(timeout_s=0.1)  # the app's first heartbeat: from then on its state
             client.poll(0.1)
             st = client.state
             if st.mission_state is not None:
@@ -360,6 +364,9 @@ def _watch(args: argparse.Namespace, lines: JsonLines, sitl: subprocess.Popen[by
             if app.poll() is not None:
                 return "app exited"
             if sitl.poll() is not None:
+                time.sleep(0.05)
+                if any(o.get("event") == "end" for o in lines.read()):
+                    return "duration"
                 return "sim exited"
             now = time.monotonic()
             if now - last_print >= PROGRESS_PERIOD_S and not args.json:
@@ -385,7 +392,7 @@ def _results(args: argparse.Namespace, out: Path, plan: Path | None) -> dict[str
     if truth.shape[1] != len(TRUTH_COLUMNS) or truth.shape[0] == 0:
         raise ValueError(f"{truth_path}: no truth rows")
     shutil.copyfile(truth_path, out / "truth.csv")
-    contents = read_tlog(out / "app" / "run.tlog")
+    contents = read_tlog(out / "app" / "run.tlog", streams=("nav", "gps", "texts"))
     nav = contents.nav_by_strategy()
     cfg = load_config()
     dt = cfg.sim.dt_s
@@ -396,8 +403,10 @@ def _results(args: argparse.Namespace, out: Path, plan: Path | None) -> dict[str
     sim_summary = out / "sim" / "summary.json"
     if sim_summary.exists():
         s = json.loads(sim_summary.read_text())
-        info["sim"] = {k: s.get(k) for k in ("sim_time_s", "wall_time_s", "rtf", "answers", "answer_timeouts",
-                                             "steps") if k in s}
+        info["sim"] = {k: s.get(k) for k in ("sim_time_s", "wall_time_s", "rtf", "answers_received",
+                                             "answer_timeouts", "due_samples", "steps", "seed") if k in s}
+        if info.get("seed") is None:
+            info["seed"] = s.get("seed")
     info["mission"] = _mission_outcome(contents)
     if not nav:
         info["nav"] = {}
@@ -471,7 +480,8 @@ def _print(info: dict[str, Any]) -> None:
     sim = info.get("sim") or {}
     if sim:
         print(f"  simulated {sim.get('sim_time_s')} s in {sim.get('wall_time_s')} s wall (x{sim.get('rtf')}); "
-              f"answers {sim.get('answers')}, timeouts {sim.get('answer_timeouts')}")
+              f"answers {sim.get('answers_received')} of {sim.get('due_samples')} command periods, "
+              f"timeouts {sim.get('answer_timeouts')}")
     m = info.get("mission") or {}
     print(f"\nmission ({m.get('final_state')}):")
     for it in m.get("items", []):

@@ -118,6 +118,8 @@ class FakeVehicle:
                                                            0, 0))
             it = self.mission[min(self.item, len(self.mission) - 1)]
             self.send(self.conn.mav.global_position_int_encode(0, it.x, it.y, 0, 0, 0, 0, 0, 9000))
+        else:  # navigating from the start, as the vehicle does from its first fix
+            self.send(self.conn.mav.global_position_int_encode(0, 231500000, -823600000, 0, 0, 0, 0, 0, 9000))
 
     # ----- receiving -------------------------------------------------------------------------------
 

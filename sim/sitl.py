@@ -1,0 +1,873 @@
+"""The vehicle in software: the harness's world behind byte-exact twins of the MTi, the GPS and the autopilot.
+
+The companion app runs against it unchanged (issue 10 section 1).
+
+``python -m sim.sitl [--scenario NAME] [--mission FILE | --no-mission] --speed 1|N|max ...`` builds the
+``sim.world.World`` of one scenario and seed, at rest at the scenario's start (thruster off, no way on, at
+the surface: a vehicle waiting for its mission; the app flies any mission, never this process), and puts
+behind it an Xsens MTi on a pseudo-terminal (``sim.mti_emulator``), an NMEA GPS on another
+(``sim.gps_emulator``; silent below the fix depth, as the sensor model says) and an ArduPilot-style
+autopilot on UDP (``sim.autopilot_emulator``) whose clock is the simulated clock (RC_OVERRIDE_TIME runs in
+simulated seconds at any speed) and whose PWM outputs, through the config's PWM maps, drive the plant.
+
+One step k per AHRS period (``sim.dt_s``), in this order (the app's determinism relies on it):
+
+    ws = world.sense()
+    the GPS fix (if any) to the GPS pty, the depth (if any) as the autopilot's SCALED_PRESSURE
+    the AHRS sample to the MTi pty
+    lockstep, at the first sample of a command period (``drivers.autopilot.command_period_index``):
+        wait for the app's one answer to that sample (one RC_CHANNELS_OVERRIDE, or three DO_SET_SERVO)
+    world.set_command(the emulator's outputs now), world.record(row) when a truth row is due, world.advance()
+
+Speeds. ``--speed max`` is lockstep: the clock advances past a command period's first sample only once the
+app has answered it, so nothing waits on a timer and nothing is dropped, and a seed gives the same track
+whatever the machine's load. The emulators' readers (the app's messages, the MTi handshake) run while the
+SITL waits there, so what the app sends takes effect at a command-period boundary; a wall-clock safety net
+(``--answer-timeout-s``) counts a missing answer and goes on (the override timeout then neutralises the
+outputs, in simulated time). Every sample is written at its step, also in lockstep, so the app works on
+the samples of a period while the SITL computes them (sending a period's samples in one write, tried, was
+slower on two cores: the app then had to do all of them while the SITL waited). ``--speed N`` paces
+simulated time N times faster than the wall clock, on a schedule from the start (no drift), and waits for
+nothing: the plant takes whatever PWM the emulator has.
+Before the first step the SITL waits (``--start-timeout-s``) for the app to configure the MTi and to be
+heard on the autopilot link, so the first samples reach it.
+
+Outputs in ``--out``: ``truth.csv`` (``sim.world.TRUTH_COLUMNS``, repr-exact, the format of
+``tools.simulate.write_truth_csv``), ``sim.tlog`` (``drivers.tlog.TlogWriter``: SIM_STATE truth at the truth
+rate, every sensor sample sent, and the plant command applied, as ACTUATOR_CONTROL_TARGET with the autopilot's
+servo outputs as SERVO_OUTPUT_RAW, whenever it changes: it holds until the next, and the PWM gives it back
+exactly) and ``summary.json``. Both streams are flushed about once a wall second, so a kill leaves them readable.
+In lockstep the writing is queued and done while the SITL waits for the app's answers (it would otherwise
+be idle there), in the order queued; whatever is left goes out at each flush.
+
+Stdout is the interface for a parent process: one JSON object per line, flushed each,
+
+    {"event": "ready", "mti": PATH, "gps": PATH, "autopilot": URI, "out": DIR, "pid": N}
+    {"event": "start", "t_s": 0.0, "speed": "max"|N, "duration_s": S|null, "app_configured_mti": bool,
+     "app_heard": bool, "waited_s": S}
+    {"event": "progress", "t_s", "north_m", "east_m", "down_m", "heading_rad", "ground_speed_mps" (the truth),
+     "speed" (as asked), "rtf" (simulated over wall seconds since the start), "answers", "answer_timeouts",
+     "armed", "overrides" (RC_CHANNELS_OVERRIDEs taken), "pwm": {"thruster", "rudder", "stern_plane"}}
+    {"event": "end", ...the summary}
+
+about once a wall second for progress. It ends at ``--duration-s`` of simulated time, on SIGINT or SIGTERM
+(at once: ptys closed, symlinks removed, outputs flushed, exit 0) or, with ``--stop-on-stdin-eof``, when
+its stdin closes (a parent that dies takes the SITL with it). Exit 2: a refused option or a device that
+cannot be set up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import gc
+import json
+import math
+import os
+import signal
+import socket
+import sys
+import tempfile
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from dataclasses import replace as dc_replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+import drivers  # noqa: F401  (sets MAVLINK20 before pymavlink's mavutil is imported)
+from app.config import Config, ConfigError, load_config
+from app.messages import ActuatorCommand
+from drivers.autopilot import actuator_pwms, command_period_index
+from drivers.mavlink_link import LinkError
+from drivers.tlog import TlogWriter
+from drivers.uri import UriError, UriKind, parse_uri
+from sim.autopilot_emulator import AutopilotEmulator
+from sim.gps_emulator import GpsEmulator
+from sim.mti_emulator import EmulatorState, MtiEmulator
+from sim.scenarios import SCENARIOS, Scenario, get_scenario, plan_scenario
+from sim.world import TRUTH_COLUMNS, World, truth_csv_line
+
+MAX_DURATION_S = 7 * 24 * 3600.0
+MAX_SPEED = 1000.0
+DEFAULT_LINK_DIR = Path(tempfile.gettempdir())
+MTI_WAIT_POLL_S = 0.005  # while holding the clock for the MTi to measure again (lockstep)
+# lockstep: log writes queued for the answer waits; past this many (a fast app leaves no time) they are done
+# at once (a few ms)
+LOG_BACKLOG_MAX = 2000
+START_POLL_S = 0.02
+# the one default scenario whose environment --mission and --no-mission fly in (S2: the paper's mission)
+DEFAULT_SCENARIO = "S2"
+
+
+class SitlError(Exception):
+    """A refused option or a device that cannot be set up: the message says which and why (exit 2)."""
+
+
+# --------------------------------------------------------------------------------------------------
+# Options
+# --------------------------------------------------------------------------------------------------
+
+
+def parse_speed(text: str) -> float | None:
+    """``max`` (lockstep: None) or a pace factor in (0, MAX_SPEED]."""
+    if text.strip().lower() == "max":
+        return None
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: 'max' or a number of times real time") from None
+    if not (0.0 < v <= MAX_SPEED) or not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text}: allowed (0, {MAX_SPEED:g}] times real time, or 'max'")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m sim.sitl", description=__doc__.splitlines()[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    what = p.add_argument_group("what to fly")
+    what.add_argument("--scenario", default=None,
+                      help="environment, start and (S2, S5) mission: " + ", ".join(sorted(SCENARIOS))
+                      + f" (default {DEFAULT_SCENARIO}); open-loop ones only with --mission or --no-mission")
+    plan = what.add_mutually_exclusive_group()
+    plan.add_argument("--mission", type=Path, default=None, metavar="FILE",
+                      help="a QGC .plan / WPL file the app flies: the SITL starts the vehicle at its home (else "
+                      "its first item), heading down the first leg, in the scenario's environment")
+    plan.add_argument("--no-mission", action="store_true",
+                      help="the vehicle waits at the scenario's start for a ground station (runs until stopped "
+                      "unless --duration-s)")
+    what.add_argument("--seed", type=int, default=None, help="seed of the run's one generator (default: sim.seed)")
+    what.add_argument("--current-speed-mps", type=float, default=None, help="mean current speed, m/s")
+    what.add_argument("--current-dir-deg", type=float, default=None, help="current direction (flowing to), deg")
+    what.add_argument("--sea-state", type=int, default=None, help="Douglas sea state 0-4")
+    what.add_argument("--duration-s", type=float, default=None,
+                      help="simulated seconds to run (default: the scenario's or mission's; --no-mission: none)")
+    run = p.add_argument_group("how")
+    run.add_argument("--speed", type=parse_speed, default=None, metavar="1|N|max",
+                     help="N: paced N times real time; max: lockstep with the app (default max)")
+    run.add_argument("--answer-timeout-s", type=float, default=2.0,
+                     help="lockstep: wall seconds to wait for the app's answer before going on (default %(default)s)")
+    run.add_argument("--start-timeout-s", type=float, default=60.0,
+                     help="wall seconds to wait for the app to configure the MTi before starting the clock "
+                     "anyway (default %(default)s)")
+    run.add_argument("--stop-on-stdin-eof", action="store_true",
+                     help="end when stdin closes (a parent process that dies takes the SITL with it)")
+    run.add_argument("--progress-interval-s", type=float, default=1.0,
+                     help="wall seconds between progress lines and output flushes, (0.05, 1] (default %(default)s)")
+    dev = p.add_argument_group("devices")
+    dev.add_argument("--mti-link", type=Path, default=DEFAULT_LINK_DIR / "hrc-auv-mti",
+                     help="symlink to the MTi pty the app opens (default %(default)s)")
+    dev.add_argument("--gps-link", type=Path, default=DEFAULT_LINK_DIR / "hrc-auv-gps",
+                     help="symlink to the GPS pty the app opens (default %(default)s)")
+    dev.add_argument("--autopilot-listen", default=None, metavar="udpin:HOST:PORT",
+                     help="the autopilot emulator's endpoint (default: links.autopilot_uri's udpout address, "
+                     "as udpin)")
+    out = p.add_argument_group("config and outputs")
+    out.add_argument("--config", default=None, help="vehicle TOML (default config/hrc_auv.toml)")
+    out.add_argument("--profile", action="append", default=[], help="config profile to layer (repeatable)")
+    out.add_argument("--truth-rate-hz", type=float, default=100.0,
+                     help="rows per simulated second in truth.csv (default %(default)s: every AHRS sample, so the "
+                     "estimates are compared with the truth at each)")
+    out.add_argument("--sim-state-rate-hz", type=float, default=10.0,
+                     help="SIM_STATE truth records per simulated second in sim.tlog (default %(default)s)")
+    out.add_argument("--log-samples", action="store_true",
+                     help="also log every sensor sample sent in sim.tlog (the app's own tlog has them all)")
+    out.add_argument("--out", type=Path, default=Path("out/sitl"), help="output folder (default %(default)s)")
+    return p
+
+
+@dataclass(frozen=True)
+class SitlOptions:
+    scenario: str | None
+    mission: Path | None
+    no_mission: bool
+    seed: int | None
+    current_speed_mps: float | None
+    current_dir_deg: float | None
+    sea_state: int | None
+    duration_s: float | None
+    speed: float | None  # None: lockstep
+    answer_timeout_s: float
+    start_timeout_s: float
+    stop_on_stdin_eof: bool
+    progress_interval_s: float
+    mti_link: Path
+    gps_link: Path
+    autopilot_listen: str | None
+    config: str | None
+    profiles: tuple[str, ...]
+    truth_rate_hz: float
+    out: Path
+    sim_state_rate_hz: float = 10.0
+    log_samples: bool = False
+
+    @classmethod
+    def from_args(cls, a: argparse.Namespace) -> SitlOptions:
+        return cls(scenario=a.scenario, mission=a.mission, no_mission=a.no_mission, seed=a.seed,
+                   current_speed_mps=a.current_speed_mps, current_dir_deg=a.current_dir_deg, sea_state=a.sea_state,
+                   duration_s=a.duration_s, speed=a.speed, answer_timeout_s=a.answer_timeout_s,
+                   start_timeout_s=a.start_timeout_s, stop_on_stdin_eof=a.stop_on_stdin_eof,
+                   progress_interval_s=a.progress_interval_s, mti_link=a.mti_link, gps_link=a.gps_link,
+                   autopilot_listen=a.autopilot_listen, config=a.config, profiles=tuple(a.profile),
+                   truth_rate_hz=a.truth_rate_hz, out=a.out, sim_state_rate_hz=a.sim_state_rate_hz,
+                   log_samples=a.log_samples)
+
+    @classmethod
+    def parse(cls, argv: list[str]) -> SitlOptions:
+        return cls.from_args(build_parser().parse_args(argv))
+
+    @property
+    def speed_label(self) -> str | float:
+        return "max" if self.speed is None else self.speed
+
+
+def check_options(o: SitlOptions, cfg: Config) -> None:
+    """Refuse what the config's bounds or common sense refuse, naming the option and the range."""
+    if o.seed is not None and o.seed < 0:
+        raise SitlError(f"--seed {o.seed}: must be 0 or more")
+    if o.duration_s is not None and not (0.0 < o.duration_s <= MAX_DURATION_S):
+        raise SitlError(f"--duration-s {o.duration_s}: allowed (0, {MAX_DURATION_S:g}] s")
+    vmax = cfg.environment.current.max_speed_mps
+    if o.current_speed_mps is not None and not (0.0 <= o.current_speed_mps <= vmax):
+        raise SitlError(f"--current-speed-mps {o.current_speed_mps}: allowed [0, {vmax:g}] m/s "
+                        "(environment.current.max_speed_mps, the vehicle's design limit)")
+    if o.current_dir_deg is not None and not (-360.0 <= o.current_dir_deg <= 360.0):
+        raise SitlError(f"--current-dir-deg {o.current_dir_deg}: allowed [-360, 360] deg")
+    if o.sea_state is not None and not (0 <= o.sea_state <= 4):
+        raise SitlError(f"--sea-state {o.sea_state}: allowed 0-4 (environment.waves.sea_state)")
+    if not (0.0 < o.answer_timeout_s <= 600.0):
+        raise SitlError(f"--answer-timeout-s {o.answer_timeout_s}: allowed (0, 600] s")
+    if not (0.0 <= o.start_timeout_s <= 3600.0):
+        raise SitlError(f"--start-timeout-s {o.start_timeout_s}: allowed [0, 3600] s")
+    if not (0.05 <= o.progress_interval_s <= 1.0):
+        raise SitlError(f"--progress-interval-s {o.progress_interval_s}: allowed [0.05, 1] s")
+    rate_max = 1.0 / cfg.sim.dt_s
+    for opt, v in (("--truth-rate-hz", o.truth_rate_hz), ("--sim-state-rate-hz", o.sim_state_rate_hz)):
+        if not (0.1 <= v <= rate_max):
+            raise SitlError(f"{opt} {v}: allowed [0.1, {rate_max:g}] Hz")
+    for opt, path in (("--mti-link", o.mti_link), ("--gps-link", o.gps_link)):
+        # the emulators replace a stale symlink (a killed run's); anything else at the path is not theirs
+        if path.is_symlink() and path.exists():
+            raise SitlError(f"{opt} {path}: a symlink to a live pty ({os.readlink(path)}): is another SITL "
+                            "running? Stop it, or remove the link")
+        if path.exists() and not path.is_symlink():
+            raise SitlError(f"{opt} {path}: exists and is not a symlink; give a free path")
+        if not path.parent.is_dir():
+            raise SitlError(f"{opt} {path}: no such folder {path.parent}")
+    if o.mti_link.absolute() == o.gps_link.absolute():
+        raise SitlError(f"--mti-link and --gps-link are the same path {o.mti_link}")
+    if o.out.exists() and not o.out.is_dir():
+        raise SitlError(f"--out {o.out}: exists and is not a folder")
+
+
+def autopilot_listen_uri(o: SitlOptions, cfg: Config) -> str:
+    """``--autopilot-listen``, or the udpin mirror of the app's ``links.autopilot_uri``."""
+    text = o.autopilot_listen
+    if text is None:
+        app = parse_uri(cfg.links.autopilot_uri)
+        if app.kind is not UriKind.UDPOUT:
+            raise SitlError(f"give --autopilot-listen: links.autopilot_uri {cfg.links.autopilot_uri} is not a "
+                            "udpout address the SITL could listen on (use --profile sitl)")
+        text = f"udpin:{app.host}:{app.port}"
+    try:
+        parse_uri(text)
+    except UriError as e:
+        raise SitlError(f"--autopilot-listen {text}: {e}") from None
+    return text
+
+
+def mission_start(base: Scenario, path: Path, cfg: Config) -> Scenario:
+    """``base``'s environment with the plan's start (``sim.scenarios.plan_scenario``: the rule of
+    ``hrc-auv simulate --mission``, so both fly the same run). The waypoints are the app's to fly."""
+    from app.mission import MissionError
+
+    try:
+        return plan_scenario(base, path, cfg)
+    except (MissionError, OSError) as e:
+        raise SitlError(f"--mission {path}: {e}") from None
+
+
+def sitl_scenario(o: SitlOptions, cfg: Config) -> tuple[Scenario, float | None]:
+    """The scenario the world is built from, and the simulated seconds to run (None: until stopped)."""
+    try:
+        sc = get_scenario(o.scenario or DEFAULT_SCENARIO, cfg)
+    except KeyError as e:
+        raise SitlError(str(e.args[0])) from None
+    if o.mission is not None:
+        sc = mission_start(sc, o.mission, cfg)
+    elif o.no_mission:
+        sc = dc_replace(sc, name=f"{sc.name} (no mission)", waypoints=(), schedule=None)
+    elif sc.schedule is not None or not sc.waypoints:
+        raise SitlError(f"scenario {sc.name} is an open-loop schedule, not a mission the app could fly; use S2, "
+                        "S5 or --mission FILE, or --no-mission for its environment and start")
+    sc = sc.with_overrides(current_speed_mps=o.current_speed_mps, current_dir_deg=o.current_dir_deg)
+    if o.sea_state is not None:
+        sc = dc_replace(sc, sea_state=o.sea_state)
+    duration = o.duration_s if o.duration_s is not None else (None if o.no_mission else sc.duration_s)
+    return sc, duration
+
+
+def build_world(o: SitlOptions, cfg: Config) -> tuple[World, float | None]:
+    """The SITL's world for these options (the parity test builds the same one in-process)."""
+    sc, duration = sitl_scenario(o, cfg)
+    try:
+        return World(cfg, sc, seed=o.seed, at_rest=True), duration
+    except ConfigError as e:
+        raise SitlError(str(e)) from None
+
+
+def warm_up(world: World) -> None:
+    """Load the world's compiled functions (numba, from its cache: about 0.6 s on the first call) with one
+    step of a throwaway twin, so the first paced steps are on time; the run's own generator is not touched."""
+    twin = World(world.cfg, world.scenario, seed=world.seed, at_rest=True)
+    twin.sense()
+    twin.record(np.empty(len(TRUTH_COLUMNS)))
+    twin.advance()
+
+
+# --------------------------------------------------------------------------------------------------
+# Outputs
+# --------------------------------------------------------------------------------------------------
+
+
+class TruthCsv:
+    """truth.csv as ``tools.simulate.write_truth_csv`` writes it, streamed: lines are gathered and written
+    whole at each flush, so a kill leaves a file that ends on a complete row."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self._lines: list[str] = [",".join(TRUTH_COLUMNS) + "\n"]
+        self.rows = 0
+
+    def add(self, row: np.ndarray) -> None:
+        self._lines.append(truth_csv_line(row))
+        self.rows += 1
+
+    def flush(self) -> None:
+        if self._fd < 0 or not self._lines:
+            return
+        data = memoryview("".join(self._lines).encode())
+        self._lines.clear()
+        while data:
+            n = os.write(self._fd, data)
+            data = data[n:]
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            try:
+                self.flush()
+            finally:
+                os.close(self._fd)
+                self._fd = -1
+
+
+def emit(obj: dict[str, Any]) -> None:
+    """One JSON line on stdout, flushed: the interface for a parent process. A parent that stopped reading
+    does not stop the run."""
+    with contextlib.suppress(BrokenPipeError, ValueError):
+        sys.stdout.write(json.dumps(obj) + "\n")
+        sys.stdout.flush()
+
+
+def warn(text: str) -> None:
+    with contextlib.suppress(BrokenPipeError, ValueError):
+        print(f"sitl: {text}", file=sys.stderr, flush=True)
+
+
+# --------------------------------------------------------------------------------------------------
+# The process
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Profile:
+    """Wall seconds the step loop spent, by part (``hrc-auv bench sitl`` reads them from the summary)."""
+
+    sense_s: float = 0.0  # environment, truth and sensor models (world.sense)
+    gps_s: float = 0.0  # NMEA formatting and the GPS pty write
+    depth_s: float = 0.0  # SCALED_PRESSURE packing and its UDP send
+    mti_s: float = 0.0  # MTData2 (encode + pty write, split in the MTi emulator's counters)
+    wait_s: float = 0.0  # lockstep: waiting for the app's answers; paced: sleeping to the schedule
+    plant_s: float = 0.0  # PWM outputs to plant inputs, world.record, world.advance (the NLDM step)
+    log_s: float = 0.0  # sim.tlog and truth.csv (in lockstep mostly written while waiting for the app)
+
+
+class Sitl:
+    """One SITL run: ``await Sitl(options, cfg).run()`` returns the summary."""
+
+    def __init__(self, o: SitlOptions, cfg: Config) -> None:
+        check_options(o, cfg)
+        self.o = o
+        self.listen_uri = autopilot_listen_uri(o, cfg)
+        self.world, self.duration_s = build_world(o, cfg)
+        warm_up(self.world)
+        self.cfg = self.world.cfg
+        ap_cfg = self.cfg.links.autopilot
+        self.command_rate_hz = ap_cfg.command_rate_hz
+        # one answer is one RC_CHANNELS_OVERRIDE, or one DO_SET_SERVO per actuator (as the driver sends them)
+        self.messages_per_answer = 1 if ap_cfg.command_mode == "rc_override" else len(
+            actuator_pwms(ActuatorCommand(t_s=0.0, thruster_rpm=0.0, rudder_rad=0.0, stern_plane_rad=0.0), ap_cfg))
+        self.dt_s = self.world.dt_s
+        self.n_steps = None if self.duration_s is None else round(self.duration_s / self.dt_s)
+        self.truth_every = max(1, round(1.0 / (o.truth_rate_hz * self.dt_s)))
+        self.sim_state_every = max(1, round(1.0 / (o.sim_state_rate_hz * self.dt_s)))
+        self._t_s = 0.0  # the simulated clock: the time of the step being made
+        self.mti = MtiEmulator(o.mti_link, source_rate_hz=self.cfg.sensors.ahrs.rate_hz)
+        self.gps = GpsEmulator(o.gps_link)
+        try:
+            self.autopilot = AutopilotEmulator(ap_cfg, self.listen_uri, clock=self._sim_clock,
+                                               pressure_on_telemetry=False)
+        except LinkError as e:
+            raise SitlError(f"--autopilot-listen {self.listen_uri}: {e}") from None
+        self.profile = Profile()
+        self.steps = 0
+        self.due_samples = 0
+        self.answer_timeouts = 0
+        self.samples_not_sent = 0  # AHRS samples the MTi emulator did not stream (not measuring, pty full)
+        self.unanswerable = 0  # lockstep: due samples that could not go out within the timeout (not answered)
+        self.stop_reason = ""
+        self.started = False
+        self.app_configured_mti = False
+        self.app_heard = False
+        self.start_wait_s = 0.0
+        self.wall_start = math.nan
+        self.wall_end = math.nan
+        self.cpu_start = self.cpu_end = 0.0
+        self.max_lag_s = 0.0
+        self._task: asyncio.Task[Any] | None = None
+        self._csv: TruthCsv | None = None
+        self._tlog: TlogWriter | None = None
+        self._last_truth: Any = None
+        # (write function, its arguments) in the order of the writes, done while waiting (lockstep)
+        self._backlog: deque[tuple[Callable[..., None], tuple[Any, ...]]] = deque()
+
+    def _sim_clock(self) -> float:
+        return self._t_s
+
+    # -- stopping ----------------------------------------------------------------------------------
+    def request_stop(self, reason: str) -> None:
+        """Stop at once (signal, stdin EOF): the run task is cancelled wherever it waits and cleans up."""
+        if self.stop_reason:
+            return
+        self.stop_reason = reason
+        if self._task is not None and not self._task.done():
+            self._task.cancel()
+
+    def _watch_stdin(self, loop: asyncio.AbstractEventLoop) -> None:
+        fd = sys.stdin.fileno() if sys.stdin is not None else -1
+
+        def readable() -> None:
+            try:
+                data = os.read(fd, 4096)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                data = b""
+            if not data:
+                loop.remove_reader(fd)
+                self.request_stop("stdin EOF")
+
+        try:
+            loop.add_reader(fd, readable)
+        except (OSError, ValueError) as e:  # a regular file or /dev/null cannot be watched
+            warn(f"--stop-on-stdin-eof: stdin cannot be watched ({e}); ignored")
+
+    # -- the run -----------------------------------------------------------------------------------
+    async def run(self) -> dict[str, Any]:
+        loop = asyncio.get_running_loop()
+        self._task = asyncio.current_task()
+        for sig, name in ((signal.SIGINT, "SIGINT"), (signal.SIGTERM, "SIGTERM")):
+            loop.add_signal_handler(sig, self.request_stop, name)
+        if self.o.stop_on_stdin_eof:
+            self._watch_stdin(loop)
+        try:
+            await self._open()
+            await self._wait_for_app()
+            await self._steps()
+            self.stop_reason = self.stop_reason or "duration"
+        except asyncio.CancelledError:
+            if not self.stop_reason:  # cancelled from outside (not our signal): let it through after cleanup
+                raise
+            task = asyncio.current_task()
+            if task is not None:
+                task.uncancel()
+        except BaseException as e:
+            self.stop_reason = f"error: {type(e).__name__}: {e}"
+            raise
+        finally:
+            self._mark_end()
+            await self._close()
+            summary = self.summary()
+            self._write_summary(summary)
+            emit({"event": "end", **summary})
+            # only now: a second Ctrl-C during the cleanup is ignored rather than cutting it short
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                loop.remove_signal_handler(sig)
+        return summary
+
+    def _check_port_free(self) -> None:
+        """pymavlink binds udpin with SO_REUSEADDR, so a second SITL on a port would share it silently: a
+        plain bind, which the first one's socket refuses, finds out first."""
+        u = parse_uri(self.listen_uri)
+        if u.kind is not UriKind.UDPIN:
+            return
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            try:
+                probe.bind((u.host, u.port))
+            except OSError as e:
+                raise SitlError(f"--autopilot-listen {self.listen_uri}: {e.strerror or e}: is another SITL (or "
+                                "autopilot) listening there?") from None
+
+    async def _open(self) -> None:
+        o = self.o
+        self._check_port_free()
+        o.out.mkdir(parents=True, exist_ok=True)
+        self._csv = TruthCsv(o.out / "truth.csv")
+        self._tlog = TlogWriter(o.out / "sim.tlog", origin=self.world.origin)
+        try:
+            await self.autopilot.start()  # first: a port in use then fails before any pty is made
+            await self.mti.start()
+            self.gps.open()
+        except LinkError as e:
+            raise SitlError(f"--autopilot-listen {self.listen_uri}: {e}") from None
+        except OSError as e:
+            raise SitlError(f"cannot set up the serial twins: {e}") from None
+        emit({"event": "ready", "mti": str(o.mti_link), "gps": str(o.gps_link), "autopilot": self.listen_uri,
+              "out": str(o.out), "pid": os.getpid()})
+
+    async def _close(self) -> None:
+        # each step on its own: one failing must not leave a pty, a symlink or a socket behind
+        with contextlib.suppress(Exception):
+            self.mti.close()
+        with contextlib.suppress(Exception):
+            self.gps.close()
+        with contextlib.suppress(Exception):
+            await self.autopilot.stop()
+        with contextlib.suppress(Exception):
+            self._write_backlog()
+        if self._csv is not None:
+            with contextlib.suppress(Exception):
+                self._csv.close()
+        if self._tlog is not None:
+            with contextlib.suppress(Exception):
+                self._tlog.close()
+
+    async def _wait_for_app(self) -> None:
+        """Hold the clock until the app has configured the MTi (GoToMeasurement) and been heard on the
+        autopilot link (a udpin endpoint can send SCALED_PRESSURE only then), or the start timeout passes."""
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        deadline = t0 + self.o.start_timeout_s
+        gcs = self.cfg.links.autopilot.gcs_sysid
+        while True:
+            self.app_configured_mti = (self.mti.state is EmulatorState.MEASUREMENT
+                                       and self.mti.stats.measurement_requests > 0)
+            self.app_heard = self.autopilot.link.last_heard(gcs) is not None
+            if (self.app_configured_mti and self.app_heard) or loop.time() >= deadline:
+                break
+            await asyncio.sleep(START_POLL_S)
+        self.start_wait_s = loop.time() - t0
+        if not (self.app_configured_mti and self.app_heard):
+            missing = [w for w, ok in (("configured the MTi", self.app_configured_mti),
+                                       (f"been heard on {self.listen_uri}", self.app_heard)) if not ok]
+            warn(f"the app has not {' nor '.join(missing)} within {self.o.start_timeout_s:g} s; starting the "
+                 "clock anyway")
+        # everything set up so far (numba, pymavlink, the config) is long-lived: out of the collector's sight, so
+        # a full collection in the run is short (the first one otherwise took ~90 ms, a late paced sample)
+        gc.freeze()
+        self.started = True
+        self.cpu_start = time.process_time()
+        self.wall_start = time.monotonic()
+        emit({"event": "start", "t_s": 0.0, "speed": self.o.speed_label, "duration_s": self.duration_s,
+              "app_configured_mti": self.app_configured_mti, "app_heard": self.app_heard,
+              "waited_s": round(self.start_wait_s, 3)})
+
+    async def _steps(self) -> None:
+        world, mti, gps, ap = self.world, self.mti, self.gps, self.autopilot
+        csv, tlog = self._csv, self._tlog
+        assert csv is not None and tlog is not None
+        prof = self.profile
+        pc = time.perf_counter
+        mono = time.monotonic
+        dt, n_steps, rate, every = self.dt_s, self.n_steps, self.command_rate_hz, self.truth_every
+        state_every, log_samples = self.sim_state_every, self.o.log_samples
+        lockstep = self.o.speed is None
+        backlog = self._backlog
+        put = backlog.append
+        wall_per_step = 0.0 if lockstep else dt / self.o.speed
+        interval = self.o.progress_interval_s
+        row = np.empty(len(TRUTH_COLUMNS))
+        wall0 = self.wall_start
+        next_tick = wall0 + interval
+        prev_period: int | None = None
+        last_ours: tuple[int, int, int] | None = None
+        ap_cfg = self.cfg.links.autopilot
+        ch_thr, ch_rud, ch_stern = ap_cfg.thruster.channel, ap_cfg.rudder.channel, ap_cfg.stern_plane.channel
+        rpm = rudder = stern = 0.0
+        pwm: tuple[int, ...] = ()
+        k = 0
+        while n_steps is None or k < n_steps:
+            t = k * dt
+            if not lockstep:
+                a = pc()
+                lag = mono() - (wall0 + k * wall_per_step)
+                if lag < 0.0:
+                    await asyncio.sleep(-lag)
+                else:
+                    self.max_lag_s = max(self.max_lag_s, lag)
+                    await asyncio.sleep(0)  # behind the schedule: still let the readers run
+                prof.wait_s += pc() - a
+            self._t_s = t
+            a = pc()
+            ws = world.sense()
+            b = pc()
+            prof.sense_s += b - a
+            period = command_period_index(t, rate)
+            due = period != prev_period
+            prev_period = period
+            if ws.gps is not None:
+                gps.send(ws.gps)
+                if log_samples:
+                    put((tlog.write_gps, (ws.gps,)))
+                c = pc()
+                prof.gps_s += c - b
+                b = c
+            if ws.depth is not None:
+                ap.send_scaled_pressure(ws.depth.depth_m)
+                if log_samples:
+                    put((tlog.write_depth, (ws.depth,)))
+                c = pc()
+                prof.depth_s += c - b
+                b = c
+            sent = mti.send_sample(ws.imu)
+            if log_samples:
+                put((tlog.write_imu, (ws.imu,)))
+            truth_row = k % every == 0
+            if k % state_every == 0:
+                put((tlog.write_truth, (ws.truth,)))
+            c = pc()
+            prof.mti_s += c - b
+            if due:
+                self.due_samples += 1
+                if lockstep:
+                    logged = prof.log_s
+                    sent = await self._answer(ws.imu, sent)
+                    prof.wait_s += (pc() - c) - (prof.log_s - logged)  # the log written meanwhile is log_s's
+            if not sent:
+                self.samples_not_sent += 1
+            a = pc()
+            # the plant's three outputs only (a sixth of reading all 16); the command holds until they change
+            ours = (ap.output_pwm(ch_thr, t), ap.output_pwm(ch_rud, t), ap.output_pwm(ch_stern, t))
+            changed = ours != last_ours
+            if changed:
+                last_ours = ours
+                pwm = ap.pwm_outputs(t)
+                rpm, rudder, stern = ap.plant_inputs(pwm=pwm)
+                world.set_command(rudder, stern, rpm)
+            if changed:
+                put((tlog.write_command, (ActuatorCommand(t_s=t, thruster_rpm=rpm, rudder_rad=rudder,
+                                                          stern_plane_rad=stern, thruster_on=rpm != 0.0),)))
+                # the outputs themselves as well, from which a replay recovers the commands exactly
+                # (ACTUATOR_CONTROL_TARGET carries float32)
+                put((tlog.write_message, (t, mav2.MAVLink_servo_output_raw_message(
+                    int(t * 1e6) & 0xFFFFFFFF, 0, *pwm[:16]))))
+            if truth_row:
+                world.record(row)
+                put((csv.add, (row.copy(),)))
+            world.advance()
+            prof.plant_s += pc() - a
+            if not lockstep or len(backlog) > LOG_BACKLOG_MAX:
+                self._write_backlog()
+            k += 1
+            self.steps = k
+            self._last_truth = ws.truth
+            now = mono()
+            if now >= next_tick:
+                next_tick = now + interval
+                self._tick(now)
+        self._t_s = k * dt
+        self._write_backlog()
+        self._mark_end()
+        if self.app_configured_mti:  # someone reads the pty
+            await self._drain_mti()
+
+    def _mark_end(self) -> None:
+        if math.isnan(self.wall_end):
+            self.wall_end = time.monotonic()
+            self.cpu_end = time.process_time()
+
+    async def _drain_mti(self) -> None:
+        """At the end of the run: give the app the samples still in the pty before it closes (a closing pty
+        discards them), for at most the answer timeout."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self.o.answer_timeout_s
+        await asyncio.sleep(MTI_WAIT_POLL_S)  # a write reaches the reader's queue a moment later
+        while self.mti.unread_bytes() > 0 and loop.time() < deadline:
+            await asyncio.sleep(MTI_WAIT_POLL_S)
+
+    async def _answer(self, imu: Any, sent: bool) -> bool:
+        """Lockstep: wait for the app's answer to this (first-of-period) sample; whether it went out."""
+        mti, ap = self.mti, self.autopilot
+        loop = asyncio.get_running_loop()
+        timeout = self.o.answer_timeout_s
+        if not sent:
+            # the app is (re)configuring the MTi, or nobody drains the pty (the app died): hold the clock at this
+            # period's start until the sample goes out; one that cannot within the timeout is not answered
+            deadline = loop.time() + timeout
+            while True:
+                if mti.plugged and mti.state is EmulatorState.MEASUREMENT:
+                    sent = mti.send_sample(imu)
+                if sent or loop.time() >= deadline:
+                    break
+                await asyncio.sleep(MTI_WAIT_POLL_S)
+            if not sent:
+                self.unanswerable += 1
+                if self.unanswerable == 1:
+                    warn(f"the AHRS sample at t_s={self._t_s:.2f} could not go out within {timeout:g} s (the MTi is "
+                         f"{mti.state.value}; is anyone reading {self.o.mti_link}?); going on. Further such samples "
+                         "are counted in the summary")
+                return False
+        # The app answers each due sample once; counting from now, the next answer is this sample's (after a
+        # timeout a late answer may stand in for one period, then the count is in step again).
+        target = ap.actuator_messages + self.messages_per_answer
+        backlog, prof, pc = self._backlog, self.profile, time.perf_counter
+        while backlog and ap.actuator_messages < target:
+            # the log while the app works on the sample, one write at a time between looks at the socket
+            a = pc()
+            fn, args = backlog.popleft()
+            fn(*args)
+            prof.log_s += pc() - a
+            await asyncio.sleep(0)
+        if not await ap.wait_actuator_messages(target, timeout):
+            self.answer_timeouts += 1
+            if self.answer_timeouts == 1:
+                warn(f"no answer from the app within {timeout:g} s to the AHRS sample at t_s={self._t_s:.2f} "
+                     "(it went out); going on: the autopilot's override timeout neutralises the outputs. Further "
+                     "timeouts are counted in the summary")
+        return True
+
+    def _write_backlog(self) -> None:
+        backlog = self._backlog
+        if not backlog:
+            return
+        a = time.perf_counter()
+        while backlog:
+            fn, args = backlog.popleft()
+            fn(*args)
+        self.profile.log_s += time.perf_counter() - a
+
+    def _tick(self, now: float) -> None:
+        """About once a wall second: flush the outputs (a kill then leaves them readable) and report."""
+        assert self._csv is not None and self._tlog is not None
+        self._write_backlog()
+        self._csv.flush()
+        self._tlog.flush()
+        ts = self._last_truth
+        sim_s = self.steps * self.dt_s
+        wall = max(now - self.wall_start, 1e-9)
+        emit({"event": "progress", "t_s": round(ts.t_s, 3), "north_m": round(ts.north_m, 3),
+              "east_m": round(ts.east_m, 3), "down_m": round(ts.down_m, 3), "heading_rad": round(ts.heading_rad, 5),
+              "ground_speed_mps": round(math.hypot(float(ts.vel_ned_mps[0]), float(ts.vel_ned_mps[1])), 3),
+              "speed": self.o.speed_label, "rtf": round(sim_s / wall, 2),
+              "answers": self.autopilot.actuator_messages // self.messages_per_answer,
+              "answer_timeouts": self.answer_timeouts, **self._autopilot_state()})
+
+    def _autopilot_state(self) -> dict[str, Any]:
+        """What the autopilot does: armed, the overrides it took, its three actuator outputs (PWM)."""
+        ap = self.autopilot
+        c = ap.cfg
+        pwm = ap.pwm_outputs()
+        return {"armed": ap.armed, "overrides": ap.stats.overrides_accepted,
+                "pwm": {"thruster": pwm[c.thruster.channel - 1], "rudder": pwm[c.rudder.channel - 1],
+                        "stern_plane": pwm[c.stern_plane.channel - 1]}}
+
+    # -- the summary -------------------------------------------------------------------------------
+    def summary(self) -> dict[str, Any]:
+        o = self.o
+        sim_s = self.steps * self.dt_s
+        wall = (self.wall_end - self.wall_start) if self.started else 0.0
+        rtf = sim_s / wall if wall > 0 else math.nan
+        prof = asdict(self.profile)
+        prof["other_s"] = wall - sum(prof.values()) if self.started else 0.0
+        mst = self.mti.stats
+        prof["mti_encode_s"], prof["mti_write_s"] = mst.encode_s, mst.write_s
+        ap, link = self.autopilot, self.autopilot.link
+        kept_up = None if o.speed is None else bool(self.started and rtf >= 0.98 * o.speed)
+        ts = self._last_truth
+        return {
+            "reason": self.stop_reason,
+            "scenario": self.world.scenario.name,
+            "seed": self.world.seed,
+            "mission": str(o.mission) if o.mission is not None else None,
+            "no_mission": o.no_mission,
+            "speed": o.speed_label,
+            "duration_s": self.duration_s,
+            "sim_time_s": round(sim_s, 6),
+            "wall_time_s": round(wall, 3),
+            "rtf": round(rtf, 3) if math.isfinite(rtf) else None,
+            "kept_up": kept_up,  # paced: whether the speed asked was reached (rtf is the speed reached)
+            "max_lag_s": round(self.max_lag_s, 4),
+            "steps": self.steps,
+            "step_us": round(1e6 * wall / self.steps, 1) if self.steps else None,
+            # the process's CPU time over the run: below the wall time when it waited or the machine was busy
+            "cpu_s": round(self.cpu_end - self.cpu_start, 3),
+            "due_samples": self.due_samples,
+            "answers_received": ap.actuator_messages // self.messages_per_answer,
+            "answer_timeouts": self.answer_timeouts,
+            "unanswerable_samples": self.unanswerable,
+            "samples_not_sent": self.samples_not_sent,
+            "start_wait_s": round(self.start_wait_s, 3),
+            "app_configured_mti": self.app_configured_mti,
+            "app_heard": self.app_heard,
+            "truth_rows": self._csv.rows if self._csv is not None else 0,
+            "truth_rate_hz": o.truth_rate_hz,
+            "final_truth": None if ts is None else {"t_s": ts.t_s, "north_m": ts.north_m, "east_m": ts.east_m,
+                                                    "down_m": ts.down_m, "heading_rad": ts.heading_rad},
+            "profile_s": {k: round(v, 4) for k, v in prof.items()},
+            "mti": {"state": self.mti.state.value, **asdict(mst)},
+            "gps": {"epochs_sent": self.gps.epochs_sent, "bytes_written": self.gps.device.bytes_written,
+                    "dropped_bytes": self.gps.device.dropped_bytes},
+            "autopilot": {"armed": ap.armed, **asdict(ap.stats), "received": link.stats.received,
+                          "sent": link.stats.sent, "send_failures": link.stats.send_failures,
+                          "bad_frames": link.stats.bad_frames},
+            "heading_deviation_coeffs_rad": [float(v) for v in self.world.sensors.ahrs.deviation_coeffs_rad],
+            "outputs": {"truth_csv": str(o.out / "truth.csv"), "tlog": str(o.out / "sim.tlog"),
+                        "summary": str(o.out / "summary.json")},
+        }
+
+    def _write_summary(self, summary: dict[str, Any]) -> None:
+        path = self.o.out / "summary.json"
+        if not self.o.out.is_dir():
+            return
+        tmp = path.with_name(".summary.json.tmp")
+        with contextlib.suppress(OSError):
+            tmp.write_text(json.dumps(summary, indent=2) + "\n")
+            os.replace(tmp, path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    o = SitlOptions.from_args(build_parser().parse_args(argv))
+    try:
+        cfg = load_config(o.config, profiles=list(o.profiles))
+        sitl = Sitl(o, cfg)
+    except (ConfigError, SitlError) as e:
+        print(f"sitl: {e}", file=sys.stderr)
+        return 2
+    try:
+        asyncio.run(sitl.run())
+    except SitlError as e:
+        print(f"sitl: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:  # a second Ctrl-C during the cleanup
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
