@@ -17,14 +17,17 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/hrc-auv demo
 
+# two workers (the machine has two cores); a test file's tests stay together, in order, on one worker
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
 bench: $(STAMP)
+	$(BIN)/hrc-auv bench app
+	$(BIN)/hrc-auv bench sitl
 	$(BIN)/hrc-auv bench sim
 	$(BIN)/hrc-auv bench filter
 	$(BIN)/hrc-auv bench ks

@@ -437,7 +437,9 @@ class VehicleTick:
                     if not f.valid:
                         c.gps_invalid += 1
                         continue
-                    if math.isfinite(self.t_s) and f.t_s <= self.t_s + PLACEMENT_TOL_S:
+                    # stamped before the last sample processed: it could have gone with an earlier one (the
+                    # drivers stamp an arrival with the last sample's time: that is on time)
+                    if math.isfinite(self.t_s) and f.t_s < self.t_s - PLACEMENT_TOL_S:
                         c.gps_late += 1
                     if due is not None:
                         c.gps_superseded += 1

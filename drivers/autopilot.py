@@ -73,14 +73,17 @@ class LinkEvent:
     silence_s: float  # for lost: time since the last heartbeat; for regained: length of the outage
 
 
-def command_period_index(t_s: float, rate_hz: float) -> int:
-    """The command period a sample at navigation time ``t_s`` falls in, at ``rate_hz`` commands a second.
+def command_period_index(t_s: float, rate_hz: float, sample_dt_s: float = 0.01) -> int:
+    """The command period the AHRS sample at navigation time ``t_s`` closes, at ``rate_hz`` commands a second.
 
-    The app answers the *first* AHRS sample of each period with one actuator command to the autopilot
-    (``Autopilot.send_command``), so the command stream's rate comes from the sample timeline, not from a
-    wall-clock timer; the SITL's lockstep (``sim/sitl.py``) waits for that answer at the same samples, so
-    both sides compute this same function. The 1e-6 absorbs float rounding of k * dT * rate."""
-    return math.floor(t_s * rate_hz + 1e-6)
+    The app answers the *last* AHRS sample of each period (the one after which the next sample starts a new
+    period) with one actuator command to the autopilot (``Autopilot.send_command``), and the first sample
+    of all, so the command stream's rate comes from the sample timeline, not from a wall-clock timer. The
+    SITL's lockstep (``sim/sitl.py``) waits for that answer at the same samples (both sides compute this
+    function), and so everything it sends with the next sample (a GPS fix, a depth) reaches an app that has
+    finished the sample before: the app places it on the timeline of the sample it last processed, the
+    same in every run. ``sample_dt_s`` is the AHRS period; the 1e-6 absorbs float rounding of k dT."""
+    return math.floor((t_s + sample_dt_s) * rate_hz + 1e-6)
 
 
 def command_to_pwm(value: float, act: ActuatorPwmConfig) -> int:
@@ -286,15 +289,24 @@ class Autopilot:
             await asyncio.sleep(period)
 
     # -- arming -----------------------------------------------------------------------------------
-    async def arm(self) -> None:
-        await self._arm_disarm(True)
+    async def arm(self, sent: bool = False) -> None:
+        await self._arm_disarm(True, sent)
 
-    async def disarm(self) -> None:
-        await self._arm_disarm(False)
+    async def disarm(self, sent: bool = False) -> None:
+        await self._arm_disarm(False, sent)
 
-    async def _arm_disarm(self, arm: bool) -> None:
+    def send_arm(self, arm: bool) -> None:
+        """The first MAV_CMD_COMPONENT_ARM_DISARM now, in the caller's step (then ``arm(sent=True)`` waits for
+        its answer and resends if need be): the autopilot sees it before the next actuator command, at the
+        same place of the stream in every run."""
+        self.link.send(mav2.MAVLink_command_long_message(self.cfg.target_sysid, self.cfg.target_compid,
+                                                         MAV_CMD_COMPONENT_ARM_DISARM, 0, 1.0 if arm else 0.0,
+                                                         0, 0, 0, 0, 0, 0))
+
+    async def _arm_disarm(self, arm: bool, sent: bool = False) -> None:
         what = "arm" if arm else "disarm"
-        await self._command_long(MAV_CMD_COMPONENT_ARM_DISARM, (1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0), what)
+        await self._command_long(MAV_CMD_COMPONENT_ARM_DISARM, (1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0), what,
+                                 first_sent=sent)
         # The ACK says the autopilot took the command; its HEARTBEAT says what it is now.
         deadline = self.clock() + self.cfg.link_timeout_s
         while self.armed is not arm:
@@ -306,13 +318,15 @@ class Autopilot:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._armed_changed.wait(), remaining)
 
-    async def _command_long(self, command: int, params: tuple[float, ...], what: str) -> None:
+    async def _command_long(self, command: int, params: tuple[float, ...], what: str,
+                            first_sent: bool = False) -> None:
         cfg = self.cfg
         result: int | None = None
         with self.link.subscribe("COMMAND_ACK", sysid=cfg.target_sysid, maxsize=64) as acks:
             for attempt in range(cfg.command_retries):
-                self.link.send(mav2.MAVLink_command_long_message(cfg.target_sysid, cfg.target_compid, command,
-                                                                 attempt, *params))
+                if attempt or not first_sent:
+                    self.link.send(mav2.MAVLink_command_long_message(cfg.target_sysid, cfg.target_compid, command,
+                                                                     attempt, *params))
                 deadline = self.clock() + cfg.ack_timeout_s
                 while result is None:
                     remaining = deadline - self.clock()

@@ -195,7 +195,10 @@ class GpsDevice:
             try:
                 while not self._closing:
                     try:
-                        data = await asyncio.wait_for(reader.read(READ_CHUNK_BYTES), self.cfg.stale_timeout_s)
+                        # asyncio.timeout, not wait_for: no task of its own, so the fix reaches its consumer in the
+                        # loop turn after its bytes (the SITL's lockstep relies on it coming before the next sample)
+                        async with asyncio.timeout(self.cfg.stale_timeout_s):
+                            data = await reader.read(READ_CHUNK_BYTES)
                     except TimeoutError:
                         self._lost(LinkEventKind.STALE, f"no data for {self.cfg.stale_timeout_s:g} s")
                         break

@@ -116,7 +116,7 @@ class AutopilotEmulator:
         self._depth_source: Callable[[], float] = lambda: 0.0
         self.pressure_on_telemetry = pressure_on_telemetry
         self.stats = EmulatorStats()
-        self._actuator_waiters: list[tuple[int, asyncio.Future[None]]] = []
+        self._actuator_waiters: list[tuple[int, asyncio.Future[tuple[int, ...]]]] = []
         self._t0 = clock()
         self._tasks: list[asyncio.Task[None]] = []
 
@@ -149,28 +149,32 @@ class AutopilotEmulator:
         s = self.stats
         return s.overrides_accepted + s.set_servo_accepted + s.set_servo_refused
 
-    async def wait_actuator_messages(self, count: int, timeout_s: float) -> bool:
-        """Wait until ``actuator_messages`` reaches ``count``; False after ``timeout_s`` (wall) without."""
+    async def wait_actuator_messages(self, count: int, timeout_s: float) -> tuple[int, ...] | None:
+        """Wait until ``actuator_messages`` reaches ``count``: the 16 outputs as that message left them (a
+        message that comes after it, an arm command say, shows from the next answer on: the SITL's lockstep
+        holds these over the period, the same in every run); None after ``timeout_s`` (wall) without."""
         if self.actuator_messages >= count:
-            return True
-        fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+            return self.pwm_outputs()
+        fut: asyncio.Future[tuple[int, ...]] = asyncio.get_running_loop().create_future()
         waiter = (count, fut)
         self._actuator_waiters.append(waiter)
         try:
             async with asyncio.timeout(timeout_s):
-                await fut
-            return True
+                return await fut
         except TimeoutError:
-            return False
+            return None
         finally:
             with contextlib.suppress(ValueError):
                 self._actuator_waiters.remove(waiter)
 
     def _actuator_message(self) -> None:
         n = self.actuator_messages
+        snapshot: tuple[int, ...] | None = None
         for count, fut in self._actuator_waiters:
             if n >= count and not fut.done():
-                fut.set_result(None)
+                if snapshot is None:
+                    snapshot = self.pwm_outputs()
+                fut.set_result(snapshot)
 
     def _source_channel(self, out_index: int) -> int | None:
         func = self.functions[out_index]

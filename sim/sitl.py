@@ -15,11 +15,12 @@ One step k per AHRS period (``sim.dt_s``), in this order (the app's determinism 
     ws = world.sense()
     the GPS fix (if any) to the GPS pty, the depth (if any) as the autopilot's SCALED_PRESSURE
     the AHRS sample to the MTi pty
-    lockstep, at the first sample of a command period (``drivers.autopilot.command_period_index``):
-        wait for the app's one answer to that sample (one RC_CHANNELS_OVERRIDE, or three DO_SET_SERVO)
+    lockstep, at the last sample of a command period (``drivers.autopilot.command_period_index``):
+        wait for the app's one answer to that sample (one RC_CHANNELS_OVERRIDE, or three DO_SET_SERVO),
+        and take the autopilot's outputs as that answer left them, for the period
     world.set_command(the emulator's outputs now), world.record(row) when a truth row is due, world.advance()
 
-Speeds. ``--speed max`` is lockstep: the clock advances past a command period's first sample only once the
+Speeds. ``--speed max`` is lockstep: the clock advances past a command period's last sample only once the
 app has answered it, so nothing waits on a timer and nothing is dropped, and a seed gives the same track
 whatever the machine's load. The emulators' readers (the app's messages, the MTi handshake) run while the
 SITL waits there, so what the app sends takes effect at a command-period boundary; a wall-clock safety net
@@ -607,6 +608,7 @@ class Sitl:
         next_tick = wall0 + interval
         prev_period: int | None = None
         last_ours: tuple[int, int, int] | None = None
+        held: tuple[int, ...] | None = None  # lockstep: the outputs at the app's last answer
         ap_cfg = self.cfg.links.autopilot
         ch_thr, ch_rud, ch_stern = ap_cfg.thruster.channel, ap_cfg.rudder.channel, ap_cfg.stern_plane.channel
         rpm = rudder = stern = 0.0
@@ -628,7 +630,7 @@ class Sitl:
             ws = world.sense()
             b = pc()
             prof.sense_s += b - a
-            period = command_period_index(t, rate)
+            period = command_period_index(t, rate, dt)
             due = period != prev_period
             prev_period = period
             if ws.gps is not None:
@@ -657,17 +659,26 @@ class Sitl:
                 self.due_samples += 1
                 if lockstep:
                     logged = prof.log_s
-                    sent = await self._answer(ws.imu, sent)
+                    sent, answered = await self._answer(ws.imu, sent)
+                    if answered is not None:
+                        held = answered
                     prof.wait_s += (pc() - c) - (prof.log_s - logged)  # the log written meanwhile is log_s's
             if not sent:
                 self.samples_not_sent += 1
             a = pc()
-            # the plant's three outputs only (a sixth of reading all 16); the command holds until they change
-            ours = (ap.output_pwm(ch_thr, t), ap.output_pwm(ch_rud, t), ap.output_pwm(ch_stern, t))
+            # lockstep: the outputs as the app's last answer left them, held over the period (what it sent after
+            # the answer, an arm command, takes effect at the next answer: the same sample in every run);
+            # paced, or when the app stops answering: the outputs now (the override timeout runs on them).
+            # Only the plant's three outputs are read (a sixth of reading all 16); the command holds until
+            # they change.
+            if held is not None and lockstep:
+                ours = (held[ch_thr - 1], held[ch_rud - 1], held[ch_stern - 1])
+            else:
+                ours = (ap.output_pwm(ch_thr, t), ap.output_pwm(ch_rud, t), ap.output_pwm(ch_stern, t))
             changed = ours != last_ours
             if changed:
                 last_ours = ours
-                pwm = ap.pwm_outputs(t)
+                pwm = held if held is not None and lockstep else ap.pwm_outputs(t)
                 rpm, rudder, stern = ap.plant_inputs(pwm=pwm)
                 world.set_command(rudder, stern, rpm)
             if changed:
@@ -711,8 +722,9 @@ class Sitl:
         while self.mti.unread_bytes() > 0 and loop.time() < deadline:
             await asyncio.sleep(MTI_WAIT_POLL_S)
 
-    async def _answer(self, imu: Any, sent: bool) -> bool:
-        """Lockstep: wait for the app's answer to this (first-of-period) sample; whether it went out."""
+    async def _answer(self, imu: Any, sent: bool) -> tuple[bool, tuple[int, ...] | None]:
+        """Lockstep: wait for the app's answer to this (last-of-period) sample: whether the sample went out, and
+        the autopilot's outputs as the answer left them (None: no answer)."""
         mti, ap = self.mti, self.autopilot
         loop = asyncio.get_running_loop()
         timeout = self.o.answer_timeout_s
@@ -732,7 +744,7 @@ class Sitl:
                     warn(f"the AHRS sample at t_s={self._t_s:.2f} could not go out within {timeout:g} s (the MTi is "
                          f"{mti.state.value}; is anyone reading {self.o.mti_link}?); going on. Further such samples "
                          "are counted in the summary")
-                return False
+                return False, None
         # The app answers each due sample once; counting from now, the next answer is this sample's (after a
         # timeout a late answer may stand in for one period, then the count is in step again).
         target = ap.actuator_messages + self.messages_per_answer
@@ -744,13 +756,14 @@ class Sitl:
             fn(*args)
             prof.log_s += pc() - a
             await asyncio.sleep(0)
-        if not await ap.wait_actuator_messages(target, timeout):
+        outputs = await ap.wait_actuator_messages(target, timeout)
+        if outputs is None:
             self.answer_timeouts += 1
             if self.answer_timeouts == 1:
                 warn(f"no answer from the app within {timeout:g} s to the AHRS sample at t_s={self._t_s:.2f} "
                      "(it went out); going on: the autopilot's override timeout neutralises the outputs. Further "
                      "timeouts are counted in the summary")
-        return True
+        return True, outputs
 
     def _write_backlog(self) -> None:
         backlog = self._backlog

@@ -51,6 +51,7 @@ from app.vehicle import (
     VehicleTick,
 )
 from drivers.autopilot import command_period_index
+from drivers.tlog import press_abs_hpa_to_depth_m
 
 log = logging.getLogger(__name__)
 
@@ -94,7 +95,11 @@ class NavService:
         self.stats = NavStats()
         self._imu_q: asyncio.Queue[ImuSample] = asyncio.Queue(maxsize=IMU_QUEUE_SAMPLES)
         self._gps_in: list[GpsFix] = []
-        self._depth_sub: Any = autopilot.subscribe_depth(maxsize=256) if autopilot is not None else None
+        # the autopilot's pressure straight from its link (offered as each datagram is read, not through the
+        # driver's receive task): stamped with the last sample's time when the next sample is stepped, so in
+        # the SITL's lockstep a depth sent with a sample lands on that sample in every run
+        self._depth_sub: Any = autopilot.link.subscribe("SCALED_PRESSURE", sysid=cfg.links.autopilot.target_sysid,
+                                                        maxsize=256) if autopilot is not None else None
         self._last_period = -(2**62)
         self.last_imu_wall_s = math.nan
         self.last_gps: GpsFix | None = None
@@ -107,6 +112,7 @@ class NavService:
         self._started = False
         self._tasks: set[asyncio.Task[Any]] = set()
         self.command_rate_hz = cfg.links.autopilot.command_rate_hz
+        self.sample_dt_s = 1.0 / cfg.sensors.ahrs.rate_hz
 
     # -- the navigation timeline for the drivers --------------------------------------------------
     def nav_clock(self) -> float:
@@ -128,6 +134,8 @@ class NavService:
         self.bus.publish(Topic.EVENT, AppliedEvent(t, event, res))
         self._publish_pending()
         if res.accepted and self.autopilot is not None and self.tick.armed != was_armed:
+            # the first command now (before the next actuator command), its answer awaited in the background
+            self.autopilot.send_arm(self.tick.armed)
             self._background(self._arm_autopilot(self.tick.armed))
         return res
 
@@ -150,10 +158,10 @@ class NavService:
         from drivers.autopilot import AutopilotError
 
         ap = self.autopilot
-        if ap is None or ap.armed is arm:
+        if ap is None:
             return
         try:
-            await (ap.arm() if arm else ap.disarm())
+            await (ap.arm(sent=True) if arm else ap.disarm(sent=True))
         except AutopilotError as e:
             if arm and self.tick.armed:
                 self.tick.apply(Failsafe("autopilot", f"the autopilot did not arm: {e}", FailsafeAction.ABORT))
@@ -256,7 +264,7 @@ class NavService:
         depth = self._drain_depth()
         tick = self.tick
         out = tick.step(imu, gps, depth)
-        period = command_period_index(imu.t_s, self.command_rate_hz)
+        period = command_period_index(imu.t_s, self.command_rate_hz, self.sample_dt_s)
         if period != self._last_period:
             self._last_period = period
             if self.autopilot is not None:
@@ -297,13 +305,11 @@ class NavService:
         sub = self._depth_sub
         if sub is None:
             return ()
+        t = self.tick.t_s
         out = []
-        while True:
-            d = sub.get_nowait()
-            if d is None:
-                break
-            if math.isfinite(d.t_s):  # a reading before the first AHRS sample has no place on the timeline
-                out.append(d)
+        while (msg := sub.get_nowait()) is not None:
+            if math.isfinite(t):  # a reading before the first AHRS sample has no place on the timeline
+                out.append(DepthSample(t_s=t, depth_m=press_abs_hpa_to_depth_m(msg.press_abs)))
         if out:
             self.last_depth_wall_s = self.clock()
         return tuple(out)

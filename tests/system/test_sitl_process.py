@@ -182,16 +182,16 @@ def lockstep_run(tmp_path_factory: pytest.TempPathFactory) -> Run:
 
 
 def test_lockstep_streams_every_sample_and_counts_one_answer_per_period(lockstep_run: Run) -> None:
-    """GIVEN the SITL in lockstep and an app on the real drivers that answers every period's first sample
+    """GIVEN the SITL in lockstep and an app on the real drivers that answers every period's last sample
     WHEN 30 s are simulated
     THEN the MTi driver decodes all 3000 samples 10 ms apart, a GPS fix arrives every second and a depth
-    every 0.1 s, every one of the 600 periods is answered and none timed out, and the vehicle turns under
+    every 0.1 s, every one of the 600 periods (and the first sample) is answered and none timed out, and the vehicle turns under
     the rudder from its heading (0 deg) towards the app's 90 deg with the thruster on."""
     r = lockstep_run
     s, app = r.summary, r.app
     assert r.rc == 0 and s["reason"] == "duration", s["reason"]
     n = round(LOCKSTEP_S * 100)
-    periods = round(LOCKSTEP_S * 20)
+    periods = round(LOCKSTEP_S * 20) + 1  # the last sample of each 50 ms period, and the first sample of all
     assert (s["steps"], s["due_samples"], s["answers_received"], s["answer_timeouts"]) == (n, periods, periods, 0)
     assert s["samples_not_sent"] == 0 and s["mti"]["frames_sent"] == n and s["mti"]["dropped_bytes"] == 0
     assert s["app_configured_mti"] and s["app_heard"]
@@ -237,8 +237,8 @@ def test_lockstep_takes_three_do_set_servo_as_one_answer(tmp_path: Path) -> None
     r = run_with_app(tmp_path, "--speed", "max", "--duration-s", "10", "--profile", str(profile),
                      app_extra=("--profile", str(profile)))
     s = r.summary
-    assert r.rc == 0 and (s["due_samples"], s["answers_received"], s["answer_timeouts"]) == (200, 200, 0)
-    assert s["autopilot"]["set_servo_accepted"] == 600 and s["autopilot"]["overrides_accepted"] == 0
+    assert r.rc == 0 and (s["due_samples"], s["answers_received"], s["answer_timeouts"]) == (201, 201, 0)
+    assert s["autopilot"]["set_servo_accepted"] == 3 * 201 and s["autopilot"]["overrides_accepted"] == 0
     assert float(truth_rows(r.rig.out / "truth.csv")[-1][TC["rpm"]]) > 300.0
 
 
@@ -297,7 +297,7 @@ def test_without_an_app_the_answer_timeouts_are_counted_and_the_run_ends(tmp_pat
     rig.assert_links_gone()
     assert end["reason"] == "duration" and end["steps"] == 100
     assert not end["app_configured_mti"] and not end["app_heard"]
-    assert end["due_samples"] == 20 and end["answer_timeouts"] == 20 and end["answers_received"] == 0
+    assert end["due_samples"] == 21 and end["answer_timeouts"] == 21 and end["answers_received"] == 0
     err = "".join(sitl.stderr)
     assert err.count("no answer from the app") == 1, err
     assert (rig.out / "summary.json").is_file() and len(truth_rows(rig.out / "truth.csv")) == 100
