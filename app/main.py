@@ -171,6 +171,7 @@ class App:
         self.failed: list[str] = []
         self.restarts: dict[str, list[float]] = {}
         self._stop = asyncio.Event()
+        self.started = time.monotonic()
 
     def _scaled(self) -> Config:
         """Silence timeouts of the sample streams divided by the SITL's speed (``--time-scale``)."""
@@ -325,12 +326,16 @@ class App:
         log.info("app: outputs neutral, overrides released, %s closed", recorder.path)
 
     def _write_summary(self, nav: Any, bus: Any, status: int) -> None:
+        from app.services.nav import period_stats_ms
+
         s = nav.stats
         info = {"status": status, "failed": self.failed, "samples": s.samples, "imu_dropped": s.imu_dropped,
                 "commands_sent": s.commands_sent, "tick_max_ms": round(1e3 * s.tick_max_s, 3),
                 "ahrs_failsafes": s.ahrs_failsafes, "autopilot_failsafes": s.autopilot_failsafes,
                 "bus_drops": bus.drops(), "tick": dict(vars(nav.tick.counters)),
-                "state": nav.tick.state.name}
+                "state": nav.tick.state.name, "imu_period_ms": period_stats_ms(nav.imu_arrivals),
+                # the process's CPU over its life, beside its wall time: the app's load on the companion
+                "cpu_s": round(time.process_time(), 3), "wall_s": round(time.monotonic() - self.started, 3)}
         with contextlib.suppress(OSError):
             (self.run_dir / "summary.json").write_text(json.dumps(info, indent=2) + "\n")
 

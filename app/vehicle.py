@@ -426,6 +426,8 @@ class VehicleTick:
     # ---------------------------------------------------------------- the step
 
     def _place(self, t: float, gps: Sequence[GpsFix], depth: Sequence[DepthSample]) -> GpsFix | None:
+        if not (gps or depth or self._gps_queue or self._depth_queue):
+            return None  # most samples: nothing arrived and nothing waits
         c = self.counters
         if gps:
             self._gps_queue.extend(gps)
@@ -507,8 +509,10 @@ class VehicleTick:
         self.last_nav = estimates
         if identified is not None:
             self._restart_with_current(t, identified)
-        notices = tuple(self._notices)
-        self._notices.clear()
+        notices: tuple[Notice, ...] = ()
+        if self._notices:
+            notices = tuple(self._notices)
+            self._notices.clear()
         return TickOutput(t_s=t, command=command, nav=estimates, mission=mission_out, gps=fix,
                           depth_m=self.depth_m, notices=notices, current_id=identified)
 

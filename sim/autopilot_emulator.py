@@ -117,6 +117,8 @@ class AutopilotEmulator:
         self.pressure_on_telemetry = pressure_on_telemetry
         self.stats = EmulatorStats()
         self._actuator_waiters: list[tuple[int, asyncio.Future[tuple[int, ...]]]] = []
+        # wall (monotonic) time of each actuator message, when someone measures the answers' latency
+        self.actuator_times: list[float] | None = None
         self._t0 = clock()
         self._tasks: list[asyncio.Task[None]] = []
 
@@ -169,6 +171,8 @@ class AutopilotEmulator:
 
     def _actuator_message(self) -> None:
         n = self.actuator_messages
+        if self.actuator_times is not None:
+            self.actuator_times.append(time.monotonic())
         snapshot: tuple[int, ...] | None = None
         for count, fut in self._actuator_waiters:
             if n >= count and not fut.done():

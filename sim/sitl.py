@@ -418,6 +418,7 @@ class Sitl:
         self.n_steps = None if self.duration_s is None else round(self.duration_s / self.dt_s)
         self.truth_every = max(1, round(1.0 / (o.truth_rate_hz * self.dt_s)))
         self.sim_state_every = max(1, round(1.0 / (o.sim_state_rate_hz * self.dt_s)))
+        self._due_sent: list[tuple[float, int]] = []  # (wall time written, the actuator message that answers)
         self._t_s = 0.0  # the simulated clock: the time of the step being made
         self.mti = MtiEmulator(o.mti_link, source_rate_hz=self.cfg.sensors.ahrs.rate_hz)
         self.gps = GpsEmulator(o.gps_link)
@@ -426,6 +427,7 @@ class Sitl:
                                                pressure_on_telemetry=False)
         except LinkError as e:
             raise SitlError(f"--autopilot-listen {self.listen_uri}: {e}") from None
+        self.autopilot.actuator_times = []  # the answers' latency, in the summary
         self.profile = Profile()
         self.steps = 0
         self.due_samples = 0
@@ -657,6 +659,8 @@ class Sitl:
             prof.mti_s += c - b
             if due:
                 self.due_samples += 1
+                if sent:  # when the sample that asks for an answer left, and which message will answer it
+                    self._due_sent.append((mono(), ap.actuator_messages + self.messages_per_answer))
                 if lockstep:
                     logged = prof.log_s
                     sent, answered = await self._answer(ws.imu, sent)
@@ -801,6 +805,19 @@ class Sitl:
                         "stern_plane": pwm[c.stern_plane.channel - 1]}}
 
     # -- the summary -------------------------------------------------------------------------------
+    def _latency(self) -> dict[str, float | int] | None:
+        """Wall time from writing each answer-asking AHRS sample to the pty to receiving the app's answer on
+        the autopilot link: p50, p99, max in ms (paced runs: in lockstep the SITL itself is in the loop)."""
+        times = self.autopilot.actuator_times
+        if not times or not self._due_sent:
+            return None
+        lat = [times[k - 1] - w for w, k in self._due_sent if k <= len(times) and times[k - 1] >= w]
+        if not lat:
+            return None
+        a = np.array(lat) * 1e3
+        return {"n": len(lat), "p50": round(float(np.percentile(a, 50)), 3),
+                "p99": round(float(np.percentile(a, 99)), 3), "max": round(float(a.max()), 3)}
+
     def summary(self) -> dict[str, Any]:
         o = self.o
         sim_s = self.steps * self.dt_s
@@ -833,6 +850,7 @@ class Sitl:
             "due_samples": self.due_samples,
             "answers_received": ap.actuator_messages // self.messages_per_answer,
             "answer_timeouts": self.answer_timeouts,
+            "answer_latency_ms": self._latency(),
             "unanswerable_samples": self.unanswerable,
             "samples_not_sent": self.samples_not_sent,
             "start_wait_s": round(self.start_wait_s, 3),

@@ -247,6 +247,9 @@ def sys_status(st: VehicleStatus, ctx: TelemetryContext) -> list[Msg]:
                     (st.autopilot, AUTOPILOT_BITS)):
         p, e, k = _bits(h, bits)
         present, enabled, health = present | p, enabled | e, health | k
+    # no geofence, and none breached: its health bit set (not present, not enabled), as ArduPilot reports
+    # the sensors it lacks; MAVProxy's fence module otherwise says "fence breach" on connect
+    health |= mavlink.MAV_SYS_STATUS_GEOFENCE
     mv = round(st.battery_v * 1e3) if math.isfinite(st.battery_v) and 0.0 <= st.battery_v < 65.535 else UINT16_MAX
     # current -1 and remaining -1: not measured
     return [mavlink.MAVLink_sys_status_message(present, enabled, health, 0, mv, -1, -1, 0, 0, 0, 0, 0, 0)]

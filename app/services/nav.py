@@ -29,6 +29,7 @@ import asyncio
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -56,6 +57,7 @@ from drivers.tlog import press_abs_hpa_to_depth_m
 log = logging.getLogger(__name__)
 
 IMU_QUEUE_SAMPLES = 2000  # 20 s at 100 Hz: the tick would have to stall that long before a sample is lost
+IMU_ARRIVALS_KEPT = 360_000  # an hour at 100 Hz of arrival times, for the period jitter in the run's summary
 WATCHDOG_PERIOD_S = 0.1
 
 
@@ -94,6 +96,7 @@ class NavService:
         self.arm_and_start = arm_and_start
         self.stats = NavStats()
         self._imu_q: asyncio.Queue[ImuSample] = asyncio.Queue(maxsize=IMU_QUEUE_SAMPLES)
+        self.imu_arrivals: deque[float] = deque(maxlen=IMU_ARRIVALS_KEPT)  # monotonic, as the driver gave them
         self._gps_in: list[GpsFix] = []
         # the autopilot's pressure straight from its link (offered as each datagram is read, not through the
         # driver's receive task): stamped with the last sample's time when the next sample is stepped, so in
@@ -224,9 +227,12 @@ class NavService:
 
     # -- tasks ------------------------------------------------------------------------------------
     async def run_imu(self, mti: Any) -> None:
-        """The MTi driver's samples into the tick's queue."""
+        """The MTi driver's samples into the tick's queue (and when each arrived, for the period's jitter)."""
         q = self._imu_q
+        arrivals = self.imu_arrivals
+        mono = time.monotonic
         async for s in mti:
+            arrivals.append(mono())
             if q.full():
                 q.get_nowait()
                 self.stats.imu_dropped += 1
@@ -375,3 +381,14 @@ class NavService:
             self.say(Severity.WARNING, f"GPS lost ({kind}: {ev.detail}): navigation goes on on the MA-INS")
         elif kind in ("connected", "reconnected"):
             self.say(Severity.INFO, f"GPS {kind}" + (f": {ev.detail}" if ev.detail else ""))
+
+
+def period_stats_ms(arrivals: deque[float] | list[float]) -> dict[str, float | int] | None:
+    """The AHRS period as the app received it (differences of successive arrivals): p50, p1, p99, max, ms."""
+    import numpy as np
+
+    if len(arrivals) < 3:
+        return None
+    d = np.diff(np.asarray(arrivals, dtype=float)) * 1e3
+    return {"n": int(d.size), "p1": round(float(np.percentile(d, 1)), 3), "p50": round(float(np.percentile(d, 50)), 3),
+            "p99": round(float(np.percentile(d, 99)), 3), "max": round(float(d.max()), 3)}

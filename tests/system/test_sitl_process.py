@@ -185,8 +185,8 @@ def test_lockstep_streams_every_sample_and_counts_one_answer_per_period(lockstep
     """GIVEN the SITL in lockstep and an app on the real drivers that answers every period's last sample
     WHEN 30 s are simulated
     THEN the MTi driver decodes all 3000 samples 10 ms apart, a GPS fix arrives every second and a depth
-    every 0.1 s, every one of the 600 periods (and the first sample) is answered and none timed out, and the vehicle turns under
-    the rudder from its heading (0 deg) towards the app's 90 deg with the thruster on."""
+    every 0.1 s, every one of the 600 periods (and the first sample) is answered and none timed out, and the
+    vehicle turns under the rudder from its heading (0 deg) towards the app's 90 deg with the thruster on."""
     r = lockstep_run
     s, app = r.summary, r.app
     assert r.rc == 0 and s["reason"] == "duration", s["reason"]

@@ -1,5 +1,5 @@
 """``hrc-auv sitl`` end to end: the SITL and the app as separate processes, flown in lockstep (issue 10's
-system tests). GIVEN the short surface plan of the demo, WHEN it is flown, THEN every item is reached at
+system tests). GIVEN a short surface plan (two legs, 490 m), WHEN it is flown, THEN every item is reached at
 the truth, the same seed gives the same estimates, a ground station in yet another process can fly it and
 read the current identified onboard, and Ctrl-C leaves nothing behind.
 """
@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from app.config import CONFIG_DIR, load_config
+from app.config import load_config
 from app.geo import Origin
 from app.mission_files import read_mission
 from drivers.tlog import read_tlog
@@ -27,7 +27,10 @@ from sim.world import TC
 from tools.sitl import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
-PLAN = CONFIG_DIR / "missions" / "demo.plan"
+PLAN = Path(__file__).resolve().parents[1] / "data" / "short.plan"  # two legs, 490 m: the demo's, shorter
+# after a circle manoeuvre the vehicle may point anywhere: one waypoint 400 m from the start leaves it room to
+# turn onto the leg (as the demo's first leg does)
+ONE_LEG = Path(__file__).resolve().parents[1] / "data" / "one_leg.plan"
 CFG = load_config()
 ORIGIN = Origin(CFG.sensors.gps.origin_lat_deg, CFG.sensors.gps.origin_lon_deg)
 SEED = 3
@@ -99,8 +102,8 @@ def test_a_ground_station_flies_a_waiting_vehicle_and_reads_the_current_identifi
                                 "--after-complete-s", "2", "--no-plot", "--json"),
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        fly = subprocess.run(hrc("gcs", "fly", str(PLAN), "--link", f"udpin:127.0.0.1:{port}", "--param",
-                                 "CID_ENABLE=1", "--param", "CID_DURATION_S=300", "--timeout-s", "600",
+        fly = subprocess.run(hrc("gcs", "fly", str(ONE_LEG), "--link", f"udpin:127.0.0.1:{port}", "--param",
+                                 "CID_ENABLE=1", "--param", "CID_DURATION_S=240", "--timeout-s", "600",
                                  "--connect-timeout-s", "120", "--json"),
                              capture_output=True, text=True, cwd=ROOT, timeout=300)
         _, err = sitl.communicate(timeout=120)
