@@ -206,6 +206,7 @@ class App:
                 raise AppError(f"--calibration {self.calibration}: {e}") from None
         bus = Bus()
         tick = VehicleTick(cfg, strategies=self.strategies, steer_on=self.strategies[0], noise=noise)
+        tick.warm_up()
         autopilot = Autopilot.from_config(cfg)
         nav = NavService(cfg, tick, bus, autopilot=autopilot, time_scale=self.time_scale,
                          arm_and_start=self.arm_and_start)

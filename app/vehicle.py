@@ -37,6 +37,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from dataclasses import replace as dc_replace
 from enum import IntEnum
 from typing import Any
 
@@ -287,6 +288,23 @@ class VehicleTick:
             else:
                 out[name] = make_strategy(name, self.cfg, self.origin, init)
         self.estimators = out
+
+    def warm_up(self) -> None:
+        """Build the strategies once and step them on a still sample, then forget them: the compiled kernels
+        load and the models are built before the first real sample (at the first fix this took 0.4 s, during
+        which 40 samples waited and their overrides with them)."""
+        if self.estimators or not self.names:
+            return
+        saved = self.init
+        self._build(StrategyInit())
+        still = ImuSample(t_s=0.0, quat_wxyz=(1.0, 0.0, 0.0, 0.0), roll_rad=0.0, pitch_rad=0.0, heading_rad=0.0,
+                          gyro_frd_radps=(0.0, 0.0, 0.0), accel_frd_mps2=(0.0, 0.0, -9.81))
+        cmd = _neutral(0.0)
+        for k in range(3):
+            for est in self.estimators.values():
+                est.step(dc_replace(still, t_s=0.01 * k), cmd, None)
+        self.estimators = {}
+        self.init = saved
 
     def _restart_with_current(self, t_s: float, res: CurrentIdResult) -> None:
         """The strategies start again from the steering estimate with the identified current."""

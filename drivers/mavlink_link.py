@@ -42,6 +42,7 @@ if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # mavutil was imported befor
     mavutil.set_dialect(mavutil.current_dialect)
 
 T = TypeVar("T")
+_CLOSED: Any = object()  # what a closed subscription's queue ends with
 
 _MAX_DATAGRAMS_PER_WAKEUP = 64  # drain a burst but give other callbacks their turn
 _READ_CHUNK = 4096
@@ -78,7 +79,6 @@ class Subscription(Generic[T]):
         self._on_close = on_close
         self._on_drop = on_drop
         self._closed = False
-        self._closed_event = asyncio.Event()
 
     @property
     def closed(self) -> bool:
@@ -95,32 +95,41 @@ class Subscription(Generic[T]):
 
     async def get(self, timeout_s: float | None = None) -> T:
         """The next item; TimeoutError after ``timeout_s``; LinkError once closed and drained."""
-        if not self._queue.empty():
-            return self._queue.get_nowait()
+        q = self._queue
+        if not q.empty():
+            item = q.get_nowait()
+            if item is _CLOSED:
+                raise LinkError("subscription closed")
+            return item
         if self._closed:
             raise LinkError("subscription closed")
-        getter = asyncio.ensure_future(self._queue.get())
-        closer = asyncio.ensure_future(self._closed_event.wait())
-        try:
-            done, _ = await asyncio.wait({getter, closer}, timeout=timeout_s,
-                                         return_when=asyncio.FIRST_COMPLETED)
-        finally:
-            closer.cancel()
-            if not getter.done():
-                getter.cancel()
-        if getter in done:
-            return getter.result()
-        if closer in done:
+        # one future, the queue's own (close() wakes it with a marker): a get costs one loop turn, which
+        # matters to a consumer woken at every AHRS sample
+        if timeout_s is None:
+            item = await q.get()
+        else:
+            try:
+                async with asyncio.timeout(timeout_s):
+                    item = await q.get()
+            except TimeoutError:
+                raise TimeoutError(f"nothing received within {timeout_s} s") from None
+        if item is _CLOSED:
             raise LinkError("subscription closed")
-        raise TimeoutError(f"nothing received within {timeout_s} s")
+        return item
 
     def get_nowait(self) -> T | None:
-        return None if self._queue.empty() else self._queue.get_nowait()
+        if self._queue.empty():
+            return None
+        item = self._queue.get_nowait()
+        return None if item is _CLOSED else item
 
     def close(self) -> None:
         if not self._closed:
             self._closed = True
-            self._closed_event.set()
+            q = self._queue
+            if q.full():  # room for the marker: the oldest item goes (the consumer is closing anyway)
+                q.get_nowait()
+            q.put_nowait(_CLOSED)  # type: ignore[arg-type]
             self._on_close(self)
 
     def __aiter__(self) -> Subscription[T]:

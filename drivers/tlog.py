@@ -65,6 +65,7 @@ import struct
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from dataclasses import replace as dc_replace
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Protocol
@@ -519,6 +520,18 @@ STREAMS: dict[str, str] = {
 }
 
 
+@dataclass(frozen=True, slots=True)
+class TickStep:
+    """One AHRS sample's step as the app's recorder logged it, in record order: the GPS fixes and depth
+    readings handed to the tick with the sample, the sample, and the command the tick gave (what a replay
+    feeds a ``VehicleTick`` to get the same estimates)."""
+
+    imu: ImuSample
+    gps: tuple[GpsFix, ...]
+    depth: tuple[DepthSample, ...]
+    command: ActuatorCommand | None
+
+
 @dataclass
 class TlogContents:
     """The samples of one tlog, as the project's message types."""
@@ -531,6 +544,7 @@ class TlogContents:
     truth: list[TruthRecord] = field(default_factory=list)
     nav: list[NavEstimate] = field(default_factory=list)
     texts: list[tuple[float, int, str]] = field(default_factory=list)  # STATUSTEXT of COMP_SAMPLES: t_s, severity
+    steps: list[TickStep] = field(default_factory=list)  # read_tlog(steps=True): the samples with their inputs
     origin: Origin | None = None
     message_counts: Counter[str] = field(default_factory=Counter)
     records: int = 0
@@ -595,7 +609,8 @@ def _keeper(streams: Iterable[str] | None) -> Any:
 
 
 def read_tlog(path: str | Path, require: Iterable[str] = (), origin: Origin | None = None,
-              allow_truncated: bool = True, streams: Iterable[str] | None = None) -> TlogContents:
+              allow_truncated: bool = True, streams: Iterable[str] | None = None,
+              steps: bool = False) -> TlogContents:
     """Read a tlog written by ``TlogWriter`` back into the project's samples.
 
     ``require`` names streams (keys of ``STREAMS``) that must be present, else TlogError names their
@@ -603,7 +618,9 @@ def read_tlog(path: str | Path, require: Iterable[str] = (), origin: Origin | No
     the samples before the cut and sets ``truncated`` / ``truncated_at_byte`` (TlogError instead when
     ``allow_truncated`` is false). ``origin`` overrides the file's GPS_GLOBAL_ORIGIN for the truth.
     ``streams``: read only these (keys of ``STREAMS``, and ``"texts"``), skipping the rest undecoded
-    (``records`` then counts the records decoded); the default reads everything.
+    (``records`` then counts the records decoded); the default reads everything. ``steps``: also group the
+    samples in record order (``TickStep``: each AHRS sample with the fixes and depths logged since the one
+    before, and the command logged after it), as the app's recorder writes them.
     """
     p = Path(path)
     if not p.is_file():
@@ -624,6 +641,8 @@ def read_tlog(path: str | Path, require: Iterable[str] = (), origin: Origin | No
     last_us: int | None = None
     incomplete = 0
     in_garbage = False
+    step_gps: list[GpsFix] = []
+    step_depth: list[DepthSample] = []
     try:
         for msg, end in records:
             if msg is END:
@@ -653,6 +672,10 @@ def read_tlog(path: str | Path, require: Iterable[str] = (), origin: Origin | No
                         incomplete += 1
                     else:
                         out.imu.append(imu)
+                        if steps:
+                            out.steps.append(TickStep(imu, tuple(step_gps), tuple(step_depth), None))
+                            step_gps.clear()
+                            step_depth.clear()
                     group.clear()
                 elif mtype in ("HIGHRES_IMU", "ATTITUDE"):
                     group[mtype] = (us, msg)
@@ -660,9 +683,11 @@ def read_tlog(path: str | Path, require: Iterable[str] = (), origin: Origin | No
                     group[f"DFA{msg.array_id}"] = (us, msg)
                 elif mtype == "GPS_RAW_INT":
                     out.gps.append(_gps_from(us, msg, _same(group, f"DFA{ARRAY_GPS}", us)))
+                    step_gps.append(out.gps[-1])
                 elif mtype == "SCALED_PRESSURE":
                     out.depth.append(DepthSample(t_s=tlog_us_to_t_s(us),
                                                  depth_m=press_abs_hpa_to_depth_m(msg.press_abs)))
+                    step_depth.append(out.depth[-1])
                 elif mtype == "ACTUATOR_CONTROL_TARGET":
                     c = list(msg.controls)
                     rest = _same(group, f"DFA{ARRAY_CMD}", us)
@@ -672,6 +697,9 @@ def read_tlog(path: str | Path, require: Iterable[str] = (), origin: Origin | No
                     out.commands.append(ActuatorCommand(t_s=tlog_us_to_t_s(us), thruster_rpm=c[2],
                                                         rudder_rad=c[0], stern_plane_rad=c[1],
                                                         thruster_on=c[3] > 0.5))
+                    if steps and out.steps and out.steps[-1].command is None \
+                            and out.steps[-1].imu.t_s == out.commands[-1].t_s:
+                        out.steps[-1] = dc_replace(out.steps[-1], command=out.commands[-1])
                 elif mtype == "GPS_GLOBAL_ORIGIN":
                     file_origin = Origin(msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1e3)
                 elif mtype == "STATUSTEXT":

@@ -234,7 +234,7 @@ def write_tlog(path: Path, res: RunResult, cfg: Config, rate_hz: float) -> None:
 
     origin = res.origin
     keep = set(decimation(res, rate_hz).tolist())
-    # merge the streams in time order; at equal times: truth, imu, depth, gps, command, nav
+    # merge the streams in time order; at equal times: truth, depth, gps, imu, command, nav
     with TlogWriter(path, origin=origin) as w:
         gi = di = 0
         gps, depth = res.gps, res.depth
@@ -242,13 +242,15 @@ def write_tlog(path: Path, res: RunResult, cfg: Config, rate_hz: float) -> None:
             t = imu.t_s
             if k in keep:
                 w.write_truth(_truth_from_row(res, k))
-            w.write_imu(imu)
+            # a step's inputs in the app recorder's order (drivers.tlog.TickStep): depth and fixes, the sample,
+            # the command
             while di < len(depth) and depth[di].t_s <= t + 1e-9:
                 w.write_depth(depth[di])
                 di += 1
             while gi < len(gps) and gps[gi].t_s <= t + 1e-9:
                 w.write_gps(gps[gi])
                 gi += 1
+            w.write_imu(imu)
             w.write_command(res.commands[k])
             for est in res.nav.values():
                 if k < len(est) and k % 10 == 0:

@@ -11,14 +11,16 @@ report and notice as STATUSTEXT, every event applied to the tick (ground-station
 parameters, failsafes) as a STATUSTEXT line, and every MAVLink message to and from each ground station
 byte for byte with its own ids (``Topic.GCS``), stamped with the navigation time of the last sample.
 
-Durability: the file is flushed at least every ``flush_period_s`` (1 s) of wall time, so a kill -9 loses
-at most the last second; what was flushed reads back up to the cut (``read_tlog`` reports the cut).
-The recorder reads the bus: if it ever falls behind, its queues drop the oldest items and the drops are
-counted (``Bus.drops()``) and said in the log, never holding up the 100 Hz path.
+Durability: what the bus queued is written every ``BATCH_S`` (0.1 s), the file flushed at least every
+``flush_period_s`` (1 s) of wall time, so a kill -9 loses at most the last second; what was flushed reads
+back up to the cut (``read_tlog`` reports the cut). The recorder reads the bus: if it ever falls behind, its
+queue drops the oldest items and the drops are counted (``Bus.drops()``) and said in the log, never holding
+up the 100 Hz path.
 """
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import math
 import time
@@ -34,6 +36,7 @@ from drivers.tlog import TlogWriter
 
 log = logging.getLogger(__name__)
 
+BATCH_S = 0.1  # how often the recorder writes what the bus queued (at 100 Hz: ten samples at a time)
 FULL_EVERY = 10  # every 10th estimate (10 Hz) also as GLOBAL_POSITION_INT and NAMED_VALUE_FLOATs
 RECORD_QUEUE = 2000  # 20 s of samples before the oldest are dropped
 
@@ -61,13 +64,11 @@ class Recorder:
         sub = self._sub
         try:
             while True:
-                try:
-                    item = await sub.get(self.flush_period_s)
-                except TimeoutError:
-                    item = None
-                while item is not None:  # catch up without yielding to the loop per item
+                # in batches: one wake-up every BATCH_S rather than one per AHRS sample (each costs a loop
+                # turn, as much as writing the sample); the file is flushed at least every flush_period_s
+                await asyncio.sleep(BATCH_S)
+                while (item := sub.get_nowait()) is not None:
                     self._write(*item)
-                    item = sub.get_nowait()
                 now = self.clock()
                 if now - self._last_flush >= self.flush_period_s:
                     self.writer.flush()

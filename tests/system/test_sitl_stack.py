@@ -95,6 +95,34 @@ def test_two_lockstep_runs_with_one_seed_give_identical_estimates(tmp_path: Path
     assert not diff, (len(diff), diff[:3])
 
 
+def test_the_logged_inputs_replayed_through_the_tick_give_the_logged_estimates(
+        flown: tuple[Path, dict[str, Any]]) -> None:
+    """The recorder logs the tick's inputs without loss: the same tick, fed the logged samples, fixes, depths
+    and commands (the pilot's commands, as the app gave them), gives the app's estimates to 1e-9 m (the
+    estimates are logged to about 1e-11 m)."""
+    from app.config import config_from_dict
+    from app.vehicle import VehicleTick
+
+    out, _ = flown
+    cfg = config_from_dict(json.loads((out / "app" / "config.json").read_text()))
+    c = read_tlog(out / "app" / "run.tlog", steps=True)
+    assert c.steps and all(s.command is not None for s in c.steps[:-1])
+    logged = {(e.strategy, round(e.t_s, 4)): e for e in c.nav}
+    tick = VehicleTick(cfg, strategies=("mains", "baseline"), steer_on="mains", pilot=False)
+    worst, compared = 0.0, 0
+    for s in c.steps:
+        if s.command is None:
+            continue
+        res = tick.step(s.imu, s.gps, s.depth, command=s.command)
+        for name, est in res.nav.items():
+            e = logged.get((name, round(s.imu.t_s, 4)))
+            if e is not None:
+                worst = max(worst, abs(e.north_m - est.north_m), abs(e.east_m - est.east_m))
+                compared += 1
+    assert compared > 2 * 0.9 * len(c.steps)
+    assert worst <= 1e-9, worst
+
+
 def test_a_ground_station_flies_a_waiting_vehicle_and_reads_the_current_identified_onboard(tmp_path: Path) -> None:
     port = free_udp_port()
     sitl = subprocess.Popen(hrc("sitl", "--no-mission", "--speed", "max", "--seed", str(SEED), "--gcs",
