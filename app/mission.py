@@ -594,3 +594,20 @@ class MissionLog:
     def add(self, out: MissionOutput) -> None:
         self.transitions.extend(out.transitions)
         self.reports.extend(out.reports)
+
+
+def mission_summary(mission: Mission, log: MissionLog, warnings: list[MissionIssue] | tuple[MissionIssue, ...] = ()
+                    ) -> dict[str, object]:
+    """The mission's outcome, JSON-ready: the final state, every item finished (when, how, the closest
+    approach), the items not reached, the transitions with their reasons (tools and reports read it)."""
+    return {
+        "final_state": mission.state.name,
+        "warnings": [str(w) for w in warnings],
+        "items": [{"seq": r.seq, "command": command_name(r.command), "outcome": r.outcome, "t_s": round(r.t_s, 2),
+                   "closest_m": None if not math.isfinite(r.closest_m) else round(r.closest_m, 2),
+                   "acceptance_radius_m": None if not math.isfinite(r.acceptance_radius_m)
+                   else r.acceptance_radius_m} for r in log.reports],
+        "not_reached": [it.seq for it in mission.items[len(log.reports):]],
+        "transitions": [{"t_s": round(t.t_s, 2), "from": t.from_state.name, "to": t.to_state.name,
+                         "reason": t.reason} for t in log.transitions],
+    }

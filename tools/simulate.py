@@ -374,21 +374,10 @@ def print_summary(info: dict[str, object], res: RunResult, out: Path) -> None:
 
 
 def mission_summary(mc: MissionController) -> dict[str, object]:
-    """The mission's outcome: every item, when it finished and by how much it was missed; the transitions."""
-    from app.mission import command_name
+    """The mission's outcome (``app.mission.mission_summary``) with what the guidance steered on."""
+    from app.mission import mission_summary as summary_of
 
-    return {
-        "steer_on": mc.steer_on,
-        "final_state": mc.mission.state.name,
-        "warnings": [str(w) for w in mc.warnings],
-        "items": [{"seq": r.seq, "command": command_name(r.command), "outcome": r.outcome, "t_s": round(r.t_s, 2),
-                   "closest_m": None if not math.isfinite(r.closest_m) else round(r.closest_m, 2),
-                   "acceptance_radius_m": None if not math.isfinite(r.acceptance_radius_m)
-                   else r.acceptance_radius_m} for r in mc.log.reports],
-        "not_reached": [it.seq for it in mc.mission.items[len(mc.log.reports):]],
-        "transitions": [{"t_s": round(t.t_s, 2), "from": t.from_state.name, "to": t.to_state.name,
-                         "reason": t.reason} for t in mc.log.transitions],
-    }
+    return {"steer_on": mc.steer_on, **summary_of(mc.mission, mc.log, mc.warnings)}
 
 
 def _run_with_progress(harness: Harness, quiet: bool) -> RunResult:
