@@ -128,7 +128,8 @@ def test_sigterm_neutralises_then_restart_keeps_parameters_then_kill9_leaves_a_r
         stack: Stack, gcs: GcsClient) -> None:
     run1 = stack.tmp / f"app{stack.app_runs}"
     rc, took = stack.stop_app(signal.SIGTERM)
-    assert rc == 0 and took < 3.0, stack.app_log()[-2000:]
+    print(f"SIGTERM to exit: {took:.3f} s")
+    assert rc == 0 and took < 2.0, stack.app_log()[-2000:]  # issue 9: exit 0 within 2 s
     time.sleep(0.5)
     prog = stack.last_progress()
     assert prog is not None and prog["pwm"]["thruster"] == CFG.links.autopilot.thruster.pwm_trim
