@@ -522,9 +522,10 @@ def _field_info(model: type[BaseModel], loc: tuple[Any, ...]) -> tuple[Any, str]
     return info, unit
 
 
-def _bounds_text(info: Any, unit: str) -> str:
-    if info is None:
-        return ""
+def field_bounds(info: Any) -> tuple[Any, bool, Any, bool]:
+    """A schema field's bounds as ``(lo, lo_open, hi, hi_open)`` (None: unbounded), from its pydantic
+    constraints, as declared (int or float): for the error texts here and the MAVLink parameter table
+    (``app/params.py``)."""
     lo = hi = None
     lo_open = hi_open = False
     for m in info.metadata:
@@ -536,6 +537,13 @@ def _bounds_text(info: Any, unit: str) -> str:
                 lo, lo_open = v, name == "gt"
             else:
                 hi, hi_open = v, name == "lt"
+    return lo, lo_open, hi, hi_open
+
+
+def _bounds_text(info: Any, unit: str) -> str:
+    if info is None:
+        return ""
+    lo, lo_open, hi, hi_open = field_bounds(info)
     if lo is None and hi is None:
         return ""
     left = "(" if lo_open else "["

@@ -33,7 +33,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel
 
-from app.config import Config, ConfigError, replace
+from app.config import Config, ConfigError, field_bounds, replace
 
 PARAM_ID_MAX_LEN = 16  # MAVLink PARAM_VALUE.param_id is char[16], not null-terminated when full
 DEG_PER_RAD = math.degrees(1.0)
@@ -196,17 +196,9 @@ def _spec(param_id: str, key: str, scale: float, unit: str) -> ParamSpec:
         kind = "float"
     else:  # strings (paths, URIs), literals, tuples: never on the link
         raise ValueError(f"parameter {param_id}: {key} of type {ann} cannot be a MAVLink parameter")
-    lo = hi = None
-    lo_open = hi_open = False
-    for m in info.metadata:
-        for name in ("ge", "gt", "le", "lt"):
-            v = getattr(m, name, None)
-            if v is None:
-                continue
-            if name in ("ge", "gt"):
-                lo, lo_open = float(v), name == "gt"
-            else:
-                hi, hi_open = float(v), name == "lt"
+    lo_v, lo_open, hi_v, hi_open = field_bounds(info)
+    lo = None if lo_v is None else float(lo_v)
+    hi = None if hi_v is None else float(hi_v)
     if kind == "bool":
         lo, hi = 0.0, 1.0
     schema_unit = str(info.json_schema_extra.get("unit", "")) if isinstance(info.json_schema_extra, dict) else ""

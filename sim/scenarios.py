@@ -264,6 +264,23 @@ SCENARIOS: dict[str, Callable[..., Scenario]] = {
 }
 
 
+def run_option_error(cfg: Config, *, seed: int | None, duration_s: float | None, current_speed_mps: float | None,
+                     current_dir_deg: float | None, max_duration_s: float) -> str | None:
+    """What is wrong with a run's seed, duration and current options, naming the option and its range (the
+    in-process ``simulate`` and the SITL refuse the same values the same way); None when all are good."""
+    if seed is not None and seed < 0:
+        return f"--seed {seed}: must be 0 or more"
+    if duration_s is not None and not (0.0 < duration_s <= max_duration_s):
+        return f"--duration-s {duration_s}: allowed (0, {max_duration_s:g}] s"
+    vmax = cfg.environment.current.max_speed_mps
+    if current_speed_mps is not None and not (0.0 <= current_speed_mps <= vmax):
+        return (f"--current-speed-mps {current_speed_mps}: allowed [0, {vmax:g}] m/s "
+                "(environment.current.max_speed_mps, the vehicle's design limit)")
+    if current_dir_deg is not None and not (-360.0 <= current_dir_deg <= 360.0):
+        return f"--current-dir-deg {current_dir_deg}: allowed [-360, 360] deg"
+    return None
+
+
 def get_scenario(name: str, cfg: Config) -> Scenario:
     key = name if name in SCENARIOS else name.upper()
     if key not in SCENARIOS:

@@ -91,7 +91,7 @@ from drivers.uri import UriError, UriKind, parse_uri
 from sim.autopilot_emulator import AutopilotEmulator
 from sim.gps_emulator import GpsEmulator
 from sim.mti_emulator import EmulatorState, MtiEmulator
-from sim.scenarios import SCENARIOS, Scenario, get_scenario, plan_scenario
+from sim.scenarios import SCENARIOS, Scenario, get_scenario, plan_scenario, run_option_error
 from sim.world import TRUTH_COLUMNS, World, truth_csv_line
 
 MAX_DURATION_S = 7 * 24 * 3600.0
@@ -229,16 +229,10 @@ class SitlOptions:
 
 def check_options(o: SitlOptions, cfg: Config) -> None:
     """Refuse what the config's bounds or common sense refuse, naming the option and the range."""
-    if o.seed is not None and o.seed < 0:
-        raise SitlError(f"--seed {o.seed}: must be 0 or more")
-    if o.duration_s is not None and not (0.0 < o.duration_s <= MAX_DURATION_S):
-        raise SitlError(f"--duration-s {o.duration_s}: allowed (0, {MAX_DURATION_S:g}] s")
-    vmax = cfg.environment.current.max_speed_mps
-    if o.current_speed_mps is not None and not (0.0 <= o.current_speed_mps <= vmax):
-        raise SitlError(f"--current-speed-mps {o.current_speed_mps}: allowed [0, {vmax:g}] m/s "
-                        "(environment.current.max_speed_mps, the vehicle's design limit)")
-    if o.current_dir_deg is not None and not (-360.0 <= o.current_dir_deg <= 360.0):
-        raise SitlError(f"--current-dir-deg {o.current_dir_deg}: allowed [-360, 360] deg")
+    why = run_option_error(cfg, seed=o.seed, duration_s=o.duration_s, current_speed_mps=o.current_speed_mps,
+                           current_dir_deg=o.current_dir_deg, max_duration_s=MAX_DURATION_S)
+    if why is not None:
+        raise SitlError(why)
     if o.sea_state is not None and not (0 <= o.sea_state <= 4):
         raise SitlError(f"--sea-state {o.sea_state}: allowed 0-4 (environment.waves.sea_state)")
     if not (0.0 < o.answer_timeout_s <= 600.0):
@@ -434,6 +428,10 @@ class Sitl:
         self.answer_timeouts = 0
         self.samples_not_sent = 0  # AHRS samples the MTi emulator did not stream (not measuring, pty full)
         self.unanswerable = 0  # lockstep: due samples that could not go out within the timeout (not answered)
+        # lockstep: the actuator message count that answers the sample being waited for (0: none waited for);
+        # at the end, a stop (the mission complete, Ctrl-C) may have cut that wait before the answer came
+        self._answer_target = 0
+        self.answered = 0  # lockstep: due samples whose answer came within the timeout
         self.stop_reason = ""
         self.started = False
         self.app_configured_mti = False
@@ -760,8 +758,12 @@ class Sitl:
             fn(*args)
             prof.log_s += pc() - a
             await asyncio.sleep(0)
+        self._answer_target = target
         outputs = await ap.wait_actuator_messages(target, timeout)
-        if outputs is None:
+        self._answer_target = 0
+        if outputs is not None:
+            self.answered += 1
+        else:
             self.answer_timeouts += 1
             if self.answer_timeouts == 1:
                 warn(f"no answer from the app within {timeout:g} s to the AHRS sample at t_s={self._t_s:.2f} "
@@ -828,6 +830,7 @@ class Sitl:
         mst = self.mti.stats
         prof["mti_encode_s"], prof["mti_write_s"] = mst.encode_s, mst.write_s
         ap, link = self.autopilot, self.autopilot.link
+        lockstep = o.speed is None
         kept_up = None if o.speed is None else bool(self.started and rtf >= 0.98 * o.speed)
         ts = self._last_truth
         return {
@@ -848,8 +851,12 @@ class Sitl:
             # the process's CPU time over the run: below the wall time when it waited or the machine was busy
             "cpu_s": round(self.cpu_end - self.cpu_start, 3),
             "due_samples": self.due_samples,
-            "answers_received": ap.actuator_messages // self.messages_per_answer,
+            # lockstep: due samples answered in time; paced: the answers that came (the app's last neutral and
+            # release at its stop among them)
+            "answers_received": self.answered if lockstep else ap.actuator_messages // self.messages_per_answer,
             "answer_timeouts": self.answer_timeouts,
+            # a stop (the mission complete, Ctrl-C) came while the last due sample waited for its answer
+            "answer_pending_at_stop": self._answer_target != 0,
             "answer_latency_ms": self._latency(),
             "unanswerable_samples": self.unanswerable,
             "samples_not_sent": self.samples_not_sent,

@@ -20,7 +20,7 @@ import numpy as np
 from app.config import Config, ConfigError, load_config
 from sim.harness import TRUTH_COLUMNS, Harness, MissionController, RunResult
 from sim.nldm_reference import rotation_ned_from_body
-from sim.scenarios import SCENARIOS, Scenario, get_scenario
+from sim.scenarios import SCENARIOS, Scenario, get_scenario, run_option_error
 from sim.world import truth_csv_line
 from tools.cli import ToolError
 
@@ -62,16 +62,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _check_options(args: argparse.Namespace, cfg: Config) -> None:
-    if args.seed is not None and args.seed < 0:
-        raise ToolError(f"--seed {args.seed}: must be 0 or more")
-    if args.duration_s is not None and not (0.0 < args.duration_s <= MAX_DURATION_S):
-        raise ToolError(f"--duration-s {args.duration_s}: allowed (0, {MAX_DURATION_S:g}] s")
-    vmax = cfg.environment.current.max_speed_mps
-    if args.current_speed_mps is not None and not (0.0 <= args.current_speed_mps <= vmax):
-        raise ToolError(f"--current-speed-mps {args.current_speed_mps}: allowed [0, {vmax:g}] m/s "
-                        "(environment.current.max_speed_mps, the vehicle's design limit)")
-    if args.current_dir_deg is not None and not (-360.0 <= args.current_dir_deg <= 360.0):
-        raise ToolError(f"--current-dir-deg {args.current_dir_deg}: allowed [-360, 360] deg")
+    why = run_option_error(cfg, seed=args.seed, duration_s=args.duration_s, current_speed_mps=args.current_speed_mps,
+                           current_dir_deg=args.current_dir_deg, max_duration_s=MAX_DURATION_S)
+    if why is not None:
+        raise ToolError(why)
     rpm_max = cfg.vehicle.propeller.rpm_max
     if args.rpm is not None and not (0.0 <= args.rpm <= rpm_max):
         raise ToolError(f"--rpm {args.rpm}: allowed [0, {rpm_max:g}] rpm (vehicle.propeller.rpm_max)")

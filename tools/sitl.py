@@ -404,7 +404,8 @@ def _results(args: argparse.Namespace, out: Path, plan: Path | None) -> dict[str
     if sim_summary.exists():
         s = json.loads(sim_summary.read_text())
         info["sim"] = {k: s.get(k) for k in ("sim_time_s", "wall_time_s", "rtf", "answers_received",
-                                             "answer_timeouts", "due_samples", "steps", "seed") if k in s}
+                                             "answer_timeouts", "answer_pending_at_stop", "due_samples", "steps",
+                                             "seed") if k in s}
         if info.get("seed") is None:
             info["seed"] = s.get("seed")
     info["mission"] = _mission_outcome(contents)

@@ -11,6 +11,7 @@ which drifts kilometres, is refused with its reason or far off.
 from __future__ import annotations
 
 import json
+import os
 
 import pytest
 
@@ -19,8 +20,11 @@ from tools.current_sweep import BETA_TOL_DEG, SPEED_TOL, SweepRow, fly_s3, ident
 
 pytestmark = pytest.mark.slow
 
-# (V_c m/s, beta_c deg, seed): every speed, every quadrant, the hardest speed twice; seeds fixed beforehand
-CASES = ((0.1, 30.0, 1), (0.2, 120.0, 2), (0.3, 210.0, 3), (0.1, 300.0, 4))
+# (V_c m/s, beta_c deg, seed): every speed, every quadrant, the hardest speed twice; seeds fixed beforehand.
+# `make test` flies the slowest and the fastest current in opposite quadrants (about a minute of the suite's
+# six); `make test-full` (HRC_AUV_FULL=1) all four, and `hrc-auv current-sweep` the 48-run sweep of the figure.
+ALL_CASES = ((0.1, 30.0, 1), (0.2, 120.0, 2), (0.3, 210.0, 3), (0.1, 300.0, 4))
+CASES = ALL_CASES if os.environ.get("HRC_AUV_FULL") == "1" else (ALL_CASES[0], ALL_CASES[2])
 # The model residual (GPS minus the VDNM run without current) reaches the same figures at 1800 s: over 48
 # runs of ``hrc-auv current-sweep --duration-s 1800 --seeds 4`` its worst errors were 1.2 deg and 3.8 %
 # (GPS 1.5 deg, 3.4 %); it carries the same GPS error, the model adds little over a circle.
@@ -43,7 +47,7 @@ def _of(rows: list[SweepRow], source: str) -> list[SweepRow]:
     return [r for r in rows if r.source == source]
 
 
-def test_gps_meets_2_deg_and_10_percent_at_every_speed_and_quadrant(sweep: list[SweepRow]) -> None:
+def test_gps_meets_2_deg_and_10_percent_at_each_speed_and_quadrant_flown(sweep: list[SweepRow]) -> None:
     gps = _of(sweep, "gps")
     assert len(gps) == len(CASES)
     for r in gps:

@@ -65,7 +65,10 @@ def test_a_short_mission_in_lockstep_reaches_every_item_at_the_truth(flown: tupl
     assert info["stopped_by"] == "mission complete" and info["mission"]["final_state"] == "COMPLETE"
     items = read_mission(PLAN).items
     assert [it["outcome"] for it in info["mission"]["items"]] == ["reached"] * len(items)
-    assert info["sim"]["answer_timeouts"] == 0 and info["sim"]["answers_received"] == info["sim"]["due_samples"]
+    sim = info["sim"]
+    # every command period answered; the stop at mission complete may cut the wait for the last one
+    assert sim["answer_timeouts"] == 0
+    assert sim["answers_received"] + int(sim["answer_pending_at_stop"]) == sim["due_samples"], sim
     tr = truth(out)
     for it in items:
         n, e = ORIGIN.to_ned(it.lat_deg, it.lon_deg)

@@ -91,6 +91,23 @@ def test_a_mission_starts_only_once_navigation_has_a_position(tick: VehicleTick)
     assert out.command.thruster_on
 
 
+def test_a_depth_beyond_depth_max_aborts_and_says_why(tick: VehicleTick) -> None:
+    """The depth the autopilot reports, placed on a sample, beyond guidance.max_depth_m (DEPTH_MAX_M) by more
+    than the 0.5 m margin: ABORT on that sample, its transition naming the depth and the key; thruster off."""
+    o = tick.origin
+    tick.step(imu(0.0), gps=[fix(0.0, o)])
+    tick.apply(UploadMission(plan(o)))
+    assert tick.apply(Arm()).accepted and tick.apply(StartMission()).accepted
+    limit = tick.cfg.guidance.max_depth_m
+    out = tick.step(imu(DT), depth=[DepthSample(DT, limit + 0.4)])  # within the margin: flies on
+    assert out.mission is not None and out.mission.state == MissionState.RUNNING
+    out = tick.step(imu(2 * DT), depth=[DepthSample(2 * DT, limit + 0.6)])
+    assert out.mission is not None and out.mission.state == MissionState.ABORT
+    (tr,) = out.mission.transitions
+    assert "beyond guidance.max_depth_m" in tr.reason and f"{limit + 0.6:.2f} m" in tr.reason
+    assert not tick.step(imu(3 * DT)).command.thruster_on
+
+
 def test_arm_and_start_are_idempotent_disarm_is_refused_while_flying(tick: VehicleTick) -> None:
     o = tick.origin
     tick.step(imu(0.0), gps=[fix(0.0, o)])
