@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-full lint bench clean venv
+.PHONY: demo test test-full lint bench golden golden-refly clean venv
 
 venv: $(STAMP)
 
@@ -17,15 +17,24 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/hrc-auv demo
 
-# two workers (the machine has two cores); a test file's tests stay together, in order, on one worker
+# two workers (the machine has two cores); a test file's tests stay together, in order, on one worker; files
+# go out in collection order (tests/conftest.py puts the long ones first), not xdist's by-count reorder
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder
 
 # the heavy sweeps at their full size (make test runs a small size of them)
 test-full: $(STAMP)
 	$(BIN)/ruff check .
-	HRC_AUV_FULL=1 $(BIN)/python -m pytest -q -n 2 --dist loadfile
+	HRC_AUV_FULL=1 $(BIN)/python -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder
+
+# the golden log's expected estimate again, after a deliberate change of the estimator (tools/golden.py);
+# golden-refly flies the SITL run again too (a change of the log format or of the SITL)
+golden: $(STAMP)
+	$(BIN)/python -m tools.golden
+
+golden-refly: $(STAMP)
+	$(BIN)/python -m tools.golden --refly
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
@@ -33,6 +42,7 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/hrc-auv bench app
 	$(BIN)/hrc-auv bench sitl
+	$(BIN)/hrc-auv bench replay
 	$(BIN)/hrc-auv bench sim
 	$(BIN)/hrc-auv bench filter
 	$(BIN)/hrc-auv bench ks

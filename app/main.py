@@ -21,7 +21,7 @@ within about a second.
 
 Outputs in the run folder (``--out``, default ``out/runs/<UTC time>``): ``run.tlog`` (the recorder),
 ``config.json`` (the resolved config of this run), ``params.toml`` (the parameter values at start),
-``app.log``.
+``calibration.toml`` (a copy of ``--calibration``, when given), ``app.log``. ``hrc-auv replay`` reads them.
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ import datetime as dt
 import json
 import logging
 import math
+import shutil
 import signal
 import sys
 import time
@@ -371,6 +372,9 @@ def run_from_args(args: argparse.Namespace) -> int:
         from app.params import write_param_file
 
         write_param_file(run_dir / "params.toml", table.values())
+        if args.calibration is not None and Path(args.calibration).is_file():
+            # beside the log, so a replay of this run uses the same Q and R (app.replay.CALIBRATION_FILE)
+            shutil.copyfile(args.calibration, run_dir / "calibration.toml")
         app = App(cfg, run_dir=run_dir, strategies=strategies, params=table, param_file=param_file,
                   mission_file=args.mission, arm_and_start=args.arm_and_start, calibration=args.calibration,
                   time_scale=args.time_scale)

@@ -267,6 +267,8 @@ class VehicleTick:
         self._gps_queue: list[GpsFix] = []
         self._depth_queue: list[DepthSample] = []
         self._notices: list[Notice] = []
+        # a replay without a pilot: the mission state the logged run was in (``replay_transition``)
+        self.replayed_state: MissionState | None = None
 
     # ---------------------------------------------------------------- navigation start
 
@@ -322,6 +324,15 @@ class VehicleTick:
                             current_speed_mps=res.V_c_mps, current_dir_rad=math.radians(res.beta_c_deg),
                             current_speed_std_mps=max(res.V_c_se_mps, 1e-3))
         self._build(init)
+
+    def replay_transition(self, t_s: float, to_state: MissionState) -> None:
+        """A replay without a pilot (external commands) tells the tick the logged run's mission transitions,
+        each before the first sample at or after its ``t_s``: entering CURRENT_ID starts collecting the circle
+        manoeuvre's fixes at ``t_s`` as the event did onboard, and leaving it identifies the current and
+        restarts the strategies at the same sample as onboard."""
+        if to_state == MissionState.CURRENT_ID and self.replayed_state != MissionState.CURRENT_ID:
+            self.circle.start(t_s)
+        self.replayed_state = to_state
 
     # ---------------------------------------------------------------- events
 
@@ -520,8 +531,9 @@ class VehicleTick:
         if self.circle.active and fix is not None:
             n, e = self.origin.to_ned(fix.lat_deg, fix.lon_deg)
             self.circle.add(fix.t_s, n, e)
-        if self.circle.active and mission_out is not None and mission_out.state != MissionState.CURRENT_ID:
-            identified = self._identify(t, mission_out.state)
+        state = mission_out.state if mission_out is not None else self.replayed_state
+        if self.circle.active and state is not None and state != MissionState.CURRENT_ID:
+            identified = self._identify(t, state)
         self.t_s = t
         self.last_imu = imu
         self.last_nav = estimates

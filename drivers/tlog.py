@@ -63,7 +63,7 @@ import math
 import os
 import struct
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from dataclasses import replace as dc_replace
 from pathlib import Path
@@ -108,8 +108,8 @@ GRAVITY_MPS2 = 9.81
 
 ARRAY_TRUTH = 1
 ARRAY_MTI = 2  # free accel, status word, counter, SampleTimeFine (older files)
-ARRAY_MTI2 = 6  # the same, then the float32 remainders of roll, pitch, heading and the quaternion
-ARRAY_GPS = 5  # latitude, longitude as float32 triples (exact doubles)
+ARRAY_MTI2 = 6  # the same, then the float32 remainders of roll, pitch, heading and the quaternion, then t_s's
+ARRAY_GPS = 5  # latitude, longitude, the rest of t_s after the record time: float32 triples (exact doubles)
 ARRAY_CMD = 7  # the float32 remainders of rudder, stern plane, rpm (exact doubles with the controls)
 ARRAY_NAV = 3  # u, v, r, heading, std N, std E, health (the current in NAMED_VALUE_FLOATs)
 ARRAY_NAV2 = 4  # the same, then current speed, direction, and north, east less their float32
@@ -283,6 +283,17 @@ def _rests(values: tuple[float, ...]) -> list[float]:
     return out
 
 
+def _t_rest(t_s: float, us: int) -> tuple[float, float, float]:
+    """What a record's timestamp (4 us grid) leaves of ``t_s``, as a float32 triple: the reader adds it back
+    (``_t_exact``) and has the double the tick used (the circle manoeuvre's fit and the placement of a fix on
+    its sample read the fixes' own times)."""
+    return _split3(t_s - tlog_us_to_t_s(us))  # exact: the two are within 2 us of each other
+
+
+def _t_exact(us: int, rest: Sequence[float]) -> float:
+    return tlog_us_to_t_s(us) + _join3(rest[0], rest[1], rest[2])  # zeros in a log without them: the record's
+
+
 def _join3(hi: float, mid: float, lo: float) -> float:
     return (hi + mid) + lo  # each sum exact: the parts do not overlap
 
@@ -414,7 +425,7 @@ class TlogWriter:
         rest = _rests((s.roll_rad, s.pitch_rad, s.heading_rad, qw, qx, qy, qz))
         self._emit(us, COMP_SAMPLES, mav2.MAVLink_debug_float_array_message, us, b"mti", ARRAY_MTI2,
                    _dfa((*s.free_accel_ned_mps2, *_split_u32(s.status_word), float(s.packet_counter & 0xFFFF),
-                         *_split_u32(s.sample_time_fine), *rest)))
+                         *_split_u32(s.sample_time_fine), *rest, *_t_rest(s.t_s, us))))
         self._emit(us, COMP_SAMPLES, mav2.MAVLink_attitude_quaternion_message,
                    ms, qw, qx, qy, qz, gx, gy, gz, [0.0, 0.0, 0.0, 0.0])
 
@@ -426,7 +437,7 @@ class TlogWriter:
         sats = _SATS_UNKNOWN if fix.num_sats < 0 else min(int(fix.num_sats), 254)
         alt_mm = round(fix.alt_m * 1e3) if math.isfinite(fix.alt_m) else 0
         self._emit(us, COMP_SAMPLES, mav2.MAVLink_debug_float_array_message, us, b"gps", ARRAY_GPS,
-                   _dfa((*_split3(fix.lat_deg), *_split3(fix.lon_deg))))
+                   _dfa((*_split3(fix.lat_deg), *_split3(fix.lon_deg), *_t_rest(fix.t_s, us))))
         self._emit(us, COMP_SAMPLES, mav2.MAVLink_gps_raw_int_message,
                    utc_us, fix_type, _deg_e7(fix.lat_deg), _deg_e7(fix.lon_deg), alt_mm,
                    _u16_or_unknown(fix.hdop, 100.0), _UINT16_UNKNOWN, _u16_or_unknown(fix.speed_mps, 100.0),
@@ -818,7 +829,8 @@ def _imu_from(group: dict[str, tuple[int, Any]], us: int, aq: Any) -> ImuSample 
             r = d[8:22]
             roll, pitch, yaw = _join3(roll, r[0], r[1]), _join3(pitch, r[2], r[3]), _join3(yaw, r[4], r[5])
             quat = tuple(_join3(q, r[6 + 2 * i], r[7 + 2 * i]) for i, q in enumerate(quat))  # type: ignore[assignment]
-    return ImuSample(t_s=tlog_us_to_t_s(us), quat_wxyz=quat, roll_rad=roll, pitch_rad=pitch,
+    t_s = _t_exact(us, dfa.data[22:25]) if dfa is not None and dfa.array_id == ARRAY_MTI2 else tlog_us_to_t_s(us)
+    return ImuSample(t_s=t_s, quat_wxyz=quat, roll_rad=roll, pitch_rad=pitch,
                      heading_rad=yaw, gyro_frd_radps=(hr.xgyro, hr.ygyro, hr.zgyro),
                      accel_frd_mps2=(hr.xacc, hr.yacc, hr.zacc),
                      free_accel_ned_mps2=free, mag_frd=(hr.xmag, hr.ymag, hr.zmag), status_word=status,
@@ -831,11 +843,13 @@ def _gps_from(us: int, m: Any, exact: Any = None) -> GpsFix:
     lon: float = m.lon / 1e7
     if m.fix_type <= 1 and m.lat == 0 and m.lon == 0:
         lat = lon = float("nan")
+    t_s = tlog_us_to_t_s(us)
     if exact is not None:  # the fix's doubles as the receiver's text gave them (1e-7 deg is about 1 cm)
         d = exact.data
         lat, lon = _join3(d[0], d[1], d[2]), _join3(d[3], d[4], d[5])
+        t_s = _t_exact(us, d[6:9])
     utc = (m.time_usec - TLOG_EPOCH_US) / 1e6 if m.time_usec else float("nan")
-    return GpsFix(t_s=tlog_us_to_t_s(us), lat_deg=lat, lon_deg=lon, alt_m=m.alt / 1e3, fix_quality=quality,
+    return GpsFix(t_s=t_s, lat_deg=lat, lon_deg=lon, alt_m=m.alt / 1e3, fix_quality=quality,
                   num_sats=m.satellites_visible if m.satellites_visible != _SATS_UNKNOWN else 0,
                   hdop=m.eph / 100.0 if m.eph != _UINT16_UNKNOWN else float("nan"),
                   speed_mps=m.vel / 100.0 if m.vel != _UINT16_UNKNOWN else float("nan"),

@@ -32,3 +32,17 @@ def cfg() -> Config:
 @pytest.fixture(scope="session")
 def plant(cfg: Config) -> Nldm:
     return Nldm.from_config(cfg.vehicle)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The slow files first, longest first (``slow(s=N)``: about N seconds on the development machine; a
+    file's order within stays as written): ``make test`` hands whole files to its two workers in collection
+    order, so the minute-long ones start at once and the many short ones fill in behind them, instead of one
+    worker finishing a long file alone at the end."""
+    weight: dict[str, float] = {}
+    for it in items:
+        m = it.get_closest_marker("slow")
+        if m is not None:
+            f = str(it.path)
+            weight[f] = max(weight.get(f, 0.0), float(m.kwargs.get("s", 1.0)))
+    items.sort(key=lambda it: -weight.get(str(it.path), 0.0))

@@ -16,6 +16,7 @@ BENCHES: dict[str, tuple[str, str]] = {
     "em": ("tools.bench_em", "EM over a 30 min run against pykalman"),
     "nmea": ("tools.bench_nmea", "the NMEA parser against pynmeagps"),
     "filter": ("tools.bench_filter", "the MA-INS batch replay and online step against filterpy"),
+    "replay": ("tools.bench_replay", "a logged run through the vehicle tick per strategy, against the batch kernel"),
     "app": ("tools.bench_app", "the app at real time against the emulators: CPU and AHRS-to-override latency"),
     "sitl": ("tools.bench_sitl", "the SITL in lockstep against the in-process harness on the same mission"),
 }

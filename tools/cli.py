@@ -20,6 +20,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sitl": ("tools.sitl", "the vehicle in software (SITL process) with the app flying it"),
     "gcs": ("tools.gcs", "a scriptable ground station: fly a plan, get and set parameters, watch"),
     "simulate": ("tools.simulate", "fly a scenario in-process (plant, sensors, estimators)"),
+    "replay": ("tools.replay", "a run's tlog through the vehicle tick: estimates against the log, metrics, plots"),
     "evaluate": ("tools.evaluate", "a scenario over many seeds: navigation figures per strategy (SPEC 14)"),
     "calibrate": ("tools.calibrate", "EM calibration of the MA-INS's Q and R from a tlog"),
     "em-eval": ("tools.em_eval", "EM-calibrated vs data-sheet Q and R on held-out seeds (RMS position ratio)"),

@@ -142,6 +142,7 @@ class Position:
     depth_m: float
     heading_deg: float  # NaN when the vehicle does not say
     t_s: float
+    time_boot_s: float = math.nan  # the vehicle's own time of the estimate (its time_boot_ms)
 
 
 @dataclass(frozen=True, slots=True)
@@ -433,7 +434,7 @@ class GcsClient:
         elif kind == "GLOBAL_POSITION_INT":
             hdg = math.nan if m.hdg == 0xFFFF else m.hdg / 100.0  # UINT16_MAX: heading unknown
             depth_m = -m.relative_alt / 1000.0 + 0.0  # + 0.0: the surface reads 0.0, not -0.0
-            s.position = Position(m.lat / DEG_E7, m.lon / DEG_E7, depth_m, hdg, t)
+            s.position = Position(m.lat / DEG_E7, m.lon / DEG_E7, depth_m, hdg, t, m.time_boot_ms / 1000.0)
 
     def _set_current(self, c: CurrentEstimate) -> None:
         old = self.state.current

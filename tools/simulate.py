@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from app.config import Config, ConfigError, load_config
+from app.messages import NavEstimate
 from sim.harness import TRUTH_COLUMNS, Harness, MissionController, RunResult
 from sim.nldm_reference import rotation_ned_from_body
 from sim.scenarios import SCENARIOS, Scenario, get_scenario, run_option_error
@@ -101,9 +102,13 @@ def write_nav_csv(path: Path, res: RunResult, rate_hz: float) -> None:
         f.write(",".join(NAV_COLUMNS) + "\n")
         for name, est in res.nav.items():
             for k in idx:
-                e = est[k]
-                f.write(f"{e.t_s!r},{name},{e.north_m!r},{e.east_m!r},{e.heading_rad!r},{e.u_mps!r},{e.v_mps!r},"
-                        f"{e.current_speed_mps!r},{e.current_dir_rad!r},{e.std_north_m!r},{e.std_east_m!r}\n")
+                f.write(nav_csv_line(name, est[k]))
+
+
+def nav_csv_line(name: str, e: NavEstimate) -> str:
+    """One nav.csv row (``NAV_COLUMNS``), floats repr-exact (simulate, sitl and replay write the same file)."""
+    return (f"{e.t_s!r},{name},{e.north_m!r},{e.east_m!r},{e.heading_rad!r},{e.u_mps!r},{e.v_mps!r},"
+            f"{e.current_speed_mps!r},{e.current_dir_rad!r},{e.std_north_m!r},{e.std_east_m!r}\n")
 
 
 def write_nav_png(path: Path, res: RunResult, title: str) -> None:
@@ -251,6 +256,20 @@ def write_tlog(path: Path, res: RunResult, cfg: Config, rate_hz: float) -> None:
                     w.write_nav(est[k])
 
 
+def write_replay_files(out: Path, cfg: Config, sc: Scenario, args: argparse.Namespace, names: list[str]) -> None:
+    """What ``hrc-auv replay`` needs beside run.tlog (``app.replay``): the estimators' config, their start,
+    the calibration they were given."""
+    from app.replay import CALIBRATION_FILE, CONFIG_FILE, NAV_START_FILE, write_nav_start
+    from sim.harness import strategy_init
+
+    (out / CONFIG_FILE).write_text(cfg.model_dump_json(indent=2) + "\n")
+    if names:
+        write_nav_start(out / NAV_START_FILE, strategy_init(sc, current_speed_mps=args.nav_vc0_mps,
+                                                            current_dir_deg=args.nav_beta_c_deg))
+    if args.calibration is not None:
+        shutil.copyfile(args.calibration, out / CALIBRATION_FILE)
+
+
 def _truth_from_row(res: RunResult, k: int):  # -> TruthSample
     from sim.truth import TruthSample
 
@@ -323,6 +342,7 @@ def run(args: argparse.Namespace) -> int:
         if not args.no_plot:
             write_track_png(tmp / "track.png", res, f"{sc.name}: {sc.description}")
         write_tlog(tmp / "run.tlog", res, harness.cfg, args.truth_rate_hz)
+        write_replay_files(tmp, cfg, sc, args, names)
         info = summary(res, wall)
         if controller is not None:
             info["mission"] = mission_summary(controller)

@@ -24,8 +24,10 @@ estimate at the AHRS rate: ``hrc-auv simulate``'s columns), ``track.png``, ``nav
 from __future__ import annotations
 
 import argparse
+import collections
 import contextlib
 import ctypes
+import itertools
 import json
 import math
 import os
@@ -333,6 +335,11 @@ def _watch(args: argparse.Namespace, lines: JsonLines, sitl: subprocess.Popen[by
     origin = _origin(load_config())
     last_print = 0.0
     seen_flying = False
+    # the truth comes about once a wall second, the estimate with the ground station's telemetry: the error is
+    # taken at the truth's time, on the estimates around it (in lockstep the newest estimate is seconds of
+    # simulated time away from the newest truth)
+    truth_due: list[tuple[float, float, float]] = []
+    estimates: collections.deque[tuple[float, float, float]] = collections.deque(maxlen=400)
     with GcsClient(f"udpin:127.0.0.1:{mon_port}", source_system=250) as client:
         while True:
             for obj in lines.read():
@@ -341,6 +348,7 @@ def _watch(args: argparse.Namespace, lines: JsonLines, sitl: subprocess.Popen[by
                     prog.t_s = float(obj.get("t_s", prog.t_s))
                     prog.rtf = float(obj.get("rtf", math.nan))
                     prog.truth_ne = (float(obj["north_m"]), float(obj["east_m"]))
+                    truth_due.append((prog.t_s, *prog.truth_ne))
                 elif ev == "end":
                     return "duration"
             if client.state.sysid is None:
@@ -356,9 +364,11 @@ def _watch(args: argparse.Namespace, lines: JsonLines, sitl: subprocess.Popen[by
                     prog.complete_at_s = prog.t_s
             if st.mission_seq is not None:
                 prog.item = f"{st.mission_seq}/{st.mission_total}" if st.mission_total else str(st.mission_seq)
-            if st.position is not None and prog.truth_ne is not None:
-                n, e = origin.to_ned(st.position.lat_deg, st.position.lon_deg)
-                prog.est_error_m = math.hypot(n - prog.truth_ne[0], e - prog.truth_ne[1])
+            if st.position is not None and (not estimates or estimates[-1][0] != st.position.time_boot_s):
+                estimates.append((st.position.time_boot_s, *origin.to_ned(st.position.lat_deg, st.position.lon_deg)))
+            err = _error_at_truth(truth_due, estimates)
+            if err is not None:
+                prog.est_error_m = err
             if prog.complete_at_s is not None and prog.t_s >= prog.complete_at_s + args.after_complete_s:
                 return "mission complete"
             if app.poll() is not None:
@@ -372,6 +382,21 @@ def _watch(args: argparse.Namespace, lines: JsonLines, sitl: subprocess.Popen[by
             if now - last_print >= PROGRESS_PERIOD_S and not args.json:
                 last_print = now
                 print(("\r" if tty else "") + _line(prog), end="" if tty else "\n", file=sys.stderr, flush=True)
+
+
+def _error_at_truth(truth_due: list[tuple[float, float, float]],
+                    estimates: collections.deque[tuple[float, float, float]]) -> float | None:
+    """The estimate's error at the newest truth point the estimates have passed (interpolated between the two
+    estimates around it); the points used are dropped from ``truth_due``."""
+    err = None
+    while truth_due and estimates and estimates[-1][0] >= truth_due[0][0]:
+        t, tn, te = truth_due.pop(0)
+        for (t0, n0, e0), (t1, n1, e1) in itertools.pairwise(estimates):
+            if t0 <= t <= t1 and t1 - t0 <= 5.0:
+                w = (t - t0) / (t1 - t0) if t1 > t0 else 0.0
+                err = math.hypot(n0 + w * (n1 - n0) - tn, e0 + w * (e1 - e0) - te)
+                break
+    return err
 
 
 # --------------------------------------------------------------------------------------------------

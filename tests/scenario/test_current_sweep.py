@@ -18,7 +18,7 @@ import pytest
 from app.config import Config
 from tools.current_sweep import BETA_TOL_DEG, SPEED_TOL, SweepRow, fly_s3, identify_run
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.slow(s=55)
 
 # (V_c m/s, beta_c deg, seed): every speed, every quadrant, the hardest speed twice; seeds fixed beforehand.
 # `make test` flies the slowest and the fastest current in opposite quadrants (about a minute of the suite's

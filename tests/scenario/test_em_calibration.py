@@ -18,6 +18,8 @@ from app.nav.em import log_likelihood
 from sim.scenarios import get_scenario
 from tools.em_eval import calibrate_runs, calibrated_noise, em_problem, evaluate, fly, pooled
 
+pytestmark = pytest.mark.slow(s=20)  # flies runs to calibrate on
+
 DURATION_S = 400.0  # the first straight leg and the first 90 deg turn
 TRAIN_SEED = 1
 TEST_SEEDS = (2, 3)

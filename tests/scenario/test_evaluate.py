@@ -1,44 +1,41 @@
-"""The multi-seed evaluation of issue 4: S2 flown steering on the MA-INS estimate, S5's dive against the INS
-alone, and ``hrc-auv evaluate``'s per-seed records, aggregates, tables and files on tiny runs."""
+"""S2 a-to-e flown in closed loop steering on the MA-INS estimate, as the vehicle flies it: the app's mission,
+guidance and autopilot against the plant with the environment (current 0.2 m/s to 100 deg, sea state 2) and
+the sensor models in the loop, and the multi-seed evaluation of issue 4 on that run (S5's dive against the INS
+alone is in test_evaluate_s5.py); ``hrc-auv evaluate``'s per-seed records, aggregates, tables and files on
+tiny runs. (One 40 min flight serves the mission, guidance and evaluation tests: ``make test`` flies it once.)"""
 
 from __future__ import annotations
 
 import csv
 import json
+import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from app.config import Config
-from sim.harness import Harness, MissionController
+from app.messages import MissionCommand
+from app.mission import MissionState
+from sim.harness import Harness, MissionController, RunResult
 from sim.scenarios import get_scenario
 from tools.cli import main
 from tools.evaluate import SeedResult, evaluate_run, gps_gap, parse_seeds
 
 
 @pytest.fixture(scope="module")
-def s2_on_mains(cfg: Config) -> tuple[MissionController, SeedResult]:
+def s2_on_mains(cfg: Config) -> tuple[MissionController, SeedResult, RunResult]:
     # GIVEN S2 (at the surface, GPS at 1 Hz) with the guidance steering on the MA-INS estimate, seed 1, the
     # baseline beside it; the mission takes about 2410 s
     sc = get_scenario("S2", cfg).with_overrides(duration_s=2460.0)
     mc = MissionController(cfg, sc, steer_on="mains")
     res = Harness(cfg, sc, seed=1, nav=["mains", "baseline"], controller=mc).run()
-    return mc, evaluate_run(res, mc)
+    return mc, evaluate_run(res, mc), res
 
 
-@pytest.fixture(scope="module")
-def s5_dive(cfg: Config) -> SeedResult:
-    # GIVEN S5 (5 m deep after A: no GPS from the dive until the vehicle surfaces after E), seed 1, steering on
-    # truth, the MA-INS and the INS alone side by side; the vehicle surfaces at about 2443 s
-    sc = get_scenario("S5", cfg).with_overrides(duration_s=2460.0)
-    mc = MissionController(cfg, sc, steer_on="truth")
-    res = Harness(cfg, sc, seed=1, nav=["mains", "ins"], controller=mc).run()
-    return evaluate_run(res, mc)
-
-
-@pytest.mark.slow
+@pytest.mark.slow(s=70)
 def test_s2_steering_on_the_mains_estimate_completes(s2_on_mains) -> None:
-    mc, ev = s2_on_mains
+    mc, ev, _ = s2_on_mains
     m = ev.summary["mission"]
     # THEN the mission completes with every item reported in order, every waypoint reached within its radius
     assert m["steer_on"] == "mains" and m["completed"] and m["final_state"] == "COMPLETE"
@@ -51,9 +48,9 @@ def test_s2_steering_on_the_mains_estimate_completes(s2_on_mains) -> None:
     assert ev.summary["strategies"]["mains"]["max_error_m"] < 30.0
 
 
-@pytest.mark.slow
+@pytest.mark.slow(s=70)
 def test_s2_ks_of_the_positions_at_the_fix_times_against_gps(s2_on_mains) -> None:
-    _, ev = s2_on_mains
+    _, ev, _ = s2_on_mains
     s = ev.summary
     # THEN every strategy and the truth reference are tested on every fix after the first (the estimate
     # of the step before each fix)
@@ -67,23 +64,56 @@ def test_s2_ks_of_the_positions_at_the_fix_times_against_gps(s2_on_mains) -> Non
     assert s["strategies"]["baseline"]["ks"]["p_matlab"] > 0.05
 
 
-@pytest.mark.slow
-def test_s5_mains_beats_the_ins_alone_by_20_times_at_surfacing(s5_dive) -> None:
-    s = s5_dive.summary
-    gap = s["gps"]["gap"]
-    # THEN the figure is taken at surfacing: the last estimate before the first fix after the dive
-    assert s["figure"] == "error at surfacing"
-    assert gap["last_fix_before_s"] < 30.0 and 2300.0 < gap["first_fix_after_s"] < 2460.0
-    assert s["figure_t_s"] < gap["first_fix_after_s"]
-    assert gap["distance_without_gps_m"] > 4000.0
-    mains, ins = s["strategies"]["mains"], s["strategies"]["ins"]
-    # and the MA-INS, with no GPS for 4 km, is at least 20 times closer to the truth than the INS alone
-    assert s["ins_over_mains"] >= 20.0
-    assert ins["figure_m"] >= 20.0 * mains["figure_m"]
-    # (over seeds 1-20 the MA-INS ends the dive 0.2-2.4 % of the distance off, the INS alone tens of km:
-    # the 1 % goal is not met on every seed, so it is not asserted; this bounds a regression)
-    assert mains["figure_pct_distance"] < 3.0
-    assert s["mission"]["completed"]
+@pytest.mark.slow(s=70)
+def test_s2_every_waypoint_is_reached_in_order_within_the_acceptance_radius(s2_on_mains) -> None:
+    mc, _, _ = s2_on_mains
+    reports = mc.log.reports
+    # THEN each item is reported once, in order, positional ones within their radius (on the estimate the
+    # guidance steers on)
+    assert [r.seq for r in reports] == [it.seq for it in mc.mission.items]
+    for r in reports:
+        assert r.outcome == "reached", f"item {r.seq}: {r.outcome}, closest {r.closest_m:.1f} m"
+        assert r.closest_m <= r.acceptance_radius_m + 1e-9
+    assert [t.to_state for t in mc.log.transitions] == [MissionState.ARMED, MissionState.RUNNING,
+                                                         MissionState.COMPLETE]
+    assert 1800.0 < mc.log.transitions[-1].t_s < 2460.0  # 3.6 km at 1.9 m/s plus turns and the stop
+
+
+@pytest.mark.slow(s=70)
+def test_s2_the_heading_reference_never_turns_faster_than_the_limit(s2_on_mains, cfg: Config) -> None:
+    mc, _, _ = s2_on_mains
+    ref = np.array(mc.reference)
+    running = ref[:, 3] == MissionState.RUNNING
+    both = running[1:] & running[:-1]
+    rate = np.abs((np.diff(ref[:, 1]) + np.pi) % (2 * np.pi) - np.pi) / np.diff(ref[:, 0])
+    limit = math.radians(cfg.guidance.heading_rate_limit_degps)
+    assert rate[both].max() <= limit * (1 + 1e-9)
+    assert rate[both].max() > 0.99 * limit  # the hard turns at B and C do ride the limit
+
+
+@pytest.mark.slow(s=70)
+def test_s2_the_full_stop_between_b_and_c_happens(s2_on_mains) -> None:
+    mc, _, res = s2_on_mains
+    stop_item = next(it for it in mc.mission.items if it.command == MissionCommand.NAV_LOITER_TIME)
+    running = np.array([row[3] for row in mc.reference]) == MissionState.RUNNING
+    off = np.array([not c.thruster_on for c in res.commands]) & running
+    t = res.column("t_s")
+    seq = np.array([row[4] for row in mc.reference])
+    # THEN while RUNNING the thruster is off for the stop's length, only while the stop item is active
+    assert off.sum() * res.dt_s == pytest.approx(stop_item.hold_s, abs=0.05)
+    assert set(seq[off].tolist()) == {stop_item.seq}
+    # and the vehicle comes (nearly) to rest through the water, near the stop point: the estimate within the
+    # acceptance radius of it, the truth within that and the estimate's error there
+    assert res.column("ur_mps")[off].min() < 0.4
+    k0 = int(np.flatnonzero(off)[0])
+    est = res.nav["mains"][k0]
+    assert math.hypot(est.north_m - stop_item.north_m, est.east_m - stop_item.east_m) <= 10.0
+    err = math.hypot(est.north_m - res.column("north_m")[k0], est.east_m - res.column("east_m")[k0])
+    n, e = res.column("north_m")[k0], res.column("east_m")[k0]
+    assert math.hypot(n - stop_item.north_m, e - stop_item.east_m) <= 10.0 + err + 1e-6
+    # and drives on afterwards
+    after = t > t[off][-1] + 60.0
+    assert res.column("ur_mps")[after][:100].min() > 1.5
 
 
 def test_parse_seeds_reads_ranges_and_lists_and_refuses_nonsense() -> None:

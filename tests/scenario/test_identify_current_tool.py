@@ -128,7 +128,7 @@ def test_missing_file(tmp_path, cli, capsys) -> None:
     assert "nope.tlog: no such tlog file" in capsys.readouterr().err
 
 
-@pytest.mark.slow
+@pytest.mark.slow(s=21)
 def test_simulated_s3_from_gps_and_model_residual(tmp_path, cli, capsys) -> None:
     # GIVEN a simulated S3 circle (500 rpm, rudder 0.45 rad, V_c 0.2 m/s to 30 deg), 400 s, seed 3
     sim = tmp_path / "sim"

@@ -26,6 +26,7 @@ from sim.harness import Harness, RunResult, strategy_init
 from sim.nldm import Nldm, X
 from sim.scenarios import get_scenario
 
+pytestmark = pytest.mark.slow(s=30)  # S1 and S4 flown with every strategy
 SEED = 1
 RUN_S = 700.0  # the first 700 s of S1: 1.4 km and two turns, enough for S4's convergence
 

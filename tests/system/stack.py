@@ -17,10 +17,22 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from tools.sitl import JsonLines, free_udp_port, start_process, stop_process
 
 ROOT = Path(__file__).resolve().parents[2]
 READY_TIMEOUT_S = 120.0
+
+
+def hrc(*args: str) -> list[str]:
+    """``hrc-auv ARGS`` as a subprocess argv, with this interpreter."""
+    return [sys.executable, "-m", "tools.cli", *args]
+
+
+def truth(out: Path) -> np.ndarray:
+    """A run's truth.csv (``sim.world.TC`` names its columns)."""
+    return np.loadtxt(out / "truth.csv", delimiter=",", skiprows=1, ndmin=2)
 
 
 class Stack:

@@ -1,17 +1,15 @@
 """``hrc-auv sitl`` end to end: the SITL and the app as separate processes, flown in lockstep (issue 10's
 system tests). GIVEN a short surface plan (two legs, 490 m), WHEN it is flown, THEN every item is reached at
-the truth, the same seed gives the same estimates, a ground station in yet another process can fly it and
-read the current identified onboard, and Ctrl-C leaves nothing behind.
+the truth, the same seed gives the same estimates, the log replays to the same estimates, and Ctrl-C leaves
+nothing behind. A ground station flying a waiting vehicle: test_sitl_gcs_fly.py.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -24,20 +22,14 @@ from app.geo import Origin
 from app.mission_files import read_mission
 from drivers.tlog import read_tlog
 from sim.world import TC
+from tests.system.stack import ROOT, hrc, truth
 from tools.sitl import free_udp_port
 
-ROOT = Path(__file__).resolve().parents[2]
 PLAN = Path(__file__).resolve().parents[1] / "data" / "short.plan"  # two legs, 490 m: the demo's, shorter
-# after a circle manoeuvre the vehicle may point anywhere: one waypoint 400 m from the start leaves it room to
-# turn onto the leg (as the demo's first leg does)
-ONE_LEG = Path(__file__).resolve().parents[1] / "data" / "one_leg.plan"
 CFG = load_config()
+pytestmark = pytest.mark.slow(s=80)  # the SITL and the app flown in lockstep, three times
 ORIGIN = Origin(CFG.sensors.gps.origin_lat_deg, CFG.sensors.gps.origin_lon_deg)
 SEED = 3
-
-
-def hrc(*args: str) -> list[str]:
-    return [sys.executable, "-m", "tools.cli", *args]
 
 
 def sitl_run(out: Path, *args: str, timeout_s: float = 240.0) -> dict[str, Any]:
@@ -47,10 +39,6 @@ def sitl_run(out: Path, *args: str, timeout_s: float = 240.0) -> dict[str, Any]:
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=timeout_s)
     assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-2000:]
     return json.loads(proc.stdout.strip().splitlines()[-1])
-
-
-def truth(out: Path) -> np.ndarray:
-    return np.loadtxt(out / "truth.csv", delimiter=",", skiprows=1, ndmin=2)
 
 
 @pytest.fixture(scope="module")
@@ -98,60 +86,26 @@ def test_two_lockstep_runs_with_one_seed_give_identical_estimates(tmp_path: Path
     assert not diff, (len(diff), diff[:3])
 
 
-def test_the_logged_inputs_replayed_through_the_tick_give_the_logged_estimates(
+def test_the_app_log_replays_to_the_logged_estimates_and_is_judged_against_the_truth(
         flown: tuple[Path, dict[str, Any]]) -> None:
-    """The recorder logs the tick's inputs without loss: the same tick, fed the logged samples, fixes, depths
-    and commands (the pilot's commands, as the app gave them), gives the app's estimates to 1e-9 m (the
-    estimates are logged to about 1e-11 m)."""
-    from app.config import config_from_dict
-    from app.vehicle import VehicleTick
-
-    out, _ = flown
-    cfg = config_from_dict(json.loads((out / "app" / "config.json").read_text()))
-    c = read_tlog(out / "app" / "run.tlog", steps=True)
-    assert c.steps and all(s.command is not None for s in c.steps[:-1])
-    logged = {(e.strategy, round(e.t_s, 4)): e for e in c.nav}
-    tick = VehicleTick(cfg, strategies=("mains", "baseline"), steer_on="mains", pilot=False)
-    worst, compared = 0.0, 0
-    for s in c.steps:
-        if s.command is None:
-            continue
-        res = tick.step(s.imu, s.gps, s.depth, command=s.command)
-        for name, est in res.nav.items():
-            e = logged.get((name, round(s.imu.t_s, 4)))
-            if e is not None:
-                worst = max(worst, abs(e.north_m - est.north_m), abs(e.east_m - est.east_m))
-                compared += 1
-    assert compared > 2 * 0.9 * len(c.steps)
-    assert worst <= 1e-9, worst
-
-
-def test_a_ground_station_flies_a_waiting_vehicle_and_reads_the_current_identified_onboard(tmp_path: Path) -> None:
-    port = free_udp_port()
-    sitl = subprocess.Popen(hrc("sitl", "--no-mission", "--speed", "max", "--seed", str(SEED), "--gcs",
-                                f"udpout:127.0.0.1:{port}", "--out", str(tmp_path / "sitl"), "--strategies", "mains",
-                                "--after-complete-s", "2", "--no-plot", "--json"),
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        fly = subprocess.run(hrc("gcs", "fly", str(ONE_LEG), "--link", f"udpin:127.0.0.1:{port}", "--param",
-                                 "CID_ENABLE=1", "--param", "CID_DURATION_S=240", "--timeout-s", "600",
-                                 "--connect-timeout-s", "120", "--json"),
-                             capture_output=True, text=True, cwd=ROOT, timeout=300)
-        _, err = sitl.communicate(timeout=120)
-    finally:
-        if sitl.poll() is None:
-            sitl.kill()
-            sitl.wait()
-    assert fly.returncode == 0, fly.stderr[-3000:]
-    assert sitl.returncode == 0, err[-3000:]
-    summary = json.loads(fly.stdout.strip().splitlines()[-1])
-    cur = summary["current"]
-    tr = truth(tmp_path / "sitl")
-    cn, ce = float(tr[-1, TC["current_north_mps"]]), float(tr[-1, TC["current_east_mps"]])
-    # WIND_COV: the water's velocity in NED, from the current the vehicle identified on its circle
-    assert math.hypot(cur["north_mps"] - cn, cur["east_mps"] - ce) < 0.05, (cur, cn, ce)
-    texts = " ".join(t["text"] for t in summary.get("statustexts", []))
-    assert "current identified" in texts
+    """``hrc-auv replay`` of the app's log: the recorder logs the tick's inputs without loss, so the same tick,
+    fed the logged samples, fixes, depths and commands, gives the app's estimates to 1e-9 m (they are logged to
+    about 1e-11 m); the SITL folder's truth.csv beside app/ gives the metrics against the truth."""
+    out, info = flown
+    proc = subprocess.run(hrc("replay", str(out / "app" / "run.tlog"), "--check", "--json", "--out",
+                              str(out / "replay"), "--no-plot"), capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-2000:]
+    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert r["strategies"] == ["mains", "baseline"] and r["damage"] is None
+    for name in ("mains", "baseline"):
+        d = r["diff"][name]
+        assert d["first_over_index"] is None and d["worst_m"] <= 1e-9, d
+        assert d["compared"] > 0.9 * r["steps"]
+    assert r["against"].startswith("truth")
+    # the replay's figures are the SITL run's own (same estimates, same truth rows)
+    assert r["nav"]["mains"]["rms_error_m"] == pytest.approx(info["nav"]["mains"]["rms_error_m"], rel=1e-6)
+    rows = (out / "replay" / "nav.csv").read_text().splitlines()
+    assert rows[0].startswith("t_s,strategy,north_m") and len(rows) > 2 * 0.9 * r["steps"]
 
 
 def _descendants(pid: int) -> list[int]:

@@ -1,0 +1,429 @@
+"""Replay: a run's tlog fed through the same vehicle tick the app runs, on the logged timeline.
+
+What a replay needs sits in the log and beside it:
+
+- the tick's inputs, in the groups the tick took them (``drivers.tlog.read_tlog(steps=True)``): each AHRS
+  sample with the GPS fixes and depth readings handed over with it, and the command it gave. The command
+  is logged to the bit, so the replay does not fly the pilot: it gives the logged command (a changed
+  guidance gain cannot change a logged track; a changed filter can change the estimate);
+- the mission transitions (STATUSTEXT ``mission: t=... A -> B: ...``): the circle manoeuvre's window, so
+  the current is identified from the same fixes and the strategies restart at the same sample as onboard
+  (``VehicleTick.replay_transition``);
+- the run's config (``config.json`` beside the tlog, as ``hrc-auv run`` and ``hrc-auv simulate`` write it;
+  else the vehicle file), an EM calibration (``calibration.toml`` beside it when the run had one, or given),
+  and the navigation start when the run was given one (``nav_start.json``: ``hrc-auv simulate``'s scenario
+  start; the app starts at its first fix, which the replay finds in the log again);
+- the truth, when the log holds SIM_STATE or sits in a SITL run folder (``truth.csv`` beside ``app/``).
+
+With the run's own config the replay reproduces the logged estimates; ``compare`` says by how much they
+differ and from which sample on. A log cut short or corrupted replays up to the damage (``ReplayInput.
+damage`` says where). Parameter changes made by a ground station during the run are not re-applied (they
+are logged as events; the replay uses the config at start).
+
+No printing, no progress bars: ``tools/replay.py`` is the command.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.config import Config, ConfigError, config_from_dict, load_config
+from app.geo import Origin
+from app.messages import NavEstimate
+from app.mission import MissionState
+from app.nav.base import StrategyInit
+from drivers.tlog import TlogContents, read_tlog
+
+CONFIG_FILE = "config.json"
+CALIBRATION_FILE = "calibration.toml"
+NAV_START_FILE = "nav_start.json"
+TRUTH_FILE = "truth.csv"
+# the recorder writes a transition's time with two decimals (app.mission.Transition.__str__): a logged time
+# names the AHRS sample within half of that
+_T_TEXT_TOL_S = 0.005
+_TRANSITION = re.compile(r"^mission: t=(-?[\d.]+) s (\w+) -> (\w+):")
+
+
+class ReplayError(ValueError):
+    """A log that cannot be replayed, said with the file and why."""
+
+
+@dataclass(frozen=True, slots=True)
+class LoggedTransition:
+    t_s: float
+    from_state: MissionState
+    to_state: MissionState
+
+
+@dataclass
+class ReplayInput:
+    """A run as the replay reads it (``load_run``)."""
+
+    log_path: Path
+    contents: TlogContents
+    cfg: Config
+    config_source: str
+    logged_strategies: tuple[str, ...]
+    transitions: list[LoggedTransition]
+    noise: Any = None  # app.nav.calibration_data.FilterNoise
+    calibration_source: str | None = None
+    init: StrategyInit | None = None
+    truth: np.ndarray | None = None  # rows of sim.world.TRUTH_COLUMNS
+    truth_source: str | None = None
+    params: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def origin(self) -> Origin:
+        """The local NED plane's origin: the log's GPS_GLOBAL_ORIGIN, else the run's config (as the app)."""
+        if self.contents.origin is not None:
+            return self.contents.origin
+        g = self.cfg.sensors.gps
+        return Origin(g.origin_lat_deg, g.origin_lon_deg)
+
+    @property
+    def damage(self) -> str | None:
+        """Where the log stops being readable, or None for a whole log."""
+        c = self.contents
+        said = []
+        if c.truncated:
+            last = c.steps[-1].imu.t_s if c.steps else math.nan
+            said.append(f"cut short after byte {c.truncated_at_byte} of {c.file_size} "
+                        f"(replayed up to t = {last:.2f} s)")
+        if c.bad_records:
+            said.append(f"{c.bad_records} corrupted stretch(es) skipped")
+        return "; ".join(said) or None
+
+
+@dataclass(frozen=True, slots=True)
+class StrategyDiff:
+    """The replayed estimate against the logged one, on the samples both have."""
+
+    strategy: str
+    compared: int
+    worst_m: float
+    worst_t_s: float
+    first_over_index: int | None  # index (in the replay's steps) of the first sample over the tolerance
+    first_over_t_s: float | None
+    first_over_m: float | None
+    tol_m: float
+
+    @property
+    def identical(self) -> bool:
+        return self.compared > 0 and self.first_over_index is None
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class ReplayResult:
+    strategies: tuple[str, ...]
+    t_s: np.ndarray  # per replayed step
+    nav: dict[str, list[NavEstimate | None]]  # per step (None before navigation started)
+    steps: int
+    skipped_no_command: int  # samples logged without their command (the last one before a cut)
+    current_ids: list[Any]  # app.nav.current_id.CurrentIdResult, each identification made
+    counters: Any  # app.vehicle.TickCounters
+    diffs: dict[str, StrategyDiff] = field(default_factory=dict)
+
+    def started(self, name: str) -> list[NavEstimate]:
+        return [e for e in self.nav[name] if e is not None]
+
+
+# --------------------------------------------------------------------------------------------------
+# Reading a run
+# --------------------------------------------------------------------------------------------------
+
+
+def logged_transitions(contents: TlogContents) -> list[LoggedTransition]:
+    out: list[LoggedTransition] = []
+    for _t, _sev, text in contents.texts:
+        m = _TRANSITION.match(text)
+        if m is None:
+            continue
+        try:
+            out.append(LoggedTransition(float(m.group(1)), MissionState[m.group(2)], MissionState[m.group(3)]))
+        except KeyError:
+            continue  # a state this version does not know: not one the replay acts on
+    return out
+
+
+def _logged_strategies(contents: TlogContents) -> tuple[str, ...]:
+    seen: dict[str, None] = {}
+    for e in contents.nav:
+        seen.setdefault(e.strategy, None)
+    return tuple(seen)
+
+
+def _run_config(log: Path, config: str | Path | None, params: Mapping[str, float]) -> tuple[Config, str]:
+    from app.params import config_with_params
+
+    if config is not None:
+        try:
+            cfg, source = load_config(config), str(config)
+        except ConfigError as e:
+            raise ReplayError(f"--config {config}: {e}") from None
+    else:
+        beside = log.parent / CONFIG_FILE
+        if beside.is_file():
+            try:
+                cfg = config_from_dict(json.loads(beside.read_text()), str(beside))
+            except (ValueError, ConfigError) as e:
+                raise ReplayError(f"{beside}: {e}") from None
+            source = str(beside)
+        else:
+            cfg, source = load_config(), "config/hrc_auv.toml (no config.json beside the log)"
+    if params:
+        try:
+            cfg = config_with_params(cfg, dict(params))
+        except (ValueError, ConfigError) as e:
+            raise ReplayError(f"--param: {e}") from None
+        source += " + " + ", ".join(f"{k}={v:g}" for k, v in params.items())
+    return cfg, source
+
+
+def _truth_rows_from_records(contents: TlogContents) -> np.ndarray:
+    from sim.world import TC, TRUTH_COLUMNS
+
+    rows = np.full((len(contents.truth), len(TRUTH_COLUMNS)), np.nan)
+    for i, r in enumerate(contents.truth):
+        row = rows[i]
+        for name in ("t_s", "north_m", "east_m", "down_m", "roll_rad", "pitch_rad", "heading_rad",
+                     "wave_heading_rad", "rpm", "rudder_rad", "stern_plane_rad"):
+            row[TC[name]] = getattr(r, name)
+        cn, ce = float(r.current_ned_mps[0]), float(r.current_ned_mps[1])
+        row[TC["current_north_mps"]], row[TC["current_east_mps"]] = cn, ce
+        row[TC["current_speed_mps"]] = math.hypot(cn, ce)
+        row[TC["current_dir_rad"]] = math.atan2(ce, cn) % (2.0 * math.pi)
+        row[TC["ur_mps"]], row[TC["vr_mps"]], row[TC["wr_mps"]] = (float(x) for x in r.nu_r_mps)
+        row[TC["p_radps"]], row[TC["q_radps"]], row[TC["r_radps"]] = (float(x) for x in r.gyro_frd_radps)
+    return rows
+
+
+def _find_truth(log: Path, contents: TlogContents) -> tuple[np.ndarray | None, str | None]:
+    from sim.world import TRUTH_COLUMNS
+
+    # simulate's folder: RUN/run.tlog beside RUN/truth.csv; a SITL run folder: RUN/app/run.tlog, RUN/truth.csv
+    # (and RUN/sim/truth.csv)
+    cands = [log.parent / TRUTH_FILE]
+    if log.parent.name == "app":
+        cands += [log.parent.parent / TRUTH_FILE, log.parent.parent / "sim" / TRUTH_FILE]
+    for cand in cands:
+        if cand.is_file():
+            try:
+                rows = np.loadtxt(cand, delimiter=",", skiprows=1, ndmin=2)
+            except ValueError as e:
+                raise ReplayError(f"{cand}: unreadable truth: {e}") from None
+            if rows.shape[0] and rows.shape[1] == len(TRUTH_COLUMNS):
+                return rows, str(cand)
+    if contents.truth:
+        return _truth_rows_from_records(contents), f"{log} (SIM_STATE)"
+    return None, None
+
+
+def load_run(log: str | Path, *, config: str | Path | None = None, calibration: str | Path | None = None,
+             params: Mapping[str, float] | None = None) -> ReplayInput:
+    """Read a run's tlog and what sits beside it (module docstring); ReplayError says what is missing."""
+    from drivers.tlog import TlogError
+
+    p = Path(log)
+    try:
+        contents = read_tlog(p, steps=True)
+    except TlogError as e:
+        raise ReplayError(str(e)) from None
+    if not contents.steps:
+        raise ReplayError(f"{p}: no AHRS samples to replay (HIGHRES_IMU + ATTITUDE_QUATERNION of the samples "
+                          "component)")
+    if not any(s.command is not None for s in contents.steps):
+        raise ReplayError(f"{p}: no actuator commands logged with the samples (ACTUATOR_CONTROL_TARGET): "
+                          "a replay gives the logged commands to the tick")
+    cfg, source = _run_config(p, config, params or {})
+    noise, cal_source = None, None
+    cal = Path(calibration) if calibration is not None else (p.parent / CALIBRATION_FILE)
+    if calibration is not None or cal.is_file():
+        from app.nav.calibration_data import load_filter_noise
+
+        try:
+            noise = load_filter_noise(cal)
+        except (OSError, ValueError) as e:
+            raise ReplayError(f"calibration {cal}: {e}") from None
+        cal_source = str(cal)
+    init = None
+    start = p.parent / NAV_START_FILE
+    if start.is_file():
+        try:
+            init = StrategyInit(**json.loads(start.read_text()))
+        except (ValueError, TypeError) as e:
+            raise ReplayError(f"{start}: {e}") from None
+    truth, truth_source = _find_truth(p, contents)
+    return ReplayInput(log_path=p, contents=contents, cfg=cfg, config_source=source,
+                       logged_strategies=_logged_strategies(contents), transitions=logged_transitions(contents),
+                       noise=noise, calibration_source=cal_source, init=init, truth=truth, truth_source=truth_source,
+                       params=dict(params or {}))
+
+
+def write_nav_start(path: Path, init: StrategyInit) -> None:
+    """The navigation start a run was given, for its replay (floats written repr-exact by json)."""
+    path.write_text(json.dumps(asdict(init), indent=2) + "\n")
+
+
+# --------------------------------------------------------------------------------------------------
+# Replaying
+# --------------------------------------------------------------------------------------------------
+
+
+def replay(inp: ReplayInput, strategies: Sequence[str] | None = None, *, tol_m: float = 1e-9,
+           progress: Callable[[int, int], None] | None = None, progress_every: int = 10_000) -> ReplayResult:
+    """Feed the logged steps through a fresh ``VehicleTick`` (no pilot: the logged commands) and compare
+    every strategy that was logged with its logged estimate. ``strategies`` defaults to the logged ones;
+    the first is the one the strategies restart from after the circle manoeuvre (as the app's first)."""
+    from app.vehicle import VehicleTick
+
+    names = tuple(strategies) if strategies else inp.logged_strategies
+    if not names:
+        raise ReplayError(f"{inp.log_path}: the log holds no estimates: name the strategies to replay")
+    tick = VehicleTick(inp.cfg, strategies=names, steer_on=names[0], pilot=False, noise=inp.noise,
+                       init=inp.init, origin=inp.origin)
+    steps = inp.contents.steps
+    n = len(steps)
+    t = np.empty(n)
+    nav: dict[str, list[NavEstimate | None]] = {name: [None] * n for name in names}
+    pending = sorted(inp.transitions, key=lambda tr: tr.t_s)
+    j = 0
+    prev_t = math.nan
+    skipped = 0
+    ids = []
+    used = 0
+    for s in steps:
+        ti = s.imu.t_s
+        while j < len(pending) and pending[j].t_s <= ti + _T_TEXT_TOL_S:
+            tr = pending[j]
+            # the exact sample time the two-decimal text names (this sample or the one before)
+            exact = ti if abs(ti - tr.t_s) <= _T_TEXT_TOL_S else (
+                prev_t if math.isfinite(prev_t) and abs(prev_t - tr.t_s) <= _T_TEXT_TOL_S else tr.t_s)
+            tick.replay_transition(exact, tr.to_state)
+            j += 1
+        prev_t = ti
+        if s.command is None:  # the sample the log was cut after, or one logged without its command
+            skipped += 1
+            continue
+        out = tick.step(s.imu, s.gps, s.depth, command=s.command)
+        t[used] = ti
+        for name, est in out.nav.items():
+            nav[name][used] = est
+        if out.current_id is not None:
+            ids.append(out.current_id)
+        used += 1
+        if progress is not None and used % progress_every == 0:
+            progress(used, n)
+    if progress is not None:
+        progress(used, n)
+    res = ReplayResult(strategies=names, t_s=t[:used], nav={k: v[:used] for k, v in nav.items()}, steps=used,
+                       skipped_no_command=skipped, current_ids=ids, counters=tick.counters)
+    res.diffs = compare(inp.contents, res, tol_m=tol_m)
+    return res
+
+
+def compare(contents: TlogContents, res: ReplayResult, *, tol_m: float = 1e-9) -> dict[str, StrategyDiff]:
+    """Each replayed strategy the log also holds: the largest horizontal difference, and the first sample
+    over ``tol_m`` (the estimate moved from there on)."""
+    logged = contents.nav_by_strategy()
+    out: dict[str, StrategyDiff] = {}
+    for name in res.strategies:
+        if name not in logged:
+            continue
+        by_t = {round(e.t_s, 4): e for e in logged[name]}
+        worst, worst_t, compared = 0.0, math.nan, 0
+        first: tuple[int, float, float] | None = None
+        for k, est in enumerate(res.nav[name]):
+            if est is None:
+                continue
+            e = by_t.get(round(float(res.t_s[k]), 4))
+            if e is None:
+                continue
+            d = math.hypot(e.north_m - est.north_m, e.east_m - est.east_m)
+            if not math.isfinite(d):
+                d = math.inf if math.isfinite(e.north_m) != math.isfinite(est.north_m) else 0.0
+            compared += 1
+            if d > worst:
+                worst, worst_t = d, float(res.t_s[k])
+            if first is None and d > tol_m:
+                first = (k, float(res.t_s[k]), d)
+        out[name] = StrategyDiff(strategy=name, compared=compared, worst_m=worst, worst_t_s=worst_t,
+                                 first_over_index=None if first is None else first[0],
+                                 first_over_t_s=None if first is None else first[1],
+                                 first_over_m=None if first is None else first[2], tol_m=tol_m)
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# Judging the replayed estimate
+# --------------------------------------------------------------------------------------------------
+
+
+def metrics_against_truth(truth: np.ndarray, res: ReplayResult) -> dict[str, Any]:
+    """Each strategy on the truth's rows (the truth's own rate) where the strategy has an estimate."""
+    from app.nav.metrics import strategy_metrics
+    from sim.world import TC
+
+    k_of = {round(float(ti), 4): k for k, ti in enumerate(res.t_s)}
+    out = {}
+    for name in res.strategies:
+        rows, ests = [], []
+        for i in range(truth.shape[0]):
+            k = k_of.get(round(float(truth[i, TC["t_s"]]), 4))
+            if k is not None and res.nav[name][k] is not None:
+                rows.append(i)
+                ests.append(res.nav[name][k])
+        if len(rows) < 2:
+            continue
+        tr = truth[rows]
+
+        def col(field_name: str, ests: list[NavEstimate] = ests) -> np.ndarray:
+            return np.fromiter((getattr(e, field_name) for e in ests), float, len(ests))
+
+        out[name] = strategy_metrics(name, tr[:, TC["t_s"]], col("north_m"), col("east_m"), tr[:, TC["north_m"]],
+                                     tr[:, TC["east_m"]], est_current_speed_mps=col("current_speed_mps"),
+                                     est_current_dir_rad=col("current_dir_rad"),
+                                     true_current_speed_mps=tr[:, TC["current_speed_mps"]],
+                                     true_current_dir_rad=tr[:, TC["current_dir_rad"]])
+    return out
+
+
+def metrics_against_gps(inp: ReplayInput, res: ReplayResult) -> dict[str, Any]:
+    """Without truth: each strategy at the samples a valid fix was placed on, against that fix (the GPS's
+    own error, a few metres, is in these figures)."""
+    from app.nav.metrics import strategy_metrics
+
+    contents, origin = inp.contents, inp.origin
+    idx, fn, fe = [], [], []
+    k = 0
+    for s in contents.steps:
+        if s.command is None:
+            continue
+        for g in s.gps:
+            if g.valid and math.isfinite(g.lat_deg):
+                n, e = origin.to_ned(g.lat_deg, g.lon_deg)
+                idx.append(k)
+                fn.append(n)
+                fe.append(e)
+        k += 1
+    out = {}
+    for name in res.strategies:
+        sel = [(i, n, e) for i, n, e in zip(idx, fn, fe, strict=True) if res.nav[name][i] is not None]
+        if len(sel) < 2:
+            continue
+        ests = [res.nav[name][i] for i, _, _ in sel]
+        out[name] = strategy_metrics(name, np.array([res.t_s[i] for i, _, _ in sel]),
+                                     np.array([e.north_m for e in ests]), np.array([e.east_m for e in ests]),
+                                     np.array([n for _, n, _ in sel]), np.array([e for _, _, e in sel]))
+    return out
+
