@@ -22,6 +22,7 @@ within about a second.
 Outputs in the run folder (``--out``, default ``out/runs/<UTC time>``): ``run.tlog`` (the recorder),
 ``config.json`` (the resolved config of this run), ``params.toml`` (the parameter values at start),
 ``calibration.toml`` (a copy of ``--calibration``, when given), ``app.log``. ``hrc-auv replay`` reads them.
+``--rerun`` (off by default: rerun is then never imported) adds the live view, ``app.services.viz``.
 """
 
 from __future__ import annotations
@@ -91,6 +92,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the SITL's speed (N times real time): the silence timeouts of the sample streams "
                    "(AHRS, GPS) are divided by it; the links' heartbeat timeouts are not")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    from app.viz import add_rerun_argument  # no rerun import: that waits for a --rerun other than off
+
+    add_rerun_argument(p)
 
 
 def parse_params(items: Sequence[str]) -> dict[str, float]:
@@ -159,7 +163,7 @@ class App:
 
     def __init__(self, cfg: Config, *, run_dir: Path, strategies: Sequence[str], params: Any,
                  param_file: Path, mission_file: str | None = None, arm_and_start: bool = False,
-                 calibration: str | None = None, time_scale: float = 1.0) -> None:
+                 calibration: str | None = None, time_scale: float = 1.0, rerun: Any = None) -> None:
         self.cfg = cfg
         self.run_dir = run_dir
         self.strategies = tuple(strategies)
@@ -169,6 +173,7 @@ class App:
         self.arm_and_start = arm_and_start
         self.calibration = calibration
         self.time_scale = time_scale
+        self.rerun = rerun  # app.viz.RerunTarget, None or off: no live view (and rerun never imported)
         self.failed: list[str] = []
         self.restarts: dict[str, list[float]] = {}
         self._stop = asyncio.Event()
@@ -215,6 +220,13 @@ class App:
         gps = GpsDevice.from_config(cfg, nav.nav_clock, on_event=nav.on_gps_event)
         autopilot.nav_clock = nav.nav_clock
         recorder = Recorder(bus, self.run_dir / "run.tlog", tick.origin)
+        viz = None
+        if self.rerun is not None and self.rerun.on:
+            from app.services.viz import VizService
+
+            pilot = tick.pilot
+            viz = VizService(bus, self.rerun, self.strategies, tick.origin, name=self.run_dir.name,
+                             mission_items=(lambda: pilot.mission.items) if pilot is not None else None)
         if self.mission_file is not None:
             from app.mission import MissionError
             from app.mission_files import read_mission
@@ -259,6 +271,9 @@ class App:
                 tg.create_task(self._fatal("tick", nav.run_tick()), name="tick")
                 tg.create_task(self._fatal("watchdog", nav.run_watchdog()), name="watchdog")
                 tg.create_task(self._fatal("recorder", recorder.run()), name="recorder")
+                if viz is not None:
+                    # neither fatal nor restarted: a rerun failure is said once and the view stays off
+                    tg.create_task(viz.run(), name="viz")
                 tg.create_task(self._until_stopped(), name="stop")
         except* _ShutdownRequestError:
             log.info("app: stopping on request")
@@ -268,6 +283,8 @@ class App:
             status = 1
         finally:
             await self._shutdown(autopilot, recorder, gcs_links, mti, gps)
+            if viz is not None:
+                viz.close()
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.remove_signal_handler(sig)
         self._write_summary(nav, bus, status)
@@ -377,7 +394,7 @@ def run_from_args(args: argparse.Namespace) -> int:
             shutil.copyfile(args.calibration, run_dir / "calibration.toml")
         app = App(cfg, run_dir=run_dir, strategies=strategies, params=table, param_file=param_file,
                   mission_file=args.mission, arm_and_start=args.arm_and_start, calibration=args.calibration,
-                  time_scale=args.time_scale)
+                  time_scale=args.time_scale, rerun=args.rerun)
         return asyncio.run(app.run())
     except AppError as e:
         print(f"hrc-auv run: error: {e}", file=sys.stderr)

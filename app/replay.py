@@ -208,7 +208,7 @@ def _truth_rows_from_records(contents: TlogContents) -> np.ndarray:
     return rows
 
 
-def _find_truth(log: Path, contents: TlogContents) -> tuple[np.ndarray | None, str | None]:
+def find_truth(log: Path, contents: TlogContents) -> tuple[np.ndarray | None, str | None]:
     from sim.world import TRUTH_COLUMNS
 
     # simulate's folder: RUN/run.tlog beside RUN/truth.csv; a SITL run folder: RUN/app/run.tlog, RUN/truth.csv
@@ -230,15 +230,17 @@ def _find_truth(log: Path, contents: TlogContents) -> tuple[np.ndarray | None, s
 
 
 def load_run(log: str | Path, *, config: str | Path | None = None, calibration: str | Path | None = None,
-             params: Mapping[str, float] | None = None) -> ReplayInput:
-    """Read a run's tlog and what sits beside it (module docstring); ReplayError says what is missing."""
+             params: Mapping[str, float] | None = None, contents: TlogContents | None = None) -> ReplayInput:
+    """Read a run's tlog and what sits beside it (module docstring); ReplayError says what is missing.
+    ``contents``: the log already read with ``read_tlog(log, steps=True)``."""
     from drivers.tlog import TlogError
 
     p = Path(log)
-    try:
-        contents = read_tlog(p, steps=True)
-    except TlogError as e:
-        raise ReplayError(str(e)) from None
+    if contents is None or (not contents.steps and contents.imu):
+        try:
+            contents = read_tlog(p, steps=True)
+        except TlogError as e:
+            raise ReplayError(str(e)) from None
     if not contents.steps:
         raise ReplayError(f"{p}: no AHRS samples to replay (HIGHRES_IMU + ATTITUDE_QUATERNION of the samples "
                           "component)")
@@ -263,7 +265,7 @@ def load_run(log: str | Path, *, config: str | Path | None = None, calibration: 
             init = StrategyInit(**json.loads(start.read_text()))
         except (ValueError, TypeError) as e:
             raise ReplayError(f"{start}: {e}") from None
-    truth, truth_source = _find_truth(p, contents)
+    truth, truth_source = find_truth(p, contents)
     return ReplayInput(log_path=p, contents=contents, cfg=cfg, config_source=source,
                        logged_strategies=_logged_strategies(contents), transitions=logged_transitions(contents),
                        noise=noise, calibration_source=cal_source, init=init, truth=truth, truth_source=truth_source,
@@ -370,60 +372,16 @@ def compare(contents: TlogContents, res: ReplayResult, *, tol_m: float = 1e-9) -
 
 
 def metrics_against_truth(truth: np.ndarray, res: ReplayResult) -> dict[str, Any]:
-    """Each strategy on the truth's rows (the truth's own rate) where the strategy has an estimate."""
-    from app.nav.metrics import strategy_metrics
-    from sim.world import TC
+    """Each strategy on the truth's rows (the truth's own rate) where it has an estimate (app.runlog)."""
+    from app.runlog import metrics_against_truth as on_truth
 
-    k_of = {round(float(ti), 4): k for k, ti in enumerate(res.t_s)}
-    out = {}
-    for name in res.strategies:
-        rows, ests = [], []
-        for i in range(truth.shape[0]):
-            k = k_of.get(round(float(truth[i, TC["t_s"]]), 4))
-            if k is not None and res.nav[name][k] is not None:
-                rows.append(i)
-                ests.append(res.nav[name][k])
-        if len(rows) < 2:
-            continue
-        tr = truth[rows]
-
-        def col(field_name: str, ests: list[NavEstimate] = ests) -> np.ndarray:
-            return np.fromiter((getattr(e, field_name) for e in ests), float, len(ests))
-
-        out[name] = strategy_metrics(name, tr[:, TC["t_s"]], col("north_m"), col("east_m"), tr[:, TC["north_m"]],
-                                     tr[:, TC["east_m"]], est_current_speed_mps=col("current_speed_mps"),
-                                     est_current_dir_rad=col("current_dir_rad"),
-                                     true_current_speed_mps=tr[:, TC["current_speed_mps"]],
-                                     true_current_dir_rad=tr[:, TC["current_dir_rad"]])
-    return out
+    return on_truth({name: res.started(name) for name in res.strategies}, truth)
 
 
 def metrics_against_gps(inp: ReplayInput, res: ReplayResult) -> dict[str, Any]:
-    """Without truth: each strategy at the samples a valid fix was placed on, against that fix (the GPS's
-    own error, a few metres, is in these figures)."""
-    from app.nav.metrics import strategy_metrics
+    """Without truth: each strategy's estimate of the sample before each valid fix against that fix (the GPS's
+    own error, a few metres, is in these figures; app.runlog)."""
+    from app.runlog import fixes_ne, metrics_against_fixes
 
-    contents, origin = inp.contents, inp.origin
-    idx, fn, fe = [], [], []
-    k = 0
-    for s in contents.steps:
-        if s.command is None:
-            continue
-        for g in s.gps:
-            if g.valid and math.isfinite(g.lat_deg):
-                n, e = origin.to_ned(g.lat_deg, g.lon_deg)
-                idx.append(k)
-                fn.append(n)
-                fe.append(e)
-        k += 1
-    out = {}
-    for name in res.strategies:
-        sel = [(i, n, e) for i, n, e in zip(idx, fn, fe, strict=True) if res.nav[name][i] is not None]
-        if len(sel) < 2:
-            continue
-        ests = [res.nav[name][i] for i, _, _ in sel]
-        out[name] = strategy_metrics(name, np.array([res.t_s[i] for i, _, _ in sel]),
-                                     np.array([e.north_m for e in ests]), np.array([e.east_m for e in ests]),
-                                     np.array([n for _, n, _ in sel]), np.array([e for _, _, e in sel]))
-    return out
-
+    t, ne = fixes_ne(inp.contents.gps, inp.origin)
+    return metrics_against_fixes({name: res.started(name) for name in res.strategies}, t, ne)

@@ -8,6 +8,9 @@ window that starts ``WARMUP_S`` after the SITL's clock does (imports and compila
 of one core. Latency: the SITL's, from writing an answer-asking AHRS sample to the pty to the override
 arriving on the autopilot link (pty, the app's whole step, UDP). The goals (issue 9): CPU at most 5 % of a
 core; latency median 2 ms, p99 10 ms.
+
+``--rerun``: a third process, the app with the live view saving to a file (``--rerun save=FILE``,
+``app.services.viz``), measured the same way after the app without it: the view's cost is the difference.
 """
 
 from __future__ import annotations
@@ -34,6 +37,8 @@ CLK_TCK = os.sysconf("SC_CLK_TCK")
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration-s", type=float, default=30.0, help="measured window per process (default %(default)s)")
     p.add_argument("--strategies", default="mains,baseline", help="the app's strategies (default %(default)s)")
+    p.add_argument("--rerun", action="store_true",
+                   help="also measure the app with its live view saving an .rrd (--rerun save=FILE)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--reference", action="store_true", help=argparse.SUPPRESS)  # the bare loop, as a process
     p.add_argument("--mti", help=argparse.SUPPRESS)
@@ -47,7 +52,7 @@ def cpu_s(pid: int) -> float:
 
 
 def measure(kind: str, duration_s: float, strategies: str, tmp: Path) -> dict[str, Any]:
-    """One process (``kind`` "app" or "bare") against its own SITL at real time; its figures."""
+    """One process (``kind`` "app", "app+viz" or "bare") against its own SITL at real time; its figures."""
     links = tmp / kind
     links.mkdir(parents=True, exist_ok=True)
     ap_port = free_udp_port()
@@ -61,12 +66,14 @@ def measure(kind: str, duration_s: float, strategies: str, tmp: Path) -> dict[st
         assert sitl.stdout is not None
         lines = JsonLines(sitl.stdout)
         _wait(lines, sitl, "ready", 120.0)
-        if kind == "app":
+        if kind.startswith("app"):
             cmd = [sys.executable, "-m", "app", "--profile", "sitl", "--mti", f"serial:{links / 'mti'}:115200",
                    "--gps", f"serial:{links / 'gps'}:4800", "--autopilot", f"udpout:127.0.0.1:{ap_port}",
                    "--gcs", f"udpout:127.0.0.1:{free_udp_port()}", "--out", str(links / "app"),
                    "--param-file", str(links / "params.toml"), "--strategies", strategies,
                    "--mission", str(PLAN), "--arm-and-start", "--param", "CID_ENABLE=0"]
+            if kind == "app+viz":
+                cmd += ["--rerun", f"save={links / 'app' / 'run.rrd'}"]
         else:
             cmd = [sys.executable, "-m", "tools.cli", "bench", "app", "--reference", "--mti",
                    f"serial:{links / 'mti'}:115200", "--autopilot", f"udpout:127.0.0.1:{ap_port}"]
@@ -85,7 +92,12 @@ def measure(kind: str, duration_s: float, strategies: str, tmp: Path) -> dict[st
                            "due": end.get("due_samples")}
     summary = links / "app" / "summary.json"
     if summary.exists():
-        out["imu_period_ms"] = json.loads(summary.read_text()).get("imu_period_ms")
+        s = json.loads(summary.read_text())
+        out["imu_period_ms"] = s.get("imu_period_ms")
+        out["bus_drops"] = s.get("bus_drops")
+    rrd = links / "app" / "run.rrd"
+    if rrd.exists():
+        out["rrd_bytes"] = rrd.stat().st_size
     return out
 
 
@@ -134,7 +146,10 @@ def run(args: argparse.Namespace) -> int:
               f"({args.strategies}, recorder, ground-station link, flying {PLAN.name})", file=sys.stderr)
         bare = measure("bare", args.duration_s, args.strategies, tmp)
         app = measure("app", args.duration_s, args.strategies, tmp)
+        viz = measure("app+viz", args.duration_s, args.strategies, tmp) if args.rerun else None
     res = {"bare": bare, "app": app, "goal": {"cpu_pct": 5.0, "latency_p50_ms": 2.0, "latency_p99_ms": 10.0}}
+    if viz is not None:
+        res["app_viz"] = viz
     if args.json:
         print(json.dumps(res))
         return 0
@@ -150,4 +165,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"AHRS period as the app received it: p1 {per['p1']:.2f} ms, p50 {per['p50']:.2f} ms, "
               f"p99 {per['p99']:.2f} ms, max {per['max']:.2f} ms over {per['n']} samples")
     print(f"answers: bare {bare['answers']}/{bare['due']}, app {app['answers']}/{app['due']} command periods")
+    if viz is not None:
+        lv = viz["latency_ms"] or {}
+        print(f"\nthe live view (--rerun save=FILE), same window:{'the app':>12}{'app + view':>12}{'difference':>12}")
+        print(f"{'CPU, % of one core':46}{app['cpu_pct']:>12.2f}{viz['cpu_pct']:>12.2f}"
+              f"{viz['cpu_pct'] - app['cpu_pct']:>+12.2f}")
+        for key in ("p50", "p99", "max"):
+            a, v = la.get(key, float("nan")), lv.get(key, float("nan"))
+            print(f"{'latency ' + key + ', ms':46}{a:>12.3f}{v:>12.3f}{v - a:>+12.3f}")
+        print(f"answers {viz['answers']}/{viz['due']} command periods; bus drops {viz.get('bus_drops') or {}}; "
+              f".rrd {viz.get('rrd_bytes', 0) / 1e6:.2f} MB")
     return 0

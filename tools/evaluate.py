@@ -48,6 +48,7 @@ from app.config import Config, ConfigError, load_config
 from sim.harness import Harness, MissionController, RunResult
 from sim.scenarios import SCENARIOS, Scenario
 from tools.cli import ToolError
+from tools.jsonable import jsonable
 from tools.simulate import MAX_DURATION_S, build_scenario, mission_summary, nav_names
 
 GAP_MIN_S = 30.0  # an interval without GPS this long is a dive, not a dropped fix (GPS runs at 1 Hz)
@@ -89,6 +90,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--profile", action="append", default=[], help="config profile to layer (repeatable)")
     p.add_argument("--out", default=None, help="output folder (default out/evaluate/SCENARIO)")
     p.add_argument("--no-plot", action="store_true", help="skip evaluate.png")
+    p.add_argument("--report", action="store_true",
+                   help="also report.html (self-contained) and report.md: the page hrc-auv report writes, over seeds")
     p.add_argument("--json", action="store_true", help="print the whole result as one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -420,6 +423,10 @@ def text_table(rows: Sequence[Sequence[str]]) -> str:
 
 
 def per_seed_table(report: dict[str, Any]) -> str:
+    return text_table(per_seed_rows(report))
+
+
+def per_seed_rows(report: dict[str, Any]) -> list[list[str]]:
     names = report["nav"]
     head = ["seed", "mission", "reached"]
     for n in names:
@@ -436,10 +443,15 @@ def per_seed_table(report: dict[str, Any]) -> str:
         b = s["mains_beats_baseline"]
         row += ["-" if b is None else ("yes" if b else "no"), _fmt(s["ins_over_mains"], "{:.0f}")]
         rows.append(row)
-    return text_table(rows)
+    return rows
 
 
 def ks_table(report: dict[str, Any]) -> str | None:
+    rows = ks_rows(report)
+    return text_table(rows) if len(rows) > 1 else None
+
+
+def ks_rows(report: dict[str, Any]) -> list[list[str]]:
     rows = [["seed", "strategy", "n1", "n2", "D", "p_ff", "p_matlab", "rejects"]]
     for s in report["per_seed"]:
         records = [(n, r.get("ks")) for n, r in s["strategies"].items()] + [(TRUTH_KS, s.get("ks_truth"))]
@@ -451,10 +463,14 @@ def ks_table(report: dict[str, Any]) -> str | None:
                 continue
             rows.append([str(s["seed"]), n, str(k["n1"]), str(k["n2"]), f"{k['D']:.4f}", f"{k['p_ff']:.3f}",
                          f"{k['p_matlab']:.3f}", "yes" if k["reject"] else "no"])
-    return text_table(rows) if len(rows) > 1 else None
+    return rows
 
 
 def aggregate_table(report: dict[str, Any]) -> str:
+    return text_table(aggregate_rows(report))
+
+
+def aggregate_rows(report: dict[str, Any]) -> list[list[str]]:
     rows = [["strategy", "seeds", "median m", "worst m", "median %", "worst %", "final med m", "RMS med m",
              "max worst m"]]
     for n, a in report["aggregate"]["strategies"].items():
@@ -462,7 +478,40 @@ def aggregate_table(report: dict[str, Any]) -> str:
                      _fmt(a["figure_pct_median"], "{:.3f}"), _fmt(a["figure_pct_worst"], "{:.3f}"),
                      _fmt(a["final_error_median_m"], "{:.1f}"), _fmt(a["rms_error_median_m"], "{:.1f}"),
                      _fmt(a["max_error_worst_m"], "{:.1f}")])
-    return text_table(rows)
+    return rows
+
+
+def write_report_page(out: Path, report: dict[str, Any]) -> None:
+    """``--report``: the same page as ``hrc-auv report``, over the seeds (report.html, report.md)."""
+    from tools.report import Section, write_page
+
+    goals_rows = [["goal", "measured", "met"]] + [[g["goal"], _fmt(g["measured"], "{:.4g}"),
+                                                    "yes" if g["met"] else "NO"] for g in report["goals"]]
+    run_rows = [["", ""], ["scenario", f"{report['scenario']} ({report['description']})"],
+                ["seeds", report["seeds_text"]], ["strategies", ", ".join(report["nav"])],
+                ["steering on", report["steer_on"]], ["simulated per run", f"{report['duration_s']:g} s"],
+                ["figure", report["figure"]], ["code", report["code_revision"] or "unknown"],
+                ["wall time", f"{report['wall_time_s']:.0f} s on {report['jobs']} workers"]]
+    sections = [Section("The evaluation", rows=run_rows),
+                Section("Per seed", "The figure per strategy (m and % of the distance travelled up to it), the "
+                        "mission's outcome, the MA-INS against the baseline and the INS alone.",
+                        per_seed_rows(report)),
+                Section("Over the seeds", "Median and worst of the figure; final error, RMS and max.",
+                        aggregate_rows(report)),
+                Section("Table 6 analogue per seed: 2D KS against the GPS fixes",
+                        "Each strategy's estimate of the sample before each fix against the fixes, and the truth "
+                        "at the fix times as the reference. The GPS error is correlated for about a minute, so "
+                        "with thousands of fixes the raw test rejects even the truth; `hrc-auv report` of a single "
+                        "run gives the thinned test beside.", ks_rows(report)),
+                Section("Goals (SPEC 14)", rows=goals_rows)]
+    figures = []
+    png = out / "evaluate.png"
+    if png.is_file():
+        figures.append(("evaluate.png", png.read_bytes()))
+    write_page(out, f"Evaluation: {report['scenario']}, seeds {report['seeds_text']}", sections,
+               [(n, "Each seed's position error against time per strategy, and the figure over the seeds. Look "
+                 "for the spread between seeds and for the seeds where the MA-INS loses to the baseline.", b)
+                for n, b in figures])
 
 
 def format_report(report: dict[str, Any]) -> str:
@@ -605,19 +654,6 @@ def write_png(path: Path, report: dict[str, Any], series: Sequence[dict[str, tup
     plt.close(fig)
 
 
-def _json_ready(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {k: _json_ready(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_json_ready(v) for v in x]
-    if isinstance(x, float | np.floating):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
-
 
 # --------------------------------------------------------------------------------------------------
 # The command
@@ -692,7 +728,7 @@ def run(args: argparse.Namespace) -> int:
         "code_revision": _code_revision(), "nav_config": cfg.nav.model_dump(), "aggregate": agg,
         "goals": goals(agg, has_gap), "per_seed": per_seed,
     }
-    report = _json_ready(report)
+    report = jsonable(report)
 
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
@@ -701,6 +737,8 @@ def run(args: argparse.Namespace) -> int:
         write_csv(tmp / "evaluate.csv", report)
         if not args.no_plot:
             write_png(tmp / "evaluate.png", report, [r.series for r in results])
+        if args.report:
+            write_report_page(tmp, report)
         if out.exists():
             shutil.rmtree(out)
         tmp.rename(out)
@@ -711,6 +749,7 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(report))
     else:
         print(format_report(report))
-        files = "evaluate.json, evaluate.csv" + ("" if args.no_plot else ", evaluate.png")
+        files = "evaluate.json, evaluate.csv" + ("" if args.no_plot else ", evaluate.png") + (
+            ", report.html, report.md" if args.report else "")
         print(f"\noutput: {out}/ ({files})")
     return 0

@@ -7,7 +7,9 @@ for (default: the ones logged), and writes nav.csv (every strategy's estimate at
 one (with the run's own config the goal is bit-identical, at most 1e-9 m; otherwise the first sample that
 moved and by how much) and the navigation metrics: against the truth when the log holds SIM_STATE or sits
 in a SITL run folder, against the GPS fixes otherwise. A log cut short or corrupted replays up to the damage
-and says where it stopped.
+and says where it stopped. ``--rerun save=FILE`` (or spawn, connect[=URL], serve) turns the replay into a
+rerun recording (``app.viz``): the replayed estimates, the GPS fixes, the logged commands and AHRS heading,
+the truth when known, the logged notices and mission transitions.
 
 Exit status: 0 replayed (also when a what-if config moves the estimate); 2 a log or option refused; 1 with
 ``--check`` when a logged strategy moved by more than ``--tol-m``.
@@ -26,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from tools.cli import ToolError
+from tools.jsonable import jsonable
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -45,6 +48,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--check", action="store_true", help="exit 1 when a logged strategy moved by more than --tol-m")
     p.add_argument("--no-plot", action="store_true", help="skip nav.png")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line")
+    from app.viz import add_rerun_argument
+
+    add_rerun_argument(p)
     p.set_defaults(func=run)
 
 
@@ -124,16 +130,61 @@ def run(args: argparse.Namespace) -> int:
         "replay_s_per_hour_per_strategy": round(t_replay / max(sim_s, 1e-9) * 3600.0 / len(res.strategies), 3),
         "current_ids": [c.to_dict() if hasattr(c, "to_dict") else repr(c) for c in res.current_ids],
         "against": against,
-        "diff": {k: _jsonable(d.to_dict()) for k, d in res.diffs.items()},
+        "diff": {k: jsonable(d.to_dict()) for k, d in res.diffs.items()},
         "nav": {k: m.to_dict() for k, m in metrics.items()},
     }
-    (out / "summary.json").write_text(json.dumps(_jsonable(info), indent=2) + "\n")
+    if args.rerun.on:
+        info["rerun"] = write_rerun(args.rerun, inp, res, f"replay of {log}")
+    (out / "summary.json").write_text(json.dumps(jsonable(info), indent=2) + "\n")
     moved = [d for d in res.diffs.values() if not d.identical]
     if args.json:
-        print(json.dumps(_jsonable(info)))
+        print(json.dumps(jsonable(info)))
     else:
         _print(info, res, list(metrics.values()))
     return 1 if args.check and moved else 0
+
+
+def write_rerun(target: Any, inp: Any, res: Any, name: str) -> str:
+    """The replay as a rerun recording (``app.viz.log_run``); what became of it, for the summary."""
+    from app.viz import VizError, save_run, severity_level
+    from sim.world import TC
+
+    steps = [s for s in inp.contents.steps if s.command is not None]  # res's steps, in order
+    assert len(steps) == res.steps
+    depth, last = np.full(len(steps), np.nan), math.nan
+    for k, s in enumerate(steps):
+        if s.depth:
+            last = s.depth[-1].depth_m
+        depth[k] = last
+    truth = None
+    if inp.truth is not None:
+        truth = inp.truth[:, [TC["t_s"], TC["north_m"], TC["east_m"], TC["current_speed_mps"]]]
+    if inp.contents.texts:  # the recorder's STATUSTEXT: transitions, notices, events
+        events = [(t, text, severity_level(sev)) for t, sev, text in inp.contents.texts]
+    else:
+        events = [(tr.t_s, f"mission: {tr.from_state.name} -> {tr.to_state.name}", "INFO") for tr in inp.transitions]
+    try:
+        logger = save_run(target, res.strategies, name=name, origin=inp.origin, t_s=res.t_s, nav=res.nav,
+                          heading_rad=[s.imu.heading_rad for s in steps], commands=[s.command for s in steps],
+                          depth_m=depth, truth=truth, gps=inp.contents.gps, events=events)
+    except VizError as e:
+        print(f"hrc-auv replay: warning: no rerun recording: {e}", file=sys.stderr)
+        return f"failed: {e}"
+    hold_if_serving(target, logger)
+    return str(target)
+
+
+def hold_if_serving(target: Any, logger: Any) -> None:
+    """``--rerun serve`` after the fact: the server lives as long as the process, so wait for Ctrl-C."""
+    if target.mode != "serve":
+        return
+    url = getattr(logger.rec, "serve_url", "?")
+    print(f"serving the recording at {url} (rerun --connect {url}); Ctrl-C to stop", file=sys.stderr)
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
 
 
 def write_nav_csv(path: Path, res: Any) -> None:
@@ -202,17 +253,6 @@ def write_nav_png(path: Path, inp: Any, res: Any, title: str) -> None:
     plt.close(fig)
 
 
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, np.floating | np.integer):
-        return _jsonable(x.item())
-    return x
-
 
 def _print(info: dict[str, Any], res: Any, metrics: list[Any]) -> None:
     from app.nav.metrics import metrics_table
@@ -241,3 +281,5 @@ def _print(info: dict[str, Any], res: Any, metrics: list[Any]) -> None:
         print(f"\nnavigation against {info['against']}:")
         print(metrics_table(metrics))
     print(f"\noutputs: {info['out']}/ (nav.csv, nav.png, summary.json)", file=sys.stdout)
+    if info.get("rerun"):
+        print(f"rerun: {info['rerun']}")

@@ -1,7 +1,9 @@
 """``hrc-auv simulate SCENARIO``: fly a scenario in-process and write truth.csv, track.png and run.tlog.
 
 Output goes to a temporary folder beside ``--out`` and is renamed into place only when the whole run
-has succeeded, so a refused option or a failed run leaves nothing half-written behind.
+has succeeded, so a refused option or a failed run leaves nothing half-written behind. ``--rerun save=FILE``
+(or spawn, connect[=URL], serve) logs the run to rerun (``app.viz``) after it: truth, estimates, GPS,
+commands, the mission's plan, reference and transitions.
 """
 
 from __future__ import annotations
@@ -59,6 +61,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="out/simulate", help="output folder (default out/simulate)")
     p.add_argument("--no-plot", action="store_true", help="skip track.png")
     p.add_argument("--json", action="store_true", help="print a one-line JSON summary")
+    from app.viz import add_rerun_argument
+
+    add_rerun_argument(p)
     p.set_defaults(func=run)
 
 
@@ -358,11 +363,56 @@ def run(args: argparse.Namespace) -> int:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    if args.rerun.on:
+        # after the output folder is in place: a viewer that cannot be reached costs the run nothing
+        info["rerun"] = write_rerun(args.rerun, res, controller, f"simulate {sc.name}")
     if args.json:
         print(json.dumps(info))
     else:
         print_summary(info, res, out)
+        if info.get("rerun"):
+            print(f"{'rerun':>16}: {info['rerun']}")
     return 0
+
+
+def write_rerun(target: object, res: RunResult, controller: MissionController | None, name: str) -> str:
+    """The run as a rerun recording (``app.viz.log_run``); what became of it."""
+    from app.viz import VizError, save_run
+    from sim.world import TC
+    from tools.replay import hold_if_serving
+
+    t = res.column("t_s")
+    n = len(t)
+    depth = np.full(n, np.nan)
+    if res.depth:
+        td = np.array([d.t_s for d in res.depth])
+        idx = np.searchsorted(td, t + 1e-9, side="right") - 1  # the last reading at or before each step
+        vals = np.array([d.depth_m for d in res.depth])
+        depth = np.where(idx >= 0, vals[np.clip(idx, 0, None)], np.nan)
+    kw: dict[str, object] = {}
+    events: list[tuple[float, str, str]] = []
+    waypoints: tuple[object, ...] = ()
+    if controller is not None:
+        if len(controller.reference) == n:
+            from app.mission import MissionState
+
+            ref = np.array([r[1] for r in controller.reference])
+            state = np.array([r[3] for r in controller.reference])  # the reference is only flown while RUNNING
+            kw["heading_ref_rad"] = np.where(state == int(MissionState.RUNNING), ref, np.nan)
+            kw["active_seq"] = np.array([r[4] for r in controller.reference])
+        events = [(tr.t_s, f"mission: {tr}", "INFO") for tr in controller.log.transitions]
+        events += [(rp.t_s, f"mission: item {rp.seq} {rp.outcome}", "INFO") for rp in controller.log.reports]
+        waypoints = controller.mission.items
+    truth = res.truth[:, [TC["t_s"], TC["north_m"], TC["east_m"], TC["current_speed_mps"]]]
+    try:
+        logger = save_run(target, list(res.nav), name=name, origin=res.origin, waypoints=waypoints, t_s=t,
+                          nav=res.nav, heading_rad=[i.heading_rad for i in res.imu], commands=res.commands,
+                          depth_m=depth, truth=truth, gps=res.gps, events=events, **kw)
+    except VizError as e:
+        print(f"hrc-auv simulate: warning: no rerun recording: {e}", file=sys.stderr)
+        return f"failed: {e}"
+    hold_if_serving(target, logger)
+    return str(target)
 
 
 def print_summary(info: dict[str, object], res: RunResult, out: Path) -> None:

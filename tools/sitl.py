@@ -19,6 +19,9 @@ the app's answer to each command period: same seed, same run, whatever the load)
 Outputs in ``--out``: ``app/`` (the app's run.tlog, config.json, params.toml, app.log), ``sim/`` (the
 simulator's truth tlog sim.tlog, truth.csv), and beside them ``truth.csv``, ``nav.csv`` (every strategy's
 estimate at the AHRS rate: ``hrc-auv simulate``'s columns), ``track.png``, ``nav.png``, ``summary.json``.
+The app's live view is saved beside its tlog, ``app/run.rrd`` (``rerun out/sitl/app/run.rrd``), unless
+``--rerun`` says otherwise (spawn, connect[=URL], serve, save=FILE, off); it holds what the app knows, not
+the SITL's truth.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ from typing import IO, Any
 import numpy as np
 
 from tools.cli import ToolError
+from tools.jsonable import jsonable
 
 STRATEGIES_ALL = ("mains", "baseline", "ins", "vdnm-open-loop")
 DEFAULT_GCS = "udpout:127.0.0.1:14550"
@@ -79,6 +83,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="out/sitl", help="output folder (default %(default)s)")
     p.add_argument("--no-plot", action="store_true", help="skip track.png and nav.png")
     p.add_argument("--json", action="store_true", help="print a one-line JSON summary at the end")
+    from app.viz import add_rerun_argument
+
+    add_rerun_argument(p, default=None, extra="default save=OUT/app/run.rrd (the app's live view, beside its tlog)")
     p.set_defaults(func=run)
 
 
@@ -208,6 +215,8 @@ def build_commands(args: argparse.Namespace, out: Path, links_dir: Path, ap_port
         app += ["--param", prm]
     if plan is not None:
         app += ["--mission", str(plan), "--arm-and-start"]
+    rerun = getattr(args, "rerun", None)
+    app += ["--rerun", str(rerun) if rerun is not None else f"save={out / 'app' / 'run.rrd'}"]
     return sim, app
 
 
@@ -299,9 +308,9 @@ def run(args: argparse.Namespace) -> int:
         info.update(_results(args, out, plan))
     except (OSError, ValueError) as e:
         info["error"] = f"no results: {e}"
-    (out / "summary.json").write_text(json.dumps(_jsonable(info), indent=2) + "\n")
+    (out / "summary.json").write_text(json.dumps(jsonable(info, drop_private=True), indent=2) + "\n")
     if args.json:
-        print(json.dumps(_jsonable(info)))
+        print(json.dumps(jsonable(info, drop_private=True)))
     else:
         _print(info)
     failed = stopped_by in ("app exited", "sim exited") or "error" in info
@@ -467,35 +476,12 @@ def _origin(cfg: Any) -> Any:
 
 
 def _mission_outcome(contents: Any) -> dict[str, Any]:
-    """Items and transitions as the app logged them (its STATUSTEXT lines)."""
-    import re
+    """Items and transitions as the app logged them (its STATUSTEXT lines: app.runlog)."""
+    from app.runlog import mission_outcome
 
-    items, transitions = [], []
-    state = None
-    for _t, _sev, text in contents.texts:
-        if text.startswith("mission: item "):
-            m = re.match(r"mission: item (\d+) (\w+) at t=([\d.]+) s(?:, closest ([\d.]+) m)?", text)
-            if m:
-                items.append({"seq": int(m.group(1)), "outcome": m.group(2), "t_s": float(m.group(3)),
-                              "closest_m": float(m.group(4)) if m.group(4) else None})
-        elif text.startswith("mission: t="):
-            transitions.append(text.removeprefix("mission: "))
-            m = re.search(r"-> (\w+):", text)
-            if m:
-                state = m.group(1)
-    return {"final_state": state, "items": items, "transitions": transitions}
+    d = mission_outcome(contents.texts).to_dict()
+    return {k: d[k] for k in ("final_state", "items", "transitions", "current_ids")}
 
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items() if not k.startswith("_")}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, np.floating | np.integer):
-        return _jsonable(x.item())
-    return x
 
 
 def _print(info: dict[str, Any]) -> None:
@@ -521,3 +507,6 @@ def _print(info: dict[str, Any]) -> None:
     out = info.get("out")
     print(f"\noutputs: {out}/ (app/run.tlog: the app's log; sim/sim.tlog: the truth; truth.csv, nav.csv, "
           "track.png, nav.png, summary.json)")
+    rrd = Path(str(out)) / "app" / "run.rrd"
+    if rrd.exists():
+        print(f"live view: rerun {rrd}")

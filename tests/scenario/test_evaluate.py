@@ -138,7 +138,7 @@ def test_evaluate_tool_aggregates_seeds_into_tables_json_csv_and_png(tmp_path: P
     # GIVEN two seeds of a 60 s S5 (the dive starts at about 8 s: the run ends submerged), in this process
     out = tmp_path / "ev"
     rc = main(["evaluate", "S5", "--seeds", "1-2", "--duration-s", "60", "--jobs", "1", "--nav",
-               "mains,baseline,ins", "--quiet", "--out", str(out)])
+               "mains,baseline,ins", "--quiet", "--out", str(out), "--report"])
     assert rc == 0
     text = capsys.readouterr().out
     rep = json.loads((out / "evaluate.json").read_text())
@@ -174,6 +174,10 @@ def test_evaluate_tool_aggregates_seeds_into_tables_json_csv_and_png(tmp_path: P
                                                           for n in ("mains", "baseline", "ins")]
     assert float(rows[0]["figure_m"]) == pytest.approx(rep["per_seed"][0]["strategies"]["mains"]["figure_m"])
     assert (out / "evaluate.png").stat().st_size > 10_000
+    # and --report: the page over the seeds, self-contained, with the plot embedded
+    page = (out / "report.html").read_text()
+    assert page.count('src="data:image/png;base64,') == 1 and "Per seed" in page and "Goals (SPEC 14)" in page
+    assert "| 2 |" in (out / "report.md").read_text()  # a row of seed 2
 
 
 def test_evaluate_in_worker_processes_gives_the_same_figures_and_ks_at_the_surface(tmp_path: Path,

@@ -26,7 +26,7 @@ def test_a_ground_station_flies_a_waiting_vehicle_and_reads_the_current_identifi
     port = free_udp_port()
     sitl = subprocess.Popen(hrc("sitl", "--no-mission", "--speed", "max", "--seed", str(SEED), "--gcs",
                                 f"udpout:127.0.0.1:{port}", "--out", str(tmp_path / "sitl"), "--strategies", "mains",
-                                "--after-complete-s", "2", "--no-plot", "--json"),
+                                "--after-complete-s", "2", "--no-plot", "--json", "--rerun", "off"),
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         fly = subprocess.run(hrc("gcs", "fly", str(ONE_LEG), "--link", f"udpin:127.0.0.1:{port}", "--param",

@@ -63,7 +63,7 @@ def test_a_short_mission_in_lockstep_reaches_every_item_at_the_truth(flown: tupl
         closest = float(np.min(np.hypot(tr[:, TC["north_m"]] - n, tr[:, TC["east_m"]] - e)))
         # reached on the estimate within the 10 m radius; the truth within that plus the estimate's error
         assert closest < CFG.guidance.acceptance_radius_m + 5.0, (it.seq, closest)
-    for name in ("truth.csv", "nav.csv", "summary.json", "app/run.tlog", "sim/sim.tlog"):
+    for name in ("truth.csv", "nav.csv", "summary.json", "app/run.tlog", "sim/sim.tlog", "app/run.rrd"):
         assert (out / name).exists(), name
     mains = info["nav"]["mains"]
     assert mains["rms_error_m"] < 10.0  # GPS at the surface throughout
@@ -73,7 +73,8 @@ def test_two_lockstep_runs_with_one_seed_give_identical_estimates(tmp_path: Path
                                                                   flown: tuple[Path, dict[str, Any]]) -> None:
     """The second run stops after 120 simulated seconds: its estimates are the first run's, row for row."""
     full, _ = flown
-    info = sitl_run(tmp_path, "--mission", str(PLAN), "--param", "CID_ENABLE=0", "--duration-s", "120")
+    info = sitl_run(tmp_path, "--mission", str(PLAN), "--param", "CID_ENABLE=0", "--duration-s", "120",
+                    "--rerun", "off")  # the live view is checked on the first run; it costs CPU in lockstep
     assert info["stopped_by"] == "duration"
     a = read_tlog(full / "app" / "run.tlog", streams=("nav",)).nav
     b = read_tlog(tmp_path / "app" / "run.tlog", streams=("nav",)).nav
@@ -123,6 +124,20 @@ def _descendants(pid: int) -> list[int]:
     return kids + [g for k in kids for g in _descendants(k)]
 
 
+def _links_dirs(pids: list[int]) -> list[Path]:
+    """The folders of the ptys the SITL among ``pids`` was told to make (its ``--mti-link``)."""
+    out = []
+    for pid in pids:
+        try:
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        for i, a in enumerate(argv[:-1]):
+            if a == b"--mti-link":
+                out.append(Path(argv[i + 1].decode()).parent)
+    return out
+
+
 def test_ctrl_c_of_sitl_leaves_no_process_and_no_pty(tmp_path: Path) -> None:
     proc = subprocess.Popen(hrc("sitl", "--no-mission", "--speed", "1", "--gcs", f"udpout:127.0.0.1:{free_udp_port()}",
                                 "--out", str(tmp_path), "--no-plot"), cwd=ROOT, stdout=subprocess.PIPE,
@@ -137,7 +152,8 @@ def test_ctrl_c_of_sitl_leaves_no_process_and_no_pty(tmp_path: Path) -> None:
                 break
             time.sleep(0.5)
         assert len(kids) >= 2, kids
-        links = [Path(p) for p in Path("/tmp").glob("hrc-auv-sitl-*") if p.is_dir()]
+        links = _links_dirs(kids)  # this run's pty folder (other tests' SITLs may run beside it)
+        assert links, "no --mti-link in the children's command lines"
         time.sleep(3.0)
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=30)
