@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 # MAVLink 2 everywhere, before any test module imports pymavlink (drivers/__init__.py does the same)
@@ -22,6 +24,16 @@ if os.environ.get("CI"):
 
 ROOT = Path(__file__).resolve().parent.parent
 SHARED = ROOT.parent / "shared"
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """With workers (``make test``: ``-n 2``), compile the numba kernels into their cache once, here, before
+    the workers start (xdist starts them in its own, later, sessionstart): on a fresh clone both workers and
+    the first SITL and app processes would otherwise compile the same kernels at the same time
+    (tools/warmup.py)."""
+    if hasattr(session.config, "workerinput") or not getattr(session.config.option, "numprocesses", None):
+        return
+    subprocess.run([sys.executable, "-m", "tools.warmup"], cwd=ROOT, check=False, timeout=600)
 
 
 @pytest.fixture(scope="session")
