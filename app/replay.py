@@ -17,14 +17,15 @@ What a replay needs sits in the log and beside it:
 
 With the run's own config the replay reproduces the logged estimates; ``compare`` says by how much they
 differ and from which sample on. A log cut short or corrupted replays up to the damage (``ReplayInput.
-damage`` says where). Parameter changes made by a ground station during the run are not re-applied (they
-are logged as events; the replay uses the config at start).
+damage`` says where). Parameter changes a ground station made during the run (the recorder's ``event
+SetParams(...) -> ACCEPTED`` lines) are applied again between the same two samples (``logged_param_changes``).
 
 No printing, no progress bars: ``tools/replay.py`` is the command.
 """
 
 from __future__ import annotations
 
+import ast
 import json
 import math
 import re
@@ -73,6 +74,7 @@ class ReplayInput:
     config_source: str
     logged_strategies: tuple[str, ...]
     transitions: list[LoggedTransition]
+    param_changes: list[tuple[float, Any]] = field(default_factory=list)  # (t_s, app.vehicle.SetParams)
     noise: Any = None  # app.nav.calibration_data.FilterNoise
     calibration_source: str | None = None
     init: StrategyInit | None = None
@@ -153,6 +155,33 @@ def logged_transitions(contents: TlogContents) -> list[LoggedTransition]:
             out.append(LoggedTransition(float(m.group(1)), MissionState[m.group(2)], MissionState[m.group(3)]))
         except KeyError:
             continue  # a state this version does not know: not one the replay acts on
+    return out
+
+
+_SET_PARAMS = re.compile(r"^event (SetParams\(.*\)) -> ACCEPTED: ")
+# a text's record time is on the tlog's 4 us grid: an event logged after the sample at t_e comes before any sample
+# later than t_e by more than this
+_T_RECORD_TOL_S = 5e-6
+
+
+def logged_param_changes(texts: Sequence[tuple[float, int, str]]) -> list[tuple[float, Any]]:
+    """The accepted parameter changes of a run, each with the time of the sample it came after: the recorder's
+    ``event SetParams(overrides={...}, source='...') -> ACCEPTED: ...`` lines (``repr`` of the event, read back
+    as literals only, never evaluated)."""
+    from app.vehicle import SetParams
+
+    out = []
+    for t_s, _sev, text in texts:
+        m = _SET_PARAMS.match(text)
+        if m is None:
+            continue
+        try:
+            call = ast.parse(m.group(1), mode="eval").body
+            kw = {k.arg: ast.literal_eval(k.value) for k in call.keywords} if isinstance(call, ast.Call) else {}
+        except (SyntaxError, ValueError):
+            continue  # a text cut by the log's damage: not a change the replay can apply
+        if isinstance(kw.get("overrides"), dict):
+            out.append((t_s, SetParams(kw["overrides"], source=str(kw.get("source", "")))))
     return out
 
 
@@ -268,6 +297,7 @@ def load_run(log: str | Path, *, config: str | Path | None = None, calibration: 
     truth, truth_source = find_truth(p, contents)
     return ReplayInput(log_path=p, contents=contents, cfg=cfg, config_source=source,
                        logged_strategies=_logged_strategies(contents), transitions=logged_transitions(contents),
+                       param_changes=logged_param_changes(contents.texts),
                        noise=noise, calibration_source=cal_source, init=init, truth=truth, truth_source=truth_source,
                        params=dict(params or {}))
 
@@ -299,6 +329,8 @@ def replay(inp: ReplayInput, strategies: Sequence[str] | None = None, *, tol_m: 
     t = np.empty(n)
     nav: dict[str, list[NavEstimate | None]] = {name: [None] * n for name in names}
     pending = sorted(inp.transitions, key=lambda tr: tr.t_s)
+    changes = sorted(inp.param_changes, key=lambda c: c[0])
+    jc = 0
     j = 0
     prev_t = math.nan
     skipped = 0
@@ -306,6 +338,12 @@ def replay(inp: ReplayInput, strategies: Sequence[str] | None = None, *, tol_m: 
     used = 0
     for s in steps:
         ti = s.imu.t_s
+        while jc < len(changes) and changes[jc][0] + _T_RECORD_TOL_S < ti:  # between the samples it came between
+            res_ev = tick.apply(changes[jc][1])
+            if not res_ev.accepted:  # the onboard tick took it: a replay config that refuses it is said
+                raise ReplayError(f"{inp.log_path}: the parameter change at t = {changes[jc][0]:.2f} s, accepted "
+                                  f"onboard, is refused with this config: {res_ev.text}")
+            jc += 1
         while j < len(pending) and pending[j].t_s <= ti + _T_TEXT_TOL_S:
             tr = pending[j]
             # the exact sample time the two-decimal text names (this sample or the one before)

@@ -128,6 +128,7 @@ def run(args: argparse.Namespace) -> int:
         "damage": inp.damage, "warnings": inp.contents.warnings[:5],
         "read_s": round(t_read, 3), "replay_s": round(t_replay, 3),
         "replay_s_per_hour_per_strategy": round(t_replay / max(sim_s, 1e-9) * 3600.0 / len(res.strategies), 3),
+        "param_changes": [{"t_s": t, "overrides": ev.overrides, "source": ev.source} for t, ev in inp.param_changes],
         "current_ids": [c.to_dict() if hasattr(c, "to_dict") else repr(c) for c in res.current_ids],
         "against": against,
         "diff": {k: jsonable(d.to_dict()) for k, d in res.diffs.items()},
@@ -263,6 +264,8 @@ def _print(info: dict[str, Any], res: Any, metrics: list[Any]) -> None:
           f"({info['replay_s_per_hour_per_strategy']:.2f} s per hour of data per strategy)")
     if info["damage"]:
         print(f"  the log is damaged: {info['damage']}")
+    for ch in info["param_changes"]:
+        print(f"  parameter change applied again after t = {ch['t_s']:.2f} s ({ch['source']}): {ch['overrides']}")
     for c in res.current_ids:
         print(f"  current identified from the circle manoeuvre: {c.V_c_mps:.4f} m/s to {c.beta_c_deg:.2f} deg")
     if res.diffs:

@@ -54,6 +54,30 @@ def test_a_what_if_parameter_moves_the_estimate_from_where_it_acts(golden: Path)
     assert not d.identical and 135.0 < d.first_over_t_s < 137.0 and d.worst_m > 1e-6, d
 
 
+def test_a_parameter_change_in_flight_is_applied_again_between_the_same_samples(golden: Path) -> None:
+    """A ground station's PARAM_SET, logged by the recorder as the event it became, reaches the replayed tick
+    after the sample it followed: the circle fit's settle time set to 40 s at t = 10 s (the circle started at 1 s,
+    no fix collected yet: the onboard tick would collect from 41 s on) gives what the run started with 40 s gives,
+    and nothing moves before the end of the circle. (Set after 21 s, the fixes already collected would stay: the
+    replay does what the vehicle did.)"""
+    from app.replay import logged_param_changes
+    from app.vehicle import SetParams
+
+    line = ("event " + repr(SetParams({"nav": {"current_id": {"settle_s": 40.0}}}, source="gcs 255"))
+            + " -> ACCEPTED: parameters set")
+    assert logged_param_changes([(60.0, 6, line), (61.0, 6, "event SetParams(overrides={'x': -> DENIED: no")]) \
+        == [(60.0, SetParams({"nav": {"current_id": {"settle_s": 40.0}}}, source="gcs 255"))]
+    inp = load_run(golden)
+    inp.param_changes = logged_param_changes([(10.0, 6, line)])
+    changed = replay(inp)
+    from_start = replay(load_run(golden, params={"CID_SETTLE_S": 40.0}))
+    a = [e.north_m for e in changed.started("mains")]
+    b = [e.north_m for e in from_start.started("mains")]
+    assert a == b
+    d = changed.diffs["mains"]
+    assert not d.identical and 135.0 < d.first_over_t_s < 137.0, d
+
+
 def test_a_log_cut_short_replays_up_to_the_cut_and_says_where(golden: Path, tmp_path: Path) -> None:
     data = golden.read_bytes()
     cut = tmp_path / "cut" / "run.tlog"
