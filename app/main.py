@@ -98,16 +98,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def parse_params(items: Sequence[str]) -> dict[str, float]:
-    out: dict[str, float] = {}
-    for it in items:
-        name, sep, value = it.partition("=")
-        if not sep or not name.strip():
-            raise AppError(f"--param {it!r}: expected NAME=VALUE, e.g. CID_DURATION_S=120")
-        try:
-            out[name.strip().upper()] = float(value)
-        except ValueError:
-            raise AppError(f"--param {it!r}: {value!r} is not a number") from None
-    return out
+    from app.params import ParamError, parse_param_args
+
+    try:
+        return parse_param_args(items)
+    except ParamError as e:
+        raise AppError(str(e)) from None
 
 
 def build_config(args: argparse.Namespace) -> tuple[Config, Any, dict[str, float], Path]:

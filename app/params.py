@@ -26,7 +26,7 @@ import os
 import struct
 import tempfile
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -380,3 +380,19 @@ def write_param_file(path: str | Path, values: Mapping[str, float]) -> None:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+
+
+def parse_param_args(items: Sequence[str], option: str = "--param") -> dict[str, float]:
+    """``NAME=VALUE`` command-line items (``hrc-auv run --param``, ``hrc-auv replay --param``) as id -> value,
+    ids upper-cased; ParamError for an item that is not NAME=VALUE or a value that is not a number (the ids and
+    ranges are checked where the values are applied)."""
+    out: dict[str, float] = {}
+    for it in items:
+        name, sep, value = it.partition("=")
+        if not sep or not name.strip():
+            raise ParamError(f"{option} {it!r}: expected NAME=VALUE, e.g. CID_DURATION_S=120")
+        try:
+            out[name.strip().upper()] = float(value)
+        except ValueError:
+            raise ParamError(f"{option} {it!r}: {value!r} is not a number") from None
+    return out

@@ -55,16 +55,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _params(items: list[str]) -> dict[str, float]:
-    out: dict[str, float] = {}
-    for it in items:
-        name, sep, value = it.partition("=")
-        if not sep or not name.strip():
-            raise ToolError(f"--param {it!r}: expected NAME=VALUE, e.g. HDG_KP=0.5")
-        try:
-            out[name.strip().upper()] = float(value)
-        except ValueError:
-            raise ToolError(f"--param {it!r}: {value!r} is not a number") from None
-    return out
+    from app.params import ParamError, parse_param_args
+
+    try:
+        return parse_param_args(items)
+    except ParamError as e:
+        raise ToolError(str(e)) from None
 
 
 def _strategies(text: str | None) -> list[str] | None:
