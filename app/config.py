@@ -471,6 +471,15 @@ class GcsConfig(Section):
                              ge=0, le=2)
     param_file: str = Field("out/params.toml", description="where accepted PARAM_SET values persist (a "
                             "restart loads them); relative paths from the working folder")
+    signing_key_file: str = Field("", description="MAVLink 2 signing on every ground-station link: a file "
+                                  "holding a passphrase on one line (the key is its SHA-256, as MAVProxy's "
+                                  "'signing key' and QGroundControl make it) or the 32-byte key itself; empty: "
+                                  "signing off. Relative paths from the working folder (drivers/mavlink_signing.py)")
+    require_signing: bool = Field(True, description="with a key: unsigned messages are refused and counted "
+                                  "(RADIO_STATUS from the telemetry radio excepted); false lets them in too, "
+                                  "for a ground station that cannot sign (MAVSDK), on the bench only. Bad "
+                                  "signatures and replays are refused and what the vehicle sends is signed "
+                                  "either way")
 
 
 class LinksConfig(Section):
@@ -588,6 +597,10 @@ def read_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(f"config file not found: {path}") from e
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from e
+    except UnicodeDecodeError as e:  # tomllib decodes the bytes before parsing them: not TOML either (make fuzz)
+        raise ConfigError(f"{path}: not valid TOML: not UTF-8 text ({e})") from e
+    except RecursionError as e:  # tomllib recurses per nested array or inline table (make fuzz)
+        raise ConfigError(f"{path}: not valid TOML: arrays or tables nested too deep") from e
 
 
 def profile_path(name_or_path: str) -> Path:

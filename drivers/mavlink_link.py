@@ -8,6 +8,12 @@ a bad CRC or garbage becomes a counted BAD_DATA, never an exception. A TCP or se
 reopened in the background; UDP has no connection to lose. Link loss toward a *peer* (no heartbeat) is
 the job of the device class on top (``drivers/autopilot.py``), which reads ``last_heard``.
 
+MAVLink 2 signing (``signing=``, ``drivers/mavlink_signing.py``): what the link sends is signed by pymavlink
+on the connection's own MAVLink object; what it receives is parsed by a second MAVLink object that has no key
+(so pymavlink only frames it) and every frame is then checked by ``MavlinkSigning.check``: a refused one is
+counted by reason and by sender (``LinkStats.signing_refused``) and reaches no subscriber, nor
+``last_heard``. Without ``signing`` the link is what it always was.
+
 Received messages reach consumers through ``subscribe()``: a bounded queue per subscriber, filtered by
 message type, source system and component, iterated with ``async for``. When a slow subscriber's queue
 is full the oldest message is dropped and counted, so one consumer cannot stall the link.
@@ -30,6 +36,7 @@ from types import TracebackType
 from typing import Any, Generic, TypeVar
 
 import drivers  # noqa: F401  (sets MAVLINK20 before pymavlink's mavutil is imported)
+from drivers.mavlink_signing import MavlinkSigning, frame_fields
 from drivers.uri import Uri, UriKind, parse_uri
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -67,6 +74,11 @@ class LinkStats:
     opened_at_s: float = math.nan  # monotonic
     last_heard_s: float = math.nan  # monotonic time of the last good message from anyone
     by_type: dict[str, int] = field(default_factory=dict)
+    # signing on: frames refused, by reason (``Refusal`` values) and by sending system; unsigned frames let in
+    # (RADIO_STATUS from the radio, everything when signing is not required)
+    signing_refused: dict[str, int] = field(default_factory=dict)
+    signing_refused_sysids: dict[int, int] = field(default_factory=dict)
+    unsigned_accepted: int = 0
 
 
 class Subscription(Generic[T]):
@@ -168,7 +180,8 @@ class MavlinkLink:
     """An async MAVLink 2 endpoint on one transport URI (``serial:``, ``udpin:``, ``udpout:``, ``tcp:``)."""
 
     def __init__(self, uri: str | Uri, *, source_system: int, source_component: int, name: str = "mavlink",
-                 reconnect_interval_s: float = 1.0, clock: Callable[[], float] = time.monotonic) -> None:
+                 reconnect_interval_s: float = 1.0, clock: Callable[[], float] = time.monotonic,
+                 signing: MavlinkSigning | None = None, link_id: int = 1) -> None:
         self.uri = parse_uri(uri) if isinstance(uri, str) else uri
         if not self.uri.is_serial and ":" in self.uri.host:
             raise LinkError(f"{name} link {self.uri}: pymavlink's UDP/TCP transports are IPv4 only")
@@ -177,8 +190,13 @@ class MavlinkLink:
         self.name = name
         self.reconnect_interval_s = reconnect_interval_s
         self.clock = clock
+        self.signing = signing
+        # the signature's link id: ours on this link (not 0, which pymavlink's post_message would replace
+        # with a peer's)
+        self.link_id = link_id
         self.stats = LinkStats()
         self._conn: Any = None
+        self._rx: Any = None  # the MAVLink object that parses what arrives (keyless when signing)
         self._fd: int | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._subs: list[Subscription[Any]] = []
@@ -236,8 +254,14 @@ class MavlinkLink:
         except Exception as e:  # socket.error, serial.SerialException, ValueError from pymavlink
             raise LinkError(f"{self.name} link {self.uri}: cannot open: {e}") from e
         conn.mav.robust_parsing = True
+        rx = conn.mav
+        if self.signing is not None:
+            self.signing.setup(conn.mav, self.link_id)
+            rx = type(conn.mav)(None, srcSystem=self.source_system, srcComponent=self.source_component)
+            rx.robust_parsing = True
         fd = conn.port.fileno()
         self._conn = conn
+        self._rx = rx
         self._fd = fd
         self._loop.add_reader(fd, self._on_readable)
         self.transport_up = True
@@ -256,6 +280,7 @@ class MavlinkLink:
             with contextlib.suppress(Exception):
                 self._conn.close()
         self._conn = None
+        self._rx = None
         self._fd = None
         self.transport_up = False
 
@@ -322,7 +347,7 @@ class MavlinkLink:
     def _feed(self, data: bytes) -> None:
         conn = self._conn
         try:
-            msgs = conn.mav.parse_buffer(data) or []
+            msgs = self._rx.parse_buffer(data) or []
         except Exception as e:  # robust parsing should not raise; if pymavlink does, count and go on
             self.stats.bad_frames += 1
             log.debug("%s link %s: parse error %s", self.name, self.uri, e)
@@ -333,6 +358,8 @@ class MavlinkLink:
             if mtype == "BAD_DATA":
                 self.stats.bad_frames += 1
                 continue
+            if self.signing is not None and not self._signature_ok(msg):
+                continue
             self.stats.received += 1
             self.stats.by_type[mtype] = self.stats.by_type.get(mtype, 0) + 1
             self.stats.last_heard_s = now
@@ -342,10 +369,30 @@ class MavlinkLink:
             for sub in list(self._subs):
                 sub.offer(msg)
 
+    def _signature_ok(self, msg: Any) -> bool:
+        """The signing check of a received message's frame; a refusal is counted, never raised."""
+        assert self.signing is not None
+        buf = msg.get_msgbuf()
+        try:
+            refusal = self.signing.check(buf)
+        except Exception:  # a frame pymavlink framed always checks; anything else is a bad frame, not a crash
+            log.debug("%s link %s: signing check failed on %r", self.name, self.uri, bytes(buf), exc_info=True)
+            self.stats.bad_frames += 1
+            return False
+        st = self.stats
+        sysid, _, _, signed = frame_fields(buf)
+        if refusal is not None:
+            st.signing_refused[refusal.value] = st.signing_refused.get(refusal.value, 0) + 1
+            st.signing_refused_sysids[sysid] = st.signing_refused_sysids.get(sysid, 0) + 1
+            return False
+        if not signed:
+            st.unsigned_accepted += 1
+        return True
+
     def _discard_partial(self) -> None:
         """A datagram holds whole frames: bytes left over are a cut frame, not the start of the next
         datagram's (which they would otherwise swallow)."""
-        mav = self._conn.mav if self._conn is not None else None
+        mav = self._rx
         if mav is not None and mav.buf_len() > 0:
             self.stats.bad_frames += 1
             mav.buf = bytearray()
@@ -412,6 +459,9 @@ class MavlinkLink:
             self.stats.send_failures += 1  # a udpin link can answer only once it has heard a peer
             return False
         mav = conn.mav
+        if self.signing is not None:
+            # pymavlink signs with mav.signing.timestamp: the vehicle's one sequence, never behind the clock
+            mav.signing.timestamp = self.signing.next_timestamp()
         buf = bytes(msg.pack(mav))
         mav.seq = (mav.seq + 1) % 256
         mav.total_packets_sent += 1

@@ -5,7 +5,9 @@
     hrc-auv gcs watch [--link URI] [--duration-s S]
 
 The link is a transport URI (udpin:127.0.0.1:14550 by default, where the vehicle sends; udpout:HOST:PORT,
-tcp:HOST:PORT, serial:DEVICE:BAUD). Exit status: 0 done; 1 the vehicle refused or failed (a parameter or a
+tcp:HOST:PORT, serial:DEVICE:BAUD). ``--signing-key FILE``: MAVLink 2 signing with the vehicle's key file (a
+passphrase on one line, or 32 raw bytes: drivers/mavlink_signing.py), for a vehicle that refuses unsigned
+messages (``links.gcs.signing_key_file``). Exit status: 0 done; 1 the vehicle refused or failed (a parameter or a
 mission refused, ABORT, link lost, timeout), with the reason on stderr; 2 a refused input (a bad plan file,
 option or link) before anything was sent.
 """
@@ -23,6 +25,7 @@ from typing import Any, TextIO
 
 from app.mission import MissionError
 from app.mission_files import MissionPlan, read_mission
+from drivers.mavlink_signing import SigningKeyError, load_key
 from drivers.uri import UriError
 from tools.cli import ToolError
 from tools.gcs_client import (
@@ -102,6 +105,10 @@ def _link_options(p: argparse.ArgumentParser) -> None:
                    help="this ground station's system id (the vehicle obeys 255 and 245 by default)")
     p.add_argument("--connect-timeout-s", type=float, default=DEFAULT_CONNECT_TIMEOUT_S,
                    help="how long to wait for the vehicle's first HEARTBEAT, s (default %(default)g)")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="sign with this MAVLink 2 key file, the vehicle's (a passphrase on one line, hashed with "
+                   "SHA-256 as MAVProxy and QGroundControl do, or 32 raw bytes); unsigned and wrongly signed "
+                   "messages from the vehicle are then dropped")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -140,8 +147,14 @@ def _open(args: argparse.Namespace) -> GcsClient:
     _positive(args.connect_timeout_s, "--connect-timeout-s")
     if not 1 <= args.sysid <= 255:
         raise ToolError(f"--sysid {args.sysid}: allowed 1 to 255")
+    key = None
+    if args.signing_key is not None:
+        try:
+            key = load_key(args.signing_key)
+        except SigningKeyError as e:
+            raise ToolError(f"--signing-key: {e}") from None
     try:
-        return GcsClient(args.link, source_system=args.sysid)
+        return GcsClient(args.link, source_system=args.sysid, signing_key=key)
     except UriError as e:
         raise ToolError(f"--link: {e}") from None
     except GcsError as e:

@@ -7,6 +7,10 @@ until its COMMAND_ACK. It runs in its own process and blocks while it waits (no 
 the link, so the vehicle state (``GcsClient.state``) stays current whatever the client is doing, and the
 events seen meanwhile (STATUSTEXT, state changes, items reached) are kept for the next ``poll()``.
 
+With ``signing_key`` (``hrc-auv gcs --signing-key FILE``, ``drivers.mavlink_signing.load_key``) the link signs
+what it sends and drops what the vehicle sends unsigned or wrongly signed, through pymavlink's own signing as
+MAVProxy's ``signing key`` does (RADIO_STATUS from a telemetry radio let in unsigned, as MAVProxy does).
+
 Nothing here prints; failures are ``GcsError`` subclasses whose message quotes what the vehicle said.
 """
 
@@ -28,6 +32,7 @@ from pymavlink import mavutil
 from app.messages import MissionItem
 from app.mission import MissionError, MissionState
 from app.mission_files import POSITION_FRAMES, item_from_params, item_to_params
+from drivers.mavlink_signing import UNSIGNED_ALLOWED_IDS
 from drivers.uri import UriError, parse_uri
 
 mav = mavutil.mavlink
@@ -236,7 +241,7 @@ class GcsClient:
     def __init__(self, link_uri: str = DEFAULT_LINK, *, source_system: int = 255,
                  source_component: int = mav.MAV_COMP_ID_MISSIONPLANNER, target_system: int | None = None,
                  timeout_s: float = 1.0, retries: int = 5, send_heartbeat: bool = True,
-                 busy_wait_s: float = 30.0) -> None:
+                 busy_wait_s: float = 30.0, signing_key: bytes | None = None, signing_link_id: int = 1) -> None:
         if timeout_s <= 0 or retries < 1:
             raise ValueError(f"timeout_s {timeout_s} must be > 0 and retries {retries} at least 1")
         self.link_uri = link_uri
@@ -261,6 +266,11 @@ class GcsClient:
                                                     retries=0)
         except (OSError, ValueError) as e:
             raise GcsLinkError(f"cannot open the link {link_uri}: {e}") from None
+        if signing_key is not None:
+            # pymavlink's timestamp starts from the wall clock (10 us since 2015) and rises to the vehicle's;
+            # a frame it refuses comes out of recv_msg as BAD_DATA (robust parsing), which _next skips
+            self._conn.setup_signing(signing_key, sign_outgoing=True, link_id=signing_link_id,
+                                     allow_unsigned_callback=lambda _mav, msg_id: msg_id in UNSIGNED_ALLOWED_IDS)
 
     # ----- lifetime -------------------------------------------------------------------------------
 
@@ -318,6 +328,14 @@ class GcsClient:
         events = list(self._events)
         self._events.clear()
         return events
+
+    def drop_pending(self) -> int:
+        """Read and discard what has arrived, observing none of it (a radio link that is down: the SITL's
+        gcs-loss fault); how many messages were dropped."""
+        n = 0
+        while self._conn.recv_msg() is not None:
+            n += 1
+        return n
 
     def wait_position(self, timeout_s: float) -> Position:
         """The vehicle's first estimated position (GLOBAL_POSITION_INT: it sends none before its navigation

@@ -101,6 +101,13 @@ FS_GCS_TIMEOUT_S -> once, ``Failsafe("gcs", ..., FailsafeAction(FS_GCS_ACTION))`
 heartbeats and telemetry never stop meanwhile. (A vehicle that never heard a ground station, e.g. started
 with ``--mission`` and no radio, does not trip it.)
 
+MAVLink 2 signing (``links.gcs.signing_key_file``; ``drivers/mavlink_signing.py`` has the rules): the links
+sign what they send and refuse what does not verify before it gets here; this service takes their refusal
+counts into ``GcsStats.signing_refused`` (by reason) and ``signing_refused_sysids``, says them in one
+STATUSTEXT per burst (at once, then at most every ``SIGNING_TEXT_PERIOD_S`` while refusals go on: a flood
+must not drown the link in texts), and saves the signing timestamp every few seconds and when it stops.
+SETUP_SIGNING is refused with a STATUSTEXT: the key comes from the vehicle's key file, never from the link.
+
 Every message received from and sent to a ground station goes on ``Topic.GCS`` as ``GcsTraffic``.
 """
 
@@ -140,6 +147,7 @@ from app.vehicle import (
     TickOutput,
     VehicleEvent,
 )
+from drivers.mavlink_signing import REFUSAL_TEXT, MavlinkSigning, Refusal
 
 # isort: split
 from pymavlink import mavutil
@@ -152,6 +160,7 @@ MAX_SLEEP_S = 0.1  # the loop looks at the vehicle at least this often (MISSION_
 PARAMS_PER_TURN = 4
 PARAM_PERIOD_S = 0.02  # with PARAMS_PER_TURN: 200 PARAM_VALUE/s, the whole table in a fraction of a second
 LINK_QUEUE = 1024
+SIGNING_TEXT_PERIOD_S = 5.0  # signing refusals are said at most this often (one STATUSTEXT per burst)
 
 CMD_ABORT = mavlink.MAV_CMD_DO_FLIGHTTERMINATION
 CMD_CURRENT_ID = mavlink.MAV_CMD_USER_1
@@ -177,6 +186,9 @@ class GcsStats:
     statustexts: int = 0
     pings: int = 0
     ftp_naks: int = 0
+    signing_refused: Counter[str] = field(default_factory=Counter)  # by ``Refusal`` value, all links
+    signing_refused_sysids: Counter[int] = field(default_factory=Counter)  # by the sender's sysid
+    setup_signing_refused: int = 0  # SETUP_SIGNING from an allowed ground station (the key is a file)
     bad_messages: int = 0  # a message whose handling raised (logged with its traceback)
     build_errors: int = 0  # a telemetry message that could not be built from the status (logged once per id)
     gcs_link_losses: int = 0
@@ -191,6 +203,10 @@ class _LinkState:
     uri: str
     intervals_s: dict[int, float]  # math.inf: off
     next_due_s: dict[int, float]
+    refused_seen: dict[str, int] = field(default_factory=dict)  # the link's signing counters at the last turn
+    refused_sysids_seen: dict[int, int] = field(default_factory=dict)
+    refused_unsaid: Counter[str] = field(default_factory=Counter)  # since the last STATUSTEXT about them
+    refused_sysids_unsaid: Counter[int] = field(default_factory=Counter)
 
 
 @dataclass(frozen=True, slots=True)
@@ -229,7 +245,8 @@ class GcsService:
     def __init__(self, vehicle: VehicleView, links: Sequence[Any], bus: Bus, cfg: Config, params: ParamTable,
                  param_file: Path | None, clock: Callable[[], float] = time.monotonic, *,
                  mission_item_timeout_s: float = 0.25, mission_retries: int = 5,
-                 params_per_turn: int = PARAMS_PER_TURN, param_period_s: float = PARAM_PERIOD_S) -> None:
+                 params_per_turn: int = PARAMS_PER_TURN, param_period_s: float = PARAM_PERIOD_S,
+                 signing: MavlinkSigning | None = None) -> None:
         g = cfg.links.gcs
         self.vehicle = vehicle
         self.bus = bus
@@ -240,6 +257,8 @@ class GcsService:
         self.compid = g.compid
         self.allowed = frozenset(g.allowed_sysids)
         self.heartbeat_interval_s = 1.0 / g.heartbeat_rate_hz
+        self.signing = signing  # the links' (they sign and check); here for its state file
+        self._signing_said_s = -math.inf
         self.stats = GcsStats()
         self.ctx = tm.TelemetryContext(sysid=g.sysid, vehicle_name=cfg.vehicle.name,
                                        rpm_max=cfg.vehicle.propeller.rpm_max, clock=clock)
@@ -276,6 +295,7 @@ class GcsService:
             mavlink.MAVLINK_MSG_ID_MISSION_SET_CURRENT: self._on_mission_set_current,
             mavlink.MAVLINK_MSG_ID_PING: self._on_ping,
             mavlink.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL: self._on_ftp,
+            mavlink.MAVLINK_MSG_ID_SETUP_SIGNING: self._on_setup_signing,
         }
         # messages that act on the vehicle: counted as ignored commands when a stranger sends them
         self._acting = frozenset(self._handlers) - {mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_PING}
@@ -319,6 +339,8 @@ class GcsService:
                 sub.close()
             notices.close()
             missions.close()
+            if self.signing is not None:
+                self.signing.save()  # a restart goes on from here, whatever its clock says
 
     async def _receive(self, ls: _LinkState, sub: Any) -> None:
         async for msg in sub:
@@ -385,6 +407,7 @@ class GcsService:
         """One pass over everything timed; returns when the next thing is due."""
         st = self.vehicle.status()
         self._check_gcs_link(now)
+        self._signing_turn(now)
         self.mission.poll(now)
         self._said_if_changed(st)
         wake = now + MAX_SLEEP_S
@@ -512,6 +535,65 @@ class GcsService:
         if not res.accepted:
             text += f" (refused: {res.text})"
         self.say(sev, text)
+
+    # ---------------------------------------------------------------- signing
+
+    def _signing_turn(self, now: float) -> None:
+        """The links' signing refusals since the last turn into the stats; said when due; the state saved."""
+        for ls in self._links:
+            st = getattr(ls.link, "stats", None)
+            refused: dict[str, int] = getattr(st, "signing_refused", None) or {}
+            if refused == ls.refused_seen:
+                continue
+            for reason, n in refused.items():
+                d = n - ls.refused_seen.get(reason, 0)
+                self.stats.signing_refused[reason] += d
+                ls.refused_unsaid[reason] += d
+            for sysid, n in st.signing_refused_sysids.items():  # type: ignore[union-attr]
+                d = n - ls.refused_sysids_seen.get(sysid, 0)
+                if d:
+                    self.stats.signing_refused_sysids[sysid] += d
+                    ls.refused_sysids_unsaid[sysid] += d
+            ls.refused_seen = dict(refused)
+            ls.refused_sysids_seen = dict(st.signing_refused_sysids)  # type: ignore[union-attr]
+        if now - self._signing_said_s >= SIGNING_TEXT_PERIOD_S:
+            for ls in self._links:
+                if +ls.refused_unsaid:
+                    self._signing_said_s = now
+                    self._say_refused(ls)
+        if self.signing is not None:
+            self.signing.save_if_due(now)
+
+    def summary(self) -> dict[str, Any]:
+        """The counters a run's summary.json keeps: who was ignored or refused, and each link's own."""
+        s = self.stats
+        links = {}
+        for ls in self._links:
+            st = getattr(ls.link, "stats", None)
+            links[ls.uri] = {k: getattr(st, k) for k in ("received", "sent", "bad_frames", "send_failures",
+                                                         "dropped", "signing_refused", "unsigned_accepted")
+                             if hasattr(st, k)}
+        return {"signing": self.signing is not None, "received": s.received, "sent": s.sent,
+                "commands": dict(s.commands), "ignored_sysids": dict(s.ignored_sysids),
+                "ignored_commands": s.ignored_commands, "signing_refused": dict(s.signing_refused),
+                "signing_refused_sysids": dict(s.signing_refused_sysids),
+                "setup_signing_refused": s.setup_signing_refused, "bad_messages": s.bad_messages, "links": links}
+
+    def _say_refused(self, ls: _LinkState) -> None:
+        parts = [f"{n} {REFUSAL_TEXT[Refusal(r)]}" for r, n in sorted(ls.refused_unsaid.items()) if n]
+        systems = ", ".join(str(s) for s in sorted(ls.refused_sysids_unsaid))
+        self.say(Severity.WARNING, f"signing: refused on {ls.uri}: {', '.join(parts)} message(s) from system(s) "
+                 f"{systems}")
+        ls.refused_unsaid.clear()
+        ls.refused_sysids_unsaid.clear()
+
+    def _on_setup_signing(self, ls: _LinkState, msg: Any) -> None:
+        if not self._for_me(msg):
+            return
+        self.stats.setup_signing_refused += 1
+        self.say(Severity.WARNING, "SETUP_SIGNING refused: the vehicle's signing key is set in its key file "
+                 "(links.gcs.signing_key_file), never over the link; use MAVProxy's 'signing key', not 'signing "
+                 "setup'")
 
     # ---------------------------------------------------------------- commands
 
