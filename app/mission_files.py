@@ -149,7 +149,11 @@ def _num(v: Any, seq: int, where: str, what: str) -> float:
         return math.nan
     if isinstance(v, bool) or not isinstance(v, int | float):
         raise MissionError(seq, "item format", MissionResult.ERROR, f"{where}: {what} {v!r} is not a number")
-    return float(v)
+    try:
+        return float(v)
+    except OverflowError:  # a JSON integer has no size limit; float() of 10**400 raises (make fuzz)
+        raise MissionError(seq, "item format", MissionResult.ERROR,
+                           f"{where}: {what} is an integer beyond any float") from None
 
 
 def parse_plan(text: str, source: str = "plan") -> MissionPlan:
@@ -160,6 +164,9 @@ def parse_plan(text: str, source: str = "plan") -> MissionPlan:
         raise MissionError(-1, "JSON", MissionResult.ERROR,
                            f"{source}: not valid JSON at line {e.lineno} column {e.colno}: {e.msg} "
                            "(a truncated or hand-edited file?)") from None
+    except RecursionError:  # json recurses per nested array or object (make fuzz: 100 000 '[')
+        raise MissionError(-1, "JSON", MissionResult.ERROR, f"{source}: not a plan: arrays or objects nested "
+                           "too deep") from None
     if not isinstance(doc, dict) or doc.get("fileType") != "Plan":
         raise MissionError(-1, "file type", MissionResult.ERROR,
                            f"{source}: not a QGroundControl plan (expected an object with \"fileType\": \"Plan\")")

@@ -234,8 +234,11 @@ def shortest_float32(x: float) -> float:
     f32 = struct.unpack("<f", struct.pack("<f", x))[0]
     for digits in range(1, 10):
         cand = float(f"{f32:.{digits}g}")
-        if struct.unpack("<f", struct.pack("<f", cand))[0] == f32:
-            return cand
+        try:
+            if struct.unpack("<f", struct.pack("<f", cand))[0] == f32:
+                return cand
+        except OverflowError:  # near FLT_MAX a rounded decimal can lie beyond float32 (make fuzz: PARAM_SET 3.4e38)
+            continue
     return f32
 
 
@@ -333,7 +336,8 @@ def read_param_file(path: str | Path) -> dict[str, float]:
             data = tomllib.load(f)
     except FileNotFoundError:
         return {}
-    except tomllib.TOMLDecodeError as e:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError, RecursionError) as e:
+        # tomllib decodes the bytes first and recurses per nested array: both mean "not TOML" too (make fuzz)
         raise ParamError(f"parameter file {p}: not valid TOML: {e}") from None
     except OSError as e:
         raise ParamError(f"parameter file {p}: cannot read it: {e}") from None
@@ -348,10 +352,15 @@ def read_param_file(path: str | Path) -> dict[str, float]:
             raise ParamError(f"parameter file {p}: {pid} = {v!r} is not a number; allowed "
                              f"{SPECS[_BY_ID[pid]].range_text()}")
         try:
-            SPECS[_BY_ID[pid]].check(float(v))
+            v = float(v)
+        except OverflowError:  # a TOML integer has no size limit; float() of 10**400 raises (make fuzz)
+            raise ParamError(f"parameter file {p}: {pid} is an integer beyond any float; allowed "
+                             f"{SPECS[_BY_ID[pid]].range_text()}") from None
+        try:
+            SPECS[_BY_ID[pid]].check(v)
         except ParamError as e:
             raise ParamError(f"parameter file {p}: {e}") from None
-        out[pid] = float(v)
+        out[pid] = v
     return out
 
 

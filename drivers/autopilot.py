@@ -348,24 +348,26 @@ class Autopilot:
 
     # -- read-back --------------------------------------------------------------------------------
     async def _rx_loop(self, rx: Subscription[Any]) -> None:
-        cfg = self.cfg
         with rx:
             async for msg in rx:
-                mtype = msg.get_type()
-                if mtype == "HEARTBEAT":
-                    if msg.get_srcComponent() != cfg.target_compid:
-                        continue
-                    self._on_heartbeat(msg)
-                elif mtype == "SERVO_OUTPUT_RAW":
-                    self._on_servo_output(msg)
-                elif mtype == "SYS_STATUS":
-                    if msg.voltage_battery != 65535:  # UINT16_MAX: not sent by the autopilot
-                        self.battery_v = msg.voltage_battery / 1000.0
-                elif mtype == "SCALED_PRESSURE":
-                    d = DepthSample(t_s=self.nav_clock(), depth_m=press_abs_hpa_to_depth_m(msg.press_abs))
-                    self.depth = d
-                    for s in list(self._depth_subs):
-                        s.offer(d)
+                self.on_message(msg)
+
+    def on_message(self, msg: Any) -> None:
+        """One message of ``_RX_TYPES`` from the autopilot's system (the fuzzer calls it directly)."""
+        mtype = msg.get_type()
+        if mtype == "HEARTBEAT":
+            if msg.get_srcComponent() == self.cfg.target_compid:
+                self._on_heartbeat(msg)
+        elif mtype == "SERVO_OUTPUT_RAW":
+            self._on_servo_output(msg)
+        elif mtype == "SYS_STATUS":
+            if msg.voltage_battery != 65535:  # UINT16_MAX: not sent by the autopilot
+                self.battery_v = msg.voltage_battery / 1000.0
+        elif mtype == "SCALED_PRESSURE":
+            d = DepthSample(t_s=self.nav_clock(), depth_m=press_abs_hpa_to_depth_m(msg.press_abs))
+            self.depth = d
+            for s in list(self._depth_subs):
+                s.offer(d)
 
     def _on_heartbeat(self, msg: Any) -> None:
         now = self.clock()

@@ -156,6 +156,28 @@ class GpsDevice:
         self.stats.fixes += 1
         return dataclasses.replace(fix, t_s=t_s)
 
+    def on_data(self, data: bytes, t_rx: float) -> list[GpsFix]:
+        """One chunk read from the port at navigation time ``t_rx``: the fixes it completes, placed (the
+        sentence path without the port, for ``fixes()`` and the fuzzer, ``tools/fuzz_surfaces.py``)."""
+        self.stats.bytes_received += len(data)
+        out = []
+        for sentence in self.decoder.feed(data):
+            for fix in self.combiner.push(sentence, t_rx):
+                placed = self._place(fix)
+                if placed is not None:
+                    out.append(placed)
+        return out
+
+    def on_loss(self) -> list[GpsFix]:
+        """The port is gone: the epoch cut by the loss, placed (what arrived of it is still a measurement)."""
+        self.decoder.finish()
+        out = []
+        for fix in self.combiner.flush():
+            placed = self._place(fix)
+            if placed is not None:
+                out.append(placed)
+        return out
+
     def _lost(self, kind: LinkEventKind, detail: str) -> None:
         self.connected = False
         self._lost_at = time.monotonic()
@@ -209,22 +231,13 @@ class GpsDevice:
                         if not self._closing:
                             self._lost(LinkEventKind.DISCONNECTED, "end of file")
                         break
-                    t_rx = self.clock()
-                    self.stats.bytes_received += len(data)
-                    for sentence in self.decoder.feed(data):
-                        for fix in self.combiner.push(sentence, t_rx):
-                            placed = self._place(fix)
-                            if placed is not None:
-                                yield placed
+                    for placed in self.on_data(data, self.clock()):
+                        yield placed
             finally:
                 self.connected = False
                 self._writer = None
                 writer.close()
-            # the epoch cut by the loss: what arrived of it is still a measurement
-            self.decoder.finish()
-            for fix in self.combiner.flush():
-                placed = self._place(fix)
-                if placed is not None:
-                    yield placed
+            for placed in self.on_loss():
+                yield placed
             if not self._closing:
                 await asyncio.sleep(self.cfg.reconnect_interval_s)
