@@ -51,6 +51,7 @@ MAX_RESTARTS = 5
 RESTART_WINDOW_S = 60.0
 SHUTDOWN_DRAIN_S = 0.3  # time given to the links to get the last commands out
 STRATEGIES_DEFAULT = ("mains", "baseline")
+MISSION_STORE_NAME = "last_mission.plan"  # beside the parameter file: the mission a restart comes up with
 
 
 class AppError(Exception):
@@ -172,6 +173,8 @@ class App:
         self.rerun = rerun  # app.viz.RerunTarget, None or off: no live view (and rerun never imported)
         self.failed: list[str] = []
         self.restarts: dict[str, list[float]] = {}
+        self.gcs: Any = None  # the ground-station face, once built (its counters go in summary.json)
+        self.devices: tuple[Any, ...] = ()
         self._stop = asyncio.Event()
         self.started = time.monotonic()
 
@@ -193,7 +196,7 @@ class App:
         from app.services.gcs import GcsService
         from app.services.nav import NavService
         from app.services.recorder import Recorder
-        from app.vehicle import UploadMission, VehicleTick
+        from app.vehicle import Severity, UploadMission, VehicleTick
         from drivers.autopilot import Autopilot
         from drivers.gps import GpsDevice
         from drivers.mavlink_link import LinkError, MavlinkLink
@@ -206,14 +209,21 @@ class App:
                 noise = load_filter_noise(self.calibration)
             except ValueError as e:
                 raise AppError(f"--calibration {self.calibration}: {e}") from None
+        from drivers.mavlink_signing import MavlinkSigning, SigningKeyError
+
+        try:  # a bad key file stops the start here, before anything opens, naming the file and why
+            signing = MavlinkSigning.from_config(cfg.links.gcs, self.param_file)
+        except SigningKeyError as e:
+            raise AppError(str(e)) from None
         bus = Bus()
         tick = VehicleTick(cfg, strategies=self.strategies, steer_on=self.strategies[0], noise=noise)
         tick.warm_up()
         autopilot = Autopilot.from_config(cfg)
         nav = NavService(cfg, tick, bus, autopilot=autopilot, time_scale=self.time_scale,
                          arm_and_start=self.arm_and_start)
-        mti = MtiDevice.from_config(cfg, on_event=nav.on_mti_event)
+        mti = MtiDevice.from_config(cfg, on_event=nav.on_mti_event, time_scale=self.time_scale)
         gps = GpsDevice.from_config(cfg, nav.nav_clock, on_event=nav.on_gps_event)
+        self.devices = (mti, gps)  # their counters go in summary.json
         autopilot.nav_clock = nav.nav_clock
         recorder = Recorder(bus, self.run_dir / "run.tlog", tick.origin)
         viz = None
@@ -236,9 +246,29 @@ class App:
             if not r.accepted:
                 recorder.close()
                 raise AppError(f"--mission {self.mission_file}: {r.text}")
+        # the last accepted mission, kept beside the parameters (NavService._store_mission): a restart after a
+        # crash comes up with it, disarmed, never flying it unasked
+        store = self.param_file.with_name(MISSION_STORE_NAME)
+        if self.mission_file is not None:
+            nav.mission_store = store
+            nav._store_mission(UploadMission(tuple(plan.items), source="cli"))
+        elif store.is_file():
+            from app.mission import MissionError
+            from app.mission_files import read_mission
+
+            try:
+                restored = read_mission(store)
+                r = nav.apply(UploadMission(restored.items, source="restored"))
+                nav.say(Severity.WARNING if r.accepted else Severity.ERROR,
+                        f"mission of {len(restored.items)} items restored from {store} (disarmed: arm and start "
+                        "it to fly it)" if r.accepted else f"the kept mission {store} was refused: {r.text}")
+            except (MissionError, OSError) as e:  # a damaged store must not keep the vehicle from starting
+                nav.say(Severity.ERROR, f"the kept mission {store} cannot be read ({e}); starting without one")
+        nav.mission_store = store
         g = cfg.links.gcs
-        gcs_links = [MavlinkLink(u, source_system=g.sysid, source_component=g.compid, name=f"gcs {u}")
-                     for u in cfg.links.gcs_uris]
+        gcs_links = [MavlinkLink(u, source_system=g.sysid, source_component=g.compid, name=f"gcs {u}",
+                                 signing=signing, link_id=i + 1)
+                     for i, u in enumerate(cfg.links.gcs_uris)]
         try:
             await autopilot.link.open()
             for link in gcs_links:
@@ -246,7 +276,7 @@ class App:
         except LinkError as e:
             recorder.close()
             raise AppError(str(e)) from None
-        gcs = GcsService(nav, gcs_links, bus, cfg, self.params, self.param_file)
+        gcs = self.gcs = GcsService(nav, gcs_links, bus, cfg, self.params, self.param_file, signing=signing)
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, self.request_stop)
@@ -351,6 +381,17 @@ class App:
                 "state": nav.tick.state.name, "imu_period_ms": period_stats_ms(nav.imu_arrivals),
                 # the process's CPU over its life, beside its wall time: the app's load on the companion
                 "cpu_s": round(time.process_time(), 3), "wall_s": round(time.monotonic() - self.started, 3)}
+        if self.gcs is not None:
+            info["gcs"] = self.gcs.summary()
+        if self.devices:
+            from dataclasses import asdict
+
+            mti, gps = self.devices
+            u = mti.unwrapper
+            # bad bytes and frames skipped and counted, the timeline's repairs (clock jumps, reboots)
+            info["mti"] = {**asdict(mti.stats), "timeline": {"wraps": u.wraps, "jumps": u.jumps, "resyncs": u.resyncs,
+                                                             "backward_jumps": u.backward_jumps}}
+            info["gps"] = asdict(gps.stats)
         with contextlib.suppress(OSError):
             (self.run_dir / "summary.json").write_text(json.dumps(info, indent=2) + "\n")
 

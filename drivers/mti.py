@@ -43,6 +43,7 @@ from drivers.uri import Uri, UriError, parse_uri
 from drivers.xbus import (
     IMU_XDIS,
     MID,
+    SAMPLE_TIME_FINE_HZ,
     MtData2Packet,
     SampleTimeUnwrapper,
     XbusCounters,
@@ -150,7 +151,8 @@ class MtiDevice:
     out of the loop closes the port."""
 
     def __init__(self, uri: str, cfg: MtiLinkConfig | None = None, *, output_rate_hz: float = 100.0,
-                 xdis: tuple[int, ...] = IMU_XDIS, on_event: Callable[[MtiEvent], None] | None = None) -> None:
+                 xdis: tuple[int, ...] = IMU_XDIS, on_event: Callable[[MtiEvent], None] | None = None,
+                 time_scale: float = 1.0) -> None:
         self.cfg = cfg if cfg is not None else MtiLinkConfig()
         parsed: Uri = parse_uri(uri)
         if not parsed.is_serial:
@@ -164,7 +166,10 @@ class MtiDevice:
         self.xdis = xdis
         self.on_event = on_event
         self.decoder = XbusStreamDecoder()
-        self.unwrapper = SampleTimeUnwrapper()
+        # the counter cross-check needs the message period; PacketCounter is in every default configuration
+        self.unwrapper = SampleTimeUnwrapper(period_ticks=round(SAMPLE_TIME_FINE_HZ / self.output_rate_hz))
+        self.time_scale = time_scale  # sensor seconds per wall second (accelerated SITL), for outage lengths
+        self._last_sample_wall: float | None = None  # monotonic
         self.stats = MtiStats(xbus=self.decoder.counters)
         self.events: deque[MtiEvent] = deque(maxlen=200)
         self.info: MtiInfo | None = None
@@ -175,9 +180,9 @@ class MtiDevice:
 
     @classmethod
     def from_config(cls, cfg: Config, *, uri: str | None = None,
-                    on_event: Callable[[MtiEvent], None] | None = None) -> MtiDevice:
+                    on_event: Callable[[MtiEvent], None] | None = None, time_scale: float = 1.0) -> MtiDevice:
         return cls(cfg.links.mti_uri if uri is None else uri, cfg.links.mti,
-                   output_rate_hz=cfg.sensors.ahrs.rate_hz, on_event=on_event)
+                   output_rate_hz=cfg.sensors.ahrs.rate_hz, on_event=on_event, time_scale=time_scale)
 
     @property
     def port(self) -> str:
@@ -273,6 +278,10 @@ class MtiDevice:
 
     def _connected(self) -> None:
         self.stats.connects += 1
+        if self._last_sample_wall is not None:
+            # configured again after an outage: if the device rebooted meanwhile (its clock and counter from 0),
+            # its first sample goes this long after the last one on the timeline (SampleTimeUnwrapper.resync)
+            self.unwrapper.resync((time.monotonic() - self._last_sample_wall) * self.time_scale)
         info = self.info
         what = f"{info.product_code} #{info.device_id:08X} fw {info.firmware}, " if info else ""
         detail = f"{what}{self.output_rate_hz} Hz, {self.uri.baudrate} Bd"
@@ -334,6 +343,7 @@ class MtiDevice:
                             s = self._sample(f)
                             if s is not None:
                                 deadline = loop.time() + self.cfg.stale_timeout_s
+                                self._last_sample_wall = time.monotonic()
                                 yield s
                         elif f.mid == MID.WAKE_UP:
                             self._rebooted(link)

@@ -749,34 +749,87 @@ def euler_zyx_from_quat(q: Sequence[float]) -> tuple[float, float, float]:
 class SampleTimeUnwrapper:
     """SampleTimeFine (u32, 10 kHz ticks, wraps every 4.97 days) to seconds on one monotonic timeline.
 
-    Forward steps are taken modulo 2**32, so a wrap is seamless. A step back (the device restarted its
-    clock, or a sample arrived out of order) counts in ``backward_jumps`` and re-anchors: the sample gets
-    the previous time and the timeline carries on from there, so time never runs backwards. No offset is
-    subtracted: t_s starts at the device's own clock."""
+    Forward steps are taken modulo 2**32, so a wrap is seamless. With the PacketCounter (u16, one per MTData2
+    message) and the message period known (``period_ticks``), each step is checked against the counter's:
+    a gap (samples lost on the line, a cable pulled from a powered device) moves both clocks alike and is kept;
+    a step the counter does not bear out (the clock jumped, or a corrupted time that passed the checksum)
+    counts in ``jumps`` and the timeline moves by the counter's step instead (at most ``MAX_JUMP_PERIODS``,
+    else one period), so it neither leaps nor runs backwards. Without the counter, a step back (the device
+    restarted its clock, or a sample arrived out of order) counts in ``backward_jumps`` and re-anchors: the
+    sample gets the previous time and the timeline carries on from there. ``resync(gap_s)``, from a driver
+    that has just configured the device again after an outage of ``gap_s`` (by its own clock): when the next
+    step is not borne out by the counter (the device rebooted: its clock and counter start again from 0),
+    that sample is placed ``gap_s`` after the last one instead. No offset is subtracted: t_s starts at the
+    device's own clock."""
 
     WRAP = 1 << 32
+    COUNTER_WRAP = 1 << 16
+    MAX_JUMP_PERIODS = 100  # a disagreement bigger than this (1 s at 100 Hz) is not believed from the counter
 
-    def __init__(self) -> None:
+    def __init__(self, period_ticks: int | None = None) -> None:
         self.ticks = 0  # unwrapped
         self.wraps = 0
         self.backward_jumps = 0
+        self.jumps = 0  # steps the packet counter did not bear out (class docstring)
+        self.resyncs = 0
+        self.period_ticks = period_ticks
         self._last: int | None = None
+        self._last_counter: int | None = None
+        self._resync_ticks: int | None = None
 
-    def unwrap(self, raw: int) -> float:
-        """Seconds on the timeline for one raw SampleTimeFine."""
+    def resync(self, gap_s: float) -> None:
+        """After an outage of ``gap_s``: if the next step is not the device's own (class docstring), place that
+        sample ``gap_s`` after the last one (rounded to the period when it is known), then go on from its clock."""
+        if self._last is None:
+            return
+        gap = max(0, round(gap_s * SAMPLE_TIME_FINE_HZ))
+        if self.period_ticks:
+            gap = max(1, round(gap / self.period_ticks)) * self.period_ticks
+        self._resync_ticks = gap
+
+    def unwrap(self, raw: int, counter: int | None = None) -> float:
+        """Seconds on the timeline for one raw SampleTimeFine (and its PacketCounter, when sent)."""
         raw &= 0xFFFFFFFF
         last = self._last
+        resync, self._resync_ticks = self._resync_ticks, None
         if last is None:
             self.ticks = raw
         else:
             step = (raw - last) & 0xFFFFFFFF
-            if step < 0x80000000:
+            period = self.period_ticks
+            lc = self._last_counter
+            if counter is not None and lc is not None and period:
+                n = (counter - lc) & 0xFFFF
+                periods = round(step / period)
+                if n and abs(step - periods * period) <= period // 2 and (periods - n) % self.COUNTER_WRAP == 0:
+                    self.ticks += step
+                    if raw < last:
+                        self.wraps += 1
+                elif resync is not None:
+                    # configured again: in Config state the device's clock runs on but it counts no messages,
+                    # so the counter cannot vouch for this step; its clock is kept when it agrees with the
+                    # outage the driver measured, else (a reboot restarted it) the driver's measure is used
+                    if 0.5 * resync - 5000 <= step <= 2 * resync + 5000:
+                        self.ticks += step
+                        if raw < last:
+                            self.wraps += 1
+                    else:
+                        self.resyncs += 1
+                        self.ticks += resync
+                else:
+                    self.jumps += 1
+                    self.ticks += (n if 1 <= n <= self.MAX_JUMP_PERIODS else 1) * period
+            elif step < 0x80000000 and resync is None:
                 self.ticks += step
                 if raw < last:
                     self.wraps += 1
+            elif resync is not None:
+                self.resyncs += 1
+                self.ticks += resync
             else:
                 self.backward_jumps += 1
         self._last = raw
+        self._last_counter = counter
         return self.ticks / SAMPLE_TIME_FINE_HZ
 
 
@@ -802,6 +855,10 @@ def imu_sample_from_mtdata2(packets: Sequence[MtData2Packet], unwrapper: SampleT
         if ep is None:
             raise XbusError("MTData2 without Quaternion or EulerAngles: no orientation")
         r, p_, y = (math.radians(a) for a in ep.value)  # type: ignore[union-attr]
+        if not (math.isfinite(r) and math.isfinite(p_) and math.isfinite(y)):
+            # an inf passes the checksum as any float does, and math.cos(inf) raises ValueError: refused here
+            # the driver counts it as a bad payload instead of its reader dying (found by make fuzz)
+            raise XbusError(f"MTData2: EulerAngles {tuple(ep.value)} not finite: no orientation")  # type: ignore[arg-type]
         q = quat_local_s_to_ned_frd(quat_from_euler_zyx(r, p_, y), ep.coord)
     roll, pitch, heading = euler_zyx_from_quat(q)
     gyro = by.get(DataId.RATE_OF_TURN)
@@ -817,7 +874,7 @@ def imu_sample_from_mtdata2(packets: Sequence[MtData2Packet], unwrapper: SampleT
     if mag is not None:
         extra["mag_frd"] = vec_s_to_frd(mag.value)  # type: ignore[arg-type]
     return ImuSample(
-        t_s=unwrapper.unwrap(raw_t),
+        t_s=unwrapper.unwrap(raw_t, int(counter.value) if counter is not None else None),  # type: ignore[arg-type]
         quat_wxyz=q,
         roll_rad=roll,
         pitch_rad=pitch,

@@ -83,6 +83,7 @@ class EmulatorStats:
     set_servo_refused: int = 0
     arm_commands: int = 0
     unsupported_commands: int = 0
+    dropped_link_down: int = 0  # messages either way lost while the link was cut (``link_down``, a fault)
 
 
 class AutopilotEmulator:
@@ -120,6 +121,8 @@ class AutopilotEmulator:
         # wall (monotonic) time of each actuator message, when someone measures the answers' latency
         self.actuator_times: list[float] | None = None
         self._t0 = clock()
+        # the link cut both ways (a fault injected, sim/faults.py): nothing sent, everything received dropped
+        self.link_down = False
         self._tasks: list[asyncio.Task[None]] = []
 
     @staticmethod
@@ -135,10 +138,16 @@ class AutopilotEmulator:
     def set_depth_m(self, depth_m: float) -> None:
         self._depth_source = lambda: depth_m
 
+    def _send(self, msg: Any) -> bool:
+        if self.link_down:
+            self.stats.dropped_link_down += 1
+            return False
+        return self.link.send(msg)
+
     def send_scaled_pressure(self, depth_m: float) -> bool:
         """Send one SCALED_PRESSURE for ``depth_m`` (m, positive down) now; False when it could not go out
         (the udpin link has not heard the app yet)."""
-        return self.link.send(self._scaled_pressure(depth_m, self.clock()))
+        return self._send(self._scaled_pressure(depth_m, self.clock()))
 
     def _scaled_pressure(self, depth_m: float, now: float) -> Any:
         boot_ms = int((now - self._t0) * 1e6) // 1000  # as SERVO_OUTPUT_RAW's time_usec, in ms
@@ -258,6 +267,9 @@ class AutopilotEmulator:
     async def _rx_loop(self, rx: Any) -> None:
         with rx:
             async for msg in rx:
+                if self.link_down:
+                    self.stats.dropped_link_down += 1
+                    continue
                 if msg.get_type() == "RC_CHANNELS_OVERRIDE":
                     self._on_override(msg)
                 else:
@@ -286,7 +298,7 @@ class AutopilotEmulator:
         self._actuator_message()  # after the override is in force: a waiter then reads its PWM
 
     def _ack(self, msg: Any, command: int, result: int) -> None:
-        self.link.send(mav2.MAVLink_command_ack_message(command, result, 0, 0, msg.get_srcSystem(),
+        self._send(mav2.MAVLink_command_ack_message(command, result, 0, 0, msg.get_srcSystem(),
                                                        msg.get_srcComponent()))
 
     def _on_command_long(self, msg: Any) -> None:
@@ -324,7 +336,7 @@ class AutopilotEmulator:
         base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         if self.armed:
             base |= MAV_MODE_FLAG_SAFETY_ARMED
-        self.link.send(mav2.MAVLink_heartbeat_message(MAV_TYPE_SUBMARINE, MAV_AUTOPILOT_ARDUPILOTMEGA, base,
+        self._send(mav2.MAVLink_heartbeat_message(MAV_TYPE_SUBMARINE, MAV_AUTOPILOT_ARDUPILOTMEGA, base,
                                                      ARDUSUB_MODE_MANUAL,
                                                      MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY, 3))
 
@@ -340,11 +352,11 @@ class AutopilotEmulator:
             now = self.clock()
             up_us = int((now - self._t0) * 1e6)
             pwm = self.pwm_outputs(now)
-            self.link.send(mav2.MAVLink_servo_output_raw_message(up_us & 0xFFFFFFFF, 0, *pwm[:8], *pwm[8:16]))
+            self._send(mav2.MAVLink_servo_output_raw_message(up_us & 0xFFFFFFFF, 0, *pwm[:8], *pwm[8:16]))
             mv = round(self.battery_v * 1000.0) if math.isfinite(self.battery_v) else 65535
-            self.link.send(mav2.MAVLink_sys_status_message(0, 0, 0, 0, min(mv, 65535), -1, -1, 0, 0, 0, 0, 0, 0))
+            self._send(mav2.MAVLink_sys_status_message(0, 0, 0, 0, min(mv, 65535), -1, -1, 0, 0, 0, 0, 0, 0))
             if self.pressure_on_telemetry:
-                self.link.send(self._scaled_pressure(float(self._depth_source()), now))
+                self._send(self._scaled_pressure(float(self._depth_source()), now))
             await asyncio.sleep(period)
 
 

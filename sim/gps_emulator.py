@@ -27,10 +27,13 @@ from collections.abc import Iterator
 from datetime import date, timedelta
 from pathlib import Path
 
+import numpy as np
+
 from app.config import load_config
 from app.geo import Origin
 from app.messages import GpsFix
 from drivers.nmea import format_gga, format_rmc, format_vtg
+from sim.faults import corrupt_bytes
 from sim.pty_device import PtyDevice
 
 DEFAULT_DAY = date(2024, 1, 1)
@@ -54,6 +57,13 @@ class GpsEmulator:
         self.course_decimals = course_decimals
         self.epochs_sent = 0
         self._last_utc_s = math.nan
+        # faults injected (sim/faults.py): an antenna lost (nothing sent) and line noise
+        self.silent = False
+        self.corrupt_rate = 0.0
+        self.epochs_silenced = 0
+        self.corrupted_epochs = 0
+        self.corrupted_bytes = 0
+        self._rng = np.random.default_rng(0x6B5)
 
     @property
     def path(self) -> str:
@@ -92,6 +102,14 @@ class GpsEmulator:
     def send(self, fix: GpsFix) -> bytes:
         """Write one epoch to the pty (dropped and counted if the pty is closed or full); returns it."""
         data = self.encode(fix)
+        if self.silent:
+            self.epochs_silenced += 1
+            return data
+        if self.corrupt_rate > 0.0:
+            data, n = corrupt_bytes(data, self.corrupt_rate, self._rng)
+            if n:
+                self.corrupted_epochs += 1
+                self.corrupted_bytes += n
         self.device.write(data)
         self.epochs_sent += 1
         return data

@@ -45,8 +45,11 @@ import time
 import tty
 from collections.abc import Iterator
 from dataclasses import dataclass
+from dataclasses import replace as dc_replace
 from enum import Enum
 from pathlib import Path
+
+import numpy as np
 
 from app.messages import ImuSample
 from drivers.xbus import (
@@ -66,6 +69,7 @@ from drivers.xbus import (
     encode_output_configuration,
     quat_from_euler_zyx,
 )
+from sim.faults import corrupt_bytes
 
 log = logging.getLogger(__name__)
 
@@ -93,6 +97,9 @@ class EmulatorStats:
     frames_sent: int = 0  # MTData2 frames written whole
     dropped_bytes: int = 0  # what the pty would not take
     measurement_requests: int = 0  # GoToMeasurement received: the app configured the device (the SITL starts on it)
+    corrupted_frames: int = 0  # frames written with corrupted bytes (``corrupt_rate``, a fault injected)
+    corrupted_bytes: int = 0
+    samples_unplugged: int = 0  # samples measured while the cable was out (counted by the device, never sent)
     encode_s: float = 0.0  # wall seconds spent encoding MTData2 (for the SITL's profile)
     write_s: float = 0.0  # and writing it to the pty
 
@@ -126,6 +133,15 @@ class MtiEmulator:
         self._boot_timer: asyncio.TimerHandle | None = None
         self._sample_index = 0
         self._counter = 0
+        # the device's clock against the samples' t_s: SampleTimeFine = t_s + clock_offset_s. A power cycle
+        # after the first restarts it at 0 (``_reboot_pending``: taken at the first sample after the boot);
+        # the SITL's clock-jump fault moves it.
+        self.clock_offset_s = 0.0
+        self._reboot_pending = False
+        # line noise (a fault injected): each byte written is corrupted with this probability
+        self.corrupt_rate = 0.0
+        self.last_corrupted = False  # the last frame written had corrupted bytes (the app cannot take it)
+        self._rng = np.random.default_rng(0x3713)
         self._encoders: dict[tuple[int, ...], ImuFrameEncoder] = {}
 
     # -- the cable ---------------------------------------------------------------------------------
@@ -212,6 +228,9 @@ class MtiEmulator:
         self.stats.power_ups += 1
         self.state = EmulatorState.BOOTING
         self._sample_index = 0
+        if self.stats.power_ups > 1:  # a reboot: the counter and the clock start again from 0, as on the device
+            self._counter = 0
+            self._reboot_pending = True
         self._write(encode_frame(MID.WAKE_UP))
         if self._boot_timer is not None:
             self._boot_timer.cancel()
@@ -226,6 +245,12 @@ class MtiEmulator:
     def _write(self, frame: bytes) -> bool:
         if self._master is None:
             return False
+        if self.corrupt_rate > 0.0:
+            frame, n = corrupt_bytes(frame, self.corrupt_rate, self._rng)
+            self.last_corrupted = n > 0
+            if n:
+                self.stats.corrupted_frames += 1
+                self.stats.corrupted_bytes += n
         try:
             n = os.write(self._master, frame)
         except BlockingIOError:
@@ -312,8 +337,19 @@ class MtiEmulator:
     def send_sample(self, sample: ImuSample) -> bool:
         """Stream one sample if measuring and plugged in; True when its frame went out whole (False also
         when no configured packet is due at this sample)."""
-        if self.state is not EmulatorState.MEASUREMENT or self._master is None:
+        if self.state is not EmulatorState.MEASUREMENT:
             return False
+        if self._master is None:
+            # the cable is out but the device measures on: its counter and clock run, the frame goes nowhere
+            self._sample_index += 1
+            self._counter = (self._counter + 1) & 0xFFFF
+            self.stats.samples_unplugged += 1
+            return False
+        if self._reboot_pending:
+            self._reboot_pending = False
+            self.clock_offset_s = -sample.t_s
+        if self.clock_offset_s != 0.0:
+            sample = dc_replace(sample, t_s=sample.t_s + self.clock_offset_s)
         k = self._sample_index
         self._sample_index = k + 1
         xdis = []

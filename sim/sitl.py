@@ -33,6 +33,13 @@ nothing: the plant takes whatever PWM the emulator has.
 Before the first step the SITL waits (``--start-timeout-s``) for the app to configure the MTi and to be
 heard on the autopilot link, so the first samples reach it.
 
+Faults (``--fault KIND@T[+DURATION][:ARG]``, ``sim/faults.py``): at the step of a fault's start or end the
+twins are told (the MTi's cable pulled or put back, a power cycle, line noise, its clock moved; the GPS silent
+or noisy; the autopilot's link cut), each is said on stdout (``{"event": "fault", ...}``, for ``hrc-auv sitl``,
+which acts on gcs-loss and app-kill itself) and logged with what was measured about it (how long the app took
+to have the MTi measuring again, how long until the thruster's output fell to trim) in the summary's
+``faults``. A paced kind's window is flown at real time, in lockstep too (``sim/faults.py``).
+
 Outputs in ``--out``: ``truth.csv`` (``sim.world.TRUTH_COLUMNS``, repr-exact, the format of
 ``tools.simulate.write_truth_csv``), ``sim.tlog`` (``drivers.tlog.TlogWriter``: SIM_STATE truth at the truth
 rate, every sensor sample sent, and the plant command applied, as ACTUATOR_CONTROL_TARGET with the autopilot's
@@ -48,7 +55,8 @@ Stdout is the interface for a parent process: one JSON object per line, flushed 
      "app_heard": bool, "waited_s": S}
     {"event": "progress", "t_s", "north_m", "east_m", "down_m", "heading_rad", "ground_speed_mps" (the truth),
      "speed" (as asked), "rtf" (simulated over wall seconds since the start), "answers", "answer_timeouts",
-     "armed", "overrides" (RC_CHANNELS_OVERRIDEs taken), "pwm": {"thruster", "rudder", "stern_plane"}}
+     "armed", "overrides" (RC_CHANNELS_OVERRIDEs taken), "pwm": {"thruster", "rudder", "stern_plane"},
+     "answer_latency_us" (each answer's latency since the last progress line, us)}
     {"event": "end", ...the summary}
 
 about once a wall second for progress. It ends at ``--duration-s`` of simulated time, on SIGINT or SIGTERM
@@ -89,6 +97,16 @@ from drivers.mavlink_link import LinkError
 from drivers.tlog import TlogWriter
 from drivers.uri import UriError, UriKind, parse_uri
 from sim.autopilot_emulator import AutopilotEmulator
+from sim.faults import (
+    KINDS,
+    SAMPLE_TIME_WRAP_S,
+    Fault,
+    FaultError,
+    FaultEvent,
+    FaultPlan,
+    kinds_table,
+    parse_faults,
+)
 from sim.gps_emulator import GpsEmulator
 from sim.mti_emulator import EmulatorState, MtiEmulator
 from sim.scenarios import SCENARIOS, Scenario, get_scenario, plan_scenario, run_option_error
@@ -130,7 +148,8 @@ def parse_speed(text: str) -> float | None:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m sim.sitl", description=__doc__.splitlines()[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog="fault kinds (--fault KIND@T[+DURATION][:ARG]):\n" + kinds_table())
     what = p.add_argument_group("what to fly")
     what.add_argument("--scenario", default=None,
                       help="environment, start and (S2, S5) mission: " + ", ".join(sorted(SCENARIOS))
@@ -179,6 +198,10 @@ def build_parser() -> argparse.ArgumentParser:
     out.add_argument("--log-samples", action="store_true",
                      help="also log every sensor sample sent in sim.tlog (the app's own tlog has them all)")
     out.add_argument("--out", type=Path, default=Path("out/sitl"), help="output folder (default %(default)s)")
+    flt = p.add_argument_group("faults (sim/faults.py; simulated seconds; repeatable)")
+    flt.add_argument("--fault", action="append", default=[], metavar="KIND@T[+DURATION][:ARG]",
+                     help="inject a fault, e.g. mti-unplug@60+5, mti-garbage@30+60:0.001, clock-jump@90; kinds: "
+                     + ", ".join(KINDS))
     return p
 
 
@@ -206,6 +229,7 @@ class SitlOptions:
     out: Path
     sim_state_rate_hz: float = 10.0
     log_samples: bool = False
+    faults: tuple[Fault, ...] = ()
 
     @classmethod
     def from_args(cls, a: argparse.Namespace) -> SitlOptions:
@@ -216,7 +240,7 @@ class SitlOptions:
                    progress_interval_s=a.progress_interval_s, mti_link=a.mti_link, gps_link=a.gps_link,
                    autopilot_listen=a.autopilot_listen, config=a.config, profiles=tuple(a.profile),
                    truth_rate_hz=a.truth_rate_hz, out=a.out, sim_state_rate_hz=a.sim_state_rate_hz,
-                   log_samples=a.log_samples)
+                   log_samples=a.log_samples, faults=parse_faults(a.fault))
 
     @classmethod
     def parse(cls, argv: list[str]) -> SitlOptions:
@@ -413,6 +437,7 @@ class Sitl:
         self.truth_every = max(1, round(1.0 / (o.truth_rate_hz * self.dt_s)))
         self.sim_state_every = max(1, round(1.0 / (o.sim_state_rate_hz * self.dt_s)))
         self._due_sent: list[tuple[float, int]] = []  # (wall time written, the actuator message that answers)
+        self._due_reported = 0  # how many of _due_sent the progress lines have reported the latency of
         self._t_s = 0.0  # the simulated clock: the time of the step being made
         self.mti = MtiEmulator(o.mti_link, source_rate_hz=self.cfg.sensors.ahrs.rate_hz)
         self.gps = GpsEmulator(o.gps_link)
@@ -422,12 +447,18 @@ class Sitl:
         except LinkError as e:
             raise SitlError(f"--autopilot-listen {self.listen_uri}: {e}") from None
         self.autopilot.actuator_times = []  # the answers' latency, in the summary
+        self.faults = FaultPlan(o.faults, self.dt_s)
+        self.fault_log: list[dict[str, Any]] = []  # what was injected when, and what was measured about it
+        self._pacing = False
+        self._mti_return: tuple[float, int, dict[str, Any]] | None = None  # (wall, GoToMeasurement count, log entry)
+        self._ap_cut: tuple[float, dict[str, Any]] | None = None  # (simulated start, log entry): neutral yet?
         self.profile = Profile()
         self.steps = 0
         self.due_samples = 0
         self.answer_timeouts = 0
         self.samples_not_sent = 0  # AHRS samples the MTi emulator did not stream (not measuring, pty full)
         self.unanswerable = 0  # lockstep: due samples that could not go out within the timeout (not answered)
+        self.corrupted_due = 0  # lockstep: due samples whose frame was corrupted (a fault): not waited for
         # lockstep: the actuator message count that answers the sample being waited for (0: none waited for);
         # at the end, a stop (the mission complete, Ctrl-C) may have cut that wait before the answer came
         self._answer_target = 0
@@ -614,11 +645,32 @@ class Sitl:
         rpm = rudder = stern = 0.0
         pwm: tuple[int, ...] = ()
         k = 0
+        base_lockstep = lockstep
+        next_fault_k = self.faults.next_k
+        pace_wall0, pace_k0 = 0.0, 0
         while n_steps is None or k < n_steps:
             t = k * dt
+            if k >= next_fault_k:
+                self._t_s = t
+                self._apply_faults(self.faults.events_at(k))
+                next_fault_k = self.faults.next_k
+                pacing = self.faults.paced(k)
+                if pacing != self._pacing:
+                    # a paced window (sim/faults.py) is flown at real time, reading the outputs as they are
+                    self._pacing = pacing
+                    held = None
+                    lockstep = base_lockstep and not pacing
+                    if pacing:
+                        pace_wall0, pace_k0 = mono(), k
+                    elif not base_lockstep:  # back on the run's own schedule, from here
+                        wall0 = mono() - k * wall_per_step
+            if self._mti_return is not None:
+                self._check_mti_return()
+            if self._ap_cut is not None and last_ours is not None:
+                self._check_neutral(t, last_ours[0])
             if not lockstep:
                 a = pc()
-                lag = mono() - (wall0 + k * wall_per_step)
+                lag = mono() - ((pace_wall0 + (k - pace_k0) * dt) if self._pacing else (wall0 + k * wall_per_step))
                 if lag < 0.0:
                     await asyncio.sleep(-lag)
                 else:
@@ -710,6 +762,61 @@ class Sitl:
         if self.app_configured_mti:  # someone reads the pty
             await self._drain_mti()
 
+    # -- faults (sim/faults.py) -----------------------------------------------------------------------
+    def _apply_faults(self, events: list[FaultEvent]) -> None:
+        mti, gps, ap, t = self.mti, self.gps, self.autopilot, self._t_s
+        for ev in events:
+            f, begin = ev.fault, ev.begin
+            entry: dict[str, Any] = {"fault": f.text, "kind": f.kind, "begin": begin, "t_s": round(t, 3),
+                                     "wall_s": round(time.monotonic() - self.wall_start, 3)}
+            kind = f.kind
+            if kind == "mti-unplug":
+                if begin:
+                    mti.unplug()
+                else:
+                    mti.plug()
+                    self._mti_return = (time.monotonic(), mti.stats.measurement_requests, entry)
+            elif kind == "mti-reboot" and begin:
+                mti.power_cycle()
+                self._mti_return = (time.monotonic(), mti.stats.measurement_requests, entry)
+            elif kind == "mti-garbage":
+                mti.corrupt_rate = f.arg if begin else 0.0
+            elif kind == "gps-loss":
+                gps.silent = begin
+            elif kind == "gps-garbage":
+                gps.corrupt_rate = f.arg if begin else 0.0
+            elif kind == "autopilot-link-loss":
+                ap.link_down = begin
+                if begin:
+                    self._ap_cut = (t, entry)
+            elif kind == "clock-jump" and begin:
+                if math.isfinite(f.arg):
+                    jump = f.arg
+                else:  # to 1 s before the 2^32-tick wrap: a jump, and the wrap a second later
+                    jump = (SAMPLE_TIME_WRAP_S - 1.0 - (t + mti.clock_offset_s)) % SAMPLE_TIME_WRAP_S
+                mti.clock_offset_s += jump
+                entry["jump_s"] = round(jump, 4)
+            self.fault_log.append(entry)
+            emit({"event": "fault", **entry})
+
+    def _check_mti_return(self) -> None:
+        """After the MTi's cable went back in or it rebooted: how long the app took to have it measuring again
+        (its GoToMeasurement), on the wall clock (the window is paced at real time)."""
+        assert self._mti_return is not None
+        wall, count, entry = self._mti_return
+        if self.mti.stats.measurement_requests > count:
+            entry["app_reconfigured_after_s"] = round(time.monotonic() - wall, 3)
+            self._mti_return = None
+
+    def _check_neutral(self, t: float, thruster_pwm: int) -> None:
+        """After the autopilot link was cut: the simulated time until the thruster's output went to its trim
+        (the autopilot's RC override timeout: no one commands it any more)."""
+        assert self._ap_cut is not None
+        t0, entry = self._ap_cut
+        if thruster_pwm == self.cfg.links.autopilot.thruster.pwm_trim:
+            entry["thruster_neutral_after_s"] = round(t - t0, 3)
+            self._ap_cut = None
+
     def _mark_end(self) -> None:
         if math.isnan(self.wall_end):
             self.wall_end = time.monotonic()
@@ -747,6 +854,11 @@ class Sitl:
                          f"{mti.state.value}; is anyone reading {self.o.mti_link}?); going on. Further such samples "
                          "are counted in the summary")
                 return False, None
+        if mti.corrupt_rate > 0.0 and mti.last_corrupted:
+            # line noise broke this sample's frame (an mti-garbage fault): the app never gets it, so nothing
+            # answers it; waiting would only stall the clock (and trip the app's stale-stream timer)
+            self.corrupted_due += 1
+            return True, None
         # The app answers each due sample once; counting from now, the next answer is this sample's (after a
         # timeout a late answer may stand in for one period, then the count is in step again).
         target = ap.actuator_messages + self.messages_per_answer
@@ -795,7 +907,24 @@ class Sitl:
               "ground_speed_mps": round(math.hypot(float(ts.vel_ned_mps[0]), float(ts.vel_ned_mps[1])), 3),
               "speed": self.o.speed_label, "rtf": round(sim_s / wall, 2),
               "answers": self.autopilot.actuator_messages // self.messages_per_answer,
-              "answer_timeouts": self.answer_timeouts, **self._autopilot_state()})
+              "answer_timeouts": self.answer_timeouts, "answer_latency_us": self._window_latency_us(),
+              **self._autopilot_state()})
+
+    def _window_latency_us(self) -> list[int]:
+        """The latency (as ``_latency``) of each answer that came since the last progress line, in whole us: a
+        long run's latency per stretch of simulated time (``tools/soak.py``: does it drift?), which the
+        summary's percentiles over the whole run cannot show. About 20 numbers per simulated second."""
+        times, due = self.autopilot.actuator_times, self._due_sent
+        n = len(times) if times is not None else 0
+        out: list[int] = []
+        i = self._due_reported
+        while i < len(due) and due[i][1] <= n:
+            w, k = due[i]
+            if times[k - 1] >= w:  # type: ignore[index]
+                out.append(round(1e6 * (times[k - 1] - w)))  # type: ignore[index]
+            i += 1
+        self._due_reported = i
+        return out
 
     def _autopilot_state(self) -> dict[str, Any]:
         """What the autopilot does: armed, the overrides it took, its three actuator outputs (PWM)."""
@@ -859,6 +988,7 @@ class Sitl:
             "answer_pending_at_stop": self._answer_target != 0,
             "answer_latency_ms": self._latency(),
             "unanswerable_samples": self.unanswerable,
+            "corrupted_due_samples": self.corrupted_due,
             "samples_not_sent": self.samples_not_sent,
             "start_wait_s": round(self.start_wait_s, 3),
             "app_configured_mti": self.app_configured_mti,
@@ -870,7 +1000,10 @@ class Sitl:
             "profile_s": {k: round(v, 4) for k, v in prof.items()},
             "mti": {"state": self.mti.state.value, **asdict(mst)},
             "gps": {"epochs_sent": self.gps.epochs_sent, "bytes_written": self.gps.device.bytes_written,
-                    "dropped_bytes": self.gps.device.dropped_bytes},
+                    "dropped_bytes": self.gps.device.dropped_bytes, "epochs_silenced": self.gps.epochs_silenced,
+                    "corrupted_epochs": self.gps.corrupted_epochs, "corrupted_bytes": self.gps.corrupted_bytes},
+            "faults": self.fault_log,
+            "mti_clock_offset_s": self.mti.clock_offset_s,
             "autopilot": {"armed": ap.armed, **asdict(ap.stats), "received": link.stats.received,
                           "sent": link.stats.sent, "send_failures": link.stats.send_failures,
                           "bad_frames": link.stats.bad_frames},
@@ -890,7 +1023,12 @@ class Sitl:
 
 
 def main(argv: list[str] | None = None) -> int:
-    o = SitlOptions.from_args(build_parser().parse_args(argv))
+    args = build_parser().parse_args(argv)
+    try:
+        o = SitlOptions.from_args(args)
+    except FaultError as e:
+        print(f"sitl: {e}", file=sys.stderr)
+        return 2
     try:
         cfg = load_config(o.config, profiles=list(o.profiles))
         sitl = Sitl(o, cfg)

@@ -16,6 +16,12 @@ mission, arm and start it: QGroundControl or MAVProxy on udp 14550, ``hrc-auv gc
 Speeds: ``--speed 1`` real time, ``--speed N`` N times faster, ``--speed max`` lockstep (the SITL waits for
 the app's answer to each command period: same seed, same run, whatever the load).
 
+Faults: ``--fault KIND@T[+DURATION][:ARG]`` (``sim/faults.py``; the README's fault matrix) goes to the SITL;
+two kinds are acted on here, when the SITL says they begin: ``gcs-loss`` (this command's own ground-station
+link, then an allowed GCS at sysid 255 heartbeating, goes silent both ways for the window) and ``app-kill``
+(SIGKILL, then the app started again as a boot would, in ``app-2/``). ``summary.json``'s ``faults`` holds the
+SITL's log of them, what was measured here, and what each life of the app said and counted.
+
 Outputs in ``--out``: ``app/`` (the app's run.tlog, config.json, params.toml, app.log), ``sim/`` (the
 simulator's truth tlog sim.tlog, truth.csv), and beside them ``truth.csv``, ``nav.csv`` (every strategy's
 estimate at the AHRS rate: ``hrc-auv simulate``'s columns), ``track.png``, ``nav.png``, ``summary.json``.
@@ -83,6 +89,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="out/sitl", help="output folder (default %(default)s)")
     p.add_argument("--no-plot", action="store_true", help="skip track.png and nav.png")
     p.add_argument("--json", action="store_true", help="print a one-line JSON summary at the end")
+    p.add_argument("--fault", action="append", default=[], metavar="KIND@T[+DURATION][:ARG]",
+                   help="inject a fault at simulated time T (repeatable; sim/faults.py; README: the fault matrix), "
+                   "e.g. mti-unplug@60+5, gps-loss@100+30, autopilot-link-loss@200+10, gcs-loss@150+20, "
+                   "app-kill@120, clock-jump@90, mti-garbage@30+60:0.001")
+    p.add_argument("--log-samples", action="store_true",
+                   help="the SITL logs every sensor sample it sent in sim/sim.tlog (to check what the app accepted)")
     from app.viz import add_rerun_argument
 
     add_rerun_argument(p, default=None, extra="default save=OUT/app/run.rrd (the app's live view, beside its tlog)")
@@ -145,6 +157,147 @@ class Progress:
     est_error_m: float = math.nan
     complete_at_s: float | None = None
     events: list[dict[str, Any]] = field(default_factory=list)
+    faults: FaultWatch | None = None
+
+
+class Apps:
+    """The app's process and, after an app-kill fault, its next lives: each in its own folder (app, app-2,
+    ...), started as the vehicle's boot would start it again: no --mission, no --arm-and-start (the kept
+    mission and parameters are loaded, disarmed)."""
+
+    def __init__(self, cmd: list[str], out: Path) -> None:
+        self.cmd = cmd
+        self.out = out
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.lives = 0
+        self.name = "app"
+
+    @property
+    def run_dir(self) -> Path:
+        return self.out / self.name
+
+    def start(self) -> str:
+        self.lives += 1
+        self.name = "app" if self.lives == 1 else f"app-{self.lives}"
+        cmd = self.cmd if self.lives == 1 else restart_command(self.cmd, self.run_dir)
+        self.proc = start_process(cmd, self.out / f"{self.name}.log", stdout_pipe=False)
+        return self.name
+
+    def kill(self) -> None:
+        """kill -9: no cleanup of any kind, as a crash or a watchdog reset."""
+        if self.proc is not None and self.proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                self.proc.send_signal(signal.SIGKILL)
+            self.proc.wait()
+
+
+def restart_command(cmd: list[str], run_dir: Path) -> list[str]:
+    """The app's command as a boot starts it again: without --mission FILE and --arm-and-start, its run folder
+    (and live view) in ``run_dir``."""
+    out: list[str] = []
+    it = iter(cmd)
+    for a in it:
+        if a == "--mission":
+            next(it, None)
+        elif a == "--arm-and-start":
+            continue
+        elif a == "--out":
+            next(it, None)
+            out += ["--out", str(run_dir)]
+        elif a == "--rerun":
+            v = next(it, "")
+            out += ["--rerun", f"save={run_dir / 'run.rrd'}" if v.startswith("save=") else v]
+        else:
+            out.append(a)
+    return out
+
+
+@dataclass
+class FaultWatch:
+    """The faults that live outside the simulator (sim/faults.py: gcs-loss, app-kill), acted on when the SITL
+    says they begin, and what is measured about them on the wall clock (their windows are flown at real time)."""
+
+    gcs_cut: bool = False
+    entries: list[dict[str, Any]] = field(default_factory=list)
+    _gcs: dict[str, Any] | None = None
+    _gcs_back: tuple[float, int, float] | None = None  # (wall, heartbeats, position time) at the link's return
+    _restart: dict[str, Any] | None = None
+    _restart_wall: float = math.nan
+    _restart_hb0: int = 0
+    _after_up: list[tuple[int, bool]] = field(default_factory=list)  # (thruster PWM, autopilot armed)
+    _last_thruster_pwm: int | None = None
+
+    def on_fault(self, obj: dict[str, Any], client: Any, apps: Apps) -> None:
+        kind, begin = obj.get("kind"), bool(obj.get("begin"))
+        st = client.state
+        if kind == "gcs-loss":
+            if begin:
+                self.gcs_cut = True
+                client.send_heartbeat = False
+                self._gcs = {"fault": obj.get("fault"), "t_s": obj.get("t_s"), "state_before": st.state_name}
+                self.entries.append(self._gcs)
+            else:
+                self.gcs_cut = False
+                client.send_heartbeat = True
+                pos_t = st.position.time_boot_s if st.position is not None else math.nan
+                self._gcs_back = (time.monotonic(), st.heartbeats, pos_t)
+        elif kind == "app-kill" and begin:
+            from drivers.tlog import TlogError, read_tlog
+
+            entry: dict[str, Any] = {"fault": obj.get("fault"), "t_s": obj.get("t_s"), "killed": apps.name,
+                                     "state_before": st.state_name, "thruster_pwm_before": self._last_thruster_pwm}
+            killed_dir = apps.run_dir
+            read_at = time.monotonic()
+            apps.kill()
+            # the simulated time at the kill: the window runs at real time from the event (read here within a
+            # poll, 0.1 s, of its emission)
+            kill_t = float(obj.get("t_s", math.nan)) + (time.monotonic() - read_at)
+            # the log as the kill left it: readable, and how much of the end is missing
+            try:
+                c = read_tlog(killed_dir / "run.tlog", streams=("imu",))
+                last = c.imu[-1].t_s if c.imu else math.nan
+                entry.update(tlog_readable=True, tlog_samples=len(c.imu), tlog_last_t_s=last,
+                             killed_at_t_s=round(kill_t, 3), tlog_lost_s=round(max(0.0, kill_t - last), 3),
+                             tlog_lost_resolution_s=0.1,  # the kill's time is known to a poll of the SITL's events
+                             tlog_warnings=c.warnings[:3])
+            except (OSError, TlogError) as e:
+                entry.update(tlog_readable=False, tlog_error=str(e))
+            client.drop_pending()  # the killed life's last words: from here every HEARTBEAT is the new life's
+            entry["restarted_as"] = apps.start()
+            self._restart, self._restart_wall, self._restart_hb0 = entry, time.monotonic(), st.heartbeats
+            self.entries.append(entry)
+
+    def on_client(self, client: Any) -> None:
+        st = client.state
+        if self._gcs_back is not None and self._gcs is not None:
+            wall, hb, pos_t = self._gcs_back
+            if "heartbeat_back_after_s" not in self._gcs and st.heartbeats > hb:
+                self._gcs["heartbeat_back_after_s"] = round(time.monotonic() - wall, 3)
+                self._gcs["state_after"] = st.state_name
+            if ("telemetry_back_after_s" not in self._gcs and st.position is not None
+                    and st.position.time_boot_s != pos_t):
+                self._gcs["telemetry_back_after_s"] = round(time.monotonic() - wall, 3)
+            if "heartbeat_back_after_s" in self._gcs and "telemetry_back_after_s" in self._gcs:
+                self._gcs_back = None
+        r = self._restart
+        if r is not None and st.heartbeats > self._restart_hb0:
+            if "up_after_s" not in r:
+                r["up_after_s"] = round(time.monotonic() - self._restart_wall, 3)
+                r["armed_when_up"] = st.armed
+                r["state_when_up"] = st.state_name
+            if st.mission_total is not None:
+                r["mission_items_when_up"] = st.mission_total
+
+    def on_progress(self, obj: dict[str, Any]) -> None:
+        self._last_thruster_pwm = int(obj["pwm"]["thruster"])
+        r = self._restart
+        if r is not None and "up_after_s" in r:
+            self._after_up.append((int(obj["pwm"]["thruster"]), bool(obj.get("armed"))))
+            pwms = [p for p, _ in self._after_up]
+            r["thruster_pwm_after_up"] = [min(pwms), max(pwms)]
+            r["autopilot_armed_after_up"] = any(a for _, a in self._after_up)  # the last life's arming, kept
+            r["autopilot_armed_at_end"] = self._after_up[-1][1]  # ... until the new life disarms it
+            r["progress_lines_after_up"] = len(pwms)
 
 
 class JsonLines:
@@ -203,6 +356,10 @@ def build_commands(args: argparse.Namespace, out: Path, links_dir: Path, ap_port
         v = getattr(args, opt)
         if v is not None:
             sim += [f"--{opt.replace('_', '-')}", str(v)]
+    for f in getattr(args, "fault", []):
+        sim += ["--fault", f]
+    if getattr(args, "log_samples", False):
+        sim += ["--log-samples"]
     speed = args.speed.strip().lower()
     scale = 1.0 if speed == "max" else float(speed)
     app = [py, "-m", "app", "--profile", "sitl", "--mti", f"serial:{links_dir / 'mti'}:115200",
@@ -233,6 +390,12 @@ def _check(args: argparse.Namespace) -> None:
         raise ToolError(f"--duration-s {args.duration_s}: must be > 0")
     if args.after_complete_s < 0:
         raise ToolError(f"--after-complete-s {args.after_complete_s}: must be >= 0")
+    from sim.faults import FaultError, parse_faults
+
+    try:
+        parse_faults(getattr(args, "fault", []))
+    except FaultError as e:
+        raise ToolError(str(e)) from None
     bad = [s for s in args.strategies.split(",") if s.strip() not in STRATEGIES_ALL]
     if bad:
         raise ToolError(f"--strategies {args.strategies}: unknown {', '.join(bad)}; known {', '.join(STRATEGIES_ALL)}")
@@ -281,7 +444,8 @@ def run(args: argparse.Namespace) -> int:
     ap_port, mon_port = free_udp_port(), free_udp_port()
     sim_cmd, app_cmd = build_commands(args, out, links_dir, ap_port, mon_port, plan)
     (out / "sim").mkdir(exist_ok=True)
-    sitl = app = None
+    sitl = None
+    apps = Apps(app_cmd, out)
     prog = Progress()
     stopped_by = "end"
     tty = sys.stderr.isatty() and not args.json
@@ -290,24 +454,27 @@ def run(args: argparse.Namespace) -> int:
         assert sitl.stdout is not None
         lines = JsonLines(sitl.stdout)
         ready = _wait_for(lines, sitl, "ready", READY_TIMEOUT_S, out / "sim.log")
-        app = start_process(app_cmd, out / "app.log", stdout_pipe=False)
+        apps.start()
         if not args.json:
             print(f"SITL ready (MTi {ready.get('mti')}, GPS {ready.get('gps')}, autopilot {ready.get('autopilot')}); "
                   f"app started; ground stations: {', '.join(args.gcs or [DEFAULT_GCS])}", file=sys.stderr)
-        stopped_by = _watch(args, lines, sitl, app, mon_port, prog, tty)
+        stopped_by = _watch(args, lines, sitl, apps, mon_port, prog, tty)
     except KeyboardInterrupt:
         stopped_by = "interrupted"
     finally:
-        app_rc = stop_process(app)
+        app_rc = stop_process(apps.proc)
         sim_rc = stop_process(sitl)
         if tty:
             print(file=sys.stderr)
         shutil.rmtree(links_dir, ignore_errors=True)
-    info: dict[str, Any] = {"stopped_by": stopped_by, "app_exit": app_rc, "sim_exit": sim_rc, "out": str(out)}
+    info: dict[str, Any] = {"stopped_by": stopped_by, "app_exit": app_rc, "sim_exit": sim_rc, "out": str(out),
+                            "app_lives": apps.lives}
     try:
         info.update(_results(args, out, plan))
     except (OSError, ValueError) as e:
         info["error"] = f"no results: {e}"
+    if args.fault:
+        info["faults"] = _fault_results(out, prog)
     (out / "summary.json").write_text(json.dumps(jsonable(info, drop_private=True), indent=2) + "\n")
     if args.json:
         print(json.dumps(jsonable(info, drop_private=True)))
@@ -337,7 +504,7 @@ def _wait_for(lines: JsonLines, proc: subprocess.Popen[bytes], event: str, timeo
 
 
 def _watch(args: argparse.Namespace, lines: JsonLines, sitl: subprocess.Popen[bytes],
-           app: subprocess.Popen[bytes], mon_port: int, prog: Progress, tty: bool) -> str:
+           apps: Apps, mon_port: int, prog: Progress, tty: bool) -> str:
     from app.config import load_config
     from tools.gcs_client import GcsClient, GcsError
 
@@ -349,7 +516,11 @@ def _watch(args: argparse.Namespace, lines: JsonLines, sitl: subprocess.Popen[by
     # simulated time away from the newest truth)
     truth_due: list[tuple[float, float, float]] = []
     estimates: collections.deque[tuple[float, float, float]] = collections.deque(maxlen=400)
-    with GcsClient(f"udpin:127.0.0.1:{mon_port}", source_system=250) as client:
+    # with a gcs-loss fault the watcher is the ground station whose link is cut: an allowed sysid (255, as
+    # QGroundControl), heartbeating; otherwise a silent observer (250, not allowed to command)
+    gcs_faults = any(f.startswith("gcs-loss@") for f in args.fault)
+    faults = prog.faults = FaultWatch()
+    with GcsClient(f"udpin:127.0.0.1:{mon_port}", source_system=255 if gcs_faults else 250) as client:
         while True:
             for obj in lines.read():
                 ev = obj.get("event")
@@ -358,12 +529,20 @@ def _watch(args: argparse.Namespace, lines: JsonLines, sitl: subprocess.Popen[by
                     prog.rtf = float(obj.get("rtf", math.nan))
                     prog.truth_ne = (float(obj["north_m"]), float(obj["east_m"]))
                     truth_due.append((prog.t_s, *prog.truth_ne))
+                    faults.on_progress(obj)
+                elif ev == "fault":
+                    faults.on_fault(obj, client, apps)
                 elif ev == "end":
                     return "duration"
+            if faults.gcs_cut:
+                client.drop_pending()  # the radio is down: nothing arrives, nothing goes out
+                time.sleep(0.1)
+                continue
             if client.state.sysid is None:
                 with contextlib.suppress(GcsError):
                     client.connect(timeout_s=0.1)  # the app's first heartbeat: from then on its state
             client.poll(0.1)
+            faults.on_client(client)
             st = client.state
             if st.mission_state is not None:
                 prog.state = st.mission_state.name
@@ -380,7 +559,7 @@ def _watch(args: argparse.Namespace, lines: JsonLines, sitl: subprocess.Popen[by
                 prog.est_error_m = err
             if prog.complete_at_s is not None and prog.t_s >= prog.complete_at_s + args.after_complete_s:
                 return "mission complete"
-            if app.poll() is not None:
+            if apps.proc is not None and apps.proc.poll() is not None:
                 return "app exited"
             if sitl.poll() is not None:
                 time.sleep(0.05)
@@ -391,6 +570,36 @@ def _watch(args: argparse.Namespace, lines: JsonLines, sitl: subprocess.Popen[by
             if now - last_print >= PROGRESS_PERIOD_S and not args.json:
                 last_print = now
                 print(("\r" if tty else "") + _line(prog), end="" if tty else "\n", file=sys.stderr, flush=True)
+
+
+def _fault_results(out: Path, prog: Progress) -> dict[str, Any]:
+    """What each fault did, from both sides: the SITL's log of them (and its twins' counters), what the
+    watcher measured (gcs-loss, app-kill), and what the app said (its failsafes and link events) and counted."""
+    from app.runlog import mission_outcome
+    from drivers.tlog import TlogError, read_tlog
+
+    res: dict[str, Any] = {"watch": prog.faults.entries if prog.faults is not None else []}
+    sim_summary = out / "sim" / "summary.json"
+    if sim_summary.exists():
+        s = json.loads(sim_summary.read_text())
+        res["sim"] = s.get("faults", [])
+        res["twins"] = {"mti": {k: s.get("mti", {}).get(k) for k in ("corrupted_frames", "corrupted_bytes",
+                                                                      "samples_unplugged", "power_ups", "plugs")},
+                        "gps": {k: s.get("gps", {}).get(k) for k in ("epochs_silenced", "corrupted_epochs",
+                                                                      "corrupted_bytes")},
+                        "autopilot": {"dropped_link_down": s.get("autopilot", {}).get("dropped_link_down")},
+                        "answer_timeouts": s.get("answer_timeouts")}
+    for d in sorted(out.glob("app*/")):
+        app: dict[str, Any] = {}
+        with contextlib.suppress(OSError, TlogError):
+            c = read_tlog(d / "run.tlog", streams=("gps", "texts"))
+            app["events"] = mission_outcome(c.texts).events
+        if (d / "summary.json").exists():
+            a = json.loads((d / "summary.json").read_text())
+            app["counters"] = {k: a.get(k) for k in ("mti", "gps", "ahrs_failsafes", "autopilot_failsafes",
+                                                     "state", "imu_dropped")}
+        res[d.name] = app
+    return res
 
 
 def _error_at_truth(truth_due: list[tuple[float, float, float]],

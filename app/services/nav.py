@@ -32,6 +32,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from app.config import Config
@@ -41,6 +42,7 @@ from app.services.bus import Bus, Topic
 from app.services.status import AppliedEvent, DeviceHealth, VehicleStatus
 from app.vehicle import (
     Arm,
+    ClearMission,
     EventResult,
     Failsafe,
     FailsafeAction,
@@ -48,6 +50,7 @@ from app.vehicle import (
     Severity,
     StartMission,
     TickOutput,
+    UploadMission,
     VehicleEvent,
     VehicleTick,
 )
@@ -94,6 +97,9 @@ class NavService:
         self.clock = clock
         self.time_scale = time_scale
         self.arm_and_start = arm_and_start
+        # where the last accepted mission persists (app/main.py: beside the parameter file), so that an app
+        # restarted after a crash comes up with it, disarmed; None: not kept
+        self.mission_store: Path | None = None
         self.stats = NavStats()
         self._imu_q: asyncio.Queue[ImuSample] = asyncio.Queue(maxsize=IMU_QUEUE_SAMPLES)
         self.imu_arrivals: deque[float] = deque(maxlen=IMU_ARRIVALS_KEPT)  # monotonic, as the driver gave them
@@ -136,11 +142,35 @@ class NavService:
         t = self.tick.t_s if math.isfinite(self.tick.t_s) else 0.0
         self.bus.publish(Topic.EVENT, AppliedEvent(t, event, res))
         self._publish_pending()
+        if res.accepted and isinstance(event, UploadMission | ClearMission) and self.mission_store is not None:
+            self._store_mission(event)
         if res.accepted and self.autopilot is not None and self.tick.armed != was_armed:
             # the first command now (before the next actuator command), its answer awaited in the background
             self.autopilot.send_arm(self.tick.armed)
             self._background(self._arm_autopilot(self.tick.armed))
         return res
+
+    def _store_mission(self, event: UploadMission | ClearMission) -> None:
+        """Keep the mission just accepted (or its clearing) on disk: written whole to a temporary file and
+        renamed over the old one, so a kill or a power loss mid-write leaves the previous mission, never half
+        of one. A store that cannot be written is said, not fatal: the mission itself is accepted."""
+        import os
+
+        from app.mission_files import MissionPlan, write_mission
+
+        path = self.mission_store
+        assert path is not None
+        try:
+            if isinstance(event, ClearMission):
+                path.unlink(missing_ok=True)
+                return
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f".{path.name}.tmp")
+            write_mission(tmp, MissionPlan(items=tuple(event.items)))
+            os.replace(tmp, path)
+        except OSError as e:
+            self.say(Severity.WARNING, f"the mission could not be kept in {path} ({e}): a restart would come up "
+                     "without it")
 
     def _background(self, coro: Any) -> None:
         """A short command to a device (arming the autopilot), outside the 100 Hz path; its failure is
@@ -364,6 +394,14 @@ class NavService:
                              f"stays in {self.tick.state.name} until commanded")
                 else:
                     self.say(Severity.INFO, "autopilot link up")
+                if ev.kind in ("up", "regained") and ap.armed and not self.tick.armed:
+                    # an autopilot armed by someone else: this app restarted after a crash (the autopilot kept the
+                    # last life's arming), or a ground station armed it directly. Disarmed, its outputs go to trim:
+                    # the vehicle never drives its thruster unasked
+                    self.say(Severity.WARNING, "the autopilot is armed but the vehicle is not (a restart?): "
+                             "disarming it")
+                    ap.send_arm(False)
+                    self._background(self._arm_autopilot(False))
 
     def on_mti_event(self, ev: Any) -> None:
         kind = str(ev.kind)

@@ -79,6 +79,15 @@ class Stack:
                                  stdout_pipe=False)
         return out
 
+    def wait_app_up(self, timeout_s: float = 90.0) -> None:
+        """Until the app's log says its links are open (a ground station that heard the last run's heartbeats
+        would otherwise take those for the new run's)."""
+        deadline = time.monotonic() + timeout_s
+        while "app: MTi " not in self.app_log():
+            assert self.app is not None and self.app.poll() is None, self.app_log()[-2000:]
+            assert time.monotonic() < deadline, f"the app was not up within {timeout_s:g} s"
+            time.sleep(0.1)
+
     def stop_app(self, sig: int = signal.SIGTERM, timeout_s: float = 10.0) -> tuple[int | None, float]:
         """Signal the app and wait; (exit status, seconds it took)."""
         assert self.app is not None

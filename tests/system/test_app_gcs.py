@@ -137,10 +137,14 @@ def test_sigterm_neutralises_then_restart_keeps_parameters_then_kill9_leaves_a_r
     assert c.imu and c.commands and c.nav and not c.truncated
     # the restarted app keeps the parameter set over MAVLink, and comes up disarmed
     run2 = stack.start_app()
+    stack.wait_app_up()
+    gcs.poll(0.5)  # what the last run said is read and gone
     gcs.connect(timeout_s=60.0)
     assert gcs.param_get("HDG_KP") == pytest.approx(0.7)
     hb = gcs.wait_message("HEARTBEAT", 5.0)
     assert hb is not None and hb.custom_mode == MissionState.IDLE
+    # and with the mission it held (kept beside the parameters), not flying it
+    assert len(gcs.download_mission()) == 4 and not hb.base_mode & mav2.MAV_MODE_FLAG_SAFETY_ARMED
     time.sleep(3.0)
     killed_at = time.monotonic()
     stack.stop_app(signal.SIGKILL)

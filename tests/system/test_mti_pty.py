@@ -12,6 +12,7 @@ import math
 import os
 import struct
 from collections.abc import Callable
+from dataclasses import replace as dc_replace
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +33,7 @@ from drivers.xbus import (
     encode_output_configuration,
     imu_sample_from_mtdata2,
     quat_from_euler_zyx,
+    sample_time_fine_of,
     xdi,
 )
 from sim.mti_emulator import EmulatorState, MtiEmulator
@@ -77,7 +79,9 @@ class Rig:
         cfg = MtiLinkConfig(ack_timeout_s=0.3, retries=3, stale_timeout_s=0.5, reconnect_interval_s=0.1)
         self.dev = MtiDevice(f"serial:{tmp / 'mti'}:115200", cfg, output_rate_hz=RATE_HZ, on_event=self._event)
         self.todo = _samples(seed)
-        self.sent: dict[int, ImuSample] = {}  # by SampleTimeFine
+        # by the SampleTimeFine the device stamped: (the sample handed in, as stamped; a reboot restarts its clock)
+        # per power-up (its clock restarts): SampleTimeFine -> (sample, as stamped)
+        self.sent_by_boot: dict[int, dict[int, tuple[ImuSample, ImuSample]]] = {}
         self.got: list[ImuSample] = []
 
     def _event(self, ev: MtiEvent) -> None:
@@ -92,7 +96,9 @@ class Rig:
         t0 = loop.time()
         for k, s in enumerate(self.todo):
             if self.emu.send_sample(s):
-                self.sent[round(s.t_s * 1e4)] = s
+                stamped = dc_replace(s, t_s=s.t_s + self.emu.clock_offset_s)
+                boot = self.sent_by_boot.setdefault(self.emu.stats.power_ups, {})
+                boot[sample_time_fine_of(stamped.t_s)] = (s, stamped)
             await asyncio.sleep(max(0.0, (k + 1) / RATE_HZ - (loop.time() - t0)))
 
     async def consume(self) -> None:
@@ -104,19 +110,19 @@ class Rig:
             while not cond():
                 await asyncio.sleep(0.01)
 
-    def check_samples(self, got: list[ImuSample]) -> None:
+    def check_samples(self, got: list[ImuSample], t_tol_s: float = 1e-9, boot: int = 1) -> None:
         for s in got:
-            sent = self.sent[s.sample_time_fine]
-            want = _on_wire(sent)
-            # bit for bit what the wire carries, every field, packet counter apart
+            sent, stamped = self.sent_by_boot[boot][s.sample_time_fine]
+            want = _on_wire(stamped)
+            # bit for bit what the wire carries, every field, packet counter and timeline apart
             assert s == ImuSample(**{**{f: getattr(want, f) for f in want.__slots__},
-                                     "packet_counter": s.packet_counter})
+                                     "packet_counter": s.packet_counter, "t_s": s.t_s})
             # and so, against what the emulator was handed: vectors bit-exact in float32, the quaternion
             # within float32 rounding (the ENU map mixes components by 1/sqrt2, see drivers/xbus.py)
             for name in ("gyro_frd_radps", "accel_frd_mps2", "free_accel_ned_mps2", "mag_frd"):
                 assert _f32(getattr(s, name)) == _f32(getattr(sent, name)), name
             assert max(abs(a - b) for a, b in zip(s.quat_wxyz, sent.quat_wxyz, strict=True)) < 2.5e-7
-            assert abs(s.t_s - sent.t_s) < 1e-9
+            assert abs(s.t_s - sent.t_s) < t_tol_s
             assert s.status_word == sent.status_word
 
 
@@ -204,8 +210,18 @@ def test_cable_pull_and_device_reboot_are_survived_and_reported(tmp_path: Path) 
     got = rig.got
     assert all(b.t_s > a.t_s for a, b in itertools.pairwise(got))
     assert len(got) >= marks[1] + 50
-    rig.check_samples(got)
-    assert rig.dev.unwrapper.backward_jumps == 0
+    # the reboot is where the device's clock went back (the consumer may be a few samples past marks[1])
+    reboot = next(i for i in range(1, len(got)) if got[i].sample_time_fine < got[i - 1].sample_time_fine)
+    assert reboot <= marks[1]
+    # across the cable pull the device's clock and counter ran on: the gap is kept exactly
+    rig.check_samples(got[:reboot])
+    # the reboot restarted both from 0: the first sample after it goes on the timeline after the outage as the
+    # driver's clock measured it (to a few periods), and the timeline then runs on the device's clock again
+    rig.check_samples(got[reboot:], t_tol_s=0.1, boot=2)
+    offsets = [s.t_s - rig.sent_by_boot[2][s.sample_time_fine][0].t_s for s in got[reboot:]]
+    assert max(offsets) - min(offsets) < 1e-9
+    u = rig.dev.unwrapper
+    assert (u.backward_jumps, u.jumps, u.resyncs) == (0, 0, 1)
 
 
 def test_emulator_answers_raw_xbus_like_an_mti(tmp_path: Path) -> None:
