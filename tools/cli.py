@@ -32,6 +32,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "decode": ("tools.decode", "decode a raw Xbus or NMEA capture (binary, text or hex dump)"),
     "bench": ("tools.bench", "benchmarks, each as a ratio against a reference timed in the same run"),
     "demo": ("tools.demo", "a first look: a short mission flown through the whole stack"),
+    "soak": ("tools.soak", "a long simulated mission in lockstep (10 h): covariance, memory and latency drift"),
 }
 
 

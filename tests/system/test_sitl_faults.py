@@ -100,7 +100,8 @@ def test_ground_station_lost_then_the_app_killed_mid_mission(tmp_path: Path) -> 
     # the ground station's link cut for 5 s: the vehicle carries on (FS_GCS_ACTION 0), heartbeats and
     # telemetry are back within a second of the link
     g = watch["gcs-loss"]
-    assert g["state_before"] == "RUNNING" and g["state_after"] == "RUNNING"
+    assert g["state_after"] == "RUNNING"
+    assert not any("-> ABORT" in t for t in info["mission"]["transitions"])  # nothing aborted it
     assert g["heartbeat_back_after_s"] < 1.5 and g["telemetry_back_after_s"] < 1.5
     assert "failsafe gcs" in texts and "carrying on" in texts
     # killed with SIGKILL mid-mission, the thruster driven: the log readable up to within a second of the kill

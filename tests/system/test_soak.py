@@ -1,0 +1,118 @@
+"""``hrc-auv soak`` at a small size (issue 12 section 4): GIVEN the SITL and the app in lockstep for 72 simulated
+seconds (a 30 s circle manoeuvre, then the box), WHEN the soak tool flies it, THEN its table and soak.json carry
+every figure (covariance per strategy, RSS, latency windows, timeouts, bus drops, tlog, navigation error), its
+checks pass on a healthy run, each check fails when its figure is bad, and no process is left behind.
+``make soak`` is the full 10 h.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import math
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from app.config import load_config
+from app.messages import NavEstimate, NavHealth
+from drivers.tlog import TlogWriter
+from tests.system.stack import ROOT, hrc
+from tools.soak import checks, scan_nav_health, soak_plan, table
+
+pytestmark = pytest.mark.slow(s=15)  # one short lockstep run
+HOURS = 0.02  # 72 s simulated: about 6 s of flying at lockstep speed, the rest is the two processes starting
+
+
+def _args(**kw: Any) -> argparse.Namespace:
+    base = {"strategies": "mains,baseline", "max_rss_mib_per_h": 1e9, "max_latency_ratio": 1.5}
+    return argparse.Namespace(**{**base, **kw})
+
+
+@pytest.fixture(scope="module")
+def soaked(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.CompletedProcess[str]]:
+    out = tmp_path_factory.mktemp("soak")
+    # the RSS and latency limits off: over a minute the app's heap is still settling, and make test's other
+    # worker shares the two cores (both are checked on the 10 h run; their failing is checked below)
+    cmd = hrc("soak", "--hours", str(HOURS), "--param", "CID_DURATION_S=30", "--sample-s", "0.5",
+              "--warmup-min", "0.2", "--max-rss-mib-per-h", "1e9", "--max-latency-ratio", "100", "--out", str(out))
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=180)
+    return out, proc
+
+
+def test_a_short_soak_prints_its_table_and_passes(soaked: tuple[Path, subprocess.CompletedProcess[str]]) -> None:
+    out, proc = soaked
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    for row in ("covariance mains", "covariance baseline", "app RSS", "latency first window", "latency slope",
+                "bus drops 0", "timeouts 0", "nav error", "PASSED"):
+        assert row in proc.stdout, row
+    info = json.loads((out / "soak.json").read_text())
+    assert info["passed"] and info["stopped_by"] == "duration"
+    assert info["sim_time_s"] == pytest.approx(HOURS * 3600.0, abs=0.02)
+    assert info["mission"]["final_state"] == "RUNNING"  # the circle flown, the box begun, never aborted
+    for name in ("mains", "baseline"):
+        c = info["covariance"]["strategies"][name]
+        # every sample after navigation started has its estimate, Cholesky-tested (spd_check_every 1)
+        assert c["estimates"] > 0.9 * HOURS * 3600.0 * 100 and c["repairs"] == 0 and c["bad_std"] == 0
+    mem = info["memory"]
+    assert mem["samples"] >= 3 and 20.0 < mem["start_mib"] < 2000.0 and math.isfinite(mem["slope_mib_per_h"])
+    lat = info["latency"]
+    assert lat["windows"] and lat["first"]["n"] > 0 and 0 < lat["first"]["p50_ms"] <= lat["first"]["p99_ms"]
+    assert info["answer_timeouts"] == 0 and info["app"]["bus_drops"] == 0 and info["tlog_mib"] > 0
+    assert info["nav_error_m"]["final"] < 30.0
+    assert len(info["samples"]["rss"]) >= mem["samples"]
+
+
+def test_each_check_fails_when_its_figure_is_bad(soaked: tuple[Path, subprocess.CompletedProcess[str]]) -> None:
+    out, _ = soaked
+    good = json.loads((out / "soak.json").read_text())
+    assert all(c["ok"] for c in checks(_args(), good))
+
+    def failed(info: dict[str, Any], **kw: Any) -> set[str]:
+        return {c["check"] for c in checks(_args(**kw), info) if not c["ok"]}
+
+    bad = copy.deepcopy(good)
+    bad["covariance"]["strategies"]["mains"]["repairs"] = 1
+    bad["answer_timeouts"] = 2
+    bad["app"]["bus_drops"] = 1
+    bad["mission"]["states_seen"].append("ABORT")
+    assert failed(bad) == {"mains: covariance repairs", "answer timeouts", "bus drops",
+                           "mission flying at the end, never aborted"}
+    assert failed(good, max_rss_mib_per_h=good["memory"]["slope_mib_per_h"] - 1.0) == {"app RSS slope, MiB per sim h"}
+    slow = copy.deepcopy(good)
+    slow["latency"]["last"]["p99_ms"] = 2.0 * slow["latency"]["first"]["p99_ms"] + 2.0
+    assert failed(slow) == {"latency p99, last window vs first"}
+    bad["checks"], bad["passed"] = checks(_args(), bad), False
+    assert "FAIL  mains: covariance repairs: 1" in table(bad) and table(bad).endswith("FAILED")
+
+
+def test_the_tlog_pass_counts_a_repair_and_a_bad_std(tmp_path: Path) -> None:
+    # GIVEN a log of two strategies, one estimate flagged COVARIANCE_RESET and one with a NaN std
+    path = tmp_path / "run.tlog"
+
+    def est(t: float, name: str, health: int = 0, std: float = 1.0) -> NavEstimate:
+        return NavEstimate(t_s=t, strategy=name, north_m=1.0, east_m=2.0, heading_rad=0.1, u_mps=1.5, v_mps=0.0,
+                           r_radps=0.0, current_speed_mps=0.2, current_dir_rad=1.7, std_north_m=std, std_east_m=std,
+                           health=health)
+
+    with TlogWriter(path) as w:
+        for k in range(50):
+            t = 0.01 * k
+            w.write_nav(est(t, "mains", NavHealth.COVARIANCE_RESET if k == 7 else 0), full=False)
+            w.write_nav(est(t, "baseline", std=math.nan if k == 9 else 0.5 + 0.01 * k), full=False)
+    # WHEN it is scanned THEN the repair and the bad value are found, on their strategies
+    s = scan_nav_health(path)["strategies"]
+    assert s["mains"] == {"estimates": 50, "repairs": 1, "bad_std": 0, "std_min_m": 1.0, "std_max_m": 1.0}
+    assert s["baseline"]["estimates"] == 50 and s["baseline"]["repairs"] == 0 and s["baseline"]["bad_std"] == 2
+    assert s["baseline"]["std_min_m"] == pytest.approx(0.5) and s["baseline"]["std_max_m"] == pytest.approx(0.99)
+
+
+def test_the_soak_plan_outlasts_the_hours_asked() -> None:
+    cfg = load_config()
+    plan = soak_plan(10.0, cfg)
+    # 1.9 m/s through the water and 0.2 m/s of current: at most 2.1 m/s over ground, 75.6 km in 10 h
+    legs = len(plan.items) - 1
+    assert legs * 3200.0 / 4 > 10 * 3600 * 2.1 and len(plan.items) < 1000  # the upload limit of the GCS face
