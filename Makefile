@@ -18,10 +18,11 @@ demo: $(STAMP)
 	$(BIN)/hrc-auv demo
 
 # two workers (the machine has two cores); a test file's tests stay together, in order, on one worker; files
-# go out in collection order (tests/conftest.py puts the long ones first), not xdist's by-count reorder
+# go out in collection order (tests/conftest.py puts the long ones first), not xdist's by-count reorder;
+# PYTEST_ARGS=--durations=20 lists the slowest
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder $(PYTEST_ARGS)
 
 # the heavy sweeps at their full size (make test runs a small size of them)
 test-full: $(STAMP)

@@ -27,7 +27,7 @@ from app.messages import ImuSample
 from drivers.tlog import read_tlog
 from tests.system.stack import ROOT, hrc
 
-pytestmark = pytest.mark.slow(s=45)
+pytestmark = pytest.mark.slow(s=100)  # three flights, mostly paced at real time (sim/faults.py)
 PLAN = Path(__file__).resolve().parents[1] / "data" / "fault_leg.plan"  # one 200 m leg at the surface
 CFG = load_config()
 TRIM = CFG.links.autopilot.thruster.pwm_trim

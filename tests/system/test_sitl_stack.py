@@ -139,9 +139,12 @@ def _links_dirs(pids: list[int]) -> list[Path]:
 
 
 def test_ctrl_c_of_sitl_leaves_no_process_and_no_pty(tmp_path: Path) -> None:
+    # Ctrl-C as a terminal sends it: SIGINT at its default (a test run started in the background, nohup make
+    # test &, hands its children SIGINT ignored, and a Python started so keeps ignoring it)
     proc = subprocess.Popen(hrc("sitl", "--no-mission", "--speed", "1", "--gcs", f"udpout:127.0.0.1:{free_udp_port()}",
                                 "--out", str(tmp_path), "--no-plot"), cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 90.0
         kids: list[int] = []

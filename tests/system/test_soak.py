@@ -23,7 +23,7 @@ from drivers.tlog import TlogWriter
 from tests.system.stack import ROOT, hrc
 from tools.soak import checks, scan_nav_health, soak_plan, table
 
-pytestmark = pytest.mark.slow(s=15)  # one short lockstep run
+pytestmark = pytest.mark.slow(s=25)  # one short lockstep run and its checks
 HOURS = 0.02  # 72 s simulated: about 6 s of flying at lockstep speed, the rest is the two processes starting
 
 
