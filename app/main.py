@@ -233,6 +233,9 @@ class App:
             pilot = tick.pilot
             viz = VizService(bus, self.rerun, self.strategies, tick.origin, name=self.run_dir.name,
                              mission_items=(lambda: pilot.mission.items) if pilot is not None else None)
+        # the last accepted mission, kept beside the parameters (NavService._store_mission): a restart after a
+        # crash comes up with it, disarmed, never flying it unasked
+        store = nav.mission_store = self.param_file.with_name(MISSION_STORE_NAME)
         if self.mission_file is not None:
             from app.mission import MissionError
             from app.mission_files import read_mission
@@ -246,12 +249,6 @@ class App:
             if not r.accepted:
                 recorder.close()
                 raise AppError(f"--mission {self.mission_file}: {r.text}")
-        # the last accepted mission, kept beside the parameters (NavService._store_mission): a restart after a
-        # crash comes up with it, disarmed, never flying it unasked
-        store = self.param_file.with_name(MISSION_STORE_NAME)
-        if self.mission_file is not None:
-            nav.mission_store = store
-            nav._store_mission(UploadMission(tuple(plan.items), source="cli"))
         elif store.is_file():
             from app.mission import MissionError
             from app.mission_files import read_mission
@@ -264,7 +261,6 @@ class App:
                         "it to fly it)" if r.accepted else f"the kept mission {store} was refused: {r.text}")
             except (MissionError, OSError) as e:  # a damaged store must not keep the vehicle from starting
                 nav.say(Severity.ERROR, f"the kept mission {store} cannot be read ({e}); starting without one")
-        nav.mission_store = store
         g = cfg.links.gcs
         gcs_links = [MavlinkLink(u, source_system=g.sysid, source_component=g.compid, name=f"gcs {u}",
                                  signing=signing, link_id=i + 1)

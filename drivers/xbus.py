@@ -787,6 +787,11 @@ class SampleTimeUnwrapper:
             gap = max(1, round(gap / self.period_ticks)) * self.period_ticks
         self._resync_ticks = gap
 
+    def _forward(self, step: int, raw: int, last: int) -> None:
+        self.ticks += step
+        if raw < last:
+            self.wraps += 1
+
     def unwrap(self, raw: int, counter: int | None = None) -> float:
         """Seconds on the timeline for one raw SampleTimeFine (and its PacketCounter, when sent)."""
         raw &= 0xFFFFFFFF
@@ -802,17 +807,13 @@ class SampleTimeUnwrapper:
                 n = (counter - lc) & 0xFFFF
                 periods = round(step / period)
                 if n and abs(step - periods * period) <= period // 2 and (periods - n) % self.COUNTER_WRAP == 0:
-                    self.ticks += step
-                    if raw < last:
-                        self.wraps += 1
+                    self._forward(step, raw, last)
                 elif resync is not None:
                     # configured again: in Config state the device's clock runs on but it counts no messages,
                     # so the counter cannot vouch for this step; its clock is kept when it agrees with the
                     # outage the driver measured, else (a reboot restarted it) the driver's measure is used
                     if 0.5 * resync - 5000 <= step <= 2 * resync + 5000:
-                        self.ticks += step
-                        if raw < last:
-                            self.wraps += 1
+                        self._forward(step, raw, last)
                     else:
                         self.resyncs += 1
                         self.ticks += resync
@@ -820,9 +821,7 @@ class SampleTimeUnwrapper:
                     self.jumps += 1
                     self.ticks += (n if 1 <= n <= self.MAX_JUMP_PERIODS else 1) * period
             elif step < 0x80000000 and resync is None:
-                self.ticks += step
-                if raw < last:
-                    self.wraps += 1
+                self._forward(step, raw, last)
             elif resync is not None:
                 self.resyncs += 1
                 self.ticks += resync
