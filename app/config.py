@@ -138,6 +138,9 @@ class AhrsConfig(Section):
     roll_pitch_error_time_s: float = P(60.0, "s", "roll/pitch error Gauss-Markov correlation time", gt=0.1,
                                        le=1e5)
     heading_deviation_rms_deg: float = P(1.0, "deg", "RMS over headings of the deviation curve", ge=0.0, le=20.0)
+    deviation_seed: int = P(-1, "-", "the vehicle's deviation curve: -1 drawn per run from the run's seed; "
+                            "0 or more: one vehicle, the same curve in every run (calibrate on one run, fly "
+                            "another)", ge=-1, le=2**31 - 1)
     heading_gm_rms_deg: float = P(0.3, "deg", "heading Gauss-Markov error RMS", ge=0.0, le=10.0)
     heading_gm_time_s: float = P(300.0, "s", "heading Gauss-Markov correlation time", gt=1.0, le=1e5)
     heading_white_deg: float = P(0.1, "deg", "heading white noise std", ge=0.0, le=10.0)
@@ -203,6 +206,19 @@ class CurrentIdConfig(Section):
                               "(0: regress the raw centres)", ge=0, le=100)
     settle_s: float = P(20.0, "s", "time skipped at the start of the circle manoeuvre, while the turn settles",
                         ge=0.0, le=600.0)
+
+
+class HeadingCalConfig(Section):
+    """The AHRS deviation curve learnt from the circle manoeuvre (issue 13, app/nav/heading_cal.py)."""
+
+    learn: bool = Field(True, description="fit B, C, D, E (compass against gyro) when the circle manoeuvre "
+                        "ends, and correct the AHRS heading with them from then on")
+    slow_knot_s: float = P(120.0, "s", "knot spacing of the spline that takes the compass's slow errors "
+                           "(longer than a turn, shorter than the 300 s Gauss-Markov time)", ge=30.0, le=3600.0)
+    hac_lag_bins: int = P(30, "bins", "Newey-West lag of the standard errors (1 s bins)", ge=0, le=3600)
+    min_turns: float = P(1.5, "turn", "least total turn to fit the curve from", ge=1.0, le=1000.0)
+    max_se_deg: float = P(0.2, "deg", "a fit is used only when every term's standard error is below this",
+                          gt=0.0, le=5.0)
 
 
 class MainsNoiseConfig(Section):
@@ -286,6 +302,7 @@ class NavConfig(Section):
     noise: MainsNoiseConfig = MainsNoiseConfig()
     baseline: BaselineConfig = BaselineConfig()
     current_id: CurrentIdConfig = CurrentIdConfig()
+    heading_cal: HeadingCalConfig = HeadingCalConfig()
 
 
 # --------------------------------------------------------------------------------------------------
@@ -423,6 +440,25 @@ class AutopilotEmulatorConfig(Section):
                          ge=0.0, le=100.0)
 
 
+class NavFeedConfig(Section):
+    """The navigation feed to the autopilot's EKF (app/services/nav_feed.py): the steering strategy's estimate
+    sent as external navigation, after SET_GPS_GLOBAL_ORIGIN, so the autopilot's own modes and the ground
+    station's map agree with the MA-INS. Off by default: the autopilot must be set up for it (README)."""
+
+    enable: bool = Field(False, description="send the estimate to the autopilot (ArduSub: EK3_SRC1_POSXY = 6 "
+                         "ExternalNav with VISO_TYPE, or GPS_TYPE = 14 for gps_input)")
+    message: Literal["odometry", "vision_position_estimate", "gps_input"] = Field(
+        "odometry", description="ODOMETRY (ArduPilot's preferred external-navigation message), "
+        "VISION_POSITION_ESTIMATE (position and attitude only) or GPS_INPUT (the estimate as a MAVLink GPS)")
+    rate_hz: float = P(5.0, "Hz", "messages per second of navigation time (ArduPilot asks for 4 Hz or more)",
+                       ge=1.0, le=50.0)
+    depth_std_m: float = P(0.05, "m", "std of the depth sent (the pressure sensor's)", gt=0.0, le=10.0)
+    attitude_std_rad: float = P(0.0035, "rad", "std of the roll and pitch sent (the AHRS's; 0.2 deg)",
+                                gt=0.0, le=1.0)
+    max_std_m: float = P(50.0, "m", "horizontal std at which the quality sent reaches 1 %; an estimate less "
+                         "certain than this is not sent (counted as unhealthy)", gt=0.0, le=1e5)
+
+
 class AutopilotConfig(Section):
     """The MAVLink autopilot face (DESIGN: MAVLink, both faces; drivers/autopilot.py)."""
 
@@ -444,6 +480,7 @@ class AutopilotConfig(Section):
     rudder: ActuatorPwmConfig = ActuatorPwmConfig(channel=1)
     stern_plane: ActuatorPwmConfig = ActuatorPwmConfig(channel=2)
     emulator: AutopilotEmulatorConfig = AutopilotEmulatorConfig()
+    nav_feed: NavFeedConfig = NavFeedConfig()
 
     @model_validator(mode="after")
     def _distinct_channels(self) -> AutopilotConfig:
@@ -495,6 +532,17 @@ class LinksConfig(Section):
     gcs: GcsConfig = GcsConfig()
 
 
+class LogConfig(Section):
+    """Where ``hrc-auv run`` puts its run folders when ``--out`` is not given, and how much they may take
+    (``app/log_cap.py``; on the vehicle the systemd unit's working folder holds them, config/deploy)."""
+
+    runs_dir: str = Field("out/runs", description="folder of the run folders (one per start, named by its UTC "
+                          "time) when --out is not given; relative paths from the working folder")
+    max_total_mib: float = P(0.0, "MiB", "cap on the run folders in runs_dir: at each start the oldest are "
+                             "deleted until the rest take at most this (the run starting comes on top); 0: no "
+                             "cap", ge=0.0, le=1e8)
+
+
 class Config(Section):
     vehicle: VehicleConfig = VehicleConfig()
     environment: EnvironmentConfig = EnvironmentConfig()
@@ -505,6 +553,7 @@ class Config(Section):
     control: ControlConfig = ControlConfig()
     mission: MissionConfig = MissionConfig()
     links: LinksConfig = LinksConfig()
+    log: LogConfig = LogConfig()
 
 
 # --------------------------------------------------------------------------------------------------

@@ -19,8 +19,9 @@ Shutdown (SIGINT, SIGTERM, or a fatal failure): thruster off and fins neutral se
 overrides released (so the autopilot's own RC takes over at once), the tlog flushed and closed, exit 0
 within about a second.
 
-Outputs in the run folder (``--out``, default ``out/runs/<UTC time>``): ``run.tlog`` (the recorder),
-``config.json`` (the resolved config of this run), ``params.toml`` (the parameter values at start),
+Outputs in the run folder (``--out``, default ``<log.runs_dir>/<UTC time>``, ``out/runs/...``; the oldest
+default run folders are deleted at start beyond ``log.max_total_mib``, ``app/log_cap.py``): ``run.tlog`` (the
+recorder), ``config.json`` (the resolved config of this run), ``params.toml`` (the parameter values at start),
 ``calibration.toml`` (a copy of ``--calibration``, when given), ``app.log``. ``hrc-auv replay`` reads them.
 ``--rerun`` (off by default: rerun is then never imported) adds the live view, ``app.services.viz``.
 """
@@ -52,6 +53,8 @@ RESTART_WINDOW_S = 60.0
 SHUTDOWN_DRAIN_S = 0.3  # time given to the links to get the last commands out
 STRATEGIES_DEFAULT = ("mains", "baseline")
 MISSION_STORE_NAME = "last_mission.plan"  # beside the parameter file: the mission a restart comes up with
+# beside the parameter file: the vehicle's AHRS deviation curve, learnt in a circle, used by every later run
+HEADING_CAL_NAME = "heading_calibration.toml"
 
 
 class AppError(Exception):
@@ -88,7 +91,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="navigation strategies to run, the first steers (default %(default)s; also ins, "
                    "vdnm-open-loop)")
     p.add_argument("--calibration", default=None, help="EM calibration file (hrc-auv calibrate) for the MA-INS")
-    p.add_argument("--out", default=None, help="run folder (default out/runs/<UTC time>)")
+    p.add_argument("--heading-calibration", default=None, metavar="FILE",
+                   help="AHRS heading deviation curve (hrc-auv calibrate-heading); default: the one kept beside "
+                   f"the parameter file ({HEADING_CAL_NAME}, learnt at the end of every circle manoeuvre)")
+    p.add_argument("--out", default=None, help="run folder (default <log.runs_dir>/<UTC time>, out/runs/...; the "
+                   "oldest there are deleted at start beyond log.max_total_mib)")
     p.add_argument("--time-scale", type=float, default=1.0,
                    help="the SITL's speed (N times real time): the silence timeouts of the sample streams "
                    "(AHRS, GPS) are divided by it; the links' heartbeat timeouts are not")
@@ -143,11 +150,12 @@ def build_config(args: argparse.Namespace) -> tuple[Config, Any, dict[str, float
     return cfg, ParamTable.from_config(cfg), values, param_file
 
 
-def run_folder(out: str | None) -> Path:
+def run_folder(out: str | None, runs_dir: str = "out/runs") -> Path:
+    """``--out``, else ``<log.runs_dir>/<UTC time>``."""
     if out:
         return Path(out)
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-    return Path("out") / "runs" / stamp
+    return Path(runs_dir) / stamp
 
 
 # --------------------------------------------------------------------------------------------------
@@ -160,7 +168,8 @@ class App:
 
     def __init__(self, cfg: Config, *, run_dir: Path, strategies: Sequence[str], params: Any,
                  param_file: Path, mission_file: str | None = None, arm_and_start: bool = False,
-                 calibration: str | None = None, time_scale: float = 1.0, rerun: Any = None) -> None:
+                 calibration: str | None = None, time_scale: float = 1.0, rerun: Any = None,
+                 heading_calibration: str | None = None) -> None:
         self.cfg = cfg
         self.run_dir = run_dir
         self.strategies = tuple(strategies)
@@ -169,11 +178,13 @@ class App:
         self.mission_file = mission_file
         self.arm_and_start = arm_and_start
         self.calibration = calibration
+        self.heading_calibration = heading_calibration
         self.time_scale = time_scale
         self.rerun = rerun  # app.viz.RerunTarget, None or off: no live view (and rerun never imported)
         self.failed: list[str] = []
         self.restarts: dict[str, list[float]] = {}
         self.gcs: Any = None  # the ground-station face, once built (its counters go in summary.json)
+        self.nav_feed: Any = None  # the feed to the autopilot's EKF, when enabled (its counters too)
         self.devices: tuple[Any, ...] = ()
         self._stop = asyncio.Event()
         self.started = time.monotonic()
@@ -189,6 +200,27 @@ class App:
 
     def request_stop(self) -> None:
         self._stop.set()
+
+    def _heading_curve(self, store: Path) -> tuple[Any, str]:
+        """The deviation curve to start with (``--heading-calibration``, else the kept one) and what to say
+        about it; a copy goes into the run folder so a replay starts from the same curve. A bad
+        ``--heading-calibration`` stops the start; a damaged kept file is said and the run starts raw."""
+        from app.nav.calibration_io import read_heading_calibration
+        from app.nav.heading_cal import HeadingCalError, format_heading_cal
+
+        path = Path(self.heading_calibration) if self.heading_calibration is not None else store
+        if self.heading_calibration is None and not store.is_file():
+            return None, ""
+        try:
+            curve = read_heading_calibration(path)
+        except HeadingCalError as e:
+            if self.heading_calibration is not None:
+                raise AppError(f"--heading-calibration: {e}") from None
+            return None, f"the kept heading calibration cannot be used ({e}); the AHRS heading is not corrected"
+        (self.run_dir / HEADING_CAL_NAME).write_text(format_heading_cal(curve), encoding="utf-8")
+        terms = ", ".join(f"{n} {math.degrees(curve.coeffs_rad[i]):+.2f}" for i, n in enumerate("ABCDE")
+                          if curve.identified[i])
+        return curve, f"AHRS heading corrected by the deviation curve of {path}: {terms or 'no term'} deg"
 
     async def run(self) -> int:
         from app.nav.calibration_data import load_filter_noise
@@ -216,11 +248,17 @@ class App:
         except SigningKeyError as e:
             raise AppError(str(e)) from None
         bus = Bus()
-        tick = VehicleTick(cfg, strategies=self.strategies, steer_on=self.strategies[0], noise=noise)
+        heading_store = self.param_file.with_name(HEADING_CAL_NAME)
+        curve, curve_note = self._heading_curve(heading_store)
+        tick = VehicleTick(cfg, strategies=self.strategies, steer_on=self.strategies[0], noise=noise,
+                           heading_cal=curve)
         tick.warm_up()
         autopilot = Autopilot.from_config(cfg)
         nav = NavService(cfg, tick, bus, autopilot=autopilot, time_scale=self.time_scale,
                          arm_and_start=self.arm_and_start)
+        nav.heading_store = heading_store
+        if curve_note:
+            nav.say(Severity.INFO if curve is not None else Severity.ERROR, curve_note)
         mti = MtiDevice.from_config(cfg, on_event=nav.on_mti_event, time_scale=self.time_scale)
         gps = GpsDevice.from_config(cfg, nav.nav_clock, on_event=nav.on_gps_event)
         self.devices = (mti, gps)  # their counters go in summary.json
@@ -273,6 +311,12 @@ class App:
             recorder.close()
             raise AppError(str(e)) from None
         gcs = self.gcs = GcsService(nav, gcs_links, bus, cfg, self.params, self.param_file, signing=signing)
+        feed_cfg = cfg.links.autopilot.nav_feed
+        if feed_cfg.enable:  # the estimate into the autopilot's EKF (app/services/nav_feed.py), off by default
+            from app.services.nav_feed import NavFeedService
+
+            self.nav_feed = NavFeedService(feed_cfg, bus, autopilot, tick.origin, tick.steer_on,
+                                           target_sysid=cfg.links.autopilot.target_sysid)
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, self.request_stop)
@@ -289,6 +333,8 @@ class App:
                 tg.create_task(self._restarting("autopilot-events", nav.run_autopilot_events, nav),
                                name="autopilot-events")
                 tg.create_task(self._restarting("gcs", gcs.run, nav), name="gcs")
+                if self.nav_feed is not None:
+                    tg.create_task(self._restarting("nav-feed", self.nav_feed.run, nav), name="nav-feed")
                 # fatal: the tick, the watchdog and the recorder
                 tg.create_task(self._fatal("tick", nav.run_tick()), name="tick")
                 tg.create_task(self._fatal("watchdog", nav.run_watchdog()), name="watchdog")
@@ -379,6 +425,8 @@ class App:
                 "cpu_s": round(time.process_time(), 3), "wall_s": round(time.monotonic() - self.started, 3)}
         if self.gcs is not None:
             info["gcs"] = self.gcs.summary()
+        if self.nav_feed is not None:
+            info["nav_feed"] = self.nav_feed.summary()
         if self.devices:
             from dataclasses import asdict
 
@@ -415,9 +463,13 @@ def run_from_args(args: argparse.Namespace) -> int:
         bad = [s for s in strategies if s not in STRATEGIES]
         if not strategies or bad or len(set(strategies)) != len(strategies):
             raise AppError(f"--strategies {args.strategies}: give distinct names among {', '.join(STRATEGIES)}")
-        run_dir = run_folder(args.out)
+        run_dir = run_folder(args.out, cfg.log.runs_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
         _setup_logging(run_dir, args.log_level)
+        if args.out is None:  # the cap (log.max_total_mib) is on the default run folders only, never on an --out
+            from app.log_cap import prune_runs
+
+            prune_runs(run_dir.parent, cfg.log.max_total_mib, exclude=run_dir)
         (run_dir / "config.json").write_text(cfg.model_dump_json(indent=2) + "\n")
         from app.params import write_param_file
 
@@ -427,7 +479,7 @@ def run_from_args(args: argparse.Namespace) -> int:
             shutil.copyfile(args.calibration, run_dir / "calibration.toml")
         app = App(cfg, run_dir=run_dir, strategies=strategies, params=table, param_file=param_file,
                   mission_file=args.mission, arm_and_start=args.arm_and_start, calibration=args.calibration,
-                  time_scale=args.time_scale, rerun=args.rerun)
+                  time_scale=args.time_scale, rerun=args.rerun, heading_calibration=args.heading_calibration)
         return asyncio.run(app.run())
     except AppError as e:
         print(f"hrc-auv run: error: {e}", file=sys.stderr)

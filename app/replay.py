@@ -45,6 +45,7 @@ from drivers.tlog import TlogContents, read_tlog
 
 CONFIG_FILE = "config.json"
 CALIBRATION_FILE = "calibration.toml"
+HEADING_CAL_FILE = "heading_calibration.toml"  # the deviation curve the run started with (app.main)
 NAV_START_FILE = "nav_start.json"
 TRUTH_FILE = "truth.csv"
 # the recorder writes a transition's time with two decimals (app.mission.Transition.__str__): a logged time
@@ -78,6 +79,7 @@ class ReplayInput:
     noise: Any = None  # app.nav.calibration_data.FilterNoise
     calibration_source: str | None = None
     init: StrategyInit | None = None
+    heading_cal: Any = None  # app.nav.heading_cal.DeviationCurve the run started with
     truth: np.ndarray | None = None  # rows of sim.world.TRUTH_COLUMNS
     truth_source: str | None = None
     params: dict[str, float] = field(default_factory=dict)
@@ -294,8 +296,18 @@ def load_run(log: str | Path, *, config: str | Path | None = None, calibration: 
             init = StrategyInit(**json.loads(start.read_text()))
         except (ValueError, TypeError) as e:
             raise ReplayError(f"{start}: {e}") from None
+    heading_cal = None
+    hc_path = p.parent / HEADING_CAL_FILE
+    if hc_path.is_file():
+        from app.nav.calibration_io import read_heading_calibration
+        from app.nav.heading_cal import HeadingCalError
+
+        try:
+            heading_cal = read_heading_calibration(hc_path)
+        except HeadingCalError as e:
+            raise ReplayError(str(e)) from None
     truth, truth_source = find_truth(p, contents)
-    return ReplayInput(log_path=p, contents=contents, cfg=cfg, config_source=source,
+    return ReplayInput(heading_cal=heading_cal, log_path=p, contents=contents, cfg=cfg, config_source=source,
                        logged_strategies=_logged_strategies(contents), transitions=logged_transitions(contents),
                        param_changes=logged_param_changes(contents.texts),
                        noise=noise, calibration_source=cal_source, init=init, truth=truth, truth_source=truth_source,
@@ -323,7 +335,7 @@ def replay(inp: ReplayInput, strategies: Sequence[str] | None = None, *, tol_m: 
     if not names:
         raise ReplayError(f"{inp.log_path}: the log holds no estimates: name the strategies to replay")
     tick = VehicleTick(inp.cfg, strategies=names, steer_on=names[0], pilot=False, noise=inp.noise,
-                       init=inp.init, origin=inp.origin)
+                       init=inp.init, origin=inp.origin, heading_cal=inp.heading_cal)
     steps = inp.contents.steps
     n = len(steps)
     t = np.empty(n)

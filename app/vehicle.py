@@ -20,6 +20,12 @@ The order of work in one step, a contract:
 5. The circle manoeuvre's fixes are collected while CURRENT_ID; when it ends the current is identified
    onboard (``app.nav.current_id.CircleFixes``) and the strategies restart from their present estimate
    with the identified current (speed, direction, standard error).
+0. Before all of it, the AHRS sample's heading is corrected by the vehicle's deviation curve
+   (``app.nav.heading_cal``), so navigation and control both see the corrected heading. While CURRENT_ID
+   the raw samples are binned (compass against gyro); when the circle ends the curve's B..E are fitted
+   (``nav.heading_cal``), laid over the curve in use (A kept: the circle cannot see it) and applied from
+   the next sample; the restart of step 5 starts the strategies on the corrected heading. The new curve
+   comes out once in ``TickOutput.heading_cal`` for the app to keep.
 
 Events from the ground station, the command line or the app's failsafes (``Arm``, ``StartMission``,
 ``UploadMission``, ``SetParams``, ``Failsafe``, ...) go through ``apply(event)`` *between* samples: they
@@ -47,6 +53,7 @@ from app.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, Missio
 from app.mission import CommandRefusedError, MissionError, MissionOutput, MissionResult, MissionState
 from app.nav.base import NavStrategy, StrategyInit
 from app.nav.current_id import CircleFixes, CurrentIdError, CurrentIdResult
+from app.nav.heading_cal import DeviationCurve, HeadingCalError, TurnAccumulator, correct_imu, fit_turn
 from app.pilot import Pilot
 
 # A fix or depth reading goes with the first AHRS sample whose t_s is at least its own, less this (the
@@ -201,6 +208,7 @@ class TickOutput:
     depth_m: float  # the depth reading in use (NaN before the first)
     notices: tuple[Notice, ...] = ()
     current_id: CurrentIdResult | None = None  # the identification that ended at this sample
+    heading_cal: DeviationCurve | None = None  # the deviation curve learnt at this sample (applied from the next)
 
 
 @dataclass
@@ -239,8 +247,13 @@ class VehicleTick:
 
     def __init__(self, cfg: Config, *, strategies: Sequence[str] = ("mains",), steer_on: str | None = None,
                  init: StrategyInit | None = None, noise: Any = None, pilot: Pilot | bool = True,
-                 estimators: Mapping[str, NavStrategy] | None = None, origin: Origin | None = None) -> None:
+                 estimators: Mapping[str, NavStrategy] | None = None, origin: Origin | None = None,
+                 heading_cal: DeviationCurve | None = None) -> None:
         self.cfg = cfg
+        # the vehicle's AHRS deviation curve in use (a calibration file, or learnt in a circle); none: raw
+        self.heading_curve: DeviationCurve = heading_cal if heading_cal is not None else DeviationCurve()
+        self._turn: TurnAccumulator | None = None  # the raw samples of the circle flying now
+        self._turn_start_s = math.nan
         gps = cfg.sensors.gps
         self.origin = origin or Origin(gps.origin_lat_deg, gps.origin_lon_deg)
         self.pilot: Pilot | None = pilot if isinstance(pilot, Pilot) else (Pilot(cfg) if pilot else None)
@@ -308,14 +321,16 @@ class VehicleTick:
         self.estimators = {}
         self.init = saved
 
-    def _restart_with_current(self, t_s: float, res: CurrentIdResult) -> None:
-        """The strategies start again from the steering estimate with the identified current."""
+    def _restart_with_current(self, t_s: float, res: CurrentIdResult, heading_rad: float | None = None) -> None:
+        """The strategies start again from the steering estimate with the identified current (``heading_rad``:
+        the heading to start from instead of the estimate's, when the deviation curve changed)."""
         est = self.last_nav.get(self.steer_on) if self.steer_on else None
         base = self.init or StrategyInit()
         if est is None:
             return
         cmd = self.last_command
-        init = StrategyInit(t_s=t_s, north_m=est.north_m, east_m=est.east_m, heading_rad=est.heading_rad,
+        init = StrategyInit(t_s=t_s, north_m=est.north_m, east_m=est.east_m,
+                            heading_rad=est.heading_rad if heading_rad is None else heading_rad,
                             u_mps=est.u_mps if math.isfinite(est.u_mps) else base.u_mps,
                             v_mps=est.v_mps if math.isfinite(est.v_mps) else 0.0,
                             r_radps=est.r_radps if math.isfinite(est.r_radps) else 0.0,
@@ -502,6 +517,13 @@ class VehicleTick:
         ``steer``: what the guidance steers on instead of the steering strategy's estimate."""
         t = imu.t_s
         self.counters.samples += 1
+        raw = imu
+        if self.heading_curve.any:
+            imu = correct_imu(imu, self.heading_curve)
+        if self.circle.active and self.cfg.nav.heading_cal.learn:
+            if self._turn is None or self._turn_start_s != self.circle.t_start_s:  # a circle (re)started
+                self._turn, self._turn_start_s = TurnAccumulator(), self.circle.t_start_s
+            self._turn.add(raw)
         fix = self._place(t, gps, depth)
         if fix is not None:
             self.last_gps = fix
@@ -532,19 +554,50 @@ class VehicleTick:
             n, e = self.origin.to_ned(fix.lat_deg, fix.lon_deg)
             self.circle.add(fix.t_s, n, e)
         state = mission_out.state if mission_out is not None else self.replayed_state
+        learnt: DeviationCurve | None = None
         if self.circle.active and state is not None and state != MissionState.CURRENT_ID:
             identified = self._identify(t, state)
+            if state in (MissionState.RUNNING, MissionState.ARMED):  # flown to its end, not cut short
+                learnt = self._learn_heading()
+            self._turn = None
         self.t_s = t
         self.last_imu = imu
         self.last_nav = estimates
+        if learnt is not None:
+            self.heading_curve = learnt
         if identified is not None:
-            self._restart_with_current(t, identified)
+            self._restart_with_current(t, identified, heading_rad=self.heading_curve.true_heading_rad(raw.heading_rad)
+                                       if learnt is not None else None)
         notices: tuple[Notice, ...] = ()
         if self._notices:
             notices = tuple(self._notices)
             self._notices.clear()
         return TickOutput(t_s=t, command=command, nav=estimates, mission=mission_out, gps=fix,
-                          depth_m=self.depth_m, notices=notices, current_id=identified)
+                          depth_m=self.depth_m, notices=notices, current_id=identified, heading_cal=learnt)
+
+    def _learn_heading(self) -> DeviationCurve | None:
+        """B..E from the circle just flown (compass against gyro), laid over the curve in use; None, said,
+        when the circle could not give them to ``nav.heading_cal.max_se_deg``."""
+        hc = self.cfg.nav.heading_cal
+        if not hc.learn or self._turn is None:
+            return None
+        t, pm, pg = self._turn.arrays()
+        try:
+            fit = fit_turn(t, pm, pg, slow_knot_s=hc.slow_knot_s, hac_lag_bins=hc.hac_lag_bins,
+                           min_turns=hc.min_turns)
+        except HeadingCalError as e:
+            self.notice(Severity.WARNING, f"heading deviation not learnt: {e}")
+            return None
+        c, se = fit.curve.coeffs_rad, fit.curve.se_rad
+        worst = max(se[1:])
+        text = ", ".join(f"{n} {math.degrees(c[i]):+.2f}" for i, n in enumerate("ABCDE") if i > 0)
+        if not worst <= math.radians(hc.max_se_deg):
+            self.notice(Severity.WARNING, f"heading deviation not applied: std error {math.degrees(worst):.2f} deg "
+                        f"above nav.heading_cal.max_se_deg {hc.max_se_deg:g} ({text} deg)")
+            return None
+        self.notice(Severity.INFO, f"heading deviation learnt from {fit.turns:.1f} turns: {text} deg "
+                    f"(+-{math.degrees(worst):.2f}), RMS {math.degrees(fit.curve.rms_rad):.2f} deg")
+        return self.heading_curve.merged(fit.curve)
 
     def _identify(self, t: float, state: MissionState) -> CurrentIdResult | None:
         if state not in (MissionState.RUNNING, MissionState.ARMED):

@@ -21,6 +21,14 @@
   DO_SET_SERVO received; ``await wait_actuator_messages(n, timeout_s)`` returns once it reaches ``n`` (the
   SITL's lockstep waits on it). ``clock`` (injectable) stamps overrides for RC_OVERRIDE_TIME: the SITL passes
   its simulated clock, so the timeout runs in simulated seconds whatever the speed.
+* Parameters: PARAM_REQUEST_READ (by name, or by index) and PARAM_REQUEST_LIST answered with PARAM_VALUE for
+  SYSID_THISMAV, SYSID_MYGCS, RC_OVERRIDE_TIME and SERVOn_FUNCTION / _MIN / _TRIM / _MAX (ArduPilot's types, the
+  value C-cast in the float, as ArduPilot sends it); an unknown name goes unanswered. ``params`` at construction
+  (the SITL's ``--autopilot-param NAME=VALUE``) sets them and the emulator behaves by them: an autopilot set up
+  wrong, for ``hrc-auv doctor`` to find.
+* The app's navigation feed to the EKF (``links.autopilot.nav_feed``): SET_GPS_GLOBAL_ORIGIN (once per boot,
+  answered with GPS_GLOBAL_ORIGIN), ODOMETRY, VISION_POSITION_ESTIMATE and GPS_INPUT, recorded with their
+  arrival times by ``nav_feed`` (``sim/nav_feed_sink.py``); ``nav_feed.summary()`` is in the SITL's summary.
 
 In-process: ``AutopilotEmulator(...)``, ``await start()``, read ``pwm_outputs()`` each plant step.
 Standalone: ``python -m sim.autopilot_emulator --listen udpin:127.0.0.1:14555 [--override-timeout-s S] ...``
@@ -49,6 +57,7 @@ from drivers.autopilot import pwm_to_command
 from drivers.mavlink_link import LinkError, MavlinkLink
 from drivers.tlog import depth_to_press_abs_hpa
 from drivers.uri import UriError, parse_uri
+from sim.nav_feed_sink import NAV_FEED_TYPES, NavFeedSink
 
 log = logging.getLogger(__name__)
 
@@ -91,7 +100,8 @@ class AutopilotEmulator:
     sysid it accepts, and the actuators' trims and limits for the outputs they use (others: 1100/1500/1900)."""
 
     def __init__(self, cfg: AutopilotConfig, listen_uri: str, *, clock: Callable[[], float] = time.monotonic,
-                 servo_functions: dict[int, int] | None = None, pressure_on_telemetry: bool = True) -> None:
+                 servo_functions: dict[int, int] | None = None, pressure_on_telemetry: bool = True,
+                 params: dict[str, float] | None = None) -> None:
         self.cfg = cfg
         self.sysid = cfg.emulator.sysid
         self.compid = 1
@@ -111,6 +121,8 @@ class AutopilotEmulator:
         for act in (cfg.thruster, cfg.rudder, cfg.stern_plane):
             i = act.channel - 1
             self.trim[i], self.pwm_min[i], self.pwm_max[i] = act.pwm_trim, act.pwm_min, act.pwm_max
+        for name, value in (params or {}).items():  # an autopilot set up otherwise (hrc-auv doctor's test)
+            self.set_param(name, value)
         self._override: list[tuple[int, float] | None] = [None] * N_RC  # (pwm, wall time set)
         self._set_servo: list[tuple[int, float] | None] = [None] * N_OUTPUTS
         self.armed = False
@@ -124,11 +136,91 @@ class AutopilotEmulator:
         # the link cut both ways (a fault injected, sim/faults.py): nothing sent, everything received dropped
         self.link_down = False
         self._tasks: list[asyncio.Task[None]] = []
+        # the app's navigation feed to the EKF (sim/nav_feed_sink.py): origin, ODOMETRY & co, recorded
+        self.nav_feed = NavFeedSink(self.sysid, clock, self._send)
 
     @staticmethod
     def _check_output(out: int) -> None:
         if not 1 <= out <= N_OUTPUTS:
             raise ValueError(f"servo output {out} outside 1..{N_OUTPUTS}")
+
+    # -- parameters (ArduPilot names; PARAM_REQUEST_READ / PARAM_REQUEST_LIST answered, read-only on the link) --
+    def param_names(self) -> list[str]:
+        """The parameters served, in index order: the ones the app relies on (``hrc-auv doctor`` reads them)."""
+        names = ["SYSID_THISMAV", "SYSID_MYGCS", "RC_OVERRIDE_TIME"]
+        for n in range(1, N_OUTPUTS + 1):
+            names += [f"SERVO{n}_FUNCTION", f"SERVO{n}_MIN", f"SERVO{n}_TRIM", f"SERVO{n}_MAX"]
+        return names
+
+    def param(self, name: str) -> tuple[float, int] | None:
+        """(value, MAV_PARAM_TYPE as ArduPilot declares it) of one parameter, None when not served."""
+        if name == "SYSID_THISMAV":
+            return float(self.sysid), mav2.MAV_PARAM_TYPE_INT16
+        if name == "SYSID_MYGCS":
+            return float(self.gcs_sysid), mav2.MAV_PARAM_TYPE_INT16
+        if name == "RC_OVERRIDE_TIME":
+            return float(self.override_timeout_s), mav2.MAV_PARAM_TYPE_REAL32
+        out, field = self._servo_param(name)
+        if out is None:
+            return None
+        table = {"FUNCTION": self.functions, "MIN": self.pwm_min, "TRIM": self.trim, "MAX": self.pwm_max}[field]
+        return float(table[out - 1]), mav2.MAV_PARAM_TYPE_INT16
+
+    @staticmethod
+    def _servo_param(name: str) -> tuple[int | None, str]:
+        head, _, field = name.partition("_")
+        if head.startswith("SERVO") and head[5:].isdigit() and field in ("FUNCTION", "MIN", "TRIM", "MAX"):
+            n = int(head[5:])
+            if 1 <= n <= N_OUTPUTS:
+                return n, field
+        return None, ""
+
+    def set_param(self, name: str, value: float) -> None:
+        """Set one served parameter before the start (the emulator then behaves by it: a SERVOn_FUNCTION that
+        is not RCINn leaves output n off the override); ValueError naming the parameter otherwise."""
+        if not math.isfinite(value):
+            raise ValueError(f"autopilot parameter {name} = {value}: not a finite number")
+        if name == "SYSID_MYGCS":
+            self.gcs_sysid = int(value)
+        elif name == "RC_OVERRIDE_TIME":
+            self.override_timeout_s = float(value)
+        else:
+            out, field = self._servo_param(name)
+            if out is None:
+                settable = "SYSID_MYGCS, RC_OVERRIDE_TIME, SERVOn_FUNCTION, SERVOn_MIN, SERVOn_TRIM, SERVOn_MAX"
+                raise ValueError(f"autopilot parameter {name!r}: not one the emulator can be set up with "
+                                 f"({settable}, n 1-{N_OUTPUTS})")
+            table = {"FUNCTION": self.functions, "MIN": self.pwm_min, "TRIM": self.trim, "MAX": self.pwm_max}[field]
+            table[out - 1] = int(value)
+
+    def _param_value(self, name: str) -> Any | None:
+        got = self.param(name)
+        if got is None:
+            return None
+        names = self.param_names()
+        return mav2.MAVLink_param_value_message(name.encode(), got[0], got[1], len(names), names.index(name))
+
+    def _on_param_request(self, msg: Any) -> None:
+        if msg.target_system not in (0, self.sysid):
+            return
+        if msg.get_type() == "PARAM_REQUEST_LIST":
+            for name in self.param_names():
+                self._send(self._param_value(name))
+            return
+        names = self.param_names()
+        name = msg.param_id if msg.param_index < 0 else (
+            names[msg.param_index] if msg.param_index < len(names) else "")
+        reply = self._param_value(name)
+        if reply is not None:  # an unknown name goes unanswered, as ArduPilot does
+            self._send(reply)
+
+    async def _param_loop(self, rx: Any) -> None:
+        with rx:
+            async for msg in rx:
+                if self.link_down:
+                    self.stats.dropped_link_down += 1
+                    continue
+                self._on_param_request(msg)
 
     # -- what the simulator reads and sets ---------------------------------------------------------
     def set_depth_source(self, source: Callable[[], float]) -> None:
@@ -246,6 +338,11 @@ class AutopilotEmulator:
         self._tasks = [asyncio.create_task(self._rx_loop(rx), name="emulator-rx"),
                        asyncio.create_task(self._heartbeat_loop(), name="emulator-heartbeat"),
                        asyncio.create_task(self._telemetry_loop(), name="emulator-telemetry")]
+        params_rx = self.link.subscribe(("PARAM_REQUEST_READ", "PARAM_REQUEST_LIST"), maxsize=256)
+        self._tasks.append(asyncio.create_task(self._param_loop(params_rx), name="emulator-params"))
+        feed_rx = self.link.subscribe(NAV_FEED_TYPES, maxsize=256)
+        self._tasks.append(asyncio.create_task(self.nav_feed.run(feed_rx, lambda: self.link_down),
+                                               name="emulator-nav-feed"))
 
     async def stop(self) -> None:
         for t in self._tasks:
@@ -395,7 +492,7 @@ async def _run(args: argparse.Namespace, cfg: AutopilotConfig) -> int:
     await stop.wait()
     await emu.stop()
     print(json.dumps({"armed": emu.armed, **asdict(emu.stats), "received": emu.link.stats.received,
-                      "bad_frames": emu.link.stats.bad_frames}), flush=True)
+                      "bad_frames": emu.link.stats.bad_frames, "nav_feed": emu.nav_feed.summary()}), flush=True)
     return 0
 
 

@@ -104,6 +104,8 @@ class RunResult:
     commands: list[ActuatorCommand] = field(default_factory=list)
     nav: dict[str, list[NavEstimate]] = field(default_factory=dict)
     truth_samples: list[TruthSample] = field(default_factory=list)
+    # the AHRS's deviation curve of this run (A..E, rad): the truth a heading calibration is checked against
+    deviation_coeffs_rad: np.ndarray | None = None
 
     def column(self, name: str) -> np.ndarray:
         return self.truth[:, TC[name]]
@@ -183,7 +185,7 @@ class Harness:
                  controller: Controller | None = None, estimators: dict[str, Estimator] | None = None,
                  plant: Nldm | None = None, keep_truth_samples: bool = False, nav: Iterable[str] = (),
                  nav_current_speed_mps: float | None = None, nav_current_dir_deg: float | None = None,
-                 nav_cfg: Config | None = None, nav_noise=None) -> None:
+                 nav_cfg: Config | None = None, nav_noise=None, heading_cal=None) -> None:
         self.world = World(cfg, scenario, seed=seed, plant=plant)
         self.cfg = self.world.cfg
         self.scenario = scenario
@@ -204,6 +206,7 @@ class Harness:
                                                    current_dir_deg=nav_current_dir_deg, noise=nav_noise))
         self.keep_truth_samples = keep_truth_samples
         self._vehicle_cfg = cfg
+        self.heading_cal = heading_cal  # an app.nav.heading_cal.DeviationCurve the tick corrects the AHRS by
         self.tick = self._make_tick()
 
     def _make_tick(self) -> VehicleTick:
@@ -214,7 +217,7 @@ class Harness:
             raise ValueError(f"steer_on {steer!r}: no such estimator in the harness ({', '.join(self.estimators)})")
         return VehicleTick(mc.pilot.cfg if mc is not None else self._vehicle_cfg,
                            pilot=mc.pilot if mc is not None else False, estimators=self.estimators, steer_on=steer,
-                           origin=self.origin, init=strategy_init(self.scenario))
+                           origin=self.origin, init=strategy_init(self.scenario), heading_cal=self.heading_cal)
 
     @property
     def x(self) -> np.ndarray:
@@ -228,7 +231,8 @@ class Harness:
         n_steps = round(self.scenario.duration_s / self.dt_s)
         truth = np.empty((n_steps, len(TRUTH_COLUMNS)))
         res = RunResult(scenario=self.scenario, seed=self.seed, dt_s=self.dt_s, truth=truth, origin=self.origin,
-                        nav={k: [] for k in self.estimators})
+                        nav={k: [] for k in self.estimators},
+                        deviation_coeffs_rad=np.array(world.sensors.ahrs.deviation_coeffs_rad, dtype=float))
         last_depth: DepthSample | None = None
         hooks = tuple(hooks)
         mc = self.controller if isinstance(self.controller, MissionController) else None
@@ -275,15 +279,18 @@ class MissionController:
     ``steer_on`` is ``"truth"`` (the plant's position: the switch to steer on truth) or the name of an
     estimator in the harness, whose latest ``NavEstimate`` the guidance then steers on. The autopilot's
     inner loops always use the sensors (AHRS, depth). Armed and started at the first step, without the
-    circle manoeuvre (the scenarios tell the filters the current as identified before the mission). Keeps
-    the mission's log and, with ``record``, the heading reference at every step.
+    circle manoeuvre (the scenarios tell the filters the current as identified before the mission), or with
+    it (``current_id``: the circle of ``cfg.mission`` first, as the vehicle flies it; the current identified
+    and the heading deviation learnt onboard). Keeps the mission's log and, with ``record``, the heading
+    reference at every step.
     """
 
-    def __init__(self, cfg: Config, scenario: Scenario, *, steer_on: str = "truth", record: bool = True) -> None:
+    def __init__(self, cfg: Config, scenario: Scenario, *, steer_on: str = "truth", record: bool = True,
+                 current_id: bool = False) -> None:
         from app.mission import MissionLog
         from app.pilot import Pilot
 
-        self.pilot = Pilot(replace(cfg, {"mission": {"current_id_enable": False}}))
+        self.pilot = Pilot(replace(cfg, {"mission": {"current_id_enable": current_id}}))
         self.warnings = self.pilot.load(scenario.waypoints)
         self.steer_on = steer_on
         self.log = MissionLog()

@@ -111,7 +111,9 @@ class Ahrs:
         self.heading_white_std_rad = cfg.heading_white_deg * DEG
 
         # per-run draws: deviation curve, turn-on bias, the Gauss-Markov processes' initial states
-        c = _DEVIATION_WEIGHTS * self._rng.standard_normal(5)
+        c = _DEVIATION_WEIGHTS * self._rng.standard_normal(5)  # drawn always: the run's other draws stay put
+        if cfg.deviation_seed >= 0:  # one vehicle across runs: its curve from its own seed, not the run's
+            c = _DEVIATION_WEIGHTS * np.random.default_rng(cfg.deviation_seed).standard_normal(5)
         rms = deviation_rms(c)
         target = cfg.heading_deviation_rms_deg * DEG
         self.deviation_coeffs_rad = c * (target / rms) if rms > 0.0 else np.zeros(5)

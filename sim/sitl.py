@@ -187,6 +187,10 @@ def build_parser() -> argparse.ArgumentParser:
     dev.add_argument("--autopilot-listen", default=None, metavar="udpin:HOST:PORT",
                      help="the autopilot emulator's endpoint (default: links.autopilot_uri's udpout address, "
                      "as udpin)")
+    dev.add_argument("--autopilot-param", action="append", default=[], metavar="NAME=VALUE",
+                     help="start the autopilot emulator with an ArduPilot parameter set otherwise (repeatable; "
+                     "SYSID_MYGCS, RC_OVERRIDE_TIME, SERVOn_FUNCTION/_MIN/_TRIM/_MAX), e.g. SERVO3_FUNCTION=0: "
+                     "a misconfigured autopilot for hrc-auv doctor")
     out = p.add_argument_group("config and outputs")
     out.add_argument("--config", default=None, help="vehicle TOML (default config/hrc_auv.toml)")
     out.add_argument("--profile", action="append", default=[], help="config profile to layer (repeatable)")
@@ -230,6 +234,7 @@ class SitlOptions:
     sim_state_rate_hz: float = 10.0
     log_samples: bool = False
     faults: tuple[Fault, ...] = ()
+    autopilot_params: tuple[tuple[str, float], ...] = ()  # --autopilot-param, in order
 
     @classmethod
     def from_args(cls, a: argparse.Namespace) -> SitlOptions:
@@ -240,7 +245,8 @@ class SitlOptions:
                    progress_interval_s=a.progress_interval_s, mti_link=a.mti_link, gps_link=a.gps_link,
                    autopilot_listen=a.autopilot_listen, config=a.config, profiles=tuple(a.profile),
                    truth_rate_hz=a.truth_rate_hz, out=a.out, sim_state_rate_hz=a.sim_state_rate_hz,
-                   log_samples=a.log_samples, faults=parse_faults(a.fault))
+                   log_samples=a.log_samples, faults=parse_faults(a.fault),
+                   autopilot_params=parse_autopilot_params(a.autopilot_param))
 
     @classmethod
     def parse(cls, argv: list[str]) -> SitlOptions:
@@ -249,6 +255,22 @@ class SitlOptions:
     @property
     def speed_label(self) -> str | float:
         return "max" if self.speed is None else self.speed
+
+
+def parse_autopilot_params(items: list[str]) -> tuple[tuple[str, float], ...]:
+    """``--autopilot-param NAME=VALUE`` items; SitlError naming the bad one (the emulator checks the name)."""
+    out = []
+    for item in items:
+        name, sep, text = item.partition("=")
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not sep or not name.strip() or not math.isfinite(value):
+            raise SitlError(f"--autopilot-param {item!r}: give NAME=VALUE with a finite number, e.g. "
+                            "SERVO3_FUNCTION=53")
+        out.append((name.strip().upper(), value))
+    return tuple(out)
 
 
 def check_options(o: SitlOptions, cfg: Config) -> None:
@@ -443,9 +465,11 @@ class Sitl:
         self.gps = GpsEmulator(o.gps_link)
         try:
             self.autopilot = AutopilotEmulator(ap_cfg, self.listen_uri, clock=self._sim_clock,
-                                               pressure_on_telemetry=False)
+                                               pressure_on_telemetry=False, params=dict(o.autopilot_params))
         except LinkError as e:
             raise SitlError(f"--autopilot-listen {self.listen_uri}: {e}") from None
+        except ValueError as e:  # a parameter the emulator does not serve
+            raise SitlError(f"--autopilot-param: {e}") from None
         self.autopilot.actuator_times = []  # the answers' latency, in the summary
         self.faults = FaultPlan(o.faults, self.dt_s)
         self.fault_log: list[dict[str, Any]] = []  # what was injected when, and what was measured about it
@@ -1007,6 +1031,8 @@ class Sitl:
             "autopilot": {"armed": ap.armed, **asdict(ap.stats), "received": link.stats.received,
                           "sent": link.stats.sent, "send_failures": link.stats.send_failures,
                           "bad_frames": link.stats.bad_frames},
+            # the app's feed to the EKF (links.autopilot.nav_feed): origin, counts, arrivals in simulated s
+            "nav_feed": ap.nav_feed.summary(),
             "heading_deviation_coeffs_rad": [float(v) for v in self.world.sensors.ahrs.deviation_coeffs_rad],
             "outputs": {"truth_csv": str(o.out / "truth.csv"), "tlog": str(o.out / "sim.tlog"),
                         "summary": str(o.out / "summary.json")},
@@ -1026,7 +1052,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         o = SitlOptions.from_args(args)
-    except FaultError as e:
+    except (FaultError, SitlError) as e:
         print(f"sitl: {e}", file=sys.stderr)
         return 2
     try:

@@ -19,6 +19,7 @@ BENCHES: dict[str, tuple[str, str]] = {
     "replay": ("tools.bench_replay", "a logged run through the vehicle tick per strategy, against the batch kernel"),
     "app": ("tools.bench_app", "the app at real time against the emulators: CPU and AHRS-to-override latency"),
     "sitl": ("tools.bench_sitl", "the SITL in lockstep against the in-process harness on the same mission"),
+    "campaign": ("tools.bench_campaign", "campaign runs on Dask: tasks/min with 1 and 2 workers, per-task overhead"),
 }
 
 

@@ -23,8 +23,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("tools.replay", "a run's tlog through the vehicle tick: estimates against the log, metrics, plots"),
     "report": ("tools.report", "one run on one page (HTML and Markdown): Table 6, errors, mission, figures"),
     "evaluate": ("tools.evaluate", "a scenario over many seeds: navigation figures per strategy (SPEC 14)"),
+    "campaign": ("tools.campaign", "a grid of evaluate runs (scenarios x seeds x cells) on Dask distributed"),
     "calibrate": ("tools.calibrate", "EM calibration of the MA-INS's Q and R from a tlog"),
     "em-eval": ("tools.em_eval", "EM-calibrated vs data-sheet Q and R on held-out seeds (RMS position ratio)"),
+    "calibrate-heading": ("tools.calibrate_heading", "the AHRS heading deviation curve from a logged circle manoeuvre"),
     "identify-current": ("tools.identify_current", "sea current from a logged circle manoeuvre"),
     "current-sweep": ("tools.current_sweep", "S3 sweep: the current identified from GPS, model residual, INS"),
     "step-response": ("tools.step_response", "heading step and depth hold of the autopilot on the NLDM"),
@@ -33,6 +35,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("tools.bench", "benchmarks, each as a ratio against a reference timed in the same run"),
     "demo": ("tools.demo", "a first look: a short mission flown through the whole stack"),
     "soak": ("tools.soak", "a long simulated mission in lockstep (10 h): covariance, memory and latency drift"),
+    "doctor": ("tools.doctor", "before a dive: every device and link checked, one table, the fixes named"),
 }
 
 

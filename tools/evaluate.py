@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from app.config import Config, ConfigError, load_config
+from app.config import Config, ConfigError, load_config, replace
 from sim.harness import Harness, MissionController, RunResult
 from sim.scenarios import SCENARIOS, Scenario
 from tools.cli import ToolError
@@ -59,6 +59,8 @@ GOAL_PCT_DISTANCE = 1.0
 GOAL_BEAT_FRACTION = 0.8
 GOAL_INS_RATIO = 20.0
 KS_ALPHA = 0.05
+GOAL_KS_THINNED = 0.8  # issue 13: the thinned KS does not reject on at least 80 % of the seeds
+NEES_EVERY_S = 10.0  # the NEES series kept per seed (evaluate.json) and averaged over the seeds at these times
 TRUTH_KS = "truth (ref)"  # the KS of the true positions against the GPS, beside the strategies'
 CSV_COLUMNS: tuple[str, ...] = (
     "seed", "strategy", "final_state", "completed", "items_reached", "items_total", "figure", "figure_t_s",
@@ -86,6 +88,15 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"shortest interval without GPS counted as a gap (default {GAP_MIN_S:g} s)")
     p.add_argument("--nav-vc0-mps", type=float, default=None, help="the filters' initial current speed, m/s")
     p.add_argument("--nav-beta-c-deg", type=float, default=None, help="the filters' current direction, deg")
+    p.add_argument("--circle-s", type=float, default=None,
+                   help="fly the circle manoeuvre for this long before the mission (the current identified and "
+                        "the heading curve learnt onboard); default: none, the filters are told the current")
+    p.add_argument("--heading-cal", choices=HEADING_CAL_MODES, default="paper",
+                   help="AHRS heading deviation: paper (a new curve per run, never corrected; default), off "
+                        "(one vehicle per seed, not corrected), learn (learnt in this mission's --circle-s), "
+                        "earlier-run (from a circle of an earlier run of the same vehicle)")
+    p.add_argument("--earlier-circle-s", type=float, default=600.0,
+                   help="with --heading-cal earlier-run: that run's circle, s (default %(default)s)")
     p.add_argument("--config", default=None, help="vehicle TOML (default config/hrc_auv.toml)")
     p.add_argument("--profile", action="append", default=[], help="config profile to layer (repeatable)")
     p.add_argument("--out", default=None, help="output folder (default out/evaluate/SCENARIO)")
@@ -94,6 +105,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also report.html (self-contained) and report.md: the page hrc-auv report writes, over seeds")
     p.add_argument("--json", action="store_true", help="print the whole result as one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786|local",
+                   help="run the seeds on Dask distributed (as hrc-auv campaign): a running scheduler, or 'local' "
+                        "for a LocalCluster of --jobs workers (default: a process pool of --jobs)")
     p.set_defaults(func=run)
 
 
@@ -136,6 +150,13 @@ class SeedJob:
     nav_vc0_mps: float | None = None
     nav_beta_c_deg: float | None = None
     gap_min_s: float = GAP_MIN_S
+    # issue 13: the pre-mission circle flown (its length, s; None: the filters are told the current) and
+    # the AHRS heading calibration: "paper" (none, the vehicle of SPEC 4 with a new curve per run),
+    # "off" / "learn" / "earlier-run" (one vehicle per seed: sensors.ahrs.deviation_seed = the seed; its
+    # curve not corrected / learnt in this mission's circle / from a circle of an earlier run of it)
+    circle_s: float | None = None
+    heading_cal: str = "paper"
+    earlier_circle_s: float = 600.0
 
 
 @dataclass
@@ -204,10 +225,25 @@ def evaluate_run(res: RunResult, controller: MissionController | None = None, *,
     strategies: dict[str, dict[str, Any]] = {}
     series: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     every = max(1, round(1.0 / (SERIES_RATE_HZ * res.dt_s)))
+    # the thinned KS (issue 9): one fix per decorrelation time of the GPS error (the fixes against the truth)
+    thin = None
+    if with_ks:
+        from app.runlog import decorrelation_time_s, thin_indices
+
+        fu = np.flatnonzero(use_fix)
+        truth_fix = np.column_stack((tn[k_fix[fu] + 1], te[k_fix[fu] + 1]))
+        thin_s = decorrelation_time_s(np.asarray(fix_t, float)[fu], gps_ne[fu] - truth_fix)
+        if not math.isfinite(thin_s):  # too few fixes to measure it: the GPS model's correlation time
+            from app.config import GpsConfig
+
+            thin_s = float(GpsConfig.model_fields["correlation_time_s"].default)
+        thin = fu[thin_indices(np.asarray(fix_t, float)[fu], thin_s)]
+    nees_every = max(1, round(NEES_EVERY_S / res.dt_s))
     for name in res.nav:
         n, e = res.nav_array(name, "north_m"), res.nav_array(name, "east_m")
         err = np.hypot(n - tn, e - te)
         m = metrics[name]
+        nees = _nees(res, name, n, e, tn, te)
         fig_m = float(err[k_fig])
         dist = float(path[k_fig])
         rec: dict[str, Any] = {
@@ -218,6 +254,11 @@ def evaluate_run(res: RunResult, controller: MissionController | None = None, *,
         }
         if with_ks:
             rec["ks"] = _ks_record(np.column_stack((n[k_fix[use_fix]], e[k_fix[use_fix]])), gps_ne[use_fix])
+            if thin is not None and thin.size >= 2:
+                rec["ks_thinned"] = _ks_record(np.column_stack((n[k_fix[thin]], e[k_fix[thin]])), gps_ne[thin])
+        fin = nees[np.isfinite(nees)]
+        rec["nees_mean"] = float(np.mean(fin)) if fin.size else None
+        rec["nees_series"] = [None if not math.isfinite(v) else round(float(v), 4) for v in nees[::nees_every]]
         strategies[name] = rec
         series[name] = (t[::every].astype(np.float32), err[::every].astype(np.float32))
 
@@ -255,28 +296,84 @@ def evaluate_run(res: RunResult, controller: MissionController | None = None, *,
     return SeedResult(summary=summary, series=series)
 
 
+HEADING_CAL_MODES = ("paper", "off", "learn", "earlier-run")
+
+
+def _seed_config(job: SeedJob) -> tuple[Config, Scenario, Any]:
+    """The run's config and scenario for the job's circle and heading-calibration options, and the curve the
+    tick starts with (an earlier run's, or None)."""
+    cfg, sc = job.cfg, job.scenario
+    curve = None
+    if job.heading_cal != "paper":
+        if cfg.sensors.ahrs.deviation_seed < 0:
+            cfg = replace(cfg, {"sensors": {"ahrs": {"deviation_seed": int(job.seed)}}})
+        cfg = replace(cfg, {"nav": {"heading_cal": {"learn": job.heading_cal == "learn"}}})
+    if job.heading_cal == "earlier-run":
+        from tools.calibrate_heading import earlier_run_curve
+
+        curve, _, _ = earlier_run_curve(cfg, job.seed, job.earlier_circle_s)
+    if job.circle_s is not None:
+        cfg = replace(cfg, {"mission": {"current_id_duration_s": float(job.circle_s), "current_id_turns": 0.0}})
+        sc = sc.with_overrides(duration_s=sc.duration_s + float(job.circle_s))
+    return cfg, sc, curve
+
+
+def _nees(res: RunResult, name: str, n: np.ndarray, e: np.ndarray, tn: np.ndarray, te: np.ndarray) -> np.ndarray:
+    """The horizontal position NEES per step from the estimate's own standard deviations (and the MA-INS's
+    north-east covariance from its state covariance)."""
+    from app.messages import NavState
+    from app.nav.metrics import position_nees
+
+    ests = res.nav[name]
+    sn, se = res.nav_array(name, "std_north_m"), res.nav_array(name, "std_east_m")
+    cne = None
+    if name == "mains" and ests and ests[0].covariance is not None:
+        x, y = int(NavState.X), int(NavState.Y)
+        cne = np.fromiter((est.covariance[x, y] if est.covariance is not None else 0.0 for est in ests), float,
+                          len(ests))
+    return position_nees(n, e, tn, te, sn * sn, se * se, cne)
+
+
 def run_seed(job: SeedJob) -> SeedResult:
     """Fly one seed and evaluate it (the worker's function: module level, so it pickles)."""
     t0 = time.perf_counter()
+    cfg, sc, curve = _seed_config(job)
     controller = None
-    if job.scenario.schedule is None:
-        controller = MissionController(job.cfg, job.scenario, steer_on=job.steer_on, record=False)
-    harness = Harness(job.cfg, job.scenario, seed=job.seed, nav=job.nav, controller=controller,
-                      nav_current_speed_mps=job.nav_vc0_mps, nav_current_dir_deg=job.nav_beta_c_deg)
+    if sc.schedule is None:
+        controller = MissionController(cfg, sc, steer_on=job.steer_on, record=False,
+                                       current_id=job.circle_s is not None)
+    harness = Harness(cfg, sc, seed=job.seed, nav=job.nav, controller=controller,
+                      nav_current_speed_mps=job.nav_vc0_mps, nav_current_dir_deg=job.nav_beta_c_deg,
+                      heading_cal=curve)
     res = harness.run()
     out = evaluate_run(res, controller, gap_min_s=job.gap_min_s)
+    used = harness.tick.heading_curve
+    out.summary["heading_cal"] = {
+        "mode": job.heading_cal, "circle_s": job.circle_s,
+        "true_deg": [math.degrees(v) for v in harness.world.sensors.ahrs.deviation_coeffs_rad],
+        "used_deg": [math.degrees(v) if used.identified[i] else None for i, v in enumerate(used.coeffs_rad)],
+        "std_err_deg": [math.degrees(v) if used.identified[i] else None for i, v in enumerate(used.se_rad)],
+    }
+    ci = harness.tick.current_id
+    out.summary["current_id"] = None if ci is None else {"V_c_mps": ci.V_c_mps, "beta_c_deg": ci.beta_c_deg}
     out.summary["wall_time_s"] = round(time.perf_counter() - t0, 3)
     return out
 
 
-def run_seeds(jobs: Sequence[SeedJob], workers: int, *, progress: bool = True) -> list[SeedResult]:
-    """Every job, ``workers`` at a time (1: in this process), with a progress bar; results in job order."""
+def run_seeds(jobs: Sequence[SeedJob], workers: int, *, progress: bool = True,
+              scheduler: str | None = None) -> list[SeedResult]:
+    """Every job, ``workers`` at a time (1: in this process), with a progress bar; results in job order.
+    ``scheduler``: on Dask instead (``tools.campaign.run_seeds_on_dask``)."""
     from tqdm import tqdm
 
     bar_kw: dict[str, Any] = {"total": len(jobs), "unit": "seed", "file": sys.stderr,
                               "disable": None if progress else True,
                               "desc": f"{jobs[0].scenario.name} x {len(jobs)} seeds" if jobs else "seeds"}
     results: dict[int, SeedResult] = {}
+    if scheduler is not None:
+        from tools.campaign import run_seeds_on_dask
+
+        return run_seeds_on_dask(jobs, scheduler, workers, bar_kw)
     if workers <= 1 or len(jobs) <= 1:
         with tqdm(**bar_kw) as bar:
             for i, job in enumerate(jobs):
@@ -359,6 +456,8 @@ def aggregate(per_seed: Sequence[dict[str, Any]], names: Sequence[str]) -> dict[
             "ks": None,
         }
         agg["ks"] = _ks_aggregate(r.get("ks") for r in recs)
+        agg["ks_thinned"] = _ks_aggregate(r.get("ks_thinned") for r in recs)
+        agg["nees"] = _nees_aggregate([r.get("nees_series") for r in recs])
         strategies[name] = agg
     beats = [s["mains_beats_baseline"] for s in per_seed if s["mains_beats_baseline"] is not None]
     ratios = _finite(s["ins_over_mains"] for s in per_seed)
@@ -375,6 +474,27 @@ def aggregate(per_seed: Sequence[dict[str, Any]], names: Sequence[str]) -> dict[
          "all_items_reached": sum(1 for m in missions if m["items_reached"] == m["items_total"]),
          "worst_closest_m": _worst(_finite(m["worst_closest_m"] for m in missions))},
     }
+
+
+def _nees_aggregate(series: Sequence[list[float | None] | None]) -> dict[str, Any] | None:
+    """The NEES averaged over the seeds at each time against the 95 % band of that average (2 degrees of
+    freedom, as many runs as seeds): the share of time inside, below and above it, and the mean."""
+    from app.nav.metrics import nees_band
+
+    rows = [np.array([math.nan if v is None else v for v in s], float) for s in series if s]
+    if not rows:
+        return None
+    n = min(r.size for r in rows)
+    a = np.vstack([r[:n] for r in rows])
+    ok = np.all(np.isfinite(a), axis=0)
+    if not ok.any():
+        return None
+    avg = np.mean(a[:, ok], axis=0)
+    lo, hi = nees_band(2, a.shape[0])
+    return {"seeds": int(a.shape[0]), "band": [lo, hi], "mean": float(np.mean(avg)),
+            "median": float(np.median(avg)), "inside": float(np.mean((avg >= lo) & (avg <= hi))),
+            "below": float(np.mean(avg < lo)), "above": float(np.mean(avg > hi)), "samples": int(avg.size),
+            "every_s": NEES_EVERY_S}
 
 
 def goals(agg: dict[str, Any], has_gap: bool) -> list[dict[str, Any]]:
@@ -400,6 +520,16 @@ def goals(agg: dict[str, Any], has_gap: bool) -> list[dict[str, Any]]:
         out.append({"goal": f"2D KS of MA-INS against GPS does not reject (p > {KS_ALPHA:g}) on every seed",
                     "measured": k["p_matlab_min"], "p_ff_min": k["p_ff_min"],
                     "met": bool(k["not_rejected"] == k["seeds"])})
+    if "mains" in st and st["mains"].get("ks_thinned") is not None:
+        k = st["mains"]["ks_thinned"]
+        out.append({"goal": f"thinned 2D KS of MA-INS against GPS does not reject on >= {100 * GOAL_KS_THINNED:g} % "
+                            "of seeds (issue 13)", "measured": k["not_rejected"] / k["seeds"],
+                    "seeds": f"{k['not_rejected']}/{k['seeds']}", "met": bool(k["not_rejected"] >= GOAL_KS_THINNED *
+                                                                              k["seeds"])})
+    if "mains" in st and st["mains"].get("nees") is not None:
+        nz = st["mains"]["nees"]
+        out.append({"goal": "MA-INS position NEES, averaged over the seeds, inside its 95 % band (share of time)",
+                    "measured": nz["inside"], "mean": nz["mean"], "band": nz["band"], "met": bool(nz["inside"] >= 0.9)})
     return out
 
 
@@ -411,6 +541,8 @@ def goals(agg: dict[str, Any], has_gap: bool) -> list[dict[str, Any]]:
 def _fmt(v: Any, spec: str) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
+    if isinstance(v, list | tuple):  # a band or a range: each end in the spec
+        return "[" + ", ".join(_fmt(x, spec) for x in v) + "]"
     return v if isinstance(v, str) else spec.format(v)
 
 
@@ -540,6 +672,20 @@ def format_report(report: dict[str, Any]) -> str:
                 lines.append(f"{n}: not rejected on {k['not_rejected']}/{k['seeds']} seeds (FF: "
                              f"{k['not_rejected_ff']}/{k['seeds']}), min p_matlab {k['p_matlab_min']:.3f}, "
                              f"min p_ff {k['p_ff_min']:.3f}, median D {k['D_median']:.4f}")
+        for n, a in agg["strategies"].items():
+            k = a.get("ks_thinned")
+            if k:
+                lines.append(f"{n}, thinned to one fix per decorrelation time of the GPS error: not rejected on "
+                             f"{k['not_rejected']}/{k['seeds']} seeds, min p_matlab {k['p_matlab_min']:.3f}")
+    nees = [(n, a["nees"]) for n, a in agg["strategies"].items() if a.get("nees")]
+    if nees:
+        lo, hi = nees[0][1]["band"]
+        lines += ["", f"position NEES (2 dof), averaged over the seeds every {NEES_EVERY_S:g} s, 95 % band "
+                  f"[{lo:.2f}, {hi:.2f}]:"]
+        for n, z in nees:
+            lines.append(f"{n}: mean {z['mean']:.2f}, median {z['median']:.2f}; inside the band "
+                         f"{100 * z['inside']:.0f} % of the time, above {100 * z['above']:.0f} %, "
+                         f"below {100 * z['below']:.0f} %")
     if report["goals"]:
         lines += ["", "goals (SPEC 14):"]
         for g in report["goals"]:
@@ -710,11 +856,22 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise ToolError(f"--out {out}: exists and is not a folder")
 
+    if args.circle_s is not None:
+        if sc.schedule is not None:
+            raise ToolError(f"--circle-s: scenario {sc.name} is open loop (no mission to fly the circle before); "
+                            "--heading-cal earlier-run calibrates it from an earlier run")
+        if not 60.0 <= args.circle_s <= 3600.0:
+            raise ToolError(f"--circle-s {args.circle_s}: allowed [60, 3600] s")
+    if args.heading_cal == "learn" and args.circle_s is None:
+        raise ToolError("--heading-cal learn: the curve is learnt in the circle manoeuvre: give --circle-s")
+    if not 60.0 <= args.earlier_circle_s <= 3600.0:
+        raise ToolError(f"--earlier-circle-s {args.earlier_circle_s}: allowed [60, 3600] s")
     jobs = [SeedJob(cfg=cfg, scenario=sc, seed=s, steer_on=args.steer_on, gap_min_s=args.gap_min_s,
                     nav=tuple(n for n in names if n != "ins" or s in ins_seeds),
-                    nav_vc0_mps=args.nav_vc0_mps, nav_beta_c_deg=args.nav_beta_c_deg) for s in seeds]
+                    nav_vc0_mps=args.nav_vc0_mps, nav_beta_c_deg=args.nav_beta_c_deg, circle_s=args.circle_s,
+                    heading_cal=args.heading_cal, earlier_circle_s=args.earlier_circle_s) for s in seeds]
     t0 = time.perf_counter()
-    results = run_seeds(jobs, args.jobs, progress=not args.quiet)
+    results = run_seeds(jobs, args.jobs, progress=not args.quiet, scheduler=args.scheduler)
     wall = time.perf_counter() - t0
     per_seed = [r.summary for r in results]
     has_gap = any(s["gps"]["gap"] is not None for s in per_seed)

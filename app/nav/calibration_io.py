@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from app.nav.em import EmResult
+from app.nav.heading_cal import DeviationCurve, HeadingCalError, format_heading_cal, parse_heading_cal
 
 FORMAT_NAME = "hrc-auv-noise-calibration"
 FORMAT_VERSION = 1
@@ -248,3 +249,27 @@ def read_calibration(path: str | Path) -> Calibration:
     except OSError as e:
         raise CalibrationError(f"{p}: cannot read calibration ({e.strerror or e})") from None
     return parse_calibration(text, source=str(p))
+
+
+# --------------------------------------------------------------------------------------------------
+# The AHRS heading deviation curve (``app.nav.heading_cal``): its own file, one per vehicle
+# --------------------------------------------------------------------------------------------------
+
+
+def write_heading_calibration(path: str | Path, curve: DeviationCurve) -> None:
+    """Write ``curve`` to ``path``, whole and renamed into place (a vehicle's calibration outlives runs)."""
+    text = format_heading_cal(curve)
+    p = Path(path)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(p)
+
+
+def read_heading_calibration(path: str | Path) -> DeviationCurve:
+    """Read and check a heading calibration; a missing or bad file raises ``HeadingCalError``."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as e:
+        raise HeadingCalError(f"{p}: cannot read the heading calibration ({e.strerror or e})") from None
+    return parse_heading_cal(text, source=str(p))

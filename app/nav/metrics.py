@@ -160,3 +160,34 @@ def metrics_table(metrics: list[StrategyMetrics]) -> str:
     lines = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True)))
              for r in rows]
     return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------------------
+# Consistency: the normalised estimation error squared (issue 13, section 2)
+# --------------------------------------------------------------------------------------------------
+
+
+def position_nees(est_north_m: np.ndarray, est_east_m: np.ndarray, true_north_m: np.ndarray,
+                  true_east_m: np.ndarray, var_north_m2: np.ndarray, var_east_m2: np.ndarray,
+                  cov_ne_m2: np.ndarray | None = None) -> np.ndarray:
+    """``e^T P^-1 e`` of the horizontal position per sample (2 degrees of freedom; NaN where P is not
+    positive definite). A consistent filter's NEES averages 2 over time and over runs."""
+    en = np.asarray(est_north_m, float) - np.asarray(true_north_m, float)
+    ee = np.asarray(est_east_m, float) - np.asarray(true_east_m, float)
+    a, d = np.asarray(var_north_m2, float), np.asarray(var_east_m2, float)
+    b = np.zeros_like(a) if cov_ne_m2 is None else np.asarray(cov_ne_m2, float)
+    det = a * d - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = (d * en * en - 2.0 * b * en * ee + a * ee * ee) / det
+    out[~(det > 0.0) | ~(a > 0.0)] = math.nan
+    return out
+
+
+def nees_band(dof: int, runs: int, confidence: float = 0.95) -> tuple[float, float]:
+    """The two-sided ``confidence`` band of the NEES averaged over ``runs`` independent runs:
+    ``runs * mean ~ chi2(dof * runs)`` (Bar-Shalom, Li, Kirubarajan 2001, section 5.4)."""
+    from scipy.stats import chi2
+
+    k = dof * runs
+    lo, hi = chi2.ppf([(1.0 - confidence) / 2.0, (1.0 + confidence) / 2.0], k)
+    return float(lo) / runs, float(hi) / runs

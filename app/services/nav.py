@@ -100,6 +100,7 @@ class NavService:
         # where the last accepted mission persists (app/main.py: beside the parameter file), so that an app
         # restarted after a crash comes up with it, disarmed; None: not kept
         self.mission_store: Path | None = None
+        self.heading_store: Path | None = None  # where a deviation curve learnt in a circle is kept (App)
         self.stats = NavStats()
         self._imu_q: asyncio.Queue[ImuSample] = asyncio.Queue(maxsize=IMU_QUEUE_SAMPLES)
         self.imu_arrivals: deque[float] = deque(maxlen=IMU_ARRIVALS_KEPT)  # monotonic, as the driver gave them
@@ -171,6 +172,21 @@ class NavService:
         except OSError as e:
             self.say(Severity.WARNING, f"the mission could not be kept in {path} ({e}): a restart would come up "
                      "without it")
+
+    def _store_heading(self, curve: Any) -> None:
+        """Keep the deviation curve just learnt for the next runs, whole and renamed into place; a store that
+        cannot be written is said (this run goes on with the curve)."""
+        from app.nav.calibration_io import write_heading_calibration
+
+        path = self.heading_store
+        assert path is not None
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_heading_calibration(path, curve)
+        except OSError as e:
+            self.say(Severity.WARNING, f"the heading calibration could not be kept in {path} ({e})")
+            return
+        self.say(Severity.INFO, f"heading calibration kept in {path} for the next runs")
 
     def _background(self, coro: Any) -> None:
         """A short command to a device (arming the autopilot), outside the 100 Hz path; its failure is
@@ -300,6 +316,8 @@ class NavService:
         depth = self._drain_depth()
         tick = self.tick
         out = tick.step(imu, gps, depth)
+        if out.heading_cal is not None and self.heading_store is not None:
+            self._store_heading(out.heading_cal)
         period = command_period_index(imu.t_s, self.command_rate_hz, self.sample_dt_s)
         if period != self._last_period:
             self._last_period = period

@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import json
 import os
+from typing import Any
 
+import numpy as np
 import pytest
 
 from app.config import Config
@@ -33,14 +35,39 @@ MODEL_RESIDUAL_SPEED_TOL = SPEED_TOL
 
 
 @pytest.fixture(scope="module")
-def sweep(cfg: Config) -> list[SweepRow]:
+def runs(cfg: Config) -> list[Any]:
+    return [fly_s3(cfg, v, beta, cfg.mission.current_id_duration_s, seed) for v, beta, seed in CASES]
+
+
+@pytest.fixture(scope="module")
+def sweep(cfg: Config, runs: list[Any]) -> list[SweepRow]:
     rows: list[SweepRow] = []
-    for i, (v, beta, seed) in enumerate(CASES):
-        run = fly_s3(cfg, v, beta, cfg.mission.current_id_duration_s, seed)
+    for i, ((v, beta, seed), run) in enumerate(zip(CASES, runs, strict=True)):
         # the INS on one run is enough to show what it does (its replay is the costly part)
         sources = ["gps", "model-residual", "ins"] if i == 0 else ["gps", "model-residual"]
         rows.extend(identify_run(cfg, run, sources, speed_mps=v, dir_deg=beta, seed=seed))
     return rows
+
+
+def test_the_heading_deviation_curve_comes_out_of_each_circle_within_its_standard_errors(
+        cfg: Config, runs: list[Any]) -> None:
+    """Issue 13: the same circles give the AHRS's deviation curve (compass against gyro, as the vehicle
+    tick computes it when CURRENT_ID ends): B..E against the simulator's drawn ones, and the residual after
+    the correction. A (a constant) is not observable from a turn."""
+    from tools.calibrate_heading import curve_from_samples
+
+    for (v, beta, seed), run in zip(CASES, runs, strict=True):
+        fit = curve_from_samples(run.imu, cfg.nav.heading_cal, t0_s=20.0)
+        got, se = np.array(fit.curve.coeffs_rad), np.array(fit.curve.se_rad)
+        true = run.deviation_coeffs_rad
+        err_deg = np.degrees(got[1:] - true[1:])
+        print(f"V_c {v} to {beta} seed {seed}: B..E error {np.round(err_deg, 3)} deg, std err "
+              f"{np.round(np.degrees(se[1:]), 3)} deg; residual RMS {np.degrees(np.std(fit.residual_before_rad)):.3f}"
+              f" -> {np.degrees(np.std(fit.residual_after_rad)):.3f} deg")
+        assert fit.turns > 15.0
+        assert np.all(np.abs(err_deg) <= 0.1), err_deg  # a tenth of the curve's 1 deg RMS, or better
+        assert np.all(np.abs(got[1:] - true[1:]) <= 4.0 * se[1:]), (err_deg, np.degrees(se))
+        assert np.std(fit.residual_after_rad) < 0.5 * np.std(fit.residual_before_rad)
 
 
 def _of(rows: list[SweepRow], source: str) -> list[SweepRow]:

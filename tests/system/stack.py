@@ -56,13 +56,18 @@ class Stack:
         self.app_runs = 0
 
     # -- processes --------------------------------------------------------------------------------
-    def start_sitl(self) -> dict[str, Any]:
+    def spawn_sitl(self) -> None:
+        """Start the SITL without waiting for it (several side by side: then ``wait_sim_event("ready", ...)``
+        each; from the test's own thread, which the child's PR_SET_PDEATHSIG is tied to)."""
         cmd = [sys.executable, "-m", "sim.sitl", "--mti-link", str(self.links / "mti"),
                "--gps-link", str(self.links / "gps"), "--autopilot-listen", f"udpin:127.0.0.1:{self.ap_port}",
                "--out", str(self.tmp / "sim"), "--stop-on-stdin-eof", *self.sim_args]
         self.sitl = start_process(cmd, self.tmp / "sim.log", stdout_pipe=True)
         assert self.sitl.stdout is not None
         self.lines = JsonLines(self.sitl.stdout)
+
+    def start_sitl(self) -> dict[str, Any]:
+        self.spawn_sitl()
         return self.wait_sim_event("ready", READY_TIMEOUT_S)
 
     def app_command(self, out: Path, extra: list[str] = ()) -> list[str]:

@@ -48,3 +48,22 @@ def test_a_ground_station_flies_a_waiting_vehicle_and_reads_the_current_identifi
     assert math.hypot(cur["north_mps"] - cn, cur["east_mps"] - ce) < 0.05, (cur, cn, ce)
     texts = " ".join(t["text"] for t in summary.get("statustexts", []))
     assert "current identified" in texts
+    # issue 13: the same circle gave the AHRS deviation curve (compass against gyro), applied from then on and
+    # kept beside the parameters for the next runs; the simulator's drawn curve is the truth to hold it to
+    assert "heading deviation learnt" in texts, texts
+    from app.nav.calibration_io import read_heading_calibration
+
+    kept = read_heading_calibration(tmp_path / "sitl" / "heading_calibration.toml")
+    true = json.loads((tmp_path / "sitl" / "sim" / "summary.json").read_text())["heading_deviation_coeffs_rad"]
+    assert kept.identified == (False, True, True, True, True)
+    for i in range(1, 5):
+        assert abs(kept.coeffs_rad[i] - true[i]) <= max(4.0 * kept.se_rad[i], math.radians(0.05)), (i, kept, true)
+    # the tool computes the same from the log
+    out = tmp_path / "cal"
+    cal = subprocess.run(hrc("calibrate-heading", str(tmp_path / "sitl" / "app" / "run.tlog"), "--out", str(out),
+                             "--no-plot"), capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert cal.returncode == 0, cal.stderr[-2000:]
+    assert "simulator (deg)" in cal.stdout, cal.stdout
+    again = read_heading_calibration(out / "heading_calibration.toml")
+    for i in range(1, 5):
+        assert abs(again.coeffs_rad[i] - kept.coeffs_rad[i]) <= 2.0 * kept.se_rad[i], (i, again, kept)
