@@ -219,6 +219,11 @@ class HeadingCalConfig(Section):
     min_turns: float = P(1.5, "turn", "least total turn to fit the curve from", ge=1.0, le=1000.0)
     max_se_deg: float = P(0.2, "deg", "a fit is used only when every term's standard error is below this",
                           gt=0.0, le=5.0)
+    learn_offset: bool = Field(True, description="fit A (the constant) from the straight legs a mission flies at "
+                               "the surface (GPS velocity against the heading) when it ends, for the next runs")
+    leg_max_rate_degps: float = P(0.3, "deg/s", "a straight leg turns slower than this", gt=0.0, le=10.0)
+    leg_min_s: float = P(60.0, "s", "shortest straight leg used (its first third dropped: the settling)",
+                         ge=10.0, le=3600.0)
 
 
 class MainsNoiseConfig(Section):
@@ -295,6 +300,12 @@ class NavConfig(Section):
                              gt=0.0, le=1e5)
     ins_feedback: bool = True  # reset the INS to the MA-INS estimate after each update (SPEC 6)
     actuator_lag: bool = True  # pass n and delta through the vehicle file's actuator models first
+    surge_follows_speed: bool = Field(True, description="the MA-INS's surge row follows the NLDM's surge force at "
+                                      "the estimated speed (false: the paper's linear row at u0)")
+    off_point_gate_mps: float = P(0.5, "m/s", "|u - u0| beyond which the sway-yaw linearisation is not trusted",
+                                  gt=0.0, le=5.0)
+    off_point_q_factor: float = P(100.0, "-", "sway and yaw-rate process noise multiplied by this beyond the gate",
+                                  ge=1.0, le=1e6)
     max_gap_s: float = P(1.0, "s", "longest IMU gap bridged by repeated predictions; longer ones re-anchor",
                          gt=0.0, le=60.0)
     spd_check_every: int = P(100, "steps", "Cholesky test of the covariance every this many steps",

@@ -53,7 +53,15 @@ from app.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, Missio
 from app.mission import CommandRefusedError, MissionError, MissionOutput, MissionResult, MissionState
 from app.nav.base import NavStrategy, StrategyInit
 from app.nav.current_id import CircleFixes, CurrentIdError, CurrentIdResult
-from app.nav.heading_cal import DeviationCurve, HeadingCalError, TurnAccumulator, correct_imu, fit_turn
+from app.nav.heading_cal import (
+    DeviationCurve,
+    HeadingCalError,
+    TurnAccumulator,
+    correct_imu,
+    fit_legs,
+    fit_turn,
+    straight_legs,
+)
 from app.pilot import Pilot
 
 # A fix or depth reading goes with the first AHRS sample whose t_s is at least its own, less this (the
@@ -254,6 +262,8 @@ class VehicleTick:
         self.heading_curve: DeviationCurve = heading_cal if heading_cal is not None else DeviationCurve()
         self._turn: TurnAccumulator | None = None  # the raw samples of the circle flying now
         self._turn_start_s = math.nan
+        self._legs: list[tuple[float, ...]] = []  # per fix while RUNNING: t, heading, u, v, GPS vN, vE, r est
+        self._legs_state_was_running = False
         gps = cfg.sensors.gps
         self.origin = origin or Origin(gps.origin_lat_deg, gps.origin_lon_deg)
         self.pilot: Pilot | None = pilot if isinstance(pilot, Pilot) else (Pilot(cfg) if pilot else None)
@@ -560,6 +570,22 @@ class VehicleTick:
             if state in (MissionState.RUNNING, MissionState.ARMED):  # flown to its end, not cut short
                 learnt = self._learn_heading()
             self._turn = None
+        hc = self.cfg.nav.heading_cal
+        if hc.learn_offset and fix is not None and state == MissionState.RUNNING and self.steer_on in estimates:
+            # a fix at the surface while the mission runs: a row for A (straight legs, GPS velocity)
+            est = estimates[self.steer_on]
+            # under way only: stopped, the speed through the water says nothing of the heading (the full stop)
+            if math.isfinite(fix.speed_mps) and math.isfinite(fix.course_deg) and est.u_mps > 0.5 * self.cfg.nav.u0_mps:
+                c = math.radians(fix.course_deg)
+                self._legs.append((t, imu.heading_rad, est.u_mps, est.v_mps, fix.speed_mps * math.cos(c),
+                                   fix.speed_mps * math.sin(c), est.r_radps))  # the filtered rate: a raw
+                # gyro sample has 0.3 deg/s of noise at 100 Hz, the straight-leg threshold's size
+        if self._legs and state is not None and state != MissionState.RUNNING and self._legs_state_was_running:
+            offset = self._learn_offset(learnt or self.heading_curve)
+            if offset is not None:
+                learnt = offset
+            self._legs = []
+        self._legs_state_was_running = state == MissionState.RUNNING
         self.t_s = t
         self.last_imu = imu
         self.last_nav = estimates
@@ -574,6 +600,39 @@ class VehicleTick:
             self._notices.clear()
         return TickOutput(t_s=t, command=command, nav=estimates, mission=mission_out, gps=fix,
                           depth_m=self.depth_m, notices=notices, current_id=identified, heading_cal=learnt)
+
+    def _learn_offset(self, base: DeviationCurve) -> DeviationCurve | None:
+        """A from the straight legs the mission just flew at the surface (the GPS velocity against the heading,
+        corrected for B..E), laid over ``base``; None, said, when the legs could not give it."""
+        import numpy as np
+
+        hc = self.cfg.nav.heading_cal
+        if not all(base.identified[1:]):  # B..E uncorrected would read as A on each leg's heading
+            self.notice(Severity.INFO, "heading offset A not learnt on this mission: the deviation's B..E are not "
+                        "calibrated yet (the circle manoeuvre learns them)")
+            return None
+        cols = np.array(self._legs, dtype=float).T
+        t, psi, u, v, vn, ve, r = cols
+        legs = straight_legs(t, psi, r, max_rate_radps=math.radians(hc.leg_max_rate_degps), min_leg_s=hc.leg_min_s)
+        try:
+            fit = fit_legs(t, psi, u, v, vn, ve, legs)
+        except HeadingCalError as e:
+            self.notice(Severity.INFO, f"heading offset A not learnt on this mission: {e}")
+            return None
+        a, se = fit.curve.coeffs_rad[0], fit.curve.se_rad[0]
+        if not se <= math.radians(hc.max_se_deg):
+            self.notice(Severity.WARNING, f"heading offset A not applied: {math.degrees(a):+.2f} deg with std error "
+                        f"{math.degrees(se):.2f} deg above nav.heading_cal.max_se_deg {hc.max_se_deg:g}")
+            return None
+        # the legs saw the heading as corrected then: A adds to the A already in use
+        total = DeviationCurve(coeffs_rad=(base.coeffs_rad[0] + a, 0.0, 0.0, 0.0, 0.0), se_rad=fit.curve.se_rad,
+                               identified=fit.curve.identified, sources=fit.curve.sources,
+                               residual_rms_rad=base.residual_rms_rad, n_samples=fit.n_fixes)
+        self.notice(Severity.INFO, f"heading offset A learnt from {len(legs)} straight legs "
+                    f"({', '.join(f'{h:.0f}' for h in fit.headings_deg)} deg): {math.degrees(total.coeffs_rad[0]):+.2f}"
+                    f" +- {math.degrees(se):.2f} deg (current {fit.current_north_mps:+.3f}, "
+                    f"{fit.current_east_mps:+.3f} m/s N, E)")
+        return base.merged(total)
 
     def _learn_heading(self) -> DeviationCurve | None:
         """B..E from the circle just flown (compass against gyro), laid over the curve in use; None, said,

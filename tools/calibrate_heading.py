@@ -55,12 +55,17 @@ def curve_from_samples(samples: Iterable[ImuSample], hc: HeadingCalConfig, *, t0
                     source=source)
 
 
-def earlier_run_curve(cfg: Config, seed: int, circle_s: float) -> tuple[DeviationCurve, TurnFit, np.ndarray]:
-    """The vehicle of ``cfg`` (its ``sensors.ahrs.deviation_seed``) flies S3's circle for ``circle_s`` on a
-    run of its own (noise seed ``seed + EARLIER_RUN_SEED_OFFSET``); the curve calibrated from it, the fit,
-    and the simulator's true coefficients (rad) for the record."""
-    from sim.harness import Harness
-    from sim.scenarios import s3_circle
+def earlier_run_curve(cfg: Config, seed: int, circle_s: float, *,
+                      surface_mission: bool = True) -> tuple[DeviationCurve, TurnFit, np.ndarray]:
+    """An earlier day at sea of the vehicle of ``cfg`` (its ``sensors.ahrs.deviation_seed``): S3's circle for
+    ``circle_s`` (B..E, compass against gyro), then, with ``surface_mission``, S2's mission at the surface
+    (900 m legs on four headings: its straight legs are the compass box) flown with the circle's curve applied,
+    the vehicle tick learning A from the legs when the mission ends, as onboard. Noise seeds
+    ``seed + EARLIER_RUN_SEED_OFFSET`` (and + 1). Returns the curve, the circle's fit and the simulator's true
+    coefficients (rad). (A box of 500 m legs is too short for this vehicle: a 90 deg turn rate-limited to
+    0.8 deg/s takes 210 m and the line-of-sight guidance overshoots the corner by 50 deg.)"""
+    from sim.harness import Harness, MissionController
+    from sim.scenarios import s2_a_to_e, s3_circle
 
     if cfg.sensors.ahrs.deviation_seed < 0:
         raise ValueError("earlier_run_curve: sensors.ahrs.deviation_seed is -1 (a new vehicle every run): "
@@ -81,7 +86,19 @@ def earlier_run_curve(cfg: Config, seed: int, circle_s: float) -> tuple[Deviatio
     src = f"earlier run: S3 circle {circle_s:g} s, seed {seed + EARLIER_RUN_SEED_OFFSET}"
     fit = fit_turn(t, pm, pg, slow_knot_s=hc.slow_knot_s, hac_lag_bins=hc.hac_lag_bins, min_turns=hc.min_turns,
                    source=src)
-    return fit.curve, fit, np.array(h.world.sensors.ahrs.deviation_coeffs_rad, dtype=float)
+    truth = np.array(h.world.sensors.ahrs.deviation_coeffs_rad, dtype=float)
+    curve = fit.curve
+    if surface_mission:
+        from app.config import replace as cfg_replace
+
+        s2_cfg = cfg_replace(cfg, {"nav": {"heading_cal": {"learn_offset": True}}})
+        s2 = s2_a_to_e(s2_cfg)
+        mc = MissionController(s2_cfg, s2, steer_on="truth", record=False)
+        hb = Harness(s2_cfg, s2, seed=seed + EARLIER_RUN_SEED_OFFSET + 1, controller=mc, nav=("mains",),
+                     heading_cal=curve)
+        hb.run()
+        curve = hb.tick.heading_curve
+    return curve, fit, truth
 
 
 # --------------------------------------------------------------------------------------------------
@@ -92,7 +109,13 @@ def earlier_run_curve(cfg: Config, seed: int, circle_s: float) -> tuple[Deviatio
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("calibrate-heading", help="the AHRS heading deviation curve from a logged circle manoeuvre",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("log", help="a tlog with AHRS samples (the app's, the SITL's, hrc-auv simulate's)")
+    p.add_argument("log", nargs="?", default=None,
+                   help="a tlog with AHRS samples (the app's, the SITL's, hrc-auv simulate's)")
+    p.add_argument("--s3-sweep", action="store_true",
+                   help="no log: fly S3's circle in-process over V_c 0.1-0.3 m/s and the four quadrants (one vehicle "
+                        "per run) and table the fitted B..E against the simulator's, with the residual before and "
+                        "after (issue 13's test figure)")
+    p.add_argument("--circle-s", type=float, default=600.0, help="with --s3-sweep: the circle's length, s")
     p.add_argument("--start-s", type=float, default=None, help="window start, s (default: the circle found)")
     p.add_argument("--end-s", type=float, default=None, help="window end, s")
     p.add_argument("--merge", default=None, metavar="FILE",
@@ -183,6 +206,49 @@ def table(curve: DeviationCurve, truth: np.ndarray | None) -> str:
     return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows)
 
 
+SWEEP_CASES = tuple((v, b) for v in (0.1, 0.2, 0.3) for b in (30.0, 120.0, 210.0, 300.0))
+
+
+def s3_sweep(cfg: Config, circle_s: float, *, progress: bool = True) -> list[dict[str, Any]]:
+    """Each case of the S3 sweep flown in-process (seed = case number; its own vehicle), B..E fitted from the
+    circle's samples against the simulator's curve."""
+    from tqdm import tqdm
+
+    from tools.current_sweep import fly_s3
+
+    rows = []
+    for k, (v, beta) in enumerate(tqdm(SWEEP_CASES, desc="S3 sweep", unit="run", disable=not progress), start=1):
+        run = fly_s3(cfg, v, beta, 20.0 + circle_s, k)
+        fit = curve_from_samples(run.imu, cfg.nav.heading_cal, t0_s=20.0)
+        got, se = np.array(fit.curve.coeffs_rad), np.array(fit.curve.se_rad)
+        true = np.asarray(run.deviation_coeffs_rad)
+        rows.append({"V_c_mps": v, "beta_c_deg": beta, "seed": k, "turns": fit.turns,
+                     "true_deg": np.degrees(true).tolist(), "fit_deg": np.degrees(got).tolist(),
+                     "std_err_deg": np.degrees(se).tolist(), "err_deg": np.degrees(got[1:] - true[1:]).tolist(),
+                     "z": ((got[1:] - true[1:]) / se[1:]).tolist(),
+                     "residual_before_deg": math.degrees(float(np.std(fit.residual_before_rad))),
+                     "residual_after_deg": math.degrees(float(np.std(fit.residual_after_rad)))})
+    return rows
+
+
+def sweep_table(rows: list[dict[str, Any]]) -> str:
+    head = ["V_c m/s", "beta deg", "turns", "B err", "C err", "D err", "E err", "worst |z|", "resid before",
+            "resid after"]
+    body = [[f"{r['V_c_mps']:.1f}", f"{r['beta_c_deg']:.0f}", f"{r['turns']:.1f}",
+             *(f"{e:+.3f}" for e in r["err_deg"]), f"{max(abs(z) for z in r['z']):.1f}",
+             f"{r['residual_before_deg']:.3f}", f"{r['residual_after_deg']:.3f}"] for r in rows]
+    errs = np.array([r["err_deg"] for r in rows])
+    zs = np.array([r["z"] for r in rows])
+    body.append(["all", "", "", *(f"{v:.3f}" for v in np.sqrt(np.mean(errs ** 2, axis=0))), f"{np.max(np.abs(zs)):.1f}",
+                 f"{np.mean([r['residual_before_deg'] for r in rows]):.3f}",
+                 f"{np.mean([r['residual_after_deg'] for r in rows]):.3f}"])
+    rows_all = [head, *body]
+    widths = [max(len(r[j]) for r in rows_all) for j in range(len(head))]
+    lines = ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in rows_all]
+    return ("errors in deg (fit - simulator); 'all': RMS of the errors, the largest |error / std err|, mean "
+            "residuals\n" + "\n".join(lines))
+
+
 def run(args: argparse.Namespace) -> int:
     from app.nav.calibration_io import read_heading_calibration, write_heading_calibration
     from drivers.tlog import TlogError, read_tlog
@@ -192,6 +258,21 @@ def run(args: argparse.Namespace) -> int:
         cfg = load_config(args.config, profiles=args.profile)
     except ConfigError as e:
         raise ToolError(str(e)) from None
+    if args.s3_sweep:
+        if args.log is not None:
+            raise ToolError("--s3-sweep flies its own runs: give no log")
+        if not 120.0 <= args.circle_s <= 3600.0:
+            raise ToolError(f"--circle-s {args.circle_s}: allowed [120, 3600] s")
+        rows = s3_sweep(cfg, args.circle_s)
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "s3_sweep.json").write_text(json.dumps(rows, indent=2) + "\n")
+        print(f"S3 sweep, {args.circle_s:g} s circles (after the 20 s settle), {len(rows)} runs:")
+        print(sweep_table(rows))
+        print(f"\noutput: {out}/s3_sweep.json")
+        return 0
+    if args.log is None:
+        raise ToolError("give a log (LOG.tlog), or --s3-sweep")
     base = DeviationCurve()
     if args.merge is not None:
         try:

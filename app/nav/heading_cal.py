@@ -388,10 +388,16 @@ class LegFit:
 
 
 def straight_legs(t_s: NDArray[np.float64], heading_rad: NDArray[np.float64], rate_radps: NDArray[np.float64], *,
-                  max_rate_radps: float, min_leg_s: float) -> list[tuple[int, int]]:
-    """Index ranges ``[i0, i1)`` of the runs where the turn rate stays below ``max_rate_radps`` for at least
-    ``min_leg_s`` (the first ``min_leg_s / 3`` of each dropped: the heading settling after the turn)."""
-    ok = np.abs(rate_radps) <= max_rate_radps
+                  max_rate_radps: float, min_leg_s: float, smooth_s: float = 10.0) -> list[tuple[int, int]]:
+    """Index ranges ``[i0, i1)`` of the runs where the turn rate, averaged over ``smooth_s`` (the heading hold
+    wanders with the waves), stays below ``max_rate_radps`` for at least ``min_leg_s`` (the first
+    ``min_leg_s / 3`` of each dropped: the heading settling after the turn)."""
+    r = np.asarray(rate_radps, dtype=np.float64)
+    if smooth_s > 0.0 and r.size > 1:
+        dt = float(np.median(np.diff(t_s))) if r.size > 1 else 1.0
+        k = max(1, round(smooth_s / dt)) if dt > 0 else 1
+        r = np.convolve(np.nan_to_num(r, nan=np.inf), np.ones(k) / k, mode="same")
+    ok = np.abs(r) <= max_rate_radps
     legs: list[tuple[int, int]] = []
     i, n = 0, len(t_s)
     while i < n:
@@ -409,14 +415,15 @@ def straight_legs(t_s: NDArray[np.float64], heading_rad: NDArray[np.float64], ra
 
 
 def fit_legs(t_s: Any, heading_rad: Any, u_mps: Any, v_mps: Any, gps_vn_mps: Any, gps_ve_mps: Any,
-             legs: list[tuple[int, int]], *, hac_lag: int = 60, min_heading_spread_deg: float = 60.0,
+             legs: list[tuple[int, int]], *, hac_lag: int = 300, min_heading_spread_deg: float = 60.0,
              source: str = "straight legs (GPS velocity)") -> LegFit:
     """A from straight legs: per GPS fix, ``v_gps = R(psi - A) [u, v] + v_c + s R(psi) [u, v]`` linearised in
     A, with ``psi`` the heading corrected for B..E, ``[u, v]`` the estimator's speed through the water, the
     current ``v_c`` (constant over the legs) and a speed scale ``s`` fitted alongside. Legs on headings less
     than ``min_heading_spread_deg`` apart cannot tell A from the current across them: refused, saying so.
-    Standard error by Newey-West over ``hac_lag`` fixes (the current wanders and the GPS velocity's noise is
-    not quite white)."""
+    Standard error by Newey-West over ``hac_lag`` fixes: the current wanders (SPEC 3: Gauss-Markov, 600 s) and
+    along one leg its change across the track reads as A; over two S2 runs A came out 0.13 and 0.19 deg
+    from the truth, about twice a 60-fix lag's standard error, so the lag is half the current's time."""
     arrays = [np.asarray(a, dtype=np.float64) for a in (t_s, heading_rad, u_mps, v_mps, gps_vn_mps, gps_ve_mps)]
     idx = np.concatenate([np.arange(a, b) for a, b in legs]) if legs else np.zeros(0, dtype=np.int64)
     t, psi, u, v, vn, ve = (a[idx] for a in arrays)

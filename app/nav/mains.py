@@ -93,9 +93,17 @@ class Prm(IntEnum):
     BETA_C = 15
     FLOOR = 16
     RD0 = 17  # increment variances of the fed-back INS rows (u, v, x, y), RD0..RD0+3
+    SURGE_NL = 21  # 1: the surge follows the NLDM's surge force at the estimated speed (nav.surge_follows_speed)
+    U0 = 22  # the VDNM's operating point, m/s and rpm
+    N0 = 23
+    SC = 24  # the linear surge row: u_dot = c_u + a_u (u - u0) + b_n (n - n0), 1/s and per rpm
+    SA = 25
+    SB = 26
+    GATE_U = 27  # |u - u0| above this, m/s: the sway-yaw linearisation does not hold, its process noise
+    Q_OFF = 28  # ... times this
 
 
-N_PRM = int(Prm.RD0) + 4
+N_PRM = int(Prm.Q_OFF) + 1
 
 
 class Aux(IntEnum):
@@ -326,6 +334,43 @@ def kf_step_matrices(x: np.ndarray, P: np.ndarray, M: np.ndarray, hidx: np.ndarr
 
 
 @numba.njit(cache=True)
+def surge_force_n(u: float, n_rpm: float, p: np.ndarray) -> float:
+    """The NLDM's surge force of the propeller and the hull at water speed ``u`` (``vdnm.linearise_horizontal``'s
+    ``f_u`` at any point, not only the operating point)."""
+    n = n_rpm / 60.0
+    d = p[P3.PROPD]
+    va = (1.0 - p[P3.WAKE]) * u
+    thrust = (1.0 - p[P3.TDED]) * p[P3.RHO] * d**4 * (p[P3.KT0] * abs(n) * n - p[P3.KTS] * abs(n) * va / d)
+    return thrust + p[P3.XU] * u + p[P3.XUU] * abs(u) * u
+
+
+@numba.njit(cache=True)
+def off_operating_point(x: np.ndarray, P: np.ndarray, M: np.ndarray, p3: np.ndarray, prm: np.ndarray,
+                        u_prev: float, n_rpm: float, dT: float) -> None:
+    """Far from the VDNM's operating point (the full stop, a speed change): the surge row's prediction is
+    corrected to the NLDM's surge force at the estimated speed (an operating point that follows the speed:
+    the linear row alone coasts to -0.16 m/s with the thruster off, the vehicle to 0), its covariance by the
+    local slope; and once ``|u - u0|`` passes ``GATE_U`` the sway-yaw rows' process noise is inflated
+    (their ``N(u0)`` and rudder gain no longer hold)."""
+    m_u = p3[P3.M] - p3[P3.XUDOT]
+    a_lin = prm[24] + prm[25] * (u_prev - prm[22]) + prm[26] * (n_rpm - prm[23])
+    a_nl = surge_force_n(u_prev, n_rpm, p3) / m_u
+    x[S.U] += dT * (a_nl - a_lin)
+    h = 1e-4
+    slope = (surge_force_n(u_prev + h, n_rpm, p3) - surge_force_n(u_prev - h, n_rpm, p3)) / (2.0 * h * m_u)
+    f = 1.0 + dT * (slope - prm[25])
+    n = x.shape[0]
+    for j in range(n):
+        P[S.U, j] *= f
+    for i in range(n):
+        P[i, S.U] *= f
+    if abs(x[S.U] - prm[22]) > prm[27]:
+        k = prm[28] - 1.0
+        P[S.V, S.V] += k * M[2, S.V, S.V]
+        P[S.R, S.R] += k * M[2, S.R, S.R]
+
+
+@numba.njit(cache=True)
 def mains_step(x: np.ndarray, P: np.ndarray, ins: np.ndarray, aux: np.ndarray, cnt: np.ndarray,
                prm: np.ndarray, p3: np.ndarray, inputs: np.ndarray, k: int, M: np.ndarray, hidx: np.ndarray,
                hv: np.ndarray, psi0: float, zbuf: np.ndarray, innov: np.ndarray, svar: np.ndarray,
@@ -377,7 +422,10 @@ def mains_step(x: np.ndarray, P: np.ndarray, ins: np.ndarray, aux: np.ndarray, c
             else:
                 u[0] = aux[4]
                 u[1] = aux[5]
+            u_prev = x[S.U]
             predict(x, P, M, u, w1, W2[0])
+            if prm[21] != 0.0:
+                off_operating_point(x, P, M, p3, prm, u_prev, u[0], dT)
         aux[8] = u[0]
         aux[9] = u[1]
     aux[0] = t
@@ -594,6 +642,12 @@ class MainsFilter:
         self.prm[Prm.FLOOR] = 1e-12
         self.prm[Prm.RD0:Prm.RD0 + 4] = np.array([nz.r_du_ins_mps, nz.r_dv_ins_mps, nz.r_dpos_ins_m,
                                                    nz.r_dpos_ins_m]) ** 2
+        lin = self.vdnm.lin
+        self.prm[Prm.SURGE_NL] = 1.0 if nav.surge_follows_speed else 0.0
+        self.prm[Prm.U0], self.prm[Prm.N0] = lin.u0_mps, lin.n0_rpm
+        self.prm[Prm.SC], self.prm[Prm.SA], self.prm[Prm.SB] = lin.c_u, lin.a_u, lin.b_n
+        self.prm[Prm.GATE_U] = nav.off_point_gate_mps
+        self.prm[Prm.Q_OFF] = nav.off_point_q_factor
         self.p3[:] = pack3(self.vdnm.hydro)
         self.zbuf[:] = np.nan
         self.svar[:] = 1.0

@@ -17,6 +17,7 @@ import pytest
 from app.config import Config
 from app.messages import MissionCommand
 from app.mission import MissionState
+from app.nav.heading_cal import DeviationCurve
 from sim.harness import Harness, MissionController, RunResult
 from sim.scenarios import get_scenario
 from tools.cli import main
@@ -29,8 +30,33 @@ def s2_on_mains(cfg: Config) -> tuple[MissionController, SeedResult, RunResult]:
     # baseline beside it; the mission takes about 2410 s
     sc = get_scenario("S2", cfg).with_overrides(duration_s=2460.0)
     mc = MissionController(cfg, sc, steer_on="mains")
-    res = Harness(cfg, sc, seed=1, nav=["mains", "baseline"], controller=mc).run()
+    h = Harness(cfg, sc, seed=1, nav=["mains", "baseline"], controller=mc)
+    # a vehicle whose circle has calibrated B..E (here the simulator's own, to 0.02 deg as a circle gives
+    # them): at the end of the mission the tick learns A from the straight legs (issue 13)
+    true = h.world.sensors.ahrs.deviation_coeffs_rad
+    h.tick.heading_curve = DeviationCurve(coeffs_rad=(0.0, *map(float, true[1:])),
+                                          se_rad=(math.inf,) + (math.radians(0.02),) * 4,
+                                          identified=(False, True, True, True, True))
+    res = h.run()
+    _LEARNT["curve"], _LEARNT["true"] = h.tick.heading_curve, true
     return mc, evaluate_run(res, mc), res
+
+
+_LEARNT: dict[str, object] = {}
+
+
+@pytest.mark.slow(s=70)
+def test_s2_at_the_surface_teaches_the_vehicle_its_heading_offset_a_from_the_straight_legs(s2_on_mains) -> None:
+    curve, true = _LEARNT["curve"], _LEARNT["true"]
+    assert isinstance(curve, DeviationCurve)
+    # THEN A is identified from the legs (GPS velocity against the B..E-corrected heading), within 4 standard
+    # errors and 0.3 deg of the simulator's; B..E kept as they were
+    assert curve.identified == (True,) * 5
+    a, se = curve.coeffs_rad[0], curve.se_rad[0]
+    assert se < math.radians(0.2)
+    assert abs(a - true[0]) <= max(4.0 * se, 0.0), (math.degrees(a), math.degrees(true[0]), math.degrees(se))
+    assert abs(math.degrees(a - true[0])) < 0.3
+    assert curve.coeffs_rad[1:] == tuple(float(v) for v in true[1:])
 
 
 @pytest.mark.slow(s=70)
@@ -166,7 +192,9 @@ def test_evaluate_tool_aggregates_seeds_into_tables_json_csv_and_png(tmp_path: P
     wins = sum(s["mains_beats_baseline"] for s in rep["per_seed"])
     assert agg["mains_beats_baseline"] == {"seeds": 2, "wins": wins, "fraction": wins / 2}
     assert agg["ins_over_mains"]["seeds"] == 2 and agg["missions"]["completed"] == 0
-    assert [g["goal"].split()[0] for g in rep["goals"]] == ["MA-INS"] * 3
+    # the three of SPEC 14 for a dive, and the MA-INS's consistency (its position NEES against the 95 % band)
+    assert [g["goal"].split()[0] for g in rep["goals"]] == ["MA-INS"] * 4
+    assert "NEES" in rep["goals"][3]["goal"] and rep["aggregate"]["strategies"]["mains"]["nees"]["seeds"] == 2
     # and the tables, the CSV (a row per seed and strategy) and the plot are written
     assert "per seed:" in text and "over seeds" in text and "goals (SPEC 14):" in text
     rows = list(csv.DictReader((out / "evaluate.csv").open()))
