@@ -130,28 +130,35 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _coeffs_in(path: Path) -> np.ndarray | None:
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    coeffs = doc.get("heading_deviation_coeffs_rad") if isinstance(doc, dict) else None
+    if not (isinstance(coeffs, list) and len(coeffs) == 5):
+        return None
+    return np.array(coeffs, dtype=float)
+
+
 def _truth(args: argparse.Namespace) -> np.ndarray | None:
+    """The simulator's curve: ``--truth-summary``, else the first summary.json beside the log or in the SITL's
+    layout (OUT/app/run.tlog, OUT/sim/summary.json) that holds it (the app's own summary.json does not)."""
     if args.truth_summary:
         path = Path(args.truth_summary)
         if not path.is_file():
             raise ToolError(f"--truth-summary {path}: no such file")
-    else:  # beside the log, or the SITL's layout (OUT/app/run.tlog, OUT/sim/summary.json)
-        log = Path(args.log)
-        path = next((p for p in (log.parent / "summary.json", log.parent.parent / "sim" / "summary.json")
-                     if p.is_file()), log.parent / "summary.json")
-        if not path.is_file():
-            return None
-    try:
-        doc = json.loads(path.read_text())
-    except (OSError, ValueError) as e:
-        raise ToolError(f"--truth-summary {path}: not readable JSON ({e})") from None
-    coeffs = doc.get("heading_deviation_coeffs_rad") if isinstance(doc, dict) else None
-    if coeffs is None and isinstance(doc, dict):
-        coeffs = (doc.get("sensors") or {}).get("heading_deviation_coeffs_rad") if isinstance(
-            doc.get("sensors"), dict) else None
-    if not (isinstance(coeffs, list) and len(coeffs) == 5):
-        return None
-    return np.array(coeffs, dtype=float)
+        found = _coeffs_in(path)
+        if found is None:
+            raise ToolError(f"--truth-summary {path}: no heading_deviation_coeffs_rad (5 numbers) in it")
+        return found
+    log = Path(args.log)
+    for p in (log.parent / "summary.json", log.parent.parent / "sim" / "summary.json"):
+        if p.is_file():
+            found = _coeffs_in(p)
+            if found is not None:
+                return found
+    return None
 
 
 def write_png(path: Path, fit: TurnFit, curve: DeviationCurve, truth: np.ndarray | None, title: str) -> None:

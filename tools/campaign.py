@@ -313,35 +313,15 @@ def load_spec(path: str | Path, cfg: Config) -> Spec:
 # --------------------------------------------------------------------------------------------------
 
 
-def _run_seed_calibrated(job: SeedJob, noise: FilterNoise) -> SeedResult:
-    """``tools.evaluate.run_seed`` with a noise calibration given to the MA-INS (``Harness(nav_noise=...)``):
-    the same run otherwise. (``SeedJob`` has no calibration field yet; once it has, this goes.)"""
-    from sim.harness import Harness, MissionController
-    from tools import evaluate
-
-    t0 = time.perf_counter()
-    # evaluate's per-seed config (its circle and heading options; a campaign leaves them at their defaults)
-    cfg, sc, curve = evaluate._seed_config(job) if hasattr(evaluate, "_seed_config") else (job.cfg, job.scenario,
-                                                                                          None)
-    controller = None
-    if sc.schedule is None:
-        controller = MissionController(cfg, sc, steer_on=job.steer_on, record=False)
-    extra: dict[str, Any] = {"heading_cal": curve} if curve is not None else {}
-    harness = Harness(cfg, sc, seed=job.seed, nav=job.nav, controller=controller,
-                      nav_current_speed_mps=job.nav_vc0_mps, nav_current_dir_deg=job.nav_beta_c_deg,
-                      nav_noise=noise, **extra)
-    out = evaluate.evaluate_run(harness.run(), controller, gap_min_s=job.gap_min_s)
-    out.summary["wall_time_s"] = round(time.perf_counter() - t0, 3)
-    return out
-
-
 def run_task(task: CampaignTask) -> dict[str, Any]:
     """Fly one run (module level, so it pickles by reference): its per-seed summary, who ran it, how long the
     run itself took (the bench subtracts it from the task's wall time). Exceptions go back to the client."""
+    from dataclasses import replace as dc_replace
+
     from tools.evaluate import run_seed
 
     t0 = time.perf_counter()
-    res = run_seed(task.job) if task.noise is None else _run_seed_calibrated(task.job, task.noise)
+    res = run_seed(task.job if task.noise is None else dc_replace(task.job, nav_noise=task.noise))
     return {"run_id": task.run_id, "summary": res.summary, "run_wall_s": time.perf_counter() - t0,
             "host": f"{socket.gethostname()}:{os.getpid()}"}
 

@@ -157,6 +157,7 @@ class SeedJob:
     circle_s: float | None = None
     heading_cal: str = "paper"
     earlier_circle_s: float = 600.0
+    nav_noise: Any = None  # an EM calibration for the MA-INS (app.nav.calibration_data.FilterNoise), or None
 
 
 @dataclass
@@ -344,7 +345,7 @@ def run_seed(job: SeedJob) -> SeedResult:
                                        current_id=job.circle_s is not None)
     harness = Harness(cfg, sc, seed=job.seed, nav=job.nav, controller=controller,
                       nav_current_speed_mps=job.nav_vc0_mps, nav_current_dir_deg=job.nav_beta_c_deg,
-                      heading_cal=curve)
+                      heading_cal=curve, nav_noise=job.nav_noise)
     res = harness.run()
     out = evaluate_run(res, controller, gap_min_s=job.gap_min_s)
     used = harness.tick.heading_curve
