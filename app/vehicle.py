@@ -61,6 +61,7 @@ from app.nav.heading_cal import (
     fit_legs,
     fit_turn,
     straight_legs,
+    turn_start_s,
 )
 from app.pilot import Pilot
 
@@ -532,7 +533,8 @@ class VehicleTick:
             imu = correct_imu(imu, self.heading_curve)
         if self.circle.active and self.cfg.nav.heading_cal.learn:
             if self._turn is None or self._turn_start_s != self.circle.t_start_s:  # a circle (re)started
-                self._turn, self._turn_start_s = TurnAccumulator(), self.circle.t_start_s
+                begin = turn_start_s(self.circle.t_start_s, self.cfg.nav.current_id.settle_s)
+                self._turn, self._turn_start_s = TurnAccumulator(t_begin_s=begin), self.circle.t_start_s
             self._turn.add(raw)
         fix = self._place(t, gps, depth)
         if fix is not None:

@@ -252,6 +252,10 @@ def evaluate_run(res: RunResult, controller: MissionController | None = None, *,
             "figure_distance_m": dist, "final_error_m": m.final_error_m,
             "final_error_pct_distance": m.final_error_pct_distance, "rms_error_m": m.rms_error_m,
             "max_error_m": m.max_error_m, "cep95_m": m.cep95_m, "ks": None,
+            # the current speed (S4's figures): when it stays within 10 % of the truth, its second-half mean
+            "current_settle_10pct_s": m.current_speed_settling_10pct_s,
+            "current_mean_2nd_half_mps": m.current_speed_mean_second_half_mps,
+            "current_true_mean_2nd_half_mps": m.current_speed_true_mean_second_half_mps,
         }
         if with_ks:
             rec["ks"] = _ks_record(np.column_stack((n[k_fix[use_fix]], e[k_fix[use_fix]])), gps_ne[use_fix])

@@ -158,6 +158,15 @@ def correct_imu(imu: ImuSample, curve: DeviationCurve) -> ImuSample:
 # --------------------------------------------------------------------------------------------------
 
 
+def turn_start_s(circle_start_s: float, settle_s: float, bin_s: float = 1.0) -> float:
+    """Where a circle's binning begins: after the turn settles, on a whole bin of the timeline. The start time
+    is taken to the hundredth of a second the log writes it with, so the replay of a run, which enters the
+    circle at the logged time, bins exactly the samples the vehicle did (one sample more or less moved the
+    curve by a few micro-radians and the replayed estimate by millimetres)."""
+    t = round(circle_start_s, 2) + settle_s
+    return math.ceil(t / bin_s - 1e-9) * bin_s
+
+
 @dataclass
 class TurnAccumulator:
     """Bins a stream of AHRS samples into ``bin_s`` means of (compass heading unwrapped, gyro-integrated
@@ -165,6 +174,7 @@ class TurnAccumulator:
     (a 30-minute circle is 1800 bins, not 180 000 samples)."""
 
     bin_s: float = 1.0
+    t_begin_s: float = -math.inf  # samples before this are not taken
     t0_s: float = math.nan
     _last_t: float = math.nan
     _last_rate: float = math.nan
@@ -180,6 +190,8 @@ class TurnAccumulator:
 
     def add(self, imu: ImuSample) -> None:
         t = imu.t_s
+        if t < self.t_begin_s:
+            return
         _p, q, r = imu.gyro_frd_radps
         ph, th = imu.roll_rad, imu.pitch_rad
         # Euler heading rate from the body rates (zyx): the gyro's measure of the true turn

@@ -67,3 +67,8 @@ def test_a_ground_station_flies_a_waiting_vehicle_and_reads_the_current_identifi
     again = read_heading_calibration(out / "heading_calibration.toml")
     for i in range(1, 5):
         assert abs(again.coeffs_rad[i] - kept.coeffs_rad[i]) <= 2.0 * kept.se_rad[i], (i, again, kept)
+    # and the replay of the log learns the same curve at the same sample: the estimates after it are the logged
+    rep = subprocess.run(hrc("replay", str(tmp_path / "sitl" / "app" / "run.tlog"), "--check", "--json", "--out",
+                             str(tmp_path / "replay"), "--no-plot"), capture_output=True, text=True, cwd=ROOT,
+                         timeout=300)
+    assert rep.returncode == 0, (rep.stdout[-2000:], rep.stderr[-2000:])
