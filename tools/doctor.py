@@ -180,6 +180,21 @@ def check_app(cfg: Any) -> Row:
 # --------------------------------------------------------------------------------------------------
 
 
+async def _drain(dev: Any, gen: Any, timeout_s: float, enough: Any) -> None:
+    """Read a device's stream until ``enough(item)`` says so or ``timeout_s`` passes; the device closed after."""
+    try:
+        async with asyncio.timeout(timeout_s):
+            async for item in gen:
+                if enough(item):
+                    break
+    except TimeoutError:
+        pass
+    finally:
+        dev.close()
+        with contextlib.suppress(Exception):
+            await gen.aclose()
+
+
 async def check_mti(cfg: Any) -> list[Row]:
     from drivers.mti import MtiDevice, MtiEventKind
 
@@ -200,20 +215,13 @@ async def check_mti(cfg: Any) -> list[Row]:
     dev.on_event = on_event
     samples: list[Any] = []
     wall: list[float] = []
-    gen = dev.samples()
-    try:
-        async with asyncio.timeout(MTI_TIMEOUT_S):
-            async for s in gen:
-                samples.append(s)
-                wall.append(time.monotonic())
-                if wall[-1] - wall[0] >= MTI_MEASURE_S:
-                    break
-    except TimeoutError:
-        pass
-    finally:
-        dev.close()
-        with contextlib.suppress(Exception):
-            await gen.aclose()
+
+    def enough(s: Any) -> bool:
+        samples.append(s)
+        wall.append(time.monotonic())
+        return wall[-1] - wall[0] >= MTI_MEASURE_S
+
+    await _drain(dev, dev.samples(), MTI_TIMEOUT_S, enough)
     rows = [Row("MTi found", OK, f"{port} ({uri})")]
     info = dev.info
     if info is None or not samples:
@@ -293,19 +301,12 @@ async def check_gps(cfg: Any) -> GpsResult:
                               "plug the GPS's USB serial adapter in; `ls -l /dev/hrc-auv-gps` should point at a "
                               "ttyUSB: fill the GPS rule of config/deploy/99-hrc-auv.rules from `udevadm info`")])
     fixes: list[Any] = []
-    gen = dev.fixes()
-    try:
-        async with asyncio.timeout(GPS_TIMEOUT_S):
-            async for f in gen:
-                fixes.append(f)
-                if len(fixes) >= GPS_FIXES:
-                    break
-    except TimeoutError:
-        pass
-    finally:
-        dev.close()
-        with contextlib.suppress(Exception):
-            await gen.aclose()
+
+    def enough_fixes(f: Any) -> bool:
+        fixes.append(f)
+        return len(fixes) >= GPS_FIXES
+
+    await _drain(dev, dev.fixes(), GPS_TIMEOUT_S, enough_fixes)
     c = dev.stats.nmea
     types = ",".join(sorted(dev.combiner.expected_types())) or "-"
     value = f"{c.good} good ({types}), {c.bad_checksum} bad checksum, {dev.stats.bytes_received} bytes"

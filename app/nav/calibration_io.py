@@ -232,23 +232,30 @@ def parse_calibration(text: str, source: str = "<calibration>") -> Calibration:
                        measurement_names=names("measurement_names", R.shape[0]))
 
 
-def write_calibration(path: str | Path, cal: Calibration) -> None:
-    """Write ``cal`` to ``path`` (file I/O: the thin wrapper of ``format_calibration``)."""
-    text = format_calibration(cal)
+def _write_whole(path: str | Path, text: str) -> None:
     p = Path(path)
     tmp = p.with_name(p.name + ".tmp")
     tmp.write_text(text, encoding="utf-8")
     tmp.replace(p)  # never leave a half-written calibration behind
 
 
-def read_calibration(path: str | Path) -> Calibration:
-    """Read and validate a calibration file; a missing or bad file raises ``CalibrationError``."""
+def _read(path: str | Path, error: type[ValueError], what: str) -> tuple[str, str]:
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        return p.read_text(encoding="utf-8"), str(p)
     except OSError as e:
-        raise CalibrationError(f"{p}: cannot read calibration ({e.strerror or e})") from None
-    return parse_calibration(text, source=str(p))
+        raise error(f"{p}: cannot read {what} ({e.strerror or e})") from None
+
+
+def write_calibration(path: str | Path, cal: Calibration) -> None:
+    """Write ``cal`` to ``path`` (file I/O: the thin wrapper of ``format_calibration``)."""
+    _write_whole(path, format_calibration(cal))
+
+
+def read_calibration(path: str | Path) -> Calibration:
+    """Read and validate a calibration file; a missing or bad file raises ``CalibrationError``."""
+    text, source = _read(path, CalibrationError, "calibration")
+    return parse_calibration(text, source=source)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -258,18 +265,10 @@ def read_calibration(path: str | Path) -> Calibration:
 
 def write_heading_calibration(path: str | Path, curve: DeviationCurve) -> None:
     """Write ``curve`` to ``path``, whole and renamed into place (a vehicle's calibration outlives runs)."""
-    text = format_heading_cal(curve)
-    p = Path(path)
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(p)
+    _write_whole(path, format_heading_cal(curve))
 
 
 def read_heading_calibration(path: str | Path) -> DeviationCurve:
     """Read and check a heading calibration; a missing or bad file raises ``HeadingCalError``."""
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as e:
-        raise HeadingCalError(f"{p}: cannot read the heading calibration ({e.strerror or e})") from None
-    return parse_heading_cal(text, source=str(p))
+    text, source = _read(path, HeadingCalError, "the heading calibration")
+    return parse_heading_cal(text, source=source)
