@@ -254,6 +254,7 @@ def evaluate_run(res: RunResult, controller: MissionController | None = None, *,
             "max_error_m": m.max_error_m, "cep95_m": m.cep95_m, "ks": None,
             # the current speed (S4's figures): when it stays within 10 % of the truth, its second-half mean
             "current_settle_10pct_s": m.current_speed_settling_10pct_s,
+            "current_first_10pct_s": m.current_speed_first_10pct_s,
             "current_mean_2nd_half_mps": m.current_speed_mean_second_half_mps,
             "current_true_mean_2nd_half_mps": m.current_speed_true_mean_second_half_mps,
         }

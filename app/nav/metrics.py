@@ -62,6 +62,8 @@ class StrategyMetrics:
     current_dir_error_final_deg: float
     current_dir_error_rms_deg: float
     current_speed_settling_10pct_s: float
+    # the first time within 10 % (SPEC 14's S4 figure read the lenient way; the settling above is the strict one)
+    current_speed_first_10pct_s: float = math.nan
 
     def to_dict(self) -> dict[str, float | int | str | None]:
         """JSON-ready (non-finite numbers become None)."""
@@ -100,7 +102,7 @@ def strategy_metrics(strategy: str, t_s: np.ndarray, est_north_m: np.ndarray, es
     dist = distance_travelled_m(tn, te)
     finite = err[np.isfinite(err)]
     nan = math.nan
-    cs_err_final = cs_err_rms = cs_mean = cs_true_mean = cd_final = cd_rms = settle = nan
+    cs_err_final = cs_err_rms = cs_mean = cs_true_mean = cd_final = cd_rms = settle = first = nan
     if est_current_speed_mps is not None and true_current_speed_mps is not None:
         cs = np.asarray(est_current_speed_mps, float)
         ct = np.asarray(true_current_speed_mps, float)
@@ -113,6 +115,8 @@ def strategy_metrics(strategy: str, t_s: np.ndarray, est_north_m: np.ndarray, es
         cs_true_mean = float(np.mean(ct[half]))
         if np.all(np.isfinite(cs)):
             settle = settling_time_s(t - t[0], cs, ct, 0.10)
+            within = np.flatnonzero(np.abs(cs - ct) <= 0.10 * np.abs(ct))
+            first = float(t[within[0]] - t[0]) if within.size else math.inf
     if est_current_dir_rad is not None and true_current_dir_rad is not None:
         dd = np.degrees(wrap_rad(np.asarray(est_current_dir_rad, float) - np.asarray(true_current_dir_rad, float)))
         cd_final = _last_finite(dd)
@@ -128,7 +132,7 @@ def strategy_metrics(strategy: str, t_s: np.ndarray, est_north_m: np.ndarray, es
         current_speed_error_final_mps=cs_err_final, current_speed_error_rms_mps=cs_err_rms,
         current_speed_mean_second_half_mps=cs_mean, current_speed_true_mean_second_half_mps=cs_true_mean,
         current_dir_error_final_deg=cd_final, current_dir_error_rms_deg=cd_rms,
-        current_speed_settling_10pct_s=settle,
+        current_speed_settling_10pct_s=settle, current_speed_first_10pct_s=first,
     )
 
 

@@ -38,6 +38,12 @@ def test_current_figures_and_settling() -> None:
     m = strategy_metrics("mains", t, z, z, z, z, est, est_dir, true_speed, true_dir)
     # within 10 % (0.02) once 0.1 exp(-t/20) <= 0.02: t >= 20 ln 5 = 32.2 s
     assert m.current_speed_settling_10pct_s == pytest.approx(20.0 * math.log(5.0), abs=0.5)
+    # monotone here, so the first time within 10 % is the settling time
+    assert m.current_speed_first_10pct_s == pytest.approx(m.current_speed_settling_10pct_s)
+    # an estimate that comes within 10 % at 10 s and leaves again: first 10 s, never settled
+    bump = np.where((t >= 10.0) & (t < 50.0), 0.2, 0.1)
+    m2 = strategy_metrics("mains", t, z, z, z, z, bump, est_dir, true_speed, true_dir)
+    assert m2.current_speed_first_10pct_s == pytest.approx(10.0) and m2.current_speed_settling_10pct_s == math.inf
     assert m.current_speed_error_final_mps == pytest.approx(est[-1] - 0.2)
     assert m.current_dir_error_final_deg == pytest.approx(2.0)
     assert m.current_speed_mean_second_half_mps == pytest.approx(np.mean(est[len(t) // 2:]))
