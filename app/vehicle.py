@@ -615,7 +615,7 @@ class VehicleTick:
             return None
         cols = np.array(self._legs, dtype=float).T
         t, psi, u, v, vn, ve, r = cols
-        legs = straight_legs(t, psi, r, max_rate_radps=math.radians(hc.leg_max_rate_degps), min_leg_s=hc.leg_min_s)
+        legs = straight_legs(t, r, max_rate_radps=math.radians(hc.leg_max_rate_degps), min_leg_s=hc.leg_min_s)
         try:
             fit = fit_legs(t, psi, u, v, vn, ve, legs)
         except HeadingCalError as e:

@@ -22,6 +22,7 @@ import argparse
 import json
 import math
 from collections.abc import Iterable
+from dataclasses import replace as dc_replace
 from pathlib import Path
 from typing import Any
 
@@ -73,19 +74,10 @@ def earlier_run_curve(cfg: Config, seed: int, circle_s: float, *,
     sc = s3_circle(cfg)
     settle = sc.schedule.segments[1][0] if sc.schedule is not None and len(sc.schedule.segments) > 1 else 20.0
     sc = sc.with_overrides(duration_s=settle + circle_s)
-    acc = TurnAccumulator()
-
-    def take(ctx: Any, _cmd: Any) -> None:
-        if ctx.t_s >= settle:
-            acc.add(ctx.imu)
-
     h = Harness(cfg, sc, seed=seed + EARLIER_RUN_SEED_OFFSET)
-    h.run(hooks=(take,))
-    hc = cfg.nav.heading_cal
-    t, pm, pg = acc.arrays()
-    src = f"earlier run: S3 circle {circle_s:g} s, seed {seed + EARLIER_RUN_SEED_OFFSET}"
-    fit = fit_turn(t, pm, pg, slow_knot_s=hc.slow_knot_s, hac_lag_bins=hc.hac_lag_bins, min_turns=hc.min_turns,
-                   source=src)
+    res = h.run()
+    fit = curve_from_samples(res.imu, cfg.nav.heading_cal, t0_s=settle,
+                             source=f"earlier run: S3 circle {circle_s:g} s, seed {seed + EARLIER_RUN_SEED_OFFSET}")
     truth = np.array(h.world.sensors.ahrs.deviation_coeffs_rad, dtype=float)
     curve = fit.curve
     if surface_mission:
@@ -299,7 +291,7 @@ def run(args: argparse.Namespace) -> int:
     from datetime import UTC, datetime
 
     curve = base.merged(fit.curve)
-    curve = replace_meta(curve, source_log=str(args.log), date=datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"))
+    curve = dc_replace(curve, source_log=str(args.log), date=datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"))
     truth = _truth(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -322,12 +314,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"\noutput: {out}/ (heading_calibration.toml, heading_cal.json"
           + ("" if args.no_plot else ", heading_cal.png") + ")")
     return 0
-
-
-def replace_meta(curve: DeviationCurve, **kw: Any) -> DeviationCurve:
-    from dataclasses import replace as dc_replace
-
-    return dc_replace(curve, **kw)
 
 
 __all__ = ["EARLIER_RUN_SEED_OFFSET", "curve_from_samples", "earlier_run_curve", "register"]

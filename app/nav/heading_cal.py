@@ -235,9 +235,6 @@ class TurnAccumulator:
             pg.append(a[3] / a[0])
         return np.array(t), np.array(pm), np.array(pg)
 
-    @property
-    def turned_rad(self) -> float:
-        return abs(self._psi_gyro)
 
 
 def _spline_basis(t: NDArray[np.float64], knot_s: float) -> NDArray[np.float64]:
@@ -249,16 +246,21 @@ def _spline_basis(t: NDArray[np.float64], knot_s: float) -> NDArray[np.float64]:
     return BSpline.design_matrix(np.clip(t, t0, t1), knots, 3).toarray()
 
 
-def _hac_cov(X: NDArray[np.float64], e: NDArray[np.float64], lag: int) -> NDArray[np.float64]:
+def _hac_cov(X: NDArray[np.float64], e: NDArray[np.float64], lag: int,
+             blocks: tuple[slice, ...] | None = None) -> NDArray[np.float64]:
     """Newey-West covariance of an OLS fit: the residual is coloured (the heading's Gauss-Markov error and
-    the gyro bias, what the spline did not take), so the plain OLS standard errors would be too small."""
+    the gyro bias, what the spline did not take; the current's wander along the legs), so the plain OLS
+    standard errors would be too small. ``blocks``: rows stacked from separate series (north, east), each in
+    time order, lagged within itself only."""
     XtX_inv = np.linalg.pinv(X.T @ X)
-    Xe = X * e[:, None]
-    S = Xe.T @ Xe
-    for j in range(1, min(lag, len(e) - 1) + 1):
-        w = 1.0 - j / (lag + 1.0)
-        G = Xe[j:].T @ Xe[:-j]
-        S += w * (G + G.T)
+    S = np.zeros((X.shape[1], X.shape[1]))
+    for block in blocks or (slice(0, len(e)),):
+        Xe = X[block] * e[block, None]
+        S += Xe.T @ Xe
+        for j in range(1, min(lag, Xe.shape[0] - 1) + 1):
+            w = 1.0 - j / (lag + 1.0)
+            G = Xe[j:].T @ Xe[:-j]
+            S += w * (G + G.T)
     return XtX_inv @ S @ XtX_inv
 
 
@@ -399,7 +401,7 @@ class LegFit:
     n_fixes: int
 
 
-def straight_legs(t_s: NDArray[np.float64], heading_rad: NDArray[np.float64], rate_radps: NDArray[np.float64], *,
+def straight_legs(t_s: NDArray[np.float64], rate_radps: NDArray[np.float64], *,
                   max_rate_radps: float, min_leg_s: float, smooth_s: float = 10.0) -> list[tuple[int, int]]:
     """Index ranges ``[i0, i1)`` of the runs where the turn rate, averaged over ``smooth_s`` (the heading hold
     wanders with the waves), stays below ``max_rate_radps`` for at least ``min_leg_s`` (the first
@@ -470,17 +472,7 @@ def fit_legs(t_s: Any, heading_rad: Any, u_mps: Any, v_mps: Any, gps_vn_mps: Any
     X[:n, 3], X[n:, 3] = wn, we  # speed scale
     beta, *_ = np.linalg.lstsq(X, y, rcond=None)
     e = y - X @ beta
-    # HAC on the stacked rows, lags within each axis's time order
-    XtX_inv = np.linalg.pinv(X.T @ X)
-    S = np.zeros((4, 4))
-    for block in (slice(0, n), slice(n, 2 * n)):
-        Xe = X[block] * e[block, None]
-        S += Xe.T @ Xe
-        for j in range(1, min(hac_lag, n - 1) + 1):
-            w = 1.0 - j / (hac_lag + 1.0)
-            G = Xe[j:].T @ Xe[:-j]
-            S += w * (G + G.T)
-    cov = XtX_inv @ S @ XtX_inv
+    cov = _hac_cov(X, e, hac_lag, blocks=(slice(0, n), slice(n, 2 * n)))
     se_a = float(math.sqrt(max(cov[0, 0], 0.0)))
     curve = DeviationCurve(coeffs_rad=(float(beta[0]), 0.0, 0.0, 0.0, 0.0), se_rad=(se_a,) + (math.inf,) * 4,
                            identified=(True, False, False, False, False), sources=(source, "", "", "", ""),

@@ -178,7 +178,7 @@ def test_a_comes_out_of_a_compass_box_with_the_current_and_the_speed_scale_besid
 
     rng = np.random.default_rng(3)
     t, psi, u, v, vn, ve, rate = _box(rng, math.radians(0.4), (0.0, 90.0, 180.0, 270.0))
-    legs = straight_legs(t, psi, rate, max_rate_radps=0.005, min_leg_s=60.0)
+    legs = straight_legs(t, rate, max_rate_radps=0.005, min_leg_s=60.0)
     assert len(legs) == 4
     fit = fit_legs(t, psi, u, v, vn, ve, legs)
     a, se = fit.curve.coeffs_rad[0], fit.curve.se_rad[0]
@@ -195,6 +195,6 @@ def test_parallel_legs_cannot_tell_a_from_the_current_and_say_so() -> None:
 
     rng = np.random.default_rng(4)
     t, psi, u, v, vn, ve, rate = _box(rng, 0.0, (10.0, 190.0))
-    legs = straight_legs(t, psi, rate, max_rate_radps=0.005, min_leg_s=60.0)
+    legs = straight_legs(t, rate, max_rate_radps=0.005, min_leg_s=60.0)
     with pytest.raises(HeadingCalError, match="within 0 deg of parallel"):
         fit_legs(t, psi, u, v, vn, ve, legs)
