@@ -414,6 +414,12 @@ class MtiLinkConfig(Section):
                                gt=0.05, le=60.0)
     reconnect_interval_s: float = P(0.5, "s", "wait between attempts to reopen a lost MTi port", gt=0.0,
                                     le=60.0)
+    # A corrupted length byte claims up to 2 kB (an extended length): the decoder would hold the frames after
+    # it, or in Config state (the device silent) the acknowledgement, until that many bytes came. Streaming at
+    # 115200 Bd the bytes of one frame come back to back (a USB adapter's latency timer delays them by at most
+    # 16 ms), so a frame whose rest has not come for this long never will.
+    partial_frame_timeout_s: float = P(0.05, "s", "a partial Xbus frame with no byte for this long is judged "
+                                       "truncated and its bytes searched again for frames", gt=0.001, le=1.0)
 
 
 class ActuatorPwmConfig(Section):

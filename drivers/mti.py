@@ -90,6 +90,7 @@ class MtiStats(LinkCounters):
     device_reboots: int = 0
     samples: int = 0
     bad_payloads: int = 0  # checksum-valid MTData2 that does not decode (or lacks time/orientation)
+    partial_frames_flushed: int = 0  # partial frames whose rest never came (MtiLinkConfig.partial_frame_timeout_s)
     xbus: XbusCounters = field(default_factory=XbusCounters)
 
 
@@ -114,11 +115,12 @@ class _Link:
     """One open port: the stream pair, the shared decoder, frames decoded but not yet consumed."""
 
     def __init__(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, decoder: XbusStreamDecoder,
-                 stats: MtiStats) -> None:
+                 stats: MtiStats, partial_frame_timeout_s: float) -> None:
         self.reader = reader
         self.writer = writer
         self.decoder = decoder
         self.stats = stats
+        self.partial_frame_timeout_s = partial_frame_timeout_s
         self.frames: deque[XbusFrame] = deque()
 
     def send(self, mid: int, data: bytes = b"") -> None:
@@ -127,10 +129,17 @@ class _Link:
     async def read_frames(self, timeout_s: float) -> None:
         """Wait up to ``timeout_s`` for bytes and decode them into ``frames``. Raises TimeoutError, or
         _LinkLostError when the port failed or ended."""
+        # a partial frame held: wait only as long as its rest can take (MtiLinkConfig.partial_frame_timeout_s)
+        partial = self.decoder.buffered_bytes > 0 and self.partial_frame_timeout_s < timeout_s
         try:
-            async with asyncio.timeout(timeout_s):
+            async with asyncio.timeout(self.partial_frame_timeout_s if partial else timeout_s):
                 data = await self.reader.read(READ_CHUNK_BYTES)
         except TimeoutError:
+            if partial:
+                # its rest is not coming: judge it (truncated) and take the frames hidden in the bytes it claimed
+                self.stats.partial_frames_flushed += 1
+                self.frames.extend(self.decoder.finish())
+                return
             raise
         except OSError as e:  # serial.SerialException is an OSError
             raise _LinkLostError(str(e) or type(e).__name__) from None
@@ -312,7 +321,7 @@ class MtiDevice:
             if ser is not None:
                 with contextlib.suppress(OSError):
                     ser.reset_input_buffer()  # bytes queued before we listened are stale
-            link = _Link(reader, writer, self.decoder, self.stats)
+            link = _Link(reader, writer, self.decoder, self.stats, self.cfg.partial_frame_timeout_s)
             self._link = link
             try:
                 while not self._closing:

@@ -295,3 +295,45 @@ def test_refused_configuration_is_reported_once_and_retried(tmp_path: Path) -> N
     assert [e.kind for e in events] == [MtiEventKind.CONFIG_FAILED]
     assert events[0].detail == "SET_OUTPUT_CONFIGURATION refused: Error 0x21 INVALID_PARAMETER"
     assert dev.stats.config_failures >= 3 and dev.stats.connects == 0
+
+
+def test_a_corrupted_length_byte_does_not_hold_the_next_sample(tmp_path: Path) -> None:
+    """Line noise on the length byte makes a frame claim up to 254 bytes more than it has: the decoder would
+    hold the next sample (or, in Config state, an acknowledgement) until that many bytes came, and with the
+    device silent after it, the stale timer would fire. The partial frame is judged truncated after
+    ``partial_frame_timeout_s`` and the sample hidden in the bytes it claimed is delivered."""
+    async def run() -> tuple[Rig, list[float], float]:
+        rig = Rig(tmp_path, seed=3)
+        await rig.emu.start()
+        consumer = asyncio.create_task(rig.consume())
+        loop = asyncio.get_running_loop()
+        await rig.until(lambda: rig.dev.measuring)
+        samples = iter(rig.todo)
+        for _ in range(20):
+            assert rig.emu.send_sample(next(samples))
+            await asyncio.sleep(1 / RATE_HZ)
+        await rig.until(lambda: len(rig.got) == 20)
+        bad = bytearray(encode_imu_sample(next(samples)))
+        bad[3] = 0xFE  # the length byte hit: 0xFE bytes of data claimed
+        assert rig.emu._write(bytes(bad))
+        last = next(samples)
+        assert rig.emu.send_sample(last)
+        t_sent = loop.time()
+        arrived = []
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(0.4):  # less than the stale timeout (0.5 s): nothing else comes
+                while len(rig.got) < 21:
+                    await asyncio.sleep(0.002)
+                arrived.append(loop.time() - t_sent)
+        rig.dev.close()
+        await asyncio.wait_for(consumer, TIMEOUT_S)
+        rig.emu.close()
+        return rig, arrived, last.t_s
+
+    rig, arrived, last_t_s = asyncio.run(run())
+    assert arrived, "the sample after the corrupted frame was held back"
+    assert arrived[0] < 0.3
+    assert rig.got[20].sample_time_fine == sample_time_fine_of(last_t_s)  # that sample, not the bad one
+    st = rig.dev.stats
+    assert (st.xbus.truncated, st.partial_frames_flushed, st.stale_timeouts) == (1, 1, 0)
+    assert rig.kinds() == [MtiEventKind.CONNECTED]
