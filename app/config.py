@@ -306,6 +306,20 @@ class NavConfig(Section):
                                   gt=0.0, le=5.0)
     off_point_q_factor: float = P(100.0, "-", "sway and yaw-rate process noise multiplied by this beyond the gate",
                                   ge=1.0, le=1e6)
+    # Error states (issue 13, NEES): the AHRS heading error and the GPS error are slow Gauss-Markov processes
+    # (SPEC 4), which the paper's filter takes for white noise, 100 and 1 times a second: it then believes
+    # the average of thousands of correlated readings, and its covariance is 10 times too small.
+    bias_states: bool = Field(True, description="the MA-INS carries the AHRS heading error, the GPS error "
+                              "(north, east) as first-order Gauss-Markov states and the current across beta_c")
+    heading_bias_std_deg: float = P(0.35, "deg", "stationary std of the AHRS heading error state: SPEC 4's 0.3 deg "
+                                    "Gauss-Markov and the learnt curve's residual (0.18 deg RMS, issue 13)",
+                                    gt=0.0, le=30.0)
+    heading_bias_time_s: float = P(300.0, "s", "correlation time of the AHRS heading error (SPEC 4)", gt=1.0,
+                                   le=1e6)
+    gps_correlated_fraction: float = P(0.8, "-", "share of gps_variance_m2 that is the GPS error state (SPEC 4: "
+                                       "most of it time-correlated); the rest is the white update variance",
+                                       ge=0.0, lt=1.0)
+    gps_correlation_time_s: float = P(60.0, "s", "correlation time of the GPS error (SPEC 4)", gt=1.0, le=1e6)
     max_gap_s: float = P(1.0, "s", "longest IMU gap bridged by repeated predictions; longer ones re-anchor",
                          gt=0.0, le=60.0)
     spd_check_every: int = P(100, "steps", "Cholesky test of the covariance every this many steps",

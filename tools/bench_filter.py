@@ -24,7 +24,7 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from app.config import Config, load_config
+from app.config import Config, load_config, replace
 from app.geo import Origin
 from app.messages import ActuatorCommand, GpsFix, ImuSample
 from app.messages import NavState as S
@@ -205,7 +205,10 @@ def run(args: argparse.Namespace) -> int:
     n_ref = args.steps if args.filterpy_steps is None else args.filterpy_steps
     if not 100 <= n_ref <= args.steps:
         raise ToolError(f"--filterpy-steps {n_ref}: allowed [100, --steps]")
-    cfg = load_config()
+    full = load_config()
+    # the comparison with filterpy is the paper's nine-state filter; the error states (nav.bias_states, the
+    # default) are timed beside it
+    cfg = replace(full, {"nav": {"bias_states": False}})
     t0 = time.perf_counter()
     rows, init = s1_inputs(cfg, args.steps, args.seed)
     print(f"input: S1 manoeuvre flown by the NLDM, {args.steps} AHRS samples ({args.steps * cfg.nav.dt_s / 60:.1f} "
@@ -214,6 +217,8 @@ def run(args: argparse.Namespace) -> int:
     for feedback in (True, False):
         label = "feedback (default)" if feedback else "open-loop INS (SPEC 7 as written)"
         best, best_cpu, filt, res = time_batch(cfg, rows, init, feedback, args.repeat)
+        if feedback:
+            best9 = best
         rebuilds, builds = filt.counters["rebuilds"], filt.vdnm.builds
         ref_s, ref_cpu, x_ref = filterpy_replay(cfg, rows, init, filt, res, feedback, n_ref)
         ours_sps = args.steps / best
@@ -233,7 +238,11 @@ def run(args: argparse.Namespace) -> int:
             print(f"  goal (SPEC 14): 180 000 steps in 0.4 s or less and 8x filterpy or more -> "
                   f"{'met' if best * 180_000 / args.steps <= 0.4 and ours_sps / ref_sps >= 8 else 'NOT met'}")
         ok = ok and dpos < 1.0
-    raw_us, raw_cpu, strat_us, strat_cpu = time_online(cfg, rows, init, args.online_steps)
+    if full.nav.bias_states:
+        best13, cpu13, _, _ = time_batch(full, rows, init, True, args.repeat)
+        print(f"[with the error states, nav.bias_states (the default)]\n  MA-INS batch replay: {best13:.3f} s wall "
+              f"({cpu13:.3f} s CPU) for {args.steps} steps, {best13 / best9:.2f}x the nine-state filter with feedback")
+    raw_us, raw_cpu, strat_us, strat_cpu = time_online(full, rows, init, args.online_steps)
     print(f"online: MainsFilter.step_raw {raw_us:.1f} us/step wall ({raw_cpu:.1f} CPU); MainsStrategy.step on "
           f"messages {strat_us:.1f} us/step wall ({strat_cpu:.1f} CPU) ({args.online_steps} steps; includes the INS, "
           f"GPS to NED and the NavEstimate)")

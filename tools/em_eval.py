@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from app.config import Config, ConfigError, load_config
+from app.config import replace as config_replace
 from app.nav.calibration_data import (
     INS_MODES,
     MEASUREMENT_NAMES,
@@ -169,9 +170,14 @@ def evaluate(cfg: Config, res: Any, noise: FilterNoise) -> tuple[SeedResult, dic
     inp = inputs_from_samples(res.imu, res.commands, res.gps, res.origin)
     out = SeedResult(seed=res.seed, distance_m=res.distance_m)
     errs: dict[str, np.ndarray] = {}
+    # EM against the data sheet on the paper's nine-state filter (what EM calibrates); the default filter with
+    # the error states (nav.bias_states), data-sheet noise, beside them
+    paper = config_replace(cfg, {"nav": {"bias_states": False}})
+    errstates = config_replace(cfg, {"nav": {"bias_states": True}})
     for gps, use in (("gps", True), ("nogps", False)):
-        for name, f in (("data-sheet", MainsFilter(cfg, init, use_gps=use)),
-                        ("em", calibrated_filter(cfg, init, noise, use_gps=use))):
+        for name, f in (("data-sheet", MainsFilter(paper, init, use_gps=use)),
+                        ("em", calibrated_filter(paper, init, noise, use_gps=use)),
+                        ("error-states", MainsFilter(errstates, init, use_gps=use))):
             b = f.run_batch(inp)
             if not np.all(np.isfinite(b.x[:, 3:5])):
                 raise ToolError(f"seed {res.seed}: the {name} filter ({gps}) produced non-finite positions")
@@ -196,6 +202,10 @@ def table(results: list[SeedResult]) -> str:
     lines.append("-" * len(head))
     lines.append(f"{'median':>6} {'':>8} | {'':>28} {med_g:6.3f} | {'':>26} {med_n:6.3f}"
                  f"   (goal {GOAL_RATIO} or less)")
+    eg = float(np.median([r.rms_m["error-states/gps"] / r.rms_m["data-sheet/gps"] for r in results]))
+    en = float(np.median([r.rms_m["error-states/nogps"] / r.rms_m["data-sheet/nogps"] for r in results]))
+    lines.append(f"the default filter with the error states (nav.bias_states), data-sheet noise, over the data-sheet "
+                 f"nine-state one: median {eg:.3f} with GPS, {en:.3f} without")
     return "\n".join(lines)
 
 

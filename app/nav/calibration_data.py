@@ -456,13 +456,15 @@ class FilterNoise:
     dv_ins_std_mps: float | None = None  # INS velocity increment std (with feedback)
 
     def config(self, cfg: Config) -> Config:
-        """``cfg`` with the calibrated GPS variance and INS increment std (the filter reads them there)."""
-        nav: dict[str, object] = {}
+        """``cfg`` with the calibrated GPS variance and INS increment std (the filter reads them there), on the
+        paper's nine-state filter: EM calibrates that model's white Q and R, and the error states
+        (``nav.bias_states``) model as correlated what its R takes for white."""
+        nav: dict[str, object] = {"bias_states": False}
         if self.gps_variance_m2 is not None:
             nav["gps_variance_m2"] = self.gps_variance_m2
         if self.dv_ins_std_mps is not None:
             nav["noise"] = {"r_du_ins_mps": self.dv_ins_std_mps, "r_dv_ins_mps": self.dv_ins_std_mps}
-        return replace(cfg, {"nav": nav}) if nav else cfg
+        return replace(cfg, {"nav": nav})
 
     def r_diag_for(self, cfg: Config) -> np.ndarray:
         """The six variances the filter runs with: the calibrated ones, the config's where none."""

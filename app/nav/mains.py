@@ -38,6 +38,16 @@ The INS rows, two variants (SPEC 6: "measure both"):
   speed is then observed, physically, through absolute position: the GPS fixes against the model.
   The gyro and AHRS rows are independent of the feedback and stay scalar updates.
 
+Error states (``nav.bias_states``, issue 13; beyond the paper). The AHRS heading error (SPEC 4: 0.3 deg of
+Gauss-Markov over 300 s, on top of what the learnt deviation curve leaves) and the GPS error (most of its
+5.26 m^2 a Gauss-Markov over 60 s) are slow. Taken for white noise, as the paper's filter takes them, a
+heading read 100 times a second and a fix once a second are averaged into a certainty neither has: the
+position std at the surface settles near 0.3 m while the error is the GPS's 2 m wander (position NEES
+about 120 on S2). With the option, three states follow the nine: ``b_psi`` (the AHRS row measures
+``psi + xh2 + b_psi``) and ``b_n``, ``b_e`` (a fix measures ``x + b_n``, ``y + b_e``, with only the white part of
+``gps_variance_m2`` as its variance), each a first-order Gauss-Markov discretised exactly. The published
+state and covariance stay the nine of ``NavState``.
+
 Refused inputs (counted, flagged ``REJECTED_INPUT``; never fatal): a non-finite AHRS sample (the step
 is skipped: no prediction, no update; ``NO_IMU`` is flagged), a time that does not advance, a
 non-finite command (the last valid one is held), a non-finite GPS fix (that update is skipped).
@@ -75,6 +85,11 @@ from app.nav.vdnm import N_U, N_Z, DiscreteVdnm, Meas, Vdnm
 
 S = NavState
 N_X = NAV_STATE_DIM
+# With ``nav.bias_states`` three error states follow the VDNM's nine (module docstring, "Error states"); the
+# buffers always hold that many, the kernels run on the first ``Prm.NX``
+N_XA = N_X + 4
+# AHRS heading error (rad), GPS error north and east (m), the current across beta_c (m/s, to beta_c + 90 deg)
+BPSI, BGN, BGE, VCX = N_X, N_X + 1, N_X + 2, N_X + 3
 
 
 class Prm(IntEnum):
@@ -101,9 +116,10 @@ class Prm(IntEnum):
     SB = 26
     GATE_U = 27  # |u - u0| above this, m/s: the sway-yaw linearisation does not hold, its process noise
     Q_OFF = 28  # ... times this
+    NX = 29  # state dimension in use: N_X, or N_XA with the error states
 
 
-N_PRM = int(Prm.Q_OFF) + 1
+N_PRM = int(Prm.NX) + 1
 
 
 class Aux(IntEnum):
@@ -174,8 +190,10 @@ FLAG_IMU_REJECTED = 32
 
 BLOCK_ROWS = (0, 1, 3, 4)  # u_ins, v_ins, x_ins, y_ins: the INS rows, correlated with the prior under feedback
 _GSTATE = np.array([S.U, S.V, S.X, S.Y], dtype=np.int64)  # what the fed-back INS rows measure
-_GPS_IDX = np.array([[S.X, 1], [S.Y, 1]], dtype=np.int64)
-_GPS_HV = np.array([[1.0], [1.0]])
+_GPS_IDX = np.array([[S.X, 0, 1], [S.Y, 0, 1]], dtype=np.int64)
+_GPS_HV = np.array([[1.0, 0.0], [1.0, 0.0]])
+_GPS_IDX_BIAS = np.array([[S.X, BGN, 2], [S.Y, BGE, 2]], dtype=np.int64)  # the fix: position plus GPS error
+_GPS_HV_BIAS = np.array([[1.0, 1.0], [1.0, 1.0]])
 
 
 class Work:
@@ -198,12 +216,12 @@ class Work:
 # array argument on each call (about a quarter of a microsecond apiece here): two buffers instead of
 # thirty arrays is what makes the online step cheap.
 _F_LAYOUT: tuple[tuple[str, tuple[int, ...]], ...] = (
-    ("x", (N_X,)), ("P", (N_X, N_X)), ("ins", (INS_SIZE,)), ("aux", (N_AUX,)), ("prm", (N_PRM,)),
-    ("p3", (len(P3),)), ("zbuf", (N_Z,)), ("innov", (N_Z + 2,)), ("svar", (N_Z + 2,)), ("w1", (4, N_X)),
-    ("u", (N_U,)), ("act", (2,)), ("W2", (3, N_X, N_X)), ("wb", (4, 4, N_X)), ("ws", (2, 4, 4)), ("bz", (4, 4)),
-    ("D", (4, N_X)), ("ghv", (2, 1)), ("row", (1, N_INP)),
+    ("x", (N_XA,)), ("P", (N_XA, N_XA)), ("ins", (INS_SIZE,)), ("aux", (N_AUX,)), ("prm", (N_PRM,)),
+    ("p3", (len(P3),)), ("zbuf", (N_Z,)), ("innov", (N_Z + 2,)), ("svar", (N_Z + 2,)), ("w1", (4, N_XA)),
+    ("u", (N_U,)), ("act", (2,)), ("W2", (3, N_XA, N_XA)), ("wb", (4, 4, N_XA)), ("ws", (2, 4, 4)),
+    ("bz", (4, 4)), ("D", (4, N_XA)), ("ghv", (2, 2)), ("row", (1, N_INP)),
 )
-_I_LAYOUT: tuple[tuple[str, tuple[int, ...]], ...] = (("cnt", (N_CNT,)), ("gstate", (4,)), ("gidx", (2, 2)))
+_I_LAYOUT: tuple[tuple[str, tuple[int, ...]], ...] = (("cnt", (N_CNT,)), ("gstate", (4,)), ("gidx", (2, 3)))
 
 
 def _offsets(layout: tuple[tuple[str, tuple[int, ...]], ...]) -> dict[str, int]:
@@ -281,6 +299,9 @@ def kf_update(x: np.ndarray, P: np.ndarray, M: np.ndarray, hidx: np.ndarray, hv:
         D[3, S.U] = dt * sp
         D[3, S.V] = dt * cp
         D[3, S.VC] = dt * math.sin(beta)
+        if n > VCX:
+            D[2, VCX] = -dt * math.sin(beta)
+            D[3, VCX] = dt * math.cos(beta)
         if update_block_correlated(x, P, W2[1], M, gstate, D, bz, wb, ws):
             for a in range(4):
                 t = bz[1, a]
@@ -396,6 +417,7 @@ def mains_step(x: np.ndarray, P: np.ndarray, ins: np.ndarray, aux: np.ndarray, c
     nstep = 0
     dt = 0.0
     vc_prev = x[S.VC]
+    vx_prev = x[VCX] if n > VCX else 0.0
     if aux[1] == 0.0:
         aux[1] = 1.0
     else:
@@ -438,8 +460,9 @@ def mains_step(x: np.ndarray, P: np.ndarray, ins: np.ndarray, aux: np.ndarray, c
     if prm[12] != 0.0 and code == INS_OK:
         # the fed-back INS integrates the water-relative velocity: the position drifts with the current
         # estimate of the previous step (D's V_c column)
-        ins[InsIdx.N] += dt * vc_prev * math.cos(prm[15])
-        ins[InsIdx.E] += dt * vc_prev * math.sin(prm[15])
+        cb, sb = math.cos(prm[15]), math.sin(prm[15])
+        ins[InsIdx.N] += dt * (vc_prev * cb - vx_prev * sb)
+        ins[InsIdx.E] += dt * (vc_prev * sb + vx_prev * cb)
     if code == INS_GAP:
         flags |= FLAG_GAP
     updated = False
@@ -500,7 +523,7 @@ def mains_run(fb: np.ndarray, ib: np.ndarray, inputs: np.ndarray, k0: int, M: np
               hv: np.ndarray, psi0: float, out_x: np.ndarray, out_pdiag: np.ndarray, out_pne: np.ndarray,
               out_flags: np.ndarray, out_z: np.ndarray, out_u: np.ndarray, out_psi0: np.ndarray) -> int:
     """Rows ``k0..`` of ``inputs`` through ``mains_step``; stops after a step that asks for a rebuild."""
-    n = N_X
+    n = int(fb[O_PRM + Prm.NX])
     x = fb[O_X:O_X + n]
     P = fb[O_P:O_P + n * n].reshape((n, n))
     ins = fb[O_INS:O_INS + INS_SIZE]
@@ -518,17 +541,17 @@ def mains_run(fb: np.ndarray, ib: np.ndarray, inputs: np.ndarray, k0: int, M: np
     ws = fb[O_WS:O_WS + 32].reshape((2, 4, 4))
     bz = fb[O_BZ:O_BZ + 16].reshape((4, 4))
     D = fb[O_D:O_D + 4 * n].reshape((4, n))
-    ghv = fb[O_GHV:O_GHV + 2].reshape((2, 1))
+    ghv = fb[O_GHV:O_GHV + 4].reshape((2, 2))
     cnt = ib[O_CNT:O_CNT + N_CNT]
     gstate = ib[O_GSTATE:O_GSTATE + 4]
-    gidx = ib[O_GIDX:O_GIDX + 4].reshape((2, 2))
+    gidx = ib[O_GIDX:O_GIDX + 6].reshape((2, 3))
     for k in range(k0, inputs.shape[0]):
         out_psi0[k] = psi0
         for j in range(6):
             zbuf[j] = np.nan
         fl = mains_step(x, P, ins, aux, cnt, prm, p3, inputs, k, M, hidx, hv, psi0, zbuf, innov, svar, w1, u, act,
                         W2, wb, ws, bz, D, gstate, gidx, ghv)
-        for i in range(n):
+        for i in range(N_X):
             out_x[k, i] = x[i]
             out_pdiag[k, i] = P[i, i]
         out_pne[k] = P[S.X, S.Y]
@@ -546,7 +569,7 @@ def mains_run(fb: np.ndarray, ib: np.ndarray, inputs: np.ndarray, k0: int, M: np
 def mains_online(fb: np.ndarray, ib: np.ndarray, M: np.ndarray, hidx: np.ndarray, hv: np.ndarray,
                  psi0: float) -> int:
     """The buffer's input row through ``mains_step`` (the online entry point: six arguments to unbox)."""
-    n = N_X
+    n = int(fb[O_PRM + Prm.NX])
     return mains_step(fb[O_X:O_X + n], fb[O_P:O_P + n * n].reshape((n, n)), fb[O_INS:O_INS + INS_SIZE],
                       fb[O_AUX:O_AUX + N_AUX], ib[O_CNT:O_CNT + N_CNT], fb[O_PRM:O_PRM + N_PRM],
                       fb[O_P3:O_P3 + N_P3], fb[O_ROW:O_ROW + N_INP].reshape((1, N_INP)), 0, M, hidx, hv, psi0,
@@ -555,7 +578,7 @@ def mains_online(fb: np.ndarray, ib: np.ndarray, M: np.ndarray, hidx: np.ndarray
                       fb[O_W2:O_W2 + 3 * n * n].reshape((3, n, n)), fb[O_WB:O_WB + 16 * n].reshape((4, 4, n)),
                       fb[O_WS:O_WS + 32].reshape((2, 4, 4)), fb[O_BZ:O_BZ + 16].reshape((4, 4)),
                       fb[O_D:O_D + 4 * n].reshape((4, n)), ib[O_GSTATE:O_GSTATE + 4],
-                      ib[O_GIDX:O_GIDX + 4].reshape((2, 2)), fb[O_GHV:O_GHV + 2].reshape((2, 1)))
+                      ib[O_GIDX:O_GIDX + 6].reshape((2, 3)), fb[O_GHV:O_GHV + 4].reshape((2, 2)))
 
 
 @dataclass(frozen=True)
@@ -600,14 +623,18 @@ class MainsFilter:
         self._ibuf = np.zeros(_IO["_size"], dtype=np.int64)
         fv = _views(self._fbuf, _F_LAYOUT, _FO)
         iv = _views(self._ibuf, _I_LAYOUT, _IO)
-        self.x, self.P, self.ins, self.aux, self.prm = fv["x"], fv["P"], fv["ins"], fv["aux"], fv["prm"]
+        self.bias_states = nav.bias_states
+        n = self.n_x = N_XA if self.bias_states else N_X
+        # the state in use: the first n of the buffer's x, its P the first n*n (the kernels' views)
+        self.x, self.P = self._fbuf[O_X:O_X + n], self._fbuf[O_P:O_P + n * n].reshape((n, n))
+        self.ins, self.aux, self.prm = fv["ins"], fv["aux"], fv["prm"]
         self.p3, self.zbuf, self.innov, self.svar = fv["p3"], fv["zbuf"], fv["innov"], fv["svar"]
         self.row = fv["row"][0]  # the online input row: fill it (``input_row``) and call ``step_buffered``
         self.cnt = iv["cnt"]
         self.work = Work(fv)
         iv["gstate"][:] = _GSTATE
-        iv["gidx"][:] = _GPS_IDX
-        fv["ghv"][:] = _GPS_HV
+        iv["gidx"][:] = _GPS_IDX_BIAS if self.bias_states else _GPS_IDX
+        fv["ghv"][:] = _GPS_HV_BIAS if self.bias_states else _GPS_HV
         self.x[S.U], self.x[S.V], self.x[S.R] = init.u_mps, init.v_mps, init.r_radps
         self.x[S.X], self.x[S.Y], self.x[S.PSI] = init.north_m, init.east_m, init.heading_rad
         self.x[S.VC] = init.current_speed(cfg)
@@ -615,7 +642,21 @@ class MainsFilter:
               else initial_covariance(cfg, self.vdnm, init.current_speed_std_mps))
         if P0.shape != (N_X, N_X):
             raise ValueError(f"P0 must be {N_X}x{N_X}, got {P0.shape}")
-        self.P[:] = P0
+        self.P[:N_X, :N_X] = P0
+        gps_var = nav.gps_variance_m2
+        if self.bias_states:
+            # the error states start at their stationary variance; the fix's white part is what is left
+            f = nav.gps_correlated_fraction
+            sd = math.radians(nav.heading_bias_std_deg)
+            self._bias_var = np.array([sd * sd, f * gps_var, f * gps_var])
+            self._bias_a = np.exp(-nav.dt_s / np.array([nav.heading_bias_time_s, nav.gps_correlation_time_s,
+                                                        nav.gps_correlation_time_s]))
+            for i in range(3):
+                self.P[N_X + i, N_X + i] = self._bias_var[i]
+            # the current across beta_c: as uncertain as its speed along (the identification's std)
+            self.P[VCX, VCX] = self.P[S.VC, S.VC]
+            gps_var *= 1.0 - f
+        self._mats: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         feedback = nav.ins_feedback if ins_feedback is None else ins_feedback
         if feedback:
             c, s = math.cos(init.heading_rad), math.sin(init.heading_rad)
@@ -629,7 +670,8 @@ class MainsFilter:
         nz = nav.noise
         self.prm[Prm.R0:Prm.R0 + N_Z] = np.array([nz.r_u_ins_mps, nz.r_v_ins_mps, nz.r_gyro_radps,
                                                    nz.r_pos_ins_m, nz.r_pos_ins_m, nz.r_psi_ahrs_rad]) ** 2
-        self.prm[Prm.R_GPS] = nav.gps_variance_m2
+        self.prm[Prm.R_GPS] = gps_var
+        self.prm[Prm.NX] = n
         self.prm[Prm.THR] = math.radians(nav.relinearise_deg)
         self.prm[Prm.DT] = nav.dt_s
         self.prm[Prm.MAX_GAP] = nav.max_gap_s
@@ -653,8 +695,50 @@ class MainsFilter:
         self.svar[:] = 1.0
         self.work.act[:] = init.rudder_rad, init.rpm
         self.model: DiscreteVdnm = self.vdnm.at(self.x[S.PSI])
+        self.M, self.hidx, self.hv = self._matrices(self.model)
         self._settle_heading()
         self.gps_timeout_s = nav.gps_timeout_s
+
+    def _matrices(self, model: DiscreteVdnm) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The kernel's matrices for ``model``: its own, or with the error states appended (each a discrete
+        first-order Gauss-Markov, ``x_k+1 = a x_k + w``, ``var w = sigma^2 (1 - a^2)``; the AHRS heading row
+        measures ``psi + xh2 + b_psi``). Cached by operating point (720 at most on the 0.5 deg grid)."""
+        if not self.bias_states:
+            return model.M, model.hidx, model.hv
+        hit = self._mats.get(model.psi0_rad)
+        if hit is not None:
+            return hit
+        n = N_XA
+        M = np.zeros((5, n, n))
+        M[:, :N_X, :N_X] = model.M
+        for i in range(3):
+            k = N_X + i
+            ai = self._bias_a[i]
+            M[0, k, k] = ai
+            M[2, k, k] = self._bias_var[i] * (1.0 - ai * ai)
+        # the current across beta_c moves the position (and, open loop, the INS velocity rows) like V_c does
+        # along it, turned by 90 deg; it wanders as V_c does (its Gauss-Markov rate and process noise)
+        cb, sb = math.cos(model.beta_c_rad), math.sin(model.beta_c_rad)
+        M[0, S.X, VCX], M[0, S.Y, VCX] = -sb * self.cfg.nav.dt_s, cb * self.cfg.nav.dt_s
+        M[0, VCX, VCX] = model.M[0, S.VC, S.VC]
+        M[2, VCX, VCX] = model.M[2, S.VC, S.VC]
+        M[1] = M[0].T
+        w = model.hidx.shape[1]
+        hidx = np.zeros((N_Z, w + 1), dtype=np.int64)
+        hv = np.zeros((N_Z, w))
+        for r in range(N_Z):
+            c = int(model.hidx[r, w - 1])
+            hidx[r, :c] = model.hidx[r, :c]
+            hv[r, :c] = model.hv[r, :c]
+            hidx[r, w] = c
+        a = model.beta_c_rad - model.psi0_rad
+        for r, k, v in ((Meas.PSI_AHRS, BPSI, 1.0), (Meas.U_INS, VCX, -math.sin(a)), (Meas.V_INS, VCX, math.cos(a))):
+            c = int(hidx[r, w])
+            hidx[r, c], hv[r, c] = k, v
+            hidx[r, w] = c + 1
+        out = (M, hidx, hv)
+        self._mats[model.psi0_rad] = out
+        return out
 
     def _settle_heading(self) -> None:
         psi0 = self.model.psi0_rad
@@ -669,6 +753,7 @@ class MainsFilter:
 
     def _rebuild(self) -> None:
         self.model = self.vdnm.at(self.x[S.PSI])
+        self.M, self.hidx, self.hv = self._matrices(self.model)
         self._settle_heading()
         self.cnt[Cnt.REBUILDS] += 1
 
@@ -679,8 +764,7 @@ class MainsFilter:
 
     def step_buffered(self) -> int:
         """Step on the row already written into ``self.row`` (saves a copy on the online path)."""
-        m = self.model
-        fl = mains_online(self._fbuf, self._ibuf, m.M, m.hidx, m.hv, m.psi0_rad)
+        fl = mains_online(self._fbuf, self._ibuf, self.M, self.hidx, self.hv, self.model.psi0_rad)
         if fl & FLAG_REBUILD:
             self._rebuild()
         return fl
@@ -700,9 +784,8 @@ class MainsFilter:
         out_psi0 = np.empty(n)
         k = 0
         while k < n:
-            m = self.model
-            k = mains_run(self._fbuf, self._ibuf, inputs, k, m.M, m.hidx, m.hv, m.psi0_rad, out_x, out_pd, out_pne,
-                          out_fl, out_z, out_u, out_psi0)
+            k = mains_run(self._fbuf, self._ibuf, inputs, k, self.M, self.hidx, self.hv, self.model.psi0_rad, out_x,
+                          out_pd, out_pne, out_fl, out_z, out_u, out_psi0)
             if out_fl[k - 1] & FLAG_REBUILD:
                 self._rebuild()
         return BatchResult(x=out_x, p_diag=out_pd, p_ne=out_pne, flags=out_fl, z=out_z, u=out_u,
@@ -853,12 +936,16 @@ class MainsStrategy:
         x, P = f.x, f.P
         north, east = float(x[S.X]), float(x[S.Y])
         lat, lon = self.origin.to_geodetic(north, east)
+        vc, beta = float(x[S.VC]), f.beta_c_rad
+        if f.bias_states:  # the current as a vector: along beta_c and across it
+            vx = float(x[VCX])
+            vc, beta = math.hypot(vc, vx), beta + math.atan2(vx, vc)
         return NavEstimate(
             t_s=t_s, strategy=self.name, north_m=north, east_m=east, heading_rad=wrap_heading(x[S.PSI]),
             u_mps=float(x[S.U]), v_mps=float(x[S.V]), r_radps=float(x[S.R]),
-            current_speed_mps=float(x[S.VC]), current_dir_rad=wrap_heading(f.beta_c_rad),
+            current_speed_mps=vc, current_dir_rad=wrap_heading(beta),
             std_north_m=math.sqrt(max(P[S.X, S.X], 0.0)), std_east_m=math.sqrt(max(P[S.Y, S.Y], 0.0)),
-            lat_deg=lat, lon_deg=lon, covariance=P.copy(), health=f.health(flags),
+            lat_deg=lat, lon_deg=lon, covariance=P[:N_X, :N_X].copy(), health=f.health(flags),
         )
 
 

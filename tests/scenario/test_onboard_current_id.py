@@ -49,6 +49,8 @@ def test_the_circle_manoeuvre_identifies_the_current_onboard(cfg: Config) -> Non
     assert res.V_c_mps == pytest.approx(0.25, rel=0.12)
     est = tick.estimate
     assert est is not None
-    assert est.current_dir_rad == pytest.approx(math.radians(res.beta_c_deg) - 2 * math.pi * (res.beta_c_deg > 180))
+    # the filter is rebuilt on the identified direction; its current across that direction (an error state) then
+    # turns the estimate by what the fixes say, a little
+    assert abs(math.degrees(math.remainder(est.current_dir_rad - math.radians(res.beta_c_deg), 2 * math.pi))) < 1.0
     assert abs(est.current_speed_mps - 0.25) < 0.05  # the filter runs on from the identified current
     assert any("current identified" in n.text for n in notices)

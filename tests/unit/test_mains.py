@@ -277,7 +277,7 @@ def test_online_steps_equal_the_batch_replay(cfg: Config) -> None:
     for r in rows:
         online.step_raw(r)
         xs.append(online.x.copy())
-    assert np.array_equal(np.array(xs), batch.x)
+    assert np.array_equal(np.array(xs)[:, :9], batch.x)  # the batch gives the nine of NavState
 
 
 def test_strategy_outputs_a_nav_estimate(cfg: Config) -> None:
@@ -299,7 +299,8 @@ def test_strategy_outputs_a_nav_estimate(cfg: Config) -> None:
     assert est.strategy == "mains"
     assert not est.health & NavHealth.NO_GPS
     assert est.covariance is not None and est.covariance.shape == (9, 9)
-    assert est.current_dir_rad == pytest.approx(BETA)
+    # the direction it was built with, turned by what the current across it (an error state) has learnt
+    assert abs(math.degrees(est.current_dir_rad - BETA)) < 1.0
     assert est.std_north_m == pytest.approx(math.sqrt(est.covariance[S.X, S.X]))
     lat, lon = origin.to_geodetic(est.north_m, est.east_m)
     assert (est.lat_deg, est.lon_deg) == pytest.approx((lat, lon))
