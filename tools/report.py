@@ -143,7 +143,8 @@ def build(files: RunFiles, *, do_replay: bool = True) -> Report:
     mission = mission_outcome(contents.texts)
     first = next(iter(nav))
     steer = nav[first]
-    # the GPS error's decorrelation time, from the fixes against the truth (else against the first strategy)
+    # the GPS error's decorrelation time, from the fixes against the truth (else the filter's GPS error model, or
+    # the fixes against the first strategy)
     thin_s, thin_source = math.nan, ""
     truth_at_fix = None
     if truth is not None and fix_t.size:
@@ -152,6 +153,11 @@ def build(files: RunFiles, *, do_replay: bool = True) -> Report:
                                         np.interp(fix_t, tt, truth[:, TC["east_m"]])))
         thin_s = decorrelation_time_s(fix_t, fix_ne - truth_at_fix)
         thin_source = "the fixes against the truth"
+    elif fix_t.size and cfg.nav.bias_states:
+        # a filter that models the GPS error (nav.bias_states) leaves white residuals against the fixes, as an
+        # optimal filter's innovations are: they cannot show the error's correlation, its model does
+        thin_s = cfg.nav.gps_correlation_time_s
+        thin_source = "the navigation's GPS error model (config nav.gps_correlation_time_s)"
     elif fix_t.size:
         et = np.array([e.t_s for e in steer])
         est = np.column_stack((np.interp(fix_t, et, [e.north_m for e in steer]),
