@@ -43,10 +43,14 @@ Gauss-Markov over 300 s, on top of what the learnt deviation curve leaves) and t
 5.26 m^2 a Gauss-Markov over 60 s) are slow. Taken for white noise, as the paper's filter takes them, a
 heading read 100 times a second and a fix once a second are averaged into a certainty neither has: the
 position std at the surface settles near 0.3 m while the error is the GPS's 2 m wander (position NEES
-about 120 on S2). With the option, three states follow the nine: ``b_psi`` (the AHRS row measures
+about 120 on S2). With the option, four states follow the nine: ``b_psi`` (the AHRS row measures
 ``psi + xh2 + b_psi``) and ``b_n``, ``b_e`` (a fix measures ``x + b_n``, ``y + b_e``, with only the white part of
-``gps_variance_m2`` as its variance), each a first-order Gauss-Markov discretised exactly. The published
-state and covariance stay the nine of ``NavState``.
+``gps_variance_m2`` as its variance), each a first-order Gauss-Markov discretised exactly; and the current
+across ``beta_c`` (``VCX``, towards ``beta_c + 90 deg``), which moves the position as ``V_c`` does along it and
+wanders as ``V_c`` does. Without it the water's flow across the identified direction (a degree or two of
+identification error, the current's own wander) had nowhere to go: the NEES with the first three alone was 19
+and grew through the mission. The published current is then the vector; the published state and covariance
+stay the nine of ``NavState``.
 
 Refused inputs (counted, flagged ``REJECTED_INPUT``; never fatal): a non-finite AHRS sample (the step
 is skipped: no prediction, no update; ``NO_IMU`` is flagged), a time that does not advance, a
@@ -59,7 +63,8 @@ the online class (``MainsFilter.step_raw``) and the batch replay (``MainsFilter.
 ``run_batch``), so a replay reproduces the online estimate bit for bit.
 
 ``NavEstimate.u_mps``/``v_mps`` are the water-relative body velocities (the VDNM's states); the current
-direction reported is the ``beta_c`` the model was built with (the filter estimates the speed only);
+direction reported is the ``beta_c`` the model was built with (the nine-state filter estimates the speed only;
+with the error states, ``beta_c`` turned by the current across it);
 ``current_speed_mps`` is the state ``V_c`` as estimated (it may go below zero when the data say the
 water flows the other way).
 """
