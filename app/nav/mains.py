@@ -299,14 +299,15 @@ def kf_update(x: np.ndarray, P: np.ndarray, M: np.ndarray, hidx: np.ndarray, hv:
         D[2, S.X] = 1.0
         D[2, S.U] = dt * cp
         D[2, S.V] = -dt * sp
-        D[2, S.VC] = dt * math.cos(beta)
+        cb, sb = math.cos(beta), math.sin(beta)
+        D[2, S.VC] = dt * cb
         D[3, S.Y] = 1.0
         D[3, S.U] = dt * sp
         D[3, S.V] = dt * cp
-        D[3, S.VC] = dt * math.sin(beta)
-        if n > VCX:
-            D[2, VCX] = -dt * math.sin(beta)
-            D[3, VCX] = dt * math.cos(beta)
+        D[3, S.VC] = dt * sb
+        if n > VCX:  # the current across beta_c (an error state)
+            D[2, VCX] = -dt * sb
+            D[3, VCX] = dt * cb
         if update_block_correlated(x, P, W2[1], M, gstate, D, bz, wb, ws):
             for a in range(4):
                 t = bz[1, a]
