@@ -206,9 +206,10 @@ def run(args: argparse.Namespace) -> int:
     if not 100 <= n_ref <= args.steps:
         raise ToolError(f"--filterpy-steps {n_ref}: allowed [100, --steps]")
     full = load_config()
-    # the comparison with filterpy is the paper's nine-state filter; the error states (nav.bias_states, the
-    # default) are timed beside it
-    cfg = replace(full, {"nav": {"bias_states": False}})
+    # the comparison with filterpy is the paper's filter, whose steps the replica repeats: nine states, the linear
+    # surge row (the replica has neither the error states nor nav.surge_follows_speed's correction); the default
+    # filter is timed beside it
+    cfg = replace(full, {"nav": {"bias_states": False, "surge_follows_speed": False}})
     t0 = time.perf_counter()
     rows, init = s1_inputs(cfg, args.steps, args.seed)
     print(f"input: S1 manoeuvre flown by the NLDM, {args.steps} AHRS samples ({args.steps * cfg.nav.dt_s / 60:.1f} "
@@ -238,10 +239,10 @@ def run(args: argparse.Namespace) -> int:
             print(f"  goal (SPEC 14): 180 000 steps in 0.4 s or less and 8x filterpy or more -> "
                   f"{'met' if best * 180_000 / args.steps <= 0.4 and ours_sps / ref_sps >= 8 else 'NOT met'}")
         ok = ok and dpos < 1.0
-    if full.nav.bias_states:
-        best13, cpu13, _, _ = time_batch(full, rows, init, True, args.repeat)
-        print(f"[with the error states, nav.bias_states (the default)]\n  MA-INS batch replay: {best13:.3f} s wall "
-              f"({cpu13:.3f} s CPU) for {args.steps} steps, {best13 / best9:.2f}x the nine-state filter with feedback")
+    best_full, cpu_full, _, _ = time_batch(full, rows, init, True, args.repeat)
+    print(f"[the default filter: bias_states {full.nav.bias_states}, surge_follows_speed "
+          f"{full.nav.surge_follows_speed}]\n  MA-INS batch replay: {best_full:.3f} s wall ({cpu_full:.3f} s CPU) for "
+          f"{args.steps} steps, {best_full / best9:.2f}x the paper's filter with feedback")
     raw_us, raw_cpu, strat_us, strat_cpu = time_online(full, rows, init, args.online_steps)
     print(f"online: MainsFilter.step_raw {raw_us:.1f} us/step wall ({raw_cpu:.1f} CPU); MainsStrategy.step on "
           f"messages {strat_us:.1f} us/step wall ({strat_cpu:.1f} CPU) ({args.online_steps} steps; includes the INS, "
