@@ -60,6 +60,11 @@ GOAL_BEAT_FRACTION = 0.8
 GOAL_INS_RATIO = 20.0
 KS_ALPHA = 0.05
 GOAL_KS_THINNED = 0.8  # issue 13: the thinned KS does not reject on at least 80 % of the seeds
+# SPEC 14 (S4: the filter's current speed started off the truth): within 10 % after this long, and the mean
+# over the second half within this fraction of the truth's, on each seed
+GOAL_CURRENT_FIRST_S = 60.0
+GOAL_CURRENT_MEAN_FRACTION = 0.02
+CURRENT_STD_AT_S = 60.0  # the filter's own std of the current speed reported at this time (the first goal's)
 NEES_EVERY_S = 10.0  # the NEES series kept per seed (evaluate.json) and averaged over the seeds at these times
 TRUTH_KS = "truth (ref)"  # the KS of the true positions against the GPS, beside the strategies'
 CSV_COLUMNS: tuple[str, ...] = (
@@ -262,6 +267,7 @@ def evaluate_run(res: RunResult, controller: MissionController | None = None, *,
             rec["ks"] = _ks_record(np.column_stack((n[k_fix[use_fix]], e[k_fix[use_fix]])), gps_ne[use_fix])
             if thin is not None and thin.size >= 2:
                 rec["ks_thinned"] = _ks_record(np.column_stack((n[k_fix[thin]], e[k_fix[thin]])), gps_ne[thin])
+        rec.update(_current_information(res, name, t))
         fin = nees[np.isfinite(nees)]
         rec["nees_mean"] = float(np.mean(fin)) if fin.size else None
         rec["nees_series"] = [None if not math.isfinite(v) else round(float(v), 4) for v in nees[::nees_every]]
@@ -322,6 +328,30 @@ def _seed_config(job: SeedJob) -> tuple[Config, Scenario, Any]:
         cfg = replace(cfg, {"mission": {"current_id_duration_s": float(job.circle_s), "current_id_turns": 0.0}})
         sc = sc.with_overrides(duration_s=sc.duration_s + float(job.circle_s))
     return cfg, sc, curve
+
+
+def _current_information(res: RunResult, name: str, t: np.ndarray) -> dict[str, Any]:
+    """What the filter itself says it knows of the current speed (the MA-INS's covariance, in ``NavState``'s
+    order; the baseline's is its own error states'): its std at ``CURRENT_STD_AT_S`` and averaged over the
+    second half, and the second half's mean error in those stds. S4's goals are read against these: a miss
+    the filter's own std predicts is the information the sensors give, not a filter fault."""
+    from app.messages import NavState
+
+    ests = res.nav[name]
+    none: dict[str, Any] = {"current_std_60s_mps": None, "current_std_2nd_half_mps": None,
+                            "current_z_2nd_half": None}
+    if name != "mains" or not ests or ests[0].covariance is None or t.size < 2:
+        return none
+    k = int(NavState.VC)
+    std = np.sqrt(np.fromiter((e.covariance[k, k] if e.covariance is not None else math.nan for e in ests),
+                              float, len(ests)))
+    half = std[t.size // 2:]  # the half app/nav/metrics.py takes the means over
+    s60 = float(std[min(t.size - 1, int(np.searchsorted(t - t[0], CURRENT_STD_AT_S)))])
+    s2 = float(np.nanmean(half)) if np.isfinite(half).any() else math.nan
+    est = res.nav_array(name, "current_speed_mps")[t.size // 2:]
+    tru = res.column("current_speed_mps")[t.size // 2:]
+    z = (float(np.mean(est)) - float(np.mean(tru))) / s2 if s2 > 0.0 else math.nan
+    return {"current_std_60s_mps": s60, "current_std_2nd_half_mps": s2, "current_z_2nd_half": z}
 
 
 def _nees(res: RunResult, name: str, n: np.ndarray, e: np.ndarray, tn: np.ndarray, te: np.ndarray) -> np.ndarray:
@@ -464,6 +494,7 @@ def aggregate(per_seed: Sequence[dict[str, Any]], names: Sequence[str]) -> dict[
         agg["ks"] = _ks_aggregate(r.get("ks") for r in recs)
         agg["ks_thinned"] = _ks_aggregate(r.get("ks_thinned") for r in recs)
         agg["nees"] = _nees_aggregate([r.get("nees_series") for r in recs])
+        agg["current"] = _current_aggregate(recs)
         strategies[name] = agg
     beats = [s["mains_beats_baseline"] for s in per_seed if s["mains_beats_baseline"] is not None]
     ratios = _finite(s["ins_over_mains"] for s in per_seed)
@@ -480,6 +511,27 @@ def aggregate(per_seed: Sequence[dict[str, Any]], names: Sequence[str]) -> dict[
          "all_items_reached": sum(1 for m in missions if m["items_reached"] == m["items_total"]),
          "worst_closest_m": _worst(_finite(m["worst_closest_m"] for m in missions))},
     }
+
+
+def _current_aggregate(recs: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
+    """S4's figures over the seeds: the first time within 10 % of the truth and the second half's mean error
+    (per cent of the truth's mean), each seed's and the worst; the filter's own std beside them."""
+    first = [r.get("current_first_10pct_s") for r in recs]
+    est = [r.get("current_mean_2nd_half_mps") for r in recs]
+    tru = [r.get("current_true_mean_2nd_half_mps") for r in recs]
+    if not recs or any(v is None for v in first + est + tru):
+        return None
+    pct = [100.0 * (e / tr - 1.0) if tr else math.nan for e, tr in zip(est, tru, strict=True)]
+
+    def rel(key: str) -> list[float | None]:
+        return [None if r.get(key) is None or not tr else 100.0 * r[key] / tr for r, tr in zip(recs, tru, strict=True)]
+
+    return {"seeds": len(recs), "first_10pct_s": first, "mean_2nd_half_err_pct": pct,
+            "first_worst_s": _worst(_finite(first)), "mean_err_worst_pct": _worst(np.abs(_finite(pct))),
+            "seeds_first_within": sum(1 for f in first if f <= GOAL_CURRENT_FIRST_S),
+            "seeds_mean_within": sum(1 for p in pct if abs(p) <= 100.0 * GOAL_CURRENT_MEAN_FRACTION),
+            "std_60s_pct": rel("current_std_60s_mps"), "std_2nd_half_pct": rel("current_std_2nd_half_mps"),
+            "z_2nd_half": [r.get("current_z_2nd_half") for r in recs]}
 
 
 def _nees_aggregate(series: Sequence[list[float | None] | None]) -> dict[str, Any] | None:
@@ -503,10 +555,25 @@ def _nees_aggregate(series: Sequence[list[float | None] | None]) -> dict[str, An
             "every_s": NEES_EVERY_S}
 
 
-def goals(agg: dict[str, Any], has_gap: bool) -> list[dict[str, Any]]:
-    """SPEC 14's goals that apply to this evaluation, each with the measured value and whether it is met."""
+def goals(agg: dict[str, Any], has_gap: bool, current_goals: bool = False) -> list[dict[str, Any]]:
+    """SPEC 14's goals that apply to this evaluation, each with the measured value and whether it is met
+    (``current_goals``: S4's, for a run whose filters start off the true current speed)."""
     out: list[dict[str, Any]] = []
     st = agg["strategies"]
+    c = st.get("mains", {}).get("current") if current_goals else None
+    if c is not None:
+        std60 = _finite(c["std_60s_pct"])
+        std2 = _finite(c["std_2nd_half_pct"])
+        out.append({"goal": f"MA-INS current speed within 10 % of the truth in <= {GOAL_CURRENT_FIRST_S:g} s, "
+                            "each seed",
+                    "measured": c["first_worst_s"], "seeds_within": f"{c['seeds_first_within']}/{c['seeds']}",
+                    "filter_std_at_60s_pct_median": _median(std60),
+                    "met": bool(c["seeds_first_within"] == c["seeds"])})
+        out.append({"goal": f"MA-INS current speed mean over the second half within "
+                            f"{100 * GOAL_CURRENT_MEAN_FRACTION:g} % of the truth's, each seed (worst |error| %)",
+                    "measured": c["mean_err_worst_pct"], "seeds_within": f"{c['seeds_mean_within']}/{c['seeds']}",
+                    "filter_std_2nd_half_pct_median": _median(std2),
+                    "met": bool(c["seeds_mean_within"] == c["seeds"])})
     if has_gap and "mains" in st and st["mains"]["seeds"]:
         m = st["mains"]
         out.append({"goal": f"MA-INS error with no GPS after the dive <= {GOAL_PCT_DISTANCE:g} % of distance "
@@ -604,6 +671,28 @@ def ks_rows(report: dict[str, Any]) -> list[list[str]]:
     return rows
 
 
+def current_table(report: dict[str, Any]) -> str | None:
+    """Per seed and strategy, S4's figures of the current speed, when its goals were judged."""
+    if not any(g["goal"].startswith("MA-INS current speed") for g in report["goals"]):
+        return None
+    rows = [["seed", "strategy", "first 10 % s", "stays 10 % s", "2nd half err %", "std 60 s %", "std 2nd %",
+             "z"]]
+    for s in report["per_seed"]:
+        for n, r in s["strategies"].items():
+            tr = r.get("current_true_mean_2nd_half_mps")
+            est = r.get("current_mean_2nd_half_mps")
+            pct = 100.0 * (est / tr - 1.0) if tr and est is not None else None
+
+            def rel(key: str, r: dict[str, Any] = r, tr: float | None = tr) -> float | None:
+                return None if r.get(key) is None or not tr else 100.0 * r[key] / tr
+
+            rows.append([str(s["seed"]), n, _fmt(r.get("current_first_10pct_s"), "{:.0f}"),
+                         _fmt(r.get("current_settle_10pct_s"), "{:.0f}"), _fmt(pct, "{:+.2f}"),
+                         _fmt(rel("current_std_60s_mps"), "{:.1f}"), _fmt(rel("current_std_2nd_half_mps"), "{:.2f}"),
+                         _fmt(r.get("current_z_2nd_half"), "{:+.2f}")])
+    return text_table(rows)
+
+
 def aggregate_table(report: dict[str, Any]) -> str:
     return text_table(aggregate_rows(report))
 
@@ -692,6 +781,10 @@ def format_report(report: dict[str, Any]) -> str:
             lines.append(f"{n}: mean {z['mean']:.2f}, median {z['median']:.2f}; inside the band "
                          f"{100 * z['inside']:.0f} % of the time, above {100 * z['above']:.0f} %, "
                          f"below {100 * z['below']:.0f} %")
+    cur = current_table(report)
+    if cur is not None:
+        lines += ["", "current speed (the MA-INS's own std beside its error; z: the second half's mean error in "
+                  "that std):", cur]
     if report["goals"]:
         lines += ["", "goals (SPEC 14):"]
         for g in report["goals"]:
@@ -881,6 +974,8 @@ def run(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - t0
     per_seed = [r.summary for r in results]
     has_gap = any(s["gps"]["gap"] is not None for s in per_seed)
+    # S4's goals when the filters were started off the true current speed (the scenario's or --nav-vc0-mps)
+    current_goals = sc.nav_init.current_speed_mps is not None or args.nav_vc0_mps is not None
     agg = aggregate(per_seed, names)
     figures = sorted({s["figure"] for s in per_seed})
     report: dict[str, Any] = {
@@ -889,7 +984,7 @@ def run(args: argparse.Namespace) -> int:
         "duration_s": sc.duration_s, "gap_min_s": args.gap_min_s, "has_gap": has_gap,
         "figure": " / ".join(figures), "jobs": args.jobs, "wall_time_s": round(wall, 2),
         "code_revision": _code_revision(), "nav_config": cfg.nav.model_dump(), "aggregate": agg,
-        "goals": goals(agg, has_gap), "per_seed": per_seed,
+        "goals": goals(agg, has_gap, current_goals=current_goals), "per_seed": per_seed,
     }
     report = jsonable(report)
 

@@ -308,6 +308,13 @@ def kf_update(x: np.ndarray, P: np.ndarray, M: np.ndarray, hidx: np.ndarray, hv:
         if n > VCX:  # the current across beta_c (an error state)
             D[2, VCX] = -dt * sb
             D[3, VCX] = dt * cb
+        # Known limit (issue 13, measured): these position rows turn [u, v] by the INS's heading, the AHRS's,
+        # with no column on psi, so they tell the filter the AHRS's heading is the true one and b_psi is
+        # hardly observable (S4: the AHRS's 0.3 deg Gauss-Markov error reads as current). Tried: the INS
+        # turned by the filter's heading and d R(psi) [u, v] / d psi on psi here. S4 seed 3, no deviation
+        # curve, second-half V_c error: with a 0.05 m^2 GPS +2.1 % -> -0.15 %, with SPEC 4's GPS +3.5 % ->
+        # +3.2 % (b_psi against the AHRS's true error: correlation -0.29 before, -0.31 after); and an AHRS
+        # heading jump then went into b_psi (10 deg for a 90 deg jump). Not taken
         if update_block_correlated(x, P, W2[1], M, gstate, D, bz, wb, ws):
             for a in range(4):
                 t = bz[1, a]

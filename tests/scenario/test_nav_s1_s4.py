@@ -138,3 +138,34 @@ def test_s4_current_speed_converges_from_a_wrong_start(s1_run: RunResult) -> Non
     assert abs(mean2 - true2) <= 0.15 * true2
     # and the wrong start is forgotten: the S1 filter told 0.2 ends at the same estimate
     assert vc[-1] == pytest.approx(s1_run.nav_array("mains", "current_speed_mps")[-1], abs=2e-3)
+
+
+def test_s4_goals_are_judged_beside_the_filters_own_std_of_the_current(s1_run: RunResult) -> None:
+    """``hrc-auv evaluate S4`` judges SPEC 14's two current-speed goals per seed and reports, beside them,
+    the MA-INS's own std of the current at 60 s and over the second half: S4's misses are read against it."""
+    from dataclasses import replace as dc_replace
+
+    from tools.evaluate import aggregate, current_table, evaluate_run, goals
+
+    # GIVEN the wrongly started MA-INS of this run, evaluated as the tool does
+    res = dc_replace(s1_run, nav={"mains": s1_run.nav["mains@vc0.1"]})
+    rec = evaluate_run(res).summary["strategies"]["mains"]
+    # THEN its std of the current shrinks as GPS and the turns inform it, and the second half's mean error
+    # is within a few of its own stds (the filter knows what it does not know)
+    assert 0.0 < rec["current_std_2nd_half_mps"] < rec["current_std_60s_mps"] < 0.1
+    assert math.isfinite(rec["current_z_2nd_half"]) and abs(rec["current_z_2nd_half"]) < 4.0
+    # AND the goals are the metrics' figures against SPEC 14's limits
+    report = {"seed": 1, "strategies": {"mains": rec}}
+    agg = aggregate([report | {"mains_beats_baseline": None, "ins_over_mains": None, "mission": None,
+                               "ks_truth": None}], ["mains"])
+    g = {x["goal"]: x for x in goals(agg, has_gap=False, current_goals=True)}
+    first = next(x for k, x in g.items() if "in <= 60 s" in k)
+    mean = next(x for k, x in g.items() if "second half" in k)
+    assert first["measured"] == rec["current_first_10pct_s"] and first["met"] == (first["measured"] <= 60.0)
+    pct = 100.0 * abs(rec["current_mean_2nd_half_mps"] / rec["current_true_mean_2nd_half_mps"] - 1.0)
+    assert mean["measured"] == pytest.approx(pct) and mean["met"] == (pct <= 2.0)
+    assert mean["filter_std_2nd_half_pct_median"] == pytest.approx(
+        100.0 * rec["current_std_2nd_half_mps"] / rec["current_true_mean_2nd_half_mps"])
+    assert not any("current speed" in x["goal"] for x in goals(agg, has_gap=False))  # S4's only
+    table = current_table({"goals": list(g.values()), "per_seed": [report]})
+    assert table is not None and "std 2nd %" in table and table.splitlines()[1].split()[:2] == ["1", "mains"]
