@@ -5,37 +5,66 @@ no cache compiles them itself (about 35 s of CPU on this project's 2-core machin
 would otherwise compile them in both test workers and in the SITL and app processes the first system tests
 start, all at the same time. ``tests/conftest.py`` runs this once, in the controlling process, before the
 workers start; with a warm cache it takes about 3 s. ``python -m tools.warmup`` does the same by hand.
+
+Two parts, in two processes at once (the machine has two cores and compiling is single-threaded): ``online``
+flies two seconds of S2 with every strategy stepping online (the world's kernels and each strategy's step);
+``batch`` flies the same two seconds without estimators and replays them through the MA-INS's batch kernel
+(``mains_run``: replay, EM evaluation, the bench and many tests use it), and runs a small 2D KS test.
 """
 
 from __future__ import annotations
 
+import argparse
+import subprocess
 import sys
 import time
+from pathlib import Path
+
+PARTS = ("online", "batch")
+ROOT = Path(__file__).resolve().parent.parent
 
 
-def warm() -> float:
-    """Fly two seconds of S2 with every strategy (the kernels of the world and the estimators) and a small
-    2D KS test; the seconds it took."""
+def warm(part: str) -> float:
+    """Compile one part's kernels (module docstring); the seconds it took."""
     t0 = time.perf_counter()
     import numpy as np
 
     from app.config import load_config
-    from app.nav.ks2d import ks2d_test
     from sim.harness import Harness, MissionController
     from sim.scenarios import get_scenario
 
     cfg = load_config()
     sc = get_scenario("S2", cfg).with_overrides(duration_s=2.0)
-    Harness(cfg, sc, seed=1, nav=["mains", "baseline", "ins", "vdnm-open-loop"],
-            controller=MissionController(cfg, sc, steer_on="mains")).run()
-    rng = np.random.default_rng(0)
-    ks2d_test(rng.normal(size=(50, 2)), rng.normal(size=(60, 2)))
+    if part == "online":
+        Harness(cfg, sc, seed=1, nav=["mains", "baseline", "ins", "vdnm-open-loop"],
+                controller=MissionController(cfg, sc, steer_on="mains")).run()
+    elif part == "batch":
+        from app.nav.ks2d import ks2d_test
+        from app.nav.mains import MainsFilter, inputs_from_samples
+        from sim.harness import strategy_init
+
+        res = Harness(cfg, sc, seed=1, nav=[], controller=MissionController(cfg, sc, steer_on="truth")).run()
+        MainsFilter(cfg, strategy_init(res.scenario)).run_batch(
+            inputs_from_samples(res.imu, res.commands, res.gps, res.origin))
+        rng = np.random.default_rng(0)
+        ks2d_test(rng.normal(size=(50, 2)), rng.normal(size=(60, 2)))
+    else:
+        raise ValueError(f"warmup part {part!r}: expected one of {', '.join(PARTS)}")
     return time.perf_counter() - t0
 
 
-def main() -> int:
-    print(f"numba kernels ready in {warm():.1f} s", file=sys.stderr)
-    return 0
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m tools.warmup", description=__doc__.splitlines()[0])
+    p.add_argument("--part", choices=PARTS, help="compile one part here (default: both, in two processes)")
+    args = p.parse_args(argv)
+    if args.part is not None:
+        print(f"numba kernels ({args.part}) ready in {warm(args.part):.1f} s", file=sys.stderr)
+        return 0
+    t0 = time.perf_counter()
+    procs = [subprocess.Popen([sys.executable, "-m", "tools.warmup", "--part", part], cwd=ROOT) for part in PARTS]
+    codes = [pr.wait() for pr in procs]
+    print(f"numba kernels ready in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    return max(codes)
 
 
 if __name__ == "__main__":
