@@ -64,7 +64,7 @@ GOAL_KS_THINNED = 0.8  # issue 13: the thinned KS does not reject on at least 80
 # over the second half within this fraction of the truth's, on each seed
 GOAL_CURRENT_FIRST_S = 60.0
 GOAL_CURRENT_MEAN_FRACTION = 0.02
-CURRENT_STD_AT_S = 60.0  # the filter's own std of the current speed reported at this time (the first goal's)
+CURRENT_STD_AT_S = GOAL_CURRENT_FIRST_S  # the filter's own std of the current speed is reported at this time
 NEES_EVERY_S = 10.0  # the NEES series kept per seed (evaluate.json) and averaged over the seeds at these times
 TRUTH_KS = "truth (ref)"  # the KS of the true positions against the GPS, beside the strategies'
 CSV_COLUMNS: tuple[str, ...] = (
@@ -513,6 +513,11 @@ def aggregate(per_seed: Sequence[dict[str, Any]], names: Sequence[str]) -> dict[
     }
 
 
+def _pct_of(value: float | None, ref: float | None) -> float | None:
+    """``value`` in per cent of ``ref`` (None when either is missing or ``ref`` is 0)."""
+    return None if value is None or not ref else 100.0 * value / ref
+
+
 def _current_aggregate(recs: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
     """S4's figures over the seeds: the first time within 10 % of the truth and the second half's mean error
     (per cent of the truth's mean), each seed's and the worst; the filter's own std beside them."""
@@ -521,13 +526,14 @@ def _current_aggregate(recs: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
     tru = [r.get("current_true_mean_2nd_half_mps") for r in recs]
     if not recs or any(v is None for v in first + est + tru):
         return None
-    pct = [100.0 * (e / tr - 1.0) if tr else math.nan for e, tr in zip(est, tru, strict=True)]
+    pct = [math.nan if (p := _pct_of(e, tr)) is None else p - 100.0 for e, tr in zip(est, tru, strict=True)]
 
     def rel(key: str) -> list[float | None]:
-        return [None if r.get(key) is None or not tr else 100.0 * r[key] / tr for r, tr in zip(recs, tru, strict=True)]
+        return [_pct_of(r.get(key), tr) for r, tr in zip(recs, tru, strict=True)]
 
+    # a seed never within 10 % has inf: the worst is then inf, not the worst of the others
     return {"seeds": len(recs), "first_10pct_s": first, "mean_2nd_half_err_pct": pct,
-            "first_worst_s": _worst(_finite(first)), "mean_err_worst_pct": _worst(np.abs(_finite(pct))),
+            "first_worst_s": float(max(first)), "mean_err_worst_pct": _worst(np.abs(_finite(pct))),
             "seeds_first_within": sum(1 for f in first if f <= GOAL_CURRENT_FIRST_S),
             "seeds_mean_within": sum(1 for p in pct if abs(p) <= 100.0 * GOAL_CURRENT_MEAN_FRACTION),
             "std_60s_pct": rel("current_std_60s_mps"), "std_2nd_half_pct": rel("current_std_2nd_half_mps"),
@@ -680,15 +686,12 @@ def current_table(report: dict[str, Any]) -> str | None:
     for s in report["per_seed"]:
         for n, r in s["strategies"].items():
             tr = r.get("current_true_mean_2nd_half_mps")
-            est = r.get("current_mean_2nd_half_mps")
-            pct = 100.0 * (est / tr - 1.0) if tr and est is not None else None
-
-            def rel(key: str, r: dict[str, Any] = r, tr: float | None = tr) -> float | None:
-                return None if r.get(key) is None or not tr else 100.0 * r[key] / tr
-
+            pct = _pct_of(r.get("current_mean_2nd_half_mps"), tr)
             rows.append([str(s["seed"]), n, _fmt(r.get("current_first_10pct_s"), "{:.0f}"),
-                         _fmt(r.get("current_settle_10pct_s"), "{:.0f}"), _fmt(pct, "{:+.2f}"),
-                         _fmt(rel("current_std_60s_mps"), "{:.1f}"), _fmt(rel("current_std_2nd_half_mps"), "{:.2f}"),
+                         _fmt(r.get("current_settle_10pct_s"), "{:.0f}"), _fmt(None if pct is None else pct - 100.0,
+                                                                               "{:+.2f}"),
+                         _fmt(_pct_of(r.get("current_std_60s_mps"), tr), "{:.1f}"),
+                         _fmt(_pct_of(r.get("current_std_2nd_half_mps"), tr), "{:.2f}"),
                          _fmt(r.get("current_z_2nd_half"), "{:+.2f}")])
     return text_table(rows)
 

@@ -167,5 +167,11 @@ def test_s4_goals_are_judged_beside_the_filters_own_std_of_the_current(s1_run: R
     assert mean["filter_std_2nd_half_pct_median"] == pytest.approx(
         100.0 * rec["current_std_2nd_half_mps"] / rec["current_true_mean_2nd_half_mps"])
     assert not any("current speed" in x["goal"] for x in goals(agg, has_gap=False))  # S4's only
+    # a seed that never came within 10 % makes the worst infinite, whatever the other seeds did
+    never = report | {"seed": 2, "strategies": {"mains": rec | {"current_first_10pct_s": math.inf}}}
+    agg2 = aggregate([r | {"mains_beats_baseline": None, "ins_over_mains": None, "mission": None, "ks_truth": None}
+                      for r in (report, never)], ["mains"])
+    first2 = next(x for x in goals(agg2, has_gap=False, current_goals=True) if "in <= 60 s" in x["goal"])
+    assert first2["measured"] == math.inf and not first2["met"] and first2["seeds_within"].endswith("/2")
     table = current_table({"goals": list(g.values()), "per_seed": [report]})
     assert table is not None and "std 2nd %" in table and table.splitlines()[1].split()[:2] == ["1", "mains"]
