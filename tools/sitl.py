@@ -444,6 +444,10 @@ def run(args: argparse.Namespace) -> int:
     ap_port, mon_port = free_udp_port(), free_udp_port()
     sim_cmd, app_cmd = build_commands(args, out, links_dir, ap_port, mon_port, plan)
     (out / "sim").mkdir(exist_ok=True)
+    # the watcher's socket is bound now, before the processes start: a port found free and bound only after
+    # the SITL's start-up could be taken meanwhile by another process (pymavlink binds with SO_REUSEADDR, so
+    # nothing fails: the watcher then hears nothing; seen with two test workers)
+    client = _watcher(args, mon_port)
     sitl = None
     apps = Apps(app_cmd, out)
     prog = Progress()
@@ -458,10 +462,11 @@ def run(args: argparse.Namespace) -> int:
         if not args.json:
             print(f"SITL ready (MTi {ready.get('mti')}, GPS {ready.get('gps')}, autopilot {ready.get('autopilot')}); "
                   f"app started; ground stations: {', '.join(args.gcs or [DEFAULT_GCS])}", file=sys.stderr)
-        stopped_by = _watch(args, lines, sitl, apps, mon_port, prog, tty)
+        stopped_by = _watch(args, lines, sitl, apps, client, prog, tty)
     except KeyboardInterrupt:
         stopped_by = "interrupted"
     finally:
+        client.close()
         app_rc = stop_process(apps.proc)
         sim_rc = stop_process(sitl)
         if tty:
@@ -503,10 +508,20 @@ def _wait_for(lines: JsonLines, proc: subprocess.Popen[bytes], event: str, timeo
     raise ToolError(f"the SITL was not ready within {timeout_s:g} s (see {log_path})")
 
 
+def _watcher(args: argparse.Namespace, mon_port: int):  # -> tools.gcs_client.GcsClient
+    """The watcher's link to the app's ground-station port. With a gcs-loss fault the watcher is the ground
+    station whose link is cut: an allowed sysid (255, as QGroundControl), heartbeating; otherwise a silent
+    observer (250, not allowed to command)."""
+    from tools.gcs_client import GcsClient
+
+    gcs_faults = any(f.startswith("gcs-loss@") for f in args.fault)
+    return GcsClient(f"udpin:127.0.0.1:{mon_port}", source_system=255 if gcs_faults else 250)
+
+
 def _watch(args: argparse.Namespace, lines: JsonLines, sitl: subprocess.Popen[bytes],
-           apps: Apps, mon_port: int, prog: Progress, tty: bool) -> str:
+           apps: Apps, client: Any, prog: Progress, tty: bool) -> str:
     from app.config import load_config
-    from tools.gcs_client import GcsClient, GcsError
+    from tools.gcs_client import GcsError
 
     origin = _origin(load_config())
     last_print = 0.0
@@ -516,11 +531,8 @@ def _watch(args: argparse.Namespace, lines: JsonLines, sitl: subprocess.Popen[by
     # simulated time away from the newest truth)
     truth_due: list[tuple[float, float, float]] = []
     estimates: collections.deque[tuple[float, float, float]] = collections.deque(maxlen=400)
-    # with a gcs-loss fault the watcher is the ground station whose link is cut: an allowed sysid (255, as
-    # QGroundControl), heartbeating; otherwise a silent observer (250, not allowed to command)
-    gcs_faults = any(f.startswith("gcs-loss@") for f in args.fault)
     faults = prog.faults = FaultWatch()
-    with GcsClient(f"udpin:127.0.0.1:{mon_port}", source_system=255 if gcs_faults else 250) as client:
+    with client:
         while True:
             for obj in lines.read():
                 ev = obj.get("event")

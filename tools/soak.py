@@ -329,6 +329,8 @@ def _fly(args: argparse.Namespace, out: Path, plan: Path, profile: Path) -> Samp
     tty = sys.stderr.isatty() and not args.json
     truth_due: list[tuple[float, float, float]] = []
     estimates: collections.deque[tuple[float, float, float]] = collections.deque(maxlen=400)
+    # the watcher's socket bound before the processes start (tools/sitl.py says why)
+    client = GcsClient(f"udpin:127.0.0.1:{mon_port}", source_system=250)
     try:
         sim = sitl.start_process(sim_cmd, out / "sim.log", stdout_pipe=True)
         assert sim.stdout is not None
@@ -336,7 +338,7 @@ def _fly(args: argparse.Namespace, out: Path, plan: Path, profile: Path) -> Samp
         sitl._wait_for(lines, sim, "ready", sitl.READY_TIMEOUT_S, out / "sim.log")
         app = sitl.start_process(app_cmd, out / "app.log", stdout_pipe=False)
         next_rss = next_print = time.monotonic()
-        with GcsClient(f"udpin:127.0.0.1:{mon_port}", source_system=250) as client:
+        with client:
             while not s.stopped_by:
                 for obj in lines.read():
                     ev = obj.get("event")
@@ -391,6 +393,7 @@ def _fly(args: argparse.Namespace, out: Path, plan: Path, profile: Path) -> Samp
     except KeyboardInterrupt:
         s.stopped_by = "interrupted"
     finally:
+        client.close()  # closed again by its with-block when that ran: harmless
         sitl.stop_process(app)  # the app first: it neutralises its outputs and writes its summary.json
         sitl.stop_process(sim)
         if tty:
