@@ -106,8 +106,39 @@ def register(sub: argparse._SubParsersAction) -> None:
 # --------------------------------------------------------------------------------------------------
 
 
+EPHEMERAL_PORTS_FILE = Path("/proc/sys/net/ipv4/ip_local_port_range")
+FREE_PORT_SPAN = 12_000  # the ports free_udp_port draws from: this many below the kernel's ephemeral range
+
+
+def _ephemeral_low() -> int:
+    """The lowest port the kernel hands out to a bind to port 0 (Linux's default range starts at 32768)."""
+    try:
+        return int(EPHEMERAL_PORTS_FILE.read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
 def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+    """A UDP port on 127.0.0.1, free now, for a process to bind later. Drawn below the kernel's ephemeral
+    range: a port the kernel picked (bind to port 0) and we released goes back into that range, and every
+    socket any process opens without a port (each MAVLink udpout, each client) can be given it before the
+    process meant to bind it has started; a stolen port fails silently when both bind with SO_REUSEADDR,
+    as pymavlink does (seen: a watcher that heard nothing for a whole run). Below the range only an explicit
+    bind can take it."""
+    import random
+
+    hi = _ephemeral_low()
+    lo = max(1024, hi - FREE_PORT_SPAN)
+    draw = random.SystemRandom()
+    for _ in range(100):
+        port = draw.randrange(lo, hi)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # that span all taken: the kernel's pick
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
 

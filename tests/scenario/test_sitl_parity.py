@@ -13,7 +13,6 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-import socket
 import sys
 from pathlib import Path
 
@@ -28,16 +27,11 @@ from sim.harness import RunResult
 from sim.sitl import SitlOptions, build_world
 from sim.world import TC, TRUTH_COLUMNS
 from tools.simulate import write_truth_csv
+from tools.sitl import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 DURATION_S = 20.0
 SPEED = 10.0
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 async def fly(argv: list[str], cfg: Config, port: int) -> dict:

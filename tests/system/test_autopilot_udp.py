@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import socket
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -20,16 +19,11 @@ from app.messages import ActuatorCommand, ActuatorFeedback
 from drivers.autopilot import Autopilot, LinkEvent, actuator_pwms
 from drivers.mavlink_link import MavlinkLink
 from sim.autopilot_emulator import AutopilotEmulator
+from tools.sitl import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 OVERRIDE_TIMEOUT_S = 0.5
 WAIT_S = 5.0  # generous upper bound for anything to arrive on a loaded machine
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def short_timeouts(cfg: Config, mode: str = "rc_override", stale_s: float = 1.0) -> Config:

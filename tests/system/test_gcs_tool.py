@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import socket
 import subprocess
 import sys
 from collections.abc import Callable, Iterator
@@ -30,17 +29,12 @@ from tools.gcs_client import (
     ParamRefusedError,
     mav,
 )
+from tools.sitl import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 FAKE_VEHICLE = Path(__file__).with_name("fake_vehicle.py")
 WAIT_S = 20.0  # upper bound for any one process on a loaded machine
 FAST_HEARTBEAT = ("--heartbeat-hz", "4")  # the tool's first wait is for a heartbeat: keep it short here
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class FakeVehicle:

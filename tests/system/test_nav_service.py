@@ -8,7 +8,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-import socket
 from collections.abc import Callable
 from typing import Any
 
@@ -21,15 +20,10 @@ from app.services.nav import NavService
 from app.vehicle import Arm, Notice, Severity, StartMission, UploadMission, VehicleTick
 from drivers.autopilot import Autopilot, actuator_pwms
 from sim.autopilot_emulator import AutopilotEmulator
+from tools.sitl import free_udp_port
 
 DT_S = 0.01
 WAIT_S = 5.0  # upper bound for anything to happen on a loaded machine; the checks are on what happened
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def short(cfg: Config) -> Config:

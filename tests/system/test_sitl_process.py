@@ -17,7 +17,6 @@ import json
 import math
 import queue
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -29,18 +28,13 @@ import pytest
 
 from drivers.tlog import read_tlog
 from sim.world import TC, TRUTH_COLUMNS
+from tools.sitl import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 FAKE_APP = Path(__file__).with_name("sitl_fake_app.py")
 START_S = 90.0  # generous: imports and the numba cache on a shared, loaded machine
 LOCKSTEP_S = 30.0  # simulated seconds of the lockstep runs
 SEED = 7
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Child:
@@ -329,3 +323,18 @@ def test_refuses_an_open_loop_scenario_without_a_mission(tmp_path: Path) -> None
     assert p.returncode == 2 and "open-loop" in p.stderr and not p.stdout
     assert not rig.out.exists()
     rig.assert_links_gone()
+
+
+def test_free_ports_are_drawn_below_the_kernels_ephemeral_range() -> None:
+    # a port the kernel may hand to any socket opened without one (every udpout) is not given out: a process
+    # binding it later could find it taken, and with SO_REUSEADDR on both sides nothing would say so
+    import socket
+
+    from tools.sitl import FREE_PORT_SPAN, _ephemeral_low
+
+    hi = _ephemeral_low()
+    ports = [free_udp_port() for _ in range(20)]
+    assert all(max(1024, hi - FREE_PORT_SPAN) <= p < hi for p in ports), (hi, ports)
+    assert len(set(ports)) > 1  # drawn, not one fixed port
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", ports[0]))  # free when given
