@@ -40,6 +40,7 @@ import itertools
 import json
 import math
 import os
+import random
 import selectors
 import shutil
 import signal
@@ -50,12 +51,15 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
 from tools.cli import ToolError
 from tools.jsonable import jsonable
+
+if TYPE_CHECKING:
+    from tools.gcs_client import GcsClient
 
 STRATEGIES_ALL = ("mains", "baseline", "ins", "vdnm-open-loop")
 DEFAULT_GCS = "udpout:127.0.0.1:14550"
@@ -125,8 +129,6 @@ def free_udp_port() -> int:
     process meant to bind it has started; a stolen port fails silently when both bind with SO_REUSEADDR,
     as pymavlink does (seen: a watcher that heard nothing for a whole run). Below the range only an explicit
     bind can take it."""
-    import random
-
     hi = _ephemeral_low()
     lo = max(1024, hi - FREE_PORT_SPAN)
     draw = random.SystemRandom()
@@ -539,7 +541,7 @@ def _wait_for(lines: JsonLines, proc: subprocess.Popen[bytes], event: str, timeo
     raise ToolError(f"the SITL was not ready within {timeout_s:g} s (see {log_path})")
 
 
-def _watcher(args: argparse.Namespace, mon_port: int):  # -> tools.gcs_client.GcsClient
+def _watcher(args: argparse.Namespace, mon_port: int) -> GcsClient:
     """The watcher's link to the app's ground-station port. With a gcs-loss fault the watcher is the ground
     station whose link is cut: an allowed sysid (255, as QGroundControl), heartbeating; otherwise a silent
     observer (250, not allowed to command)."""
@@ -550,7 +552,7 @@ def _watcher(args: argparse.Namespace, mon_port: int):  # -> tools.gcs_client.Gc
 
 
 def _watch(args: argparse.Namespace, lines: JsonLines, sitl: subprocess.Popen[bytes],
-           apps: Apps, client: Any, prog: Progress, tty: bool) -> str:
+           apps: Apps, client: GcsClient, prog: Progress, tty: bool) -> str:
     from app.config import load_config
     from tools.gcs_client import GcsError
 
