@@ -267,7 +267,8 @@ def evaluate_run(res: RunResult, controller: MissionController | None = None, *,
             rec["ks"] = _ks_record(np.column_stack((n[k_fix[use_fix]], e[k_fix[use_fix]])), gps_ne[use_fix])
             if thin is not None and thin.size >= 2:
                 rec["ks_thinned"] = _ks_record(np.column_stack((n[k_fix[thin]], e[k_fix[thin]])), gps_ne[thin])
-        rec.update(_current_information(res, name, t))
+        rec.update(_current_information(res, name, t, m.current_speed_mean_second_half_mps,
+                                        m.current_speed_true_mean_second_half_mps))
         fin = nees[np.isfinite(nees)]
         rec["nees_mean"] = float(np.mean(fin)) if fin.size else None
         rec["nees_series"] = [None if not math.isfinite(v) else round(float(v), 4) for v in nees[::nees_every]]
@@ -330,27 +331,33 @@ def _seed_config(job: SeedJob) -> tuple[Config, Scenario, Any]:
     return cfg, sc, curve
 
 
-def _current_information(res: RunResult, name: str, t: np.ndarray) -> dict[str, Any]:
-    """What the filter itself says it knows of the current speed (the MA-INS's covariance, in ``NavState``'s
-    order; the baseline's is its own error states'): its std at ``CURRENT_STD_AT_S`` and averaged over the
-    second half, and the second half's mean error in those stds. S4's goals are read against these: a miss
+def _mains_covariance(res: RunResult, name: str, i: int, j: int, missing: float) -> np.ndarray | None:
+    """Entry ``(i, j)`` of the MA-INS's published covariance (``NavState`` order) at every step, ``missing``
+    where an estimate has none; None for another strategy (the baseline's covariance is its own error
+    states') or a run without covariances."""
+    ests = res.nav[name]
+    if name != "mains" or not ests or ests[0].covariance is None:
+        return None
+    return np.fromiter((e.covariance[i, j] if e.covariance is not None else missing for e in ests), float, len(ests))
+
+
+def _current_information(res: RunResult, name: str, t: np.ndarray, est_mean_mps: float,
+                         true_mean_mps: float) -> dict[str, Any]:
+    """What the filter itself says it knows of the current speed (the MA-INS's covariance): its std at
+    ``CURRENT_STD_AT_S`` and averaged over the second half, and the second half's mean error (the metrics'
+    means, ``est_mean_mps`` against ``true_mean_mps``) in that std. S4's goals are read against these: a miss
     the filter's own std predicts is the information the sensors give, not a filter fault."""
     from app.messages import NavState
 
-    ests = res.nav[name]
-    none: dict[str, Any] = {"current_std_60s_mps": None, "current_std_2nd_half_mps": None,
-                            "current_z_2nd_half": None}
-    if name != "mains" or not ests or ests[0].covariance is None or t.size < 2:
-        return none
     k = int(NavState.VC)
-    std = np.sqrt(np.fromiter((e.covariance[k, k] if e.covariance is not None else math.nan for e in ests),
-                              float, len(ests)))
+    var = _mains_covariance(res, name, k, k, math.nan)
+    if var is None or t.size < 2:
+        return {"current_std_60s_mps": None, "current_std_2nd_half_mps": None, "current_z_2nd_half": None}
+    std = np.sqrt(var)
     half = std[t.size // 2:]  # the half app/nav/metrics.py takes the means over
     s60 = float(std[min(t.size - 1, int(np.searchsorted(t - t[0], CURRENT_STD_AT_S)))])
     s2 = float(np.nanmean(half)) if np.isfinite(half).any() else math.nan
-    est = res.nav_array(name, "current_speed_mps")[t.size // 2:]
-    tru = res.column("current_speed_mps")[t.size // 2:]
-    z = (float(np.mean(est)) - float(np.mean(tru))) / s2 if s2 > 0.0 else math.nan
+    z = (est_mean_mps - true_mean_mps) / s2 if s2 > 0.0 else math.nan
     return {"current_std_60s_mps": s60, "current_std_2nd_half_mps": s2, "current_z_2nd_half": z}
 
 
@@ -360,13 +367,8 @@ def _nees(res: RunResult, name: str, n: np.ndarray, e: np.ndarray, tn: np.ndarra
     from app.messages import NavState
     from app.nav.metrics import position_nees
 
-    ests = res.nav[name]
     sn, se = res.nav_array(name, "std_north_m"), res.nav_array(name, "std_east_m")
-    cne = None
-    if name == "mains" and ests and ests[0].covariance is not None:
-        x, y = int(NavState.X), int(NavState.Y)
-        cne = np.fromiter((est.covariance[x, y] if est.covariance is not None else 0.0 for est in ests), float,
-                          len(ests))
+    cne = _mains_covariance(res, name, int(NavState.X), int(NavState.Y), 0.0)
     return position_nees(n, e, tn, te, sn * sn, se * se, cne)
 
 
