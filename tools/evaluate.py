@@ -48,6 +48,7 @@ from app.config import Config, ConfigError, load_config, replace
 from sim.harness import Harness, MissionController, RunResult
 from sim.scenarios import SCENARIOS, Scenario
 from tools.cli import ToolError
+from tools.current_bound import DRAWS, ideal_current_bound
 from tools.jsonable import jsonable
 from tools.simulate import MAX_DURATION_S, build_scenario, mission_summary, nav_names
 
@@ -102,6 +103,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "earlier-run (from a circle of an earlier run of the same vehicle)")
     p.add_argument("--earlier-circle-s", type=float, default=600.0,
                    help="with --heading-cal earlier-run: that run's circle, s (default %(default)s)")
+    p.add_argument("--bound-draws", type=int, default=DRAWS,
+                   help="with S4's goals: Monte Carlo draws of the ideal estimator of the current per seed, "
+                        "tools/current_bound.py (default %(default)s; 0: none)")
     p.add_argument("--config", default=None, help="vehicle TOML (default config/hrc_auv.toml)")
     p.add_argument("--profile", action="append", default=[], help="config profile to layer (repeatable)")
     p.add_argument("--out", default=None, help="output folder (default out/evaluate/SCENARIO)")
@@ -163,6 +167,9 @@ class SeedJob:
     heading_cal: str = "paper"
     earlier_circle_s: float = 600.0
     nav_noise: Any = None  # an EM calibration for the MA-INS (app.nav.calibration_data.FilterNoise), or None
+    # S4's goals judged: draws of the ideal estimator of the current speed on this seed's trajectory
+    # (tools/current_bound.py); 0: not computed
+    current_bound_draws: int = 0
 
 
 @dataclass
@@ -392,10 +399,33 @@ def run_seed(job: SeedJob) -> SeedResult:
         "used_deg": [math.degrees(v) if used.identified[i] else None for i, v in enumerate(used.coeffs_rad)],
         "std_err_deg": [math.degrees(v) if used.identified[i] else None for i, v in enumerate(used.se_rad)],
     }
+    if job.current_bound_draws:
+        out.summary.update(_current_bounds(job, cfg, sc, res))
     ci = harness.tick.current_id
     out.summary["current_id"] = None if ci is None else {"V_c_mps": ci.V_c_mps, "beta_c_deg": ci.beta_c_deg}
     out.summary["wall_time_s"] = round(time.perf_counter() - t0, 3)
     return out
+
+
+def _current_bounds(job: SeedJob, cfg: Config, sc: Scenario, res: RunResult) -> dict[str, Any]:
+    """The ideal estimator of the current speed on this run's true trajectory and GPS fixes, told what the
+    filters were told at the start; the truth's mean and direction are the scenario's. Two: ``beta_c`` known,
+    and (when the MA-INS carries the current across ``beta_c``, ``nav.bias_states``) not known, as the MA-INS."""
+    ini = sc.nav_init
+    vc0 = job.nav_vc0_mps if job.nav_vc0_mps is not None else ini.current_speed_mps
+    vc0_std = ini.current_speed_std_mps if ini.current_speed_std_mps is not None else cfg.nav.noise.p0_vc_mps
+
+    def bound(cross_std_mps: float) -> dict[str, Any]:
+        return ideal_current_bound(
+            cfg, res.column("t_s"), res.column("heading_rad"), res.column("ur_mps"), res.column("vr_mps"),
+            np.array([g.t_s for g in res.gps], float), beta_c_rad=math.radians(sc.current_dir_deg),
+            vc_mean_mps=sc.current_speed_mps, vc0_mps=sc.current_speed_mps if vc0 is None else vc0,
+            vc0_std_mps=vc0_std, first_within_s=GOAL_CURRENT_FIRST_S, within_frac=0.10,
+            mean_within_frac=GOAL_CURRENT_MEAN_FRACTION, draws=job.current_bound_draws, seed=job.seed,
+            cross_current_std_mps=cross_std_mps).as_dict()
+
+    # the MA-INS starts the current across beta_c with the speed's std (MainsFilter)
+    return {"current_bound": bound(0.0), "current_bound_cross": bound(vc0_std) if cfg.nav.bias_states else None}
 
 
 def run_seeds(jobs: Sequence[SeedJob], workers: int, *, progress: bool = True,
@@ -475,6 +505,20 @@ def _ks_aggregate(records: Iterable[dict[str, Any] | None]) -> dict[str, Any] | 
             "D_median": _median(_finite(k["D"] for k in ks)), "D_max": max(k["D"] for k in ks)}
 
 
+def _bound_aggregate(per_seed: Sequence[dict[str, Any]], key: str) -> dict[str, Any] | None:
+    """The ideal estimator's figures over the seeds (medians, per cent) and its chance to meet S4's goals on
+    every one of them (the product of each seed's); None unless every seed has it."""
+    bounds = [s.get(key) for s in per_seed]
+    if not bounds or any(b is None for b in bounds):
+        return None
+    return {"seeds": len(bounds), "std_60s_pct_median": 100.0 * _median(_finite(b["std_60s_frac"] for b in bounds)),
+            "std_2nd_half_pct_median": 100.0 * _median(_finite(b["std_2nd_half_frac"] for b in bounds)),
+            "mean_err_std_pct_median": 100.0 * _median(_finite(b["mean_err_std_2nd_half_frac"] for b in bounds)),
+            "p_first_all_seeds": float(np.prod([b["p_first_within"] for b in bounds])),
+            "p_mean_all_seeds": float(np.prod([b["p_mean_within"] for b in bounds])),
+            "p_both_all_seeds": float(np.prod([b["p_both"] for b in bounds]))}
+
+
 def aggregate(per_seed: Sequence[dict[str, Any]], names: Sequence[str]) -> dict[str, Any]:
     """Per strategy over the seeds it ran on: median and worst figure, final, RMS, max; the MA-INS against
     the baseline and the INS alone; the KS rejections; the mission outcomes."""
@@ -503,6 +547,9 @@ def aggregate(per_seed: Sequence[dict[str, Any]], names: Sequence[str]) -> dict[
     missions = [s["mission"] for s in per_seed if s["mission"] is not None]
     return {
         "strategies": strategies,
+        # the ideal estimator of the current (tools/current_bound.py): its chance to meet S4's goals on every seed
+        "current_bound": _bound_aggregate(per_seed, "current_bound"),
+        "current_bound_cross": _bound_aggregate(per_seed, "current_bound_cross"),
         "ks_truth": _ks_aggregate(s.get("ks_truth") for s in per_seed),
         "mains_beats_baseline": None if not beats else
         {"seeds": len(beats), "wins": sum(beats), "fraction": sum(beats) / len(beats)},
@@ -569,6 +616,7 @@ def goals(agg: dict[str, Any], has_gap: bool, current_goals: bool = False) -> li
     out: list[dict[str, Any]] = []
     st = agg["strategies"]
     c = st.get("mains", {}).get("current") if current_goals else None
+    bound = agg.get("current_bound") or {}
     if c is not None:
         std60 = _finite(c["std_60s_pct"])
         std2 = _finite(c["std_2nd_half_pct"])
@@ -576,11 +624,15 @@ def goals(agg: dict[str, Any], has_gap: bool, current_goals: bool = False) -> li
                             "each seed",
                     "measured": c["first_worst_s"], "seeds_within": f"{c['seeds_first_within']}/{c['seeds']}",
                     "filter_std_at_60s_pct_median": _median(std60),
+                    "ideal_std_at_60s_pct": bound.get("std_60s_pct_median"),
+                    "ideal_p_all_seeds": bound.get("p_first_all_seeds"),
                     "met": bool(c["seeds_first_within"] == c["seeds"])})
         out.append({"goal": f"MA-INS current speed mean over the second half within "
                             f"{100 * GOAL_CURRENT_MEAN_FRACTION:g} % of the truth's, each seed (worst |error| %)",
                     "measured": c["mean_err_worst_pct"], "seeds_within": f"{c['seeds_mean_within']}/{c['seeds']}",
                     "filter_std_2nd_half_pct_median": _median(std2),
+                    "ideal_mean_err_std_pct": bound.get("mean_err_std_pct_median"),
+                    "ideal_p_all_seeds": bound.get("p_mean_all_seeds"),
                     "met": bool(c["seeds_mean_within"] == c["seeds"])})
     if has_gap and "mains" in st and st["mains"]["seeds"]:
         m = st["mains"]
@@ -790,6 +842,18 @@ def format_report(report: dict[str, Any]) -> str:
     if cur is not None:
         lines += ["", "current speed (the MA-INS's own std beside its error; z: the second half's mean error in "
                   "that std):", cur]
+        for key, what in (("current_bound", "beta_c known exactly"),
+                          ("current_bound_cross", "the current across beta_c unknown, as the MA-INS carries it")):
+            b = agg.get(key)
+            if b is not None:
+                lines.append(
+                    f"an ideal estimator on the same trajectories (the water velocity known exactly, {what}, the "
+                    f"sensors' error models known; tools/current_bound.py): std {b['std_60s_pct_median']:.1f} % at "
+                    f"{GOAL_CURRENT_FIRST_S:g} s, {b['std_2nd_half_pct_median']:.2f} % over the second half, its "
+                    f"second-half mean error's std {b['mean_err_std_pct_median']:.2f} %; it meets the "
+                    f"{GOAL_CURRENT_FIRST_S:g} s goal on all {b['seeds']} seeds with probability "
+                    f"{b['p_first_all_seeds']:.2f}, the {100 * GOAL_CURRENT_MEAN_FRACTION:g} % goal "
+                    f"{b['p_mean_all_seeds']:.2f}, both {b['p_both_all_seeds']:.2f}")
     if report["goals"]:
         lines += ["", "goals (SPEC 14):"]
         for g in report["goals"]:
@@ -970,17 +1034,21 @@ def run(args: argparse.Namespace) -> int:
         raise ToolError("--heading-cal learn: the curve is learnt in the circle manoeuvre: give --circle-s")
     if not 60.0 <= args.earlier_circle_s <= 3600.0:
         raise ToolError(f"--earlier-circle-s {args.earlier_circle_s}: allowed [60, 3600] s")
+    if args.bound_draws < 0 or 0 < args.bound_draws < 2:
+        raise ToolError(f"--bound-draws {args.bound_draws}: 0 (none) or at least 2")
+    # S4's goals when the filters were started off the true current speed (the scenario's or --nav-vc0-mps)
+    current_goals = sc.nav_init.current_speed_mps is not None or args.nav_vc0_mps is not None
     jobs = [SeedJob(cfg=cfg, scenario=sc, seed=s, steer_on=args.steer_on, gap_min_s=args.gap_min_s,
                     nav=tuple(n for n in names if n != "ins" or s in ins_seeds),
                     nav_vc0_mps=args.nav_vc0_mps, nav_beta_c_deg=args.nav_beta_c_deg, circle_s=args.circle_s,
-                    heading_cal=args.heading_cal, earlier_circle_s=args.earlier_circle_s) for s in seeds]
+                    heading_cal=args.heading_cal, earlier_circle_s=args.earlier_circle_s,
+                    current_bound_draws=args.bound_draws if current_goals else 0) for s in seeds]
     t0 = time.perf_counter()
     results = run_seeds(jobs, args.jobs, progress=not args.quiet, scheduler=args.scheduler)
     wall = time.perf_counter() - t0
     per_seed = [r.summary for r in results]
     has_gap = any(s["gps"]["gap"] is not None for s in per_seed)
     # S4's goals when the filters were started off the true current speed (the scenario's or --nav-vc0-mps)
-    current_goals = sc.nav_init.current_speed_mps is not None or args.nav_vc0_mps is not None
     agg = aggregate(per_seed, names)
     figures = sorted({s["figure"] for s in per_seed})
     report: dict[str, Any] = {

@@ -234,7 +234,7 @@ def test_evaluate_refuses_bad_options_naming_them(tmp_path: Path, capsys) -> Non
     out = tmp_path / "ev"
     cases = [(["--seeds", "5-1"], "--seeds"), (["--steer-on", "baseline", "--nav", "mains"], "--steer-on baseline"),
              (["--ins-seeds", "3", "--seeds", "1-2"], "--ins-seeds"), (["--jobs", "0"], "--jobs 0"),
-             (["--nav", "mains,kalman"], "--nav kalman")]
+             (["--nav", "mains,kalman"], "--nav kalman"), (["--bound-draws", "1"], "--bound-draws 1")]
     for extra, what in cases:
         assert main(["evaluate", "S2", "--duration-s", "10", "--out", str(out), *extra]) == 2
         assert what in capsys.readouterr().err

@@ -173,5 +173,66 @@ def test_s4_goals_are_judged_beside_the_filters_own_std_of_the_current(s1_run: R
                       for r in (report, never)], ["mains"])
     first2 = next(x for x in goals(agg2, has_gap=False, current_goals=True) if "in <= 60 s" in x["goal"])
     assert first2["measured"] == math.inf and not first2["met"] and first2["seeds_within"].endswith("/2")
+    assert first2["ideal_p_all_seeds"] is None  # no bound computed: said as none, not as a chance
+    # with the ideal estimator's bound per seed, the goal rows carry its chance to meet them on every seed
+    bnd = {"std_60s_frac": 0.16, "err_rms_60s_frac": 0.16, "std_2nd_half_frac": 0.024,
+           "mean_err_std_2nd_half_frac": 0.016, "p_first_within": 0.9, "p_mean_within": 0.8, "p_both": 0.7,
+           "draws": 10}
+    agg3 = aggregate([r | {"mains_beats_baseline": None, "ins_over_mains": None, "mission": None, "ks_truth": None,
+                           "current_bound": bnd | {"p_first_within": p}} for r, p in ((report, 0.9), (never, 0.5))],
+                     ["mains"])
+    g3 = goals(agg3, has_gap=False, current_goals=True)[:2]  # the two current-speed rows come first
+    assert [x["ideal_p_all_seeds"] for x in g3] == [pytest.approx(0.45), pytest.approx(0.64)]
+    assert g3[1]["ideal_mean_err_std_pct"] == pytest.approx(1.6)
     table = current_table({"goals": list(g.values()), "per_seed": [report]})
     assert table is not None and "std 2nd %" in table and table.splitlines()[1].split()[:2] == ["1", "mains"]
+
+
+def test_the_mains_claims_no_more_about_the_current_than_an_ideal_estimator_could_know(
+        cfg: Config, s1_run: RunResult) -> None:
+    """S4's goals read against the sensors' information (tools/current_bound.py): an estimator that knows the
+    water velocity and ``beta_c`` exactly and the sensors' error models, on this run's trajectory and fixes.
+    The MA-INS started at 0.1 m/s claims a std of the current no smaller than that estimator's (a smaller one
+    would be a filter fooling itself), and the ideal estimator's own std is what its draws show."""
+    from dataclasses import replace as dc_replace
+
+    from app.config import replace
+    from tools.current_bound import ideal_current_bound
+    from tools.evaluate import evaluate_run
+
+    sc = get_scenario("S4", cfg)
+    gps_t = np.array([g.t_s for g in s1_run.gps])
+
+    def bound(c: Config, draws: int = 1000):
+        return ideal_current_bound(c, s1_run.column("t_s"), s1_run.column("heading_rad"), s1_run.column("ur_mps"),
+                                   s1_run.column("vr_mps"), gps_t, beta_c_rad=math.radians(sc.current_dir_deg),
+                                   vc_mean_mps=sc.current_speed_mps, vc0_mps=0.1, vc0_std_mps=cfg.nav.noise.p0_vc_mps,
+                                   first_within_s=60.0, within_frac=0.1, mean_within_frac=0.02, draws=draws, seed=3)
+
+    # GIVEN the ideal estimator on this run's truth, with SPEC 4's sensors
+    b = bound(cfg)
+    # THEN its covariance is what its draws show (the Monte Carlo and the filter model the same errors; the start
+    # 0.1 m/s off with a std of 0.1 m/s is one std off)
+    assert b.err_rms_60s_frac == pytest.approx(b.std_60s_frac, rel=0.08)
+    assert 0.0 < b.std_2nd_half_frac < b.std_60s_frac < 0.5 and 0.0 <= b.p_both <= b.p_first_within <= 1.0
+    # AND the MA-INS told 0.1 m/s claims no more than it: its std at 60 s and over the second half at least the
+    # ideal's (within the draws' noise), and not wildly more (it uses the same information)
+    rec = evaluate_run(dc_replace(s1_run, nav={"mains": s1_run.nav["mains@vc0.1"]})).summary["strategies"]["mains"]
+    true_mean = rec["current_true_mean_2nd_half_mps"]
+    print(f"\nthe current's std at 60 s: MA-INS {100 * rec['current_std_60s_mps'] / true_mean:.1f} %, ideal "
+          f"{100 * b.std_60s_frac:.1f} %; second half {100 * rec['current_std_2nd_half_mps'] / true_mean:.2f} % "
+          f"vs {100 * b.std_2nd_half_frac:.2f} %")
+    for key, ideal in (("current_std_60s_mps", b.std_60s_frac), ("current_std_2nd_half_mps", b.std_2nd_half_frac)):
+        assert 0.9 * ideal <= rec[key] / sc.current_speed_mps <= 3.0 * ideal, key
+    # AND the bound answers the sensors: a precise GPS pins the current sooner, no AHRS heading error leaves
+    # less of it in the second half
+    precise = bound(replace(cfg, {"sensors": {"gps": {"horizontal_variance_m2": 0.05}}}), draws=200)
+    no_heading = bound(replace(cfg, {"sensors": {"ahrs": {"heading_gm_rms_deg": 0.0}}}), draws=200)
+    assert precise.std_60s_frac < 0.5 * b.std_60s_frac
+    assert no_heading.std_2nd_half_frac < b.std_2nd_half_frac
+    # AND not knowing beta_c (the current across it a state, as the MA-INS has it) cannot make it surer
+    cross = ideal_current_bound(cfg, s1_run.column("t_s"), s1_run.column("heading_rad"), s1_run.column("ur_mps"),
+                                s1_run.column("vr_mps"), gps_t, beta_c_rad=math.radians(sc.current_dir_deg),
+                                vc_mean_mps=sc.current_speed_mps, vc0_mps=0.1, vc0_std_mps=0.1, first_within_s=60.0,
+                                within_frac=0.1, mean_within_frac=0.02, draws=200, seed=3, cross_current_std_mps=0.1)
+    assert cross.std_2nd_half_frac >= b.std_2nd_half_frac
