@@ -15,7 +15,9 @@ this module answers it with an estimator that is better than any a vehicle can r
   white noise and the AHRS's white heading noise averaged over the second): what the vehicle has to see a slow
   heading error with. The accelerometers are left out: they cannot see a steady current.
 
-Linear and Gaussian, so the Kalman filter on these nine error states is the best causal estimator.
+Linear and Gaussian, so the Kalman filter on these error states is the best causal estimator. What the vehicle
+has and this estimator does not (the deviation curve's residual after its calibration, the model's error in the
+water velocity) only makes the vehicle's task harder: the figures are a bound from below on its errors.
 Its covariance gives the current's std at any time; the goals ("first within 10 %", "second-half mean within
 2 %") are not Gaussian functionals, so they are counted over Monte Carlo draws of the errors on the same
 trajectory (the gains are the same for every draw, so the draws run as one array).
