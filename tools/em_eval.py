@@ -12,6 +12,11 @@
 3. Prints, per seed, the RMS horizontal position error against the truth over the run and the ratio EM /
    data sheet, and the median ratio; writes ``em_eval.png``, ``em_eval.json`` and the calibration
    (``calibration.toml``) into ``--out``.
+4. With ``--oracle-tune``, what no calibration can beat: the nine-state filter's noise tuned on the held-out
+   runs themselves (``oracle_tune``: each of ``ORACLE_KEYS`` scaled by 0.1-10 in turn, a change kept when the
+   median RMS ratio with GPS falls, two passes). EM's goal is a ratio against the data sheet; when even this
+   cheat stays above it, the data sheet is already near the best that filter can do, and the goal measures the
+   data sheet, not EM.
 """
 
 from __future__ import annotations
@@ -44,6 +49,11 @@ from sim.scenarios import SCENARIOS, Scenario, get_scenario
 from tools.cli import ToolError
 
 GOAL_RATIO = 0.8
+# oracle_tune: the noise parameters it scales (nav.noise's; "gps_variance_m2" is nav's) and by how much
+ORACLE_KEYS: tuple[str, ...] = ("q_u_mps2_rthz", "q_v_mps2_rthz", "q_r_radps2_rthz", "q_pos_mps_rthz",
+                                "q_psi_radps_rthz", "q_vc_mps_rthz", "r_gyro_radps", "r_du_ins_mps", "r_dpos_ins_m",
+                                "r_psi_ahrs_rad", "gps_variance_m2")
+ORACLE_FACTORS: tuple[float, ...] = (0.1, 0.3, 3.0, 10.0)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -60,6 +70,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--staged", action="store_true", help="R with Q fixed, then Q with R fixed (default joint)")
     p.add_argument("--ins", choices=INS_MODES, default="none",
                    help="INS rows in the EM likelihood (calibration_data; default none)")
+    p.add_argument("--oracle-tune", action="store_true",
+                   help="also tune the nine-state filter's noise on the held-out runs themselves (the best any "
+                        "calibration could do; about 90 replays per seed)")
     p.add_argument("--config", default=None, help="vehicle TOML (default config/hrc_auv.toml)")
     p.add_argument("--profile", action="append", default=[], help="config profile to layer (repeatable)")
     p.add_argument("--out", default="out/em_eval", help="output folder (default out/em_eval)")
@@ -185,6 +198,94 @@ def evaluate(cfg: Config, res: Any, noise: FilterNoise) -> tuple[SeedResult, dic
     return out, errs
 
 
+@dataclass(frozen=True)
+class Replay:
+    """A held-out run as the oracle replays it: the filter's inputs, its start, the truth's positions."""
+
+    seed: int
+    inputs: np.ndarray
+    init: Any  # StrategyInit
+    north_m: np.ndarray
+    east_m: np.ndarray
+
+    @classmethod
+    def of(cls, res: Any) -> Replay:
+        from app.nav.mains import inputs_from_samples
+        from sim.harness import strategy_init
+
+        return cls(seed=res.seed, inputs=inputs_from_samples(res.imu, res.commands, res.gps, res.origin),
+                   init=strategy_init(res.scenario), north_m=res.column("north_m"), east_m=res.column("east_m"))
+
+
+@dataclass
+class OracleResult:
+    factors: dict[str, float]  # per ORACLE_KEYS: the data sheet's value times this
+    median_ratio_gps: float  # the tuned filter's RMS over the data sheet's, median over the seeds
+    ratio_gps: list[float]  # per seed
+    replays: int
+    refused: int  # trials whose value a parameter's bounds refuse (skipped)
+
+
+def _scaled(cfg: Config, factors: dict[str, float]) -> Config:
+    """The nine-state filter with its noise scaled (``r_du_ins_mps`` scales the sway increment's too: EM and the
+    filter take one std for both)."""
+    base = cfg.nav.noise.model_dump()
+    nz = {k: base[k] * f for k, f in factors.items() if k != "gps_variance_m2"}
+    if "r_du_ins_mps" in factors:
+        nz["r_dv_ins_mps"] = base["r_dv_ins_mps"] * factors["r_du_ins_mps"]
+    gps = cfg.nav.gps_variance_m2 * factors.get("gps_variance_m2", 1.0)
+    return config_replace(cfg, {"nav": {"bias_states": False, "noise": nz, "gps_variance_m2": gps}})
+
+
+def oracle_tune(cfg: Config, replays: list[Replay], *, keys: tuple[str, ...] = ORACLE_KEYS,
+                factors: tuple[float, ...] = ORACLE_FACTORS, passes: int = 2, quiet: bool = True) -> OracleResult:
+    """Coordinate descent of the nine-state filter's noise (with GPS) on ``replays``, from the data sheet: each key
+    times each factor in turn, kept when the median RMS ratio to the data sheet falls. Tuned on the runs it is
+    judged on, so it is a bound no calibration from other runs can beat (the noise is diagonal, as EM's)."""
+    from tqdm import tqdm
+
+    from app.nav.mains import MainsFilter
+
+    def rms(fac: dict[str, float]) -> list[float] | None:
+        try:
+            c = _scaled(cfg, fac)
+        except ConfigError:
+            return None
+        out = []
+        for r in replays:
+            x = MainsFilter(c, r.init).run_batch(r.inputs).x
+            e = np.hypot(x[:, 3] - r.north_m, x[:, 4] - r.east_m)
+            out.append(float(np.sqrt(np.mean(e**2))) if np.all(np.isfinite(e)) else math.inf)
+        return out
+
+    best = dict.fromkeys(keys, 1.0)
+    ref = rms(best)
+    assert ref is not None  # the data sheet is a valid config
+    ref_a = np.array(ref)
+    best_ratio, best_per = 1.0, [1.0] * len(replays)
+    n, refused = 1, 0
+    bar = tqdm(total=passes * len(keys) * len(factors), desc="oracle tuning", unit="trial", disable=quiet or None,
+               file=sys.stderr)
+    for _ in range(passes):
+        for k in keys:
+            for m in factors:
+                trial = best | {k: best[k] * m}
+                got = rms(trial)
+                bar.update(1)
+                if got is None:
+                    refused += 1
+                    continue
+                n += 1
+                per = (np.array(got) / ref_a).tolist()
+                ratio = float(np.median(per))
+                if ratio < best_ratio - 1e-4:
+                    best, best_ratio, best_per = trial, ratio, per
+                    bar.set_postfix(ratio=f"{best_ratio:.4f}")
+    bar.close()
+    return OracleResult(factors=best, median_ratio_gps=best_ratio, ratio_gps=best_per, replays=n * len(replays),
+                        refused=refused)
+
+
 # --------------------------------------------------------------------------------------------------
 # output
 
@@ -282,13 +383,17 @@ def run(args: argparse.Namespace) -> int:
     noise = calibrated_noise(trainings, Q, R)
     results: list[SeedResult] = []
     first_errs: dict[str, np.ndarray] = {}
+    replays: list[Replay] = []
     dt = cfg.sim.dt_s
     for s in _progress_runs(test, f"{sc.name} held-out runs", quiet):
         res = fly(cfg, sc, s)
         r, errs = evaluate(cfg, res, noise)
         results.append(r)
+        if args.oracle_tune:
+            replays.append(Replay.of(res))
         if not first_errs:
             first_errs = errs
+    oracle = oracle_tune(cfg, replays, quiet=quiet) if args.oracle_tune else None
     wall = time.perf_counter() - t0
 
     out.mkdir(parents=True, exist_ok=True)
@@ -319,6 +424,9 @@ def run(args: argparse.Namespace) -> int:
                    "ratio_nogps": r.ratio("nogps")} for r in results],
         "q_diag_data_sheet": np.diag(trainings[0].problem.Q0)[:n].tolist(), "q_diag_em": np.diag(Qv).tolist(),
         "r_diag_data_sheet": np.diag(trainings[0].problem.R0).tolist(), "r_diag_em": np.diag(R).tolist(),
+        "oracle": None if oracle is None else {
+            "median_ratio_gps": oracle.median_ratio_gps, "ratio_gps": oracle.ratio_gps, "factors": oracle.factors,
+            "replays": oracle.replays, "refused": oracle.refused},
         "wall_s": round(wall, 1),
     }
     (out / "em_eval.json").write_text(json.dumps(info, indent=2) + "\n")
@@ -332,5 +440,11 @@ def run(args: argparse.Namespace) -> int:
     print(f"{sc.name} ({sc.duration_s:.0f} s per run): EM {cal.mode}, trained on seeds {train}, "
           f"tested on {test}; {wall:.0f} s")
     print(table(results))
+    if oracle is not None:
+        print(f"oracle: the nine-state filter's noise tuned on these held-out runs themselves ({len(ORACLE_KEYS)} "
+              f"parameters, each x{min(ORACLE_FACTORS):g}..x{max(ORACLE_FACTORS):g} in turn, two passes, "
+              f"{oracle.replays} replays): median ratio {oracle.median_ratio_gps:.3f} with GPS (per seed "
+              + ", ".join(f"{v:.3f}" for v in oracle.ratio_gps) + f"); EM {med_g:.3f}; goal {GOAL_RATIO}")
+        print("  factors on the data sheet: " + ", ".join(f"{k} x{v:g}" for k, v in oracle.factors.items() if v != 1))
     print(f"wrote {out}/ (calibration.toml, em_eval.json" + ("" if args.no_plot else ", em_eval.png") + ")")
     return 0

@@ -71,3 +71,28 @@ def test_calibrated_filter_is_better_with_gps_and_not_worse_without(experiment):
         assert r.rms_m["data-sheet/gps"] < 10.0  # the baseline is a working filter, not a strawman
         assert r.ratio("gps") < 0.98, f"seed {res.seed}: {r.rms_m}"
         assert r.ratio("nogps") <= 1.01, f"seed {res.seed}: {r.rms_m}"
+
+
+def test_the_oracle_tuning_bounds_what_any_calibration_could_reach(experiment):
+    """``hrc-auv em-eval --oracle-tune``: the nine-state filter's noise tuned on the held-out runs themselves. It
+    starts at the data sheet and keeps only what lowers the median RMS ratio, so it never ends above 1; a value a
+    parameter's bounds refuse is skipped and counted, not fatal; its factors give its ratio again."""
+    from tools.em_eval import Replay, _scaled, oracle_tune
+
+    cfg, _, _, _, tests = experiment
+    replays = [Replay.of(r) for r in tests]
+    # x1000 is beyond both parameters' bounds (1 rad, 10 m/s/sqrt(Hz)) from wherever x0.3 and x3 left them
+    got = oracle_tune(cfg, replays, keys=("r_psi_ahrs_rad", "q_pos_mps_rthz"), factors=(0.3, 3.0, 1000.0), passes=1)
+    assert got.refused == 2 and got.replays == (1 + 4) * len(replays)
+    assert got.median_ratio_gps <= 1.0 and len(got.ratio_gps) == len(replays)
+    assert got.median_ratio_gps < 1.0  # measured on S1's 400 s: the data sheet is not at this filter's optimum
+    from app.nav.mains import MainsFilter
+
+    c = _scaled(cfg, got.factors)
+    ref = _scaled(cfg, {})
+    again = []
+    for r in replays:
+        xs = [MainsFilter(k, r.init).run_batch(r.inputs).x for k in (c, ref)]
+        e = [np.hypot(x[:, 3] - r.north_m, x[:, 4] - r.east_m) for x in xs]
+        again.append(float(np.sqrt(np.mean(e[0] ** 2)) / np.sqrt(np.mean(e[1] ** 2))))
+    assert float(np.median(again)) == pytest.approx(got.median_ratio_gps, rel=1e-9)
