@@ -260,7 +260,8 @@ def oracle_tune(cfg: Config, replays: list[Replay], *, keys: tuple[str, ...] = O
 
     best = dict.fromkeys(keys, 1.0)
     ref = rms(best)
-    assert ref is not None  # the data sheet is a valid config
+    if ref is None:  # cannot happen: the data sheet is the config loaded
+        raise ToolError("oracle tuning: the data sheet's own noise is refused by the config")
     ref_a = np.array(ref)
     best_ratio, best_per = 1.0, [1.0] * len(replays)
     n, refused = 1, 0
