@@ -10,6 +10,7 @@ process is stopped and reaped by ``Stack``, whatever happens.
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import time
 from pathlib import Path
@@ -18,6 +19,7 @@ from typing import Any
 import pytest
 
 from tests.system.stack import READY_TIMEOUT_S, ROOT, Stack, hrc
+from tools.doctor import CLOCK_TOLERANCE_S
 
 pytestmark = pytest.mark.slow(s=15)
 
@@ -73,12 +75,27 @@ def test_doctor_green_and_a_misconfigured_autopilot(tmp_path: Path) -> None:
                 if p.poll() is None:
                     p.kill()
                     p.wait()
+        # when the good SITL's clock (and its receiver's UTC) started, against when its profile said: a SITL or a
+        # doctor slow to start on a loaded machine starts it late (the simulated clock then keeps the wall's pace)
+        late = []
+        for st in (good, bad):
+            prog = st.last_progress()
+            late.append(0.0 if prog is None else time.time() - float(prog["t_s"]) - (t_start + LEAD_S))
+        late_s = late[0]
 
     # a well set-up vehicle: every row OK, exit 0
     assert procs[0].returncode == 0, g_out + g_err
     report: dict[str, Any] = json.loads(g_out)
     rows = {r["check"]: r for r in report["rows"]}
-    assert [r for r in report["rows"] if r["status"] != "OK"] == []
+    not_ok = [r["check"] for r in report["rows"] if r["status"] != "OK"]
+    if abs(late_s) < CLOCK_TOLERANCE_S - 4.0:
+        assert not_ok == [], report["rows"]
+    else:  # the simulated receiver's UTC is off by that lateness: the doctor must measure it
+        assert not_ok in ([], ["clock"]), report["rows"]
+    m = re.search(r"system clock ([0-9.]+) s (ahead of|behind) GPS UTC", rows["clock"]["value"])
+    assert m is not None, rows["clock"]
+    offset_s = float(m.group(1)) * (1.0 if m.group(2) == "ahead of" else -1.0)
+    assert abs(offset_s - late_s) < 3.0, (offset_s, late_s)
     for check in ("app not running", "MTi found", "MTi configured", "MTi rate", "MTi status", "GPS sentences",
                   "GPS fix", "GPS rate", "autopilot heartbeat", "autopilot firmware", "autopilot armed",
                   "servo thruster (SERVO3)", "servo rudder (SERVO1)", "servo stern_plane (SERVO2)",
@@ -106,4 +123,6 @@ def test_doctor_green_and_a_misconfigured_autopilot(tmp_path: Path) -> None:
     assert "-> set SERVO3_FUNCTION = 53 (RCIN3)" in fixes[0], b_out
     assert "-> set RC_OVERRIDE_TIME = 3 (s)" in fixes[1], b_out
     assert any(ln.startswith("servo rudder (SERVO1)") and "  OK  " in ln for ln in lines), b_out
-    assert "2 FAIL, 0 WARN: not ready" in b_out
+    clock_warn = any(ln.startswith("clock") and "  WARN  " in ln for ln in lines)
+    assert not clock_warn or abs(late[1]) >= CLOCK_TOLERANCE_S - 4.0, (late[1], b_out)  # only a late SITL's
+    assert f"2 FAIL, {int(clock_warn)} WARN: not ready" in b_out
