@@ -197,17 +197,18 @@ def test_the_mains_claims_no_more_about_the_current_than_an_ideal_estimator_coul
     from dataclasses import replace as dc_replace
 
     from app.config import replace
-    from tools.current_bound import ideal_current_bound
+    from tools.current_bound import CurrentBound, ideal_current_bound
     from tools.evaluate import evaluate_run
 
     sc = get_scenario("S4", cfg)
     gps_t = np.array([g.t_s for g in s1_run.gps])
 
-    def bound(c: Config, draws: int = 1000):
+    def bound(c: Config, draws: int = 1000, cross_std_mps: float = 0.0) -> CurrentBound:
         return ideal_current_bound(c, s1_run.column("t_s"), s1_run.column("heading_rad"), s1_run.column("ur_mps"),
                                    s1_run.column("vr_mps"), gps_t, beta_c_rad=math.radians(sc.current_dir_deg),
                                    vc_mean_mps=sc.current_speed_mps, vc0_mps=0.1, vc0_std_mps=cfg.nav.noise.p0_vc_mps,
-                                   first_within_s=60.0, within_frac=0.1, mean_within_frac=0.02, draws=draws, seed=3)
+                                   first_within_s=60.0, within_frac=0.1, mean_within_frac=0.02, draws=draws, seed=3,
+                                   cross_current_std_mps=cross_std_mps)
 
     # GIVEN the ideal estimator on this run's truth, with SPEC 4's sensors
     b = bound(cfg)
@@ -231,8 +232,4 @@ def test_the_mains_claims_no_more_about_the_current_than_an_ideal_estimator_coul
     assert precise.std_60s_frac < 0.5 * b.std_60s_frac
     assert no_heading.std_2nd_half_frac < b.std_2nd_half_frac
     # AND not knowing beta_c (the current across it a state, as the MA-INS has it) cannot make it surer
-    cross = ideal_current_bound(cfg, s1_run.column("t_s"), s1_run.column("heading_rad"), s1_run.column("ur_mps"),
-                                s1_run.column("vr_mps"), gps_t, beta_c_rad=math.radians(sc.current_dir_deg),
-                                vc_mean_mps=sc.current_speed_mps, vc0_mps=0.1, vc0_std_mps=0.1, first_within_s=60.0,
-                                within_frac=0.1, mean_within_frac=0.02, draws=200, seed=3, cross_current_std_mps=0.1)
-    assert cross.std_2nd_half_frac >= b.std_2nd_half_frac
+    assert bound(cfg, draws=200, cross_std_mps=0.1).std_2nd_half_frac >= b.std_2nd_half_frac
