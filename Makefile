@@ -8,11 +8,10 @@ STAMP := $(VENV)/.installed
 
 venv: $(STAMP)
 
-# no pip upgrade (the venv's own pip installs an editable pyproject) and no byte-compiling of every installed
-# module (the ones imported compile on first use): 87 s -> 71 s for this step on a fresh clone here
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
-	$(BIN)/pip install --quiet --no-compile --disable-pip-version-check -e '.[dev]'
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
 demo: $(STAMP)
