@@ -136,6 +136,11 @@ def ideal_current_bound(cfg: Config, t_s: np.ndarray, heading_rad: np.ndarray, u
     F = np.eye(N_STATE)
     F[VGM, VGM], F[EPSI, EPSI], F[GN, GN], F[GE, GE], F[BG, BG] = a_v, a_e, a_g, a_g, a_b
     F[HG, BG] = DT_S
+    # the current moves the position error along beta_c (and, when a state, across it); constant over the run
+    F[DN, VBAR] = F[DN, VGM] = DT_S * bn
+    F[DE, VBAR] = F[DE, VGM] = DT_S * be
+    F[DN, VX], F[DE, VX] = -DT_S * be, DT_S * bn
+    Qd = np.diag(q)
     est = np.empty((grid.size, draws))
     tru = np.empty((grid.size, draws))
     std = np.empty(grid.size)
@@ -143,14 +148,11 @@ def ideal_current_bound(cfg: Config, t_s: np.ndarray, heading_rad: np.ndarray, u
         if k > 0:
             # the position error (truth less the dead reckoning on the AHRS heading) grows with the current and
             # with the heading error turning the water velocity: d/dt dp = V_c b - J w e, J w = [-w_E, w_N]
-            F[DN, VBAR] = F[DN, VGM] = DT_S * bn
-            F[DE, VBAR] = F[DE, VGM] = DT_S * be
-            F[DN, VX], F[DE, VX] = -DT_S * be, DT_S * bn
             F[DN, EPSI] = DT_S * w[1, k - 1]
             F[DE, EPSI] = -DT_S * w[0, k - 1]
             x = F @ x + sq[:, None] * rng.standard_normal((N_STATE, draws))
             xh = F @ xh
-            P = F @ P @ F.T + np.diag(q)
+            P = F @ P @ F.T + Qd
             xh, P = _update(xh, P, Hh, Hh @ x + math.sqrt(h_var) * rng.standard_normal((1, draws)), h_var)
         if fix[k]:
             xh, P = _update(xh, P, H, H @ x + math.sqrt(r_var) * rng.standard_normal((2, draws)), r_var)

@@ -171,7 +171,12 @@ class SeedResult:
 
 
 def rms_error(res: Any, x: np.ndarray) -> tuple[float, np.ndarray]:
-    err = np.hypot(x[:, 3] - res.column("north_m"), x[:, 4] - res.column("east_m"))
+    return rms_error_ne(x, res.column("north_m"), res.column("east_m"))
+
+
+def rms_error_ne(x: np.ndarray, north_m: np.ndarray, east_m: np.ndarray) -> tuple[float, np.ndarray]:
+    """The RMS horizontal error of the filter states ``x`` (rows of ``NavState``) against the truth, and the error."""
+    err = np.hypot(x[:, 3] - north_m, x[:, 4] - east_m)
     return float(np.sqrt(np.mean(err**2))), err
 
 
@@ -253,9 +258,8 @@ def oracle_tune(cfg: Config, replays: list[Replay], *, keys: tuple[str, ...] = O
             return None
         out = []
         for r in replays:
-            x = MainsFilter(c, r.init).run_batch(r.inputs).x
-            e = np.hypot(x[:, 3] - r.north_m, x[:, 4] - r.east_m)
-            out.append(float(np.sqrt(np.mean(e**2))) if np.all(np.isfinite(e)) else math.inf)
+            v, e = rms_error_ne(MainsFilter(c, r.init).run_batch(r.inputs).x, r.north_m, r.east_m)
+            out.append(v if np.all(np.isfinite(e)) else math.inf)
         return out
 
     best = dict.fromkeys(keys, 1.0)
