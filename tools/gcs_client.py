@@ -116,6 +116,12 @@ def connection_args(link_uri: str) -> tuple[str, int]:
     return str(uri), 115200
 
 
+def _is_vehicle_heartbeat(m: Any) -> bool:
+    """A vehicle's HEARTBEAT: from component 1 and not a ground station's."""
+    return (m.get_type() == "HEARTBEAT" and m.get_srcComponent() == VEHICLE_COMPONENT
+            and m.type != mav.MAV_TYPE_GCS)
+
+
 # --------------------------------------------------------------------------------------------------
 # What the client knows about the vehicle
 # --------------------------------------------------------------------------------------------------
@@ -305,16 +311,15 @@ class GcsClient:
         wanted = self.state.sysid
 
         def is_vehicle(m: Any) -> bool:
-            return (m.get_type() == "HEARTBEAT" and m.get_srcComponent() == VEHICLE_COMPONENT
-                    and m.type != mav.MAV_TYPE_GCS and (wanted is None or m.get_srcSystem() == wanted))
+            return _is_vehicle_heartbeat(m) and (wanted is None or m.get_srcSystem() == wanted)
 
+        # a vehicle not yet known is adopted by _next, at its first HEARTBEAT, and that HEARTBEAT observed there
         msg = self._wait(is_vehicle, timeout_s, from_vehicle=False)
         if msg is None:
             who = "a vehicle" if wanted is None else f"vehicle {wanted}"
             raise GcsTimeoutError(f"no HEARTBEAT from {who} (component {VEHICLE_COMPONENT}) on {self.link_uri} "
                                   f"within {timeout_s:g} s: is the vehicle running and sending to this address?")
         self.state.sysid = msg.get_srcSystem()
-        self._observe(msg)  # it arrived before the sysid was known
         return self.state.sysid
 
     # ----- receiving --------------------------------------------------------------------------------
@@ -376,6 +381,11 @@ class GcsClient:
             if msg is not None:
                 if msg.get_type() == "BAD_DATA":
                     continue
+                if self.state.sysid is None and _is_vehicle_heartbeat(msg):
+                    # the vehicle is whoever sends the first vehicle HEARTBEAT, whichever call reads it: a poll()
+                    # between connect() attempts used to read and drop it, and a watcher polling and connecting
+                    # in turn could miss 1 Hz heartbeats for a whole run (tools/sitl.py's, seen under load)
+                    self.state.sysid = msg.get_srcSystem()
                 self._observe(msg)
                 return msg
             left = deadline - time.monotonic()

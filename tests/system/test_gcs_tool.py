@@ -13,6 +13,7 @@ import json
 import math
 import subprocess
 import sys
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -272,6 +273,24 @@ def test_watch_prints_a_status_line_per_second(vehicle: Callable[..., FakeVehicl
 # --------------------------------------------------------------------------------------------------
 # GcsClient, the library the tool is made of
 # --------------------------------------------------------------------------------------------------
+
+
+def test_a_client_that_polls_before_it_connects_still_learns_the_vehicle(
+        vehicle: Callable[..., FakeVehicle]) -> None:
+    """A watcher polls and tries ``connect`` in turn (tools/sitl.py, tools/soak.py): the vehicle's first
+    HEARTBEAT may come in during a poll. It used to be read and dropped there, unobserved; at 1 Hz a watcher's
+    loop could miss every one of a run's heartbeats (seen: a SITL fault test under load, state ``?``)."""
+    v = vehicle(*FAST_HEARTBEAT)
+    with GcsClient(v.link) as c:
+        assert c.state.sysid is None
+        deadline = time.monotonic() + WAIT_S
+        while c.state.sysid is None and time.monotonic() < deadline:
+            c.poll(0.3)  # never connect(): polling alone meets the vehicle
+        assert c.state.sysid == 1
+        assert c.state.heartbeats >= 1 and c.state.mission_state is not None
+        assert c.state.mission_state.name == "IDLE"
+        assert c.connect(WAIT_S) == 1  # connect() on a vehicle met by polling: the same vehicle, at once
+    v.close()
 
 
 def test_client_mission_round_trip_refusal_and_commands(vehicle: Callable[..., FakeVehicle], plan_file: Path) -> None:
