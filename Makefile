@@ -17,17 +17,20 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/hrc-auv demo
 
-# two workers (the machine has two cores); a test file's tests stay together, in order, on one worker; files
-# go out in collection order (tests/conftest.py puts the long ones first), not xdist's by-count reorder;
-# PYTEST_ARGS=--durations=20 lists the slowest
+# three workers on the machine's two cores: the system tests spend much of their time waiting on the wall clock
+# (faults paced at real time, link timeouts, process start-ups), and a third worker fills those gaps (measured
+# on the same tree: 524 s with two workers, 474 s with three); a test file's tests stay together, in order, on
+# one worker; files go out in collection order (tests/conftest.py puts the long ones first), not xdist's
+# by-count reorder; PYTEST_ARGS=--durations=20 lists the slowest, TEST_WORKERS=2 the old way
+TEST_WORKERS ?= 3
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder $(PYTEST_ARGS)
 
 # the heavy sweeps at their full size (make test runs a small size of them)
 test-full: $(STAMP)
 	$(BIN)/ruff check .
-	HRC_AUV_FULL=1 $(BIN)/python -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder
+	HRC_AUV_FULL=1 $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 # the golden log's expected estimate again, after a deliberate change of the estimator (tools/golden.py);
 # golden-refly flies the SITL run again too (a change of the log format or of the SITL)

@@ -27,7 +27,7 @@ SHARED = ROOT.parent / "shared"
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:
-    """With workers (``make test``: ``-n 2``), compile the numba kernels into their cache once, here, before
+    """With workers (``make test``: ``-n 3``), compile the numba kernels into their cache once, here, before
     the workers start (xdist starts them in its own, later, sessionstart): on a fresh clone both workers and
     the first SITL and app processes would otherwise compile the same kernels at the same time
     (tools/warmup.py)."""
