@@ -94,10 +94,12 @@ def test_sensor_faults_are_survived_and_the_mission_completes(tmp_path: Path) ->
 
 def test_ground_station_lost_then_the_app_killed_mid_mission(tmp_path: Path) -> None:
     out = tmp_path / "sitl"
-    info = _fly(out, "--duration-s", "38", "--fault", "gcs-loss@8+5", "--fault", "app-kill@18+16")
+    # the cut lasts 7 s against FS_GCS_TIMEOUT_S 5 s: the silence the app hears is the cut plus up to a heartbeat
+    # period, less the watcher's latency reading the window's two ends (a 5 s cut sometimes went unnoticed)
+    info = _fly(out, "--duration-s", "38", "--fault", "gcs-loss@8+7", "--fault", "app-kill@18+16")
     watch = {e["fault"].split("@")[0]: e for e in info["faults"]["watch"]}
     texts = _texts(info)
-    # the ground station's link cut for 5 s: the vehicle carries on (FS_GCS_ACTION 0), heartbeats and
+    # the ground station's link cut for 7 s: the vehicle carries on (FS_GCS_ACTION 0), heartbeats and
     # telemetry are back within a second of the link
     g = watch["gcs-loss"]
     assert g["state_after"] == "RUNNING"
