@@ -8,10 +8,16 @@ STAMP := $(VENV)/.installed
 
 venv: $(STAMP)
 
+# The packages' bytecode is compiled after the install, on both cores (pip compiles one file at a time: 62 s
+# for the install, against 27 s without and 20 s for compileall -j0). It must be compiled: this machine runs
+# with PYTHONDONTWRITEBYTECODE=1, so a module without its .pyc is compiled again in every process that imports
+# it (the suite's CPU rose by a quarter when the install skipped it). A file that does not compile is left to
+# its import, as pip leaves it
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/pip install --quiet --no-compile -e '.[dev]'
+	$(BIN)/python -m compileall -q -j0 $(VENV)/lib > /dev/null || true
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -21,15 +27,19 @@ demo: $(STAMP)
 # (faults paced at real time, link timeouts, process start-ups), and a third worker fills those gaps (measured
 # on the same tree: 524 s with two workers, 474 s with three); a test file's tests stay together, in order, on
 # one worker; files go out in collection order (tests/conftest.py puts the long ones first), not xdist's
-# by-count reorder; PYTEST_ARGS=--durations=20 lists the slowest, TEST_WORKERS=2 the old way
+# by-count reorder; PYTEST_ARGS=--durations=20 lists the slowest, TEST_WORKERS=2 the old way. The project's own
+# modules are compiled first, for the same reason as the packages': the tests start a few hundred app, SITL and
+# tool processes
 TEST_WORKERS ?= 3
 test: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/python -m compileall -q -j0 app drivers sim tools > /dev/null
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder $(PYTEST_ARGS)
 
 # the heavy sweeps at their full size (make test runs a small size of them)
 test-full: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/python -m compileall -q -j0 app drivers sim tools > /dev/null
 	HRC_AUV_FULL=1 $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 # the golden log's expected estimate again, after a deliberate change of the estimator (tools/golden.py);
