@@ -75,25 +75,28 @@ def _update(xh: np.ndarray, P: np.ndarray, H: np.ndarray, y: np.ndarray, r_var: 
     return xh + K @ (y - H @ xh), IKH @ P @ IKH.T + r_var * K @ K.T
 
 
-def ideal_current_bound(cfg: Config, t_s: np.ndarray, heading_rad: np.ndarray, ur_mps: np.ndarray,
-                        vr_mps: np.ndarray, gps_t_s: np.ndarray, *, beta_c_rad: float, vc_mean_mps: float,
-                        vc0_mps: float, vc0_std_mps: float, first_within_s: float, within_frac: float,
-                        mean_within_frac: float, draws: int = DRAWS, seed: int = 0,
-                        cross_current_std_mps: float = 0.0) -> CurrentBound:
-    """The ideal estimator (module docstring) over the truth ``t_s``, ``heading_rad``, ``ur_mps``, ``vr_mps`` (any
-    rate; sampled each ``DT_S``), with fixes in the seconds of ``gps_t_s``. The truth of each draw: the mean
-    ``vc_mean_mps`` plus the simulator's wander, none across ``beta_c``; the estimator starts at ``vc0_mps`` with
-    std ``vc0_std_mps`` (and at no current across ``beta_c`` with std ``cross_current_std_mps``, 0: known)."""
-    if t_s.size < 2 or draws < 2:
-        raise ValueError("ideal_current_bound: at least two samples and two draws")
-    ahrs, gps, cur = cfg.sensors.ahrs, cfg.sensors.gps, cfg.environment.current
-    grid = np.arange(t_s[0], t_s[-1] + 1e-9, DT_S)
-    idx = np.clip(np.searchsorted(t_s, grid), 0, t_s.size - 1)
-    w = _ned_water_velocity(heading_rad[idx], ur_mps[idx], vr_mps[idx])
-    fix = np.zeros(grid.size, bool)
-    fix[np.clip(np.searchsorted(grid, np.asarray(gps_t_s, float) - 0.5 * DT_S), 0, grid.size - 1)] = True
-    bn, be = math.cos(beta_c_rad), math.sin(beta_c_rad)
+@dataclass(frozen=True)
+class _Model:
+    """The ideal estimator's error-state model (module docstring), at its step ``DT_S``; ``F``'s heading-error
+    columns on the position rows are the caller's, step by step (they follow the water velocity)."""
 
+    F: np.ndarray
+    Qd: np.ndarray  # the estimator's process noise
+    q_truth: np.ndarray  # the truth's (no current across beta_c)
+    P0: np.ndarray
+    H: np.ndarray  # a fix: position error plus the GPS's correlated error
+    Hh: np.ndarray  # the AHRS less the gyro's integral
+    r_var: float  # a fix's white variance per axis
+    h_var: float  # the AHRS-less-gyro row's
+    e_var: float
+    g_var: float
+    v_var: float
+    b_var: float
+
+
+def _model(cfg: Config, beta_c_rad: float, vc0_std_mps: float, cross_current_std_mps: float) -> _Model:
+    ahrs, gps, cur = cfg.sensors.ahrs, cfg.sensors.gps, cfg.environment.current
+    bn, be = math.cos(beta_c_rad), math.sin(beta_c_rad)
     e_var = math.radians(ahrs.heading_gm_rms_deg) ** 2
     a_e = math.exp(-DT_S / ahrs.heading_gm_time_s)
     g_var = gps.correlated_fraction * gps.horizontal_variance_m2
@@ -112,23 +115,12 @@ def ideal_current_bound(cfg: Config, t_s: np.ndarray, heading_rad: np.ndarray, u
     q[GN] = q[GE] = (1.0 - a_g**2) * g_var
     q[HG] = math.radians(ahrs.gyro_noise_degps_rthz) ** 2 * DT_S
     q[BG] = (1.0 - a_b**2) * b_var
-    sq = np.sqrt(q)  # the truth's driving noise: the water does not flow across beta_c
+    q_truth = q.copy()
     if cross_current_std_mps > 0.0:  # the estimator's: it lets the current across wander as the speed does
         q[VX] = q[VGM]
-
-    rng = np.random.default_rng(seed)
-    x = np.zeros((N_STATE, draws))  # the truth of each draw
-    x[VBAR] = vc_mean_mps
-    x[VGM] = math.sqrt(v_var) * rng.standard_normal(draws)
-    x[EPSI] = math.sqrt(e_var) * rng.standard_normal(draws)
-    x[GN:GE + 1] = math.sqrt(g_var) * rng.standard_normal((2, draws))
-    x[BG] = math.sqrt(b_var) * rng.standard_normal(draws)
-    xh = np.zeros((N_STATE, draws))
-    xh[VBAR] = vc0_mps
     # the gyro's integral starts at the AHRS heading: its error is the AHRS's then
     P = np.diag([1e-4, 1e-4, vc0_std_mps**2, v_var, e_var, g_var, g_var, 0.0, b_var, cross_current_std_mps**2])
     P[HG, HG] = P[EPSI, EPSI] = P[HG, EPSI] = P[EPSI, HG] = e_var
-    x[HG] = x[EPSI]
     H = np.zeros((2, N_STATE))
     H[0, DN] = H[0, GN] = H[1, DE] = H[1, GE] = 1.0
     Hh = np.zeros((1, N_STATE))  # AHRS less gyro integral: e - h
@@ -140,7 +132,40 @@ def ideal_current_bound(cfg: Config, t_s: np.ndarray, heading_rad: np.ndarray, u
     F[DN, VBAR] = F[DN, VGM] = DT_S * bn
     F[DE, VBAR] = F[DE, VGM] = DT_S * be
     F[DN, VX], F[DE, VX] = -DT_S * be, DT_S * bn
-    Qd = np.diag(q)
+    return _Model(F=F, Qd=np.diag(q), q_truth=q_truth, P0=P, H=H, Hh=Hh, r_var=r_var, h_var=h_var, e_var=e_var,
+                  g_var=g_var, v_var=v_var, b_var=b_var)
+
+
+def ideal_current_bound(cfg: Config, t_s: np.ndarray, heading_rad: np.ndarray, ur_mps: np.ndarray,
+                        vr_mps: np.ndarray, gps_t_s: np.ndarray, *, beta_c_rad: float, vc_mean_mps: float,
+                        vc0_mps: float, vc0_std_mps: float, first_within_s: float, within_frac: float,
+                        mean_within_frac: float, draws: int = DRAWS, seed: int = 0,
+                        cross_current_std_mps: float = 0.0) -> CurrentBound:
+    """The ideal estimator (module docstring) over the truth ``t_s``, ``heading_rad``, ``ur_mps``, ``vr_mps`` (any
+    rate; sampled each ``DT_S``), with fixes in the seconds of ``gps_t_s``. The truth of each draw: the mean
+    ``vc_mean_mps`` plus the simulator's wander, none across ``beta_c``; the estimator starts at ``vc0_mps`` with
+    std ``vc0_std_mps`` (and at no current across ``beta_c`` with std ``cross_current_std_mps``, 0: known)."""
+    if t_s.size < 2 or draws < 2:
+        raise ValueError("ideal_current_bound: at least two samples and two draws")
+    grid = np.arange(t_s[0], t_s[-1] + 1e-9, DT_S)
+    idx = np.clip(np.searchsorted(t_s, grid), 0, t_s.size - 1)
+    w = _ned_water_velocity(heading_rad[idx], ur_mps[idx], vr_mps[idx])
+    fix = np.zeros(grid.size, bool)
+    fix[np.clip(np.searchsorted(grid, np.asarray(gps_t_s, float) - 0.5 * DT_S), 0, grid.size - 1)] = True
+    m = _model(cfg, beta_c_rad, vc0_std_mps, cross_current_std_mps)
+    F, P, Qd, H, Hh, r_var, h_var = m.F, m.P0, m.Qd, m.H, m.Hh, m.r_var, m.h_var
+    sq = np.sqrt(m.q_truth)  # the truth's driving noise: the water does not flow across beta_c
+
+    rng = np.random.default_rng(seed)
+    x = np.zeros((N_STATE, draws))  # the truth of each draw
+    x[VBAR] = vc_mean_mps
+    x[VGM] = math.sqrt(m.v_var) * rng.standard_normal(draws)
+    x[EPSI] = math.sqrt(m.e_var) * rng.standard_normal(draws)
+    x[GN:GE + 1] = math.sqrt(m.g_var) * rng.standard_normal((2, draws))
+    x[BG] = math.sqrt(m.b_var) * rng.standard_normal(draws)
+    x[HG] = x[EPSI]  # the gyro's integral starts at the AHRS heading: its error is the AHRS's then
+    xh = np.zeros((N_STATE, draws))
+    xh[VBAR] = vc0_mps
     est = np.empty((grid.size, draws))
     tru = np.empty((grid.size, draws))
     std = np.empty(grid.size)
@@ -170,3 +195,72 @@ def ideal_current_bound(cfg: Config, t_s: np.ndarray, heading_rad: np.ndarray, u
                         std_2nd_half_frac=float(std[half:].mean() / vc_mean_mps),
                         mean_err_std_2nd_half_frac=float(mean_err.std()), p_first_within=float(first_ok.mean()),
                         p_mean_within=float(mean_ok.mean()), p_both=float((first_ok & mean_ok).mean()), draws=draws)
+
+
+@dataclass(frozen=True)
+class RunIdeal:
+    """The ideal estimator run once, on one run's own errors (fractions of the truth's mean speed)."""
+
+    mean_err_2nd_half_frac: float  # the second half's mean estimate against the truth's mean there, less 1
+    first_within_s: float  # first time within ``within_frac`` of the truth (NaN: never)
+
+    def as_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+def ideal_on_run_errors(cfg: Config, t_s: np.ndarray, heading_rad: np.ndarray, heading_err_rad: np.ndarray,
+                        ur_mps: np.ndarray, vr_mps: np.ndarray, start_ne_m: tuple[float, float],
+                        fix_t_s: np.ndarray, fix_ne_m: np.ndarray, vc_true_mps: np.ndarray, *, beta_c_rad: float,
+                        vc0_mps: float, vc0_std_mps: float, within_frac: float,
+                        cross_current_std_mps: float = 0.0) -> RunIdeal:
+    """The same ideal estimator on the errors a run actually had, not on draws of them: the run's own fixes
+    ``fix_ne_m`` (N x 2, at ``fix_t_s``) against dead reckoning from ``start_ne_m`` on the true water velocity
+    turned by the true heading plus ``heading_err_rad`` (the AHRS's error once its deviation curve is taken out,
+    which this estimator knows exactly), at the run's own rate. The AHRS-against-gyro row is left out: it moves
+    the bound by under 0.1 point on S4 (its gyro's angle random walk, 0.5 deg over 300 s, is wider than the
+    heading error it would see). What a seed's MA-INS error is to be read against: the Monte Carlo bound gives
+    the spread over seeds, this the figure the seed's own errors allowed."""
+    if t_s.size < 2:
+        raise ValueError("ideal_on_run_errors: at least two samples")
+    dt = np.diff(t_s, append=t_s[-1])
+    w_run = _ned_water_velocity(heading_rad + heading_err_rad, ur_mps, vr_mps)
+    dr_n = start_ne_m[0] + np.concatenate(([0.0], np.cumsum(w_run[0, :-1] * dt[:-1])))
+    dr_e = start_ne_m[1] + np.concatenate(([0.0], np.cumsum(w_run[1, :-1] * dt[:-1])))
+    grid = np.arange(t_s[0], t_s[-1] + 1e-9, DT_S)
+    idx = np.clip(np.searchsorted(t_s, grid), 0, t_s.size - 1)
+    w = w_run[:, idx]
+    y_at: dict[int, np.ndarray] = {}
+    for ft, (fn, fe) in zip(np.asarray(fix_t_s, float), np.asarray(fix_ne_m, float), strict=True):
+        k = int(np.clip(np.searchsorted(grid, ft - 0.5 * DT_S), 0, grid.size - 1))
+        j = int(np.clip(np.searchsorted(t_s, ft), 0, t_s.size - 1))
+        y_at[k] = np.array([[fn - dr_n[j]], [fe - dr_e[j]]])
+    m = _model(cfg, beta_c_rad, vc0_std_mps, cross_current_std_mps)
+    F, P = m.F, m.P0
+    xh = np.zeros((N_STATE, 1))
+    xh[VBAR] = vc0_mps
+    est = np.empty(grid.size)
+    for k in range(grid.size):
+        if k > 0:
+            F[DN, EPSI] = DT_S * w[1, k - 1]
+            F[DE, EPSI] = -DT_S * w[0, k - 1]
+            xh = F @ xh
+            P = F @ P @ F.T + m.Qd
+        if k in y_at:
+            xh, P = _update(xh, P, m.H, y_at[k], m.r_var)
+        est[k] = xh[VBAR, 0] + xh[VGM, 0]
+    tv = np.asarray(vc_true_mps, float)[idx]
+    half = grid.size // 2
+    within = np.flatnonzero(np.abs(est - tv) <= within_frac * np.abs(tv))
+    return RunIdeal(mean_err_2nd_half_frac=float(est[half:].mean() / tv[half:].mean() - 1.0),
+                    first_within_s=float(grid[within[0]] - grid[0]) if within.size else math.nan)
+
+
+def run_heading_error_rad(heading_meas_rad: np.ndarray, heading_rad: np.ndarray, wave_heading_rad: np.ndarray,
+                          deviation_coeffs_rad: np.ndarray) -> np.ndarray:
+    """The AHRS's heading error of a simulated run once its deviation curve and the waves' heading are taken
+    out (sim/sensors.py ``AhrsModel.sample``): its Gauss-Markov and white parts, what the ideal estimator
+    models."""
+    a0, b1, c1, d2, e2 = (float(v) for v in deviation_coeffs_rad)
+    s, c = np.sin(heading_rad), np.cos(heading_rad)
+    dev = a0 + b1 * s + c1 * c + d2 * 2.0 * s * c + e2 * (c * c - s * s)
+    return (heading_meas_rad - heading_rad - wave_heading_rad - dev + math.pi) % (2.0 * math.pi) - math.pi

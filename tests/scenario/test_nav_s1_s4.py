@@ -233,3 +233,45 @@ def test_the_mains_claims_no_more_about_the_current_than_an_ideal_estimator_coul
     assert no_heading.std_2nd_half_frac < b.std_2nd_half_frac
     # AND not knowing beta_c (the current across it a state, as the MA-INS has it) cannot make it surer
     assert bound(cfg, draws=200, cross_std_mps=0.1).std_2nd_half_frac >= b.std_2nd_half_frac
+
+
+def test_the_ideal_estimator_on_the_runs_own_errors(cfg: Config, s1_run: RunResult) -> None:
+    """The ideal estimator run once on this run's actual GPS fixes and AHRS heading error (not on draws): what the
+    seed's own errors allowed, beside the MA-INS's figure for the same seed."""
+    from tools.current_bound import ideal_on_run_errors, run_heading_error_rad
+
+    sc = get_scenario("S4", cfg)
+    t, psi = s1_run.column("t_s"), s1_run.column("heading_rad")
+    assert s1_run.deviation_coeffs_rad is not None
+    # GIVEN the AHRS's heading error of the run with its deviation curve and the waves' heading taken out: what
+    # is left is SPEC 4's 0.3 deg Gauss-Markov and 0.1 deg white (with the curve left in it would be ~1 deg)
+    e = run_heading_error_rad(np.array([s.heading_rad for s in s1_run.imu]), psi, s1_run.column("wave_heading_rad"),
+                              s1_run.deviation_coeffs_rad)
+    assert e.shape == t.shape and 0.05 < math.degrees(float(np.std(e))) < 0.6, math.degrees(float(np.std(e)))
+    fixes = [g for g in s1_run.gps if g.valid]
+    ft = np.array([g.t_s for g in fixes])
+    j = np.clip(np.searchsorted(t, ft), 0, t.size - 1)
+    tn, te = s1_run.column("north_m"), s1_run.column("east_m")
+
+    def ideal(heading_err: np.ndarray, fix_ne: np.ndarray, cross_std_mps: float = 0.0) -> tuple[float, float]:
+        r = ideal_on_run_errors(cfg, t, psi, heading_err, s1_run.column("ur_mps"), s1_run.column("vr_mps"),
+                                (float(tn[0]), float(te[0])), ft, fix_ne, s1_run.column("current_speed_mps"),
+                                beta_c_rad=math.radians(sc.current_dir_deg), vc0_mps=0.1, vc0_std_mps=0.1,
+                                within_frac=0.1, cross_current_std_mps=cross_std_mps)
+        return r.mean_err_2nd_half_frac, r.first_within_s
+
+    # WHEN the fixes are the truth and the heading has no error, THEN from 0.1 m/s it finds the truth's 0.2 m/s
+    # within 10 % inside a minute and within 1.5 % over the second half (what is left: the dead reckoning's 2D
+    # kinematics against the plant's 6-DOF, the waves)
+    err, first = ideal(np.zeros_like(e), np.column_stack([tn[j], te[j]]))
+    assert abs(err) < 0.015 and first <= 60.0, (err, first)
+    # AND on the run's own fixes and heading error it gives a figure for the seed, with beta_c known and with the
+    # current across it unknown (as the MA-INS carries it)
+    own = np.array([s1_run.origin.to_ned(g.lat_deg, g.lon_deg) for g in fixes])
+    known, first_k = ideal(e, own)
+    unknown, _ = ideal(e, own, cross_std_mps=0.1)
+    print(f"\nthe ideal estimator on this run's errors: 2nd-half mean {100 * known:+.2f} % (beta_c known), "
+          f"{100 * unknown:+.2f} % (the current across it unknown); first within 10 % after {first_k:.0f} s")
+    assert math.isfinite(known) and math.isfinite(unknown) and abs(known) < 0.1 and abs(unknown) < 0.1
+    # AND the run's own heading error is what moves it: without it, on the same fixes, the figure changes
+    assert ideal(np.zeros_like(e), own)[0] != pytest.approx(known, abs=1e-4)
