@@ -48,7 +48,7 @@ from app.config import Config, ConfigError, load_config, replace
 from sim.harness import Harness, MissionController, RunResult
 from sim.scenarios import SCENARIOS, Scenario
 from tools.cli import ToolError
-from tools.current_bound import DRAWS, ideal_current_bound
+from tools.current_bound import DRAWS, ideal_current_bound, ideal_on_run_errors, run_heading_error_rad
 from tools.jsonable import jsonable
 from tools.simulate import MAX_DURATION_S, build_scenario, mission_summary, nav_names
 
@@ -424,8 +424,31 @@ def _current_bounds(job: SeedJob, cfg: Config, sc: Scenario, res: RunResult) -> 
             mean_within_frac=GOAL_CURRENT_MEAN_FRACTION, draws=job.current_bound_draws, seed=job.seed,
             cross_current_std_mps=cross_std_mps).as_dict()
 
+    # the same estimator once on this run's own errors: its fixes, its AHRS heading error with the curve taken out
+    t, psi = res.column("t_s"), res.column("heading_rad")
+    own: dict[str, Any] | None = None
+    if res.deviation_coeffs_rad is not None and len(res.imu) == t.size:
+        fixes = [g for g in res.gps if g.valid]
+        own = {"heading_err_rad": run_heading_error_rad(np.array([s.heading_rad for s in res.imu]), psi,
+                                                        res.column("wave_heading_rad"), res.deviation_coeffs_rad),
+               "fix_t_s": np.array([g.t_s for g in fixes], float),
+               "fix_ne_m": np.array([res.origin.to_ned(g.lat_deg, g.lon_deg) for g in fixes], float).reshape(-1, 2)}
+
+    def on_own_errors(cross_std_mps: float) -> dict[str, Any] | None:
+        if own is None:
+            return None
+        return ideal_on_run_errors(
+            cfg, t, psi, own["heading_err_rad"], res.column("ur_mps"), res.column("vr_mps"),
+            (float(res.column("north_m")[0]), float(res.column("east_m")[0])), own["fix_t_s"], own["fix_ne_m"],
+            res.column("current_speed_mps"), beta_c_rad=math.radians(sc.current_dir_deg),
+            vc0_mps=sc.current_speed_mps if vc0 is None else vc0, vc0_std_mps=vc0_std, within_frac=0.10,
+            cross_current_std_mps=cross_std_mps).as_dict()
+
     # the MA-INS starts the current across beta_c with the speed's std (MainsFilter)
-    return {"current_bound": bound(0.0), "current_bound_cross": bound(vc0_std) if cfg.nav.bias_states else None}
+    cross = cfg.nav.bias_states
+    return {"current_bound": bound(0.0), "current_bound_cross": bound(vc0_std) if cross else None,
+            "current_ideal_own": on_own_errors(0.0),
+            "current_ideal_own_cross": on_own_errors(vc0_std) if cross else None}
 
 
 def run_seeds(jobs: Sequence[SeedJob], workers: int, *, progress: bool = True,
@@ -747,7 +770,36 @@ def current_table(report: dict[str, Any]) -> str | None:
                          _fmt(_pct_of(r.get("current_std_60s_mps"), tr), "{:.1f}"),
                          _fmt(_pct_of(r.get("current_std_2nd_half_mps"), tr), "{:.2f}"),
                          _fmt(r.get("current_z_2nd_half"), "{:+.2f}")])
+        for key, label in (("current_ideal_own", "ideal-own"), ("current_ideal_own_cross", "ideal-own-cross")):
+            o = s.get(key)
+            if o is not None:
+                rows.append([str(s["seed"]), label, _fmt(o["first_within_s"], "{:.0f}"), "-",
+                             _fmt(100.0 * o["mean_err_2nd_half_frac"], "{:+.2f}"), "-", "-", "-"])
     return text_table(rows)
+
+
+def _finite_le(v: float | None, limit: float) -> bool:
+    """``v <= limit`` for a figure that may be None (a NaN read back from JSON) or NaN (never reached)."""
+    return v is not None and math.isfinite(v) and v <= limit
+
+
+def ideal_own_line(report: dict[str, Any]) -> str | None:
+    """How often the ideal estimator, run on each seed's own errors, met S4's goals (None when not computed)."""
+    seeds = report["per_seed"]
+    parts = []
+    for key, what in (("current_ideal_own", "beta_c known"),
+                      ("current_ideal_own_cross", "the current across it unknown")):
+        own = [s.get(key) for s in seeds]
+        if not own or any(o is None for o in own):
+            continue
+        first = sum(1 for o in own if _finite_le(o["first_within_s"], GOAL_CURRENT_FIRST_S))
+        mean = sum(1 for o in own if abs(o["mean_err_2nd_half_frac"]) <= GOAL_CURRENT_MEAN_FRACTION)
+        parts.append(f"{what}: within 10 % in {GOAL_CURRENT_FIRST_S:g} s on {first}/{len(own)} seeds, 2nd-half mean "
+                     f"within {100 * GOAL_CURRENT_MEAN_FRACTION:g} % on {mean}/{len(own)}")
+    if not parts:
+        return None
+    return ("the ideal estimator once on each seed's own errors (its fixes, its AHRS heading error less the curve; "
+            "the ideal-own rows above): " + "; ".join(parts))
 
 
 def aggregate_table(report: dict[str, Any]) -> str:
@@ -854,6 +906,9 @@ def format_report(report: dict[str, Any]) -> str:
                     f"{GOAL_CURRENT_FIRST_S:g} s goal on all {b['seeds']} seeds with probability "
                     f"{b['p_first_all_seeds']:.2f}, the {100 * GOAL_CURRENT_MEAN_FRACTION:g} % goal "
                     f"{b['p_mean_all_seeds']:.2f}, both {b['p_both_all_seeds']:.2f}")
+        own_line = ideal_own_line(report)
+        if own_line is not None:
+            lines.append(own_line)
     if report["goals"]:
         lines += ["", "goals (SPEC 14):"]
         for g in report["goals"]:

@@ -275,3 +275,34 @@ def test_the_ideal_estimator_on_the_runs_own_errors(cfg: Config, s1_run: RunResu
     assert math.isfinite(known) and math.isfinite(unknown) and abs(known) < 0.1 and abs(unknown) < 0.1
     # AND the run's own heading error is what moves it: without it, on the same fixes, the figure changes
     assert ideal(np.zeros_like(e), own)[0] != pytest.approx(known, abs=1e-4)
+
+
+def test_evaluate_reports_the_ideal_on_each_seeds_own_errors_beside_the_mains() -> None:
+    """``hrc-auv evaluate S4`` prints, per seed, the ideal estimator run on that seed's own errors under the
+    MA-INS's row, and counts the seeds on which it met S4's goals."""
+    from tools.evaluate import current_table, ideal_own_line
+
+    rec = {"current_true_mean_2nd_half_mps": 0.2, "current_mean_2nd_half_mps": 0.205, "current_first_10pct_s": 9.0,
+           "current_settle_10pct_s": 75.0, "current_std_60s_mps": 0.035, "current_std_2nd_half_mps": 0.0056,
+           "current_z_2nd_half": 0.9}
+    goal = [{"goal": "MA-INS current speed within 10 % of the truth in <= 60 s, each seed"}]
+    seeds = [{"seed": 1, "strategies": {"mains": rec},
+              "current_ideal_own": {"mean_err_2nd_half_frac": 0.0215, "first_within_s": 81.0},
+              "current_ideal_own_cross": {"mean_err_2nd_half_frac": 0.0323, "first_within_s": 81.0}},
+             {"seed": 2, "strategies": {"mains": rec},
+              "current_ideal_own": {"mean_err_2nd_half_frac": -0.0004, "first_within_s": 30.0},
+              "current_ideal_own_cross": {"mean_err_2nd_half_frac": -0.0004, "first_within_s": None}}]
+    report = {"goals": goal, "per_seed": seeds}
+    rows = [ln.split() for ln in current_table(report).splitlines()[1:]]
+    # THEN each seed's MA-INS row is followed by the ideal's (beta_c known; the current across it unknown), its
+    # error in per cent of the truth's mean
+    assert [r[:2] for r in rows] == [["1", "mains"], ["1", "ideal-own"], ["1", "ideal-own-cross"], ["2", "mains"],
+                                     ["2", "ideal-own"], ["2", "ideal-own-cross"]]
+    assert rows[1][2:5] == ["81", "-", "+2.15"] and rows[2][4] == "+3.23" and rows[4][4] == "-0.04"
+    # AND the counts: within 2 % on seed 2 only (both), within 60 s on seed 2 with beta_c known; a never (None,
+    # as a NaN reads back from JSON) is not within
+    line = ideal_own_line(report)
+    assert line is not None
+    assert "beta_c known: within 10 % in 60 s on 1/2 seeds, 2nd-half mean within 2 % on 1/2" in line
+    assert "unknown: within 10 % in 60 s on 0/2 seeds, 2nd-half mean within 2 % on 1/2" in line
+    assert ideal_own_line({"goals": goal, "per_seed": [{"seed": 1, "strategies": {"mains": rec}}]}) is None
