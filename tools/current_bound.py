@@ -23,6 +23,10 @@ Its covariance gives the current's std at any time; the goals ("first within 10 
 trajectory (the gains are the same for every draw, so the draws run as one array).
 The MA-INS cannot do better than this; when the bound itself misses a goal often, the goal asks for more than
 the sensors give.
+
+A seed's MA-INS error is one draw; ``ideal_on_run_errors`` runs the same estimator once on that seed's own errors
+(its fixes, its AHRS heading error with the deviation curve taken out: ``run_heading_error_rad``), which says what
+the seed allowed (``hrc-auv evaluate S4``'s ``ideal-own`` rows).
 """
 
 from __future__ import annotations
