@@ -37,6 +37,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from app.config import Config
+from app.nav.heading_cal import basis
+from app.nav.metrics import wrap_rad
 
 # the error states of the ideal estimator: position (truth less dead reckoning), the current's mean and wander, the
 # AHRS heading error, the GPS error, the gyro-integrated heading's error and the gyro's bias
@@ -69,6 +71,12 @@ class CurrentBound:
 def _ned_water_velocity(heading_rad: np.ndarray, ur_mps: np.ndarray, vr_mps: np.ndarray) -> np.ndarray:
     c, s = np.cos(heading_rad), np.sin(heading_rad)
     return np.stack([c * ur_mps - s * vr_mps, s * ur_mps + c * vr_mps])
+
+
+def _grid(t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The estimator's times, every ``DT_S`` over ``t_s``, and the index of the sample at or after each."""
+    grid = np.arange(t_s[0], t_s[-1] + 1e-9, DT_S)
+    return grid, np.clip(np.searchsorted(t_s, grid), 0, t_s.size - 1)
 
 
 def _update(xh: np.ndarray, P: np.ndarray, H: np.ndarray, y: np.ndarray, r_var: float) -> tuple[np.ndarray, np.ndarray]:
@@ -151,8 +159,7 @@ def ideal_current_bound(cfg: Config, t_s: np.ndarray, heading_rad: np.ndarray, u
     std ``vc0_std_mps`` (and at no current across ``beta_c`` with std ``cross_current_std_mps``, 0: known)."""
     if t_s.size < 2 or draws < 2:
         raise ValueError("ideal_current_bound: at least two samples and two draws")
-    grid = np.arange(t_s[0], t_s[-1] + 1e-9, DT_S)
-    idx = np.clip(np.searchsorted(t_s, grid), 0, t_s.size - 1)
+    grid, idx = _grid(t_s)
     w = _ned_water_velocity(heading_rad[idx], ur_mps[idx], vr_mps[idx])
     fix = np.zeros(grid.size, bool)
     fix[np.clip(np.searchsorted(grid, np.asarray(gps_t_s, float) - 0.5 * DT_S), 0, grid.size - 1)] = True
@@ -230,8 +237,7 @@ def ideal_on_run_errors(cfg: Config, t_s: np.ndarray, heading_rad: np.ndarray, h
     w_run = _ned_water_velocity(heading_rad + heading_err_rad, ur_mps, vr_mps)
     dr_n = start_ne_m[0] + np.concatenate(([0.0], np.cumsum(w_run[0, :-1] * dt[:-1])))
     dr_e = start_ne_m[1] + np.concatenate(([0.0], np.cumsum(w_run[1, :-1] * dt[:-1])))
-    grid = np.arange(t_s[0], t_s[-1] + 1e-9, DT_S)
-    idx = np.clip(np.searchsorted(t_s, grid), 0, t_s.size - 1)
+    grid, idx = _grid(t_s)
     w = w_run[:, idx]
     y_at: dict[int, np.ndarray] = {}
     for ft, (fn, fe) in zip(np.asarray(fix_t_s, float), np.asarray(fix_ne_m, float), strict=True):
@@ -264,7 +270,5 @@ def run_heading_error_rad(heading_meas_rad: np.ndarray, heading_rad: np.ndarray,
     """The AHRS's heading error of a simulated run once its deviation curve and the waves' heading are taken
     out (sim/sensors.py ``AhrsModel.sample``): its Gauss-Markov and white parts, what the ideal estimator
     models."""
-    a0, b1, c1, d2, e2 = (float(v) for v in deviation_coeffs_rad)
-    s, c = np.sin(heading_rad), np.cos(heading_rad)
-    dev = a0 + b1 * s + c1 * c + d2 * 2.0 * s * c + e2 * (c * c - s * s)
-    return (heading_meas_rad - heading_rad - wave_heading_rad - dev + math.pi) % (2.0 * math.pi) - math.pi
+    dev = basis(heading_rad) @ np.asarray(deviation_coeffs_rad, float)
+    return wrap_rad(heading_meas_rad - heading_rad - wave_heading_rad - dev)

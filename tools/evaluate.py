@@ -211,14 +211,20 @@ def _ks_record(est_ne: np.ndarray, gps_ne: np.ndarray) -> dict[str, Any]:
             "reject_ff": ks.reject_ff}
 
 
+def fixes_ne(res: RunResult) -> tuple[np.ndarray, np.ndarray]:
+    """The run's valid GPS fixes: their times (s) and positions in the mission's NED plane (N x 2, m)."""
+    fixes = [g for g in res.gps if g.valid]
+    return (np.array([g.t_s for g in fixes], float),
+            np.array([res.origin.to_ned(g.lat_deg, g.lon_deg) for g in fixes], float).reshape(-1, 2))
+
+
 def evaluate_run(res: RunResult, controller: MissionController | None = None, *,
                  gap_min_s: float = GAP_MIN_S) -> SeedResult:
     """One run's figures per strategy (see the module docstring)."""
     t = res.column("t_s")
     tn, te = res.column("north_m"), res.column("east_m")
     path = _path_length_m(tn, te)
-    fixes = [g for g in res.gps if g.valid]
-    fix_t = [g.t_s for g in fixes]
+    fix_t, gps_ne = fixes_ne(res)
     end_s = float(t[-1]) if t.size else 0.0
     gap = gps_gap(fix_t, end_s, gap_min_s)
     if gap is not None and gap[2]:
@@ -228,9 +234,8 @@ def evaluate_run(res: RunResult, controller: MissionController | None = None, *,
     else:
         k_fig = t.size - 1
         figure = "final error, no GPS after the gap" if gap is not None else "final error"
-    gps_ne = np.array([res.origin.to_ned(g.lat_deg, g.lon_deg) for g in fixes]).reshape(-1, 2)
     # step before each fix (predicted estimate); the fix of the first step has no such estimate
-    k_fix = np.searchsorted(t, np.asarray(fix_t, float) - 1e-9) - 1
+    k_fix = np.searchsorted(t, fix_t - 1e-9) - 1
     use_fix = k_fix >= 0
     with_ks = gap is None and int(use_fix.sum()) >= 2
 
@@ -245,12 +250,12 @@ def evaluate_run(res: RunResult, controller: MissionController | None = None, *,
 
         fu = np.flatnonzero(use_fix)
         truth_fix = np.column_stack((tn[k_fix[fu] + 1], te[k_fix[fu] + 1]))
-        thin_s = decorrelation_time_s(np.asarray(fix_t, float)[fu], gps_ne[fu] - truth_fix)
+        thin_s = decorrelation_time_s(fix_t[fu], gps_ne[fu] - truth_fix)
         if not math.isfinite(thin_s):  # too few fixes to measure it: the GPS model's correlation time
             from app.config import GpsConfig
 
             thin_s = float(GpsConfig.model_fields["correlation_time_s"].default)
-        thin = fu[thin_indices(np.asarray(fix_t, float)[fu], thin_s)]
+        thin = fu[thin_indices(fix_t[fu], thin_s)]
     nees_every = max(1, round(NEES_EVERY_S / res.dt_s))
     for name in res.nav:
         n, e = res.nav_array(name, "north_m"), res.nav_array(name, "east_m")
@@ -285,7 +290,7 @@ def evaluate_run(res: RunResult, controller: MissionController | None = None, *,
     summary: dict[str, Any] = {
         "seed": res.seed, "sim_time_s": round(res.sim_time_s + res.dt_s, 6), "distance_m": res.distance_m,
         "figure": figure, "figure_t_s": float(t[k_fig]) if t.size else math.nan,
-        "gps": {"fixes": len(fixes), "gap": None if gap is None else
+        "gps": {"fixes": len(fix_t), "gap": None if gap is None else
                 {"last_fix_before_s": gap[0], "first_fix_after_s": gap[1] if gap[2] else None,
                  "distance_without_gps_m": float(path[k_fig] - path[int(np.searchsorted(t, gap[0] - 1e-9))])}},
         "mission": None, "strategies": strategies,
@@ -428,11 +433,10 @@ def _current_bounds(job: SeedJob, cfg: Config, sc: Scenario, res: RunResult) -> 
     t, psi = res.column("t_s"), res.column("heading_rad")
     own: dict[str, Any] | None = None
     if res.deviation_coeffs_rad is not None and len(res.imu) == t.size:
-        fixes = [g for g in res.gps if g.valid]
+        fix_t, fix_ne = fixes_ne(res)
         own = {"heading_err_rad": run_heading_error_rad(np.array([s.heading_rad for s in res.imu]), psi,
                                                         res.column("wave_heading_rad"), res.deviation_coeffs_rad),
-               "fix_t_s": np.array([g.t_s for g in fixes], float),
-               "fix_ne_m": np.array([res.origin.to_ned(g.lat_deg, g.lon_deg) for g in fixes], float).reshape(-1, 2)}
+               "fix_t_s": fix_t, "fix_ne_m": fix_ne}
 
     def on_own_errors(cross_std_mps: float) -> dict[str, Any] | None:
         if own is None:
