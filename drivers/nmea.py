@@ -250,7 +250,9 @@ def parse_rmc(talker: str, f: list[str]) -> RmcSentence:
 
 
 def parse_vtg(talker: str, f: list[str]) -> VtgSentence:
-    if len(f) >= 8 and f[1] == "T":
+    # Without a fix some receivers (the BT-451 in the gpsd corpus) leave the unit letters empty too:
+    # ``$GPVTG,,,,,,,,,N``. The field count and the mode still tell the NMEA 2.3 form.
+    if len(f) >= 8 and f[1] in ("T", "") and f[3] in ("M", "") and f[5] in ("N", "") and f[7] in ("K", ""):
         f = _pad(f, 9)
         return VtgSentence(talker, _f(f[0], "course true"), _f(f[2], "course magnetic"),
                            _f(f[4], "speed knots"), _f(f[6], "speed km/h"), f[8] or None)
@@ -275,6 +277,14 @@ def parse_body(body: bytes) -> Sentence:
         parser = _PARSERS.get(address[2:])
         if parser is not None:
             return parser(address[:2], fields[1:])
+    if address[:1] == "P" and len(address) > 1 and not address.isalnum():
+        # A proprietary sentence is the manufacturer's to lay out, and some put free text straight after
+        # the address (SiRF: ``$PSRFTXTVersion GSW3.2.2...``): the address is the leading letters and
+        # digits, the rest its fields.
+        n = 1
+        while n < len(address) and address[n].isascii() and address[n].isalnum():
+            n += 1
+        return OtherSentence(address[:n], tuple(text[n:].split(",")))
     if not address or not address.isalnum():
         raise NmeaFieldError(f"address {address!r} is not alphanumeric")
     return OtherSentence(address, tuple(fields[1:]))
@@ -283,7 +293,10 @@ def parse_body(body: bytes) -> Sentence:
 def parse_sentence(line: bytes | str) -> Sentence:
     """Parse one complete sentence ``$...*hh`` (trailing CR LF optional). Raises NmeaFieldError on a bad
     checksum or field; use ``NmeaStreamDecoder`` for streams, which never raises."""
-    raw = line.encode("ascii") if isinstance(line, str) else line
+    try:
+        raw = line.encode("ascii") if isinstance(line, str) else line
+    except UnicodeEncodeError:
+        raise NmeaFieldError("non-ASCII character in the sentence") from None
     raw = raw.strip()
     if not raw.startswith(b"$"):
         raise NmeaFieldError("sentence does not start with '$'")

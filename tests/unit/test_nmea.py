@@ -253,6 +253,37 @@ def test_any_talker_and_both_vtg_forms() -> None:
     assert other == OtherSentence("PGRMZ", ("-30", "f", "2"))
 
 
+def test_vtg_without_a_fix_and_empty_unit_letters_is_a_vtg() -> None:
+    """GIVEN the BT-451's VTG before its first fix (u-blox 4/5 receivers in the gpsd corpus send it too),
+    every field empty but the mode, WHEN parsed, THEN it is a VTG with nothing in it, not a malformed
+    line: gpsd accepts it, and counting it as malformed would report a sound receiver as faulty."""
+    line = b"$GPVTG,,,,,,,,,N*30"  # tests/data/nmea-gpsd-corpus/bt451.log
+    s = parse_sentence(line)
+    assert s == VtgSentence("GP", None, None, None, None, "N")
+    dec = NmeaStreamDecoder()
+    assert dec.feed(line + b"\r\n") == [s]
+    assert (dec.counters.good, dec.counters.malformed) == (1, 0)
+    # a unit letter that is present must still be the right one
+    with pytest.raises(NmeaFieldError, match="VTG"):
+        parse_sentence(wrap_sentence("GPVTG,054.7,X,034.4,M,005.5,N,010.2,K,A"))
+
+
+def test_proprietary_free_text_after_the_address_is_kept_not_malformed() -> None:
+    """GIVEN SiRF's version banner, free text straight after ``$PSRFTXT`` with a valid checksum, WHEN
+    parsed, THEN it is an OtherSentence (address = the leading letters and digits), as gpsd takes it; a
+    standard sentence with a broken address is still malformed."""
+    line = b"$PSRFTXTVersion GSW3.2.2_3.1.00.12-SDK003P1.01a *78"  # blumax-gps009.log
+    s = parse_sentence(line)
+    assert s == OtherSentence("PSRFTXTVersion", (" GSW3.2.2_3.1.00.12-SDK003P1.01a ",))
+    with pytest.raises(NmeaFieldError, match="not alphanumeric"):
+        parse_sentence(wrap_sentence("GP GSA,A,3"))
+
+
+def test_a_non_ascii_text_line_is_a_field_error_not_a_crash() -> None:
+    with pytest.raises(NmeaFieldError, match="non-ASCII"):
+        parse_sentence("$GPTXT,01,01,02,Empf\u00e4nger*00")
+
+
 @pytest.mark.parametrize("body, why", [
     ("GPGGA,1235x9,4807.038,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,,", "time"),
     ("GPGGA,123519,4807.038,Q,01131.000,E,1,08,0.9,545.4,M,46.9,M,,", "hemisphere"),
