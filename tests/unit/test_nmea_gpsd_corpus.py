@@ -44,14 +44,14 @@ class Cause(Enum):
         "count or altitude, so an epoch carried by GLL alone gives no fix here")
     RECEIVER_SAYS_NO_FIX = (
         "the receiver marks the epoch invalid (GGA quality 0 or empty, no RMC with status A) and gpsd still "
-        "reports a fix, its mode kept from GSA or the previous cycle; the driver believes the receiver")
+        "reports the GGA's position as a 2D or 3D fix; the driver believes the receiver's own flag")
     SIMULATED = (
         "GGA quality 8 (simulator mode) with RMC status V: gpsd too says no fix for these epochs, except the "
         "first, whose last report (after GGA, GSA and Garmin's $PGRMZ, before it learned that GLL ends the "
         "cycle) has mode 3; the driver never takes a simulated position for a measurement")
     ZERO_SATELLITES = (
-        "GGA quality 1 or 2 with 0 satellites used: gpsd drops the fix; the driver reports what the "
-        "receiver says (the count is then 0 in the fix, for the filter's own gate)")
+        "GGA quality 1 with 0 satellites used: gpsd drops the fix; the driver reports what the receiver "
+        "says (the fix then carries 0 satellites, for the navigation filter's own gate)")
     NO_CHECKSUM = (
         "the receiver sends no '*hh' checksum (allowed before NMEA 2.0): gpsd accepts the sentences; the "
         "driver counts them as truncated, since without a checksum a cut or corrupted line cannot be told "
