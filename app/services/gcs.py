@@ -20,7 +20,13 @@ base_mode SAFETY_ARMED while armed and AUTO_ENABLED while CURRENT_ID or RUNNING,
 
 AUTOPILOT_VERSION on MAV_CMD_REQUEST_MESSAGE (148) and MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: capabilities
 MISSION_INT | COMMAND_INT | MAVLINK2 | PARAM_ENCODE_C_CAST (one encoding, as ArduPilot), flight_sw_version
-from the package version, a uid stable per vehicle name and sysid.
+from the package version, a uid stable per vehicle name and sysid; no MISSION_FENCE or MISSION_RALLY bit, so
+QGroundControl does not ask for a geofence or rally points (asked anyway, they are empty).
+
+PROTOCOL_VERSION (``app/services/gcs_protocol.py``) on MAV_CMD_REQUEST_MESSAGE (300) and
+MAV_CMD_REQUEST_PROTOCOL_VERSION: version 200, min_version 100, max_version 200. QGroundControl asks for it
+on connect (it skips the request for ArduPilot only) and takes a vehicle that refuses it, or does not answer,
+for MAVLink 1: no signing and no extension fields from then on.
 
 Commands (COMMAND_LONG and COMMAND_INT; every one gets a COMMAND_ACK, a refusal also a STATUSTEXT; the
 vehicle's ``Outcome`` is the MAV_RESULT; NaN in an unused param is never read as a value):
@@ -35,15 +41,18 @@ vehicle's ``Outcome`` is the MAV_RESULT; NaN in an unused param is never read as
                                           p1 0 DENIED (nothing to undo: arm again to leave ABORT)
     MAV_CMD_USER_1 (31010)                the circle manoeuvre and current identification on demand (ARMED
                                           only): p1 1 the mission follows it, 0 or NaN back to ARMED after
-    MAV_CMD_REQUEST_MESSAGE (512)         p1 message id: AUTOPILOT_VERSION, HOME_POSITION, GPS_GLOBAL_ORIGIN,
-                                          HEARTBEAT or any message of the telemetry table, sent once after
-                                          the ACK; TEMPORARILY_REJECTED while there is nothing to send (no
-                                          estimate yet); other ids DENIED
+    MAV_CMD_REQUEST_MESSAGE (512)         p1 message id: AUTOPILOT_VERSION, PROTOCOL_VERSION, HOME_POSITION,
+                                          GPS_GLOBAL_ORIGIN, HEARTBEAT or any message of the telemetry table,
+                                          sent once after the ACK; TEMPORARILY_REJECTED while there is nothing
+                                          to send (no estimate yet); other ids DENIED (QGroundControl's
+                                          connect-time probes AVAILABLE_MODES, COMPONENT_METADATA and
+                                          COMPONENT_INFORMATION without a STATUSTEXT)
     MAV_CMD_SET_MESSAGE_INTERVAL (511)    p1 message id of the telemetry table, p2 interval us (0 the default
                                           rate, -1 off; at most 100 Hz), per link; other ids DENIED
     MAV_CMD_GET_MESSAGE_INTERVAL (510)    MESSAGE_INTERVAL of this link's rate
     MAV_CMD_GET_HOME_POSITION (410)       HOME_POSITION after the ACK
     MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES (520)  AUTOPILOT_VERSION after the ACK
+    MAV_CMD_REQUEST_PROTOCOL_VERSION (519)        PROTOCOL_VERSION after the ACK
     anything else                         MAV_RESULT_UNSUPPORTED
 
 Telemetry, on every link, at these default rates (each changeable per link with SET_MESSAGE_INTERVAL):
@@ -128,6 +137,7 @@ import drivers  # noqa: F401  (sets MAVLINK20 before pymavlink's mavutil is impo
 from app.config import Config
 from app.mission import MissionState, Transition
 from app.params import ParamTable
+from app.services import gcs_protocol as proto
 from app.services import gcs_telemetry as tm
 from app.services.bus import Bus, Topic
 from app.services.gcs_mission import MissionServer, MissionStats
@@ -310,6 +320,7 @@ class GcsService:
             mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_interval,
             mavlink.MAV_CMD_GET_HOME_POSITION: self._cmd_home,
             mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_capabilities,
+            mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION: self._cmd_protocol_version,
         }
         self._cmd_link: _LinkState | None = None  # the link of the command being answered
         self._build_failed: set[int] = set()
@@ -679,13 +690,17 @@ class GcsService:
         """A message sent on request: None when this vehicle never sends it."""
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return [tm.autopilot_version(self.ctx)]
+        if msg_id == proto.MSG_ID_PROTOCOL_VERSION:
+            return [proto.protocol_version()]
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT or msg_id in tm.STREAM_BY_ID:
             return self._build(msg_id, self.vehicle.status())
         return None
 
     def _msg_name(self, msg_id: int) -> str:
         cls = mavlink.mavlink_map.get(msg_id)
-        return cls.msgname if cls is not None else f"message {msg_id}"
+        if cls is not None:
+            return str(cls.msgname)
+        return proto.DISCOVERY_PROBES.get(msg_id, f"message {msg_id}")
 
     def _cmd_request_message(self, src: int, p: Sequence[float]) -> _Answer:
         if not _given(p[0]):
@@ -693,6 +708,8 @@ class GcsService:
         mid = int(p[0])
         msgs = self._message_once(mid)
         if msgs is None:
+            if mid in proto.DISCOVERY_PROBES:  # a ground station's "do you have this?" on connect: no is enough
+                return _Answer(mavlink.MAV_RESULT_DENIED)
             return _Answer(mavlink.MAV_RESULT_DENIED, f"REQUEST_MESSAGE: {self._msg_name(mid)} ({mid}) is not a "
                            "message this vehicle sends", severity=Severity.INFO)
         if not msgs:
@@ -742,6 +759,10 @@ class GcsService:
 
     def _cmd_capabilities(self, src: int, p: Sequence[float]) -> _Answer:
         return _Answer(mavlink.MAV_RESULT_ACCEPTED, then=(tm.autopilot_version(self.ctx),))
+
+    def _cmd_protocol_version(self, src: int, p: Sequence[float]) -> _Answer:
+        # param1 1 asks every node on the network; this vehicle is its only node, so any param1 gets the answer
+        return _Answer(mavlink.MAV_RESULT_ACCEPTED, then=(proto.protocol_version(),))
 
     # ---------------------------------------------------------------- parameters, missions
 

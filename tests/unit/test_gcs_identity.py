@@ -1,6 +1,6 @@
 """The ground-station face's identity and what ground stations do on connect: HEARTBEAT, AUTOPILOT_VERSION,
-PING, MAVFTP, STATUSTEXT chunks, strangers ignored; and every MAVLink number the project copies, pinned to
-pymavlink's."""
+PROTOCOL_VERSION, QGroundControl's connect-time probes, PING, MAVFTP, STATUSTEXT chunks, strangers ignored;
+and every MAVLink number the project copies, pinned to pymavlink's."""
 
 from __future__ import annotations
 
@@ -97,6 +97,73 @@ def test_autopilot_version_on_both_requests_with_one_parameter_encoding() -> Non
         major, minor = (int(x) for x in gcs_telemetry.package_version().split(".")[:2])
         assert versions[0].flight_sw_version >> 24 == major and (versions[0].flight_sw_version >> 16) & 0xFF == minor
         assert gcs_telemetry.vehicle_uid(CFG.vehicle.name, 1) == versions[0].uid  # stable: same name, same sysid
+        s.close()
+
+    run(scenario)
+
+
+def test_protocol_version_message_is_mavlinks() -> None:
+    """GIVEN pymavlink's dialect without PROTOCOL_VERSION THEN the class built for it has MAVLink's wire format:
+    the CRC extra 217 and the 22-byte payload of MAVLink's C library (mavlink_msg_protocol_version.h, which
+    QGroundControl is built with), and a frame packed by it is parsed back by pymavlink and by the tlog
+    reader."""
+    from app.services import gcs_protocol
+    from drivers.mavframe import END, iter_tlog
+
+    cls = gcs_protocol.MAVLink_protocol_version_message
+    assert mavlink.mavlink_map[300] is cls and cls.crc_extra == 217 and cls.unpacker.size == 22
+    msg = gcs_protocol.protocol_version()
+    frame = bytes(msg.pack(mavlink.MAVLink(None, srcSystem=1, srcComponent=1)))
+    got = mavlink.MAVLink(None).parse_buffer(frame)
+    assert got is not None and len(got) == 1 and got[0].get_type() == "PROTOCOL_VERSION"
+    assert (got[0].version, got[0].min_version, got[0].max_version) == (200, 100, 200)
+    assert got[0].spec_version_hash == [0] * 8 == got[0].library_version_hash
+    records = list(iter_tlog(bytes(8) + frame))
+    assert records[0][0].get_type() == "PROTOCOL_VERSION" and records[0][0].max_version == 200
+    assert records[1][0] is END
+
+
+def test_protocol_version_on_both_requests_so_qgc_keeps_mavlink2() -> None:
+    """GIVEN QGroundControl's connect request REQUEST_MESSAGE(PROTOCOL_VERSION) to component 1, and
+    MAV_CMD_REQUEST_PROTOCOL_VERSION WHEN answered THEN ACCEPTED, then PROTOCOL_VERSION 200 / 100 / 200 from
+    component 1 (a refusal would drop the vehicle to MAVLink 1 in QGroundControl); no STATUSTEXT."""
+    async def scenario() -> None:
+        s = Stack(CFG)
+        gcs = s.gcs[0]
+        async with serving(s.service):
+            for cmd, p1 in ((mavlink.MAV_CMD_REQUEST_MESSAGE, 300),
+                            (mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION, 1)):
+                assert await gcs.command(cmd, p1, math.nan) == mavlink.MAV_RESULT_ACCEPTED
+                pv = await gcs.expect("PROTOCOL_VERSION")
+                assert pv.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+                assert (pv.version, pv.min_version, pv.max_version) == (200, 100, 200)
+                assert not gcs.texts()
+            assert s.service.stats.commands == {"ACCEPTED": 2} and not s.service.stats.unsupported_commands
+        s.close()
+
+    run(scenario)
+
+
+def test_connect_probes_are_refused_at_once_without_text_and_other_ids_with_one() -> None:
+    """GIVEN QGroundControl's probes for standard modes (AVAILABLE_MODES, mode index 1) and component metadata
+    (COMPONENT_METADATA, then COMPONENT_INFORMATION) WHEN answered THEN each DENIED at once (its clean "no":
+    no waiting for a timeout) and without a STATUSTEXT; a request for another message this vehicle never sends
+    is DENIED with one."""
+    from app.services import gcs_protocol
+
+    async def scenario() -> None:
+        s = Stack(CFG)
+        gcs = s.gcs[0]
+        async with serving(s.service):
+            for mid, p2 in ((gcs_protocol.MSG_ID_AVAILABLE_MODES, 1), (gcs_protocol.MSG_ID_COMPONENT_METADATA, 0),
+                            (gcs_protocol.MSG_ID_COMPONENT_INFORMATION, 0)):
+                assert await gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mid, p2, timeout_s=0.5) == \
+                    mavlink.MAV_RESULT_DENIED
+            await asyncio.sleep(0.1)
+            assert not gcs.texts(start=0)
+            assert await gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_BATTERY_STATUS) == \
+                mavlink.MAV_RESULT_DENIED
+            await gcs.expect_text(lambda t: "BATTERY_STATUS (147) is not a message this vehicle sends" in t)
         s.close()
 
     run(scenario)
