@@ -4,26 +4,31 @@ what QGroundControl sends on connect, in its order, each step judged by QGroundC
 must end as QGroundControl wants: AUTOPILOT_VERSION with MAVLink 2, PROTOCOL_VERSION 200 (not the MAVLink 1
 fallback), standard modes and component information refused at once (no waiting on a timeout), every
 parameter, the mission (empty too), the geofence and rally points not asked for (no capability bit) and empty
-when asked; the same under MAVLink 2 signing."""
+when asked; the same under MAVLink 2 signing, and against the app in its own process flying the SITL."""
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
 from collections.abc import AsyncIterator, Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 from pymavlink import mavutil
 from qgc_peer import COMMAND_ACK_TIMEOUT_S, MESSAGE_WAIT_S, Connect, QgcPeer
 from test_gcs_signing_udp import CFG, KEY, Vehicle
 from test_mavlink_link import free_port
 
+from app.config import load_config
 from app.mission_files import loiter_time, waypoint
+from app.params import ParamTable
 from app.services import gcs_protocol
 from app.services.gcs import GcsService
 from app.vehicle import UploadMission
 from drivers.mavlink_signing import MavlinkSigning
+from tests.system.stack import Stack
 from tests.unit.mavlink_loopback import serving
 
 mav = mavutil.mavlink
@@ -179,3 +184,25 @@ def test_the_peer_tells_the_mavlink1_fallback() -> None:
             assert c.steps["parameters"].ok and c.steps["mission"].ok  # the sequence goes on regardless
 
     run(scenario)
+
+
+@pytest.mark.slow(s=60)
+def test_qgc_connect_sequence_against_the_app_process(tmp_path: Path) -> None:
+    """GIVEN the app in its own process (sitl profile) flying the SITL, sending its ground-station traffic to
+    a UDP port WHEN QGroundControl's sequence runs there THEN every step ends as QGroundControl wants, as
+    in-process: the app's own wiring (its links, its dialect) answers PROTOCOL_VERSION too."""
+    cfg = load_config(profiles=["sitl"])
+    with Stack(tmp_path, sim_args=["--no-mission", "--speed", "1", "--duration-s", "300"]) as stack:
+        stack.start_sitl()
+        stack.start_app()
+        with QgcPeer(f"udpin:127.0.0.1:{stack.gcs_port}") as peer:
+            c = peer.connect(heartbeat_timeout_s=90.0)
+        st = c.steps
+        assert st["autopilot_version"].ok and c.capabilities & mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2, st
+        s = st["protocol_version"]
+        assert s.ok and s.retries == 0 and c.max_proto_version == 200, s
+        for name in ("standard_modes", "component_information"):
+            assert st[name].ok and st[name].ack == mav.MAV_RESULT_DENIED and st[name].retries == 0, st[name]
+        assert st["parameters"].ok and c.param_count == len(ParamTable.from_config(cfg)), st["parameters"]
+        assert st["mission"].ok and c.mission == [] and st["fence"].skipped and st["rally"].skipped, st["mission"]
+        assert all(s.retries == 0 for s in st.values()), st
