@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-full lint bench soak fuzz golden golden-refly clean venv
+.PHONY: demo test test-full lint docs bench soak fuzz golden golden-refly clean venv
 
 venv: $(STAMP)
 
@@ -16,7 +16,7 @@ venv: $(STAMP)
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet --no-compile -e '.[dev]'
+	$(BIN)/pip install --quiet --no-compile -e '.[dev,docs]'
 	$(BIN)/python -m compileall -q -j0 $(VENV)/lib > /dev/null || true
 	touch $(STAMP)
 
@@ -33,6 +33,7 @@ demo: $(STAMP)
 TEST_WORKERS ?= 3
 test: $(STAMP)
 	$(BIN)/ruff check .
+	$(DOCS_BUILD) --quiet -d out/site
 	$(BIN)/python -m compileall -q -j0 app drivers sim tools > /dev/null
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder $(PYTEST_ARGS)
 
@@ -52,6 +53,12 @@ golden-refly: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+
+# the documentation site (docs/, mkdocs.yml) into out/site; strict: a broken link, a page left out of the nav or
+# a docstring that does not render fails it (make test builds it too). The build needs no network
+DOCS_BUILD = PYTHONPATH=$(CURDIR) NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
+docs: $(STAMP)
+	$(DOCS_BUILD) -d out/site
 
 bench: $(STAMP)
 	$(BIN)/hrc-auv bench app
