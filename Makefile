@@ -33,7 +33,7 @@ demo: $(STAMP)
 TEST_WORKERS ?= 3
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(DOCS_BUILD) --quiet -d out/site
+	$(DOCS_BUILD) -d out/site
 	$(BIN)/python -m compileall -q -j0 app drivers sim tools > /dev/null
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder $(PYTEST_ARGS)
 
@@ -55,7 +55,8 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 
 # the documentation site (docs/, mkdocs.yml) into out/site; strict: a broken link, a page left out of the nav or
-# a docstring that does not render fails it (make test builds it too). The build needs no network
+# a docstring that does not render fails it (make test builds it too; not --quiet, which would hide the
+# warnings that --strict counts). The build needs no network
 DOCS_BUILD = PYTHONPATH=$(CURDIR) NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
 docs: $(STAMP)
 	$(DOCS_BUILD) -d out/site
