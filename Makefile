@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-full lint docs bench soak fuzz golden golden-refly clean venv
+.PHONY: demo test test-full lint bench soak fuzz golden golden-refly clean venv
 
 venv: $(STAMP)
 
@@ -58,6 +58,7 @@ lint: $(STAMP)
 # a docstring that does not render fails it (make test builds it too; not --quiet, which would hide the
 # warnings that --strict counts). The build needs no network
 DOCS_BUILD = PYTHONPATH=$(CURDIR) NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
+.PHONY: docs
 docs: $(STAMP)
 	$(DOCS_BUILD) -d out/site
 
