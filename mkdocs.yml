@@ -1,6 +1,8 @@
 site_name: HRC-AUV companion computer
 site_description: Model-aided navigation with sea-current estimation for a small torpedo AUV
 docs_dir: docs
+# plain .html links, so that out/site opens from the disk (file://) as well as from a server
+use_directory_urls: false
 exclude_docs: |
   *.py
 hooks:
