@@ -409,8 +409,8 @@ class GpsLinkConfig(Section):
     """The GPS driver (drivers/gps.py): reconnects and placing fixes on the navigation timeline."""
 
     reconnect_interval_s: float = P(1.0, "s", "wait between attempts to reopen a lost GPS port", gt=0.0, le=60.0)
-    stale_timeout_s: float = P(5.0, "s", "no byte for this long: the port is treated as lost and reopened",
-                               gt=0.1, le=600.0)
+    stale_timeout_s: float = P(5.0, "s", "no good fix for this long: the GPS is lost; no byte: its port is "
+                               "also reopened", gt=0.1, le=600.0)
     latency_s: float = P(0.0, "s", "fix validity to first byte of its epoch, minimum (receiver data sheet)",
                          ge=0.0, le=2.0)
     time_window_epochs: int = P(16, "-", "epochs over which the UTC-to-timeline offset takes its minimum",
@@ -424,8 +424,8 @@ class MtiLinkConfig(Section):
 
     ack_timeout_s: float = P(0.5, "s", "wait for each MTi acknowledgement before resending", gt=0.01, le=10.0)
     retries: int = P(3, "-", "sends of one configuration message before the link is reopened", ge=1, le=20)
-    stale_timeout_s: float = P(1.0, "s", "no MTData2 for this long while measuring: configure the MTi again",
-                               gt=0.05, le=60.0)
+    stale_timeout_s: float = P(1.0, "s", "no MTData2 for this long while measuring: the AHRS is lost and the "
+                               "MTi configured again", gt=0.05, le=60.0)
     reconnect_interval_s: float = P(0.5, "s", "wait between attempts to reopen a lost MTi port", gt=0.0,
                                     le=60.0)
     # A corrupted length byte claims up to 2 kB (an extended length): the decoder would hold the frames after

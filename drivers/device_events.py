@@ -1,27 +1,40 @@
-"""What a serial device driver reports about its link: one event shape for the MTi and the GPS drivers."""
+"""What a serial device driver reports about its link: one event shape for the MTi and the GPS drivers.
+
+The events speak of data, not of the port. A device is *up* when its data first flows (the GPS: a good fix;
+the MTi: a sample), *lost* once when it stops (silent for the driver's stale timeout, or the port failed),
+and *regained* once when its data flows again, with the outage's length. What the driver does in between
+(reopening the port, configuring the device again, as often as it takes) is its own business: logged at
+debug level and counted in its ``LinkCounters``, never reported as a return. So one outage is one ``lost``
+and one ``regained``, however many times the port was reopened on the way."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 
 @dataclass(frozen=True, slots=True)
 class DeviceEvent:
-    """A change of a device link's state. ``kind`` is a member of the driver's own StrEnum of kinds."""
+    """A change of a device's state. ``kind`` is a member of the driver's own StrEnum of kinds."""
 
     kind: str
     port: str
     detail: str
     wall_time_s: float  # for people reading the log, never for navigation
+    # lost: how long the data had been missing when the loss was declared; regained: the outage's length, from
+    # the last data before it to the first after; NaN for the other kinds
+    silence_s: float = math.nan
 
 
 @dataclass
 class LinkCounters:
     """The counters every serial device driver keeps about its port; each driver adds its own."""
 
-    connects: int = 0
-    reconnects: int = 0
-    disconnects: int = 0
-    stale_timeouts: int = 0
+    connects: int = 0  # the port opened (the MTi: opened and configured)
+    reconnects: int = 0  # of which after the first
+    disconnects: int = 0  # the port failed or ended
+    stale_timeouts: int = 0  # the port open but silent for the stale timeout
     open_failures: int = 0
     bytes_received: int = 0
+    losses: int = 0  # "lost" events: outages declared
+    regains: int = 0  # "regained" events: outages ended by data flowing again

@@ -14,11 +14,17 @@ line. A fix without UTC time falls back to ``t_rx - latency_s``. An offset that 
 NaN (no IMU sample yet) the fix cannot be placed; it is dropped and counted (``unplaced_fixes``).
 
 Connection. The port comes from a transport URI ``serial:/dev/ttyX:4800`` (``drivers.uri``). After
-opening, the input buffer is flushed (bytes queued before we listened are stale). The port counts as
-lost when a read fails (a pty whose master closed, an unplugged USB adapter: EIO), returns end of file,
-or stays silent for ``stale_timeout_s``; the driver then closes it, emits the open epoch, and retries
-every ``reconnect_interval_s`` until the path opens again. Every change is a ``LinkEvent`` (kept in
-``events``, passed to ``on_event``, and logged on the ``drivers.gps`` logger) and counted in ``stats``.
+opening, the input buffer is flushed (bytes queued before we listened are stale). A port whose read fails
+(a pty whose master closed, an unplugged USB adapter: EIO), ends, or stays silent for ``stale_timeout_s``
+is closed (the epoch it cut is emitted) and reopened every ``reconnect_interval_s`` until the path opens
+again: logged at debug level and counted in ``stats``, never reported as a return, because an open port is
+not a GPS.
+
+Events (``drivers.device_events``) speak of fixes: ``up`` at the first good fix (``GpsFix.valid``);
+``lost`` once, when no good fix has come for ``stale_timeout_s`` (sentences without a position count as
+none: an antenna lost, a receiver that lost its fix) or the port failed; ``regained`` once, at the first
+good fix after that, with the outage's length ("a good fix after 90.3 s without"). Each is kept in
+``events``, passed to ``on_event``, and logged on the ``drivers.gps`` logger.
 """
 
 from __future__ import annotations
@@ -87,11 +93,10 @@ class NavTimeMapper:
 
 
 class LinkEventKind(StrEnum):
-    CONNECTED = "connected"  # first open
-    RECONNECTED = "reconnected"  # open after a loss
-    DISCONNECTED = "disconnected"  # read error or end of file
-    STALE = "stale"  # open but silent for stale_timeout_s
-    OPEN_FAILED = "open_failed"  # first failed attempt of a series (the rest are only counted)
+    UP = "up"  # the first good fix
+    LOST = "lost"  # no good fix for stale_timeout_s, or the port failed, while up: once per outage
+    REGAINED = "regained"  # the first good fix after a loss, with the outage's length
+    OPEN_FAILED = "open_failed"  # the port cannot be opened before the GPS was ever up (first of a series)
 
 
 LinkEvent = DeviceEvent  # kind: a LinkEventKind
@@ -100,6 +105,7 @@ LinkEvent = DeviceEvent  # kind: a LinkEventKind
 @dataclass
 class GpsStats(LinkCounters):
     fixes: int = 0
+    good_fixes: int = 0  # with a position (GpsFix.valid), placed or not: what makes the GPS up
     unplaced_fixes: int = 0
     nmea: NmeaCounters = field(default_factory=NmeaCounters)
 
@@ -121,10 +127,12 @@ class GpsDevice:
         self.mapper = NavTimeMapper(self.cfg.time_window_epochs, self.cfg.latency_s, self.cfg.time_reset_s)
         self.stats = GpsStats(nmea=self.decoder.counters)
         self.events: deque[LinkEvent] = deque(maxlen=200)
-        self.connected = False
+        self.connected = False  # the port is open (which says nothing of fixes: see ``up``)
+        self.up = False  # good fixes are flowing: the last came less than stale_timeout_s ago
+        self._ever_up = False
+        self._last_good_s = math.nan  # monotonic wall time of the last good fix
         self._closing = False
         self._writer: asyncio.StreamWriter | None = None
-        self._lost_at: float | None = None  # monotonic wall time of the last loss, for the report
 
     @classmethod
     def from_config(cls, cfg: Config, clock: Callable[[], float], *,
@@ -135,8 +143,13 @@ class GpsDevice:
     def port(self) -> str:
         return self.uri.path
 
-    def _event(self, kind: LinkEventKind, detail: str, level: int) -> None:
-        ev = LinkEvent(kind, self.port, detail, time.time())
+    @property
+    def in_outage(self) -> bool:
+        """Lost and not yet regained."""
+        return self._ever_up and not self.up
+
+    def _event(self, kind: LinkEventKind, detail: str, level: int, silence_s: float = math.nan) -> None:
+        ev = LinkEvent(kind, self.port, detail, time.time(), silence_s)
         self.events.append(ev)
         log.log(level, "GPS %s: %s%s", self.port, kind.value, f" ({detail})" if detail else "")
         if self.on_event is not None:
@@ -163,6 +176,8 @@ class GpsDevice:
         out = []
         for sentence in self.decoder.feed(data):
             for fix in self.combiner.push(sentence, t_rx):
+                if fix.valid:
+                    self.stats.good_fixes += 1
                 placed = self._place(fix)
                 if placed is not None:
                     out.append(placed)
@@ -178,26 +193,53 @@ class GpsDevice:
                 out.append(placed)
         return out
 
-    def _lost(self, kind: LinkEventKind, detail: str) -> None:
-        self.connected = False
-        self._lost_at = time.monotonic()
-        if kind is LinkEventKind.STALE:
-            self.stats.stale_timeouts += 1
+    def _good_fix(self) -> None:
+        """A fix with a position arrived (placed or not: the GPS works either way)."""
+        now = time.monotonic()
+        if not self._ever_up:
+            self._ever_up = True
+            self.up = True
+            self._event(LinkEventKind.UP, f"a good fix, {self.uri.baudrate} Bd", logging.INFO)
+        elif not self.up:
+            self.up = True
+            self.stats.regains += 1
+            gap = now - self._last_good_s
+            self._event(LinkEventKind.REGAINED, f"a good fix after {gap:.1f} s without", logging.WARNING, gap)
+        self._last_good_s = now
+
+    def _lose(self, why: str) -> None:
+        """Declare the loss, once per outage: later port failures and reopens of the same outage are only
+        counted and logged at debug level."""
+        if self.up:
+            self.up = False
+            self.stats.losses += 1
+            self._event(LinkEventKind.LOST, why, logging.WARNING, time.monotonic() - self._last_good_s)
         else:
-            self.stats.disconnects += 1
-        self._event(kind, detail, logging.WARNING)
+            log.debug("GPS %s: %s (%s)", self.port, why, "still lost" if self._ever_up else "never up")
+
+    def _fix_deadline_s(self) -> float:
+        """Wall seconds until the loss is due if no good fix comes (inf when there is nothing to lose)."""
+        if not self.up:
+            return math.inf
+        return self._last_good_s + self.cfg.stale_timeout_s - time.monotonic()
 
     async def fixes(self) -> AsyncIterator[GpsFix]:
         failures_in_row = 0
+        stale = self.cfg.stale_timeout_s
         while not self._closing:
             try:
                 reader, writer = await serial_asyncio_fast.open_serial_connection(
                     url=self.uri.path, baudrate=self.uri.baudrate)
             except OSError as e:  # serial.SerialException is an OSError
                 self.stats.open_failures += 1
-                if failures_in_row == 0:
+                if failures_in_row == 0 and not self._ever_up:
                     self._event(LinkEventKind.OPEN_FAILED, str(e), logging.WARNING)
+                else:
+                    log.debug("GPS %s: cannot open: %s", self.port, e)
                 failures_in_row += 1
+                # a port that cannot be opened has no fix either: the loss is due on time even so
+                if self._fix_deadline_s() <= 0:
+                    self._lose(f"the port cannot be opened: {e}")
                 await asyncio.sleep(self.cfg.reconnect_interval_s)
                 continue
             failures_in_row = 0
@@ -209,29 +251,41 @@ class GpsDevice:
             self.connected = True
             self.stats.connects += 1
             if self.stats.connects == 1:
-                self._event(LinkEventKind.CONNECTED, f"{self.uri.baudrate} Bd", logging.INFO)
+                log.info("GPS %s: port open at %d Bd", self.port, self.uri.baudrate)
             else:
                 self.stats.reconnects += 1
-                away = time.monotonic() - self._lost_at if self._lost_at is not None else math.nan
-                self._event(LinkEventKind.RECONNECTED, f"after {away:.1f} s", logging.WARNING)
+                log.debug("GPS %s: port reopened (waiting for a good fix)", self.port)
             try:
+                byte_deadline = time.monotonic() + stale
                 while not self._closing:
+                    wait_s = min(byte_deadline - time.monotonic(), self._fix_deadline_s())
                     try:
                         # asyncio.timeout, not wait_for: no task of its own, so the fix reaches its consumer in the
                         # loop turn after its bytes (the SITL's lockstep relies on it coming before the next sample)
-                        async with asyncio.timeout(self.cfg.stale_timeout_s):
+                        async with asyncio.timeout(max(0.0, wait_s)):
                             data = await reader.read(READ_CHUNK_BYTES)
                     except TimeoutError:
-                        self._lost(LinkEventKind.STALE, f"no data for {self.cfg.stale_timeout_s:g} s")
-                        break
+                        if time.monotonic() >= byte_deadline:
+                            self.stats.stale_timeouts += 1
+                            self._lose(f"no data for {stale:g} s")
+                            break  # reopen: a port silent that long may be wedged
+                        self._lose(f"no good fix for {stale:g} s")  # sentences flow, without a position
+                        continue
                     except OSError as e:
-                        self._lost(LinkEventKind.DISCONNECTED, str(e) or type(e).__name__)
+                        self.stats.disconnects += 1
+                        self._lose(f"port failed: {str(e) or type(e).__name__}")
                         break
                     if not data:
                         if not self._closing:
-                            self._lost(LinkEventKind.DISCONNECTED, "end of file")
+                            self.stats.disconnects += 1
+                            self._lose("port failed: end of file")
                         break
-                    for placed in self.on_data(data, self.clock()):
+                    byte_deadline = time.monotonic() + stale
+                    good = self.stats.good_fixes
+                    placed_fixes = self.on_data(data, self.clock())
+                    if self.stats.good_fixes > good:
+                        self._good_fix()  # said before the fix is handed on
+                    for placed in placed_fixes:
                         yield placed
             finally:
                 self.connected = False

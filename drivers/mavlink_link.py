@@ -285,7 +285,9 @@ class MavlinkLink:
         self.transport_up = False
 
     def _transport_lost(self, why: str) -> None:
-        log.warning("%s link %s lost: %s", self.name, self.uri, why)
+        # the transport, not the peer: whether the peer is lost or back is its heartbeats' to say (the
+        # autopilot driver's and the GCS face's events), so neither this nor the reopen is worded as one
+        log.warning("%s link %s: transport failed (%s); reopening it", self.name, self.uri, why)
         self._drop_transport()
         if not self._closing and self._reconnect_task is None and self._loop is not None:
             self._reconnect_task = self._loop.create_task(self._reconnect_loop())
@@ -305,7 +307,7 @@ class MavlinkLink:
                     log.exception("%s link %s: reconnect failed unexpectedly; retrying", self.name, self.uri)
                     continue
                 self.stats.reconnects += 1
-                log.warning("%s link %s reopened", self.name, self.uri)
+                log.info("%s link %s: transport reopened (waiting for the peer's messages)", self.name, self.uri)
                 return
         finally:
             self._reconnect_task = None

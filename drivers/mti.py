@@ -14,12 +14,19 @@ reconnects, so a cable pull does not move the timeline. ENU -> NED/FRD happens h
 ``drivers.xbus.imu_sample_from_mtdata2``.
 
 Connection: the URI is ``serial:/dev/ttyX:BAUD`` (``drivers.uri``). After opening, the input buffer is
-flushed (bytes queued before we listened are stale). The port counts as lost when a read fails (EIO from
-an unplugged adapter or a pty whose master closed) or ends; then the driver closes it and retries every
-``reconnect_interval_s`` until the path opens again. No MTData2 for ``stale_timeout_s`` while measuring
-means the device stopped (reset, left measurement): it is configured again on the same port, and the
-port is reopened if that fails. Every change is an ``MtiEvent`` (kept in ``events``, passed to
-``on_event``, logged on the ``drivers.mti`` logger) and counted in ``stats``.
+flushed (bytes queued before we listened are stale). A read that fails (EIO from an unplugged adapter or a
+pty whose master closed) or ends closes the port, and the driver retries every ``reconnect_interval_s``
+until the path opens again. No MTData2 for ``stale_timeout_s`` while measuring means the device stopped
+(reset, left measurement): it is configured again on the same port, and the port is reopened if that
+fails. Those reopens and configurations are logged at debug level and counted in ``stats``; none is
+reported as a return, because a port open and a device configured are not samples.
+
+Events (``drivers.device_events``) speak of samples: ``up`` at the first sample; ``lost`` once, when the
+samples stop (silent for ``stale_timeout_s``, the port failed, or the device rebooted); ``regained`` once,
+at the first sample after that, with the outage's length (wall clock, times ``time_scale``). Besides, the first
+failure of a series to open the port or to configure the device before it was ever up, and an Error
+message while measuring. Each is kept in ``events``, passed to ``on_event``, logged on the ``drivers.mti``
+logger.
 """
 
 from __future__ import annotations
@@ -69,14 +76,12 @@ CLOSE_TIMEOUT_S = 1.0
 
 
 class MtiEventKind(StrEnum):
-    CONNECTED = "connected"  # first time configured and measuring
-    RECONNECTED = "reconnected"  # configured and measuring again after a loss
-    DISCONNECTED = "disconnected"  # read error or end of file
-    STALE = "stale"  # measuring, but no MTData2 for stale_timeout_s
-    CONFIG_FAILED = "config_failed"  # first refused or unacknowledged configuration of a series
-    DEVICE_REBOOTED = "device_rebooted"  # a WakeUp arrived while measuring
+    UP = "up"  # the first sample
+    LOST = "lost"  # the samples stopped (stale, port failed, device rebooted): once per outage
+    REGAINED = "regained"  # the first sample after a loss, with the outage's length
+    CONFIG_FAILED = "config_failed"  # first refused or unacknowledged configuration of a series, before up
     DEVICE_ERROR = "device_error"  # an Error message arrived while measuring
-    OPEN_FAILED = "open_failed"  # first failed attempt of a series (the rest are only counted)
+    OPEN_FAILED = "open_failed"  # first failed attempt of a series to open the port, before up
 
 
 MtiEvent = DeviceEvent  # kind: an MtiEventKind
@@ -179,13 +184,13 @@ class MtiDevice:
         self.unwrapper = SampleTimeUnwrapper(period_ticks=round(SAMPLE_TIME_FINE_HZ / self.output_rate_hz))
         self.time_scale = time_scale  # sensor seconds per wall second (accelerated SITL), for outage lengths
         self._last_sample_wall: float | None = None  # monotonic
+        self.up = False  # samples are flowing
         self.stats = MtiStats(xbus=self.decoder.counters)
         self.events: deque[MtiEvent] = deque(maxlen=200)
         self.info: MtiInfo | None = None
         self.measuring = False
         self._closing = False
         self._link: _Link | None = None
-        self._lost_at: float | None = None  # monotonic wall time of the last loss, for the report
 
     @classmethod
     def from_config(cls, cfg: Config, *, uri: str | None = None,
@@ -206,8 +211,13 @@ class MtiDevice:
         if self._link is not None:
             self._link.writer.close()
 
-    def _event(self, kind: MtiEventKind, detail: str, level: int) -> None:
-        ev = MtiEvent(kind, self.port, detail, time.time())
+    @property
+    def in_outage(self) -> bool:
+        """Lost and not yet regained."""
+        return self._last_sample_wall is not None and not self.up
+
+    def _event(self, kind: MtiEventKind, detail: str, level: int, silence_s: float = math.nan) -> None:
+        ev = MtiEvent(kind, self.port, detail, time.time(), silence_s)
         self.events.append(ev)
         log.log(level, "MTi %s: %s%s", self.port, kind.value, f" ({detail})" if detail else "")
         if self.on_event is not None:
@@ -285,21 +295,51 @@ class MtiDevice:
         self.stats.samples += 1
         return s
 
-    def _connected(self) -> None:
+    def _describe(self) -> str:
+        info = self.info
+        what = f"{info.product_code} #{info.device_id:08X} fw {info.firmware}, " if info else ""
+        return f"{what}{self.output_rate_hz} Hz, {self.uri.baudrate} Bd"
+
+    def _configured(self) -> None:
+        """Configured and measuring: the samples should follow (they, not this, make the device up again)."""
         self.stats.connects += 1
         if self._last_sample_wall is not None:
             # configured again after an outage: if the device rebooted meanwhile (its clock and counter from 0),
             # its first sample goes this long after the last one on the timeline (SampleTimeUnwrapper.resync)
             self.unwrapper.resync((time.monotonic() - self._last_sample_wall) * self.time_scale)
-        info = self.info
-        what = f"{info.product_code} #{info.device_id:08X} fw {info.firmware}, " if info else ""
-        detail = f"{what}{self.output_rate_hz} Hz, {self.uri.baudrate} Bd"
         if self.stats.connects == 1:
-            self._event(MtiEventKind.CONNECTED, detail, logging.INFO)
+            log.info("MTi %s: configured: %s", self.port, self._describe())
         else:
             self.stats.reconnects += 1
-            away = time.monotonic() - self._lost_at if self._lost_at is not None else math.nan
-            self._event(MtiEventKind.RECONNECTED, f"after {away:.1f} s; {detail}", logging.WARNING)
+            log.debug("MTi %s: configured again (waiting for samples)", self.port)
+
+    def _sample_flowing(self, s: ImuSample) -> None:
+        """A sample arrived: the device is up (the first time) or regained (after a loss)."""
+        now = time.monotonic()
+        if self._last_sample_wall is None:
+            self.up = True
+            self._event(MtiEventKind.UP, self._describe(), logging.INFO)
+        elif not self.up:
+            self.up = True
+            self.stats.regains += 1
+            # on the wall clock, as the app lived it (scaled like the resync in _configured): the sample timeline
+            # would not do, a rebooted device's clock restarts and a lockstep simulator's stops while it stalls
+            gap = (now - self._last_sample_wall) * self.time_scale
+            self._event(MtiEventKind.REGAINED, f"samples after {gap:.1f} s without; {self._describe()}",
+                        logging.WARNING, gap)
+        self._last_sample_wall = now
+
+    def _lose(self, why: str) -> None:
+        """Declare the loss, once per outage: the rest of the outage's failures are counted and logged at debug."""
+        self.measuring = False
+        if self.up:
+            self.up = False
+            self.stats.losses += 1
+            silence = ((time.monotonic() - self._last_sample_wall) * self.time_scale
+                       if self._last_sample_wall is not None else math.nan)
+            self._event(MtiEventKind.LOST, why, logging.WARNING, silence)
+        else:
+            log.debug("MTi %s: %s (%s)", self.port, why, "still lost" if self.in_outage else "never up")
 
     async def samples(self) -> AsyncIterator[ImuSample]:
         """Connect, configure and yield samples for as long as the device is not closed."""
@@ -311,8 +351,10 @@ class MtiDevice:
                     url=self.uri.path, baudrate=self.uri.baudrate)
             except OSError as e:  # serial.SerialException is an OSError
                 self.stats.open_failures += 1
-                if failures_in_row == 0:
+                if failures_in_row == 0 and self._last_sample_wall is None:
                     self._event(MtiEventKind.OPEN_FAILED, str(e), logging.WARNING)
+                else:
+                    log.debug("MTi %s: cannot open: %s", self.port, e)
                 failures_in_row += 1
                 await asyncio.sleep(self.cfg.reconnect_interval_s)
                 continue
@@ -329,12 +371,15 @@ class MtiDevice:
                         await self._configure(link)
                     except MtiConfigError as e:
                         self.stats.config_failures += 1
-                        if config_failures_in_row == 0:  # the rest of a series is only counted
+                        # the rest of a series is only counted; so is every one of an outage (declared already)
+                        if config_failures_in_row == 0 and self._last_sample_wall is None:
                             self._event(MtiEventKind.CONFIG_FAILED, str(e), logging.ERROR)
+                        else:
+                            log.debug("MTi %s: configuration failed: %s", self.port, e)
                         config_failures_in_row += 1
                         break  # reopen the port: the device may be booting or another program holds it
                     config_failures_in_row = 0
-                    self._connected()
+                    self._configured()
                     # measure until the device goes silent or reboots (then configure again) or the
                     # link is lost (_LinkLostError)
                     loop = asyncio.get_running_loop()
@@ -352,7 +397,7 @@ class MtiDevice:
                             s = self._sample(f)
                             if s is not None:
                                 deadline = loop.time() + self.cfg.stale_timeout_s
-                                self._last_sample_wall = time.monotonic()
+                                self._sample_flowing(s)
                                 yield s
                         elif f.mid == MID.WAKE_UP:
                             self._rebooted(link)
@@ -364,8 +409,7 @@ class MtiDevice:
             except _LinkLostError as e:
                 if not self._closing:
                     self.stats.disconnects += 1
-                    self._lost_at = time.monotonic()
-                    self._event(MtiEventKind.DISCONNECTED, str(e), logging.WARNING)
+                    self._lose(f"port failed: {e}")
             finally:
                 self.measuring = False
                 self._link = None
@@ -375,15 +419,11 @@ class MtiDevice:
                 await asyncio.sleep(self.cfg.reconnect_interval_s)
 
     def _stale(self) -> None:
-        self.measuring = False
         self.stats.stale_timeouts += 1
-        self._lost_at = time.monotonic()
-        self._event(MtiEventKind.STALE, f"no MTData2 for {self.cfg.stale_timeout_s:g} s", logging.WARNING)
+        self._lose(f"no MTData2 for {self.cfg.stale_timeout_s:g} s")
 
     def _rebooted(self, link: _Link) -> None:
-        self.measuring = False
         self.stats.device_reboots += 1
         link.send(MID.WAKE_UP_ACK)  # keep it in Config state for the configuration that follows
         link.frames.clear()
-        self._lost_at = time.monotonic()
-        self._event(MtiEventKind.DEVICE_REBOOTED, "WakeUp while measuring", logging.WARNING)
+        self._lose("the device rebooted: WakeUp while measuring")

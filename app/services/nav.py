@@ -382,7 +382,7 @@ class NavService:
                 self.stats.ahrs_failsafes += 1
                 why = f"no AHRS sample for {silent:.1f} s (mission.ahrs_timeout_s = {ahrs_timeout:g} s)"
                 self.apply(Failsafe("ahrs", why, FailsafeAction.ABORT))
-                self.say(Severity.CRITICAL, f"AHRS lost: {why}: ABORT, thruster off, planes to rise")
+                self.say(Severity.CRITICAL, f"AHRS failsafe: {why}: ABORT, thruster off, planes to rise")
                 if self.autopilot is not None:
                     self.autopilot.set_command(self.abort_command())
 
@@ -422,21 +422,38 @@ class NavService:
                     self._background(self._arm_autopilot(False))
 
     def on_mti_event(self, ev: Any) -> None:
+        """The MTi driver's events (``drivers.mti``): one "lost" and one "regained" per outage, each said once.
+        The AHRS failsafe is the watchdog's (``run_watchdog``), on its own timeout; this only reports."""
         kind = str(ev.kind)
-        self.mti_connected = kind in ("connected", "reconnected")
-        sev = Severity.INFO if kind == "connected" else Severity.WARNING
         self.bus.publish(Topic.LINK, ev)
-        self.say(sev, f"AHRS {kind}" + (f": {ev.detail}" if ev.detail else ""))
+        if kind in ("up", "regained"):
+            self.mti_connected = True
+        elif kind == "lost":
+            self.mti_connected = False
+        if kind == "up":
+            self.say(Severity.INFO, f"AHRS up: {ev.detail}")
+        elif kind == "lost":
+            self.say(Severity.WARNING, f"AHRS lost ({ev.detail})")
+        elif kind == "regained":
+            self.say(Severity.WARNING, f"AHRS regained: {ev.detail}")
+        else:
+            self.say(Severity.WARNING, f"AHRS {kind}" + (f": {ev.detail}" if ev.detail else ""))
 
     def on_gps_event(self, ev: Any) -> None:
+        """The GPS driver's events (``drivers.gps``): one "lost" and one "regained" per outage, each said once;
+        navigation carries on on the MA-INS meanwhile (it takes what fixes come, this only reports)."""
         kind = str(ev.kind)
-        was = self.gps_connected
-        self.gps_connected = kind in ("connected", "reconnected")
         self.bus.publish(Topic.LINK, ev)
-        if kind in ("disconnected", "stale") and was:
-            self.say(Severity.WARNING, f"GPS lost ({kind}: {ev.detail}): navigation goes on on the MA-INS")
-        elif kind in ("connected", "reconnected"):
-            self.say(Severity.INFO, f"GPS {kind}" + (f": {ev.detail}" if ev.detail else ""))
+        if kind in ("up", "regained"):
+            self.gps_connected = True
+        elif kind == "lost":
+            self.gps_connected = False
+        if kind == "lost":
+            self.say(Severity.WARNING, f"GPS lost ({ev.detail}): navigation goes on on the MA-INS")
+        elif kind == "regained":
+            self.say(Severity.INFO, f"GPS regained: {ev.detail}")
+        elif kind == "up":
+            self.say(Severity.INFO, f"GPS up: {ev.detail}")
 
 
 def period_stats_ms(arrivals: deque[float] | list[float]) -> dict[str, float | int] | None:

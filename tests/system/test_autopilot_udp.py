@@ -302,3 +302,40 @@ def test_release_hands_back_at_once(cfg: Config) -> None:
             await emu.stop()
 
     asyncio.run(asyncio.wait_for(scenario(), 30.0))
+
+
+def test_a_link_cut_for_many_timeouts_is_one_loss_and_one_return_at_the_next_heartbeat(cfg: Config) -> None:
+    """GIVEN the driver and the in-process emulator over UDP (link_timeout_s 0.5 s, heartbeats at 5 Hz)
+    WHEN the link is cut both ways for 2.5 s (five timeouts) and then restored
+    THEN exactly one "lost" (after the timeout, with the silence) and one "regained" at the first heartbeat
+    after the cut, with the outage's length (the cut, to a heartbeat period and the loop's slack)."""
+    c = short_timeouts(cfg)
+    ap_cfg = c.links.autopilot
+    port = free_udp_port()
+    cut_s = 2.5
+
+    async def scenario() -> list[LinkEvent]:
+        emu = AutopilotEmulator(ap_cfg, f"udpin:127.0.0.1:{port}")
+        await emu.start()
+        ap = Autopilot.from_config(c, uri=f"udpout:127.0.0.1:{port}")
+        try:
+            events = ap.subscribe_events()
+            await ap.start()
+            await wait_event(events, "up")
+            emu.link_down = True
+            lost = await wait_event(events, "lost")
+            assert ap_cfg.link_timeout_s < lost.silence_s < ap_cfg.link_timeout_s + 0.5
+            await asyncio.sleep(cut_s - lost.silence_s)
+            assert [e.kind for e in ap.events] == ["up", "lost"] and not ap.link_up
+            emu.link_down = False
+            await wait_event(events, "regained")
+            await asyncio.sleep(3 * ap_cfg.link_timeout_s)  # heartbeats flow: nothing more to say
+            assert emu.stats.dropped_link_down > 0
+            return list(ap.events)
+        finally:
+            await ap.stop()
+            await emu.stop()
+
+    evs = asyncio.run(asyncio.wait_for(scenario(), 30.0))
+    assert [e.kind for e in evs] == ["up", "lost", "regained"]
+    assert cut_s <= evs[2].silence_s <= cut_s + 0.6, evs[2]

@@ -1,13 +1,16 @@
 """The GPS driver against the GPS emulator over a real pseudo-terminal: fixes arrive as handed over (to the
-formatted resolution) and placed on the navigation timeline; unplugging and re-plugging the emulator at
-the same path makes the driver report the loss, reconnect and report that too; a silent port is
-reported stale and reopened."""
+formatted resolution) and placed on the navigation timeline. Its events speak of good fixes, not of the port:
+an outage (a port unplugged and plugged back, a receiver silent for many stale timeouts, sentences without a
+position) is one "lost" and one "regained", the return declared at the first good fix after it, with the
+outage's length, however often the port was reopened on the way."""
 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import logging
 import math
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -44,12 +47,14 @@ def _kinds(events: list[LinkEvent]) -> list[LinkEventKind]:
     return [e.kind for e in events if e.kind is not LinkEventKind.OPEN_FAILED]
 
 
-def test_fixes_over_a_pty_and_reconnect(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+def test_fixes_over_a_pty_and_an_unplug_is_one_loss_and_one_return_at_the_next_fix(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     """GIVEN the emulator at tmp/gps0 and the driver on serial:tmp/gps0:4800 with a navigation clock that
     reads each epoch LATENCY_S + jitter after the fix's t_s, WHEN four fixes are sent, the emulator is
     unplugged and plugged back, and three more are sent, THEN the driver yields all seven with positions
     equal to the emulator's formatting (1e-5 minute), on the timeline at the fixes' own t_s (the jitter
-    filtered out), reports disconnected then reconnected, and loses no sentence."""
+    filtered out), and loses no sentence; it reports up at the first fix, lost at the unplug, nothing when
+    the port opens again, and regained at the first fix after, with the time without one."""
     emu = GpsEmulator(tmp_path / "gps0")
     emu.open()
     nav_now = [math.nan]
@@ -57,6 +62,7 @@ def test_fixes_over_a_pty_and_reconnect(tmp_path: Path, caplog: pytest.LogCaptur
     cfg = GpsLinkConfig(reconnect_interval_s=0.05, stale_timeout_s=30.0, latency_s=LATENCY_S)
     dev = GpsDevice(f"serial:{emu.path}:4800", lambda: nav_now[0], cfg, on_event=events.append)
     got: list[GpsFix] = []
+    unplugged_for: list[float] = []
 
     async def consume() -> None:
         async for fix in dev.fixes():
@@ -76,13 +82,18 @@ def test_fixes_over_a_pty_and_reconnect(tmp_path: Path, caplog: pytest.LogCaptur
             for k in range(4):
                 await send(k)
             await _until(lambda: len(got) == 4, "four fixes")
+            t_last = time.monotonic()
             emu.unplug()
-            await _until(lambda: LinkEventKind.DISCONNECTED in _kinds(events), "the loss to be reported")
+            await _until(lambda: LinkEventKind.LOST in _kinds(events), "the loss to be reported")
             emu.plug()
-            await _until(lambda: LinkEventKind.RECONNECTED in _kinds(events), "the reconnection")
+            await _until(lambda: dev.connected and dev.stats.reconnects >= 1, "the port to open again")
+            await asyncio.sleep(0.3)  # open, and nothing said: an open port is no fix
+            assert _kinds(events) == [LinkEventKind.UP, LinkEventKind.LOST]
+            unplugged_for.append(time.monotonic() - t_last)
             for k in range(4, 7):
                 await send(k)
             await _until(lambda: len(got) == 7, "seven fixes")
+            unplugged_for.append(time.monotonic() - t_last)
         finally:
             dev.close()
             emu.close()
@@ -103,23 +114,43 @@ def test_fixes_over_a_pty_and_reconnect(tmp_path: Path, caplog: pytest.LogCaptur
         assert fix.speed_mps == pytest.approx(sent.speed_mps, abs=0.0005 * KNOT_MPS)
         assert fix.course_deg == pytest.approx(sent.course_deg, abs=0.005)
         assert (fix.alt_m, fix.num_sats, fix.hdop, fix.fix_quality) == (-0.12, 9, 0.9, 1)
-    assert _kinds(events) == [LinkEventKind.CONNECTED, LinkEventKind.DISCONNECTED, LinkEventKind.RECONNECTED]
+    assert _kinds(events) == [LinkEventKind.UP, LinkEventKind.LOST, LinkEventKind.REGAINED]
+    lost, back = events[-2], events[-1]
+    assert lost.detail.startswith("port failed")
+    # the outage runs from the last good fix before the unplug to the first after the plug
+    assert unplugged_for[0] <= back.silence_s <= unplugged_for[1]
+    assert back.detail == f"a good fix after {back.silence_s:.1f} s without"
     s = dev.stats
-    assert (s.connects, s.reconnects, s.disconnects, s.fixes) == (2, 1, 1, 7)
+    assert (s.connects, s.reconnects, s.disconnects, s.fixes, s.losses, s.regains) == (2, 1, 1, 7, 1, 1)
     assert (s.nmea.good, s.nmea.bad_checksum, s.nmea.truncated, s.nmea.malformed) == (21, 0, 0, 0)
     assert emu.device.dropped_bytes == 0
-    logged = [r.getMessage() for r in caplog.records if r.name == "drivers.gps"]
-    assert any("disconnected" in m for m in logged) and any("reconnected (after" in m for m in logged)
+    logged = [r.getMessage() for r in caplog.records if r.name == "drivers.gps" and r.levelno >= logging.INFO]
+    assert sum("lost (port failed" in m for m in logged) == 1
+    assert sum("regained (a good fix after" in m for m in logged) == 1
+    assert not any("reopen" in m for m in logged)  # the reopen is at debug level only
 
 
-def test_silent_port_is_reported_stale_and_reopened(tmp_path: Path) -> None:
-    """GIVEN a connected driver with stale_timeout_s = 0.3, WHEN the emulator sends nothing, THEN the
-    driver reports the port stale, reopens it, and a fix sent afterwards still arrives."""
+async def _feed(emu: GpsEmulator, period_s: float, fixes: Callable[[int], GpsFix], stop: asyncio.Event) -> int:
+    """Send an epoch every ``period_s`` until ``stop``; returns how many were sent."""
+    k = 0
+    while not stop.is_set():
+        emu.send(fixes(k))
+        k += 1
+        await asyncio.sleep(period_s)
+    return k
+
+
+def test_a_receiver_silent_for_many_stale_timeouts_is_one_loss_and_one_return(tmp_path: Path) -> None:
+    """GIVEN a driver with stale_timeout_s = 0.3 receiving a fix every 0.1 s WHEN the receiver goes silent
+    for 1.5 s (five stale timeouts: the port is reopened each time) and then sends again THEN the driver
+    reports exactly one loss ("no data for 0.3 s") and one return, at the first fix after the silence, with
+    the outage's length (the silence, to a period and the loop's slack), and fixes flow again."""
     emu = GpsEmulator(tmp_path / "gps0", talker="GN")
     emu.open()
     cfg = GpsLinkConfig(reconnect_interval_s=0.05, stale_timeout_s=0.3)
     dev = GpsDevice(f"serial:{emu.path}:9600", lambda: 5.0, cfg)
     got: list[GpsFix] = []
+    silence_s = 1.5
 
     async def consume() -> None:
         async for fix in dev.fixes():
@@ -127,17 +158,77 @@ def test_silent_port_is_reported_stale_and_reopened(tmp_path: Path) -> None:
 
     async def scenario() -> None:
         task = asyncio.create_task(consume())
+        stop = asyncio.Event()
         try:
-            await _until(lambda: dev.stats.stale_timeouts >= 1 and dev.connected, "stale, then reopened")
-            emu.send(_fix(0))
-            emu.send(_fix(1))
-            await _until(lambda: len(got) >= 1, "a fix after the reopen")
+            await _until(lambda: dev.connected, "the first connection")
+            feeder = asyncio.create_task(_feed(emu, 0.1, _fix, stop))
+            await _until(lambda: len(got) >= 5, "five fixes")
+            emu.silent = True
+            await asyncio.sleep(silence_s)
+            assert [e.kind for e in dev.events] == [LinkEventKind.UP, LinkEventKind.LOST]
+            emu.silent = False
+            n = len(got)
+            await _until(lambda: len(got) >= n + 5, "five fixes after the silence")
+            stop.set()
+            await feeder
         finally:
             dev.close()
             emu.close()
             await asyncio.wait_for(task, 5.0)
 
     asyncio.run(scenario())
-    kinds = [e.kind for e in dev.events]
-    assert kinds[:3] == [LinkEventKind.CONNECTED, LinkEventKind.STALE, LinkEventKind.RECONNECTED]
+    assert [e.kind for e in dev.events] == [LinkEventKind.UP, LinkEventKind.LOST, LinkEventKind.REGAINED]
+    lost, back = dev.events[1], dev.events[2]
+    assert lost.detail == "no data for 0.3 s" and lost.silence_s >= 0.3
+    assert silence_s <= back.silence_s <= silence_s + 0.6, back
+    s = dev.stats
+    assert s.stale_timeouts >= 3 and s.reconnects >= 3  # reopened again and again, silently
+    assert (s.losses, s.regains) == (1, 1)
     assert got[0].lat_deg == pytest.approx(_fix(0).lat_deg, abs=1e-5 / 60 / 2)
+
+
+def test_sentences_without_a_position_are_a_loss_and_the_next_good_fix_the_return(tmp_path: Path) -> None:
+    """GIVEN a driver with stale_timeout_s = 0.3 receiving a good fix every 0.1 s WHEN the receiver goes on
+    sending every 0.1 s but without a position (quality 0: the antenna lost) for 1.2 s, then with one again
+    THEN one loss ("no good fix for 0.3 s") while the port stays open (bytes flow: no stale, no reopen), and
+    one return at the first good fix, with the time without one."""
+    emu = GpsEmulator(tmp_path / "gps0")
+    emu.open()
+    cfg = GpsLinkConfig(reconnect_interval_s=0.05, stale_timeout_s=0.3)
+    dev = GpsDevice(f"serial:{emu.path}:4800", lambda: 5.0, cfg)
+    got: list[GpsFix] = []
+    no_fix = [False]
+
+    def fixes(k: int) -> GpsFix:
+        f = _fix(k)
+        return dataclasses.replace(f, fix_quality=0, num_sats=0) if no_fix[0] else f
+
+    async def consume() -> None:
+        async for fix in dev.fixes():
+            got.append(fix)
+
+    async def scenario() -> None:
+        task = asyncio.create_task(consume())
+        stop = asyncio.Event()
+        try:
+            await _until(lambda: dev.connected, "the first connection")
+            feeder = asyncio.create_task(_feed(emu, 0.1, fixes, stop))
+            await _until(lambda: len(got) >= 5, "five fixes")
+            no_fix[0] = True
+            await asyncio.sleep(1.2)
+            no_fix[0] = False
+            await _until(lambda: len(dev.events) >= 3, "the return")
+            stop.set()
+            await feeder
+        finally:
+            dev.close()
+            emu.close()
+            await asyncio.wait_for(task, 5.0)
+
+    asyncio.run(scenario())
+    assert [e.kind for e in dev.events] == [LinkEventKind.UP, LinkEventKind.LOST, LinkEventKind.REGAINED]
+    assert dev.events[1].detail == "no good fix for 0.3 s"
+    assert 1.2 <= dev.events[2].silence_s <= 1.2 + 0.6
+    s = dev.stats
+    assert (s.stale_timeouts, s.reconnects, s.losses, s.regains) == (0, 0, 1, 1)
+    assert any(not f.valid for f in got)  # the fixes without a position still reached the consumer

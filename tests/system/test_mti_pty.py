@@ -1,7 +1,10 @@
 """The MTi driver against the MTi emulator over real pseudo-terminals: the configuration handshake on the
 wire, 100 Hz samples equal bit for bit to what the emulator was handed (as a float32 ENU wire carries
 them), recovery from a cable pull and from a device reboot, each reported; the emulator's raw answers
-(acks, Error codes) byte for byte; a refused configuration reported once and retried."""
+(acks, Error codes) byte for byte; a refused configuration reported once and retried. The events speak of
+samples: an outage (a cable pull, a reboot, a device silent for many stale timeouts) is one "lost" and one
+"regained", the return declared at the first sample after it, never at a port reopened or a device
+configured again."""
 
 from __future__ import annotations
 
@@ -83,6 +86,7 @@ class Rig:
         # per power-up (its clock restarts): SampleTimeFine -> (sample, as stamped)
         self.sent_by_boot: dict[int, dict[int, tuple[ImuSample, ImuSample]]] = {}
         self.got: list[ImuSample] = []
+        self.hold = False  # the feeder hands nothing to the device (its clock runs on): a silent device
 
     def _event(self, ev: MtiEvent) -> None:
         self.events.append(ev)
@@ -95,7 +99,7 @@ class Rig:
         loop = asyncio.get_running_loop()
         t0 = loop.time()
         for k, s in enumerate(self.todo):
-            if self.emu.send_sample(s):
+            if not self.hold and self.emu.send_sample(s):
                 stamped = dc_replace(s, t_s=s.t_s + self.emu.clock_offset_s)
                 boot = self.sent_by_boot.setdefault(self.emu.stats.power_ups, {})
                 boot[sample_time_fine_of(stamped.t_s)] = (s, stamped)
@@ -154,7 +158,7 @@ def test_driver_configures_emulator_and_receives_100hz_bit_exact_samples(tmp_pat
     assert rig.emu.output_config == wanted
     assert rig.dev.info is not None and rig.dev.info.product_code == "MTi-300-2A5G4"
     assert rig.dev.info.firmware == "1.8.2"
-    assert rig.kinds() == [MtiEventKind.CONNECTED]
+    assert rig.kinds() == [MtiEventKind.UP]
     # 100 Hz without a gap: SampleTimeFine steps of 100 ticks, consecutive packet counters
     got = rig.got
     assert len(got) >= 150
@@ -175,17 +179,22 @@ def test_cable_pull_and_device_reboot_are_survived_and_reported(tmp_path: Path) 
         await rig.until(lambda: len(rig.got) >= 50)
         # cable pull: the pty and the symlink go away; they come back 0.3 s later at the same path
         rig.emu.unplug()
-        await rig.until(lambda: MtiEventKind.DISCONNECTED in rig.kinds())
+        await rig.until(lambda: MtiEventKind.LOST in rig.kinds())
         await asyncio.sleep(0.3)
         assert not (tmp_path / "mti").exists()
+        rig.hold = True  # no sample yet when the cable goes back in
         rig.emu.plug()
         assert rig.emu.state is EmulatorState.MEASUREMENT  # a cable pull, not a power cycle
-        await rig.until(lambda: MtiEventKind.RECONNECTED in rig.kinds())
+        await rig.until(lambda: rig.dev.measuring)
+        await asyncio.sleep(0.2)
+        assert rig.kinds() == [MtiEventKind.UP, MtiEventKind.LOST]  # configured again is not samples again
+        rig.hold = False
+        await rig.until(lambda: MtiEventKind.REGAINED in rig.kinds())
         marks.append(len(rig.got))
         await rig.until(lambda: len(rig.got) >= marks[0] + 50)
         # the device reboots with the cable in: WakeUp while measuring
         rig.emu.power_cycle()
-        await rig.until(lambda: rig.kinds().count(MtiEventKind.RECONNECTED) == 2)
+        await rig.until(lambda: rig.kinds().count(MtiEventKind.REGAINED) == 2)
         marks.append(len(rig.got))
         await rig.until(lambda: len(rig.got) >= marks[1] + 50)
         rig.dev.close()
@@ -195,12 +204,17 @@ def test_cable_pull_and_device_reboot_are_survived_and_reported(tmp_path: Path) 
         return rig, marks
 
     rig, marks = asyncio.run(run())
-    kinds = [k for k in rig.kinds() if k is not MtiEventKind.OPEN_FAILED]  # as many as retries fit the gap
-    assert kinds == [MtiEventKind.CONNECTED, MtiEventKind.DISCONNECTED, MtiEventKind.RECONNECTED,
-                     MtiEventKind.DEVICE_REBOOTED, MtiEventKind.RECONNECTED]
-    assert "after" in rig.events[[e.kind for e in rig.events].index(MtiEventKind.RECONNECTED)].detail
+    # the failed opens while the path was gone are part of the outage: counted, not reported
+    assert rig.kinds() == [MtiEventKind.UP, MtiEventKind.LOST, MtiEventKind.REGAINED, MtiEventKind.LOST,
+                           MtiEventKind.REGAINED]
+    ev = rig.events
+    assert ev[1].detail.startswith("port failed") and ev[3].detail == "the device rebooted: WakeUp while measuring"
+    # the cable was out 0.3 s and more, then the device was configured and held for 0.2 s: the outage is all of that
+    assert ev[2].silence_s >= 0.5 and ev[2].detail.startswith(f"samples after {ev[2].silence_s:.1f} s without")
+    assert ev[4].silence_s > 0.0 and ev[4].detail.startswith("samples after")
     st = rig.dev.stats
     assert (st.connects, st.reconnects, st.disconnects, st.device_reboots) == (3, 2, 1, 1)
+    assert (st.losses, st.regains) == (2, 2)
     assert st.open_failures >= 1  # the path was really gone while unplugged
     # the emulator saw the whole handshake three times, the reboot answered with WakeUpAck
     cmds = _commands(rig.emu.received)
@@ -222,6 +236,40 @@ def test_cable_pull_and_device_reboot_are_survived_and_reported(tmp_path: Path) 
     assert max(offsets) - min(offsets) < 1e-9
     u = rig.dev.unwrapper
     assert (u.backward_jumps, u.jumps, u.resyncs) == (0, 0, 1)
+
+
+def test_a_device_silent_for_many_stale_timeouts_is_one_loss_and_one_return(tmp_path: Path) -> None:
+    """GIVEN a measuring device (stale_timeout_s 0.5 s) WHEN it sends nothing for 2 s (its clock runs on) and
+    then samples again THEN one "lost" ("no MTData2 for 0.5 s") and one "regained" at the first sample after,
+    with the gap (2 s, to a period and the reconfiguration's lost samples), although
+    the driver configured the device again (successfully) at every stale timeout on the way."""
+    async def run() -> Rig:
+        rig = Rig(tmp_path, seed=4)
+        await rig.emu.start()
+        feeder = asyncio.create_task(rig.feed())
+        consumer = asyncio.create_task(rig.consume())
+        await rig.until(lambda: len(rig.got) >= 50)
+        rig.hold = True
+        await asyncio.sleep(2.0)
+        assert rig.kinds() == [MtiEventKind.UP, MtiEventKind.LOST]
+        rig.hold = False
+        n = len(rig.got)
+        await rig.until(lambda: len(rig.got) >= n + 50)
+        rig.dev.close()
+        await asyncio.wait_for(consumer, TIMEOUT_S)
+        feeder.cancel()
+        rig.emu.close()
+        return rig
+
+    rig = asyncio.run(run())
+    assert rig.kinds() == [MtiEventKind.UP, MtiEventKind.LOST, MtiEventKind.REGAINED]
+    lost, back = rig.events[1], rig.events[2]
+    assert lost.detail == "no MTData2 for 0.5 s" and lost.silence_s >= 0.5
+    assert 2.0 <= back.silence_s <= 2.6, back
+    st = rig.dev.stats
+    assert st.stale_timeouts >= 2 and st.connects >= 3  # configured again and again, silently
+    assert (st.losses, st.regains, st.disconnects) == (1, 1, 0)
+    assert all(b.t_s > a.t_s for a, b in itertools.pairwise(rig.got))
 
 
 def test_emulator_answers_raw_xbus_like_an_mti(tmp_path: Path) -> None:
@@ -336,4 +384,4 @@ def test_a_corrupted_length_byte_does_not_hold_the_next_sample(tmp_path: Path) -
     assert rig.got[20].sample_time_fine == sample_time_fine_of(last_t_s)  # that sample, not the bad one
     st = rig.dev.stats
     assert (st.xbus.truncated, st.partial_frames_flushed, st.stale_timeouts) == (1, 1, 0)
-    assert rig.kinds() == [MtiEventKind.CONNECTED]
+    assert rig.kinds() == [MtiEventKind.UP]

@@ -153,7 +153,7 @@ def test_ahrs_silence_aborts_once_puts_out_the_abort_command_and_its_return_is_s
             assert outputs(emu, c)[0] > c.links.autopilot.thruster.pwm_trim  # the mission drives ahead
 
             v.halt()
-            lost = await v.said_that(lambda n: n.text.startswith("AHRS lost"))
+            lost = await v.said_that(lambda n: n.text.startswith("AHRS failsafe"))
             assert lost.severity == Severity.CRITICAL and "mission.ahrs_timeout_s" in lost.text
             assert v.tick.state == MissionState.ABORT and v.nav.failsafe.startswith("ahrs")
             abort = v.nav.abort_command()

@@ -254,7 +254,7 @@ def test_sigint_ends_the_run_at_once_and_cleanly(tmp_path: Path) -> None:
     tl = read_tlog(r.rig.out / "sim.tlog", require=("truth", "imu"))
     # a step cut at its wait for the answer has sent (and logged) its sample and truth, but not applied a command
     assert not tl.truncated and len(tl.truth) - s["steps"] in (0, 1) and len(tl.imu) == len(tl.truth)
-    assert "disconnected" in r.app["mti_events"]  # the app saw the device go, as a cable pull
+    assert "lost" in r.app["mti_events"]  # the app saw the device go, as a cable pull
 
 
 def test_speed_1_keeps_to_the_wall_clock(tmp_path: Path) -> None:
