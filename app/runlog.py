@@ -24,8 +24,8 @@ _ITEM = re.compile(r"mission: item (\d+) (\w+) at t=([\d.]+) s(?:, closest ([\d.
 _TRANSITION = re.compile(r"^mission: t=(-?[\d.]+) s (\w+) -> (\w+): (.*)$")
 _CURRENT = re.compile(r"^current identified: ([\d.]+) m/s to ([\d.]+) deg \(se ([\d.]+) m/s, ([\d.]+) deg\)")
 WARNING_SEVERITY = 4  # MAV_SEVERITY_WARNING: this and more severe are failsafes, losses, refusals
-# words of the drivers' and services' notices about their links (connected, lost, back)
-_LINK_WORDS = ("connected", "disconnected", "lost", "link", "back", "silent", "reconnect")
+# words of the drivers' and services' notices about their links and devices (up, lost, regained, back)
+_LINK_WORDS = ("connected", "disconnected", "lost", "link", "back", "silent", "reconnect", "regained", " up:")
 
 
 @dataclass

@@ -87,8 +87,19 @@ def test_sensor_faults_are_survived_and_the_mission_completes(tmp_path: Path) ->
     dt = np.diff([s.t_s for s in took])
     assert dt.min() > 0 and dt.max() < 3.2
     assert abs(took[-1].t_s - info["sim"]["sim_time_s"]) < 0.5  # still on the simulator's clock at the end
-    # the GPS lost for 7 s (longer than its driver's stale timeout): said, navigation on the MA-INS through it
+    # the GPS lost for 7 s (longer than its driver's stale timeout): said, navigation on the MA-INS through it.
+    # Each outage of the flight is one loss and one return, said once each, the return with the outage's length
+    # (the 7 s window to the 1 Hz epochs); the end of the run (the SITL closes the ptys first) is left out
     assert "GPS lost" in _texts(info)
+    flight = [e["text"] for e in f["app"]["events"] if e["t_s"] < info["sim_time_s"] - 0.5]
+    gps_lost = [t for t in flight if t.startswith("GPS lost")]
+    gps_back = [float(t.split("after ")[1].split(" s")[0]) for t in flight if t.startswith("GPS regained")]
+    assert gps_lost == ["GPS lost (no data for 5 s): navigation goes on on the MA-INS"], flight
+    assert len(gps_back) == 1 and 6.5 <= gps_back[0] <= 10.0, flight
+    # the cable pull and the reboot: two AHRS outages, each one loss and one return
+    assert sum(t.startswith("AHRS lost") for t in flight) == 2, flight
+    assert sum(t.startswith("AHRS regained: samples after") for t in flight) == 2, flight
+    assert not any("reconnected" in t for t in flight)
     assert info["nav"]["mains"]["rms_error_m"] < 15.0
 
 
