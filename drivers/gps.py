@@ -215,7 +215,7 @@ class GpsDevice:
             self.stats.losses += 1
             self._event(LinkEventKind.LOST, why, logging.WARNING, time.monotonic() - self._last_good_s)
         else:
-            log.debug("GPS %s: %s (%s)", self.port, why, "still lost" if self._ever_up else "never up")
+            log.debug("GPS %s: %s (%s)", self.port, why, "still lost" if self.in_outage else "never up")
 
     def _fix_deadline_s(self) -> float:
         """Wall seconds until the loss is due if no good fix comes (inf when there is nothing to lose)."""
