@@ -34,6 +34,7 @@ TEST_WORKERS ?= 3
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/deptry .
+	$(BIN)/lint-imports --no-logo --no-cache
 	$(DOCS_BUILD) -d out/site
 	$(BIN)/python -m compileall -q -j0 app drivers sim tools > /dev/null
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder $(PYTEST_ARGS)
