@@ -29,6 +29,7 @@ import numpy as np
 
 from tools.cli import ToolError
 from tools.jsonable import jsonable
+from tools.run_output import NAV_COLUMNS, hold_if_serving, nav_csv_line
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -171,23 +172,8 @@ def write_rerun(target: Any, inp: Any, res: Any, name: str) -> str:
     return str(target)
 
 
-def hold_if_serving(target: Any, logger: Any) -> None:
-    """``--rerun serve`` after the fact: the server lives as long as the process, so wait for Ctrl-C."""
-    if target.mode != "serve":
-        return
-    url = getattr(logger.rec, "serve_url", "?")
-    print(f"serving the recording at {url} (rerun --connect {url}); Ctrl-C to stop", file=sys.stderr)
-    try:
-        while True:
-            time.sleep(1.0)
-    except KeyboardInterrupt:
-        pass
-
-
 def write_nav_csv(path: Path, res: Any) -> None:
     """Every replayed estimate, at the AHRS rate, in ``hrc-auv simulate``'s columns."""
-    from tools.simulate import NAV_COLUMNS, nav_csv_line
-
     with open(path, "w", newline="") as f:
         f.write(",".join(NAV_COLUMNS) + "\n")
         for name in res.strategies:

@@ -20,17 +20,15 @@ from pathlib import Path
 import numpy as np
 
 from app.config import Config, ConfigError, load_config
-from app.messages import NavEstimate
 from sim.harness import TRUTH_COLUMNS, Harness, MissionController, RunResult
 from sim.nldm_reference import rotation_ned_from_body
 from sim.scenarios import SCENARIOS, Scenario, get_scenario, run_option_error
 from sim.world import truth_csv_line
 from tools.cli import ToolError
+from tools.run_output import NAV_COLUMNS, hold_if_serving, nav_csv_line  # sitl reads NAV_COLUMNS from here
 
 MAX_DURATION_S = 24 * 3600.0
 NAV_DEFAULT = ("mains", "baseline", "ins", "vdnm-open-loop")
-NAV_COLUMNS = ("t_s", "strategy", "north_m", "east_m", "heading_rad", "u_mps", "v_mps", "current_speed_mps",
-               "current_dir_rad", "std_north_m", "std_east_m")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -108,12 +106,6 @@ def write_nav_csv(path: Path, res: RunResult, rate_hz: float) -> None:
         for name, est in res.nav.items():
             for k in idx:
                 f.write(nav_csv_line(name, est[k]))
-
-
-def nav_csv_line(name: str, e: NavEstimate) -> str:
-    """One nav.csv row (``NAV_COLUMNS``), floats repr-exact (simulate, sitl and replay write the same file)."""
-    return (f"{e.t_s!r},{name},{e.north_m!r},{e.east_m!r},{e.heading_rad!r},{e.u_mps!r},{e.v_mps!r},"
-            f"{e.current_speed_mps!r},{e.current_dir_rad!r},{e.std_north_m!r},{e.std_east_m!r}\n")
 
 
 def write_nav_png(path: Path, res: RunResult, title: str) -> None:
@@ -379,7 +371,6 @@ def write_rerun(target: object, res: RunResult, controller: MissionController | 
     """The run as a rerun recording (``app.viz.log_run``); what became of it."""
     from app.viz import VizError, save_run
     from sim.world import TC
-    from tools.replay import hold_if_serving
 
     t = res.column("t_s")
     n = len(t)
