@@ -9,7 +9,9 @@ and fails, saying by how much and from which sample on, when the estimate moves.
     python -m tools.golden            # after a deliberate change of the estimator: expected.npz again
     python -m tools.golden --refly    # after a change of the log format or the SITL: fly the run again too
 
-(``make golden`` and ``make golden-refly``.) Commit the files with the change and say why in the message.
+(``make golden`` and ``make golden-refly``.) Each prints, per array, by how much the new expected.npz moved
+from the one it replaces (the largest difference and the first sample that moved): paste that into the commit
+message with the change and say why.
 """
 
 from __future__ import annotations
@@ -31,6 +33,27 @@ LOG_XZ = "run.tlog.xz"
 CONFIG = "config.json"
 EXPECTED = "expected.npz"
 FIELDS = ("t_s", "north_m", "east_m", "current_speed_mps", "std_north_m")
+# How far a replay on another machine may be from expected.npz (and from the estimate the tlog logged, flown on the
+# machine that recorded it). One build on one machine replays bit for bit; across CPUs the last bits move. Measured on
+# a 2-core AMD EPYC with AVX-512, FMA and AVX2, each library masked alone against the native build: numba built for a
+# generic x86-64 instead of the host gives the same estimate bit for bit (its kernels are built without fastmath, so
+# no FMA contraction); glibc's libm without FMA/AVX2 moves one diagnostic sample by one ulp, nothing downstream;
+# OpenBLAS's kernel (``OPENBLAS_CORETYPE``) moves the end by 1.1e-10 m, numpy's SIMD loops (AVX-512 against its
+# baseline) by 5.6e-10 m. Everything agrees bit for bit up to the end of the circle manoeuvre at t = 136 s (sample
+# 13500): there the current is identified (numpy, OpenBLAS) and the filter restarts from it; the 14 s left are dead
+# reckoning without a fix to pull a difference back, so the roundings the library calls differ by (u = 1.1e-16
+# relative per operation) grow over the 1400 steps: from 3.6e-15 m at sample 13502 to at most 5.6e-10 m (position),
+# 5.4e-11 m/s (current speed), 3.4e-10 m (std_north_m) at the end, the largest over four builds (the recording
+# machine's, this one's native, masked, and per library). The fit is not the main source: moving the identified
+# current by 1e-12 relative (the worst-case rounding bound of its sums) moves the end by 2.4e-12 m only. A sum of k
+# terms in another order may differ by up to k*u instead of the few u these show: with k up to ~10 in the filter's
+# small matrix products and ~100 for a library that differs in more than the last bits (another libm, vector width),
+# the allowances are about 2000x the worst measured. Still a micrometre: a change of the estimator meant moves far
+# more (a circle-fit settle time of 40 s instead of 20 moves the estimate by up to 0.76 m, 21 mm one sample after it
+# acts: test_replay_cli.py).
+TOL_POSITION_M = 1e-6  # north/east (their horizontal distance) and std_north_m; measured worst 5.6e-10 m
+TOL_SPEED_MPS = 1e-7  # current_speed_mps; measured worst 5.4e-11 m/s
+
 # the flight: long enough for the circle fit (at least one turn after the 20 s settle), short enough to stay a
 # few MB
 SITL_ARGS = ("--scenario", "S2", "--seed", "1", "--speed", "max", "--param", "CID_DURATION_S=135",
@@ -60,6 +83,35 @@ def arrays_of(res: Any) -> dict[str, np.ndarray]:
     return {f: np.array([getattr(e, f) for e in est]) for f in FIELDS}
 
 
+def moved(old: dict[str, np.ndarray] | None, new: dict[str, np.ndarray]) -> list[str]:
+    """One line per array of ``new``: by how much it moved from ``old`` (the expected.npz it replaces).
+
+    The largest absolute difference, the first sample that moved and how many did; NaN on the same sample on
+    both sides counts as unmoved (std_north_m before the filter starts), a NaN on one side only as moved."""
+    if old is None:
+        return ["no expected estimate before: all arrays new"]
+    lines = []
+    for f, b in new.items():
+        a = old.get(f)
+        if a is None:
+            lines.append(f"{f}: new array ({b.size} samples)")
+            continue
+        if a.shape != b.shape:
+            lines.append(f"{f}: {a.size} samples before, {b.size} now")
+            continue
+        both_nan = np.isnan(a) & np.isnan(b)
+        d = np.where(both_nan, 0.0, np.abs(b - a))
+        d = np.where(np.isnan(d), np.inf, d)  # NaN on one side only
+        idx = np.flatnonzero(d > 0)
+        if idx.size == 0:
+            lines.append(f"{f}: unchanged, bit for bit")
+        else:
+            lines.append(f"{f}: moved by at most {float(d.max()):.3e} (at sample {int(np.argmax(d))}), first at "
+                         f"sample {int(idx[0])}, {idx.size} of {d.size} samples")
+    lines += [f"{f}: dropped" for f in old if f not in new]
+    return lines
+
+
 def refly(folder: Path) -> None:
     with tempfile.TemporaryDirectory(prefix="hrc-auv-golden-") as tmp:
         out = Path(tmp) / "run"
@@ -83,11 +135,15 @@ def main(argv: list[str] | None = None) -> int:
         refly(folder)
     with tempfile.TemporaryDirectory(prefix="hrc-auv-golden-") as tmp:
         arrays = expected_arrays(unpack(folder, Path(tmp)))
+    old = dict(np.load(folder / EXPECTED)) if (folder / EXPECTED).is_file() else None
     np.savez_compressed(folder / EXPECTED, **arrays)
     n = len(arrays["t_s"])
     size = sum((folder / f).stat().st_size for f in (LOG_XZ, CONFIG, EXPECTED))
     print(f"{folder}: {n} MA-INS estimates, {arrays['t_s'][0]:.2f}-{arrays['t_s'][-1]:.2f} s; "
           f"{size / 1e6:.2f} MB in all")
+    print("moved from the expected.npz it replaces:")
+    for line in moved(old, arrays):
+        print(f"  {line}")
     return 0
 
 

@@ -1,6 +1,11 @@
 """``hrc-auv replay`` on the golden SITL log (tests/data/golden): the outputs, a what-if parameter, a log cut
 short or corrupted (replayed up to the damage, said where), refusals. The SITL log end to end (with truth)
-is in test_sitl_stack.py."""
+is in test_sitl_stack.py.
+
+What each test checks: the golden log's expected estimate (expected.npz) and the estimate logged in its tlog
+were computed on the machine that recorded it, so a replay here is held to them within the cross-machine
+allowances argued in tools/golden.py (``TOL_POSITION_M``), not bit for bit; two replays computed here, by one
+build on one machine, are compared bit for bit. These tests run in ``make test-portable`` too."""
 
 from __future__ import annotations
 
@@ -12,12 +17,20 @@ import pytest
 
 from app.replay import load_run, replay
 from tools.cli import main
-from tools.golden import EXPECTED, GOLDEN, unpack
+from tools.golden import EXPECTED, GOLDEN, TOL_POSITION_M, unpack
+
+pytestmark = pytest.mark.portable
 
 
 @pytest.fixture(scope="module")
 def golden(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return unpack(GOLDEN, tmp_path_factory.mktemp("golden"))
+
+
+@pytest.fixture(scope="module")
+def full_north(golden: Path) -> list[float]:
+    """The whole golden log's MA-INS north estimate, replayed here (the same build as the test's other replays)."""
+    return [e.north_m for e in replay(load_run(golden), ["mains"]).started("mains")]
 
 
 def run_json(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, dict]:
@@ -29,7 +42,8 @@ def run_json(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, dict]
 def test_replay_writes_nav_csv_png_and_a_summary_and_judges_against_gps(golden: Path, tmp_path: Path,
                                                                         capsys: pytest.CaptureFixture[str]) -> None:
     # the MA-INS as flown, and a strategy the run did not fly replayed beside it (nothing logged to compare)
-    rc, r = run_json(capsys, str(golden), "--out", str(tmp_path / "r"), "--strategy", "mains,baseline", "--check")
+    rc, r = run_json(capsys, str(golden), "--out", str(tmp_path / "r"), "--strategy", "mains,baseline", "--check",
+                     "--tol-m", repr(TOL_POSITION_M))  # the tlog's estimate was computed on another machine
     assert rc == 0
     assert r["diff"]["mains"]["first_over_index"] is None
     assert set(r["diff"]) == {"mains"} and set(r["nav"]) == {"mains", "baseline"}
@@ -43,15 +57,17 @@ def test_replay_writes_nav_csv_png_and_a_summary_and_judges_against_gps(golden: 
     expected = np.load(GOLDEN / EXPECTED)
     rows = rows[: expected["t_s"].size]  # the MA-INS first, then the baseline
     assert rows.shape[0] == expected["t_s"].size
-    np.testing.assert_array_equal(rows[:, 1], expected["north_m"])  # repr-exact floats in the file
+    # repr-exact floats in the file; against the committed estimate within the cross-machine allowance
+    np.testing.assert_allclose(rows[:, 1], expected["north_m"], rtol=0.0, atol=TOL_POSITION_M)
 
 
 def test_a_what_if_parameter_moves_the_estimate_from_where_it_acts(golden: Path) -> None:
     # the circle fit skipping 40 s instead of 20 identifies another current: the estimate moves at the end of
     # the circle manoeuvre (t = 136 s), not before (``--param CID_SETTLE_S=40 --check`` exits 1 on it)
-    res = replay(load_run(golden, params={"CID_SETTLE_S": 40.0}))
+    # (against the tlog's estimate, computed on another machine: over the cross-machine allowance, not 1e-9 m)
+    res = replay(load_run(golden, params={"CID_SETTLE_S": 40.0}), tol_m=TOL_POSITION_M)
     d = res.diffs["mains"]
-    assert not d.identical and 135.0 < d.first_over_t_s < 137.0 and d.worst_m > 1e-6, d
+    assert not d.identical and 135.0 < d.first_over_t_s < 137.0 and d.worst_m > 1e3 * TOL_POSITION_M, d
 
 
 def test_a_parameter_change_in_flight_is_applied_again_between_the_same_samples(golden: Path) -> None:
@@ -59,7 +75,7 @@ def test_a_parameter_change_in_flight_is_applied_again_between_the_same_samples(
     after the sample it followed: the circle fit's settle time set to 40 s at t = 10 s (the circle started at 1 s,
     no fix collected yet: the onboard tick would collect from 41 s on) gives what the run started with 40 s gives,
     and nothing moves before the end of the circle. (Set after 21 s, the fixes already collected would stay: the
-    replay does what the vehicle did.)"""
+    replay does what the vehicle did.) The two replays are computed here, by one build: bit for bit."""
     from app.replay import logged_param_changes
     from app.vehicle import SetParams
 
@@ -69,8 +85,8 @@ def test_a_parameter_change_in_flight_is_applied_again_between_the_same_samples(
         == [(60.0, SetParams({"nav": {"current_id": {"settle_s": 40.0}}}, source="gcs 255"))]
     inp = load_run(golden)
     inp.param_changes = logged_param_changes([(10.0, 6, line)])
-    changed = replay(inp)
-    from_start = replay(load_run(golden, params={"CID_SETTLE_S": 40.0}))
+    changed = replay(inp, tol_m=TOL_POSITION_M)
+    from_start = replay(load_run(golden, params={"CID_SETTLE_S": 40.0}), tol_m=TOL_POSITION_M)
     a = [e.north_m for e in changed.started("mains")]
     b = [e.north_m for e in from_start.started("mains")]
     assert a == b
@@ -78,7 +94,8 @@ def test_a_parameter_change_in_flight_is_applied_again_between_the_same_samples(
     assert not d.identical and 135.0 < d.first_over_t_s < 137.0, d
 
 
-def test_a_log_cut_short_replays_up_to_the_cut_and_says_where(golden: Path, tmp_path: Path) -> None:
+def test_a_log_cut_short_replays_up_to_the_cut_and_says_where(golden: Path, tmp_path: Path,
+                                                              full_north: list[float]) -> None:
     data = golden.read_bytes()
     cut = tmp_path / "cut" / "run.tlog"
     cut.parent.mkdir()
@@ -90,8 +107,10 @@ def test_a_log_cut_short_replays_up_to_the_cut_and_says_where(golden: Path, tmp_
     expected = np.load(GOLDEN / EXPECTED)
     n = len(res.started("mains"))
     assert 0.2 * expected["t_s"].size < n < 0.4 * expected["t_s"].size
-    got = np.array([e.north_m for e in res.started("mains")])
-    np.testing.assert_array_equal(got, expected["north_m"][:n])  # the same estimate up to the cut
+    got = [e.north_m for e in res.started("mains")]
+    assert got == full_north[:n]  # the same estimate up to the cut: bit for bit, the whole log replayed here
+    # and the committed one, computed on another machine, within the cross-machine allowance
+    np.testing.assert_allclose(got, expected["north_m"][:n], rtol=0.0, atol=TOL_POSITION_M)
 
 
 def test_a_corrupted_stretch_is_skipped_and_counted(golden: Path, tmp_path: Path,
@@ -103,7 +122,7 @@ def test_a_corrupted_stretch_is_skipped_and_counted(golden: Path, tmp_path: Path
     bad.parent.mkdir()
     bad.write_bytes(bytes(data))
     (bad.parent / "config.json").write_bytes((golden.parent / "config.json").read_bytes())
-    rc, r = run_json(capsys, str(bad), "--out", str(tmp_path / "r"))
+    rc, r = run_json(capsys, str(bad), "--out", str(tmp_path / "r"), "--tol-m", repr(TOL_POSITION_M))
     assert rc == 0
     assert "corrupted stretch" in r["damage"] and "cut short" in r["damage"]
     d = r["diff"]["mains"]
