@@ -53,6 +53,9 @@ FIELDS = ("t_s", "north_m", "east_m", "current_speed_mps", "std_north_m")
 # acts: test_replay_cli.py).
 TOL_POSITION_M = 1e-6  # north/east (their horizontal distance) and std_north_m; measured worst 5.6e-10 m
 TOL_SPEED_MPS = 1e-7  # current_speed_mps; measured worst 5.4e-11 m/s
+# each array's allowance (tests/system/test_golden.py; north and east as their horizontal distance there)
+ALLOWANCE = {"t_s": 0.0, "north_m": TOL_POSITION_M, "east_m": TOL_POSITION_M, "current_speed_mps": TOL_SPEED_MPS,
+             "std_north_m": TOL_POSITION_M}
 
 # the flight: long enough for the circle fit (at least one turn after the 20 s settle), short enough to stay a
 # few MB
@@ -86,8 +89,10 @@ def arrays_of(res: Any) -> dict[str, np.ndarray]:
 def moved(old: dict[str, np.ndarray] | None, new: dict[str, np.ndarray]) -> list[str]:
     """One line per array of ``new``: by how much it moved from ``old`` (the expected.npz it replaces).
 
-    The largest absolute difference, the first sample that moved and how many did; NaN on the same sample on
-    both sides counts as unmoved (std_north_m before the filter starts), a NaN on one side only as moved."""
+    The largest absolute difference, the first sample that moved and how many did, and whether the move is
+    within the cross-machine allowance (``ALLOWANCE``: last bits, as another CPU gives) or over it (the
+    estimator changed); NaN on the same sample on both sides counts as unmoved (std_north_m before the filter
+    starts), a NaN on one side only as moved."""
     if old is None:
         return ["no expected estimate before: all arrays new"]
     lines = []
@@ -106,8 +111,11 @@ def moved(old: dict[str, np.ndarray] | None, new: dict[str, np.ndarray]) -> list
         if idx.size == 0:
             lines.append(f"{f}: unchanged, bit for bit")
         else:
+            tol = ALLOWANCE.get(f)
+            judged = "" if tol is None else (f"; within the cross-machine allowance {tol:g}" if d.max() <= tol
+                                             else f"; over the cross-machine allowance {tol:g}")
             lines.append(f"{f}: moved by at most {float(d.max()):.3e} (at sample {int(np.argmax(d))}), first at "
-                         f"sample {int(idx[0])}, {idx.size} of {d.size} samples")
+                         f"sample {int(idx[0])}, {idx.size} of {d.size} samples{judged}")
     lines += [f"{f}: dropped" for f in old if f not in new]
     return lines
 

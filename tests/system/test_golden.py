@@ -114,7 +114,10 @@ def test_make_golden_says_by_how_much_each_array_moved() -> None:
     lines = moved(old, new)
     assert "t_s: unchanged, bit for bit" in lines
     assert "std_north_m: unchanged, bit for bit" in lines  # NaN on the same sample on both sides
-    assert "north_m: moved by at most 5.000e-10 (at sample 3), first at sample 2, 2 of 4 samples" in lines
+    assert ("north_m: moved by at most 5.000e-10 (at sample 3), first at sample 2, 2 of 4 samples; within the "
+            "cross-machine allowance 1e-06") in lines
+    assert moved(old, dict(old, north_m=np.array([0.0, 2e-6, 0.0, 0.0])))[1].endswith("over the cross-machine "
+                                                                                    "allowance 1e-06")
     assert "east_m: new array (4 samples)" in lines
     assert moved(new, old)[-1] == "east_m: dropped"
     assert moved(old, dict(old, north_m=np.zeros(5)))[1] == "north_m: 4 samples before, 5 now"
