@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-full lint bench soak fuzz golden golden-refly clean venv
+.PHONY: demo test test-portable test-full lint bench soak fuzz golden golden-refly clean venv
 
 venv: $(STAMP)
 
@@ -35,6 +35,24 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m compileall -q -j0 app drivers sim tools > /dev/null
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder $(PYTEST_ARGS)
+
+# another machine, simulated on this one: the tests that compare numbers to committed values or to each other
+# (marker ``portable``) with the CPU seen as an x86-64-v2 one, no AVX, FMA, AVX2 or AVX-512, by every library
+# that picks its code by CPU: glibc (libm's and the string functions' variants), numpy's SIMD dispatch (every
+# target above its baseline; the names change between numpy releases, so numpy lists them), OpenBLAS's kernel
+# (numpy's and scipy's; numba's matrix products go through scipy's), and numba compiling for a generic x86-64
+# into a cache of its own (a kernel built for this CPU must not be loaded by the generic build, nor the other
+# way round); tests/conftest.py warms that cache first, under the same environment.
+# tests/unit/test_portable_env.py fails when one of these masks did not take effect
+PORTABLE_GLIBC := glibc.cpu.hwcaps=-AVX,-AVX2,-FMA,-AVX512F,-AVX512VL,-AVX512BW,-AVX512DQ,-AVX512CD
+PORTABLE_BLAS := Nehalem
+PORTABLE_CACHE := $(CURDIR)/$(VENV)/numba-generic-cache
+test-portable: $(STAMP)
+	$(BIN)/python -m compileall -q -j0 app drivers sim tools > /dev/null
+	HRC_AUV_PORTABLE=1 GLIBC_TUNABLES=$(PORTABLE_GLIBC) OPENBLAS_CORETYPE=$(PORTABLE_BLAS) \
+	  NUMBA_CPU_NAME=generic NUMBA_CPU_FEATURES= NUMBA_CACHE_DIR=$(PORTABLE_CACHE) \
+	  NPY_DISABLE_CPU_FEATURES="$$($(BIN)/python -c 'from numpy._core._multiarray_umath import __cpu_dispatch__ as d; print(" ".join(d))')" \
+	  $(BIN)/python -m pytest -q -m portable -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder $(PYTEST_ARGS)
 
 # the heavy sweeps at their full size (make test runs a small size of them)
 test-full: $(STAMP)

@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 from pymavlink import mavutil  # MAVLINK20 is set by tests/conftest.py before any test module imports it
 
 from app.config import Config
@@ -99,8 +100,11 @@ def replay(argv: list[str], cfg: Config, commands: dict[int, tuple[float, float,
     return RunResult(scenario=world.scenario, seed=world.seed, dt_s=world.dt_s, truth=truth, origin=world.origin)
 
 
+@pytest.mark.portable
 def test_sitl_truth_is_the_in_process_world_under_the_applied_commands(cfg: Config, tmp_path: Path) -> None:
-    """GIVEN the SITL flown at 10x by commands streamed on the wall clock (their timing is the machine's)
+    """Same machine, same build on both sides: byte for byte.
+
+    GIVEN the SITL flown at 10x by commands streamed on the wall clock (their timing is the machine's)
     WHEN the in-process world of the same scenario and seed replays the commands the SITL logged as applied
     THEN the truth is the SITL's truth.csv byte for byte; from ACTUATOR_CONTROL_TARGET (float32) to 1e-6."""
     port = free_udp_port()

@@ -40,7 +40,9 @@ def test_outputs_exist(two_runs: tuple[Path, Path]) -> None:
     assert 100.0 < info["distance_m"] < 130.0  # 60 s at about 1.9 m/s
 
 
+@pytest.mark.portable
 def test_one_seed_gives_byte_identical_truth(two_runs: tuple[Path, Path]) -> None:
+    """Same machine, same build: byte for byte."""
     a, b = two_runs
     assert (a / "truth.csv").read_bytes() == (b / "truth.csv").read_bytes()
     assert (a / "run.tlog").read_bytes() == (b / "run.tlog").read_bytes()

@@ -212,10 +212,11 @@ def test_lockstep_streams_every_sample_and_counts_one_answer_per_period(lockstep
     assert len(tl.depth) == app["depths"] and tl.commands[0].t_s == 0.0
 
 
+@pytest.mark.portable
 def test_two_lockstep_runs_with_one_seed_are_identical(lockstep_run: Run, tmp_path: Path) -> None:
     """GIVEN a second lockstep run with the same seed and an app whose commands depend only on the samples
     THEN truth.csv and sim.tlog are byte for byte those of the first run (nothing in them depends on the
-    machine's timing)."""
+    machine's timing; same machine, same build: bit for bit)."""
     b = run_with_app(tmp_path, "--speed", "max", "--seed", str(SEED), "--duration-s", str(LOCKSTEP_S), *FULL_LOG)
     a = lockstep_run
     assert b.rc == 0 and b.summary["answer_timeouts"] == 0

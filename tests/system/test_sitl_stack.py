@@ -71,7 +71,8 @@ def test_a_short_mission_in_lockstep_reaches_every_item_at_the_truth(flown: tupl
 
 def test_two_lockstep_runs_with_one_seed_give_identical_estimates(tmp_path: Path,
                                                                   flown: tuple[Path, dict[str, Any]]) -> None:
-    """The second run stops after 120 simulated seconds: its estimates are the first run's, row for row."""
+    """The second run stops after 120 simulated seconds: its estimates are the first run's, row for row (same
+    machine, same build: bit for bit)."""
     full, _ = flown
     info = sitl_run(tmp_path, "--mission", str(PLAN), "--param", "CID_ENABLE=0", "--duration-s", "120",
                     "--rerun", "off")  # the live view is checked on the first run; it costs CPU in lockstep
@@ -91,7 +92,8 @@ def test_the_app_log_replays_to_the_logged_estimates_and_is_judged_against_the_t
         flown: tuple[Path, dict[str, Any]]) -> None:
     """``hrc-auv replay`` of the app's log: the recorder logs the tick's inputs without loss, so the same tick,
     fed the logged samples, fixes, depths and commands, gives the app's estimates to 1e-9 m (they are logged to
-    about 1e-11 m); the SITL folder's truth.csv beside app/ gives the metrics against the truth."""
+    about 1e-11 m: the same machine and build replays the run it recorded bit for bit); the SITL folder's
+    truth.csv beside app/ gives the metrics against the truth."""
     out, info = flown
     proc = subprocess.run(hrc("replay", str(out / "app" / "run.tlog"), "--check", "--json", "--out",
                               str(out / "replay"), "--no-plot"), capture_output=True, text=True, cwd=ROOT, timeout=120)

@@ -17,6 +17,8 @@ from app.nav.mains import Inp
 from app.nav.strategy import StrategyInit
 from app.vehicle_model import derive, steady_surge_speed_mps
 
+pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
+
 ORIGIN = Origin(23.15, -82.36)
 
 

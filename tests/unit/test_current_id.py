@@ -18,6 +18,8 @@ from app.nav.current_id import (
     model_residual_positions,
 )
 
+pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
+
 # GPS error of SPEC 4 / config sensors.gps: 5.26 m^2 per axis, 80 % Gauss-Markov (60 s), 20 % white
 GPS_VAR_M2 = 5.26
 GPS_GM_SIGMA_M = math.sqrt(0.8 * GPS_VAR_M2)

@@ -10,6 +10,8 @@ import pytest
 
 from tools.cli import main
 
+pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
+
 DATA = Path(__file__).resolve().parent.parent / "data"
 NMEA = DATA / "nmea"
 GOLDEN = DATA / "xsens_mti300_golden_packets.json"

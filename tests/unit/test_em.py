@@ -247,6 +247,7 @@ def test_log_likelihood_never_decreases(mode: str, q_structure: str, r_structure
     assert res.iterations == sum(res.stage_iterations) == len(ll) - 1
 
 
+@pytest.mark.portable  # bit for bit, one build
 def test_nan_in_z_is_the_same_as_mask() -> None:
     model, z, Q, R = small_model(np.random.default_rng(8), 200)
     mask = np.random.default_rng(9).random(z.shape) > 0.2
@@ -307,6 +308,7 @@ def test_r_m_step_with_partial_masks_maximises_the_expected_log_likelihood(neste
     assert res_d.R[0, 1] == 0.0
 
 
+@pytest.mark.portable  # bit for bit, one build
 def test_index_stacks_equal_per_step_matrices() -> None:
     model, z, _, _ = small_model(np.random.default_rng(11), 150)
     per_step = StateSpaceModel(A=model.A[model.A_index], H=model.H[model.H_index], x0=model.x0, P0=model.P0,
@@ -331,6 +333,7 @@ def test_fixed_states_keep_their_q_and_the_rest_is_the_free_block() -> None:
         em(model, z, np.eye(3) + 0.1, R, q_fixed=[0])
 
 
+@pytest.mark.portable  # bit for bit, one build
 def test_staged_updates_r_then_q_and_stops_on_tolerance() -> None:
     model, z, Q, _ = small_model(np.random.default_rng(13), 400)
     Q0 = 2.0 * Q
@@ -388,6 +391,7 @@ def test_bad_options_are_refused() -> None:
 # calibration file
 
 
+@pytest.mark.portable  # bit for bit, one build
 def test_calibration_file_round_trips(tmp_path) -> None:
     model, z, _, _ = small_model(np.random.default_rng(17), 200)
     res = em(model, z, np.eye(3), np.eye(2), max_iter=3, tol=0.0, r_structure="diagonal")

@@ -18,6 +18,8 @@ from sim.environment import (
     wave_stationary_cov,
 )
 
+pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
+
 
 def env_cfg(overrides: dict | None = None) -> EnvironmentConfig:
     cfg = load_config()

@@ -12,6 +12,8 @@ import pytest
 
 from tools.fuzz_surfaces import BY_NAME, CORPUS, Outcome
 
+pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
+
 CASES = [(d.name, name, exp) for d in sorted(CORPUS.iterdir()) if d.is_dir() and (d / "expected.json").is_file()
          for name, exp in sorted(json.loads((d / "expected.json").read_text()).items())]
 

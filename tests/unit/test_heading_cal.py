@@ -26,6 +26,8 @@ from app.nav.heading_cal import (
     parse_heading_cal,
 )
 
+pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
+
 DEG = math.pi / 180.0
 
 

@@ -10,6 +10,8 @@ import pytest
 from app.messages import ImuSample
 from app.nav.ins import INS_ANCHORED, INS_GAP, INS_OK, INS_REJECTED, StrapdownIns
 
+pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
+
 G = 9.81
 
 

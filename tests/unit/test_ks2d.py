@@ -21,6 +21,8 @@ from app.nav.ks2d import (
     p_value_matlab,
 )
 
+pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
+
 # ---------------------------------------------------------------------------------------------------
 # D: fast sweep against the brute force
 # ---------------------------------------------------------------------------------------------------

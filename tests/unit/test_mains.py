@@ -29,6 +29,8 @@ from app.nav.strategy import StrategyInit
 from app.nav.vdnm import Meas, Vdnm
 from app.vehicle_model import derive, steady_surge_speed_mps
 
+pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
+
 BETA = math.radians(100.0)
 R_DIAG = np.array([0.05, 0.05, 0.0037, 1.0, 1.0, 0.0175]) ** 2
 

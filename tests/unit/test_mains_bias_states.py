@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from nav_synthetic import straight_run
 
 from app.config import Config, replace
@@ -46,6 +47,7 @@ def _correlated_gps(rows: np.ndarray, truth: np.ndarray, seed: int, var_m2: floa
     return out
 
 
+@pytest.mark.portable  # bit for bit, one build
 def test_off_the_filter_is_the_nine_state_one_and_on_the_error_states_are_wired(cfg: Config) -> None:
     u = steady_surge_speed_mps(derive(cfg.vehicle), 500.0)
     rows, _ = straight_run(3000, heading_rad=0.4, u_mps=u, vc_mps=0.2, beta_rad=BETA, gps_std_m=2.0, seed=4)

@@ -23,6 +23,8 @@ from app.nav.model3dof import pack3
 from app.nav.strategy import make_strategy
 from app.nav.vdnm import Vdnm
 
+pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
+
 
 def _coast(cfg: Config, follows: bool, seconds: float = 40.0) -> tuple[np.ndarray, np.ndarray]:
     c = replace(cfg, {"nav": {"surge_follows_speed": follows, "current_speed0_mps": 0.0, "actuator_lag": False}})

@@ -10,6 +10,8 @@ import pytest
 
 from app.nav.metrics import metrics_table, settling_time_s, strategy_metrics
 
+pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
+
 
 def test_position_figures() -> None:
     # GIVEN a 1 km straight track and an estimate off by a known, growing error (3-4-5 triangle)

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from app.config import Config
 from app.nav.model3dof import Model3Dof, actuator_step, mass_matrix_3dof
 from sim.nldm import Nldm, X
+
+pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
 
 
 def test_force_equals_nldm_rows_on_the_horizontal_plane(plant: Nldm) -> None:

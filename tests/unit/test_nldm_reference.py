@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sim.nldm import Nldm
 from sim.nldm_reference import MatrixNldm
+
+pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
 
 vel = st.floats(-2.5, 2.5)
 rate = st.floats(-0.5, 0.5)

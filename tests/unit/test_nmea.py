@@ -54,6 +54,8 @@ from drivers.nmea import (
     wrap_sentence,
 )
 
+pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
+
 DATA = Path(__file__).resolve().parent.parent / "data" / "nmea"
 LOGS = sorted(p.name for p in DATA.glob("*.log"))
 

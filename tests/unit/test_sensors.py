@@ -106,6 +106,7 @@ def test_level_vehicle_at_rest_reads_minus_g_in_frd() -> None:
     np.testing.assert_allclose(acc.mean(axis=0), [0.0, 0.0, -G], atol=4.0 * sd)
 
 
+@pytest.mark.portable  # bit for bit, one build
 def test_sample_adds_exactly_the_drawn_errors_to_the_true_physics() -> None:
     cfg = sensors_cfg()
     drawn = Ahrs(cfg.ahrs, np.random.default_rng(21), DT)
@@ -263,6 +264,7 @@ def test_ahrs_refuses_a_rate_that_is_not_the_plant_step() -> None:
         Ahrs(sensors_cfg().ahrs, np.random.default_rng(1), 0.005)
 
 
+@pytest.mark.portable  # bit for bit, one build
 def test_error_stream_does_not_depend_on_how_it_is_cut() -> None:
     cfg = sensors_cfg().ahrs
     whole = Ahrs(cfg, np.random.default_rng(6), DT).draw_errors(4000)

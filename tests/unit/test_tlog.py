@@ -26,6 +26,8 @@ from drivers.tlog import (
 )
 from sim.truth import TruthSample
 
+pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
+
 ORIGIN = Origin(23.15, -82.36)
 T_RES_S = 2e-6  # the tlog timestamp is on a 4 us grid: half a step
 DEG_E7_RES = 0.5e-7 + 1e-12

@@ -18,6 +18,8 @@ from app.messages import NavState as S
 from app.nav.vdnm import Meas, Vdnm, discretise, linearise_horizontal
 from sim.nldm import Nldm, X
 
+pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
+
 REDUCED = [0, 1, 5]
 
 

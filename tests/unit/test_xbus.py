@@ -46,6 +46,8 @@ from drivers.xbus import (
     xdi,
 )
 
+pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
+
 GOLDEN = Path(__file__).resolve().parent.parent / "data" / "xsens_mti300_golden_packets.json"
 
 
