@@ -24,8 +24,11 @@ Speeds. ``--speed max`` is lockstep: the clock advances past a command period's 
 app has answered it, so nothing waits on a timer and nothing is dropped, and a seed gives the same track
 whatever the machine's load. The emulators' readers (the app's messages, the MTi handshake) run while the
 SITL waits there, so what the app sends takes effect at a command-period boundary; a wall-clock safety net
-(``--answer-timeout-s``) counts a missing answer and goes on (the override timeout then neutralises the
-outputs, in simulated time). Every sample is written at its step, also in lockstep, so the app works on
+(``--answer-timeout-s``, in lockstep minutes by default: longer than any stall of a live app) counts a missing
+answer and goes on (the override timeout then neutralises the outputs, in simulated time). Such a timeout, a
+stall of the SITL itself longer than the app's MTi silence timer, or a clock started without the app lets
+the wall clock into the run: the summary's ``reproducible`` is then false and ``not_reproducible_because``
+says which, when. Every sample is written at its step, also in lockstep, so the app works on
 the samples of a period while the SITL computes them (sending a period's samples in one write, tried, was
 slower on two cores: the app then had to do all of them while the SITL waited). ``--speed N`` paces
 simulated time N times faster than the wall clock, on a schedule from the start (no drift), and waits for
@@ -56,7 +59,8 @@ Stdout is the interface for a parent process: one JSON object per line, flushed 
     {"event": "progress", "t_s", "north_m", "east_m", "down_m", "heading_rad", "ground_speed_mps" (the truth),
      "speed" (as asked), "rtf" (simulated over wall seconds since the start), "answers", "answer_timeouts",
      "armed", "overrides" (RC_CHANNELS_OVERRIDEs taken), "pwm": {"thruster", "rudder", "stern_plane"},
-     "answer_latency_us" (each answer's latency since the last progress line, us)}
+     "answer_latency_us" (each answer's latency since the last progress line, us),
+     "track" (the truth since the last progress line: [t_s, north_m, east_m] each simulated second)}
     {"event": "end", ...the summary}
 
 about once a wall second for progress. It ends at ``--duration-s`` of simulated time, on SIGINT or SIGTERM
@@ -116,10 +120,29 @@ MAX_DURATION_S = 7 * 24 * 3600.0
 MAX_SPEED = 1000.0
 DEFAULT_LINK_DIR = Path(tempfile.gettempdir())
 MTI_WAIT_POLL_S = 0.005  # while holding the clock for the MTi to measure again (lockstep)
+# --answer-timeout-s when not given, wall s. Lockstep: the wait is what makes a seed give one run, so it
+# outlasts any stall of a live app: the numba compile of a cold cache (READY_TIMEOUT_S in tools/sitl.py allows
+# 120 s for the SITL's), a machine loaded many times over, a debugger's pause; only a dead or hung app should
+# meet it. Paced: a real autopilot does not wait for its companion, 2 s only bounds the end's drain.
+LOCKSTEP_ANSWER_TIMEOUT_S = 300.0
+PACED_ANSWER_TIMEOUT_S = 2.0
+# --start-timeout-s when not given, wall s: lockstep as long as an answer (a clock started without the app
+# loses the first samples, a different run); paced a minute, the app's usual start-up with margin
+LOCKSTEP_START_TIMEOUT_S = LOCKSTEP_ANSWER_TIMEOUT_S
+PACED_START_TIMEOUT_S = 60.0
+# after a timeout has been taken the run is no longer reproducible, and the app may be gone: later waits are
+# the paced length, so a dead app does not hold every command period for the long one
+AFTER_TIMEOUT_ANSWER_S = PACED_ANSWER_TIMEOUT_S
+DRAIN_TIMEOUT_S = 2.0  # at the end: wall s to let the app read the samples left in the MTi pty
+MAX_LISTED = 50  # sim times of timeouts and stalls listed in the summary (the counts are whole)
 # lockstep: log writes queued for the answer waits; past this many (a fast app leaves no time) they are done
 # at once (a few ms)
 LOG_BACKLOG_MAX = 2000
 START_POLL_S = 0.02
+# the truth's track on each progress line: one (t, north, east) per this many simulated s, so a watcher can
+# hold an estimate of any time against the truth however fast the clock runs (a line per wall second is
+# tens of simulated seconds apart in lockstep)
+TRACK_PERIOD_S = 1.0
 # the one default scenario whose environment --mission and --no-mission fly in (S2: the paper's mission)
 DEFAULT_SCENARIO = "S2"
 
@@ -170,11 +193,12 @@ def build_parser() -> argparse.ArgumentParser:
     run = p.add_argument_group("how")
     run.add_argument("--speed", type=parse_speed, default=None, metavar="1|N|max",
                      help="N: paced N times real time; max: lockstep with the app (default max)")
-    run.add_argument("--answer-timeout-s", type=float, default=2.0,
-                     help="lockstep: wall seconds to wait for the app's answer before going on (default %(default)s)")
-    run.add_argument("--start-timeout-s", type=float, default=60.0,
+    run.add_argument("--answer-timeout-s", type=float, default=None,
+                     help="lockstep: wall seconds to wait for the app's answer before going on; one taken makes "
+                     f"the run not reproducible (default {LOCKSTEP_ANSWER_TIMEOUT_S:g})")
+    run.add_argument("--start-timeout-s", type=float, default=None,
                      help="wall seconds to wait for the app to configure the MTi before starting the clock "
-                     "anyway (default %(default)s)")
+                     f"anyway (default: lockstep {LOCKSTEP_START_TIMEOUT_S:g}, paced {PACED_START_TIMEOUT_S:g})")
     run.add_argument("--stop-on-stdin-eof", action="store_true",
                      help="end when stdin closes (a parent process that dies takes the SITL with it)")
     run.add_argument("--progress-interval-s", type=float, default=1.0,
@@ -220,8 +244,8 @@ class SitlOptions:
     sea_state: int | None
     duration_s: float | None
     speed: float | None  # None: lockstep
-    answer_timeout_s: float
-    start_timeout_s: float
+    answer_timeout_s: float | None  # None: the speed's default (LOCKSTEP_/PACED_ANSWER_TIMEOUT_S)
+    start_timeout_s: float | None  # None: the speed's default (LOCKSTEP_/PACED_START_TIMEOUT_S)
     stop_on_stdin_eof: bool
     progress_interval_s: float
     mti_link: Path
@@ -256,6 +280,20 @@ class SitlOptions:
     def speed_label(self) -> str | float:
         return "max" if self.speed is None else self.speed
 
+    @property
+    def answer_wait_s(self) -> float:
+        """Wall seconds to wait for an answer (``--answer-timeout-s`` or the speed's default)."""
+        if self.answer_timeout_s is not None:
+            return self.answer_timeout_s
+        return LOCKSTEP_ANSWER_TIMEOUT_S if self.speed is None else PACED_ANSWER_TIMEOUT_S
+
+    @property
+    def start_wait_s(self) -> float:
+        """Wall seconds to wait for the app before the clock starts (``--start-timeout-s`` or the default)."""
+        if self.start_timeout_s is not None:
+            return self.start_timeout_s
+        return LOCKSTEP_START_TIMEOUT_S if self.speed is None else PACED_START_TIMEOUT_S
+
 
 def parse_autopilot_params(items: list[str]) -> tuple[tuple[str, float], ...]:
     """``--autopilot-param NAME=VALUE`` items; SitlError naming the bad one (the emulator checks the name)."""
@@ -281,9 +319,9 @@ def check_options(o: SitlOptions, cfg: Config) -> None:
         raise SitlError(why)
     if o.sea_state is not None and not (0 <= o.sea_state <= 4):
         raise SitlError(f"--sea-state {o.sea_state}: allowed 0-4 (environment.waves.sea_state)")
-    if not (0.0 < o.answer_timeout_s <= 600.0):
-        raise SitlError(f"--answer-timeout-s {o.answer_timeout_s}: allowed (0, 600] s")
-    if not (0.0 <= o.start_timeout_s <= 3600.0):
+    if o.answer_timeout_s is not None and not (0.0 < o.answer_timeout_s <= 3600.0):
+        raise SitlError(f"--answer-timeout-s {o.answer_timeout_s}: allowed (0, 3600] s")
+    if o.start_timeout_s is not None and not (0.0 <= o.start_timeout_s <= 3600.0):
         raise SitlError(f"--start-timeout-s {o.start_timeout_s}: allowed [0, 3600] s")
     if not (0.05 <= o.progress_interval_s <= 1.0):
         raise SitlError(f"--progress-interval-s {o.progress_interval_s}: allowed [0.05, 1] s")
@@ -480,6 +518,15 @@ class Sitl:
         self.steps = 0
         self.due_samples = 0
         self.answer_timeouts = 0
+        self.answer_timeout_t_s: list[float] = []  # the simulated times of the first MAX_LISTED of them
+        self.unanswerable_t_s: list[float] = []  # likewise for the unanswerable samples
+        # lockstep: spans of wall time the SITL itself did not write samples (not waiting for the app: the
+        # machine or the SITL stalled) longer than the app's shortest silence timer (links.mti.stale_timeout_s):
+        # the app may have taken the silence for a lost MTi, and the run may differ; (simulated s, wall s)
+        self.stall_limit_s = self.cfg.links.mti.stale_timeout_s
+        self.stalls = 0
+        self.stall_list: list[tuple[float, float]] = []
+        self.max_gap_s = 0.0  # the longest such span, lockstep
         self.samples_not_sent = 0  # AHRS samples the MTi emulator did not stream (not measuring, pty full)
         self.unanswerable = 0  # lockstep: due samples that could not go out within the timeout (not answered)
         self.corrupted_due = 0  # lockstep: due samples whose frame was corrupted (a fault): not waited for
@@ -500,6 +547,8 @@ class Sitl:
         self._csv: TruthCsv | None = None
         self._tlog: TlogWriter | None = None
         self._last_truth: Any = None
+        self.track_every = max(1, round(TRACK_PERIOD_S / self.dt_s))
+        self._track: list[list[float]] = []  # the truth's track since the last progress line
         # (write function, its arguments) in the order of the writes, done while waiting (lockstep)
         self._backlog: deque[tuple[Callable[..., None], tuple[Any, ...]]] = deque()
 
@@ -619,7 +668,7 @@ class Sitl:
         autopilot link (a udpin endpoint can send SCALED_PRESSURE only then), or the start timeout passes."""
         loop = asyncio.get_running_loop()
         t0 = loop.time()
-        deadline = t0 + self.o.start_timeout_s
+        deadline = t0 + self.o.start_wait_s
         gcs = self.cfg.links.autopilot.gcs_sysid
         while True:
             self.app_configured_mti = (self.mti.state is EmulatorState.MEASUREMENT
@@ -632,7 +681,7 @@ class Sitl:
         if not (self.app_configured_mti and self.app_heard):
             missing = [w for w, ok in (("configured the MTi", self.app_configured_mti),
                                        (f"been heard on {self.listen_uri}", self.app_heard)) if not ok]
-            warn(f"the app has not {' nor '.join(missing)} within {self.o.start_timeout_s:g} s; starting the "
+            warn(f"the app has not {' nor '.join(missing)} within {self.o.start_wait_s:g} s; starting the "
                  "clock anyway")
         # everything set up so far (numba, pymavlink, the config) is long-lived: out of the collector's sight, so
         # a full collection in the run is short (the first one otherwise took ~90 ms, a late paced sample)
@@ -672,6 +721,9 @@ class Sitl:
         base_lockstep = lockstep
         next_fault_k = self.faults.next_k
         pace_wall0, pace_k0 = 0.0, 0
+        free_from = wall0  # lockstep: when the SITL last stopped waiting for the app (or ended a step)
+        stall_limit = self.stall_limit_s
+        track_every = self.track_every
         while n_steps is None or k < n_steps:
             t = k * dt
             if k >= next_fault_k:
@@ -738,6 +790,7 @@ class Sitl:
                 if lockstep:
                     logged = prof.log_s
                     sent, answered = await self._answer(ws.imu, sent)
+                    free_from = mono()  # the wait was the app's time, not a stall of ours
                     if answered is not None:
                         held = answered
                     prof.wait_s += (pc() - c) - (prof.log_s - logged)  # the log written meanwhile is log_s's
@@ -776,7 +829,13 @@ class Sitl:
             k += 1
             self.steps = k
             self._last_truth = ws.truth
+            if k % track_every == 0:
+                tr = ws.truth
+                self._track.append([round(tr.t_s, 3), round(tr.north_m, 3), round(tr.east_m, 3)])
             now = mono()
+            if lockstep and (now - free_from > self.max_gap_s or now - free_from > stall_limit):
+                self._gap(t, now - free_from, stall_limit)
+            free_from = now
             if now >= next_tick:
                 next_tick = now + interval
                 self._tick(now)
@@ -785,6 +844,19 @@ class Sitl:
         self._mark_end()
         if self.app_configured_mti:  # someone reads the pty
             await self._drain_mti()
+
+    def _gap(self, t: float, gap_s: float, limit_s: float) -> None:
+        """Lockstep: a span in which the SITL wrote nothing while not waiting for the app, the longest yet or
+        one longer than the app's silence timer (counted, listed, the first said)."""
+        self.max_gap_s = max(self.max_gap_s, gap_s)
+        if gap_s <= limit_s:
+            return
+        self.stalls += 1
+        if len(self.stall_list) < MAX_LISTED:
+            self.stall_list.append((round(t, 3), round(gap_s, 3)))
+        if self.stalls == 1:
+            warn(f"the SITL stalled {gap_s:.2f} s (wall) at t_s={t:.2f}, longer than the app's MTi silence "
+                 f"timeout ({limit_s:g} s): this run may not be reproducible")
 
     # -- faults (sim/faults.py) -----------------------------------------------------------------------
     def _apply_faults(self, events: list[FaultEvent]) -> None:
@@ -850,7 +922,7 @@ class Sitl:
         """At the end of the run: give the app the samples still in the pty before it closes (a closing pty
         discards them), for at most the answer timeout."""
         loop = asyncio.get_running_loop()
-        deadline = loop.time() + self.o.answer_timeout_s
+        deadline = loop.time() + min(self.o.answer_wait_s, DRAIN_TIMEOUT_S)
         await asyncio.sleep(MTI_WAIT_POLL_S)  # a write reaches the reader's queue a moment later
         while self.mti.unread_bytes() > 0 and loop.time() < deadline:
             await asyncio.sleep(MTI_WAIT_POLL_S)
@@ -860,7 +932,9 @@ class Sitl:
         the autopilot's outputs as the answer left them (None: no answer)."""
         mti, ap = self.mti, self.autopilot
         loop = asyncio.get_running_loop()
-        timeout = self.o.answer_timeout_s
+        timeout = self.o.answer_wait_s
+        if self.answer_timeouts or self.unanswerable:
+            timeout = min(timeout, AFTER_TIMEOUT_ANSWER_S)
         if not sent:
             # the app is (re)configuring the MTi, or nobody drains the pty (the app died): hold the clock at this
             # period's start until the sample goes out; one that cannot within the timeout is not answered
@@ -873,6 +947,8 @@ class Sitl:
                 await asyncio.sleep(MTI_WAIT_POLL_S)
             if not sent:
                 self.unanswerable += 1
+                if len(self.unanswerable_t_s) < MAX_LISTED:
+                    self.unanswerable_t_s.append(round(self._t_s, 3))
                 if self.unanswerable == 1:
                     warn(f"the AHRS sample at t_s={self._t_s:.2f} could not go out within {timeout:g} s (the MTi is "
                          f"{mti.state.value}; is anyone reading {self.o.mti_link}?); going on. Further such samples "
@@ -901,10 +977,12 @@ class Sitl:
             self.answered += 1
         else:
             self.answer_timeouts += 1
+            if len(self.answer_timeout_t_s) < MAX_LISTED:
+                self.answer_timeout_t_s.append(round(self._t_s, 3))
             if self.answer_timeouts == 1:
                 warn(f"no answer from the app within {timeout:g} s to the AHRS sample at t_s={self._t_s:.2f} "
-                     "(it went out); going on: the autopilot's override timeout neutralises the outputs. Further "
-                     "timeouts are counted in the summary")
+                     "(it went out); going on: the autopilot's override timeout neutralises the outputs; this run "
+                     "is not reproducible. Further timeouts are counted in the summary")
         return True, outputs
 
     def _write_backlog(self) -> None:
@@ -932,7 +1010,8 @@ class Sitl:
               "speed": self.o.speed_label, "rtf": round(sim_s / wall, 2),
               "answers": self.autopilot.actuator_messages // self.messages_per_answer,
               "answer_timeouts": self.answer_timeouts, "answer_latency_us": self._window_latency_us(),
-              **self._autopilot_state()})
+              "track": self._track, **self._autopilot_state()})
+        self._track = []
 
     def _window_latency_us(self) -> list[int]:
         """The latency (as ``_latency``) of each answer that came since the last progress line, in whole us: a
@@ -1008,6 +1087,12 @@ class Sitl:
             # release at its stop among them)
             "answers_received": self.answered if lockstep else ap.actuator_messages // self.messages_per_answer,
             "answer_timeouts": self.answer_timeouts,
+            "answer_timeout_s": o.answer_wait_s,
+            "answer_timeout_t_s": self.answer_timeout_t_s,
+            "unanswerable_t_s": self.unanswerable_t_s,
+            "stalls": {"limit_s": self.stall_limit_s, "count": self.stalls, "max_gap_s": round(self.max_gap_s, 3),
+                       "t_s_and_gap_s": self.stall_list},
+            **self._reproducibility(),
             # a stop (the mission complete, Ctrl-C) came while the last due sample waited for its answer
             "answer_pending_at_stop": self._answer_target != 0,
             "answer_latency_ms": self._latency(),
@@ -1038,6 +1123,32 @@ class Sitl:
                         "summary": str(o.out / "summary.json")},
         }
 
+    def _reproducibility(self) -> dict[str, Any]:
+        """Whether another run of this seed gives this run again, and if not, why: lockstep holds unless the
+        wall clock reached in (a timeout taken, a stall, the clock started without the app, a fault window
+        flown at real time); a paced run never promises it."""
+        o = self.o
+        why: list[str] = []
+        if o.speed is not None:
+            why.append(f"paced (--speed {o.speed:g}): the plant takes whatever the app has sent by the wall clock")
+        else:
+            if self.started and not (self.app_configured_mti and self.app_heard):
+                why.append(f"the clock started without the app (--start-timeout-s {o.start_wait_s:g} s)")
+            if self.answer_timeouts:
+                why.append(f"{self.answer_timeouts} answer timeout(s) of {o.answer_wait_s:g} s taken, at t_s "
+                           + _times(self.answer_timeout_t_s, self.answer_timeouts))
+            if self.unanswerable:
+                why.append(f"{self.unanswerable} sample(s) that could not go out to the app in time, at t_s "
+                           + _times(self.unanswerable_t_s, self.unanswerable))
+            if self.stalls:
+                why.append(f"{self.stalls} stall(s) of the SITL longer than the app's {self.stall_limit_s:g} s MTi "
+                           f"silence timeout (longest {self.max_gap_s:.2f} s), at t_s "
+                           + _times([t for t, _ in self.stall_list], self.stalls))
+        paced = [f.text for f in o.faults if f.spec.paced]
+        if paced and o.speed is None:
+            why.append("fault windows flown at real time (sim/faults.py): " + ", ".join(paced))
+        return {"reproducible": not why, "not_reproducible_because": why}
+
     def _write_summary(self, summary: dict[str, Any]) -> None:
         path = self.o.out / "summary.json"
         if not self.o.out.is_dir():
@@ -1046,6 +1157,12 @@ class Sitl:
         with contextlib.suppress(OSError):
             tmp.write_text(json.dumps(summary, indent=2) + "\n")
             os.replace(tmp, path)
+
+
+def _times(listed: list[float], count: int) -> str:
+    """Simulated times for a message: the first few, and how many more."""
+    text = ", ".join(f"{t:.2f}" for t in listed[:5])
+    return text + (f" and {count - 5} more" if count > 5 else "")
 
 
 def main(argv: list[str] | None = None) -> int:
