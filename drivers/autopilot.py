@@ -401,8 +401,17 @@ class Autopilot:
 
     async def _monitor_loop(self) -> None:
         step = min(0.1, self.cfg.link_timeout_s / 10.0)
+        deferred = False
         while True:
+            due = self.clock() + step
             await asyncio.sleep(step)
+            # woken more than a step late: this process stalled (a loaded machine, a pause), and heartbeats that
+            # came meanwhile may still wait unread in the socket; the verdict waits one step for the reader, once
+            # (a link really silent is still judged, a step later)
+            if self.clock() - due > step and not deferred:
+                deferred = True
+                continue
+            deferred = False
             last = self._last_heartbeat_s
             if self.link_up and last is not None:
                 silence = self.clock() - last

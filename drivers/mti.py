@@ -111,6 +111,11 @@ class _LinkLostError(Exception):
     pass
 
 
+# wall s to take bytes already waiting when a read's timer fell due (_Link.read_frames): a loop iteration's
+# worth, far below any timeout of the link's (partial_frame_timeout_s, stale_timeout_s)
+LATE_BYTES_WAIT_S = 0.01
+
+
 class _Link:
     """One open port: the stream pair, the shared decoder, frames decoded but not yet consumed."""
 
@@ -126,23 +131,36 @@ class _Link:
     def send(self, mid: int, data: bytes = b"") -> None:
         self.writer.write(encode_frame(mid, data))
 
+    async def _read(self, timeout_s: float) -> bytes:
+        try:
+            async with asyncio.timeout(timeout_s):
+                return await self.reader.read(READ_CHUNK_BYTES)
+        except TimeoutError:  # an OSError too, but no failure of the port
+            raise
+        except OSError as e:  # serial.SerialException is an OSError
+            raise _LinkLostError(str(e) or type(e).__name__) from None
+
     async def read_frames(self, timeout_s: float) -> None:
         """Wait up to ``timeout_s`` for bytes and decode them into ``frames``. Raises TimeoutError, or
         _LinkLostError when the port failed or ended."""
         # a partial frame held: wait only as long as its rest can take (MtiLinkConfig.partial_frame_timeout_s)
         partial = self.decoder.buffered_bytes > 0 and self.partial_frame_timeout_s < timeout_s
         try:
-            async with asyncio.timeout(self.partial_frame_timeout_s if partial else timeout_s):
-                data = await self.reader.read(READ_CHUNK_BYTES)
+            data = await self._read(self.partial_frame_timeout_s if partial else timeout_s)
         except TimeoutError:
-            if partial:
-                # its rest is not coming: judge it (truncated) and take the frames hidden in the bytes it claimed
-                self.stats.partial_frames_flushed += 1
-                self.frames.extend(self.decoder.finish())
-                return
-            raise
-        except OSError as e:  # serial.SerialException is an OSError
-            raise _LinkLostError(str(e) or type(e).__name__) from None
+            # the timer and the bytes fall due together when this process ran late (a loaded machine, a pause):
+            # the timer can win, though the bytes wait in the port; they are taken before a silence or a
+            # truncated frame is judged, or a stall of ours would pass for the device's
+            try:
+                data = await self._read(LATE_BYTES_WAIT_S)
+            except TimeoutError:
+                if partial:
+                    # its rest is not coming: judge it (truncated) and take the frames hidden in the bytes it
+                    # claimed
+                    self.stats.partial_frames_flushed += 1
+                    self.frames.extend(self.decoder.finish())
+                    return
+                raise
         if not data:
             raise _LinkLostError("end of file")
         self.stats.bytes_received += len(data)

@@ -372,9 +372,17 @@ class NavService:
         """Wall-clock failsafes (module docstring)."""
         ahrs_timeout = self.cfg.mission.ahrs_timeout_s / self.time_scale
         started = self.clock()
+        deferred = False
         while True:
+            due = self.clock() + WATCHDOG_PERIOD_S
             await asyncio.sleep(WATCHDOG_PERIOD_S)
             now = self.clock()
+            # woken more than a period late: this process stalled, not (or not only) the MTi; its samples may
+            # wait unread in the port, so the verdict waits one period for the reader, once
+            if now - due > WATCHDOG_PERIOD_S and not deferred:
+                deferred = True
+                continue
+            deferred = False
             last = self.last_imu_wall_s if math.isfinite(self.last_imu_wall_s) else started
             silent = now - last
             if silent > ahrs_timeout and not self._ahrs_failsafe and math.isfinite(self.last_imu_wall_s):
