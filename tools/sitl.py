@@ -14,7 +14,15 @@ the circle manoeuvre first when CID_ENABLE is 1), ``--mission FILE`` (the same w
 by default), or ``--no-mission`` (the vehicle waits disarmed at the surface for a ground station to upload a
 mission, arm and start it: QGroundControl or MAVProxy on udp 14550, ``hrc-auv gcs fly``, MAVSDK).
 Speeds: ``--speed 1`` real time, ``--speed N`` N times faster, ``--speed max`` lockstep (the SITL waits for
-the app's answer to each command period: same seed, same run, whatever the load).
+the app's answer to each command period: same seed, same run, whatever the load). The summary says whether
+the run is reproducible: a WARNING names what let the wall clock in (an answer timeout taken, a stall of the
+SITL, the app's own silence timers firing, a fault window flown at real time) and when.
+
+Progress: on a terminal one line updated in place; in a pipe or a file a line per minute of simulated time
+and at each change of the mission's state or item, nothing while nothing changes. The estimate's error is the
+app's newest position (its GLOBAL_POSITION_INT, stamped in simulated time) against the truth's track at that
+time. With ``--fault`` the summary ends on a table: per fault its window, what the vehicle said and did, and
+how soon it had good data again (also ``summary.json``'s ``faults.table``).
 
 Faults: ``--fault KIND@T[+DURATION][:ARG]`` (``sim/faults.py``; the README's fault matrix) goes to the SITL;
 two kinds are acted on here, when the SITL says they begin: ``gcs-loss`` (this command's own ground-station
@@ -33,6 +41,7 @@ the SITL's truth.
 from __future__ import annotations
 
 import argparse
+import bisect
 import collections
 import contextlib
 import ctypes
@@ -65,7 +74,12 @@ STRATEGIES_ALL = ("mains", "baseline", "ins", "vdnm-open-loop")
 DEFAULT_GCS = "udpout:127.0.0.1:14550"
 READY_TIMEOUT_S = 120.0  # the SITL compiles the plant on a cold cache
 STOP_TIMEOUT_S = 10.0
-PROGRESS_PERIOD_S = 1.0
+PROGRESS_PERIOD_S = 1.0  # wall s between updates of the progress line on a terminal
+# in a pipe or a file: a progress line per this many simulated seconds (and at a change of the mission's state
+# or item), none while nothing changes
+PROGRESS_SIM_PERIOD_S = 60.0
+TRACK_GAP_MAX_S = 2.0  # simulated s: the widest gap in the truth's track an estimate is interpolated across
+TRACK_KEPT = 1800  # the truth's track points kept (one a simulated second: half an hour behind the SITL)
 MISSION_SCENARIOS = ("S2", "S5", "a-to-e", "submerged")
 
 
@@ -97,6 +111,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="inject a fault at simulated time T (repeatable; sim/faults.py; README: the fault matrix), "
                    "e.g. mti-unplug@60+5, gps-loss@100+30, autopilot-link-loss@200+10, gcs-loss@150+20, "
                    "app-kill@120, clock-jump@90, mti-garbage@30+60:0.001")
+    p.add_argument("--answer-timeout-s", type=float, default=None,
+                   help="the SITL's wait for the app's answer in lockstep, wall s (default: the SITL's, minutes: "
+                   "a timeout taken makes the run not reproducible, said in the summary)")
     p.add_argument("--log-samples", action="store_true",
                    help="the SITL logs every sensor sample it sent in sim/sim.tlog (to check what the app accepted)")
     from app.viz import add_rerun_argument
@@ -182,6 +199,7 @@ def stop_process(proc: subprocess.Popen[bytes] | None, timeout_s: float = STOP_T
 class Progress:
     """What the progress line shows, from the SITL's truth and the app's telemetry."""
 
+    started: bool = False  # the SITL's clock runs (its "start" event)
     t_s: float = 0.0
     rtf: float = math.nan
     truth_ne: tuple[float, float] | None = None
@@ -393,6 +411,8 @@ def build_commands(args: argparse.Namespace, out: Path, links_dir: Path, ap_port
         sim += ["--fault", f]
     if getattr(args, "log_samples", False):
         sim += ["--log-samples"]
+    if getattr(args, "answer_timeout_s", None) is not None:
+        sim += ["--answer-timeout-s", repr(args.answer_timeout_s)]
     speed = args.speed.strip().lower()
     scale = 1.0 if speed == "max" else float(speed)
     app = [py, "-m", "app", "--profile", "sitl", "--mti", f"serial:{links_dir / 'mti'}:115200",
@@ -423,6 +443,9 @@ def _check(args: argparse.Namespace) -> None:
         raise ToolError(f"--duration-s {args.duration_s}: must be > 0")
     if args.after_complete_s < 0:
         raise ToolError(f"--after-complete-s {args.after_complete_s}: must be >= 0")
+    ato = getattr(args, "answer_timeout_s", None)
+    if ato is not None and not (0.0 < ato <= 3600.0):
+        raise ToolError(f"--answer-timeout-s {ato}: allowed (0, 3600] s")
     from sim.faults import FaultError, parse_faults
 
     try:
@@ -455,6 +478,56 @@ def _plan_file(args: argparse.Namespace, out: Path) -> Path | None:
     plan = out / "mission.plan"
     write_mission(plan, MissionPlan(items=sc.waypoints))
     return plan.resolve()
+
+
+WAITING_LINE = "waiting for the vehicle (the SITL holds its clock until the app has configured the MTi)"
+
+
+class ProgressPrinter:
+    """The progress line on ``stream``. On a terminal one line, updated in place about once a wall second; in a
+    pipe or a file one line per PROGRESS_SIM_PERIOD_S of simulated time and one at each change of the mission's
+    state or item, none while nothing changes (waiting for the vehicle: one line)."""
+
+    def __init__(self, stream: IO[str], tty: bool, sim_period_s: float = PROGRESS_SIM_PERIOD_S) -> None:
+        self.stream = stream
+        self.tty = tty
+        self.sim_period_s = sim_period_s
+        self._last_wall = -math.inf
+        self._next_t_s = 0.0  # a pipe: the next line once the clock passes this
+        self._last_key: tuple[str, str] | None = None
+        self._waiting_said = False
+        self._on_screen = False
+
+    def _write(self, text: str) -> None:
+        with contextlib.suppress(BrokenPipeError, ValueError):
+            self.stream.write(text)
+            self.stream.flush()
+
+    def update(self, p: Progress, now: float) -> None:
+        if self.tty:
+            if now - self._last_wall < PROGRESS_PERIOD_S:
+                return
+            self._last_wall = now
+            # \r to the line's start, ESC[K clears what a longer line left on the right
+            self._write("\r" + (_line(p) if p.started else WAITING_LINE) + "\x1b[K")
+            self._on_screen = True
+            return
+        if not p.started:
+            if not self._waiting_said:
+                self._waiting_said = True
+                self._write(WAITING_LINE + "\n")
+            return
+        key = (p.state, p.item)
+        if p.t_s >= self._next_t_s or key != self._last_key:
+            self._last_key = key
+            self._next_t_s = (math.floor(p.t_s / self.sim_period_s) + 1.0) * self.sim_period_s
+            self._write(_line(p) + "\n")
+
+    def close(self) -> None:
+        """A terminal's line is left as it stands, the cursor on the next line."""
+        if self.tty and self._on_screen:
+            self._on_screen = False
+            self._write("\n")
 
 
 def _line(p: Progress) -> str:
@@ -502,8 +575,6 @@ def run(args: argparse.Namespace) -> int:
         client.close()
         app_rc = stop_process(apps.proc)
         sim_rc = stop_process(sitl)
-        if tty:
-            print(file=sys.stderr)
         shutil.rmtree(links_dir, ignore_errors=True)
     info: dict[str, Any] = {"stopped_by": stopped_by, "app_exit": app_rc, "sim_exit": sim_rc, "out": str(out),
                             "app_lives": apps.lives}
@@ -557,24 +628,30 @@ def _watch(args: argparse.Namespace, lines: JsonLines, sitl: subprocess.Popen[by
     from tools.gcs_client import GcsError
 
     origin = _origin(load_config())
-    last_print = 0.0
     seen_flying = False
-    # the truth comes about once a wall second, the estimate with the ground station's telemetry: the error is
-    # taken at the truth's time, on the estimates around it (in lockstep the newest estimate is seconds of
-    # simulated time away from the newest truth)
-    truth_due: list[tuple[float, float, float]] = []
+    # the truth comes as a track, a point each simulated second, on the SITL's progress lines (about one a wall
+    # second); the estimate with the ground station's telemetry (a few a wall second, so in lockstep tens of
+    # simulated seconds apart): the error is the newest estimate's against the truth at its time
+    track: collections.deque[tuple[float, float, float]] = collections.deque(maxlen=TRACK_KEPT)
     estimates: collections.deque[tuple[float, float, float]] = collections.deque(maxlen=400)
     faults = prog.faults = FaultWatch()
-    with client:
+    printer = ProgressPrinter(sys.stderr, tty) if not args.json else None
+    with client, contextlib.ExitStack() as stack:
+        if printer is not None:
+            stack.callback(printer.close)
         while True:
             for obj in lines.read():
                 ev = obj.get("event")
                 if ev == "progress":
+                    prog.started = True
                     prog.t_s = float(obj.get("t_s", prog.t_s))
                     prog.rtf = float(obj.get("rtf", math.nan))
                     prog.truth_ne = (float(obj["north_m"]), float(obj["east_m"]))
-                    truth_due.append((prog.t_s, *prog.truth_ne))
+                    pts = obj.get("track") or [[prog.t_s, *prog.truth_ne]]
+                    track.extend((float(t), float(n), float(e)) for t, n, e in pts)
                     faults.on_progress(obj)
+                elif ev == "start":
+                    prog.started = True
                 elif ev == "fault":
                     faults.on_fault(obj, client, apps)
                 elif ev == "end":
@@ -599,7 +676,7 @@ def _watch(args: argparse.Namespace, lines: JsonLines, sitl: subprocess.Popen[by
                 prog.item = f"{st.mission_seq}/{st.mission_total}" if st.mission_total else str(st.mission_seq)
             if st.position is not None and (not estimates or estimates[-1][0] != st.position.time_boot_s):
                 estimates.append((st.position.time_boot_s, *origin.to_ned(st.position.lat_deg, st.position.lon_deg)))
-            err = _error_at_truth(truth_due, estimates)
+            err = error_on_track(track, estimates)
             if err is not None:
                 prog.est_error_m = err
             if prog.complete_at_s is not None and prog.t_s >= prog.complete_at_s + args.after_complete_s:
@@ -611,10 +688,8 @@ def _watch(args: argparse.Namespace, lines: JsonLines, sitl: subprocess.Popen[by
                 if any(o.get("event") == "end" for o in lines.read()):
                     return "duration"
                 return "sim exited"
-            now = time.monotonic()
-            if now - last_print >= PROGRESS_PERIOD_S and not args.json:
-                last_print = now
-                print(("\r" if tty else "") + _line(prog), end="" if tty else "\n", file=sys.stderr, flush=True)
+            if printer is not None:
+                printer.update(prog, time.monotonic())
 
 
 def _fault_results(out: Path, prog: Progress) -> dict[str, Any]:
@@ -634,17 +709,146 @@ def _fault_results(out: Path, prog: Progress) -> dict[str, Any]:
                                                                       "corrupted_bytes")},
                         "autopilot": {"dropped_link_down": s.get("autopilot", {}).get("dropped_link_down")},
                         "answer_timeouts": s.get("answer_timeouts")}
+    lives: list[tuple[str, Any]] = []  # (life, its log's contents)
     for d in sorted(out.glob("app*/")):
         app: dict[str, Any] = {}
         with contextlib.suppress(OSError, TlogError):
-            c = read_tlog(d / "run.tlog", streams=("gps", "texts"))
-            app["events"] = mission_outcome(c.texts).events
+            c = read_tlog(d / "run.tlog", streams=("imu", "gps", "texts"))
+            outcome = mission_outcome(c.texts)
+            app["events"] = outcome.events
+            lives.append((d.name, c))
+            app["transitions"] = outcome.transitions
         if (d / "summary.json").exists():
             a = json.loads((d / "summary.json").read_text())
             app["counters"] = {k: a.get(k) for k in ("mti", "gps", "ahrs_failsafes", "autopilot_failsafes",
                                                      "state", "imu_dropped")}
         res[d.name] = app
+    res["table"] = fault_table(res.get("sim", []), res["watch"], res, lives)
     return res
+
+
+# after a fault's end, what the vehicle says and does this long (simulated s) is still put down to it
+FAULT_AFTERMATH_S = 30.0
+
+
+def fault_table(sim: list[dict[str, Any]], watch: list[dict[str, Any]], res: dict[str, Any],
+                lives: list[tuple[str, Any]]) -> list[dict[str, Any]]:
+    """One row per fault injected: what, when (simulated s), what the vehicle said (its STATUSTEXT warnings and
+    link events) and did (its state's transitions) from the fault's start to FAULT_AFTERMATH_S after its end,
+    and how long after the end it had good data again (the first AHRS sample or valid fix it logged, the
+    outputs neutral, the ground station's heartbeat back, the app up again)."""
+    from app.runlog import mission_outcome
+
+    begins = [e for e in sim if e.get("begin")]
+    ends = {e["fault"]: e for e in sim if not e.get("begin")}
+    watched = {str(e.get("fault")): e for e in watch}
+    said: list[tuple[float, str, str]] = []  # (t_s, life, text)
+    did: list[tuple[float, str, str]] = []
+    for life, c in lives:
+        o = mission_outcome(c.texts)
+        said += [(float(e["t_s"]), life, str(e["text"])) for e in o.events]
+        did += [(float(t["t_s"]), life, f"{t['from']} -> {t['to']}: {t['reason']}") for t in o.transitions]
+    rows = []
+    for b in begins:
+        text, kind, t0 = str(b["fault"]), str(b["kind"]), float(b["t_s"])
+        end = ends.get(text)
+        t1 = float(end["t_s"]) if end is not None else None
+        until = (t1 if t1 is not None else math.inf) + FAULT_AFTERMATH_S
+
+        def within(items: list[tuple[float, str, str]], lo: float = t0, hi: float = until) -> list[str]:
+            return [f"t={t:.1f} {'' if life == 'app' else life + ': '}{x}" for t, life, x in sorted(items)
+                    if lo <= t <= hi]
+
+        row: dict[str, Any] = {"fault": text, "kind": kind, "begin_t_s": t0, "end_t_s": t1,
+                               "said": within(said), "did": within(did)}
+        row["recovered"] = _recovery(kind, b, end, watched.get(text), res, lives, t1)
+        rows.append(row)
+    return rows
+
+
+def _first_after(ts: list[float], t: float) -> float | None:
+    i = bisect.bisect_right(ts, t)
+    return ts[i] if i < len(ts) else None
+
+
+def _recovery(kind: str, begin: dict[str, Any], end: dict[str, Any] | None, watched: dict[str, Any] | None,
+              res: dict[str, Any], lives: list[tuple[str, Any]], t_end: float | None) -> str:
+    """How long after the fault's end the vehicle had good data again, in words, from what was measured."""
+    c = lives[0][1] if lives else None
+    if kind in ("mti-unplug", "mti-reboot"):
+        at = t_end if kind == "mti-unplug" else float(begin["t_s"])
+        if at is None:
+            return "never (for good)"
+        m = (end if kind == "mti-unplug" else begin) or {}
+        first = _first_after([s.t_s for s in c.imu], at) if c is not None else None
+        parts = []
+        if "app_reconfigured_after_s" in m:
+            parts.append(f"MTi configured again {m['app_reconfigured_after_s']:.2f} s (wall) after")
+        if first is not None:
+            parts.append(f"first AHRS sample {first - at:.2f} s after")
+        return "; ".join(parts) or "no AHRS sample since"
+    if kind == "gps-loss":
+        if t_end is None:
+            return "never (for good)"
+        first = _first_after([f.t_s for f in c.gps if f.valid], t_end) if c is not None else None
+        return f"first valid fix {first - t_end:.2f} s after the end" if first is not None else "no valid fix since"
+    if kind == "autopilot-link-loss":
+        n = begin.get("thruster_neutral_after_s")
+        txt = f"thruster at trim {n:.2f} s after the cut" if n is not None else "thruster never at trim"
+        return txt + ("" if t_end is not None else "; link cut for good")
+    if kind == "gcs-loss" and watched is not None:
+        hb = watched.get("heartbeat_back_after_s")
+        return f"heartbeat back {hb:.2f} s (wall) after the end" if hb is not None else "heartbeat not back"
+    if kind == "app-kill" and watched is not None:
+        up = watched.get("up_after_s")
+        return (f"{watched.get('restarted_as')} up {up:.2f} s (wall) after the kill, {watched.get('state_when_up')}"
+                if up is not None else "not up again")
+    if kind in ("mti-garbage", "gps-garbage"):
+        tw = res.get("twins", {}).get("mti" if kind == "mti-garbage" else "gps", {})
+        n = tw.get("corrupted_frames" if kind == "mti-garbage" else "corrupted_epochs")
+        return f"no outage: {n} corrupted {'frames' if kind == 'mti-garbage' else 'epochs'}, skipped"
+    if kind == "clock-jump":
+        tl = ((res.get("app") or {}).get("counters") or {}).get("mti", {}) or {}
+        t = tl.get("timeline") or {}
+        return f"timeline mended (jumps {t.get('jumps')}, wraps {t.get('wraps')}, backward {t.get('backward_jumps')})"
+    return "-"
+
+
+def error_on_track(track: collections.deque[tuple[float, float, float]],
+                   estimates: collections.deque[tuple[float, float, float]]) -> float | None:
+    """The newest estimate's horizontal error against the truth's track interpolated at its time (None: the
+    track does not reach it yet, or has a gap wider than TRACK_GAP_MAX_S there)."""
+    if not track or not estimates:
+        return None
+    times = [p[0] for p in track]
+    for te, ne, ee in reversed(estimates):
+        i = bisect.bisect_left(times, te)
+        if i < len(times) and times[i] == te:
+            return math.hypot(ne - track[i][1], ee - track[i][2])
+        if 0 < i < len(times):
+            (t0, n0, e0), (t1, n1, e1) = track[i - 1], track[i]
+            if t1 - t0 > TRACK_GAP_MAX_S:
+                return None
+            w = (te - t0) / (t1 - t0)
+            return math.hypot(ne - (n0 + w * (n1 - n0)), ee - (e0 + w * (e1 - e0)))
+        if i == 0:  # older than the track kept: so is every estimate before it
+            return None
+    return None
+
+
+def faults_text(table: list[dict[str, Any]]) -> str:
+    """The fault table for a terminal: per fault its window, then what the vehicle said and did, and how it
+    recovered."""
+    lines = []
+    for r in table:
+        end = "for good" if r["end_t_s"] is None else f"until t={r['end_t_s']:.1f} s"
+        lines.append(f"  {r['fault']}: t={r['begin_t_s']:.1f} s {end}")
+        for label, items in (("said", r["said"]), ("did", r["did"])):
+            shown = items[:6] + ([f"... {len(items) - 6} more"] if len(items) > 6 else [])
+            lines.append(f"    {label:<9} " + ("nothing" if not shown else shown[0]))
+            lines += [f"    {'':<9} {x}" for x in shown[1:]]
+        lines.append(f"    {'recovered':<9} {r['recovered']}")
+    return "\n".join(lines)
 
 
 def _error_at_truth(truth_due: list[tuple[float, float, float]],
@@ -693,7 +897,13 @@ def _results(args: argparse.Namespace, out: Path, plan: Path | None) -> dict[str
         s = json.loads(sim_summary.read_text())
         info["sim"] = {k: s.get(k) for k in ("sim_time_s", "wall_time_s", "rtf", "answers_received",
                                              "answer_timeouts", "answer_pending_at_stop", "due_samples", "steps",
-                                             "seed") if k in s}
+                                             "seed", "answer_timeout_s", "answer_timeout_t_s", "stalls",
+                                             "reproducible", "not_reproducible_because") if k in s}
+        if s.get("speed") == "max" and not getattr(args, "fault", []):
+            why = _app_wall_clock_reasons(out)
+            if why:
+                info["sim"]["reproducible"] = False
+                info["sim"]["not_reproducible_because"] = [*s.get("not_reproducible_because", []), *why]
         if info.get("seed") is None:
             info["seed"] = s.get("seed")
     info["mission"] = _mission_outcome(contents)
@@ -722,6 +932,19 @@ def _results(args: argparse.Namespace, out: Path, plan: Path | None) -> dict[str
     return info
 
 
+def _app_wall_clock_reasons(out: Path) -> list[str]:
+    """Lockstep without faults: the app's own wall-clock timers that fired (a silent stream taken for a lost
+    device, a failsafe); nothing in a lockstep run should trip them, so one that did may have changed it."""
+    path = out / "app" / "summary.json"
+    if not path.exists():
+        return []
+    a = json.loads(path.read_text())
+    mti = a.get("mti") or {}
+    fired = {"MTi silence timeouts (the MTi configured again)": mti.get("stale_timeouts"),
+             "AHRS failsafes": a.get("ahrs_failsafes"), "autopilot link failsafes": a.get("autopilot_failsafes")}
+    return [f"the app's wall clock reached in: {n} {what}" for what, n in fired.items() if n]
+
+
 def _origin(cfg: Any) -> Any:
     from app.geo import Origin
 
@@ -748,6 +971,11 @@ def _print(info: dict[str, Any]) -> None:
         print(f"  simulated {sim.get('sim_time_s')} s in {sim.get('wall_time_s')} s wall (x{sim.get('rtf')}); "
               f"answers {sim.get('answers_received')} of {sim.get('due_samples')} command periods, "
               f"timeouts {sim.get('answer_timeouts')}")
+        if sim.get("reproducible") is False:
+            for why in sim.get("not_reproducible_because") or []:
+                print(f"  WARNING: not reproducible: {why}")
+        elif sim.get("reproducible"):
+            print("  reproducible: no wall-clock timeout or stall reached the run (same seed, same run)")
     m = info.get("mission") or {}
     print(f"\nmission ({m.get('final_state')}):")
     for it in m.get("items", []):
@@ -756,6 +984,10 @@ def _print(info: dict[str, Any]) -> None:
     if info.get("_metrics"):
         print("\nnavigation against truth:")
         print(metrics_table(info["_metrics"]))
+    table = (info.get("faults") or {}).get("table")
+    if table:
+        print("\nfaults:")
+        print(faults_text(table))
     if "error" in info:
         print(f"\n{info['error']}")
     out = info.get("out")
