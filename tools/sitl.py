@@ -728,7 +728,16 @@ def _fault_results(out: Path, prog: Progress) -> dict[str, Any]:
 
 
 # after a fault's end, what the vehicle says and does this long (simulated s) is still put down to it
-FAULT_AFTERMATH_S = 30.0
+FAULT_AFTERMATH_S = 10.0
+# what the app says is stamped with its newest sample's time, which stands still while the MTi is away: a text
+# stamped this much (simulated s) before a fault's start can be the fault's
+FAULT_STAMP_SLACK_S = 0.5
+# the words that tie what the app says to a fault of each kind (its texts name the device or link)
+FAULT_WORDS: dict[str, tuple[str, ...]] = {
+    "mti-unplug": ("AHRS", "MTi"), "mti-reboot": ("AHRS", "MTi"), "mti-garbage": ("AHRS", "MTi"),
+    "clock-jump": ("AHRS", "MTi", "clock", "timeline"), "gps-loss": ("GPS",), "gps-garbage": ("GPS",),
+    "autopilot-link-loss": ("autopilot",), "gcs-loss": ("gcs", "ground"), "app-kill": (),
+}
 
 
 def fault_table(sim: list[dict[str, Any]], watch: list[dict[str, Any]], res: dict[str, Any],
@@ -755,12 +764,17 @@ def fault_table(sim: list[dict[str, Any]], watch: list[dict[str, Any]], res: dic
         t1 = float(end["t_s"]) if end is not None else None
         until = (t1 if t1 is not None else math.inf) + FAULT_AFTERMATH_S
 
-        def within(items: list[tuple[float, str, str]], lo: float = t0, hi: float = until) -> list[str]:
+        words = FAULT_WORDS.get(kind, ())
+
+        def within(items: list[tuple[float, str, str]], lo: float = t0 - FAULT_STAMP_SLACK_S, hi: float = until,
+                   words: tuple[str, ...] = words, kind: str = kind) -> list[str]:
+            # an app-kill's are the new life's words; the others' those naming their device or link
             return [f"t={t:.1f} {'' if life == 'app' else life + ': '}{x}" for t, life, x in sorted(items)
-                    if lo <= t <= hi]
+                    if lo <= t <= hi and (life != "app" if kind == "app-kill" else
+                                          not words or any(w.lower() in x.lower() for w in words))]
 
         row: dict[str, Any] = {"fault": text, "kind": kind, "begin_t_s": t0, "end_t_s": t1,
-                               "said": within(said), "did": within(did)}
+                               "said": within(said), "did": within(did, words=())}
         row["recovered"] = _recovery(kind, b, end, watched.get(text), res, lives, t1)
         rows.append(row)
     return rows
@@ -841,7 +855,8 @@ def faults_text(table: list[dict[str, Any]]) -> str:
     recovered."""
     lines = []
     for r in table:
-        end = "for good" if r["end_t_s"] is None else f"until t={r['end_t_s']:.1f} s"
+        end = ("for good" if r["end_t_s"] is None else "(at once)" if r["end_t_s"] == r["begin_t_s"]
+               else f"until t={r['end_t_s']:.1f} s")
         lines.append(f"  {r['fault']}: t={r['begin_t_s']:.1f} s {end}")
         for label, items in (("said", r["said"]), ("did", r["did"])):
             shown = items[:6] + ([f"... {len(items) - 6} more"] if len(items) > 6 else [])

@@ -9,6 +9,9 @@ sockets. Each test is one flight with several faults; the README's fault matrix 
   again (its log readable to the kill, the kept mission loaded, disarmed, the thruster never driven);
 - the autopilot's link cut (outputs neutral within the override timeout, ABORT, said; back: said, the vehicle
   stays in ABORT), then the MTi unplugged for good: the configured failsafe (ABORT), said.
+
+Each flight's summary holds the fault table (``faults.table``, printed at the end of a run): per fault its
+window, what the vehicle said and did, how soon good data came back; the first and the third check it.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from app.config import load_config
 from app.messages import ImuSample
 from drivers.tlog import read_tlog
 from tests.system.stack import ROOT, hrc
+from tools.sitl import faults_text
 
 pytestmark = pytest.mark.slow(s=100)  # three flights, mostly paced at real time (sim/faults.py)
 PLAN = Path(__file__).resolve().parents[1] / "data" / "fault_leg.plan"  # one 200 m leg at the surface
@@ -49,6 +53,16 @@ def _sim_faults(info: dict[str, Any], kind: str, begin: bool = True) -> dict[str
 
 def _texts(info: dict[str, Any], life: str = "app") -> str:
     return "\n".join(e["text"] for e in info["faults"][life].get("events", []))
+
+
+def _row(info: dict[str, Any], fault: str) -> dict[str, Any]:
+    """The summary's fault table row of one injected fault."""
+    return next(r for r in info["faults"]["table"] if r["fault"] == fault)
+
+
+def _after_s(text: str, what: str) -> float:
+    """The seconds in a recovery text's '<what> N.NN s ...'."""
+    return float(text.split(what, 1)[1].split()[0])
 
 
 def _key(s: ImuSample) -> bytes:
@@ -90,6 +104,15 @@ def test_sensor_faults_are_survived_and_the_mission_completes(tmp_path: Path) ->
     # the GPS lost for 7 s (longer than its driver's stale timeout): said, navigation on the MA-INS through it
     assert "GPS lost" in _texts(info)
     assert info["nav"]["mains"]["rms_error_m"] < 15.0
+    # the fault table: each fault's window, what was said in it, and the first good data after it
+    gps = _row(info, "gps-loss@14+7")
+    assert (gps["begin_t_s"], gps["end_t_s"]) == (14.0, 21.0)
+    assert any("GPS lost" in x for x in gps["said"]), gps
+    assert 0.0 < _after_s(gps["recovered"], "first valid fix") < 2.5, gps  # a fix a second, and the driver's reopen
+    unplug = _row(info, "mti-unplug@15+3")
+    assert unplug["end_t_s"] == 18.0 and 0.0 < _after_s(unplug["recovered"], "first AHRS sample") < 2.0, unplug
+    assert "no outage" in _row(info, "mti-garbage@40+40:0.001")["recovered"]
+    assert "backward 0" in _row(info, "clock-jump@60+0")["recovered"]
 
 
 def test_ground_station_lost_then_the_app_killed_mid_mission(tmp_path: Path) -> None:
@@ -134,3 +157,14 @@ def test_autopilot_link_lost_then_a_sensor_that_stays_away(tmp_path: Path) -> No
     # log with the next sample, which never comes here
     counters = info["faults"]["app"]["counters"]
     assert counters["ahrs_failsafes"] == 1 and counters["state"] == "ABORT"
+    # the fault table says the same per fault, with times, as the printed summary shows it
+    cut = _row(info, "autopilot-link-loss@6+4")
+    assert (cut["begin_t_s"], cut["end_t_s"]) == (6.0, 10.0)
+    assert any("autopilot link lost" in x for x in cut["said"]) and any("-> ABORT" in x for x in cut["did"]), cut
+    assert _after_s(cut["recovered"], "thruster at trim") <= CFG.links.autopilot.emulator.override_timeout_s + 0.1
+    gone = _row(info, "mti-unplug@14")
+    assert gone["end_t_s"] is None and gone["recovered"] == "never (for good)"
+    assert any("AHRS lost" in x for x in gone["said"]), gone
+    text = faults_text(info["faults"]["table"])
+    assert "autopilot-link-loss@6+4: t=6.0 s until t=10.0 s" in text and "mti-unplug@14: t=14.0 s for good" in text
+    print(text)
