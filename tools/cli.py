@@ -1,9 +1,20 @@
 """The ``hrc-auv`` command line: one entry point, a subcommand per tool.
 
 Each tool module named in ``SUBCOMMANDS`` exposes ``register(subparsers)``, which adds its parser and sets
-``func`` to a callable ``(args) -> int`` (the exit status). Usage errors exit with status 2. Only the module
-of the subcommand asked for is imported (``--help`` lists them all from the table without importing any),
-so ``hrc-auv --help`` answers at once and ``hrc-auv run`` does not load the simulator.
+``func`` to a callable ``(args) -> int`` (the exit status). Only the module of the subcommand asked for is
+imported (``--help`` lists them all from the table without importing any), so ``hrc-auv --help`` answers at
+once and ``hrc-auv run`` does not load the simulator.
+
+Exit status, the same for every subcommand:
+
+- ``0`` (``EXIT_OK``): done, and any check the command makes passed;
+- ``1`` (``EXIT_FINDING``): the command ran on good input and its answer is "no": a check failed or
+  something is wrong with what it examined (``decode`` found no valid frame, ``replay --check`` moved,
+  ``doctor`` has a FAIL row, ``soak`` missed a bound, ``gcs`` got no acknowledgement, ...);
+- ``2`` (``EXIT_USAGE``): bad input, nothing done: an argparse error (unknown option, a value of the wrong
+  form), or a ``ToolError`` (a value out of range, a missing or unreadable file, a file that does not hold
+  what the command needs);
+- ``130``: interrupted (Ctrl-C).
 """
 
 from __future__ import annotations
@@ -37,6 +48,11 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "soak": ("tools.soak", "a long simulated mission in lockstep (10 h): covariance, memory and latency drift"),
     "doctor": ("tools.doctor", "before a dive: every device and link checked, one table, the fixes named"),
 }
+
+
+EXIT_OK = 0
+EXIT_FINDING = 1
+EXIT_USAGE = 2
 
 
 class ToolError(Exception):
@@ -76,14 +92,19 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser(argv)
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:
+        # argparse exits on a usage error (2) or after --help (0): return the status instead, so that
+        # main() answers with an exit status on every path (the tests and the console script rely on it)
+        return EXIT_OK if e.code is None else e.code if isinstance(e.code, int) else EXIT_USAGE
     if not hasattr(args, "func"):  # a bare entry: the module was not loaded (cannot happen once chosen)
         parser.error(f"{args.command}: not available")
     try:
         return int(args.func(args) or 0)
     except ToolError as e:
         print(f"hrc-auv {args.command}: error: {e}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     except KeyboardInterrupt:
         return 130
 

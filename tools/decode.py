@@ -15,7 +15,11 @@ NMEA, built from each epoch's GGA/RMC/VTG; ``frame`` for Xbus, MTData2 decoded t
 with ``--ned`` also the ``ImuSample`` the driver would make), each rejected sentence or frame
 (``reject``: reason and raw bytes), and last ``counts``: frames, good, bad checksums, truncated,
 (NMEA: malformed), garbage bytes. NaN values are written as ``null``. Without ``--json``: the same as a
-table. A missing or unreadable file is refused with exit status 2.
+table.
+
+Exit status: 0 when at least one frame or sentence decoded; 1 when none did (the counts are still
+written: the capture was read, and what it holds is the finding); 2 for a missing, unreadable or empty
+file.
 """
 
 from __future__ import annotations
@@ -52,7 +56,7 @@ from drivers.xbus import (
     imu_sample_from_mtdata2,
     mtdata2_as_dict,
 )
-from tools.cli import ToolError
+from tools.cli import EXIT_FINDING, EXIT_OK, ToolError
 
 _HEX_LINE = re.compile(rb"^\s*(?:[0-9A-Fa-f]{2}\s*)+$")
 
@@ -352,4 +356,5 @@ def run(args: argparse.Namespace) -> int:
         elif args.protocol == "nmea" and b"\xfa\xff" in data:
             hint = " (the file holds Xbus preambles: try `hrc-auv decode xbus`)"
         print(f"hrc-auv decode: no valid {args.protocol} frame in {args.file}{hint}", file=sys.stderr)
-    return 0
+        return EXIT_FINDING
+    return EXIT_OK

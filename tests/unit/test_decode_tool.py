@@ -96,10 +96,29 @@ def test_xbus_binary_capture_with_line_noise(tmp_path: Path, capsys: pytest.Capt
     assert first["imu"]["t_s"] == pytest.approx(packets[0]["reference"]["SampleTimeFine"] / 1e4)
 
 
-def test_wrong_protocol_gets_a_hint(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["decode", "xbus", str(NMEA / "garmin17n.log")]) == 0
+def test_wrong_protocol_gets_a_hint_and_exits_1(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # the file was read: finding no frame in it is the command's answer (1), not bad input (2)
+    assert main(["decode", "xbus", str(NMEA / "garmin17n.log")]) == 1
     err = capsys.readouterr().err
     assert "no valid xbus frame" in err and "decode nmea" in err
+
+
+def test_no_valid_frame_exits_1_and_still_writes_the_counts(tmp_path: Path,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    cap = tmp_path / "bad.hex"
+    cap.write_text("FA FF 30 00 00\n")  # a WakeUpAck frame with a wrong checksum (D1 is right)
+    assert main(["decode", "xbus", str(cap), "--json"]) == 1
+    out = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert out[-1]["type"] == "counts" and out[-1]["good"] == 0 and out[-1]["bad_checksum"] == 1
+    cap.write_text("FA FF 30 00 D1\n")  # the same frame, checksum right: exit 0
+    assert main(["decode", "xbus", str(cap), "--json"]) == 0
+
+
+def test_a_bad_option_exits_2_naming_it(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["decode", "xbus", str(NMEA / "garmin17n.log"), "--sentences"]) == 2
+    assert "--sentences" in capsys.readouterr().err
+    assert main(["decode", "ubx", "capture.bin"]) == 2
+    assert "'ubx'" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("what", ["missing", "directory", "empty"])
