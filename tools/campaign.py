@@ -166,15 +166,20 @@ def _numbers(raw: dict[str, Any], key: str, lo: float, hi: float, unit: str, why
 
 
 def _seeds(v: Any) -> list[int]:
-    from tools.evaluate import parse_seeds
+    """The spec's ``seeds``: a seed list as the command line writes it (``"1-20"``), or a TOML list of
+    integers, read by the same parser (so a list refuses what the string form refuses)."""
+    from tools.cli_args import SeedListError, parse_seed_list
 
-    if isinstance(v, str):
-        return parse_seeds(v, "seeds")
     if isinstance(v, int) and not isinstance(v, bool):
         v = [v]
-    if not isinstance(v, list) or not v or not all(isinstance(s, int) and not isinstance(s, bool) for s in v):
+    if isinstance(v, list) and v and all(isinstance(s, int) and not isinstance(s, bool) for s in v):
+        v = ",".join(map(str, v))
+    if not isinstance(v, str):
         raise ToolError(f"seeds = {v!r}: a list of seeds or a string of ranges such as \"1-20\" or \"1-5,9\"")
-    return parse_seeds(",".join(map(str, v)), "seeds")
+    try:
+        return parse_seed_list(v)
+    except SeedListError as e:
+        raise ToolError(f"seeds {e}") from None
 
 
 def _calibration(v: Any, i: int, base: Path) -> Calibration | None:

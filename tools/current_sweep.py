@@ -79,6 +79,16 @@ def _floats(text: str, option: str) -> list[float]:
     return vals
 
 
+def _run_count(text: str) -> int:
+    """``--seeds``: a count. Unlike the seed lists of evaluate and em-eval, so a list given here is told
+    apart from a bad number."""
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: a count of runs per case (an integer, 1 or more), not a seed "
+                                         "list; the seeds are numbered from --first-seed") from None
+
+
 def _sources(text: str) -> list[str]:
     names = [s.strip() for s in text.split(",") if s.strip()]
     bad = [s for s in names if s not in SOURCES]
@@ -98,7 +108,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="current directions (flowing to, clockwise from north), deg (default 30,120,210,300)")
     p.add_argument("--duration-s", type=float, default=None,
                    help="S3 length, s: straight for 20 s, then the circle (default mission.current_id_duration_s)")
-    p.add_argument("--seeds", type=int, default=1, help="runs (seeds) per speed and direction (default 1)")
+    p.add_argument("--seeds", type=_run_count, default=1, metavar="N",
+                   help="how many runs (seeds) per speed and direction: a count, not a seed list; the seeds are "
+                        "numbered from --first-seed (default 1)")
     p.add_argument("--first-seed", type=int, default=0,
                    help="the first seed; every run gets the next one, so no two cases share noise (default 0)")
     p.add_argument("--shared-seeds", action="store_true",

@@ -47,6 +47,7 @@ from app.nav.calibration_data import (
 )
 from sim.scenarios import SCENARIOS, Scenario, get_scenario
 from tools.cli import ToolError
+from tools.cli_args import seed_list
 
 GOAL_RATIO = 0.8
 # oracle_tune: the noise parameters it scales (nav.noise's; "gps_variance_m2" is nav's) and by how much
@@ -60,9 +61,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("em-eval", help="EM-calibrated vs data-sheet Q and R on held-out seeds (RMS position ratio)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", default="S2", help="scenario: " + ", ".join(sorted(SCENARIOS)) + " (default S2)")
-    p.add_argument("--train-seeds", default="1", help="seeds of the calibration runs, comma-separated (default 1)")
-    p.add_argument("--test-seeds", default="101,102,103,104",
-                   help="held-out seeds of the evaluation runs, comma-separated (default 101,102,103,104)")
+    p.add_argument("--train-seeds", type=seed_list, default="1",
+                   help="seeds of the calibration runs: ranges and lists, e.g. 1-3 or 1,5 (default 1)")
+    p.add_argument("--test-seeds", type=seed_list, default="101-104",
+                   help="held-out seeds of the evaluation runs: ranges and lists (default 101-104)")
     p.add_argument("--duration-s", type=float, default=None, help="simulated time per run (default: the scenario's)")
     p.add_argument("--iterations", type=int, default=20, help="EM iterations (default 20)")
     p.add_argument("--tolerance", type=float, default=1e-3, help="EM gain tolerance, nats (default 1e-3)")
@@ -80,20 +82,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
-
-
-def parse_seeds(text: str, option: str) -> list[int]:
-    try:
-        seeds = [int(s) for s in text.split(",") if s.strip()]
-    except ValueError:
-        raise ToolError(f"{option} {text!r}: expected comma-separated integers") from None
-    if not seeds:
-        raise ToolError(f"{option}: no seed given")
-    if any(s < 0 for s in seeds):
-        raise ToolError(f"{option} {text!r}: seeds must be 0 or more")
-    if len(set(seeds)) != len(seeds):
-        raise ToolError(f"{option} {text!r}: a seed is repeated")
-    return seeds
 
 
 # --------------------------------------------------------------------------------------------------
@@ -356,8 +344,8 @@ def _progress_runs(items: list[int], desc: str, quiet: bool) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    train = parse_seeds(args.train_seeds, "--train-seeds")
-    test = parse_seeds(args.test_seeds, "--test-seeds")
+    train: list[int] = args.train_seeds
+    test: list[int] = args.test_seeds
     both = sorted(set(train) & set(test))
     if both:
         raise ToolError(f"--test-seeds must be held out: {both} also in --train-seeds")

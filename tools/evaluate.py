@@ -48,13 +48,13 @@ from app.config import Config, ConfigError, load_config, replace
 from sim.harness import Harness, MissionController, RunResult
 from sim.scenarios import SCENARIOS, Scenario
 from tools.cli import ToolError
+from tools.cli_args import format_seed_list, seed_list
 from tools.current_bound import DRAWS, ideal_current_bound, ideal_on_run_errors, run_heading_error_rad
 from tools.jsonable import jsonable
 from tools.simulate import MAX_DURATION_S, build_scenario, mission_summary, nav_names
 
 GAP_MIN_S = 30.0  # an interval without GPS this long is a dive, not a dropped fix (GPS runs at 1 Hz)
 SERIES_RATE_HZ = 1.0  # error-against-time samples kept per seed for the plot
-MAX_SEEDS = 10_000
 # SPEC 14 (S5, no GPS after the dive; S2 at the surface)
 GOAL_PCT_DISTANCE = 1.0
 GOAL_BEAT_FRACTION = 0.8
@@ -82,10 +82,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("scenario", nargs="?", default=None,
                    help="scenario: " + ", ".join(sorted(SCENARIOS)) + " (with --mission: its environment)")
     p.add_argument("--mission", default=None, metavar="FILE", help="fly this plan in the scenario's environment")
-    p.add_argument("--seeds", default="1-20", help="seeds: ranges and lists, e.g. 1-20 or 1-5,9 (default 1-20)")
+    p.add_argument("--seeds", type=seed_list, default="1-20",
+                   help="seeds: ranges and lists, e.g. 1-20 or 1-5,9 (default 1-20)")
     p.add_argument("--nav", default="mains,baseline,ins",
                    help="estimators, comma-separated (default %(default)s)")
-    p.add_argument("--ins-seeds", default=None,
+    p.add_argument("--ins-seeds", type=seed_list, default=None,
                    help="run the INS alone only on these seeds (a subset of --seeds; default: all of them)")
     p.add_argument("--steer-on", default="truth", help="what the guidance steers on: 'truth' or one of --nav")
     p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2: one per core here)")
@@ -118,28 +119,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="run the seeds on Dask distributed (as hrc-auv campaign): a running scheduler, or 'local' "
                         "for a LocalCluster of --jobs workers (default: a process pool of --jobs)")
     p.set_defaults(func=run)
-
-
-def parse_seeds(text: str, option: str = "--seeds") -> list[int]:
-    """``"1-20"``, ``"3"``, ``"1-5,9,12-13"`` -> the seeds in the order given, each once."""
-    seeds: list[int] = []
-    for part in (p.strip() for p in text.split(",")):
-        if not part:
-            raise ToolError(f"{option} {text!r}: empty item")
-        lo_s, sep, hi_s = part.partition("-")
-        try:
-            lo = int(lo_s)
-            hi = int(hi_s) if sep else lo
-        except ValueError:
-            raise ToolError(f"{option} {text!r}: {part!r} is not a seed nor a range A-B of seeds") from None
-        if lo < 0 or hi < lo:
-            raise ToolError(f"{option} {text!r}: {part!r}: seeds are 0 or more, ranges run upwards")
-        seeds.extend(range(lo, hi + 1))
-        if len(seeds) > MAX_SEEDS:
-            raise ToolError(f"{option} {text!r}: more than {MAX_SEEDS} seeds")
-    if len(set(seeds)) != len(seeds):
-        raise ToolError(f"{option} {text!r}: a seed is named twice")
-    return seeds
 
 
 # --------------------------------------------------------------------------------------------------
@@ -1057,7 +1036,7 @@ def run(args: argparse.Namespace) -> int:
         raise ToolError(f"--duration-s {args.duration_s}: allowed (0, {MAX_DURATION_S:g}] s")
     if not args.gap_min_s > 0.0:
         raise ToolError(f"--gap-min-s {args.gap_min_s}: must be more than 0 s")
-    seeds = parse_seeds(args.seeds)
+    seeds: list[int] = args.seeds
     # simulate's scenario and strategy checks, on simulate's option names
     sc_args = argparse.Namespace(scenario=args.scenario, mission=args.mission, duration_s=args.duration_s,
                                  current_speed_mps=None, current_dir_deg=None, rpm=None, rudder_deg=None)
@@ -1073,10 +1052,10 @@ def run(args: argparse.Namespace) -> int:
     if args.ins_seeds is not None:
         if "ins" not in names:
             raise ToolError("--ins-seeds: add ins to --nav")
-        ins_seeds = set(parse_seeds(args.ins_seeds, "--ins-seeds"))
+        ins_seeds = set(args.ins_seeds)
         extra = sorted(ins_seeds - set(seeds))
         if extra:
-            raise ToolError(f"--ins-seeds: seeds {extra} are not in --seeds {args.seeds}")
+            raise ToolError(f"--ins-seeds: seeds {extra} are not in --seeds {format_seed_list(seeds)}")
         if args.steer_on == "ins":
             raise ToolError("--ins-seeds with --steer-on ins: every seed steers on the INS, so every seed needs it")
     out = Path(args.out) if args.out is not None else Path("out") / "evaluate" / sc.name.replace(":", "_")
@@ -1111,7 +1090,7 @@ def run(args: argparse.Namespace) -> int:
     agg = aggregate(per_seed, names)
     figures = sorted({s["figure"] for s in per_seed})
     report: dict[str, Any] = {
-        "scenario": sc.name, "description": sc.description, "seeds": seeds, "seeds_text": args.seeds,
+        "scenario": sc.name, "description": sc.description, "seeds": seeds, "seeds_text": format_seed_list(seeds),
         "ins_seeds": sorted(ins_seeds) if "ins" in names else [], "nav": names, "steer_on": args.steer_on,
         "duration_s": sc.duration_s, "gap_min_s": args.gap_min_s, "has_gap": has_gap,
         "figure": " / ".join(figures), "jobs": args.jobs, "wall_time_s": round(wall, 2),

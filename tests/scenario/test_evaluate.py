@@ -21,7 +21,7 @@ from app.nav.heading_cal import DeviationCurve
 from sim.harness import Harness, MissionController, RunResult
 from sim.scenarios import get_scenario
 from tools.cli import main
-from tools.evaluate import SeedResult, evaluate_run, gps_gap, parse_seeds
+from tools.evaluate import SeedResult, evaluate_run, gps_gap
 
 
 @pytest.fixture(scope="module")
@@ -142,14 +142,6 @@ def test_s2_the_full_stop_between_b_and_c_happens(s2_on_mains) -> None:
     assert res.column("ur_mps")[after][:100].min() > 1.5
 
 
-def test_parse_seeds_reads_ranges_and_lists_and_refuses_nonsense() -> None:
-    assert parse_seeds("1-3,7,10-11") == [1, 2, 3, 7, 10, 11]
-    assert parse_seeds("5") == [5]
-    for bad in ("", "1-", "a", "3-1", "1,1", "-2"):
-        with pytest.raises(Exception, match="--seeds"):
-            parse_seeds(bad)
-
-
 def test_gps_gap_finds_the_dive_and_a_run_ending_submerged() -> None:
     fixes = [0.0, 1.0, 2.0, 3.0, 500.0, 501.0]
     # a dive from 3 s, surfacing with the fix at 500 s
@@ -232,7 +224,8 @@ def test_evaluate_in_worker_processes_gives_the_same_figures_and_ks_at_the_surfa
 
 def test_evaluate_refuses_bad_options_naming_them(tmp_path: Path, capsys) -> None:
     out = tmp_path / "ev"
-    cases = [(["--seeds", "5-1"], "--seeds"), (["--steer-on", "baseline", "--nav", "mains"], "--steer-on baseline"),
+    cases = [(["--seeds", "5-1"], "--seeds: '5-1'"), (["--seeds", "1,1"], "--seeds: '1,1': seed 1 is named twice"),
+             (["--steer-on", "baseline", "--nav", "mains"], "--steer-on baseline"),
              (["--ins-seeds", "3", "--seeds", "1-2"], "--ins-seeds"), (["--jobs", "0"], "--jobs 0"),
              (["--nav", "mains,kalman"], "--nav kalman"), (["--bound-draws", "1"], "--bound-draws 1")]
     for extra, what in cases:

@@ -186,6 +186,11 @@ def test_the_example_spec_loads(cfg: Config) -> None:
      "grid.current_speed_mps[1] = 7.0: allowed [0, "),
     ('scenarios = ["S9"]\nseeds = "1-2"\n', "scenarios[0] = 'S9': unknown scenario"),
     ('scenarios = ["S3"]\nseeds = "2-1"\n', "seeds '2-1'"),
+    # a TOML list goes through the command line's seed-list parser: the same refusals
+    ('scenarios = ["S3"]\nseeds = [1, 2, 2]\n', "seeds '1,2,2': seed 2 is named twice"),
+    ('scenarios = ["S3"]\nseeds = [3, -1]\n', "seeds '3,-1': '-1': seeds are 0 or more"),
+    ('scenarios = ["S3"]\nseeds = []\n', "seeds = []: a list of seeds or a string of ranges"),
+    ('scenarios = ["S3"]\nseeds = ""\n', "seeds '': no seed given"),
     ('scenarios = ["S3"]\nseeds = "1"\nstrategies = ["mains", "kalman"]\n', "kalman: unknown strategy"),
     ('scenarios = ["S3"]\nseeds = "1"\nduration_s = -5\n', "duration_s = -5: allowed (0, "),
     ('scenarios = ["S3"]\nseeds = "1"\n[grid]\ncalibration = ["none", "missing.toml"]\n',
