@@ -251,7 +251,7 @@ def sweep_table(rows: list[dict[str, Any]]) -> str:
 def run(args: argparse.Namespace) -> int:
     from app.nav.calibration_io import read_heading_calibration, write_heading_calibration
     from drivers.tlog import TlogError, read_tlog
-    from tools.identify_current import manoeuvre_window
+    from tools.identify_current import FLAGS, IdentifyError, manoeuvre_window
 
     try:
         cfg = load_config(args.config, profiles=args.profile)
@@ -282,7 +282,10 @@ def run(args: argparse.Namespace) -> int:
         contents = read_tlog(args.log, require=("imu",), allow_truncated=args.allow_truncated)
     except TlogError as e:
         raise ToolError(str(e)) from None
-    t0, t1, what = manoeuvre_window(contents, settle_s=0.0, start_s=args.start_s, end_s=args.end_s)
+    try:
+        t0, t1, what = manoeuvre_window(contents, settle_s=0.0, start_s=args.start_s, end_s=args.end_s)
+    except IdentifyError as e:  # worded in the function's parameters: give the user this command's flags
+        raise ToolError(e.worded(FLAGS)) from None
     try:
         fit = curve_from_samples(contents.imu, cfg.nav.heading_cal, t0_s=t0, t1_s=t1,
                                  source=f"circle (gyro), {Path(args.log).name}")

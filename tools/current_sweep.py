@@ -33,7 +33,7 @@ import numpy as np
 
 from app.config import Config, ConfigError, load_config
 from tools.cli import ToolError
-from tools.identify_current import SETTLE_S, SOURCES, identify_source, manoeuvre_window
+from tools.identify_current import SETTLE_S, SOURCES, IdentifyError, identify_source, manoeuvre_window
 
 BETA_TOL_DEG = 2.0  # SPEC 14: current direction within 2 deg (S3, GPS)
 SPEED_TOL = 0.10  # SPEC 14 / the paper: V_c within 10 % of the true value
@@ -182,7 +182,7 @@ def identify_run(cfg: Config, run: Any, sources: list[str], *, speed_mps: float,
                 "true_beta_c_deg": bt, "window_start_s": t0, "window_end_s": t1}
         try:
             res = identify_source(contents, cfg, source, settle_s=SETTLE_S).result
-        except ToolError as e:
+        except IdentifyError as e:  # a source that cannot identify this run is a row of the sweep, not an error
             rows.append(SweepRow(**base, refused=str(e)))
             continue
         eb = _dbeta(res.beta_c_deg, bt)

@@ -17,7 +17,9 @@ Writes ``current_id.png`` (positions, centres, the fitted centre track), ``curre
 DIR/current_id.toml``, so the filter starts from the identified current) into ``--out``.
 
 ``identify_source(contents, cfg, source)`` is the whole identification as a function, for anything with
-a tlog's fields (``hrc-auv current-sweep`` calls it on in-process runs).
+a tlog's fields (``hrc-auv current-sweep`` calls it on in-process runs). The functions raise
+``IdentifyError`` worded in their own parameter names (``settle_s``, ``start_s``, ...); ``run`` rewords it
+to this command's flags (``--settle-s``, ...) before it reaches the user.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -46,6 +49,36 @@ SOURCES = ("gps", "ins", "model-residual")
 MIN_RUDDER_RAD = 0.05  # a rudder held below this is steering, not the circle manoeuvre
 RUDDER_TOL_RAD = 1e-3  # changes below this (float32 logging) are the same rudder
 SETTLE_S = CurrentIdConfig.model_fields["settle_s"].default  # skipped after the rudder is set (nav.current_id)
+
+
+# the functions' parameters a refusal can name, and the flag each is on this command's line
+PARAMETERS = ("source", "settle_s", "start_s", "end_s")
+FLAGS: dict[str, str] = {"source": "--source", "settle_s": "--settle-s", "start_s": "--start-s", "end_s": "--end-s"}
+
+
+class IdentifyError(ValueError):
+    """The window or the positions cannot identify a current from these contents.
+
+    ``template`` names the parameters it is about as ``{settle_s}``-style fields, and the other values
+    as keywords: ``str(e)`` names the parameters (``settle_s -1.0: must be 0 or more``), ``worded(FLAGS)``
+    names a command line's flags instead (``--settle-s -1.0: must be 0 or more``)."""
+
+    def __init__(self, template: str, **values: object) -> None:
+        self.template = template
+        self.values = values
+        super().__init__(self.worded({}))
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # rebuilt from the template and values (not from the worded message), across process pools too
+        return (_rebuild_identify_error, (self.template, self.values))
+
+    def worded(self, names: Mapping[str, str]) -> str:
+        """The message with each parameter called by ``names[parameter]`` (its own name if absent)."""
+        return self.template.format(**{p: names.get(p, p) for p in PARAMETERS}, **self.values)
+
+
+def _rebuild_identify_error(template: str, values: dict[str, object]) -> IdentifyError:
+    return IdentifyError(template, **values)
 
 
 @dataclass(frozen=True, slots=True)
@@ -125,20 +158,20 @@ def manoeuvre_window(contents: Any, *, settle_s: float = SETTLE_S, start_s: floa
     """(start, end, description) of the window to identify the current over: ``start_s``/``end_s`` if
     given, else the circle manoeuvre found in the commands less ``settle_s`` at its start."""
     if settle_s < 0.0:
-        raise ToolError(f"--settle-s {settle_s}: must be 0 or more")
+        raise IdentifyError("{settle_s} {v}: must be 0 or more", v=settle_s)
     found = find_manoeuvre(contents.commands)
     if start_s is not None or end_s is not None:
         t0 = start_s if start_s is not None else -math.inf
         t1 = end_s if end_s is not None else math.inf
         if t1 <= t0:
-            raise ToolError(f"--end-s {end_s} is not after --start-s {start_s}")
-        return t0, t1, "window from --start-s/--end-s"
+            raise IdentifyError("{end_s} {e} is not after {start_s} {s}", e=end_s, s=start_s)
+        return t0, t1, "window given by hand"
     if found is None:
         if not contents.commands:
             return -math.inf, math.inf, "whole log (no actuator commands logged to find the manoeuvre in)"
-        raise ToolError(f"{contents.path}: no circle manoeuvre in the commands: no stretch of a constant rudder "
-                        f"of {math.degrees(MIN_RUDDER_RAD):.0f} deg or more with the thruster on "
-                        "(--start-s/--end-s choose a window by hand)")
+        raise IdentifyError("{path}: no circle manoeuvre in the commands: no stretch of a constant rudder of "
+                            "{deg:.0f} deg or more with the thruster on ({start_s}/{end_s} choose a window by hand)",
+                            path=contents.path, deg=math.degrees(MIN_RUDDER_RAD))
     t0, t1, rud = found
     return (t0 + settle_s, t1,
             f"rudder {math.degrees(rud):.1f} deg held {t0:.1f}-{t1:.1f} s, first {settle_s:g} s skipped")
@@ -150,7 +183,7 @@ def origin_of(contents: Any) -> Origin:
         return contents.origin
     first = next((f for f in contents.gps if f.valid), None)
     if first is None:
-        raise ToolError(f"{contents.path}: no valid GPS fix (all GPS_RAW_INT have fix_type 1 or less)")
+        raise IdentifyError("{path}: no valid GPS fix (all GPS_RAW_INT have fix_type 1 or less)", path=contents.path)
     return Origin(first.lat_deg, first.lon_deg)
 
 
@@ -186,7 +219,8 @@ def replay(contents: Any, cfg: Config, origin: Origin, strategy: str, t_start: f
 
     imu = [s for s in contents.imu if t_start <= s.t_s <= t_end]
     if len(imu) < 3:
-        raise ToolError(f"{contents.path}: {len(imu)} AHRS samples in the window {t_start:.1f}-{t_end:.1f} s")
+        raise IdentifyError("{path}: {n} AHRS samples in the window {t0:.1f}-{t1:.1f} s", path=contents.path,
+                            n=len(imu), t0=t_start, t1=t_end)
     cmds = contents.commands
     if not cmds:
         from app.messages import ActuatorCommand
@@ -202,7 +236,8 @@ def replay(contents: Any, cfg: Config, origin: Origin, strategy: str, t_start: f
         e = st.step(s, cmds[ci], None)
         out[k] = (e.t_s, e.north_m, e.east_m)
     if not np.isfinite(out).all():
-        raise ToolError(f"{contents.path}: the {strategy} replay produced non-finite positions")
+        raise IdentifyError("{path}: the {strategy} replay produced non-finite positions", path=contents.path,
+                            strategy=strategy)
     return Positions(out[:, 0], out[:, 1], out[:, 2],
                      f"{strategy} replayed over {len(imu)} AHRS samples {imu[0].t_s:.1f}-{imu[-1].t_s:.1f} s")
 
@@ -217,16 +252,16 @@ def ins_positions(contents: Any, cfg: Config, origin: Origin, gps: Positions, t0
         return Positions(t, np.array([e.north_m for e in est]), np.array([e.east_m for e in est]),
                          f"logged nav strategy 'ins': {len(est)} estimates")
     if not contents.imu:
-        raise ToolError(f"--source ins: {contents.path}: no AHRS samples (HIGHRES_IMU + ATTITUDE_QUATERNION) "
-                        "and no logged 'ins' estimates to take the INS positions from")
+        raise IdentifyError("{source} ins: {path}: no AHRS samples (HIGHRES_IMU + ATTITUDE_QUATERNION) and no "
+                            "logged 'ins' estimates to take the INS positions from", path=contents.path)
     if gps.t_s.size == 0:
-        raise ToolError(f"--source ins: {contents.path}: no GPS fix in the window to start the INS from")
+        raise IdentifyError("{source} ins: {path}: no GPS fix in the window to start the INS from", path=contents.path)
     start = max(t0, float(gps.t_s[0]))
     fix = next(f for f in contents.gps if f.valid and f.t_s >= start)
     i0 = next((s for s in contents.imu if s.t_s >= fix.t_s), None)
     if i0 is None:
-        raise ToolError(f"--source ins: {contents.path}: no AHRS sample after the first GPS fix of the window "
-                        f"(t_s {fix.t_s:.1f})")
+        raise IdentifyError("{source} ins: {path}: no AHRS sample after the first GPS fix of the window "
+                            "(t_s {t:.1f})", path=contents.path, t=fix.t_s)
     vn, ve = _gps_velocity(fix, gps)
     n0, e0 = origin.to_ned(fix.lat_deg, fix.lon_deg)
     psi = i0.heading_rad
@@ -264,9 +299,9 @@ def identify_source(contents: Any, cfg: Config, source: str, *, cid: CurrentIdCo
                     end_s: float | None = None) -> Identified:
     """Identify the current from one ``source`` (``SOURCES``) of a tlog's contents (or of anything with
     the same fields: ``gps``, ``imu``, ``commands``, ``origin``, ``nav``, ``path``), over the window
-    ``manoeuvre_window`` chooses. Raises ToolError naming what is missing or why the fit failed."""
+    ``manoeuvre_window`` chooses. Raises IdentifyError naming what is missing or why the fit failed."""
     if source not in SOURCES:
-        raise ToolError(f"--source {source}: unknown; known: {', '.join(SOURCES)}")
+        raise IdentifyError("{source} {name!r}: unknown; known: {known}", name=source, known=", ".join(SOURCES))
     cid = cid or cfg.nav.current_id
     t0, t1, window = manoeuvre_window(contents, settle_s=settle_s, start_s=start_s, end_s=end_s)
     origin = origin_of(contents)
@@ -275,7 +310,8 @@ def identify_source(contents: Any, cfg: Config, source: str, *, cid: CurrentIdCo
     try:
         if source == "gps":
             if gps.t_s.size == 0:
-                raise ToolError(f"--source gps: {contents.path}: no valid GPS fix in the window ({window})")
+                raise IdentifyError("{source} gps: {path}: no valid GPS fix in the window ({window})",
+                                    path=contents.path, window=window)
             pos = gps
             res = identify_current(pos.t_s, pos.north_m, pos.east_m, cid)
         elif source == "ins":
@@ -283,7 +319,8 @@ def identify_source(contents: Any, cfg: Config, source: str, *, cid: CurrentIdCo
             res = identify_current(pos.t_s, pos.north_m, pos.east_m, cid)
         else:
             if gps.t_s.size == 0:
-                raise ToolError(f"--source model-residual: {contents.path}: no valid GPS fix in the window")
+                raise IdentifyError("{source} model-residual: {path}: no valid GPS fix in the window",
+                                    path=contents.path)
             model = model_positions(contents, cfg, origin, t1)
             inside = (gps.t_s >= model.t_s[0]) & (gps.t_s <= model.t_s[-1])
             tg = gps.t_s[inside]
@@ -300,7 +337,8 @@ def identify_source(contents: Any, cfg: Config, source: str, *, cid: CurrentIdCo
             d = math.hypot(float(np.interp(tl, pos.t_s, pos.north_m) - np.interp(tl, gps.t_s, gps.north_m)),
                            float(np.interp(tl, pos.t_s, pos.east_m) - np.interp(tl, gps.t_s, gps.east_m)))
             hint = f"; the INS positions ended {d:.0f} m from GPS at t_s {tl:.1f}"
-        raise ToolError(f"--source {source} ({window}): {e}{hint}") from None
+        raise IdentifyError("{source} {name} ({window}): {why}{hint}", name=source, window=window, why=e,
+                            hint=hint) from None
     return Identified(res, pos, measured, window)
 
 
@@ -416,8 +454,11 @@ def run(args: argparse.Namespace) -> int:
             raise ToolError(f"--spacing-s {args.spacing_s}: allowed (0.1, 600] s")
         cid = cid.model_copy(update={"spacing_s": args.spacing_s})
     contents = _read(args.log, args.source, args.allow_truncated)
-    ident = identify_source(contents, cfg, args.source, cid=cid, settle_s=args.settle_s, start_s=args.start_s,
-                            end_s=args.end_s)
+    try:
+        ident = identify_source(contents, cfg, args.source, cid=cid, settle_s=args.settle_s, start_s=args.start_s,
+                                end_s=args.end_s)
+    except IdentifyError as e:
+        raise ToolError(e.worded(FLAGS)) from None
     res, pos, measured, window = ident.result, ident.positions, ident.measured, ident.window
 
     out = Path(args.out)

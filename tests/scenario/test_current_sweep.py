@@ -101,7 +101,7 @@ def test_unaided_ins_is_refused_with_its_reason_or_far_off(sweep: list[SweepRow]
     (r,) = _of(sweep, "ins")
     if r.refused:
         # the reason names the source and how far the INS drifted from GPS
-        assert r.refused.startswith("--source ins") and "m from GPS" in r.refused, r.refused
+        assert r.refused.startswith("source ins") and "m from GPS" in r.refused, r.refused
     else:
         assert abs(r.err_V_rel) > 1.0 or abs(r.err_beta_deg) > 10.0 * BETA_TOL_DEG, r
 

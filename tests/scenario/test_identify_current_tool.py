@@ -18,6 +18,7 @@ from app.config import load_config
 from app.geo import Origin
 from app.messages import ActuatorCommand, GpsFix
 from drivers.tlog import TlogWriter
+from tools.cli import ToolError
 
 ORIGIN = Origin(23.15, -82.36)
 
@@ -147,3 +148,56 @@ def test_simulated_s3_from_gps_and_model_residual(tmp_path, cli, capsys) -> None
         dbeta = (r["beta_c_deg"] - 30.0 + 180.0) % 360.0 - 180.0
         assert abs(dbeta) <= 4.0 * r["beta_c_se_deg"] and abs(dbeta) <= 10.0, (source, r)
         assert abs(r["V_c_mps"] - 0.2) <= max(4.0 * r["V_c_se_mps"], 0.02), (source, r)
+
+
+def test_the_library_refuses_in_its_own_terms(tmp_path) -> None:
+    from drivers.tlog import read_tlog
+    from tools.identify_current import FLAGS, IdentifyError, identify_source, manoeuvre_window
+
+    contents = read_tlog(write_circle_tlog(tmp_path / "c.tlog", duration_s=200.0))
+    cfg = load_config()
+    cases = [
+        (lambda: manoeuvre_window(contents, settle_s=-1.0), "settle_s -1.0: must be 0 or more",
+         "--settle-s -1.0: must be 0 or more"),
+        (lambda: manoeuvre_window(contents, start_s=50.0, end_s=40.0), "end_s 40.0 is not after start_s 50.0",
+         "--end-s 40.0 is not after --start-s 50.0"),
+        (lambda: identify_source(contents, cfg, "dvl"), "source 'dvl': unknown; known: gps, ins, model-residual",
+         "--source 'dvl': unknown"),
+    ]
+    for call, library, cli_words in cases:
+        with pytest.raises(IdentifyError) as e:
+            call()
+        # THEN a ValueError naming the parameters, no command-line flag; worded(FLAGS) gives the flags
+        assert isinstance(e.value, ValueError) and not isinstance(e.value, ToolError)
+        assert library in str(e.value) and "--" not in str(e.value)
+        assert cli_words in e.value.worded(FLAGS)
+
+
+def test_the_library_error_survives_a_process_pool(tmp_path) -> None:
+    import pickle
+
+    from tools.identify_current import FLAGS, IdentifyError
+
+    e = IdentifyError("{path}: {settle_s} {v}: must be 0 or more", path="a{b}.tlog", v=-1.0)
+    back = pickle.loads(pickle.dumps(e))
+    assert str(back) == "a{b}.tlog: settle_s -1.0: must be 0 or more"
+    assert back.worded(FLAGS) == "a{b}.tlog: --settle-s -1.0: must be 0 or more"
+
+
+@pytest.mark.parametrize(("argv", "needle"), [
+    (["--settle-s", "-1"], "--settle-s -1.0: must be 0 or more"),
+    (["--start-s", "50", "--end-s", "40"], "--end-s 40.0 is not after --start-s 50.0"),
+])
+def test_the_command_words_the_library_refusal_in_its_flags(tmp_path, cli, capsys, argv: list[str],
+                                                            needle: str) -> None:
+    log = write_circle_tlog(tmp_path / "c.tlog", duration_s=200.0)
+    assert cli(["identify-current", str(log), *argv, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "settle_s" not in err and "end_s" not in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_no_circle_names_the_flags_that_choose_a_window(tmp_path, cli, capsys) -> None:
+    log = write_circle_tlog(tmp_path / "straight.tlog", rudder_rad=0.0, duration_s=200.0)
+    assert cli(["identify-current", str(log), "--out", str(tmp_path / "o")]) == 2
+    assert "(--start-s/--end-s choose a window by hand)" in capsys.readouterr().err
