@@ -201,3 +201,17 @@ def test_no_circle_names_the_flags_that_choose_a_window(tmp_path, cli, capsys) -
     log = write_circle_tlog(tmp_path / "straight.tlog", rudder_rad=0.0, duration_s=200.0)
     assert cli(["identify-current", str(log), "--out", str(tmp_path / "o")]) == 2
     assert "(--start-s/--end-s choose a window by hand)" in capsys.readouterr().err
+
+
+def test_calibrate_heading_words_the_window_refusal_in_its_flags(tmp_path, cli, capsys) -> None:
+    from app.messages import ImuSample
+
+    log = tmp_path / "imu.tlog"
+    with TlogWriter(log) as w:
+        for k in range(100):
+            w.write_imu(ImuSample(t_s=k / 10.0, quat_wxyz=(1.0, 0.0, 0.0, 0.0), roll_rad=0.0, pitch_rad=0.0,
+                                  heading_rad=0.0, gyro_frd_radps=(0.0, 0.0, 0.0), accel_frd_mps2=(0.0, 0.0, -9.81)))
+    # manoeuvre_window refuses in its parameters' names; calibrate-heading has the same flags and rewords it
+    assert cli(["calibrate-heading", str(log), "--start-s", "50", "--end-s", "40", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "--end-s 40.0 is not after --start-s 50.0" in err and "end_s" not in err
