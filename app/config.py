@@ -33,7 +33,7 @@ class Section(BaseModel):
 
 
 # --------------------------------------------------------------------------------------------------
-# Vehicle: geometry, mass, hydrodynamics, propeller, fins, actuators (SPEC section 1)
+# Vehicle: geometry, mass, hydrodynamics, propeller, fins, actuators (config/hrc_auv.toml says where each comes from)
 # --------------------------------------------------------------------------------------------------
 
 
@@ -91,7 +91,7 @@ class VehicleConfig(Section):
 
 
 # --------------------------------------------------------------------------------------------------
-# Environment (SPEC section 3)
+# Environment: current and waves (docs/mathematics.md, 'Environment and sensors')
 # --------------------------------------------------------------------------------------------------
 
 
@@ -109,7 +109,7 @@ class WaveConfig(Section):
     sea_state: int = P(2, "-", "Douglas sea state 0-4", ge=0, le=4)
     omega0_radps: float = P(6.0, "rad/s", "wave fundamental frequency (paper)", gt=0.0, le=20.0)
     damping_lambda: float = P(0.1, "-", "relative damping of the wave model", gt=0.0, le=1.0)
-    # per-sea-state stationary std of each channel's output xh2 (index = sea state); K_w follows (SPEC 3)
+    # per-sea-state stationary std of each channel's output xh2 (index = sea state); K_w follows from it
     heading_std_by_sea_state_rad: tuple[float, float, float, float, float] = (0.0, 0.001, 0.003, 0.006, 0.01)
     sway_std_by_sea_state_mps: tuple[float, float, float, float, float] = (0.0, 0.005, 0.015, 0.03, 0.05)
     heave_std_by_sea_state_mps: tuple[float, float, float, float, float] = (0.0, 0.005, 0.02, 0.04, 0.06)
@@ -121,7 +121,7 @@ class EnvironmentConfig(Section):
 
 
 # --------------------------------------------------------------------------------------------------
-# Sensors (SPEC section 4)
+# Sensors: error models of the AHRS, GPS and depth (docs/mathematics.md, 'Environment and sensors')
 # --------------------------------------------------------------------------------------------------
 
 
@@ -185,12 +185,12 @@ class SimConfig(Section):
 
 
 # --------------------------------------------------------------------------------------------------
-# Navigation (SPEC sections 5-8): owned by app/nav
+# Navigation (VDNM, INS, MA-INS, baseline; docs/mathematics.md): owned by app/nav
 # --------------------------------------------------------------------------------------------------
 
 
 class CurrentIdConfig(Section):
-    """Sea-current identification from the circle manoeuvre (SPEC 10, app/nav/current_id.py)."""
+    """Sea-current identification from the circle manoeuvre (the paper's procedure, app/nav/current_id.py)."""
 
     spacing_s: float = P(15.0, "s", "time between the three points of a triplet (paper: 10-20 s)",
                          gt=0.1, le=600.0)
@@ -209,7 +209,7 @@ class CurrentIdConfig(Section):
 
 
 class HeadingCalConfig(Section):
-    """The AHRS deviation curve learnt from the circle manoeuvre (issue 13, app/nav/heading_cal.py)."""
+    """The AHRS deviation curve learnt from the circle manoeuvre (app/nav/heading_cal.py)."""
 
     learn: bool = Field(True, description="fit B, C, D, E (compass against gyro) when the circle manoeuvre "
                         "ends, and correct the AHRS heading with them from then on")
@@ -227,7 +227,7 @@ class HeadingCalConfig(Section):
 
 
 class MainsNoiseConfig(Section):
-    """MA-INS noise: continuous process-noise densities of the VDNM, diagonal R, initial std (SPEC 5, 7)."""
+    """MA-INS noise: continuous process-noise densities of the VDNM, diagonal R, initial std (docs/mathematics.md)."""
 
     q_u_mps2_rthz: float = P(0.01, "m/s^2/sqrt(Hz)", "surge model-error acceleration density", gt=0.0, le=10.0)
     q_v_mps2_rthz: float = P(0.01, "m/s^2/sqrt(Hz)", "sway model-error acceleration density", gt=0.0, le=10.0)
@@ -259,7 +259,7 @@ class MainsNoiseConfig(Section):
 
 
 class BaselineConfig(Section):
-    """INS + 3-DOF NLDM error-state EKF (SPEC 8): noise of its error model and of the model aiding."""
+    """INS + 3-DOF NLDM error-state EKF (the paper's comparison): noise of its error model and of the model aiding."""
 
     model_velocity_std_mps: float = P(0.05, "m/s", "std of the 3-DOF model's water velocity as an aiding "
                                       "measurement, per NED axis", gt=0.0, le=10.0)
@@ -298,7 +298,7 @@ class NavConfig(Section):
     use_gps: bool = True
     gps_timeout_s: float = P(3.0, "s", "NavEstimate flags NO_GPS when no fix was used for this long",
                              gt=0.0, le=1e5)
-    ins_feedback: bool = True  # reset the INS to the MA-INS estimate after each update (SPEC 6)
+    ins_feedback: bool = True  # reset the INS to the MA-INS estimate after each update (false: open loop, as the paper)
     actuator_lag: bool = True  # pass n and delta through the vehicle file's actuator models first
     surge_follows_speed: bool = Field(True, description="the MA-INS's surge row follows the NLDM's surge force at "
                                       "the estimated speed (false: the paper's linear row at u0)")
@@ -306,20 +306,21 @@ class NavConfig(Section):
                                   gt=0.0, le=5.0)
     off_point_q_factor: float = P(100.0, "-", "sway and yaw-rate process noise multiplied by this beyond the gate",
                                   ge=1.0, le=1e6)
-    # Error states (issue 13, NEES): the AHRS heading error and the GPS error are slow Gauss-Markov processes
-    # (SPEC 4), which the paper's filter takes for white noise, 100 and 1 times a second: it then believes
+    # Error states: the AHRS heading error and the GPS error are slow Gauss-Markov processes (the sensor
+    # model), which the paper's filter takes for white noise, 100 and 1 times a second: it then believes
     # the average of thousands of correlated readings, and its covariance is 10 times too small.
     bias_states: bool = Field(True, description="the MA-INS carries the AHRS heading error, the GPS error "
                               "(north, east) as first-order Gauss-Markov states and the current across beta_c")
-    heading_bias_std_deg: float = P(0.35, "deg", "stationary std of the AHRS heading error state: SPEC 4's 0.3 deg "
-                                    "Gauss-Markov and the learnt curve's residual (0.18 deg RMS, issue 13)",
+    heading_bias_std_deg: float = P(0.35, "deg", "stationary std of the AHRS heading error state: the sensor model's "
+                                    "0.3 deg Gauss-Markov and the learnt curve's residual (0.18 deg RMS)",
                                     gt=0.0, le=30.0)
-    heading_bias_time_s: float = P(300.0, "s", "correlation time of the AHRS heading error (SPEC 4)", gt=1.0,
-                                   le=1e6)
-    gps_correlated_fraction: float = P(0.8, "-", "share of gps_variance_m2 that is the GPS error state (SPEC 4: "
-                                       "most of it time-correlated); the rest is the white update variance",
+    heading_bias_time_s: float = P(300.0, "s", "correlation time of the AHRS heading error (the sensor model's 300 s)",
+                                   gt=1.0, le=1e6)
+    gps_correlated_fraction: float = P(0.8, "-", "share of gps_variance_m2 that is the GPS error state (the sensor "
+                                       "model: most of it time-correlated); the rest is the white update variance",
                                        ge=0.0, lt=1.0)
-    gps_correlation_time_s: float = P(60.0, "s", "correlation time of the GPS error (SPEC 4)", gt=1.0, le=1e6)
+    gps_correlation_time_s: float = P(60.0, "s", "correlation time of the GPS error (the sensor model's 60 s)",
+                                    gt=1.0, le=1e6)
     max_gap_s: float = P(1.0, "s", "longest IMU gap bridged by repeated predictions; longer ones re-anchor",
                          gt=0.0, le=60.0)
     spd_check_every: int = P(100, "steps", "Cholesky test of the covariance every this many steps",
@@ -331,7 +332,7 @@ class NavConfig(Section):
 
 
 # --------------------------------------------------------------------------------------------------
-# Guidance, control, mission (SPEC section 12): owned by app/guidance, app/control, app/mission
+# Guidance (LOS), control (PID autopilot), mission (state machine): owned by app/guidance, app/control, app/mission
 # --------------------------------------------------------------------------------------------------
 
 
@@ -383,8 +384,8 @@ class MissionConfig(Section):
     current_id_rudder_rad: float = P(0.45, "rad", "rudder held during the circle manoeuvre (paper)",
                                      gt=0.0, le=0.5236)
     current_id_rpm: float = P(500.0, "rpm", "shaft speed during the circle manoeuvre", gt=0.0, le=5000.0)
-    current_id_duration_s: float = P(1800.0, "s", "length of the circle manoeuvre (SPEC 14's 2 deg needs about 30 "
-                                     "min at 0.1 m/s with the SPEC 4 GPS error)", gt=10.0, le=7200.0)
+    current_id_duration_s: float = P(1800.0, "s", "length of the circle manoeuvre (the 2 deg direction goal needs "
+                                     "about 30 min at 0.1 m/s with the sensor model's GPS error)", gt=10.0, le=7200.0)
     current_id_turns: float = P(0.0, "turns", "end the circle manoeuvre after this many turns; 0: duration",
                                 ge=0.0, le=100.0)
     abort_stern_plane_rad: float = P(-0.5236, "rad", "stern plane held on ABORT (negative: nose up, rise)",
@@ -401,7 +402,7 @@ class MissionConfig(Section):
 
 
 # --------------------------------------------------------------------------------------------------
-# Links (DESIGN: MAVLink, both faces; serial devices): owned by drivers/ and app/services
+# Links (MAVLink to the autopilot and to the ground stations; serial devices): owned by drivers/ and app/services
 # --------------------------------------------------------------------------------------------------
 
 
@@ -440,7 +441,7 @@ class ActuatorPwmConfig(Section):
     """One actuator's PWM map on the autopilot (drivers/autopilot.py). The value is clipped to
     [-full_scale, full_scale]; positive values go linearly from pwm_trim to pwm_max, negative ones from
     pwm_trim to pwm_min (reversed swaps the sides). ``channel`` is both the RC input the override drives and
-    the servo output that follows it (SERVOn_FUNCTION = RCINn, n = channel; facts.md 6)."""
+    the servo output that follows it (SERVOn_FUNCTION = RCINn, n = channel: ArduPilot's RC passthrough)."""
 
     channel: int = P(1, "-", "RC channel / servo output number, 1-based", ge=1, le=16)
     pwm_min: int = P(1100, "us", "PWM at -full_scale (+full_scale when reversed)", ge=800, le=2200)
@@ -491,7 +492,7 @@ class NavFeedConfig(Section):
 
 
 class AutopilotConfig(Section):
-    """The MAVLink autopilot face (DESIGN: MAVLink, both faces; drivers/autopilot.py)."""
+    """The MAVLink autopilot face (drivers/autopilot.py; docs/drivers.md, 'The autopilot')."""
 
     command_mode: Literal["rc_override", "do_set_servo"] = "rc_override"
     command_rate_hz: float = P(20.0, "Hz", "fixed rate of the actuator command stream", gt=1.0, le=100.0)
@@ -523,7 +524,7 @@ class AutopilotConfig(Section):
 
 class GcsConfig(Section):
     """The ground-station face (app/services/gcs.py): to QGroundControl, MAVProxy and MAVSDK the app is the
-    vehicle (DESIGN: MAVLink, both faces; facts.md 6)."""
+    vehicle (docs/ground-station.md)."""
 
     sysid: int = P(1, "-", "the vehicle's MAVLink system id toward the ground stations", ge=1, le=254)
     compid: int = P(1, "-", "its component (1: MAV_COMP_ID_AUTOPILOT1; QGroundControl builds a vehicle only "

@@ -1,4 +1,4 @@
-"""Baseline: INS + 3-DOF NLDM error-state EKF (SPEC 8; Hegrenaes and Hallingstad, IEEE JOE 2011).
+"""Baseline: INS + 3-DOF NLDM error-state EKF (the paper's comparison; Hegrenaes and Hallingstad, IEEE JOE 2011).
 
 The INS (``app/nav/ins.py``) is the core and runs open loop between corrections; the reduced nonlinear
 model (``app/nav/model3dof.py``), driven by ``n`` and ``delta`` through the actuator models, gives the
@@ -11,7 +11,7 @@ then zeroes the error states (the current is a total state and keeps its value).
 correction and bias estimates are the means of Gauss-Markov processes, so between updates they decay
 with the processes' time constants (``exp(-dT / T)``); only then is the residual errors' model below
 right. Without the decay the accumulated corrections random-walk and the AHRS heading's absolute bound
-is lost (measured before the fix: 20 deg of heading drift, 524 m at surfacing in S5, seed 2).
+is lost (docs/notes.md, 'The baseline').
 
 State (errors are INS estimate minus truth): ``e = [dN, dE, dv_N, dv_E, dpsi, db_x, db_y, v_cN, v_cE]``::
 
@@ -35,7 +35,7 @@ Assumptions where the source is silent, written down:
   AHRS levelling's 60 s), not by the constant turn-on bias: a slower bias model cannot follow the leak,
   and on a straight leg the EKF then explains the cross-track part by heading (they look alike there).
 - The heading error is one Gauss-Markov state; the AHRS's deviation curve (heading dependent) is not
-  modelled, as for the MA-INS (SPEC 4: the estimators are not told the curve).
+  modelled, as for the MA-INS (the estimators are not told the curve).
 - The vertical channel is out of scope (depth from the pressure sensor), as in the paper's comparison.
 - The current is a NED vector (speed and direction both estimated), unlike the MA-INS's speed-only state.
 """
@@ -195,7 +195,7 @@ def baseline_step(e: np.ndarray, P: np.ndarray, ins: np.ndarray, nu: np.ndarray,
         # the fed-back totals are the estimates of Gauss-Markov processes (the AHRS heading error, the
         # accelerometer biases): their predicted mean decays like the processes do. Without this the
         # residual errors' model (-dpsi / T, -db / T) is wrong: the accumulated corrections random-walk
-        # and the AHRS heading's absolute 1 deg bound is lost (S5 seed 2: 20 deg of heading drift).
+        # and the AHRS heading's absolute 1 deg bound is lost.
         ins[InsIdx.HCORR] *= math.exp(-h / prm[5])
         kb = math.exp(-h / prm[7])
         ins[InsIdx.BX] *= kb

@@ -1,4 +1,4 @@
-"""MA-INS: the Kalman filter of SPEC 7 over the VDNM, with the sea-current speed as a state.
+"""MA-INS: the paper's Kalman filter over the VDNM, with the sea-current speed as a state.
 
 Per AHRS sample (``t_s`` on the navigation timeline):
 
@@ -18,17 +18,17 @@ Per AHRS sample (``t_s`` on the navigation timeline):
 6. when ``|ssa(psi_hat - psi0)| > nav.relinearise_deg`` the operating point moves to ``psi_hat``
    (cached rebuild, the heading state is re-expressed within pi of the new ``psi0``).
 
-The INS rows, two variants (SPEC 6: "measure both"):
+The INS rows, two variants (both kept, so that they can be compared):
 
 - ``nav.ins_feedback = false``, the INS open loop: ``u_ins = u + V_c cos(beta_c - psi0)``,
-  ``v_ins = v + V_c sin(beta_c - psi0)``, ``x_ins = x``, ``y_ins = y`` exactly as SPEC 7 writes them (H in
+  ``v_ins = v + V_c sin(beta_c - psi0)``, ``x_ins = x``, ``y_ins = y`` exactly as the paper writes them (H in
   ``vdnm.measurement_matrix``), with the diagonal ``R`` of ``nav.noise.r_*_ins``. An MTi-class INS runs
   away within a minute (3 mg of turn-on bias), and this variant with it.
 - ``nav.ins_feedback = true`` (default), the INS reset to the estimate after each update. Then the INS
   measurement is the previous estimate plus the INS's own increment: its error is the filter's previous
-  error, correlated with the prior. Treated as independent (as SPEC 7's plain update would), the filter
-  takes its own estimate back as fresh information 100 times a second: measured on S1, the position
-  std collapsed to 0.07 m and the GPS fixes were ignored. So the four INS rows are one update with that
+  error, correlated with the prior. Treated as independent (as the paper's plain update would), the filter
+  takes its own estimate back as fresh information 100 times a second: its position std collapses and
+  the GPS fixes are ignored (figures: docs/notes.md, 'The MA-INS'). So the four INS rows are one update with that
   correlation modelled exactly (``kfcore.update_block_correlated``: ``M = -Phi P_prev D^T``, the form of
   filterpy's ``update_correlated``) and only the increments' errors as noise (``nav.noise.r_d*``).
   And the fed-back INS carries the water-relative velocity ``R(psi) [u, v]`` (its position drifting with
@@ -38,19 +38,18 @@ The INS rows, two variants (SPEC 6: "measure both"):
   speed is then observed, physically, through absolute position: the GPS fixes against the model.
   The gyro and AHRS rows are independent of the feedback and stay scalar updates.
 
-Error states (``nav.bias_states``, issue 13; beyond the paper). The AHRS heading error (SPEC 4: 0.3 deg of
-Gauss-Markov over 300 s, on top of what the learnt deviation curve leaves) and the GPS error (most of its
-5.26 m^2 a Gauss-Markov over 60 s) are slow. Taken for white noise, as the paper's filter takes them, a
-heading read 100 times a second and a fix once a second are averaged into a certainty neither has: the
-position std at the surface settles near 0.3 m while the error is the GPS's 2 m wander (position NEES
-about 120 on S2). With the option, four states follow the nine: ``b_psi`` (the AHRS row measures
-``psi + xh2 + b_psi``) and ``b_n``, ``b_e`` (a fix measures ``x + b_n``, ``y + b_e``, with only the white part of
-``gps_variance_m2`` as its variance), each a first-order Gauss-Markov discretised exactly; and the current
-across ``beta_c`` (``VCX``, towards ``beta_c + 90 deg``), which moves the position as ``V_c`` does along it and
-wanders as ``V_c`` does. Without it the water's flow across the identified direction (a degree or two of
-identification error, the current's own wander) had nowhere to go: the NEES with the first three alone was 19
-and grew through the mission. The published current is then the vector; the published state and covariance
-stay the nine of ``NavState``.
+Error states (``nav.bias_states``; beyond the paper; docs/mathematics.md, 'The error states'). The AHRS heading
+error (0.3 deg of Gauss-Markov over 300 s in the sensor model, on top of what the learnt deviation curve leaves)
+and the GPS error (most of its 5.26 m^2 a Gauss-Markov over 60 s) are slow. Taken for white noise, as the paper's
+filter takes them, a heading read 100 times a second and a fix once a second are averaged into a certainty neither
+has: the position std at the surface settles far below the GPS's slow wander (the position NEES is far above its
+band). With the option, four states follow the nine: ``b_psi`` (the AHRS row measures ``psi + xh2 + b_psi``) and
+``b_n``, ``b_e`` (a fix measures ``x + b_n``, ``y + b_e``, with only the white part of ``gps_variance_m2`` as its
+variance), each a first-order Gauss-Markov discretised exactly; and the current across ``beta_c`` (``VCX``, towards
+``beta_c + 90 deg``), which moves the position as ``V_c`` does along it and wanders as ``V_c`` does. Without it the
+water's flow across the identified direction (a degree or two of identification error, the current's own wander)
+has nowhere to go, and the NEES grows through the mission (the figures, part by part: docs/figures.md). The
+published current is then the vector; the published state and covariance stay the nine of ``NavState``.
 
 Refused inputs (counted, flagged ``REJECTED_INPUT``; never fatal): a non-finite AHRS sample (the step
 is skipped: no prediction, no update; ``NO_IMU`` is flagged), a time that does not advance, a
@@ -260,7 +259,7 @@ def kf_update(x: np.ndarray, P: np.ndarray, M: np.ndarray, hidx: np.ndarray, hv:
               D: np.ndarray, gstate: np.ndarray) -> tuple[float, int]:
     """The z update; returns (NIS, status) with status 0 done, 1 INS rows skipped, 2 INS block refused.
 
-    Without feedback: six scalar Joseph updates (SPEC 7 as written). With feedback: the four INS rows
+    Without feedback: six scalar Joseph updates (the paper's update as written). With feedback: the four INS rows
     ``[u_ins, v_ins, x_ins, y_ins]`` (``G`` = rows u, v, x, y of the identity: the fed-back INS carries the
     water-relative velocity, see ``feedback_reset``) as one update correlated with the prior
     (``P_prev = W2[1]`` is the previous posterior, the prior is in ``P``; skipped when ``block_ok`` is
@@ -308,13 +307,10 @@ def kf_update(x: np.ndarray, P: np.ndarray, M: np.ndarray, hidx: np.ndarray, hv:
         if n > VCX:  # the current across beta_c (an error state)
             D[2, VCX] = -dt * sb
             D[3, VCX] = dt * cb
-        # Known limit (issue 13, measured): these position rows turn [u, v] by the INS's heading, the AHRS's,
-        # with no column on psi, so they tell the filter the AHRS's heading is the true one and b_psi is
-        # hardly observable (S4: the AHRS's 0.3 deg Gauss-Markov error reads as current). Tried: the INS
-        # turned by the filter's heading and d R(psi) [u, v] / d psi on psi here. S4 seed 3, no deviation
-        # curve, second-half V_c error: with a 0.05 m^2 GPS +2.1 % -> -0.15 %, with SPEC 4's GPS +3.5 % ->
-        # +3.2 % (b_psi against the AHRS's true error: correlation -0.29 before, -0.31 after); and an AHRS
-        # heading jump then went into b_psi (10 deg for a 90 deg jump). Not taken
+        # Known limit: these position rows turn [u, v] by the INS's heading, the AHRS's, with no column on
+        # psi, so they tell the filter the AHRS's heading is the true one and b_psi is hardly observable (on
+        # S4 the AHRS's slow heading error reads as current). The alternative, with the figures that kept it
+        # out: docs/notes.md, 'The MA-INS'.
         if update_block_correlated(x, P, W2[1], M, gstate, D, bz, wb, ws):
             for a in range(4):
                 t = bz[1, a]
