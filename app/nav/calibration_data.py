@@ -1,4 +1,4 @@
-"""The EM problem of a recorded run (SPEC 9 on the VDNM of SPEC 5 and 7), and the filter that uses its result.
+"""The EM problem of a recorded run (EM on the VDNM and the MA-INS's measurements), and the filter that uses it.
 
 From the samples of a run (``ImuSample``, ``ActuatorCommand``, ``GpsFix``, as ``drivers.tlog.read_tlog``
 gives them) ``build_em_problem`` builds the linear Gaussian model that ``app.nav.em.em`` calibrates::
@@ -22,16 +22,16 @@ y_gps, dvn_ins, dve_ins]``.
     accelerometers' alone (it does not drift with the INS's velocity). This is what the MA-INS with INS
     feedback (``nav.ins_feedback``, the default) takes from the INS: after each reset the INS's next output
     is the estimate plus its own increment. In the model ``dv_t = L_k (x_t - x_{t-1})``, ``L_k`` the VDNM's
-    ground-velocity rows (``x_dot``, ``y_dot`` of SPEC 5 at ``psi0_k``), so the state carries a copy of the
+    ground-velocity rows (``x_dot``, ``y_dot`` of the VDNM at ``psi0_k``), so the state carries a copy of the
     previous step's ``u, v, psi, V_c`` (``PREV_STATES``; no process noise, ``q_fixed``) and the problem
     starts at the second sample. The increments carry the accelerometer bias (3 mg turn-on: 3e-4 m/s a
     step, the same order as their white noise), which the filter has no state for; EM, fitting white
     noise, then gives them a variance that lets the bias through, and measured on held-out S2 seeds this
     calibration made the filter's position worse (``hrc-auv em-eval --ins increments``). Kept for that study.
-  * ``"levels"``: ``u_ins, v_ins, x_ins, y_ins`` of the open-loop INS as SPEC 7 writes them (the filter
+  * ``"levels"``: ``u_ins, v_ins, x_ins, y_ins`` of the open-loop INS as the paper writes them (the filter
     without feedback). An unaided INS drifts (kilometres in ten minutes with a 3 mg bias): EM then explains
     the drift by process noise and discounts the GPS; this is for that study, not a calibration.
-- The operating point ``k`` follows the MA-INS rule (SPEC 5): start at the grid heading nearest the first
+- The operating point ``k`` follows the MA-INS rule (``app/nav/mains.py``): start at the grid heading nearest the first
   heading; after a sample whose heading is more than ``nav.relinearise_deg`` from ``psi0``, move ``psi0``
   to the grid heading nearest it (``Vdnm.grid_index``: the filter's matrices). The filter tests its
   estimate; the AHRS heading stands in for it here, so the problem does not depend on the ``Q``, ``R``

@@ -123,7 +123,7 @@ def format_calibration(cal: Calibration) -> str:
     _check_matrix("Q", cal.Q, "calibration")
     _check_matrix("R", cal.R, "calibration")
     lines = [
-        "# HRC-AUV noise calibration (EM, SPEC 9): loaded by the MA-INS filter",
+        "# HRC-AUV noise calibration (EM): loaded by the MA-INS filter",
         f"format = {_toml_str(FORMAT_NAME)}",
         f"version = {FORMAT_VERSION}",
         "",

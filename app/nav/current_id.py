@@ -1,4 +1,4 @@
-"""Sea-current identification from the circle manoeuvre (SPEC 10): circumcentres of sliding circles.
+"""Sea-current identification from the circle manoeuvre (the paper's method): circumcentres of sliding circles.
 
 With a constant rudder and shaft speed the vehicle turns at a constant rate relative to the water; an
 irrotational current ``v_c`` constant in NED carries the whole circle, so the ground track is
@@ -38,7 +38,7 @@ fixed point through its implicit derivative. The position errors are modelled as
 first-order Gauss-Markov process, identical and independent on both axes, fitted to the variogram
 of the position residuals about the fitted sliding circle. ``beta_c``'s and ``V_c``'s errors follow
 from the 2x2 covariance of ``v_c`` to first order. They are as good as that noise model: on synthetic
-circles with the GPS error of SPEC 4 the errors over their standard errors had a spread of 1.2 on
+circles with the sensor model's GPS error the errors over their standard errors had a spread of 1.2 on
 400 s and 0.8-0.9 on 1200 s (40 seeds each); for an INS, whose error is not of that form, approximate.
 
 The input is agnostic to the source (GPS fixes, INS positions). For measured-minus-modelled

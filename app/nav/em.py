@@ -1,4 +1,4 @@
-"""EM calibration of the noise covariances Q and R of a linear Gaussian state-space model (SPEC 9).
+"""EM calibration of the noise covariances Q and R of a linear Gaussian state-space model (the paper's EM).
 
 Model (``t = 0 .. T-1``; the transition ``t -> t+1`` uses ``A_t``, ``b_t``)::
 
@@ -27,7 +27,7 @@ M-steps (Shumway and Stoffer 1982; Ghahramani and Hinton 1996)::
     R: per observed row set o,  S_o = sum_t [ (z_o - H_o x_t|N)(z_o - H_o x_t|N)^T + H_o P_t|N H_o^T ]
 
 - diagonal R: ``R_ii = sum of S_ii over the steps where row i is observed / their number`` (exact
-  M-step when only observed rows belong to the complete data; SPEC 9's "observed rows only").
+  M-step when only observed rows belong to the complete data: observed rows only).
 - full R: when every step observes all rows or none, ``R = sum S / N_obs`` (pykalman's rule). When the
   row sets are nested (INS rows always, GPS rows sometimes) the exact maximiser is in closed form
   (marginal of the always-observed rows, regression of the others on them: monotone missing data).

@@ -1,12 +1,12 @@
-"""The AHRS's heading deviation curve, learnt from the manoeuvres the vehicle already flies (issue 13).
+"""The AHRS's heading deviation curve, learnt from the manoeuvres the vehicle already flies.
 
 A magnetometer-referenced AHRS in a steel hull reads ``psi_m = psi + d(psi) + noise`` with the deviation
-curve ``d(psi) = A + B sin psi + C cos psi + D sin 2psi + E cos 2psi`` (SPEC 4: about 1 deg RMS over
-headings). The estimators turn ``d`` into position error at ``u0 d`` m/s: the floor of dead reckoning. The
+curve ``d(psi) = A + B sin psi + C cos psi + D sin 2psi + E cos 2psi`` (the sensor model: about 1 deg RMS
+over headings). The estimators turn ``d`` into position error at ``u0 d`` m/s: the floor of dead reckoning. The
 crew of a real vehicle swings the compass; this vehicle swings itself: it flies a circle at the surface
-before every mission (SPEC 10).
+before every mission (the paper's current-identification circle).
 
-What each manoeuvre can identify, and how well (SPEC 4's error model; the figures in the docstrings of
+What each manoeuvre can identify, and how well (the sensor model's errors; the figures in the docstrings of
 the fits and measured over the S3 sweep by ``tests/unit/test_heading_cal.py`` and ``hrc-auv
 calibrate-heading``):
 
@@ -17,10 +17,10 @@ calibrate-heading``):
   harmonics at one and two cycles a turn, well above the slow terms: a low-order spline in time takes
   those, and the harmonics come out with about 0.02-0.05 deg standard error from a 10-minute circle. A, a
   constant, is not observable this way (the gyro has no absolute heading).
-- **The circle, GPS against the model** (the issue's first idea, kept as a check: ``semicircular_from
+- **The circle, GPS against the model** (the first approach, kept as a check: ``semicircular_from
   _drift``). Over a turn, B and C shift the dead-reckoned track like a current of ``u0 [-B/2, C/2]``
   (north, east); the GPS circle centres give the true current. But the current from the centres is good
-  to about 5 mm/s over 30 min (SPEC 10; Table 3: 10 %), which is B or C to ``2 * 0.005 / 1.9`` rad, 0.3
+  to about 5 mm/s over 30 min (the paper's Table 3: 10 %), which is B or C to ``2 * 0.005 / 1.9`` rad, 0.3
   deg: ten times worse than the gyro, and it needs the full 30-minute circle. So the gyro is the method;
   the drift comparison says the two agree.
 - **Straight legs on several headings at the surface** (``fit_legs``, a "compass box"). The GPS
@@ -30,13 +30,12 @@ calibrate-heading``):
   error in the current. D and E are fitted here too when the turn did not give them (four legs, 90 deg
   apart, observe them only as ``E``; eight headings are needed for both: ``fit_legs`` says which it could).
 
-Why the tick corrects the heading rather than the MA-INS carrying A..E as states (issue 13, "choose by
-measurement"): B..E are harmonics of the heading; a GPS-aided filter sees them only through the slow
-position drift of a turn (the 0.3 deg above) and not at all when submerged, where they matter; the gyro
-fit gets them to 0.02-0.05 deg before the mission. A is observable to a filter only on straight legs with
-GPS, which the compass box does better as a batch fit with its own standard error. A state would add five
-nearly unobservable states to a 9-state filter for the same information. So: the curve is a calibration,
-applied to the AHRS sample before navigation and control, and persisted per vehicle.
+Why the tick corrects the heading rather than the MA-INS carrying A..E as states: B..E are harmonics of the
+heading; a GPS-aided filter sees them only through the slow position drift of a turn (the 0.3 deg above) and not at
+all when submerged, where they matter; the gyro fit gets them to 0.02-0.05 deg before the mission. A is observable
+to a filter only on straight legs with GPS, which the compass box does better as a batch fit with its own standard
+error. A state would add five nearly unobservable states to a 9-state filter for the same information. So: the
+curve is a calibration, applied to the AHRS sample before navigation and control, and persisted per vehicle.
 
 Pure: arrays and dataclasses in, numbers out, no I/O, no clock (``app.nav.calibration_io`` reads and
 writes the file).
@@ -329,7 +328,7 @@ def format_heading_cal(curve: DeviationCurve) -> str:
     def q(v: str) -> str:
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
-    lines = ["# HRC-AUV AHRS heading deviation curve (issue 13): d(psi) = A + B sin psi + C cos psi + D sin 2psi "
+    lines = ["# HRC-AUV AHRS heading deviation curve: d(psi) = A + B sin psi + C cos psi + D sin 2psi "
              "+ E cos 2psi,", "# psi the true heading; the vehicle tick corrects the AHRS heading by it",
              f"format = {q(FORMAT_NAME)}", f"version = {FORMAT_VERSION}", "", "[meta]",
              f"source_log = {q(curve.source_log)}", f"date = {q(curve.date)}",
@@ -435,7 +434,7 @@ def fit_legs(t_s: Any, heading_rad: Any, u_mps: Any, v_mps: Any, gps_vn_mps: Any
     A, with ``psi`` the heading corrected for B..E, ``[u, v]`` the estimator's speed through the water, the
     current ``v_c`` (constant over the legs) and a speed scale ``s`` fitted alongside. Legs on headings less
     than ``min_heading_spread_deg`` apart cannot tell A from the current across them: refused, saying so.
-    Standard error by Newey-West over ``hac_lag`` fixes: the current wanders (SPEC 3: Gauss-Markov, 600 s) and
+    Standard error by Newey-West over ``hac_lag`` fixes: the current wanders (Gauss-Markov, 600 s) and
     along one leg its change across the track reads as A; over two S2 runs A came out 0.13 and 0.19 deg
     from the truth, about twice a 60-fix lag's standard error, so the lag is half the current's time."""
     arrays = [np.asarray(a, dtype=np.float64) for a in (t_s, heading_rad, u_mps, v_mps, gps_vn_mps, gps_ve_mps)]

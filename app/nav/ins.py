@@ -1,4 +1,4 @@
-"""Strapdown INS in the horizontal plane from the AHRS samples (SPEC 6), open loop or reset by a filter.
+"""Strapdown INS in the horizontal plane from the AHRS samples (the paper's INS), open loop or reset by a filter.
 
 Mechanisation, at every AHRS sample (100 Hz), with the AHRS's own attitude ``(phi, theta, psi)``:
 

@@ -1,4 +1,4 @@
-"""Two-sample two-dimensional Kolmogorov-Smirnov test (SPEC 11): Peacock's D with two p-values.
+"""Two-sample two-dimensional Kolmogorov-Smirnov test (the paper's consistency test): Peacock's D with two p-values.
 
 Statistic (Peacock 1983, as the paper's MATLAB ``kstest_2s_2d`` (Muir 2012) counts it): every pooled
 point ``(x0, y0)`` is an origin; for each of the four quadrants

@@ -6,7 +6,7 @@ Definitions (horizontal error ``e_k = |p_est,k - p_true,k|`` on the samples give
 - RMS ``sqrt(mean e_k^2)``; max;
 - CEP50 and CEP95: the radii holding 50 % and 95 % of the error samples (empirical quantiles of ``e_k``);
 - current: speed error ``V_c,est - V_c,true`` and direction error ``ssa(beta_est - beta_true)``, final and RMS,
-  the mean estimated speed over the second half of the run (SPEC 14's S4 figure), and the settling
+  the mean estimated speed over the second half of the run (the S4 goal: within 2 %), and the settling
   time: the first time after which the speed estimate stays within a tolerance of the truth.
   Samples where a strategy has no current estimate (NaN) are left out; all NaN gives NaN.
 """
@@ -62,7 +62,7 @@ class StrategyMetrics:
     current_dir_error_final_deg: float
     current_dir_error_rms_deg: float
     current_speed_settling_10pct_s: float
-    # the first time within 10 % (SPEC 14's S4 figure read the lenient way; the settling above is the strict one)
+    # the first time within 10 % (S4's 10 % goal read the lenient way; the settling above is the strict one)
     current_speed_first_10pct_s: float = math.nan
 
     def to_dict(self) -> dict[str, float | int | str | None]:
@@ -167,7 +167,7 @@ def metrics_table(metrics: list[StrategyMetrics]) -> str:
 
 
 # --------------------------------------------------------------------------------------------------
-# Consistency: the normalised estimation error squared (issue 13, section 2)
+# Consistency: the normalised estimation error squared (NEES) against its chi-square band
 # --------------------------------------------------------------------------------------------------
 
 

@@ -1,6 +1,6 @@
 """The NLDM reduced to the horizontal plane (surge, sway, yaw), from ``Hydro``, plus the actuator models.
 
-Reduction of ``sim/nldm.py``'s ``M nu_r_dot = tau - C(nu_r) nu_r - D(nu_r) nu_r - g(eta)`` (SPEC 2, 8):
+Reduction of ``sim/nldm.py``'s ``M nu_r_dot = tau - C(nu_r) nu_r - D(nu_r) nu_r - g(eta)``:
 ``w = p = q = 0`` and ``phi = theta = 0``, and the heave, roll and pitch rows are dropped together with
 their accelerations (``w_dot = p_dot = q_dot = 0``). So ``M_3 = M[(u, v, r), (u, v, r)]``:
 

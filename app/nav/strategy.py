@@ -7,8 +7,8 @@ Every strategy steps once per AHRS sample on the same inputs and returns a ``Nav
 ``cmd`` is the command in force from this sample on (the harness and the app produce it from this
 sample); ``gps`` is the fix that arrived with this sample, if any. Strategies (``STRATEGIES``):
 
-- ``mains``: the MA-INS of SPEC 7 (``app/nav/mains.py``);
-- ``baseline``: INS + 3-DOF NLDM error-state EKF of SPEC 8 (``app/nav/baseline.py``);
+- ``mains``: the paper's MA-INS (``app/nav/mains.py``);
+- ``baseline``: INS + 3-DOF NLDM error-state EKF, the paper's comparison (``app/nav/baseline.py``);
 - ``ins``: the strapdown INS alone, open loop (no aiding; GPS ignored): what dead reckoning from the
   accelerometers gives;
 - ``vdnm-open-loop``: the VDNM driven by ``n``, ``delta`` with no measurements (the paper's Fig. 13).

@@ -1,4 +1,4 @@
-"""The VDNM: the 9-state linear navigation model of SPEC 5, built from the vehicle file, discretised, cached.
+"""The VDNM: the 9-state linear navigation model of the paper, built from the vehicle file, discretised, cached.
 
 State ``x = [u, v, r, x, y, psi, xh1, xh2, V_c]`` (``NavState``), input ``[n_rpm, delta_rad]``:
 
@@ -24,7 +24,7 @@ State ``x = [u, v, r, x, y, psi, xh1, xh2, V_c]`` (``NavState``), input ``[n_rpm
 
   (linear damping, hull lift, fin lift of the movable and the fixed fins, rigid-body Coriolis
   ``(m - X_udot) u r`` of the sway equation with its added-mass part, and the Munk moment.)
-- Kinematics, first order about ``psi0`` (SPEC 5)::
+- Kinematics, first order about ``psi0`` (the paper)::
 
       x_dot = u cos psi0 - v sin psi0 - u0 sin psi0 (psi - psi0) + V_c cos beta_c
       y_dot = u sin psi0 + v cos psi0 + u0 cos psi0 (psi - psi0) + V_c sin beta_c,    psi_dot = r
@@ -36,7 +36,7 @@ State ``x = [u, v, r, x, y, psi, xh1, xh2, V_c]`` (``NavState``), input ``[n_rpm
 
 Discretisation at ``dT`` by zero-order hold with the augmented matrix exponential
 ``expm([[A, B, c], [0, 0, 0]] dT) = [[Phi, Gamma, c_d], [0, I, 0]]``, and the process noise by Van Loan's
-method (``Q_d = int_0^dT e^{A s} Q_c e^{A^T s} ds``). The measurement matrix of SPEC 7 comes with it:
+method (``Q_d = int_0^dT e^{A s} Q_c e^{A^T s} ds``). The MA-INS's measurement matrix comes with it:
 ``u_ins = u + V_c cos(beta_c - psi0)``, ``v_ins = v + V_c sin(beta_c - psi0)``, ``r_gyro = r``,
 ``x_ins = x``, ``y_ins = y``, ``psi_ahrs = psi + xh2``.
 
@@ -68,7 +68,7 @@ WAVE_GAIN_FLOOR = 1e-5  # keeps Q_d positive definite in calm water (sea state 0
 
 
 class Meas(IntEnum):
-    """Rows of the MA-INS measurement vector (SPEC 7)."""
+    """Rows of the MA-INS measurement vector (the paper's z)."""
 
     U_INS = 0
     V_INS = 1
