@@ -1,7 +1,7 @@
 """The companion app (``hrc-auv run``, ``python -m app``): the drivers and the services of one vehicle in one
 ``asyncio.TaskGroup``, from the config, until SIGINT or SIGTERM.
 
-What runs (DESIGN: app/services):
+What runs (docs/architecture.md, 'The services'):
 
     MTi (Xbus, serial)  --ImuSample-->  nav: the vehicle tick  --command-->  autopilot (MAVLink)
     GPS (NMEA, serial)  --GpsFix----->    (mission, guidance,   <--depth---

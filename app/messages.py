@@ -16,7 +16,7 @@ import numpy as np
 
 
 class NavState(IntEnum):
-    """Index of the MA-INS / VDNM state vector (SPEC section 5). Never index by bare numbers."""
+    """Index of the MA-INS / VDNM state vector (the paper's nine states). Never index by bare numbers."""
 
     U = 0  # water-relative surge, m/s
     V = 1  # water-relative sway, m/s

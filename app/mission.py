@@ -1,10 +1,10 @@
-"""The mission: validation of a waypoint list and the state machine that flies it (SPEC section 12).
+"""The mission: validation of a waypoint list and the state machine that flies it.
 
 States and their outputs (every change is a ``Transition`` with its time and reason, for the GCS):
 
     IDLE        disarmed: thruster off, fins centred
     ARMED       ready: thruster off, fins centred, waiting for a start
-    CURRENT_ID  the circle manoeuvre of SPEC section 10: the rudder held at ``current_id_rudder_rad``,
+    CURRENT_ID  the paper's circle manoeuvre: the rudder held at ``current_id_rudder_rad``,
                 the thruster at ``current_id_rpm``, the planes holding the depth; it ends after
                 ``current_id_turns`` turns (heading change unwrapped) or ``current_id_duration_s``
     RUNNING     the items in order: LOS legs (app.guidance) to each waypoint, timed stops, speed changes

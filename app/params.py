@@ -4,7 +4,7 @@ Each entry maps a MAVLink param id (at most 16 characters) to one config key, wi
 parameter's unit and the config's (``CID_RUDDER_DEG`` is degrees over ``mission.current_id_rudder_rad``;
 booleans are 0/1). Bounds, unit and description come from the pydantic schema's field metadata
 (``app.config.P``), never retyped here, so a parameter refuses exactly what a config file would. Every value
-is served as MAV_PARAM_TYPE_REAL32 (facts.md 6: MAVSDK decodes integer types bytewise); integer and boolean
+is served as MAV_PARAM_TYPE_REAL32 (MAVSDK decodes integer types bytewise); integer and boolean
 parameters refuse fractional values.
 
 Only settings one would tune in the field are here: guidance, the control loops' gains, the mission's

@@ -1,5 +1,5 @@
 """The vehicle tick: one pure step per AHRS sample, the same for the in-process harness, the app, the SITL
-and the replay (DESIGN "One step per AHRS sample, shared by every caller").
+and the replay (docs/app.md, 'One step per AHRS sample').
 
     out = tick.step(imu_k, gps=fixes_since_last, depth=depths_since_last)
 

@@ -1,10 +1,10 @@
 """Hydrodynamic coefficients of the vehicle derived once from ``config.vehicle``.
 
 Both the NLDM (``sim/nldm.py``) and the VDNM (``app/nav/vdnm.py``) read these numbers, so the truth
-model and the navigation model come from one parameter set (DESIGN: Configuration). Part of the
+model and the navigation model come from one parameter set (``config/hrc_auv.toml``). Part of the
 config layer: it imports only ``app.config`` and numpy.
 
-Derivation, in the manner of Fossen's PythonVehicleSimulator REMUS 100 (facts.md section 2),
+Derivation, in the manner of Fossen's PythonVehicleSimulator REMUS 100 (``remus100.py``),
 cross-checked for scale against Prestero (2001):
 
 - hull as a prolate spheroid, semi-axes a = L/2, b = d/2: volume 4/3 pi a b^2, mass rho V (neutral);
@@ -173,7 +173,7 @@ def mass_matrix(hy: Hydro) -> np.ndarray:
 
 
 def propeller_thrust_n(hy: Hydro, n_rpm: float, u_r_mps: float) -> float:
-    """Net propeller surge force: (1 - t) rho D^4 (KT0 |n| n - k_J |n| Va / D), n in rev/s (facts.md 2)."""
+    """Net propeller surge force: (1 - t) rho D^4 (KT0 |n| n - k_J |n| Va / D), n in rev/s (PythonVehicleSimulator)."""
     n = n_rpm / 60.0
     va = (1.0 - hy.wake) * u_r_mps
     d = hy.prop_d

@@ -1,4 +1,4 @@
-"""Control: PID autopilot for heading, depth and the thruster (pure; SPEC section 12)."""
+"""Control: PID autopilot for heading, depth and the thruster (pure)."""
 
 from app.control.autopilot import ActuatorOverride, Autopilot, ControlMeasurement
 from app.control.pid import Pid, PidTerms

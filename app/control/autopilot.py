@@ -1,4 +1,4 @@
-"""The autopilot: heading PID to rudder, depth cascade to stern plane, thruster on/off (SPEC section 12).
+"""The autopilot: heading PID to rudder, depth cascade to stern plane, thruster on/off.
 
 Lateral plane:   delta_r = PID_psi( ssa(psi_ref - psi), r_ref - r ) + kf r_ref
     positive rudder turns to starboard (r > 0), so a positive heading error asks for positive rudder.

@@ -1,4 +1,4 @@
-"""Guidance: line-of-sight waypoint steering and reference shaping (pure; SPEC section 12)."""
+"""Guidance: line-of-sight waypoint steering and reference shaping (pure)."""
 
 from app.guidance.los import LegStatus, LineOfSight, LosOutput, los_heading
 from app.guidance.rate_limiter import HARD_LIMIT_DEGPS, HARD_LIMIT_RADPS, DepthReference, HeadingRateLimiter

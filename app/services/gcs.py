@@ -2,8 +2,8 @@
 
 ``GcsService(vehicle, links, bus, cfg, params, param_file).run()`` serves every link given (already open,
 built with ``source_system = links.gcs.sysid``, ``source_component = links.gcs.compid``) until cancelled.
-Reference: DESIGN "MAVLink, both faces", issue 9 section 3, facts.md section 6 (what the ground stations send
-and expect, observed on the wire). Every number below is pymavlink's (``pymavlink.dialects.v20.ardupilotmega``).
+Reference: docs/ground-station.md, and what QGroundControl, MAVProxy and MAVSDK send and expect, observed on
+the wire. Every number below is pymavlink's (``pymavlink.dialects.v20.ardupilotmega``).
 
 Identity. HEARTBEAT at ``links.gcs.heartbeat_rate_hz`` on every link, and at once when the state, armed or the
 system status change: MAV_TYPE_SUBMARINE, MAV_AUTOPILOT_GENERIC,
@@ -97,7 +97,7 @@ uploaded, clear, fence and rally unsupported. A mission the app loaded another w
 ``UploadMission`` applied by the caller) downloads from ``vehicle.mission_items``: nothing to call here.
 MISSION_SET_CURRENT is refused (the whole mission is flown) with a STATUSTEXT and MISSION_CURRENT.
 
-On connect (facts.md 6): FILE_TRANSFER_PROTOCOL (MAVFTP) is answered with a NAK (FileNotFound; ACK to
+On connect, what the ground stations ask first: FILE_TRANSFER_PROTOCOL (MAVFTP) is answered with a NAK (FileNotFound; ACK to
 TerminateSession and ResetSessions) so MAVProxy falls back to PARAM_REQUEST_LIST at once; PING requests
 (target 0, 0) are answered; REQUEST_DATA_STREAM is ignored (the rates are the table's, changed only by
 SET_MESSAGE_INTERVAL); MAV_CMD_GET_HOME_POSITION and REQUEST_MESSAGE 242 answer HOME_POSITION.

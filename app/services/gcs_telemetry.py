@@ -131,7 +131,7 @@ class TelemetryContext:
 
 def base_mode(st: VehicleStatus) -> int:
     """SAFETY_ARMED while armed, AUTO_ENABLED while the vehicle flies by itself; never CUSTOM_MODE_ENABLED
-    (facts.md 6: pymavlink would read custom_mode with ArduSub's table and MAVSDK with PX4's layout)."""
+    (pymavlink would read custom_mode with ArduSub's table and MAVSDK with PX4's layout)."""
     mode = 0
     if st.armed:
         mode |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED

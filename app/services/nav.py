@@ -14,7 +14,7 @@ Tasks (each supervised in the app's TaskGroup, ``app/main.py``):
   MTi reader and the tick run in two tasks so that a GPS fix or depth reading that arrived with a sample
   is in the inbox before that sample is stepped, whatever order the event loop woke the readers in
   (the SITL's lockstep relies on it: it writes a step's fix and depth before its AHRS sample);
-- ``run_watchdog``: failsafes on the wall clock (DESIGN: timers facing links): AHRS silent for
+- ``run_watchdog``: failsafes on the wall clock (docs/architecture.md, 'Timelines'): AHRS silent for
   ``mission.ahrs_timeout_s`` -> ``Failsafe("ahrs")`` ABORT, and while silent the abort outputs are streamed
   to the autopilot on its wall-clock stream (there are no samples to pace it); the autopilot link lost ->
   ABORT (its override timeout neutralises the outputs on its side); GPS lost or back -> said, navigation

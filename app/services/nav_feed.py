@@ -1,4 +1,4 @@
-"""The autopilot's EKF fed from the MA-INS (``links.autopilot.nav_feed``, off by default; issue 14 section 2).
+"""The autopilot's EKF fed from the MA-INS (``links.autopilot.nav_feed``, off by default).
 
 An underwater autopilot (ArduSub) has no horizontal position without a DVL or an acoustic fix. With this
 option the app sends the steering strategy's ``NavEstimate`` (position, velocity, heading, covariance) to the
