@@ -97,10 +97,10 @@ uploaded, clear, fence and rally unsupported. A mission the app loaded another w
 ``UploadMission`` applied by the caller) downloads from ``vehicle.mission_items``: nothing to call here.
 MISSION_SET_CURRENT is refused (the whole mission is flown) with a STATUSTEXT and MISSION_CURRENT.
 
-On connect, what the ground stations ask first: FILE_TRANSFER_PROTOCOL (MAVFTP) is answered with a NAK (FileNotFound; ACK to
-TerminateSession and ResetSessions) so MAVProxy falls back to PARAM_REQUEST_LIST at once; PING requests
-(target 0, 0) are answered; REQUEST_DATA_STREAM is ignored (the rates are the table's, changed only by
-SET_MESSAGE_INTERVAL); MAV_CMD_GET_HOME_POSITION and REQUEST_MESSAGE 242 answer HOME_POSITION.
+On connect, what the ground stations ask first: FILE_TRANSFER_PROTOCOL (MAVFTP) is answered with a NAK
+(FileNotFound; ACK to TerminateSession and ResetSessions) so MAVProxy falls back to PARAM_REQUEST_LIST at once;
+PING requests (target 0, 0) are answered; REQUEST_DATA_STREAM is ignored (the rates are the table's, changed only
+by SET_MESSAGE_INTERVAL); MAV_CMD_GET_HOME_POSITION and REQUEST_MESSAGE 242 answer HOME_POSITION.
 
 Who may talk to the vehicle: only ``links.gcs.allowed_sysids``; every message from another system is
 ignored (no answer) and counted by sysid. Messages addressed to another system or component are ignored.
