@@ -2,7 +2,7 @@
 
 The project speaks MAVLink 2 everywhere. pymavlink picks its wire version from the process-global
 MAVLINK20 environment variable when mavutil is first imported, so it is set here, before any driver
-imports pymavlink (facts.md section 6)."""
+imports pymavlink."""
 
 import os
 

@@ -1,8 +1,8 @@
-"""The autopilot face (DESIGN: MAVLink, both faces): drive thruster, rudder and stern plane through an
+"""The autopilot face (docs/drivers.md, 'The autopilot'): drive thruster, rudder and stern plane through an
 ArduPilot-style autopilot over MAVLink, and read back what it puts out.
 
 * Heartbeats at ``heartbeat_rate_hz`` from the GCS identity the autopilot accepts (``gcs_sysid``, ArduPilot
-  SYSID_MYGCS, 255 by default): ArduPilot takes RC_CHANNELS_OVERRIDE only from that sysid (facts.md 6).
+  SYSID_MYGCS, 255 by default): ArduPilot takes RC_CHANNELS_OVERRIDE only from that sysid.
 * Actuator commands at a fixed ``command_rate_hz``: RC_CHANNELS_OVERRIDE into outputs set to RC
   passthrough (default), or MAV_CMD_DO_SET_SERVO per actuator (``command_mode``). Channels we do not
   drive are sent as "ignore" (65535 for 1-8, 0 for 9-18). Each actuator's value maps to PWM through its

@@ -19,7 +19,7 @@ message type, source system and component, iterated with ``async for``. When a s
 is full the oldest message is dropped and counted, so one consumer cannot stall the link.
 
 Wall clock: ``last_heard`` and the statistics' times are ``time.monotonic()`` seconds (timers facing
-links, DESIGN Contracts), not the navigation timeline.
+links are on the wall clock: docs/architecture.md, 'Timelines'), not the navigation timeline.
 """
 
 from __future__ import annotations

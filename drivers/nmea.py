@@ -6,7 +6,7 @@ never raise and must *count* what it rejects (bad checksum, truncated, malformed
 and the driver's health report; ``NMEAReader.parse`` raises ``NMEAParseError`` on a bad checksum and
 its reader loop merges rejects into one error path; (2) the simulator must emit strings whose
 formatting we choose (``hhmmss.ss``, zero-padded sats, fixed minute decimals) and pynmeagps' generator
-formats fields its own way and fills unset fields with the wall-clock time (facts.md section 4), so
+formats fields its own way and fills unset fields with the wall-clock time, so
 we need our own encoders anyway, and a parser written with them round-trips exactly; (3) only three
 sentences are needed and a direct parser is several times faster (``hrc-auv bench nmea`` prints the
 ratio). pynmeagps stays the independent reference in the tests and the bench.

@@ -1,4 +1,4 @@
-"""Transport URIs (DESIGN, Links): ``serial:/dev/ttyUSB0:115200``, ``udpin:0.0.0.0:14551``,
+"""Transport URIs: ``serial:/dev/ttyUSB0:115200``, ``udpin:0.0.0.0:14551``,
 ``udpout:127.0.0.1:14550``, ``tcp:127.0.0.1:5760``, parsed once into a typed ``Uri``.
 
 The last ``:``-separated field is the baud rate (serial) or the port (network), so a serial path may

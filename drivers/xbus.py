@@ -1,7 +1,7 @@
 """Xsens Xbus codec (MT low-level protocol): frames, configuration messages, MTData2 packets, the
 incremental stream decoder, and the conversion to ``ImuSample`` in NED/FRD. Pure: no I/O, no clock.
 
-Frame (facts.md section 3)::
+Frame (Xsens MT Low-Level Communication Protocol)::
 
     FA | BID (FF) | MID | LEN | [FF LEN_HI LEN_LO when the data is longer than 254 bytes] | DATA | CS
 
@@ -75,7 +75,7 @@ class XbusError(ValueError):
 
 
 class MID(IntEnum):
-    """Message identifiers (facts.md section 3). An acknowledgement is the request's MID + 1."""
+    """Message identifiers (Xsens MT Low-Level Communication Protocol). An acknowledgement is the request's MID + 1."""
 
     REQ_DID = 0x00
     DEVICE_ID = 0x01

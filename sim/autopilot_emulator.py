@@ -1,4 +1,4 @@
-"""A simulated ArduPilot-style autopilot on MAVLink (UDP), with the semantics the app relies on (facts.md 6).
+"""A simulated ArduPilot-style autopilot on MAVLink (UDP), with the ArduPilot semantics the app relies on.
 
 * RC_CHANNELS_OVERRIDE is accepted only from the GCS sysid (SYSID_MYGCS, ``gcs_sysid``, 255 by default)
   and only when addressed to this system (or to 0). Channels 1-8: 0 releases the override, 65535 leaves

@@ -1,4 +1,4 @@
-"""Sea current (Gauss-Markov speed, constant or drifting direction) and wave-induced motion per sea state (SPEC 3).
+"""Sea current (Gauss-Markov speed, constant or drifting direction) and wave-induced motion per sea state (the paper).
 
 Current speed, a first-order Gauss-Markov process about its mean, clipped to ``[0, V_max]``::
 
@@ -25,7 +25,7 @@ output's stationary std is ``sigma = K_w / (2 sqrt(lambda omega0))`` and the gai
 
 The sway and heave outputs are the wave's orbital water velocity at the surface, attenuated with depth
 by ``exp(-k z)``, ``k = omega0^2 / g`` (deep-water dispersion). The heading output is the wave-induced
-heading the AHRS sees (``xh2`` of the MA-INS state, SPEC 5 and 7): it is left unattenuated because the
+heading the AHRS sees (``xh2`` of the MA-INS state): it is left unattenuated because the
 navigation model carries it as a depth-independent disturbance; the vehicle of the paper runs at or near
 the surface, where the GPS fixes come from.
 

@@ -1,5 +1,5 @@
 """Faults injected into a SITL run: what a vehicle at sea meets (cables, links, clocks, a crashing process),
-at given simulated times, so that a system test can show what the app does about each (issue 12).
+at given simulated times, so that a system test can show what the app does about each (docs/sitl.md, 'Faults at sea').
 
 A fault is written ``KIND@T[+DURATION][:ARG]``: simulated seconds from the start of the run, the duration in
 simulated seconds (absent: the fault stays until the end, where a duration makes sense), and an argument
@@ -7,7 +7,7 @@ for the kinds that take one. ``sim.sitl`` acts on the device faults, ``hrc-auv s
 the two that live outside the simulator (the ground station's link, the app's process).
 
 Pacing. The app notices most faults on wall-clock timers (a port that fails to reopen, a heartbeat that
-stops, a GPS gone stale; DESIGN Contracts: timers facing links are on the wall clock). In lockstep the
+stops, a GPS gone stale: timers facing links are on the wall clock). In lockstep the
 simulated clock is decoupled from the wall clock, so a fault of 5 simulated seconds could pass in a few milliseconds or,
 held, never end. A *paced* kind is therefore flown at real time over its window (the SITL leaves lockstep
 for it and reads the autopilot's outputs as they are, as at ``--speed 1``): the app then sees the fault as

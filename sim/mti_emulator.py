@@ -1,11 +1,11 @@
 """An Xsens MTi on a real pseudo-terminal: answers the Xbus configuration messages as the device does and,
 in measurement state, streams MTData2 built from the ``ImuSample``s handed to it.
 
-The app opens a fixed path, ``link_path``: a symlink that the emulator points at the slave side of its
-current pty. ``unplug()`` closes the pty and removes the symlink (a cable pull: the app's reads fail
-with EIO and reopening finds nothing); ``plug()`` makes a new pty and re-points the symlink (atomically,
-through ``os.replace``), so a driver retrying the same configured path reconnects. The pty's slave is put
-in raw mode at once (facts.md section 5) and kept open by the emulator, so the line settings persist.
+The app opens a fixed path, ``link_path``: a symlink that the emulator points at the slave side of its current pty.
+``unplug()`` closes the pty and removes the symlink (a cable pull: the app's reads fail with EIO and reopening
+finds nothing); ``plug()`` makes a new pty and re-points the symlink (atomically, through ``os.replace``), so a
+driver retrying the same configured path reconnects. The pty's slave is put in raw mode at once (the cooked line
+discipline would alter the bytes) and kept open by the emulator, so the line settings persist.
 
 Behaviour, after the MTi low-level protocol:
 

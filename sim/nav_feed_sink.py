@@ -1,4 +1,4 @@
-"""The autopilot emulator's external-navigation input (issue 14 section 2): what an ArduPilot EKF3 set up for a
+"""The autopilot emulator's external-navigation input (docs/vehicle.md): what an ArduPilot EKF3 set up for a
 companion's navigation does with SET_GPS_GLOBAL_ORIGIN, ODOMETRY, VISION_POSITION_ESTIMATE and GPS_INPUT, as far
 as the app can see it, and a record of all of it for the tests (``app/services/nav_feed.py`` is the sender).
 

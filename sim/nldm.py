@@ -7,7 +7,7 @@ Notation (Fossen, Handbook of Marine Craft Hydrodynamics and Motion Control, 2nd
     nu_r = nu - nu_c - nu_w               relative to the water (current nu_c, wave orbital nu_w)
 
     eta_dot  = J(eta) nu                                          (Fossen eq. 2.53)
-    M nu_r_dot + C(nu_r) nu_r + D(nu_r) nu_r + g(eta) = tau        (Fossen eq. 10.x, SPEC 2)
+    M nu_r_dot + C(nu_r) nu_r + D(nu_r) nu_r + g(eta) = tau        (Fossen ch. 10)
 
 valid for an irrotational current constant in NED, with ``C_RB`` in its linear-velocity-independent
 form (Fossen Property 10.1), so the state integrates ``nu_r`` directly and position follows

@@ -3,7 +3,7 @@ which can be closed and reopened so that the app's driver sees the port vanish a
 
 The app opens ``path`` exactly as it would open ``/dev/ttyUSB0``. ``open()`` creates a fresh pty,
 puts its slave side in raw mode at once (bytes written before the app opens the port would otherwise
-go through the cooked line discipline, facts.md section 5) and points the symlink at the slave;
+go through the cooked line discipline: echo, CR/LF translation) and points the symlink at the slave;
 ``close()`` removes the symlink and closes both sides, so the app's reads fail (EIO) as when a USB
 adapter is unplugged; ``reopen()`` does both, and the same path then leads to a new pty, as a
 re-plugged adapter that udev names the same.

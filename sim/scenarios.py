@@ -1,4 +1,4 @@
-"""The paper's experiments as seeded, in-process scenarios (SPEC section 13).
+"""The paper's experiments as seeded, in-process scenarios (the table: docs/campaigns.md).
 
 A ``Scenario`` is data: initial state, environment, an open-loop actuator schedule or a mission, the
 filter's initial values and when GPS may be used. ``sim/harness.py`` flies it. Later capabilities add
@@ -205,7 +205,7 @@ def s4_vc_init(cfg: Config, plant: Nldm | None = None) -> Scenario:
 
 
 A_TO_E_PLAN = "a_to_e.plan"  # in config/missions
-# The current of S1, S2 and S5 is identified before the mission (SPEC 10): the filters start from it with
+# The current of S1, S2 and S5 is identified before the mission (the paper's circle): the filters start from it with
 # the identification's uncertainty; the paper's Table 3 bounds that error at 10 % of the true speed.
 IDENTIFIED_CURRENT = NavInit(current_speed_std_mps=0.02)
 

@@ -1,4 +1,5 @@
-"""Sensor error models of SPEC 4: the MTi-class AHRS, the GPS (fix only near the surface), the depth sensor.
+"""Sensor error models: the MTi-class AHRS, the GPS (fix only near the surface), the depth sensor
+(docs/mathematics.md, 'Environment and sensors').
 
 They turn the plant's ``TruthSample`` into the very messages the drivers produce (``ImuSample``,
 ``GpsFix``, ``DepthSample``), so nothing downstream can tell simulated from real.
@@ -90,7 +91,7 @@ class AhrsErrors:
 
 
 class Ahrs:
-    """MTi-class AHRS (SPEC 4): one ``ImuSample`` per plant step."""
+    """MTi-class AHRS: one ``ImuSample`` per plant step."""
 
     def __init__(self, cfg: AhrsConfig, rng: np.random.Generator, dt_s: float, *,
                  gravity_mps2: float = GRAVITY_MPS2, sample_time_fine_start: int = 0) -> None:
@@ -254,7 +255,7 @@ class _Schedule:
 
 
 class Gps:
-    """Garmin-class GPS (SPEC 4): a fix at ``rate_hz`` while the antenna is above ``max_fix_depth_m``."""
+    """Garmin-class GPS: a fix at ``rate_hz`` while the antenna is above ``max_fix_depth_m``."""
 
     def __init__(self, cfg: GpsConfig, rng: np.random.Generator, origin: Origin) -> None:
         self.cfg = cfg
@@ -306,7 +307,7 @@ class Gps:
 
 
 class DepthSensor:
-    """The autopilot's pressure sensor as a depth (SPEC 4): white noise at its rate."""
+    """The autopilot's pressure sensor as a depth: white noise at its rate."""
 
     def __init__(self, cfg: DepthSensorConfig, rng: np.random.Generator) -> None:
         self.cfg = cfg
