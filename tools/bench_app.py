@@ -6,7 +6,7 @@ first the bare loop, then the app flying ``config/missions/demo.plan`` (circle m
 default strategies, its recorder and a ground-station link. CPU: the process's user + system time over a
 window that starts ``WARMUP_S`` after the SITL's clock does (imports and compilation left out), as a share
 of one core. Latency: the SITL's, from writing an answer-asking AHRS sample to the pty to the override
-arriving on the autopilot link (pty, the app's whole step, UDP). The goals (issue 9): CPU at most 5 % of a
+arriving on the autopilot link (pty, the app's whole step, UDP). The goals (docs/figures.md): CPU at most 5 % of a
 core; latency median 2 ms, p99 10 ms.
 
 ``--rerun``: a third process, the app with the live view saving to a file (``--rerun save=FILE``,

@@ -9,7 +9,7 @@ surfaced (8 rows, per-element masks). The EM is joint with full Q and R from a w
 The reference is pykalman 0.11.2's ``KalmanFilter.em`` (transition and observation covariance), which is
 too slow for the full run: it is timed on a slice (``--reference-steps``, the 6 always-present rows,
 no masks: pykalman hides a whole step when any entry is masked) and scaled per step; our EM is timed on
-the same slice too, so the ratio compares the same problem. SPEC 14's goals: 20 iterations over
+the same slice too, so the ratio compares the same problem. The goals (docs/figures.md): 20 iterations over
 180 000 steps in 20 s or less, and 30 times pykalman per iteration or more.
 """
 
@@ -181,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
           "pykalman: 6 rows, scaled per step)")
     ok_time = em_s * 20.0 / args.iterations <= 20.0
     ok_ratio = pk_iter / ours_slice >= 30.0
-    print(f"goal (SPEC 14): 20 iterations over 180 000 steps in 20 s -> "
+    print(f"goal: 20 iterations over 180 000 steps in 20 s -> "
           f"{'met' if ok_time and args.steps == 180_000 else ('NOT met' if args.steps == 180_000 else 'n/a')}; "
           f"30x pykalman per iteration -> {'met' if ok_ratio else 'NOT met'}")
     if args.plot:

@@ -8,7 +8,7 @@ on the same matrices, in the same run: per sample ``predict`` with the operating
 
 - ``feedback`` (the default configuration): the INS rows as one update correlated with the prior
   (``update_correlated`` with ``M = -Phi P_prev D^T``, ``R_v = D P_prev D^T + R_eps``), then gyro and AHRS;
-- ``open-loop INS`` (SPEC 7 as written): one 6-row ``update`` with the diagonal ``R``;
+- ``open-loop INS`` (the paper's filter as written): one 6-row ``update`` with the diagonal ``R``;
 
 plus the GPS update where a fix came. The final states of both are compared to show they did the same
 work. The online figures time ``MainsFilter.step_raw`` on one row and ``MainsStrategy.step`` on the
@@ -216,7 +216,7 @@ def run(args: argparse.Namespace) -> int:
           f"min), {int(rows[:, Inp.GPS_VALID].sum())} GPS fixes; built in {time.perf_counter() - t0:.1f} s")
     ok = True
     for feedback in (True, False):
-        label = "feedback (default)" if feedback else "open-loop INS (SPEC 7 as written)"
+        label = "feedback (default)" if feedback else "open-loop INS (the paper's filter)"
         best, best_cpu, filt, res = time_batch(cfg, rows, init, feedback, args.repeat)
         if feedback:
             best9 = best
@@ -236,7 +236,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"  ratio: {ours_sps / ref_sps:.1f}x wall, {cpu_ratio:.1f}x CPU   same work: final position differs by "
               f"{dpos:.2e} m, V_c by {abs(x_ours[S.VC] - x_ref[S.VC]):.2e} m/s")
         if feedback:
-            print(f"  goal (SPEC 14): 180 000 steps in 0.4 s or less and 8x filterpy or more -> "
+            print(f"  goal: 180 000 steps in 0.4 s or less and 8x filterpy or more -> "
                   f"{'met' if best * 180_000 / args.steps <= 0.4 and ours_sps / ref_sps >= 8 else 'NOT met'}")
         ok = ok and dpos < 1.0
     best_full, cpu_full, _, _ = time_batch(full, rows, init, True, args.repeat)
@@ -247,5 +247,5 @@ def run(args: argparse.Namespace) -> int:
     print(f"online: MainsFilter.step_raw {raw_us:.1f} us/step wall ({raw_cpu:.1f} CPU); MainsStrategy.step on "
           f"messages {strat_us:.1f} us/step wall ({strat_cpu:.1f} CPU) ({args.online_steps} steps; includes the INS, "
           f"GPS to NED and the NavEstimate)")
-    print(f"goal (SPEC 14): online step 20 us or less -> {'met' if strat_us <= 20.0 else 'NOT met'}")
+    print(f"goal: online step 20 us or less -> {'met' if strat_us <= 20.0 else 'NOT met'}")
     return 0 if ok else 1

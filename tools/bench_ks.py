@@ -62,5 +62,5 @@ def run(args: argparse.Namespace) -> int:
     print(f"{args.n_ref} x {args.n_ref} points: brute force median {med(ref_brute) * 1e3:.2f} ms, "
           f"fast median {med(ref_fast) * 1e3:.3f} ms, ratio brute/fast {med(ref_brute) / med(ref_fast):.1f}")
     print(f"D equal at {args.n_ref} x {args.n_ref}: {d_fast == d_brute} (D = {d_fast:.6f})")
-    print(f"goal (SPEC 14): 10 000 x 10 000 in 0.5 s or less; measured {med(full):.4f} s")
+    print(f"goal: 10 000 x 10 000 in 0.5 s or less; measured {med(full):.4f} s")
     return 0 if d_fast == d_brute else 1

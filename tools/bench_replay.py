@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     for name, v in per.items():
         print(f"{name:<16} {v:>19.2f} {v / kernel:>19.1f}")
     print(f"{'mains (batch)':<16} {kernel:>19.2f} {1.0:>19.1f}")
-    print("\ngoal (issue 11): an hour of 100 Hz data per strategy in at most 1 s: "
+    print("\ngoal: an hour of 100 Hz data per strategy in at most 1 s: "
           + ", ".join(f"{k} {'met' if v <= 1.0 else 'missed'}" for k, v in per.items()))
     return 0
 

@@ -2,8 +2,8 @@
 
 The reference is the same plant written the way Fossen's PythonVehicleSimulator writes its REMUS 100
 (numpy matrices, forward Euler at 0.01 s; ``sim/nldm_reference.py``), timed in this same run on a
-slice and scaled per step. facts.md's anchor: PythonVehicleSimulator's REMUS 100 runs about 130 times
-real time on this machine. SPEC 14's goal: 300 times real time or more for plant, environment and
+slice and scaled per step. The anchor: PythonVehicleSimulator's REMUS 100 runs about 130 times real
+time on this machine. The goal (docs/figures.md): 300 times real time or more for plant, environment and
 sensors together.
 """
 
@@ -72,6 +72,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"plant_only_realtime_factor: {sim_s / plant_wall:.0f}  (compiled RK4 loop, no sensors)")
     print(f"reference_realtime_factor: {ref_rt:.0f}  (numpy matrix form, forward Euler, {args.reference_steps} steps)")
     print(f"ratio_to_reference: {rt / ref_rt:.1f}")
-    print("anchor (facts.md): PythonVehicleSimulator REMUS 100, forward Euler 0.01 s: about 130x real time")
-    print(f"goal (SPEC 14): 300x real time -> {'met' if rt >= 300 else 'NOT met'}")
+    print("anchor: PythonVehicleSimulator REMUS 100, forward Euler 0.01 s: about 130x real time")
+    print(f"goal: 300x real time -> {'met' if rt >= 300 else 'NOT met'}")
     return 0

@@ -5,7 +5,7 @@ Lockstep: ``config/missions/demo.plan`` (circle manoeuvre off) flown by the app 
 the SITL at ``--speed max`` for ``--sim-s`` simulated seconds: the SITL's speed (simulated over wall
 seconds from its clock's start), beside the in-process harness (``sim.harness``: the same world, mission,
 tick and strategies in one process, no devices) on the same plan and seed timed in the same run. Goal
-(SPEC 14): the process-level SITL at least 20 times real time. Real time: ``bench app``'s measurement of the
+(docs/figures.md): the process-level SITL at least 20 times real time. Real time: ``bench app``'s measurement of the
 app (its CPU, and the period between AHRS samples as it received them: p50, p99).
 """
 

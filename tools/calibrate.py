@@ -1,4 +1,4 @@
-"""``hrc-auv calibrate LOG.tlog``: EM calibration of the MA-INS's Q and R from a recorded run (SPEC 9).
+"""``hrc-auv calibrate LOG.tlog``: EM calibration of the MA-INS's Q and R from a recorded run (docs/mathematics.md).
 
 Reads the AHRS samples (HIGHRES_IMU + ATTITUDE_QUATERNION), the actuator commands
 (ACTUATOR_CONTROL_TARGET) and the GPS fixes (GPS_RAW_INT, optional) of the tlog, builds the EM problem of

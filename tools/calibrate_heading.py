@@ -1,4 +1,4 @@
-"""``hrc-auv calibrate-heading LOG.tlog``: the AHRS's heading deviation curve from a logged circle (issue 13).
+"""``hrc-auv calibrate-heading LOG.tlog``: the AHRS's heading deviation curve from a logged circle.
 
 The circle manoeuvre is found in the logged commands (the longest constant rudder with the thruster on,
 as ``hrc-auv identify-current`` finds it; ``--start-s``/``--end-s`` choose a window instead). Its AHRS
@@ -106,7 +106,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--s3-sweep", action="store_true",
                    help="no log: fly S3's circle in-process over V_c 0.1-0.3 m/s and the four quadrants (one vehicle "
                         "per run) and table the fitted B..E against the simulator's, with the residual before and "
-                        "after (issue 13's test figure)")
+                        "after")
     p.add_argument("--circle-s", type=float, default=600.0, help="with --s3-sweep: the circle's length, s")
     p.add_argument("--start-s", type=float, default=None, help="window start, s (default: the circle found)")
     p.add_argument("--end-s", type=float, default=None, help="window end, s")

@@ -1,13 +1,13 @@
-"""What an ideal estimator of the current speed could reach on a run's trajectory (issue 13, S4's goals).
+"""What an ideal estimator of the current speed could reach on a run's trajectory (S4's goals).
 
 S4 asks the MA-INS for the current speed within 10 % of the truth in 60 s and a second-half mean within 2 %.
-Whether SPEC 4's sensors carry that much information is a question about the sensors, not the filter, and
+Whether the simulated sensors carry that much information is a question about the sensors, not the filter, and
 this module answers it with an estimator that is better than any a vehicle can run:
 
 - it knows the water-relative velocity exactly (the truth's ``ur``, ``vr`` turned by the true heading: no
   model error at all) and the current's direction ``beta_c`` exactly (or, with ``cross_current_std_mps``, not:
   a current across ``beta_c`` as a random walk from that std, as the MA-INS's error states carry it);
-- it knows the error models exactly: the AHRS heading's first-order Gauss-Markov error (SPEC 4: 0.3 deg over
+- it knows the error models exactly: the AHRS heading's first-order Gauss-Markov error (0.3 deg over
   300 s), the GPS's per-axis error (its correlated share a Gauss-Markov of ``correlation_time_s``, the rest
   white), the current speed as its unknown mean plus the simulator's Gauss-Markov wander;
 - it observes each GPS fix against dead reckoning on the AHRS heading, once a second, as the run had them,

@@ -13,7 +13,7 @@ Rows (each check has its own timeout; they run side by side, the whole within ab
   against ``sensors.gps.rate_hz``;
 * autopilot (``drivers/mavlink_link.py``, as the GCS sysid the app sends from): HEARTBEAT, firmware
   (AUTOPILOT_VERSION, else the heartbeat's autopilot type), armed state, and the parameters the app relies on
-  (facts.md 6), read with PARAM_REQUEST_READ: for each actuator SERVOn_FUNCTION = RCINn (51 + n - 1) or
+  (ArduPilot's), read with PARAM_REQUEST_READ: for each actuator SERVOn_FUNCTION = RCINn (51 + n - 1) or
   RCPassThru (1) with n = its channel (DO_SET_SERVO mode: a function DO_SET_SERVO works on), SERVOn_TRIM = the
   config's pwm_trim (the autopilot's neutral when the overrides end) and SERVOn_MIN/MAX not inside the config's
   range (it would clip); RC_OVERRIDE_TIME > 0 (0 turns the overrides off, -1 never times them out: the
@@ -62,7 +62,7 @@ MIN_FREE_MIB = 200.0  # about an hour of tlog (make soak: ~190 MiB/h with mains 
 RATE_TOLERANCE = 0.01  # the MTi's rate on its own clock: it is exact when configured (1 %)
 GPS_RATE_TOLERANCE = 0.1
 
-# ArduPilot's SERVOn_FUNCTION values the app relies on (facts.md 6; SRV_Channel: k_rcin1 = 51 ... k_rcin16 = 66)
+# ArduPilot's SERVOn_FUNCTION values the app relies on (ArduPilot's SRV_Channel: k_rcin1 = 51 ... k_rcin16 = 66)
 FUNCTION_DISABLED = 0
 FUNCTION_RC_PASSTHRU = 1
 FUNCTION_RCIN1 = 51

@@ -1,7 +1,7 @@
 """A synchronous MAVLink ground-station client for scripts: parameters, missions, commands, vehicle state.
 
-It speaks to the vehicle's ground-station face (issue 9, DESIGN "MAVLink, both faces") the way QGroundControl
-and MAVProxy do (facts.md section 6): it sends its own HEARTBEAT at 1 Hz as a GCS, resends PARAM_SET until the
+It speaks to the vehicle's ground-station face (docs/ground-station.md) the way QGroundControl
+and MAVProxy do: it sends its own HEARTBEAT at 1 Hz as a GCS, resends PARAM_SET until the
 PARAM_VALUE echo arrives, answers the vehicle's MISSION_REQUEST_INT during an upload, resends COMMAND_LONG
 until its COMMAND_ACK. It runs in its own process and blocks while it waits (no asyncio): every wait drains
 the link, so the vehicle state (``GcsClient.state``) stays current whatever the client is doing, and the

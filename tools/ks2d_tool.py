@@ -1,4 +1,4 @@
-"""``hrc-auv ks2d A.csv B.csv``: the two-sample 2D Kolmogorov-Smirnov test of two point sets (SPEC 11)."""
+"""``hrc-auv ks2d A.csv B.csv``: the two-sample 2D Kolmogorov-Smirnov test of two point sets (the paper's test)."""
 
 from __future__ import annotations
 
