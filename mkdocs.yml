@@ -62,6 +62,7 @@ nav:
       - Soak and fuzz: soak-fuzz.md
   - Mathematics: mathematics.md
   - Figures as measured: figures.md
+  - Design notes and experiments: notes.md
   - Architecture: architecture.md
   - Contributing: contributing.md
   - API:
