@@ -12,6 +12,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+# wall s a serial driver waits for bytes already waiting when a read's timer fell due, before it judges the
+# device silent: when the app itself stalled (a loaded machine, a compile), the timer and the bytes that came
+# meanwhile fall due in the same loop turn, and the timer must not win. A loop turn's worth, far below any
+# timeout of the links (partial_frame_timeout_s, stale_timeout_s)
+LATE_BYTES_WAIT_S = 0.01
+
 
 @dataclass(frozen=True, slots=True)
 class DeviceEvent:

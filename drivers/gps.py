@@ -44,7 +44,7 @@ import serial_asyncio_fast
 
 from app.config import Config, GpsLinkConfig
 from app.messages import GpsFix
-from drivers.device_events import DeviceEvent, LinkCounters
+from drivers.device_events import LATE_BYTES_WAIT_S, DeviceEvent, LinkCounters
 from drivers.nmea import GpsFixCombiner, NmeaCounters, NmeaStreamDecoder
 from drivers.uri import Uri, UriError, parse_uri
 
@@ -260,10 +260,16 @@ class GpsDevice:
                 while not self._closing:
                     wait_s = min(byte_deadline - time.monotonic(), self._fix_deadline_s())
                     try:
-                        # asyncio.timeout, not wait_for: no task of its own, so the fix reaches its consumer in the
-                        # loop turn after its bytes (the SITL's lockstep relies on it coming before the next sample)
-                        async with asyncio.timeout(max(0.0, wait_s)):
-                            data = await reader.read(READ_CHUNK_BYTES)
+                        try:
+                            # asyncio.timeout, not wait_for: no task of its own, so the fix reaches its consumer in
+                            # the loop turn after its bytes (the SITL's lockstep relies on it coming before the next
+                            # sample)
+                            async with asyncio.timeout(max(0.0, wait_s)):
+                                data = await reader.read(READ_CHUNK_BYTES)
+                        except TimeoutError:
+                            # the bytes that came while the app itself stalled are judged before the silence
+                            async with asyncio.timeout(LATE_BYTES_WAIT_S):
+                                data = await reader.read(READ_CHUNK_BYTES)
                     except TimeoutError:
                         if time.monotonic() >= byte_deadline:
                             self.stats.stale_timeouts += 1

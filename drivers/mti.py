@@ -45,7 +45,7 @@ import serial_asyncio_fast
 
 from app.config import Config, MtiLinkConfig
 from app.messages import ImuSample
-from drivers.device_events import DeviceEvent, LinkCounters
+from drivers.device_events import LATE_BYTES_WAIT_S, DeviceEvent, LinkCounters
 from drivers.uri import Uri, UriError, parse_uri
 from drivers.xbus import (
     IMU_XDIS,
@@ -114,11 +114,6 @@ class MtiConfigError(Exception):
 
 class _LinkLostError(Exception):
     pass
-
-
-# wall s to take bytes already waiting when a read's timer fell due (_Link.read_frames): a loop iteration's
-# worth, far below any timeout of the link's (partial_frame_timeout_s, stale_timeout_s)
-LATE_BYTES_WAIT_S = 0.01
 
 
 class _Link:

@@ -10,6 +10,7 @@ import asyncio
 import dataclasses
 import logging
 import math
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -232,3 +233,49 @@ def test_sentences_without_a_position_are_a_loss_and_the_next_good_fix_the_retur
     s = dev.stats
     assert (s.stale_timeouts, s.reconnects, s.losses, s.regains) == (0, 0, 1, 1)
     assert any(not f.valid for f in got)  # the fixes without a position still reached the consumer
+
+
+def test_a_stall_of_the_app_itself_is_not_a_silent_receiver(tmp_path: Path) -> None:
+    """GIVEN a driver with stale_timeout_s = 0.3 and a receiver sending a fix every 0.05 s from its own thread
+    WHEN the app's event loop stalls for 0.8 s (a loaded machine, a compile: longer than the stale timeout)
+    while the receiver goes on THEN no loss is declared: the read's timer and the bytes that came meanwhile
+    fall due in the same loop turn, and the bytes are taken before the silence is judged (a loss here would
+    change a lockstep run under load)."""
+    emu = GpsEmulator(tmp_path / "gps0", talker="GN")
+    emu.open()
+    cfg = GpsLinkConfig(reconnect_interval_s=0.05, stale_timeout_s=0.3)
+    dev = GpsDevice(f"serial:{emu.path}:9600", lambda: 5.0, cfg)
+    got: list[GpsFix] = []
+    stop = threading.Event()
+
+    def receiver() -> None:  # a thread: it must go on while the loop is stalled
+        k = 0
+        while not stop.wait(0.05):
+            emu.send(_fix(k))
+            k += 1
+
+    async def consume() -> None:
+        async for fix in dev.fixes():
+            got.append(fix)
+
+    async def scenario() -> None:
+        task = asyncio.create_task(consume())
+        feeder = threading.Thread(target=receiver, daemon=True)
+        try:
+            await _until(lambda: dev.connected, "the first connection")
+            feeder.start()
+            await _until(lambda: len(got) >= 5, "five fixes")
+            time.sleep(0.8)  # the stall: the loop runs nothing, the receiver's bytes queue in the pty
+            n = len(got)
+            await _until(lambda: len(got) >= n + 5, "five fixes after the stall")
+        finally:
+            stop.set()
+            if feeder.is_alive():
+                feeder.join(5.0)
+            dev.close()
+            emu.close()
+            await asyncio.wait_for(task, 5.0)
+
+    asyncio.run(scenario())
+    assert [e.kind for e in dev.events] == [LinkEventKind.UP], dev.events
+    assert (dev.stats.losses, dev.stats.stale_timeouts) == (0, 0)
