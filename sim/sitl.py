@@ -1,6 +1,6 @@
 """The vehicle in software: the harness's world behind byte-exact twins of the MTi, the GPS and the autopilot.
 
-The companion app runs against it unchanged (issue 10 section 1).
+The companion app runs against it unchanged.
 
 ``python -m sim.sitl [--scenario NAME] [--mission FILE | --no-mission] --speed 1|N|max ...`` builds the
 ``sim.world.World`` of one scenario and seed, at rest at the scenario's start (thruster off, no way on, at

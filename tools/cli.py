@@ -33,7 +33,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("tools.simulate", "fly a scenario in-process (plant, sensors, estimators)"),
     "replay": ("tools.replay", "a run's tlog through the vehicle tick: estimates against the log, metrics, plots"),
     "report": ("tools.report", "one run on one page (HTML and Markdown): Table 6, errors, mission, figures"),
-    "evaluate": ("tools.evaluate", "a scenario over many seeds: navigation figures per strategy (SPEC 14)"),
+    "evaluate": ("tools.evaluate", "a scenario over many seeds: navigation figures per strategy against their goals"),
     "campaign": ("tools.campaign", "a grid of evaluate runs (scenarios x seeds x cells) on Dask distributed"),
     "calibrate": ("tools.calibrate", "EM calibration of the MA-INS's Q and R from a tlog"),
     "em-eval": ("tools.em_eval", "EM-calibrated vs data-sheet Q and R on held-out seeds (RMS position ratio)"),

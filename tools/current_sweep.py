@@ -1,7 +1,7 @@
-"""``hrc-auv current-sweep``: the S3 sweep of SPEC 14 / issue 5, the current identified from each source.
+"""``hrc-auv current-sweep``: the S3 sweep (docs/figures.md), the current identified from each source.
 
 For each current speed ``--speeds``, direction ``--directions`` (one per quadrant by default) and seed,
-flies S3 in-process (``sim/harness.py``: 500 rpm, rudder 0.45 rad from 20 s, sea state 2, the SPEC 4
+flies S3 in-process (``sim/harness.py``: 500 rpm, rudder 0.45 rad from 20 s, sea state 2, the sensor model's
 sensors; no estimator runs in the loop) for ``--duration-s`` (default ``mission.current_id_duration_s``),
 and identifies the current from each ``--sources`` exactly as ``hrc-auv identify-current`` does on a tlog
 (``tools.identify_current.identify_source`` on the run's samples: same window, first 20 s of the turn
@@ -35,8 +35,8 @@ from app.config import Config, ConfigError, load_config
 from tools.cli import ToolError
 from tools.identify_current import SETTLE_S, SOURCES, IdentifyError, identify_source, manoeuvre_window
 
-BETA_TOL_DEG = 2.0  # SPEC 14: current direction within 2 deg (S3, GPS)
-SPEED_TOL = 0.10  # SPEC 14 / the paper: V_c within 10 % of the true value
+BETA_TOL_DEG = 2.0  # the goal (docs/figures.md): current direction within 2 deg (S3, GPS)
+SPEED_TOL = 0.10  # the goal, as the paper's: V_c within 10 % of the true value
 MAX_DURATION_S = 7200.0  # mission.current_id_duration_s's bound
 
 
@@ -118,9 +118,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sources", default=",".join(("gps", "model-residual", "ins")),
                    help="position sources, comma-separated (default gps,model-residual,ins)")
     p.add_argument("--beta-tol-deg", type=float, default=BETA_TOL_DEG,
-                   help=f"direction tolerance, deg (default {BETA_TOL_DEG:g}, SPEC 14)")
+                   help=f"direction tolerance, deg (default {BETA_TOL_DEG:g}, the goal)")
     p.add_argument("--speed-tol", type=float, default=SPEED_TOL,
-                   help=f"speed tolerance, fraction of the truth (default {SPEED_TOL:g}, SPEC 14)")
+                   help=f"speed tolerance, fraction of the truth (default {SPEED_TOL:g}, the goal)")
     p.add_argument("--config", default=None, help="vehicle TOML (default config/hrc_auv.toml)")
     p.add_argument("--profile", action="append", default=[], help="config profile to layer (repeatable)")
     p.add_argument("--out", default="out/current_sweep", help="output folder (default out/current_sweep)")

@@ -1,4 +1,4 @@
-"""``hrc-auv em-eval``: EM-calibrated against data-sheet Q and R on held-out seeds (SPEC 14; goal 0.8 or less).
+"""``hrc-auv em-eval``: EM-calibrated against data-sheet Q and R on held-out seeds (docs/figures.md; goal 0.8 or less).
 
 1. Flies the scenario (default S2, the A-to-E mission, closed loop steering on the truth) with each
    ``--train-seeds`` seed and calibrates Q and R by EM on each run, from the same samples a tlog holds

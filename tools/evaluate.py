@@ -1,4 +1,5 @@
-"""``hrc-auv evaluate SCENARIO``: one scenario over many seeds, the navigation figures of SPEC 14 per strategy.
+"""``hrc-auv evaluate SCENARIO``: one scenario over many seeds, the navigation figures per strategy
+against their goals (docs/figures.md).
 
 Every seed is one closed-loop (or open-loop) run of ``sim/harness.py`` with the chosen estimators beside
 the plant, in ``--jobs`` worker processes. For each seed and strategy:
@@ -11,7 +12,7 @@ the plant, in ``--jobs`` worker processes. For each seed and strategy:
 - the final error (end of the run), RMS and max over the whole run (``app/nav/metrics.py``);
 - the MA-INS against the baseline (which has the smaller figure) and the INS alone over the MA-INS;
 - the mission outcome (final state, items reached);
-- with GPS throughout (no gap, S2): the 2D KS test (SPEC 11) of the strategy's positions at the GPS fix
+- with GPS throughout (no gap, S2): the 2D KS test (docs/mathematics.md) of the strategy's positions at the GPS fix
   times against the GPS positions. The estimate taken is the one of the step *before* the fix arrives
   (predicted, not yet corrected by that fix), so the test does not compare the fix with itself. The true
   positions at the same times are tested the same way, as the reference ("truth (ref)"): the simulated
@@ -19,7 +20,7 @@ the plant, in ``--jobs`` worker processes. For each seed and strategy:
   can be told apart from the GPS; a strategy is judged against that.
 
 Aggregates per strategy: median and worst of the figure (m and % of distance), the fraction of seeds on
-which the MA-INS beats the baseline, the INS-alone / MA-INS ratio, KS rejections; the goals of SPEC 14
+which the MA-INS beats the baseline, the INS-alone / MA-INS ratio, KS rejections; the goals
 with what was measured. Writes ``evaluate.json``, ``evaluate.csv`` (a row per seed and strategy) and
 ``evaluate.png`` into ``--out`` (default ``out/evaluate/SCENARIO``), all or nothing.
 
@@ -55,13 +56,13 @@ from tools.simulate import MAX_DURATION_S, build_scenario, mission_summary, nav_
 
 GAP_MIN_S = 30.0  # an interval without GPS this long is a dive, not a dropped fix (GPS runs at 1 Hz)
 SERIES_RATE_HZ = 1.0  # error-against-time samples kept per seed for the plot
-# SPEC 14 (S5, no GPS after the dive; S2 at the surface)
+# the goals (docs/figures.md; S5, no GPS after the dive; S2 at the surface)
 GOAL_PCT_DISTANCE = 1.0
 GOAL_BEAT_FRACTION = 0.8
 GOAL_INS_RATIO = 20.0
 KS_ALPHA = 0.05
-GOAL_KS_THINNED = 0.8  # issue 13: the thinned KS does not reject on at least 80 % of the seeds
-# SPEC 14 (S4: the filter's current speed started off the truth): within 10 % after this long, and the mean
+GOAL_KS_THINNED = 0.8  # the thinned KS does not reject on at least 80 % of the seeds
+# the goals (S4: the filter's current speed started off the truth): within 10 % after this long, and the mean
 # over the second half within this fraction of the truth's, on each seed
 GOAL_CURRENT_FIRST_S = 60.0
 GOAL_CURRENT_MEAN_FRACTION = 0.02
@@ -77,7 +78,7 @@ CSV_COLUMNS: tuple[str, ...] = (
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("evaluate", help="a scenario over many seeds: navigation figures per strategy (SPEC 14)",
+    p = sub.add_parser("evaluate", help="a scenario over many seeds: navigation figures per strategy, the goals",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("scenario", nargs="?", default=None,
                    help="scenario: " + ", ".join(sorted(SCENARIOS)) + " (with --mission: its environment)")
@@ -138,8 +139,8 @@ class SeedJob:
     nav_vc0_mps: float | None = None
     nav_beta_c_deg: float | None = None
     gap_min_s: float = GAP_MIN_S
-    # issue 13: the pre-mission circle flown (its length, s; None: the filters are told the current) and
-    # the AHRS heading calibration: "paper" (none, the vehicle of SPEC 4 with a new curve per run),
+    # the pre-mission circle flown (its length, s; None: the filters are told the current) and
+    # the AHRS heading calibration: "paper" (none, the vehicle of the sensor model with a new curve per run),
     # "off" / "learn" / "earlier-run" (one vehicle per seed: sensors.ahrs.deviation_seed = the seed; its
     # curve not corrected / learnt in this mission's circle / from a circle of an earlier run of it)
     circle_s: float | None = None
@@ -222,7 +223,7 @@ def evaluate_run(res: RunResult, controller: MissionController | None = None, *,
     strategies: dict[str, dict[str, Any]] = {}
     series: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     every = max(1, round(1.0 / (SERIES_RATE_HZ * res.dt_s)))
-    # the thinned KS (issue 9): one fix per decorrelation time of the GPS error (the fixes against the truth)
+    # the thinned KS: one fix per decorrelation time of the GPS error (the fixes against the truth)
     thin = None
     if with_ks:
         from app.runlog import decorrelation_time_s, thin_indices
@@ -617,7 +618,7 @@ def _nees_aggregate(series: Sequence[list[float | None] | None]) -> dict[str, An
 
 
 def goals(agg: dict[str, Any], has_gap: bool, current_goals: bool = False) -> list[dict[str, Any]]:
-    """SPEC 14's goals that apply to this evaluation, each with the measured value and whether it is met
+    """The goals that apply to this evaluation, each with the measured value and whether it is met
     (``current_goals``: S4's, for a run whose filters start off the true current speed)."""
     out: list[dict[str, Any]] = []
     st = agg["strategies"]
@@ -662,7 +663,7 @@ def goals(agg: dict[str, Any], has_gap: bool, current_goals: bool = False) -> li
     if "mains" in st and st["mains"].get("ks_thinned") is not None:
         k = st["mains"]["ks_thinned"]
         out.append({"goal": f"thinned 2D KS of MA-INS against GPS does not reject on >= {100 * GOAL_KS_THINNED:g} % "
-                            "of seeds (issue 13)", "measured": k["not_rejected"] / k["seeds"],
+                            "of seeds", "measured": k["not_rejected"] / k["seeds"],
                     "seeds": f"{k['not_rejected']}/{k['seeds']}", "met": bool(k["not_rejected"] >= GOAL_KS_THINNED *
                                                                               k["seeds"])})
     if "mains" in st and st["mains"].get("nees") is not None:
@@ -822,7 +823,7 @@ def write_report_page(out: Path, report: dict[str, Any]) -> None:
                         "at the fix times as the reference. The GPS error is correlated for about a minute, so "
                         "with thousands of fixes the raw test rejects even the truth; `hrc-auv report` of a single "
                         "run gives the thinned test beside.", ks_rows(report)),
-                Section("Goals (SPEC 14)", rows=goals_rows)]
+                Section("Goals", rows=goals_rows)]
     figures = []
     png = out / "evaluate.png"
     if png.is_file():
@@ -893,7 +894,7 @@ def format_report(report: dict[str, Any]) -> str:
         if own_line is not None:
             lines.append(own_line)
     if report["goals"]:
-        lines += ["", "goals (SPEC 14):"]
+        lines += ["", "goals:"]
         for g in report["goals"]:
             extra = "".join(f", {k} {_fmt(v, '{:.4g}')}" for k, v in g.items() if k not in ("goal", "measured", "met"))
             lines.append(f"  [{'met' if g['met'] else 'NOT met'}] {g['goal']}: measured {_fmt(g['measured'], '{:.4g}')}"

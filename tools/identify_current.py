@@ -1,4 +1,5 @@
-"""``hrc-auv identify-current LOG.tlog``: the sea current from a logged circle manoeuvre (SPEC 10).
+"""``hrc-auv identify-current LOG.tlog``: the sea current from a logged circle manoeuvre
+(docs/mathematics.md, "Current identification").
 
 The manoeuvre is found in the logged actuator commands: the longest stretch of a constant rudder
 (at least ``MIN_RUDDER_RAD``) with the thruster on, less ``--settle-s`` at its start while the turn

@@ -188,7 +188,7 @@ def test_evaluate_tool_aggregates_seeds_into_tables_json_csv_and_png(tmp_path: P
     assert [g["goal"].split()[0] for g in rep["goals"]] == ["MA-INS"] * 4
     assert "NEES" in rep["goals"][3]["goal"] and rep["aggregate"]["strategies"]["mains"]["nees"]["seeds"] == 2
     # and the tables, the CSV (a row per seed and strategy) and the plot are written
-    assert "per seed:" in text and "over seeds" in text and "goals (SPEC 14):" in text
+    assert "per seed:" in text and "over seeds" in text and "goals:" in text
     rows = list(csv.DictReader((out / "evaluate.csv").open()))
     assert [(r["seed"], r["strategy"]) for r in rows] == [(s, n) for s in ("1", "2")
                                                           for n in ("mains", "baseline", "ins")]
@@ -196,7 +196,7 @@ def test_evaluate_tool_aggregates_seeds_into_tables_json_csv_and_png(tmp_path: P
     assert (out / "evaluate.png").stat().st_size > 10_000
     # and --report: the page over the seeds, self-contained, with the plot embedded
     page = (out / "report.html").read_text()
-    assert page.count('src="data:image/png;base64,') == 1 and "Per seed" in page and "Goals (SPEC 14)" in page
+    assert page.count('src="data:image/png;base64,') == 1 and "Per seed" in page and "Goals" in page
     assert "| 2 |" in (out / "report.md").read_text()  # a row of seed 2
 
 
