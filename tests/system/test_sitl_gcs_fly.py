@@ -17,6 +17,20 @@ from tools.sitl import free_udp_port
 
 pytestmark = pytest.mark.slow(s=60)
 SEED = 3
+# The learnt B..E's spread on this seed's 240 s circle (221 one-second bins, 2.3 turns), from a Monte Carlo run
+# once: ``python -m tests.system.circle_fit_mc --wait-s 3 --draws 2000`` (the simulator's AHRS and wave errors
+# drawn afresh 2000 times on the circle this seed flies; its module docstring says why not the fit's own
+# standard errors: on 2.3 turns they are 2-5 times too small, z-scores of sd 5.4, 4.0, 1.9, 2.1). Per term, deg:
+DEV_SD_DEG = (0.0749, 0.0685, 0.0307, 0.0335)  # B, C, D, E; kurtosis within 0.1 of a Gaussian's
+# the same draws' difference between hrc-auv calibrate-heading's window (the whole held rudder) and the vehicle's
+# (from the 20 s settle): overlapping windows, so much smaller than the errors themselves
+TOOL_SD_DEG = (0.0089, 0.0188, 0.0068, 0.0138)
+# Two-sided 4.5 sd per term: 6.8e-6 for a Gaussian; with the Monte Carlo's sd 5 % low (three of its own standard
+# errors, 1.6 % each) 1.8e-5; over the four terms (a union bound) at most 7.2e-5 per check.
+K_SD = 4.5
+# What the Monte Carlo's means leave once the known bias (_on_compass_heading) is taken out: B +0.0028, C +0.0011,
+# D +0.0009, E -0.0001 deg, each within 1.6 of its own standard error; this allows for them
+RESIDUAL_BIAS_DEG = 0.005
 # after a circle manoeuvre the vehicle may point anywhere: one waypoint 400 m from the start leaves it room to
 # turn onto the leg (as the demo's first leg does)
 ONE_LEG = Path(__file__).resolve().parents[1] / "data" / "one_leg.plan"
@@ -56,19 +70,40 @@ def test_a_ground_station_flies_a_waiting_vehicle_and_reads_the_current_identifi
     kept = read_heading_calibration(tmp_path / "sitl" / "heading_calibration.toml")
     true = json.loads((tmp_path / "sitl" / "sim" / "summary.json").read_text())["heading_deviation_coeffs_rad"]
     assert kept.identified == (False, True, True, True, True)
+    # The ground station connects whenever it does (the vehicle waits at rest until then), so the circle flies
+    # a stretch of the seed's error processes that moves from run to run: the allowance is their spread
+    # (DEV_SD_DEG, over connection moments as over draws), not this moment's. Before: max(4 of the fit's
+    # standard errors, 0.05 deg), which 55 % of the Monte Carlo's draws failed (0.060 and 0.063 deg on B seen).
+    want = _on_compass_heading(true)
     for i in range(1, 5):
-        assert abs(kept.coeffs_rad[i] - true[i]) <= max(4.0 * kept.se_rad[i], math.radians(0.05)), (i, kept, true)
+        allowed = math.radians(K_SD * DEV_SD_DEG[i - 1] + RESIDUAL_BIAS_DEG)
+        assert abs(kept.coeffs_rad[i] - want[i]) <= allowed, (i, kept, want)
     # the tool computes the same from the log
     out = tmp_path / "cal"
+    # (the timeout is the machine's, not the tool's: it took over 120 s with two cores shared eight ways)
     cal = subprocess.run(hrc("calibrate-heading", str(tmp_path / "sitl" / "app" / "run.tlog"), "--out", str(out),
-                             "--no-plot"), capture_output=True, text=True, cwd=ROOT, timeout=120)
+                             "--no-plot"), capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert cal.returncode == 0, cal.stderr[-2000:]
     assert "simulator (deg)" in cal.stdout, cal.stdout
     again = read_heading_calibration(out / "heading_calibration.toml")
+    # its window is the whole held rudder, the vehicle's starts after the settle: the two differ by what the
+    # first 20 s add (TOOL_SD_DEG). Before: 2 of the fit's standard errors, which 7.3 % of the draws failed.
     for i in range(1, 5):
-        assert abs(again.coeffs_rad[i] - kept.coeffs_rad[i]) <= 2.0 * kept.se_rad[i], (i, again, kept)
+        allowed = math.radians(K_SD * TOOL_SD_DEG[i - 1])
+        assert abs(again.coeffs_rad[i] - kept.coeffs_rad[i]) <= allowed, (i, again, kept)
     # and the replay of the log learns the same curve at the same sample: the estimates after it are the logged
     rep = subprocess.run(hrc("replay", str(tmp_path / "sitl" / "app" / "run.tlog"), "--check", "--json", "--out",
                              str(tmp_path / "replay"), "--no-plot"), capture_output=True, text=True, cwd=ROOT,
                          timeout=300)
     assert rep.returncode == 0, (rep.stdout[-2000:], rep.stderr[-2000:])
+
+
+def _on_compass_heading(true_rad: list[float]) -> list[float]:
+    """The simulator's curve (a function of the true heading) as the circle's fit sees it: the fit's regressors
+    are the compass heading, which carries the constant A that a circle cannot see, so its harmonics are the
+    true ones turned by A (2A for D, E). On this seed A is -0.92 deg: D and E move by +0.010 and +0.008 deg,
+    B and C by -0.006 and +0.002, as the Monte Carlo's means (-0.003, +0.003, +0.011, +0.008) say."""
+    a = true_rad[0]
+    b, c, d, e = true_rad[1:5]
+    c1, s1, c2, s2 = math.cos(a), math.sin(a), math.cos(2 * a), math.sin(2 * a)
+    return [a, b * c1 + c * s1, c * c1 - b * s1, d * c2 + e * s2, e * c2 - d * s2]
