@@ -1,6 +1,7 @@
 """``hrc-auv sitl --no-mission`` flown by ``hrc-auv gcs fly`` in another process (issue 10): the waiting vehicle
 takes the plan and the parameters over MAVLink, flies the circle manoeuvre, identifies the current onboard and
-reports it in WIND_COV, within 0.05 m/s of the truth's."""
+reports it in WIND_COV, within 0.07 m/s of the truth's (0.013-0.030 m/s measured); it learns the AHRS deviation
+curve on the same circle, within its Monte Carlo spread of the simulator's."""
 
 from __future__ import annotations
 
@@ -29,8 +30,9 @@ TOOL_SD_DEG = (0.0089, 0.0188, 0.0068, 0.0138)
 # errors, 1.6 % each) 1.8e-5; over the four terms (a union bound) at most 7.2e-5 per check.
 K_SD = 4.5
 # What the Monte Carlo's means leave once the known bias (_on_compass_heading) is taken out: B +0.0028, C +0.0011,
-# D +0.0009, E -0.0001 deg, each within 1.6 of its own standard error; this allows for them
+# D +0.0010, E -0.0003 deg, each within 1.7 of its own standard error; this allows for them
 RESIDUAL_BIAS_DEG = 0.005
+CURRENT_ALLOWED_MPS = 0.07  # the WIND_COV current against the truth (the argument beside its assertion)
 # after a circle manoeuvre the vehicle may point anywhere: one waypoint 400 m from the start leaves it room to
 # turn onto the leg (as the demo's first leg does)
 ONE_LEG = Path(__file__).resolve().parents[1] / "data" / "one_leg.plan"
@@ -58,8 +60,14 @@ def test_a_ground_station_flies_a_waiting_vehicle_and_reads_the_current_identifi
     cur = summary["current"]
     tr = truth(tmp_path / "sitl")
     cn, ce = float(tr[-1, TC["current_north_mps"]]), float(tr[-1, TC["current_east_mps"]])
-    # WIND_COV: the water's velocity in NED, from the current the vehicle identified on its circle
-    assert math.hypot(cur["north_mps"] - cn, cur["east_mps"] - ce) < 0.05, (cur, cn, ce)
+    # WIND_COV: the water's velocity in NED, from the current the vehicle identified on its circle. Its error
+    # depends on the stretch of the seed's errors the flight meets, so on when the ground station connected:
+    # the circle began 2.5-3.1 s in on the runs seen (lockstep), where in-process flights of this seed give
+    # 0.013-0.015 m/s. Over eight stretches 3-1000 s apart the error was 0.014-0.030 m/s, per axis (N, E) mean
+    # (+0.013, +0.017), sd (0.007, 0.005); at the 95 % upper bounds of those sd (0.013, 0.010; 7 degrees of
+    # freedom) a Gaussian error passes 0.05 m/s with probability 1e-2 and 0.07 m/s with 4e-5 (6e-6 and below
+    # 1e-7 at the sd as measured). 0.07 m/s still catches a wrong frame or sign (a 0.2 m/s current: 0.28 m/s).
+    assert math.hypot(cur["north_mps"] - cn, cur["east_mps"] - ce) < CURRENT_ALLOWED_MPS, (cur, cn, ce)
     texts = " ".join(t["text"] for t in summary.get("statustexts", []))
     assert "current identified" in texts
     # issue 13: the same circle gave the AHRS deviation curve (compass against gyro), applied from then on and
