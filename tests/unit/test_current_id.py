@@ -125,7 +125,9 @@ def test_gps_noise_with_time_correlation(vc: float, q: int) -> None:
     noise = gps_noise(t, np.random.default_rng(1000 + 10 * q + int(vc * 10)))
     # WHEN the current is identified from the noisy fixes
     r = identify_current(t, n + noise[:, 0], e + noise[:, 1])
-    # THEN direction within 2 deg, speed within 10 %, and the errors within 4 standard errors
+    # THEN direction within 2 deg, speed within 10 %, and the errors within 4 standard errors. Seeded (one noise
+    # draw per case): margins over the twelve cases, worst direction 0.68 deg, speed 1.9 %, |z| 3.09 (speed, 0.2
+    # m/s, second quadrant), line 0.72 deg
     assert abs(dbeta(r.beta_c_deg, beta)) <= 2.0
     assert abs(r.V_c_mps - vc) <= 0.1 * vc
     assert abs(dbeta(r.beta_c_deg, beta)) <= 4.0 * r.beta_c_se_deg
@@ -144,7 +146,8 @@ def test_standard_errors_match_the_scatter_over_seeds() -> None:
         r = identify_current(t, n + noise[:, 0], e + noise[:, 1])
         z_beta.append(dbeta(r.beta_c_deg, beta) / r.beta_c_se_deg)
         z_v.append((r.V_c_mps - 0.2) / r.V_c_se_mps)
-    # THEN error / standard error has a spread near 1 (it was 2.5 with a residual HAC estimate)
+    # THEN error / standard error has a spread near 1 (it was 2.5 with a residual HAC estimate). Seeded: 1.28 for
+    # both, 0.32 inside the band's top
     assert 0.6 < float(np.std(z_beta)) < 1.6
     assert 0.6 < float(np.std(z_v)) < 1.6
 

@@ -82,6 +82,7 @@ def test_wave_channels_have_the_configured_std(sea_state: int) -> None:
     tol = 4.0 * rel_sd
     assert tol < 0.1
     got_var = np.mean(wave**2, axis=0)
+    # seeded: the variances sit -0.08, +1.48 and +1.04 of their sampling sd from 1 (allowed 4), both sea states
     np.testing.assert_allclose(got_var / want**2, 1.0, atol=tol)
     # xh2 is the rate of xh1, so its hour mean is (xh1_end - xh1_0) / T, of order sigma / (omega0 T) = 5e-5 sigma
     assert np.all(np.abs(np.mean(wave, axis=0)) < 0.01 * want)
@@ -120,6 +121,7 @@ def test_current_gauss_markov_has_the_right_mean_and_std_and_stays_in_bounds() -
     a = math.exp(-cur.gauss_markov_mu_per_s * dt)
     # std of the sample mean of an AR(1): sigma sqrt((1 + a) / ((1 - a) n)), with the start at the mean
     sd_mean = cur.gauss_markov_sigma_mps * math.sqrt((1.0 + a) / ((1.0 - a) * n))
+    # seeded: the mean is 0.51 of its sampling sd off, the variance 1.07 (allowed 4 each)
     assert abs(vc.mean() - cur.speed_mps) < 4.0 * sd_mean
     gamma = cur.gauss_markov_sigma_mps**2 * a ** np.arange(5_000)
     sd_var = sample_variance_sd(gamma, n)

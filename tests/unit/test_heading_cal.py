@@ -73,7 +73,11 @@ def test_b_to_e_come_out_within_their_standard_errors_over_a_monte_carlo() -> No
         assert np.all(se[1:] < 0.08 * DEG), se  # a 10-minute circle: hundredths of a degree
         z.extend(((got[1:] - c[1:]) / se[1:]).tolist())
     z_arr = np.array(z)
-    # honest standard errors: the z-scores' spread near 1 (Newey-West on 1 s bins), no gross miss
+    # honest standard errors: the z-scores' spread near 1 (Newey-West on 1 s bins), no gross miss.
+    # Seeded: one outcome per build, so no false failures, only a margin against another machine's last bits:
+    # z sd 1.27 (band 0.6-1.6), 1 of 96 beyond 3.5 (3 would fail), mean +0.07 (allowed 0.4), largest se 0.041 deg
+    # (allowed 0.08). The 1.27 says the fit's standard errors are somewhat small even on 10-minute circles; on the
+    # SITL's 240 s circles far more (tests/system/circle_fit_mc.py)
     assert 0.6 < float(np.std(z_arr)) < 1.6, np.std(z_arr)
     assert float(np.mean(np.abs(z_arr) > 3.5)) < 0.03
     assert abs(float(np.mean(z_arr))) < 0.4

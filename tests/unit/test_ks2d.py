@@ -144,6 +144,8 @@ def test_samples_from_the_same_distribution_do_not_reject() -> None:
     cov = [[4.0, 1.5], [1.5, 2.0]]
     r = ks2d_test(rng.multivariate_normal([0, 0], cov, 500), rng.multivariate_normal([0, 0], cov, 600))
     assert not r.reject and not r.reject_ff
+    # seeded, so it cannot flake: p_ff 0.255 (p_matlab at its 0.2 clip). Unseeded, a true null would fail 5 % of
+    # the time (alpha), which is why the seed stays
     assert r.p_ff > 0.05
 
 
@@ -152,6 +154,7 @@ def test_shifted_samples_reject(shift: tuple[float, float]) -> None:
     rng = np.random.default_rng(5)
     r = ks2d_test(rng.normal(size=(500, 2)), rng.normal(size=(500, 2)) + shift)
     assert r.reject and r.reject_ff
+    # seeded: p_ff 8e-10, 1e-5 and 3e-13 for the three shifts, two decades and more below the threshold
     assert r.p_ff < 1e-3
 
 

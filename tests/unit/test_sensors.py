@@ -198,7 +198,7 @@ def test_accelerometer_biases_and_attitude_and_heading_errors_have_their_configu
     cfg = sensors_cfg().ahrs
     # turn-on bias: one draw per run and axis, over 300 runs (std of the estimate 2.4 %)
     turn_on = np.array([Ahrs(cfg, np.random.default_rng(1000 + s), DT).accel_turn_on_bias_mps2 for s in range(300)])
-    assert turn_on.std() == pytest.approx(cfg.accel_turn_on_bias_mg * 1e-3 * G, rel=0.2)
+    assert turn_on.std() == pytest.approx(cfg.accel_turn_on_bias_mg * 1e-3 * G, rel=0.2)  # seeded: 0.985 of it
     # the Gauss-Markov terms are discretised exactly, so an AHRS stepped at 2 Hz has their statistics:
     # 2 runs of 100 h give 2400 correlation times of the slowest (300 s) term, its std to about 1.5 %
     slow = replace(load_config(), {"sensors": {"ahrs": {"rate_hz": 2.0}}}).sensors.ahrs
@@ -337,7 +337,7 @@ def test_gps_fix_fields() -> None:
         courses.append(fix.course_deg)
     assert np.mean(speeds) == pytest.approx(math.sqrt(2.0), abs=0.01)
     assert np.mean(courses) == pytest.approx(45.0, abs=0.2)
-    assert np.std(speeds) == pytest.approx(cfg.velocity_noise_mps, rel=0.2)
+    assert np.std(speeds) == pytest.approx(cfg.velocity_noise_mps, rel=0.2)  # seeded: 0.975 of it
 
 
 def test_depth_sensor_rate_and_noise() -> None:
@@ -348,8 +348,8 @@ def test_depth_sensor_rate_and_noise() -> None:
     assert len(got) == 20_000 * DT * cfg.rate_hz
     assert [s.t_s for s in got[:3]] == pytest.approx([0.0, 0.1, 0.2])
     z = np.array([s.depth_m for s in got]) - 2.0
-    assert z.std() == pytest.approx(cfg.noise_m, rel=0.1)
-    assert abs(z.mean()) < 4.0 * cfg.noise_m / math.sqrt(len(z))
+    assert z.std() == pytest.approx(cfg.noise_m, rel=0.1)  # seeded: 0.983 of it
+    assert abs(z.mean()) < 4.0 * cfg.noise_m / math.sqrt(len(z))  # seeded: 0.78 of its sd
 
 
 # --------------------------------------------------------------------------------------------------
