@@ -62,7 +62,7 @@ def test_a_ground_station_flies_a_waiting_vehicle_and_reads_the_current_identifi
     cn, ce = float(tr[-1, TC["current_north_mps"]]), float(tr[-1, TC["current_east_mps"]])
     # WIND_COV: the water's velocity in NED, from the current the vehicle identified on its circle. Its error
     # depends on the stretch of the seed's errors the flight meets, so on when the ground station connected:
-    # the circle began 2.5-4.4 s in on the five runs seen (lockstep); in-process flights of this seed at 1-9 s give
+    # the circle began 2.5-5.6 s in on the seven runs seen (lockstep); in-process flights of this seed at 1-9 s give
     # 0.013-0.015 m/s. Over eight stretches 3-1000 s apart the error was 0.014-0.030 m/s, per axis (N, E) mean
     # (+0.013, +0.017), sd (0.007, 0.005); at the 95 % upper bounds of those sd (0.013, 0.010; 7 degrees of
     # freedom) a Gaussian error passes 0.05 m/s with probability 1e-2 and 0.07 m/s with 4e-5 (6e-6 and below
