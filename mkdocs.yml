@@ -63,6 +63,7 @@ nav:
   - Mathematics: mathematics.md
   - Figures as measured: figures.md
   - Design notes and experiments: notes.md
+  - Statistical tests: statistical-tests.md
   - Architecture: architecture.md
   - Contributing: contributing.md
   - API:
