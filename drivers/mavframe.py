@@ -131,7 +131,8 @@ _DECODERS: dict[int, _Decoder | None] = {}
 def _decoder(msgid: int) -> _Decoder | None:
     d = _DECODERS.get(msgid, False)
     if d is False:
-        from pymavlink.dialects.v20 import ardupilotmega as mav2
+        # the dialect with the messages pymavlink leaves out (PROTOCOL_VERSION) registered in it
+        from drivers.mavlink_extra import mavlink as mav2
 
         cls = mav2.mavlink_map.get(msgid)
         d = _DECODERS[msgid] = _Decoder(cls) if cls is not None else None

@@ -23,7 +23,7 @@ MISSION_INT | COMMAND_INT | MAVLINK2 | PARAM_ENCODE_C_CAST (one encoding, as Ard
 from the package version, a uid stable per vehicle name and sysid; no MISSION_FENCE or MISSION_RALLY bit, so
 QGroundControl does not ask for a geofence or rally points (asked anyway, they are empty).
 
-PROTOCOL_VERSION (``app/services/gcs_protocol.py``) on MAV_CMD_REQUEST_MESSAGE (300) and
+PROTOCOL_VERSION (``drivers/mavlink_extra.py``) on MAV_CMD_REQUEST_MESSAGE (300) and
 MAV_CMD_REQUEST_PROTOCOL_VERSION: version 200, min_version 100, max_version 200. QGroundControl asks for it
 on connect (it skips the request for ArduPilot only) and takes a vehicle that refuses it, or does not answer,
 for MAVLink 1: no signing and no extension fields from then on.
@@ -137,7 +137,6 @@ import drivers  # noqa: F401  (sets MAVLINK20 before pymavlink's mavutil is impo
 from app.config import Config
 from app.mission import MissionState, Transition
 from app.params import ParamTable
-from app.services import gcs_protocol as proto
 from app.services import gcs_telemetry as tm
 from app.services.bus import Bus, Topic
 from app.services.gcs_mission import MissionServer, MissionStats
@@ -157,6 +156,7 @@ from app.vehicle import (
     TickOutput,
     VehicleEvent,
 )
+from drivers import mavlink_extra as proto
 from drivers.mavlink_signing import REFUSAL_TEXT, MavlinkSigning, Refusal
 
 # isort: split

@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import drivers  # noqa: F401  (sets MAVLINK20 before pymavlink's mavutil is imported)
-from app.services import gcs_protocol
+from drivers import mavlink_extra
 
 # isort: split
 from pymavlink import mavutil
@@ -202,14 +202,14 @@ class QgcPeer:
         if ardupilot:
             s.skipped = s.ok = True
         else:
-            pv = self.request_message(s, gcs_protocol.MSG_ID_PROTOCOL_VERSION)
+            pv = self.request_message(s, mavlink_extra.MSG_ID_PROTOCOL_VERSION)
             out.max_proto_version = int(pv.max_version) if pv is not None else 100
             self._end(s, ok=pv is not None)
 
         s = self._step(out, "standard_modes")
         index = 1
         while True:
-            modes = self.request_message(s, gcs_protocol.MSG_ID_AVAILABLE_MODES, index)
+            modes = self.request_message(s, mavlink_extra.MSG_ID_AVAILABLE_MODES, index)
             if modes is None or modes.mode_index >= modes.number_modes:
                 break
             index = modes.mode_index + 1
@@ -217,10 +217,10 @@ class QgcPeer:
         self._end(s, ok=s.failure in ("", "command error"))
 
         s = self._step(out, "component_information")
-        meta = self.request_message(s, gcs_protocol.MSG_ID_COMPONENT_METADATA)
+        meta = self.request_message(s, mavlink_extra.MSG_ID_COMPONENT_METADATA)
         if meta is None and s.failure == "command error":
             s.failure = ""
-            meta = self.request_message(s, gcs_protocol.MSG_ID_COMPONENT_INFORMATION)
+            meta = self.request_message(s, mavlink_extra.MSG_ID_COMPONENT_INFORMATION)
         self._end(s, ok=s.failure in ("", "command error"))
 
         s = self._step(out, "parameters")

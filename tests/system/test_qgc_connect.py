@@ -24,9 +24,9 @@ from test_mavlink_link import free_port
 from app.config import load_config
 from app.mission_files import loiter_time, waypoint
 from app.params import ParamTable
-from app.services import gcs_protocol
 from app.services.gcs import GcsService
 from app.vehicle import UploadMission
+from drivers import mavlink_extra
 from drivers.mavlink_signing import MavlinkSigning
 from tests.system.stack import Stack
 from tests.unit.mavlink_loopback import serving
@@ -167,7 +167,7 @@ class _RefusingProtocolVersion(GcsService):
     """The answer before this vehicle had PROTOCOL_VERSION: REQUEST_MESSAGE(300) DENIED."""
 
     def _message_once(self, msg_id: int) -> list[Any] | None:
-        return None if msg_id == gcs_protocol.MSG_ID_PROTOCOL_VERSION else super()._message_once(msg_id)
+        return None if msg_id == mavlink_extra.MSG_ID_PROTOCOL_VERSION else super()._message_once(msg_id)
 
 
 def test_the_peer_tells_the_mavlink1_fallback() -> None:

@@ -107,12 +107,12 @@ def test_protocol_version_message_is_mavlinks() -> None:
     the CRC extra 217 and the 22-byte payload of MAVLink's C library (mavlink_msg_protocol_version.h, which
     QGroundControl is built with), and a frame packed by it is parsed back by pymavlink and by the tlog
     reader."""
-    from app.services import gcs_protocol
+    from drivers import mavlink_extra
     from drivers.mavframe import END, iter_tlog
 
-    cls = gcs_protocol.MAVLink_protocol_version_message
+    cls = mavlink_extra.MAVLink_protocol_version_message
     assert mavlink.mavlink_map[300] is cls and cls.crc_extra == 217 and cls.unpacker.size == 22
-    msg = gcs_protocol.protocol_version()
+    msg = mavlink_extra.protocol_version()
     frame = bytes(msg.pack(mavlink.MAVLink(None, srcSystem=1, srcComponent=1)))
     got = mavlink.MAVLink(None).parse_buffer(frame)
     assert got is not None and len(got) == 1 and got[0].get_type() == "PROTOCOL_VERSION"
@@ -149,14 +149,14 @@ def test_connect_probes_are_refused_at_once_without_text_and_other_ids_with_one(
     (COMPONENT_METADATA, then COMPONENT_INFORMATION) WHEN answered THEN each DENIED at once (its clean "no":
     no waiting for a timeout) and without a STATUSTEXT; a request for another message this vehicle never sends
     is DENIED with one."""
-    from app.services import gcs_protocol
+    from drivers import mavlink_extra
 
     async def scenario() -> None:
         s = Stack(CFG)
         gcs = s.gcs[0]
         async with serving(s.service):
-            for mid, p2 in ((gcs_protocol.MSG_ID_AVAILABLE_MODES, 1), (gcs_protocol.MSG_ID_COMPONENT_METADATA, 0),
-                            (gcs_protocol.MSG_ID_COMPONENT_INFORMATION, 0)):
+            for mid, p2 in ((mavlink_extra.MSG_ID_AVAILABLE_MODES, 1), (mavlink_extra.MSG_ID_COMPONENT_METADATA, 0),
+                            (mavlink_extra.MSG_ID_COMPONENT_INFORMATION, 0)):
                 assert await gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mid, p2, timeout_s=0.5) == \
                     mavlink.MAV_RESULT_DENIED
             await asyncio.sleep(0.1)
@@ -220,3 +220,21 @@ def test_a_system_not_allowed_is_ignored_and_counted() -> None:
         s.close()
 
     run(scenario)
+
+
+def test_a_tlog_reader_that_never_met_the_ground_station_face_reads_protocol_version() -> None:
+    """GIVEN a PROTOCOL_VERSION frame in a tlog record WHEN a fresh process that imports only the tlog reader
+    (``drivers.mavframe``, as decode and replay do) reads it THEN it decodes it (the class pymavlink leaves
+    out is registered by the drivers, not by the ground-station face a reader never imports)."""
+    import subprocess
+    import sys
+
+    from drivers import mavlink_extra
+
+    frame = bytes(mavlink_extra.protocol_version().pack(mavlink.MAVLink(None, srcSystem=1, srcComponent=1)))
+    code = ("import sys; from drivers.mavframe import iter_tlog; "
+            "r = list(iter_tlog(bytes(8) + bytes.fromhex(sys.argv[1]))); "
+            "print(r[0][0].get_type() if r[0][0] is not None else 'bad', r[0][0].max_version if r[0][0] else '')")
+    out = subprocess.run([sys.executable, "-c", code, frame.hex()], capture_output=True, text=True, timeout=60,
+                         check=True).stdout.split()
+    assert out == ["PROTOCOL_VERSION", "200"], out
