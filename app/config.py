@@ -572,6 +572,11 @@ class LogConfig(Section):
     max_total_mib: float = P(0.0, "MiB", "cap on the run folders in runs_dir: at each start the oldest are "
                              "deleted until the rest take at most this (the run starting comes on top); 0: no "
                              "cap", ge=0.0, le=1e8)
+    tlog_time: Literal["fixed", "utc"] = Field(
+        "fixed", description="the run.tlog's record times: fixed, navigation time on 2024-01-01 (the same bytes "
+        "for the same input: the SITL, lockstep); utc, UTC from the system clock and then the GPS, with the "
+        "mapping to navigation time in the log (the vehicle: its log lines up with QGroundControl's and the "
+        "autopilot's). A replay reads the same either way (app/services/recorder.py)")
 
 
 class Config(Section):

@@ -263,7 +263,8 @@ class App:
         gps = GpsDevice.from_config(cfg, nav.nav_clock, on_event=nav.on_gps_event)
         self.devices = (mti, gps)  # their counters go in summary.json
         autopilot.nav_clock = nav.nav_clock
-        recorder = Recorder(bus, self.run_dir / "run.tlog", tick.origin)
+        recorder = Recorder(bus, self.run_dir / "run.tlog", tick.origin, nav_clock=nav.nav_clock,
+                            utc_clock=time.time if cfg.log.tlog_time == "utc" else None)
         viz = None
         if self.rerun is not None and self.rerun.on:
             from app.services.viz import VizService

@@ -3,11 +3,19 @@
 File format, as pymavlink's ``setup_logfile`` writes it: each record is an 8-byte big-endian timestamp
 in microseconds, then one raw MAVLink 2 frame. pymavlink, MAVExplorer and ``tools/replay`` read it.
 
-Time. A record's timestamp is ``TLOG_EPOCH_US + t_s * 1e6``: the navigation timeline placed on a fixed,
-documented date (2024-01-01T00:00:00Z), never the wall clock, so the same input gives the same bytes.
-It is kept to 4 us: pymavlink reads the two low bits of a tlog timestamp as a link number, so they are
-zero, as ``setup_logfile`` writes them. The messages' own ``time_usec`` carry the record timestamp and
-their ``time_boot_ms`` carry ``t_s`` in ms; the reader takes ``t_s`` from the record timestamp.
+Time. A record's timestamp is ``epoch + t_s * 1e6``: the navigation timeline placed on a date. By default
+the epoch is ``TLOG_EPOCH_US``, a fixed, documented date (2024-01-01T00:00:00Z), never the wall clock, so
+the same input gives the same bytes (simulate, the SITL, the golden log). A writer told the UTC of its
+navigation time (``TlogWriter.set_utc``: the vehicle's recorder, from the system clock and then the GPS)
+stamps its records with UTC instead, and says so in the log first: a SYSTEM_TIME from ``COMP_SAMPLES``
+whose ``time_unix_usec`` is the UTC of navigation time ``time_boot_ms`` (the epoch in whole ms: the one
+less the other). Each SYSTEM_TIME holds from its record on (a later one when the mapping moved); the reader
+subtracts the epoch in force, so it reads the same ``t_s`` from either stamping, and a log without one is
+on the fixed epoch. Timestamps are kept to 4 us: pymavlink reads the two low bits of a tlog timestamp as a
+link number (``msg._link``): zero for the project's own records, as ``setup_logfile`` writes them; the
+recorder puts the ground-station link of a link's traffic there (``write_message(link=)``), and the reader
+ignores them. The messages' own ``time_usec`` carry the record timestamp and their ``time_boot_ms`` carry
+``t_s`` in ms; the reader takes ``t_s`` from the record timestamp.
 
 Sources: system ``TLOG_SYSID`` (1). Sensor samples and actuator commands come from component
 ``COMP_SAMPLES`` (191, MAV_COMP_ID_ONBOARD_COMPUTER: the companion computer records them), the
@@ -94,6 +102,8 @@ _PACKERS: dict[Any, FramePacker] = {}
 TLOG_EPOCH_S = 1_704_067_200  # 2024-01-01T00:00:00Z: where t_s = 0 lands in the tlog
 TLOG_EPOCH_US = TLOG_EPOCH_S * 1_000_000
 TLOG_TIME_QUANTUM_US = 4  # the two low bits are pymavlink's link number (setup_logfile clears them)
+TLOG_LINK_MASK = TLOG_TIME_QUANTUM_US - 1
+TLOG_UTC_EPOCH_QUANTUM_US = 1000  # a UTC epoch in whole ms: SYSTEM_TIME's time_boot_ms carries it exactly
 
 TLOG_SYSID = 1
 COMP_SAMPLES = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
@@ -333,6 +343,9 @@ class TlogWriter:
         self._seq: dict[int, int] = {}
         self._text_id = 0
         self.records = 0
+        # the record stamps' epoch less TLOG_EPOCH_US: 0 (the fixed epoch) until set_utc; the messages' content
+        # is built on the fixed epoch either way (time_boot_ms, the t_s remainders), only the stamps move
+        self._shift_us = 0
 
     # -- context manager --------------------------------------------------------------------------
     def __enter__(self) -> TlogWriter:
@@ -356,7 +369,7 @@ class TlogWriter:
         self._mav.seq = self._seq.get(component, 0)
         buf = msg.pack(self._mav)
         self._seq[component] = (self._mav.seq + 1) % 256
-        self._f.write(struct.pack(">Q", us) + buf)
+        self._f.write(struct.pack(">Q", us + self._shift_us) + buf)
         self.records += 1
 
     def _emit(self, us: int, component: int, msg_class: Any, *args: Any) -> None:
@@ -366,19 +379,38 @@ class TlogWriter:
             packer = _PACKERS[msg_class] = FramePacker(msg_class)
         seq = self._seq.get(component, 0)
         self._seq[component] = (seq + 1) % 256
-        self._f.write(_US.pack(us) + packer.pack(seq, TLOG_SYSID, component, *args))
+        self._f.write(_US.pack(us + self._shift_us) + packer.pack(seq, TLOG_SYSID, component, *args))
         self.records += 1
 
-    def write_message(self, t_s: float, msg: Any) -> None:
+    def write_message(self, t_s: float, msg: Any, link: int = 0) -> None:
         """Log any MAVLink message at ``t_s``: a received (or already packed) one byte for byte, with its
-        own source ids; a freshly built one is packed here from COMP_SAMPLES."""
+        own source ids; a freshly built one is packed here from COMP_SAMPLES. ``link`` (0..3) goes in the
+        timestamp's two low bits, where pymavlink reads a tlog record's link number."""
+        if not 0 <= link <= TLOG_LINK_MASK:
+            raise ValueError(f"link {link!r}: a tlog record carries a link number of 0 to {TLOG_LINK_MASK}")
         us = t_s_to_tlog_us(t_s)
         buf = bytes(msg.get_msgbuf())
         if buf:
-            self._f.write(struct.pack(">Q", us) + buf)
+            self._f.write(struct.pack(">Q", us + self._shift_us + link) + buf)
             self.records += 1
         else:
-            self._put(us, msg, COMP_SAMPLES)
+            self._put(us + link, msg, COMP_SAMPLES)
+
+    @property
+    def utc_epoch_s(self) -> float | None:
+        """The UTC of navigation time 0 the records are stamped on (None: the fixed epoch)."""
+        return (TLOG_EPOCH_US + self._shift_us) / 1e6 if self._shift_us else None
+
+    def set_utc(self, t_s: float, utc_s: float) -> None:
+        """From this record on, stamp the records with UTC: navigation time ``t_s`` is ``utc_s`` (s since
+        1970-01-01T00:00:00Z), rounded to the ms. Writes the SYSTEM_TIME that tells a reader (above)."""
+        epoch_us = round((utc_s - t_s) * 1e6 / TLOG_UTC_EPOCH_QUANTUM_US) * TLOG_UTC_EPOCH_QUANTUM_US
+        if not (math.isfinite(t_s) and 0 < epoch_us < 2**63):
+            raise ValueError(f"set_utc(t_s={t_s!r}, utc_s={utc_s!r}): not a time after 1970")
+        self._shift_us = epoch_us - TLOG_EPOCH_US
+        boot_ms = min(max(math.floor(t_s * 1e3), 0), 2**32 - 1)
+        self._emit(t_s_to_tlog_us(t_s), COMP_SAMPLES, mav2.MAVLink_system_time_message,
+                   epoch_us + boot_ms * 1000, boot_ms)
 
     def write_text(self, t_s: float, severity: int, text: str) -> None:
         """A STATUSTEXT line from COMP_SAMPLES (mission transitions, notices, events); longer than 50 bytes it
@@ -402,7 +434,7 @@ class TlogWriter:
         if not self._origin_written:
             o = self._origin
             self._emit(us, COMP_SAMPLES, mav2.MAVLink_gps_global_origin_message,
-                       _deg_e7(o.lat_deg), _deg_e7(o.lon_deg), round(o.alt_m * 1e3), us)
+                       _deg_e7(o.lat_deg), _deg_e7(o.lon_deg), round(o.alt_m * 1e3), us + self._shift_us)
             self._origin_written = True
         return self._origin
 
@@ -418,12 +450,13 @@ class TlogWriter:
         gx, gy, gz = s.gyro_frd_radps
         mx, my, mz = s.mag_frd
         self._emit(us, COMP_SAMPLES, mav2.MAVLink_highres_imu_message,
-                   us, ax, ay, az, gx, gy, gz, mx, my, mz, 0.0, 0.0, 0.0, 0.0, _HIGHRES_FIELDS_ACC_GYRO_MAG, 0)
+                   us + self._shift_us, ax, ay, az, gx, gy, gz, mx, my, mz, 0.0, 0.0, 0.0, 0.0,
+                   _HIGHRES_FIELDS_ACC_GYRO_MAG, 0)
         self._emit(us, COMP_SAMPLES, mav2.MAVLink_attitude_message,
                    ms, s.roll_rad, s.pitch_rad, s.heading_rad, gx, gy, gz)
         qw, qx, qy, qz = s.quat_wxyz
         rest = _rests((s.roll_rad, s.pitch_rad, s.heading_rad, qw, qx, qy, qz))
-        self._emit(us, COMP_SAMPLES, mav2.MAVLink_debug_float_array_message, us, b"mti", ARRAY_MTI2,
+        self._emit(us, COMP_SAMPLES, mav2.MAVLink_debug_float_array_message, us + self._shift_us, b"mti", ARRAY_MTI2,
                    _dfa((*s.free_accel_ned_mps2, *_split_u32(s.status_word), float(s.packet_counter & 0xFFFF),
                          *_split_u32(s.sample_time_fine), *rest, *_t_rest(s.t_s, us))))
         self._emit(us, COMP_SAMPLES, mav2.MAVLink_attitude_quaternion_message,
@@ -436,7 +469,7 @@ class TlogWriter:
         cog = round(fix.course_deg * 100.0) % 36000 if math.isfinite(fix.course_deg) else _UINT16_UNKNOWN
         sats = _SATS_UNKNOWN if fix.num_sats < 0 else min(int(fix.num_sats), 254)
         alt_mm = round(fix.alt_m * 1e3) if math.isfinite(fix.alt_m) else 0
-        self._emit(us, COMP_SAMPLES, mav2.MAVLink_debug_float_array_message, us, b"gps", ARRAY_GPS,
+        self._emit(us, COMP_SAMPLES, mav2.MAVLink_debug_float_array_message, us + self._shift_us, b"gps", ARRAY_GPS,
                    _dfa((*_split3(fix.lat_deg), *_split3(fix.lon_deg), *_t_rest(fix.t_s, us))))
         self._emit(us, COMP_SAMPLES, mav2.MAVLink_gps_raw_int_message,
                    utc_us, fix_type, _deg_e7(fix.lat_deg), _deg_e7(fix.lon_deg), alt_mm,
@@ -450,12 +483,13 @@ class TlogWriter:
 
     def write_command(self, c: ActuatorCommand) -> None:
         us = t_s_to_tlog_us(c.t_s)
-        self._emit(us, COMP_SAMPLES, mav2.MAVLink_debug_float_array_message, us, b"cmd", ARRAY_CMD,
+        self._emit(us, COMP_SAMPLES, mav2.MAVLink_debug_float_array_message, us + self._shift_us, b"cmd", ARRAY_CMD,
                    _dfa(_rests((c.rudder_rad, c.stern_plane_rad, c.thruster_rpm))))
         # the float32 controls are the doubles' top parts (the message rounds them to float32)
         controls = [c.rudder_rad, c.stern_plane_rad, c.thruster_rpm, 1.0 if c.thruster_on else 0.0,
                     0.0, 0.0, 0.0, 0.0]
-        self._emit(us, COMP_SAMPLES, mav2.MAVLink_actuator_control_target_message, us, 0, controls)
+        self._emit(us, COMP_SAMPLES, mav2.MAVLink_actuator_control_target_message, us + self._shift_us, 0,
+                   controls)
 
     def write_truth(self, s: TruthLike) -> None:
         us = t_s_to_tlog_us(s.t_s)
@@ -463,7 +497,7 @@ class TlogWriter:
         lat, lon = origin.to_geodetic(s.north_m, s.east_m)
         ur, vr, wr = (float(x) for x in s.nu_r_mps)
         cn, ce, cd = (float(x) for x in s.current_ned_mps)
-        self._emit(us, COMP_TRUTH, mav2.MAVLink_debug_float_array_message, us, b"truth", ARRAY_TRUTH,
+        self._emit(us, COMP_TRUTH, mav2.MAVLink_debug_float_array_message, us + self._shift_us, b"truth", ARRAY_TRUTH,
                    _dfa((ur, vr, wr, cn, ce, cd, s.wave_heading_rad, s.rudder_rad, s.stern_plane_rad, s.rpm)))
         q = euler_to_quat_wxyz(s.roll_rad, s.pitch_rad, s.heading_rad)
         ax, ay, az = (float(x) for x in s.accel_ned_mps2)
@@ -500,7 +534,7 @@ class TlogWriter:
             self._emit(us, comp, mav2.MAVLink_named_value_float_message, ms, b"cur_dir", e.current_dir_rad)
         x, y = _F2.unpack(_F2.pack(e.north_m, e.east_m))
         # float32 holds north/east to ~0.1 mm at km; the remainders restore them to ~1e-11 m for replay checks
-        self._emit(us, comp, mav2.MAVLink_debug_float_array_message, us, b"nav", ARRAY_NAV2,
+        self._emit(us, comp, mav2.MAVLink_debug_float_array_message, us + self._shift_us, b"nav", ARRAY_NAV2,
                    _dfa((e.u_mps, e.v_mps, e.r_radps, e.heading_rad, e.std_north_m, e.std_east_m, float(e.health),
                          e.current_speed_mps, e.current_dir_rad, e.north_m - x, e.east_m - y)))
         c, s = math.cos(e.heading_rad), math.sin(e.heading_rad)
@@ -597,7 +631,7 @@ def _keeper(streams: Iterable[str] | None) -> Any:
     if unknown:
         raise TlogError(f"unknown tlog stream(s) {', '.join(sorted(unknown))}; known: {', '.join(STREAMS)}, texts")
     ids = mav2
-    samples = {ids.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, ids.MAVLINK_MSG_ID_STATUSTEXT}
+    samples = {ids.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, ids.MAVLINK_MSG_ID_STATUSTEXT, ids.MAVLINK_MSG_ID_SYSTEM_TIME}
     if "imu" in want:
         samples |= {ids.MAVLINK_MSG_ID_HIGHRES_IMU, ids.MAVLINK_MSG_ID_ATTITUDE, ids.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
                     ids.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY}
@@ -654,6 +688,7 @@ def read_tlog(path: str | Path, require: Iterable[str] = (), origin: Origin | No
     in_garbage = False
     step_gps: list[GpsFix] = []
     step_depth: list[DepthSample] = []
+    shift_us = 0  # the epoch in force less TLOG_EPOCH_US: a SYSTEM_TIME of COMP_SAMPLES sets it
     try:
         for msg, end in records:
             if msg is END:
@@ -670,9 +705,12 @@ def read_tlog(path: str | Path, require: Iterable[str] = (), origin: Origin | No
             end_of_good = end
             out.records += 1
             out.message_counts[mtype] += 1
-            us = round(msg._timestamp * 1e6)
-            last_us = us
             sysid, comp = _pending_key(msg)
+            if mtype == "SYSTEM_TIME" and sysid == TLOG_SYSID and comp == COMP_SAMPLES:
+                shift_us = msg.time_unix_usec - msg.time_boot_ms * 1000 - TLOG_EPOCH_US
+            # on the fixed epoch, without the link number: every reading below is the same for either stamping
+            us = (round(msg._timestamp * 1e6) & ~TLOG_LINK_MASK) - shift_us
+            last_us = us
             if sysid != TLOG_SYSID:
                 continue
             group = pending.setdefault((sysid, comp), {})

@@ -358,3 +358,85 @@ def test_mavlink_connection_reads_the_files(tmp_path: Path) -> None:
             assert m.lat_int != 0  # the MAVLink 2 extension fields made it through
     conn.close()
     assert (n_imu, n_sim) == (50, 50)
+
+
+# --------------------------------------------------------------------------------------------------
+# UTC stamping (the vehicle) and link numbers
+# --------------------------------------------------------------------------------------------------
+
+UTC0_S = 1_766_620_800.0  # 2025-12-25T00:00:00Z
+
+
+def write_mixed_utc(path: Path, n: int = 50) -> None:
+    """``write_mixed``'s samples with UTC stamps: from the start, then a second mapping 0.123 s on at k = 25."""
+    with TlogWriter(path, origin=ORIGIN) as w:
+        w.set_utc(0.0, UTC0_S + 3600.5)
+        for k in range(n):
+            t = 0.01 * k
+            if k == 25:
+                w.set_utc(t, UTC0_S + 3600.623 + t)
+            w.write_imu(imu_sample(t, k))
+            w.write_truth(truth_sample(t))
+            if k % 10 == 0:
+                w.write_gps(GpsFix(t_s=t, lat_deg=23.15 + 1e-6 * k, lon_deg=-82.36, fix_quality=1,
+                                   num_sats=8))
+                w.write_depth(DepthSample(t_s=t, depth_m=0.1 * k))
+                w.write_nav(nav_estimate(t, "mains"))
+            w.write_command(ActuatorCommand(t_s=t, thruster_rpm=500.0, rudder_rad=0.1, stern_plane_rad=0.0))
+
+
+def test_a_utc_stamped_log_reads_back_as_the_fixed_epoch_one(tmp_path: Path) -> None:
+    # GIVEN the same samples written on the fixed epoch and stamped with UTC (two mappings)
+    write_mixed(tmp_path / "fixed.tlog")
+    write_mixed_utc(tmp_path / "utc.tlog")
+    # WHEN both are read THEN every sample and time is the same, to the bit
+    a, b = read_tlog(tmp_path / "fixed.tlog"), read_tlog(tmp_path / "utc.tlog")
+    for name in ("imu", "gps", "depth", "commands", "nav", "texts"):
+        assert repr(getattr(a, name)) == repr(getattr(b, name)), name  # repr: NaN fields compare, floats exactly
+    assert [x.t_s for x in a.truth] == [x.t_s for x in b.truth] and len(a.truth) == 50
+    assert b.warnings == [] and b.message_counts["SYSTEM_TIME"] == 2
+
+
+def test_utc_stamps_are_what_pymavlink_and_mavexplorer_show(tmp_path: Path) -> None:
+    from pymavlink import mavutil
+
+    write_mixed_utc(tmp_path / "utc.tlog")
+    conn = mavutil.mavlink_connection(str(tmp_path / "utc.tlog"))
+    stamps: list[tuple[float, str]] = []
+    mappings = []
+    while (m := conn.recv_msg()) is not None:
+        stamps.append((m._timestamp, m.get_type()))
+        if m.get_type() == "SYSTEM_TIME":
+            mappings.append(m.time_unix_usec - 1000 * m.time_boot_ms)
+    conn.close()
+    # the record times are UTC: t_s 0 at 01:00:00.5 on 2025-12-25, then 0.123 s later from the second mapping
+    assert mappings == [round((UTC0_S + 3600.5) * 1e6), round((UTC0_S + 3600.623) * 1e6)]
+    imu = [t for t, k in stamps if k == "HIGHRES_IMU"]
+    assert imu[0] == pytest.approx(UTC0_S + 3600.5, abs=1e-5)
+    assert imu[25] == pytest.approx(UTC0_S + 3600.623 + 0.25, abs=1e-5)
+    assert imu[49] == pytest.approx(UTC0_S + 3600.623 + 0.49, abs=1e-5)
+
+
+def test_a_link_number_goes_in_the_low_bits_and_the_reader_ignores_it(tmp_path: Path) -> None:
+    from pymavlink import mavutil
+    from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+    peer = mav2.MAVLink(None, srcSystem=1, srcComponent=1)
+    path = tmp_path / "l.tlog"
+    with TlogWriter(path) as w:
+        w.set_utc(0.0, UTC0_S)
+        for link in (0, 1, 2, 3):
+            msg = mav2.MAVLink_heartbeat_message(12, 3, 0, 0, 4, 3)
+            msg.pack(peer)
+            w.write_message(1.5, msg, link=link)
+        w.write_gps(GpsFix(t_s=1.5, lat_deg=23.15, lon_deg=-82.36))
+        with pytest.raises(ValueError, match="link 4"):
+            w.write_message(1.5, msg, link=4)
+    conn = mavutil.mavlink_connection(str(path))
+    links = []
+    while (m := conn.recv_match(type="HEARTBEAT")) is not None:
+        links.append((m._link, m._timestamp))
+    conn.close()
+    assert [k for k, _ in links] == [0, 1, 2, 3]
+    assert all(t == pytest.approx(UTC0_S + 1.5, abs=1e-5) for _, t in links)
+    assert read_tlog(path).gps[0].t_s == 1.5
