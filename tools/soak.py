@@ -18,10 +18,14 @@ What is measured, and how:
   construction (``app/nav/kfcore.py`` computes one triangle and mirrors it), so the Cholesky test is the
   whole SPD test. This is the app's own P on every sample, with no replay; a replay (``hrc-auv replay``)
   would give the same estimates bit for bit but holds every estimate in memory, too much for 10 h;
-- the app's memory: VmRSS from ``/proc/PID/status`` every ``--sample-s`` wall seconds; start (the first
-  sample after ``--warmup-min`` simulated minutes), end, growth, growth per simulated hour and the slope of a
-  linear fit (MiB per simulated hour). The SITL's own RSS is shown beside it (not checked: it keeps every
-  answer's time for its summary);
+- the app's memory: VmRSS from ``/proc/PID/status`` every ``--sample-s`` wall seconds; start, end, growth,
+  growth per simulated hour and the slope of a linear fit (MiB per simulated hour), over the samples after
+  the mission's set-up: the circle manoeuvre and the filters' restart with the current it identified, where
+  the app's memory grows once (its fixes, the heading bins, the strategies built again), end when the
+  mission is first seen RUNNING (``setup_end_s``); the window starts ``--warmup-min`` simulated minutes
+  after that (at most a fifth of what is left), so a run of any length measures the steady state. A run
+  that never ends its set-up measures from ``--warmup-min`` after the start (at most a fifth of the run).
+  The SITL's own RSS is shown beside it (not checked: it keeps every answer's time for its summary);
 - the loop latency: the SITL's wall time from writing each answer-asking AHRS sample to the app's answer,
   per window of simulated time (an hour for runs of 2 h or more, else a quarter of the run): p50, p99, and
   the slope of each window's p50 and p99 against simulated time;
@@ -85,7 +89,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="a vehicle parameter for this run (e.g. CID_DURATION_S=60 for a short run)")
     p.add_argument("--sample-s", type=float, default=5.0, help="wall seconds between RSS samples (default %(default)s)")
     p.add_argument("--warmup-min", type=float, default=10.0,
-                   help="simulated minutes before the RSS start (default %(default)s; at most a fifth of the run)")
+                   help="simulated minutes after the mission's set-up (circle manoeuvre, filters' restart) before "
+                   "the RSS start (default %(default)s; at most a fifth of the time left)")
     p.add_argument("--spd-check-every", type=int, default=1,
                    help="the app's nav.spd_check_every for this run (default %(default)s: P tested at every sample)")
     p.add_argument("--max-rss-mib-per-h", type=float, default=1.0,
@@ -237,6 +242,7 @@ class Samples:
     progress: dict[str, Any] = field(default_factory=dict)  # the last progress line
     end: dict[str, Any] | None = None  # the SITL's end event (its summary)
     stopped_by: str = ""
+    setup_end_s: float | None = None  # sim s when the mission was first seen RUNNING: the set-up over
 
 
 def rss_kib(pid: int) -> float:
@@ -360,6 +366,11 @@ def _fly(args: argparse.Namespace, out: Path, plan: Path, profile: Path) -> Samp
                 if st.mission_state is not None:
                     s.last_state, s.armed = st.mission_state.name, st.armed
                     s.states[s.last_state] += 1
+                    if s.setup_end_s is None and s.last_state == "RUNNING":
+                        # the newest simulated time known here: the last progress line's or the last position's
+                        # (the SITL's navigation time is its simulated time)
+                        s.setup_end_s = max(float(s.progress.get("t_s", 0.0)),
+                                            st.position.time_boot_s if st.position is not None else 0.0)
                 if st.position is not None and (not estimates or estimates[-1][0] != st.position.time_boot_s):
                     estimates.append((st.position.time_boot_s,
                                       *origin.to_ned(st.position.lat_deg, st.position.lon_deg)))
@@ -471,21 +482,7 @@ def figures(args: argparse.Namespace, out: Path, s: Samples, wall_s: float) -> d
         info["covariance"]["scan_s"] = round(time.monotonic() - t0, 1)
         info["covariance"]["spd_check_every"] = args.spd_check_every
         info["tlog_mib"] = round(tlog.stat().st_size / MIB, 1)
-    # memory: the app's RSS after the warm-up
-    warm_s = min(args.warmup_min * 60.0, duration_s / 5.0)
-    r = np.array([x for x in s.rss if x[1] >= warm_s and math.isfinite(x[2])]).reshape(-1, 4)
-    mem: dict[str, Any] = {"warmup_s": warm_s, "samples": int(r.shape[0])}
-    if r.shape[0] >= 2:
-        t_h, app_mib, sim_mib = r[:, 1] / 3600.0, r[:, 2] / 1024.0, r[:, 3] / 1024.0
-        span_h = float(t_h[-1] - t_h[0])
-        mem.update({"start_mib": round(float(app_mib[0]), 2), "end_mib": round(float(app_mib[-1]), 2),
-                    "max_mib": round(float(app_mib.max()), 2),
-                    "growth_mib": round(float(app_mib[-1] - app_mib[0]), 2), "span_h": round(span_h, 3),
-                    "growth_mib_per_h": round(float(app_mib[-1] - app_mib[0]) / span_h, 3) if span_h > 0 else None,
-                    "slope_mib_per_h": _round(_fit_slope(t_h, app_mib), 3),
-                    "sitl_start_mib": round(float(sim_mib[0]), 2), "sitl_end_mib": round(float(sim_mib[-1]), 2),
-                    "sitl_slope_mib_per_h": _round(_fit_slope(t_h, sim_mib), 3)})
-    info["memory"] = mem
+    info["memory"] = memory_figures(s.rss, s.setup_end_s, duration_s, args.warmup_min)
     # windows over the time flown (a run cut short, Ctrl-C, still compares whole windows)
     flown_s = float(end.get("sim_time_s") or duration_s) or duration_s
     win, rows = latency_windows(s.latency, min(duration_s, flown_s))
@@ -502,6 +499,28 @@ def figures(args: argparse.Namespace, out: Path, s: Samples, wall_s: float) -> d
         info["nav_error_m"] = {"final": round(float(e[-1, 1]), 2), "at_h": round(float(e[-1, 0]) / 3600.0, 3),
                                "max": round(float(e[:, 1].max()), 2), "median": round(float(np.median(e[:, 1])), 2)}
     return info
+
+
+def memory_figures(rss: list[tuple[float, float, float, float]], setup_end_s: float | None, duration_s: float,
+                   warmup_min: float) -> dict[str, Any]:
+    """The app's RSS figures over the samples (wall s, sim s, app KiB, SITL KiB) from ``warmup_min`` after the
+    set-up's end (at most a fifth of the time left; from the start when the set-up never ended) to the end."""
+    base_s = setup_end_s if setup_end_s is not None else 0.0
+    from_s = base_s + min(warmup_min * 60.0, max(duration_s - base_s, 0.0) / 5.0)
+    r = np.array([x for x in rss if x[1] >= from_s and math.isfinite(x[2])]).reshape(-1, 4)
+    mem: dict[str, Any] = {"setup_end_s": setup_end_s, "warmup_s": from_s - base_s, "from_s": from_s,
+                           "samples": int(r.shape[0])}
+    if r.shape[0] >= 2:
+        t_h, app_mib, sim_mib = r[:, 1] / 3600.0, r[:, 2] / 1024.0, r[:, 3] / 1024.0
+        span_h = float(t_h[-1] - t_h[0])
+        mem.update({"start_mib": round(float(app_mib[0]), 2), "end_mib": round(float(app_mib[-1]), 2),
+                    "max_mib": round(float(app_mib.max()), 2),
+                    "growth_mib": round(float(app_mib[-1] - app_mib[0]), 2), "span_h": round(span_h, 3),
+                    "growth_mib_per_h": round(float(app_mib[-1] - app_mib[0]) / span_h, 3) if span_h > 0 else None,
+                    "slope_mib_per_h": _round(_fit_slope(t_h, app_mib), 3),
+                    "sitl_start_mib": round(float(sim_mib[0]), 2), "sitl_end_mib": round(float(sim_mib[-1]), 2),
+                    "sitl_slope_mib_per_h": _round(_fit_slope(t_h, sim_mib), 3)})
+    return mem
 
 
 def _round(v: float | None, nd: int) -> float | None:
@@ -571,8 +590,11 @@ def table(info: dict[str, Any]) -> str:
         rows.append((f"covariance {name}", f"{c['estimates']} estimates, Cholesky every "
                      f"{cov.get('spd_check_every')} sample(s): repairs {c['repairs']}, bad std {c['bad_std']}, "
                      f"std {_fmt(_round(c['std_min_m'], 3))}..{_fmt(_round(c['std_max_m'], 3))} m"))
-    rows.append(("app RSS", f"{_fmt(mem.get('start_mib'))} -> {_fmt(mem.get('end_mib'))} MiB after "
-                 f"{mem['warmup_s'] / 60.0:g} min (max {_fmt(mem.get('max_mib'))}): growth "
+    setup = mem.get("setup_end_s")
+    after = (f"the set-up (RUNNING at {setup / 3600.0:.3g} h) + {mem['warmup_s'] / 60.0:.3g} min"
+             if setup is not None else f"{mem['warmup_s'] / 60.0:.3g} min (the set-up never ended)")
+    rows.append(("app RSS", f"{_fmt(mem.get('start_mib'))} -> {_fmt(mem.get('end_mib'))} MiB from "
+                 f"{mem['from_s'] / 3600.0:.3g} h, after {after} (max {_fmt(mem.get('max_mib'))}): growth "
                  f"{_fmt(mem.get('growth_mib'))} MiB over {_fmt(mem.get('span_h'))} h = "
                  f"{_fmt(mem.get('growth_mib_per_h'))} MiB/h; fit slope "
                  f"{_fmt(mem.get('slope_mib_per_h'))} MiB/h ({mem['samples']} samples)"))
@@ -635,7 +657,9 @@ def plot(path: Path, s: Samples, info: dict[str, Any]) -> None:
     if r.size:
         ax[0].plot(r[:, 1] / 3600.0, r[:, 2] / 1024.0, label="app")
         ax[0].plot(r[:, 1] / 3600.0, r[:, 3] / 1024.0, label="SITL", alpha=0.6)
-        ax[0].axvline(info["memory"]["warmup_s"] / 3600.0, color="grey", ls=":", label="warm-up end")
+        if info["memory"].get("setup_end_s") is not None:
+            ax[0].axvline(info["memory"]["setup_end_s"] / 3600.0, color="grey", ls="--", label="set-up end")
+        ax[0].axvline(info["memory"]["from_s"] / 3600.0, color="grey", ls=":", label="RSS window start")
     ax[0].set_ylabel("RSS, MiB")
     ax[0].legend(loc="best")
     ax[0].set_title(f"soak: {info['hours']:g} h simulated in lockstep, seed {info['seed']} "

@@ -12,6 +12,9 @@ import copy
 import json
 import math
 import subprocess
+import sys
+import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +24,7 @@ from app.config import load_config
 from app.messages import NavEstimate, NavHealth
 from drivers.tlog import TlogWriter
 from tests.system.stack import ROOT, hrc
-from tools.soak import checks, scan_nav_health, soak_plan, table
+from tools.soak import checks, memory_figures, rss_kib, scan_nav_health, soak_plan, table
 
 pytestmark = pytest.mark.slow(s=25)  # one short lockstep run and its checks
 HOURS = 0.02  # 72 s simulated: about 6 s of flying at lockstep speed, the rest is the two processes starting
@@ -62,6 +65,12 @@ def test_a_short_soak_prints_its_table_and_passes(soaked: tuple[Path, subprocess
         assert c["estimates"] > 0.9 * HOURS * 3600.0 * 100 and c["repairs"] == 0 and c["bad_std"] == 0
     mem = info["memory"]
     assert mem["samples"] >= 3 and 20.0 < mem["start_mib"] < 2000.0 and math.isfinite(mem["slope_mib_per_h"])
+    # the RSS is measured after the set-up: the 30 s circle and the filters' restart (RUNNING at 31 s, seen
+    # by the watcher within a position report's and a heartbeat's period of wall time, a few simulated s),
+    # then the warm-up (12 s asked, capped at a fifth of the time left)
+    assert 25.0 <= mem["setup_end_s"] < 50.0
+    assert mem["from_s"] == pytest.approx(mem["setup_end_s"] + min(12.0, (HOURS * 3600.0 - mem["setup_end_s"]) / 5))
+    assert min(r["sim_s"] for r in info["samples"]["rss"] if r["sim_s"] >= mem["from_s"]) >= mem["from_s"]
     lat = info["latency"]
     assert lat["windows"] and lat["first"]["n"] > 0 and 0 < lat["first"]["p50_ms"] <= lat["first"]["p99_ms"]
     assert info["answer_timeouts"] == 0 and info["app"]["bus_drops"] == 0 and info["tlog_mib"] > 0
@@ -119,3 +128,90 @@ def test_the_soak_plan_outlasts_the_hours_asked() -> None:
     # 1.9 m/s through the water and 0.2 m/s of current: at most 2.1 m/s over ground, 75.6 km in 10 h
     legs = len(plan.items) - 1
     assert legs * 3200.0 / 4 > 10 * 3600 * 2.1 and len(plan.items) < 1000  # the upload limit of the GCS face
+
+
+# a stand-in for the app: its memory grows once at its set-up (40 MiB, written so that it is resident), then
+# stays (healthy) or grows by 256 KiB every 50 ms (a leak); it says when the set-up is over
+CHILD = """
+import sys, time
+time.sleep(0.5)
+keep = [b"\\x01" * (40 << 20)]
+print("set up", flush=True)
+end = time.monotonic() + float(sys.argv[2])
+while time.monotonic() < end:
+    if sys.argv[1] == "leak":
+        keep.append(b"\\x01" * (256 << 10))
+    time.sleep(0.05)
+print("done", flush=True)  # then killed: what it frees on its way out is not its memory in the run
+time.sleep(60)
+"""
+SIM_PER_WALL = 600.0  # the stand-ins' "simulated" seconds per wall second: 3 s of wall are half an hour
+RUN_WALL_S = 3.0
+
+
+def _rss_series(kinds: tuple[str, ...]) -> dict[str, tuple[list[tuple[float, float, float, float]], float]]:
+    """Each stand-in's RSS samples as the soak keeps them (wall s, sim s, KiB, KiB) from its start, with the soak's
+    own rss_kib every 50 ms, and its set-up's end (sim s)."""
+    t0 = time.monotonic()
+    procs = {k: subprocess.Popen([sys.executable, "-c", CHILD, k, str(RUN_WALL_S)], stdout=subprocess.PIPE,
+                                 text=True) for k in kinds}
+    setup: dict[str, float] = {}
+    done: set[str] = set()
+
+    def said(k: str, p: subprocess.Popen[str]) -> None:
+        assert p.stdout is not None
+        if p.stdout.readline().strip() == "set up":  # written after the set-up's allocation
+            setup[k] = (time.monotonic() - t0) * SIM_PER_WALL
+        if p.stdout.readline().strip() == "done":
+            done.add(k)
+
+    readers = [threading.Thread(target=said, args=kp, daemon=True) for kp in procs.items()]
+    for r in readers:
+        r.start()
+    try:
+        rss: dict[str, list[tuple[float, float, float, float]]] = {k: [] for k in kinds}
+        while len(done) < len(kinds) and all(p.poll() is None for p in procs.values()) \
+                and time.monotonic() - t0 < RUN_WALL_S + 30.0:
+            now = time.monotonic()
+            for k, p in procs.items():
+                kib = rss_kib(p.pid)
+                if math.isfinite(kib) and k not in done:
+                    rss[k].append((now, (now - t0) * SIM_PER_WALL, kib, kib))
+            time.sleep(0.05)
+        assert set(setup) == set(kinds) and done == set(kinds), (setup, done)
+        return {k: (rss[k], setup[k]) for k in kinds}
+    finally:
+        for p in procs.values():
+            p.kill()
+            p.wait()
+        for r in readers:
+            r.join(timeout=5.0)
+
+
+def test_the_rss_check_passes_a_set_up_and_fails_a_real_leak(
+        soaked: tuple[Path, subprocess.CompletedProcess[str]]) -> None:
+    # GIVEN two processes that grow by 40 MiB at their set-up, one of them leaking 5 MiB per wall second after it
+    out, _ = soaked
+    good = json.loads((out / "soak.json").read_text())
+    series = _rss_series(("healthy", "leak"))
+    duration_s = RUN_WALL_S * SIM_PER_WALL
+
+    def judged(kind: str, after_setup: bool) -> tuple[dict[str, Any], set[str]]:
+        rss, setup_s = series[kind]
+        mem = memory_figures(rss, setup_s if after_setup else None, duration_s, warmup_min=0.0)
+        info = {**good, "memory": mem}
+        return mem, {c["check"] for c in checks(_args(max_rss_mib_per_h=1.0), info) if not c["ok"]}
+
+    # WHEN the soak's memory figures and checks judge them (1 MiB per simulated hour, the soak's default)
+    healthy, failed_healthy = judged("healthy", after_setup=True)
+    leak, failed_leak = judged("leak", after_setup=True)
+    from_start, failed_from_start = judged("healthy", after_setup=False)
+    # THEN the healthy one passes: measured after its set-up it does not grow
+    assert healthy["samples"] >= 10 and failed_healthy == set(), healthy
+    assert abs(healthy["slope_mib_per_h"]) <= 1.0
+    # the leak fails, at about the rate it leaks (5 MiB per wall s is 30 MiB per "simulated" hour)
+    assert failed_leak == {"app RSS slope, MiB per sim h"}, leak
+    assert 10.0 < leak["slope_mib_per_h"] < 60.0 and leak["growth_mib"] > 5.0
+    # and the set-up's own growth is why the window starts after it: measured from the start, the healthy
+    # process's 40 MiB would fail it too
+    assert failed_from_start == {"app RSS slope, MiB per sim h"} and from_start["slope_mib_per_h"] > 10.0
