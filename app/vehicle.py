@@ -41,6 +41,7 @@ MAV_SEVERITY numbers (a test pins them to pymavlink's).
 from __future__ import annotations
 
 import math
+from array import array
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from dataclasses import replace as dc_replace
@@ -68,6 +69,7 @@ from app.pilot import Pilot
 # A fix or depth reading goes with the first AHRS sample whose t_s is at least its own, less this (the
 # sensors' clocks are sampled on the same 10 kHz timeline; this absorbs float rounding of k * dT).
 PLACEMENT_TOL_S = 1e-9
+LEG_COLUMNS = 7  # a straight-leg row: t, heading, u, v, GPS vN, vE, the filtered rate
 
 
 class Outcome(IntEnum):
@@ -263,7 +265,9 @@ class VehicleTick:
         self.heading_curve: DeviationCurve = heading_cal if heading_cal is not None else DeviationCurve()
         self._turn: TurnAccumulator | None = None  # the raw samples of the circle flying now
         self._turn_start_s = math.nan
-        self._legs: list[tuple[float, ...]] = []  # per fix while RUNNING: t, heading, u, v, GPS vN, vE, r est
+        # per fix while RUNNING: t, heading, u, v, GPS vN, vE, r est, flat in doubles (56 bytes a fix where a
+        # tuple of floats took ~300: a long mission's soak reads the list's growth in the app's RSS)
+        self._legs = array("d")
         self._legs_state_was_running = False
         gps = cfg.sensors.gps
         self.origin = origin or Origin(gps.origin_lat_deg, gps.origin_lon_deg)
@@ -579,14 +583,14 @@ class VehicleTick:
             # under way only: stopped, the speed through the water says nothing of the heading (the full stop)
             if math.isfinite(fix.speed_mps) and math.isfinite(fix.course_deg) and est.u_mps > 0.5 * self.cfg.nav.u0_mps:
                 c = math.radians(fix.course_deg)
-                self._legs.append((t, imu.heading_rad, est.u_mps, est.v_mps, fix.speed_mps * math.cos(c),
+                self._legs.extend((t, imu.heading_rad, est.u_mps, est.v_mps, fix.speed_mps * math.cos(c),
                                    fix.speed_mps * math.sin(c), est.r_radps))  # the filtered rate: a raw
                 # gyro sample has 0.3 deg/s of noise at 100 Hz, the straight-leg threshold's size
         if self._legs and state is not None and state != MissionState.RUNNING and self._legs_state_was_running:
             offset = self._learn_offset(learnt or self.heading_curve)
             if offset is not None:
                 learnt = offset
-            self._legs = []
+            self._legs = array("d")
         self._legs_state_was_running = state == MissionState.RUNNING
         self.t_s = t
         self.last_imu = imu
@@ -613,7 +617,7 @@ class VehicleTick:
             self.notice(Severity.INFO, "heading offset A not learnt on this mission: the deviation's B..E are not "
                         "calibrated yet (the circle manoeuvre learns them)")
             return None
-        cols = np.array(self._legs, dtype=float).T
+        cols = np.array(self._legs, dtype=float).reshape(-1, LEG_COLUMNS).T
         t, psi, u, v, vn, ve, r = cols
         legs = straight_legs(t, r, max_rate_radps=math.radians(hc.leg_max_rate_degps), min_leg_s=hc.leg_min_s)
         try:

@@ -103,7 +103,7 @@ class NavService:
         self.heading_store: Path | None = None  # where a deviation curve learnt in a circle is kept (App)
         self.stats = NavStats()
         self._imu_q: asyncio.Queue[ImuSample] = asyncio.Queue(maxsize=IMU_QUEUE_SAMPLES)
-        self.imu_arrivals: deque[float] = deque(maxlen=IMU_ARRIVALS_KEPT)  # monotonic, as the driver gave them
+        self.imu_arrivals = ArrivalRing(IMU_ARRIVALS_KEPT)  # monotonic, as the driver gave them
         self._gps_in: list[GpsFix] = []
         # the autopilot's pressure straight from its link (offered as each datagram is read, not through the
         # driver's receive task): stamped with the last sample's time when the next sample is stepped, so in
@@ -439,12 +439,44 @@ class NavService:
             self.say(Severity.INFO, f"GPS {kind}" + (f": {ev.detail}" if ev.detail else ""))
 
 
-def period_stats_ms(arrivals: deque[float] | list[float]) -> dict[str, float | int] | None:
+class ArrivalRing:
+    """The last ``size`` arrival times, oldest first from ``ordered()``. Its memory is taken, and written, once at
+    the start: a deque of Python floats grew by 32 bytes a sample until full (11 MiB over the first hour at
+    100 Hz), which a soak's RSS slope reads as a leak; here it is 8 bytes a sample, resident from the start."""
+
+    def __init__(self, size: int) -> None:
+        import numpy as np
+
+        if size < 1:
+            raise ValueError(f"ArrivalRing size {size}: must be >= 1")
+        self._a = np.full(size, np.nan)  # full, not zeros: the pages are written now, not as the ring fills
+        self._next = 0
+        self._n = 0
+
+    def append(self, t: float) -> None:
+        self._a[self._next] = t
+        self._next = (self._next + 1) % self._a.size
+        self._n = min(self._n + 1, self._a.size)
+
+    def __len__(self) -> int:
+        return self._n
+
+    def ordered(self) -> Any:
+        """The times kept, oldest first (a numpy array)."""
+        import numpy as np
+
+        if self._n < self._a.size:
+            return self._a[:self._n].copy()
+        return np.concatenate((self._a[self._next:], self._a[:self._next]))
+
+
+def period_stats_ms(arrivals: ArrivalRing | deque[float] | list[float]) -> dict[str, float | int] | None:
     """The AHRS period as the app received it (differences of successive arrivals): p50, p1, p99, max, ms."""
     import numpy as np
 
     if len(arrivals) < 3:
         return None
-    d = np.diff(np.asarray(arrivals, dtype=float)) * 1e3
+    times = arrivals.ordered() if isinstance(arrivals, ArrivalRing) else np.asarray(arrivals, dtype=float)
+    d = np.diff(times) * 1e3
     return {"n": int(d.size), "p1": round(float(np.percentile(d, 1)), 3), "p50": round(float(np.percentile(d, 50)), 3),
             "p99": round(float(np.percentile(d, 99)), 3), "max": round(float(d.max()), 3)}
