@@ -51,7 +51,7 @@ from app.geo import Origin
 from app.services.bus import Bus, Topic
 from app.services.status import AppliedEvent, GcsTraffic
 from app.vehicle import Notice, TickOutput
-from drivers.tlog import TLOG_LINK_MASK, TlogWriter
+from drivers.tlog import TLOG_EPOCH_S, TLOG_LINK_MASK, TlogWriter
 
 log = logging.getLogger(__name__)
 
@@ -111,7 +111,9 @@ class Recorder:
         self.utc_clock = utc_clock
         self.nav_clock = nav_clock
         self.utc_source = ""  # "", "system clock", "GPS"
-        if utc_clock is not None:
+        # a system clock before the fixed epoch's date has not been set (a board without a real-time clock,
+        # before NTP): its time is no UTC, the records stay on the fixed epoch until the GPS gives one
+        if utc_clock is not None and utc_clock() >= TLOG_EPOCH_S:
             self._stamp_utc(0.0, utc_clock(), "system clock")  # what comes before the first sample: t_s 0 is now
         # one queue in publish order: an event is logged between the samples it came between
         self._sub = bus.subscribe_merged(self.TOPICS, "recorder", RECORD_QUEUE)
@@ -218,8 +220,8 @@ class Recorder:
         """A new stamping before this step's records when it gives one: the first sample's (navigation time
         starts where the AHRS's does), then each valid fix's."""
         assert self.utc_clock is not None
-        epoch = self.writer.utc_epoch_s
-        assert epoch is not None  # set at the start
+        # the stamping in force; without one (no clock set), the fixed epoch's day for the fixes' dates
+        epoch = self.writer.utc_epoch_s or float(TLOG_EPOCH_S)
         if self.samples == 0 and self.utc_source == "system clock":
             now_t = self.nav_clock() if self.nav_clock is not None else rec.imu.t_s
             if not math.isfinite(now_t):

@@ -206,3 +206,22 @@ def test_a_fix_near_midnight_takes_the_day_nearest_the_clock(tmp_path: Path) -> 
     _, msgs = statustexts(path)
     last = [m for m in msgs if m.get_type() == "SYSTEM_TIME"][-1]
     assert (last.time_unix_usec - 1000 * last.time_boot_ms) / 1e6 == pytest.approx(UTC0_S - 1.0 - 11.0, abs=1e-3)
+
+
+def test_a_clock_never_set_leaves_the_fixed_epoch_until_the_gps(tmp_path: Path) -> None:
+    # a board without a real-time clock before NTP: 1970 plus its uptime
+    bus = Bus()
+    path = tmp_path / "run.tlog"
+    rec = Recorder(bus, path, ORIGIN, utc_clock=lambda: 42.0, nav_clock=lambda: 5.0)
+    step(bus, 5.0)
+    step(bus, 6.0, gps=(GpsFix(t_s=6.0, lat_deg=23.15, lon_deg=-82.36, fix_quality=1, utc_time_s=36000.0),))
+    step(bus, 7.0)
+    rec.close()
+    _, msgs = statustexts(path)
+    hr = [m._timestamp for m in msgs if m.get_type() == "HIGHRES_IMU"]
+    assert hr[0] == pytest.approx(1_704_067_200.0 + 5.0, abs=1e-5)  # the fixed epoch, no system-clock stamping
+    st = [m for m in msgs if m.get_type() == "SYSTEM_TIME"]
+    assert len(st) == 1  # the GPS's: navigation time 6 s is 10:00:00
+    assert (st[0].time_unix_usec - 1000 * st[0].time_boot_ms) % 86_400_000_000 == (36_000 - 6) * 1_000_000
+    assert hr[2] == pytest.approx(1_704_067_200.0 + 36000.0 + 1.0, abs=1e-5)  # 10:00:01, on the fixed epoch's day
+    assert [g.t_s for g in read_tlog(path).gps] == [6.0]
