@@ -13,10 +13,11 @@ byte for byte with their own ids (``Topic.GCS``), stamped with the navigation ti
 
 Ground-station traffic, once each. The ground-station face sends a copy of a message to every link (its
 telemetry, its STATUSTEXTs); the log holds it once. A message sent on several links at once (the same frame
-but for the link's sequence number and signature, within one sample) is recorded once with link number 0 in
-its record's time (pymavlink's ``msg._link``); a message sent on one link (an answer to that link's request,
-or every message when there is one link) and a message received carry that link's number, 1 to 3 (the
-fourth link and later share 3), and the first record of each link is a STATUSTEXT "ground station N: URI".
+but for the link's sequence number and signature, the copies sent back to back with nothing else between)
+is recorded once with link number 0 in its record's time (pymavlink's ``msg._link``); a message sent on one
+link (an answer to that link's request, or every message when there is one link) and a message received
+carry that link's number, 1 to 3 (the fourth link and later share 3), and the first record of each link is
+a STATUSTEXT "ground station N: URI".
 A STATUSTEXT that only repeats a notice the log holds already (``Topic.NOTICE``: the face says every notice
 to the ground stations) is not recorded again.
 
