@@ -62,7 +62,8 @@ def test_three_links_give_each_statustext_once(tmp_path: Path) -> None:
     assert all(any(t.endswith(f":{p}") for t in named) for p in ports)
     # no message of the face twice at one record time (the copies per link), heartbeats on link number 0
     assert max(face.values()) == 1, [k for k, v in face.items() if v > 1][:5]
-    assert links[("HEARTBEAT", 0)] > 10 and not any(k[0] == "HEARTBEAT" and k[1] for k in links)
+    # (1 Hz of wall time: a few in a lockstep run of 40 simulated s)
+    assert links[("HEARTBEAT", 0)] >= 1 and not any(k[0] == "HEARTBEAT" and k[1] for k in links)
     c = read_tlog(path, streams=("texts", "gps"))
     notices = Counter(t for _, _, t in c.texts)
     assert notices and max(notices.values()) == 1, notices.most_common(3)
