@@ -1,6 +1,6 @@
-"""The S3 sweep of SPEC 14 / issue 5: the sea current identified from the circle manoeuvre, in-process.
+"""The S3 sweep (docs/figures.md): the sea current identified from the circle manoeuvre, in-process.
 
-GIVEN S3 (500 rpm, rudder 0.45 rad from 20 s, sea state 2, the SPEC 4 GPS error) flown for the configured
+GIVEN S3 (500 rpm, rudder 0.45 rad from 20 s, sea state 2, the simulated GPS error) flown for the configured
 circle (``mission.current_id_duration_s``) with V_c 0.1, 0.2 and 0.3 m/s and one direction per quadrant,
 one seed each, WHEN the current is identified as ``hrc-auv identify-current`` does (``tools.current_sweep``
 on the run's samples), THEN from GPS beta_c is within 2 deg and V_c within 10 % of the truth (the mean
@@ -51,7 +51,7 @@ def sweep(cfg: Config, runs: list[Any]) -> list[SweepRow]:
 
 def test_the_heading_deviation_curve_comes_out_of_each_circle_within_its_standard_errors(
         cfg: Config, runs: list[Any]) -> None:
-    """Issue 13: the same circles give the AHRS's deviation curve (compass against gyro, as the vehicle
+    """The same circles give the AHRS's deviation curve (compass against gyro, as the vehicle
     tick computes it when CURRENT_ID ends): B..E against the simulator's drawn ones, and the residual after
     the correction. A (a constant) is not observable from a turn."""
     from tools.calibrate_heading import curve_from_samples

@@ -1,8 +1,8 @@
-"""EM-calibrated against data-sheet Q and R on held-out seeds (SPEC 14), in-process, on S1's first 400 s.
+"""EM-calibrated against data-sheet Q and R on held-out seeds (docs/figures.md), in-process, on S1's first 400 s.
 
-What is asserted is what this simulator supports (the full figure, on S2, is ``hrc-auv em-eval``, in the
-issue note): the calibration generalises in likelihood, with GPS it makes the filter's position better,
-and without GPS (dead reckoning) it does not make it worse. SPEC 14's goal (ratio 0.8) is not asserted:
+What is asserted is what this simulator supports (the full figure, on S2, is ``hrc-auv em-eval``, in
+docs/figures.md): the calibration generalises in likelihood, with GPS it makes the filter's position better,
+and without GPS (dead reckoning) it does not make it worse. The goal (ratio 0.8) is not asserted:
 here it measured about 0.93 with GPS, 0.85 on S2.
 """
 

@@ -1,6 +1,6 @@
 """S2 a-to-e flown in closed loop steering on the MA-INS estimate, as the vehicle flies it: the app's mission,
 guidance and autopilot against the plant with the environment (current 0.2 m/s to 100 deg, sea state 2) and
-the sensor models in the loop, and the multi-seed evaluation of issue 4 on that run (S5's dive against the INS
+the sensor models in the loop, and the multi-seed evaluation (docs/campaigns.md) on that run (S5's dive against the INS
 alone is in test_evaluate_s5.py); ``hrc-auv evaluate``'s per-seed records, aggregates, tables and files on
 tiny runs. (One 40 min flight serves the mission, guidance and evaluation tests: ``make test`` flies it once.)"""
 
@@ -32,7 +32,7 @@ def s2_on_mains(cfg: Config) -> tuple[MissionController, SeedResult, RunResult]:
     mc = MissionController(cfg, sc, steer_on="mains")
     h = Harness(cfg, sc, seed=1, nav=["mains", "baseline"], controller=mc)
     # a vehicle whose circle has calibrated B..E (here the simulator's own, to 0.02 deg as a circle gives
-    # them): at the end of the mission the tick learns A from the straight legs (issue 13)
+    # them): at the end of the mission the tick learns A from the straight legs
     true = h.world.sensors.ahrs.deviation_coeffs_rad
     h.tick.heading_curve = DeviationCurve(coeffs_rad=(0.0, *map(float, true[1:])),
                                           se_rad=(math.inf,) + (math.radians(0.02),) * 4,
@@ -85,7 +85,7 @@ def test_s2_ks_of_the_positions_at_the_fix_times_against_gps(s2_on_mains) -> Non
         assert ks["n1"] == ks["n2"] >= 2400 and 0.0 <= ks["D"] <= 1.0
     # and the baseline, which follows the GPS closely, is not told apart from it. (Measured on this seed:
     # the MA-INS rejects, D ~0.09, p ~1e-8, and so does the truth itself, D ~0.07, p ~0.001: the GPS error
-    # is a slow Gauss-Markov wander, so SPEC 14's KS goal for the MA-INS is not asserted here.)
+    # is a slow Gauss-Markov wander, so the KS goal (docs/figures.md) for the MA-INS is not asserted here.)
     assert not s["strategies"]["baseline"]["ks"]["reject"]
     assert s["strategies"]["baseline"]["ks"]["p_matlab"] > 0.05
 
@@ -184,7 +184,8 @@ def test_evaluate_tool_aggregates_seeds_into_tables_json_csv_and_png(tmp_path: P
     wins = sum(s["mains_beats_baseline"] for s in rep["per_seed"])
     assert agg["mains_beats_baseline"] == {"seeds": 2, "wins": wins, "fraction": wins / 2}
     assert agg["ins_over_mains"]["seeds"] == 2 and agg["missions"]["completed"] == 0
-    # the three of SPEC 14 for a dive, and the MA-INS's consistency (its position NEES against the 95 % band)
+    # the three goals for a dive (docs/figures.md), and the MA-INS's consistency (its position NEES against
+    # the 95 % band)
     assert [g["goal"].split()[0] for g in rep["goals"]] == ["MA-INS"] * 4
     assert "NEES" in rep["goals"][3]["goal"] and rep["aggregate"]["strategies"]["mains"]["nees"]["seeds"] == 2
     # and the tables, the CSV (a row per seed and strategy) and the plot are written

@@ -1,4 +1,4 @@
-"""The evaluation of issue 4 on S5: the dive without GPS, the MA-INS against the INS alone at surfacing."""
+"""The multi-seed evaluation on S5: the dive without GPS, the MA-INS against the INS alone at surfacing."""
 
 from __future__ import annotations
 

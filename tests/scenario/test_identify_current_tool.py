@@ -1,7 +1,7 @@
 """``hrc-auv identify-current LOG.tlog``: the current from a logged circle manoeuvre, and clear refusals.
 
 GIVEN a tlog of a circle manoeuvre (synthetic GPS fixes and commands, or a simulated S3 run), WHEN the
-tool is run on it, THEN it reports the current within the figures of SPEC 14 and writes its files;
+tool is run on it, THEN it reports the current within its goals (docs/figures.md) and writes its files;
 a truncated log, one without the needed messages, or a manoeuvre too short are refused (exit 2).
 """
 
@@ -143,7 +143,7 @@ def test_simulated_s3_from_gps_and_model_residual(tmp_path, cli, capsys) -> None
                     "--out", str(tmp_path / source)]) == 0
         results[source] = json.loads(capsys.readouterr().out)
     # THEN both find the current within their own standard errors (4 sigma) and to a few degrees:
-    # 400 s of GPS with the SPEC 4 error is worth about 2.5 deg (1 sigma) at 0.2 m/s (unit tests)
+    # 400 s of GPS with the simulated error is worth about 2.5 deg (1 sigma) at 0.2 m/s (unit tests)
     for source, r in results.items():
         dbeta = (r["beta_c_deg"] - 30.0 + 180.0) % 360.0 - 180.0
         assert abs(dbeta) <= 4.0 * r["beta_c_se_deg"] and abs(dbeta) <= 10.0, (source, r)

@@ -1,13 +1,13 @@
-"""Navigation scenarios S1 (turns-4km) and S4 (vc-init) of SPEC 13, in-process and seeded.
+"""Navigation scenarios S1 (turns-4km) and S4 (vc-init) (docs/campaigns.md), in-process and seeded.
 
 S1: successive +-90 deg turns at 0.8 deg/s, 500 rpm, V_c 0.2 m/s to 100 deg, sea state 2, at the surface
 (GPS at 1 Hz). S4: S1's manoeuvres with the filter's current speed started at 0.1 m/s, truth 0.2.
 
-What this simulator makes of the paper's claims, measured (seed 1, full S1, 4.2 km; see the issue note):
+What this simulator makes of the paper's claims, measured (seed 1, full S1, 4.2 km):
 the open-loop VDNM drifts from the NLDM by metres only (both come from the same parameter file, and the
 VDNM's operating point follows the heading), so told the exact current it is nearly an oracle; told a
 mis-identified one it drifts by the error times the time. The MA-INS's heading follows the AHRS, whose
-heading-dependent deviation (1 deg RMS, SPEC 4) no estimator is told, and its current estimate carries
+heading-dependent deviation (1 deg RMS, the sensor model) no estimator is told, and its current estimate carries
 the cross-track part of it.
 """
 
@@ -131,7 +131,7 @@ def test_s4_current_speed_converges_from_a_wrong_start(s1_run: RunResult) -> Non
           f"({100 * (mean2 - true2) / true2:+.1f} %)")
     assert first <= 120.0
     assert np.abs(vc - truth)[late].max() < 0.05
-    # ... and its mean over the second half is within 15 %. SPEC 14 asks 10 % within 60 s and 2 %: not met
+    # ... and its mean over the second half is within 15 %. The goal asks 10 % within 60 s and 2 %: not met
     # here. The speed state has a fixed direction, so the cross-track velocity of the AHRS's heading error
     # (deviation curve, 1 deg RMS, unknown to the filter) goes into it: on S1's north legs, with the water
     # flowing to 100 deg, 1 deg of heading error reads as 0.033 m/s of current, 16 % of 0.2
@@ -141,7 +141,7 @@ def test_s4_current_speed_converges_from_a_wrong_start(s1_run: RunResult) -> Non
 
 
 def test_s4_goals_are_judged_beside_the_filters_own_std_of_the_current(s1_run: RunResult) -> None:
-    """``hrc-auv evaluate S4`` judges SPEC 14's two current-speed goals per seed and reports, beside them,
+    """``hrc-auv evaluate S4`` judges the two current-speed goals (docs/figures.md) per seed and reports, beside them,
     the MA-INS's own std of the current at 60 s and over the second half: S4's misses are read against it."""
     from dataclasses import replace as dc_replace
 
@@ -154,7 +154,7 @@ def test_s4_goals_are_judged_beside_the_filters_own_std_of_the_current(s1_run: R
     # is within a few of its own stds (the filter knows what it does not know)
     assert 0.0 < rec["current_std_2nd_half_mps"] < rec["current_std_60s_mps"] < 0.1
     assert math.isfinite(rec["current_z_2nd_half"]) and abs(rec["current_z_2nd_half"]) < 4.0
-    # AND the goals are the metrics' figures against SPEC 14's limits
+    # AND the goals are the metrics' figures against the goals' limits
     report = {"seed": 1, "strategies": {"mains": rec}}
     agg = aggregate([report | {"mains_beats_baseline": None, "ins_over_mains": None, "mission": None,
                                "ks_truth": None}], ["mains"])
@@ -210,7 +210,7 @@ def test_the_mains_claims_no_more_about_the_current_than_an_ideal_estimator_coul
                                    first_within_s=60.0, within_frac=0.1, mean_within_frac=0.02, draws=draws, seed=3,
                                    cross_current_std_mps=cross_std_mps)
 
-    # GIVEN the ideal estimator on this run's truth, with SPEC 4's sensors
+    # GIVEN the ideal estimator on this run's truth, with the simulated sensors
     b = bound(cfg)
     # THEN its covariance is what its draws show (the Monte Carlo and the filter model the same errors; the start
     # 0.1 m/s off with a std of 0.1 m/s is one std off)
@@ -244,7 +244,7 @@ def test_the_ideal_estimator_on_the_runs_own_errors(cfg: Config, s1_run: RunResu
     t, psi = s1_run.column("t_s"), s1_run.column("heading_rad")
     assert s1_run.deviation_coeffs_rad is not None
     # GIVEN the AHRS's heading error of the run with its deviation curve and the waves' heading taken out: what
-    # is left is SPEC 4's 0.3 deg Gauss-Markov and 0.1 deg white (with the curve left in it would be ~1 deg)
+    # is left is the sensor model's 0.3 deg Gauss-Markov and 0.1 deg white (with the curve left in it would be ~1 deg)
     e = run_heading_error_rad(np.array([s.heading_rad for s in s1_run.imu]), psi, s1_run.column("wave_heading_rad"),
                               s1_run.deviation_coeffs_rad)
     assert e.shape == t.shape and 0.05 < math.degrees(float(np.std(e))) < 0.6, math.degrees(float(np.std(e)))

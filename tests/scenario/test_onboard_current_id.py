@@ -44,7 +44,7 @@ def test_the_circle_manoeuvre_identifies_the_current_onboard(cfg: Config) -> Non
     assert identified_at is not None, [n.text for n in notices]
     k, res = identified_at
     assert tick.state == MissionState.RUNNING  # the waypoints follow the circle
-    # the truth's 0.25 m/s to 30 deg, from a 10-minute circle of Garmin-class fixes (SPEC 4's error)
+    # the truth's 0.25 m/s to 30 deg, from a 10-minute circle of Garmin-class fixes (the simulated GPS error)
     # (a seeded world started at the first fix: one outcome per build; margins: direction -1.17 deg of 4, speed
     # +1.0 % of 12 %, the filter's direction 0.21 deg of 1 from the identified, its speed 0.001 of 0.05 m/s)
     assert abs(math.remainder(res.beta_c_deg - 30.0, 360.0)) < 4.0

@@ -1,4 +1,4 @@
-"""The NLDM against the published behaviour and physical sanity (issue 2 acceptance).
+"""The NLDM against the published behaviour and physical sanity (docs/figures.md).
 
 GIVEN the vehicle file, WHEN the plant is flown open loop, THEN it behaves as the paper's vehicle and
 as a rigid body in water must.

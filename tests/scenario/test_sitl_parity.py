@@ -1,4 +1,4 @@
-"""Parity of the SITL with the in-process world (issue 10 section 5): the same physics, the same seed.
+"""Parity of the SITL with the in-process world (docs/figures.md): the same physics, the same seed.
 
 The SITL process runs paced (``--speed 10``) while this test, as a ground-station-side autopilot driver over
 real UDP, arms the emulated autopilot and streams a changing command on the wall clock, so when each

@@ -1,4 +1,4 @@
-"""A scripted stand-in for the vehicle's ground-station face (issue 9 section 3), for the tests of ``hrc-auv gcs``.
+"""A scripted stand-in for the vehicle's ground-station face (docs/ground-station.md), for the tests of ``hrc-auv gcs``.
 
 Just enough of the vehicle side, on a real UDP socket in its own process: HEARTBEAT (SUBMARINE, the mission
 state in custom_mode, SAFETY_ARMED, CRITICAL on ABORT), a REAL32 parameter table with ranges (out of range:

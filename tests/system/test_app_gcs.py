@@ -1,6 +1,6 @@
 """The app in its own process, flying the SITL's vehicle, seen by a ground station (a pymavlink client in
 this process): identity, parameters, missions, commands, the overrides reaching the autopilot, and what a
-SIGTERM and a kill -9 leave behind (issue 9's system tests). Real ptys, real UDP on 127.0.0.1.
+SIGTERM and a kill -9 leave behind. Real ptys, real UDP on 127.0.0.1.
 """
 
 from __future__ import annotations
@@ -129,7 +129,7 @@ def test_sigterm_neutralises_then_restart_keeps_parameters_then_kill9_leaves_a_r
     run1 = stack.tmp / f"app{stack.app_runs}"
     rc, took = stack.stop_app(signal.SIGTERM)
     print(f"SIGTERM to exit: {took:.3f} s")
-    assert rc == 0 and took < 2.0, stack.app_log()[-2000:]  # issue 9: exit 0 within 2 s
+    assert rc == 0 and took < 2.0, stack.app_log()[-2000:]  # exit 0 within 2 s
     time.sleep(0.5)
     prog = stack.last_progress()
     assert prog is not None and prog["pwm"]["thruster"] == CFG.links.autopilot.thruster.pwm_trim

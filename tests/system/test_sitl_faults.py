@@ -1,4 +1,4 @@
-"""Faults injected into the SITL (issue 12 section 1: ``hrc-auv sitl --fault``), the app flying through them:
+"""Faults injected into the SITL (``hrc-auv sitl --fault``, docs/sitl.md), the app flying through them:
 real processes, the MTi and the GPS on real pseudo-terminals, the autopilot and the ground station on real UDP
 sockets. Each test is one flight with several faults; the README's fault matrix quotes what they measure.
 

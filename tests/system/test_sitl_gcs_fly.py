@@ -1,4 +1,4 @@
-"""``hrc-auv sitl --no-mission`` flown by ``hrc-auv gcs fly`` in another process (issue 10): the waiting vehicle
+"""``hrc-auv sitl --no-mission`` flown by ``hrc-auv gcs fly`` in another process: the waiting vehicle
 takes the plan and the parameters over MAVLink, flies the circle manoeuvre, identifies the current onboard and
 reports it in WIND_COV, within 0.07 m/s of the truth's (0.013-0.030 m/s measured); it learns the AHRS deviation
 curve on the same circle, within its Monte Carlo spread of the simulator's."""
@@ -70,7 +70,7 @@ def test_a_ground_station_flies_a_waiting_vehicle_and_reads_the_current_identifi
     assert math.hypot(cur["north_mps"] - cn, cur["east_mps"] - ce) < CURRENT_ALLOWED_MPS, (cur, cn, ce)
     texts = " ".join(t["text"] for t in summary.get("statustexts", []))
     assert "current identified" in texts
-    # issue 13: the same circle gave the AHRS deviation curve (compass against gyro), applied from then on and
+    # the same circle gave the AHRS deviation curve (compass against gyro), applied from then on and
     # kept beside the parameters for the next runs; the simulator's drawn curve is the truth to hold it to
     assert "heading deviation learnt" in texts, texts
     from app.nav.calibration_io import read_heading_calibration

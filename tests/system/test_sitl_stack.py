@@ -1,5 +1,5 @@
-"""``hrc-auv sitl`` end to end: the SITL and the app as separate processes, flown in lockstep (issue 10's
-system tests). GIVEN a short surface plan (two legs, 490 m), WHEN it is flown, THEN every item is reached at
+"""``hrc-auv sitl`` end to end: the SITL and the app as separate processes, flown in lockstep
+(docs/sitl.md). GIVEN a short surface plan (two legs, 490 m), WHEN it is flown, THEN every item is reached at
 the truth, the same seed gives the same estimates, the log replays to the same estimates, and Ctrl-C leaves
 nothing behind. A ground station flying a waiting vehicle: test_sitl_gcs_fly.py.
 """

@@ -1,4 +1,4 @@
-"""``hrc-auv soak`` at a small size (issue 12 section 4): GIVEN the SITL and the app in lockstep for 72 simulated
+"""``hrc-auv soak`` at a small size (docs/soak-fuzz.md): GIVEN the SITL and the app in lockstep for 72 simulated
 seconds (a 30 s circle manoeuvre, then the box), WHEN the soak tool flies it, THEN its table and soak.json carry
 every figure (covariance per strategy, RSS, latency windows, timeouts, bus drops, tlog, navigation error), its
 checks pass on a healthy run, each check fails when its figure is bad, and no process is left behind.

@@ -53,7 +53,7 @@ def test_three_links_give_each_statustext_once(tmp_path: Path) -> None:
             face[(round(m._timestamp * 1e6), frame_key(bytes(m.get_msgbuf())))] += 1
             links[(m.get_type(), m._link)] += 1
     conn.close()
-    # THEN the notices the issue named, once each (they were three: the recorder's line and one per link)
+    # THEN the link and arming notices, once each (they were three: the recorder's line and one per link)
     for said in ("GPS connected: 4800 Bd", "autopilot armed"):
         hits = [t for t in texts if t.startswith(said)]
         assert hits and all(texts[t] == 1 for t in hits), (said, {t: texts[t] for t in hits})

@@ -98,7 +98,7 @@ def test_override_values_ignore_the_other_channels() -> None:
 
 
 # --------------------------------------------------------------------------------------------------
-# Emulator semantics (ArduPilot, facts.md 6)
+# Emulator semantics (ArduPilot's: RC override timeout, sysid and target checks)
 # --------------------------------------------------------------------------------------------------
 
 

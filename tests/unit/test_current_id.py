@@ -20,7 +20,7 @@ from app.nav.current_id import (
 
 pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
 
-# GPS error of SPEC 4 / config sensors.gps: 5.26 m^2 per axis, 80 % Gauss-Markov (60 s), 20 % white
+# GPS error of the sensor model / config sensors.gps: 5.26 m^2 per axis, 80 % Gauss-Markov (60 s), 20 % white
 GPS_VAR_M2 = 5.26
 GPS_GM_SIGMA_M = math.sqrt(0.8 * GPS_VAR_M2)
 GPS_WHITE_SIGMA_M = math.sqrt(0.2 * GPS_VAR_M2)
@@ -119,7 +119,7 @@ def test_port_turn_and_ins_rate_samples() -> None:
 @pytest.mark.parametrize("vc", [0.1, 0.2, 0.3])
 @pytest.mark.parametrize("q", range(4))
 def test_gps_noise_with_time_correlation(vc: float, q: int) -> None:
-    # GIVEN 30 min of circling (1 Hz fixes) with the GPS error of SPEC 4, 80 % of it correlated over 60 s.
+    # GIVEN 30 min of circling (1 Hz fixes) with the simulated GPS error, 80 % of it correlated over 60 s.
     # A shorter circle cannot meet 2 deg at 0.1 m/s with this error: over 40 seeds the direction error
     # was 4.6 deg RMS at 400 s, 1.0 at 1200 s, 0.56 at 1800 s (max 1.06); half of that at 0.2 m/s.
     beta = QUADRANT_BETAS[q]

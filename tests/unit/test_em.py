@@ -129,7 +129,7 @@ def test_rts_smoother_agrees_with_filterpy() -> None:
     for t in range(T):
         if t:
             kf.predict(F=fs[t - 1])
-        kf.update(z[t].reshape(2, 1), H=model.H[model.H_index[t]])  # a column z (facts.md 8)
+        kf.update(z[t].reshape(2, 1), H=model.H[model.H_index[t]])  # a column z (filterpy's update wants one)
         xs_f.append(kf.x.ravel().copy())
         Ps_f.append(kf.P.copy())
     Xs, Ps = np.array(xs_f), np.array(Ps_f)

@@ -1,4 +1,4 @@
-"""Current and wave models of sim/environment.py against their closed forms (SPEC 3)."""
+"""Current and wave models of sim/environment.py against their closed forms (docs/mathematics.md)."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Security of the ground-station link without sockets: the signing key file and its refusals, the signing
 timestamp across restarts, mission writes from a system not allowed, and no parameter that can reach a file
-path, a URI, the link's own settings or the model (issue 12 section 3). The signing on real UDP sockets:
+path, a URI, the link's own settings or the model (docs/ground-station.md). The signing on real UDP sockets:
 tests/system/test_gcs_signing_udp.py."""
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The AHRS heading deviation curve (app/nav/heading_cal.py): the turn fit, its standard errors, the
 correction of a sample, the file.
 
-GIVEN synthetic turns with SPEC 4's compass errors (a deviation curve, a 0.3 deg / 300 s Gauss-Markov
+GIVEN synthetic turns with the sensor model's compass errors (a deviation curve, a 0.3 deg / 300 s Gauss-Markov
 term, 0.1 deg white) and gyro errors (18 deg/h / 300 s bias, 0.03 deg/s/sqrt(Hz) white), WHEN B..E are
 fitted compass against gyro, THEN they come out within their standard errors (z-scores over a Monte
 Carlo of the size of a normal distribution's), and a heading that never turns is refused, saying why.
@@ -45,7 +45,7 @@ def _gm(rng: np.random.Generator, n: int, dt: float, tau: float, std: float) -> 
 
 def synthetic_turn(rng: np.random.Generator, coeffs_rad: np.ndarray, *, duration_s: float = 600.0,
                    rate_hz: float = 20.0, period_s: float = 95.0) -> tuple[np.ndarray, ...]:
-    """Binned (t, compass unwrapped, gyro heading) of a steady turn with SPEC 4's errors."""
+    """Binned (t, compass unwrapped, gyro heading) of a steady turn with the sensor model's errors."""
     dt = 1.0 / rate_hz
     n = int(duration_s * rate_hz)
     t = np.arange(n) * dt

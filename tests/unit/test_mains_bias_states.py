@@ -1,6 +1,6 @@
-"""MA-INS error states (``nav.bias_states``, issue 13): off, the filter is the nine-state one bit for bit; on,
-a GPS whose error is a slow Gauss-Markov (SPEC 4) no longer makes it overconfident, and a current direction
-told wrong is corrected through the current across ``beta_c``."""
+"""MA-INS error states (``nav.bias_states``, docs/mathematics.md): off, the filter is the nine-state one bit for bit;
+on, a GPS whose error is a slow Gauss-Markov (the sensor model) no longer makes it overconfident, and a current
+direction told wrong is corrected through the current across ``beta_c``."""
 
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ def _init(cfg: Config, heading: float, beta: float = BETA) -> StrategyInit:
 
 def _correlated_gps(rows: np.ndarray, truth: np.ndarray, seed: int, var_m2: float = 5.26, frac: float = 0.8,
                     tau_s: float = 60.0) -> np.ndarray:
-    """The fixes of ``rows`` made as SPEC 4's GPS makes them: truth plus a Gauss-Markov (``frac`` of the variance,
+    """The fixes of ``rows`` made as the simulated GPS makes them: truth plus a Gauss-Markov (``frac`` of the variance,
     ``tau_s``) plus white noise, per axis."""
     rng = np.random.default_rng(seed)
     out = rows.copy()
@@ -72,7 +72,7 @@ def test_off_the_filter_is_the_nine_state_one_and_on_the_error_states_are_wired(
 
 
 def test_a_correlated_gps_error_no_longer_makes_the_filter_overconfident(cfg: Config) -> None:
-    # GIVEN 30 min straight at the surface with SPEC 4's GPS (2 m Gauss-Markov over 60 s), four seeds
+    # GIVEN 30 min straight at the surface with the simulated GPS (2 m Gauss-Markov over 60 s), four seeds
     u = steady_surge_speed_mps(derive(cfg.vehicle), 500.0)
     nees = {False: [], True: []}
     for seed in range(4):

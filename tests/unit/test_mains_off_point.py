@@ -1,4 +1,4 @@
-"""The MA-INS far from its operating point (issue 13, section 2): at the full stop the surge row follows the
+"""The MA-INS far from its operating point: at the full stop the surge row follows the
 NLDM's surge force at the estimated speed, so the estimate coasts down with the vehicle instead of the linear
 row's steady -0.16 m/s with the thruster off.
 

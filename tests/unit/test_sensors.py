@@ -1,4 +1,4 @@
-"""Sensor error models of sim/sensors.py against SPEC 4: densities, biases, deviation curve, GPS, depth, seeds."""
+"""Sensor models of sim/sensors.py (docs/mathematics.md): densities, biases, deviation curve, GPS, depth, seeds."""
 
 from __future__ import annotations
 

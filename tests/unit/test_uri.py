@@ -1,4 +1,4 @@
-"""Transport URIs: the forms DESIGN names parse into typed fields; bad ones are refused with the reason."""
+"""Transport URIs: the forms of docs/commands.md parse into typed fields; bad ones are refused with the reason."""
 
 from __future__ import annotations
 

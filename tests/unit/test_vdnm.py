@@ -99,7 +99,7 @@ def test_analytic_A_B_equal_finite_difference_of_the_nldm(cfg: Config, plant: Nl
 def test_structure_of_A(cfg: Config) -> None:
     vd = Vdnm(cfg, math.radians(30.0))
     cm = vd.continuous(0.5)
-    # surge decoupled; waves and current as SPEC 5
+    # surge decoupled; waves and current as in docs/mathematics.md (The VDNM)
     assert np.count_nonzero(cm.A[S.U]) == 1
     assert cm.A[S.XH1, S.XH2] == 1.0
     assert cm.A[S.XH2, S.XH1] == pytest.approx(-cfg.environment.waves.omega0_radps**2)
