@@ -475,7 +475,7 @@ class AutopilotEmulatorConfig(Section):
 class NavFeedConfig(Section):
     """The navigation feed to the autopilot's EKF (app/services/nav_feed.py): the steering strategy's estimate
     sent as external navigation, after SET_GPS_GLOBAL_ORIGIN, so the autopilot's own modes and the ground
-    station's map agree with the MA-INS. Off by default: the autopilot must be set up for it (README)."""
+    station's map agree with the MA-INS. Off by default: the autopilot must be set up for it (docs/vehicle.md)."""
 
     enable: bool = Field(False, description="send the estimate to the autopilot (ArduSub: EK3_SRC1_POSXY = 6 "
                          "ExternalNav with VISO_TYPE, or GPS_TYPE = 14 for gps_input)")

@@ -24,7 +24,7 @@ app's newest position (its GLOBAL_POSITION_INT, stamped in simulated time) again
 time. With ``--fault`` the summary ends on a table: per fault its window, what the vehicle said and did, and
 how soon it had good data again (also ``summary.json``'s ``faults.table``).
 
-Faults: ``--fault KIND@T[+DURATION][:ARG]`` (``sim/faults.py``; the README's fault matrix) goes to the SITL;
+Faults: ``--fault KIND@T[+DURATION][:ARG]`` (``sim/faults.py``; the fault table in docs/sitl.md) goes to the SITL;
 two kinds are acted on here, when the SITL says they begin: ``gcs-loss`` (this command's own ground-station
 link, then an allowed GCS at sysid 255 heartbeating, goes silent both ways for the window) and ``app-kill``
 (SIGKILL, then the app started again as a boot would, in ``app-2/``). ``summary.json``'s ``faults`` holds the
@@ -108,7 +108,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-plot", action="store_true", help="skip track.png and nav.png")
     p.add_argument("--json", action="store_true", help="print a one-line JSON summary at the end")
     p.add_argument("--fault", action="append", default=[], metavar="KIND@T[+DURATION][:ARG]",
-                   help="inject a fault at simulated time T (repeatable; sim/faults.py; README: the fault matrix), "
+                   help="inject a fault at simulated time T (repeatable; sim/faults.py; docs/sitl.md: the fault table), "
                    "e.g. mti-unplug@60+5, gps-loss@100+30, autopilot-link-loss@200+10, gcs-loss@150+20, "
                    "app-kill@120, clock-jump@90, mti-garbage@30+60:0.001")
     p.add_argument("--answer-timeout-s", type=float, default=None,

@@ -1,6 +1,6 @@
 """Faults injected into the SITL (``hrc-auv sitl --fault``, docs/sitl.md), the app flying through them:
 real processes, the MTi and the GPS on real pseudo-terminals, the autopilot and the ground station on real UDP
-sockets. Each test is one flight with several faults; the README's fault matrix quotes what they measure.
+sockets. Each test is one flight with several faults; docs/sitl.md's fault table quotes what they measure.
 
 - sensors: the MTi's cable pulled and back, the MTi rebooted, its bytes and the GPS's corrupted, its clock
   jumped to the edge of its wrap, the GPS lost for 7 s; the mission completes, every sample the app took is
