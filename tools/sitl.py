@@ -108,7 +108,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-plot", action="store_true", help="skip track.png and nav.png")
     p.add_argument("--json", action="store_true", help="print a one-line JSON summary at the end")
     p.add_argument("--fault", action="append", default=[], metavar="KIND@T[+DURATION][:ARG]",
-                   help="inject a fault at simulated time T (repeatable; sim/faults.py; docs/sitl.md: the fault table), "
+                   help="inject a fault at simulated time T (repeatable; sim/faults.py; docs/sitl.md, fault table), "
                    "e.g. mti-unplug@60+5, gps-loss@100+30, autopilot-link-loss@200+10, gcs-loss@150+20, "
                    "app-kill@120, clock-jump@90, mti-garbage@30+60:0.001")
     p.add_argument("--answer-timeout-s", type=float, default=None,
