@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from app.config import Config
+from tests.support import on_compass_heading
 from tools.current_sweep import BETA_TOL_DEG, SPEED_TOL, SweepRow, fly_s3, identify_run
 
 pytestmark = pytest.mark.slow(s=55)
@@ -52,22 +53,25 @@ def sweep(cfg: Config, runs: list[Any]) -> list[SweepRow]:
 def test_the_heading_deviation_curve_comes_out_of_each_circle_within_its_standard_errors(
         cfg: Config, runs: list[Any]) -> None:
     """Issue 13: the same circles give the AHRS's deviation curve (compass against gyro, as the vehicle
-    tick computes it when CURRENT_ID ends): B..E against the simulator's drawn ones, and the residual after
-    the correction. A (a constant) is not observable from a turn."""
+    tick computes it when CURRENT_ID ends): B..E against the simulator's drawn ones turned by A (the fit's
+    regressors are the compass heading, which carries A: a known bias, taken out), and the residual after the
+    correction. A (a constant) is not observable from a turn."""
     from tools.calibrate_heading import curve_from_samples
 
     for (v, beta, seed), run in zip(CASES, runs, strict=True):
         fit = curve_from_samples(run.imu, cfg.nav.heading_cal, t0_s=20.0)
         got, se = np.array(fit.curve.coeffs_rad), np.array(fit.curve.se_rad)
-        true = run.deviation_coeffs_rad
+        true = np.array(on_compass_heading(run.deviation_coeffs_rad))
         err_deg = np.degrees(got[1:] - true[1:])
         print(f"V_c {v} to {beta} seed {seed}: B..E error {np.round(err_deg, 3)} deg, std err "
               f"{np.round(np.degrees(se[1:]), 3)} deg; residual RMS {np.degrees(np.std(fit.residual_before_rad)):.3f}"
               f" -> {np.degrees(np.std(fit.residual_after_rad)):.3f} deg")
-        assert fit.turns > 15.0
-        assert np.all(np.abs(err_deg) <= 0.1), err_deg  # a tenth of the curve's 1 deg RMS, or better
+        # Seeded (one outcome per build); margins seen on the two default cases (seeds 1, 3; A +0.71, -0.92 deg):
+        assert fit.turns > 15.0  # 17.1 on both
+        assert np.all(np.abs(err_deg) <= 0.1), err_deg  # a tenth of the curve's 1 deg RMS, or better: worst 0.040
+        # worst |z| 2.38 (B, seed 1: 0.040 deg of se 0.017; 0.031 against the unturned curve), next 1.40 (C, seed 3)
         assert np.all(np.abs(got[1:] - true[1:]) <= 4.0 * se[1:]), (err_deg, np.degrees(se))
-        assert np.std(fit.residual_after_rad) < 0.5 * np.std(fit.residual_before_rad)
+        assert np.std(fit.residual_after_rad) < 0.5 * np.std(fit.residual_before_rad)  # 0.17 and 0.33 of it
 
 
 def _of(rows: list[SweepRow], source: str) -> list[SweepRow]:
@@ -79,13 +83,14 @@ def test_gps_meets_2_deg_and_10_percent_at_each_speed_and_quadrant_flown(sweep: 
     assert len(gps) == len(CASES)
     for r in gps:
         assert not r.refused, r.refused
-        assert abs(r.err_beta_deg) <= BETA_TOL_DEG, r
-        assert abs(r.err_V_rel) <= SPEED_TOL, r
+        # seeded; margins seen on the two default cases (seeds 1, 3), worst of the two:
+        assert abs(r.err_beta_deg) <= BETA_TOL_DEG, r  # 0.29 deg (2)
+        assert abs(r.err_V_rel) <= SPEED_TOL, r  # 1.0 % (10 %)
         # and the standard errors are of the right size: the error is within 4 of them
-        assert abs(r.err_beta_deg) <= 4.0 * r.beta_c_se_deg, r
-        assert abs(r.V_c_mps - r.true_V_c_mps) <= 4.0 * r.V_c_se_mps, r
+        assert abs(r.err_beta_deg) <= 4.0 * r.beta_c_se_deg, r  # |z| 1.22 (4)
+        assert abs(r.V_c_mps - r.true_V_c_mps) <= 4.0 * r.V_c_se_mps, r  # |z| 0.84 (4)
         # the paper's least-squares line through the centres: the same accuracy on direction
-        assert abs(r.err_beta_line_deg) <= BETA_TOL_DEG, r
+        assert abs(r.err_beta_line_deg) <= BETA_TOL_DEG, r  # 0.28 deg (2)
 
 
 def test_model_residual_is_within_its_measured_tolerance(sweep: list[SweepRow]) -> None:
@@ -93,8 +98,8 @@ def test_model_residual_is_within_its_measured_tolerance(sweep: list[SweepRow]) 
     assert len(res) == len(CASES)
     for r in res:
         assert not r.refused, r.refused
-        assert abs(r.err_beta_deg) <= MODEL_RESIDUAL_BETA_TOL_DEG, r
-        assert abs(r.err_V_rel) <= MODEL_RESIDUAL_SPEED_TOL, r
+        assert abs(r.err_beta_deg) <= MODEL_RESIDUAL_BETA_TOL_DEG, r  # seeded: worst 0.46 deg (2)
+        assert abs(r.err_V_rel) <= MODEL_RESIDUAL_SPEED_TOL, r  # worst 0.41 % (10 %)
 
 
 def test_unaided_ins_is_refused_with_its_reason_or_far_off(sweep: list[SweepRow]) -> None:

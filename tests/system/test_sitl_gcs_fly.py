@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from sim.world import TC
+from tests.support import on_compass_heading
 from tests.system.stack import ROOT, hrc, truth
 from tools.sitl import free_udp_port
 
@@ -29,7 +30,7 @@ TOOL_SD_DEG = (0.0089, 0.0188, 0.0068, 0.0138)
 # Two-sided 4.5 sd per term: 6.8e-6 for a Gaussian; with the Monte Carlo's sd 5 % low (three of its own standard
 # errors, 1.6 % each) 1.8e-5; over the four terms (a union bound) at most 7.2e-5 per check.
 K_SD = 4.5
-# What the Monte Carlo's means leave once the known bias (_on_compass_heading) is taken out: B +0.0028, C +0.0011,
+# What the Monte Carlo's means leave once the known bias (on_compass_heading) is taken out: B +0.0028, C +0.0011,
 # D +0.0010, E -0.0003 deg, each within 1.7 of its own standard error; this allows for them
 RESIDUAL_BIAS_DEG = 0.005
 CURRENT_ALLOWED_MPS = 0.07  # the WIND_COV current against the truth (the argument beside its assertion)
@@ -82,7 +83,9 @@ def test_a_ground_station_flies_a_waiting_vehicle_and_reads_the_current_identifi
     # a stretch of the seed's error processes that moves from run to run: the allowance is their spread
     # (DEV_SD_DEG, over connection moments as over draws), not this moment's. Before: max(4 of the fit's
     # standard errors, 0.05 deg), which 55 % of the Monte Carlo's draws failed (0.060 and 0.063 deg on B seen).
-    want = _on_compass_heading(true)
+    # on this seed A is -0.92 deg: D and E move by +0.010 and +0.008 deg, B and C by -0.006 and +0.002, as the
+    # Monte Carlo's means (-0.003, +0.003, +0.011, +0.008) say
+    want = on_compass_heading(true)
     for i in range(1, 5):
         allowed = math.radians(K_SD * DEV_SD_DEG[i - 1] + RESIDUAL_BIAS_DEG)
         assert abs(kept.coeffs_rad[i] - want[i]) <= allowed, (i, kept, want)
@@ -105,13 +108,3 @@ def test_a_ground_station_flies_a_waiting_vehicle_and_reads_the_current_identifi
                          timeout=300)
     assert rep.returncode == 0, (rep.stdout[-2000:], rep.stderr[-2000:])
 
-
-def _on_compass_heading(true_rad: list[float]) -> list[float]:
-    """The simulator's curve (a function of the true heading) as the circle's fit sees it: the fit's regressors
-    are the compass heading, which carries the constant A that a circle cannot see, so its harmonics are the
-    true ones turned by A (2A for D, E). On this seed A is -0.92 deg: D and E move by +0.010 and +0.008 deg,
-    B and C by -0.006 and +0.002, as the Monte Carlo's means (-0.003, +0.003, +0.011, +0.008) say."""
-    a = true_rad[0]
-    b, c, d, e = true_rad[1:5]
-    c1, s1, c2, s2 = math.cos(a), math.sin(a), math.cos(2 * a), math.sin(2 * a)
-    return [a, b * c1 + c * s1, c * c1 - b * s1, d * c2 + e * s2, e * c2 - d * s2]
