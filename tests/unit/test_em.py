@@ -215,8 +215,8 @@ def test_em_recovers_known_q_and_r_diagonals_within_10_percent() -> None:
     res = em(model, z, np.eye(4), np.eye(4), max_iter=300, tol=1e-3, q_structure="diagonal",
              r_structure="diagonal")
     assert res.converged
-    np.testing.assert_allclose(np.diag(res.Q), q, rtol=0.10)
-    np.testing.assert_allclose(np.diag(res.R), r, rtol=0.10)
+    np.testing.assert_allclose(np.diag(res.Q), q, rtol=0.10)  # seed 0: -2.6, +2.8, +1.1, -0.9 %
+    np.testing.assert_allclose(np.diag(res.R), r, rtol=0.10)  # +3.8, -1.7, +2.9, +1.8 %
     assert np.count_nonzero(res.Q - np.diag(np.diag(res.Q))) == 0
     assert np.count_nonzero(res.R - np.diag(np.diag(res.R))) == 0
     assert np.all(np.diff(res.loglik_history) >= -1e-9 * abs(res.final_loglik))

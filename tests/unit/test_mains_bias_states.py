@@ -89,6 +89,7 @@ def test_a_correlated_gps_error_no_longer_makes_the_filter_overconfident(cfg: Co
             nees[on].append(float(np.mean((pyy * en**2 - 2 * pxy * en * ee + pxx * ee**2) / det)))
     # THEN the nine-state filter takes the fixes for white and believes their average (NEES far above 2);
     # with the error states the position NEES averages near its 2 degrees of freedom
+    # (seeded: 65.9 measured, seeds 50-101; with the error states 1.59, seeds 0.70-3.05)
     assert np.mean(nees[False]) > 10.0, nees
     assert 0.5 < np.mean(nees[True]) < 4.0, nees
 

@@ -160,9 +160,10 @@ def test_gyro_and_accelerometer_noise_density_from_psd_and_allan_deviation() -> 
     # one-sided PSD of a white noise of density N is 2 N^2 (Allan convention, module docstring)
     gyro_nd = np.sqrt(np.median(p_gyro[band], axis=0) / 2.0) / DEG
     acc_nd = np.sqrt(np.median(p_acc[band], axis=0) / 2.0) / (1e-6 * G)
-    np.testing.assert_allclose(gyro_nd, cfg.ahrs.gyro_noise_degps_rthz, rtol=0.2)
-    np.testing.assert_allclose(acc_nd, cfg.ahrs.accel_noise_ug_rthz, rtol=0.2)
-    # Allan deviation at tau = 1 s equals the density
+    # seeded: measured over configured, per axis (rel 0.2 allowed)
+    np.testing.assert_allclose(gyro_nd, cfg.ahrs.gyro_noise_degps_rthz, rtol=0.2)  # 1.000, 0.997, 0.999
+    np.testing.assert_allclose(acc_nd, cfg.ahrs.accel_noise_ug_rthz, rtol=0.2)  # 0.998, 0.999, 0.997
+    # Allan deviation at tau = 1 s equals the density (gyro 0.990, 1.003, 1.016; accelerometer 0.981, 0.995, 0.995)
     np.testing.assert_allclose(allan_dev(err.gyro_radps, DT, 100) / DEG, cfg.ahrs.gyro_noise_degps_rthz, rtol=0.2)
     np.testing.assert_allclose(allan_dev(err.accel_mps2, DT, 100) / (1e-6 * G), cfg.ahrs.accel_noise_ug_rthz,
                                rtol=0.2)
@@ -187,12 +188,12 @@ def test_gyro_bias_instability_follows_the_gauss_markov_allan_curve() -> None:
         adev2 += np.array([np.mean(allan_dev(y, 1.0, int(t)) ** 2) for t in taus]) / runs
         bias_var += float(np.mean(np.concatenate(biases) ** 2)) / runs
     theory = np.sqrt(n_rate**2 / taus + gauss_markov_avar(sigma_b, cfg.gyro_bias_time_s, taus))
-    np.testing.assert_allclose(np.sqrt(adev2), theory, rtol=0.2)
+    np.testing.assert_allclose(np.sqrt(adev2), theory, rtol=0.2)  # seeded: 1.003, 1.002, 0.984, 0.980, 0.982 of it
     # the in-run bias itself has the configured std, and the Allan floor is of that order (0.62 sigma_b
     # for a Gauss-Markov bias: the "bias instability" a data sheet would quote)
-    assert math.sqrt(bias_var) == pytest.approx(sigma_b, rel=0.2)
+    assert math.sqrt(bias_var) == pytest.approx(sigma_b, rel=0.2)  # seeded: 0.978 of it
     floor = float(np.sqrt(adev2[-2:]).min())
-    assert 0.5 * sigma_b < floor < 1.0 * sigma_b
+    assert 0.5 * sigma_b < floor < 1.0 * sigma_b  # 0.652 sigma_b
 
 
 def test_accelerometer_biases_and_attitude_and_heading_errors_have_their_configured_size() -> None:
@@ -213,11 +214,11 @@ def test_accelerometer_biases_and_attitude_and_heading_errors_have_their_configu
             h_gm.append(e.heading_gm_rad)
             h_total.append(e.heading_rad)
     rms = lambda x: float(np.sqrt(np.mean(np.concatenate(x) ** 2)))  # noqa: E731
-    assert rms(acc_bias) == pytest.approx(cfg.accel_bias_instability_ug * 1e-6 * G, rel=0.2)
-    assert rms(rp) == pytest.approx(cfg.roll_pitch_error_deg * DEG, rel=0.2)
-    assert rms(h_gm) == pytest.approx(cfg.heading_gm_rms_deg * DEG, rel=0.2)
+    assert rms(acc_bias) == pytest.approx(cfg.accel_bias_instability_ug * 1e-6 * G, rel=0.2)  # seeded: 1.003 of it
+    assert rms(rp) == pytest.approx(cfg.roll_pitch_error_deg * DEG, rel=0.2)  # 0.998
+    assert rms(h_gm) == pytest.approx(cfg.heading_gm_rms_deg * DEG, rel=0.2)  # 0.989
     want_total = math.hypot(cfg.heading_gm_rms_deg, cfg.heading_white_deg) * DEG
-    assert rms(h_total) == pytest.approx(want_total, rel=0.2)
+    assert rms(h_total) == pytest.approx(want_total, rel=0.2)  # 0.991
 
 
 def test_heading_deviation_curve_has_the_configured_rms_over_headings_and_differs_per_run() -> None:
@@ -299,11 +300,11 @@ def test_gps_error_has_the_paper_variance_and_the_configured_split() -> None:
     tol = 4.0 * sd
     assert tol < 0.2 * var  # the test still means something
     per_axis = np.mean(err**2, axis=0)
-    assert abs(per_axis.mean() - var) < tol
-    assert np.all(np.abs(per_axis - var) < 4.0 * sample_variance_sd(gamma, n))
+    assert abs(per_axis.mean() - var) < tol  # seeded: -0.91 sd (4)
+    assert np.all(np.abs(per_axis - var) < 4.0 * sample_variance_sd(gamma, n))  # -1.27, -0.02 sd (4)
     # the split: first differences see the white part twice plus the Gauss-Markov step
     dvar = float(np.mean(np.diff(err, axis=0) ** 2))
-    assert dvar == pytest.approx(2.0 * (s2_w + s2_gm * (1.0 - a)), rel=0.05)
+    assert dvar == pytest.approx(2.0 * (s2_w + s2_gm * (1.0 - a)), rel=0.05)  # seeded: 1.0002 of it
 
 
 def test_gps_fixes_at_its_rate_only_near_the_surface() -> None:
