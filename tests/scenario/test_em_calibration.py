@@ -56,21 +56,21 @@ def test_calibration_raises_the_held_out_likelihood(experiment):
         pb = em_problem(cfg, res)
         ll_sheet = log_likelihood(pb.model, pb.z, pb.Q0, pb.R0, mask=pb.mask)
         ll_em = log_likelihood(pb.model, pb.z, Q, R, mask=pb.mask)
-        # measured: 1.85 nats per step on the training run, 1.84 on the held-out ones
+        # seeded: 1.85 nats per step on the training run, 1.84 and 1.83 on the held-out ones (0.92 needed)
         assert (ll_em - ll_sheet) / pb.n_steps > 0.5 * gain_train / trainings[0].problem.n_steps, f"seed {res.seed}"
 
 
 def test_calibrated_filter_is_better_with_gps_and_not_worse_without(experiment):
     """THEN the MA-INS with the EM Q and R, replayed on the held-out runs, has an RMS position error below the
-    data-sheet one with GPS (measured 0.92-0.94), and no more than 1 % above it without (measured 0.997-0.999:
-    the calibrated rows are mostly the GPS's)."""
+    data-sheet one with GPS (measured 0.965 and 0.932 on seeds 2, 3), and no more than 1 % above it without
+    (measured 0.997 and 0.999: the calibrated rows are mostly the GPS's)."""
     cfg, trainings, Q, R, tests = experiment
     noise = calibrated_noise(trainings, Q, R)
     for res in tests:
         r, _ = evaluate(cfg, res, noise)
-        assert r.rms_m["data-sheet/gps"] < 10.0  # the baseline is a working filter, not a strawman
-        assert r.ratio("gps") < 0.98, f"seed {res.seed}: {r.rms_m}"
-        assert r.ratio("nogps") <= 1.01, f"seed {res.seed}: {r.rms_m}"
+        assert r.rms_m["data-sheet/gps"] < 10.0  # the baseline is a working filter, not a strawman: 2.9, 2.0 m
+        assert r.ratio("gps") < 0.98, f"seed {res.seed}: {r.rms_m}"  # seeded: 0.965, 0.932
+        assert r.ratio("nogps") <= 1.01, f"seed {res.seed}: {r.rms_m}"  # 0.997, 0.999
 
 
 def test_the_oracle_tuning_bounds_what_any_calibration_could_reach(experiment):
@@ -85,7 +85,10 @@ def test_the_oracle_tuning_bounds_what_any_calibration_could_reach(experiment):
     got = oracle_tune(cfg, replays, keys=("r_psi_ahrs_rad", "q_pos_mps_rthz"), factors=(0.3, 3.0, 1000.0), passes=1)
     assert got.refused == 2 and got.replays == (1 + 4) * len(replays)
     assert got.median_ratio_gps <= 1.0 and len(got.ratio_gps) == len(replays)
-    assert got.median_ratio_gps < 1.0  # measured on S1's 400 s: the data sheet is not at this filter's optimum
+    # measured on S1's 400 s: the data sheet is not at this filter's optimum (seeded: median 0.998, of 0.999 and
+    # 0.997; a thin margin, 0.002, but it fails only at exactly 1, when no step is kept: last bits cannot undo a
+    # step worth 0.2 %)
+    assert got.median_ratio_gps < 1.0
     from app.nav.mains import MainsFilter
 
     c = _scaled(cfg, got.factors)
