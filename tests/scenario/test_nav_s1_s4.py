@@ -84,11 +84,12 @@ def test_s1_open_loop_vdnm_drifts_from_the_nldm_while_headings_agree(cfg: Config
 
 def test_s1_mains_beats_ins_alone_by_orders_of_magnitude(s1_run: RunResult) -> None:
     m = s1_run.metrics()
+    # (seeded, seed 1; the observed values beside each threshold)
     # GIVEN the same AHRS samples; WHEN the INS runs alone it drifts away within minutes (3 mg biases)
-    assert m["ins"].final_error_m > 1000.0
+    assert m["ins"].final_error_m > 1000.0  # 13 228 m
     # THEN the MA-INS stays near the truth: GPS-bounded
-    assert m["mains"].cep95_m < 10.0 and m["mains"].final_error_m < 10.0
-    assert m["ins"].final_error_m > 100.0 * m["mains"].final_error_m
+    assert m["mains"].cep95_m < 10.0 and m["mains"].final_error_m < 10.0  # CEP95 3.0 m, final 2.3 m
+    assert m["ins"].final_error_m > 100.0 * m["mains"].final_error_m  # 5800 times
 
 
 def test_s1_mains_beats_the_open_loop_vdnm_when_the_current_is_misidentified(s1_run: RunResult) -> None:
@@ -106,10 +107,10 @@ def test_s1_mains_and_baseline_both_navigate(s1_run: RunResult) -> None:
     m = s1_run.metrics()
     # the comparison is reported (the table above), not decided here; both must work on the same inputs
     for name in ("mains", "baseline"):
-        assert m[name].cep95_m < 10.0, name
-        assert m[name].final_error_pct_distance < 0.5, name
+        assert m[name].cep95_m < 10.0, name  # seeded: 3.0 and 4.5 m
+        assert m[name].final_error_pct_distance < 0.5, name  # 0.16 and 0.08 %
     # the baseline estimates the current's direction too; it must land near the identified one
-    assert abs(m["baseline"].current_dir_error_final_deg) < 10.0
+    assert abs(m["baseline"].current_dir_error_final_deg) < 10.0  # +0.7 deg
 
 
 def test_s4_current_speed_converges_from_a_wrong_start(s1_run: RunResult) -> None:
@@ -129,13 +130,13 @@ def test_s4_current_speed_converges_from_a_wrong_start(s1_run: RunResult) -> Non
     print(f"\nS4: V_c within 10 % of the truth first at {first:.0f} s; largest error after 300 s "
           f"{np.abs(vc - truth)[late].max():.4f} m/s; second-half mean {mean2:.4f} m/s against {true2:.4f} "
           f"({100 * (mean2 - true2) / true2:+.1f} %)")
-    assert first <= 120.0
-    assert np.abs(vc - truth)[late].max() < 0.05
+    assert first <= 120.0  # seeded: 9 s
+    assert np.abs(vc - truth)[late].max() < 0.05  # 0.013 m/s
     # ... and its mean over the second half is within 15 %. SPEC 14 asks 10 % within 60 s and 2 %: not met
     # here. The speed state has a fixed direction, so the cross-track velocity of the AHRS's heading error
     # (deviation curve, 1 deg RMS, unknown to the filter) goes into it: on S1's north legs, with the water
     # flowing to 100 deg, 1 deg of heading error reads as 0.033 m/s of current, 16 % of 0.2
-    assert abs(mean2 - true2) <= 0.15 * true2
+    assert abs(mean2 - true2) <= 0.15 * true2  # seeded: -2.1 %
     # and the wrong start is forgotten: the S1 filter told 0.2 ends at the same estimate
     assert vc[-1] == pytest.approx(s1_run.nav_array("mains", "current_speed_mps")[-1], abs=2e-3)
 
@@ -153,6 +154,7 @@ def test_s4_goals_are_judged_beside_the_filters_own_std_of_the_current(s1_run: R
     # THEN its std of the current shrinks as GPS and the turns inform it, and the second half's mean error
     # is within a few of its own stds (the filter knows what it does not know)
     assert 0.0 < rec["current_std_2nd_half_mps"] < rec["current_std_60s_mps"] < 0.1
+    # (seeded: 0.0061 < 0.035 m/s; z -0.70 against 4)
     assert math.isfinite(rec["current_z_2nd_half"]) and abs(rec["current_z_2nd_half"]) < 4.0
     # AND the goals are the metrics' figures against SPEC 14's limits
     report = {"seed": 1, "strategies": {"mains": rec}}
@@ -214,7 +216,7 @@ def test_the_mains_claims_no_more_about_the_current_than_an_ideal_estimator_coul
     b = bound(cfg)
     # THEN its covariance is what its draws show (the Monte Carlo and the filter model the same errors; the start
     # 0.1 m/s off with a std of 0.1 m/s is one std off)
-    assert b.err_rms_60s_frac == pytest.approx(b.std_60s_frac, rel=0.08)
+    assert b.err_rms_60s_frac == pytest.approx(b.std_60s_frac, rel=0.08)  # seeded draws: 0.995 of it
     assert 0.0 < b.std_2nd_half_frac < b.std_60s_frac < 0.5 and 0.0 <= b.p_both <= b.p_first_within <= 1.0
     # AND the MA-INS told 0.1 m/s claims no more than it: its std at 60 s and over the second half at least the
     # ideal's (within the draws' noise), and not wildly more (it uses the same information)
@@ -224,13 +226,13 @@ def test_the_mains_claims_no_more_about_the_current_than_an_ideal_estimator_coul
           f"{100 * b.std_60s_frac:.1f} %; second half {100 * rec['current_std_2nd_half_mps'] / true_mean:.2f} % "
           f"vs {100 * b.std_2nd_half_frac:.2f} %")
     for key, ideal in (("current_std_60s_mps", b.std_60s_frac), ("current_std_2nd_half_mps", b.std_2nd_half_frac)):
-        assert 0.9 * ideal <= rec[key] / sc.current_speed_mps <= 3.0 * ideal, key
+        assert 0.9 * ideal <= rec[key] / sc.current_speed_mps <= 3.0 * ideal, key  # seeded: 1.066, 0.987 of it
     # AND the bound answers the sensors: a precise GPS pins the current sooner, no AHRS heading error leaves
     # less of it in the second half
     precise = bound(replace(cfg, {"sensors": {"gps": {"horizontal_variance_m2": 0.05}}}), draws=200)
     no_heading = bound(replace(cfg, {"sensors": {"ahrs": {"heading_gm_rms_deg": 0.0}}}), draws=200)
-    assert precise.std_60s_frac < 0.5 * b.std_60s_frac
-    assert no_heading.std_2nd_half_frac < b.std_2nd_half_frac
+    assert precise.std_60s_frac < 0.5 * b.std_60s_frac  # seeded: 0.28 of it
+    assert no_heading.std_2nd_half_frac < b.std_2nd_half_frac  # 0.76 of it
     # AND not knowing beta_c (the current across it a state, as the MA-INS has it) cannot make it surer
     assert bound(cfg, draws=200, cross_std_mps=0.1).std_2nd_half_frac >= b.std_2nd_half_frac
 
@@ -247,6 +249,7 @@ def test_the_ideal_estimator_on_the_runs_own_errors(cfg: Config, s1_run: RunResu
     # is left is SPEC 4's 0.3 deg Gauss-Markov and 0.1 deg white (with the curve left in it would be ~1 deg)
     e = run_heading_error_rad(np.array([s.heading_rad for s in s1_run.imu]), psi, s1_run.column("wave_heading_rad"),
                               s1_run.deviation_coeffs_rad)
+    # (seeded: 0.135 deg)
     assert e.shape == t.shape and 0.05 < math.degrees(float(np.std(e))) < 0.6, math.degrees(float(np.std(e)))
     fixes = [g for g in s1_run.gps if g.valid]
     ft = np.array([g.t_s for g in fixes])
@@ -264,6 +267,8 @@ def test_the_ideal_estimator_on_the_runs_own_errors(cfg: Config, s1_run: RunResu
     # within 10 % inside a minute and within 1.5 % over the second half (what is left: the dead reckoning's 2D
     # kinematics against the plant's 6-DOF, the waves)
     err, first = ideal(np.zeros_like(e), np.column_stack([tn[j], te[j]]))
+    # seeded: -1.39 % and 39 s (a thin margin, 0.11 % of the 1.5; no sensor noise enters, only the seeded run's
+    # kinematics and waves, so only a change to those can move it)
     assert abs(err) < 0.015 and first <= 60.0, (err, first)
     # AND on the run's own fixes and heading error it gives a figure for the seed, with beta_c known and with the
     # current across it unknown (as the MA-INS carries it)
@@ -272,7 +277,7 @@ def test_the_ideal_estimator_on_the_runs_own_errors(cfg: Config, s1_run: RunResu
     unknown, _ = ideal(e, own, cross_std_mps=0.1)
     print(f"\nthe ideal estimator on this run's errors: 2nd-half mean {100 * known:+.2f} % (beta_c known), "
           f"{100 * unknown:+.2f} % (the current across it unknown); first within 10 % after {first_k:.0f} s")
-    assert math.isfinite(known) and math.isfinite(unknown) and abs(known) < 0.1 and abs(unknown) < 0.1
+    assert math.isfinite(known) and math.isfinite(unknown) and abs(known) < 0.1 and abs(unknown) < 0.1  # 1.0, 1.2 %
     # AND the run's own heading error is what moves it: without it, on the same fixes, the figure changes
     assert ideal(np.zeros_like(e), own)[0] != pytest.approx(known, abs=1e-4)
 
