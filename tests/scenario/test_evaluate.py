@@ -53,6 +53,8 @@ def test_s2_at_the_surface_teaches_the_vehicle_its_heading_offset_a_from_the_str
     # errors and 0.3 deg of the simulator's; B..E kept as they were
     assert curve.identified == (True,) * 5
     a, se = curve.coeffs_rad[0], curve.se_rad[0]
+    # seeded (seed 1, A +0.71 deg): se 0.042 deg (0.2); error -0.147 deg, z -3.47 (4: a margin of 0.53 se, 0.022
+    # deg; a z this size on one seed hints at a bias on the legs not yet accounted for), and 0.147 of the 0.3 deg
     assert se < math.radians(0.2)
     assert abs(a - true[0]) <= max(4.0 * se, 0.0), (math.degrees(a), math.degrees(true[0]), math.degrees(se))
     assert abs(math.degrees(a - true[0])) < 0.3
@@ -71,7 +73,7 @@ def test_s2_steering_on_the_mains_estimate_completes(s2_on_mains) -> None:
     # and the estimate it steered on stayed within a few acceptance radii of the truth (GPS aiding
     # throughout; measured 15.6 m at worst, at the full stop between B and C)
     assert ev.summary["gps"]["gap"] is None and ev.summary["figure"] == "final error"
-    assert ev.summary["strategies"]["mains"]["max_error_m"] < 30.0
+    assert ev.summary["strategies"]["mains"]["max_error_m"] < 30.0  # seeded: 4.3 m
 
 
 @pytest.mark.slow(s=70)
@@ -84,8 +86,9 @@ def test_s2_ks_of_the_positions_at_the_fix_times_against_gps(s2_on_mains) -> Non
     for ks in records:
         assert ks["n1"] == ks["n2"] >= 2400 and 0.0 <= ks["D"] <= 1.0
     # and the baseline, which follows the GPS closely, is not told apart from it. (Measured on this seed:
-    # the MA-INS rejects, D ~0.09, p ~1e-8, and so does the truth itself, D ~0.07, p ~0.001: the GPS error
+    # the MA-INS rejects, D 0.107, p 1e-9, and so does the truth itself, D 0.089, p 2e-6: the GPS error
     # is a slow Gauss-Markov wander, so SPEC 14's KS goal for the MA-INS is not asserted here.)
+    # Seeded: the baseline's D 0.030 on 2459 fixes, p_ff 0.41, p_matlab 0.2 (its clip) against 0.05
     assert not s["strategies"]["baseline"]["ks"]["reject"]
     assert s["strategies"]["baseline"]["ks"]["p_matlab"] > 0.05
 
