@@ -32,9 +32,9 @@ def test_s5_mains_beats_the_ins_alone_by_20_times_at_surfacing(s5_dive) -> None:
     assert gap["distance_without_gps_m"] > 4000.0
     mains, ins = s["strategies"]["mains"], s["strategies"]["ins"]
     # and the MA-INS, with no GPS for 4 km, is at least 20 times closer to the truth than the INS alone
-    assert s["ins_over_mains"] >= 20.0
+    assert s["ins_over_mains"] >= 20.0  # seeded: 3428 (37.7 km against 11.0 m)
     assert ins["figure_m"] >= 20.0 * mains["figure_m"]
     # (over seeds 1-20 the MA-INS ends the dive 0.2-2.4 % of the distance off, the INS alone tens of km:
     # the 1 % goal is not met on every seed, so it is not asserted; this bounds a regression)
-    assert mains["figure_pct_distance"] < 3.0
+    assert mains["figure_pct_distance"] < 3.0  # seeded: 0.25 %
     assert s["mission"]["completed"]
