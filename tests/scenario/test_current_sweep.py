@@ -66,12 +66,13 @@ def test_the_heading_deviation_curve_comes_out_of_each_circle_within_its_standar
         print(f"V_c {v} to {beta} seed {seed}: B..E error {np.round(err_deg, 3)} deg, std err "
               f"{np.round(np.degrees(se[1:]), 3)} deg; residual RMS {np.degrees(np.std(fit.residual_before_rad)):.3f}"
               f" -> {np.degrees(np.std(fit.residual_after_rad)):.3f} deg")
-        # Seeded (one outcome per build); margins seen on the two default cases (seeds 1, 3; A +0.71, -0.92 deg):
-        assert fit.turns > 15.0  # 17.1 on both
+        # Seeded (one outcome per build); margins seen on all four cases (seeds 1-4; A +0.71, +0.11, -0.92, -0.29
+        # deg; `make test` flies seeds 1 and 3):
+        assert fit.turns > 15.0  # 17.1 on each
         assert np.all(np.abs(err_deg) <= 0.1), err_deg  # a tenth of the curve's 1 deg RMS, or better: worst 0.040
-        # worst |z| 2.38 (B, seed 1: 0.040 deg of se 0.017; 0.031 against the unturned curve), next 1.40 (C, seed 3)
+        # worst |z| 2.38 (B, seed 1: 0.040 deg of se 0.017; 0.031 against the unturned curve), next 1.86 (B, seed 2)
         assert np.all(np.abs(got[1:] - true[1:]) <= 4.0 * se[1:]), (err_deg, np.degrees(se))
-        assert np.std(fit.residual_after_rad) < 0.5 * np.std(fit.residual_before_rad)  # 0.17 and 0.33 of it
+        assert np.std(fit.residual_after_rad) < 0.5 * np.std(fit.residual_before_rad)  # 0.11-0.33 of it
 
 
 def _of(rows: list[SweepRow], source: str) -> list[SweepRow]:
@@ -83,14 +84,14 @@ def test_gps_meets_2_deg_and_10_percent_at_each_speed_and_quadrant_flown(sweep: 
     assert len(gps) == len(CASES)
     for r in gps:
         assert not r.refused, r.refused
-        # seeded; margins seen on the two default cases (seeds 1, 3), worst of the two:
-        assert abs(r.err_beta_deg) <= BETA_TOL_DEG, r  # 0.29 deg (2)
-        assert abs(r.err_V_rel) <= SPEED_TOL, r  # 1.0 % (10 %)
+        # seeded; the worst over all four cases (of seeds 1 and 3 alone in brackets):
+        assert abs(r.err_beta_deg) <= BETA_TOL_DEG, r  # 0.76 deg (0.29)
+        assert abs(r.err_V_rel) <= SPEED_TOL, r  # 1.0 % (1.0 %)
         # and the standard errors are of the right size: the error is within 4 of them
-        assert abs(r.err_beta_deg) <= 4.0 * r.beta_c_se_deg, r  # |z| 1.22 (4)
-        assert abs(r.V_c_mps - r.true_V_c_mps) <= 4.0 * r.V_c_se_mps, r  # |z| 0.84 (4)
+        assert abs(r.err_beta_deg) <= 4.0 * r.beta_c_se_deg, r  # |z| 1.90 (1.22)
+        assert abs(r.V_c_mps - r.true_V_c_mps) <= 4.0 * r.V_c_se_mps, r  # |z| 0.84 (0.84)
         # the paper's least-squares line through the centres: the same accuracy on direction
-        assert abs(r.err_beta_line_deg) <= BETA_TOL_DEG, r  # 0.28 deg (2)
+        assert abs(r.err_beta_line_deg) <= BETA_TOL_DEG, r  # 0.75 deg (0.28)
 
 
 def test_model_residual_is_within_its_measured_tolerance(sweep: list[SweepRow]) -> None:
@@ -98,8 +99,9 @@ def test_model_residual_is_within_its_measured_tolerance(sweep: list[SweepRow]) 
     assert len(res) == len(CASES)
     for r in res:
         assert not r.refused, r.refused
-        assert abs(r.err_beta_deg) <= MODEL_RESIDUAL_BETA_TOL_DEG, r  # seeded: worst 0.46 deg (2)
-        assert abs(r.err_V_rel) <= MODEL_RESIDUAL_SPEED_TOL, r  # worst 0.41 % (10 %)
+        # seeded; the worst over all four cases (of seeds 1 and 3 alone in brackets):
+        assert abs(r.err_beta_deg) <= MODEL_RESIDUAL_BETA_TOL_DEG, r  # 0.75 deg (0.46)
+        assert abs(r.err_V_rel) <= MODEL_RESIDUAL_SPEED_TOL, r  # 1.4 % (0.41 %)
 
 
 def test_unaided_ins_is_refused_with_its_reason_or_far_off(sweep: list[SweepRow]) -> None:
