@@ -1,5 +1,5 @@
 """``hrc-auv soak``: a long simulated mission in lockstep (10 h by default), with the figures that show the app
-does not wear out: the covariance, the memory, the loop latency (issue 12 section 4).
+does not wear out: the covariance, the memory, the loop latency.
 
 The two processes of ``hrc-auv sitl --speed max`` (the SITL and the app, started with ``tools.sitl``'s own
 command lines, so the app is the one ``hrc-auv sitl`` runs) fly a generated plan (``soak_plan``: laps of a
