@@ -54,7 +54,7 @@ def test_three_links_give_each_statustext_once(tmp_path: Path) -> None:
             links[(m.get_type(), m._link)] += 1
     conn.close()
     # THEN the link and arming notices, once each (they were three: the recorder's line and one per link)
-    for said in ("GPS connected: 4800 Bd", "autopilot armed"):
+    for said in ("GPS up: a good fix", "autopilot armed"):
         hits = [t for t in texts if t.startswith(said)]
         assert hits and all(texts[t] == 1 for t in hits), (said, {t: texts[t] for t in hits})
     named = sorted(t for t in texts if t.startswith("ground station "))
