@@ -413,6 +413,8 @@ def build_commands(args: argparse.Namespace, out: Path, links_dir: Path, ap_port
         sim += ["--log-samples"]
     if getattr(args, "answer_timeout_s", None) is not None:
         sim += ["--answer-timeout-s", repr(args.answer_timeout_s)]
+    if getattr(args, "progress_interval_s", None) is not None:  # the soak's, to its RSS sampling
+        sim += ["--progress-interval-s", repr(args.progress_interval_s)]
     speed = args.speed.strip().lower()
     scale = 1.0 if speed == "max" else float(speed)
     app = [py, "-m", "app", "--profile", "sitl", "--mti", f"serial:{links_dir / 'mti'}:115200",

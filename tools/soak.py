@@ -270,6 +270,11 @@ def _sitl_args(args: argparse.Namespace, out: Path, plan: Path) -> argparse.Name
         argv += ["--param", prm]
     ns = p.parse_args(argv)
     ns.gcs = []  # only the watcher's link: nothing goes to udp 14550 (a QGC of someone's) for hours
+    # each RSS sample takes its simulated time from the SITL's last progress line (once a wall second by
+    # default): at lockstep speed a wall second is tens of simulated seconds, so a short soak's fitted window
+    # could hold samples of a single simulated time and no slope. The lines come as often as the samples
+    # (within the SITL's allowed 0.05-1 s)
+    ns.progress_interval_s = min(1.0, max(0.05, args.sample_s))
     return ns
 
 

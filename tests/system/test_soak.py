@@ -42,8 +42,10 @@ def _args(**kw: Any) -> argparse.Namespace:
 def soaked(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.CompletedProcess[str]]:
     out = tmp_path_factory.mktemp("soak")
     # the RSS and latency limits off: over a minute the app's heap is still settling, and make test's other
-    # worker shares the two cores (both are checked on the 10 h run; their failing is checked below)
-    cmd = hrc("soak", "--hours", str(HOURS), "--param", "CID_DURATION_S=30", "--sample-s", "0.5",
+    # worker shares the two cores (both are checked on the 10 h run; their failing is checked below). RSS every
+    # 0.1 wall s: the fitted window is the ~30 simulated s after the set-up, a second or two of wall time in
+    # lockstep, and at 0.5 s it held only 2 samples once (three test suites at once on the two cores)
+    cmd = hrc("soak", "--hours", str(HOURS), "--param", "CID_DURATION_S=30", "--sample-s", "0.1",
               "--warmup-min", "0.2", "--max-rss-mib-per-h", "1e9", "--max-latency-ratio", "100", "--out", str(out))
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=180)
     return out, proc
