@@ -432,36 +432,33 @@ class NavService:
     def on_mti_event(self, ev: Any) -> None:
         """The MTi driver's events (``drivers.mti``): one "lost" and one "regained" per outage, each said once.
         The AHRS failsafe is the watchdog's (``run_watchdog``), on its own timeout; this only reports."""
-        kind = str(ev.kind)
-        self.bus.publish(Topic.LINK, ev)
-        if kind in ("up", "regained"):
-            self.mti_connected = True
-        elif kind == "lost":
-            self.mti_connected = False
-        if kind == "up":
-            self.say(Severity.INFO, f"AHRS up: {ev.detail}")
-        elif kind == "lost":
-            self.say(Severity.WARNING, f"AHRS lost ({ev.detail})")
-        elif kind == "regained":
-            self.say(Severity.WARNING, f"AHRS regained: {ev.detail}")
-        else:
-            self.say(Severity.WARNING, f"AHRS {kind}" + (f": {ev.detail}" if ev.detail else ""))
+        self.mti_connected = self._on_device_event(ev, self.mti_connected, {
+            "up": (Severity.INFO, "AHRS up: {}"), "lost": (Severity.WARNING, "AHRS lost ({})"),
+            "regained": (Severity.WARNING, "AHRS regained: {}")}, "AHRS")
 
     def on_gps_event(self, ev: Any) -> None:
         """The GPS driver's events (``drivers.gps``): one "lost" and one "regained" per outage, each said once;
         navigation carries on on the MA-INS meanwhile (it takes what fixes come, this only reports)."""
+        self.gps_connected = self._on_device_event(ev, self.gps_connected, {
+            "up": (Severity.INFO, "GPS up: {}"),
+            "lost": (Severity.WARNING, "GPS lost ({}): navigation goes on on the MA-INS"),
+            "regained": (Severity.INFO, "GPS regained: {}")}, None)
+
+    def _on_device_event(self, ev: Any, connected: bool, texts: dict[str, tuple[Severity, str]],
+                         other: str | None) -> bool:
+        """One device event on the bus and said (``texts``: kind -> severity and wording of its detail; another
+        kind is said as ``other`` + kind at WARNING, or not at all without ``other``); returns whether the
+        device's data flows now."""
         kind = str(ev.kind)
         self.bus.publish(Topic.LINK, ev)
+        if kind in texts:
+            severity, text = texts[kind]
+            self.say(severity, text.format(ev.detail))
+        elif other is not None:
+            self.say(Severity.WARNING, f"{other} {kind}" + (f": {ev.detail}" if ev.detail else ""))
         if kind in ("up", "regained"):
-            self.gps_connected = True
-        elif kind == "lost":
-            self.gps_connected = False
-        if kind == "lost":
-            self.say(Severity.WARNING, f"GPS lost ({ev.detail}): navigation goes on on the MA-INS")
-        elif kind == "regained":
-            self.say(Severity.INFO, f"GPS regained: {ev.detail}")
-        elif kind == "up":
-            self.say(Severity.INFO, f"GPS up: {ev.detail}")
+            return True
+        return False if kind == "lost" else connected
 
 
 class ArrivalRing:
