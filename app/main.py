@@ -397,7 +397,7 @@ class App:
 
     async def _shutdown(self, autopilot: Any, recorder: Any, gcs_links: list[Any], mti: Any, gps: Any) -> None:
         """Thruster off, fins neutral, overrides released; the tlog flushed and closed; links closed."""
-        from app.messages import ActuatorCommand
+        from drivers.vocab.messages import ActuatorCommand
 
         with contextlib.suppress(Exception):
             t = 0.0

@@ -12,7 +12,7 @@ States and their outputs (every change is a ``Transition`` with its time and rea
                 ``surface_depth_m``, then thruster off, fins centred
     ABORT       any failsafe: thruster off, rudder centred, stern plane at ``abort_stern_plane_rad`` (rise)
 
-Items (MAVLink MAV_CMD, ``app.messages.MissionCommand``):
+Items (MAVLink MAV_CMD, ``drivers.vocab.messages.MissionCommand``):
 
     NAV_WAYPOINT (16)     go to lat/lon at depth (alt = -depth in the files); param1 hold s = a timed stop
                           there (thruster off), param2 acceptance radius (0: config)
@@ -40,10 +40,10 @@ from typing import Protocol
 
 from app.config import Config, ControlConfig, GuidanceConfig, MissionConfig
 from app.control.autopilot import ActuatorOverride
-from app.geo import Origin
 from app.guidance.los import LegStatus, LineOfSight
 from app.guidance.rate_limiter import DepthReference, HeadingRateLimiter
-from app.messages import GuidanceReference, MissionCommand, MissionItem, ssa
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import GuidanceReference, MissionCommand, MissionItem, ssa
 
 
 class MissionResult(IntEnum):

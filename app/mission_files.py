@@ -23,8 +23,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from app.messages import MissionCommand, MissionItem
 from app.mission import MissionError, MissionResult, command_name
+from drivers.vocab.messages import MissionCommand, MissionItem
 
 WPL_HEADER = "QGC WPL 110"
 FRAME_GLOBAL = 0

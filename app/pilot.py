@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 from app.config import Config
 from app.control.autopilot import Autopilot, ControlMeasurement
-from app.messages import ActuatorCommand, ImuSample, MissionItem
 from app.mission import Mission, MissionIssue, MissionOutput, NavInput
+from drivers.vocab.messages import ActuatorCommand, ImuSample, MissionItem
 
 
 @dataclass(frozen=True, slots=True)

@@ -37,11 +37,11 @@ from typing import Any
 import numpy as np
 
 from app.config import Config, ConfigError, config_from_dict, load_config
-from app.geo import Origin
-from app.messages import NavEstimate
 from app.mission import MissionState
 from app.nav.base import StrategyInit
 from drivers.tlog import TlogContents, read_tlog
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import NavEstimate
 
 CONFIG_FILE = "config.json"
 CALIBRATION_FILE = "calibration.toml"

@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from app.geo import Origin
-from app.messages import GpsFix, NavEstimate
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import GpsFix, NavEstimate
 
 _ITEM = re.compile(r"mission: item (\d+) (\w+) at t=([\d.]+) s(?:, closest ([\d.]+) m)?")
 _TRANSITION = re.compile(r"^mission: t=(-?[\d.]+) s (\w+) -> (\w+): (.*)$")

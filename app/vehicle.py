@@ -49,8 +49,6 @@ from enum import IntEnum
 from typing import Any
 
 from app.config import Config, ConfigError, replace
-from app.geo import Origin
-from app.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, MissionItem, NavEstimate
 from app.mission import CommandRefusedError, MissionError, MissionOutput, MissionResult, MissionState
 from app.nav.base import NavStrategy, StrategyInit
 from app.nav.current_id import CircleFixes, CurrentIdError, CurrentIdResult
@@ -65,6 +63,8 @@ from app.nav.heading_cal import (
     turn_start_s,
 )
 from app.pilot import Pilot
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, MissionItem, NavEstimate
 
 # A fix or depth reading goes with the first AHRS sample whose t_s is at least its own, less this (the
 # sensors' clocks are sampled on the same 10 kHz timeline; this absorbs float rounding of k * dT).

@@ -38,10 +38,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from app.messages import ActuatorCommand, GpsFix, MissionItem, NavEstimate, NavState
+from drivers.vocab.messages import ActuatorCommand, GpsFix, MissionItem, NavEstimate, NavState
 
 if TYPE_CHECKING:
-    from app.geo import Origin
+    from drivers.vocab.geo import Origin
 
 log = logging.getLogger(__name__)
 

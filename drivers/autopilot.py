@@ -35,9 +35,9 @@ from typing import Any, Literal
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from app.config import ActuatorPwmConfig, AutopilotConfig, Config
-from app.messages import ActuatorCommand, ActuatorFeedback, DepthSample
 from drivers.mavlink_link import LinkError, MavlinkLink, Subscription
 from drivers.tlog import press_abs_hpa_to_depth_m
+from drivers.vocab.messages import ActuatorCommand, ActuatorFeedback, DepthSample
 
 log = logging.getLogger(__name__)
 

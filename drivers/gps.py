@@ -43,10 +43,10 @@ from enum import StrEnum
 import serial_asyncio_fast
 
 from app.config import Config, GpsLinkConfig
-from app.messages import GpsFix
 from drivers.device_events import LATE_BYTES_WAIT_S, DeviceEvent, LinkCounters
 from drivers.nmea import GpsFixCombiner, NmeaCounters, NmeaStreamDecoder
 from drivers.uri import Uri, UriError, parse_uri
+from drivers.vocab.messages import GpsFix
 
 log = logging.getLogger(__name__)
 

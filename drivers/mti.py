@@ -44,9 +44,9 @@ from enum import StrEnum
 import serial_asyncio_fast
 
 from app.config import Config, MtiLinkConfig
-from app.messages import ImuSample
 from drivers.device_events import LATE_BYTES_WAIT_S, DeviceEvent, LinkCounters
 from drivers.uri import Uri, UriError, parse_uri
+from drivers.vocab.messages import ImuSample
 from drivers.xbus import (
     IMU_XDIS,
     MID,

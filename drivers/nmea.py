@@ -37,7 +37,7 @@ from dataclasses import dataclass
 from datetime import date
 from typing import NamedTuple
 
-from app.messages import GpsFix
+from drivers.vocab.messages import GpsFix
 
 KNOT_MPS = 1852.0 / 3600.0  # international knot
 KMH_MPS = 1.0 / 3.6

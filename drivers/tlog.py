@@ -81,9 +81,9 @@ from typing import Any, Protocol
 import numpy as np
 
 import drivers  # noqa: F401  (sets MAVLINK20 before pymavlink's mavutil is imported)
-from app.geo import Origin
-from app.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, NavEstimate
 from drivers.mavframe import END, FramePacker, iter_tlog
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, NavEstimate
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
@@ -430,7 +430,7 @@ class TlogWriter:
     def _ensure_origin(self, us: int) -> Origin:
         if self._origin is None:
             raise TlogError(f"{self.path}: writing truth or positions needs the mission origin: "
-                            "TlogWriter(path, origin=app.geo.Origin(lat_deg, lon_deg))")
+                            "TlogWriter(path, origin=drivers.vocab.geo.Origin(lat_deg, lon_deg))")
         if not self._origin_written:
             o = self._origin
             self._emit(us, COMP_SAMPLES, mav2.MAVLink_gps_global_origin_message,

@@ -54,7 +54,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import NamedTuple
 
-from app.messages import ImuSample, ssa
+from drivers.vocab.messages import ImuSample, ssa
 
 PREAMBLE = 0xFA
 BUS_ID_MASTER = 0xFF  # the MTi uses the master/broadcast bus id on a point-to-point link

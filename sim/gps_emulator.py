@@ -30,9 +30,9 @@ from pathlib import Path
 import numpy as np
 
 from app.config import load_config
-from app.geo import Origin
-from app.messages import GpsFix
 from drivers.nmea import format_gga, format_rmc, format_vtg
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import GpsFix
 from sim.faults import corrupt_bytes
 from sim.pty_device import PtyDevice
 

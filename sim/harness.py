@@ -20,9 +20,9 @@ from typing import Protocol
 import numpy as np
 
 from app.config import Config, replace
-from app.geo import Origin
-from app.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, NavEstimate
 from app.vehicle import Arm, StartMission, SteerInput, TickOutput, VehicleTick
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, NavEstimate
 from sim.nldm import Nldm
 from sim.scenarios import Scenario
 from sim.truth import TruthSample

@@ -51,7 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.messages import ImuSample
+from drivers.vocab.messages import ImuSample
 from drivers.xbus import (
     IMU_ENCODABLE,
     IMU_XDIS,

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from app.config import Config
-from app.messages import MissionItem
+from drivers.vocab.messages import MissionItem
 from sim.nldm import Nldm, X
 
 
@@ -293,9 +293,9 @@ def plan_scenario(base: Scenario, path: str | Path, cfg: Config) -> Scenario:
     heading down the first leg, and lasts the planned path at cruise speed with margin, plus the stops.
     The one rule for ``hrc-auv simulate --mission`` and the SITL's ``--mission``, so both fly the same run.
     ``MissionError`` (a ValueError) names a refused plan or item."""
-    from app.geo import Origin
     from app.mission import MissionError, MissionResult, validate_mission
     from app.mission_files import read_mission
+    from drivers.vocab.geo import Origin
 
     plan = read_mission(path)
     origin = Origin(cfg.sensors.gps.origin_lat_deg, cfg.sensors.gps.origin_lon_deg)

@@ -39,8 +39,8 @@ import numba
 import numpy as np
 
 from app.config import AhrsConfig, DepthSensorConfig, GpsConfig, SensorsConfig
-from app.geo import Origin
-from app.messages import DepthSample, GpsFix, ImuSample
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import DepthSample, GpsFix, ImuSample
 from sim.environment import GRAVITY_MPS2, gauss_markov_coeffs, spawn_rng
 from sim.truth import TruthSample
 

@@ -95,11 +95,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 import drivers  # noqa: F401  (sets MAVLINK20 before pymavlink's mavutil is imported)
 from app.config import Config, ConfigError, load_config
-from app.messages import ActuatorCommand
 from drivers.autopilot import actuator_pwms, command_period_index
 from drivers.mavlink_link import LinkError
 from drivers.tlog import TlogWriter
 from drivers.uri import UriError, UriKind, parse_uri
+from drivers.vocab.messages import ActuatorCommand
 from sim.autopilot_emulator import AutopilotEmulator
 from sim.faults import (
     KINDS,

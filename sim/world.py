@@ -23,8 +23,8 @@ import numba
 import numpy as np
 
 from app.config import Config, replace
-from app.geo import Origin
-from app.messages import DepthSample, GpsFix, ImuSample
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import DepthSample, GpsFix, ImuSample
 from sim.environment import Environment, EnvSample
 from sim.nldm import Nldm, X, ground_motion
 from sim.scenarios import Scenario

@@ -116,9 +116,9 @@ def _wait(lines: JsonLines, proc: subprocess.Popen[bytes], event: str, timeout_s
 async def _reference(mti_uri: str, ap_uri: str) -> None:
     """The bare loop: the MTi driver's samples, one neutral override per command period, nothing else."""
     from app.config import load_config
-    from app.messages import ActuatorCommand
     from drivers.autopilot import Autopilot, command_period_index
     from drivers.mti import MtiDevice
+    from drivers.vocab.messages import ActuatorCommand
 
     cfg = load_config(profiles=["sitl"])
     ap = Autopilot.from_config(cfg, uri=ap_uri)

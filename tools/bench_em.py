@@ -23,9 +23,9 @@ import warnings
 import numpy as np
 
 from app.config import load_config
-from app.messages import NavState as S
 from app.nav.em import EmProgress, StateSpaceModel, em
 from app.nav.vdnm import Vdnm
+from drivers.vocab.messages import NavState as S
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

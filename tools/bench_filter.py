@@ -25,12 +25,12 @@ import numpy as np
 from tqdm import tqdm
 
 from app.config import Config, load_config, replace
-from app.geo import Origin
-from app.messages import ActuatorCommand, GpsFix, ImuSample
-from app.messages import NavState as S
 from app.nav.mains import N_INP, Inp, MainsFilter, MainsStrategy
 from app.nav.strategy import StrategyInit
 from app.nav.vdnm import Meas
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample
+from drivers.vocab.messages import NavState as S
 from tools.cli import ToolError
 
 G = 9.81

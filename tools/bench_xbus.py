@@ -29,8 +29,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from app.config import MtiLinkConfig
-from app.messages import ImuSample
 from drivers.mti import MtiDevice
+from drivers.vocab.messages import ImuSample
 from drivers.xbus import (
     SampleTimeUnwrapper,
     XbusStreamDecoder,

@@ -94,7 +94,7 @@ def read_run(path: str) -> Any:
 
 
 def run_origin(contents: Any) -> Any:
-    from app.geo import Origin
+    from drivers.vocab.geo import Origin
 
     if contents.origin is not None:
         return contents.origin

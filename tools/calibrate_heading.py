@@ -29,7 +29,6 @@ from typing import Any
 import numpy as np
 
 from app.config import Config, ConfigError, HeadingCalConfig, load_config
-from app.messages import ImuSample
 from app.nav.heading_cal import (
     TERMS,
     DeviationCurve,
@@ -39,6 +38,7 @@ from app.nav.heading_cal import (
     basis,
     fit_turn,
 )
+from drivers.vocab.messages import ImuSample
 from tools.cli import ToolError
 
 EARLIER_RUN_SEED_OFFSET = 100_000  # the earlier run's noise seed: the vehicle's, plus this (another day at sea)

@@ -168,7 +168,7 @@ def _numbers(raw: dict[str, Any], key: str, lo: float, hi: float, unit: str, why
 def _seeds(v: Any) -> list[int]:
     """The spec's ``seeds``: a seed list as the command line writes it (``"1-20"``), or a TOML list of
     integers, read by the same parser (so a list refuses what the string form refuses)."""
-    from tools.cli_args import SeedListError, parse_seed_list
+    from tools.cli.args import SeedListError, parse_seed_list
 
     if isinstance(v, int) and not isinstance(v, bool):
         v = [v]

@@ -34,7 +34,6 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any, TextIO
 
-from app.messages import GpsFix
 from drivers.nmea import (
     GgaSentence,
     GpsFixCombiner,
@@ -44,6 +43,7 @@ from drivers.nmea import (
     Sentence,
     VtgSentence,
 )
+from drivers.vocab.messages import GpsFix
 from drivers.xbus import (
     MID,
     SampleTimeUnwrapper,

@@ -47,7 +47,7 @@ from app.nav.calibration_data import (
 )
 from sim.scenarios import SCENARIOS, Scenario, get_scenario
 from tools.cli import ToolError
-from tools.cli_args import seed_list
+from tools.cli.args import seed_list
 
 GOAL_RATIO = 0.8
 # oracle_tune: the noise parameters it scales (nav.noise's; "gps_variance_m2" is nav's) and by how much

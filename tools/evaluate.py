@@ -49,7 +49,7 @@ from app.config import Config, ConfigError, load_config, replace
 from sim.harness import Harness, MissionController, RunResult
 from sim.scenarios import SCENARIOS, Scenario
 from tools.cli import ToolError
-from tools.cli_args import format_seed_list, seed_list
+from tools.cli.args import format_seed_list, seed_list
 from tools.current_bound import DRAWS, ideal_current_bound, ideal_on_run_errors, run_heading_error_rad
 from tools.jsonable import jsonable
 from tools.simulate import MAX_DURATION_S, build_scenario, mission_summary, nav_names
@@ -339,7 +339,7 @@ def _current_information(res: RunResult, name: str, t: np.ndarray, est_mean_mps:
     ``CURRENT_STD_AT_S`` and averaged over the second half, and the second half's mean error (the metrics'
     means, ``est_mean_mps`` against ``true_mean_mps``) in that std. S4's goals are read against these: a miss
     the filter's own std predicts is the information the sensors give, not a filter fault."""
-    from app.messages import NavState
+    from drivers.vocab.messages import NavState
 
     k = int(NavState.VC)
     var = _mains_covariance(res, name, k, k, math.nan)
@@ -356,8 +356,8 @@ def _current_information(res: RunResult, name: str, t: np.ndarray, est_mean_mps:
 def _nees(res: RunResult, name: str, n: np.ndarray, e: np.ndarray, tn: np.ndarray, te: np.ndarray) -> np.ndarray:
     """The horizontal position NEES per step from the estimate's own standard deviations (and the MA-INS's
     north-east covariance from its state covariance)."""
-    from app.messages import NavState
     from app.nav.metrics import position_nees
+    from drivers.vocab.messages import NavState
 
     sn, se = res.nav_array(name, "std_north_m"), res.nav_array(name, "std_east_m")
     cne = _mains_covariance(res, name, int(NavState.X), int(NavState.Y), 0.0)

@@ -40,12 +40,12 @@ from typing import Any, NamedTuple
 
 import drivers  # noqa: F401  (MAVLink 2 before pymavlink is imported)
 from app.config import CONFIG_DIR, Config, ConfigError, config_from_dict, deep_merge, load_config
-from app.messages import GpsFix, ImuSample
 from app.mission import MissionError, validate_mission
 from app.mission_files import read_mission
 from app.params import SPECS, ParamTable, config_with_params, parse_param_args, read_param_file
 from drivers.mavframe import _mcrf4xx
 from drivers.nmea import NmeaFieldError, NmeaStreamDecoder, format_gga, format_rmc, format_vtg, parse_sentence
+from drivers.vocab.messages import GpsFix, ImuSample
 from drivers.xbus import (
     MID,
     XbusError,
@@ -941,7 +941,7 @@ def run_mission(data: bytes) -> Outcome:
     """A mission file through ``read_mission`` (either format, by content) and ``validate_mission`` (the checks
     an upload gets): ``MissionError`` naming the item and the rule, or the projected items."""
     _quiet_logs()
-    from app.geo import Origin
+    from drivers.vocab.geo import Origin
 
     cfg = _cfg()
     origin = Origin(cfg.sensors.gps.origin_lat_deg, cfg.sensors.gps.origin_lon_deg)

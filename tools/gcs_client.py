@@ -29,11 +29,11 @@ import drivers  # noqa: F401  (first: it sets MAVLINK20=1, which pymavlink's mav
 # isort: split
 from pymavlink import mavutil
 
-from app.messages import MissionItem
 from app.mission import MissionError, MissionState
 from app.mission_files import POSITION_FRAMES, item_from_params, item_to_params
 from drivers.mavlink_signing import UNSIGNED_ALLOWED_IDS
 from drivers.uri import UriError, parse_uri
+from drivers.vocab.messages import MissionItem
 
 mav = mavutil.mavlink
 

@@ -36,7 +36,6 @@ from typing import Any
 import numpy as np
 
 from app.config import Config, ConfigError, CurrentIdConfig, load_config
-from app.geo import Origin
 from app.nav.current_id import (
     CurrentIdError,
     CurrentIdResult,
@@ -44,6 +43,7 @@ from app.nav.current_id import (
     identify_current_from_residual,
     model_residual_positions,
 )
+from drivers.vocab.geo import Origin
 from tools.cli import ToolError
 
 SOURCES = ("gps", "ins", "model-residual")
@@ -224,7 +224,7 @@ def replay(contents: Any, cfg: Config, origin: Origin, strategy: str, t_start: f
                             n=len(imu), t0=t_start, t1=t_end)
     cmds = contents.commands
     if not cmds:
-        from app.messages import ActuatorCommand
+        from drivers.vocab.messages import ActuatorCommand
 
         cmds = [ActuatorCommand(t_s=imu[0].t_s, thruster_rpm=0.0, rudder_rad=0.0, stern_plane_rad=0.0,
                                 thruster_on=False)]

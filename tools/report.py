@@ -195,7 +195,7 @@ def build(files: RunFiles, *, do_replay: bool = True) -> Report:
 
 
 def _origin(cfg: Any) -> Any:
-    from app.geo import Origin
+    from drivers.vocab.geo import Origin
 
     return Origin(cfg.sensors.gps.origin_lat_deg, cfg.sensors.gps.origin_lon_deg)
 

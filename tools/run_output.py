@@ -10,7 +10,7 @@ import sys
 import time
 from typing import Any
 
-from app.messages import NavEstimate
+from drivers.vocab.messages import NavEstimate
 
 NAV_COLUMNS = ("t_s", "strategy", "north_m", "east_m", "heading_rad", "u_mps", "v_mps", "current_speed_mps",
                "current_dir_rad", "std_north_m", "std_east_m")

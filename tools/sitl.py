@@ -963,7 +963,7 @@ def _app_wall_clock_reasons(out: Path) -> list[str]:
 
 
 def _origin(cfg: Any) -> Any:
-    from app.geo import Origin
+    from drivers.vocab.geo import Origin
 
     g = cfg.sensors.gps
     return Origin(g.origin_lat_deg, g.origin_lon_deg)

@@ -70,7 +70,7 @@ BOX_OFFSET_M = 300.0  # the box's first corner north of the start: the first leg
 # the box's laps over the simulated time asked, at a ground speed no vehicle of this size beats (1.9 m/s
 # through the water plus the 0.2 m/s current), so the mission is still flying when the time is up
 LAP_SPEED_MPS = 2.5
-COVARIANCE_RESET = 8  # app.messages.NavHealth.COVARIANCE_RESET (imported lazily: keeps --help fast)
+COVARIANCE_RESET = 8  # drivers.vocab.messages.NavHealth.COVARIANCE_RESET (imported lazily: keeps --help fast)
 NAV_ARRAYS = (3, 4)  # drivers.tlog.ARRAY_NAV, ARRAY_NAV2: health is data[6] in both
 DEBUG_FLOAT_ARRAY = 350
 COMP_NAV_FIRST = 26  # drivers.tlog.COMP_NAV_FIRST
@@ -110,8 +110,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def soak_plan(hours: float, cfg: Any) -> Any:
     """Laps of a box at the surface from S2's start, enough to outlast ``hours`` (``LAP_SPEED_MPS``)."""
-    from app.geo import Origin
     from app.mission_files import MissionPlan, waypoint
+    from drivers.vocab.geo import Origin
     from sim.scenarios import get_scenario
 
     g = cfg.sensors.gps

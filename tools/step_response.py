@@ -23,7 +23,7 @@ from app.config import Config, ConfigError, load_config
 from app.config import replace as cfg_replace
 from app.control.autopilot import Autopilot, ControlMeasurement
 from app.guidance.rate_limiter import DepthReference
-from app.messages import ActuatorCommand, GuidanceReference, ssa
+from drivers.vocab.messages import ActuatorCommand, GuidanceReference, ssa
 from sim.nldm import Nldm, X
 from tools.cli import ToolError
 

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 from app.config import ControlConfig
 from app.control.pid import Pid
-from app.messages import ActuatorCommand, GuidanceReference, ssa
+from drivers.vocab.messages import ActuatorCommand, GuidanceReference, ssa
 
 
 @dataclass(frozen=True, slots=True)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 
 from app.config import GuidanceConfig
-from app.messages import ssa
+from drivers.vocab.messages import ssa
 
 HARD_LIMIT_DEGPS = 4.0  # the vehicle's maximum rate of turn (paper): no configuration may exceed it
 HARD_LIMIT_RADPS = math.radians(HARD_LIMIT_DEGPS)

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 from app.config import Config
-from app.messages import ActuatorCommand, GpsFix, ImuSample, NavEstimate
+from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample, NavEstimate
 
 
 @runtime_checkable

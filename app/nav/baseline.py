@@ -49,13 +49,13 @@ import numba
 import numpy as np
 
 from app.config import Config
-from app.geo import Origin
-from app.messages import ActuatorCommand, GpsFix, ImuSample, NavEstimate, NavHealth
 from app.nav.base import StrategyInit
 from app.nav.ins import INS_OK, INS_REJECTED, InsIdx, ins_step, new_ins_state
 from app.nav.kfcore import is_spd, spd_repair, update_scalar_joseph
 from app.nav.model3dof import Model3Dof, actuator_step, rk4_3dof
 from app.vehicle_model import derive
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample, NavEstimate, NavHealth
 
 
 class E(IntEnum):

@@ -71,8 +71,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from app.config import Config, replace
-from app.geo import Origin
-from app.messages import NAV_STATE_DIM, ActuatorCommand, GpsFix, ImuSample, NavState
 from app.nav.base import StrategyInit
 from app.nav.em import StateSpaceModel
 from app.nav.ins import INS_REJECTED, InsIdx, StrapdownIns
@@ -80,6 +78,8 @@ from app.nav.mains import MainsFilter, MainsStrategy, initial_covariance
 from app.nav.model3dof import actuator_step, pack3
 from app.nav.vdnm import N_Z, DiscreteVdnm, Vdnm, pack_model
 from app.vehicle_model import steady_surge_speed_mps
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import NAV_STATE_DIM, ActuatorCommand, GpsFix, ImuSample, NavState
 
 S = NavState
 N_X = NAV_STATE_DIM

@@ -52,7 +52,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.interpolate import BSpline
 
-from app.messages import ImuSample
+from drivers.vocab.messages import ImuSample
 
 TERMS = ("A", "B", "C", "D", "E")
 FORMAT_NAME = "hrc-auv-heading-calibration"

@@ -32,7 +32,7 @@ from enum import IntEnum
 import numba
 import numpy as np
 
-from app.messages import ImuSample
+from drivers.vocab.messages import ImuSample
 
 
 class InsIdx(IntEnum):

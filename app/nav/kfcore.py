@@ -34,7 +34,7 @@ TWO_PI = 2.0 * math.pi
 
 @numba.njit(cache=True, inline="always")
 def wrap_pi(a: float) -> float:
-    """Smallest signed angle in [-pi, pi) (the compiled twin of ``app.messages.ssa``)."""
+    """Smallest signed angle in [-pi, pi) (the compiled twin of ``drivers.vocab.messages.ssa``)."""
     return (a + math.pi) % TWO_PI - math.pi
 
 

@@ -79,13 +79,13 @@ import numba
 import numpy as np
 
 from app.config import Config
-from app.geo import Origin
-from app.messages import NAV_STATE_DIM, ActuatorCommand, GpsFix, ImuSample, NavEstimate, NavHealth, NavState
 from app.nav.base import StrategyInit
 from app.nav.ins import INS_GAP, INS_OK, INS_REJECTED, INS_SIZE, InsIdx, ins_reset, ins_step, new_ins_state
 from app.nav.kfcore import is_spd, predict, spd_repair, update_block_correlated, update_scalar_joseph, wrap_pi
 from app.nav.model3dof import P3, actuator_step, pack3
 from app.nav.vdnm import N_U, N_Z, DiscreteVdnm, Meas, Vdnm
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import NAV_STATE_DIM, ActuatorCommand, GpsFix, ImuSample, NavEstimate, NavHealth, NavState
 
 S = NavState
 N_X = NAV_STATE_DIM

@@ -17,9 +17,9 @@ sample); ``gps`` is the fix that arrived with this sample, if any. Strategies (`
 from __future__ import annotations
 
 from app.config import Config
-from app.geo import Origin
-from app.messages import ActuatorCommand, GpsFix, ImuSample, NavEstimate, NavHealth
 from app.nav.base import NavStrategy, StrategyInit
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample, NavEstimate, NavHealth
 
 __all__ = ["STRATEGIES", "InsOnlyStrategy", "NavStrategy", "StrategyInit", "make_strategy"]
 

@@ -58,8 +58,8 @@ import numba
 import numpy as np
 
 from app.config import Config
-from app.messages import NAV_STATE_DIM, NavState
 from app.vehicle_model import Hydro, derive
+from drivers.vocab.messages import NAV_STATE_DIM, NavState
 
 S = NavState
 N_X = NAV_STATE_DIM

@@ -1,4 +1,4 @@
-"""The app's in-process bus: the samples of ``app/messages.py`` and the tick's outputs, published once and
+"""The app's in-process bus: the samples of ``drivers/vocab/messages.py`` and the tick's outputs, published once and
 read by every service that wants them, without any subscriber able to hold up the 100 Hz path.
 
 Each subscriber has its own bounded queue (``drivers.mavlink_link.Subscription``); when a slow one's

@@ -28,11 +28,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import drivers  # noqa: F401  (sets MAVLINK20 before pymavlink is imported)
-from app.messages import MissionItem
 from app.mission import MissionError, MissionResult
 from app.mission_files import item_from_params, item_to_params
 from app.services.status import VehicleView
 from app.vehicle import ClearMission, EventResult, Severity, UploadMission
+from drivers.vocab.messages import MissionItem
 
 # isort: split
 from pymavlink.dialects.v20 import ardupilotmega as mavlink

@@ -21,9 +21,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import drivers  # noqa: F401  (sets MAVLINK20 before pymavlink is imported)
-from app.messages import NavEstimate, ssa
 from app.mission import MissionState
 from app.services.status import DeviceHealth, VehicleStatus
+from drivers.vocab.messages import NavEstimate, ssa
 
 # isort: split
 from pymavlink.dialects.v20 import ardupilotmega as mavlink

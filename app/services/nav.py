@@ -36,7 +36,6 @@ from pathlib import Path
 from typing import Any
 
 from app.config import Config
-from app.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, MissionItem
 from app.mission import MissionState
 from app.services.bus import Bus, Topic
 from app.services.status import AppliedEvent, DeviceHealth, VehicleStatus
@@ -56,6 +55,7 @@ from app.vehicle import (
 )
 from drivers.autopilot import command_period_index
 from drivers.tlog import press_abs_hpa_to_depth_m
+from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, MissionItem
 
 log = logging.getLogger(__name__)
 

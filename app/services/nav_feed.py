@@ -34,7 +34,7 @@ Why ODOMETRY (the default ``message``), from what ArduPilot itself says and does
   ``ORIGIN_RETRY_S`` until a GPS_GLOBAL_ORIGIN with our latitude and longitude comes back (at most
   ``ORIGIN_TRIES``); the feed pauses from a link loss until the origin has gone out again.
 
-Frames and units. The estimate is NED on the mission origin's tangent plane (``app.geo.Origin``): ODOMETRY's
+Frames and units. The estimate is NED on the mission origin's tangent plane (``drivers.vocab.geo.Origin``): ODOMETRY's
 pose frame says LOCAL_FRD because ArduPilot takes no other, and an FRD world frame whose forward is north is
 exactly NED; the EKF aligns its yaw to it (VISO_TYPE 3) or takes it as truth (EK3_SRC1_YAW = 6). x north, y
 east, z the depth in use (m, positive down); q = (w, x, y, z) body FRD -> NED from the AHRS roll and pitch and
@@ -65,10 +65,10 @@ import numpy as np
 
 import drivers  # noqa: F401  (sets MAVLINK20 before pymavlink is imported: ODOMETRY is a MAVLink 2 message)
 from app.config import NavFeedConfig
-from app.geo import Origin
-from app.messages import NavEstimate, NavHealth, NavState
 from app.nav.baseline import E
 from app.services.gcs_telemetry import ground_velocity_ne
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import NavEstimate, NavHealth, NavState
 
 # isort: split
 from pymavlink.dialects.v20 import ardupilotmega as mavlink

@@ -48,11 +48,11 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from app.geo import Origin
 from app.services.bus import Bus, Topic
 from app.services.status import AppliedEvent, GcsTraffic
 from app.vehicle import Notice, TickOutput
 from drivers.tlog import TLOG_EPOCH_S, TLOG_LINK_MASK, TlogWriter
+from drivers.vocab.geo import Origin
 
 log = logging.getLogger(__name__)
 

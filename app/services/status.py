@@ -13,10 +13,10 @@ import math
 from dataclasses import dataclass, field
 from typing import Protocol
 
-from app.geo import Origin
-from app.messages import ActuatorCommand, GpsFix, ImuSample, MissionItem, NavEstimate
 from app.mission import MissionState
 from app.vehicle import EventResult, VehicleEvent
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample, MissionItem, NavEstimate
 
 
 @dataclass(frozen=True, slots=True)

@@ -22,12 +22,12 @@ import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from app.geo import Origin
-from app.messages import MissionItem
 from app.services.bus import Bus, Topic
 from app.services.status import AppliedEvent
 from app.vehicle import Notice, TickOutput
 from app.viz import DECIMATE, RerunTarget, VizError, VizLogger, close_recording, open_recording, severity_level
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import MissionItem
 
 log = logging.getLogger(__name__)
 

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from app.config import Config
-from app.messages import MissionCommand
 from app.mission import MissionState
 from app.nav.heading_cal import DeviationCurve
+from drivers.vocab.messages import MissionCommand
 from sim.harness import Harness, MissionController, RunResult
 from sim.scenarios import get_scenario
 from tools.cli import main

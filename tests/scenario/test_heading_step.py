@@ -14,7 +14,7 @@ import pytest
 from app.config import load_config
 from app.control import Autopilot, ControlMeasurement
 from app.guidance import DepthReference, HeadingRateLimiter
-from app.messages import GuidanceReference, ssa
+from drivers.vocab.messages import GuidanceReference, ssa
 from sim.nldm import Nldm, X
 
 CFG = load_config()

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from app.config import load_config
-from app.geo import Origin
-from app.messages import ActuatorCommand, GpsFix
 from drivers.tlog import TlogWriter
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import ActuatorCommand, GpsFix
 from tools.cli import ToolError
 
 ORIGIN = Origin(23.15, -82.36)
@@ -204,7 +204,7 @@ def test_no_circle_names_the_flags_that_choose_a_window(tmp_path, cli, capsys) -
 
 
 def test_calibrate_heading_words_the_window_refusal_in_its_flags(tmp_path, cli, capsys) -> None:
-    from app.messages import ImuSample
+    from drivers.vocab.messages import ImuSample
 
     log = tmp_path / "imu.tlog"
     with TlogWriter(log) as w:

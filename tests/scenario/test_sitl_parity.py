@@ -21,9 +21,9 @@ import pytest
 from pymavlink import mavutil  # MAVLINK20 is set by tests/conftest.py before any test module imports it
 
 from app.config import Config
-from app.messages import ActuatorCommand
 from drivers.autopilot import Autopilot, pwm_to_command
 from drivers.tlog import read_tlog, tlog_us_to_t_s
+from drivers.vocab.messages import ActuatorCommand
 from sim.harness import RunResult
 from sim.sitl import SitlOptions, build_world
 from sim.world import TC, TRUTH_COLUMNS

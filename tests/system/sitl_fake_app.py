@@ -24,10 +24,10 @@ from pathlib import Path
 from typing import Any
 
 from app.config import load_config
-from app.messages import ActuatorCommand, ImuSample, ssa
 from drivers.autopilot import Autopilot, command_period_index
 from drivers.gps import GpsDevice
 from drivers.mti import MtiDevice
+from drivers.vocab.messages import ActuatorCommand, ImuSample, ssa
 
 PITCH_TRIM_RAD = 0.01  # a little nose-up keeps the hull at the surface, where the GPS antenna is dry
 

@@ -15,10 +15,10 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from app.config import load_config
-from app.geo import Origin
 from app.mission import MissionState
 from app.mission_files import loiter_time, waypoint
 from drivers.tlog import read_tlog
+from drivers.vocab.geo import Origin
 from tests.system.stack import Stack
 from tools.gcs_client import GcsClient, MissionUploadError, ParamRefusedError
 

@@ -15,9 +15,9 @@ from pathlib import Path
 from typing import Any
 
 from app.config import Config, replace
-from app.messages import ActuatorCommand, ActuatorFeedback
 from drivers.autopilot import Autopilot, LinkEvent, actuator_pwms
 from drivers.mavlink_link import MavlinkLink
+from drivers.vocab.messages import ActuatorCommand, ActuatorFeedback
 from sim.autopilot_emulator import AutopilotEmulator
 from tools.sitl import free_udp_port
 

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 
 from app.config import load_config
-from app.geo import Origin
-from app.messages import ActuatorCommand, GpsFix
 from app.nav.calibration_data import MEASUREMENT_NAMES, STATE_NAMES, calibrated_strategy
 from app.nav.calibration_io import read_calibration
 from drivers.tlog import TlogWriter, read_tlog
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import ActuatorCommand, GpsFix
 from sim.harness import strategy_init
 from sim.scenarios import get_scenario
 from tools.calibrate import load_calibration

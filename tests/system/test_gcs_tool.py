@@ -20,8 +20,8 @@ from typing import Any
 
 import pytest
 
-from app.messages import MissionItem
 from app.mission_files import MissionPlan, item_to_params, read_mission, waypoint, write_mission
+from drivers.vocab.messages import MissionItem
 from tools.cli import main
 from tools.gcs_client import (
     CommandRefusedError,

@@ -18,9 +18,9 @@ from pathlib import Path
 import pytest
 
 from app.config import GpsLinkConfig
-from app.messages import GpsFix
 from drivers.gps import GpsDevice, LinkEvent, LinkEventKind
 from drivers.nmea import KNOT_MPS
+from drivers.vocab.messages import GpsFix
 from sim.gps_emulator import GpsEmulator
 
 LATENCY_S = 0.25  # what the test's "receiver" takes from fix validity to its first byte

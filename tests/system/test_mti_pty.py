@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from app.config import MtiLinkConfig
-from app.messages import ImuSample
 from drivers.mti import MtiDevice, MtiEvent, MtiEventKind
+from drivers.vocab.messages import ImuSample
 from drivers.xbus import (
     IMU_XDIS,
     MID,

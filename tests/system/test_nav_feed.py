@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 from app.config import load_config
-from app.geo import Origin
 from drivers.tlog import read_tlog
+from drivers.vocab.geo import Origin
 from tests.system.stack import Stack, read_json
 
 PLAN = Path(__file__).resolve().parents[1] / "data" / "short.plan"
@@ -123,12 +123,12 @@ def test_a_rebooted_autopilot_gets_the_origin_again_before_any_more_odometry() -
     import contextlib
 
     from app.config import replace
-    from app.messages import ActuatorCommand, ImuSample
     from app.services.bus import Bus, Topic
     from app.services.nav import TickRecord
     from app.services.nav_feed import NavFeedService
     from app.vehicle import TickOutput
     from drivers.autopilot import Autopilot
+    from drivers.vocab.messages import ActuatorCommand, ImuSample
     from sim.autopilot_emulator import AutopilotEmulator
     from tests.unit.test_nav_feed_messages import estimate
     from tools.sitl import free_udp_port

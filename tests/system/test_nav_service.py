@@ -12,13 +12,13 @@ from collections.abc import Callable
 from typing import Any
 
 from app.config import Config, replace
-from app.messages import GpsFix, ImuSample
 from app.mission import MissionState
 from app.mission_files import waypoint
 from app.services.bus import Bus, Topic
 from app.services.nav import NavService
 from app.vehicle import Arm, Notice, Severity, StartMission, UploadMission, VehicleTick
 from drivers.autopilot import Autopilot, actuator_pwms
+from drivers.vocab.messages import GpsFix, ImuSample
 from sim.autopilot_emulator import AutopilotEmulator
 from tools.sitl import free_udp_port
 

@@ -26,8 +26,8 @@ import numpy as np
 import pytest
 
 from app.config import load_config
-from app.messages import ImuSample
 from drivers.tlog import read_tlog
+from drivers.vocab.messages import ImuSample
 from tests.system.stack import ROOT, hrc
 from tools.sitl import faults_text
 

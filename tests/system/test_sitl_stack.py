@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 
 from app.config import load_config
-from app.geo import Origin
 from app.mission_files import read_mission
 from drivers.tlog import read_tlog
+from drivers.vocab.geo import Origin
 from sim.world import TC
 from tests.system.stack import ROOT, hrc, truth
 from tools.sitl import free_udp_port

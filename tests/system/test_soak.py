@@ -21,8 +21,8 @@ from typing import Any
 import pytest
 
 from app.config import load_config
-from app.messages import NavEstimate, NavHealth
 from drivers.tlog import TlogWriter
+from drivers.vocab.messages import NavEstimate, NavHealth
 from tests.system.stack import ROOT, hrc
 from tools.soak import checks, memory_figures, rss_kib, scan_nav_health, soak_plan, table
 

@@ -19,14 +19,14 @@ from typing import Any
 
 import drivers  # noqa: F401  (MAVLink 2)
 from app.config import Config
-from app.geo import Origin
-from app.messages import GpsFix, ImuSample, MissionItem
 from app.params import ParamTable
 from app.services.bus import Bus, Topic
 from app.services.gcs import GcsService
 from app.services.status import DeviceHealth, VehicleStatus
 from app.vehicle import EventResult, TickOutput, VehicleEvent, VehicleTick
 from drivers.mavlink_link import LinkStats, Subscription, message_filter
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import GpsFix, ImuSample, MissionItem
 
 # isort: split
 from pymavlink.dialects.v20 import ardupilotmega as mavlink

@@ -8,7 +8,6 @@ from typing import Any
 import pytest
 
 from app.config import ActuatorPwmConfig, Config, replace
-from app.messages import ActuatorCommand
 from drivers.autopilot import (
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_DO_SET_SERVO,
@@ -18,6 +17,7 @@ from drivers.autopilot import (
     rc_override_values,
 )
 from drivers.mavlink_link import mavutil
+from drivers.vocab.messages import ActuatorCommand
 from sim.autopilot_emulator import AutopilotEmulator
 
 

@@ -9,13 +9,13 @@ import pytest
 from nav_synthetic import straight_run
 
 from app.config import Config
-from app.geo import Origin
-from app.messages import NavHealth
 from app.nav.baseline import BaselineStrategy, E
 from app.nav.ins import InsIdx
 from app.nav.mains import Inp
 from app.nav.strategy import StrategyInit
 from app.vehicle_model import derive, steady_surge_speed_mps
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import NavHealth
 
 pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
 

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from app.config import load_config
-from app.messages import NavState as S
 from app.nav.calibration_data import (
     MEASUREMENT_NAMES,
     N_MEAS,
@@ -27,6 +26,7 @@ from app.nav.calibration_data import (
 from app.nav.em import kalman_smoother
 from app.nav.mains import Prm, input_row
 from app.nav.vdnm import Vdnm
+from drivers.vocab.messages import NavState as S
 from sim.harness import Harness, strategy_init
 from sim.scenarios import get_scenario
 

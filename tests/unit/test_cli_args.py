@@ -1,4 +1,4 @@
-"""One seed-list syntax for every command: ``tools.cli_args.parse_seed_list`` and the options built on it.
+"""One seed-list syntax for every command: ``tools.cli.args.parse_seed_list`` and the options built on it.
 
 GIVEN seed lists good and bad, WHEN parsed directly or given to ``evaluate --seeds``/``--ins-seeds``,
 ``em-eval --train-seeds``/``--test-seeds`` and ``current-sweep --seeds`` (a count), THEN the good ones
@@ -13,7 +13,7 @@ import argparse
 import pytest
 
 from tools.cli import main
-from tools.cli_args import (
+from tools.cli.args import (
     MAX_SEEDS,
     SEED_LIST_SYNTAX,
     SeedListError,

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from app.config import ControlConfig, PidConfig, load_config
 from app.config import replace as cfg_replace
 from app.control import ActuatorOverride, Autopilot, ControlMeasurement, Pid
-from app.messages import GuidanceReference
+from drivers.vocab.messages import GuidanceReference
 
 LIMIT = 0.5236  # +-30 deg as the config states it
 RATE = 0.5236  # the servo's 30 deg/s

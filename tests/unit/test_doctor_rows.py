@@ -8,7 +8,7 @@ import math
 import pytest
 
 from app.config import load_config, replace
-from app.messages import ImuSample
+from drivers.vocab.messages import ImuSample
 from tools import doctor
 from tools.doctor import FAIL, OK, WARN, Row, clock_row, mti_rate_row, mti_status_row, override_time_row, param_rows
 

@@ -13,11 +13,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from app import mission_files
 from app.config import load_config
-from app.messages import MissionCommand
 from app.mission import MissionResult
 from app.services import gcs_telemetry
 from app.services.bus import Topic
 from app.vehicle import Notice, Outcome, Severity
+from drivers.vocab.messages import MissionCommand
 
 CFG = load_config(overrides={"links": {"gcs": {"heartbeat_rate_hz": 10.0}}})
 ENCODINGS = mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE

@@ -14,11 +14,11 @@ from mavlink_loopback import Gcs, Stack, is_type, mission_item_int, once, servin
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from app.config import load_config
-from app.messages import ActuatorCommand, GuidanceReference
 from app.mission import ItemReport, MissionOutput, MissionState, Transition
 from app.mission_files import change_speed, item_to_params, return_to_launch, waypoint
 from app.services.bus import Topic
 from app.vehicle import TickOutput, UploadMission
+from drivers.vocab.messages import ActuatorCommand, GuidanceReference
 
 CFG = load_config(overrides={"links": {"gcs": {"heartbeat_rate_hz": 10.0}}})
 ORIGIN = (CFG.sensors.gps.origin_lat_deg, CFG.sensors.gps.origin_lon_deg)

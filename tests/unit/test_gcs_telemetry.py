@@ -12,11 +12,11 @@ from mavlink_loopback import Gcs, Stack, serving
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from app.config import load_config
-from app.geo import Origin
-from app.messages import ActuatorCommand, GpsFix, ImuSample, NavEstimate
 from app.mission import MissionState
 from app.services import gcs_telemetry as tm
 from app.services.status import DeviceHealth, VehicleStatus
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample, NavEstimate
 
 CFG = load_config(overrides={"links": {"gcs": {"heartbeat_rate_hz": 10.0}}})
 REQUEST = mavlink.MAV_CMD_REQUEST_MESSAGE

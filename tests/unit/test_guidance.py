@@ -17,7 +17,7 @@ from app.guidance import (
     LineOfSight,
     los_heading,
 )
-from app.messages import ssa
+from drivers.vocab.messages import ssa
 
 angles = st.floats(min_value=-4 * math.pi, max_value=4 * math.pi, allow_nan=False)
 steps = st.floats(min_value=1e-3, max_value=2.0, allow_nan=False)

@@ -14,7 +14,6 @@ import math
 import numpy as np
 import pytest
 
-from app.messages import ImuSample
 from app.nav.heading_cal import (
     DeviationCurve,
     HeadingCalError,
@@ -25,6 +24,7 @@ from app.nav.heading_cal import (
     format_heading_cal,
     parse_heading_cal,
 )
+from drivers.vocab.messages import ImuSample
 
 pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
 

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from app.messages import ImuSample
 from app.nav.ins import INS_ANCHORED, INS_GAP, INS_OK, INS_REJECTED, StrapdownIns
+from drivers.vocab.messages import ImuSample
 
 pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
 

@@ -11,9 +11,6 @@ from filterpy.kalman import KalmanFilter
 from nav_synthetic import straight_run, turning_run
 
 from app.config import Config, replace
-from app.geo import Origin
-from app.messages import ActuatorCommand, GpsFix, ImuSample, NavEstimate, NavHealth
-from app.messages import NavState as S
 from app.nav.mains import (
     FLAG_GPS,
     FLAG_IMU_REJECTED,
@@ -28,6 +25,9 @@ from app.nav.mains import (
 from app.nav.strategy import StrategyInit
 from app.nav.vdnm import Meas, Vdnm
 from app.vehicle_model import derive, steady_surge_speed_mps
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample, NavEstimate, NavHealth
+from drivers.vocab.messages import NavState as S
 
 pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
 

@@ -11,12 +11,12 @@ import pytest
 from nav_synthetic import straight_run
 
 from app.config import Config, replace
-from app.geo import Origin
-from app.messages import NavState as S
 from app.nav.mains import BGN, BPSI, N_X, N_XA, VCX, Inp, MainsFilter, MainsStrategy
 from app.nav.strategy import StrategyInit
 from app.nav.vdnm import Meas
 from app.vehicle_model import derive, steady_surge_speed_mps
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import NavState as S
 
 BETA = math.radians(100.0)
 

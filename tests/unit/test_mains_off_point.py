@@ -15,13 +15,13 @@ import numpy as np
 import pytest
 
 from app.config import Config, replace
-from app.geo import Origin
-from app.messages import ActuatorCommand, ImuSample
 from app.nav.base import StrategyInit
 from app.nav.mains import surge_force_n
 from app.nav.model3dof import pack3
 from app.nav.strategy import make_strategy
 from app.nav.vdnm import Vdnm
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import ActuatorCommand, ImuSample
 
 pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
 

@@ -11,8 +11,6 @@ import pytest
 
 from app.config import load_config
 from app.config import replace as cfg_replace
-from app.geo import Origin
-from app.messages import MissionCommand, MissionItem, ssa
 from app.mission import (
     CommandRefusedError,
     Mission,
@@ -24,6 +22,8 @@ from app.mission import (
     validate_mission,
 )
 from app.mission_files import change_speed, loiter_time, return_to_launch, waypoint
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import MissionCommand, MissionItem, ssa
 
 CFG = load_config()
 ORIGIN = Origin(CFG.sensors.gps.origin_lat_deg, CFG.sensors.gps.origin_lon_deg)

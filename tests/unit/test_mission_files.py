@@ -11,8 +11,6 @@ import pytest
 
 from app.config import CONFIG_DIR, load_config
 from app.config import replace as cfg_replace
-from app.geo import Origin
-from app.messages import MissionCommand, ssa
 from app.mission import MissionError, MissionResult, validate_mission
 from app.mission_files import (
     MissionPlan,
@@ -28,6 +26,8 @@ from app.mission_files import (
     waypoint,
     write_mission,
 )
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import MissionCommand, ssa
 
 CFG = load_config()
 ORIGIN = Origin(CFG.sensors.gps.origin_lat_deg, CFG.sensors.gps.origin_lon_deg)

@@ -13,8 +13,6 @@ import pytest
 
 import drivers  # noqa: F401  (MAVLINK20 before pymavlink)
 from app.config import ConfigError, NavFeedConfig, load_config, replace
-from app.geo import Origin
-from app.messages import NAV_STATE_DIM, NavEstimate, NavHealth, NavState
 from app.services.gcs_telemetry import ground_velocity_ne
 from app.services.nav_feed import (
     ESTIMATOR_TYPE,
@@ -28,6 +26,8 @@ from app.services.nav_feed import (
     set_gps_global_origin_message,
     vision_position_estimate_message,
 )
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import NAV_STATE_DIM, NavEstimate, NavHealth, NavState
 
 # isort: split
 from pymavlink.dialects.v20 import ardupilotmega as mavlink

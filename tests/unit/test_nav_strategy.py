@@ -7,9 +7,9 @@ import math
 import pytest
 
 from app.config import Config
-from app.geo import Origin
-from app.messages import ActuatorCommand, ImuSample, NavEstimate, NavHealth
 from app.nav.strategy import STRATEGIES, NavStrategy, StrategyInit, make_strategy
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import ActuatorCommand, ImuSample, NavEstimate, NavHealth
 
 
 @pytest.mark.parametrize("name", STRATEGIES)

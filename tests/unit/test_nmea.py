@@ -33,7 +33,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pynmeagps import NMEAReader
 
-from app.messages import GpsFix
 from drivers.nmea import (
     KNOT_MPS,
     GgaSentence,
@@ -53,6 +52,7 @@ from drivers.nmea import (
     parse_sentence,
     wrap_sentence,
 )
+from drivers.vocab.messages import GpsFix
 
 pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
 

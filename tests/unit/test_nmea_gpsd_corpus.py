@@ -23,9 +23,9 @@ from pathlib import Path
 
 import pytest
 
-from app.messages import GpsFix
 from drivers.gps import GpsDevice
 from drivers.nmea import NmeaCounters, NmeaFieldError, parse_sentence
+from drivers.vocab.messages import GpsFix
 from tools.gpsd_nmea_corpus import expected_fixes, sentence_time
 
 CORPUS = Path(__file__).resolve().parent.parent / "data" / "nmea-gpsd-corpus"

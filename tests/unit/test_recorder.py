@@ -14,8 +14,6 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-from app.geo import Origin
-from app.messages import ActuatorCommand, GpsFix, ImuSample
 from app.services.bus import Bus, Topic
 from app.services.gcs_telemetry import statustext_chunks
 from app.services.nav import TickRecord
@@ -23,6 +21,8 @@ from app.services.recorder import UTC_RESTAMP_S, Recorder
 from app.services.status import GcsTraffic
 from app.vehicle import Notice, Severity, TickOutput
 from drivers.tlog import read_tlog
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample
 
 ORIGIN = Origin(23.15, -82.36)
 LINKS = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14560", "udpout:127.0.0.1:14570")

@@ -9,8 +9,8 @@ import pytest
 from scipy.signal import welch
 
 from app.config import SensorsConfig, load_config, replace
-from app.geo import Origin
-from app.messages import ssa
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import ssa
 from sim.sensors import Ahrs, DepthSensor, Gps, SensorSuite, deviation_rms
 from sim.truth import TruthSample
 

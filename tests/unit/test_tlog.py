@@ -12,8 +12,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from app.geo import Origin
-from app.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, NavEstimate
 from drivers.tlog import (
     COMP_NAV_FIRST,
     TLOG_EPOCH_US,
@@ -24,6 +22,8 @@ from drivers.tlog import (
     read_tlog,
     t_s_to_tlog_us,
 )
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, NavEstimate
 from sim.truth import TruthSample
 
 pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from app.config import Config, replace
-from app.messages import NavState as S
 from app.nav.vdnm import Meas, Vdnm, discretise, linearise_horizontal
+from drivers.vocab.messages import NavState as S
 from sim.nldm import Nldm, X
 
 pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)

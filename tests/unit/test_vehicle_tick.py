@@ -8,8 +8,6 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from app.config import Config, replace
-from app.geo import Origin
-from app.messages import DepthSample, GpsFix, ImuSample
 from app.mission import MissionResult, MissionState
 from app.mission_files import waypoint
 from app.vehicle import (
@@ -26,6 +24,8 @@ from app.vehicle import (
     UploadMission,
     VehicleTick,
 )
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import DepthSample, GpsFix, ImuSample
 
 DT = 0.01
 

@@ -11,8 +11,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.geo import Origin
-from app.messages import ActuatorCommand, GpsFix, MissionItem, NavEstimate, NavState
 from app.viz import (
     DEFAULT_CONNECT_URL,
     SHAPE_EVERY,
@@ -25,6 +23,8 @@ from app.viz import (
     position_cov_ne,
     save_run,
 )
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import ActuatorCommand, GpsFix, MissionItem, NavEstimate, NavState
 
 N = 200  # AHRS samples (2 s at 100 Hz): 20 frames at 10 Hz
 STRATEGIES = ("mains", "baseline")

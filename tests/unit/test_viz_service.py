@@ -13,13 +13,13 @@ from typing import Any
 
 import pytest
 
-from app.geo import Origin
-from app.messages import ActuatorCommand, ImuSample, NavEstimate
 from app.services.bus import Bus, Topic
 from app.services.nav import TickRecord
 from app.services.viz import VizService
 from app.vehicle import Notice, Severity, TickOutput
 from app.viz import RerunTarget, VizError
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import ActuatorCommand, ImuSample, NavEstimate
 
 ORIGIN = Origin(59.0, 10.0)
 

@@ -17,7 +17,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from app.messages import ImuSample
+from drivers.vocab.messages import ImuSample
 from drivers.xbus import (
     FLOAT_COMPONENTS,
     IMU_XDIS,

@@ -25,6 +25,9 @@ import inspect
 import sys
 from collections.abc import Sequence
 
+# the one project import: the base of every library's refusal (standard library only, nothing loaded)
+from tools.errors import InputError
+
 # subcommand -> (module, one-line help), in the order ``--help`` lists them
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "run": ("tools.run", "the companion app: MTi, GPS, autopilot, navigation, mission and ground stations"),
@@ -55,8 +58,9 @@ EXIT_FINDING = 1
 EXIT_USAGE = 2
 
 
-class ToolError(Exception):
-    """A refused input or option: printed as one clear line, exit status 2, nothing half-written."""
+class ToolError(InputError):
+    """A refused option, raised by a front-end and worded as one (``--seeds ...``): printed as one clear line,
+    exit status 2, nothing half-written. A library raises its own ``InputError`` subclass instead."""
 
 
 def chosen(argv: Sequence[str], names: Sequence[str]) -> str | None:
@@ -102,16 +106,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"{args.command}: not available")
     try:
         return int(args.func(args) or 0)
-    except ToolError as e:
+    except InputError as e:  # a front-end's ToolError or a library's refusal: bad input
         print(f"hrc-auv {args.command}: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         return 130
-
-
-if __name__ == "__main__":
-    # run as ``python -m tools.cli``: call the importable module's main, so that the ToolError the
-    # subcommands raise (tools.cli.ToolError) is the class caught there, not this __main__ copy's
-    from tools.cli import main as _main
-
-    sys.exit(_main())
