@@ -253,14 +253,15 @@ class App:
         tick = VehicleTick(cfg, strategies=self.strategies, steer_on=self.strategies[0], noise=noise,
                            heading_cal=curve)
         tick.warm_up()
-        autopilot = Autopilot.from_config(cfg)
+        autopilot = Autopilot.from_config(cfg.links.autopilot, uri=cfg.links.autopilot_uri)
         nav = NavService(cfg, tick, bus, autopilot=autopilot, time_scale=self.time_scale,
                          arm_and_start=self.arm_and_start)
         nav.heading_store = heading_store
         if curve_note:
             nav.say(Severity.INFO if curve is not None else Severity.ERROR, curve_note)
-        mti = MtiDevice.from_config(cfg, on_event=nav.on_mti_event, time_scale=self.time_scale)
-        gps = GpsDevice.from_config(cfg, nav.nav_clock, on_event=nav.on_gps_event)
+        mti = MtiDevice(cfg.links.mti_uri, cfg.links.mti, output_rate_hz=cfg.sensors.ahrs.rate_hz,
+                        on_event=nav.on_mti_event, time_scale=self.time_scale)
+        gps = GpsDevice(cfg.links.gps_uri, nav.nav_clock, cfg.links.gps, on_event=nav.on_gps_event)
         self.devices = (mti, gps)  # their counters go in summary.json
         autopilot.nav_clock = nav.nav_clock
         recorder = Recorder(bus, self.run_dir / "run.tlog", tick.origin, nav_clock=nav.nav_clock,

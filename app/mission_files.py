@@ -23,18 +23,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from pymavlink.dialects.v20 import common as mavlink
+
 from app.mission import MissionError, MissionResult, command_name
 from drivers.vocab.messages import MissionCommand, MissionItem
 
 WPL_HEADER = "QGC WPL 110"
-FRAME_GLOBAL = 0
-FRAME_MISSION = 2
-FRAME_GLOBAL_RELATIVE_ALT = 3
-FRAME_GLOBAL_INT = 5
-FRAME_GLOBAL_RELATIVE_ALT_INT = 6
-POSITION_FRAMES = frozenset({FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT_INT})
-MAV_TYPE_SUBMARINE = 12
-MAV_AUTOPILOT_GENERIC = 0
+POSITION_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                             mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
 ALTITUDE_TOLERANCE_M = 0.01  # a hair above the surface from rounding is still the surface
 
 
@@ -94,9 +90,10 @@ def item_from_params(seq: int, command: int, frame: int, p: list[float], where: 
                            f"vehicle; supported: {supported}")
     lat, lon, alt = p[4], p[5], p[6]
     if _positional(command) or command == MissionCommand.NAV_RETURN_TO_LAUNCH:
-        allowed = POSITION_FRAMES | ({FRAME_MISSION} if command == MissionCommand.NAV_RETURN_TO_LAUNCH else set())
+        rtl = command == MissionCommand.NAV_RETURN_TO_LAUNCH
+        allowed = POSITION_FRAMES | ({mavlink.MAV_FRAME_MISSION} if rtl else set())
     else:
-        allowed = POSITION_FRAMES | {FRAME_MISSION}
+        allowed = POSITION_FRAMES | {mavlink.MAV_FRAME_MISSION}
     if frame not in allowed:
         raise MissionError(seq, "frame", MissionResult.UNSUPPORTED_FRAME,
                            f"{where}: frame {frame} is not supported for {command_name(command)}; use "
@@ -133,10 +130,10 @@ def item_to_params(it: MissionItem) -> tuple[int, list[float]]:
         p[0] = it.hold_s
     if _positional(it.command):
         alt = -it.depth_m if it.depth_m != 0.0 else 0.0
-        return FRAME_GLOBAL_RELATIVE_ALT, [*p, it.lat_deg, it.lon_deg, alt]
+        return mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, [*p, it.lat_deg, it.lon_deg, alt]
     if it.command == MissionCommand.NAV_RETURN_TO_LAUNCH:
-        return FRAME_GLOBAL_RELATIVE_ALT, [*p, 0.0, 0.0, 0.0]
-    return FRAME_MISSION, [*p, 0.0, 0.0, 0.0]
+        return mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, [*p, 0.0, 0.0, 0.0]
+    return mavlink.MAV_FRAME_MISSION, [*p, 0.0, 0.0, 0.0]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -243,12 +240,12 @@ def format_plan(plan: MissionPlan, cruise_speed_mps: float = 1.9) -> str:
         "groundStation": "HRC-AUV",
         "mission": {
             "cruiseSpeed": cruise_speed_mps,
-            "firmwareType": MAV_AUTOPILOT_GENERIC,
+            "firmwareType": mavlink.MAV_AUTOPILOT_GENERIC,
             "globalPlanAltitudeMode": 1,
             "hoverSpeed": cruise_speed_mps,
             "items": items,
             "plannedHomePosition": list(_home(plan)),
-            "vehicleType": MAV_TYPE_SUBMARINE,
+            "vehicleType": mavlink.MAV_TYPE_SUBMARINE,
             "version": 2,
         },
         "rallyPoints": {"points": [], "version": 2},
@@ -312,8 +309,8 @@ def format_wpl(plan: MissionPlan) -> str:
     """The plan as ``QGC WPL 110`` text: line 0 the home (the first waypoint if the plan has none)."""
     home = _home(plan)
     rows = [WPL_HEADER,
-            "\t".join(["0", "1", str(FRAME_GLOBAL), str(int(MissionCommand.NAV_WAYPOINT)), "0.0", "0.0", "0.0",
-                       "0.0", _wpl_num(home[0]), _wpl_num(home[1]), _wpl_num(home[2]), "1"])]
+            "\t".join(["0", "1", str(mavlink.MAV_FRAME_GLOBAL), str(int(MissionCommand.NAV_WAYPOINT)), "0.0", "0.0",
+                       "0.0", "0.0", _wpl_num(home[0]), _wpl_num(home[1]), _wpl_num(home[2]), "1"])]
     for i, it in enumerate(plan.items):
         frame, p = item_to_params(it)
         rows.append("\t".join([str(i + 1), "0", str(frame), str(int(it.command)), *(_wpl_num(v) for v in p), "1"]))

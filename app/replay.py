@@ -42,6 +42,7 @@ from app.nav.base import StrategyInit
 from drivers.tlog import TlogContents, read_tlog
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import NavEstimate
+from drivers.vocab.truth_columns import TC, TRUTH_COLUMNS
 
 CONFIG_FILE = "config.json"
 CALIBRATION_FILE = "calibration.toml"
@@ -80,7 +81,7 @@ class ReplayInput:
     calibration_source: str | None = None
     init: StrategyInit | None = None
     heading_cal: Any = None  # app.nav.heading_cal.DeviationCurve the run started with
-    truth: np.ndarray | None = None  # rows of sim.world.TRUTH_COLUMNS
+    truth: np.ndarray | None = None  # rows of drivers.vocab.truth_columns.TRUTH_COLUMNS
     truth_source: str | None = None
     params: dict[str, float] = field(default_factory=dict)
 
@@ -222,8 +223,6 @@ def _run_config(log: Path, config: str | Path | None, params: Mapping[str, float
 
 
 def _truth_rows_from_records(contents: TlogContents) -> np.ndarray:
-    from sim.world import TC, TRUTH_COLUMNS
-
     rows = np.full((len(contents.truth), len(TRUTH_COLUMNS)), np.nan)
     for i, r in enumerate(contents.truth):
         row = rows[i]
@@ -240,8 +239,6 @@ def _truth_rows_from_records(contents: TlogContents) -> np.ndarray:
 
 
 def find_truth(log: Path, contents: TlogContents) -> tuple[np.ndarray | None, str | None]:
-    from sim.world import TRUTH_COLUMNS
-
     # simulate's folder: RUN/run.tlog beside RUN/truth.csv; a SITL run folder: RUN/app/run.tlog, RUN/truth.csv
     # (and RUN/sim/truth.csv)
     cands = [log.parent / TRUTH_FILE]

@@ -19,6 +19,7 @@ import numpy as np
 
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import GpsFix, NavEstimate
+from drivers.vocab.truth_columns import TC
 
 _ITEM = re.compile(r"mission: item (\d+) (\w+) at t=([\d.]+) s(?:, closest ([\d.]+) m)?")
 _TRANSITION = re.compile(r"^mission: t=(-?[\d.]+) s (\w+) -> (\w+): (.*)$")
@@ -163,10 +164,9 @@ def ks_table(nav: Mapping[str, Sequence[NavEstimate]], fix_t: np.ndarray, fix_ne
 
 
 def metrics_against_truth(nav: Mapping[str, Sequence[NavEstimate]], truth: np.ndarray) -> dict[str, Any]:
-    """Each strategy's figures (app.nav.metrics) on the truth rows (sim.world.TRUTH_COLUMNS) it has an
+    """Each strategy's figures (app.nav.metrics) on the truth rows (drivers.vocab.truth_columns.TRUTH_COLUMNS) it has an
     estimate at."""
     from app.nav.metrics import strategy_metrics
-    from sim.world import TC
 
     out = {}
     tt = truth[:, TC["t_s"]]

@@ -12,7 +12,7 @@ ArduPilot-style autopilot over MAVLink, and read back what it puts out.
 * Arming and disarming: COMMAND_LONG MAV_CMD_COMPONENT_ARM_DISARM, resent until a COMMAND_ACK, then the
   armed flag of the autopilot's HEARTBEAT must agree.
 * Read-back: SERVO_OUTPUT_RAW, HEARTBEAT (armed), SYS_STATUS (battery) into ``ActuatorFeedback``;
-  SCALED_PRESSURE into ``DepthSample`` (``drivers.tlog.press_abs_hpa_to_depth_m``: sea water, 1025 kg/m^3).
+  SCALED_PRESSURE into ``DepthSample`` (``drivers.vocab.pressure``: sea water, 1025 kg/m^3).
 * Link loss: no autopilot HEARTBEAT for ``link_timeout_s`` is reported (log warning and a ``LinkEvent``),
   and reported again when heartbeats come back.
 
@@ -34,22 +34,13 @@ from typing import Any, Literal
 
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-from app.config import ActuatorPwmConfig, AutopilotConfig, Config
-from drivers.mavlink_link import LinkError, MavlinkLink, Subscription
-from drivers.tlog import press_abs_hpa_to_depth_m
+from drivers.mavlink_link import MavlinkLink
+from drivers.subscription import Subscription, SubscriptionClosedError
+from drivers.vocab.link_settings import ActuatorPwmConfig, AutopilotLinkConfig
 from drivers.vocab.messages import ActuatorCommand, ActuatorFeedback, DepthSample
+from drivers.vocab.pressure import press_abs_hpa_to_depth_m
 
 log = logging.getLogger(__name__)
-
-MAV_TYPE_GCS = 6
-MAV_AUTOPILOT_INVALID = 8
-MAV_STATE_ACTIVE = 4
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-MAV_CMD_DO_SET_SERVO = 183
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-MAV_RESULT_ACCEPTED = 0
-MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
-                    5: "IN_PROGRESS", 6: "CANCELLED"}
 
 RC_CHANNELS = 18
 RC_IGNORE_LOW = 65535  # channels 1-8: leave this channel's override as it is
@@ -58,6 +49,12 @@ RC_IGNORE_HIGH = 0  # channels 9-18 (65535 ignores as well)
 RC_RELEASE_HIGH = 65534  # channels 9-18
 
 _RX_TYPES = ("HEARTBEAT", "SERVO_OUTPUT_RAW", "SYS_STATUS", "SCALED_PRESSURE")
+
+
+def _result_name(result: int) -> str:
+    """A COMMAND_ACK result as pymavlink names it (MAV_RESULT_DENIED, ...); a code it lacks as its number."""
+    entry = mav2.enums["MAV_RESULT"].get(result)
+    return entry.name if entry is not None and not entry.name.endswith("ENUM_END") else f"MAV_RESULT_{result}"
 
 
 class AutopilotError(RuntimeError):
@@ -107,7 +104,7 @@ def pwm_to_command(pwm: int, act: ActuatorPwmConfig) -> float:
     return x * act.full_scale
 
 
-def actuator_pwms(cmd: ActuatorCommand, cfg: AutopilotConfig) -> dict[int, int]:
+def actuator_pwms(cmd: ActuatorCommand, cfg: AutopilotLinkConfig) -> dict[int, int]:
     """{channel: PWM} for one command. The thruster switch off means zero rpm (trim)."""
     rpm = cmd.thruster_rpm if cmd.thruster_on else 0.0
     return {cfg.thruster.channel: command_to_pwm(rpm, cfg.thruster),
@@ -129,7 +126,7 @@ def rc_override_values(pwms: dict[int, int], release: bool = False) -> list[int]
 class Autopilot:
     """The async autopilot device: ``start()``, ``set_command()``, ``arm()``, read-back, link events."""
 
-    def __init__(self, link: MavlinkLink, cfg: AutopilotConfig, *, nav_clock: Callable[[], float] | None = None,
+    def __init__(self, link: MavlinkLink, cfg: AutopilotLinkConfig, *, nav_clock: Callable[[], float] | None = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.link = link
         self.cfg = cfg
@@ -156,13 +153,12 @@ class Autopilot:
         self._owns_link = False
 
     @classmethod
-    def from_config(cls, cfg: Config, *, uri: str | None = None,
+    def from_config(cls, cfg: AutopilotLinkConfig, *, uri: str,
                     nav_clock: Callable[[], float] | None = None) -> Autopilot:
-        """An autopilot on ``cfg.links.autopilot_uri`` (or ``uri``), sending as the GCS it accepts."""
-        ap_cfg = cfg.links.autopilot
-        link = MavlinkLink(uri or cfg.links.autopilot_uri, source_system=ap_cfg.gcs_sysid,
-                           source_component=ap_cfg.gcs_compid, name="autopilot")
-        ap = cls(link, ap_cfg, nav_clock=nav_clock)
+        """An autopilot on a link of its own to ``uri`` (the app's ``links.autopilot_uri``), sending as the
+        GCS it accepts (``cfg.gcs_sysid``, ``cfg.gcs_compid``)."""
+        link = MavlinkLink(uri, source_system=cfg.gcs_sysid, source_component=cfg.gcs_compid, name="autopilot")
+        ap = cls(link, cfg, nav_clock=nav_clock)
         ap._owns_link = True
         return ap
 
@@ -256,7 +252,7 @@ class Autopilot:
         else:
             for ch, pwm in pwms.items():
                 self.link.send(mav2.MAVLink_command_long_message(self.cfg.target_sysid, self.cfg.target_compid,
-                                                                 MAV_CMD_DO_SET_SERVO, 0, ch, pwm, 0, 0, 0, 0, 0))
+                                                                 mav2.MAV_CMD_DO_SET_SERVO, 0, ch, pwm, 0, 0, 0, 0, 0))
         self.commands_sent += 1
 
     async def _command_loop(self) -> None:
@@ -284,8 +280,8 @@ class Autopilot:
         period = 1.0 / self.cfg.heartbeat_rate_hz
         while True:
             if self.link.transport_up:
-                self.link.send(mav2.MAVLink_heartbeat_message(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0,
-                                                             MAV_STATE_ACTIVE, 3))
+                self.link.send(mav2.MAVLink_heartbeat_message(mav2.MAV_TYPE_GCS, mav2.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                             mav2.MAV_STATE_ACTIVE, 3))
             await asyncio.sleep(period)
 
     # -- arming -----------------------------------------------------------------------------------
@@ -300,12 +296,12 @@ class Autopilot:
         its answer and resends if need be): the autopilot sees it before the next actuator command, at the
         same place of the stream in every run."""
         self.link.send(mav2.MAVLink_command_long_message(self.cfg.target_sysid, self.cfg.target_compid,
-                                                         MAV_CMD_COMPONENT_ARM_DISARM, 0, 1.0 if arm else 0.0,
+                                                         mav2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1.0 if arm else 0.0,
                                                          0, 0, 0, 0, 0, 0))
 
     async def _arm_disarm(self, arm: bool, sent: bool = False) -> None:
         what = "arm" if arm else "disarm"
-        await self._command_long(MAV_CMD_COMPONENT_ARM_DISARM, (1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0), what,
+        await self._command_long(mav2.MAV_CMD_COMPONENT_ARM_DISARM, (1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0), what,
                                  first_sent=sent)
         # The ACK says the autopilot took the command; its HEARTBEAT says what it is now.
         deadline = self.clock() + self.cfg.link_timeout_s
@@ -334,7 +330,7 @@ class Autopilot:
                         break
                     try:
                         ack = await acks.get(remaining)
-                    except (TimeoutError, LinkError):
+                    except (TimeoutError, SubscriptionClosedError):
                         break
                     if ack.command == command:
                         result = int(ack.result)
@@ -343,8 +339,8 @@ class Autopilot:
         if result is None:
             raise AutopilotError(f"{what}: no COMMAND_ACK from system {cfg.target_sysid} after "
                                  f"{cfg.command_retries} tries of {cfg.ack_timeout_s} s ({self.link.uri})")
-        if result != MAV_RESULT_ACCEPTED:
-            raise AutopilotError(f"{what}: refused by the autopilot: MAV_RESULT_{MAV_RESULT_NAMES.get(result, result)}")
+        if result != mav2.MAV_RESULT_ACCEPTED:
+            raise AutopilotError(f"{what}: refused by the autopilot: {_result_name(result)}")
 
     # -- read-back --------------------------------------------------------------------------------
     async def _rx_loop(self, rx: Subscription[Any]) -> None:
@@ -371,7 +367,7 @@ class Autopilot:
 
     def _on_heartbeat(self, msg: Any) -> None:
         now = self.clock()
-        armed = bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+        armed = bool(msg.base_mode & mav2.MAV_MODE_FLAG_SAFETY_ARMED)
         if armed != self.armed:
             self.armed = armed
             self._armed_changed.set()

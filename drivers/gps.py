@@ -42,10 +42,10 @@ from enum import StrEnum
 
 import serial_asyncio_fast
 
-from app.config import Config, GpsLinkConfig
 from drivers.device_events import LATE_BYTES_WAIT_S, DeviceEvent, LinkCounters
 from drivers.nmea import GpsFixCombiner, NmeaCounters, NmeaStreamDecoder
 from drivers.uri import Uri, UriError, parse_uri
+from drivers.vocab.link_settings import GpsLinkConfig
 from drivers.vocab.messages import GpsFix
 
 log = logging.getLogger(__name__)
@@ -111,7 +111,8 @@ class GpsStats(LinkCounters):
 
 
 class GpsDevice:
-    """``async for fix in GpsDevice(uri, clock).fixes(): ...`` runs until ``close()`` or cancellation."""
+    """``async for fix in GpsDevice(uri, clock, cfg).fixes(): ...`` runs until ``close()`` or cancellation.
+    ``cfg`` is the driver's link section (the app's ``links.gps``)."""
 
     def __init__(self, uri: str, clock: Callable[[], float], cfg: GpsLinkConfig | None = None, *,
                  on_event: Callable[[LinkEvent], None] | None = None) -> None:
@@ -133,11 +134,6 @@ class GpsDevice:
         self._last_good_s = math.nan  # monotonic wall time of the last good fix
         self._closing = False
         self._writer: asyncio.StreamWriter | None = None
-
-    @classmethod
-    def from_config(cls, cfg: Config, clock: Callable[[], float], *,
-                    on_event: Callable[[LinkEvent], None] | None = None) -> GpsDevice:
-        return cls(cfg.links.gps_uri, clock, cfg.links.gps, on_event=on_event)
 
     @property
     def port(self) -> str:

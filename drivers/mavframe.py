@@ -13,6 +13,9 @@ from __future__ import annotations
 import struct
 from typing import Any
 
+# the dialect with the messages pymavlink leaves out (PROTOCOL_VERSION) registered in it, for the tlog reader
+from drivers.mavlink_extra import mavlink as mav2
+
 try:  # pymavlink's own CRC uses fastcrc (one of its dependencies); call it without the wrapper object
     from fastcrc.crc16 import mcrf4xx as _mcrf4xx
 except ImportError:  # pragma: no cover - pymavlink without fastcrc
@@ -131,9 +134,6 @@ _DECODERS: dict[int, _Decoder | None] = {}
 def _decoder(msgid: int) -> _Decoder | None:
     d = _DECODERS.get(msgid, False)
     if d is False:
-        # the dialect with the messages pymavlink leaves out (PROTOCOL_VERSION) registered in it
-        from drivers.mavlink_extra import mavlink as mav2
-
         cls = mav2.mavlink_map.get(msgid)
         d = _DECODERS[msgid] = _Decoder(cls) if cls is not None else None
     return d  # type: ignore[return-value]

@@ -14,9 +14,10 @@ on the connection's own MAVLink object; what it receives is parsed by a second M
 counted by reason and by sender (``LinkStats.signing_refused``) and reaches no subscriber, nor
 ``last_heard``. Without ``signing`` the link is what it always was.
 
-Received messages reach consumers through ``subscribe()``: a bounded queue per subscriber, filtered by
-message type, source system and component, iterated with ``async for``. When a slow subscriber's queue
-is full the oldest message is dropped and counted, so one consumer cannot stall the link.
+Received messages reach consumers through ``subscribe()``: a bounded queue per subscriber
+(``drivers.subscription.Subscription``), filtered by message type, source system and component, iterated
+with ``async for``. When a slow subscriber's queue is full the oldest message is dropped and counted, so one
+consumer cannot stall the link.
 
 Wall clock: ``last_heard`` and the statistics' times are ``time.monotonic()`` seconds (timers facing
 links are on the wall clock: docs/architecture.md, 'Timelines'), not the navigation timeline.
@@ -33,10 +34,11 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from types import TracebackType
-from typing import Any, Generic, TypeVar
+from typing import Any
 
 import drivers  # noqa: F401  (sets MAVLINK20 before pymavlink's mavutil is imported)
 from drivers.mavlink_signing import MavlinkSigning, frame_fields
+from drivers.subscription import Subscription, SubscriptionClosedError
 from drivers.uri import Uri, UriKind, parse_uri
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -47,9 +49,6 @@ log = logging.getLogger(__name__)
 if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # mavutil was imported before drivers set MAVLINK20
     os.environ["MAVLINK20"] = "1"
     mavutil.set_dialect(mavutil.current_dialect)
-
-T = TypeVar("T")
-_CLOSED: Any = object()  # what a closed subscription's queue ends with
 
 _MAX_DATAGRAMS_PER_WAKEUP = 64  # drain a burst but give other callbacks their turn
 _READ_CHUNK = 4096
@@ -79,86 +78,6 @@ class LinkStats:
     signing_refused: dict[str, int] = field(default_factory=dict)
     signing_refused_sysids: dict[int, int] = field(default_factory=dict)
     unsigned_accepted: int = 0
-
-
-class Subscription(Generic[T]):
-    """A bounded queue of items a producer offers; ``async for item in sub`` until closed."""
-
-    def __init__(self, accept: Callable[[T], bool], maxsize: int, on_close: Callable[[Subscription[T]], None],
-                 on_drop: Callable[[], None] | None = None) -> None:
-        self._accept = accept
-        self._queue: asyncio.Queue[T] = asyncio.Queue(maxsize=maxsize)
-        self._on_close = on_close
-        self._on_drop = on_drop
-        self._closed = False
-
-    @property
-    def closed(self) -> bool:
-        return self._closed
-
-    def offer(self, item: T) -> None:
-        if self._closed or not self._accept(item):
-            return
-        if self._queue.full():
-            self._queue.get_nowait()
-            if self._on_drop is not None:
-                self._on_drop()
-        self._queue.put_nowait(item)
-
-    async def get(self, timeout_s: float | None = None) -> T:
-        """The next item; TimeoutError after ``timeout_s``; LinkError once closed and drained."""
-        q = self._queue
-        if not q.empty():
-            item = q.get_nowait()
-            if item is _CLOSED:
-                raise LinkError("subscription closed")
-            return item
-        if self._closed:
-            raise LinkError("subscription closed")
-        # one future, the queue's own (close() wakes it with a marker): a get costs one loop turn, which
-        # matters to a consumer woken at every AHRS sample
-        if timeout_s is None:
-            item = await q.get()
-        else:
-            try:
-                async with asyncio.timeout(timeout_s):
-                    item = await q.get()
-            except TimeoutError:
-                raise TimeoutError(f"nothing received within {timeout_s} s") from None
-        if item is _CLOSED:
-            raise LinkError("subscription closed")
-        return item
-
-    def get_nowait(self) -> T | None:
-        if self._queue.empty():
-            return None
-        item = self._queue.get_nowait()
-        return None if item is _CLOSED else item
-
-    def close(self) -> None:
-        if not self._closed:
-            self._closed = True
-            q = self._queue
-            if q.full():  # room for the marker: the oldest item goes (the consumer is closing anyway)
-                q.get_nowait()
-            q.put_nowait(_CLOSED)  # type: ignore[arg-type]
-            self._on_close(self)
-
-    def __aiter__(self) -> Subscription[T]:
-        return self
-
-    async def __anext__(self) -> T:
-        try:
-            return await self.get()
-        except LinkError:
-            raise StopAsyncIteration from None
-
-    def __enter__(self) -> Subscription[T]:
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.close()
 
 
 def message_filter(types: Iterable[str] | str | None = None, sysid: int | None = None,
@@ -429,7 +348,7 @@ class MavlinkLink:
                     return None
                 try:
                     msg = await sub.get(remaining)
-                except (TimeoutError, LinkError):
+                except (TimeoutError, SubscriptionClosedError):
                     return None
                 if condition is None or condition(msg):
                     return msg

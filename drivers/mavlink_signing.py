@@ -55,7 +55,7 @@ import time
 from collections.abc import Callable, Iterable
 from enum import StrEnum
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import drivers  # noqa: F401  (MAVLink 2 before pymavlink is imported)
 
@@ -63,6 +63,16 @@ import drivers  # noqa: F401  (MAVLink 2 before pymavlink is imported)
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 log = logging.getLogger(__name__)
+
+
+class SigningSettings(Protocol):
+    """What ``MavlinkSigning.from_config`` reads of the ground-station face's settings (the app's ``links.gcs``)."""
+
+    @property
+    def signing_key_file(self) -> str: ...
+    @property
+    def require_signing(self) -> bool: ...
+
 
 SIGNING_EPOCH = dt.datetime(2015, 1, 1, tzinfo=dt.UTC)  # the spec's timestamp origin
 TIMESTAMP_UNITS_PER_S = 100_000  # the spec's 10 us unit
@@ -181,7 +191,7 @@ class MavlinkSigning:
             self._load(state_file, restart_margin_s)
 
     @classmethod
-    def from_config(cls, gcs: Any, param_file: str | Path) -> MavlinkSigning | None:
+    def from_config(cls, gcs: SigningSettings, param_file: str | Path) -> MavlinkSigning | None:
         """The signing of the ground-station face (``links.gcs``), None when no key file is set; its state
         file beside ``param_file``. SigningKeyError when the key file is refused."""
         if not gcs.signing_key_file:

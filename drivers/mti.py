@@ -43,9 +43,9 @@ from enum import StrEnum
 
 import serial_asyncio_fast
 
-from app.config import Config, MtiLinkConfig
 from drivers.device_events import LATE_BYTES_WAIT_S, DeviceEvent, LinkCounters
 from drivers.uri import Uri, UriError, parse_uri
+from drivers.vocab.link_settings import MtiLinkConfig
 from drivers.vocab.messages import ImuSample
 from drivers.xbus import (
     IMU_XDIS,
@@ -174,8 +174,9 @@ class _Link:
 
 
 class MtiDevice:
-    """``async for s in MtiDevice.from_config(cfg): ...`` runs until ``close()`` or cancellation; breaking
-    out of the loop closes the port."""
+    """``async for s in MtiDevice(uri, cfg, output_rate_hz=100): ...`` runs until ``close()`` or cancellation;
+    breaking out of the loop closes the port. ``cfg`` is the driver's link section (the app's ``links.mti``),
+    ``output_rate_hz`` the rate it configures the device for (the app's ``sensors.ahrs.rate_hz``)."""
 
     def __init__(self, uri: str, cfg: MtiLinkConfig | None = None, *, output_rate_hz: float = 100.0,
                  xdis: tuple[int, ...] = IMU_XDIS, on_event: Callable[[MtiEvent], None] | None = None,
@@ -204,12 +205,6 @@ class MtiDevice:
         self.measuring = False
         self._closing = False
         self._link: _Link | None = None
-
-    @classmethod
-    def from_config(cls, cfg: Config, *, uri: str | None = None,
-                    on_event: Callable[[MtiEvent], None] | None = None, time_scale: float = 1.0) -> MtiDevice:
-        return cls(cfg.links.mti_uri if uri is None else uri, cfg.links.mti,
-                   output_rate_hz=cfg.sensors.ahrs.rate_hz, on_event=on_event, time_scale=time_scale)
 
     @property
     def port(self) -> str:

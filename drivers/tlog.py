@@ -37,7 +37,7 @@ Messages per sample (a group shares one record timestamp; its last message compl
   (``TLOG_EPOCH_US + utc_time_s * 1e6``; 0 when unknown). A NaN lat/lon is written as 0 and, with a
   fix_type of 1 or less, read back as NaN.
 * ``DepthSample``: SCALED_PRESSURE, ``press_abs_hPa = (101325 + rho g depth) / 100`` with
-  rho = 1025 kg/m^3 and g = 9.81 m/s^2 (``depth_to_press_abs_hpa``); temperature 0; float32 keeps depth to
+  rho = 1025 kg/m^3 and g = 9.81 m/s^2 (``drivers.vocab.pressure``); temperature 0; float32 keeps depth to
   about 1e-6 m. The autopilot link uses the same convention for its depth read-back.
 * ``ActuatorCommand``: ACTUATOR_CONTROL_TARGET, group_mlx 0, controls = [rudder_rad, stern_plane_rad,
   thruster_rpm, thruster_on (1.0 or 0.0), 0, 0, 0, 0].
@@ -84,6 +84,7 @@ import drivers  # noqa: F401  (sets MAVLINK20 before pymavlink's mavutil is impo
 from drivers.mavframe import END, FramePacker, iter_tlog
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, NavEstimate
+from drivers.vocab.pressure import depth_to_press_abs_hpa, press_abs_hpa_to_depth_m
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
@@ -106,15 +107,11 @@ TLOG_LINK_MASK = TLOG_TIME_QUANTUM_US - 1
 TLOG_UTC_EPOCH_QUANTUM_US = 1000  # a UTC epoch in whole ms: SYSTEM_TIME's time_boot_ms carries it exactly
 
 TLOG_SYSID = 1
-COMP_SAMPLES = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
-COMP_TRUTH = 25  # MAV_COMP_ID_USER1
-COMP_NAV_FIRST = 26  # MAV_COMP_ID_USER2 ...
-COMP_NAV_LAST = 99  # ... MAV_COMP_ID_USER75
+COMP_SAMPLES = mav2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+COMP_TRUTH = mav2.MAV_COMP_ID_USER1  # 25
+COMP_NAV_FIRST = mav2.MAV_COMP_ID_USER2  # 26 ...
+COMP_NAV_LAST = mav2.MAV_COMP_ID_USER75  # ... 99
 NAV_STRATEGY_PREFIX = "nav strategy: "
-
-SEA_LEVEL_PRESSURE_PA = 101325.0
-WATER_DENSITY_KGPM3 = 1025.0
-GRAVITY_MPS2 = 9.81
 
 ARRAY_TRUTH = 1
 ARRAY_MTI = 2  # free accel, status word, counter, SampleTimeFine (older files)
@@ -132,8 +129,11 @@ _UINT16_UNKNOWN = 65535
 _SATS_UNKNOWN = 255
 
 # NMEA GGA quality -> MAVLink GPS_FIX_TYPE, and back (only the qualities with a counterpart round-trip)
-_GGA_TO_FIX_TYPE = {0: 1, 1: 3, 2: 4, 4: 6, 5: 5}
-_FIX_TYPE_TO_GGA = {0: 0, 1: 0, 2: 1, 3: 1, 4: 2, 5: 5, 6: 4, 7: 1, 8: 1}
+_GGA_TO_FIX_TYPE = {0: mav2.GPS_FIX_TYPE_NO_FIX, 1: mav2.GPS_FIX_TYPE_3D_FIX, 2: mav2.GPS_FIX_TYPE_DGPS,
+                    4: mav2.GPS_FIX_TYPE_RTK_FIXED, 5: mav2.GPS_FIX_TYPE_RTK_FLOAT}
+_FIX_TYPE_TO_GGA = {mav2.GPS_FIX_TYPE_NO_GPS: 0, mav2.GPS_FIX_TYPE_NO_FIX: 0, mav2.GPS_FIX_TYPE_2D_FIX: 1,
+                    mav2.GPS_FIX_TYPE_3D_FIX: 1, mav2.GPS_FIX_TYPE_DGPS: 2, mav2.GPS_FIX_TYPE_RTK_FLOAT: 5,
+                    mav2.GPS_FIX_TYPE_RTK_FIXED: 4, mav2.GPS_FIX_TYPE_STATIC: 1, mav2.GPS_FIX_TYPE_PPP: 1}
 
 
 class TlogError(ValueError):
@@ -203,16 +203,6 @@ class TruthRecord:
 # --------------------------------------------------------------------------------------------------
 # Pure conversions
 # --------------------------------------------------------------------------------------------------
-
-
-def depth_to_press_abs_hpa(depth_m: float) -> float:
-    """Absolute pressure (hPa) at ``depth_m`` below a standard-atmosphere sea surface, sea water."""
-    return (SEA_LEVEL_PRESSURE_PA + WATER_DENSITY_KGPM3 * GRAVITY_MPS2 * depth_m) / 100.0
-
-
-def press_abs_hpa_to_depth_m(press_abs_hpa: float) -> float:
-    """Inverse of ``depth_to_press_abs_hpa``."""
-    return (press_abs_hpa * 100.0 - SEA_LEVEL_PRESSURE_PA) / (WATER_DENSITY_KGPM3 * GRAVITY_MPS2)
 
 
 def t_s_to_tlog_us(t_s: float) -> int:
@@ -464,7 +454,8 @@ class TlogWriter:
 
     def write_gps(self, fix: GpsFix) -> None:
         us = t_s_to_tlog_us(fix.t_s)
-        fix_type = _GGA_TO_FIX_TYPE.get(int(fix.fix_quality), 3 if fix.fix_quality > 0 else 1)
+        fix_type = _GGA_TO_FIX_TYPE.get(int(fix.fix_quality),
+                                        mav2.GPS_FIX_TYPE_3D_FIX if fix.fix_quality > 0 else mav2.GPS_FIX_TYPE_NO_FIX)
         utc_us = (TLOG_EPOCH_US + round(fix.utc_time_s * 1e6)) if math.isfinite(fix.utc_time_s) else 0
         cog = round(fix.course_deg * 100.0) % 36000 if math.isfinite(fix.course_deg) else _UINT16_UNKNOWN
         sats = _SATS_UNKNOWN if fix.num_sats < 0 else min(int(fix.num_sats), 254)

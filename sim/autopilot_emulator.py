@@ -14,7 +14,7 @@
   is answered with COMMAND_ACK; a HEARTBEAT goes out at once when the armed state changes.
 * Telemetry: HEARTBEAT at ``heartbeat_rate_hz`` (1 Hz; MAV_TYPE_SUBMARINE, ArduPilot, SAFETY_ARMED in base_mode), and at
   ``telemetry_rate_hz`` SERVO_OUTPUT_RAW, SYS_STATUS (battery voltage) and SCALED_PRESSURE from a settable
-  depth source (``drivers.tlog.depth_to_press_abs_hpa``). With ``pressure_on_telemetry=False`` the wall-clock
+  depth source (``drivers.vocab.pressure.depth_to_press_abs_hpa``). With ``pressure_on_telemetry=False`` the wall-clock
   loop leaves SCALED_PRESSURE out and ``send_scaled_pressure(depth_m)`` sends one when told: the SITL sends
   each depth sample of its sensor model at that sample's moment on the simulated timeline.
 * Counting the app's answers: ``actuator_messages`` counts the RC_CHANNELS_OVERRIDE accepted and the
@@ -55,8 +55,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2
 from app.config import AutopilotConfig, ConfigError, load_config, replace
 from drivers.autopilot import pwm_to_command
 from drivers.mavlink_link import LinkError, MavlinkLink
-from drivers.tlog import depth_to_press_abs_hpa
 from drivers.uri import UriError, parse_uri
+from drivers.vocab.pressure import depth_to_press_abs_hpa
 from sim.nav_feed_sink import NAV_FEED_TYPES, NavFeedSink
 
 log = logging.getLogger(__name__)
@@ -68,19 +68,6 @@ FUNCTION_RC_PASSTHRU = 1
 FUNCTION_RCIN1 = 51
 DO_SET_SERVO_FUNCTIONS = frozenset({0, 1, 22, 23, *range(51, 67)})
 
-MAV_TYPE_SUBMARINE = 12
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-MAV_MODE_FLAG_MANUAL_INPUT_ENABLED = 64
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-MAV_STATE_STANDBY = 3
-MAV_STATE_ACTIVE = 4
-ARDUSUB_MODE_MANUAL = 19
-MAV_CMD_DO_SET_SERVO = 183
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-MAV_RESULT_ACCEPTED = 0
-MAV_RESULT_UNSUPPORTED = 3
-MAV_RESULT_FAILED = 4
 
 
 @dataclass
@@ -402,40 +389,40 @@ class AutopilotEmulator:
         if msg.target_system not in (0, self.sysid):
             return
         cmd = int(msg.command)
-        if cmd == MAV_CMD_COMPONENT_ARM_DISARM:
+        if cmd == mav2.MAV_CMD_COMPONENT_ARM_DISARM:
             self.stats.arm_commands += 1
             arm = msg.param1 > 0.5
             changed = arm != self.armed
             self.armed = arm
-            self._ack(msg, cmd, MAV_RESULT_ACCEPTED)
+            self._ack(msg, cmd, mav2.MAV_RESULT_ACCEPTED)
             if changed:
                 log.info("autopilot emulator %s", "armed" if arm else "disarmed")
                 self._send_heartbeat()
-        elif cmd == MAV_CMD_DO_SET_SERVO:
+        elif cmd == mav2.MAV_CMD_DO_SET_SERVO:
             finite = math.isfinite(msg.param1) and math.isfinite(msg.param2)
             out = round(msg.param1) if finite else 0
             pwm = round(msg.param2) if finite else 0
             if not 1 <= out <= N_OUTPUTS or self.functions[out - 1] not in DO_SET_SERVO_FUNCTIONS:
                 self.stats.set_servo_refused += 1
                 self._actuator_message()
-                self._ack(msg, cmd, MAV_RESULT_FAILED)
+                self._ack(msg, cmd, mav2.MAV_RESULT_FAILED)
                 return
             self._set_servo[out - 1] = (pwm, self.clock())
             self.stats.set_servo_accepted += 1
             self._actuator_message()
-            self._ack(msg, cmd, MAV_RESULT_ACCEPTED)
+            self._ack(msg, cmd, mav2.MAV_RESULT_ACCEPTED)
         else:
             self.stats.unsupported_commands += 1
-            self._ack(msg, cmd, MAV_RESULT_UNSUPPORTED)
+            self._ack(msg, cmd, mav2.MAV_RESULT_UNSUPPORTED)
 
     # -- send --------------------------------------------------------------------------------------
     def _send_heartbeat(self) -> None:
-        base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        base = mav2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         if self.armed:
-            base |= MAV_MODE_FLAG_SAFETY_ARMED
-        self._send(mav2.MAVLink_heartbeat_message(MAV_TYPE_SUBMARINE, MAV_AUTOPILOT_ARDUPILOTMEGA, base,
-                                                     ARDUSUB_MODE_MANUAL,
-                                                     MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY, 3))
+            base |= mav2.MAV_MODE_FLAG_SAFETY_ARMED
+        state = mav2.MAV_STATE_ACTIVE if self.armed else mav2.MAV_STATE_STANDBY
+        self._send(mav2.MAVLink_heartbeat_message(mav2.MAV_TYPE_SUBMARINE, mav2.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
+                                                     mav2.SUB_MODE_MANUAL, state, 3))
 
     async def _heartbeat_loop(self) -> None:
         period = 1.0 / self.cfg.emulator.heartbeat_rate_hz

@@ -23,10 +23,11 @@ from app.config import Config, replace
 from app.vehicle import Arm, StartMission, SteerInput, TickOutput, VehicleTick
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, NavEstimate
+from drivers.vocab.truth_columns import TC, TRUTH_COLUMNS
 from sim.nldm import Nldm
 from sim.scenarios import Scenario
 from sim.truth import TruthSample
-from sim.world import TC, TRUTH_COLUMNS, World, scenario_config
+from sim.world import World, scenario_config
 
 __all__ = ["TC", "TRUTH_COLUMNS", "Controller", "DepthKeeper", "Estimator", "Harness", "MissionController",
            "OpenLoopController", "RunResult", "StepContext", "make_estimators", "scenario_config", "strategy_init"]

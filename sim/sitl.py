@@ -43,7 +43,7 @@ which acts on gcs-loss and app-kill itself) and logged with what was measured ab
 to have the MTi measuring again, how long until the thruster's output fell to trim) in the summary's
 ``faults``. A paced kind's window is flown at real time, in lockstep too (``sim/faults.py``).
 
-Outputs in ``--out``: ``truth.csv`` (``sim.world.TRUTH_COLUMNS``, repr-exact, the format of
+Outputs in ``--out``: ``truth.csv`` (``drivers.vocab.truth_columns.TRUTH_COLUMNS``, repr-exact, the format of
 ``tools.simulate.write_truth_csv``), ``sim.tlog`` (``drivers.tlog.TlogWriter``: SIM_STATE truth at the truth
 rate, every sensor sample sent, and the plant command applied, as ACTUATOR_CONTROL_TARGET with the autopilot's
 servo outputs as SERVO_OUTPUT_RAW, whenever it changes: it holds until the next, and the PWM gives it back
@@ -100,6 +100,7 @@ from drivers.mavlink_link import LinkError
 from drivers.tlog import TlogWriter
 from drivers.uri import UriError, UriKind, parse_uri
 from drivers.vocab.messages import ActuatorCommand
+from drivers.vocab.truth_columns import TRUTH_COLUMNS, truth_csv_line
 from sim.autopilot_emulator import AutopilotEmulator
 from sim.faults import (
     KINDS,
@@ -114,7 +115,7 @@ from sim.faults import (
 from sim.gps_emulator import GpsEmulator
 from sim.mti_emulator import EmulatorState, MtiEmulator
 from sim.scenarios import SCENARIOS, Scenario, get_scenario, plan_scenario, run_option_error
-from sim.world import TRUTH_COLUMNS, World, truth_csv_line
+from sim.world import World
 
 MAX_DURATION_S = 7 * 24 * 3600.0
 MAX_SPEED = 1000.0

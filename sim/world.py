@@ -25,25 +25,12 @@ import numpy as np
 from app.config import Config, replace
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import DepthSample, GpsFix, ImuSample
+from drivers.vocab.truth_columns import TC, TRUTH_COLUMNS, truth_csv_line  # noqa: F401  (re-exported: the layout)
 from sim.environment import Environment, EnvSample
 from sim.nldm import Nldm, X, ground_motion
 from sim.scenarios import Scenario
 from sim.sensors import SensorSuite
 from sim.truth import TruthSample
-
-TRUTH_COLUMNS: tuple[str, ...] = (
-    "t_s", "north_m", "east_m", "down_m", "roll_rad", "pitch_rad", "heading_rad",
-    "u_mps", "v_mps", "w_mps", "ur_mps", "vr_mps", "wr_mps", "p_radps", "q_radps", "r_radps",
-    "current_north_mps", "current_east_mps", "current_speed_mps", "current_dir_rad", "wave_heading_rad",
-    "rpm", "rudder_rad", "stern_plane_rad", "rpm_cmd", "rudder_cmd_rad", "stern_plane_cmd_rad",
-)
-TC = {name: i for i, name in enumerate(TRUTH_COLUMNS)}
-
-
-def truth_csv_line(row: np.ndarray) -> str:
-    """One truth.csv line of a ``TRUTH_COLUMNS`` row: repr-exact floats, so two runs with one seed give
-    byte-identical files (``hrc-auv simulate`` and the SITL write the same format)."""
-    return ",".join(map(repr, row.tolist())) + "\n"
 
 
 def scenario_config(cfg: Config, scenario: Scenario) -> Config:
@@ -153,22 +140,32 @@ class World:
         self.k += 1
 
 
+# the truth row's columns (drivers.vocab.truth_columns), as compile-time constants of _record
+_T, _N, _HEADING = TC["t_s"], TC["north_m"], TC["heading_rad"]
+_U, _W = TC["u_mps"], TC["w_mps"]
+_UR, _R = TC["ur_mps"], TC["r_radps"]
+_CUR_N, _CUR_E, _CUR_SPEED, _CUR_DIR = (TC["current_north_mps"], TC["current_east_mps"], TC["current_speed_mps"],
+                                        TC["current_dir_rad"])
+_WAVE, _RPM, _RUDDER, _STERN = TC["wave_heading_rad"], TC["rpm"], TC["rudder_rad"], TC["stern_plane_rad"]
+_RPM_CMD, _RUDDER_CMD, _STERN_CMD = TC["rpm_cmd"], TC["rudder_cmd_rad"], TC["stern_plane_cmd_rad"]
+
+
 @numba.njit(cache=True)
 def _record(row: np.ndarray, t: float, x: np.ndarray, gm: np.ndarray, current_ned: np.ndarray, current_speed: float,
             current_dir: float, wave_heading: float, cmd_vec: np.ndarray) -> None:
     """One row of TRUTH_COLUMNS (compiled: it runs at every step)."""
-    row[0] = t
-    row[1:7] = x[0:6]
-    row[7:10] = gm[6:9]
-    row[10:16] = x[6:12]
-    row[16] = current_ned[0]
-    row[17] = current_ned[1]
-    row[18] = current_speed
-    row[19] = current_dir
-    row[20] = wave_heading
-    row[21] = x[14]
-    row[22] = x[12]
-    row[23] = x[13]
-    row[24] = cmd_vec[2]
-    row[25] = cmd_vec[0]
-    row[26] = cmd_vec[1]
+    row[_T] = t
+    row[_N:_HEADING + 1] = x[X.N:X.PSI + 1]
+    row[_U:_W + 1] = gm[6:9]
+    row[_UR:_R + 1] = x[X.UR:X.R + 1]
+    row[_CUR_N] = current_ned[0]
+    row[_CUR_E] = current_ned[1]
+    row[_CUR_SPEED] = current_speed
+    row[_CUR_DIR] = current_dir
+    row[_WAVE] = wave_heading
+    row[_RPM] = x[X.RPM]
+    row[_RUDDER] = x[X.DELTA_R]
+    row[_STERN] = x[X.DELTA_S]
+    row[_RPM_CMD] = cmd_vec[2]
+    row[_RUDDER_CMD] = cmd_vec[0]
+    row[_STERN_CMD] = cmd_vec[1]

@@ -121,12 +121,12 @@ async def _reference(mti_uri: str, ap_uri: str) -> None:
     from drivers.vocab.messages import ActuatorCommand
 
     cfg = load_config(profiles=["sitl"])
-    ap = Autopilot.from_config(cfg, uri=ap_uri)
+    ap = Autopilot.from_config(cfg.links.autopilot, uri=ap_uri)
     await ap.start()
     rate, dt = cfg.links.autopilot.command_rate_hz, 1.0 / cfg.sensors.ahrs.rate_hz
     neutral = ActuatorCommand(t_s=0.0, thruster_rpm=0.0, rudder_rad=0.0, stern_plane_rad=0.0, thruster_on=False)
     last = None
-    async for s in MtiDevice.from_config(cfg, uri=mti_uri):
+    async for s in MtiDevice(mti_uri, cfg.links.mti, output_rate_hz=cfg.sensors.ahrs.rate_hz):
         p = command_period_index(s.t_s, rate, dt)
         if p != last:
             last = p

@@ -199,7 +199,7 @@ async def check_mti(cfg: Any) -> list[Row]:
     from drivers.mti import MtiDevice, MtiEventKind
 
     uri = cfg.links.mti_uri
-    dev = MtiDevice.from_config(cfg)
+    dev = MtiDevice(cfg.links.mti_uri, cfg.links.mti, output_rate_hz=cfg.sensors.ahrs.rate_hz)
     port = dev.port
     rate = dev.output_rate_hz
     if not os.path.exists(port):
@@ -294,7 +294,7 @@ async def check_gps(cfg: Any) -> GpsResult:
 
     # the wall clock as the driver's timeline: its offset estimate (the minimum over epochs of reception
     # time minus the receiver's UTC) is then the system clock's error against GPS time
-    dev = GpsDevice.from_config(cfg, time.time)
+    dev = GpsDevice(cfg.links.gps_uri, time.time, cfg.links.gps)
     port = dev.port
     if not os.path.exists(port):
         return GpsResult([Row("GPS sentences", FAIL, f"{port}: no such device",

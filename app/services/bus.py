@@ -1,7 +1,7 @@
 """The app's in-process bus: the samples of ``drivers/vocab/messages.py`` and the tick's outputs, published once and
 read by every service that wants them, without any subscriber able to hold up the 100 Hz path.
 
-Each subscriber has its own bounded queue (``drivers.mavlink_link.Subscription``); when a slow one's
+Each subscriber has its own bounded queue (``drivers.subscription.Subscription``); when a slow one's
 queue is full the *oldest* item is dropped and counted against that subscriber (``Bus.drops()``), so a
 stalled recorder, ground station or viewer loses its own backlog and nothing else. ``publish`` never
 awaits: it is called from the tick's own task.
@@ -23,7 +23,7 @@ from collections import Counter
 from enum import StrEnum
 from typing import Any
 
-from drivers.mavlink_link import Subscription
+from drivers.subscription import Subscription
 
 
 class Topic(StrEnum):

@@ -54,8 +54,8 @@ from app.vehicle import (
     VehicleTick,
 )
 from drivers.autopilot import command_period_index
-from drivers.tlog import press_abs_hpa_to_depth_m
 from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, MissionItem
+from drivers.vocab.pressure import press_abs_hpa_to_depth_m
 
 log = logging.getLogger(__name__)
 

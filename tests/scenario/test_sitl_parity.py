@@ -40,7 +40,7 @@ async def fly(argv: list[str], cfg: Config, port: int) -> dict:
     proc = await asyncio.create_subprocess_exec(sys.executable, "-m", "sim.sitl", *argv, cwd=ROOT,
                                                 stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE,
                                                 stderr=asyncio.subprocess.PIPE)
-    ap = Autopilot.from_config(cfg, uri=f"udpout:127.0.0.1:{port}")
+    ap = Autopilot.from_config(cfg.links.autopilot, uri=f"udpout:127.0.0.1:{port}")
     assert proc.stdout is not None
 
     async def event(name: str, timeout_s: float) -> dict:

@@ -54,7 +54,7 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
     def nav_clock() -> float:
         return last_t[0]
 
-    ap = Autopilot.from_config(cfg, uri=args.autopilot, nav_clock=nav_clock)
+    ap = Autopilot.from_config(cfg.links.autopilot, uri=args.autopilot, nav_clock=nav_clock)
     gps = GpsDevice(f"serial:{args.gps}:4800", nav_clock, cfg.links.gps)
     mti = MtiDevice(f"serial:{args.mti}:115200", cfg.links.mti, output_rate_hz=cfg.sensors.ahrs.rate_hz)
     tasks: list[asyncio.Task[None]] = []

@@ -132,7 +132,7 @@ def test_arm_command_timeout_wrong_sysid_disarm_and_link_loss(cfg: Config) -> No
     async def scenario() -> dict[str, Any]:
         emu = EmulatorProcess(port)
         await emu.start()
-        ap = Autopilot.from_config(c, uri=f"udpout:127.0.0.1:{port}")
+        ap = Autopilot.from_config(c.links.autopilot, uri=f"udpout:127.0.0.1:{port}")
         intruder = MavlinkLink(f"udpout:127.0.0.1:{port}", source_system=42, source_component=190, name="intruder")
         try:
             events = ap.subscribe_events()
@@ -221,7 +221,7 @@ def test_do_set_servo_mode_holds_without_timeout(cfg: Config) -> None:
     async def scenario() -> None:
         emu = AutopilotEmulator(ap_cfg, f"udpin:127.0.0.1:{port}")
         await emu.start()
-        ap = Autopilot.from_config(c, uri=f"udpout:127.0.0.1:{port}")
+        ap = Autopilot.from_config(c.links.autopilot, uri=f"udpout:127.0.0.1:{port}")
         try:
             await ap.start()
             await ap.arm()
@@ -255,7 +255,7 @@ def test_stale_command_stops_the_stream(cfg: Config) -> None:
     async def scenario() -> None:
         emu = AutopilotEmulator(ap_cfg, f"udpin:127.0.0.1:{port}")
         await emu.start()
-        ap = Autopilot.from_config(c, uri=f"udpout:127.0.0.1:{port}")
+        ap = Autopilot.from_config(c.links.autopilot, uri=f"udpout:127.0.0.1:{port}")
         try:
             await ap.start()
             await ap.arm()
@@ -286,7 +286,7 @@ def test_release_hands_back_at_once(cfg: Config) -> None:
     async def scenario() -> None:
         emu = AutopilotEmulator(ap_cfg, f"udpin:127.0.0.1:{port}")
         await emu.start()
-        ap = Autopilot.from_config(c, uri=f"udpout:127.0.0.1:{port}")
+        ap = Autopilot.from_config(c.links.autopilot, uri=f"udpout:127.0.0.1:{port}")
         try:
             await ap.start()
             await ap.arm()
@@ -317,7 +317,7 @@ def test_a_link_cut_for_many_timeouts_is_one_loss_and_one_return_at_the_next_hea
     async def scenario() -> list[LinkEvent]:
         emu = AutopilotEmulator(ap_cfg, f"udpin:127.0.0.1:{port}")
         await emu.start()
-        ap = Autopilot.from_config(c, uri=f"udpout:127.0.0.1:{port}")
+        ap = Autopilot.from_config(c.links.autopilot, uri=f"udpout:127.0.0.1:{port}")
         try:
             events = ap.subscribe_events()
             await ap.start()

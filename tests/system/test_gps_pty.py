@@ -17,9 +17,9 @@ from pathlib import Path
 
 import pytest
 
-from app.config import GpsLinkConfig
 from drivers.gps import GpsDevice, LinkEvent, LinkEventKind
 from drivers.nmea import KNOT_MPS
+from drivers.vocab.link_settings import GpsLinkConfig
 from drivers.vocab.messages import GpsFix
 from sim.gps_emulator import GpsEmulator
 

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from app.config import MtiLinkConfig
 from drivers.mti import MtiDevice, MtiEvent, MtiEventKind
+from drivers.vocab.link_settings import MtiLinkConfig
 from drivers.vocab.messages import ImuSample
 from drivers.xbus import (
     IMU_XDIS,

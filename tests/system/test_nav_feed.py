@@ -153,7 +153,7 @@ def test_a_rebooted_autopilot_gets_the_origin_again_before_any_more_odometry() -
     async def scenario() -> None:
         emu = AutopilotEmulator(cfg.links.autopilot, f"udpin:127.0.0.1:{port}")
         await emu.start()
-        ap = Autopilot.from_config(cfg, uri=f"udpout:127.0.0.1:{port}")
+        ap = Autopilot.from_config(cfg.links.autopilot, uri=f"udpout:127.0.0.1:{port}")
         bus = Bus()
         feed = NavFeedService(cfg.links.autopilot.nav_feed, bus, ap, ORIGIN, "mains", target_sysid=1)
         sink = emu.nav_feed

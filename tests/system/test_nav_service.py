@@ -47,7 +47,7 @@ class Vehicle:
         self.notices = self.bus.subscribe(Topic.NOTICE, "test", maxsize=4096)
         self.tick = VehicleTick(cfg, strategies=("mains",))
         self.tick.warm_up()  # as the app does: the filters' first step is not paid on the loop
-        self.ap = Autopilot.from_config(cfg, uri=f"udpout:127.0.0.1:{port}")
+        self.ap = Autopilot.from_config(cfg.links.autopilot, uri=f"udpout:127.0.0.1:{port}")
         self.nav = NavService(cfg, self.tick, self.bus, autopilot=self.ap)
         self.ap.nav_clock = self.nav.nav_clock
         self.t_s = 0.0

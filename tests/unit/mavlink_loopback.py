@@ -24,7 +24,8 @@ from app.services.bus import Bus, Topic
 from app.services.gcs import GcsService
 from app.services.status import DeviceHealth, VehicleStatus
 from app.vehicle import EventResult, TickOutput, VehicleEvent, VehicleTick
-from drivers.mavlink_link import LinkStats, Subscription, message_filter
+from drivers.mavlink_link import LinkStats, message_filter
+from drivers.subscription import Subscription
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import GpsFix, ImuSample, MissionItem
 

@@ -7,18 +7,20 @@ from typing import Any
 
 import pytest
 
-from app.config import ActuatorPwmConfig, Config, replace
+from app.config import Config, replace
 from drivers.autopilot import (
-    MAV_CMD_COMPONENT_ARM_DISARM,
-    MAV_CMD_DO_SET_SERVO,
     actuator_pwms,
     command_to_pwm,
     pwm_to_command,
     rc_override_values,
 )
 from drivers.mavlink_link import mavutil
+from drivers.vocab.link_settings import ActuatorPwmConfig
 from drivers.vocab.messages import ActuatorCommand
 from sim.autopilot_emulator import AutopilotEmulator
+
+MAV_CMD_COMPONENT_ARM_DISARM = mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+MAV_CMD_DO_SET_SERVO = mavutil.mavlink.MAV_CMD_DO_SET_SERVO
 
 
 class FakeClock:

@@ -55,3 +55,34 @@ def test_bad_toml_and_missing_file_are_clear(tmp_path: Path) -> None:
 def test_shipped_profiles_are_valid() -> None:
     for name in ("sitl", "vehicle"):
         load_config(profiles=[name])
+
+
+@pytest.mark.parametrize(("links", "key", "value", "bounds"), [
+    ({"mti": {"retries": 0}}, "links.mti.retries", "0", "allowed [1, 20] -"),
+    ({"gps": {"stale_timeout_s": 0.05}}, "links.gps.stale_timeout_s", "0.05", "allowed (0.1, 600.0] s"),
+    ({"autopilot": {"command_rate_hz": 500.0}}, "links.autopilot.command_rate_hz", "500.0", "allowed (1.0, 100.0] Hz"),
+    ({"autopilot": {"rudder": {"pwm_max": 2500}}}, "links.autopilot.rudder.pwm_max", "2500", "allowed [800, 2200] us"),
+    ({"autopilot": {"emulator": {"sysid": 0}}}, "links.autopilot.emulator.sysid", "0", "allowed [1, 255] -"),
+])
+def test_the_drivers_link_sections_are_refused_in_the_apps_terms(links: dict, key: str, value: str,
+                                                                   bounds: str) -> None:
+    """GIVEN a bad value in a driver's own section (declared below the drivers, composed under ``links``) THEN
+    the refusal names the full key, the value and the allowed range with its unit, as for any other section."""
+    with pytest.raises(ConfigError) as e:
+        config_from_dict({"links": links})
+    msg = str(e.value)
+    assert f"key {key!r}: value {value}" in msg and bounds in msg, msg
+
+
+def test_the_autopilot_section_is_the_drivers_and_its_validators_still_hold() -> None:
+    """GIVEN the app's ``links.autopilot`` THEN the driver takes it as its own settings (a subclass: the
+    emulator and nav feed tables beside them), and the PWM order and distinct channels are still checked."""
+    from drivers.vocab.link_settings import AutopilotLinkConfig, GpsLinkConfig, MtiLinkConfig
+
+    cfg = load_config()
+    assert isinstance(cfg.links.autopilot, AutopilotLinkConfig)
+    assert isinstance(cfg.links.gps, GpsLinkConfig) and isinstance(cfg.links.mti, MtiLinkConfig)
+    with pytest.raises(ConfigError, match=r"links\.autopilot\.rudder.*pwm_min < pwm_trim < pwm_max"):
+        config_from_dict({"links": {"autopilot": {"rudder": {"pwm_trim": 1000}}}})
+    with pytest.raises(ConfigError, match=r"links\.autopilot.*distinct channels"):
+        config_from_dict({"links": {"autopilot": {"rudder": {"channel": 3}}}})

@@ -11,7 +11,7 @@ from collections.abc import Awaitable, Callable
 from mavlink_loopback import Stack, serving
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from app import mission_files
+from app import runlog
 from app.config import load_config
 from app.mission import MissionResult
 from app.services import gcs_telemetry
@@ -39,13 +39,7 @@ def test_copied_mavlink_numbers_equal_pymavlinks() -> None:
                                       if not e.name.endswith("ENUM_END")])
     for c in MissionCommand:
         assert c.value == getattr(mavlink, f"MAV_CMD_{c.name}"), c
-    assert mission_files.FRAME_GLOBAL == mavlink.MAV_FRAME_GLOBAL
-    assert mission_files.FRAME_MISSION == mavlink.MAV_FRAME_MISSION
-    assert mission_files.FRAME_GLOBAL_RELATIVE_ALT == mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT
-    assert mission_files.FRAME_GLOBAL_INT == mavlink.MAV_FRAME_GLOBAL_INT
-    assert mission_files.FRAME_GLOBAL_RELATIVE_ALT_INT == mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-    assert mission_files.MAV_TYPE_SUBMARINE == mavlink.MAV_TYPE_SUBMARINE
-    assert mission_files.MAV_AUTOPILOT_GENERIC == mavlink.MAV_AUTOPILOT_GENERIC
+    assert runlog.WARNING_SEVERITY == mavlink.MAV_SEVERITY_WARNING
 
 
 def test_heartbeat_says_submarine_armed_and_the_mission_state() -> None:

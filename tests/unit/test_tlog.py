@@ -17,13 +17,12 @@ from drivers.tlog import (
     TLOG_EPOCH_US,
     TlogError,
     TlogWriter,
-    depth_to_press_abs_hpa,
-    press_abs_hpa_to_depth_m,
     read_tlog,
     t_s_to_tlog_us,
 )
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, NavEstimate
+from drivers.vocab.pressure import depth_to_press_abs_hpa, press_abs_hpa_to_depth_m
 from sim.truth import TruthSample
 
 pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
