@@ -63,14 +63,14 @@ test-full: $(STAMP)
 	$(BIN)/python -m compileall -q -j0 app drivers sim tools > /dev/null
 	HRC_AUV_FULL=1 $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
-# the golden log's expected estimate again, after a deliberate change of the estimator (tools/golden.py); it
+# the golden log's expected estimate again, after a deliberate change of the estimator (tools/analysis/golden.py); it
 # prints by how much each array moved from the one it replaces, and whether within the cross-machine allowance;
 # golden-refly flies the SITL run again too (a change of the log format or of the SITL)
 golden: $(STAMP)
-	$(BIN)/python -m tools.golden
+	$(BIN)/python -m tools.cli.golden
 
 golden-refly: $(STAMP)
-	$(BIN)/python -m tools.golden --refly
+	$(BIN)/python -m tools.cli.golden --refly
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

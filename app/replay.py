@@ -20,7 +20,7 @@ differ and from which sample on. A log cut short or corrupted replays up to the 
 damage`` says where). Parameter changes a ground station made during the run (the recorder's ``event
 SetParams(...) -> ACCEPTED`` lines) are applied again between the same two samples (``logged_param_changes``).
 
-No printing, no progress bars: ``tools/replay.py`` is the command.
+No printing, no progress bars: ``tools/cli/replay.py`` is the command.
 """
 
 from __future__ import annotations

@@ -44,7 +44,7 @@ to have the MTi measuring again, how long until the thruster's output fell to tr
 ``faults``. A paced kind's window is flown at real time, in lockstep too (``sim/faults.py``).
 
 Outputs in ``--out``: ``truth.csv`` (``sim.world.TRUTH_COLUMNS``, repr-exact, the format of
-``tools.simulate.write_truth_csv``), ``sim.tlog`` (``drivers.tlog.TlogWriter``: SIM_STATE truth at the truth
+``tools.runs.files.write_truth_csv``), ``sim.tlog`` (``drivers.tlog.TlogWriter``: SIM_STATE truth at the truth
 rate, every sensor sample sent, and the plant command applied, as ACTUATOR_CONTROL_TARGET with the autopilot's
 servo outputs as SERVO_OUTPUT_RAW, whenever it changes: it holds until the next, and the PWM gives it back
 exactly) and ``summary.json``. Both streams are flushed about once a wall second, so a kill leaves them readable.
@@ -415,7 +415,7 @@ def warm_up(world: World) -> None:
 
 
 class TruthCsv:
-    """truth.csv as ``tools.simulate.write_truth_csv`` writes it, streamed: lines are gathered and written
+    """truth.csv as ``tools.runs.files.write_truth_csv`` writes it, streamed: lines are gathered and written
     whole at each flush, so a kill leaves a file that ends on a complete row."""
 
     def __init__(self, path: Path) -> None:

@@ -2,7 +2,7 @@
 per-task overhead against the run itself, beside the same runs flown serially in this process.
 
 A small grid of short runs (``--scenario``, ``--duration-s``, ``--tasks`` seeds, MA-INS and baseline) goes
-through the campaign's task function (``tools.campaign.run_task``) three ways, in the same process and run:
+through the campaign's task function (``tools.analysis.campaign.run_task``) three ways, in the same process and run:
 serially here (the reference), then on a LocalCluster of each ``--workers`` count. Every worker first flies
 one short warm-up run (numba loads its cached kernels once per process), and the cluster's start is
 reported apart, so the figures are the steady state. The overhead of a task: the worker time it took (the
@@ -33,8 +33,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _tasks(scenario: str, duration_s: float, n: int, seed0: int = 1) -> list[Any]:
     from sim.scenarios import get_scenario
-    from tools.campaign import CampaignTask, Cell
-    from tools.evaluate import SeedJob
+    from tools.analysis.campaign import CampaignTask, Cell
+    from tools.analysis.evaluation import SeedJob
 
     cfg = load_config()
     try:
@@ -51,7 +51,8 @@ def _tasks(scenario: str, duration_s: float, n: int, seed0: int = 1) -> list[Any
 def _on_cluster(tasks: list[Any], workers: int) -> dict[str, float]:
     from distributed import as_completed
 
-    from tools.campaign import dask_client, run_task
+    from tools.analysis.campaign import run_task
+    from tools.analysis.parallel import dask_client
 
     t0 = time.perf_counter()
     with dask_client(None, workers) as client:
@@ -69,7 +70,7 @@ def _on_cluster(tasks: list[Any], workers: int) -> dict[str, float]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tools.campaign import run_task
+    from tools.analysis.campaign import run_task
 
     if args.tasks < 1:
         raise ToolError(f"--tasks {args.tasks}: at least 1")
@@ -95,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"LocalCluster of {w} worker(s)...", file=sys.stderr)
         rows.append((f"LocalCluster, {w} worker(s)", w, _on_cluster(tasks, w)))
 
-    from tools.evaluate import text_table
+    from tools.analysis.tables import text_table
 
     table = [["executor", "workers", "start s", "wall s", "tasks/min", "run s (in task)", "overhead/task",
               "speed-up vs serial"]]

@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
         raise ToolError("--repeat must be at least 1")
     with tempfile.TemporaryDirectory(prefix="hrc-auv-bench-replay-") as tmp:
         if args.log is None:
-            from tools.golden import GOLDEN, unpack
+            from tools.analysis.golden import GOLDEN, unpack
 
             log = unpack(GOLDEN, Path(tmp))
         else:

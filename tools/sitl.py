@@ -65,7 +65,7 @@ from typing import IO, TYPE_CHECKING, Any
 import numpy as np
 
 from tools.cli import ToolError
-from tools.jsonable import jsonable
+from tools.runs.jsonable import jsonable
 
 if TYPE_CHECKING:
     from tools.gcs_client import GcsClient
@@ -894,7 +894,8 @@ def _results(args: argparse.Namespace, out: Path, plan: Path | None) -> dict[str
     from sim.harness import RunResult
     from sim.scenarios import get_scenario
     from sim.world import TRUTH_COLUMNS
-    from tools.simulate import NAV_COLUMNS, write_nav_csv, write_nav_png, write_track_png
+    from tools.runs.files import NAV_COLUMNS, write_nav_csv
+    from tools.runs.simulate import write_nav_png, write_track_png
 
     truth_path = out / "sim" / "truth.csv"
     truth = np.loadtxt(truth_path, delimiter=",", skiprows=1, ndmin=2)

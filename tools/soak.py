@@ -646,7 +646,7 @@ def _samples_dict(s: Samples) -> dict[str, Any]:
 
 
 def _jsonable(x: Any) -> Any:
-    from tools.jsonable import jsonable
+    from tools.runs.jsonable import jsonable
 
     return jsonable(x)
 

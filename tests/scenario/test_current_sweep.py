@@ -2,7 +2,7 @@
 
 GIVEN S3 (500 rpm, rudder 0.45 rad from 20 s, sea state 2, the simulated GPS error) flown for the configured
 circle (``mission.current_id_duration_s``) with V_c 0.1, 0.2 and 0.3 m/s and one direction per quadrant,
-one seed each, WHEN the current is identified as ``hrc-auv identify-current`` does (``tools.current_sweep``
+one seed each, WHEN the current is identified as ``hrc-auv identify-current`` does (``tools.analysis.current_sweep``
 on the run's samples), THEN from GPS beta_c is within 2 deg and V_c within 10 % of the truth (the mean
 water velocity over the window); the model residual within the tolerance it reaches; the unaided INS,
 which drifts kilometres, is refused with its reason or far off.
@@ -19,7 +19,7 @@ import pytest
 
 from app.config import Config
 from tests.support import on_compass_heading
-from tools.current_sweep import BETA_TOL_DEG, SPEED_TOL, SweepRow, fly_s3, identify_run
+from tools.analysis.current_sweep import BETA_TOL_DEG, SPEED_TOL, SweepRow, fly_s3, identify_run
 
 pytestmark = pytest.mark.slow(s=55)
 
@@ -56,7 +56,7 @@ def test_the_heading_deviation_curve_comes_out_of_each_circle_within_its_standar
     tick computes it when CURRENT_ID ends): B..E against the simulator's drawn ones turned by A (the fit's
     regressors are the compass heading, which carries A: a known bias, taken out), and the residual after the
     correction. A (a constant) is not observable from a turn."""
-    from tools.calibrate_heading import curve_from_samples
+    from tools.calibration.heading import curve_from_samples
 
     for (v, beta, seed), run in zip(CASES, runs, strict=True):
         fit = curve_from_samples(run.imu, cfg.nav.heading_cal, t0_s=20.0)

@@ -16,7 +16,7 @@ import pytest
 from app.config import load_config
 from app.nav.em import log_likelihood
 from sim.scenarios import get_scenario
-from tools.em_eval import calibrate_runs, calibrated_noise, em_problem, evaluate, fly, pooled
+from tools.analysis.em_eval import calibrate_runs, calibrated_noise, em_problem, evaluate, fly, pooled
 
 pytestmark = pytest.mark.slow(s=20)  # flies runs to calibrate on
 
@@ -34,8 +34,7 @@ def experiment():
     train = fly(cfg, sc, TRAIN_SEED)
     tests = [fly(cfg, sc, s) for s in TEST_SEEDS]
     # WHEN Q and R are calibrated by EM on the training run (20 iterations, diagonal, joint; default rows)
-    trainings = calibrate_runs(cfg, [(TRAIN_SEED, train)], iterations=20, tolerance=1e-3, full=False, staged=False,
-                               quiet=True)
+    trainings = calibrate_runs(cfg, [(TRAIN_SEED, train)], iterations=20, tolerance=1e-3, full=False, staged=False)
     Q, R = pooled(trainings)
     return cfg, trainings, Q, R, tests
 
@@ -77,7 +76,7 @@ def test_the_oracle_tuning_bounds_what_any_calibration_could_reach(experiment):
     """``hrc-auv em-eval --oracle-tune``: the nine-state filter's noise tuned on the held-out runs themselves. It
     starts at the data sheet and keeps only what lowers the median RMS ratio, so it never ends above 1; a value a
     parameter's bounds refuse is skipped and counted, not fatal; its factors give its ratio again."""
-    from tools.em_eval import Replay, _scaled, oracle_tune
+    from tools.analysis.em_eval import Replay, _scaled, oracle_tune
 
     cfg, _, _, _, tests = experiment
     replays = [Replay.of(r) for r in tests]

@@ -20,8 +20,8 @@ from app.nav.heading_cal import DeviationCurve
 from drivers.vocab.messages import MissionCommand
 from sim.harness import Harness, MissionController, RunResult
 from sim.scenarios import get_scenario
+from tools.analysis.evaluation import SeedResult, evaluate_run, gps_gap
 from tools.cli import main
-from tools.evaluate import SeedResult, evaluate_run, gps_gap
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ import pytest
 from app.config import Config
 from sim.harness import Harness, MissionController
 from sim.scenarios import get_scenario
-from tools.evaluate import SeedResult, evaluate_run
+from tools.analysis.evaluation import SeedResult, evaluate_run
 
 pytestmark = pytest.mark.slow(s=65)
 

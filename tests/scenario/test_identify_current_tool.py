@@ -152,7 +152,7 @@ def test_simulated_s3_from_gps_and_model_residual(tmp_path, cli, capsys) -> None
 
 def test_the_library_refuses_in_its_own_terms(tmp_path) -> None:
     from drivers.tlog import read_tlog
-    from tools.identify_current import FLAGS, IdentifyError, identify_source, manoeuvre_window
+    from tools.calibration.identify import FLAGS, IdentifyError, identify_source, manoeuvre_window
 
     contents = read_tlog(write_circle_tlog(tmp_path / "c.tlog", duration_s=200.0))
     cfg = load_config()
@@ -176,7 +176,7 @@ def test_the_library_refuses_in_its_own_terms(tmp_path) -> None:
 def test_the_library_error_survives_a_process_pool(tmp_path) -> None:
     import pickle
 
-    from tools.identify_current import FLAGS, IdentifyError
+    from tools.calibration.identify import FLAGS, IdentifyError
 
     e = IdentifyError("{path}: {settle_s} {v}: must be 0 or more", path="a{b}.tlog", v=-1.0)
     back = pickle.loads(pickle.dumps(e))

@@ -146,7 +146,7 @@ def test_s4_goals_are_judged_beside_the_filters_own_std_of_the_current(s1_run: R
     the MA-INS's own std of the current at 60 s and over the second half: S4's misses are read against it."""
     from dataclasses import replace as dc_replace
 
-    from tools.evaluate import aggregate, current_table, evaluate_run, goals
+    from tools.analysis.evaluation import aggregate, current_table, evaluate_run, goals
 
     # GIVEN the wrongly started MA-INS of this run, evaluated as the tool does
     res = dc_replace(s1_run, nav={"mains": s1_run.nav["mains@vc0.1"]})
@@ -192,15 +192,15 @@ def test_s4_goals_are_judged_beside_the_filters_own_std_of_the_current(s1_run: R
 
 def test_the_mains_claims_no_more_about_the_current_than_an_ideal_estimator_could_know(
         cfg: Config, s1_run: RunResult) -> None:
-    """S4's goals read against the sensors' information (tools/current_bound.py): an estimator that knows the
+    """S4's goals read against the sensors' information (tools/analysis/current_bound.py): an estimator that knows the
     water velocity and ``beta_c`` exactly and the sensors' error models, on this run's trajectory and fixes.
     The MA-INS started at 0.1 m/s claims a std of the current no smaller than that estimator's (a smaller one
     would be a filter fooling itself), and the ideal estimator's own std is what its draws show."""
     from dataclasses import replace as dc_replace
 
     from app.config import replace
-    from tools.current_bound import CurrentBound, ideal_current_bound
-    from tools.evaluate import evaluate_run
+    from tools.analysis.current_bound import CurrentBound, ideal_current_bound
+    from tools.analysis.evaluation import evaluate_run
 
     sc = get_scenario("S4", cfg)
     gps_t = np.array([g.t_s for g in s1_run.gps])
@@ -240,7 +240,7 @@ def test_the_mains_claims_no_more_about_the_current_than_an_ideal_estimator_coul
 def test_the_ideal_estimator_on_the_runs_own_errors(cfg: Config, s1_run: RunResult) -> None:
     """The ideal estimator run once on this run's actual GPS fixes and AHRS heading error (not on draws): what the
     seed's own errors allowed, beside the MA-INS's figure for the same seed."""
-    from tools.current_bound import ideal_on_run_errors, run_heading_error_rad
+    from tools.analysis.current_bound import ideal_on_run_errors, run_heading_error_rad
 
     sc = get_scenario("S4", cfg)
     t, psi = s1_run.column("t_s"), s1_run.column("heading_rad")
@@ -285,7 +285,7 @@ def test_the_ideal_estimator_on_the_runs_own_errors(cfg: Config, s1_run: RunResu
 def test_evaluate_reports_the_ideal_on_each_seeds_own_errors_beside_the_mains() -> None:
     """``hrc-auv evaluate S4`` prints, per seed, the ideal estimator run on that seed's own errors under the
     MA-INS's row, and counts the seeds on which it met S4's goals."""
-    from tools.evaluate import current_table, ideal_own_line
+    from tools.analysis.evaluation import current_table, ideal_own_line
 
     rec = {"current_true_mean_2nd_half_mps": 0.2, "current_mean_2nd_half_mps": 0.205, "current_first_10pct_s": 9.0,
            "current_settle_10pct_s": 75.0, "current_std_60s_mps": 0.035, "current_std_2nd_half_mps": 0.0056,

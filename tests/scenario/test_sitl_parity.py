@@ -4,7 +4,7 @@ The SITL process runs paced (``--speed 10``) while this test, as a ground-statio
 real UDP, arms the emulated autopilot and streams a changing command on the wall clock, so when each
 command reaches the plant depends on the machine. The in-process ``World``, built from the same options
 (``sim.sitl.build_world``) and driven by the commands the SITL's sim.tlog says it applied, must then give
-its truth.csv byte for byte (``tools.simulate.write_truth_csv``: the same file format, too), and to float32
+its truth.csv byte for byte (``tools.runs.files.write_truth_csv``: the same file format, too), and to float32
 rounding from the ACTUATOR_CONTROL_TARGET stream alone.
 """
 
@@ -27,7 +27,7 @@ from drivers.vocab.messages import ActuatorCommand
 from sim.harness import RunResult
 from sim.sitl import SitlOptions, build_world
 from sim.world import TC, TRUTH_COLUMNS
-from tools.simulate import write_truth_csv
+from tools.runs.files import write_truth_csv
 from tools.sitl import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -20,7 +20,7 @@ from drivers.vocab.geo import Origin
 from drivers.vocab.messages import ActuatorCommand, GpsFix
 from sim.harness import strategy_init
 from sim.scenarios import get_scenario
-from tools.calibrate import load_calibration
+from tools.calibration.noise import load_calibration
 from tools.cli import main
 
 

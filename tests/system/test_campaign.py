@@ -16,12 +16,11 @@ from typing import Any
 import pytest
 
 from app.config import Config
-from tools.campaign import (
+from tools.analysis.campaign import (
     RESULTS,
     STATUS_ERROR,
     STATUS_OK,
     ResultsTable,
-    dask_client,
     keep_finished,
     load_spec,
     read_results,
@@ -29,6 +28,7 @@ from tools.campaign import (
     run_task,
     run_tasks,
 )
+from tools.analysis.parallel import dask_client
 from tools.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -81,7 +81,7 @@ def killed_campaign(cluster, cfg: Config, tmp_path_factory: pytest.TempPathFacto
         os.kill(pids[addr], signal.SIGKILL)
 
     with ResultsTable(out / RESULTS) as table:
-        counts = run_tasks(client, spec.tasks, table, progress=False, on_done=kill_one)
+        counts = run_tasks(client, spec.tasks, table, on_done=kill_one)
     return {"spec": spec, "out": out, "counts": counts, "killed": killed, "rows": read_results(out / RESULTS)}
 
 
@@ -157,7 +157,7 @@ def test_a_failed_run_is_recorded_and_the_others_complete(cluster, cfg: Config, 
     bad = replace(good, run_id="bad-sea-state-7", cell=replace(good.cell, sea_state=7),
                   job=replace(good.job, scenario=replace(good.job.scenario, sea_state=7)))
     with ResultsTable(tmp_path / RESULTS) as table:
-        counts = run_tasks(client, [bad, good], table, progress=False)
+        counts = run_tasks(client, [bad, good], table)
     rows = read_results(tmp_path / RESULTS)
     # THEN the campaign finishes: the good run's rows and one error row with the worker's message
     assert counts == {"submitted": 2, STATUS_OK: 1, STATUS_ERROR: 1}

@@ -1,11 +1,11 @@
 """The golden log (change indication, as PX4 does with its replay data): a short SITL tlog committed under
 tests/data/golden/ with the MA-INS estimate its replay gives. When the estimator's output moves, this fails and
 says by how much and from which sample on; ``make golden`` regenerates the expected estimate on purpose and
-says by how much it moved (tools/golden.py).
+says by how much it moved (tools/analysis/golden.py).
 
 What each test checks: the expected estimate and the estimate logged in the tlog were computed on the machine
 that recorded them, so the replay here is held to them within the cross-machine allowances argued in
-tools/golden.py (``TOL_POSITION_M``, ``TOL_SPEED_MPS``), not bit for bit. These tests run in ``make
+tools/analysis/golden.py (``TOL_POSITION_M``, ``TOL_SPEED_MPS``), not bit for bit. These tests run in ``make
 test-portable`` too, with the CPU's optional features masked."""
 
 from __future__ import annotations
@@ -14,7 +14,17 @@ import numpy as np
 import pytest
 
 from app.replay import ReplayInput, ReplayResult, compare, load_run, replay
-from tools.golden import EXPECTED, FIELDS, GOLDEN, LOG_XZ, TOL_POSITION_M, TOL_SPEED_MPS, arrays_of, moved, unpack
+from tools.analysis.golden import (
+    EXPECTED,
+    FIELDS,
+    GOLDEN,
+    LOG_XZ,
+    TOL_POSITION_M,
+    TOL_SPEED_MPS,
+    arrays_of,
+    moved,
+    unpack,
+)
 
 pytestmark = pytest.mark.portable
 

@@ -4,7 +4,7 @@ is in test_sitl_stack.py.
 
 What each test checks: the golden log's expected estimate (expected.npz) and the estimate logged in its tlog
 were computed on the machine that recorded it, so a replay here is held to them within the cross-machine
-allowances argued in tools/golden.py (``TOL_POSITION_M``), not bit for bit; two replays computed here, by one
+allowances argued in tools/analysis/golden.py (``TOL_POSITION_M``), not bit for bit; two replays computed here, by one
 build on one machine, are compared bit for bit. These tests run in ``make test-portable`` too."""
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from app.replay import load_run, replay
+from tools.analysis.golden import EXPECTED, GOLDEN, TOL_POSITION_M, unpack
 from tools.cli import main
-from tools.golden import EXPECTED, GOLDEN, TOL_POSITION_M, unpack
 
 pytestmark = pytest.mark.portable
 

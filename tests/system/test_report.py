@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from tools.analysis.golden import GOLDEN, unpack
 from tools.cli import main
-from tools.golden import GOLDEN, unpack
 
 FIGURES = {"paths.png", "error.png", "heading_rudder.png", "depth_plane.png", "current.png", "vdnm_open_loop.png"}
 

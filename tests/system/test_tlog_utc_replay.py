@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2
 from app.replay import load_run, replay
 from drivers.mavframe import END, iter_tlog
 from drivers.tlog import COMP_SAMPLES, COMP_TRUTH, TLOG_EPOCH_US, TLOG_SYSID
-from tools.golden import EXPECTED, FIELDS, GOLDEN, arrays_of, unpack
+from tools.analysis.golden import EXPECTED, FIELDS, GOLDEN, arrays_of, unpack
 
 pytestmark = pytest.mark.slow(s=40)  # one replay of the golden log
 UTC_AT_0_US = [1_766_653_205_250_000, 1_766_653_205_617_000]  # 2025-12-25T09:00:05.25Z, then 0.367 s later

@@ -1,4 +1,4 @@
-"""One seed-list syntax for every command: ``tools.cli.args.parse_seed_list`` and the options built on it.
+"""One seed-list syntax for every command: ``tools.analysis.seeds.parse_seed_list`` and the options built on it.
 
 GIVEN seed lists good and bad, WHEN parsed directly or given to ``evaluate --seeds``/``--ins-seeds``,
 ``em-eval --train-seeds``/``--test-seeds`` and ``current-sweep --seeds`` (a count), THEN the good ones
@@ -12,15 +12,9 @@ import argparse
 
 import pytest
 
+from tools.analysis.seeds import MAX_SEEDS, SEED_LIST_SYNTAX, SeedListError, format_seed_list, parse_seed_list
 from tools.cli import main
-from tools.cli.args import (
-    MAX_SEEDS,
-    SEED_LIST_SYNTAX,
-    SeedListError,
-    format_seed_list,
-    parse_seed_list,
-    seed_list,
-)
+from tools.cli.args import seed_list
 
 
 @pytest.mark.parametrize(("text", "seeds"), [

@@ -1,30 +1,12 @@
-"""``hrc-auv report RUN_DIR|LOG.tlog``: one run judged on one page, as HTML (self-contained: the plots are
-embedded, it opens offline) and the same as Markdown (report.md beside its PNGs).
-
-What it reads: the run's tlog (``hrc-auv run``'s, the app's log of a ``hrc-auv sitl`` run, or ``hrc-auv
-simulate``'s), the truth when the log holds SIM_STATE or sits in a SITL or simulate folder (truth.csv), the
-run's config.json and summary.json when they sit beside it. What it says:
-
-- the run: the log, the config's hash, scenario and seed when simulated, duration, distance, mission items;
-- the paper's Table 6 analogue: each strategy's estimate (of the sample before each fix) against the GPS fixes
-  at the surface by the 2D KS test: D, the Fasano-Franceschini and the MATLAB code's p-values, on all the
-  fixes and thinned to one per decorrelation time of the GPS error (the raw test rejects even the truth: the
-  fixes' errors are correlated for about a minute, so thousands of fixes are far fewer independent ones);
-- errors against the truth where known (final, % of distance, RMS, CEP50/95, max) or against the fixes, the
-  current (estimate against truth, time to converge, the identification onboard), the mission (items,
-  closest approach, transitions with reasons), the failsafes and link events;
-- figures like the paper's Figs 12-21: paths, position error, heading and rudder, depth and stern plane, the
-  current speed estimate, and the VDNM open loop against the NLDM (the log replayed with the open-loop VDNM
-  when the run did not fly it; ``--no-replay`` leaves that figure out), each with a caption.
-"""
+"""One run judged on one page (``hrc-auv report``): the run's files located, its figures computed (the
+paper's Table 6 analogue, errors, the current, the mission, failsafes and link events) and its plots drawn;
+``sections_of`` gives the page (``tools.analysis.page``)."""
 
 from __future__ import annotations
 
-import argparse
-import base64
 import contextlib
 import hashlib
-import html
+import io
 import json
 import math
 from dataclasses import dataclass, field
@@ -33,24 +15,26 @@ from typing import Any
 
 import numpy as np
 
-from tools.cli import ToolError
-from tools.jsonable import jsonable
+from app.config import config_from_dict, load_config
+from app.replay import ReplayError, find_truth, load_run, replay
+from app.runlog import (
+    decorrelation_time_s,
+    fixes_ne,
+    ks_table,
+    metrics_against_fixes,
+    metrics_against_truth,
+    mission_outcome,
+    path_length_m,
+)
+from drivers.tlog import TlogError, read_tlog
+from drivers.vocab.geo import Origin
+from sim.world import TC
+from tools.analysis.page import Section
+from tools.errors import InputError
 
 
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("report", help="one run on one page: HTML and Markdown, Table 6, errors, figures",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("run", help="a run folder (hrc-auv sitl / simulate / run) or its tlog")
-    p.add_argument("--out", default=None, help="output folder (default: report/ in the run folder)")
-    p.add_argument("--no-replay", action="store_true",
-                   help="no open-loop VDNM replay for the VDNM-against-NLDM figure when the run did not fly it")
-    p.add_argument("--json", action="store_true", help="print the report's figures as one JSON line")
-    p.set_defaults(func=run)
-
-
-# --------------------------------------------------------------------------------------------------
-# The run's files
-# --------------------------------------------------------------------------------------------------
+class ReportError(InputError):
+    """A run folder or log that cannot be reported: no tlog, an unreadable one, no estimates in it."""
 
 
 @dataclass
@@ -68,11 +52,11 @@ def locate(path: Path) -> RunFiles:
                 log = cand
                 break
         else:
-            raise ToolError(f"{path}: no run.tlog (nor app/run.tlog) in the folder")
+            raise ReportError(f"{path}: no run.tlog (nor app/run.tlog) in the folder")
     elif path.is_file():
         log = path
     else:
-        raise ToolError(f"{path}: no such run folder or tlog")
+        raise ReportError(f"{path}: no such run folder or tlog")
     folder = log.parent.parent if log.parent.name == "app" else log.parent
     cfg = log.parent / "config.json"
     summary: dict[str, Any] = {}
@@ -110,32 +94,18 @@ class Report:
 
 
 def build(files: RunFiles, *, do_replay: bool = True) -> Report:
-    from app.replay import ReplayError, find_truth, load_run
-    from app.runlog import (
-        decorrelation_time_s,
-        fixes_ne,
-        ks_table,
-        metrics_against_fixes,
-        metrics_against_truth,
-        mission_outcome,
-        path_length_m,
-    )
-    from drivers.tlog import TlogError, read_tlog
-    from sim.world import TC
-
     try:
         contents = read_tlog(files.log, steps=True)
     except TlogError as e:
-        raise ToolError(str(e)) from None
+        raise ReportError(str(e)) from None
     nav = contents.nav_by_strategy()
     if not nav:
-        raise ToolError(f"{files.log}: no navigation estimates in the log (LOCAL_POSITION_NED of a strategy)")
+        raise ReportError(f"{files.log}: no navigation estimates in the log (LOCAL_POSITION_NED of a strategy)")
     try:
         inp = load_run(files.log, contents=contents) if do_replay else None
     except ReplayError:
         inp = None  # a log without commands can still be reported, without the open-loop replay
     truth, truth_source = find_truth(files.log, contents)
-    from app.config import config_from_dict, load_config
 
     cfg = config_from_dict(json.loads(files.config.read_text())) if files.config else load_config()
     origin = contents.origin or _origin(cfg)
@@ -186,8 +156,6 @@ def build(files: RunFiles, *, do_replay: bool = True) -> Report:
     }
     open_loop = nav.get("vdnm-open-loop")
     if open_loop is None and inp is not None:
-        from app.replay import replay
-
         open_loop = replay(inp, ["vdnm-open-loop"]).started("vdnm-open-loop")
     figures = make_figures(contents, nav, truth, fix_t, fix_ne, open_loop, mission, origin)
     return Report(files=files, info=info, ks=ks, metrics=metrics, against=against, mission=mission,
@@ -195,22 +163,16 @@ def build(files: RunFiles, *, do_replay: bool = True) -> Report:
 
 
 def _origin(cfg: Any) -> Any:
-    from drivers.vocab.geo import Origin
-
     return Origin(cfg.sensors.gps.origin_lat_deg, cfg.sensors.gps.origin_lon_deg)
 
 
 def make_figures(contents: Any, nav: dict[str, list[Any]], truth: np.ndarray | None, fix_t: np.ndarray,
                  fix_ne: np.ndarray, open_loop: list[Any] | None, mission: Any, origin: Any
                  ) -> list[tuple[str, str, bytes]]:
-    import io
-
-    import matplotlib
+    import matplotlib  # the analysis extra, loaded only to plot (and its file backend chosen first)
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from sim.world import TC
 
     figs: list[tuple[str, str, bytes]] = []
 
@@ -392,78 +354,6 @@ KS_NOTE = ("Each strategy's estimate of the sample before each GPS fix against t
            "time ({thin:.0f} s, from {src}), as independent as the fixes allow.")
 
 
-@dataclass(frozen=True)
-class Section:
-    """One heading of a page, with a paragraph and a table (first row the header) under it."""
-
-    title: str
-    note: str = ""
-    rows: list[list[str]] | None = None
-    level: int = 2
-
-
-def render_markdown(title: str, sections: list[Section], figures: list[tuple[str, str, bytes]]) -> str:
-    """The page as Markdown; the figures by file name (written beside it)."""
-
-    def md(tab: list[list[str]]) -> str:
-        if len(tab) < 2:
-            return "(none)\n"
-        out = ["| " + " | ".join(tab[0]) + " |", "|" + "---|" * len(tab[0])]
-        out += ["| " + " | ".join(c.replace("|", "/") for c in r) + " |" for r in tab[1:]]
-        return "\n".join(out) + "\n"
-
-    parts = [f"# {title}\n"]
-    for sec in sections:
-        parts.append("#" * sec.level + f" {sec.title}\n")
-        if sec.note:
-            parts.append(sec.note + "\n")
-        if sec.rows is not None:
-            parts.append(md(sec.rows))
-    if figures:
-        parts.append("## Figures\n")
-    for name, caption, _ in figures:
-        parts.append(f"![{name}]({name})\n\n{caption}\n")
-    return "\n".join(parts)
-
-
-def render_html(title: str, sections: list[Section], figures: list[tuple[str, str, bytes]]) -> str:
-    """The page as one HTML file that opens offline: styles inline, the PNGs embedded as data URIs."""
-
-    def tab(t: list[list[str]]) -> str:
-        if len(t) < 2:
-            return "<p>(none)</p>"
-        head = "".join(f"<th>{html.escape(c)}</th>" for c in t[0])
-        body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in t[1:])
-        return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
-
-    body = [f"<h1>{html.escape(title)}</h1>"]
-    for sec in sections:
-        body.append(f"<h{sec.level}>{html.escape(sec.title)}</h{sec.level}>")
-        if sec.note:
-            body.append(f"<p>{html.escape(sec.note)}</p>")
-        if sec.rows is not None:
-            body.append(tab(sec.rows))
-    if figures:
-        body.append("<h2>Figures</h2>")
-    body += [f'<figure><img alt="{html.escape(n)}" src="data:image/png;base64,{base64.b64encode(png).decode()}">'
-             f"<figcaption>{html.escape(c)}</figcaption></figure>" for n, c, png in figures]
-    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
-             "table{border-collapse:collapse;margin:0.5em 0 1.5em}td,th{border:1px solid #bbb;padding:2px 8px;"
-             "font-size:13px;text-align:right}th{background:#eee}td:first-child{text-align:left}"
-             "figure{margin:1.5em 0}img{max-width:100%}figcaption{font-size:13px;color:#444}")
-    return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
-            f"<style>{style}</style></head><body>" + "".join(body) + "</body></html>\n")
-
-
-def write_page(out: Path, title: str, sections: list[Section], figures: list[tuple[str, str, bytes]]) -> None:
-    """report.html, report.md and the figures' PNGs in ``out``."""
-    out.mkdir(parents=True, exist_ok=True)
-    for name, _, png in figures:
-        (out / name).write_bytes(png)
-    (out / "report.md").write_text(render_markdown(title, sections, figures))
-    (out / "report.html").write_text(render_html(title, sections, figures))
-
-
 def sections_of(rep: Report) -> list[Section]:
     rows = table_rows(rep)
     return [Section("The run", rows=rows["run"]),
@@ -474,29 +364,3 @@ def sections_of(rep: Report) -> list[Section]:
             Section("The mission", rows=rows["items"]),
             Section("Transitions", rows=rows["transitions"], level=3),
             Section("Failsafes and link events", rows=rows["events"])]
-
-
-def run(args: argparse.Namespace) -> int:
-    files = locate(Path(args.run))
-    rep = build(files, do_replay=not args.no_replay)
-    out = Path(args.out) if args.out else files.folder / "report"
-    write_page(out, f"Run report: {rep.info['log']}", sections_of(rep), rep.figures)
-    summary = {"out": str(out), "info": rep.info, "table6": rep.ks, "thinned_every_s": rep.thin_s,
-               "thinned_from": rep.thin_source, "against": rep.against,
-               "metrics": {k: v.to_dict() for k, v in rep.metrics.items()}, "mission": rep.mission.to_dict(),
-               "figures": [n for n, _, _ in rep.figures]}
-    (out / "report.json").write_text(json.dumps(jsonable(summary), indent=2) + "\n")
-    if args.json:
-        print(json.dumps(jsonable(summary)))
-    else:
-        from tools.evaluate import text_table
-
-        rows = table_rows(rep)
-        print(f"report of {files.log}")
-        print("\nTable 6 analogue (2D KS against the GPS fixes; thinned to one fix per "
-              f"{rep.thin_s:.0f} s):")
-        print(text_table(rows["table6"]))
-        print(f"\nagainst {rep.against}:")
-        print(text_table(rows["metrics"]))
-        print(f"\n{out}/report.html (self-contained), report.md and its {len(rep.figures)} figures")
-    return 0

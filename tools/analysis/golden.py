@@ -6,8 +6,8 @@ manoeuvre, the current identified onboard, then 15 s toward the first waypoint, 
 sample: t_s, north_m, east_m, current_speed_mps, std_north_m). ``tests/system/test_golden.py`` replays the log
 and fails, saying by how much and from which sample on, when the estimate moves.
 
-    python -m tools.golden            # after a deliberate change of the estimator: expected.npz again
-    python -m tools.golden --refly    # after a change of the log format or the SITL: fly the run again too
+    python -m tools.cli.golden            # after a deliberate change of the estimator: expected.npz again
+    python -m tools.cli.golden --refly    # after a change of the log format or the SITL: fly the run again too
 
 (``make golden`` and ``make golden-refly``.) Each prints, per array, by how much the new expected.npz moved
 from the one it replaces (the largest difference and the first sample that moved): paste that into the commit
@@ -16,7 +16,6 @@ message with the change and say why.
 
 from __future__ import annotations
 
-import argparse
 import lzma
 import shutil
 import subprocess
@@ -27,7 +26,9 @@ from typing import Any
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+from app.replay import load_run, replay
+
+ROOT = Path(__file__).resolve().parents[2]
 GOLDEN = ROOT / "tests" / "data" / "golden"
 LOG_XZ = "run.tlog.xz"
 CONFIG = "config.json"
@@ -75,8 +76,6 @@ def unpack(folder: Path, dest: Path) -> Path:
 
 def expected_arrays(log: Path) -> dict[str, np.ndarray]:
     """The MA-INS estimate the replay of ``log`` gives now, as the arrays expected.npz holds."""
-    from app.replay import load_run, replay
-
     return arrays_of(replay(load_run(log), ["mains"]))
 
 
@@ -121,6 +120,7 @@ def moved(old: dict[str, np.ndarray] | None, new: dict[str, np.ndarray]) -> list
 
 
 def refly(folder: Path) -> None:
+    """Fly the golden run again in the SITL and keep its log and config in ``folder``."""
     with tempfile.TemporaryDirectory(prefix="hrc-auv-golden-") as tmp:
         out = Path(tmp) / "run"
         cmd = [sys.executable, "-m", "tools.cli", "sitl", *SITL_ARGS, "--out", str(out), "--gcs",
@@ -129,31 +129,3 @@ def refly(folder: Path) -> None:
         with open(out / "app" / "run.tlog", "rb") as src, lzma.open(folder / LOG_XZ, "wb", preset=9) as dst:
             shutil.copyfileobj(src, dst)
         shutil.copyfile(out / "app" / CONFIG, folder / CONFIG)
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m tools.golden", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--refly", action="store_true", help="fly the SITL run again before writing expected.npz")
-    p.add_argument("--folder", default=str(GOLDEN), help="where the golden files live (default %(default)s)")
-    args = p.parse_args(argv)
-    folder = Path(args.folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    if args.refly:
-        refly(folder)
-    with tempfile.TemporaryDirectory(prefix="hrc-auv-golden-") as tmp:
-        arrays = expected_arrays(unpack(folder, Path(tmp)))
-    old = dict(np.load(folder / EXPECTED)) if (folder / EXPECTED).is_file() else None
-    np.savez_compressed(folder / EXPECTED, **arrays)
-    n = len(arrays["t_s"])
-    size = sum((folder / f).stat().st_size for f in (LOG_XZ, CONFIG, EXPECTED))
-    print(f"{folder}: {n} MA-INS estimates, {arrays['t_s'][0]:.2f}-{arrays['t_s'][-1]:.2f} s; "
-          f"{size / 1e6:.2f} MB in all")
-    print("moved from the expected.npz it replaces:")
-    for line in moved(old, arrays):
-        print(f"  {line}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -25,11 +25,17 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+from tqdm import tqdm
 
+from app.nav.metrics import metrics_table
+from app.nav.strategy import STRATEGIES
+from app.params import ParamError, parse_param_args
+from app.replay import ReplayError, load_run, metrics_against_gps, metrics_against_truth, replay
+from app.viz import VizError, add_rerun_argument
 from tools.cli import ToolError
-from tools.jsonable import jsonable
-from tools.run_output import NAV_COLUMNS, hold_if_serving, nav_csv_line
+from tools.cli.live import hold_if_serving
+from tools.runs.jsonable import jsonable
+from tools.runs.replay import rerun_recording, write_nav_csv, write_nav_png
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -49,15 +55,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--check", action="store_true", help="exit 1 when a logged strategy moved by more than --tol-m")
     p.add_argument("--no-plot", action="store_true", help="skip nav.png")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line")
-    from app.viz import add_rerun_argument
-
     add_rerun_argument(p)
     p.set_defaults(func=run)
 
 
 def _params(items: list[str]) -> dict[str, float]:
-    from app.params import ParamError, parse_param_args
-
     try:
         return parse_param_args(items)
     except ParamError as e:
@@ -67,8 +69,6 @@ def _params(items: list[str]) -> dict[str, float]:
 def _strategies(text: str | None) -> list[str] | None:
     if text is None:
         return None
-    from app.nav.strategy import STRATEGIES
-
     names = [s.strip() for s in text.split(",") if s.strip()]
     bad = [s for s in names if s not in STRATEGIES]
     if not names or bad or len(set(names)) != len(names):
@@ -77,10 +77,6 @@ def _strategies(text: str | None) -> list[str] | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from app.replay import ReplayError, load_run, metrics_against_gps, metrics_against_truth, replay
-
     if not (args.tol_m >= 0.0 and math.isfinite(args.tol_m)):
         raise ToolError(f"--tol-m {args.tol_m}: a distance of at least 0 m")
     names = _strategies(args.strategy)
@@ -132,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
         "nav": {k: m.to_dict() for k, m in metrics.items()},
     }
     if args.rerun.on:
-        info["rerun"] = write_rerun(args.rerun, inp, res, f"replay of {log}")
+        info["rerun"] = _rerun(args.rerun, inp, res, f"replay of {log}")
     (out / "summary.json").write_text(json.dumps(jsonable(info), indent=2) + "\n")
     moved = [d for d in res.diffs.values() if not d.identical]
     if args.json:
@@ -142,29 +138,10 @@ def run(args: argparse.Namespace) -> int:
     return 1 if args.check and moved else 0
 
 
-def write_rerun(target: Any, inp: Any, res: Any, name: str) -> str:
-    """The replay as a rerun recording (``app.viz.log_run``); what became of it, for the summary."""
-    from app.viz import VizError, save_run, severity_level
-    from sim.world import TC
-
-    steps = [s for s in inp.contents.steps if s.command is not None]  # res's steps, in order
-    assert len(steps) == res.steps
-    depth, last = np.full(len(steps), np.nan), math.nan
-    for k, s in enumerate(steps):
-        if s.depth:
-            last = s.depth[-1].depth_m
-        depth[k] = last
-    truth = None
-    if inp.truth is not None:
-        truth = inp.truth[:, [TC["t_s"], TC["north_m"], TC["east_m"], TC["current_speed_mps"]]]
-    if inp.contents.texts:  # the recorder's STATUSTEXT: transitions, notices, events
-        events = [(t, text, severity_level(sev)) for t, sev, text in inp.contents.texts]
-    else:
-        events = [(tr.t_s, f"mission: {tr.from_state.name} -> {tr.to_state.name}", "INFO") for tr in inp.transitions]
+def _rerun(target: Any, inp: Any, res: Any, name: str) -> str:
+    """The replay recorded to rerun; what became of it, for the summary (a viewer out of reach is a warning)."""
     try:
-        logger = save_run(target, res.strategies, name=name, origin=inp.origin, t_s=res.t_s, nav=res.nav,
-                          heading_rad=[s.imu.heading_rad for s in steps], commands=[s.command for s in steps],
-                          depth_m=depth, truth=truth, gps=inp.contents.gps, events=events)
+        logger = rerun_recording(target, inp, res, name)
     except VizError as e:
         print(f"hrc-auv replay: warning: no rerun recording: {e}", file=sys.stderr)
         return f"failed: {e}"
@@ -172,74 +149,7 @@ def write_rerun(target: Any, inp: Any, res: Any, name: str) -> str:
     return str(target)
 
 
-def write_nav_csv(path: Path, res: Any) -> None:
-    """Every replayed estimate, at the AHRS rate, in ``hrc-auv simulate``'s columns."""
-    with open(path, "w", newline="") as f:
-        f.write(",".join(NAV_COLUMNS) + "\n")
-        for name in res.strategies:
-            for e in res.nav[name]:
-                if e is not None:
-                    f.write(nav_csv_line(name, e))
-
-
-def write_nav_png(path: Path, inp: Any, res: Any, title: str) -> None:
-    """Paths, error against the reference, current speed: against the truth when known, the GPS otherwise."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from sim.world import TC
-
-    fig, axes = plt.subplots(1, 3, figsize=(17, 5.5))
-    ax0, ax1, ax2 = axes
-    origin = inp.origin
-    fixes = [g for g in inp.contents.gps if g.valid and math.isfinite(g.lat_deg)]
-    if fixes:
-        ne = np.array([origin.to_ned(g.lat_deg, g.lon_deg) for g in fixes])
-        ax0.plot(ne[:, 1], ne[:, 0], ".", ms=2, color="0.6", label="GPS fixes")
-    truth = inp.truth
-    if truth is not None:
-        ax0.plot(truth[:, TC["east_m"]], truth[:, TC["north_m"]], "k", lw=2.0, label="truth")
-        ax2.plot(truth[:, TC["t_s"]], truth[:, TC["current_speed_mps"]], "k", lw=1.5, label="truth")
-    for name in res.strategies:
-        est = [e for e in res.nav[name] if e is not None]
-        if not est:
-            continue
-        t = np.array([e.t_s for e in est])
-        n = np.array([e.north_m for e in est])
-        e_ = np.array([e.east_m for e in est])
-        ax0.plot(e_, n, lw=1.0, label=name)
-        vc = np.array([e.current_speed_mps for e in est])
-        if np.isfinite(vc).any():
-            ax2.plot(t, vc, lw=1.0, label=name)
-        if truth is not None:
-            tt = truth[:, TC["t_s"]]
-            ax1.plot(tt, np.hypot(np.interp(tt, t, n) - truth[:, TC["north_m"]],
-                                  np.interp(tt, t, e_) - truth[:, TC["east_m"]]), lw=1.0, label=name)
-        elif fixes:
-            tf = np.array([g.t_s for g in fixes])
-            ax1.plot(tf, np.hypot(np.interp(tf, t, n) - ne[:, 0], np.interp(tf, t, e_) - ne[:, 1]), lw=1.0,
-                     label=name)
-    ref = "truth" if truth is not None else "GPS fixes"
-    ax0.set_aspect("equal", adjustable="datalim")
-    ax0.set(xlabel="east [m]", ylabel="north [m]", title="paths")
-    ax1.set_yscale("log")
-    ax1.set(xlabel="time [s]", ylabel=f"horizontal error against {ref} [m]", title="position error")
-    ax2.set(xlabel="time [s]", ylabel="current speed [m/s]", title="current speed estimate")
-    for ax in axes:
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
-
 def _print(info: dict[str, Any], res: Any, metrics: list[Any]) -> None:
-    from app.nav.metrics import metrics_table
-
     print(f"replayed {info['steps']} AHRS samples ({info['sim_time_s']:.1f} s) of {info['log']}")
     print(f"  config {info['config']}; calibration {info['calibration'] or 'none (data-sheet Q and R)'}")
     print(f"  read {info['read_s']:.2f} s, replay {info['replay_s']:.2f} s "

@@ -1,58 +1,47 @@
-"""``hrc-auv evaluate SCENARIO``: one scenario over many seeds, the navigation figures per strategy
-against their goals (docs/figures.md).
+"""A scenario over many seeds (``hrc-auv evaluate``): each seed flown (``run_seed``) and judged per strategy
+(``evaluate_run``), the figures aggregated over the seeds (``aggregate``) and held against their goals
+(``goals``, docs/figures.md); the tables, evaluate.json / .csv / .png and the page over the seeds.
 
-Every seed is one closed-loop (or open-loop) run of ``sim/harness.py`` with the chosen estimators beside
-the plant, in ``--jobs`` worker processes. For each seed and strategy:
-
-- the **figure**: for a run with a GPS gap (the first interval of at least ``--gap-min-s`` without a fix
-  reaching the estimators: S5's dive) the horizontal error of the *last estimate before the first fix
-  after the gap* (the error at surfacing: "final error with no GPS after the dive"); when the run ends
-  inside the gap, its last estimate; with no gap, the final error. As a percentage of the distance
-  travelled (truth path over ground) from the start to that moment;
-- the final error (end of the run), RMS and max over the whole run (``app/nav/metrics.py``);
-- the MA-INS against the baseline (which has the smaller figure) and the INS alone over the MA-INS;
-- the mission outcome (final state, items reached);
-- with GPS throughout (no gap, S2): the 2D KS test (docs/mathematics.md) of the strategy's positions at the GPS fix
-  times against the GPS positions. The estimate taken is the one of the step *before* the fix arrives
-  (predicted, not yet corrected by that fix), so the test does not compare the fix with itself. The true
-  positions at the same times are tested the same way, as the reference ("truth (ref)"): the simulated
-  GPS error is mostly a slow Gauss-Markov wander, not white, so with thousands of fixes even the truth
-  can be told apart from the GPS; a strategy is judged against that.
-
-Aggregates per strategy: median and worst of the figure (m and % of distance), the fraction of seeds on
-which the MA-INS beats the baseline, the INS-alone / MA-INS ratio, KS rejections; the goals
-with what was measured. Writes ``evaluate.json``, ``evaluate.csv`` (a row per seed and strategy) and
-``evaluate.png`` into ``--out`` (default ``out/evaluate/SCENARIO``), all or nothing.
-
-The estimators use the config as loaded once at the start (``[nav.noise]`` etc.): every seed sees the same;
-``evaluate.json`` records that ``[nav]`` section and the code's git revision beside the figures.
+For each seed and strategy: the **figure** (for a run with a GPS gap, the first interval of at least
+``gap_min_s`` without a fix reaching the estimators, the horizontal error of the last estimate before the
+first fix after it, or the last estimate when the run ends inside it; with no gap the final error; also as a
+percentage of the distance travelled up to it), the final, RMS and max errors, the MA-INS against the
+baseline and the INS alone, the mission's outcome, and with GPS throughout the 2D KS test of the estimate
+before each fix against the fixes (the truth at the same times tested the same way, as the reference), raw
+and thinned to one fix per decorrelation time of the GPS error.
 """
 
 from __future__ import annotations
 
-import argparse
+import csv
 import json
 import math
 import shutil
-import sys
+import subprocess
 import tempfile
 import time
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from app.config import Config, ConfigError, load_config, replace
+from app.config import Config, GpsConfig, replace
+from app.nav.ks2d import Ks2dError, ks2d_test
+from app.nav.metrics import nees_band, position_nees
+from app.runlog import decorrelation_time_s, thin_indices
+from drivers.vocab.messages import NavState
 from sim.harness import Harness, MissionController, RunResult
-from sim.scenarios import SCENARIOS, Scenario
-from tools.cli import ToolError
-from tools.cli.args import format_seed_list, seed_list
-from tools.current_bound import DRAWS, ideal_current_bound, ideal_on_run_errors, run_heading_error_rad
-from tools.jsonable import jsonable
-from tools.simulate import MAX_DURATION_S, build_scenario, mission_summary, nav_names
+from sim.scenarios import Scenario
+from tools.analysis.current_bound import ideal_current_bound, ideal_on_run_errors, run_heading_error_rad
+from tools.analysis.page import Section, write_page
+from tools.analysis.parallel import Progress, run_in_processes, run_on_dask
+from tools.analysis.seeds import format_seed_list
+from tools.analysis.tables import fmt, text_table
+from tools.calibration.heading import earlier_run_curve
+from tools.runs.jsonable import jsonable
+from tools.runs.simulate import mission_summary
 
 GAP_MIN_S = 30.0  # an interval without GPS this long is a dive, not a dropped fix (GPS runs at 1 Hz)
 SERIES_RATE_HZ = 1.0  # error-against-time samples kept per seed for the plot
@@ -77,56 +66,6 @@ CSV_COLUMNS: tuple[str, ...] = (
 )
 
 
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("evaluate", help="a scenario over many seeds: navigation figures per strategy, the goals",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("scenario", nargs="?", default=None,
-                   help="scenario: " + ", ".join(sorted(SCENARIOS)) + " (with --mission: its environment)")
-    p.add_argument("--mission", default=None, metavar="FILE", help="fly this plan in the scenario's environment")
-    p.add_argument("--seeds", type=seed_list, default="1-20",
-                   help="seeds: ranges and lists, e.g. 1-20 or 1-5,9 (default 1-20)")
-    p.add_argument("--nav", default="mains,baseline,ins",
-                   help="estimators, comma-separated (default %(default)s)")
-    p.add_argument("--ins-seeds", type=seed_list, default=None,
-                   help="run the INS alone only on these seeds (a subset of --seeds; default: all of them)")
-    p.add_argument("--steer-on", default="truth", help="what the guidance steers on: 'truth' or one of --nav")
-    p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2: one per core here)")
-    p.add_argument("--duration-s", type=float, default=None, help="simulated time per run, s (default: scenario)")
-    p.add_argument("--gap-min-s", type=float, default=GAP_MIN_S,
-                   help=f"shortest interval without GPS counted as a gap (default {GAP_MIN_S:g} s)")
-    p.add_argument("--nav-vc0-mps", type=float, default=None, help="the filters' initial current speed, m/s")
-    p.add_argument("--nav-beta-c-deg", type=float, default=None, help="the filters' current direction, deg")
-    p.add_argument("--circle-s", type=float, default=None,
-                   help="fly the circle manoeuvre for this long before the mission (the current identified and "
-                        "the heading curve learnt onboard); default: none, the filters are told the current")
-    p.add_argument("--heading-cal", choices=HEADING_CAL_MODES, default="paper",
-                   help="AHRS heading deviation: paper (a new curve per run, never corrected; default), off "
-                        "(one vehicle per seed, not corrected), learn (learnt in this mission's --circle-s), "
-                        "earlier-run (from a circle of an earlier run of the same vehicle)")
-    p.add_argument("--earlier-circle-s", type=float, default=600.0,
-                   help="with --heading-cal earlier-run: that run's circle, s (default %(default)s)")
-    p.add_argument("--bound-draws", type=int, default=DRAWS,
-                   help="with S4's goals: Monte Carlo draws of the ideal estimator of the current per seed, "
-                        "tools/current_bound.py (default %(default)s; 0: none)")
-    p.add_argument("--config", default=None, help="vehicle TOML (default config/hrc_auv.toml)")
-    p.add_argument("--profile", action="append", default=[], help="config profile to layer (repeatable)")
-    p.add_argument("--out", default=None, help="output folder (default out/evaluate/SCENARIO)")
-    p.add_argument("--no-plot", action="store_true", help="skip evaluate.png")
-    p.add_argument("--report", action="store_true",
-                   help="also report.html (self-contained) and report.md: the page hrc-auv report writes, over seeds")
-    p.add_argument("--json", action="store_true", help="print the whole result as one JSON object")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786|local",
-                   help="run the seeds on Dask distributed (as hrc-auv campaign): a running scheduler, or 'local' "
-                        "for a LocalCluster of --jobs workers (default: a process pool of --jobs)")
-    p.set_defaults(func=run)
-
-
-# --------------------------------------------------------------------------------------------------
-# One seed
-# --------------------------------------------------------------------------------------------------
-
-
 @dataclass(frozen=True)
 class SeedJob:
     """Everything a worker needs for one run (picklable: the config and the scenario travel whole)."""
@@ -148,7 +87,7 @@ class SeedJob:
     earlier_circle_s: float = 600.0
     nav_noise: Any = None  # an EM calibration for the MA-INS (app.nav.calibration_data.FilterNoise), or None
     # S4's goals judged: draws of the ideal estimator of the current speed on this seed's trajectory
-    # (tools/current_bound.py); 0: not computed
+    # (tools/analysis/current_bound.py); 0: not computed
     current_bound_draws: int = 0
 
 
@@ -181,8 +120,6 @@ def _path_length_m(north_m: np.ndarray, east_m: np.ndarray) -> np.ndarray:
 
 
 def _ks_record(est_ne: np.ndarray, gps_ne: np.ndarray) -> dict[str, Any]:
-    from app.nav.ks2d import Ks2dError, ks2d_test
-
     try:
         ks = ks2d_test(est_ne, gps_ne, alpha=KS_ALPHA)
     except Ks2dError as exc:  # a strategy that ran away to NaN: its KS is undefined, say why
@@ -226,14 +163,10 @@ def evaluate_run(res: RunResult, controller: MissionController | None = None, *,
     # the thinned KS: one fix per decorrelation time of the GPS error (the fixes against the truth)
     thin = None
     if with_ks:
-        from app.runlog import decorrelation_time_s, thin_indices
-
         fu = np.flatnonzero(use_fix)
         truth_fix = np.column_stack((tn[k_fix[fu] + 1], te[k_fix[fu] + 1]))
         thin_s = decorrelation_time_s(fix_t[fu], gps_ne[fu] - truth_fix)
         if not math.isfinite(thin_s):  # too few fixes to measure it: the GPS model's correlation time
-            from app.config import GpsConfig
-
             thin_s = float(GpsConfig.model_fields["correlation_time_s"].default)
         thin = fu[thin_indices(fix_t[fu], thin_s)]
     nees_every = max(1, round(NEES_EVERY_S / res.dt_s))
@@ -314,8 +247,6 @@ def _seed_config(job: SeedJob) -> tuple[Config, Scenario, Any]:
             cfg = replace(cfg, {"sensors": {"ahrs": {"deviation_seed": int(job.seed)}}})
         cfg = replace(cfg, {"nav": {"heading_cal": {"learn": job.heading_cal == "learn"}}})
     if job.heading_cal == "earlier-run":
-        from tools.calibrate_heading import earlier_run_curve
-
         curve, _, _ = earlier_run_curve(cfg, job.seed, job.earlier_circle_s)
     if job.circle_s is not None:
         cfg = replace(cfg, {"mission": {"current_id_duration_s": float(job.circle_s), "current_id_turns": 0.0}})
@@ -339,8 +270,6 @@ def _current_information(res: RunResult, name: str, t: np.ndarray, est_mean_mps:
     ``CURRENT_STD_AT_S`` and averaged over the second half, and the second half's mean error (the metrics'
     means, ``est_mean_mps`` against ``true_mean_mps``) in that std. S4's goals are read against these: a miss
     the filter's own std predicts is the information the sensors give, not a filter fault."""
-    from drivers.vocab.messages import NavState
-
     k = int(NavState.VC)
     var = _mains_covariance(res, name, k, k, math.nan)
     if var is None or t.size < 2:
@@ -356,9 +285,6 @@ def _current_information(res: RunResult, name: str, t: np.ndarray, est_mean_mps:
 def _nees(res: RunResult, name: str, n: np.ndarray, e: np.ndarray, tn: np.ndarray, te: np.ndarray) -> np.ndarray:
     """The horizontal position NEES per step from the estimate's own standard deviations (and the MA-INS's
     north-east covariance from its state covariance)."""
-    from app.nav.metrics import position_nees
-    from drivers.vocab.messages import NavState
-
     sn, se = res.nav_array(name, "std_north_m"), res.nav_array(name, "std_east_m")
     cne = _mains_covariance(res, name, int(NavState.X), int(NavState.Y), 0.0)
     return position_nees(n, e, tn, te, sn * sn, se * se, cne)
@@ -435,52 +361,18 @@ def _current_bounds(job: SeedJob, cfg: Config, sc: Scenario, res: RunResult) -> 
             "current_ideal_own_cross": on_own_errors(vc0_std) if cross else None}
 
 
-def run_seeds(jobs: Sequence[SeedJob], workers: int, *, progress: bool = True,
-              scheduler: str | None = None) -> list[SeedResult]:
-    """Every job, ``workers`` at a time (1: in this process), with a progress bar; results in job order.
-    ``scheduler``: on Dask instead (``tools.campaign.run_seeds_on_dask``)."""
-    from tqdm import tqdm
-
-    bar_kw: dict[str, Any] = {"total": len(jobs), "unit": "seed", "file": sys.stderr,
-                              "disable": None if progress else True,
-                              "desc": f"{jobs[0].scenario.name} x {len(jobs)} seeds" if jobs else "seeds"}
-    results: dict[int, SeedResult] = {}
+def run_seeds(jobs: Sequence[SeedJob], workers: int, *, progress: Progress | None = None,
+              scheduler: str | None = None, warn: Callable[[str], None] | None = None) -> list[SeedResult]:
+    """Every job, ``workers`` processes at a time (1: in this process), or on Dask (``scheduler``: a running
+    one's address, or ``local``); results in job order, all or nothing (``tools.analysis.parallel``).
+    ``progress(n)``: ``n`` more seeds done; ``warn``: a scheduler with no workers yet."""
     if scheduler is not None:
-        from tools.campaign import run_seeds_on_dask
-
-        return run_seeds_on_dask(jobs, scheduler, workers, bar_kw)
-    if workers <= 1 or len(jobs) <= 1:
-        with tqdm(**bar_kw) as bar:
-            for i, job in enumerate(jobs):
-                results[i] = _noted(run_seed, job)
-                bar.update(1)
-        return [results[i] for i in range(len(jobs))]
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
-        # every worker is forked by the submits, before the bar's monitor thread exists
-        futures = {pool.submit(run_seed, job): i for i, job in enumerate(jobs)}
-        with tqdm(**bar_kw) as bar:
-            pending = set(futures)
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_EXCEPTION)
-                for f in done:
-                    i = futures[f]
-                    exc = f.exception()
-                    if exc is not None:
-                        for p in pending:
-                            p.cancel()
-                        exc.add_note(f"evaluate: seed {jobs[i].seed} of {jobs[i].scenario.name}")
-                        raise exc
-                    results[i] = f.result()
-                    bar.update(1)
-    return [results[i] for i in range(len(jobs))]
+        return run_on_dask(run_seed, jobs, scheduler, workers, note=_note, progress=progress, warn=warn)
+    return run_in_processes(run_seed, jobs, workers, note=_note, progress=progress)
 
 
-def _noted(fn: Callable[[SeedJob], SeedResult], job: SeedJob) -> SeedResult:
-    try:
-        return fn(job)
-    except Exception as exc:
-        exc.add_note(f"evaluate: seed {job.seed} of {job.scenario.name}")
-        raise
+def _note(job: SeedJob) -> str:
+    return f"evaluate: seed {job.seed} of {job.scenario.name}"
 
 
 # --------------------------------------------------------------------------------------------------
@@ -554,7 +446,8 @@ def aggregate(per_seed: Sequence[dict[str, Any]], names: Sequence[str]) -> dict[
     missions = [s["mission"] for s in per_seed if s["mission"] is not None]
     return {
         "strategies": strategies,
-        # the ideal estimator of the current (tools/current_bound.py): its chance to meet S4's goals on every seed
+        # the ideal estimator of the current (tools/analysis/current_bound.py): its chance to meet S4's goals on
+        # every seed
         "current_bound": _bound_aggregate(per_seed, "current_bound"),
         "current_bound_cross": _bound_aggregate(per_seed, "current_bound_cross"),
         "ks_truth": _ks_aggregate(s.get("ks_truth") for s in per_seed),
@@ -599,8 +492,6 @@ def _current_aggregate(recs: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
 def _nees_aggregate(series: Sequence[list[float | None] | None]) -> dict[str, Any] | None:
     """The NEES averaged over the seeds at each time against the 95 % band of that average (2 degrees of
     freedom, as many runs as seeds): the share of time inside, below and above it, and the mean."""
-    from app.nav.metrics import nees_band
-
     rows = [np.array([math.nan if v is None else v for v in s], float) for s in series if s]
     if not rows:
         return None
@@ -678,22 +569,6 @@ def goals(agg: dict[str, Any], has_gap: bool, current_goals: bool = False) -> li
 # --------------------------------------------------------------------------------------------------
 
 
-def _fmt(v: Any, spec: str) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "-"
-    if isinstance(v, list | tuple):  # a band or a range: each end in the spec
-        return "[" + ", ".join(_fmt(x, spec) for x in v) + "]"
-    return v if isinstance(v, str) else spec.format(v)
-
-
-def text_table(rows: Sequence[Sequence[str]]) -> str:
-    """Plain aligned text: the first column left-aligned, the others right-aligned."""
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    return "\n".join("  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths,
-                                                                                                  strict=True)))
-                     for r in rows)
-
-
 def per_seed_table(report: dict[str, Any]) -> str:
     return text_table(per_seed_rows(report))
 
@@ -711,9 +586,9 @@ def per_seed_rows(report: dict[str, Any]) -> list[list[str]]:
                f"{m['items_reached']}/{m['items_total']}" if m else "-"]
         for n in names:
             r = s["strategies"].get(n)
-            row += [_fmt(r and r["figure_m"], "{:.1f}"), _fmt(r and r["figure_pct_distance"], "{:.3f}")]
+            row += [fmt(r and r["figure_m"], "{:.1f}"), fmt(r and r["figure_pct_distance"], "{:.3f}")]
         b = s["mains_beats_baseline"]
-        row += ["-" if b is None else ("yes" if b else "no"), _fmt(s["ins_over_mains"], "{:.0f}")]
+        row += ["-" if b is None else ("yes" if b else "no"), fmt(s["ins_over_mains"], "{:.0f}")]
         rows.append(row)
     return rows
 
@@ -748,17 +623,17 @@ def current_table(report: dict[str, Any]) -> str | None:
         for n, r in s["strategies"].items():
             tr = r.get("current_true_mean_2nd_half_mps")
             pct = _pct_of(r.get("current_mean_2nd_half_mps"), tr)
-            rows.append([str(s["seed"]), n, _fmt(r.get("current_first_10pct_s"), "{:.0f}"),
-                         _fmt(r.get("current_settle_10pct_s"), "{:.0f}"), _fmt(None if pct is None else pct - 100.0,
+            rows.append([str(s["seed"]), n, fmt(r.get("current_first_10pct_s"), "{:.0f}"),
+                         fmt(r.get("current_settle_10pct_s"), "{:.0f}"), fmt(None if pct is None else pct - 100.0,
                                                                                "{:+.2f}"),
-                         _fmt(_pct_of(r.get("current_std_60s_mps"), tr), "{:.1f}"),
-                         _fmt(_pct_of(r.get("current_std_2nd_half_mps"), tr), "{:.2f}"),
-                         _fmt(r.get("current_z_2nd_half"), "{:+.2f}")])
+                         fmt(_pct_of(r.get("current_std_60s_mps"), tr), "{:.1f}"),
+                         fmt(_pct_of(r.get("current_std_2nd_half_mps"), tr), "{:.2f}"),
+                         fmt(r.get("current_z_2nd_half"), "{:+.2f}")])
         for key, label in (("current_ideal_own", "ideal-own"), ("current_ideal_own_cross", "ideal-own-cross")):
             o = s.get(key)
             if o is not None:
-                rows.append([str(s["seed"]), label, _fmt(o["first_within_s"], "{:.0f}"), "-",
-                             _fmt(100.0 * o["mean_err_2nd_half_frac"], "{:+.2f}"), "-", "-", "-"])
+                rows.append([str(s["seed"]), label, fmt(o["first_within_s"], "{:.0f}"), "-",
+                             fmt(100.0 * o["mean_err_2nd_half_frac"], "{:+.2f}"), "-", "-", "-"])
     return text_table(rows)
 
 
@@ -794,18 +669,16 @@ def aggregate_rows(report: dict[str, Any]) -> list[list[str]]:
     rows = [["strategy", "seeds", "median m", "worst m", "median %", "worst %", "final med m", "RMS med m",
              "max worst m"]]
     for n, a in report["aggregate"]["strategies"].items():
-        rows.append([n, str(a["seeds"]), _fmt(a["figure_median_m"], "{:.1f}"), _fmt(a["figure_worst_m"], "{:.1f}"),
-                     _fmt(a["figure_pct_median"], "{:.3f}"), _fmt(a["figure_pct_worst"], "{:.3f}"),
-                     _fmt(a["final_error_median_m"], "{:.1f}"), _fmt(a["rms_error_median_m"], "{:.1f}"),
-                     _fmt(a["max_error_worst_m"], "{:.1f}")])
+        rows.append([n, str(a["seeds"]), fmt(a["figure_median_m"], "{:.1f}"), fmt(a["figure_worst_m"], "{:.1f}"),
+                     fmt(a["figure_pct_median"], "{:.3f}"), fmt(a["figure_pct_worst"], "{:.3f}"),
+                     fmt(a["final_error_median_m"], "{:.1f}"), fmt(a["rms_error_median_m"], "{:.1f}"),
+                     fmt(a["max_error_worst_m"], "{:.1f}")])
     return rows
 
 
 def write_report_page(out: Path, report: dict[str, Any]) -> None:
     """``--report``: the same page as ``hrc-auv report``, over the seeds (report.html, report.md)."""
-    from tools.report import Section, write_page
-
-    goals_rows = [["goal", "measured", "met"]] + [[g["goal"], _fmt(g["measured"], "{:.4g}"),
+    goals_rows = [["goal", "measured", "met"]] + [[g["goal"], fmt(g["measured"], "{:.4g}"),
                                                     "yes" if g["met"] else "NO"] for g in report["goals"]]
     run_rows = [["", ""], ["scenario", f"{report['scenario']} ({report['description']})"],
                 ["seeds", report["seeds_text"]], ["strategies", ", ".join(report["nav"])],
@@ -850,7 +723,7 @@ def format_report(report: dict[str, Any]) -> str:
         lines.append(f"INS alone / MA-INS: median {r['median']:.0f}x, smallest {r['min']:.0f}x ({r['seeds']} seeds)")
     if m is not None:
         lines.append(f"missions: {m['completed']}/{m['seeds']} completed, {m['all_items_reached']}/{m['seeds']} with "
-                     f"every item reached (worst closest approach {_fmt(m['worst_closest_m'], '{:.1f}')} m)")
+                     f"every item reached (worst closest approach {fmt(m['worst_closest_m'], '{:.1f}')} m)")
     ks = ks_table(report)
     if ks is not None:
         lines += ["", f"2D KS, positions at the GPS fix times against GPS (rejects: p_matlab <= {KS_ALPHA:g}):", ks]
@@ -884,7 +757,8 @@ def format_report(report: dict[str, Any]) -> str:
             if b is not None:
                 lines.append(
                     f"an ideal estimator on the same trajectories (the water velocity known exactly, {what}, the "
-                    f"sensors' error models known; tools/current_bound.py): std {b['std_60s_pct_median']:.1f} % at "
+                    f"sensors' error models known; tools/analysis/current_bound.py): std "
+                    f"{b['std_60s_pct_median']:.1f} % at "
                     f"{GOAL_CURRENT_FIRST_S:g} s, {b['std_2nd_half_pct_median']:.2f} % over the second half, its "
                     f"second-half mean error's std {b['mean_err_std_pct_median']:.2f} %; it meets the "
                     f"{GOAL_CURRENT_FIRST_S:g} s goal on all {b['seeds']} seeds with probability "
@@ -896,8 +770,8 @@ def format_report(report: dict[str, Any]) -> str:
     if report["goals"]:
         lines += ["", "goals:"]
         for g in report["goals"]:
-            extra = "".join(f", {k} {_fmt(v, '{:.4g}')}" for k, v in g.items() if k not in ("goal", "measured", "met"))
-            lines.append(f"  [{'met' if g['met'] else 'NOT met'}] {g['goal']}: measured {_fmt(g['measured'], '{:.4g}')}"
+            extra = "".join(f", {k} {fmt(v, '{:.4g}')}" for k, v in g.items() if k not in ("goal", "measured", "met"))
+            lines.append(f"  [{'met' if g['met'] else 'NOT met'}] {g['goal']}: measured {fmt(g['measured'], '{:.4g}')}"
                          f"{extra}")
     return "\n".join(lines)
 
@@ -934,8 +808,6 @@ def _csv_cells(vals: dict[str, Any]) -> list[str]:
 
 
 def write_csv(path: Path, report: dict[str, Any]) -> None:
-    import csv
-
     with open(path, "w", newline="") as f:
         w = csv.writer(f, lineterminator="\n")  # quotes the figure's name (it holds a comma)
         w.writerow(CSV_COLUMNS)
@@ -943,10 +815,11 @@ def write_csv(path: Path, report: dict[str, Any]) -> None:
 
 
 def write_png(path: Path, report: dict[str, Any], series: Sequence[dict[str, tuple[np.ndarray, np.ndarray]]]) -> None:
-    import matplotlib
+    import matplotlib  # the analysis extra, loaded only to plot (and its file backend chosen first)
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     names = report["nav"]
     has_ks = any(r.get("ks") and "p_matlab" in r["ks"] for s in report["per_seed"] for r in s["strategies"].values())
@@ -994,8 +867,6 @@ def write_png(path: Path, report: dict[str, Any], series: Sequence[dict[str, tup
         ax2.set_xlabel("seed")
         ax2.set_ylabel("p-value")
         ax2.set_title("2D KS against GPS (p_matlab is capped at 0.2)")
-    from matplotlib.ticker import MaxNLocator
-
     for ax in axes:
         ax.grid(True, alpha=0.3, which="both")
         ax.legend(fontsize=8)
@@ -1007,17 +878,9 @@ def write_png(path: Path, report: dict[str, Any], series: Sequence[dict[str, tup
     plt.close(fig)
 
 
-
-# --------------------------------------------------------------------------------------------------
-# The command
-# --------------------------------------------------------------------------------------------------
-
-
-def _code_revision() -> str | None:
+def code_revision() -> str | None:
     """``git describe --always --dirty`` of the tree the tool runs from (None outside a git work tree): the
     figures depend on the estimators' code as much as on the config, and both change."""
-    import subprocess
-
     try:
         out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=Path(__file__).resolve().parent,
                              capture_output=True, text=True, timeout=10.0, check=False)
@@ -1026,88 +889,39 @@ def _code_revision() -> str | None:
     return (out.stdout.strip() or None) if out.returncode == 0 else None
 
 
-def run(args: argparse.Namespace) -> int:
-    try:
-        cfg = load_config(args.config, profiles=args.profile)
-    except ConfigError as e:
-        raise ToolError(str(e)) from None
-    if args.jobs < 1:
-        raise ToolError(f"--jobs {args.jobs}: at least 1")
-    if args.duration_s is not None and not (0.0 < args.duration_s <= MAX_DURATION_S):
-        raise ToolError(f"--duration-s {args.duration_s}: allowed (0, {MAX_DURATION_S:g}] s")
-    if not args.gap_min_s > 0.0:
-        raise ToolError(f"--gap-min-s {args.gap_min_s}: must be more than 0 s")
-    seeds: list[int] = args.seeds
-    # simulate's scenario and strategy checks, on simulate's option names
-    sc_args = argparse.Namespace(scenario=args.scenario, mission=args.mission, duration_s=args.duration_s,
-                                 current_speed_mps=None, current_dir_deg=None, rpm=None, rudder_deg=None)
-    sc = build_scenario(sc_args, cfg)
-    names = nav_names(args)
-    if not names:
-        raise ToolError("--nav none: nothing to evaluate; name at least one strategy")
-    if args.steer_on != "truth" and args.steer_on not in names:
-        raise ToolError(f"--steer-on {args.steer_on}: not 'truth' nor one of --nav {','.join(names)}")
-    if args.steer_on != "truth" and sc.schedule is not None:
-        raise ToolError(f"--steer-on {args.steer_on}: scenario {sc.name} is open loop, nothing steers")
-    ins_seeds = set(seeds)
-    if args.ins_seeds is not None:
-        if "ins" not in names:
-            raise ToolError("--ins-seeds: add ins to --nav")
-        ins_seeds = set(args.ins_seeds)
-        extra = sorted(ins_seeds - set(seeds))
-        if extra:
-            raise ToolError(f"--ins-seeds: seeds {extra} are not in --seeds {format_seed_list(seeds)}")
-        if args.steer_on == "ins":
-            raise ToolError("--ins-seeds with --steer-on ins: every seed steers on the INS, so every seed needs it")
-    out = Path(args.out) if args.out is not None else Path("out") / "evaluate" / sc.name.replace(":", "_")
-    if out.exists() and not out.is_dir():
-        raise ToolError(f"--out {out}: exists and is not a folder")
-
-    if args.circle_s is not None:
-        if sc.schedule is not None:
-            raise ToolError(f"--circle-s: scenario {sc.name} is open loop (no mission to fly the circle before); "
-                            "--heading-cal earlier-run calibrates it from an earlier run")
-        if not 60.0 <= args.circle_s <= 3600.0:
-            raise ToolError(f"--circle-s {args.circle_s}: allowed [60, 3600] s")
-    if args.heading_cal == "learn" and args.circle_s is None:
-        raise ToolError("--heading-cal learn: the curve is learnt in the circle manoeuvre: give --circle-s")
-    if not 60.0 <= args.earlier_circle_s <= 3600.0:
-        raise ToolError(f"--earlier-circle-s {args.earlier_circle_s}: allowed [60, 3600] s")
-    if args.bound_draws < 0 or 0 < args.bound_draws < 2:
-        raise ToolError(f"--bound-draws {args.bound_draws}: 0 (none) or at least 2")
-    # S4's goals when the filters were started off the true current speed (the scenario's or --nav-vc0-mps)
-    current_goals = sc.nav_init.current_speed_mps is not None or args.nav_vc0_mps is not None
-    jobs = [SeedJob(cfg=cfg, scenario=sc, seed=s, steer_on=args.steer_on, gap_min_s=args.gap_min_s,
-                    nav=tuple(n for n in names if n != "ins" or s in ins_seeds),
-                    nav_vc0_mps=args.nav_vc0_mps, nav_beta_c_deg=args.nav_beta_c_deg, circle_s=args.circle_s,
-                    heading_cal=args.heading_cal, earlier_circle_s=args.earlier_circle_s,
-                    current_bound_draws=args.bound_draws if current_goals else 0) for s in seeds]
-    t0 = time.perf_counter()
-    results = run_seeds(jobs, args.jobs, progress=not args.quiet, scheduler=args.scheduler)
-    wall = time.perf_counter() - t0
+def evaluation_report(cfg: Config, sc: Scenario, jobs: Sequence[SeedJob], results: Sequence[SeedResult], *,
+                      names: Sequence[str], steer_on: str, gap_min_s: float, ins_seeds: Iterable[int], workers: int,
+                      wall_s: float, current_goals: bool) -> dict[str, Any]:
+    """evaluate.json's content (JSON-ready): the evaluation, the aggregates over the seeds, the goals and
+    every seed's record. ``current_goals``: S4's goals judged (the filters started off the true current)."""
+    seeds = [j.seed for j in jobs]
     per_seed = [r.summary for r in results]
     has_gap = any(s["gps"]["gap"] is not None for s in per_seed)
-    # S4's goals when the filters were started off the true current speed (the scenario's or --nav-vc0-mps)
     agg = aggregate(per_seed, names)
     figures = sorted({s["figure"] for s in per_seed})
     report: dict[str, Any] = {
         "scenario": sc.name, "description": sc.description, "seeds": seeds, "seeds_text": format_seed_list(seeds),
-        "ins_seeds": sorted(ins_seeds) if "ins" in names else [], "nav": names, "steer_on": args.steer_on,
-        "duration_s": sc.duration_s, "gap_min_s": args.gap_min_s, "has_gap": has_gap,
-        "figure": " / ".join(figures), "jobs": args.jobs, "wall_time_s": round(wall, 2),
-        "code_revision": _code_revision(), "nav_config": cfg.nav.model_dump(), "aggregate": agg,
+        "ins_seeds": sorted(ins_seeds) if "ins" in names else [], "nav": list(names), "steer_on": steer_on,
+        "duration_s": sc.duration_s, "gap_min_s": gap_min_s, "has_gap": has_gap,
+        "figure": " / ".join(figures), "jobs": workers, "wall_time_s": round(wall_s, 2),
+        "code_revision": code_revision(), "nav_config": cfg.nav.model_dump(), "aggregate": agg,
         "goals": goals(agg, has_gap, current_goals=current_goals), "per_seed": per_seed,
     }
-    report = jsonable(report)
+    return jsonable(report)
 
+
+def write_outputs(out: Path, report: dict[str, Any], results: Sequence[SeedResult], *, plot: bool = True,
+                  page: bool = False) -> None:
+    """evaluate.json, evaluate.csv, evaluate.png (``plot``) and report.html / report.md (``page``) into ``out``,
+    all or nothing: written beside it and renamed into place."""
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
         (tmp / "evaluate.json").write_text(json.dumps(report, indent=2) + "\n")
         write_csv(tmp / "evaluate.csv", report)
-        if not args.no_plot:
+        if plot:
             write_png(tmp / "evaluate.png", report, [r.series for r in results])
-        if args.report:
+        if page:
             write_report_page(tmp, report)
         if out.exists():
             shutil.rmtree(out)
@@ -1115,11 +929,3 @@ def run(args: argparse.Namespace) -> int:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    if args.json:
-        print(json.dumps(report))
-    else:
-        print(format_report(report))
-        files = "evaluate.json, evaluate.csv" + ("" if args.no_plot else ", evaluate.png") + (
-            ", report.html, report.md" if args.report else "")
-        print(f"\noutput: {out}/ ({files})")
-    return 0

@@ -1,41 +1,30 @@
-"""``hrc-auv identify-current LOG.tlog``: the sea current from a logged circle manoeuvre
-(docs/mathematics.md, "Current identification").
+"""The sea current identified from a logged circle manoeuvre (``hrc-auv identify-current``; docs/mathematics.md,
+"Current identification").
 
-The manoeuvre is found in the logged actuator commands: the longest stretch of a constant rudder
-(at least ``MIN_RUDDER_RAD``) with the thruster on, less ``--settle-s`` at its start while the turn
-settles; ``--start-s`` / ``--end-s`` choose the window instead. Positions come from ``--source``:
+The manoeuvre is found in the logged actuator commands (``manoeuvre_window``): the longest stretch of a
+constant rudder (at least ``MIN_RUDDER_RAD``) with the thruster on, less ``settle_s`` at its start while
+the turn settles; ``start_s`` / ``end_s`` choose the window instead. Positions come from a ``source``
+(``SOURCES``): the logged GPS fixes; the strapdown INS alone (the log's own ``ins`` estimates, else
+replayed from the logged AHRS samples from the GPS's position and velocity at the window's start); or GPS
+minus the open-loop VDNM's displacement driven by the logged commands with no current (the residual, the
+drift of the circle's centre, regressed directly). ``identify_source`` is the whole identification, for
+anything with a tlog's fields (the current sweep calls it on in-process runs).
 
-- ``gps``: the logged GPS_RAW_INT fixes (valid ones), on the tlog's mission origin;
-- ``ins``: the strapdown INS alone (``app/nav/strategy.py`` ``ins``), the tlog's own ``ins`` estimates
-  if it holds them, else replayed from the logged AHRS samples, started at the window's start on the
-  GPS fix's position and velocity over ground;
-- ``model-residual``: GPS minus the displacement of the VDNM (``vdnm-open-loop``) driven by the logged
-  commands with no current, started at the log's start from the steady surge speed of its shaft
-  speed; the residual is the drift of the circle's centre and is regressed directly.
-
-Writes ``current_id.png`` (positions, centres, the fitted centre track), ``current_id.json`` and
-``current_id.toml`` (``[nav] current_speed0_mps, current_direction_deg``: a profile, ``--profile
-DIR/current_id.toml``, so the filter starts from the identified current) into ``--out``.
-
-``identify_source(contents, cfg, source)`` is the whole identification as a function, for anything with
-a tlog's fields (``hrc-auv current-sweep`` calls it on in-process runs). The functions raise
-``IdentifyError`` worded in their own parameter names (``settle_s``, ``start_s``, ...); ``run`` rewords it
-to this command's flags (``--settle-s``, ...) before it reaches the user.
+Refusals are ``IdentifyError``, worded in the functions' parameter names (``settle_s``, ``start_s``, ...);
+``worded(FLAGS)`` words the same message in a command line's flags (``--settle-s``, ...).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from app.config import Config, ConfigError, CurrentIdConfig, load_config
+from app.config import Config, CurrentIdConfig
 from app.nav.current_id import (
     CurrentIdError,
     CurrentIdResult,
@@ -43,8 +32,11 @@ from app.nav.current_id import (
     identify_current_from_residual,
     model_residual_positions,
 )
+from app.nav.strategy import StrategyInit, make_strategy
+from app.vehicle_model import derive, steady_surge_speed_mps
 from drivers.vocab.geo import Origin
-from tools.cli import ToolError
+from drivers.vocab.messages import ActuatorCommand
+from tools.errors import InputError
 
 SOURCES = ("gps", "ins", "model-residual")
 MIN_RUDDER_RAD = 0.05  # a rudder held below this is steering, not the circle manoeuvre
@@ -57,7 +49,7 @@ PARAMETERS = ("source", "settle_s", "start_s", "end_s")
 FLAGS: dict[str, str] = {"source": "--source", "settle_s": "--settle-s", "start_s": "--start-s", "end_s": "--end-s"}
 
 
-class IdentifyError(ValueError):
+class IdentifyError(InputError):
     """The window or the positions cannot identify a current from these contents.
 
     ``template`` names the parameters it is about as ``{settle_s}``-style fields, and the other values
@@ -88,45 +80,6 @@ class Positions:
     north_m: np.ndarray
     east_m: np.ndarray
     what: str  # where they came from, for the report
-
-
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("identify-current", help="sea current from a logged circle manoeuvre",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("log", metavar="LOG.tlog", help="MAVLink tlog of the manoeuvre")
-    p.add_argument("--source", choices=SOURCES, default="gps", help="positions to use (default gps)")
-    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    p.add_argument("--out", default="out/identify_current", help="output folder (default out/identify_current)")
-    p.add_argument("--start-s", type=float, default=None, help="window start, s on the log's timeline")
-    p.add_argument("--end-s", type=float, default=None, help="window end, s on the log's timeline")
-    p.add_argument("--settle-s", type=float, default=SETTLE_S,
-                   help=f"skipped after the rudder is set, while the turn settles (default {SETTLE_S:g} s)")
-    p.add_argument("--spacing-s", type=float, default=None, help="triplet spacing (default nav.current_id)")
-    p.add_argument("--config", default=None, help="vehicle TOML (default config/hrc_auv.toml)")
-    p.add_argument("--profile", action="append", default=[], help="config profile to layer (repeatable)")
-    p.add_argument("--allow-truncated", action="store_true",
-                   help="use the complete records of a tlog that is cut short instead of refusing it")
-    p.add_argument("--no-plot", action="store_true", help="skip current_id.png")
-    p.set_defaults(func=run)
-
-
-# --------------------------------------------------------------------------------------------------
-# Reading
-# --------------------------------------------------------------------------------------------------
-
-
-def _read(path: str, source: str, allow_truncated: bool) -> Any:
-    from drivers.tlog import TlogError, read_tlog
-
-    need = {"gps": ("gps",), "ins": ("gps",), "model-residual": ("gps", "imu", "commands")}[source]
-    try:
-        contents = read_tlog(path, require=need, allow_truncated=allow_truncated)
-    except TlogError as e:
-        msg = str(e)
-        if "truncated" in msg and not allow_truncated:
-            msg += " (--allow-truncated uses the complete records before the cut)"
-        raise ToolError(f"--source {source}: {msg}") from None
-    return contents
 
 
 def find_manoeuvre(commands: list[Any]) -> tuple[float, float, float] | None:
@@ -211,27 +164,23 @@ def _gps_velocity(fix: Any, gps: Positions) -> tuple[float, float]:
 
 
 def replay(contents: Any, cfg: Config, origin: Origin, strategy: str, t_start: float, t_end: float,
-           init: Any) -> Positions:
+           init: Any, progress: Callable[[int], None] | None = None) -> Positions:
     """Step one navigation strategy over the logged AHRS samples (and the commands in force) in
-    [t_start, t_end]; GPS is not given to it."""
-    from tqdm import tqdm
-
-    from app.nav.strategy import make_strategy
-
+    [t_start, t_end]; GPS is not given to it. ``progress(1)`` after each sample."""
     imu = [s for s in contents.imu if t_start <= s.t_s <= t_end]
     if len(imu) < 3:
         raise IdentifyError("{path}: {n} AHRS samples in the window {t0:.1f}-{t1:.1f} s", path=contents.path,
                             n=len(imu), t0=t_start, t1=t_end)
     cmds = contents.commands
     if not cmds:
-        from drivers.vocab.messages import ActuatorCommand
-
         cmds = [ActuatorCommand(t_s=imu[0].t_s, thruster_rpm=0.0, rudder_rad=0.0, stern_plane_rad=0.0,
                                 thruster_on=False)]
     st = make_strategy(strategy, cfg, origin, init)
     out = np.empty((len(imu), 3))
     ci = 0
-    for k, s in enumerate(tqdm(imu, desc=f"replay {strategy}", unit="sample", leave=False, disable=None)):
+    for k, s in enumerate(imu):
+        if progress is not None:
+            progress(1)
         while ci + 1 < len(cmds) and cmds[ci + 1].t_s <= s.t_s:
             ci += 1
         e = st.step(s, cmds[ci], None)
@@ -243,9 +192,8 @@ def replay(contents: Any, cfg: Config, origin: Origin, strategy: str, t_start: f
                      f"{strategy} replayed over {len(imu)} AHRS samples {imu[0].t_s:.1f}-{imu[-1].t_s:.1f} s")
 
 
-def ins_positions(contents: Any, cfg: Config, origin: Origin, gps: Positions, t0: float, t1: float) -> Positions:
-    from app.nav.strategy import StrategyInit
-
+def ins_positions(contents: Any, cfg: Config, origin: Origin, gps: Positions, t0: float, t1: float,
+                  progress: Callable[[int], None] | None = None) -> Positions:
     logged = contents.nav_by_strategy().get("ins") if contents.nav else None
     if logged:
         est = [e for e in logged if t0 <= e.t_s <= t1]
@@ -269,13 +217,10 @@ def ins_positions(contents: Any, cfg: Config, origin: Origin, gps: Positions, t0
     init = StrategyInit(t_s=i0.t_s, north_m=n0, east_m=e0, heading_rad=psi,
                         u_mps=vn * math.cos(psi) + ve * math.sin(psi), v_mps=-vn * math.sin(psi) + ve * math.cos(psi),
                         r_radps=float(i0.gyro_frd_radps[2]), current_speed_mps=0.0, current_dir_rad=0.0)
-    return replay(contents, cfg, origin, "ins", i0.t_s, t1, init)
+    return replay(contents, cfg, origin, "ins", i0.t_s, t1, init, progress)
 
 
 def model_positions(contents: Any, cfg: Config, origin: Origin, t1: float) -> Positions:
-    from app.nav.strategy import StrategyInit
-    from app.vehicle_model import derive, steady_surge_speed_mps
-
     i0 = contents.imu[0]
     c0 = next((c for c in contents.commands if c.t_s >= i0.t_s), contents.commands[0])
     rpm = c0.thruster_rpm if c0.thruster_on else 0.0
@@ -297,10 +242,11 @@ class Identified:
 
 def identify_source(contents: Any, cfg: Config, source: str, *, cid: CurrentIdConfig | None = None,
                     settle_s: float = SETTLE_S, start_s: float | None = None,
-                    end_s: float | None = None) -> Identified:
+                    end_s: float | None = None, progress: Callable[[int], None] | None = None) -> Identified:
     """Identify the current from one ``source`` (``SOURCES``) of a tlog's contents (or of anything with
     the same fields: ``gps``, ``imu``, ``commands``, ``origin``, ``nav``, ``path``), over the window
-    ``manoeuvre_window`` chooses. Raises IdentifyError naming what is missing or why the fit failed."""
+    ``manoeuvre_window`` chooses. Raises IdentifyError naming what is missing or why the fit failed.
+    ``progress(1)``: one more AHRS sample replayed (``ins``, when the log holds no INS estimate)."""
     if source not in SOURCES:
         raise IdentifyError("{source} {name!r}: unknown; known: {known}", name=source, known=", ".join(SOURCES))
     cid = cid or cfg.nav.current_id
@@ -316,7 +262,7 @@ def identify_source(contents: Any, cfg: Config, source: str, *, cid: CurrentIdCo
             pos = gps
             res = identify_current(pos.t_s, pos.north_m, pos.east_m, cid)
         elif source == "ins":
-            pos = ins_positions(contents, cfg, origin, gps, t0, t1)
+            pos = ins_positions(contents, cfg, origin, gps, t0, t1, progress)
             res = identify_current(pos.t_s, pos.north_m, pos.east_m, cid)
         else:
             if gps.t_s.size == 0:
@@ -349,7 +295,7 @@ def identify_source(contents: Any, cfg: Config, source: str, *, cid: CurrentIdCo
 
 
 def write_png(path: Path, res: CurrentIdResult, pos: Positions, measured: Positions | None, title: str) -> None:
-    import matplotlib
+    import matplotlib  # the analysis extra, loaded only to plot (and its file backend chosen first)
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -402,7 +348,7 @@ def write_png(path: Path, res: CurrentIdResult, pos: Positions, measured: Positi
     plt.close(fig)
 
 
-def _toml(res: CurrentIdResult, source: str, log: str) -> str:
+def profile_toml(res: CurrentIdResult, source: str, log: str) -> str:
     beta = (res.beta_c_deg + 180.0) % 360.0 - 180.0  # the config's range is [-360, 360]
     return (f"# hrc-auv identify-current {log} --source {source}\n"
             f"# beta_c {res.beta_c_deg:.2f} +- {res.beta_c_se_deg:.2f} deg, V_c {res.V_c_mps:.4f} +- "
@@ -411,69 +357,3 @@ def _toml(res: CurrentIdResult, source: str, log: str) -> str:
             "[nav]\n"
             f"current_speed0_mps = {min(res.V_c_mps, 2.0):.4f}\n"
             f"current_direction_deg = {beta:.2f}\n")
-
-
-def format_result(res: CurrentIdResult, source: str, pos: Positions, window: str, out: Path | None) -> str:
-    lines = [
-        f"{'source':>16}: {source} ({pos.what})",
-        f"{'window':>16}: {window}",
-        f"{'beta_c':>16}: {res.beta_c_deg:.2f} deg +- {res.beta_c_se_deg:.2f} (regression of the centres on time)",
-        f"{'beta_c (paper)':>16}: {res.beta_c_line_deg:.2f} deg +- {res.beta_c_line_se_deg:.2f} "
-        "(least-squares line through the centres)",
-        f"{'V_c':>16}: {res.V_c_mps:.4f} m/s +- {res.V_c_se_mps:.4f}",
-    ]
-    if res.method == "circumcentres":
-        lines.append(f"{'centres':>16}: {res.n_centres_used} used, {res.n_centres_rejected} rejected "
-                     f"(near-collinear), {res.n_centres_downweighted} down-weighted, {res.n_triplets_skipped} "
-                     "skipped at gaps")
-        lines.append(f"{'circle':>16}: radius {res.radius_m:.1f} m, {abs(res.turns):.1f} turns to "
-                     f"{'starboard' if res.turns > 0 else 'port'}")
-    else:
-        lines.append(f"{'centres':>16}: {res.n_centres_used} residual samples, {res.n_centres_downweighted} "
-                     "down-weighted")
-    nm = res.noise
-    lines.append(f"{'position error':>16}: white {nm.white_var_m2:.3g} m^2 + Gauss-Markov {nm.gm_var_m2:.3g} m^2 "
-                 f"over {nm.gm_time_s:.0f} s (fitted; behind the +- figures)")
-    if out is not None:
-        lines.append(f"{'output':>16}: {out}/ (current_id.png, current_id.json, current_id.toml)")
-    return "\n".join(lines)
-
-
-# --------------------------------------------------------------------------------------------------
-# The command
-# --------------------------------------------------------------------------------------------------
-
-
-def run(args: argparse.Namespace) -> int:
-    try:
-        cfg = load_config(args.config, profiles=args.profile)
-    except ConfigError as e:
-        raise ToolError(str(e)) from None
-    cid = cfg.nav.current_id
-    if args.spacing_s is not None:
-        if not 0.1 < args.spacing_s <= 600.0:
-            raise ToolError(f"--spacing-s {args.spacing_s}: allowed (0.1, 600] s")
-        cid = cid.model_copy(update={"spacing_s": args.spacing_s})
-    contents = _read(args.log, args.source, args.allow_truncated)
-    try:
-        ident = identify_source(contents, cfg, args.source, cid=cid, settle_s=args.settle_s, start_s=args.start_s,
-                                end_s=args.end_s)
-    except IdentifyError as e:
-        raise ToolError(e.worded(FLAGS)) from None
-    res, pos, measured, window = ident.result, ident.positions, ident.measured, ident.window
-
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    info = {"log": str(args.log), "source": args.source, "positions": pos.what, "window": window,
-            "window_start_s": float(pos.t_s[0]), "window_end_s": float(pos.t_s[-1]), **res.to_dict()}
-    (out / "current_id.json").write_text(json.dumps(info, indent=2) + "\n")
-    (out / "current_id.toml").write_text(_toml(res, args.source, str(args.log)))
-    if not args.no_plot:
-        title = (f"{Path(args.log).name}, {args.source}: beta_c {res.beta_c_deg:.1f} +- {res.beta_c_se_deg:.1f} deg, "
-                 f"V_c {res.V_c_mps:.3f} +- {res.V_c_se_mps:.3f} m/s")
-        write_png(out / "current_id.png", res, pos, measured, title)
-    if args.json:
-        print(json.dumps(info))
-    else:
-        print(format_result(res, args.source, pos, window, out))
-    return 0

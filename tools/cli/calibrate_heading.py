@@ -21,81 +21,25 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from collections.abc import Iterable
 from dataclasses import replace as dc_replace
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from app.config import Config, ConfigError, HeadingCalConfig, load_config
+from app.config import ConfigError, load_config
+from app.nav.calibration_io import read_heading_calibration, write_heading_calibration
 from app.nav.heading_cal import (
     TERMS,
     DeviationCurve,
     HeadingCalError,
-    TurnAccumulator,
-    TurnFit,
-    basis,
-    fit_turn,
 )
-from drivers.vocab.messages import ImuSample
+from drivers.tlog import TlogError, read_tlog
+from tools.analysis.heading_sweep import SWEEP_CASES, s3_sweep, sweep_table
+from tools.calibration.heading import curve_from_samples, write_png
+from tools.calibration.identify import FLAGS, IdentifyError, manoeuvre_window
 from tools.cli import ToolError
-
-EARLIER_RUN_SEED_OFFSET = 100_000  # the earlier run's noise seed: the vehicle's, plus this (another day at sea)
-
-
-def curve_from_samples(samples: Iterable[ImuSample], hc: HeadingCalConfig, *, t0_s: float = -math.inf,
-                       t1_s: float = math.inf, source: str = "circle (gyro)") -> TurnFit:
-    """``fit_turn`` over the samples with ``t0_s <= t_s <= t1_s`` (``HeadingCalError`` says why not)."""
-    acc = TurnAccumulator()
-    for s in samples:
-        if t0_s <= s.t_s <= t1_s:
-            acc.add(s)
-    t, pm, pg = acc.arrays()
-    return fit_turn(t, pm, pg, slow_knot_s=hc.slow_knot_s, hac_lag_bins=hc.hac_lag_bins, min_turns=hc.min_turns,
-                    source=source)
-
-
-def earlier_run_curve(cfg: Config, seed: int, circle_s: float, *,
-                      surface_mission: bool = True) -> tuple[DeviationCurve, TurnFit, np.ndarray]:
-    """An earlier day at sea of the vehicle of ``cfg`` (its ``sensors.ahrs.deviation_seed``): S3's circle for
-    ``circle_s`` (B..E, compass against gyro), then, with ``surface_mission``, S2's mission at the surface
-    (900 m legs on four headings: its straight legs are the compass box) flown with the circle's curve applied,
-    the vehicle tick learning A from the legs when the mission ends, as onboard. Noise seeds
-    ``seed + EARLIER_RUN_SEED_OFFSET`` (and + 1). Returns the curve, the circle's fit and the simulator's true
-    coefficients (rad). (A box of 500 m legs is too short for this vehicle: a 90 deg turn rate-limited to
-    0.8 deg/s takes 210 m and the line-of-sight guidance overshoots the corner by 50 deg.)"""
-    from sim.harness import Harness, MissionController
-    from sim.scenarios import s2_a_to_e, s3_circle
-
-    if cfg.sensors.ahrs.deviation_seed < 0:
-        raise ValueError("earlier_run_curve: sensors.ahrs.deviation_seed is -1 (a new vehicle every run): "
-                         "an earlier run of the same vehicle needs a fixed deviation seed")
-    sc = s3_circle(cfg)
-    settle = sc.schedule.segments[1][0] if sc.schedule is not None and len(sc.schedule.segments) > 1 else 20.0
-    sc = sc.with_overrides(duration_s=settle + circle_s)
-    h = Harness(cfg, sc, seed=seed + EARLIER_RUN_SEED_OFFSET)
-    res = h.run()
-    fit = curve_from_samples(res.imu, cfg.nav.heading_cal, t0_s=settle,
-                             source=f"earlier run: S3 circle {circle_s:g} s, seed {seed + EARLIER_RUN_SEED_OFFSET}")
-    truth = np.array(h.world.sensors.ahrs.deviation_coeffs_rad, dtype=float)
-    curve = fit.curve
-    if surface_mission:
-        from app.config import replace as cfg_replace
-
-        s2_cfg = cfg_replace(cfg, {"nav": {"heading_cal": {"learn_offset": True}}})
-        s2 = s2_a_to_e(s2_cfg)
-        mc = MissionController(s2_cfg, s2, steer_on="truth", record=False)
-        hb = Harness(s2_cfg, s2, seed=seed + EARLIER_RUN_SEED_OFFSET + 1, controller=mc, nav=("mains",),
-                     heading_cal=curve)
-        hb.run()
-        curve = hb.tick.heading_curve
-    return curve, fit, truth
-
-
-# --------------------------------------------------------------------------------------------------
-# The command
-# --------------------------------------------------------------------------------------------------
+from tools.cli.progress import Bar
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -153,43 +97,6 @@ def _truth(args: argparse.Namespace) -> np.ndarray | None:
     return None
 
 
-def write_png(path: Path, fit: TurnFit, curve: DeviationCurve, truth: np.ndarray | None, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    psi = (fit.heading_rad + math.pi) % (2 * math.pi) - math.pi
-    order = np.argsort(psi)
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
-    ax = axes[0]
-    ax.plot(np.degrees(psi), np.degrees(fit.residual_before_rad), ".", ms=2, alpha=0.4,
-            label="compass - gyro, slow terms removed "
-            f"(RMS {math.degrees(float(np.std(fit.residual_before_rad))):.2f} deg)")
-    grid = np.linspace(-math.pi, math.pi, 361)
-    fitted = basis(grid)[:, 1:] @ np.asarray(curve.coeffs_rad[1:])
-    ax.plot(np.degrees(grid), np.degrees(fitted), "r-", lw=2, label="fitted B..E")
-    if truth is not None:
-        ax.plot(np.degrees(grid), np.degrees(basis(grid)[:, 1:] @ truth[1:]), "k--", lw=1.5, label="simulator's B..E")
-    ax.set_xlabel("heading (deg)")
-    ax.set_ylabel("deg")
-    ax.set_title("deviation against heading")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    ax = axes[1]
-    ax.plot(np.degrees(psi[order]), np.degrees(fit.residual_after_rad[order]), ".", ms=2, alpha=0.4,
-            label=f"after the curve (RMS {math.degrees(float(np.std(fit.residual_after_rad))):.3f} deg)")
-    ax.set_xlabel("heading (deg)")
-    ax.set_ylabel("deg")
-    ax.set_title("residual after correction")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
 def table(curve: DeviationCurve, truth: np.ndarray | None) -> str:
     rows = curve.table_rows()
     if truth is not None:
@@ -205,54 +112,7 @@ def table(curve: DeviationCurve, truth: np.ndarray | None) -> str:
     return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows)
 
 
-SWEEP_CASES = tuple((v, b) for v in (0.1, 0.2, 0.3) for b in (30.0, 120.0, 210.0, 300.0))
-
-
-def s3_sweep(cfg: Config, circle_s: float, *, progress: bool = True) -> list[dict[str, Any]]:
-    """Each case of the S3 sweep flown in-process (seed = case number; its own vehicle), B..E fitted from the
-    circle's samples against the simulator's curve."""
-    from tqdm import tqdm
-
-    from tools.current_sweep import fly_s3
-
-    rows = []
-    for k, (v, beta) in enumerate(tqdm(SWEEP_CASES, desc="S3 sweep", unit="run", disable=not progress), start=1):
-        run = fly_s3(cfg, v, beta, 20.0 + circle_s, k)
-        fit = curve_from_samples(run.imu, cfg.nav.heading_cal, t0_s=20.0)
-        got, se = np.array(fit.curve.coeffs_rad), np.array(fit.curve.se_rad)
-        true = np.asarray(run.deviation_coeffs_rad)
-        rows.append({"V_c_mps": v, "beta_c_deg": beta, "seed": k, "turns": fit.turns,
-                     "true_deg": np.degrees(true).tolist(), "fit_deg": np.degrees(got).tolist(),
-                     "std_err_deg": np.degrees(se).tolist(), "err_deg": np.degrees(got[1:] - true[1:]).tolist(),
-                     "z": ((got[1:] - true[1:]) / se[1:]).tolist(),
-                     "residual_before_deg": math.degrees(float(np.std(fit.residual_before_rad))),
-                     "residual_after_deg": math.degrees(float(np.std(fit.residual_after_rad)))})
-    return rows
-
-
-def sweep_table(rows: list[dict[str, Any]]) -> str:
-    head = ["V_c m/s", "beta deg", "turns", "B err", "C err", "D err", "E err", "worst |z|", "resid before",
-            "resid after"]
-    body = [[f"{r['V_c_mps']:.1f}", f"{r['beta_c_deg']:.0f}", f"{r['turns']:.1f}",
-             *(f"{e:+.3f}" for e in r["err_deg"]), f"{max(abs(z) for z in r['z']):.1f}",
-             f"{r['residual_before_deg']:.3f}", f"{r['residual_after_deg']:.3f}"] for r in rows]
-    errs = np.array([r["err_deg"] for r in rows])
-    zs = np.array([r["z"] for r in rows])
-    body.append(["all", "", "", *(f"{v:.3f}" for v in np.sqrt(np.mean(errs ** 2, axis=0))), f"{np.max(np.abs(zs)):.1f}",
-                 f"{np.mean([r['residual_before_deg'] for r in rows]):.3f}",
-                 f"{np.mean([r['residual_after_deg'] for r in rows]):.3f}"])
-    rows_all = [head, *body]
-    widths = [max(len(r[j]) for r in rows_all) for j in range(len(head))]
-    lines = ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in rows_all]
-    return ("errors in deg (fit - simulator); 'all': RMS of the errors, the largest |error / std err|, mean "
-            "residuals\n" + "\n".join(lines))
-
-
 def run(args: argparse.Namespace) -> int:
-    from app.nav.calibration_io import read_heading_calibration, write_heading_calibration
-    from drivers.tlog import TlogError, read_tlog
-    from tools.identify_current import FLAGS, IdentifyError, manoeuvre_window
-
     try:
         cfg = load_config(args.config, profiles=args.profile)
     except ConfigError as e:
@@ -262,7 +122,8 @@ def run(args: argparse.Namespace) -> int:
             raise ToolError("--s3-sweep flies its own runs: give no log")
         if not 120.0 <= args.circle_s <= 3600.0:
             raise ToolError(f"--circle-s {args.circle_s}: allowed [120, 3600] s")
-        rows = s3_sweep(cfg, args.circle_s)
+        with Bar(total=len(SWEEP_CASES), desc="S3 sweep", unit="run", disable=False) as bar:
+            rows = s3_sweep(cfg, args.circle_s, progress=bar)
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "s3_sweep.json").write_text(json.dumps(rows, indent=2) + "\n")
@@ -291,7 +152,6 @@ def run(args: argparse.Namespace) -> int:
                                  source=f"circle (gyro), {Path(args.log).name}")
     except HeadingCalError as e:
         raise ToolError(f"{args.log}: {e} ({what})") from None
-    from datetime import UTC, datetime
 
     curve = base.merged(fit.curve)
     curve = dc_replace(curve, source_log=str(args.log), date=datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"))
@@ -317,6 +177,3 @@ def run(args: argparse.Namespace) -> int:
     print(f"\noutput: {out}/ (heading_calibration.toml, heading_cal.json"
           + ("" if args.no_plot else ", heading_cal.png") + ")")
     return 0
-
-
-__all__ = ["EARLIER_RUN_SEED_OFFSET", "curve_from_samples", "earlier_run_curve", "register"]
