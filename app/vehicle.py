@@ -298,6 +298,12 @@ class VehicleTick:
         # a replay without a pilot: the mission state the logged run was in (``replay_transition``)
         self.replayed_state: MissionState | None = None
 
+    def nav_clock(self) -> float:
+        """The navigation timeline's now: ``t_s``, NaN before the first sample. The app's one clock: the
+        composition root hands it at construction to whoever stamps what arrives (the GPS and autopilot
+        drivers, the recorder); in the SITL's lockstep it is the simulated time of the samples."""
+        return self.t_s
+
     # ---------------------------------------------------------------- navigation start
 
     @property

@@ -11,13 +11,16 @@ ArduPilot-style autopilot over MAVLink, and read back what it puts out.
   the outputs; DO_SET_SERVO has no such timeout (a dead companion leaves the last PWM).
 * Arming and disarming: COMMAND_LONG MAV_CMD_COMPONENT_ARM_DISARM, resent until a COMMAND_ACK, then the
   armed flag of the autopilot's HEARTBEAT must agree.
-* Read-back: SERVO_OUTPUT_RAW, HEARTBEAT (armed), SYS_STATUS (battery) into ``ActuatorFeedback``;
-  SCALED_PRESSURE into ``DepthSample`` (``drivers.tlog.press_abs_hpa_to_depth_m``: sea water, 1025 kg/m^3).
+* Read-back: SERVO_OUTPUT_RAW, HEARTBEAT (armed), SYS_STATUS (battery) into ``ActuatorFeedback``, in the
+  receive loop; SCALED_PRESSURE into ``DepthSample`` (``drivers.tlog.press_abs_hpa_to_depth_m``: sea water,
+  1025 kg/m^3) as the link parses it (``MavlinkLink.listen``), before any task wakes: a depth the SITL sends
+  ahead of an AHRS sample is stamped, and offered to ``subscribe_depth``, before the app steps that sample.
 * Link loss: no autopilot HEARTBEAT for ``link_timeout_s`` is reported (log warning and a ``LinkEvent``),
   and reported again when heartbeats come back.
 
-Samples carry ``t_s`` from the ``nav_clock`` the app passes (its navigation timeline); the timers here
-(rates, timeouts) are wall-clock monotonic, as timers facing links must be.
+Samples carry ``t_s`` from the ``nav_clock`` the app passes at construction (its navigation timeline); the
+timers here (rates, timeouts) are wall-clock monotonic, as timers facing links must be. The loops run in one
+TaskGroup, ``run()`` (``start()``/``stop()`` hold it for callers that have no TaskGroup of their own).
 """
 
 from __future__ import annotations
@@ -57,7 +60,8 @@ RC_RELEASE_LOW = 0  # channels 1-8: hand back to the RC receiver
 RC_IGNORE_HIGH = 0  # channels 9-18 (65535 ignores as well)
 RC_RELEASE_HIGH = 65534  # channels 9-18
 
-_RX_TYPES = ("HEARTBEAT", "SERVO_OUTPUT_RAW", "SYS_STATUS", "SCALED_PRESSURE")
+_RX_TYPES = ("HEARTBEAT", "SERVO_OUTPUT_RAW", "SYS_STATUS")  # the receive loop's, into ``on_message``
+_DEPTH_TYPE = "SCALED_PRESSURE"  # decoded as the link parses it (``_on_pressure``)
 
 
 class AutopilotError(RuntimeError):
@@ -149,11 +153,14 @@ class Autopilot:
         self._last_heartbeat_s: float | None = None
         self._lost_at_s: float | None = None
         self._armed_changed = asyncio.Event()
-        self._tasks: list[asyncio.Task[None]] = []
+        self._group: asyncio.TaskGroup | None = None  # start()'s, until stop()
+        self._runner: asyncio.Task[None] | None = None
         self._feedback_subs: list[Subscription[ActuatorFeedback]] = []
         self._depth_subs: list[Subscription[DepthSample]] = []
         self._event_subs: list[Subscription[LinkEvent]] = []
         self._owns_link = False
+        # for the life of the driver (across restarts of run()): no reading is lost between two runs
+        link.listen(self._on_pressure, _DEPTH_TYPE, sysid=cfg.target_sysid)
 
     @classmethod
     def from_config(cls, cfg: Config, *, uri: str | None = None,
@@ -169,7 +176,8 @@ class Autopilot:
     # -- lifecycle --------------------------------------------------------------------------------
     async def run(self) -> None:
         """The driver's loops in one TaskGroup of its own, until cancelled (for an app that supervises its
-        tasks: a loop that fails brings this coroutine down with it instead of dying unnoticed)."""
+        tasks: a loop that fails brings this coroutine down with it instead of dying unnoticed); with them
+        the link's upkeep (``MavlinkLink.run``) when the driver opened the link itself."""
         if self._owns_link and not self.link.transport_up:
             await self.link.open()
         rx = self.link.subscribe(_RX_TYPES, sysid=self.cfg.target_sysid, maxsize=512)
@@ -179,31 +187,35 @@ class Autopilot:
                 tg.create_task(self._heartbeat_loop(), name="autopilot-heartbeat")
                 tg.create_task(self._command_loop(), name="autopilot-commands")
                 tg.create_task(self._monitor_loop(), name="autopilot-link-monitor")
+                if self._owns_link:
+                    tg.create_task(self.link.run(), name="autopilot-link")
         finally:
             rx.close()
 
     async def start(self) -> None:
-        """The loops as background tasks (``stop()`` ends them): for tests and tools without a TaskGroup."""
-        if self._owns_link and not self.link.transport_up:
+        """``run()`` in a TaskGroup held until ``stop()``, for tests and tools that have none of their own;
+        ``start()`` and ``stop()`` are called from one task (as ``async with`` does), the group's parent."""
+        if self._owns_link and not self.link.transport_up:  # a refused open is raised here, to the caller
             await self.link.open()
-        rx = self.link.subscribe(_RX_TYPES, sysid=self.cfg.target_sysid, maxsize=512)
-        self._tasks = [asyncio.create_task(self._rx_loop(rx), name="autopilot-rx"),
-                       asyncio.create_task(self._heartbeat_loop(), name="autopilot-heartbeat"),
-                       asyncio.create_task(self._command_loop(), name="autopilot-commands"),
-                       asyncio.create_task(self._monitor_loop(), name="autopilot-link-monitor")]
+        group = asyncio.TaskGroup()
+        await group.__aenter__()
+        self._group = group
+        self._runner = group.create_task(self.run(), name="autopilot")
+        await asyncio.sleep(0)  # run() subscribes before start() returns, as the loops did
 
     async def stop(self) -> None:
-        for t in self._tasks:
-            t.cancel()
-        for t in self._tasks:
-            with contextlib.suppress(asyncio.CancelledError):
-                await t
-        self._tasks = []
-        for subs in (self._feedback_subs, self._depth_subs, self._event_subs):
-            for s in list(subs):
-                s.close()
-        if self._owns_link:
-            await self.link.close()
+        group, runner = self._group, self._runner
+        self._group = self._runner = None
+        try:
+            if group is not None and runner is not None:
+                runner.cancel()
+                await group.__aexit__(None, None, None)
+        finally:
+            for subs in (self._feedback_subs, self._depth_subs, self._event_subs):
+                for s in list(subs):
+                    s.close()
+            if self._owns_link:
+                await self.link.close()
 
     async def __aenter__(self) -> Autopilot:
         await self.start()
@@ -353,21 +365,24 @@ class Autopilot:
                 self.on_message(msg)
 
     def on_message(self, msg: Any) -> None:
-        """One message of ``_RX_TYPES`` from the autopilot's system (the fuzzer calls it directly)."""
+        """One message of ``_RX_TYPES`` from the autopilot's system (the receive loop's; the fuzzer calls it
+        directly)."""
         mtype = msg.get_type()
         if mtype == "HEARTBEAT":
             if msg.get_srcComponent() == self.cfg.target_compid:
                 self._on_heartbeat(msg)
         elif mtype == "SERVO_OUTPUT_RAW":
             self._on_servo_output(msg)
-        elif mtype == "SYS_STATUS":
-            if msg.voltage_battery != 65535:  # UINT16_MAX: not sent by the autopilot
-                self.battery_v = msg.voltage_battery / 1000.0
-        elif mtype == "SCALED_PRESSURE":
-            d = DepthSample(t_s=self.nav_clock(), depth_m=press_abs_hpa_to_depth_m(msg.press_abs))
-            self.depth = d
-            for s in list(self._depth_subs):
-                s.offer(d)
+        elif mtype == "SYS_STATUS" and msg.voltage_battery != 65535:  # UINT16_MAX: not sent by the autopilot
+            self.battery_v = msg.voltage_battery / 1000.0
+
+    def _on_pressure(self, msg: Any) -> None:
+        """A SCALED_PRESSURE from the autopilot's system, as the link parses it: the depth, stamped with the
+        navigation time now (NaN before the first AHRS sample), to every ``subscribe_depth``."""
+        d = DepthSample(t_s=self.nav_clock(), depth_m=press_abs_hpa_to_depth_m(msg.press_abs))
+        self.depth = d
+        for s in list(self._depth_subs):
+            s.offer(d)
 
     def _on_heartbeat(self, msg: Any) -> None:
         now = self.clock()

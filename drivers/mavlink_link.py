@@ -5,8 +5,9 @@ a serial open may block) and then read only when the loop says its file descript
 (``loop.add_reader``): UDP and TCP sockets are non-blocking, the serial port is opened with ``timeout=0``
 and written with ``write_timeout=0``. Received bytes go through pymavlink's parser with robust parsing:
 a bad CRC or garbage becomes a counted BAD_DATA, never an exception. A TCP or serial link that drops is
-reopened in the background; UDP has no connection to lose. Link loss toward a *peer* (no heartbeat) is
-the job of the device class on top (``drivers/autopilot.py``), which reads ``last_heard``.
+reopened by ``run()``, the link's upkeep, which its owner runs in its TaskGroup; UDP has no connection to
+lose. Link loss toward a *peer* (no heartbeat) is the job of the device class on top
+(``drivers/autopilot.py``), which reads ``last_heard``.
 
 MAVLink 2 signing (``signing=``, ``drivers/mavlink_signing.py``): what the link sends is signed by pymavlink
 on the connection's own MAVLink object; what it receives is parsed by a second MAVLink object that has no key
@@ -16,7 +17,9 @@ counted by reason and by sender (``LinkStats.signing_refused``) and reaches no s
 
 Received messages reach consumers through ``subscribe()``: a bounded queue per subscriber, filtered by
 message type, source system and component, iterated with ``async for``. When a slow subscriber's queue
-is full the oldest message is dropped and counted, so one consumer cannot stall the link.
+is full the oldest message is dropped and counted, so one consumer cannot stall the link. A driver that must
+see a message before any task wakes (to stamp it on the timeline it arrived on) ``listen()``s instead: its
+callback runs in the reader's own callback, as the message is parsed.
 
 Wall clock: ``last_heard`` and the statistics' times are ``time.monotonic()`` seconds (timers facing
 links are on the wall clock: docs/architecture.md, 'Timelines'), not the navigation timeline.
@@ -200,8 +203,9 @@ class MavlinkLink:
         self._fd: int | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._subs: list[Subscription[Any]] = []
+        self._listeners: list[tuple[Callable[[Any], bool], Callable[[Any], None]]] = []
         self._last_heard: dict[tuple[int, int], float] = {}
-        self._reconnect_task: asyncio.Task[None] | None = None
+        self._lost = asyncio.Event()  # the transport failed: run() reopens it
         self._closing = False
         self._out = bytearray()
         self._writer_armed = False
@@ -217,11 +221,7 @@ class MavlinkLink:
 
     async def close(self) -> None:
         self._closing = True
-        if self._reconnect_task is not None:
-            self._reconnect_task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._reconnect_task
-            self._reconnect_task = None
+        self._lost.clear()
         self._drop_transport()
         for sub in list(self._subs):
             sub.close()
@@ -253,6 +253,10 @@ class MavlinkLink:
             conn = await self._loop.run_in_executor(None, self._open_blocking)
         except Exception as e:  # socket.error, serial.SerialException, ValueError from pymavlink
             raise LinkError(f"{self.name} link {self.uri}: cannot open: {e}") from e
+        if self._closing:  # closed while the executor opened it (a reopen under way): not taken
+            with contextlib.suppress(Exception):
+                conn.close()
+            raise LinkError(f"{self.name} link {self.uri}: closed while opening")
         conn.mav.robust_parsing = True
         rx = conn.mav
         if self.signing is not None:
@@ -289,28 +293,33 @@ class MavlinkLink:
         # autopilot driver's and the GCS face's events), so neither this nor the reopen is worded as one
         log.warning("%s link %s: transport failed (%s); reopening it", self.name, self.uri, why)
         self._drop_transport()
-        if not self._closing and self._reconnect_task is None and self._loop is not None:
-            self._reconnect_task = self._loop.create_task(self._reconnect_loop())
+        if not self._closing:
+            self._lost.set()
 
-    async def _reconnect_loop(self) -> None:
-        # the link's own background task (started from a reader callback): it must never die unnoticed,
-        # so anything it meets is logged and retried, never raised into the void
-        try:
-            while not self._closing:
-                await asyncio.sleep(self.reconnect_interval_s)
-                try:
-                    await self._connect()
-                except LinkError as e:
-                    log.debug("%s", e)
-                    continue
-                except Exception:
-                    log.exception("%s link %s: reconnect failed unexpectedly; retrying", self.name, self.uri)
-                    continue
-                self.stats.reconnects += 1
-                log.info("%s link %s: transport reopened (waiting for the peer's messages)", self.name, self.uri)
-                return
-        finally:
-            self._reconnect_task = None
+    async def run(self) -> None:
+        """The link's upkeep, in its owner's TaskGroup until cancelled: a TCP or serial transport that failed is
+        reopened every ``reconnect_interval_s`` until it opens or the link is closed. A link nobody runs stays
+        down after a failure (tests and short-lived tools that need no reopening)."""
+        while True:
+            await self._lost.wait()
+            self._lost.clear()
+            await self._reopen()
+
+    async def _reopen(self) -> None:
+        # anything a reopen meets is logged and retried: the upkeep must not end while the link is wanted
+        while not self._closing:
+            await asyncio.sleep(self.reconnect_interval_s)
+            try:
+                await self._connect()
+            except LinkError as e:
+                log.debug("%s", e)
+                continue
+            except Exception:
+                log.exception("%s link %s: reconnect failed unexpectedly; retrying", self.name, self.uri)
+                continue
+            self.stats.reconnects += 1
+            log.info("%s link %s: transport reopened (waiting for the peer's messages)", self.name, self.uri)
+            return
 
     # -- receive ----------------------------------------------------------------------------------
     def _on_readable(self) -> None:
@@ -368,6 +377,12 @@ class MavlinkLink:
             self._last_heard[(msg.get_srcSystem(), msg.get_srcComponent())] = now
             with contextlib.suppress(Exception):
                 conn.post_message(msg)  # keeps pymavlink's per-system bookkeeping (conn.messages)
+            for accept, callback in list(self._listeners):
+                if accept(msg):
+                    try:
+                        callback(msg)
+                    except Exception:  # a listener's fault is its own: the message still reaches the others
+                        log.exception("%s link %s: listener failed on %s", self.name, self.uri, mtype)
             for sub in list(self._subs):
                 sub.offer(msg)
 
@@ -408,6 +423,20 @@ class MavlinkLink:
                                               self._count_drop)
         self._subs.append(sub)
         return sub
+
+    def listen(self, callback: Callable[[Any], None], types: Iterable[str] | str | None = None, *,
+               sysid: int | None = None, compid: int | None = None) -> Callable[[], None]:
+        """``callback(msg)`` for each received message of these types from this system / component, as it is
+        parsed (in the reader's callback, before any subscriber's task wakes); it must not block. For as long
+        as the link lives, across reopens; returns the function that ends it."""
+        entry = (message_filter(types, sysid, compid), callback)
+        self._listeners.append(entry)
+
+        def stop() -> None:
+            with contextlib.suppress(ValueError):
+                self._listeners.remove(entry)
+
+        return stop
 
     def _unsubscribe(self, sub: Subscription[Any]) -> None:
         with contextlib.suppress(ValueError):

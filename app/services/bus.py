@@ -1,20 +1,19 @@
-"""The app's in-process bus: the samples of ``drivers/vocab/messages.py`` and the tick's outputs, published once and
-read by every service that wants them, without any subscriber able to hold up the 100 Hz path.
+"""The app's in-process bus: the tick's records and outputs, its notices and events, and the links' traffic,
+published once and read by every service that wants them, without any subscriber able to hold up the 100 Hz
+path.
 
 Each subscriber has its own bounded queue (``drivers.mavlink_link.Subscription``); when a slow one's
 queue is full the *oldest* item is dropped and counted against that subscriber (``Bus.drops()``), so a
 stalled recorder, ground station or viewer loses its own backlog and nothing else. ``publish`` never
 awaits: it is called from the tick's own task.
 
-Topics (``Topic``): ``IMU`` (``ImuSample`` as the driver delivered it), ``GPS`` (``GpsFix``), ``DEPTH``
-(``DepthSample``), ``TICK`` (``app.vehicle.TickOutput``, one per AHRS sample), ``NOTICE``
-(``app.vehicle.Notice``: things to tell the ground station and the log), ``MISSION`` (``TickOutput`` of
-the samples that carry mission transitions, item reports or an identified current: low rate, so a
-subscriber that must see every one of them never has them dropped), ``EVENT`` (``app.services.status.
-AppliedEvent``: every event applied to the tick, with its answer), ``LINK`` (device and link events),
-``GCS`` (``app.services.status.GcsTraffic``: every MAVLink message to and from each ground station, for
-the recorder), ``RECORD`` (``app.services.nav.TickRecord``: one per AHRS sample, the tick's inputs in the
-order it took them and its output, for the recorder).
+Topics (``Topic``), each with a subscriber: ``NOTICE`` (``app.vehicle.Notice``: things to tell the ground
+station and the log), ``MISSION`` (``TickOutput`` of the samples that carry mission transitions, item reports
+or an identified current: low rate, so a subscriber that must see every one of them never has them dropped),
+``EVENT`` (``app.services.status.AppliedEvent``: every event applied to the tick, with its answer), ``LINK``
+(device and link events), ``GCS`` (``app.services.status.GcsTraffic``: every MAVLink message to and from each
+ground station, for the recorder), ``RECORD`` (``app.services.nav.TickRecord``: one per AHRS sample, the
+tick's inputs in the order it took them and its output, for the recorder, the live view and the feed).
 """
 
 from __future__ import annotations
@@ -27,10 +26,6 @@ from drivers.mavlink_link import Subscription
 
 
 class Topic(StrEnum):
-    IMU = "imu"
-    GPS = "gps"
-    DEPTH = "depth"
-    TICK = "tick"
     NOTICE = "notice"
     MISSION = "mission"
     EVENT = "event"

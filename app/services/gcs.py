@@ -287,6 +287,9 @@ class GcsService:
         self._heartbeat_key: tuple[int, int, int] | None = None
         self._gcs_heard_s: float | None = None  # monotonic, last HEARTBEAT of an allowed ground station
         self._gcs_lost = False
+        # the items reported reached, in order, from the mission reports pushed on Topic.MISSION (the vehicle's
+        # status is polled for what it is now, never for its history)
+        self.items_reached: list[int] = []
         self._handlers: dict[int, Callable[[_LinkState, Any], None]] = {
             mavlink.MAVLINK_MSG_ID_HEARTBEAT: self._on_heartbeat,
             mavlink.MAVLINK_MSG_ID_COMMAND_LONG: self._on_command_long,
@@ -398,6 +401,8 @@ class GcsService:
                 self.say(Severity.WARNING, f"item {rep.seq} missed: closest approach {rep.closest_m:.1f} m, "
                          f"acceptance radius {rep.acceptance_radius_m:g} m")
             else:
+                if rep.outcome == "reached":
+                    self.items_reached.append(rep.seq)
                 self._broadcast(mavlink.MAVLink_mission_item_reached_message(rep.seq))
         self._said_if_changed()
 
@@ -588,7 +593,8 @@ class GcsService:
                 "commands": dict(s.commands), "ignored_sysids": dict(s.ignored_sysids),
                 "ignored_commands": s.ignored_commands, "signing_refused": dict(s.signing_refused),
                 "signing_refused_sysids": dict(s.signing_refused_sysids),
-                "setup_signing_refused": s.setup_signing_refused, "bad_messages": s.bad_messages, "links": links}
+                "setup_signing_refused": s.setup_signing_refused, "bad_messages": s.bad_messages, "links": links,
+                "items_reached": list(self.items_reached)}
 
     def _say_refused(self, ls: _LinkState) -> None:
         parts = [f"{n} {REFUSAL_TEXT[Refusal(r)]}" for r, n in sorted(ls.refused_unsaid.items()) if n]

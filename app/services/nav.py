@@ -1,24 +1,26 @@
 """The app's 100 Hz path: devices in, the vehicle tick, the autopilot out (and the vehicle as the services see it).
 
-Tasks (each supervised in the app's TaskGroup, ``app/main.py``):
+Tasks (each supervised in the app's TaskGroup, ``app/root.py``):
 
 - ``run_imu``: the MTi driver's samples into a queue (bounded; a full queue drops the oldest sample, counts
   it and says so: the tick fell seconds behind);
 - ``run_gps``: the GPS driver's fixes into the tick's inbox (the driver places them on the navigation
-  timeline with ``nav_clock``: the t_s of the last sample the tick processed);
-- ``run_tick``: for each AHRS sample, the inbox (GPS fixes, the autopilot's depth readings) and the sample
-  go through ``VehicleTick.step``; at the first sample of each command period
-  (``drivers.autopilot.command_period_index``) the command goes to the autopilot at once
-  (``Autopilot.send_command``); then the output is published on the bus (``Topic.TICK``, ``Topic.RECORD``,
-  and ``Topic.MISSION`` / ``Topic.NOTICE`` when it carries transitions, item reports or notices). The
-  MTi reader and the tick run in two tasks so that a GPS fix or depth reading that arrived with a sample
-  is in the inbox before that sample is stepped, whatever order the event loop woke the readers in
-  (the SITL's lockstep relies on it: it writes a step's fix and depth before its AHRS sample);
+  timeline with the tick's clock, ``VehicleTick.nav_clock``: the t_s of the last sample the tick processed);
+- ``run_tick``: for each AHRS sample, the inbox (GPS fixes, and the depth readings of the autopilot driver's
+  ``subscribe_depth``, stamped by it on the same clock) and the sample go through ``VehicleTick.step``; at
+  the first sample of each command period (``drivers.autopilot.command_period_index``) the command goes to
+  the autopilot at once (``Autopilot.send_command``); then the output is published on the bus
+  (``Topic.RECORD``, and ``Topic.MISSION`` / ``Topic.NOTICE`` when it carries transitions, item reports or
+  notices). The MTi reader and the tick run in two tasks so that a GPS fix or depth reading that arrived
+  with a sample is in the inbox before that sample is stepped, whatever order the event loop woke the
+  readers in (the SITL's lockstep relies on it: it writes a step's fix and depth before its AHRS sample);
 - ``run_watchdog``: failsafes on the wall clock (docs/architecture.md, 'Timelines'): AHRS silent for
   ``mission.ahrs_timeout_s`` -> ``Failsafe("ahrs")`` ABORT, and while silent the abort outputs are streamed
   to the autopilot on its wall-clock stream (there are no samples to pace it); the autopilot link lost ->
   ABORT (its override timeout neutralises the outputs on its side); GPS lost or back -> said, navigation
-  carries on on the MA-INS. Device events of the MTi and GPS drivers are said as notices too.
+  carries on on the MA-INS. Device events of the MTi and GPS drivers are said as notices too;
+- ``run_commands``: the short device commands an event starts (arming the autopilot, awaiting its answer),
+  each a task of this one's TaskGroup.
 
 ``NavService`` is the ``VehicleView`` of the other services: ``status()``, ``apply(event)``.
 """
@@ -54,7 +56,6 @@ from app.vehicle import (
     VehicleTick,
 )
 from drivers.autopilot import command_period_index
-from drivers.tlog import press_abs_hpa_to_depth_m
 from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, MissionItem
 
 log = logging.getLogger(__name__)
@@ -97,7 +98,7 @@ class NavService:
         self.clock = clock
         self.time_scale = time_scale
         self.arm_and_start = arm_and_start
-        # where the last accepted mission persists (app/main.py: beside the parameter file), so that an app
+        # where the last accepted mission persists (app/root.py: beside the parameter file), so that an app
         # restarted after a crash comes up with it, disarmed; None: not kept
         self.mission_store: Path | None = None
         self.heading_store: Path | None = None  # where a deviation curve learnt in a circle is kept (App)
@@ -105,11 +106,9 @@ class NavService:
         self._imu_q: asyncio.Queue[ImuSample] = asyncio.Queue(maxsize=IMU_QUEUE_SAMPLES)
         self.imu_arrivals = ArrivalRing(IMU_ARRIVALS_KEPT)  # monotonic, as the driver gave them
         self._gps_in: list[GpsFix] = []
-        # the autopilot's pressure straight from its link (offered as each datagram is read, not through the
-        # driver's receive task): stamped with the last sample's time when the next sample is stepped, so in
-        # the SITL's lockstep a depth sent with a sample lands on that sample in every run
-        self._depth_sub: Any = autopilot.link.subscribe("SCALED_PRESSURE", sysid=cfg.links.autopilot.target_sysid,
-                                                        maxsize=256) if autopilot is not None else None
+        # the autopilot driver's depth readings, decoded and stamped as its link parses them (before any task
+        # wakes), so in the SITL's lockstep a depth sent with a sample lands on that sample in every run
+        self._depth_sub: Any = autopilot.subscribe_depth(maxsize=256) if autopilot is not None else None
         self._last_period = -(2**62)
         self.last_imu_wall_s = math.nan
         self.last_gps: GpsFix | None = None
@@ -120,15 +119,10 @@ class NavService:
         self._ahrs_failsafe = False
         self.failsafe = ""
         self._started = False
-        self._tasks: set[asyncio.Task[Any]] = set()
+        self._commands: list[Any] = []  # coroutines waiting for run_commands' TaskGroup
+        self._command_group: asyncio.TaskGroup | None = None
         self.command_rate_hz = cfg.links.autopilot.command_rate_hz
         self.sample_dt_s = 1.0 / cfg.sensors.ahrs.rate_hz
-
-    # -- the navigation timeline for the drivers --------------------------------------------------
-    def nav_clock(self) -> float:
-        """t_s of the last sample the tick processed (NaN before the first): where a fix or a depth that
-        arrives now is placed."""
-        return self.tick.t_s
 
     # -- VehicleView ------------------------------------------------------------------------------
     @property
@@ -189,17 +183,33 @@ class NavService:
         self.say(Severity.INFO, f"heading calibration kept in {path} for the next runs")
 
     def _background(self, coro: Any) -> None:
-        """A short command to a device (arming the autopilot), outside the 100 Hz path; its failure is
-        handled inside it, and anything else is logged when it ends (never lost)."""
-        task = asyncio.get_running_loop().create_task(coro)
-        self._tasks.add(task)
+        """A short command to a device (arming the autopilot), outside the 100 Hz path, as a task of
+        ``run_commands``' TaskGroup (held until that runs)."""
+        group = self._command_group
+        if group is None:
+            self._commands.append(coro)
+        else:
+            group.create_task(self._logged(coro))
 
-        def done(t: asyncio.Task[Any]) -> None:
-            self._tasks.discard(t)
-            if not t.cancelled() and t.exception() is not None:
-                log.error("nav: background command failed: %r", t.exception())
+    @staticmethod
+    async def _logged(coro: Any) -> None:
+        # its failure is handled inside it; anything else is logged (never lost) and the others go on
+        try:
+            await coro
+        except Exception as e:
+            log.error("nav: background command failed: %r", e)
 
-        task.add_done_callback(done)
+    async def run_commands(self) -> None:
+        """The device commands ``apply`` starts, each a task of this TaskGroup, until cancelled (which ends
+        them too)."""
+        try:
+            async with asyncio.TaskGroup() as tg:
+                self._command_group = tg
+                while self._commands:
+                    tg.create_task(self._logged(self._commands.pop(0)))
+                await asyncio.Event().wait()
+        finally:
+            self._command_group = None
 
     async def _arm_autopilot(self, arm: bool) -> None:
         """The autopilot follows the vehicle's arming (its outputs sit at trim while disarmed). If it refuses
@@ -261,15 +271,13 @@ class NavService:
         var = math.nan
         if est is not None and est.covariance is not None:
             var = float(est.covariance[-1, -1])
-        reached = tuple(r.seq for r in tick.pilot.mission.reports if r.outcome == "reached") \
-            if tick.pilot is not None else ()
         return VehicleStatus(
             t_s=tick.t_s, state=tick.state, armed=tick.armed, current_seq=m.current_seq if m is not None else -1,
             mission_count=len(tick.mission_items), estimate=est, imu=tick.last_imu, gps=self.last_gps,
             depth_m=tick.depth_m, command=tick.last_command,
             battery_v=float(ap.battery_v) if ap is not None else math.nan, ahrs=ahrs, gps_health=gps_h,
             depth=depth_h, autopilot=ap_h, origin=o, home_lat_deg=hlat, home_lon_deg=hlon,
-            failsafe=self.failsafe, current_speed_var_m2ps2=var, reached=reached)
+            failsafe=self.failsafe, current_speed_var_m2ps2=var)
 
     # -- tasks ------------------------------------------------------------------------------------
     async def run_imu(self, mti: Any) -> None:
@@ -295,7 +303,6 @@ class NavService:
             self._gps_in.append(fix)
             self.last_gps = fix
             self.last_gps_wall_s = self.clock()
-            self.bus.publish(Topic.GPS, fix)
 
     def put_gps(self, fix: GpsFix) -> None:
         self._gps_in.append(fix)
@@ -331,7 +338,6 @@ class NavService:
             self.say(Severity.WARNING, "AHRS samples again: the vehicle stays in "
                      f"{tick.state.name} until commanded")
         bus = self.bus
-        bus.publish(Topic.TICK, out)
         bus.publish(Topic.RECORD, TickRecord(imu, gps, depth, out))
         m = out.mission
         if out.notices or out.current_id is not None or (m is not None and (m.transitions or m.reports)):
@@ -359,11 +365,10 @@ class NavService:
         sub = self._depth_sub
         if sub is None:
             return ()
-        t = self.tick.t_s
         out = []
-        while (msg := sub.get_nowait()) is not None:
-            if math.isfinite(t):  # a reading before the first AHRS sample has no place on the timeline
-                out.append(DepthSample(t_s=t, depth_m=press_abs_hpa_to_depth_m(msg.press_abs)))
+        while (d := sub.get_nowait()) is not None:
+            if math.isfinite(d.t_s):  # a reading before the first AHRS sample has no place on the timeline
+                out.append(d)
         if out:
             self.last_depth_wall_s = self.clock()
         return tuple(out)

@@ -108,7 +108,7 @@ class Recorder:
         self._links: dict[str, int] = {}  # ground-station URI -> its link number in the records
         self._notice_texts: deque[tuple[int, bytes]] = deque(maxlen=NOTICE_ECHOES_KEPT)
         # UTC stamping (the vehicle): utc_clock the system's (s since 1970), nav_clock the navigation time
-        # of the sample being processed now (NavService.nav_clock: NaN before the first)
+        # of the sample being processed now (VehicleTick.nav_clock: NaN before the first)
         self.utc_clock = utc_clock
         self.nav_clock = nav_clock
         self.utc_source = ""  # "", "system clock", "GPS"

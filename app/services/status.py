@@ -10,7 +10,7 @@ their own.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Protocol
 
 from app.mission import MissionState
@@ -51,7 +51,6 @@ class VehicleStatus:
     home_lon_deg: float
     failsafe: str = ""  # the active failsafe's reason, "" when none
     current_speed_var_m2ps2: float = math.nan  # variance of the current speed estimate
-    reached: tuple[int, ...] = field(default=())  # items reached so far (MISSION_ITEM_REACHED)
 
 
 @dataclass(frozen=True, slots=True)

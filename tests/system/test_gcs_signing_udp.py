@@ -19,10 +19,11 @@ from pymavlink import mavutil
 from test_mavlink_link import free_port
 
 from app.config import load_config
-from app.main import App, AppError
 from app.params import ParamTable
+from app.root import App
 from app.services.bus import Bus
 from app.services.gcs import GcsService
+from app.startup import AppError
 from drivers.mavlink_link import MavlinkLink
 from drivers.mavlink_signing import (
     SIGNATURE_LEN,

@@ -71,7 +71,8 @@ def test_udp_bad_crc_counted_and_subscriptions_filter() -> None:
 def test_tcp_peer_drop_and_reconnect() -> None:
     """GIVEN a TCP server that sends one heartbeat and hangs up
     WHEN the link loses the connection
-    THEN it reconnects by itself and hears the next heartbeat; the refused open names the URI."""
+    THEN its upkeep (``run()``, in a TaskGroup) reconnects and it hears the next heartbeat; the refused open names
+    the URI."""
     port = free_port(socket.SOCK_STREAM)
 
     async def scenario() -> None:
@@ -90,9 +91,12 @@ def test_tcp_peer_drop_and_reconnect() -> None:
                            reconnect_interval_s=0.1)
         try:
             await link.open()
-            with link.subscribe("HEARTBEAT") as sub:
-                a = await sub.get(5.0)
-                b = await sub.get(5.0)  # only after the reconnect
+            async with asyncio.TaskGroup() as tg:
+                upkeep = tg.create_task(link.run())
+                with link.subscribe("HEARTBEAT") as sub:
+                    a = await sub.get(5.0)
+                    b = await sub.get(5.0)  # only after the reconnect
+                upkeep.cancel()
             assert (a.get_seq(), b.get_seq()) == (1, 2)
             assert link.stats.reconnects >= 1
         finally:

@@ -47,9 +47,8 @@ class Vehicle:
         self.notices = self.bus.subscribe(Topic.NOTICE, "test", maxsize=4096)
         self.tick = VehicleTick(cfg, strategies=("mains",))
         self.tick.warm_up()  # as the app does: the filters' first step is not paid on the loop
-        self.ap = Autopilot.from_config(cfg, uri=f"udpout:127.0.0.1:{port}")
+        self.ap = Autopilot.from_config(cfg, uri=f"udpout:127.0.0.1:{port}", nav_clock=self.tick.nav_clock)
         self.nav = NavService(cfg, self.tick, self.bus, autopilot=self.ap)
-        self.ap.nav_clock = self.nav.nav_clock
         self.t_s = 0.0
         self.said: list[Notice] = []
         self._tasks: list[asyncio.Task[Any]] = []
@@ -60,7 +59,7 @@ class Vehicle:
         await self.ap.start()
         nav = self.nav
         self._tasks = [asyncio.create_task(c) for c in (nav.run_tick(), nav.run_watchdog(),
-                                                          nav.run_autopilot_events())]
+                                                          nav.run_autopilot_events(), nav.run_commands())]
         while (ev := await events.get(WAIT_S)) is not None and ev.kind != "up":
             pass
         events.close()
@@ -236,17 +235,51 @@ def test_gps_health_follows_the_fixes_on_the_services_clock(cfg: Config) -> None
     assert not nav.status().gps_health.healthy
 
 
+def test_the_autopilots_depth_reaches_the_tick_stamped_on_the_sample_it_came_after(cfg: Config) -> None:
+    """GIVEN the service on the emulator, which sends SCALED_PRESSURE for 2.5 m at its telemetry rate
+    WHEN samples flow THEN the readings reach the tick through the autopilot driver's ``subscribe_depth``,
+    each stamped by the driver with the navigation time of the sample stepped before it arrived (the tick's
+    clock, handed to the driver at construction), and the status says the depth and its health."""
+    c = short(cfg)
+    port = free_udp_port()
+
+    async def scenario() -> None:
+        emu = AutopilotEmulator(c.links.autopilot, f"udpin:127.0.0.1:{port}")
+        emu.set_depth_m(2.5)
+        await emu.start()
+        v = Vehicle(c, port)
+        records = v.bus.subscribe(Topic.RECORD, "test", maxsize=4096)
+        try:
+            await v.start()
+            v.feed()
+            await asyncio.sleep(1.0)
+            v.halt()
+        finally:
+            await v.stop()
+            await emu.stop()
+        prev_t, got = math.nan, []
+        while (rec := records.get_nowait()) is not None:
+            got += [(d, prev_t) for d in rec.depth]
+            prev_t = rec.imu.t_s
+        assert len(got) >= 5, got
+        assert all(d.t_s == before and abs(d.depth_m - 2.5) < 1e-4 for d, before in got), got
+        st = v.nav.status()
+        assert abs(st.depth_m - 2.5) < 1e-4 and st.depth.healthy
+
+    asyncio.run(asyncio.wait_for(scenario(), 40.0))
+
+
 def test_a_stalled_subscriber_loses_its_own_oldest_items_and_never_blocks_the_publisher() -> None:
     """GIVEN a subscriber that never reads (queue of 8) beside one that keeps up
     WHEN 10 000 items are published THEN publish returned every time; the stalled one holds the newest 8 and
     its 9 992 drops are counted against it alone; the other has them all, in order."""
     bus = Bus()
-    stalled = bus.subscribe(Topic.TICK, "viewer", maxsize=8)
-    keeping_up = bus.subscribe(Topic.TICK, "recorder", maxsize=16)
-    merged = bus.subscribe_merged((Topic.TICK, Topic.NOTICE), "log", maxsize=4)
+    stalled = bus.subscribe(Topic.RECORD, "viewer", maxsize=8)
+    keeping_up = bus.subscribe(Topic.RECORD, "recorder", maxsize=16)
+    merged = bus.subscribe_merged((Topic.RECORD, Topic.NOTICE), "log", maxsize=4)
     got: list[int] = []
     for i in range(10_000):
-        bus.publish(Topic.TICK, i)
+        bus.publish(Topic.RECORD, i)
         while (x := keeping_up.get_nowait()) is not None:
             got.append(x)
     bus.publish(Topic.NOTICE, "last")
@@ -256,12 +289,12 @@ def test_a_stalled_subscriber_loses_its_own_oldest_items_and_never_blocks_the_pu
         held.append(x)
     assert held == list(range(9_992, 10_000))
     drops = bus.drops()
-    assert drops == {"viewer/tick": 9_992, "log/tick+notice": 9_997}
+    assert drops == {"viewer/record": 9_992, "log/record+notice": 9_997}
     tail = []
     while (x := merged.get_nowait()) is not None:
         tail.append(x)
-    assert tail == [(Topic.TICK, 9_997), (Topic.TICK, 9_998), (Topic.TICK, 9_999), (Topic.NOTICE, "last")]
-    assert bus.published[Topic.TICK] == 10_000
+    assert tail == [(Topic.RECORD, 9_997), (Topic.RECORD, 9_998), (Topic.RECORD, 9_999), (Topic.NOTICE, "last")]
+    assert bus.published[Topic.RECORD] == 10_000
     stalled.close()
-    assert bus.subscribers(Topic.TICK) == 1
+    assert bus.subscribers(Topic.RECORD) == 1
 
