@@ -95,11 +95,11 @@ bench: $(STAMP)
 	$(BIN)/hrc-auv bench nmea
 
 # 10 h of simulated mission in lockstep (50 min to 2 h of wall time here, with the load): covariance, memory and latency drift,
-# a table and out/soak/soak.json, soak.png (tools/soak.py); SOAK_ARGS="--hours 1" for a shorter one
+# a table and out/soak/soak.json, soak.png (tools/harness/soak.py); SOAK_ARGS="--hours 1" for a shorter one
 soak: $(STAMP)
 	$(BIN)/hrc-auv soak $(SOAK_ARGS)
 
-# every parser and input surface under 10^6 generated inputs, one process (tools/fuzz.py; a table at the end;
+# every parser and input surface under 10^6 generated inputs, one process (tools/fuzz/; a table at the end;
 # exit 1 on a finding); FUZZ_ARGS="--budget 2e4" for a quick one, "--save --update-corpus" to keep inputs for
 # tests/unit/test_fuzz_corpus.py
 fuzz: $(STAMP)

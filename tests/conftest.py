@@ -30,12 +30,12 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     """With workers (``make test``: ``-n 3``), compile the numba kernels into their cache once, here, before
     the workers start (xdist starts them in its own, later, sessionstart): on a fresh clone both workers and
     the first SITL and app processes would otherwise compile the same kernels at the same time
-    (tools/warmup.py). The warmup inherits this process's environment: under ``make test-portable``
+    (tools/harness/warmup.py). The warmup inherits this process's environment: under ``make test-portable``
     (``NUMBA_CPU_NAME=generic`` and a ``NUMBA_CACHE_DIR`` of its own) it fills that build's cache, not the
     native one."""
     if hasattr(session.config, "workerinput") or not getattr(session.config.option, "numprocesses", None):
         return
-    subprocess.run([sys.executable, "-m", "tools.warmup"], cwd=ROOT, check=False, timeout=600)
+    subprocess.run([sys.executable, "-m", "tools.harness.warmup"], cwd=ROOT, check=False, timeout=600)
 
 
 @pytest.fixture(scope="session")

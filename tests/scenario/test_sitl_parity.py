@@ -27,8 +27,8 @@ from drivers.vocab.messages import ActuatorCommand
 from sim.harness import RunResult
 from sim.sitl import SitlOptions, build_world
 from sim.world import TC, TRUTH_COLUMNS
+from tools.harness import free_udp_port
 from tools.simulate import write_truth_csv
-from tools.sitl import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 DURATION_S = 20.0

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from tools.sitl import JsonLines, free_udp_port, start_process, stop_process
+from tools.harness import JsonLines, free_udp_port, start_process, stop_process
 
 ROOT = Path(__file__).resolve().parents[2]
 READY_TIMEOUT_S = 120.0

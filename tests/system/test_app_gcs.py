@@ -20,7 +20,7 @@ from app.mission_files import loiter_time, waypoint
 from drivers.tlog import read_tlog
 from drivers.vocab.geo import Origin
 from tests.system.stack import Stack
-from tools.gcs_client import GcsClient, MissionUploadError, ParamRefusedError
+from tools.gcs import GcsClient, MissionUploadError, ParamRefusedError
 
 CFG = load_config(profiles=["sitl"])
 ORIGIN = Origin(CFG.sensors.gps.origin_lat_deg, CFG.sensors.gps.origin_lon_deg)

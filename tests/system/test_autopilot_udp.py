@@ -19,7 +19,7 @@ from drivers.autopilot import Autopilot, LinkEvent, actuator_pwms
 from drivers.mavlink_link import MavlinkLink
 from drivers.vocab.messages import ActuatorCommand, ActuatorFeedback
 from sim.autopilot_emulator import AutopilotEmulator
-from tools.sitl import free_udp_port
+from tools.harness import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 OVERRIDE_TIMEOUT_S = 0.5

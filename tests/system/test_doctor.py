@@ -19,7 +19,7 @@ from typing import Any
 import pytest
 
 from tests.system.stack import READY_TIMEOUT_S, ROOT, Stack, hrc
-from tools.doctor import CLOCK_TOLERANCE_S
+from tools.preflight import CLOCK_TOLERANCE_S
 
 pytestmark = pytest.mark.slow(s=15)
 
@@ -99,7 +99,8 @@ def test_doctor_green_and_a_misconfigured_autopilot(tmp_path: Path) -> None:
     for check in ("app not running", "MTi found", "MTi configured", "MTi rate", "MTi status", "GPS sentences",
                   "GPS fix", "GPS rate", "autopilot heartbeat", "autopilot firmware", "autopilot armed",
                   "servo thruster (SERVO3)", "servo rudder (SERVO1)", "servo stern_plane (SERVO2)",
-                  "RC_OVERRIDE_TIME", "autopilot GCS sysid", "ground stations", "clock", "log folder"):
+                  "RC_OVERRIDE_TIME", "autopilot GCS sysid", "ground stations", "ground-station identity", "clock",
+                  "log folder"):
         assert check in rows, (check, list(rows))
     assert "MTi-300" in rows["MTi configured"]["value"]
     assert rows["MTi rate"]["value"].startswith("100.0 Hz on its clock"), rows["MTi rate"]

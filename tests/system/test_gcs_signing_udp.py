@@ -35,7 +35,7 @@ from drivers.mavlink_signing import (
 )
 from tests.unit.mavlink_loopback import TickVehicle, serving
 from tools.cli import main as cli_main
-from tools.gcs_client import GcsClient, GcsTimeoutError
+from tools.gcs import GcsClient, GcsTimeoutError
 
 mav = mavutil.mavlink
 PASSPHRASE = "the sea is wide"

@@ -23,14 +23,9 @@ import pytest
 from app.mission_files import MissionPlan, item_to_params, read_mission, waypoint, write_mission
 from drivers.vocab.messages import MissionItem
 from tools.cli import main
-from tools.gcs_client import (
-    CommandRefusedError,
-    GcsClient,
-    MissionUploadError,
-    ParamRefusedError,
-    mav,
-)
-from tools.sitl import free_udp_port
+from tools.gcs import CommandRefusedError, GcsClient, MissionUploadError, ParamRefusedError
+from tools.gcs.client import mav
+from tools.harness import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 FAKE_VEHICLE = Path(__file__).with_name("fake_vehicle.py")
@@ -277,7 +272,7 @@ def test_watch_prints_a_status_line_per_second(vehicle: Callable[..., FakeVehicl
 
 def test_a_client_that_polls_before_it_connects_still_learns_the_vehicle(
         vehicle: Callable[..., FakeVehicle]) -> None:
-    """A watcher polls and tries ``connect`` in turn (tools/sitl.py, tools/soak.py): the vehicle's first
+    """A watcher polls and tries ``connect`` in turn (tools/harness/sitl.py, tools/harness/soak.py): the vehicle's first
     HEARTBEAT may come in during a poll. It used to be read and dropped there, unobserved; at 1 Hz a watcher's
     loop could miss every one of a run's heartbeats (seen: a SITL fault test under load, state ``?``)."""
     v = vehicle(*FAST_HEARTBEAT)

@@ -131,7 +131,7 @@ def test_a_rebooted_autopilot_gets_the_origin_again_before_any_more_odometry() -
     from drivers.vocab.messages import ActuatorCommand, ImuSample
     from sim.autopilot_emulator import AutopilotEmulator
     from tests.unit.test_nav_feed_messages import estimate
-    from tools.sitl import free_udp_port
+    from tools.harness import free_udp_port
 
     cfg = replace(CFG, {"links": {"autopilot": {"link_timeout_s": 0.5, "nav_feed": {"enable": True},
                                                 "emulator": {"heartbeat_rate_hz": 5.0}}}})

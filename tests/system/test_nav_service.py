@@ -20,7 +20,7 @@ from app.vehicle import Arm, Notice, Severity, StartMission, UploadMission, Vehi
 from drivers.autopilot import Autopilot, actuator_pwms
 from drivers.vocab.messages import GpsFix, ImuSample
 from sim.autopilot_emulator import AutopilotEmulator
-from tools.sitl import free_udp_port
+from tools.harness import free_udp_port
 
 DT_S = 0.01
 WAIT_S = 5.0  # upper bound for anything to happen on a loaded machine; the checks are on what happened

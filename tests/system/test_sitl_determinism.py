@@ -6,7 +6,7 @@ side (each the other's load too), one of them with its app stopped (SIGSTOP) for
 GIVEN a tiny answer timeout and the app stopped, THEN the timeout is taken, and said: a WARNING in the
 printed summary, ``reproducible: false`` with the count and the simulated times in summary.json.
 Every process started here (busy loops, runs) is killed in ``finally``; the runs' own children go with them
-(``tools.sitl`` stops them, and they die with their parent).
+(``tools.harness`` stops them, and they die with their parent).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from typing import Any
 import pytest
 
 from tests.system.stack import ROOT, hrc
-from tools.sitl import free_udp_port
+from tools.harness import free_udp_port
 
 pytestmark = pytest.mark.slow(s=120)  # three lockstep flights under a busy machine
 PLAN = Path(__file__).resolve().parents[1] / "data" / "short.plan"  # two legs at the surface

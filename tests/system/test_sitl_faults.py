@@ -29,7 +29,7 @@ from app.config import load_config
 from drivers.tlog import read_tlog
 from drivers.vocab.messages import ImuSample
 from tests.system.stack import ROOT, hrc
-from tools.sitl import faults_text
+from tools.harness.faults import faults_text
 
 pytestmark = pytest.mark.slow(s=100)  # three flights, mostly paced at real time (sim/faults.py)
 PLAN = Path(__file__).resolve().parents[1] / "data" / "fault_leg.plan"  # one 200 m leg at the surface

@@ -15,7 +15,7 @@ import pytest
 from sim.world import TC
 from tests.support import on_compass_heading
 from tests.system.stack import ROOT, hrc, truth
-from tools.sitl import free_udp_port
+from tools.harness import free_udp_port
 
 pytestmark = pytest.mark.slow(s=60)
 SEED = 3

@@ -28,7 +28,7 @@ import pytest
 
 from drivers.tlog import read_tlog
 from sim.world import TC, TRUTH_COLUMNS
-from tools.sitl import free_udp_port
+from tools.harness import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 FAKE_APP = Path(__file__).with_name("sitl_fake_app.py")
@@ -331,7 +331,7 @@ def test_free_ports_are_drawn_below_the_kernels_ephemeral_range() -> None:
     # binding it later could find it taken, and with SO_REUSEADDR on both sides nothing would say so
     import socket
 
-    from tools.sitl import FREE_PORT_SPAN, _ephemeral_low
+    from tools.harness.processes import FREE_PORT_SPAN, _ephemeral_low
 
     hi = _ephemeral_low()
     ports = [free_udp_port() for _ in range(20)]

@@ -23,7 +23,7 @@ from drivers.tlog import read_tlog
 from drivers.vocab.geo import Origin
 from sim.world import TC
 from tests.system.stack import ROOT, hrc, truth
-from tools.sitl import free_udp_port
+from tools.harness import free_udp_port
 
 PLAN = Path(__file__).resolve().parents[1] / "data" / "short.plan"  # two legs, 490 m: the demo's, shorter
 CFG = load_config()

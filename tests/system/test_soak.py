@@ -7,7 +7,6 @@ checks pass on a healthy run, each check fails when its figure is bad, and no pr
 
 from __future__ import annotations
 
-import argparse
 import copy
 import json
 import math
@@ -24,18 +23,18 @@ from app.config import load_config
 from drivers.tlog import TlogWriter
 from drivers.vocab.messages import NavEstimate, NavHealth
 from tests.system.stack import ROOT, hrc
-from tools.soak import checks, memory_figures, rss_kib, scan_nav_health, soak_plan, table
+from tools.harness.soak import SoakOptions, checks, memory_figures, rss_kib, scan_nav_health, soak_plan, table
 
 pytestmark = pytest.mark.slow(s=25)  # one short lockstep run and its checks
 HOURS = 0.02  # 72 s simulated: about 6 s of flying at lockstep speed, the rest is the two processes starting
 
 
-def _args(**kw: Any) -> argparse.Namespace:
+def _args(**kw: Any) -> SoakOptions:
     # the limits the short run is flown with (below): a good run is judged by them; under make test's load the
     # last window's p99 has come out above 1.5 times the first's (a failed landing), so 1.5 is only used to
     # show that the latency check fails
     base = {"strategies": "mains,baseline", "max_rss_mib_per_h": 1e9, "max_latency_ratio": 100.0}
-    return argparse.Namespace(**{**base, **kw})
+    return SoakOptions(**{**base, **kw})
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""``hrc-auv doctor``'s judgements (tools/doctor.py) on values it could read from a real vehicle: the
+"""``hrc-auv doctor``'s judgements (tools/preflight) on values it could read from a real vehicle: the
 autopilot's parameters against the config, the MTi's StatusWord and rate, the clock, who counts as the app."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ import pytest
 
 from app.config import load_config, replace
 from drivers.vocab.messages import ImuSample
-from tools import doctor
-from tools.doctor import FAIL, OK, WARN, Row, clock_row, mti_rate_row, mti_status_row, override_time_row, param_rows
+from tools.preflight import FAIL, OK, WARN, Row, clock_row, mti_rate_row, mti_status_row, override_time_row, param_rows
+from tools.preflight import checks as doctor
 
 GOOD = {"SYSID_MYGCS": 255.0, "RC_OVERRIDE_TIME": 3.0,
         **{f"SERVO{n}_{k}": v for n in (1, 2, 3) for k, v in

@@ -10,7 +10,7 @@ import json
 
 import pytest
 
-from tools.fuzz_surfaces import BY_NAME, CORPUS, Outcome
+from tools.fuzz.surfaces import BY_NAME, CORPUS, Outcome
 
 pytestmark = pytest.mark.portable  # numbers against references and each other (make test-portable)
 

@@ -1,6 +1,6 @@
 """gpsd's NMEA regression corpus, fix by fix: 89 captures of real receivers (gpsd release 3.20,
 ``test/daemon``), each run through the driver's own decoding path and compared with the fixes gpsd
-reports for it (``expected.json``, derived from gpsd's ``.log.chk`` by ``tools/gpsd_nmea_corpus.py``).
+reports for it (``expected.json``, derived from gpsd's ``.log.chk`` by ``tests/support/gpsd_nmea_corpus.py``).
 
 A fix is compared by its UTC time of day: ours are the valid fixes the driver emits (quality > 0 and a
 position), gpsd's the epochs whose final TPV report has mode 2 or 3. Positions must agree within half a
@@ -26,7 +26,7 @@ import pytest
 from drivers.gps import GpsDevice
 from drivers.nmea import NmeaCounters, NmeaFieldError, parse_sentence
 from drivers.vocab.messages import GpsFix
-from tools.gpsd_nmea_corpus import expected_fixes, sentence_time
+from tests.support.gpsd_nmea_corpus import expected_fixes, sentence_time
 
 CORPUS = Path(__file__).resolve().parent.parent / "data" / "nmea-gpsd-corpus"
 EXPECTED = json.loads((CORPUS / "expected.json").read_text(encoding="utf-8"))

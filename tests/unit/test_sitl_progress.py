@@ -11,7 +11,7 @@ import os
 import pty
 import select
 
-from tools.sitl import PROGRESS_PERIOD_S, WAITING_LINE, Progress, ProgressPrinter, error_on_track
+from tools.harness.progress import PROGRESS_PERIOD_S, WAITING_LINE, Progress, ProgressPrinter, error_on_track
 
 
 def _feed(printer: ProgressPrinter, steps: list[tuple[float, Progress]]) -> None:

@@ -30,9 +30,9 @@ from tools.errors import InputError
 
 # subcommand -> (module, one-line help), in the order ``--help`` lists them
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "run": ("tools.run", "the companion app: MTi, GPS, autopilot, navigation, mission and ground stations"),
-    "sitl": ("tools.sitl", "the vehicle in software (SITL process) with the app flying it"),
-    "gcs": ("tools.gcs", "a scriptable ground station: fly a plan, get and set parameters, watch"),
+    "run": ("tools.cli.run", "the companion app: MTi, GPS, autopilot, navigation, mission and ground stations"),
+    "sitl": ("tools.cli.sitl", "the vehicle in software (SITL process) with the app flying it"),
+    "gcs": ("tools.cli.gcs", "a scriptable ground station: fly a plan, get and set parameters, watch"),
     "simulate": ("tools.simulate", "fly a scenario in-process (plant, sensors, estimators)"),
     "replay": ("tools.replay", "a run's tlog through the vehicle tick: estimates against the log, metrics, plots"),
     "report": ("tools.report", "one run on one page (HTML and Markdown): Table 6, errors, mission, figures"),
@@ -45,11 +45,11 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "current-sweep": ("tools.current_sweep", "S3 sweep: the current identified from GPS, model residual, INS"),
     "step-response": ("tools.step_response", "heading step and depth hold of the autopilot on the NLDM"),
     "ks2d": ("tools.ks2d_tool", "two-sample 2D Kolmogorov-Smirnov test of two CSV point sets"),
-    "decode": ("tools.decode", "decode a raw Xbus or NMEA capture (binary, text or hex dump)"),
-    "bench": ("tools.bench", "benchmarks, each as a ratio against a reference timed in the same run"),
-    "demo": ("tools.demo", "a first look: a short mission flown through the whole stack"),
-    "soak": ("tools.soak", "a long simulated mission in lockstep (10 h): covariance, memory and latency drift"),
-    "doctor": ("tools.doctor", "before a dive: every device and link checked, one table, the fixes named"),
+    "decode": ("tools.cli.decode", "decode a raw Xbus or NMEA capture (binary, text or hex dump)"),
+    "bench": ("tools.cli.bench", "benchmarks, each as a ratio against a reference timed in the same run"),
+    "demo": ("tools.cli.demo", "a first look: a short mission flown through the whole stack"),
+    "soak": ("tools.cli.soak", "a long simulated mission in lockstep (10 h): covariance, memory and latency drift"),
+    "doctor": ("tools.cli.doctor", "before a dive: every device and link checked, one table, the fixes named"),
 }
 
 

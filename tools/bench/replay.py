@@ -1,0 +1,89 @@
+"""Replay speed: a logged run through the vehicle tick, per strategy, beside the batch MA-INS kernel on the
+same samples, timed in the same run.
+
+The log is the golden SITL log (tests/data/golden: 150 s at 100 Hz, the circle manoeuvre and a restart with
+the identified current) unless ``--log`` names another. Reading the tlog is timed apart (it builds the
+samples); each strategy is then replayed alone through ``app.replay.replay`` (the same ``VehicleTick.step``
+the app runs online, on the logged commands), and the MA-INS once more through ``MainsFilter.run_batch``
+(the compiled loop over input rows, no per-sample objects) as the reference. Figures are seconds per hour of
+100 Hz data.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from app.nav.base import StrategyInit
+from app.nav.mains import MainsFilter, input_row
+from app.nav.strategy import STRATEGIES as KNOWN
+from app.replay import load_run, replay
+from tools.bench import BenchError, Say, option
+from tools.golden import GOLDEN, unpack
+
+STRATEGIES = ("mains", "baseline", "ins", "vdnm-open-loop")
+
+
+@dataclass
+class Options:
+    """The bench's parameters (``hrc-auv bench replay``'s options, by the same names)."""
+
+    log: str | None = option(None, "a run's tlog (default: the golden SITL log)")
+    strategies: str = option(",".join(STRATEGIES), 'strategies to time (default %(default)s)')
+    repeat: int = option(2, 'timed replays per strategy (best reported)')
+
+
+def run(opts: Options, say: Say, note: Say) -> int:
+    names = [s.strip() for s in opts.strategies.split(",") if s.strip()]
+    bad = [s for s in names if s not in KNOWN]
+    if not names or bad:
+        raise BenchError(f"strategies {opts.strategies!r}: names among {', '.join(KNOWN)}")
+    if opts.repeat < 1:
+        raise BenchError(f"repeat {opts.repeat}: must be at least 1")
+    with tempfile.TemporaryDirectory(prefix="hrc-auv-bench-replay-") as tmp:
+        if opts.log is None:
+            log = unpack(GOLDEN, Path(tmp))
+        else:
+            log = Path(opts.log)
+        t0 = time.perf_counter()
+        inp = load_run(log)
+        t_read = time.perf_counter() - t0
+    steps = [s for s in inp.contents.steps if s.command is not None]
+    hours = len(steps) * inp.cfg.sim.dt_s / 3600.0
+    say(f"log {log.name}: {len(steps)} AHRS samples ({len(steps) * inp.cfg.sim.dt_s:.0f} s); "
+          f"read {t_read:.2f} s = {t_read / hours:.1f} s per hour of data")
+    replay(inp, names[:1])  # the compiled kernels load and the models build once, before any timing
+    per: dict[str, float] = {}
+    for name in names:
+        best = min(_timed(lambda name=name: replay(inp, [name])) for _ in range(opts.repeat))
+        per[name] = best / hours
+    # the reference: the MA-INS's compiled loop over the same samples as input rows (the tick's fix placement
+    # taken from the replay, no restart: the kernel's cost, not a reproduction)
+    res = replay(inp, ["mains"])
+    fixes = {}
+    for s in steps:
+        for g in s.gps:
+            if g.valid:
+                fixes[s.imu.t_s] = inp.origin.to_ned(g.lat_deg, g.lon_deg)
+    rows = np.stack([input_row(s.imu, s.command, fixes.get(s.imu.t_s)) for s in steps])
+    first = res.started("mains")[0]
+    init = StrategyInit(t_s=first.t_s, north_m=first.north_m, east_m=first.east_m, heading_rad=first.heading_rad)
+    batch = min(_timed(lambda: MainsFilter(inp.cfg, init).run_batch(rows)) for _ in range(opts.repeat))
+    kernel = batch / hours
+    say(f"\n{'strategy':<16} {'s per hour of data':>19} {'x the batch kernel':>19}")
+    for name, v in per.items():
+        say(f"{name:<16} {v:>19.2f} {v / kernel:>19.1f}")
+    say(f"{'mains (batch)':<16} {kernel:>19.2f} {1.0:>19.1f}")
+    say("\ngoal: an hour of 100 Hz data per strategy in at most 1 s: "
+          + ", ".join(f"{k} {'met' if v <= 1.0 else 'missed'}" for k, v in per.items()))
+    return 0
+
+
+def _timed(fn: object) -> float:
+    t0 = time.perf_counter()
+    fn()  # type: ignore[operator]
+    return time.perf_counter() - t0
