@@ -167,7 +167,7 @@ class GpsDevice:
 
     def on_data(self, data: bytes, t_rx: float) -> list[GpsFix]:
         """One chunk read from the port at navigation time ``t_rx``: the fixes it completes, placed (the
-        sentence path without the port, for ``fixes()`` and the fuzzer, ``tools/fuzz_surfaces.py``)."""
+        sentence path without the port, for ``fixes()`` and the fuzzer, ``tools/fuzz/surfaces.py``)."""
         self.stats.bytes_received += len(data)
         out = []
         for sentence in self.decoder.feed(data):

@@ -1,7 +1,7 @@
 """MAVLink 2 telemetry logs (.tlog): the project's samples to MAVLink messages and back.
 
 File format, as pymavlink's ``setup_logfile`` writes it: each record is an 8-byte big-endian timestamp
-in microseconds, then one raw MAVLink 2 frame. pymavlink, MAVExplorer and ``tools/replay`` read it.
+in microseconds, then one raw MAVLink 2 frame. pymavlink, MAVExplorer and ``hrc-auv replay`` read it.
 
 Time. A record's timestamp is ``epoch + t_s * 1e6``: the navigation timeline placed on a date. By default
 the epoch is ``TLOG_EPOCH_US``, a fixed, documented date (2024-01-01T00:00:00Z), never the wall clock, so

@@ -3,7 +3,7 @@ at given simulated times, so that a system test can show what the app does about
 
 A fault is written ``KIND@T[+DURATION][:ARG]``: simulated seconds from the start of the run, the duration in
 simulated seconds (absent: the fault stays until the end, where a duration makes sense), and an argument
-for the kinds that take one. ``sim.sitl`` acts on the device faults, ``hrc-auv sitl`` (tools/sitl.py) on
+for the kinds that take one. ``sim.sitl`` acts on the device faults, ``hrc-auv sitl`` (tools/harness/sitl.py) on
 the two that live outside the simulator (the ground station's link, the app's process).
 
 Pacing. The app notices most faults on wall-clock timers (a port that fails to reopen, a heartbeat that

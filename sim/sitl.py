@@ -122,7 +122,7 @@ MAX_SPEED = 1000.0
 DEFAULT_LINK_DIR = Path(tempfile.gettempdir())
 MTI_WAIT_POLL_S = 0.005  # while holding the clock for the MTi to measure again (lockstep)
 # --answer-timeout-s when not given, wall s. Lockstep: the wait is what makes a seed give one run, so it
-# outlasts any stall of a live app: the numba compile of a cold cache (READY_TIMEOUT_S in tools/sitl.py allows
+# outlasts any stall of a live app: the numba compile of a cold cache (READY_TIMEOUT_S in tools/harness/sitl.py allows
 # 120 s for the SITL's), a machine loaded many times over, a debugger's pause; only a dead or hung app should
 # meet it. Paced: a real autopilot does not wait for its companion, 2 s only bounds the end's drain.
 LOCKSTEP_ANSWER_TIMEOUT_S = 300.0
@@ -1016,7 +1016,7 @@ class Sitl:
 
     def _window_latency_us(self) -> list[int]:
         """The latency (as ``_latency``) of each answer that came since the last progress line, in whole us: a
-        long run's latency per stretch of simulated time (``tools/soak.py``: does it drift?), which the
+        long run's latency per stretch of simulated time (``tools/harness/soak.py``: does it drift?), which the
         summary's percentiles over the whole run cannot show. About 20 numbers per simulated second."""
         times, due = self.autopilot.actuator_times, self._due_sent
         n = len(times) if times is not None else 0
