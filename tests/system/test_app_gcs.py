@@ -6,6 +6,7 @@ SIGTERM and a kill -9 leave behind. Real ptys, real UDP on 127.0.0.1.
 from __future__ import annotations
 
 import math
+import re
 import signal
 import time
 from collections.abc import Iterator
@@ -27,6 +28,14 @@ ORIGIN = Origin(CFG.sensors.gps.origin_lat_deg, CFG.sensors.gps.origin_lon_deg)
 REQUIRED_PARAMS = ("HDG_KP", "HDG_KI", "HDG_KD", "HDG_RATE_DPS", "LOS_LOOK_M", "WP_RADIUS_M", "CID_ENABLE",
                    "CID_DURATION_S", "CID_RUDDER_DEG", "DEPTH_MAX_M", "FS_GCS_TIMEOUT_S", "FS_GCS_ACTION")
 
+
+
+def unit_stop_timeout_s() -> float:
+    """``TimeoutStopSec`` of config/deploy/hrc-auv.service: how long systemd waits after SIGTERM."""
+    unit = Path(__file__).resolve().parents[2] / "config" / "deploy" / "hrc-auv.service"
+    m = re.search(r"^TimeoutStopSec=(\d+(?:\.\d+)?)\s*$", unit.read_text(), flags=re.M)
+    assert m is not None, f"{unit}: no TimeoutStopSec"
+    return float(m.group(1))
 
 def plan() -> list:
     pts = [(0.0, 0.0), (300.0, 0.0), (300.0, 300.0)]
@@ -129,7 +138,9 @@ def test_sigterm_neutralises_then_restart_keeps_parameters_then_kill9_leaves_a_r
     run1 = stack.tmp / f"app{stack.app_runs}"
     rc, took = stack.stop_app(signal.SIGTERM)
     print(f"SIGTERM to exit: {took:.3f} s")
-    assert rc == 0 and took < 2.0, stack.app_log()[-2000:]  # exit 0 within 2 s
+    # exit 0 within the stop timeout the vehicle's systemd unit gives the app (after it, systemd SIGKILLs and
+    # the tlog is cut); 1.8 s on a quiet machine, 3-5 s with the machine's 2 cores several times oversubscribed
+    assert rc == 0 and took < unit_stop_timeout_s(), stack.app_log()[-2000:]
     time.sleep(0.5)
     prog = stack.last_progress()
     assert prog is not None and prog["pwm"]["thruster"] == CFG.links.autopilot.thruster.pwm_trim

@@ -92,7 +92,9 @@ def test_a_killed_worker_is_survived_and_no_run_is_recorded_twice(killed_campaig
     assert len(spec.tasks) == 6 and len(spec.cells) == 2
     # THEN a worker holding runs was killed, and the cluster has two workers again, the killed one not among them
     assert killed and killed["keys"]
-    client.wait_for_workers(2)
+    # the nanny restarts the killed worker; bounded, so that a restart that never comes fails here instead of
+    # holding the suite (it hung a CI run for 20 min with the machine 7 times oversubscribed)
+    client.wait_for_workers(2, timeout=300)
     assert killed["pid"] not in client.run(os.getpid).values()
     # and every run completed once: three rows each (mains, baseline and the truth's KS reference)
     assert killed_campaign["counts"] == {"submitted": 6, STATUS_OK: 6, STATUS_ERROR: 0}
