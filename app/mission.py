@@ -23,8 +23,18 @@ Items (MAVLink MAV_CMD, ``drivers.vocab.messages.MissionCommand``):
                           ``rpm_setpoint`` mode; 0 is refused (a stop without an end: use LOITER_TIME)
 
 Validation names the offending item and refuses with a MAVLink MAV_MISSION_RESULT code
-(``MissionError(item_seq, rule, code, message)``); legs under ``min_leg_m`` between manoeuvres are
-warned about or refused per ``short_leg_policy``.
+(``MissionError(item_seq, rule, code, message)``); legs under ``min_leg_m`` between manoeuvres, and (with
+``guidance.path_mode = "fillet"``) legs too short for the fillets at their ends, are warned about or refused
+per ``short_leg_policy``.
+
+Corners (``guidance.path_mode``): "waypoint" flies each leg as a line to the point, reached within its
+acceptance radius or passed (its square line crossed: "missed", with the closest approach). "fillet" flies
+each waypoint passed through (no stop, another point after it) as an arc of the turn radius the heading-rate
+limit allows for the speed and the current (``app.guidance.fillet``); such a corner is reached when the arc's
+midpoint line is passed, "reached" if the vehicle was then within the acceptance radius of the midpoint, else
+"missed" by the closest approach to it. The fillets flown are kept in ``Mission.fillets``. The current enters
+the LOS law per ``guidance.current_compensation`` (``app.guidance.current``), from the ``flow`` given to
+``step``.
 
 Pure: events in (``arm``, ``start``, ``abort``, ... with ``t_s``), ``step(nav, t_s) -> MissionOutput``
 out; no wall clock, no I/O.
@@ -40,7 +50,10 @@ from typing import Protocol
 
 from app.config import Config, ControlConfig, GuidanceConfig, MissionConfig
 from app.control.autopilot import ActuatorOverride
-from app.guidance.los import LegStatus, LineOfSight
+from app.guidance.current import CurrentCompensation, FlowEstimate
+from app.guidance.fillet import Fillet, FilletLeg, make_fillet, turn_of, turn_radius_m
+from app.guidance.los import LegStatus, LineOfSight, LosOutput
+from app.guidance.plan_check import LegShortfall, PathNode, leg_shortfalls
 from app.guidance.rate_limiter import DepthReference, HeadingRateLimiter
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import GuidanceReference, MissionCommand, MissionItem, ssa
@@ -195,7 +208,54 @@ def find_issues(items: tuple[MissionItem, ...] | list[MissionItem], cfg: Guidanc
                     f"needs to settle between manoeuvres (guidance.min_leg_m; short_leg_policy = "
                     f"{cfg.short_leg_policy!r})", refuse=refuse)
         prev_pos = (it.seq, n, e)
+    if cfg.path_mode == "fillet" and not any(i.refuse for i in issues):
+        for sf in fillet_shortfalls(items, cfg, origin, home_ne):
+            add(sf.seq, "fillet leg", MissionResult.INVALID,
+                f"{sf.text()} at {cfg.heading_rate_limit_degps:g} deg/s and {cfg.turn_speed_mps:g} m/s in a "
+                f"{cfg.plan_current_mps:g} m/s current: make it at least {sf.shortest_m:.0f} m (short_leg_policy = "
+                f"{cfg.short_leg_policy!r})", refuse=cfg.short_leg_policy == "refuse")
     return issues
+
+
+def plan_nodes(items: tuple[MissionItem, ...] | list[MissionItem], origin: Origin,
+               home_ne: tuple[float, float] | None, cruise_speed_mps: float) -> list[PathNode]:
+    """The plan as a chain of path nodes for the fillet check (``app.guidance.plan_check``): the launch point
+    (when known), every positional item, the return to launch; each with the speed planned there."""
+    nodes: list[PathNode] = []
+    if home_ne is not None:
+        nodes.append(PathNode(-1, home_ne[0], home_ne[1], False, cruise_speed_mps))
+    speed = cruise_speed_mps
+    for i, it in enumerate(items):
+        if it.command == MissionCommand.DO_CHANGE_SPEED:
+            if math.isfinite(it.params[1]) and it.params[1] > 0.0:
+                speed = max(cruise_speed_mps, it.params[1])
+            continue
+        if it.command == MissionCommand.NAV_RETURN_TO_LAUNCH:
+            if home_ne is None:
+                break
+            nodes.append(PathNode(it.seq, home_ne[0], home_ne[1], False, speed))
+            continue
+        if not item_has_position(it):  # a stop where the vehicle is: the chain ends before it
+            if nodes:
+                nodes[-1] = dc_replace(nodes[-1], through=False)
+            continue
+        if not (math.isfinite(it.lat_deg) and math.isfinite(it.lon_deg)):
+            continue
+        n, e = origin.to_ned(it.lat_deg, it.lon_deg)
+        through = it.command == MissionCommand.NAV_WAYPOINT and it.hold_s == 0.0 and i < len(items) - 1
+        nodes.append(PathNode(it.seq, n, e, through, speed))
+    return nodes
+
+
+def fillet_shortfalls(items: tuple[MissionItem, ...] | list[MissionItem], cfg: GuidanceConfig, origin: Origin,
+                      home_ne: tuple[float, float] | None = None,
+                      current_ne_mps: tuple[float, float] | None = None) -> list[LegShortfall]:
+    """The legs too short for the fillets at their ends, each with the shortest leg that works (for
+    MAV_MISSION_RESULT and a STATUSTEXT at upload, and the plan-file check before a dive). The current:
+    ``current_ne_mps`` when identified, else ``cfg.plan_current_mps`` in any direction."""
+    nodes = plan_nodes(items, origin, home_ne, cfg.turn_speed_mps)
+    return leg_shortfalls(nodes, cfg.heading_rate_limit_degps, cfg.turn_radius_margin,
+                          current_ne_mps=current_ne_mps, current_any_mps=cfg.plan_current_mps)
 
 
 def validate_mission(items: tuple[MissionItem, ...] | list[MissionItem], cfg: GuidanceConfig, origin: Origin,
@@ -241,8 +301,28 @@ class ItemReport:
     seq: int
     command: int
     outcome: str  # "reached" (within the radius), "missed" (passed along-track), "done" (non-positional)
-    closest_m: float = math.nan
+    closest_m: float = math.nan  # to the point aimed at: the waypoint, or its fillet's midpoint
     acceptance_radius_m: float = math.nan
+
+    @property
+    def miss_m(self) -> float:
+        """How far outside the acceptance radius the closest approach was (0 when reached; NaN: no point)."""
+        if not (math.isfinite(self.closest_m) and math.isfinite(self.acceptance_radius_m)):
+            return math.nan
+        return max(0.0, self.closest_m - self.acceptance_radius_m)
+
+
+def item_report_text(rep: ItemReport) -> str | None:
+    """The STATUSTEXT for an item finished, worded as ArduPilot's ("Reached waypoint #N dist D m", "Passed
+    waypoint #N dist D m", the distance the closest approach); None for items without a point. ArduPilot sends
+    MISSION_ITEM_REACHED for a passed waypoint too (the item is complete and the mission goes on), so a ground
+    station never waits for it: every report gets one, whatever its outcome."""
+    if not math.isfinite(rep.closest_m):
+        return None
+    if rep.outcome == "missed":
+        return (f"Passed waypoint #{rep.seq} dist {rep.closest_m:.1f} m: missed by {rep.miss_m:.1f} m "
+                f"(acceptance radius {rep.acceptance_radius_m:g} m)")
+    return f"Reached waypoint #{rep.seq} dist {rep.closest_m:.1f} m"
 
 
 class CommandRefusedError(Exception):
@@ -291,6 +371,9 @@ class _Run:
     speed_setpoint_rpm: float = math.nan
     launch_ne: tuple[float, float] = (0.0, 0.0)
     depth_target_m: float = 0.0
+    entry_fillet: Fillet | None = None  # the arc of the corner the present leg starts at (its second half)
+    path: FilletLeg | None = None  # fillet mode: the present leg's path
+    closest_aim_m: float = math.inf  # fillet mode: closest approach to the exit arc's midpoint on this leg
 
 
 @dataclass
@@ -316,6 +399,10 @@ class Mission:
         self.transitions: list[Transition] = []
         self.reports: list[ItemReport] = []
         self.los = LineOfSight.from_config(guidance)
+        self.compensation = _compensation(guidance)
+        self.flow: FlowEstimate | None = None
+        self.fillets: dict[int, Fillet] = {}  # the arcs flown (fillet mode), by item seq
+        self._t_guidance_s = math.nan
         self.heading_ref = HeadingRateLimiter.from_config(guidance)
         self.depth_ref = DepthReference.from_config(guidance)
         self._run = _Run()
@@ -377,6 +464,7 @@ class Mission:
         if not self.items:
             raise CommandRefusedError("mission start refused: no mission loaded")
         self._run = _Run()
+        self.fillets = {}
         return self._go(t_s, MissionState.RUNNING, f"{reason}: {len(self.items)} items")
 
     def start_current_id(self, t_s: float, then_start: bool = False,
@@ -405,6 +493,9 @@ class Mission:
         self.gcfg, self.mcfg, self.ccfg = guidance, mission, control
         self.los.lookahead_m = guidance.lookahead_m
         self.los.acceptance_radius_m = guidance.acceptance_radius_m
+        y_int = self.compensation.y_int_m
+        self.compensation = _compensation(guidance)
+        self.compensation.y_int_m = y_int
         self.heading_ref.set_rate(guidance.heading_rate_limit_degps)
         self.depth_ref.rate_mps = guidance.depth_rate_limit_mps
         self.depth_ref.max_depth_m = guidance.max_depth_m
@@ -419,8 +510,11 @@ class Mission:
 
     # ---------------------------------------------------------------- the step
 
-    def step(self, nav: NavInput, t_s: float) -> MissionOutput:
-        """One update at ``t_s`` on the navigation estimate (or the truth, when steering on truth)."""
+    def step(self, nav: NavInput, t_s: float, flow: FlowEstimate | None = None) -> MissionOutput:
+        """One update at ``t_s`` on the navigation estimate (or the truth, when steering on truth); ``flow``
+        the speed through the water and the current as estimated (None: unknown; the last one given stays)."""
+        if flow is not None:
+            self.flow = flow
         north, east, down, psi = float(nav.north_m), float(nav.east_m), float(nav.down_m), float(nav.heading_rad)
         if math.isfinite(north) and math.isfinite(east) and math.isfinite(down) and math.isfinite(psi):
             self._last_nav = (north, east, down, psi)
@@ -473,6 +567,7 @@ class Mission:
             reason = f"circle manoeuvre done: {turns:.2f} turns in {elapsed:.1f} s"
             if c.then_start:
                 self._run = _Run()
+                self.fillets = {}
                 self._go(t_s, MissionState.RUNNING, reason + "; mission start")
                 return self._step_running(north, east, down, psi, t_s)
             self._go(t_s, MissionState.ARMED, reason)
@@ -544,6 +639,7 @@ class Mission:
                     return self._running_output(it, t_s, psi, thruster_on=False, dist=dist)
                 self._finish_item(it, t_s, *r.stop_outcome)
                 r.leg_start_ne = (north, east)  # it drifted while stopped: the next leg starts here
+                r.entry_fillet = None
                 continue
             target = self._target_of(it)
             if target is None:
@@ -554,12 +650,30 @@ class Mission:
                 self.los.set_leg(r.leg_start_ne, target, it.acceptance_radius_m if item_has_position(it) else 0.0)
                 r.leg_set = True
                 r.depth_target_m = 0.0 if it.command == MissionCommand.NAV_RETURN_TO_LAUNCH else it.depth_m
+                self.compensation.reset()
+                r.path = None
+                if self.gcfg.path_mode == "fillet":
+                    exit_fillet = self._exit_fillet(r.leg_start_ne, target)
+                    if exit_fillet is not None:
+                        self.fillets[it.seq] = exit_fillet
+                    r.path = FilletLeg(r.leg_start_ne, target, r.entry_fillet, exit_fillet)
+                    r.closest_aim_m = math.inf
             los = self.los.update(north, east, t_s)
             dist = los.distance_m
-            if los.status == LegStatus.TRACKING:
-                return self._running_output(it, t_s, los.heading_rad, thruster_on=True, dist=dist)
+            heading, corner_reached = self._guidance_heading(los, north, east, t_s)
+            if corner_reached:  # a fillet's midpoint line passed (fillet mode)
+                assert r.path is not None and r.path.exit is not None
+                outcome = "reached" if r.closest_aim_m <= self.los.radius_m else "missed"
+                r.leg_start_ne = target
+                r.entry_fillet = r.path.exit
+                self._finish_item(it, t_s, outcome, r.closest_aim_m, self.los.radius_m)
+                continue
+            filleted = self.gcfg.path_mode == "fillet" and r.path is not None and r.path.exit is not None
+            if los.status == LegStatus.TRACKING or filleted:
+                return self._running_output(it, t_s, heading, thruster_on=True, dist=dist)
             outcome = "reached" if los.status == LegStatus.REACHED else "missed"
             r.leg_start_ne = target  # the next leg is the planned line from this point
+            r.entry_fillet = None
             stop_s = self._stop_length(it)
             if stop_s > 0.0:
                 r.phase, r.stop_end_s = "stop", t_s + stop_s
@@ -569,6 +683,90 @@ class Mission:
         last = self.items[-1].seq if self.items else -1
         self._go(t_s, MissionState.COMPLETE, f"last item {last} done")
         return self._step_complete(down, psi, t_s)
+
+    def _guidance_heading(self, los: LosOutput, north: float, east: float, t_s: float) -> tuple[float, bool]:
+        """(heading target, the exit fillet's midpoint line passed). Waypoint mode without compensation: the
+        plain LOS heading itself (the law as before)."""
+        r, g = self._run, self.gcfg
+        dt = t_s - self._t_guidance_s if math.isfinite(self._t_guidance_s) else 0.0
+        self._t_guidance_s = t_s
+        if g.path_mode == "fillet" and r.path is not None:
+            pp = r.path.locate(north, east)
+            if r.path.exit is not None:
+                mid = r.path.exit.midpoint_ne
+                r.closest_aim_m = min(r.closest_aim_m, math.hypot(north - mid[0], east - mid[1]))
+            if pp.reached:
+                return math.nan, True
+            course, y = pp.course_rad, pp.cross_track_m
+        else:
+            if g.current_compensation == "none" or los.leg_length_m < 1e-9:
+                return los.heading_rad, False
+            n0, e0, n1, e1 = self.los.leg or (0.0, 0.0, 0.0, 0.0)
+            course, y = math.atan2(e1 - e0, n1 - n0), los.cross_track_m
+        return self.compensation.heading(course, y, max(dt, 0.0), self.flow).heading_rad, False
+
+    def _turn_speed_mps(self) -> float:
+        u = self.gcfg.turn_speed_mps
+        if math.isfinite(self._run.speed_setpoint_rpm):
+            u = max(u, self._run.speed_setpoint_rpm / self.ccfg.rpm_per_mps)
+        if self.flow is not None and math.isfinite(self.flow.speed_through_water_mps):
+            u = max(u, self.flow.speed_through_water_mps)
+        return u
+
+    def _next_index(self, index: int) -> int:
+        """The first item after ``index`` that is not a speed change (``len(items)`` if none)."""
+        j = index + 1
+        while j < len(self.items) and self.items[j].command == MissionCommand.DO_CHANGE_SPEED:
+            j += 1
+        return j
+
+    def _next_point(self, index: int) -> tuple[float, float] | None:
+        """The point after item ``index`` when the vehicle flies through it (a corner), else None."""
+        it = self.items[index]
+        if it.command != MissionCommand.NAV_WAYPOINT or it.hold_s > 0.0:
+            return None
+        j = self._next_index(index)
+        if j >= len(self.items):
+            return None
+        nxt = self.items[j]
+        if nxt.command == MissionCommand.NAV_RETURN_TO_LAUNCH:
+            return self._run.launch_ne
+        return (nxt.north_m, nxt.east_m) if item_has_position(nxt) else None
+
+    def _exit_fillet(self, start_ne: tuple[float, float], corner_ne: tuple[float, float]) -> Fillet | None:
+        """The arc at the present item's point, for the present flow; its tangent within what the legs leave:
+        the leg in less the entry arc's tangent, and its share of the leg out (by the next corner's need)."""
+        nxt = self._next_point(self._run.index)
+        if nxt is None:
+            return None
+        g, r = self.gcfg, self._run
+        u = self._turn_speed_mps()
+        flow = self.flow if self.flow is not None and self.flow.usable(g.current_std_max_mps) else None
+
+        def radius(a: tuple[float, float], c: tuple[float, float], b: tuple[float, float]) -> float:
+            if flow is None:
+                return turn_radius_m(u, g.heading_rate_limit_degps, current_north_mps=g.plan_current_mps,
+                                     margin=g.turn_radius_margin)
+            return turn_radius_m(u, g.heading_rate_limit_degps, current_north_mps=flow.current_north_mps,
+                                 current_east_mps=flow.current_east_mps, course_from_rad=math.atan2(
+                                     c[1] - a[1], c[0] - a[0]), turn_rad=turn_of(a, c, b),
+                                 margin=g.turn_radius_margin)
+
+        def tangent(a: tuple[float, float], c: tuple[float, float], b: tuple[float, float]) -> float:
+            delta = abs(turn_of(a, c, b))
+            return radius(a, c, b) * math.tan(0.5 * min(delta, math.radians(179.0)))
+
+        avail_in = math.dist(start_ne, corner_ne) - (r.entry_fillet.tangent_m if r.entry_fillet is not None else 0.0)
+        leg_out = math.dist(corner_ne, nxt)
+        avail_out = leg_out
+        j = self._next_index(r.index)
+        after = self._next_point(j) if j < len(self.items) else None
+        if after is not None:
+            t_here, t_next = tangent(start_ne, corner_ne, nxt), tangent(corner_ne, nxt, after)
+            if t_here + t_next > leg_out:
+                avail_out = leg_out * t_here / (t_here + t_next) if t_here + t_next > 0.0 else leg_out
+        return make_fillet(start_ne, corner_ne, nxt, radius(start_ne, corner_ne, nxt),
+                           max_tangent_m=max(0.0, min(avail_in, avail_out)))
 
     def _running_output(self, it: MissionItem, t_s: float, heading_target: float, *,
                         thruster_on: bool, dist: float) -> MissionOutput:
@@ -582,6 +780,11 @@ class Mission:
                                 thruster_rpm_setpoint=r.speed_setpoint_rpm)
         override = None if thruster_on else self._stopped_override
         return MissionOutput(t_s=t_s, state=self.state, reference=ref, override=override, current_seq=it.seq)
+
+
+def _compensation(g: GuidanceConfig) -> CurrentCompensation:
+    return CurrentCompensation(g.current_compensation, g.lookahead_m, g.ilos_gain, g.ilos_limit_m,
+                               g.current_std_max_mps, g.turn_speed_mps)
 
 
 @dataclass

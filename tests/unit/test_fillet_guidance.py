@@ -1,0 +1,265 @@
+"""Fillet turns, the plan check that knows the turn radius, the current in the LOS law, missed-item reports.
+
+The closed-loop checks fly a kinematic vehicle: it heads exactly where the mission's rate-limited heading
+reference says and moves at its speed through the water plus the current (no hull dynamics), so what they
+test is the guidance's geometry and sequencing, not the autopilot."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from app.config import CONFIG_DIR, Config, replace
+from app.guidance.current import CurrentCompensation, FlowEstimate, crab_heading_rad
+from app.guidance.fillet import FilletLeg, make_fillet, tangent_length_m, turn_radius_m
+from app.guidance.plan_check import PathNode, leg_shortfalls
+from app.mission import (
+    ItemReport,
+    Mission,
+    MissionError,
+    MissionResult,
+    fillet_shortfalls,
+    find_issues,
+    item_report_text,
+)
+from app.mission_files import MissionPlan, change_speed, read_mission, return_to_launch, waypoint, write_mission
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import MissionCommand, ssa
+
+OMEGA = math.radians(0.8)
+U = 1.9
+ORIGIN = Origin(23.15, -82.36)
+LAWNMOWER = CONFIG_DIR / "missions" / "lawnmower.plan"
+
+
+def test_fillet_geometry_at_a_right_angle() -> None:
+    # GIVEN a 90 deg right turn at (100, 0): north, then east
+    f = make_fillet((0.0, 0.0), (100.0, 0.0), (100.0, 100.0), 40.0)
+    assert f is not None
+    # THEN the arc is tangent to both legs R before and after the corner, its centre R from each leg
+    assert f.turn_rad == pytest.approx(math.pi / 2)
+    assert f.tangent_m == pytest.approx(40.0)
+    assert f.in_ne == pytest.approx((60.0, 0.0))
+    assert f.out_ne == pytest.approx((100.0, 40.0))
+    assert f.center_ne == pytest.approx((60.0, 40.0))
+    assert math.dist(f.midpoint_ne, f.center_ne) == pytest.approx(40.0)
+    assert math.dist(f.midpoint_ne, f.corner_ne) == pytest.approx(40.0 * (math.sqrt(2.0) - 1.0))
+    assert f.offset_from_legs_m == pytest.approx(40.0 * (1.0 - math.cos(math.pi / 4)))
+    # AND a left turn mirrors it
+    g = make_fillet((0.0, 0.0), (100.0, 0.0), (100.0, -100.0), 40.0)
+    assert g is not None and g.turn_rad == pytest.approx(-math.pi / 2) and g.center_ne == pytest.approx((60.0, -40.0))
+
+
+def test_fillet_capped_by_the_leg_shrinks_its_radius() -> None:
+    f = make_fillet((0.0, 0.0), (100.0, 0.0), (100.0, 100.0), 80.0, max_tangent_m=50.0)
+    assert f is not None and f.tangent_m == pytest.approx(50.0) and f.radius_m == pytest.approx(50.0)
+    assert make_fillet((0.0, 0.0), (100.0, 0.0), (200.0, 0.1), 80.0) is None  # straight through: no arc
+
+
+def test_turn_radius_from_the_rate_limit_and_the_current() -> None:
+    assert turn_radius_m(U, 0.8) == pytest.approx(U / OMEGA)  # 136 m in still water
+    assert turn_radius_m(U, 0.8, current_north_mps=0.2) == pytest.approx((U + 0.2) ** 2 / (U * OMEGA))
+    # an arc flown only upstream needs less than the downstream worst case
+    up = turn_radius_m(U, 0.8, current_north_mps=0.2, course_from_rad=math.pi - 0.3, turn_rad=0.6)
+    assert up < U / OMEGA
+
+
+@pytest.mark.parametrize("beta_deg", [0.0, 60.0, 135.0, 250.0])
+def test_a_ground_circle_of_that_radius_keeps_the_heading_rate_within_the_limit(beta_deg: float) -> None:
+    # GIVEN a 0.3 m/s current and the radius for it (no margin)
+    cn, ce = 0.3 * math.cos(math.radians(beta_deg)), 0.3 * math.sin(math.radians(beta_deg))
+    r = turn_radius_m(U, 0.8, current_north_mps=cn, current_east_mps=ce)
+    # WHEN a circle of that radius is flown over the ground (heading: crab onto each course)
+    n = 3600
+    courses = [2.0 * math.pi * k / n for k in range(n + 1)]
+    heads = [crab_heading_rad(c, U, cn, ce) for c in courses]
+    rates = []
+    for k in range(n):
+        c = courses[k]
+        vg = math.sqrt(U * U - (-cn * math.sin(c) + ce * math.cos(c)) ** 2) + cn * math.cos(c) + ce * math.sin(c)
+        dt = r * (courses[k + 1] - c) / vg
+        rates.append(ssa(heads[k + 1] - heads[k]) / dt)
+    # THEN the heading never turns faster than the 0.8 deg/s limit, and reaches it (the radius is the least)
+    assert max(rates) <= OMEGA * 1.001
+    assert max(rates) >= OMEGA * 0.99
+
+
+def test_crab_heading_makes_good_the_course() -> None:
+    chi = math.radians(30.0)
+    psi = crab_heading_rad(chi, U, 0.1, -0.25)
+    vn, ve = U * math.cos(psi) + 0.1, U * math.sin(psi) - 0.25
+    assert math.atan2(ve, vn) == pytest.approx(chi, abs=1e-12)
+
+
+def test_the_crab_term_falls_back_to_plain_los() -> None:
+    comp = CurrentCompensation("crab", 40.0, 0.3, 50.0, 0.05, U)
+    known = FlowEstimate(U, 0.0, 0.2, 0.02, identified=True)
+    assert comp.heading(0.0, 0.0, 0.1, known).mode == "crab"
+    for flow in (None, FlowEstimate(U, 0.0, 0.2, 0.2, identified=True), FlowEstimate(U, 0.0, 0.2, 0.02),
+                 FlowEstimate(U, 0.0, 0.2, math.nan, identified=True)):
+        step = comp.heading(0.0, 0.0, 0.1, flow)
+        assert step.mode == "plain" and step.heading_rad == 0.0
+
+
+def _fly_line(mode: str, flow: FlowEstimate | None, current_e: float = 0.2, t_end_s: float = 2000.0) -> float:
+    """Kinematic: a north line, current to the east; the heading follows the target at 0.8 deg/s at most."""
+    comp = CurrentCompensation(mode, 40.0, 0.3, 50.0, 0.05, U)
+    n, e, psi, dt = 0.0, 0.0, 0.0, 0.5
+    for _ in range(int(t_end_s / dt)):
+        target = comp.heading(0.0, e, dt, flow).heading_rad
+        psi += max(-OMEGA * dt, min(OMEGA * dt, ssa(target - psi)))
+        n += dt * U * math.cos(psi)
+        e += dt * (U * math.sin(psi) + current_e)
+    return e
+
+
+def test_plain_los_settles_off_the_line_and_the_compensations_remove_it() -> None:
+    y_plain = _fly_line("none", None)
+    assert y_plain == pytest.approx(40.0 * math.tan(math.asin(0.2 / U)), rel=0.02)  # 4.2 m downstream
+    flow = FlowEstimate(U, 0.0, 0.2, 0.02, identified=True)
+    assert abs(_fly_line("crab", flow)) < 0.05
+    assert abs(_fly_line("ilos", None)) < 0.05
+    assert abs(_fly_line("crab+ilos", flow)) < 0.05
+    # a wrong estimate (half the current): the crab term alone leaves half, ILOS beside it removes it
+    half = FlowEstimate(U, 0.0, 0.1, 0.02, identified=True)
+    assert _fly_line("crab", half) == pytest.approx(0.5 * y_plain, rel=0.1)
+    assert abs(_fly_line("crab+ilos", half)) < 0.05
+
+
+def test_fillet_leg_segments_and_the_reached_line() -> None:
+    f = make_fillet((0.0, 0.0), (500.0, 0.0), (500.0, 500.0), 100.0)
+    assert f is not None
+    leg = FilletLeg((0.0, 0.0), (500.0, 0.0), None, f)
+    assert leg.locate(200.0, 3.0).segment == "straight"
+    assert leg.locate(200.0, 3.0).cross_track_m == pytest.approx(3.0)
+    p = leg.locate(401.0, 0.0)
+    assert p.segment == "exit_arc" and not p.reached
+    mid = f.midpoint_ne
+    assert not leg.locate(mid[0] - 1.0, mid[1] - 1.0).reached
+    assert leg.locate(mid[0] + 0.5, mid[1] + 1.0).reached
+    # the next leg starts on the same arc's second half, then the straight from its end
+    nxt = FilletLeg((500.0, 0.0), (500.0, 500.0), f, None)
+    assert nxt.locate(mid[0] + 0.5, mid[1] + 1.0).segment == "entry_arc"
+    assert nxt.locate(500.0, 101.0).segment == "straight"
+
+
+def _kinematic_flight(cfg: Config, plan: Path | str, current_ne: tuple[float, float], flow: FlowEstimate | None,
+                      t_end_s: float = 6000.0) -> tuple[Mission, list[tuple[float, float, float]]]:
+    """The mission flown by the kinematic vehicle (module docstring); the track (t, north, east)."""
+    m = Mission.from_config(cfg)
+    m.load(read_mission(plan).items)
+    m.arm(0.0)
+    m.start(0.0)
+
+    @dataclass
+    class Nav:
+        north_m: float
+        east_m: float
+        down_m: float
+        heading_rad: float
+
+    nav = Nav(0.0, 0.0, 0.0, 0.0)
+    track, dt = [], 0.5
+    for k in range(int(t_end_s / dt)):
+        t = k * dt
+        out = m.step(nav, t, flow)
+        if out.state.name != "RUNNING":
+            break
+        psi = out.reference.heading_ref_rad
+        nav.heading_rad = psi
+        nav.north_m += dt * (U * math.cos(psi) + current_ne[0])
+        nav.east_m += dt * (U * math.sin(psi) + current_ne[1])
+        track.append((t, nav.north_m, nav.east_m))
+    return m, track
+
+
+def test_the_lawnmower_flown_with_fillets_keeps_to_its_arcs_and_reaches_every_corner() -> None:
+    # GIVEN fillet mode with crab + ILOS, a 0.2 m/s current to the east, known to the guidance
+    cfg = replace(Config(), {"guidance": {"path_mode": "fillet", "current_compensation": "crab+ilos"}})
+    flow = FlowEstimate(U, 0.0, 0.2, 0.02, identified=True)
+    m, track = _kinematic_flight(cfg, LAWNMOWER, (0.0, 0.2), flow)
+    # THEN every item is reported, in order
+    assert [r.seq for r in m.reports] == list(range(12))
+    assert sorted(m.fillets) == list(range(1, 11))
+    # AND the 300 m crossing legs are shared by their two 90 deg fillets (150 m each, not the 183 m wanted)
+    assert all(m.fillets[k].tangent_m == pytest.approx(150.0, rel=1e-6) for k in range(1, 11))
+    # AND the corners turning out of the downstream course, where the shrunk arc asks more than the rate limit
+    # gives, are passed outside their midpoint; every other corner is reached at it
+    need = turn_radius_m(U, 0.8, current_east_mps=0.2)
+    assert need > 150.0
+    by_seq = {r.seq: r for r in m.reports}
+    assert [k for k in range(1, 11) if by_seq[k].outcome == "missed"] == [2, 4, 6, 8, 10]
+    assert all(by_seq[k].closest_m < 1.5 for k in (1, 3, 5, 7, 9))
+    assert all(by_seq[k].closest_m < 20.0 for k in (2, 4, 6, 8, 10))
+    from tools.analysis.legs import distance_to_path_m, fillet_path
+
+    path = fillet_path([(it.north_m, it.east_m) for it in m.items], m.fillets)
+    far = max(distance_to_path_m(path, n, e) for _, n, e in track[200:])
+    assert far < 20.0
+
+
+def test_corners_across_a_speed_change_and_before_the_return_home_stops_excepted(tmp_path: Path) -> None:
+    # GIVEN a box: 0 -> 1 (speed change) -> 2 (a 30 s hold) -> 3 -> home
+    geo = [ORIGIN.to_geodetic(n, e) for n, e in ((0.0, 0.0), (800.0, 0.0), (800.0, 800.0), (0.0, 800.0))]
+    items = (waypoint(0, *geo[0]), waypoint(1, *geo[1]), change_speed(2, 1.9), waypoint(3, *geo[2], hold_s=30.0),
+             waypoint(4, *geo[3]), return_to_launch(5))
+    plan = tmp_path / "box.plan"
+    write_mission(plan, MissionPlan(items, 23.15, -82.36))
+    cfg = replace(Config(), {"guidance": {"path_mode": "fillet", "plan_current_mps": 0.0}})
+    m, track = _kinematic_flight(cfg, plan, (0.0, 0.0), None)
+    # THEN the corners flown through have arcs (item 1 across the speed change, item 4 before home); the hold not
+    assert sorted(m.fillets) == [1, 4]
+    assert m.fillets[4].course_out_rad == pytest.approx(-math.pi / 2)  # toward the launch point, due west
+    assert [r.seq for r in m.reports] == list(range(6))
+    assert [r.outcome for r in m.reports] == ["reached", "reached", "done", "reached", "reached", "reached"]
+    assert m.state.name == "COMPLETE"
+
+
+def test_the_waypoint_mode_is_the_old_law() -> None:
+    # plain LOS with the defaults: a corner is reached within the acceptance radius of the point itself
+    m, _ = _kinematic_flight(Config(), LAWNMOWER, (0.0, 0.0), None)
+    assert m.fillets == {}
+    assert [r.seq for r in m.reports] == list(range(12))
+
+
+def test_the_plan_check_names_the_short_legs_and_the_shortest_that_works() -> None:
+    cfg = replace(Config(), {"guidance": {"path_mode": "fillet"}}).guidance
+    items = read_mission(LAWNMOWER).items
+    short = fillet_shortfalls(items, cfg, ORIGIN)
+    # the five 300 m crossings; each needs two tangents of (U + 0.2)^2 / (U omega) * 1.1 at 90 deg
+    t = tangent_length_m(math.pi / 2, turn_radius_m(U, 0.8, current_north_mps=0.2, margin=1.1))
+    assert [s.seq for s in short] == [2, 4, 6, 8, 10]
+    assert all(s.shortest_m == pytest.approx(2.0 * t) and s.leg_m == pytest.approx(300.0, abs=0.01)
+               for s in short)
+    # still water and no margin: 2 x 136 m fit in 300 m
+    calm = cfg.model_copy(update={"plan_current_mps": 0.0, "turn_radius_margin": 1.0})
+    assert fillet_shortfalls(items, calm, ORIGIN) == []
+    # warned about (the default policy), refused with MAV_MISSION_INVALID when so configured
+    issues = [i for i in find_issues(items, cfg, ORIGIN) if i.rule == "fillet leg"]
+    assert [i.item_seq for i in issues] == [2, 4, 6, 8, 10] and not any(i.refuse for i in issues)
+    assert f"at least {2.0 * t:.0f} m" in issues[0].message
+    refuse = cfg.model_copy(update={"short_leg_policy": "refuse"})
+    with pytest.raises(MissionError) as e:
+        Mission(refuse, Config().mission, Config().control, ORIGIN).load(items)
+    assert e.value.item_seq == 2 and e.value.code == MissionResult.INVALID
+
+
+def test_the_plan_check_stops_the_chain_at_a_stop() -> None:
+    nodes = [PathNode(0, 0.0, 0.0, False, U), PathNode(1, 100.0, 0.0, False, U), PathNode(2, 100.0, 100.0, True, U),
+             PathNode(3, 0.0, 100.0, False, U)]
+    # item 1 holds (a stop): no fillet there; item 2 is a 90 deg corner between 100 m legs
+    short = leg_shortfalls(nodes, 0.8, 1.0)
+    assert [(s.seq, s.from_seq) for s in short] == [(2, 1), (3, 2)]
+    assert short[0].tangent_start_m == 0.0 and short[0].tangent_end_m == pytest.approx(U / OMEGA)
+
+
+def test_a_missed_item_is_said_with_its_miss_distance_the_way_ardupilot_words_it() -> None:
+    rep = ItemReport(10.0, 4, int(MissionCommand.NAV_WAYPOINT), "missed", 10.8, 10.0)
+    assert rep.miss_m == pytest.approx(0.8)
+    assert item_report_text(rep) == "Passed waypoint #4 dist 10.8 m: missed by 0.8 m (acceptance radius 10 m)"
+    ok = ItemReport(10.0, 3, int(MissionCommand.NAV_WAYPOINT), "reached", 4.0, 10.0)
+    assert ok.miss_m == 0.0 and item_report_text(ok) == "Reached waypoint #3 dist 4.0 m"
+    assert item_report_text(ItemReport(1.0, 2, int(MissionCommand.DO_CHANGE_SPEED), "done")) is None

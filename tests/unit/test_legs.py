@@ -1,0 +1,55 @@
+"""Per-leg figures (tools.analysis.legs) on synthetic tracks whose answers are known."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from app.guidance.fillet import make_fillet
+from tools.analysis.legs import LegsInputError, distance_to_path_m, fillet_path, format_table, leg_figures
+
+POINTS = [(0.0, 0.0), (1000.0, 0.0), (1000.0, 1000.0)]
+
+
+def _track_offset(offset_m: float) -> np.ndarray:
+    """North along e = offset (right of the first leg), then east along n = 1000 - offset, at 2 m/s."""
+    t1 = np.arange(0.0, 500.0, 1.0)
+    leg1 = np.column_stack([t1, 2.0 * t1, np.full_like(t1, offset_m)])
+    t2 = np.arange(500.0, 1000.0, 1.0)
+    leg2 = np.column_stack([t2, np.full_like(t2, 1000.0 - offset_m), 2.0 * (t2 - 500.0)])
+    return np.vstack([leg1, leg2])
+
+
+def test_a_constant_offset_is_the_mean_and_the_rms_and_the_largest_distance() -> None:
+    rows = leg_figures(_track_offset(3.0), POINTS, [0.0, 499.5, 999.5], settle_m=50.0)
+    assert [r.leg for r in rows] == [0, 1, 2]
+    r1, r2 = rows[1], rows[2]
+    assert r1.mean_xt_m == pytest.approx(3.0) and r1.rms_xt_m == pytest.approx(3.0)
+    assert r2.mean_xt_m == pytest.approx(3.0)  # 3 m south of an eastward leg: right of it too
+    assert r1.max_from_plan_m == pytest.approx(3.0) and r1.time_s == pytest.approx(499.5)
+    assert r1.steady_samples > 400
+    assert "mean xt" in format_table(rows, "t")
+
+
+def test_the_distance_from_the_fillet_path() -> None:
+    f = make_fillet(POINTS[0], POINTS[1], POINTS[2], 200.0)
+    assert f is not None
+    path = fillet_path(POINTS, {1: f})
+    assert [s.arc is not None for s in path] == [False, True, False]
+    # the arc's midpoint is on the path; the corner is R (sqrt 2 - 1) from it, and on the polyline
+    assert distance_to_path_m(path, *f.midpoint_ne) == pytest.approx(0.0, abs=1e-9)
+    assert distance_to_path_m(path, *POINTS[1]) == pytest.approx(200.0 * (math.sqrt(2.0) - 1.0))
+    assert distance_to_path_m(fillet_path(POINTS), *f.midpoint_ne) == pytest.approx(200.0 * (1 - math.cos(math.pi / 4)))
+    # the figures against it: the polyline track is, at most, the corner's distance from the arc
+    rows = leg_figures(_track_offset(0.0), POINTS, [0.0, 499.5, 999.5], {1: f})
+    assert rows[1].max_from_path_m == pytest.approx(200.0 * (math.sqrt(2.0) - 1.0), rel=0.02)
+    assert rows[1].max_from_plan_m == pytest.approx(0.0, abs=1e-9)
+
+
+def test_refusals_are_worded_in_the_libraries_terms() -> None:
+    with pytest.raises(LegsInputError, match="track must be rows"):
+        leg_figures(np.zeros(5), POINTS, [1.0])
+    with pytest.raises(LegsInputError, match="settle_m"):
+        leg_figures(_track_offset(0.0), POINTS, [1.0], settle_m=-1.0)

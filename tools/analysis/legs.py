@@ -1,0 +1,168 @@
+"""Per-leg figures of a flown track against its plan: how well each leg was held, and how long it took.
+
+From a track (time s, north m, east m: the truth, or the estimate) and the plan's points (NED, in item order),
+with the leg boundaries (the times the mission finished each item) and, where the corners were flown as
+fillets, the arcs (``app.mission.Mission.fillets``, keyed by the index of the corner's point):
+
+- ``mean_xt_m``, ``rms_xt_m``: the signed cross-track offset from the leg's planned line (positive: right of
+  it) over the leg's steady part: the samples on its straight part (beyond the entry arc's tangent plus
+  ``settle_m``, before the exit arc's tangent) whose course over the ground is within ``steady_course_deg``
+  of the leg's;
+- ``max_from_plan_m``: the largest distance from the planned polyline over the leg;
+- ``max_from_path_m``, ``rms_from_path_m``: the largest and the RMS distance from the path the guidance
+  meant to fly (the polyline with its fillets; without fillets, the polyline);
+- ``time_s``: the leg's duration.
+
+A library: no printing; ``format_table`` gives the text.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.guidance.fillet import Fillet
+from tools.errors import InputError
+
+
+class LegsInputError(InputError):
+    """A track or plan the per-leg figures cannot be computed from."""
+
+
+Point = tuple[float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class Segment:
+    """One primitive of a path: a line from ``a`` to ``b``, or a fillet's arc."""
+
+    a: Point
+    b: Point
+    arc: Fillet | None = None
+
+
+def fillet_path(points: Sequence[Point], fillets: Mapping[int, Fillet] | None = None) -> list[Segment]:
+    """The path meant to be flown: lines between the points, cut back to each fillet's tangent points and
+    joined by its arc (``fillets`` by point index)."""
+    fillets = fillets or {}
+    out: list[Segment] = []
+    start = points[0] if points else (0.0, 0.0)
+    for i in range(1, len(points)):
+        f = fillets.get(i)
+        end = f.in_ne if f is not None else points[i]
+        out.append(Segment(start, end))
+        if f is not None:
+            out.append(Segment(f.in_ne, f.out_ne, f))
+            start = f.out_ne
+        else:
+            start = points[i]
+    return out
+
+
+def _line_distance(a: Point, b: Point, n: np.ndarray, e: np.ndarray) -> np.ndarray:
+    dn, de = b[0] - a[0], b[1] - a[1]
+    l2 = dn * dn + de * de
+    if l2 < 1e-12:
+        return np.hypot(n - a[0], e - a[1])
+    s = np.clip(((n - a[0]) * dn + (e - a[1]) * de) / l2, 0.0, 1.0)
+    return np.hypot(n - (a[0] + s * dn), e - (a[1] + s * de))
+
+
+def _arc_distance(f: Fillet, n: np.ndarray, e: np.ndarray) -> np.ndarray:
+    cn, ce = f.center_ne
+    phi = np.arctan2(e - ce, n - cn)
+    phi_in = math.atan2(f.in_ne[1] - ce, f.in_ne[0] - cn)
+    theta = f.direction * (np.mod(phi - phi_in + math.pi, 2.0 * math.pi) - math.pi)
+    on_arc = (theta >= 0.0) & (theta <= abs(f.turn_rad))
+    radial = np.abs(np.hypot(n - cn, e - ce) - f.radius_m)
+    ends = np.minimum(np.hypot(n - f.in_ne[0], e - f.in_ne[1]), np.hypot(n - f.out_ne[0], e - f.out_ne[1]))
+    return np.where(on_arc, radial, ends)
+
+
+def distance_to_path_m(path: Sequence[Segment], north_m: float | np.ndarray, east_m: float | np.ndarray
+                       ) -> float | np.ndarray:
+    """The distance from each point to the nearest part of ``path`` (a float for a float)."""
+    n, e = np.asarray(north_m, dtype=float), np.asarray(east_m, dtype=float)
+    d = np.full(n.shape, np.inf)
+    for seg in path:
+        d = np.minimum(d, _arc_distance(seg.arc, n, e) if seg.arc is not None else _line_distance(seg.a, seg.b, n, e))
+    return float(d) if d.ndim == 0 else d
+
+
+@dataclass(frozen=True, slots=True)
+class LegFigures:
+    leg: int  # the index of the point the leg ends at
+    length_m: float
+    time_s: float
+    steady_samples: int
+    mean_xt_m: float
+    rms_xt_m: float
+    max_from_plan_m: float
+    max_from_path_m: float
+    rms_from_path_m: float
+
+
+def leg_figures(track: np.ndarray | Sequence[Sequence[float]], points: Sequence[Point],
+                leg_end_times_s: Sequence[float], fillets: Mapping[int, Fillet] | None = None, *,
+                settle_m: float = 80.0, steady_course_deg: float = 5.0) -> list[LegFigures]:
+    """The figures of each leg (module docstring). ``leg_end_times_s[k]`` is when the leg to point ``k``
+    ended (the mission's report of item k); the leg to point 0 (from the start) is included when its time
+    is given. Legs without samples get NaN figures."""
+    tr = np.asarray(track, dtype=float)
+    if tr.ndim != 2 or tr.shape[1] < 3:
+        raise LegsInputError(f"track must be rows of (t_s, north_m, east_m), got shape {tr.shape}")
+    if len(leg_end_times_s) > len(points):
+        raise LegsInputError(f"{len(leg_end_times_s)} leg end times for {len(points)} points")
+    if not (settle_m >= 0.0 and 0.0 < steady_course_deg <= 90.0):
+        raise LegsInputError(f"settle_m {settle_m} must be >= 0 and steady_course_deg {steady_course_deg} in (0, 90]")
+    fillets = fillets or {}
+    t, n, e = tr[:, 0], tr[:, 1], tr[:, 2]
+    plan = fillet_path(points)
+    path = fillet_path(points, fillets)
+    d_plan = distance_to_path_m(plan, n, e)
+    d_path = distance_to_path_m(path, n, e)
+    cog = np.arctan2(np.gradient(e), np.gradient(n)) if len(t) > 1 else np.zeros_like(t)
+    out = []
+    t_prev = float(t[0]) if len(t) else 0.0
+    for k, t_end in enumerate(leg_end_times_s):
+        sel = (t > t_prev) & (t <= t_end) if k > 0 else (t <= t_end)
+        a = points[k - 1] if k > 0 else (float(n[0]), float(e[0])) if len(t) else points[0]
+        b = points[k]
+        length = math.dist(a, b)
+        alpha = math.atan2(b[1] - a[1], b[0] - a[0])
+        s = (n - a[0]) * math.cos(alpha) + (e - a[1]) * math.sin(alpha)
+        y = -(n - a[0]) * math.sin(alpha) + (e - a[1]) * math.cos(alpha)
+        t_in = fillets[k - 1].tangent_m if (k - 1) in fillets else 0.0
+        t_out = fillets[k].tangent_m if k in fillets else 0.0
+        dcog = np.abs(np.mod(cog - alpha + math.pi, 2.0 * math.pi) - math.pi)
+        steady = sel & (s >= t_in + settle_m) & (s <= length - t_out) & (dcog <= math.radians(steady_course_deg))
+        ys = y[steady]
+        nan = math.nan
+        out.append(LegFigures(
+            leg=k, length_m=length, time_s=t_end - t_prev, steady_samples=int(steady.sum()),
+            mean_xt_m=float(ys.mean()) if ys.size else nan,
+            rms_xt_m=float(np.sqrt(np.mean(ys * ys))) if ys.size else nan,
+            max_from_plan_m=float(d_plan[sel].max()) if sel.any() else nan,
+            max_from_path_m=float(d_path[sel].max()) if sel.any() else nan,
+            rms_from_path_m=float(np.sqrt(np.mean(d_path[sel] ** 2))) if sel.any() else nan))
+        t_prev = t_end
+    return out
+
+
+COLUMNS = ("leg", "length_m", "time_s", "steady_samples", "mean_xt_m", "rms_xt_m", "max_from_plan_m",
+           "max_from_path_m", "rms_from_path_m")
+
+
+def format_table(rows: Sequence[LegFigures], title: str = "") -> str:
+    """A fixed-width text table of the figures, one leg per line."""
+    head = f"{'leg':>4} {'L m':>6} {'time s':>7} {'n':>6} {'mean xt':>8} {'rms xt':>7} {'max plan':>9} " \
+           f"{'max path':>9} {'rms path':>9}"
+    lines = [title, head] if title else [head]
+    for r in rows:
+        lines.append(f"{r.leg:>4d} {r.length_m:>6.0f} {r.time_s:>7.0f} {r.steady_samples:>6d} "
+                     f"{r.mean_xt_m:>8.2f} {r.rms_xt_m:>7.2f} {r.max_from_plan_m:>9.1f} {r.max_from_path_m:>9.1f} "
+                     f"{r.rms_from_path_m:>9.1f}")
+    return "\n".join(lines)
