@@ -363,9 +363,11 @@ class GuidanceConfig(Section):
         "current), ilos (integral LOS), crab+ilos")
     current_std_max_mps: float = P(0.05, "m/s", "the crab feed-forward is used only while the current speed's "
                                    "std is within this", ge=0.0, le=1.0)
-    ilos_gain: float = P(0.3, "-", "integral LOS gain sigma: the integral state's weight in the LOS offset",
+    ilos_gain: float = P(0.5, "-", "integral LOS gain sigma: the integral state's weight in the LOS offset",
                          gt=0.0, le=2.0)
     ilos_limit_m: float = P(50.0, "m", "clamp of the integral LOS state (anti-windup)", gt=0.0, le=500.0)
+    ilos_band_m: float = P(5.0, "m", "the integral LOS integrates only while the cross-track offset is within this "
+                           "(anti-windup: not the approach to a line after a turn)", gt=0.0, le=500.0)
 
 
 class PidConfig(Section):

@@ -374,6 +374,7 @@ class _Run:
     entry_fillet: Fillet | None = None  # the arc of the corner the present leg starts at (its second half)
     path: FilletLeg | None = None  # fillet mode: the present leg's path
     closest_aim_m: float = math.inf  # fillet mode: closest approach to the exit arc's midpoint on this leg
+    segment: str = ""  # fillet mode: the path segment at the previous step
 
 
 @dataclass
@@ -658,6 +659,7 @@ class Mission:
                         self.fillets[it.seq] = exit_fillet
                     r.path = FilletLeg(r.leg_start_ne, target, r.entry_fillet, exit_fillet)
                     r.closest_aim_m = math.inf
+                    r.segment = ""
             los = self.los.update(north, east, t_s)
             dist = los.distance_m
             heading, corner_reached = self._guidance_heading(los, north, east, t_s)
@@ -697,13 +699,16 @@ class Mission:
                 r.closest_aim_m = min(r.closest_aim_m, math.hypot(north - mid[0], east - mid[1]))
             if pp.reached:
                 return math.nan, True
-            course, y = pp.course_rad, pp.cross_track_m
+            if pp.segment == "straight" and r.segment != "straight":
+                self.compensation.reset()  # the integral LOS starts afresh on each straight
+            r.segment = pp.segment
+            course, y, integrate = pp.course_rad, pp.cross_track_m, pp.segment == "straight"
         else:
             if g.current_compensation == "none" or los.leg_length_m < 1e-9:
                 return los.heading_rad, False
             n0, e0, n1, e1 = self.los.leg or (0.0, 0.0, 0.0, 0.0)
-            course, y = math.atan2(e1 - e0, n1 - n0), los.cross_track_m
-        return self.compensation.heading(course, y, max(dt, 0.0), self.flow).heading_rad, False
+            course, y, integrate = math.atan2(e1 - e0, n1 - n0), los.cross_track_m, True
+        return self.compensation.heading(course, y, max(dt, 0.0), self.flow, integrate).heading_rad, False
 
     def _turn_speed_mps(self) -> float:
         u = self.gcfg.turn_speed_mps
@@ -784,7 +789,7 @@ class Mission:
 
 def _compensation(g: GuidanceConfig) -> CurrentCompensation:
     return CurrentCompensation(g.current_compensation, g.lookahead_m, g.ilos_gain, g.ilos_limit_m,
-                               g.current_std_max_mps, g.turn_speed_mps)
+                               g.current_std_max_mps, g.turn_speed_mps, g.ilos_band_m)
 
 
 @dataclass

@@ -12,7 +12,9 @@ LOS angle's sideways speed cancels the current: ``y_ss = Delta tan(asin(c_perp /
   marine surface vessels in the presence of constant ocean currents", CDC):
   ``psi = chi_path - atan((y + sigma y_int) / Delta)``, ``dy_int/dt = Delta y / ((y + sigma y_int)^2 + Delta^2)``.
   Needs no estimate; removes any constant offset (the current, and the estimate's own error) at the pace of
-  ``sigma``; its state is reset at each leg and clamped.
+  ``sigma``. Anti-windup: its state is reset at each straight, clamped, and integrates only on straights and
+  while the offset is within a band (``guidance.ilos_band_m``), so the approach to a line after a turn does not
+  wind it; the band must hold the plain-LOS offset for ILOS alone to start (4 m at 0.2 m/s across).
 
 ``CurrentCompensation`` combines them as configured (``guidance.current_compensation``). The crab term falls
 back to nothing (plain LOS) while the flow estimate is absent, not identified, or its speed std exceeds
@@ -87,7 +89,7 @@ class CurrentCompensation:
     """The LOS law with the configured current compensation, for one leg at a time (``reset`` at each)."""
 
     def __init__(self, mode: str, lookahead_m: float, ilos_gain: float, ilos_limit_m: float,
-                 std_max_mps: float, cruise_speed_mps: float) -> None:
+                 std_max_mps: float, cruise_speed_mps: float, ilos_band_m: float = math.inf) -> None:
         if mode not in ("none", "crab", "ilos", "crab+ilos"):
             raise ValueError(f"current compensation {mode!r}: none, crab, ilos or crab+ilos")
         self.mode = mode
@@ -96,19 +98,22 @@ class CurrentCompensation:
         self.ilos_limit_m = ilos_limit_m
         self.std_max_mps = std_max_mps
         self.cruise_speed_mps = cruise_speed_mps
+        self.ilos_band_m = ilos_band_m
         self.y_int_m = 0.0
 
     def reset(self) -> None:
         self.y_int_m = 0.0
 
     def heading(self, path_course_rad: float, cross_track_m: float, dt_s: float,
-                flow: FlowEstimate | None) -> CompensationStep:
-        """The heading target for path course ``path_course_rad`` and cross-track ``cross_track_m`` (right +)."""
+                flow: FlowEstimate | None, integrate: bool = True) -> CompensationStep:
+        """The heading target for path course ``path_course_rad`` and cross-track ``cross_track_m`` (right +);
+        ``integrate`` False holds the integral state (on an arc)."""
         delta = self.lookahead_m
         use_ilos = self.mode in ("ilos", "crab+ilos")
         y_eff = cross_track_m
         if use_ilos:
-            if dt_s > 0.0 and math.isfinite(cross_track_m):
+            band = min(delta, self.ilos_band_m)
+            if integrate and dt_s > 0.0 and math.isfinite(cross_track_m) and abs(cross_track_m) <= band:
                 y_cur = cross_track_m + self.ilos_gain * self.y_int_m
                 self.y_int_m += dt_s * delta * cross_track_m / (y_cur * y_cur + delta * delta)
                 self.y_int_m = max(-self.ilos_limit_m, min(self.ilos_limit_m, self.y_int_m))

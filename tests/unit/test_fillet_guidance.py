@@ -129,6 +129,19 @@ def test_plain_los_settles_off_the_line_and_the_compensations_remove_it() -> Non
     assert abs(_fly_line("crab+ilos", half)) < 0.05
 
 
+def test_the_integral_los_winds_only_near_the_line_and_on_straights() -> None:
+    comp = CurrentCompensation("ilos", 40.0, 0.5, 50.0, 0.05, U, ilos_band_m=5.0)
+    comp.heading(0.0, 20.0, 1.0, None)  # approaching the line after a turn: outside the band
+    assert comp.y_int_m == 0.0
+    comp.heading(0.0, 3.0, 1.0, None, integrate=False)  # on an arc
+    assert comp.y_int_m == 0.0
+    comp.heading(0.0, 3.0, 1.0, None)
+    assert comp.y_int_m == pytest.approx(40.0 * 3.0 / (3.0**2 + 40.0**2))
+    for _ in range(10000):
+        comp.heading(0.0, 3.0, 1.0, None)
+    assert comp.y_int_m == 50.0  # clamped
+
+
 def test_fillet_leg_segments_and_the_reached_line() -> None:
     f = make_fillet((0.0, 0.0), (500.0, 0.0), (500.0, 500.0), 100.0)
     assert f is not None
@@ -209,7 +222,7 @@ def test_corners_across_a_speed_change_and_before_the_return_home_stops_excepted
     plan = tmp_path / "box.plan"
     write_mission(plan, MissionPlan(items, 23.15, -82.36))
     cfg = replace(Config(), {"guidance": {"path_mode": "fillet", "plan_current_mps": 0.0}})
-    m, track = _kinematic_flight(cfg, plan, (0.0, 0.0), None)
+    m, _ = _kinematic_flight(cfg, plan, (0.0, 0.0), None)
     # THEN the corners flown through have arcs (item 1 across the speed change, item 4 before home); the hold not
     assert sorted(m.fillets) == [1, 4]
     assert m.fillets[4].course_out_rad == pytest.approx(-math.pi / 2)  # toward the launch point, due west
@@ -263,3 +276,17 @@ def test_a_missed_item_is_said_with_its_miss_distance_the_way_ardupilot_words_it
     ok = ItemReport(10.0, 3, int(MissionCommand.NAV_WAYPOINT), "reached", 4.0, 10.0)
     assert ok.miss_m == 0.0 and item_report_text(ok) == "Reached waypoint #3 dist 4.0 m"
     assert item_report_text(ItemReport(1.0, 2, int(MissionCommand.DO_CHANGE_SPEED), "done")) is None
+
+
+def test_the_plan_file_check_before_a_dive(tmp_path: Path) -> None:
+    from tools.analysis.plan_turns import PlanTurnsInputError, check_plan_file
+
+    r = check_plan_file(LAWNMOWER, Config())
+    assert [c.seq for c in r.corners] == list(range(1, 11))
+    assert [s.seq for s in r.short_legs] == [2, 4, 6, 8, 10]
+    assert "make it at least 366 m" in r.lines()[-1]
+    # an identified current along the lines (north): the crossings' arcs need less than the any-direction case
+    along = check_plan_file(LAWNMOWER, Config(), current_ne_mps=(0.2, 0.0))
+    assert all(s.shortest_m < r.short_legs[0].shortest_m for s in along.short_legs)
+    with pytest.raises(PlanTurnsInputError, match=r"nope\.plan"):
+        check_plan_file(tmp_path / "nope.plan", Config())
