@@ -24,17 +24,17 @@ Items (MAVLink MAV_CMD, ``drivers.vocab.messages.MissionCommand``):
 
 Validation names the offending item and refuses with a MAVLink MAV_MISSION_RESULT code
 (``MissionError(item_seq, rule, code, message)``); legs under ``min_leg_m`` between manoeuvres, and (with
-``guidance.path_mode = "fillet"``) legs too short for the fillets at their ends, are warned about or refused
+``guidance.fillet_turns``) legs too short for the fillets at their ends, are warned about or refused
 per ``short_leg_policy``.
 
-Corners (``guidance.path_mode``): "waypoint" flies each leg as a line to the point, reached within its
-acceptance radius or passed (its square line crossed: "missed", with the closest approach). "fillet" flies
-each waypoint passed through (no stop, another point after it) as an arc of the turn radius the heading-rate
-limit allows for the speed and the current (``app.guidance.fillet``); such a corner is reached when the arc's
-midpoint line is passed, "reached" if the vehicle was then within the acceptance radius of the midpoint, else
-"missed" by the closest approach to it. The fillets flown are kept in ``Mission.fillets``. The current enters
-the LOS law per ``guidance.current_compensation`` (``app.guidance.current``), from the ``flow`` given to
-``step``.
+Corners: by default each leg is flown as a line to the point, reached within its acceptance radius or
+passed (its square line crossed: "missed", with the closest approach). With ``guidance.fillet_turns``, each
+waypoint passed through (no stop, another point after it) is flown as an arc of the turn radius the
+heading-rate limit allows for the speed and the current (``app.guidance.fillet``); such a corner is reached
+when the arc's midpoint line is passed: "reached" if the vehicle came within the acceptance radius of the
+midpoint, else "missed" by its closest approach to it. The arcs flown are kept in ``Mission.fillets``. The
+current enters the LOS law per ``guidance.current_feedforward`` and ``integral_los``
+(``app.guidance.current``), from the ``flow`` given to ``step``.
 
 Pure: events in (``arm``, ``start``, ``abort``, ... with ``t_s``), ``step(nav, t_s) -> MissionOutput``
 out; no wall clock, no I/O.
@@ -142,8 +142,10 @@ def project(items: tuple[MissionItem, ...] | list[MissionItem], origin: Origin) 
 
 
 def find_issues(items: tuple[MissionItem, ...] | list[MissionItem], cfg: GuidanceConfig, origin: Origin,
-                home_ne: tuple[float, float] | None = None) -> list[MissionIssue]:
-    """Every rule the mission breaks, in item order (refusals and warnings)."""
+                home_ne: tuple[float, float] | None = None,
+                current_ne_mps: tuple[float, float] | None = None) -> list[MissionIssue]:
+    """Every rule the mission breaks, in item order (refusals and warnings). ``current_ne_mps``: the current
+    as identified, for the fillets (None: ``guidance.plan_current_mps`` in any direction)."""
     issues: list[MissionIssue] = []
 
     def add(seq: int, rule: str, code: MissionResult, msg: str, refuse: bool = True) -> None:
@@ -208,11 +210,13 @@ def find_issues(items: tuple[MissionItem, ...] | list[MissionItem], cfg: Guidanc
                     f"needs to settle between manoeuvres (guidance.min_leg_m; short_leg_policy = "
                     f"{cfg.short_leg_policy!r})", refuse=refuse)
         prev_pos = (it.seq, n, e)
-    if cfg.path_mode == "fillet" and not any(i.refuse for i in issues):
-        for sf in fillet_shortfalls(items, cfg, origin, home_ne):
+    if cfg.fillet_turns and not any(i.refuse for i in issues):
+        vc = cfg.plan_current_mps if current_ne_mps is None else math.hypot(*current_ne_mps)
+        how = "in any direction" if current_ne_mps is None else "as identified"
+        for sf in fillet_shortfalls(items, cfg, origin, home_ne, current_ne_mps):
             add(sf.seq, "fillet leg", MissionResult.INVALID,
                 f"{sf.text()} at {cfg.heading_rate_limit_degps:g} deg/s and {cfg.turn_speed_mps:g} m/s in a "
-                f"{cfg.plan_current_mps:g} m/s current: make it at least {sf.shortest_m:.0f} m (short_leg_policy = "
+                f"{vc:.2g} m/s current {how}: make it at least {sf.shortest_m:.0f} m (short_leg_policy = "
                 f"{cfg.short_leg_policy!r})", refuse=cfg.short_leg_policy == "refuse")
     return issues
 
@@ -259,9 +263,10 @@ def fillet_shortfalls(items: tuple[MissionItem, ...] | list[MissionItem], cfg: G
 
 
 def validate_mission(items: tuple[MissionItem, ...] | list[MissionItem], cfg: GuidanceConfig, origin: Origin,
-                     home_ne: tuple[float, float] | None = None) -> tuple[tuple[MissionItem, ...], list[MissionIssue]]:
+                     home_ne: tuple[float, float] | None = None, current_ne_mps: tuple[float, float] | None = None
+                     ) -> tuple[tuple[MissionItem, ...], list[MissionIssue]]:
     """Check and project a mission: (items with NED filled, warnings). Raises the first refusal."""
-    issues = find_issues(items, cfg, origin, home_ne)
+    issues = find_issues(items, cfg, origin, home_ne, current_ne_mps)
     for iss in issues:
         if iss.refuse:
             raise iss.error()
@@ -439,7 +444,10 @@ class Mission:
         if self.state in (MissionState.RUNNING, MissionState.CURRENT_ID):
             raise MissionError(-1, "mission in progress", MissionResult.DENIED,
                                f"cannot replace the mission while {self.state.name}: abort or wait for COMPLETE")
-        self.items, self.warnings = validate_mission(items, self.gcfg, self.origin, home_ne)
+        f = self.flow
+        current = ((f.current_north_mps, f.current_east_mps)
+                   if f is not None and f.usable(self.gcfg.current_std_max_mps) else None)
+        self.items, self.warnings = validate_mission(items, self.gcfg, self.origin, home_ne, current)
         return list(self.warnings)
 
     def clear(self) -> None:
@@ -653,7 +661,7 @@ class Mission:
                 r.depth_target_m = 0.0 if it.command == MissionCommand.NAV_RETURN_TO_LAUNCH else it.depth_m
                 self.compensation.reset()
                 r.path = None
-                if self.gcfg.path_mode == "fillet":
+                if self.gcfg.fillet_turns:
                     exit_fillet = self._exit_fillet(r.leg_start_ne, target)
                     if exit_fillet is not None:
                         self.fillets[it.seq] = exit_fillet
@@ -670,7 +678,7 @@ class Mission:
                 r.entry_fillet = r.path.exit
                 self._finish_item(it, t_s, outcome, r.closest_aim_m, self.los.radius_m)
                 continue
-            filleted = self.gcfg.path_mode == "fillet" and r.path is not None and r.path.exit is not None
+            filleted = self.gcfg.fillet_turns and r.path is not None and r.path.exit is not None
             if los.status == LegStatus.TRACKING or filleted:
                 return self._running_output(it, t_s, heading, thruster_on=True, dist=dist)
             outcome = "reached" if los.status == LegStatus.REACHED else "missed"
@@ -692,7 +700,7 @@ class Mission:
         r, g = self._run, self.gcfg
         dt = t_s - self._t_guidance_s if math.isfinite(self._t_guidance_s) else 0.0
         self._t_guidance_s = t_s
-        if g.path_mode == "fillet" and r.path is not None:
+        if g.fillet_turns and r.path is not None:
             pp = r.path.locate(north, east)
             if r.path.exit is not None:
                 mid = r.path.exit.midpoint_ne
@@ -704,7 +712,7 @@ class Mission:
             r.segment = pp.segment
             course, y, integrate = pp.course_rad, pp.cross_track_m, pp.segment == "straight"
         else:
-            if g.current_compensation == "none" or los.leg_length_m < 1e-9:
+            if not (g.current_feedforward or g.integral_los) or los.leg_length_m < 1e-9:
                 return los.heading_rad, False
             n0, e0, n1, e1 = self.los.leg or (0.0, 0.0, 0.0, 0.0)
             course, y, integrate = math.atan2(e1 - e0, n1 - n0), los.cross_track_m, True
@@ -788,7 +796,9 @@ class Mission:
 
 
 def _compensation(g: GuidanceConfig) -> CurrentCompensation:
-    return CurrentCompensation(g.current_compensation, g.lookahead_m, g.ilos_gain, g.ilos_limit_m,
+    mode = {(False, False): "none", (True, False): "crab", (False, True): "ilos", (True, True): "crab+ilos"}[
+        (g.current_feedforward, g.integral_los)]
+    return CurrentCompensation(mode, g.lookahead_m, g.ilos_gain, g.ilos_limit_m,
                                g.current_std_max_mps, g.turn_speed_mps, g.ilos_band_m)
 
 

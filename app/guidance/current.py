@@ -16,9 +16,9 @@ LOS angle's sideways speed cancels the current: ``y_ss = Delta tan(asin(c_perp /
   while the offset is within a band (``guidance.ilos_band_m``), so the approach to a line after a turn does not
   wind it; the band must hold the plain-LOS offset for ILOS alone to start (4 m at 0.2 m/s across).
 
-``CurrentCompensation`` combines them as configured (``guidance.current_compensation``). The crab term falls
-back to nothing (plain LOS) while the flow estimate is absent, not identified, or its speed std exceeds
-``guidance.current_std_max_mps``. Pure: ``heading(chi_path, y, dt, flow)``; no I/O, no clock.
+``CurrentCompensation`` combines them as configured (``guidance.current_feedforward``, ``integral_los``). The
+crab term falls back to nothing (plain LOS) while the flow estimate is absent, not identified, or its speed std
+exceeds ``guidance.current_std_max_mps``. Pure: ``heading(chi_path, y, dt, flow)``; no I/O, no clock.
 """
 
 from __future__ import annotations

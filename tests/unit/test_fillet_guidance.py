@@ -191,7 +191,7 @@ def _kinematic_flight(cfg: Config, plan: Path | str, current_ne: tuple[float, fl
 
 def test_the_lawnmower_flown_with_fillets_keeps_to_its_arcs_and_reaches_every_corner() -> None:
     # GIVEN fillet mode with crab + ILOS, a 0.2 m/s current to the east, known to the guidance
-    cfg = replace(Config(), {"guidance": {"path_mode": "fillet", "current_compensation": "crab+ilos"}})
+    cfg = replace(Config(), {"guidance": {"fillet_turns": True, "current_feedforward": True, "integral_los": True}})
     flow = FlowEstimate(U, 0.0, 0.2, 0.02, identified=True)
     m, track = _kinematic_flight(cfg, LAWNMOWER, (0.0, 0.2), flow)
     # THEN every item is reported, in order
@@ -221,7 +221,7 @@ def test_corners_across_a_speed_change_and_before_the_return_home_stops_excepted
              waypoint(4, *geo[3]), return_to_launch(5))
     plan = tmp_path / "box.plan"
     write_mission(plan, MissionPlan(items, 23.15, -82.36))
-    cfg = replace(Config(), {"guidance": {"path_mode": "fillet", "plan_current_mps": 0.0}})
+    cfg = replace(Config(), {"guidance": {"fillet_turns": True, "plan_current_mps": 0.0}})
     m, _ = _kinematic_flight(cfg, plan, (0.0, 0.0), None)
     # THEN the corners flown through have arcs (item 1 across the speed change, item 4 before home); the hold not
     assert sorted(m.fillets) == [1, 4]
@@ -239,7 +239,7 @@ def test_the_waypoint_mode_is_the_old_law() -> None:
 
 
 def test_the_plan_check_names_the_short_legs_and_the_shortest_that_works() -> None:
-    cfg = replace(Config(), {"guidance": {"path_mode": "fillet"}}).guidance
+    cfg = replace(Config(), {"guidance": {"fillet_turns": True}}).guidance
     items = read_mission(LAWNMOWER).items
     short = fillet_shortfalls(items, cfg, ORIGIN)
     # the five 300 m crossings; each needs two tangents of (U + 0.2)^2 / (U omega) * 1.1 at 90 deg
@@ -290,3 +290,16 @@ def test_the_plan_file_check_before_a_dive(tmp_path: Path) -> None:
     assert all(s.shortest_m < r.short_legs[0].shortest_m for s in along.short_legs)
     with pytest.raises(PlanTurnsInputError, match=r"nope\.plan"):
         check_plan_file(tmp_path / "nope.plan", Config())
+
+
+def test_the_upload_check_uses_the_current_once_identified() -> None:
+    # GIVEN a mission in fillet mode that knows the current flows along the lawnmower's lines (north)
+    cfg = replace(Config(), {"guidance": {"fillet_turns": True}})
+    m = Mission.from_config(cfg)
+    items = read_mission(LAWNMOWER).items
+    unknown = [w for w in m.load(items) if w.rule == "fillet leg"]
+    m.flow = FlowEstimate(U, 0.2, 0.0, 0.02, identified=True)
+    known = [w for w in m.load(items) if w.rule == "fillet leg"]
+    # THEN the warning says so, and asks less of the crossings than the any-direction case
+    assert "in any direction" in unknown[0].message and "as identified" in known[0].message
+    assert len(known) == len(unknown) == 5

@@ -53,3 +53,11 @@ def test_refusals_are_worded_in_the_libraries_terms() -> None:
         leg_figures(np.zeros(5), POINTS, [1.0])
     with pytest.raises(LegsInputError, match="settle_m"):
         leg_figures(_track_offset(0.0), POINTS, [1.0], settle_m=-1.0)
+
+
+def test_an_item_without_a_point_ends_no_leg() -> None:
+    # a speed change between the two waypoints: the second leg still runs from the first corner
+    pts = [POINTS[0], POINTS[1], None, POINTS[2]]
+    rows = leg_figures(_track_offset(3.0), pts, [0.0, 499.5, 499.5, 999.5])
+    assert [r.leg for r in rows] == [0, 1, 3]
+    assert rows[2].length_m == pytest.approx(1000.0) and rows[2].mean_xt_m == pytest.approx(3.0)

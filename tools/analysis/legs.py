@@ -33,6 +33,7 @@ class LegsInputError(InputError):
 
 
 Point = tuple[float, float]
+MaybePoint = Point | None  # None: an item without a point of its own (a speed change): no leg ends there
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,12 +106,13 @@ class LegFigures:
     rms_from_path_m: float
 
 
-def leg_figures(track: np.ndarray | Sequence[Sequence[float]], points: Sequence[Point],
+def leg_figures(track: np.ndarray | Sequence[Sequence[float]], points: Sequence[MaybePoint],
                 leg_end_times_s: Sequence[float], fillets: Mapping[int, Fillet] | None = None, *,
                 settle_m: float = 80.0, steady_course_deg: float = 5.0) -> list[LegFigures]:
     """The figures of each leg (module docstring). ``leg_end_times_s[k]`` is when the leg to point ``k``
     ended (the mission's report of item k); the leg to point 0 (from the start) is included when its time
-    is given. Legs without samples get NaN figures."""
+    is given. Legs without samples get NaN figures. ``points`` holds None for items without a point (no
+    figures for them; the next leg starts at the point before)."""
     tr = np.asarray(track, dtype=float)
     if tr.ndim != 2 or tr.shape[1] < 3:
         raise LegsInputError(f"track must be rows of (t_s, north_m, east_m), got shape {tr.shape}")
@@ -120,22 +122,28 @@ def leg_figures(track: np.ndarray | Sequence[Sequence[float]], points: Sequence[
         raise LegsInputError(f"settle_m {settle_m} must be >= 0 and steady_course_deg {steady_course_deg} in (0, 90]")
     fillets = fillets or {}
     t, n, e = tr[:, 0], tr[:, 1], tr[:, 2]
-    plan = fillet_path(points)
-    path = fillet_path(points, fillets)
+    idx = [i for i, p in enumerate(points) if p is not None]
+    pts: list[Point] = [p for p in points if p is not None]
+    plan = fillet_path(pts)
+    path = fillet_path(pts, {idx.index(k): f for k, f in fillets.items() if k in idx})
     d_plan = distance_to_path_m(plan, n, e)
     d_path = distance_to_path_m(path, n, e)
     cog = np.arctan2(np.gradient(e), np.gradient(n)) if len(t) > 1 else np.zeros_like(t)
     out = []
     t_prev = float(t[0]) if len(t) else 0.0
+    prev_k: int | None = None
     for k, t_end in enumerate(leg_end_times_s):
-        sel = (t > t_prev) & (t <= t_end) if k > 0 else (t <= t_end)
-        a = points[k - 1] if k > 0 else (float(n[0]), float(e[0])) if len(t) else points[0]
         b = points[k]
+        if b is None:
+            continue
+        sel = (t > t_prev) & (t <= t_end) if prev_k is not None else (t <= t_end)
+        a = points[prev_k] if prev_k is not None else (float(n[0]), float(e[0])) if len(t) else b
+        assert a is not None
         length = math.dist(a, b)
         alpha = math.atan2(b[1] - a[1], b[0] - a[0])
         s = (n - a[0]) * math.cos(alpha) + (e - a[1]) * math.sin(alpha)
         y = -(n - a[0]) * math.sin(alpha) + (e - a[1]) * math.cos(alpha)
-        t_in = fillets[k - 1].tangent_m if (k - 1) in fillets else 0.0
+        t_in = fillets[prev_k].tangent_m if prev_k is not None and prev_k in fillets else 0.0
         t_out = fillets[k].tangent_m if k in fillets else 0.0
         dcog = np.abs(np.mod(cog - alpha + math.pi, 2.0 * math.pi) - math.pi)
         steady = sel & (s >= t_in + settle_m) & (s <= length - t_out) & (dcog <= math.radians(steady_course_deg))
@@ -148,7 +156,7 @@ def leg_figures(track: np.ndarray | Sequence[Sequence[float]], points: Sequence[
             max_from_plan_m=float(d_plan[sel].max()) if sel.any() else nan,
             max_from_path_m=float(d_path[sel].max()) if sel.any() else nan,
             rms_from_path_m=float(np.sqrt(np.mean(d_path[sel] ** 2))) if sel.any() else nan))
-        t_prev = t_end
+        t_prev, prev_k = t_end, k
     return out
 
 
