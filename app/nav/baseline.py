@@ -44,15 +44,17 @@ from __future__ import annotations
 
 import math
 from enum import IntEnum
+from typing import NamedTuple
 
 import numba
 import numpy as np
 
 from app.config import Config
 from app.nav.base import StrategyInit
-from app.nav.ins import INS_OK, INS_REJECTED, InsIdx, ins_step, new_ins_state
-from app.nav.kfcore import is_spd, spd_repair, update_scalar_joseph
-from app.nav.model3dof import Model3Dof, actuator_step, rk4_3dof
+from app.nav.ins import INS_ANCHORED, INS_OK, INS_REJECTED, INS_SIZE, InsIdx, ins_step, new_ins_state
+from app.nav.kfcore import W1, Mdl, is_spd, predict_upper, spd_repair, update_scalar_joseph
+from app.nav.mains import N_INP, Inp, input_row, layout_offsets, layout_views
+from app.nav.model3dof import P3, Act, Dof3, Model3Dof, actuator_step, rk4_3dof
 from app.vehicle_model import derive
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample, NavEstimate, NavHealth
@@ -94,6 +96,47 @@ class BPrm(IntEnum):
 
 N_BPRM = len(BPrm)
 
+class BCnt(IntEnum):
+    """Index of the baseline's counters."""
+
+    STEPS = 0
+    REJ_IMU = 1
+    REJ_CMD = 2
+    MODEL_UPDATES = 3
+    GPS_USED = 4
+    GAPS = 5
+    REJ_TIME = 6
+    REJ_GPS = 7
+    REPAIRS = 8
+
+
+N_BCNT = len(BCnt)
+
+
+class BAux(IntEnum):
+    """Index of the baseline's auxiliary state."""
+
+    T = 0
+    INIT = 1
+    CMD_N = 2  # command in force since the previous sample
+    CMD_D = 3
+    GPS_T = 4  # time of the last GPS update (-inf: never)
+
+
+N_BAUX = len(BAux)
+
+
+class BRow(IntEnum):
+    """The EKF's measurement rows (``BASELINE_HIDX``/``BASELINE_HV``)."""
+
+    MODEL_N = 0  # model velocity, north and east
+    MODEL_E = 1
+    GPS_N = 2
+    GPS_E = 3
+
+
+N_ERR = int(E.VCN)  # the error states zeroed after a correction; the current, a total state, follows
+DPSI_SLOT = 2  # where a model-velocity row holds its dpsi coefficient (set per step)
 # measurement rows of the EKF (kfcore's sparse-row layout: state indices, their count last)
 BASELINE_HIDX = np.array([[E.DVN, E.VCN, E.DPSI, 3], [E.DVE, E.VCE, E.DPSI, 3], [E.DN, 0, 0, 1], [E.DE, 0, 0, 1]],
                          dtype=np.int64)
@@ -106,175 +149,274 @@ FLAG_GPS = 8
 FLAG_IMU_REJECTED = 32
 
 
-@numba.njit(cache=True)
-def baseline_step(e: np.ndarray, P: np.ndarray, ins: np.ndarray, nu: np.ndarray, act: np.ndarray,
-                  aux: np.ndarray, cnt: np.ndarray, prm: np.ndarray, p3: np.ndarray, minv3: np.ndarray,
-                  strip_x: np.ndarray, strip_w: np.ndarray, inp: np.ndarray, F: np.ndarray, T: np.ndarray,
-                  L: np.ndarray, w: np.ndarray, idx: np.ndarray, hv: np.ndarray) -> int:
-    """One AHRS sample: model, INS, EKF predict, model-velocity update, GPS update, INS correction.
+class BState(NamedTuple):
+    """What the baseline's compiled step carries from sample to sample."""
 
-    ``aux = [t, init, cmd_n, cmd_d, gps_t]``; ``inp`` as the MA-INS's input row (``mains.Inp``); work
-    arrays ``F``, ``T`` (n x n), ``L`` (2 x n x n), ``w`` (3 x n); ``idx``/``hv`` the measurement rows
-    (``BASELINE_HIDX``/``BASELINE_HV``: model velocity north and east, GPS north and east).
-    """
-    w1 = w[0]
-    flags = 0
-    cnt[0] += 1
-    t = inp[0]
-    roll, pitch, heading = inp[1], inp[2], inp[3]
-    fx, fy, fz = inp[5], inp[6], inp[7]
-    if not (math.isfinite(t) and math.isfinite(roll) and math.isfinite(pitch) and math.isfinite(heading)
-            and math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
-        cnt[1] += 1
-        return FLAG_REJECTED | FLAG_IMU_REJECTED
-    ncmd, dcmd = inp[8], inp[9]
-    cmd_ok = math.isfinite(ncmd) and math.isfinite(dcmd)
-    if not cmd_ok:
-        cnt[2] += 1
-        flags |= FLAG_REJECTED
-    dT = prm[0]
-    n = e.shape[0]
-    nstep = 0
-    if aux[1] == 0.0:
-        aux[1] = 1.0
-    else:
-        dt = t - aux[0]
-        if not dt > 0.0:
-            cnt[6] += 1
-            return flags | FLAG_REJECTED
-        nstep = max(1, int(dt / dT + 0.5))
-        nmax = max(1, int(prm[1] / dT + 0.5))
-        if nstep > nmax:
-            nstep = nmax
-            cnt[5] += 1
-        for _ in range(nstep):
-            if prm[12] != 0.0:
-                actuator_step(act, aux[3], aux[2], p3, dT)
-                rk4_3dof(nu, act[0], act[1], p3, minv3, strip_x, strip_w, dT)
-            else:
-                rk4_3dof(nu, aux[3], aux[2], p3, minv3, strip_x, strip_w, dT)
-    aux[0] = t
-    if cmd_ok:
-        aux[2] = ncmd
-        aux[3] = dcmd
+    e: np.ndarray  # E
+    P: np.ndarray
+    ins: np.ndarray  # InsIdx
+    nu: np.ndarray  # Dof3: the 3-DOF model's water-relative velocity
+    act: np.ndarray  # Act
+    aux: np.ndarray  # BAux
+    cnt: np.ndarray  # BCnt
+    prm: np.ndarray  # BPrm
 
-    code = ins_step(ins, t, roll, pitch, heading, fx, fy, fz, prm[1])
+
+class BModel(NamedTuple):
+    """The 3-DOF model's packed arrays (``Model3Dof``)."""
+
+    p3: np.ndarray
+    minv3: np.ndarray
+    strip_x: np.ndarray
+    strip_w: np.ndarray
+
+
+class BWork(NamedTuple):
+    """Work arrays: the error model ``M`` (kfcore's layout), ``T`` (n, n), ``L`` (n, n) Cholesky scratch,
+    ``w`` (3, n) kfcore's rows, ``u`` (no input), the measurement rows ``idx``/``hv``."""
+
+    M: np.ndarray
+    T: np.ndarray
+    L: np.ndarray
+    w: np.ndarray
+    u: np.ndarray
+    idx: np.ndarray
+    hv: np.ndarray
+
+
+# One float and one int buffer hold the baseline's state, parameters and work (as the MA-INS's: numba unboxes
+# each argument per call, so the online entry point takes four arrays, not twenty)
+_F_LAYOUT: tuple[tuple[str, tuple[int, ...]], ...] = (
+    ("e", (N_E,)), ("P", (N_E, N_E)), ("ins", (INS_SIZE,)), ("nu", (len(Dof3),)), ("act", (len(Act),)),
+    ("aux", (N_BAUX,)), ("prm", (N_BPRM,)), ("p3", (len(P3),)), ("minv3", (len(Dof3), len(Dof3))),
+    ("M", (len(Mdl), N_E, N_E)), ("T", (N_E, N_E)), ("L", (N_E, N_E)), ("w", (len(W1), N_E)),
+    ("hv", BASELINE_HV.shape), ("row", (N_INP,)),
+)
+_I_LAYOUT: tuple[tuple[str, tuple[int, ...]], ...] = (("cnt", (N_BCNT,)), ("idx", BASELINE_HIDX.shape))
+_FO = layout_offsets(_F_LAYOUT)
+_IO = layout_offsets(_I_LAYOUT)
+O_E, O_P, O_INS, O_NU, O_ACT, O_AUX, O_PRM = (_FO["e"], _FO["P"], _FO["ins"], _FO["nu"], _FO["act"], _FO["aux"],
+                                              _FO["prm"])
+O_P3, O_MINV3, O_M, O_T, O_L, O_W, O_HV, O_ROW = (_FO["p3"], _FO["minv3"], _FO["M"], _FO["T"], _FO["L"], _FO["w"],
+                                                  _FO["hv"], _FO["row"])
+O_CNT, O_IDX = _IO["cnt"], _IO["idx"]
+N_DOF3, N_ACT, N_P3, N_MDL, N_W1 = len(Dof3), len(Act), len(P3), len(Mdl), len(W1)
+N_ROWS, N_HV, N_HIDX = BASELINE_HIDX.shape[0], BASELINE_HV.shape[1], BASELINE_HIDX.shape[1]
+
+
+@numba.njit(cache=True, inline="always")
+def _carve(fb: np.ndarray, ib: np.ndarray, strip_x: np.ndarray, strip_w: np.ndarray) -> tuple[BState, BModel, BWork]:
+    """The compiled step's state, model and work as views of the two buffers (``_F_LAYOUT``, ``_I_LAYOUT``)."""
+    n = N_E
+    st = BState(fb[O_E:O_E + n], fb[O_P:O_P + n * n].reshape((n, n)), fb[O_INS:O_INS + INS_SIZE],
+                fb[O_NU:O_NU + N_DOF3], fb[O_ACT:O_ACT + N_ACT], fb[O_AUX:O_AUX + N_BAUX], ib[O_CNT:O_CNT + N_BCNT],
+                fb[O_PRM:O_PRM + N_BPRM])
+    m3 = BModel(fb[O_P3:O_P3 + N_P3], fb[O_MINV3:O_MINV3 + N_DOF3 * N_DOF3].reshape((N_DOF3, N_DOF3)), strip_x,
+                strip_w)
+    wk = BWork(fb[O_M:O_M + N_MDL * n * n].reshape((N_MDL, n, n)), fb[O_T:O_T + n * n].reshape((n, n)),
+               fb[O_L:O_L + n * n].reshape((n, n)), fb[O_W:O_W + N_W1 * n].reshape((N_W1, n)), fb[O_ROW:O_ROW],
+               ib[O_IDX:O_IDX + N_ROWS * N_HIDX].reshape((N_ROWS, N_HIDX)),
+               fb[O_HV:O_HV + N_ROWS * N_HV].reshape((N_ROWS, N_HV)))
+    return st, m3, wk
+
+
+@numba.njit(cache=True, inline="always")
+def _imu_finite(inp: np.ndarray) -> bool:
+    return (math.isfinite(inp[Inp.T]) and math.isfinite(inp[Inp.ROLL]) and math.isfinite(inp[Inp.PITCH])
+            and math.isfinite(inp[Inp.HEADING]) and math.isfinite(inp[Inp.FX]) and math.isfinite(inp[Inp.FY])
+            and math.isfinite(inp[Inp.FZ]))
+
+
+@numba.njit(cache=True, inline="always")
+def _model_interval(st: BState, m3: BModel, t: float) -> int:
+    """The 3-DOF model over the steps since the previous sample; their number, -1 when the time does not
+    advance (counted)."""
+    aux, cnt, prm, nu, act = st.aux, st.cnt, st.prm, st.nu, st.act
+    if aux[BAux.INIT] == 0.0:
+        aux[BAux.INIT] = 1.0
+        return 0
+    dT = prm[BPrm.DT]
+    dt = t - aux[BAux.T]
+    if not dt > 0.0:
+        cnt[BCnt.REJ_TIME] += 1
+        return -1
+    nstep = max(1, int(dt / dT + 0.5))
+    nmax = max(1, int(prm[BPrm.MAX_GAP] / dT + 0.5))
+    if nstep > nmax:
+        nstep = nmax
+        cnt[BCnt.GAPS] += 1
+    for _ in range(nstep):
+        if prm[BPrm.LAG] != 0.0:
+            actuator_step(act, aux[BAux.CMD_D], aux[BAux.CMD_N], m3.p3, dT)
+            rk4_3dof(nu, act[Act.RUDDER], act[Act.RPM], m3.p3, m3.minv3, m3.strip_x, m3.strip_w, dT)
+        else:
+            rk4_3dof(nu, aux[BAux.CMD_D], aux[BAux.CMD_N], m3.p3, m3.minv3, m3.strip_x, m3.strip_w, dT)
+    return nstep
+
+
+@numba.njit(cache=True, inline="always")
+def _error_model(M: np.ndarray, ins: np.ndarray, prm: np.ndarray, h: float) -> None:
+    """``Phi = I + F h`` of the error model at the INS's specific force and heading, and ``Q_d = Q_c h``."""
+    n = M.shape[1]
+    F = M[Mdl.PHI]
+    for i in range(n):
+        for j in range(n):
+            F[i, j] = 0.0
+            M[Mdl.Q, i, j] = 0.0
     psi = ins[InsIdx.PSI]
     c, s = math.cos(psi), math.sin(psi)
-    if nstep > 0:
-        # F of the error model at the INS's current specific force and heading; Phi = I + F h
-        h = nstep * dT
-        for i in range(n):
-            for j in range(n):
-                F[i, j] = 0.0
-        fn, fe = ins[InsIdx.FN], ins[InsIdx.FE]
-        F[0, 2] = 1.0
-        F[1, 3] = 1.0
-        F[2, 4] = -fe
-        F[2, 5] = -c
-        F[2, 6] = s
-        F[3, 4] = fn
-        F[3, 5] = -s
-        F[3, 6] = -c
-        F[4, 4] = -1.0 / prm[5]
-        F[5, 5] = -1.0 / prm[7]
-        F[6, 6] = -1.0 / prm[7]
-        F[7, 7] = -prm[9]
-        F[8, 8] = -prm[9]
-        for i in range(n):
-            for j in range(n):
-                F[i, j] = F[i, j] * h + (1.0 if i == j else 0.0)
-        # mean: errors are zero after the last correction; the current decays by mu
-        for i in range(n):
-            acc = 0.0
-            for j in range(n):
-                acc += F[i, j] * e[j]
-            w1[i] = acc
-        for i in range(n):
-            e[i] = w1[i]
-        # the fed-back totals are the estimates of Gauss-Markov processes (the AHRS heading error, the
-        # accelerometer biases): their predicted mean decays like the processes do. Without this the
-        # residual errors' model (-dpsi / T, -db / T) is wrong: the accumulated corrections random-walk
-        # and the AHRS heading's absolute 1 deg bound is lost.
-        ins[InsIdx.HCORR] *= math.exp(-h / prm[5])
-        kb = math.exp(-h / prm[7])
-        ins[InsIdx.BX] *= kb
-        ins[InsIdx.BY] *= kb
-        # P = Phi P Phi^T + Q h
-        for i in range(n):
-            for j in range(n):
-                acc = 0.0
-                for k in range(n):
-                    acc += F[i, k] * P[k, j]
-                T[i, j] = acc
-        for i in range(n):
-            for j in range(i, n):
-                acc = 0.0
-                for k in range(n):
-                    acc += T[i, k] * F[j, k]
-                P[i, j] = acc
-                P[j, i] = acc
-        P[2, 2] += prm[4] * h
-        P[3, 3] += prm[4] * h
-        P[4, 4] += prm[6] * h
-        P[5, 5] += prm[8] * h
-        P[6, 6] += prm[8] * h
-        P[7, 7] += prm[10] * h
-        P[8, 8] += prm[10] * h
-
-    updated = False
-    if code == INS_OK or code == 1:
-        # model-velocity aiding: z = v_ins - R(psi) v_r^m = dv + v_c - dpsi J v_r^n
-        vrn = c * nu[0] - s * nu[1]
-        vre = s * nu[0] + c * nu[1]
-        zn = ins[InsIdx.VN] - vrn
-        ze = ins[InsIdx.VE] - vre
-        hv[0, 2] = vre
-        hv[1, 2] = -vrn
-        update_scalar_joseph(e, P, idx, hv, 0, zn, prm[2], False, w)
-        update_scalar_joseph(e, P, idx, hv, 1, ze, prm[2], False, w)
-        cnt[3] += 1
-        updated = True
-    if inp[10] != 0.0 and prm[11] != 0.0:
-        gn, ge = inp[11], inp[12]
-        if math.isfinite(gn) and math.isfinite(ge):
-            update_scalar_joseph(e, P, idx, hv, 2, ins[InsIdx.N] - gn, prm[3], False, w)
-            update_scalar_joseph(e, P, idx, hv, 3, ins[InsIdx.E] - ge, prm[3], False, w)
-            cnt[4] += 1
-            aux[4] = t
-            flags |= FLAG_GPS
-            updated = True
-        else:
-            cnt[7] += 1
-            flags |= FLAG_REJECTED
-    if updated:
-        # correct the INS with the estimated errors and zero them (the current is kept)
-        ins[InsIdx.N] -= e[0]
-        ins[InsIdx.E] -= e[1]
-        ins[InsIdx.VN] -= e[2]
-        ins[InsIdx.VE] -= e[3]
-        ins[InsIdx.HCORR] += e[4]
-        ins[InsIdx.PSI] -= e[4]
-        ins[InsIdx.BX] -= e[5]
-        ins[InsIdx.BY] -= e[6]
-        psi = ins[InsIdx.PSI]
-        c, s = math.cos(psi), math.sin(psi)
-        ins[InsIdx.U] = c * ins[InsIdx.VN] + s * ins[InsIdx.VE]
-        ins[InsIdx.V] = -s * ins[InsIdx.VN] + c * ins[InsIdx.VE]
-        for i in range(7):
-            e[i] = 0.0
-
-    bad = False
+    fn, fe = ins[InsIdx.FN], ins[InsIdx.FE]
+    F[E.DN, E.DVN] = 1.0
+    F[E.DE, E.DVE] = 1.0
+    F[E.DVN, E.DPSI] = -fe
+    F[E.DVN, E.DBX] = -c
+    F[E.DVN, E.DBY] = s
+    F[E.DVE, E.DPSI] = fn
+    F[E.DVE, E.DBX] = -s
+    F[E.DVE, E.DBY] = -c
+    F[E.DPSI, E.DPSI] = -1.0 / prm[BPrm.T_PSI]
+    F[E.DBX, E.DBX] = -1.0 / prm[BPrm.T_B]
+    F[E.DBY, E.DBY] = -1.0 / prm[BPrm.T_B]
+    F[E.VCN, E.VCN] = -prm[BPrm.MU]
+    F[E.VCE, E.VCE] = -prm[BPrm.MU]
     for i in range(n):
+        for j in range(n):
+            F[i, j] = F[i, j] * h + (1.0 if i == j else 0.0)
+    for i, q in ((E.DVN, BPrm.Q_ACC), (E.DVE, BPrm.Q_ACC), (E.DPSI, BPrm.Q_PSI), (E.DBX, BPrm.Q_B),
+                 (E.DBY, BPrm.Q_B), (E.VCN, BPrm.Q_C), (E.VCE, BPrm.Q_C)):
+        M[Mdl.Q, i, i] = prm[q] * h
+
+
+@numba.njit(cache=True, inline="always")
+def _predict(st: BState, wk: BWork, nstep: int) -> None:
+    """The EKF's prediction over ``nstep`` periods (kfcore's ``predict_upper``); the fed-back totals decay.
+
+    The fed-back totals are the estimates of Gauss-Markov processes (the AHRS heading error, the
+    accelerometer biases): their predicted mean decays like the processes do. Without this the residual
+    errors' model (-dpsi / T, -db / T) is wrong: the accumulated corrections random-walk and the AHRS
+    heading's absolute 1 deg bound is lost."""
+    ins, prm = st.ins, st.prm
+    h = nstep * prm[BPrm.DT]
+    _error_model(wk.M, ins, prm, h)
+    ins[InsIdx.HCORR] *= math.exp(-h / prm[BPrm.T_PSI])
+    kb = math.exp(-h / prm[BPrm.T_B])
+    ins[InsIdx.BX] *= kb
+    ins[InsIdx.BY] *= kb
+    predict_upper(st.e, st.P, wk.M, wk.u, wk.w, wk.T)
+
+
+@numba.njit(cache=True, inline="always")
+def _model_update(st: BState, wk: BWork) -> None:
+    """Model-velocity aiding: ``z = v_ins - R(psi) v_r^m = dv + v_c - dpsi J v_r^n``."""
+    ins, nu, hv = st.ins, st.nu, wk.hv
+    psi = ins[InsIdx.PSI]
+    c, s = math.cos(psi), math.sin(psi)
+    vrn = c * nu[Dof3.SURGE] - s * nu[Dof3.SWAY]
+    vre = s * nu[Dof3.SURGE] + c * nu[Dof3.SWAY]
+    hv[BRow.MODEL_N, DPSI_SLOT] = vre
+    hv[BRow.MODEL_E, DPSI_SLOT] = -vrn
+    r = st.prm[BPrm.R_MODEL]
+    update_scalar_joseph(st.e, st.P, wk.idx, hv, BRow.MODEL_N, ins[InsIdx.VN] - vrn, r, False, wk.w)
+    update_scalar_joseph(st.e, st.P, wk.idx, hv, BRow.MODEL_E, ins[InsIdx.VE] - vre, r, False, wk.w)
+    st.cnt[BCnt.MODEL_UPDATES] += 1
+
+
+@numba.njit(cache=True, inline="always")
+def _gps_update(st: BState, wk: BWork, inp: np.ndarray) -> int:
+    """The fix, when one came with the row: FLAG_GPS, FLAG_REJECTED (not finite) or 0."""
+    if not (inp[Inp.GPS_VALID] != 0.0 and st.prm[BPrm.USE_GPS] != 0.0):
+        return 0
+    gn, ge = inp[Inp.GPS_N], inp[Inp.GPS_E]
+    if not (math.isfinite(gn) and math.isfinite(ge)):
+        st.cnt[BCnt.REJ_GPS] += 1
+        return FLAG_REJECTED
+    r = st.prm[BPrm.R_GPS]
+    update_scalar_joseph(st.e, st.P, wk.idx, wk.hv, BRow.GPS_N, st.ins[InsIdx.N] - gn, r, False, wk.w)
+    update_scalar_joseph(st.e, st.P, wk.idx, wk.hv, BRow.GPS_E, st.ins[InsIdx.E] - ge, r, False, wk.w)
+    st.cnt[BCnt.GPS_USED] += 1
+    st.aux[BAux.GPS_T] = inp[Inp.T]
+    return FLAG_GPS
+
+
+@numba.njit(cache=True, inline="always")
+def _correct_ins(e: np.ndarray, ins: np.ndarray) -> None:
+    """Correct the INS with the estimated errors and zero them (the current, a total state, is kept)."""
+    ins[InsIdx.N] -= e[E.DN]
+    ins[InsIdx.E] -= e[E.DE]
+    ins[InsIdx.VN] -= e[E.DVN]
+    ins[InsIdx.VE] -= e[E.DVE]
+    ins[InsIdx.HCORR] += e[E.DPSI]
+    ins[InsIdx.PSI] -= e[E.DPSI]
+    ins[InsIdx.BX] -= e[E.DBX]
+    ins[InsIdx.BY] -= e[E.DBY]
+    psi = ins[InsIdx.PSI]
+    c, s = math.cos(psi), math.sin(psi)
+    ins[InsIdx.U] = c * ins[InsIdx.VN] + s * ins[InsIdx.VE]
+    ins[InsIdx.V] = -s * ins[InsIdx.VN] + c * ins[InsIdx.VE]
+    for i in range(N_ERR):
+        e[i] = 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _hygiene(st: BState, wk: BWork) -> int:
+    """An eigenvalue floor when the diagonal or the periodic Cholesky test fails; FLAG_REPAIRED or 0."""
+    P = st.P
+    bad = False
+    for i in range(P.shape[0]):
         if not (P[i, i] > 0.0 and math.isfinite(P[i, i])):
             bad = True
-    if not bad and cnt[0] % int(prm[13]) == 0:
-        bad = not is_spd(P, L[1])
-    if bad:
-        spd_repair(P, 1e-12)
-        cnt[8] += 1
-        flags |= FLAG_REPAIRED
-    return flags
+    if not bad and st.cnt[BCnt.STEPS] % int(st.prm[BPrm.SPD_EVERY]) == 0:
+        bad = not is_spd(P, wk.L)
+    if not bad:
+        return 0
+    spd_repair(P, 1e-12)
+    st.cnt[BCnt.REPAIRS] += 1
+    return FLAG_REPAIRED
+
+
+@numba.njit(cache=True)
+def baseline_step(st: BState, m3: BModel, wk: BWork, inp: np.ndarray) -> int:
+    """One AHRS sample (``inp``: the MA-INS's input row, ``mains.Inp``): model, INS, EKF predict,
+    model-velocity update, GPS update, INS correction; returns FLAG_* bits."""
+    aux, cnt = st.aux, st.cnt
+    flags = 0
+    cnt[BCnt.STEPS] += 1
+    if not _imu_finite(inp):
+        cnt[BCnt.REJ_IMU] += 1
+        return FLAG_REJECTED | FLAG_IMU_REJECTED
+    t = inp[Inp.T]
+    ncmd, dcmd = inp[Inp.N_CMD], inp[Inp.D_CMD]
+    cmd_ok = math.isfinite(ncmd) and math.isfinite(dcmd)
+    if not cmd_ok:
+        cnt[BCnt.REJ_CMD] += 1
+        flags |= FLAG_REJECTED
+    nstep = _model_interval(st, m3, t)
+    if nstep < 0:
+        return flags | FLAG_REJECTED
+    aux[BAux.T] = t
+    if cmd_ok:
+        aux[BAux.CMD_N] = ncmd
+        aux[BAux.CMD_D] = dcmd
+    code = ins_step(st.ins, t, inp[Inp.ROLL], inp[Inp.PITCH], inp[Inp.HEADING], inp[Inp.FX], inp[Inp.FY],
+                    inp[Inp.FZ], st.prm[BPrm.MAX_GAP])
+    if nstep > 0:
+        _predict(st, wk, nstep)
+    updated = False
+    if code in (INS_OK, INS_ANCHORED):
+        _model_update(st, wk)
+        updated = True
+    g = _gps_update(st, wk, inp)
+    flags |= g
+    if updated or g == FLAG_GPS:
+        _correct_ins(st.e, st.ins)
+    return flags | _hygiene(st, wk)
+
+
+@numba.njit(cache=True)
+def baseline_online(fb: np.ndarray, ib: np.ndarray, strip_x: np.ndarray, strip_w: np.ndarray) -> int:
+    """The buffer's input row through ``baseline_step`` (the online entry point: four arguments to unbox)."""
+    st, m3, wk = _carve(fb, ib, strip_x, strip_w)
+    return baseline_step(st, m3, wk, fb[O_ROW:O_ROW + N_INP])
 
 
 class BaselineStrategy:
@@ -285,22 +427,28 @@ class BaselineStrategy:
         nav, bc = cfg.nav, cfg.nav.baseline
         self.name = name
         self.origin = origin
-        self.model = Model3Dof(derive(cfg.vehicle))
+        self.model = m = Model3Dof(derive(cfg.vehicle))
+        self._fbuf = np.zeros(_FO["_size"])
+        self._ibuf = np.zeros(_IO["_size"], dtype=np.int64)
+        fv = layout_views(self._fbuf, _F_LAYOUT, _FO)
+        iv = layout_views(self._ibuf, _I_LAYOUT, _IO)
+        self.e, self.P, self.ins, self.nu, self.act = fv["e"], fv["P"], fv["ins"], fv["nu"], fv["act"]
+        self.aux, self.prm, self.cnt, self._row = fv["aux"], fv["prm"], iv["cnt"], fv["row"]
+        fv["p3"][:], fv["minv3"][:] = m.params, m.minv3
+        fv["hv"][:], iv["idx"][:] = BASELINE_HV, BASELINE_HIDX
+        self._strip_x, self._strip_w = m.strip_x, m.strip_w
         vn, ve = init.ground_velocity_ned(cfg)
-        self.ins = new_ins_state(init.north_m, init.east_m, vn, ve)
-        self.nu = np.array([init.u_mps, init.v_mps, init.r_radps], dtype=float)
-        self.act = np.array([init.rudder_rad, init.rpm], dtype=float)
-        self.aux = np.array([0.0, 0.0, init.rpm, init.rudder_rad, -math.inf])
-        self.cnt = np.zeros(9, dtype=np.int64)
+        self.ins[:] = new_ins_state(init.north_m, init.east_m, vn, ve)
+        self.nu[:] = init.u_mps, init.v_mps, init.r_radps
+        self.act[:] = init.rudder_rad, init.rpm
+        self.aux[BAux.CMD_N], self.aux[BAux.CMD_D], self.aux[BAux.GPS_T] = init.rpm, init.rudder_rad, -math.inf
         vc, beta = init.current_speed(cfg), init.current_dir(cfg)
-        self.e = np.zeros(N_E)
         self.e[E.VCN], self.e[E.VCE] = vc * math.cos(beta), vc * math.sin(beta)
         # the current's std: the identification's when it is known (as the MA-INS), else the config's guess
         pc = bc.p0_current_mps if init.current_speed_std_mps is None else init.current_speed_std_mps
-        self.P = np.diag([bc.p0_pos_m**2, bc.p0_pos_m**2, bc.p0_vel_mps**2, bc.p0_vel_mps**2,
-                          bc.heading_error_std_rad**2, bc.accel_bias_std_mps2**2, bc.accel_bias_std_mps2**2,
-                          pc**2, pc**2])
-        self.prm = np.zeros(N_BPRM)
+        self.P[:] = np.diag([bc.p0_pos_m**2, bc.p0_pos_m**2, bc.p0_vel_mps**2, bc.p0_vel_mps**2,
+                             bc.heading_error_std_rad**2, bc.accel_bias_std_mps2**2, bc.accel_bias_std_mps2**2,
+                             pc**2, pc**2])
         self.prm[BPrm.DT] = nav.dt_s
         self.prm[BPrm.MAX_GAP] = nav.max_gap_s
         self.prm[BPrm.R_MODEL] = bc.model_velocity_std_mps**2
@@ -316,33 +464,26 @@ class BaselineStrategy:
         self.prm[BPrm.LAG] = 1.0 if nav.actuator_lag else 0.0
         self.prm[BPrm.SPD_EVERY] = nav.spd_check_every
         self.gps_timeout_s = nav.gps_timeout_s
-        self._row = np.zeros(13)
-        self._F = np.zeros((N_E, N_E))
-        self._T = np.zeros((N_E, N_E))
-        self._L = np.zeros((2, N_E, N_E))
-        self._w = np.zeros((3, N_E))
-        self._idx = BASELINE_HIDX.copy()
-        self._hv = BASELINE_HV.copy()
 
     @property
     def counters(self) -> dict[str, int]:
-        names = ("steps", "rej_imu", "rej_cmd", "model_updates", "gps_used", "gaps", "rej_time", "rej_gps",
-                 "repairs")
-        return {k: int(v) for k, v in zip(names, self.cnt, strict=True)}
+        return {c.name.lower(): int(self.cnt[c]) for c in BCnt}
 
     def step_raw(self, row: np.ndarray) -> int:
-        m = self.model
-        return baseline_step(self.e, self.P, self.ins, self.nu, self.act, self.aux, self.cnt, self.prm, m.params,
-                             m.minv3, m.strip_x, m.strip_w, row, self._F, self._T, self._L, self._w, self._idx,
-                             self._hv)
+        """One input row (``mains.Inp`` columns); returns the FLAG_* bits."""
+        self._row[:] = row
+        return self.step_buffered()
+
+    def step_buffered(self) -> int:
+        """Step on the row already written into ``self._row`` (saves a copy on the online path)."""
+        return baseline_online(self._fbuf, self._ibuf, self._strip_x, self._strip_w)
 
     def step(self, imu: ImuSample, cmd: ActuatorCommand, gps: GpsFix | None) -> NavEstimate:
-        from app.nav.mains import input_row
-
         ne = None
         if gps is not None and self.prm[BPrm.USE_GPS] != 0.0 and gps.fix_quality > 0:
             ne = self.origin.to_ned(gps.lat_deg, gps.lon_deg)
-        fl = self.step_raw(input_row(imu, cmd, ne, self._row))
+        input_row(imu, cmd, ne, self._row)
+        fl = self.step_buffered()
         return self.estimate(imu.t_s, fl)
 
     def estimate(self, t_s: float, flags: int = 0) -> NavEstimate:
@@ -360,12 +501,12 @@ class BaselineStrategy:
             h |= NavHealth.NO_IMU
         if flags & FLAG_REPAIRED:
             h |= NavHealth.COVARIANCE_RESET
-        if not self.aux[0] - self.aux[4] <= self.gps_timeout_s:
+        if not self.aux[BAux.T] - self.aux[BAux.GPS_T] <= self.gps_timeout_s:
             h |= NavHealth.NO_GPS
         return NavEstimate(
             t_s=t_s, strategy=self.name, north_m=north, east_m=east,
             heading_rad=(psi + math.pi) % (2.0 * math.pi) - math.pi,
-            u_mps=float(c * wn + sn * we), v_mps=float(-sn * wn + c * we), r_radps=float(self._row[4]),
+            u_mps=float(c * wn + sn * we), v_mps=float(-sn * wn + c * we), r_radps=float(self._row[Inp.R_GYRO]),
             current_speed_mps=math.hypot(vcn, vce), current_dir_rad=math.atan2(vce, vcn),
             std_north_m=math.sqrt(max(self.P[E.DN, E.DN], 0.0)), std_east_m=math.sqrt(max(self.P[E.DE, E.DE], 0.0)),
             lat_deg=lat, lon_deg=lon, covariance=self.P.copy(), health=h,

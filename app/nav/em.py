@@ -53,7 +53,7 @@ import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numba
 import numpy as np
@@ -155,6 +155,60 @@ class SmootherOutput:
 # compiled kernels (packed symmetric storage: upper triangle row by row, n(n+1)/2 numbers)
 
 
+class _Trans(NamedTuple):
+    """The transitions: ``A_stack[A_index[t]]`` and the offsets ``b`` (per step when ``b_step``)."""
+
+    A_stack: np.ndarray
+    A_index: np.ndarray
+    b: np.ndarray
+    b_step: bool
+
+
+class _Pats(NamedTuple):
+    """Per step its pattern (``pat_index``); per pattern its row count, rows and H (``_Problem``)."""
+
+    pat_index: np.ndarray
+    m_pat: np.ndarray
+    idx_pat: np.ndarray
+    h_pat: np.ndarray
+
+
+class _Whitened(NamedTuple):
+    """Per pattern: ``W = L^-1``, ``W H_o`` and ``log det R_oo`` (``_whitening``)."""
+
+    W: np.ndarray
+    Hw: np.ndarray
+    logdet: np.ndarray
+
+
+class _Track(NamedTuple):
+    """The filter's predicted and filtered means and packed covariances, per step."""
+
+    xp: np.ndarray
+    Pp: np.ndarray
+    xf: np.ndarray
+    Pf: np.ndarray
+
+
+class _Sums(NamedTuple):
+    """The M-step sums the smoother accumulates (``_Stats``; ``Srr``, ``SPpat`` per pattern)."""
+
+    SP0: np.ndarray
+    SL: np.ndarray
+    SP1: np.ndarray
+    See: np.ndarray
+    Srr: np.ndarray
+    SPpat: np.ndarray
+
+
+class _Stored(NamedTuple):
+    """The smoothed means, packed covariances and lag-one covariances, when stored."""
+
+    xs: np.ndarray
+    Ps: np.ndarray
+    Plag: np.ndarray
+
+
 @numba.njit(cache=True, fastmath=True)
 def _unpack(pk: np.ndarray, out: np.ndarray) -> None:
     n = out.shape[0]
@@ -176,19 +230,82 @@ def _pack(m: np.ndarray, pk: np.ndarray) -> None:
             k += 1
 
 
+@numba.njit(cache=True, fastmath=True, inline="always")
+def _em_predict(A, b, bi, Q, x, xn, P, AP):  # pragma: no cover - compiled
+    """``x <- A x + b``, ``P <- Q + A P A^T`` (one triangle, mirrored)."""
+    n = x.shape[0]
+    for i in range(n):
+        s = b[bi, i]
+        for j in range(n):
+            s += A[i, j] * x[j]
+        xn[i] = s
+    for i in range(n):
+        x[i] = xn[i]
+    # loops in axpy order (innermost over contiguous j): they vectorise
+    for i in range(n):
+        for j in range(n):
+            AP[i, j] = 0.0
+        for k in range(n):
+            aik = A[i, k]
+            for j in range(n):
+                AP[i, j] += aik * P[k, j]
+    for i in range(n):
+        for j in range(i, n):
+            s = Q[i, j]
+            for k in range(n):
+                s += AP[i, k] * A[j, k]
+            P[i, j] = s
+            P[j, i] = s
+
+
+@numba.njit(cache=True, fastmath=True, inline="always")
+def _em_update(ll, t, p, pats, wh, zf, x, P, ph, zw):  # pragma: no cover - compiled
+    """The whitened rows of step ``t`` (pattern ``p``) as scalar updates; returns ``ll`` with their
+    log-likelihood added."""
+    n = x.shape[0]
+    mp = pats.m_pat[p]
+    for i in range(mp):
+        s = 0.0
+        for j in range(i + 1):
+            s += wh.W[p, i, j] * zf[t, pats.idx_pat[p, j]]
+        zw[i] = s
+    for r in range(mp):
+        h = wh.Hw[p, r]
+        nu = zw[r]
+        for j in range(n):
+            nu -= h[j] * x[j]
+        s = 1.0
+        for i in range(n):
+            acc = 0.0
+            for j in range(n):
+                acc += P[i, j] * h[j]
+            ph[i] = acc
+            s += h[i] * acc
+        inv = 1.0 / s
+        g = nu * inv
+        for i in range(n):
+            x[i] += ph[i] * g
+        for i in range(n):
+            ci = ph[i] * inv
+            for j in range(i, n):
+                v = P[i, j] - ci * ph[j]
+                P[i, j] = v
+                P[j, i] = v
+        ll -= 0.5 * (_LOG_2PI + math.log(s) + nu * g)
+    return ll - 0.5 * wh.logdet[p]
+
+
 @numba.njit(cache=True, fastmath=True)
-def _filter_kernel(A_stack, A_index, b, b_step, Q, x0, P0, zf, pat_index, m_pat, idx_pat, W_pat,
-                   Hw_pat, logdet_pat, xp, Pp, xf, Pf):  # pragma: no cover - compiled
+def _filter_kernel(tr, pats, wh, Q, x0, P0, zf, trk):  # pragma: no cover - compiled
     """Kalman filter over all steps; stores predicted/filtered means and packed covariances."""
     T = zf.shape[0]
     n = x0.shape[0]
-    m = zf.shape[1]
     x = np.empty(n)
     xn = np.empty(n)
     P = np.empty((n, n))
     AP = np.empty((n, n))
     ph = np.empty(n)
-    zw = np.empty(m)
+    zw = np.empty(zf.shape[1])
     ll = 0.0
     for t in range(T):
         if t == 0:
@@ -197,78 +314,136 @@ def _filter_kernel(A_stack, A_index, b, b_step, Q, x0, P0, zf, pat_index, m_pat,
                 for j in range(n):
                     P[i, j] = P0[i, j]
         else:
-            A = A_stack[A_index[t - 1]]
-            bi = t - 1 if b_step else 0
-            for i in range(n):
-                s = b[bi, i]
-                for j in range(n):
-                    s += A[i, j] * x[j]
-                xn[i] = s
-            for i in range(n):
-                x[i] = xn[i]
-            # loops in axpy order (innermost over contiguous j): they vectorise
-            for i in range(n):
-                for j in range(n):
-                    AP[i, j] = 0.0
-                for k in range(n):
-                    aik = A[i, k]
-                    for j in range(n):
-                        AP[i, j] += aik * P[k, j]
-            for i in range(n):
-                for j in range(i, n):
-                    s = Q[i, j]
-                    for k in range(n):
-                        s += AP[i, k] * A[j, k]
-                    P[i, j] = s
-                    P[j, i] = s
+            _em_predict(tr.A_stack[tr.A_index[t - 1]], tr.b, t - 1 if tr.b_step else 0, Q, x, xn, P, AP)
         for i in range(n):
-            xp[t, i] = x[i]
-        _pack(P, Pp[t])
-        p = pat_index[t]
-        mp = m_pat[p]
-        if mp > 0:
-            for i in range(mp):
-                s = 0.0
-                for j in range(i + 1):
-                    s += W_pat[p, i, j] * zf[t, idx_pat[p, j]]
-                zw[i] = s
-            for r in range(mp):
-                h = Hw_pat[p, r]
-                nu = zw[r]
-                for j in range(n):
-                    nu -= h[j] * x[j]
-                s = 1.0
-                for i in range(n):
-                    acc = 0.0
-                    for j in range(n):
-                        acc += P[i, j] * h[j]
-                    ph[i] = acc
-                    s += h[i] * acc
-                inv = 1.0 / s
-                g = nu * inv
-                for i in range(n):
-                    x[i] += ph[i] * g
-                for i in range(n):
-                    ci = ph[i] * inv
-                    for j in range(i, n):
-                        v = P[i, j] - ci * ph[j]
-                        P[i, j] = v
-                        P[j, i] = v
-                ll -= 0.5 * (_LOG_2PI + math.log(s) + nu * g)
-            ll -= 0.5 * logdet_pat[p]
+            trk.xp[t, i] = x[i]
+        _pack(P, trk.Pp[t])
+        p = pats.pat_index[t]
+        if pats.m_pat[p] > 0:
+            ll = _em_update(ll, t, p, pats, wh, zf, x, P, ph, zw)
         for i in range(n):
-            xf[t, i] = x[i]
-        _pack(P, Pf[t])
+            trk.xf[t, i] = x[i]
+        _pack(P, trk.Pf[t])
     return ll
 
 
+@numba.njit(cache=True, fastmath=True, inline="always")
+def _smoother_gain(A, Pt, L, G, X):  # pragma: no cover - compiled
+    """``G = A P_t|t`` and ``X = P_t+1|t^-1 G = J_t^T`` (the Cholesky of ``P_t+1|t``, given in ``L``, in place);
+    False when ``P_t+1|t`` is not positive definite."""
+    n = Pt.shape[0]
+    for i in range(n):
+        for j in range(n):
+            G[i, j] = 0.0
+        for k in range(n):
+            aik = A[i, k]
+            for j in range(n):
+                G[i, j] += aik * Pt[k, j]
+        for j in range(n):
+            X[i, j] = G[i, j]
+    for j in range(n):
+        s = L[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            return False
+        ljj = math.sqrt(s)
+        L[j, j] = ljj
+        for i in range(j + 1, n):
+            s = L[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / ljj
+    for i in range(n):
+        linv = 1.0 / L[i, i]
+        for k in range(i):
+            lik = L[i, k]
+            for c in range(n):
+                X[i, c] -= lik * X[k, c]
+        for c in range(n):
+            X[i, c] *= linv
+    for i in range(n - 1, -1, -1):
+        linv = 1.0 / L[i, i]
+        for k in range(i + 1, n):
+            lki = L[k, i]
+            for c in range(n):
+                X[i, c] -= lki * X[k, c]
+        for c in range(n):
+            X[i, c] *= linv
+    return True
+
+
+@numba.njit(cache=True, fastmath=True, inline="always")
+def _smoothed(t, trk, X, Pt, xs_next, Ps_next, xs, Ps, d, DX, L):  # pragma: no cover - compiled
+    """``x_t|N = x_t|t + J (x_t+1|N - x_t+1|t)`` and ``P_t|N = P_t|t + J D J^T``, ``D = P_t+1|N - P_t+1|t``;
+    leaves ``D J^T`` in ``L``."""
+    n = Pt.shape[0]
+    for i in range(n):
+        d[i] = xs_next[i] - trk.xp[t + 1, i]
+    for i in range(n):
+        s = trk.xf[t, i]
+        for j in range(n):
+            s += X[j, i] * d[j]
+        xs[i] = s
+    _unpack(trk.Pp[t + 1], DX)
+    for i in range(n):
+        for j in range(n):
+            DX[i, j] = Ps_next[i, j] - DX[i, j]
+    for i in range(n):
+        for j in range(n):
+            L[i, j] = 0.0
+        for k in range(n):
+            dik = DX[i, k]
+            for j in range(n):
+                L[i, j] += dik * X[k, j]  # D J^T; L is free again
+    for i in range(n):
+        for j in range(n):
+            Ps[i, j] = Pt[i, j]
+    for k in range(n):
+        for i in range(n):
+            xki = X[k, i]
+            for j in range(n):
+                Ps[i, j] += xki * L[k, j]
+    for i in range(n):
+        for j in range(i + 1, n):
+            v = 0.5 * (Ps[i, j] + Ps[j, i])
+            Ps[i, j] = v
+            Ps[j, i] = v
+
+
+@numba.njit(cache=True, fastmath=True, inline="always")
+def _accumulate_q(t, tr, sums, store, out, L, G, xs_next, Ps_next, xs, Ps, e):  # pragma: no cover - compiled
+    """The Q sums of transition ``t``: lag one ``P_t+1|N J^T = D J^T + A P_t|t``, ``P_t|N``, ``P_t+1|N``, e e^T."""
+    n = xs.shape[0]
+    k_a = tr.A_index[t]
+    A = tr.A_stack[k_a]
+    sl = sums.SL[k_a]
+    for i in range(n):
+        for j in range(n):
+            s = L[i, j] + G[i, j]
+            sl[i, j] += s
+            if store:
+                out.Plag[t + 1, i, j] = s
+    sp0 = sums.SP0[k_a]
+    bi = t if tr.b_step else 0
+    for i in range(n):
+        s = xs_next[i] - tr.b[bi, i]
+        for j in range(n):
+            s -= A[i, j] * xs[j]
+        e[i] = s
+    for i in range(n):
+        for j in range(n):
+            sp0[i, j] += Ps[i, j]
+            sums.SP1[i, j] += Ps_next[i, j]
+            sums.See[i, j] += e[i] * e[j]
+
+
 @numba.njit(cache=True, fastmath=True)
-def _smoother_kernel(A_stack, A_index, b, b_step, H_stack, h_pat, zf, pat_index, m_pat, idx_pat, xp, Pp, xf,
-                     Pf, SP0, SL, SP1, See, Srr, SPpat, store, xs_out, Ps_out, Plag_out):  # pragma: no cover
+def _smoother_kernel(tr, H_stack, pats, zf, trk, sums, store, out):  # pragma: no cover - compiled
     """RTS smoother with lag-one covariances; accumulates the M-step sums. Returns 0, or 1+t when the
     predicted covariance at t+1 is not positive definite (the caller names the step)."""
     T = zf.shape[0]
-    n = xf.shape[1]
+    n = trk.xf.shape[1]
     xs_next = np.empty(n)
     xs = np.empty(n)
     Ps_next = np.empty((n, n))
@@ -282,115 +457,25 @@ def _smoother_kernel(A_stack, A_index, b, b_step, H_stack, h_pat, zf, pat_index,
     e = np.empty(n)
     r = np.empty(H_stack.shape[1])
     for i in range(n):
-        xs_next[i] = xf[T - 1, i]
-    _unpack(Pf[T - 1], Ps_next)
-    _accumulate_r(T - 1, xs_next, Ps_next, H_stack, h_pat, zf, pat_index, m_pat, idx_pat, Srr, SPpat, r)
+        xs_next[i] = trk.xf[T - 1, i]
+    _unpack(trk.Pf[T - 1], Ps_next)
+    _accumulate_r(T - 1, xs_next, Ps_next, H_stack, pats, zf, sums, r)
     if store:
         for i in range(n):
-            xs_out[T - 1, i] = xs_next[i]
-        _pack(Ps_next, Ps_out[T - 1])
+            out.xs[T - 1, i] = xs_next[i]
+        _pack(Ps_next, out.Ps[T - 1])
     for t in range(T - 2, -1, -1):
-        k_a = A_index[t]
-        A = A_stack[k_a]
-        _unpack(Pf[t], Pt)
-        _unpack(Pp[t + 1], L)
-        # G = A P_t|t; X = P_t+1|t^-1 G = J_t^T (Cholesky of P_t+1|t in place in L)
-        for i in range(n):
-            for j in range(n):
-                G[i, j] = 0.0
-            for k in range(n):
-                aik = A[i, k]
-                for j in range(n):
-                    G[i, j] += aik * Pt[k, j]
-            for j in range(n):
-                X[i, j] = G[i, j]
-        for j in range(n):
-            s = L[j, j]
-            for k in range(j):
-                s -= L[j, k] * L[j, k]
-            if not s > 0.0:
-                return t + 1
-            ljj = math.sqrt(s)
-            L[j, j] = ljj
-            for i in range(j + 1, n):
-                s = L[i, j]
-                for k in range(j):
-                    s -= L[i, k] * L[j, k]
-                L[i, j] = s / ljj
-        for i in range(n):
-            linv = 1.0 / L[i, i]
-            for k in range(i):
-                lik = L[i, k]
-                for c in range(n):
-                    X[i, c] -= lik * X[k, c]
-            for c in range(n):
-                X[i, c] *= linv
-        for i in range(n - 1, -1, -1):
-            linv = 1.0 / L[i, i]
-            for k in range(i + 1, n):
-                lki = L[k, i]
-                for c in range(n):
-                    X[i, c] -= lki * X[k, c]
-            for c in range(n):
-                X[i, c] *= linv
-        # means: x_t|N = x_t|t + J (x_t+1|N - x_t+1|t)
-        for i in range(n):
-            d[i] = xs_next[i] - xp[t + 1, i]
-        for i in range(n):
-            s = xf[t, i]
-            for j in range(n):
-                s += X[j, i] * d[j]
-            xs[i] = s
-        # covariances: P_t|N = P_t|t + J D J^T with D = P_t+1|N - P_t+1|t (unpacked into DX)
-        _unpack(Pp[t + 1], DX)
-        for i in range(n):
-            for j in range(n):
-                DX[i, j] = Ps_next[i, j] - DX[i, j]
-        for i in range(n):
-            for j in range(n):
-                L[i, j] = 0.0
-            for k in range(n):
-                dik = DX[i, k]
-                for j in range(n):
-                    L[i, j] += dik * X[k, j]  # D J^T; L is free again
-        for i in range(n):
-            for j in range(n):
-                Ps[i, j] = Pt[i, j]
-        for k in range(n):
-            for i in range(n):
-                xki = X[k, i]
-                for j in range(n):
-                    Ps[i, j] += xki * L[k, j]
-        for i in range(n):
-            for j in range(i + 1, n):
-                v = 0.5 * (Ps[i, j] + Ps[j, i])
-                Ps[i, j] = v
-                Ps[j, i] = v
-        # lag one: Cov(x_t+1, x_t | N) = P_t+1|N J^T = D J^T + P_t+1|t J^T = D J^T + A P_t|t
-        sl = SL[k_a]
-        for i in range(n):
-            for j in range(n):
-                s = L[i, j] + G[i, j]
-                sl[i, j] += s
-                if store:
-                    Plag_out[t + 1, i, j] = s
-        sp0 = SP0[k_a]
-        bi = t if b_step else 0
-        for i in range(n):
-            s = xs_next[i] - b[bi, i]
-            for j in range(n):
-                s -= A[i, j] * xs[j]
-            e[i] = s
-        for i in range(n):
-            for j in range(n):
-                sp0[i, j] += Ps[i, j]
-                SP1[i, j] += Ps_next[i, j]
-                See[i, j] += e[i] * e[j]
-        _accumulate_r(t, xs, Ps, H_stack, h_pat, zf, pat_index, m_pat, idx_pat, Srr, SPpat, r)
+        _unpack(trk.Pf[t], Pt)
+        _unpack(trk.Pp[t + 1], L)
+        if not _smoother_gain(tr.A_stack[tr.A_index[t]], Pt, L, G, X):
+            return t + 1
+        _smoothed(t, trk, X, Pt, xs_next, Ps_next, xs, Ps, d, DX, L)
+        _accumulate_q(t, tr, sums, store, out, L, G, xs_next, Ps_next, xs, Ps, e)
+        _accumulate_r(t, xs, Ps, H_stack, pats, zf, sums, r)
         if store:
             for i in range(n):
-                xs_out[t, i] = xs[i]
-            _pack(Ps, Ps_out[t])
+                out.xs[t, i] = xs[i]
+            _pack(Ps, out.Ps[t])
         for i in range(n):
             xs_next[i] = xs[i]
             for j in range(n):
@@ -399,24 +484,24 @@ def _smoother_kernel(A_stack, A_index, b, b_step, H_stack, h_pat, zf, pat_index,
 
 
 @numba.njit(cache=True, fastmath=True)
-def _accumulate_r(t, xs, Ps, H_stack, h_pat, zf, pat_index, m_pat, idx_pat, Srr, SPpat, r):  # pragma: no cover
-    p = pat_index[t]
-    mp = m_pat[p]
+def _accumulate_r(t, xs, Ps, H_stack, pats, zf, sums, r):  # pragma: no cover - compiled
+    p = pats.pat_index[t]
+    mp = pats.m_pat[p]
     if mp == 0:
         return
     n = xs.shape[0]
-    H = H_stack[h_pat[p]]
+    H = H_stack[pats.h_pat[p]]
     for i in range(mp):
-        row = idx_pat[p, i]
+        row = pats.idx_pat[p, i]
         s = zf[t, row]
         for j in range(n):
             s -= H[row, j] * xs[j]
         r[i] = s
-    srr = Srr[p]
+    srr = sums.Srr[p]
     for i in range(mp):
         for j in range(mp):
             srr[i, j] += r[i] * r[j]
-    sp = SPpat[p]
+    sp = sums.SPpat[p]
     for i in range(n):
         for j in range(n):
             sp[i, j] += Ps[i, j]
@@ -611,10 +696,18 @@ def _workspace(pb: _Problem) -> _Workspace:
                       Pf=np.empty((pb.T, npk)))
 
 
+def _trans(pb: _Problem) -> _Trans:
+    return _Trans(pb.A_stack, pb.A_index, pb.b, bool(pb.b_step))
+
+
+def _pats(pb: _Problem) -> _Pats:
+    return _Pats(pb.pat_index, pb.m_pat, pb.idx_pat, pb.h_pat)
+
+
 def _run_filter(pb: _Problem, ws: _Workspace, Q: np.ndarray, R: np.ndarray) -> float:
     W, Hw, logdet = _whitening(pb, R)
-    ll = _filter_kernel(pb.A_stack, pb.A_index, pb.b, pb.b_step, np.ascontiguousarray(Q), pb.x0, pb.P0, pb.zf,
-                        pb.pat_index, pb.m_pat, pb.idx_pat, W, Hw, logdet, ws.xp, ws.Pp, ws.xf, ws.Pf)
+    ll = _filter_kernel(_trans(pb), _pats(pb), _Whitened(W, Hw, logdet), np.ascontiguousarray(Q), pb.x0, pb.P0,
+                        pb.zf, _Track(ws.xp, ws.Pp, ws.xf, ws.Pf))
     if not math.isfinite(ll):
         raise EmError("log-likelihood is not finite: the filter broke down (check Q, R, P0 and the data scale)")
     return float(ll)
@@ -648,9 +741,8 @@ def _run_smoother(pb: _Problem, ws: _Workspace, store: bool = False
         xs_out = np.empty((1, n))
         Ps_out = np.empty((1, n * (n + 1) // 2))
         Plag_out = np.empty((1, n, n))
-    bad = _smoother_kernel(pb.A_stack, pb.A_index, pb.b, pb.b_step, pb.H_stack, pb.h_pat, pb.zf, pb.pat_index,
-                           pb.m_pat, pb.idx_pat, ws.xp, ws.Pp, ws.xf, ws.Pf, SP0, SL, SP1, See, Srr, SPpat, store,
-                           xs_out, Ps_out, Plag_out)
+    bad = _smoother_kernel(_trans(pb), pb.H_stack, _pats(pb), pb.zf, _Track(ws.xp, ws.Pp, ws.xf, ws.Pf),
+                           _Sums(SP0, SL, SP1, See, Srr, SPpat), store, _Stored(xs_out, Ps_out, Plag_out))
     if bad:
         raise EmError(f"predicted covariance P_t|t-1 at step {bad} is not positive definite: "
                       "the smoother cannot invert it (Q too small for an unobserved state, or P0 singular)")

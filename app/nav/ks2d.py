@@ -108,6 +108,10 @@ def ks2d_statistic_brute(a: Any, b: Any) -> float:
     return d
 
 
+# columns of the (N, 2) one-axis y counts ``ny_le``/``ny_lt``: one per sample
+SAMPLE_1, SAMPLE_2 = 0, 1
+
+
 @numba.njit(cache=True)
 def _fenwick_add(tree: np.ndarray, i: int) -> None:
     m = tree.shape[0] - 1
@@ -171,9 +175,9 @@ def _sweep_d(x: np.ndarray, lab: np.ndarray, order: np.ndarray, ins: np.ndarray,
             b2 = _fenwick_prefix(t2, k_lt[p])
             q3_1, q3_2 = a1, a2
             q2_1, q2_2 = nx1 - b1, nx2 - b2
-            q4_1, q4_2 = ny_le[p, 0] - c_lt1[k], ny_le[p, 1] - c_lt2[k]
-            q1_1 = n1 - nx_lt1 - ny_lt[p, 0] + e_lt1[k]
-            q1_2 = n2 - nx_lt2 - ny_lt[p, 1] + e_lt2[k]
+            q4_1, q4_2 = ny_le[p, SAMPLE_1] - c_lt1[k], ny_le[p, SAMPLE_2] - c_lt2[k]
+            q1_1 = n1 - nx_lt1 - ny_lt[p, SAMPLE_1] + e_lt1[k]
+            q1_2 = n2 - nx_lt2 - ny_lt[p, SAMPLE_2] + e_lt2[k]
             for f in (abs(q1_1 / n1 - q1_2 / n2), abs(q2_1 / n1 - q2_2 / n2),
                       abs(q3_1 / n1 - q3_2 / n2), abs(q4_1 / n1 - q4_2 / n2)):
                 if f > d:

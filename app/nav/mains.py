@@ -74,6 +74,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -81,9 +82,21 @@ import numpy as np
 from app.config import Config
 from app.nav.base import StrategyInit
 from app.nav.ins import INS_GAP, INS_OK, INS_REJECTED, INS_SIZE, InsIdx, ins_reset, ins_step, new_ins_state
-from app.nav.kfcore import is_spd, predict, spd_repair, update_block_correlated, update_scalar_joseph, wrap_pi
-from app.nav.model3dof import P3, actuator_step, pack3
-from app.nav.vdnm import N_U, N_Z, DiscreteVdnm, Meas, Vdnm
+from app.nav.kfcore import (
+    W1,
+    Bz,
+    Mdl,
+    Wb,
+    Ws,
+    is_spd,
+    predict,
+    spd_repair,
+    update_block_correlated,
+    update_scalar_joseph,
+    wrap_pi,
+)
+from app.nav.model3dof import P3, Act, actuator_step, pack3
+from app.nav.vdnm import N_U, N_Z, Ctl, DiscreteVdnm, Meas, Vdnm
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import NAV_STATE_DIM, ActuatorCommand, GpsFix, ImuSample, NavEstimate, NavHealth, NavState
 
@@ -192,23 +205,92 @@ FLAG_GPS = 8
 FLAG_GAP = 16
 FLAG_IMU_REJECTED = 32
 
-BLOCK_ROWS = (0, 1, 3, 4)  # u_ins, v_ins, x_ins, y_ins: the INS rows, correlated with the prior under feedback
-_GSTATE = np.array([S.U, S.V, S.X, S.Y], dtype=np.int64)  # what the fed-back INS rows measure
+
+class Blk(IntEnum):
+    """Rows of the fed-back INS block (``D``'s rows, ``bz``'s columns): what each measures is ``_GSTATE``."""
+
+    U = 0
+    V = 1
+    X = 2
+    Y = 3
+
+
+class Mat(IntEnum):
+    """Layers of the matrix work ``W2`` (3, n, n)."""
+
+    T = 0  # kfcore's product scratch
+    P_PREV = 1  # the previous posterior (the correlated block's P_prev)
+    CHOL = 2  # Cholesky scratch of the definiteness test
+
+
+class GpsRow(IntEnum):
+    """Rows of the GPS update (``gps_idx``/``gps_hv``); its innovations follow z's in ``innov``."""
+
+    N = 0
+    E = 1
+
+
+WHITE = len(W1)  # w1's row after kfcore's: the block's whitened innovations (its NIS)
+N_INNOV = N_Z + len(GpsRow)
+BLOCK_ROWS = (Meas.U_INS, Meas.V_INS, Meas.X_INS, Meas.Y_INS)  # per Blk: the z rows correlated under feedback
+SCALAR_ROWS = (Meas.R_GYRO, Meas.PSI_AHRS)  # the rows updated one by one under feedback
+_GSTATE = np.array([S.U, S.V, S.X, S.Y], dtype=np.int64)  # what the fed-back INS rows measure, per Blk
+N_GIDX, N_GHV = 3, 2  # a fix row's state indices with their count, and its values (kfcore's sparse rows)
 _GPS_IDX = np.array([[S.X, 0, 1], [S.Y, 0, 1]], dtype=np.int64)
 _GPS_HV = np.array([[1.0, 0.0], [1.0, 0.0]])
 _GPS_IDX_BIAS = np.array([[S.X, BGN, 2], [S.Y, BGE, 2]], dtype=np.int64)  # the fix: position plus GPS error
 _GPS_HV_BIAS = np.array([[1.0, 1.0], [1.0, 1.0]])
 
 
+class KfState(NamedTuple):
+    """What the compiled step carries from sample to sample (views of the filter's buffers)."""
+
+    x: np.ndarray
+    P: np.ndarray
+    ins: np.ndarray  # InsIdx
+    aux: np.ndarray  # Aux
+    cnt: np.ndarray  # Cnt
+    prm: np.ndarray  # Prm
+    p3: np.ndarray  # P3: the 3-DOF parameters (actuator lags, surge force)
+
+
+class KfWork(NamedTuple):
+    """The compiled step's outputs and work arrays (no allocation, no views per step)."""
+
+    zbuf: np.ndarray  # z (Meas), NaN when none
+    innov: np.ndarray  # innovations: z's (Meas), then the fix's (N_Z + GpsRow)
+    svar: np.ndarray  # their variances
+    w1: np.ndarray  # kfcore's rows (W1), then WHITE
+    u: np.ndarray  # Ctl: the input of the last prediction
+    act: np.ndarray  # Act: the actuator model's rudder and shaft speed
+    W2: np.ndarray  # Mat
+    wb: np.ndarray  # kfcore.Wb of the correlated block
+    ws: np.ndarray  # kfcore.Ws
+    bz: np.ndarray  # kfcore.Bz
+    D: np.ndarray  # per Blk: how the fed-back INS rows depend on the previous estimate
+    gstate: np.ndarray  # per Blk: the state it measures
+    gps_idx: np.ndarray  # the fix's rows (GpsRow; kfcore's sparse-row layout)
+    gps_hv: np.ndarray
+
+
+class KfModel(NamedTuple):
+    """The linear model in force: kfcore's ``M``, the z rows ``hidx``/``hv``, the operating point's heading."""
+
+    M: np.ndarray
+    hidx: np.ndarray
+    hv: np.ndarray
+    psi0: float
+
+
 class Work:
     """Work arrays of the compiled step (no allocation, no views per step); views of a filter's buffer."""
 
     def __init__(self, views: dict[str, np.ndarray] | None = None) -> None:
-        v = views if views is not None else _views(np.zeros(_FO["_size"]), _F_LAYOUT, _FO)
-        self.w1 = v["w1"]  # kfcore rows 0-2; row 3: NIS whitening
+        v = views if views is not None else layout_views(np.zeros(_FO["_size"]), _F_LAYOUT, _FO)
+        self.w1 = v["w1"]  # kfcore rows (W1); WHITE: NIS whitening
         self.u = v["u"]
         self.act = v["act"]  # actuator model: rudder, shaft speed
-        self.W2 = v["W2"]  # T, P_prev, Cholesky scratch
+        self.W2 = v["W2"]  # T, P_prev, Cholesky scratch (Mat)
         self.wb = v["wb"]  # C^T, K^T, (P_prev D^T)^T, (K S)^T of the correlated block
         self.ws = v["ws"]  # S and its Cholesky factor
         self.bz = v["bz"]  # z, innovation, variance, increment variance
@@ -221,14 +303,17 @@ class Work:
 # thirty arrays is what makes the online step cheap.
 _F_LAYOUT: tuple[tuple[str, tuple[int, ...]], ...] = (
     ("x", (N_XA,)), ("P", (N_XA, N_XA)), ("ins", (INS_SIZE,)), ("aux", (N_AUX,)), ("prm", (N_PRM,)),
-    ("p3", (len(P3),)), ("zbuf", (N_Z,)), ("innov", (N_Z + 2,)), ("svar", (N_Z + 2,)), ("w1", (4, N_XA)),
-    ("u", (N_U,)), ("act", (2,)), ("W2", (3, N_XA, N_XA)), ("wb", (4, 4, N_XA)), ("ws", (2, 4, 4)),
-    ("bz", (4, 4)), ("D", (4, N_XA)), ("ghv", (2, 2)), ("row", (1, N_INP)),
+    ("p3", (len(P3),)), ("zbuf", (N_Z,)), ("innov", (N_INNOV,)), ("svar", (N_INNOV,)), ("w1", (WHITE + 1, N_XA)),
+    ("u", (N_U,)), ("act", (len(Act),)), ("W2", (len(Mat), N_XA, N_XA)), ("wb", (len(Wb), len(Blk), N_XA)),
+    ("ws", (len(Ws), len(Blk), len(Blk))), ("bz", (len(Bz), len(Blk))), ("D", (len(Blk), N_XA)),
+    ("ghv", (len(GpsRow), N_GHV)), ("row", (1, N_INP)),
 )
-_I_LAYOUT: tuple[tuple[str, tuple[int, ...]], ...] = (("cnt", (N_CNT,)), ("gstate", (4,)), ("gidx", (2, 3)))
+_I_LAYOUT: tuple[tuple[str, tuple[int, ...]], ...] = (("cnt", (N_CNT,)), ("gstate", (len(Blk),)),
+                                                       ("gidx", (len(GpsRow), N_GIDX)))
 
 
-def _offsets(layout: tuple[tuple[str, tuple[int, ...]], ...]) -> dict[str, int]:
+def layout_offsets(layout: tuple[tuple[str, tuple[int, ...]], ...]) -> dict[str, int]:
+    """Each array's offset in a buffer holding ``layout``'s arrays one after the other; ``_size`` the total."""
     out, off = {}, 0
     for name, shape in layout:
         out[name] = off
@@ -237,32 +322,113 @@ def _offsets(layout: tuple[tuple[str, tuple[int, ...]], ...]) -> dict[str, int]:
     return out
 
 
-_FO = _offsets(_F_LAYOUT)
-_IO = _offsets(_I_LAYOUT)
+_FO = layout_offsets(_F_LAYOUT)
+_IO = layout_offsets(_I_LAYOUT)
 O_X, O_P, O_INS, O_AUX, O_PRM, O_P3 = _FO["x"], _FO["P"], _FO["ins"], _FO["aux"], _FO["prm"], _FO["p3"]
 O_ZBUF, O_INNOV, O_SVAR, O_W1, O_U, O_ACT = _FO["zbuf"], _FO["innov"], _FO["svar"], _FO["w1"], _FO["u"], _FO["act"]
 O_W2, O_WB, O_WS, O_BZ, O_D, O_GHV, O_ROW = (_FO["W2"], _FO["wb"], _FO["ws"], _FO["bz"], _FO["D"], _FO["ghv"],
                                             _FO["row"])
 O_CNT, O_GSTATE, O_GIDX = _IO["cnt"], _IO["gstate"], _IO["gidx"]
 N_P3 = len(P3)
+N_W1, N_ACT, N_MAT, N_WB, N_WS, N_BZ, N_BLK, N_GPS = (WHITE + 1, len(Act), len(Mat), len(Wb), len(Ws), len(Bz),
+                                                      len(Blk), len(GpsRow))
 
 
-def _views(buf: np.ndarray, layout: tuple[tuple[str, tuple[int, ...]], ...], off: dict[str, int]
+def layout_views(buf: np.ndarray, layout: tuple[tuple[str, tuple[int, ...]], ...], off: dict[str, int]
            ) -> dict[str, np.ndarray]:
+    """Numpy views of ``buf`` per ``layout`` (the arrays the compiled entry points carve alike)."""
     return {name: buf[off[name]:off[name] + int(np.prod(shape))].reshape(shape) for name, shape in layout}
 
 
-@numba.njit(cache=True)
-def kf_update(x: np.ndarray, P: np.ndarray, M: np.ndarray, hidx: np.ndarray, hv: np.ndarray, z: np.ndarray,
-              prm: np.ndarray, block_ok: bool, psi_prev: float, psi_now: float, dt: float, innov: np.ndarray,
-              svar: np.ndarray, w1: np.ndarray, W2: np.ndarray, wb: np.ndarray, ws: np.ndarray, bz: np.ndarray,
-              D: np.ndarray, gstate: np.ndarray) -> tuple[float, int]:
-    """The z update; returns (NIS, status) with status 0 done, 1 INS rows skipped, 2 INS block refused.
+@numba.njit(cache=True, inline="always")
+def _carve(fb: np.ndarray, ib: np.ndarray) -> tuple[KfState, KfWork]:
+    """The compiled step's state and work as views of the two buffers (``_F_LAYOUT``, ``_I_LAYOUT``)."""
+    n = int(fb[O_PRM + Prm.NX])
+    st = KfState(fb[O_X:O_X + n], fb[O_P:O_P + n * n].reshape((n, n)), fb[O_INS:O_INS + INS_SIZE],
+                 fb[O_AUX:O_AUX + N_AUX], ib[O_CNT:O_CNT + N_CNT], fb[O_PRM:O_PRM + N_PRM], fb[O_P3:O_P3 + N_P3])
+    wk = KfWork(fb[O_ZBUF:O_ZBUF + N_Z], fb[O_INNOV:O_INNOV + N_INNOV], fb[O_SVAR:O_SVAR + N_INNOV],
+                fb[O_W1:O_W1 + N_W1 * n].reshape((N_W1, n)), fb[O_U:O_U + N_U], fb[O_ACT:O_ACT + N_ACT],
+                fb[O_W2:O_W2 + N_MAT * n * n].reshape((N_MAT, n, n)),
+                fb[O_WB:O_WB + N_WB * N_BLK * n].reshape((N_WB, N_BLK, n)),
+                fb[O_WS:O_WS + N_WS * N_BLK * N_BLK].reshape((N_WS, N_BLK, N_BLK)),
+                fb[O_BZ:O_BZ + N_BZ * N_BLK].reshape((N_BZ, N_BLK)), fb[O_D:O_D + N_BLK * n].reshape((N_BLK, n)),
+                ib[O_GSTATE:O_GSTATE + N_BLK], ib[O_GIDX:O_GIDX + N_GPS * N_GIDX].reshape((N_GPS, N_GIDX)),
+                fb[O_GHV:O_GHV + N_GPS * N_GHV].reshape((N_GPS, N_GHV)))
+    return st, wk
+
+
+@numba.njit(cache=True, inline="always")
+def _block_d(D: np.ndarray, n: int, beta: float, psi_prev: float, psi_now: float, dt: float) -> None:
+    """``D`` of the fed-back INS rows (``kf_update``'s docstring)."""
+    cd, sd = math.cos(psi_now - psi_prev), math.sin(psi_now - psi_prev)
+    cp, sp = math.cos(psi_prev), math.sin(psi_prev)
+    for a in range(N_BLK):
+        for j in range(n):
+            D[a, j] = 0.0
+    D[Blk.U, S.U] = cd
+    D[Blk.U, S.V] = sd
+    D[Blk.V, S.U] = -sd
+    D[Blk.V, S.V] = cd
+    D[Blk.X, S.X] = 1.0
+    D[Blk.X, S.U] = dt * cp
+    D[Blk.X, S.V] = -dt * sp
+    cb, sb = math.cos(beta), math.sin(beta)
+    D[Blk.X, S.VC] = dt * cb
+    D[Blk.Y, S.Y] = 1.0
+    D[Blk.Y, S.U] = dt * sp
+    D[Blk.Y, S.V] = dt * cp
+    D[Blk.Y, S.VC] = dt * sb
+    if n > VCX:  # the current across beta_c (an error state)
+        D[Blk.X, VCX] = -dt * sb
+        D[Blk.Y, VCX] = dt * cb
+
+
+@numba.njit(cache=True, inline="always")
+def _scalar_row(x: np.ndarray, P: np.ndarray, hidx: np.ndarray, hv: np.ndarray, z: np.ndarray, prm: np.ndarray,
+                w1: np.ndarray, innov: np.ndarray, svar: np.ndarray, row: int) -> float:
+    """One z row as a scalar Joseph update (the heading's residual wrapped); returns its NIS term."""
+    y, s = update_scalar_joseph(x, P, hidx, hv, row, z[row], prm[Prm.R0 + row], row == Meas.PSI_AHRS, w1)
+    innov[row] = y
+    svar[row] = s
+    return y * y / s
+
+
+@numba.njit(cache=True, inline="always")
+def _block_rows(x: np.ndarray, P: np.ndarray, prm: np.ndarray, M: np.ndarray, zbuf: np.ndarray, w1: np.ndarray,
+                innov: np.ndarray, svar: np.ndarray, wk: KfWork, psi_prev: float, psi_now: float, dt: float
+                ) -> tuple[float, bool]:
+    """The four fed-back INS rows as one update correlated with the prior; (NIS, done)."""
+    bz, ws, wb, D, W2, gstate = wk.bz, wk.ws, wk.wb, wk.D, wk.W2, wk.gstate
+    for a in range(N_BLK):
+        bz[Bz.Z, a] = zbuf[BLOCK_ROWS[a]]
+        bz[Bz.REPS, a] = prm[Prm.RD0 + a]
+    _block_d(D, x.shape[0], prm[Prm.BETA_C], psi_prev, psi_now, dt)
+    # Known limit: these position rows hold no column on psi, so b_psi is hardly observable (docs/notes.md,
+    # 'The MA-INS').
+    if not update_block_correlated(x, P, W2[Mat.P_PREV], M, gstate, D, bz, wb, ws):
+        return 0.0, False
+    nis = 0.0
+    for a in range(N_BLK):
+        t = bz[Bz.INNOV, a]
+        for b in range(a):
+            t -= ws[Ws.CHOL, a, b] * w1[WHITE, b]
+        w1[WHITE, a] = t / ws[Ws.CHOL, a, a]
+        nis += w1[WHITE, a] ** 2
+        innov[BLOCK_ROWS[a]] = bz[Bz.INNOV, a]
+        svar[BLOCK_ROWS[a]] = bz[Bz.VAR, a]
+    return nis, True
+
+
+@numba.njit(cache=True, inline="always")
+def kf_update(st: KfState, wk: KfWork, lin: KfModel, block_ok: bool, psi_prev: float, psi_now: float,
+              dt: float) -> tuple[float, int]:
+    """The z update (``wk.zbuf``); returns (NIS, status) with status 0 done, 1 INS rows skipped, 2 INS block
+    refused.
 
     Without feedback: six scalar Joseph updates (the paper's update as written). With feedback: the four INS rows
     ``[u_ins, v_ins, x_ins, y_ins]`` (``G`` = rows u, v, x, y of the identity: the fed-back INS carries the
     water-relative velocity, see ``feedback_reset``) as one update correlated with the prior
-    (``P_prev = W2[1]`` is the previous posterior, the prior is in ``P``; skipped when ``block_ok`` is
+    (``P_prev = W2[Mat.P_PREV]`` is the previous posterior, the prior is in ``P``; skipped when ``block_ok`` is
     False), then the gyro and AHRS rows as scalars.
 
     The INS was reset to ``[u, v]_{k-1}`` through the heading ``psi_prev`` and its position drifts with
@@ -271,64 +437,21 @@ def kf_update(x: np.ndarray, P: np.ndarray, M: np.ndarray, hidx: np.ndarray, hv:
     ``[x, y] = [x, y]_{k-1} + dt (R(psi_prev) [u, v]_{k-1} + V_c,{k-1} [cos beta_c, sin beta_c]) + d_xy``:
     that is ``D``.
     """
+    x, P, prm, hidx, hv, z, w1, innov, svar = st.x, st.P, st.prm, lin.hidx, lin.hv, wk.zbuf, wk.w1, wk.innov, wk.svar
     nis = 0.0
     status = 0
-    if prm[12] == 0.0:
+    if prm[Prm.FEEDBACK] == 0.0:
         for row in range(N_Z):
-            y, s = update_scalar_joseph(x, P, hidx, hv, row, z[row], prm[row], row == 5, w1)
-            innov[row] = y
-            svar[row] = s
-            nis += y * y / s
+            nis += _scalar_row(x, P, hidx, hv, z, prm, w1, innov, svar, row)
         return nis, status
     if block_ok:
-        n = x.shape[0]
-        for a in range(4):
-            bz[0, a] = z[BLOCK_ROWS[a]]
-            bz[3, a] = prm[17 + a]
-        cd, sd = math.cos(psi_now - psi_prev), math.sin(psi_now - psi_prev)
-        cp, sp = math.cos(psi_prev), math.sin(psi_prev)
-        beta = prm[15]
-        for a in range(4):
-            for j in range(n):
-                D[a, j] = 0.0
-        D[0, S.U] = cd
-        D[0, S.V] = sd
-        D[1, S.U] = -sd
-        D[1, S.V] = cd
-        D[2, S.X] = 1.0
-        D[2, S.U] = dt * cp
-        D[2, S.V] = -dt * sp
-        cb, sb = math.cos(beta), math.sin(beta)
-        D[2, S.VC] = dt * cb
-        D[3, S.Y] = 1.0
-        D[3, S.U] = dt * sp
-        D[3, S.V] = dt * cp
-        D[3, S.VC] = dt * sb
-        if n > VCX:  # the current across beta_c (an error state)
-            D[2, VCX] = -dt * sb
-            D[3, VCX] = dt * cb
-        # Known limit: these position rows turn [u, v] by the INS's heading, the AHRS's, with no column on
-        # psi, so they tell the filter the AHRS's heading is the true one and b_psi is hardly observable (on
-        # S4 the AHRS's slow heading error reads as current). The alternative, with the figures that kept it
-        # out: docs/notes.md, 'The MA-INS'.
-        if update_block_correlated(x, P, W2[1], M, gstate, D, bz, wb, ws):
-            for a in range(4):
-                t = bz[1, a]
-                for b in range(a):
-                    t -= ws[1, a, b] * w1[3, b]
-                w1[3, a] = t / ws[1, a, a]
-                nis += w1[3, a] ** 2
-                innov[BLOCK_ROWS[a]] = bz[1, a]
-                svar[BLOCK_ROWS[a]] = bz[2, a]
-        else:
+        nis, done = _block_rows(x, P, prm, lin.M, z, w1, innov, svar, wk, psi_prev, psi_now, dt)
+        if not done:
             status = 2
     else:
         status = 1
-    for row in (2, 5):
-        y, s = update_scalar_joseph(x, P, hidx, hv, row, z[row], prm[row], row == 5, w1)
-        innov[row] = y
-        svar[row] = s
-        nis += y * y / s
+    for row in SCALAR_ROWS:
+        nis += _scalar_row(x, P, hidx, hv, z, prm, w1, innov, svar, row)
     return nis, status
 
 
@@ -348,18 +471,15 @@ def feedback_reset(x: np.ndarray, ins: np.ndarray) -> None:
 
 
 @numba.njit(cache=True)
-def kf_step_matrices(x: np.ndarray, P: np.ndarray, M: np.ndarray, hidx: np.ndarray, hv: np.ndarray, u: np.ndarray,
-                     z: np.ndarray, prm: np.ndarray, psi_prev: float, psi_now: float, dt: float,
-                     innov: np.ndarray, svar: np.ndarray, w1: np.ndarray, W2: np.ndarray, wb: np.ndarray,
-                     ws: np.ndarray, bz: np.ndarray, D: np.ndarray, gstate: np.ndarray) -> float:
+def kf_step_matrices(st: KfState, wk: KfWork, lin: KfModel, psi_prev: float, psi_now: float, dt: float) -> float:
     """One prediction and one z update on given matrices (the step ``mains_step`` runs, without the INS)."""
+    x, P, W2 = st.x, st.P, wk.W2
     n = x.shape[0]
     for i in range(n):
         for j in range(n):
-            W2[1, i, j] = P[i, j]
-    predict(x, P, M, u, w1, W2[0])
-    nis, _ = kf_update(x, P, M, hidx, hv, z, prm, True, psi_prev, psi_now, dt, innov, svar, w1, W2, wb, ws, bz,
-                       D, gstate)
+            W2[Mat.P_PREV, i, j] = P[i, j]
+    predict(x, P, lin.M, wk.u, wk.w1, W2[Mat.T])
+    nis, _ = kf_update(st, wk, lin, True, psi_prev, psi_now, dt)
     return nis
 
 
@@ -383,146 +503,184 @@ def off_operating_point(x: np.ndarray, P: np.ndarray, M: np.ndarray, p3: np.ndar
     local slope; and once ``|u - u0|`` passes ``GATE_U`` the sway-yaw rows' process noise is inflated
     (their ``N(u0)`` and rudder gain no longer hold)."""
     m_u = p3[P3.M] - p3[P3.XUDOT]
-    a_lin = prm[24] + prm[25] * (u_prev - prm[22]) + prm[26] * (n_rpm - prm[23])
+    a_lin = prm[Prm.SC] + prm[Prm.SA] * (u_prev - prm[Prm.U0]) + prm[Prm.SB] * (n_rpm - prm[Prm.N0])
     a_nl = surge_force_n(u_prev, n_rpm, p3) / m_u
     x[S.U] += dT * (a_nl - a_lin)
     h = 1e-4
     slope = (surge_force_n(u_prev + h, n_rpm, p3) - surge_force_n(u_prev - h, n_rpm, p3)) / (2.0 * h * m_u)
-    f = 1.0 + dT * (slope - prm[25])
+    f = 1.0 + dT * (slope - prm[Prm.SA])
     n = x.shape[0]
     for j in range(n):
         P[S.U, j] *= f
     for i in range(n):
         P[i, S.U] *= f
-    if abs(x[S.U] - prm[22]) > prm[27]:
-        k = prm[28] - 1.0
-        P[S.V, S.V] += k * M[2, S.V, S.V]
-        P[S.R, S.R] += k * M[2, S.R, S.R]
+    if abs(x[S.U] - prm[Prm.U0]) > prm[Prm.GATE_U]:
+        k = prm[Prm.Q_OFF] - 1.0
+        P[S.V, S.V] += k * M[Mdl.Q, S.V, S.V]
+        P[S.R, S.R] += k * M[Mdl.Q, S.R, S.R]
+
+
+@numba.njit(cache=True, inline="always")
+def _imu_finite(inputs: np.ndarray, k: int) -> bool:
+    return (math.isfinite(inputs[k, Inp.T]) and math.isfinite(inputs[k, Inp.ROLL])
+            and math.isfinite(inputs[k, Inp.PITCH]) and math.isfinite(inputs[k, Inp.HEADING])
+            and math.isfinite(inputs[k, Inp.R_GYRO]) and math.isfinite(inputs[k, Inp.FX])
+            and math.isfinite(inputs[k, Inp.FY]) and math.isfinite(inputs[k, Inp.FZ]))
+
+
+@numba.njit(cache=True, inline="always")
+def _z_rows(zbuf: np.ndarray, ins: np.ndarray, inputs: np.ndarray, k: int) -> None:
+    """Step 3's z: the INS's rows, the gyro and the AHRS heading."""
+    zbuf[Meas.U_INS] = ins[InsIdx.U]
+    zbuf[Meas.V_INS] = ins[InsIdx.V]
+    zbuf[Meas.R_GYRO] = inputs[k, Inp.R_GYRO]
+    zbuf[Meas.X_INS] = ins[InsIdx.N]
+    zbuf[Meas.Y_INS] = ins[InsIdx.E]
+    zbuf[Meas.PSI_AHRS] = inputs[k, Inp.HEADING]
+
+
+@numba.njit(cache=True, inline="always")
+def _predictions(x: np.ndarray, P: np.ndarray, aux: np.ndarray, prm: np.ndarray, p3: np.ndarray, u: np.ndarray,
+                 act: np.ndarray, w1: np.ndarray, T: np.ndarray, M: np.ndarray, nstep: int) -> None:
+    """Step 1's ``nstep`` predictions, each driven by the command through the actuator model (``LAG``)."""
+    dT = prm[Prm.DT]
+    for _ in range(nstep):
+        if prm[Prm.LAG] != 0.0:
+            actuator_step(act, aux[Aux.CMD_D], aux[Aux.CMD_N], p3, dT)
+            u[Ctl.N_RPM] = act[Act.RPM]
+            u[Ctl.DELTA] = act[Act.RUDDER]
+        else:
+            u[Ctl.N_RPM] = aux[Aux.CMD_N]
+            u[Ctl.DELTA] = aux[Aux.CMD_D]
+        u_prev = x[S.U]
+        predict(x, P, M, u, w1, T)
+        if prm[Prm.SURGE_NL] != 0.0:
+            off_operating_point(x, P, M, p3, prm, u_prev, u[Ctl.N_RPM], dT)
+    aux[Aux.U_N] = u[Ctl.N_RPM]
+    aux[Aux.U_D] = u[Ctl.DELTA]
+
+
+@numba.njit(cache=True, inline="always")
+def _interval(P: np.ndarray, aux: np.ndarray, cnt: np.ndarray, prm: np.ndarray, W2: np.ndarray,
+              t: float) -> tuple[int, float, int]:
+    """The prediction steps since the previous sample: (nstep, dt, FLAG_GAP or 0); nstep -1 when the time
+    does not advance (counted). The previous posterior is kept for the correlated block."""
+    if aux[Aux.INIT] == 0.0:
+        aux[Aux.INIT] = 1.0
+        return 0, 0.0, 0
+    dT = prm[Prm.DT]
+    dt = t - aux[Aux.T]
+    if not dt > 0.0:
+        cnt[Cnt.REJ_TIME] += 1
+        return -1, dt, 0
+    nstep = int(dt / dT + 0.5)
+    nmax = max(1, int(prm[Prm.MAX_GAP] / dT + 0.5))
+    gap = 0
+    if nstep < 1:
+        nstep = 1
+    if nstep > nmax:
+        nstep = nmax
+        cnt[Cnt.GAPS] += 1
+        gap = FLAG_GAP
+    n = P.shape[0]
+    for i in range(n):
+        for j in range(n):
+            W2[Mat.P_PREV, i, j] = P[i, j]
+    return nstep, dt, gap
+
+
+@numba.njit(cache=True, inline="always")
+def _gps_update(x: np.ndarray, P: np.ndarray, aux: np.ndarray, cnt: np.ndarray, prm: np.ndarray, wk: KfWork,
+                inputs: np.ndarray, k: int) -> int:
+    """Step 3's fix, when one came with the row: FLAG_GPS, FLAG_REJECTED (not finite) or 0."""
+    if not (inputs[k, Inp.GPS_VALID] != 0.0 and prm[Prm.USE_GPS] != 0.0):
+        return 0
+    gn, ge = inputs[k, Inp.GPS_N], inputs[k, Inp.GPS_E]
+    if not (math.isfinite(gn) and math.isfinite(ge)):
+        cnt[Cnt.REJ_GPS] += 1
+        return FLAG_REJECTED
+    gidx, ghv, w1, innov, svar = wk.gps_idx, wk.gps_hv, wk.w1, wk.innov, wk.svar
+    for row, z in ((GpsRow.N, gn), (GpsRow.E, ge)):
+        y, s = update_scalar_joseph(x, P, gidx, ghv, row, z, prm[Prm.R_GPS], False, w1)
+        innov[N_Z + row] = y
+        svar[N_Z + row] = s
+    cnt[Cnt.GPS_USED] += 1
+    aux[Aux.GPS_T] = inputs[k, Inp.T]
+    return FLAG_GPS
+
+
+@numba.njit(cache=True, inline="always")
+def _hygiene(P: np.ndarray, cnt: np.ndarray, prm: np.ndarray, W2: np.ndarray) -> int:
+    """Step 5: an eigenvalue floor when the diagonal or the periodic Cholesky test fails; FLAG_REPAIRED or 0."""
+    bad = False
+    for i in range(P.shape[0]):
+        if not (P[i, i] > 0.0 and math.isfinite(P[i, i])):
+            bad = True
+    if not bad and cnt[Cnt.STEPS] % int(prm[Prm.SPD_EVERY]) == 0:
+        cnt[Cnt.SPD_CHECKS] += 1
+        bad = not is_spd(P, W2[Mat.CHOL])
+    if not bad:
+        return 0
+    spd_repair(P, prm[Prm.FLOOR])
+    cnt[Cnt.REPAIRS] += 1
+    return FLAG_REPAIRED
 
 
 @numba.njit(cache=True)
-def mains_step(x: np.ndarray, P: np.ndarray, ins: np.ndarray, aux: np.ndarray, cnt: np.ndarray,
-               prm: np.ndarray, p3: np.ndarray, inputs: np.ndarray, k: int, M: np.ndarray, hidx: np.ndarray,
-               hv: np.ndarray, psi0: float, zbuf: np.ndarray, innov: np.ndarray, svar: np.ndarray,
-               w1: np.ndarray, u: np.ndarray, act: np.ndarray, W2: np.ndarray, wb: np.ndarray, ws: np.ndarray,
-               bz: np.ndarray, D: np.ndarray, gstate: np.ndarray, gps_idx: np.ndarray, gps_hv: np.ndarray) -> int:
+def mains_step(st: KfState, wk: KfWork, lin: KfModel, inputs: np.ndarray, k: int) -> int:
     """Row ``k`` of ``inputs`` through the filter (steps 1-6 of the module docstring); returns FLAG_* bits."""
+    x, P, ins, aux, cnt, prm, W2 = st.x, st.P, st.ins, st.aux, st.cnt, st.prm, wk.W2
     flags = 0
-    cnt[0] += 1
-    n = x.shape[0]
-    t = inputs[k, 0]
-    roll, pitch, heading, rg = inputs[k, 1], inputs[k, 2], inputs[k, 3], inputs[k, 4]
-    fx, fy, fz = inputs[k, 5], inputs[k, 6], inputs[k, 7]
-    if not (math.isfinite(t) and math.isfinite(roll) and math.isfinite(pitch) and math.isfinite(heading)
-            and math.isfinite(rg) and math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
-        cnt[1] += 1
+    cnt[Cnt.STEPS] += 1
+    if not _imu_finite(inputs, k):
+        cnt[Cnt.REJ_IMU] += 1
         return FLAG_REJECTED | FLAG_IMU_REJECTED
-    ncmd, dcmd = inputs[k, 8], inputs[k, 9]
+    t = inputs[k, Inp.T]
+    ncmd, dcmd = inputs[k, Inp.N_CMD], inputs[k, Inp.D_CMD]
     cmd_ok = math.isfinite(ncmd) and math.isfinite(dcmd)
     if not cmd_ok:
-        cnt[2] += 1
+        cnt[Cnt.REJ_CMD] += 1
         flags |= FLAG_REJECTED
-    dT = prm[8]
-    nstep = 0
-    dt = 0.0
     vc_prev = x[S.VC]
-    vx_prev = x[VCX] if n > VCX else 0.0
-    if aux[1] == 0.0:
-        aux[1] = 1.0
-    else:
-        dt = t - aux[0]
-        if not dt > 0.0:
-            cnt[10] += 1
-            return flags | FLAG_REJECTED
-        nstep = int(dt / dT + 0.5)
-        nmax = max(1, int(prm[9] / dT + 0.5))
-        if nstep < 1:
-            nstep = 1
-        if nstep > nmax:
-            nstep = nmax
-            cnt[6] += 1
-            flags |= FLAG_GAP
-        for i in range(n):
-            for j in range(n):
-                W2[1, i, j] = P[i, j]
-        for _ in range(nstep):
-            if prm[13] != 0.0:
-                actuator_step(act, aux[5], aux[4], p3, dT)
-                u[0] = act[1]
-                u[1] = act[0]
-            else:
-                u[0] = aux[4]
-                u[1] = aux[5]
-            u_prev = x[S.U]
-            predict(x, P, M, u, w1, W2[0])
-            if prm[21] != 0.0:
-                off_operating_point(x, P, M, p3, prm, u_prev, u[0], dT)
-        aux[8] = u[0]
-        aux[9] = u[1]
-    aux[0] = t
+    vx_prev = x[VCX] if x.shape[0] > VCX else 0.0
+    nstep, dt, gap = _interval(P, aux, cnt, prm, W2, t)
+    if nstep < 0:
+        return flags | FLAG_REJECTED
+    flags |= gap
+    if nstep > 0:
+        _predictions(x, P, aux, prm, st.p3, wk.u, wk.act, wk.w1, W2[Mat.T], lin.M, nstep)
+    aux[Aux.T] = t
     if cmd_ok:
-        aux[4] = ncmd
-        aux[5] = dcmd
-
+        aux[Aux.CMD_N] = ncmd
+        aux[Aux.CMD_D] = dcmd
     psi_prev = ins[InsIdx.PSI]
-    code = ins_step(ins, t, roll, pitch, heading, fx, fy, fz, prm[9])
-    if prm[12] != 0.0 and code == INS_OK:
+    code = ins_step(ins, t, inputs[k, Inp.ROLL], inputs[k, Inp.PITCH], inputs[k, Inp.HEADING], inputs[k, Inp.FX],
+                    inputs[k, Inp.FY], inputs[k, Inp.FZ], prm[Prm.MAX_GAP])
+    if prm[Prm.FEEDBACK] != 0.0 and code == INS_OK:
         # the fed-back INS integrates the water-relative velocity: the position drifts with the current
         # estimate of the previous step (D's V_c column)
-        cb, sb = math.cos(prm[15]), math.sin(prm[15])
+        cb, sb = math.cos(prm[Prm.BETA_C]), math.sin(prm[Prm.BETA_C])
         ins[InsIdx.N] += dt * (vc_prev * cb - vx_prev * sb)
         ins[InsIdx.E] += dt * (vc_prev * sb + vx_prev * cb)
     if code == INS_GAP:
         flags |= FLAG_GAP
     updated = False
-    if prm[10] != 0.0 and code != INS_REJECTED:
-        zbuf[0] = ins[InsIdx.U]
-        zbuf[1] = ins[InsIdx.V]
-        zbuf[2] = rg
-        zbuf[3] = ins[InsIdx.N]
-        zbuf[4] = ins[InsIdx.E]
-        zbuf[5] = heading
-        block_ok = nstep == 1 and code == INS_OK
-        nis, status = kf_update(x, P, M, hidx, hv, zbuf, prm, block_ok, psi_prev, ins[InsIdx.PSI], dt, innov, svar,
-                                w1, W2, wb, ws, bz, D, gstate)
-        aux[7] = nis
+    if prm[Prm.USE_Z] != 0.0 and code != INS_REJECTED:
+        _z_rows(wk.zbuf, ins, inputs, k)
+        nis, status = kf_update(st, wk, lin, nstep == 1 and code == INS_OK, psi_prev, ins[InsIdx.PSI], dt)
+        aux[Aux.NIS] = nis
         if status == 1:
-            cnt[11] += 1
+            cnt[Cnt.INS_SKIPPED] += 1
         elif status == 2:
-            cnt[12] += 1
-        cnt[8] += 1
+            cnt[Cnt.BLOCK_FAIL] += 1
+        cnt[Cnt.Z_USED] += 1
         updated = True
-    if inputs[k, 10] != 0.0 and prm[11] != 0.0:
-        gn, ge = inputs[k, 11], inputs[k, 12]
-        if math.isfinite(gn) and math.isfinite(ge):
-            y, s = update_scalar_joseph(x, P, gps_idx, gps_hv, 0, gn, prm[6], False, w1)
-            innov[6] = y
-            svar[6] = s
-            y, s = update_scalar_joseph(x, P, gps_idx, gps_hv, 1, ge, prm[6], False, w1)
-            innov[7] = y
-            svar[7] = s
-            cnt[5] += 1
-            aux[6] = t
-            flags |= FLAG_GPS
-            updated = True
-        else:
-            cnt[3] += 1
-            flags |= FLAG_REJECTED
-    if updated and prm[12] != 0.0:
+    g = _gps_update(x, P, aux, cnt, prm, wk, inputs, k)
+    flags |= g
+    if (updated or g == FLAG_GPS) and prm[Prm.FEEDBACK] != 0.0:
         feedback_reset(x, ins)
-
-    bad = False
-    for i in range(n):
-        if not (P[i, i] > 0.0 and math.isfinite(P[i, i])):
-            bad = True
-    if not bad and cnt[0] % int(prm[14]) == 0:
-        cnt[9] += 1
-        bad = not is_spd(P, W2[2])
-    if bad:
-        spd_repair(P, prm[16])
-        cnt[4] += 1
-        flags |= FLAG_REPAIRED
-    if abs(wrap_pi(x[S.PSI] - psi0)) > prm[7]:
+    flags |= _hygiene(P, cnt, prm, W2)
+    if abs(wrap_pi(x[S.PSI] - lin.psi0)) > prm[Prm.THR]:
         flags |= FLAG_REBUILD
     return flags
 
@@ -532,43 +690,22 @@ def mains_run(fb: np.ndarray, ib: np.ndarray, inputs: np.ndarray, k0: int, M: np
               hv: np.ndarray, psi0: float, out_x: np.ndarray, out_pdiag: np.ndarray, out_pne: np.ndarray,
               out_flags: np.ndarray, out_z: np.ndarray, out_u: np.ndarray, out_psi0: np.ndarray) -> int:
     """Rows ``k0..`` of ``inputs`` through ``mains_step``; stops after a step that asks for a rebuild."""
-    n = int(fb[O_PRM + Prm.NX])
-    x = fb[O_X:O_X + n]
-    P = fb[O_P:O_P + n * n].reshape((n, n))
-    ins = fb[O_INS:O_INS + INS_SIZE]
-    aux = fb[O_AUX:O_AUX + N_AUX]
-    prm = fb[O_PRM:O_PRM + N_PRM]
-    p3 = fb[O_P3:O_P3 + N_P3]
-    zbuf = fb[O_ZBUF:O_ZBUF + N_Z]
-    innov = fb[O_INNOV:O_INNOV + N_Z + 2]
-    svar = fb[O_SVAR:O_SVAR + N_Z + 2]
-    w1 = fb[O_W1:O_W1 + 4 * n].reshape((4, n))
-    u = fb[O_U:O_U + N_U]
-    act = fb[O_ACT:O_ACT + 2]
-    W2 = fb[O_W2:O_W2 + 3 * n * n].reshape((3, n, n))
-    wb = fb[O_WB:O_WB + 16 * n].reshape((4, 4, n))
-    ws = fb[O_WS:O_WS + 32].reshape((2, 4, 4))
-    bz = fb[O_BZ:O_BZ + 16].reshape((4, 4))
-    D = fb[O_D:O_D + 4 * n].reshape((4, n))
-    ghv = fb[O_GHV:O_GHV + 4].reshape((2, 2))
-    cnt = ib[O_CNT:O_CNT + N_CNT]
-    gstate = ib[O_GSTATE:O_GSTATE + 4]
-    gidx = ib[O_GIDX:O_GIDX + 6].reshape((2, 3))
+    st, wk = _carve(fb, ib)
+    lin = KfModel(M, hidx, hv, psi0)
     for k in range(k0, inputs.shape[0]):
         out_psi0[k] = psi0
-        for j in range(6):
-            zbuf[j] = np.nan
-        fl = mains_step(x, P, ins, aux, cnt, prm, p3, inputs, k, M, hidx, hv, psi0, zbuf, innov, svar, w1, u, act,
-                        W2, wb, ws, bz, D, gstate, gidx, ghv)
+        for j in range(N_Z):
+            wk.zbuf[j] = np.nan
+        fl = mains_step(st, wk, lin, inputs, k)
         for i in range(N_X):
-            out_x[k, i] = x[i]
-            out_pdiag[k, i] = P[i, i]
-        out_pne[k] = P[S.X, S.Y]
+            out_x[k, i] = st.x[i]
+            out_pdiag[k, i] = st.P[i, i]
+        out_pne[k] = st.P[S.X, S.Y]
         out_flags[k] = fl
-        for j in range(6):
-            out_z[k, j] = zbuf[j]
-        out_u[k, 0] = aux[8]
-        out_u[k, 1] = aux[9]
+        for j in range(N_Z):
+            out_z[k, j] = wk.zbuf[j]
+        out_u[k, Ctl.N_RPM] = st.aux[Aux.U_N]
+        out_u[k, Ctl.DELTA] = st.aux[Aux.U_D]
         if fl & FLAG_REBUILD:
             return k + 1
     return inputs.shape[0]
@@ -578,16 +715,8 @@ def mains_run(fb: np.ndarray, ib: np.ndarray, inputs: np.ndarray, k0: int, M: np
 def mains_online(fb: np.ndarray, ib: np.ndarray, M: np.ndarray, hidx: np.ndarray, hv: np.ndarray,
                  psi0: float) -> int:
     """The buffer's input row through ``mains_step`` (the online entry point: six arguments to unbox)."""
-    n = int(fb[O_PRM + Prm.NX])
-    return mains_step(fb[O_X:O_X + n], fb[O_P:O_P + n * n].reshape((n, n)), fb[O_INS:O_INS + INS_SIZE],
-                      fb[O_AUX:O_AUX + N_AUX], ib[O_CNT:O_CNT + N_CNT], fb[O_PRM:O_PRM + N_PRM],
-                      fb[O_P3:O_P3 + N_P3], fb[O_ROW:O_ROW + N_INP].reshape((1, N_INP)), 0, M, hidx, hv, psi0,
-                      fb[O_ZBUF:O_ZBUF + N_Z], fb[O_INNOV:O_INNOV + N_Z + 2], fb[O_SVAR:O_SVAR + N_Z + 2],
-                      fb[O_W1:O_W1 + 4 * n].reshape((4, n)), fb[O_U:O_U + N_U], fb[O_ACT:O_ACT + 2],
-                      fb[O_W2:O_W2 + 3 * n * n].reshape((3, n, n)), fb[O_WB:O_WB + 16 * n].reshape((4, 4, n)),
-                      fb[O_WS:O_WS + 32].reshape((2, 4, 4)), fb[O_BZ:O_BZ + 16].reshape((4, 4)),
-                      fb[O_D:O_D + 4 * n].reshape((4, n)), ib[O_GSTATE:O_GSTATE + 4],
-                      ib[O_GIDX:O_GIDX + 6].reshape((2, 3)), fb[O_GHV:O_GHV + 4].reshape((2, 2)))
+    st, wk = _carve(fb, ib)
+    return mains_step(st, wk, KfModel(M, hidx, hv, psi0), fb[O_ROW:O_ROW + N_INP].reshape((1, N_INP)), 0)
 
 
 @dataclass(frozen=True)
@@ -630,8 +759,8 @@ class MainsFilter:
                              f"with {self.beta_c_rad} rad")
         self._fbuf = np.zeros(_FO["_size"])
         self._ibuf = np.zeros(_IO["_size"], dtype=np.int64)
-        fv = _views(self._fbuf, _F_LAYOUT, _FO)
-        iv = _views(self._ibuf, _I_LAYOUT, _IO)
+        fv = layout_views(self._fbuf, _F_LAYOUT, _FO)
+        iv = layout_views(self._ibuf, _I_LAYOUT, _IO)
         self.bias_states = nav.bias_states
         n = self.n_x = N_XA if self.bias_states else N_X
         # the state in use: the first n of the buffer's x, its P the first n*n (the kernels' views)
@@ -718,20 +847,20 @@ class MainsFilter:
         if hit is not None:
             return hit
         n = N_XA
-        M = np.zeros((5, n, n))
+        M = np.zeros((len(Mdl), n, n))
         M[:, :N_X, :N_X] = model.M
         for i in range(3):
             k = N_X + i
             ai = self._bias_a[i]
-            M[0, k, k] = ai
-            M[2, k, k] = self._bias_var[i] * (1.0 - ai * ai)
+            M[Mdl.PHI, k, k] = ai
+            M[Mdl.Q, k, k] = self._bias_var[i] * (1.0 - ai * ai)
         # the current across beta_c moves the position (and, open loop, the INS velocity rows) like V_c does
         # along it, turned by 90 deg; it wanders as V_c does (its Gauss-Markov rate and process noise)
         cb, sb = math.cos(model.beta_c_rad), math.sin(model.beta_c_rad)
-        M[0, S.X, VCX], M[0, S.Y, VCX] = -sb * self.cfg.nav.dt_s, cb * self.cfg.nav.dt_s
-        M[0, VCX, VCX] = model.M[0, S.VC, S.VC]
-        M[2, VCX, VCX] = model.M[2, S.VC, S.VC]
-        M[1] = M[0].T
+        M[Mdl.PHI, S.X, VCX], M[Mdl.PHI, S.Y, VCX] = -sb * self.cfg.nav.dt_s, cb * self.cfg.nav.dt_s
+        M[Mdl.PHI, VCX, VCX] = model.M[Mdl.PHI, S.VC, S.VC]
+        M[Mdl.Q, VCX, VCX] = model.M[Mdl.Q, S.VC, S.VC]
+        M[Mdl.PHI_T] = M[Mdl.PHI].T
         w = model.hidx.shape[1]
         hidx = np.zeros((N_Z, w + 1), dtype=np.int64)
         hv = np.zeros((N_Z, w))
@@ -854,11 +983,11 @@ def filter_step(model: DiscreteVdnm, x: np.ndarray, P: np.ndarray, u: np.ndarray
     elif feedback:
         raise ValueError("feedback=True needs r_increment (the four INS increment variances)")
     w = Work()
-    innov = np.zeros(N_Z + 2)
-    svar = np.zeros(N_Z + 2)
-    return float(kf_step_matrices(x, P, model.M, model.hidx, model.hv, np.asarray(u, dtype=float),
-                                  np.asarray(z, dtype=float), prm, psi_prev_rad, psi_now_rad, dt_s, innov, svar,
-                                  w.w1, w.W2, w.wb, w.ws, w.bz, w.D, _GSTATE))
+    st = KfState(x, P, np.zeros(INS_SIZE), np.zeros(N_AUX), np.zeros(N_CNT, dtype=np.int64), prm, np.zeros(N_P3))
+    wk = KfWork(np.asarray(z, dtype=float), np.zeros(N_INNOV), np.zeros(N_INNOV), w.w1, np.asarray(u, dtype=float),
+                w.act, w.W2, w.wb, w.ws, w.bz, w.D, _GSTATE, _GPS_IDX, _GPS_HV)
+    return float(kf_step_matrices(st, wk, KfModel(model.M, model.hidx, model.hv, model.psi0_rad), psi_prev_rad,
+                                  psi_now_rad, dt_s))
 
 
 def input_row(imu: ImuSample, cmd: ActuatorCommand, gps_ne: tuple[float, float] | None,

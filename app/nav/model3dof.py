@@ -40,6 +40,21 @@ from app.vehicle_model import Hydro, mass_matrix
 REDUCED = (0, 1, 5)  # rows/columns of the 6-DOF M kept by the reduction (u, v, r)
 
 
+class Dof3(IntEnum):
+    """Index of the reduced model's velocity ``nu = [u, v, r]`` and of its forces ``(X, Y, N)``."""
+
+    SURGE = 0
+    SWAY = 1
+    YAW = 2
+
+
+class Act(IntEnum):
+    """Index of the actuator state ``act = [delta, n_rpm]``."""
+
+    RUDDER = 0
+    RPM = 1
+
+
 class P3(IntEnum):
     """Index of the packed 3-DOF parameter vector."""
 
@@ -110,18 +125,19 @@ def force3(u: float, v: float, r: float, delta: float, n_rpm: float, p: np.ndarr
         ycf += fy
         ncf += xs * fy
     yuv = p[P3.YUV]
-    out[0] = thrust + p[P3.XU] * u + p[P3.XUU] * abs(u) * u + m * v * r + m * xg * r * r - yvd * v * r
-    out[1] = yf + p[P3.YV] * v + yuv * u * v + ycf - (m - xud) * u * r
-    out[2] = xf * yf + p[P3.NR] * r + p[P3.XCP] * yuv * u * v + ncf - m * xg * u * r - (xud - yvd) * u * v
+    out[Dof3.SURGE] = thrust + p[P3.XU] * u + p[P3.XUU] * abs(u) * u + m * v * r + m * xg * r * r - yvd * v * r
+    out[Dof3.SWAY] = yf + p[P3.YV] * v + yuv * u * v + ycf - (m - xud) * u * r
+    out[Dof3.YAW] = xf * yf + p[P3.NR] * r + p[P3.XCP] * yuv * u * v + ncf - m * xg * u * r - (xud - yvd) * u * v
 
 
 @numba.njit(cache=True)
 def accel3(nu: np.ndarray, delta: float, n_rpm: float, p: np.ndarray, minv3: np.ndarray,
            strip_x: np.ndarray, strip_w: np.ndarray, out: np.ndarray) -> None:
     f = np.empty(3)
-    force3(nu[0], nu[1], nu[2], delta, n_rpm, p, strip_x, strip_w, f)
+    force3(nu[Dof3.SURGE], nu[Dof3.SWAY], nu[Dof3.YAW], delta, n_rpm, p, strip_x, strip_w, f)
     for i in range(3):
-        out[i] = minv3[i, 0] * f[0] + minv3[i, 1] * f[1] + minv3[i, 2] * f[2]
+        out[i] = (minv3[i, Dof3.SURGE] * f[Dof3.SURGE] + minv3[i, Dof3.SWAY] * f[Dof3.SWAY]
+                  + minv3[i, Dof3.YAW] * f[Dof3.YAW])
 
 
 @numba.njit(cache=True)
@@ -152,12 +168,12 @@ def actuator_step(act: np.ndarray, delta_cmd: float, n_cmd: float, p: np.ndarray
     """``act = [delta, n_rpm]`` one step towards the (clipped) commands: exact lag, then rate limit."""
     fmax = p[P3.FINMAX]
     target = min(max(delta_cmd, -fmax), fmax)
-    step = (target - act[0]) * (1.0 - math.exp(-dt / p[P3.FINTAU]))
+    step = (target - act[Act.RUDDER]) * (1.0 - math.exp(-dt / p[P3.FINTAU]))
     lim = p[P3.FINRATE] * dt
-    act[0] += min(max(step, -lim), lim)
+    act[Act.RUDDER] += min(max(step, -lim), lim)
     rmax = p[P3.RPMMAX]
     target = min(max(n_cmd, -rmax), rmax)
-    act[1] += (target - act[1]) * (1.0 - math.exp(-dt / p[P3.PROPTAU]))
+    act[Act.RPM] += (target - act[Act.RPM]) * (1.0 - math.exp(-dt / p[P3.PROPTAU]))
 
 
 class Model3Dof:

@@ -58,12 +58,22 @@ import numba
 import numpy as np
 
 from app.config import Config
+from app.nav.kfcore import OFFSET_COL, Mdl
 from app.vehicle_model import Hydro, derive
 from drivers.vocab.messages import NAV_STATE_DIM, NavState
 
 S = NavState
 N_X = NAV_STATE_DIM
-N_U = 2  # [n_rpm, delta_rad]
+
+
+class Ctl(IntEnum):
+    """Index of the VDNM's input ``u = [n_rpm, delta_rad]``."""
+
+    N_RPM = 0
+    DELTA = 1
+
+
+N_U = len(Ctl)
 WAVE_GAIN_FLOOR = 1e-5  # keeps Q_d positive definite in calm water (sea state 0), rad-level negligible
 
 
@@ -255,10 +265,10 @@ def discretise(A: np.ndarray, B: np.ndarray, c: np.ndarray, Qc: np.ndarray, dt_s
 def pack_model(phi: np.ndarray, gam: np.ndarray, cd: np.ndarray, qd: np.ndarray, H: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The compiled filter's layout: ``M`` (``kfcore.predict``), ``hidx`` and ``hv`` (``update_scalar_joseph``)."""
-    M = np.zeros((5, N_X, N_X))
-    M[0], M[1], M[2] = phi, phi.T, qd
-    M[3, :, :N_U] = gam
-    M[4, :, 0] = cd
+    M = np.zeros((len(Mdl), N_X, N_X))
+    M[Mdl.PHI], M[Mdl.PHI_T], M[Mdl.Q] = phi, phi.T, qd
+    M[Mdl.GAMMA, :, :N_U] = gam
+    M[Mdl.C, :, OFFSET_COL] = cd
     hidx = np.zeros((N_Z, H_NNZ + 1), dtype=np.int64)
     hv = np.zeros((N_Z, H_NNZ))
     for row in range(N_Z):
