@@ -232,8 +232,9 @@ class GpsRow(IntEnum):
 
 WHITE = len(W1)  # w1's row after kfcore's: the block's whitened innovations (its NIS)
 N_INNOV = N_Z + len(GpsRow)
-BLOCK_ROWS = (Meas.U_INS, Meas.V_INS, Meas.X_INS, Meas.Y_INS)  # per Blk: the z rows correlated under feedback
-SCALAR_ROWS = (Meas.R_GYRO, Meas.PSI_AHRS)  # the rows updated one by one under feedback
+# per Blk: the z rows correlated under feedback
+BLOCK_ROWS = (int(Meas.U_INS), int(Meas.V_INS), int(Meas.X_INS), int(Meas.Y_INS))
+SCALAR_ROWS = (int(Meas.R_GYRO), int(Meas.PSI_AHRS))  # the rows updated one by one under feedback
 _GSTATE = np.array([S.U, S.V, S.X, S.Y], dtype=np.int64)  # what the fed-back INS rows measure, per Blk
 N_GIDX, N_GHV = 3, 2  # a fix row's state indices with their count, and its values (kfcore's sparse rows)
 _GPS_IDX = np.array([[S.X, 0, 1], [S.Y, 0, 1]], dtype=np.int64)
@@ -692,20 +693,21 @@ def mains_run(fb: np.ndarray, ib: np.ndarray, inputs: np.ndarray, k0: int, M: np
     """Rows ``k0..`` of ``inputs`` through ``mains_step``; stops after a step that asks for a rebuild."""
     st, wk = _carve(fb, ib)
     lin = KfModel(M, hidx, hv, psi0)
+    x, P, aux, zbuf = st.x, st.P, st.aux, wk.zbuf  # read once: each NamedTuple read is a reference count
     for k in range(k0, inputs.shape[0]):
         out_psi0[k] = psi0
         for j in range(N_Z):
-            wk.zbuf[j] = np.nan
+            zbuf[j] = np.nan
         fl = mains_step(st, wk, lin, inputs, k)
         for i in range(N_X):
-            out_x[k, i] = st.x[i]
-            out_pdiag[k, i] = st.P[i, i]
-        out_pne[k] = st.P[S.X, S.Y]
+            out_x[k, i] = x[i]
+            out_pdiag[k, i] = P[i, i]
+        out_pne[k] = P[S.X, S.Y]
         out_flags[k] = fl
         for j in range(N_Z):
-            out_z[k, j] = wk.zbuf[j]
-        out_u[k, Ctl.N_RPM] = st.aux[Aux.U_N]
-        out_u[k, Ctl.DELTA] = st.aux[Aux.U_D]
+            out_z[k, j] = zbuf[j]
+        out_u[k, Ctl.N_RPM] = aux[Aux.U_N]
+        out_u[k, Ctl.DELTA] = aux[Aux.U_D]
         if fl & FLAG_REBUILD:
             return k + 1
     return inputs.shape[0]
