@@ -22,7 +22,8 @@ TEXT_SUFFIXES = {".py", ".md", ".toml", ".yml", ".yaml", ".plan", ".service", ".
 # the hook that refuses such citations in the docs names them itself
 NOT_SCANNED = {Path("docs/hooks.py"), Path("tests/unit/test_house_rules.py")}
 
-CITATION = re.compile(r"(?<!campaign/)\bSPEC\b(?!\.toml|/)|\bDESIGN(?:\.md)?\b|facts\.md|\b[Ii]ssues? #?\d+|\.\./shared\b")
+CITATION = re.compile(r"(?<!campaign/)\bSPEC\b(?!\.toml|/)|\bDESIGN(?:\.md)?\b|facts\.md"
+                      r"|\b[Ii]ssues? #?\d+|\.\./shared\b")
 
 
 def _text_files() -> list[Path]:
@@ -47,7 +48,8 @@ def test_the_citation_pattern_catches_what_it_must() -> None:
     for cited in ("see SPEC 14", "DESIGN.md section 3", "as in facts.md", "issue 13's work", "Issue #22",
                   "../shared/data"):
         assert CITATION.search(cited), cited
-    for fine in ("hrc-auv campaign SPEC.toml", "out/campaign/SPEC/results.csv", "(default out/campaign/SPEC)", "the design of the filter"):
+    for fine in ("hrc-auv campaign SPEC.toml", "out/campaign/SPEC/results.csv", "(default out/campaign/SPEC)",
+                 "the design of the filter"):
         assert not CITATION.search(fine), fine
 
 
