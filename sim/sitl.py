@@ -29,8 +29,8 @@ answer and goes on (the override timeout then neutralises the outputs, in simula
 stall of the SITL itself longer than the app's MTi silence timer, or a clock started without the app lets
 the wall clock into the run: the summary's ``reproducible`` is then false and ``not_reproducible_because``
 says which, when. Every sample is written at its step, also in lockstep, so the app works on
-the samples of a period while the SITL computes them (sending a period's samples in one write, tried, was
-slower on two cores: the app then had to do all of them while the SITL waited). ``--speed N`` paces
+the samples of a period while the SITL computes them (the overlap is what keeps lockstep fast on two cores:
+docs/notes.md, The SITL). ``--speed N`` paces
 simulated time N times faster than the wall clock, on a schedule from the start (no drift), and waits for
 nothing: the plant takes whatever PWM the emulator has.
 Before the first step the SITL waits (``--start-timeout-s``) for the app to configure the MTi and to be
