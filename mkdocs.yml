@@ -71,3 +71,4 @@ nav:
       - Navigation: api/nav.md
       - Drivers: api/drivers.md
       - Simulation: api/sim.md
+      - Tool libraries: api/tools.md
