@@ -130,7 +130,7 @@ def thin_indices(t_s: np.ndarray, every_s: float) -> np.ndarray:
 
 
 def ks_against_fixes(points_ne: np.ndarray, fix_ne: np.ndarray, alpha: float = 0.05) -> dict[str, Any]:
-    from app.nav.ks2d import Ks2dError, ks2d_test
+    from app.nav.offline.ks2d import Ks2dError, ks2d_test
 
     try:
         ks = ks2d_test(points_ne, fix_ne, alpha=alpha)

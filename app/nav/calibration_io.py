@@ -3,7 +3,8 @@
 This module is the one place in ``app/nav`` allowed to touch files: ``write_calibration`` and
 ``read_calibration`` are thin wrappers around the pure ``format_calibration`` and
 ``parse_calibration`` (text in, text out), so the EM core stays free of I/O and the filter can load a
-calibration from any source. Nothing here reads the clock: the date is the caller's.
+calibration from any source. Nothing here reads the clock: the date is the caller's. EM's result
+becomes a ``Calibration`` offline (``app.nav.offline.em_problem.calibration_from_result``).
 
 Layout (a diagonal is written as ``diagonal``, a full matrix as ``matrix``; a reader accepts either)::
 
@@ -35,7 +36,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from app.nav.em import EmResult
 from app.nav.heading_cal import DeviationCurve, HeadingCalError, format_heading_cal, parse_heading_cal
 
 FORMAT_NAME = "hrc-auv-noise-calibration"
@@ -62,23 +62,6 @@ class Calibration:
     mode: str = ""
     state_names: tuple[str, ...] | None = None
     measurement_names: tuple[str, ...] | None = None
-
-
-def calibration_from_result(result: EmResult, *, source_log: str, date: str, mode: str = "",
-                            q_diagonal: bool | None = None, r_diagonal: bool | None = None,
-                            state_names: tuple[str, ...] | None = None,
-                            measurement_names: tuple[str, ...] | None = None) -> Calibration:
-    """Wrap an ``EmResult``; diagonal flags default to 'the matrix has no off-diagonal entries'."""
-
-    def is_diag(a: np.ndarray) -> bool:
-        return bool(np.all(a == np.diag(np.diag(a))))
-
-    return Calibration(Q=np.array(result.Q, dtype=np.float64), R=np.array(result.R, dtype=np.float64),
-                       q_diagonal=is_diag(result.Q) if q_diagonal is None else q_diagonal,
-                       r_diagonal=is_diag(result.R) if r_diagonal is None else r_diagonal,
-                       source_log=source_log, date=date, iterations=result.iterations,
-                       converged=result.converged, final_loglik=result.final_loglik, mode=mode,
-                       state_names=state_names, measurement_names=measurement_names)
 
 
 def _toml_str(s: str) -> str:

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from app.config import load_config
-from app.nav.em import log_likelihood
+from app.nav.offline.em import log_likelihood
 from sim.scenarios import get_scenario
 from tools.analysis.em_eval import calibrate_runs, calibrated_noise, em_problem, evaluate, fly, pooled
 

@@ -1,4 +1,4 @@
-"""The EM problem of a recorded run (app/nav/calibration_data.py): shapes, masks, operating points, inputs,
+"""The EM problem of a recorded run (app/nav/offline/em_problem.py): shapes, masks, operating points, inputs,
 and a smoother over it that lands on the truth; the calibrated filter takes what it is given."""
 
 from __future__ import annotations
@@ -13,18 +13,15 @@ from app.config import load_config
 from app.nav.calibration_data import (
     MEASUREMENT_NAMES,
     N_MEAS,
-    PREV_STATES,
     CalibratedVdnm,
-    CalibrationDataError,
     Row,
-    build_em_problem,
     calibrated_filter,
     data_sheet_r,
     filter_noise,
-    operating_points,
 )
-from app.nav.em import kalman_smoother
 from app.nav.mains import Prm, input_row
+from app.nav.offline.em import kalman_smoother
+from app.nav.offline.em_problem import PREV_STATES, CalibrationDataError, build_em_problem, operating_points
 from app.nav.vdnm import Vdnm
 from drivers.vocab.messages import NavState as S
 from sim.harness import Harness, strategy_init

@@ -1,4 +1,4 @@
-"""EM calibration of Q and R (app/nav/em.py) against closed forms and independent implementations.
+"""EM calibration of Q and R (app/nav/offline/em.py) against closed forms and independent implementations.
 
 References: pykalman 0.11.2 ``KalmanFilter.em`` / ``smooth`` (masked arrays hide whole steps),
 filterpy 2.0.0 ``KalmanFilter`` + ``rts_smoother`` (no offsets, no lag-one term), and a brute-force
@@ -19,13 +19,13 @@ from scipy.stats import multivariate_normal
 
 from app.nav.calibration_io import (
     CalibrationError,
-    calibration_from_result,
     format_calibration,
     parse_calibration,
     read_calibration,
     write_calibration,
 )
-from app.nav.em import EmError, EmProgress, StateSpaceModel, em, kalman_smoother, log_likelihood
+from app.nav.offline.em import EmError, EmProgress, StateSpaceModel, em, kalman_smoother, log_likelihood
+from app.nav.offline.em_problem import calibration_from_result
 
 
 def simulate(rng: np.random.Generator, A_stack: np.ndarray, A_index: np.ndarray, b: np.ndarray | None,
@@ -435,7 +435,7 @@ def test_missing_calibration_file_is_a_clear_error(tmp_path) -> None:
 
 def test_a_decreasing_log_likelihood_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
     # GIVEN an M-step that (as a bug would) moves Q away from the maximiser
-    import app.nav.em as em_module
+    import app.nav.offline.em as em_module
 
     model, z, Q, R = small_model(np.random.default_rng(19), 200)
     real = em_module._m_step_q

@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from app.nav.ks2d import (
+from app.nav.offline.ks2d import (
     Ks2dError,
     ks2d_statistic,
     ks2d_statistic_brute,

@@ -21,15 +21,13 @@ from app.config import replace as config_replace
 from app.nav.calibration_data import (
     MEASUREMENT_NAMES,
     STATE_NAMES,
-    CalibrationDataError,
-    EmProblem,
     FilterNoise,
-    build_em_problem,
     calibrated_filter,
     filter_noise,
 )
 from app.nav.calibration_io import Calibration
 from app.nav.mains import MainsFilter, inputs_from_samples
+from app.nav.offline.em_problem import CalibrationDataError, EmProblem, build_em_problem
 from sim.harness import Harness, MissionController, strategy_init
 from sim.scenarios import Scenario
 from tools.calibration.noise import run_em

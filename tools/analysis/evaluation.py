@@ -28,8 +28,8 @@ from typing import Any
 import numpy as np
 
 from app.config import Config, GpsConfig, replace
-from app.nav.ks2d import Ks2dError, ks2d_test
 from app.nav.metrics import nees_band, position_nees
+from app.nav.offline.ks2d import Ks2dError, ks2d_test
 from app.runlog import decorrelation_time_s, thin_indices
 from drivers.vocab.messages import NavState
 from sim.harness import Harness, MissionController, RunResult

@@ -25,7 +25,7 @@ from pykalman import KalmanFilter
 from tqdm import tqdm
 
 from app.config import load_config
-from app.nav.em import EmProgress, StateSpaceModel, em
+from app.nav.offline.em import EmProgress, StateSpaceModel, em
 from app.nav.vdnm import Vdnm
 from drivers.vocab.messages import NavState as S
 from tools.bench import BenchError, Say, option

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.nav.ks2d import ks2d_statistic, ks2d_statistic_brute, ks2d_test
+from app.nav.offline.ks2d import ks2d_statistic, ks2d_statistic_brute, ks2d_test
 from tools.bench import BenchError, Say, option
 
 

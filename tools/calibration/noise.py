@@ -1,7 +1,7 @@
 """EM calibration of the MA-INS's Q and R from a recorded run (``hrc-auv calibrate``; docs/mathematics.md).
 
 From a tlog's AHRS samples, actuator commands and GPS fixes, the EM problem of the VDNM as the filter sees it
-(``problem_from_tlog``: ``app.nav.calibration_data.build_em_problem``), EM from the config's data-sheet Q and
+(``problem_from_tlog``: ``app.nav.offline.em_problem.build_em_problem``), EM from the config's data-sheet Q and
 R (``run_em``), the calibration file (``calibration_text``, ``app.nav.calibration_io``'s format), its
 log-likelihood plot and the before/after table. ``load_calibration(path)`` reads a calibration file into the
 ``FilterNoise`` the MA-INS takes.
@@ -22,14 +22,12 @@ from app.config import Config
 from app.nav.calibration_data import (
     MEASUREMENT_NAMES,
     STATE_NAMES,
-    CalibrationDataError,
-    EmProblem,
     FilterNoise,
-    build_em_problem,
     load_filter_noise,
 )
 from app.nav.calibration_io import Calibration, format_calibration
-from app.nav.em import EmError, em
+from app.nav.offline.em import EmError, em
+from app.nav.offline.em_problem import CalibrationDataError, EmProblem, build_em_problem
 from drivers.tlog import TlogError, read_tlog
 from drivers.vocab.geo import Origin
 from tools.errors import InputError
@@ -77,13 +75,13 @@ def problem_from_tlog(contents: Any, cfg: Config, *, ins: str = "none", beta_c_d
 @dataclass
 class Calibrated:
     problem: EmProblem
-    result: Any  # app.nav.em.EmResult
+    result: Any  # app.nav.offline.em.EmResult
     wall_s: float
 
 
 def run_em(pb: EmProblem, *, iterations: int, tolerance: float, diagonal: bool, staged: bool,
            progress: Callable[[Any], None] | None = None) -> Calibrated:
-    """EM on ``pb`` from its data-sheet Q and R; ``progress`` is given ``app.nav.em``'s progress record
+    """EM on ``pb`` from its data-sheet Q and R; ``progress`` is given ``app.nav.offline.em``'s progress record
     (iteration, stage, loglik, gain) after each iteration."""
     structure = "diagonal" if diagonal else "full"
     mode = "staged" if staged else "joint"

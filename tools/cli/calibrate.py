@@ -2,9 +2,9 @@
 
 Reads the AHRS samples (HIGHRES_IMU + ATTITUDE_QUATERNION), the actuator commands
 (ACTUATOR_CONTROL_TARGET) and the GPS fixes (GPS_RAW_INT, optional) of the tlog, builds the EM problem of
-the VDNM as the filter sees it (``app/nav/calibration_data.py``: operating points by the 6 deg rule, the
+the VDNM as the filter sees it (``app/nav/offline/em_problem.py``: operating points by the 6 deg rule, the
 commands through the actuator lags, GPS rows masked where no fix came; the INS rows only with ``--ins``),
-runs EM from the config's data-sheet Q and R (``app/nav/em.py``) and writes:
+runs EM from the config's data-sheet Q and R (``app/nav/offline/em.py``) and writes:
 
 - the calibration file (``-o``, default ``calibration.toml``; ``app/nav/calibration_io.py`` format: Q over
   the VDNM's nine states, R over the measurement rows EM observed, named), which the filter loads with
@@ -29,10 +29,10 @@ import numpy as np
 
 from app.config import ConfigError, load_config
 from app.nav.calibration_data import (
-    INS_MODES,
     MEASUREMENT_NAMES,
     STATE_NAMES,
 )
+from app.nav.offline.em_problem import INS_MODES
 from tools.calibration.noise import (
     MAX_ITERATIONS,
     calibration_text,
@@ -68,7 +68,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="initial current speed, m/s (default nav.current_speed0_mps)")
     p.add_argument("--ins", choices=INS_MODES, default="none",
                    help="INS rows in the likelihood (default none; increments and levels are for study: "
-                        "see app/nav/calibration_data.py)")
+                        "see app/nav/offline/em_problem.py)")
     p.add_argument("--no-gps", action="store_true", help="leave the GPS fixes out of the likelihood")
     p.add_argument("--config", default=None, help="vehicle TOML (default config/hrc_auv.toml)")
     p.add_argument("--profile", action="append", default=[], help="config profile to layer (repeatable)")

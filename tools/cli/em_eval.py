@@ -2,7 +2,7 @@
 
 1. Flies the scenario (default S2, the A-to-E mission, closed loop steering on the truth) with each
    ``--train-seeds`` seed and calibrates Q and R by EM on each run, from the same samples a tlog holds
-   (``app/nav/calibration_data.py``, ``app/nav/em.py``; as ``hrc-auv calibrate`` does, without the tlog's
+   (``app/nav/offline/em_problem.py``, ``app/nav/offline/em.py``; as ``hrc-auv calibrate`` does, without the tlog's
    float32 round trip). With several training runs the calibration is their mean, each Q weighted by its
    steps and each R row by its observations (em.py fits one run).
 2. Flies each ``--test-seeds`` seed (seeds the calibration never saw) and replays its samples through the
@@ -33,11 +33,9 @@ import numpy as np
 from tqdm import tqdm
 
 from app.config import ConfigError, load_config
-from app.nav.calibration_data import (
-    INS_MODES,
-    STATE_NAMES,
-)
+from app.nav.calibration_data import STATE_NAMES
 from app.nav.calibration_io import write_calibration
+from app.nav.offline.em_problem import INS_MODES
 from sim.scenarios import SCENARIOS, get_scenario
 from tools.analysis.em_eval import (
     GOAL_RATIO,
@@ -74,7 +72,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--full", action="store_true", help="full Q and R (default diagonal)")
     p.add_argument("--staged", action="store_true", help="R with Q fixed, then Q with R fixed (default joint)")
     p.add_argument("--ins", choices=INS_MODES, default="none",
-                   help="INS rows in the EM likelihood (calibration_data; default none)")
+                   help="INS rows in the EM likelihood (em_problem; default none)")
     p.add_argument("--oracle-tune", action="store_true",
                    help="also tune the nine-state filter's noise on the held-out runs themselves (the best any "
                         "calibration could do; about 90 replays per seed)")

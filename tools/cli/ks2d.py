@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from app.nav.ks2d import DEFAULT_ALPHA, Ks2dResult, ks2d_test
+from app.nav.offline.ks2d import DEFAULT_ALPHA, Ks2dResult, ks2d_test
 
 # comma, semicolon, tab or runs of spaces between the two columns
 from tools.analysis.points import read_points_csv

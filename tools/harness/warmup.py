@@ -49,8 +49,8 @@ def warm(part: str) -> float:
         Harness(cfg, sc, seed=1, nav=["mains", "baseline", "ins", "vdnm-open-loop"],
                 controller=MissionController(cfg, sc, steer_on="mains")).run()
     else:
-        from app.nav.ks2d import ks2d_test
         from app.nav.mains import MainsFilter, inputs_from_samples
+        from app.nav.offline.ks2d import ks2d_test
         from sim.harness import strategy_init
 
         res = Harness(cfg, sc, seed=1, nav=[], controller=MissionController(cfg, sc, steer_on="truth")).run()
