@@ -39,7 +39,10 @@ import numpy as np
 from app.config import Config, ConfigError, config_from_dict, load_config
 from app.mission import MissionState
 from app.nav.base import StrategyInit
-from drivers.tlog import TlogContents, read_tlog
+from app.params import config_with_params
+from app.runlog import fixes_ne, metrics_against_fixes
+from app.runlog import metrics_against_truth as on_truth
+from drivers.tlog import TlogContents, TlogError, read_tlog
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import NavEstimate
 from drivers.vocab.truth_columns import TC, TRUTH_COLUMNS
@@ -171,7 +174,7 @@ def logged_param_changes(texts: Sequence[tuple[float, int, str]]) -> list[tuple[
     """The accepted parameter changes of a run, each with the time of the sample it came after: the recorder's
     ``event SetParams(overrides={...}, source='...') -> ACCEPTED: ...`` lines (``repr`` of the event, read back
     as literals only, never evaluated)."""
-    from app.vehicle import SetParams
+    from app.vehicle import SetParams  # the filters and scipy: not at import (report --help)
 
     out = []
     for t_s, _sev, text in texts:
@@ -196,8 +199,6 @@ def _logged_strategies(contents: TlogContents) -> tuple[str, ...]:
 
 
 def _run_config(log: Path, config: str | Path | None, params: Mapping[str, float]) -> tuple[Config, str]:
-    from app.params import config_with_params
-
     if config is not None:
         try:
             cfg, source = load_config(config), str(config)
@@ -261,8 +262,6 @@ def load_run(log: str | Path, *, config: str | Path | None = None, calibration: 
              params: Mapping[str, float] | None = None, contents: TlogContents | None = None) -> ReplayInput:
     """Read a run's tlog and what sits beside it (module docstring); ReplayError says what is missing.
     ``contents``: the log already read with ``read_tlog(log, steps=True)``."""
-    from drivers.tlog import TlogError
-
     p = Path(log)
     if contents is None or (not contents.steps and contents.imu):
         try:
@@ -279,7 +278,7 @@ def load_run(log: str | Path, *, config: str | Path | None = None, calibration: 
     noise, cal_source = None, None
     cal = Path(calibration) if calibration is not None else (p.parent / CALIBRATION_FILE)
     if calibration is not None or cal.is_file():
-        from app.nav.calibration_data import load_filter_noise
+        from app.nav.calibration_data import load_filter_noise  # the filters: not at import (report --help)
 
         try:
             noise = load_filter_noise(cal)
@@ -296,7 +295,7 @@ def load_run(log: str | Path, *, config: str | Path | None = None, calibration: 
     heading_cal = None
     hc_path = p.parent / HEADING_CAL_FILE
     if hc_path.is_file():
-        from app.nav.calibration_io import read_heading_calibration
+        from app.nav.calibration_io import read_heading_calibration  # scipy: not at import (report --help)
         from app.nav.heading_cal import HeadingCalError
 
         try:
@@ -326,7 +325,7 @@ def replay(inp: ReplayInput, strategies: Sequence[str] | None = None, *, tol_m: 
     """Feed the logged steps through a fresh ``VehicleTick`` (no pilot: the logged commands) and compare
     every strategy that was logged with its logged estimate. ``strategies`` defaults to the logged ones;
     the first is the one the strategies restart from after the circle manoeuvre (as the app's first)."""
-    from app.vehicle import VehicleTick
+    from app.vehicle import VehicleTick  # the filters and scipy: not at import (report --help)
 
     names = tuple(strategies) if strategies else inp.logged_strategies
     if not names:
@@ -420,15 +419,11 @@ def compare(contents: TlogContents, res: ReplayResult, *, tol_m: float = 1e-9) -
 
 def metrics_against_truth(truth: np.ndarray, res: ReplayResult) -> dict[str, Any]:
     """Each strategy on the truth's rows (the truth's own rate) where it has an estimate (app.runlog)."""
-    from app.runlog import metrics_against_truth as on_truth
-
     return on_truth({name: res.started(name) for name in res.strategies}, truth)
 
 
 def metrics_against_gps(inp: ReplayInput, res: ReplayResult) -> dict[str, Any]:
     """Without truth: each strategy's estimate of the sample before each valid fix against that fix (the GPS's
     own error, a few metres, is in these figures; app.runlog)."""
-    from app.runlog import fixes_ne, metrics_against_fixes
-
     t, ne = fixes_ne(inp.contents.gps, inp.origin)
     return metrics_against_fixes({name: res.started(name) for name in res.strategies}, t, ne)

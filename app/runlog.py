@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from app.nav.metrics import strategy_metrics
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import GpsFix, NavEstimate
 from drivers.vocab.truth_columns import TC
@@ -130,7 +131,7 @@ def thin_indices(t_s: np.ndarray, every_s: float) -> np.ndarray:
 
 
 def ks_against_fixes(points_ne: np.ndarray, fix_ne: np.ndarray, alpha: float = 0.05) -> dict[str, Any]:
-    from app.nav.ks2d import Ks2dError, ks2d_test
+    from app.nav.ks2d import Ks2dError, ks2d_test  # scipy: not at import (report --help imports this module)
 
     try:
         ks = ks2d_test(points_ne, fix_ne, alpha=alpha)
@@ -166,8 +167,6 @@ def ks_table(nav: Mapping[str, Sequence[NavEstimate]], fix_t: np.ndarray, fix_ne
 def metrics_against_truth(nav: Mapping[str, Sequence[NavEstimate]], truth: np.ndarray) -> dict[str, Any]:
     """Each strategy's figures (app.nav.metrics) on the truth rows (drivers.vocab.truth_columns.TRUTH_COLUMNS) it has an
     estimate at."""
-    from app.nav.metrics import strategy_metrics
-
     out = {}
     tt = truth[:, TC["t_s"]]
     for name, ests in nav.items():
@@ -193,8 +192,6 @@ def metrics_against_fixes(nav: Mapping[str, Sequence[NavEstimate]], fix_t: np.nd
                           fix_ne: np.ndarray) -> dict[str, Any]:
     """Without truth: each strategy at the fix times (the estimate of the sample before each fix) against
     the fixes; the GPS's own error, a few metres, is in these figures."""
-    from app.nav.metrics import strategy_metrics
-
     out = {}
     for name, ests in nav.items():
         k = estimates_at(ests, fix_t, before=True)

@@ -135,7 +135,7 @@ def _paths(strategies: Sequence[str]) -> dict[str, str]:
 
 def blueprint(strategies: Sequence[str]) -> Any:
     """The same layout every time: the map and the events on the left, the time series on the right."""
-    import rerun.blueprint as rrb
+    import rerun.blueprint as rrb  # rerun is the viz extra: loaded when a sink is asked for
 
     # the tracks keep their whole history up to the time cursor; the ellipse and the arrows are the latest
     history = rrb.VisibleTimeRange(TIMELINE, start=rrb.TimeRangeBoundary.infinite(),
@@ -185,7 +185,7 @@ def open_recording(target: RerunTarget, strategies: Sequence[str], *, name: str 
     if not target.on:
         raise VizError("--rerun off")
     try:
-        import rerun as rr
+        import rerun as rr  # the viz extra: loaded when a sink is asked for
     except ImportError as e:  # a declared dependency, but an install may lack it
         raise VizError(f"rerun-sdk is not installed ({e})") from None
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
@@ -311,7 +311,7 @@ class VizLogger:
 
     def __init__(self, rec: Any, strategies: Sequence[str], *, origin: Origin | None = None,
                  decimate: int = DECIMATE, flush_frames: int = FLUSH_FRAMES) -> None:
-        import rerun as rr
+        import rerun as rr  # the viz extra (as in open_recording)
 
         self.rr = rr
         self.rec = rec

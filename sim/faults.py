@@ -25,6 +25,8 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
+import numpy as np
+
 FaultKind = Literal["mti-unplug", "mti-reboot", "mti-garbage", "gps-loss", "gps-garbage", "autopilot-link-loss",
                     "gcs-loss", "clock-jump", "app-kill"]
 
@@ -243,8 +245,6 @@ def corrupt_bytes(data: bytes, rate: float, rng: object) -> tuple[bytes, int]:
     """``data`` with each byte XORed with a random non-zero byte with probability ``rate`` (``rng``: a
     ``numpy.random.Generator``); returns the bytes and how many were changed. A line noise model: a
     single corrupted byte always breaks an 8-bit sum or XOR checksum, two in one frame may not."""
-    import numpy as np
-
     g: np.random.Generator = rng  # type: ignore[assignment]
     n = int(g.binomial(len(data), rate)) if data and rate > 0.0 else 0
     if n == 0:

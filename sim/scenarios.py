@@ -14,7 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from app.config import Config
+from app.config import CONFIG_DIR, Config
+from app.mission import MissionError, MissionResult, validate_mission
+from app.vehicle_model import steady_surge_speed_mps
+from drivers.vocab.geo import Origin
 from drivers.vocab.messages import MissionItem
 from sim.nldm import Nldm, X
 
@@ -115,8 +118,6 @@ class Scenario:
 def steady_turn_rate_radps(plant: Nldm, rudder_rad: float, rpm: float, settle_s: float = 120.0,
                            dt_s: float = 0.01) -> float:
     """Steady yaw rate of the plant at a constant rudder and shaft speed, in still water."""
-    from app.vehicle_model import steady_surge_speed_mps
-
     x0 = plant.initial_state(u_mps=steady_surge_speed_mps(plant.hydro, rpm), rpm=rpm)
     n = int(settle_s / dt_s)
     cmds = np.tile([rudder_rad, 0.0, rpm], (n, 1))
@@ -213,18 +214,14 @@ IDENTIFIED_CURRENT = NavInit(current_speed_std_mps=0.02)
 def mission_items(name_or_path: str, depth_m: float | None = None) -> tuple[MissionItem, ...]:
     """A mission file's items (``config/missions/NAME`` or a path); ``depth_m`` re-depths every item
     after the first (the first is the start, at the surface)."""
-    from dataclasses import replace as dc_replace
-    from pathlib import Path
-
-    from app.config import CONFIG_DIR
-    from app.mission_files import read_mission
+    from app.mission_files import read_mission  # pymavlink tables: not at import (scenario --help)
 
     path = Path(name_or_path)
     if not path.exists():
         path = CONFIG_DIR / "missions" / name_or_path
     items = read_mission(path).items
     if depth_m is not None:
-        items = tuple(it if i == 0 else dc_replace(it, depth_m=depth_m) for i, it in enumerate(items))
+        items = tuple(it if i == 0 else replace(it, depth_m=depth_m) for i, it in enumerate(items))
     return items
 
 
@@ -293,9 +290,7 @@ def plan_scenario(base: Scenario, path: str | Path, cfg: Config) -> Scenario:
     heading down the first leg, and lasts the planned path at cruise speed with margin, plus the stops.
     The one rule for ``hrc-auv simulate --mission`` and the SITL's ``--mission``, so both fly the same run.
     ``MissionError`` (a ValueError) names a refused plan or item."""
-    from app.mission import MissionError, MissionResult, validate_mission
-    from app.mission_files import read_mission
-    from drivers.vocab.geo import Origin
+    from app.mission_files import read_mission  # (as in mission_items)
 
     plan = read_mission(path)
     origin = Origin(cfg.sensors.gps.origin_lat_deg, cfg.sensors.gps.origin_lon_deg)

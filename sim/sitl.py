@@ -95,6 +95,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 import drivers  # noqa: F401  (sets MAVLINK20 before pymavlink's mavutil is imported)
 from app.config import Config, ConfigError, load_config
+from app.mission import MissionError
 from drivers.autopilot import actuator_pwms, command_period_index
 from drivers.mavlink_link import LinkError
 from drivers.tlog import TlogWriter
@@ -364,8 +365,6 @@ def autopilot_listen_uri(o: SitlOptions, cfg: Config) -> str:
 def mission_start(base: Scenario, path: Path, cfg: Config) -> Scenario:
     """``base``'s environment with the plan's start (``sim.scenarios.plan_scenario``: the rule of
     ``hrc-auv simulate --mission``, so both fly the same run). The waypoints are the app's to fly."""
-    from app.mission import MissionError
-
     try:
         return plan_scenario(base, path, cfg)
     except (MissionError, OSError) as e:

@@ -30,6 +30,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import os
 import time
 from collections import deque
 from collections.abc import Callable
@@ -37,8 +38,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from app.config import Config
 from app.mission import MissionState
+from app.mission_files import MissionPlan, write_mission
+from app.nav.calibration_io import write_heading_calibration
 from app.services.bus import Bus, Topic
 from app.services.status import AppliedEvent, DeviceHealth, VehicleStatus
 from app.vehicle import (
@@ -55,7 +60,7 @@ from app.vehicle import (
     VehicleEvent,
     VehicleTick,
 )
-from drivers.autopilot import command_period_index
+from drivers.autopilot import AutopilotError, command_period_index
 from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, MissionItem
 
 log = logging.getLogger(__name__)
@@ -149,10 +154,6 @@ class NavService:
         """Keep the mission just accepted (or its clearing) on disk: written whole to a temporary file and
         renamed over the old one, so a kill or a power loss mid-write leaves the previous mission, never half
         of one. A store that cannot be written is said, not fatal: the mission itself is accepted."""
-        import os
-
-        from app.mission_files import MissionPlan, write_mission
-
         path = self.mission_store
         assert path is not None
         try:
@@ -170,8 +171,6 @@ class NavService:
     def _store_heading(self, curve: Any) -> None:
         """Keep the deviation curve just learnt for the next runs, whole and renamed into place; a store that
         cannot be written is said (this run goes on with the curve)."""
-        from app.nav.calibration_io import write_heading_calibration
-
         path = self.heading_store
         assert path is not None
         try:
@@ -214,8 +213,6 @@ class NavService:
     async def _arm_autopilot(self, arm: bool) -> None:
         """The autopilot follows the vehicle's arming (its outputs sit at trim while disarmed). If it refuses
         to arm, the vehicle aborts and says why: a mission must not run on outputs that cannot move."""
-        from drivers.autopilot import AutopilotError
-
         ap = self.autopilot
         if ap is None:
             return
@@ -472,8 +469,6 @@ class ArrivalRing:
     100 Hz), which a soak's RSS slope reads as a leak; here it is 8 bytes a sample, resident from the start."""
 
     def __init__(self, size: int) -> None:
-        import numpy as np
-
         if size < 1:
             raise ValueError(f"ArrivalRing size {size}: must be >= 1")
         self._a = np.full(size, np.nan)  # full, not zeros: the pages are written now, not as the ring fills
@@ -490,8 +485,6 @@ class ArrivalRing:
 
     def ordered(self) -> Any:
         """The times kept, oldest first (a numpy array)."""
-        import numpy as np
-
         if self._n < self._a.size:
             return self._a[:self._n].copy()
         return np.concatenate((self._a[self._next:], self._a[:self._next]))
@@ -499,8 +492,6 @@ class ArrivalRing:
 
 def period_stats_ms(arrivals: ArrivalRing | deque[float] | list[float]) -> dict[str, float | int] | None:
     """The AHRS period as the app received it (differences of successive arrivals): p50, p1, p99, max, ms."""
-    import numpy as np
-
     if len(arrivals) < 3:
         return None
     times = arrivals.ordered() if isinstance(arrivals, ArrivalRing) else np.asarray(arrivals, dtype=float)

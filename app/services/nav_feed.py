@@ -66,6 +66,7 @@ import numpy as np
 import drivers  # noqa: F401  (sets MAVLINK20 before pymavlink is imported: ODOMETRY is a MAVLink 2 message)
 from app.config import NavFeedConfig
 from app.nav.baseline import E
+from app.services.bus import Topic
 from app.services.gcs_telemetry import ground_velocity_ne
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import NavEstimate, NavHealth, NavState
@@ -334,8 +335,6 @@ class NavFeedService:
         return {"message": self.cfg.message, "rate_hz": self.cfg.rate_hz, **st, "last_skip": self.feed.last_skip}
 
     async def run(self) -> None:
-        from app.services.bus import Topic
-
         ap = self.autopilot
         records = self.bus.subscribe(Topic.RECORD, "nav-feed", maxsize=1024)
         events = ap.subscribe_events()

@@ -49,8 +49,9 @@ from pathlib import Path
 from typing import Any
 
 from app.services.bus import Bus, Topic
+from app.services.gcs_telemetry import statustext_chunks
 from app.services.status import AppliedEvent, GcsTraffic
-from app.vehicle import Notice, TickOutput
+from app.vehicle import Notice, TickOutput, UploadMission
 from drivers.tlog import TLOG_EPOCH_S, TLOG_LINK_MASK, TlogWriter
 from drivers.vocab.geo import Origin
 
@@ -285,15 +286,11 @@ def _text_bytes(text: Any) -> bytes:
 
 def _statustext_pieces(severity: int, text: str) -> list[tuple[int, bytes]]:
     """The (severity, text) of each STATUSTEXT the ground-station face sends for a notice (the same pieces)."""
-    from app.services.gcs_telemetry import statustext_chunks
-
     return [(severity, _text_bytes(m.text)) for m in statustext_chunks(severity, text, 1)]
 
 
 def _event_text(ev: Any) -> str:
     """One line for an event (a mission's items are logged by the ground-station traffic, not repeated here)."""
-    from app.vehicle import UploadMission
-
     if isinstance(ev, UploadMission):
         return f"UploadMission({len(ev.items)} items, source={ev.source!r})"
     return repr(ev)

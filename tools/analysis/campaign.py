@@ -531,7 +531,7 @@ def write_plots(out: Path, rows: Sequence[dict[str, Any]], strategies: Sequence[
     import matplotlib  # the analysis extra, loaded only to plot (and its file backend chosen first)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # (the extra, once its backend is chosen)
 
     ok = [r for r in rows if r["status"] == STATUS_OK and r["strategy"] in strategies and r["figure_m"] is not None]
     colors = {n: f"C{i}" for i, n in enumerate(strategies)}

@@ -184,7 +184,7 @@ def write_png(path: Path, rows: list[SweepRow], speeds: list[float], title: str,
     import matplotlib  # the analysis extra, loaded only to plot (and its file backend chosen first)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # (the extra, once its backend is chosen)
 
     sources = list(dict.fromkeys(r.source for r in rows))
     colours = dict(zip(SOURCES, ("tab:blue", "tab:green", "tab:red"), strict=True))

@@ -278,7 +278,7 @@ def plot(path: Path, results: list[SeedResult], errs: dict[str, np.ndarray], dt_
     import matplotlib  # the analysis extra, loaded only to plot (and its file backend chosen first)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # (the extra, once its backend is chosen)
 
     fig, (ax, bx, cx) = plt.subplots(1, 3, figsize=(16, 4.6))
     seeds = [str(r.seed) for r in results]

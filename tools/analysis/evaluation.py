@@ -818,7 +818,7 @@ def write_png(path: Path, report: dict[str, Any], series: Sequence[dict[str, tup
     import matplotlib  # the analysis extra, loaded only to plot (and its file backend chosen first)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # (the extra, once its backend is chosen)
     from matplotlib.ticker import MaxNLocator
 
     names = report["nav"]

@@ -146,7 +146,7 @@ def write_png(path: Path, hd: dict[str, np.ndarray], hf: StepFigures, dd: dict[s
     import matplotlib  # the analysis extra, loaded only to plot (and its file backend chosen first)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # (the extra, once its backend is chosen)
 
     rows = 2 if dd is not None else 1
     fig, axes = plt.subplots(rows, 1, figsize=(9, 4.2 * rows), squeeze=False)

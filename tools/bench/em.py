@@ -190,7 +190,7 @@ def run(opts: Options, say: Say, note: Say) -> int:
         import matplotlib
 
         matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        import matplotlib.pyplot as plt  # (the extra, once its backend is chosen)
 
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.5))
         a1.plot(np.arange(len(ll)), ll, marker="o")

@@ -79,7 +79,7 @@ def write_png(path: Path, fit: TurnFit, curve: DeviationCurve, truth: np.ndarray
     import matplotlib  # the analysis extra, loaded only to plot (and its file backend chosen first)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # (the extra, once its backend is chosen)
 
     psi = (fit.heading_rad + math.pi) % (2 * math.pi) - math.pi
     order = np.argsort(psi)

@@ -298,7 +298,7 @@ def write_png(path: Path, res: CurrentIdResult, pos: Positions, measured: Positi
     import matplotlib  # the analysis extra, loaded only to plot (and its file backend chosen first)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # (the extra, once its backend is chosen)
 
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 6), gridspec_kw={"width_ratios": [1.2, 1]})
     if measured is not None:

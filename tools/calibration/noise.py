@@ -135,7 +135,7 @@ def plot_loglik(path: Path, c: Calibrated, title: str) -> None:
     import matplotlib  # the analysis extra, loaded only to plot (and its file backend chosen first)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # (the extra, once its backend is chosen)
 
     r = c.result
     ll = np.array(r.loglik_history)

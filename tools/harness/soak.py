@@ -632,7 +632,7 @@ def plot(path: Path, s: Samples, info: dict[str, Any]) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # (the extra, once its backend is chosen)
 
     fig, ax = plt.subplots(3, 1, figsize=(10, 9), sharex=True)
     r = np.array([x for x in s.rss if math.isfinite(x[2])]).reshape(-1, 4)

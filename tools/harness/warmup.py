@@ -49,7 +49,7 @@ def warm(part: str) -> float:
         Harness(cfg, sc, seed=1, nav=["mains", "baseline", "ins", "vdnm-open-loop"],
                 controller=MissionController(cfg, sc, steer_on="mains")).run()
     else:
-        from app.nav.ks2d import ks2d_test
+        from app.nav.ks2d import ks2d_test  # (imported here: part of the timed warm-up)
         from app.nav.mains import MainsFilter, inputs_from_samples
         from sim.harness import strategy_init
 

@@ -29,7 +29,7 @@ def write_nav_png(path: Path, inp: Any, res: Any, title: str) -> None:
     import matplotlib  # the analysis extra, loaded only to plot (and its file backend chosen first)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # (the extra, once its backend is chosen)
 
     fig, axes = plt.subplots(1, 3, figsize=(17, 5.5))
     ax0, ax1, ax2 = axes
