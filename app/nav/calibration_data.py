@@ -186,6 +186,7 @@ def calibrated_strategy(cfg: Config, origin: Origin, init: StrategyInit, noise: 
 def load_filter_noise(path: str | Path, *, use_increments: bool = True) -> FilterNoise:
     """A calibration file (``hrc-auv calibrate``) as what the MA-INS takes; ``CalibrationError`` (a ValueError)
     names the file and what is wrong with it."""
+    # the file format (and the heading curve's parser it brings) only when a calibration file is given
     from app.nav.calibration_io import CalibrationError, read_calibration
 
     cal = read_calibration(path)

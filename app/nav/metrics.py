@@ -190,7 +190,7 @@ def position_nees(est_north_m: np.ndarray, est_east_m: np.ndarray, true_north_m:
 def nees_band(dof: int, runs: int, confidence: float = 0.95) -> tuple[float, float]:
     """The two-sided ``confidence`` band of the NEES averaged over ``runs`` independent runs:
     ``runs * mean ~ chi2(dof * runs)`` (Bar-Shalom, Li, Kirubarajan 2001, section 5.4)."""
-    from scipy.stats import chi2
+    from scipy.stats import chi2  # scipy.stats takes about a second to load: only for the NEES band
 
     k = dof * runs
     lo, hi = chi2.ppf([(1.0 - confidence) / 2.0, (1.0 + confidence) / 2.0], k)

@@ -28,8 +28,11 @@ class InsOnlyStrategy:
     """The strapdown INS alone (open loop): position from integrated accelerometers and AHRS attitude."""
 
     def __init__(self, cfg: Config, origin: Origin, init: StrategyInit, *, name: str = "ins") -> None:
-        from app.nav.ins import StrapdownIns
+        # a filter's module (its numba kernels) loads when the filter is built, not when this table is read
+        # (``run --help`` lists STRATEGIES from here)
+        from app.nav.ins import INS_REJECTED, StrapdownIns
 
+        self._rejected_code = INS_REJECTED  # kept here: step() runs at 100 Hz and imports nothing
         self.name = name
         self.origin = origin
         vn, ve = init.ground_velocity_ned(cfg)
@@ -38,11 +41,9 @@ class InsOnlyStrategy:
         self.rejected = 0
 
     def step(self, imu: ImuSample, cmd: ActuatorCommand, gps: GpsFix | None) -> NavEstimate:
-        from app.nav.ins import INS_REJECTED
-
         code = self.ins.step(imu)
         health = int(NavHealth.NO_GPS)
-        if code == INS_REJECTED:
+        if code == self._rejected_code:
             health |= NavHealth.REJECTED_INPUT | NavHealth.NO_IMU
         s = self.ins
         north, east = s.north_m, s.east_m
@@ -63,15 +64,16 @@ def make_strategy(name: str, cfg: Config, origin: Origin, init: StrategyInit | N
     """Build one strategy by name (``STRATEGIES``) from the config, the mission origin and the start."""
     init = init or StrategyInit()
     if name == "mains":
+        # each filter's module (numba kernels) loads when that filter is built, as in InsOnlyStrategy
         from app.nav.mains import MainsStrategy
 
         return MainsStrategy(cfg, origin, init, name=name)
     if name == "vdnm-open-loop":
-        from app.nav.mains import MainsStrategy
+        from app.nav.mains import MainsStrategy  # loaded when built (above)
 
         return MainsStrategy(cfg, origin, init, name=name, use_measurements=False)
     if name == "baseline":
-        from app.nav.baseline import BaselineStrategy
+        from app.nav.baseline import BaselineStrategy  # loaded when built (above)
 
         return BaselineStrategy(cfg, origin, init, name=name)
     if name == "ins":
