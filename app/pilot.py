@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 from app.config import Config
 from app.control.autopilot import Autopilot, ControlMeasurement
+from app.guidance.current import FlowEstimate
 from app.mission import Mission, MissionIssue, MissionOutput, NavInput
 from drivers.vocab.messages import ActuatorCommand, ImuSample, MissionItem
 
@@ -39,14 +40,16 @@ class Pilot:
         self.mission.configure(cfg.guidance, cfg.mission, cfg.control)
         self.autopilot.configure(cfg.control)
 
-    def load(self, items: tuple[MissionItem, ...] | list[MissionItem], t_s: float = 0.0) -> list[MissionIssue]:
-        return self.mission.load(items, t_s)
+    def load(self, items: tuple[MissionItem, ...] | list[MissionItem], t_s: float = 0.0,
+             home_ne: tuple[float, float] | None = None) -> list[MissionIssue]:
+        return self.mission.load(items, t_s, home_ne=home_ne)
 
     def step(self, t_s: float, imu: ImuSample, depth_m: float, nav: NavInput,
-             u_mps: float = math.nan) -> PilotOutput:
+             u_mps: float = math.nan, flow: FlowEstimate | None = None) -> PilotOutput:
         """One update: ``imu`` the sample of this step, ``depth_m`` the latest depth reading, ``nav`` the
-        position the guidance steers on; ``u_mps`` the speed through the water if known (NaN: cruise)."""
-        out = self.mission.step(nav, t_s)
+        position the guidance steers on; ``u_mps`` the speed through the water if known (NaN: cruise);
+        ``flow`` the speed through the water and the current the guidance may use (None: keeps the last)."""
+        out = self.mission.step(nav, t_s, flow)
         u = u_mps if math.isfinite(u_mps) else self.cfg.nav.u0_mps
         meas = ControlMeasurement(heading_rad=imu.heading_rad, yaw_rate_radps=imu.gyro_frd_radps[2],
                                   depth_m=depth_m, pitch_rad=imu.pitch_rad, pitch_rate_radps=imu.gyro_frd_radps[1],

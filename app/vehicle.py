@@ -49,6 +49,7 @@ from enum import IntEnum
 from typing import Any
 
 from app.config import Config, ConfigError, replace
+from app.guidance.current import FlowEstimate, flow_from_estimate
 from app.mission import CommandRefusedError, MissionError, MissionOutput, MissionResult, MissionState
 from app.nav.base import NavStrategy, StrategyInit
 from app.nav.current_id import CircleFixes, CurrentIdError, CurrentIdResult
@@ -207,6 +208,7 @@ class SteerInput:
 
     nav: Any  # has north_m, east_m, down_m, heading_rad
     u_mps: float = math.nan
+    flow: FlowEstimate | None = None  # the water as the guidance may use it (None: the tick's estimate's)
 
 
 @dataclass(frozen=True, slots=True)
@@ -279,6 +281,8 @@ class VehicleTick:
         self.noise = noise
         self.estimators: dict[str, NavStrategy] = dict(estimators) if estimators is not None else {}
         self.init: StrategyInit | None = init
+        # the current is known well enough for guidance: identified (and applied), or given at the start
+        self._current_identified = init is not None and init.current_dir_rad is not None
         if estimators is None and init is not None:
             self._build(init)
         self.t_s = math.nan  # time of the last sample processed: the vehicle's "now"
@@ -315,6 +319,8 @@ class VehicleTick:
         from app.nav.strategy import make_strategy
 
         self.init = init
+        if init.current_dir_rad is not None:  # an identified current applied, or a known one given
+            self._current_identified = True
         out: dict[str, NavStrategy] = {}
         for name in self.names:
             if name == "mains" and self.noise is not None:
@@ -458,7 +464,7 @@ class VehicleTick:
             if isinstance(ev, Failsafe):
                 return self._failsafe(ev, t)
             if isinstance(ev, UploadMission):
-                warnings = m.load(ev.items, t)
+                warnings = m.load(ev.items, t, home_ne=self.home)  # the leg from launch too, once known
                 for w in warnings:
                     self.notice(Severity.WARNING, f"mission: {w}")
                 return EventResult(ok, f"mission of {len(ev.items)} items accepted"
@@ -559,8 +565,11 @@ class VehicleTick:
             if self.pilot is None:
                 raise ValueError("a tick without a pilot needs an external command at every step")
             nav, u = self._steering(imu, steer)
+            flow = steer.flow if steer is not None else (
+                flow_from_estimate(est, identified=self._current_identified)
+                if (est := self.estimate) is not None else None)
             was = self.pilot.mission.state
-            po = self.pilot.step(t, imu, self.depth_m if math.isfinite(self.depth_m) else 0.0, nav, u)
+            po = self.pilot.step(t, imu, self.depth_m if math.isfinite(self.depth_m) else 0.0, nav, u, flow)
             mission_out, command = po.mission, po.command
             if was != MissionState.RUNNING and mission_out.state == MissionState.RUNNING and self.home is None:
                 self.home = (nav.north_m, nav.east_m)

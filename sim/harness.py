@@ -20,6 +20,7 @@ from typing import Protocol
 import numpy as np
 
 from app.config import Config, replace
+from app.guidance.current import FlowEstimate
 from app.vehicle import Arm, StartMission, SteerInput, TickOutput, VehicleTick
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, NavEstimate
@@ -311,9 +312,12 @@ class MissionController:
                 raise RuntimeError(f"scenario start: {r.text}")
 
     def steer(self, ctx: StepContext) -> SteerInput | None:
-        """Steering on truth: the plant's position and speed through the water; else the tick's estimate."""
+        """Steering on truth: the plant's position, speed through the water and current (known exactly);
+        else the tick's estimate."""
         if self.steer_on == "truth":
-            return SteerInput(ctx.truth, float(ctx.truth.nu_r_mps[0]))
+            u = float(ctx.truth.nu_r_mps[0])
+            cn, ce = (float(c) for c in ctx.truth.current_ned_mps[:2])
+            return SteerInput(ctx.truth, u, FlowEstimate(u, cn, ce, 0.0, True))
         return None
 
     def observe(self, out: TickOutput) -> None:

@@ -80,11 +80,13 @@ Telemetry, on every link, at these default rates (each changeable per link with 
     EXTENDED_SYS_STATE    off   sent when asked (MAVSDK does, at 1 Hz): both states UNDEFINED
 
 STATUSTEXT (MAVLink 2 chunks with an id when longer than 50 bytes) for every notice of the vehicle
-(``Topic.NOTICE``), every mission transition ("RUNNING -> COMPLETE: ..."), every missed item (with the
+(``Topic.NOTICE``), every mission transition ("RUNNING -> COMPLETE: ..."), every item reached or missed (with the
 closest approach), every refusal (command, parameter, mission) and the ground-station failsafe.
-MISSION_ITEM_REACHED for every item finished (outcome "reached", and "done" for items without a position to
-reach, so a ground station that counts "last reached + 1" sees every item pass); a "missed" item gets only
-the STATUSTEXT.
+MISSION_ITEM_REACHED for every item finished: "reached", "done" (items without a position to reach) and
+"missed" (passed outside its acceptance radius), as ArduPilot's ``verify_command_callback`` sends it for a
+waypoint it passes, so a ground station that counts "last reached + 1" never waits for an item that will not
+come. A positional item also gets a STATUSTEXT worded as ArduPilot's ("Reached waypoint #N dist D m", INFO;
+"Passed waypoint #N dist D m: missed by M m", WARNING). ``items_reached`` keeps the reached ones only.
 
 Parameters (the table: ``app/params.py``; the protocol: ``app/services/gcs_params.py``): REAL32 only,
 PARAM_REQUEST_LIST streamed a few per loop turn so a UDP burst does not overflow, reads by index and by id,
@@ -135,7 +137,7 @@ from typing import Any
 
 import drivers  # noqa: F401  (sets MAVLINK20 before pymavlink's mavutil is imported)
 from app.config import Config
-from app.mission import MissionState, Transition
+from app.mission import MissionState, Transition, item_report_text
 from app.params import ParamTable
 from app.services import gcs_telemetry as tm
 from app.services.bus import Bus, Topic
@@ -397,13 +399,14 @@ class GcsService:
         for tr in m.transitions:
             self.say(_transition_severity(tr), f"{tr.from_state.name} -> {tr.to_state.name}: {tr.reason}")
         for rep in m.reports:
-            if rep.outcome == "missed":
-                self.say(Severity.WARNING, f"item {rep.seq} missed: closest approach {rep.closest_m:.1f} m, "
-                         f"acceptance radius {rep.acceptance_radius_m:g} m")
-            else:
-                if rep.outcome == "reached":
-                    self.items_reached.append(rep.seq)
-                self._broadcast(mavlink.MAVLink_mission_item_reached_message(rep.seq))
+            text = item_report_text(rep)
+            if text is not None:
+                self.say(Severity.WARNING if rep.outcome == "missed" else Severity.INFO, text)
+            if rep.outcome == "reached":
+                self.items_reached.append(rep.seq)
+            # every item finished, missed ones too (ArduPilot's verify_command_callback does the same for a
+            # waypoint passed outside its radius): a ground station never waits for an item that will not come
+            self._broadcast(mavlink.MAVLink_mission_item_reached_message(rep.seq))
         self._said_if_changed()
 
     async def _loop(self) -> None:

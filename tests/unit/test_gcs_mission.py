@@ -287,8 +287,10 @@ def test_a_second_ground_station_cannot_upload_meanwhile() -> None:
 
 def test_item_reports_transitions_and_mission_current() -> None:
     """GIVEN a step reporting item 0 reached, item 1 missed, item 2 done and RUNNING -> COMPLETE WHEN it is
-    published THEN MISSION_ITEM_REACHED for 0 and 2, a STATUSTEXT for the miss with its closest approach, the
-    transition as "RUNNING -> COMPLETE: ..."; arming sends MISSION_CURRENT at once."""
+    published THEN MISSION_ITEM_REACHED for all three (the missed one too, as ArduPilot sends it), a WARNING
+    STATUSTEXT for the miss with its closest approach and miss distance, an INFO one for the reach, the
+    transition as "RUNNING -> COMPLETE: ..."; items_reached keeps the reached one; arming sends MISSION_CURRENT
+    at once."""
     async def scenario() -> None:
         s = Stack(CFG, mission_item_timeout_s=TIMEOUT_S)
         gcs = s.gcs[0]
@@ -307,14 +309,87 @@ def test_item_reports_transitions_and_mission_current() -> None:
                                                     depth_m=math.nan))
             await gcs.expect_text(lambda t: t == "RUNNING -> COMPLETE: last item 4 done", start=mark)
             text = await gcs.expect_text(lambda t: "missed" in t, start=mark)
-            assert "item 1" in text and "14.2 m" in text
-            assert [m.seq for m in gcs.matching("MISSION_ITEM_REACHED", start=mark)] == [0, 2]
+            assert "#1" in text and "14.2 m" in text and "missed by 9.2 m" in text
+            await gcs.expect_text(lambda t: t == "Reached waypoint #0 dist 3.0 m", start=mark)
+            warned = [m for m in gcs.matching("STATUSTEXT", start=mark) if m.text.startswith("Passed waypoint #1")]
+            assert warned and warned[0].severity == mavlink.MAV_SEVERITY_WARNING
+            await gcs.expect("MISSION_ITEM_REACHED", lambda m: m.seq == 2, start=mark)
+            assert [m.seq for m in gcs.matching("MISSION_ITEM_REACHED", start=mark)] == [0, 1, 2]
+            assert s.service.items_reached == [0]
             mark = len(gcs.received)
             gcs.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
             ack = await gcs.expect("COMMAND_ACK")
             i = gcs.received.index(ack)
             current = [m for m in gcs.received[mark:i] if m.get_type() == "MISSION_CURRENT"]
             assert current and current[-1].total == 5  # before the ACK: at once on the change, not at 1 Hz
+        s.close()
+
+    run(scenario)
+
+
+def corners_150m(lat0: float = ORIGIN[0] + 0.003) -> list[Any]:
+    """Four waypoints on three legs of 150, 300 and 150 m with 90 deg corners: too short for the fillets."""
+    d = 0.00135  # about 150 m of latitude
+    lon0 = ORIGIN[1]
+    return [mission_item_int(0, lat0, lon0, 2.0), mission_item_int(1, lat0 + d, lon0, 2.0),
+            mission_item_int(2, lat0 + d, lon0 + 2 * d, 2.0), mission_item_int(3, lat0, lon0 + 2 * d, 2.0)]
+
+
+def test_a_plan_too_short_for_its_fillets_is_refused_with_the_leg_that_works() -> None:
+    """GIVEN fillet turns on and short_leg_policy "refuse" WHEN a plan whose 150 m legs cannot hold the
+    fillets of their 90 deg corners is uploaded THEN MISSION_ACK MAV_MISSION_INVALID and a STATUSTEXT naming
+    the item and the shortest leg that works; nothing is held."""
+    cfg = load_config(overrides={"links": {"gcs": {"heartbeat_rate_hz": 10.0}},
+                                 "guidance": {"fillet_turns": True, "short_leg_policy": "refuse"}})
+
+    async def scenario() -> None:
+        s = Stack(cfg, mission_item_timeout_s=TIMEOUT_S)
+        gcs = s.gcs[0]
+        async with serving(s.service):
+            ack = await upload(gcs, corners_150m())
+            assert ack.type == mavlink.MAV_MISSION_INVALID
+            text = await gcs.expect_text(lambda t: "fillet leg" in t, start=0)
+            assert "item 1" in text and "make it at least 183 m" in text
+            assert not s.vehicle.mission_items
+        s.close()
+
+    run(scenario)
+
+
+def test_a_plan_too_short_for_its_fillets_is_warned_about_and_taken() -> None:
+    """GIVEN fillet turns on and short_leg_policy "warn" WHEN the same plan is uploaded THEN MISSION_ACK
+    ACCEPTED and a WARNING STATUSTEXT per short leg with the shortest that works."""
+    cfg = load_config(overrides={"links": {"gcs": {"heartbeat_rate_hz": 10.0}},
+                                 "guidance": {"fillet_turns": True, "short_leg_policy": "warn"}})
+
+    async def scenario() -> None:
+        s = Stack(cfg, mission_item_timeout_s=TIMEOUT_S)
+        gcs = s.gcs[0]
+        async with serving(s.service):
+            ack = await upload(gcs, corners_150m())
+            assert ack.type == mavlink.MAV_MISSION_ACCEPTED and len(s.vehicle.mission_items) == 4
+            text = await gcs.expect_text(lambda t: t.startswith("mission: item 2: fillet leg"), start=0)
+            assert "make it at least 366 m" in text
+            warned = [m for m in gcs.matching("STATUSTEXT", start=0) if m.text.startswith("mission: item")]
+            assert warned and all(m.severity == mavlink.MAV_SEVERITY_WARNING for m in warned)
+        s.close()
+
+    run(scenario)
+
+
+def test_once_the_launch_point_is_known_the_leg_from_it_is_checked() -> None:
+    """GIVEN a vehicle whose launch point is known (a mission flown before) WHEN a plan whose first waypoint
+    is 50 m from it is uploaded THEN the minimum-leg warning names the leg from the launch point."""
+    async def scenario() -> None:
+        s = Stack(CFG, mission_item_timeout_s=TIMEOUT_S)
+        gcs = s.gcs[0]
+        first = plan()
+        async with serving(s.service):
+            n0, e0 = s.vehicle.tick.origin.to_ned(first[0].x * 1e-7, first[0].y * 1e-7)
+            s.vehicle.tick.home = (n0 - 50.0, e0)
+            assert (await upload(gcs, first)).type == mavlink.MAV_MISSION_ACCEPTED
+            text = await gcs.expect_text(lambda t: "minimum leg" in t, start=0)
+            assert "from the launch point" in text and "item 0" in text
         s.close()
 
     run(scenario)
