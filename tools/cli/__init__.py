@@ -51,6 +51,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("tools.cli.bench", "benchmarks, each as a ratio against a reference timed in the same run"),
     "demo": ("tools.cli.demo", "a first look: a short mission flown through the whole stack"),
     "soak": ("tools.cli.soak", "a long simulated mission in lockstep (10 h): covariance, memory and latency drift"),
+    "check-plan": ("tools.cli.check_plan", "a plan file checked for the turns the vehicle can fly (fillets, legs)"),
     "doctor": ("tools.cli.doctor", "before a dive: every device and link checked, one table, the fixes named"),
 }
 
