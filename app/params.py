@@ -66,6 +66,17 @@ _TABLE: tuple[tuple[str, str, float, str], ...] = (
     ("WP_RANGE_MAX_M", "guidance.max_range_m", 1.0, ""),
     ("DEPTH_MAX_M", "guidance.max_depth_m", 1.0, ""),
     ("DEPTH_RATE_MPS", "guidance.depth_rate_limit_mps", 1.0, ""),
+    # corners flown as fillets, the current in guidance (0/1 switches, then their settings)
+    ("WP_FILLET", "guidance.fillet_turns", 1.0, ""),
+    ("TURN_MARGIN", "guidance.turn_radius_margin", 1.0, ""),
+    ("TURN_SPD_MPS", "guidance.turn_speed_mps", 1.0, ""),
+    ("PLAN_CUR_MPS", "guidance.plan_current_mps", 1.0, ""),
+    ("CUR_FF", "guidance.current_feedforward", 1.0, ""),
+    ("CUR_STD_MAX", "guidance.current_std_max_mps", 1.0, ""),
+    ("ILOS_ENABLE", "guidance.integral_los", 1.0, ""),
+    ("ILOS_GAIN", "guidance.ilos_gain", 1.0, ""),
+    ("ILOS_BAND_M", "guidance.ilos_band_m", 1.0, ""),
+    ("ILOS_LIM_M", "guidance.ilos_limit_m", 1.0, ""),
     # thruster
     ("THR_RPM", "control.thruster_rpm", 1.0, ""),
     ("THR_RPM_PER_MPS", "control.rpm_per_mps", 1.0, ""),
