@@ -8,7 +8,17 @@ import numpy as np
 import pytest
 
 from app.guidance.fillet import make_fillet
-from tools.analysis.legs import LegsInputError, distance_to_path_m, fillet_path, format_table, leg_figures
+from app.mission_files import change_speed, return_to_launch
+from drivers.vocab.messages import MissionCommand, MissionItem
+from tools.analysis.legs import (
+    LegsInputError,
+    distance_to_path_m,
+    fillet_path,
+    format_table,
+    leg_figures,
+    legs_json,
+    mission_legs,
+)
 
 POINTS = [(0.0, 0.0), (1000.0, 0.0), (1000.0, 1000.0)]
 
@@ -61,3 +71,37 @@ def test_an_item_without_a_point_ends_no_leg() -> None:
     rows = leg_figures(_track_offset(3.0), pts, [0.0, 499.5, 499.5, 999.5])
     assert [r.leg for r in rows] == [0, 1, 3]
     assert rows[2].length_m == pytest.approx(1000.0) and rows[2].mean_xt_m == pytest.approx(3.0)
+
+
+def _wp(seq: int, n: float, e: float) -> MissionItem:
+    return MissionItem(seq=seq, command=int(MissionCommand.NAV_WAYPOINT), lat_deg=1.0, lon_deg=1.0, north_m=n,
+                       east_m=e)
+
+
+def test_a_mission_with_a_speed_change_and_a_return_to_launch_gives_its_legs() -> None:
+    """GIVEN waypoints, a speed change between them and a return to launch (the launch the track's start),
+    each finished at the track's corner times THEN the legs are those of the points, the return leg ends at
+    the launch point; an item never finished ends the legs."""
+    items = [_wp(0, 0.0, 0.0), change_speed(1, 1.5), _wp(2, 1000.0, 0.0), _wp(3, 1000.0, 1000.0),
+             return_to_launch(4)]
+    track = _track_offset(3.0)
+    rows = mission_legs(track, items, {0: 0.0, 1: 0.0, 2: 499.5, 3: 999.5}, (0.0, 0.0), settle_m=50.0)
+    assert [r.leg for r in rows] == [0, 2, 3] and rows[1].mean_xt_m == pytest.approx(3.0)
+    assert mission_legs(track, items, {}, (0.0, 0.0)) == []
+    back = np.vstack([track, [[1500.0, 1000.0 - 3.0, 1000.0]]])
+    rows = mission_legs(back, items, {0: 0.0, 1: 0.0, 2: 499.5, 3: 999.5, 4: 1500.0}, (0.0, 0.0))
+    assert rows[-1].leg == 4 and rows[-1].length_m == pytest.approx(math.hypot(1000.0, 1000.0))
+    js = legs_json(rows)
+    assert js[0]["leg"] == 0 and set(js[0]) >= {"mean_xt_m", "max_from_path_m", "time_s"}
+    assert all(v is None or isinstance(v, (int, float)) for d in js for v in d.values())
+
+
+def test_the_report_tabulates_the_legs_a_summary_carries() -> None:
+    from tools.analysis.report import LEG_HEAD, leg_rows
+
+    rows = mission_legs(_track_offset(3.0), [_wp(0, 0.0, 0.0), _wp(1, 1000.0, 0.0), _wp(2, 1000.0, 1000.0)],
+                        {0: 0.0, 1: 499.5, 2: 999.5}, (0.0, 0.0), settle_m=50.0)
+    table = leg_rows({"truth": legs_json(rows), "mains": legs_json(rows)})
+    assert table[0] == LEG_HEAD and len(table) == 7
+    assert table[2][:2] == ["truth", "1"] and table[2][5] == "3.00" and table[1][5] == "-"
+    assert leg_rows(None) == [] and leg_rows({}) == []

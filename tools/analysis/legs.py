@@ -21,11 +21,17 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from app.guidance.fillet import Fillet
+from app.mission import MissionState, item_has_position
+from drivers.vocab.messages import MissionCommand, MissionItem
 from tools.errors import InputError
+
+if TYPE_CHECKING:
+    from sim.harness import MissionController, RunResult
 
 
 class LegsInputError(InputError):
@@ -174,3 +180,69 @@ def format_table(rows: Sequence[LegFigures], title: str = "") -> str:
                      f"{r.mean_xt_m:>8.2f} {r.rms_xt_m:>7.2f} {r.max_from_plan_m:>9.1f} {r.max_from_path_m:>9.1f} "
                      f"{r.rms_from_path_m:>9.1f}")
     return "\n".join(lines)
+
+
+def mission_legs(track: np.ndarray | Sequence[Sequence[float]], items: Sequence[MissionItem],
+                 reached_t_s: Mapping[int, float], launch_ne: Point, fillets: Mapping[int, Fillet] | None = None,
+                 **kw: Any) -> list[LegFigures]:
+    """``leg_figures`` of a flown mission: ``items`` the mission's (``drivers.vocab.messages.MissionItem``: a
+    point where it has one, the launch point for a return to launch), ``reached_t_s`` when each item (by seq)
+    was finished, ``fillets`` the arcs flown (by item seq). The legs up to the first item not finished."""
+    points: list[MaybePoint] = []
+    ends: list[float] = []
+    by_index: dict[int, Fillet] = {}
+    for i, it in enumerate(items):
+        if it.seq not in reached_t_s:
+            break
+        if it.command == MissionCommand.NAV_RETURN_TO_LAUNCH:
+            points.append(launch_ne)
+        else:
+            points.append((it.north_m, it.east_m) if item_has_position(it) else None)
+        ends.append(float(reached_t_s[it.seq]))
+        if fillets and it.seq in fillets:
+            by_index[i] = fillets[it.seq]
+    if not points:
+        return []
+    return leg_figures(track, points, ends, by_index, **kw)
+
+
+def legs_json(rows: Sequence[LegFigures]) -> list[dict[str, float | int | None]]:
+    """The figures JSON-ready (NaN as None, rounded to cm and ms)."""
+    out: list[dict[str, float | int | None]] = []
+    for r in rows:
+        d: dict[str, float | int | None] = {}
+        for c in COLUMNS:
+            v = getattr(r, c)
+            d[c] = v if isinstance(v, int) else (round(float(v), 3) if math.isfinite(v) else None)
+        out.append(d)
+    return out
+
+
+def leg_tracks(res: RunResult, mc: MissionController) -> dict[str, list[LegFigures]]:
+    """The per-leg figures of the mission flown, from its start: of the truth track, and of the estimate's
+    (what the vehicle believed it flew: the strategy steered on, else the first one run)."""
+    started = [tr.t_s for tr in mc.log.transitions if tr.to_state == MissionState.RUNNING]
+    if not started or not len(res.truth):
+        return {}
+    t = res.column("t_s")
+    tracks = {"truth": np.column_stack((t, res.column("north_m"), res.column("east_m")))}
+    est = mc.steer_on if mc.steer_on in res.nav else next(iter(res.nav), None)
+    if est is not None:
+        tracks[est] = np.column_stack((t, res.nav_array(est, "north_m"), res.nav_array(est, "east_m")))
+    reached = {r.seq: r.t_s for r in mc.log.reports}
+    out: dict[str, list[LegFigures]] = {}
+    for name, tr in tracks.items():
+        tr = tr[(tr[:, 0] >= started[0]) & np.isfinite(tr[:, 1]) & np.isfinite(tr[:, 2])]
+        if len(tr):
+            out[name] = mission_legs(tr, mc.mission.items, reached, (float(tr[0, 1]), float(tr[0, 2])),
+                                     mc.mission.fillets)
+    return out
+
+
+def legs_summary(legs: dict[str, list[LegFigures]]) -> dict[str, list[dict[str, float | int | None]]]:
+    return {name: legs_json(rows) for name, rows in legs.items()}
+
+
+def legs_text(legs: dict[str, list[LegFigures]]) -> str:
+    """The per-leg tables, the truth's first, each titled with its track."""
+    return "\n\n".join(format_table(rows, f"per leg, {name} track (m, s):") for name, rows in legs.items() if rows)

@@ -344,7 +344,27 @@ def table_rows(rep: Report) -> dict[str, list[list[str]]]:
     for x in rep.mission.events:
         ev.append([_f(x["t_s"], ".2f"), str(x["severity"]), x["text"]])
     run = [["", ""]] + [[k.replace("_", " "), "-" if v is None else str(v)] for k, v in rep.info.items()]
-    return {"run": run, "table6": t6, "metrics": m, "items": items, "transitions": tr, "current": cid, "events": ev}
+    return {"run": run, "table6": t6, "metrics": m, "items": items, "transitions": tr, "current": cid, "events": ev,
+            "legs": leg_rows(rep.files.summary.get("legs"))}
+
+
+LEG_HEAD = ["track", "leg", "L m", "time s", "steady n", "mean xt m", "rms xt m", "max from plan m",
+            "max from path m", "rms from path m"]
+
+
+def leg_rows(legs: Any) -> list[list[str]]:
+    """The per-leg figures the run's summary carries (``hrc-auv simulate`` and ``sitl`` write them), one row per
+    leg and track; empty when the summary has none."""
+    if not isinstance(legs, dict) or not legs:
+        return []
+    rows = [LEG_HEAD]
+    for track, figs in legs.items():
+        for r in figs if isinstance(figs, list) else []:
+            rows.append([str(track), str(r.get("leg")), _f(r.get("length_m"), ".0f"), _f(r.get("time_s"), ".0f"),
+                         str(r.get("steady_samples")), _f(r.get("mean_xt_m"), ".2f"), _f(r.get("rms_xt_m"), ".2f"),
+                         _f(r.get("max_from_plan_m"), ".1f"), _f(r.get("max_from_path_m"), ".1f"),
+                         _f(r.get("rms_from_path_m"), ".1f")])
+    return rows if len(rows) > 1 else []
 
 
 KS_NOTE = ("Each strategy's estimate of the sample before each GPS fix against the fixes, at the surface. The "
@@ -352,6 +372,11 @@ KS_NOTE = ("Each strategy's estimate of the sample before each GPS fix against t
            "over a long run (thousands of fixes) it rejects even the truth against the fixes (the truth row, when "
            "the truth is known, shows whether it does here). The thinned columns keep one fix per decorrelation "
            "time ({thin:.0f} s, from {src}), as independent as the fixes allow.")
+
+
+LEGS_NOTE = ("Each leg against the plan, for the truth track and the estimate's: the signed cross-track offset "
+             "(mean, RMS) over its steady part, the largest distance from the planned polyline and from the path "
+             "meant to be flown (with its fillets), the time it took.")
 
 
 def sections_of(rep: Report) -> list[Section]:
@@ -363,4 +388,5 @@ def sections_of(rep: Report) -> list[Section]:
             Section("The current identified onboard", rows=rows["current"]),
             Section("The mission", rows=rows["items"]),
             Section("Transitions", rows=rows["transitions"], level=3),
+            *([Section("Per leg", LEGS_NOTE, rows["legs"], level=3)] if rows["legs"] else []),
             Section("Failsafes and link events", rows=rows["events"])]

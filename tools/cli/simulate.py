@@ -24,6 +24,7 @@ from app.nav.metrics import metrics_table
 from app.viz import VizError, add_rerun_argument
 from sim.harness import Harness, MissionController, RunResult
 from sim.scenarios import SCENARIOS, Scenario, run_option_error
+from tools.analysis.legs import LegFigures, leg_tracks, legs_summary, legs_text
 from tools.calibration.noise import load_calibration
 from tools.cli import ToolError
 from tools.cli.live import hold_if_serving
@@ -158,8 +159,11 @@ def run(args: argparse.Namespace) -> int:
         write_replay_files(tmp, cfg, sc, names, nav_vc0_mps=args.nav_vc0_mps, nav_beta_c_deg=args.nav_beta_c_deg,
                            calibration=args.calibration)
         info = summary(res, wall)
+        legs: dict[str, list[LegFigures]] = {}
         if controller is not None:
             info["mission"] = mission_summary(controller)
+            legs = leg_tracks(res, controller)
+            info["legs"] = legs_summary(legs)
         if res.nav:
             write_nav_csv(tmp / "nav.csv", res, args.truth_rate_hz)
             if not args.no_plot:
@@ -178,7 +182,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(info))
     else:
-        print_summary(info, res, out)
+        print_summary(info, res, out, legs)
         if info.get("rerun"):
             print(f"{'rerun':>16}: {info['rerun']}")
     return 0
@@ -195,8 +199,9 @@ def _rerun(target: object, res: RunResult, controller: MissionController | None,
     return str(target)
 
 
-def print_summary(info: dict[str, object], res: RunResult, out: Path) -> None:
-    """The human-readable summary: the run, the mission's items, the navigation table."""
+def print_summary(info: dict[str, object], res: RunResult, out: Path,
+                  legs: dict[str, list[LegFigures]] | None = None) -> None:
+    """The human-readable summary: the run, the mission's items and legs, the navigation table."""
     for k in ("scenario", "seed", "sim_time_s", "wall_time_s", "realtime_factor", "distance_m"):
         print(f"{k:>16}: {info[k]}")
     mission = info.get("mission")
@@ -208,6 +213,8 @@ def print_summary(info: dict[str, object], res: RunResult, out: Path) -> None:
                   f"closest {closest}")
         if mission["not_reached"]:
             print(f"  not reached: {mission['not_reached']}")
+    if legs:
+        print("\n" + legs_text(legs))
     if res.nav:
         print("\nnavigation against truth:")
         print(metrics_table(list(res.metrics().values())))
