@@ -257,6 +257,9 @@ class FakeVehicle:
             self.text(mav.MAV_SEVERITY_INFO, "current identified")
             self.begin_running(now, "circle done")
         elif self.state is MissionState.RUNNING and now - self.t_item >= self.args.item_period_s:
+            if self.item == self.args.missed_at_item:
+                self.text(mav.MAV_SEVERITY_WARNING, f"Passed waypoint #{self.item} dist 14.2 m: missed by 9.2 m "
+                          "(acceptance radius 5 m)")
             self.send(self.conn.mav.mission_item_reached_encode(self.item))
             self.item += 1
             self.t_item = now
@@ -303,6 +306,8 @@ def main() -> None:
     p.add_argument("--item-period-s", type=float, default=0.3, help="time to fly one item")
     p.add_argument("--abort-at-item", type=int, default=-1, help="ABORT when this item would begin")
     p.add_argument("--silent-at-item", type=int, default=-1, help="stop sending when this item would begin")
+    p.add_argument("--missed-at-item", type=int, default=-1,
+                   help="this item passed outside its radius: ArduPilot's 'Passed waypoint' text, then its REACHED")
     p.add_argument("--lose-first-param-set", action="store_true", help="ignore the first PARAM_SET")
     p.add_argument("--lose-first-command", action="store_true", help="ignore the first COMMAND_LONG")
     p.add_argument("--current-north-mps", type=float, default=0.1)

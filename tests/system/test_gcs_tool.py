@@ -155,6 +155,19 @@ def test_fly_exits_1_when_the_vehicle_aborts(vehicle: Callable[..., FakeVehicle]
     assert "FAILED: the vehicle aborted the mission: RUNNING -> ABORT: depth 12 m beyond DEPTH_MAX_M 10" in cap.err
 
 
+def test_fly_exits_1_when_an_item_is_missed(vehicle: Callable[..., FakeVehicle], plan_file: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """GIVEN a vehicle that passes item 1 outside its radius (the text, then its MISSION_ITEM_REACHED, as
+    ArduPilot does) WHEN flown THEN the mission completes but the tool exits 1 naming the missed item."""
+    v = vehicle(*FAST_HEARTBEAT, "--missed-at-item", "1")
+    rc = main(["gcs", "fly", str(plan_file), "--link", v.link, "--json"])
+    cap = capsys.readouterr()
+    assert rc == 1
+    summary = json.loads(cap.out)
+    assert summary["ok"] is False and summary["final_state"] == "COMPLETE" and summary["not_reached"] == [1]
+    assert "items [1] were missed" in summary["reason"]
+
+
 def test_fly_exits_1_when_the_link_is_lost(vehicle: Callable[..., FakeVehicle], plan_file: Path,
                                            capsys: pytest.CaptureFixture[str]) -> None:
     v = vehicle(*FAST_HEARTBEAT, "--silent-at-item", "1")

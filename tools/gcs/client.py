@@ -17,6 +17,7 @@ Nothing here prints; failures are ``GcsError`` subclasses whose message quotes w
 from __future__ import annotations
 
 import math
+import re
 import struct
 import time
 from collections import deque
@@ -46,6 +47,7 @@ DEG_E7 = 1e7  # MISSION_ITEM_INT and GLOBAL_POSITION_INT carry degrees * 1e7
 TEXT_LINGER_S = 0.5  # how long a refusal waits for the vehicle's STATUSTEXT explaining it
 BUSY_RETRY_S = 0.5  # between the tries of a command the vehicle answered TEMPORARILY_REJECTED
 STATUSTEXT_CHUNK_LEN = 50  # a STATUSTEXT chunk this long may be continued in the next one
+_PASSED = re.compile(r"^Passed waypoint #(\d+) ")  # ArduPilot's wording of a waypoint passed, not reached
 
 
 class GcsError(Exception):
@@ -212,6 +214,9 @@ class VehicleState:
     mission_seq: int | None = None
     mission_total: int | None = None
     reached: dict[int, float] = field(default_factory=dict)  # seq -> t_s of MISSION_ITEM_REACHED
+    # seq -> t_s of a "Passed waypoint #N ...: missed" STATUSTEXT: finished (its MISSION_ITEM_REACHED comes,
+    # as ArduPilot sends it), but outside its acceptance radius
+    missed: dict[int, float] = field(default_factory=dict)
     texts: deque[StatusText] = field(default_factory=lambda: deque(maxlen=200))
     current: CurrentEstimate = field(default_factory=CurrentEstimate)
     position: Position | None = None
@@ -485,6 +490,9 @@ class GcsClient:
                 return
             piece = "".join(self._chunks.pop(text_id))
         st = StatusText(t, int(m.severity), piece)
+        passed = _PASSED.match(piece)
+        if passed and "missed" in piece:
+            self.state.missed.setdefault(int(passed.group(1)), t)
         self.state.texts.append(st)
         self._text_count += 1
         self._events.append(st)
@@ -737,6 +745,7 @@ class GcsClient:
         """MAV_CMD_MISSION_START (first = last = 0: the whole mission). The items reached so far are
         forgotten first: ``state.reached`` describes this run."""
         self.state.reached.clear()
+        self.state.missed.clear()
         self._command_ok(mav.MAV_CMD_MISSION_START, [first_seq, last_seq])
 
 
@@ -747,7 +756,7 @@ class GcsClient:
 
 @dataclass(frozen=True, slots=True)
 class FlightResult:
-    """How a followed mission ended. ``reached`` holds seq -> seconds after the start."""
+    """How a followed mission ended. ``reached`` holds seq -> seconds after the start (missed items not)."""
 
     ok: bool
     reason: str
@@ -763,7 +772,8 @@ def follow_mission(client: GcsClient, n_items: int, *, timeout_s: float, link_ti
     """Follow a started mission until it ends; call ``on_event`` for every event on the way.
 
     Success is COMPLETE reported by a HEARTBEAT after the start together with a MISSION_ITEM_REACHED for
-    every seq in ``range(n_items)``; ``complete_grace_s`` lets reached-messages that trail the COMPLETE
+    every seq in ``range(n_items)`` and none of them said missed ("Passed waypoint #N ...: missed"; a missed
+    item is in ``not_reached``); ``complete_grace_s`` lets reached-messages that trail the COMPLETE
     heartbeat arrive. Failure: ABORT, the vehicle back to IDLE (disarmed), no HEARTBEAT for
     ``link_timeout_s``, or ``timeout_s`` (from this call) passing."""
     t_start = client.elapsed_s()
@@ -772,8 +782,10 @@ def follow_mission(client: GcsClient, n_items: int, *, timeout_s: float, link_ti
     state = client.state
 
     def result(ok: bool, reason: str) -> FlightResult:
-        return FlightResult(ok, reason, state.state_name, {k: v - t_start for k, v in sorted(state.reached.items())},
-                            [i for i in range(n_items) if i not in state.reached], client.elapsed_s() - t_start)
+        return FlightResult(ok, reason, state.state_name, {k: v - t_start for k, v in sorted(state.reached.items())
+                                                           if k not in state.missed},
+                            [i for i in range(n_items) if i not in state.reached or i in state.missed],
+                            client.elapsed_s() - t_start)
 
     while True:
         for ev in client.poll(period_s):
@@ -787,6 +799,10 @@ def follow_mission(client: GcsClient, n_items: int, *, timeout_s: float, link_ti
         if fresh and state.mission_state is MissionState.IDLE:
             return result(False, "the vehicle disarmed (IDLE) before the mission was COMPLETE" + _last_warning(state))
         if fresh and state.mission_state is MissionState.COMPLETE:
+            missed = sorted(i for i in state.missed if i < n_items)
+            if not missing and missed:
+                return result(False, f"mission COMPLETE, but items {missed} were missed (passed outside their "
+                              "acceptance radius)" + _last_warning(state))
             if not missing:
                 return result(True, f"mission COMPLETE, all {n_items} items reached")
             complete_since = now if complete_since is None else complete_since
