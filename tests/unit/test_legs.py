@@ -14,6 +14,7 @@ from tools.analysis.legs import (
     LegsInputError,
     distance_to_path_m,
     fillet_path,
+    folder_legs,
     format_table,
     leg_figures,
     legs_json,
@@ -105,3 +106,29 @@ def test_the_report_tabulates_the_legs_a_summary_carries() -> None:
     assert table[0] == LEG_HEAD and len(table) == 7
     assert table[2][:2] == ["truth", "1"] and table[2][5] == "3.00" and table[1][5] == "-"
     assert leg_rows(None) == [] and leg_rows({}) == []
+
+
+def test_a_run_folder_gives_the_legs_of_the_truth_and_of_the_steering_estimate(tmp_path) -> None:
+    """GIVEN a folder with truth.csv and nav.csv (the SITL's) and the logged outcome THEN the legs of both
+    tracks, the plan's points projected on the origin, from the start of RUNNING."""
+    from drivers.vocab.geo import Origin
+    from sim.world import TC, TRUTH_COLUMNS
+
+    origin = Origin(23.15, -82.36)
+    track = _track_offset(3.0)
+    truth = np.zeros((len(track), len(TRUTH_COLUMNS)))
+    truth[:, TC["t_s"]], truth[:, TC["north_m"]], truth[:, TC["east_m"]] = track.T
+    np.savetxt(tmp_path / "truth.csv", truth, delimiter=",", header=",".join(TRUTH_COLUMNS), comments="")
+    lines = ["t_s,strategy,north_m,east_m"] + [f"{t},mains,{n},{e}" for t, n, e in track]
+    (tmp_path / "nav.csv").write_text("\n".join(lines) + "\n")
+    items = []
+    for seq, (n, e) in enumerate(POINTS):
+        lat, lon = origin.to_geodetic(n, e)
+        items.append(MissionItem(seq=seq, command=int(MissionCommand.NAV_WAYPOINT), lat_deg=lat, lon_deg=lon))
+    mission = {"items": [{"seq": 0, "t_s": 0.0}, {"seq": 1, "t_s": 499.5}, {"seq": 2, "t_s": 999.5}],
+               "transitions": ["t=0.00 s ARMED -> RUNNING: mission start"]}
+    legs = folder_legs(tmp_path, items, origin, mission)
+    assert list(legs) == ["truth", "mains"]
+    for rows in legs.values():
+        assert [r.leg for r in rows] == [0, 1, 2] and rows[1].mean_xt_m == pytest.approx(3.0, abs=0.01)
+    assert folder_legs(tmp_path, items, origin, {"items": [], "transitions": []}) == {}

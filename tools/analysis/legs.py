@@ -18,16 +18,22 @@ A library: no printing; ``format_table`` gives the text.
 
 from __future__ import annotations
 
+import csv
 import math
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from dataclasses import replace as dc_replace
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from app.guidance.fillet import Fillet
 from app.mission import MissionState, item_has_position
+from drivers.vocab.geo import Origin
 from drivers.vocab.messages import MissionCommand, MissionItem
+from sim.world import TC
 from tools.errors import InputError
 
 if TYPE_CHECKING:
@@ -246,3 +252,40 @@ def legs_summary(legs: dict[str, list[LegFigures]]) -> dict[str, list[dict[str, 
 def legs_text(legs: dict[str, list[LegFigures]]) -> str:
     """The per-leg tables, the truth's first, each titled with its track."""
     return "\n\n".join(format_table(rows, f"per leg, {name} track (m, s):") for name, rows in legs.items() if rows)
+
+
+_TO_RUNNING = re.compile(r"^t=(-?[\d.]+) s \w+ -> RUNNING")
+
+
+def folder_legs(folder: Path, items: Sequence[MissionItem], origin: Origin, mission: Mapping[str, Any]
+                ) -> dict[str, list[LegFigures]]:
+    """The per-leg figures of a run folder that has ``truth.csv`` and ``nav.csv`` (``hrc-auv sitl``'s): the truth
+    track and the first strategy's (the one steered on), from the mission's logged outcome (``mission``:
+    ``app.runlog.MissionOutcome.to_dict()``'s items and transitions). ``items`` as planned (lat, lon: projected
+    on ``origin`` here). No fillets are logged: the path is the planned polyline."""
+    starts = [float(m.group(1)) for tr in mission.get("transitions", []) if (m := _TO_RUNNING.match(str(tr)))]
+    reached = {int(it["seq"]): float(it["t_s"]) for it in mission.get("items", [])}
+    if not starts or not reached:
+        return {}
+    planned = []
+    for it in items:
+        if item_has_position(it):
+            n, e = origin.to_ned(it.lat_deg, it.lon_deg)
+            it = dc_replace(it, north_m=n, east_m=e)
+        planned.append(it)
+    truth = np.loadtxt(folder / "truth.csv", delimiter=",", skiprows=1, ndmin=2)
+    tracks = {"truth": truth[:, [TC["t_s"], TC["north_m"], TC["east_m"]]]}
+    nav_path = folder / "nav.csv"
+    if nav_path.is_file():
+        with nav_path.open() as f:
+            rows = list(csv.DictReader(f))
+        if rows:
+            name = rows[0]["strategy"]
+            tracks[name] = np.array([(float(r["t_s"]), float(r["north_m"]), float(r["east_m"]))
+                                     for r in rows if r["strategy"] == name])
+    out: dict[str, list[LegFigures]] = {}
+    for name, tr in tracks.items():
+        tr = tr[(tr[:, 0] >= starts[0]) & np.isfinite(tr[:, 1]) & np.isfinite(tr[:, 2])]
+        if len(tr):
+            out[name] = mission_legs(tr, planned, reached, (float(tr[0, 1]), float(tr[0, 2])))
+    return out

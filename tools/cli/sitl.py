@@ -17,10 +17,25 @@ import argparse
 import json
 import sys
 from dataclasses import fields
+from pathlib import Path
+from typing import Any
 
+from app.config import load_config
+from app.mission_files import read_mission
 from app.viz import add_rerun_argument
+from sim.scenarios import get_scenario
+from tools.analysis.legs import LegFigures, folder_legs, legs_summary, legs_text
 from tools.harness.progress import ProgressPrinter
-from tools.harness.sitl import DEFAULT_GCS, STRATEGIES_ALL, SitlOptions, run_failed, run_sitl, summary_text
+from tools.harness.sitl import (
+    DEFAULT_GCS,
+    STRATEGIES_ALL,
+    SitlOptions,
+    origin_of,
+    run_failed,
+    run_sitl,
+    scenario_name,
+    summary_text,
+)
 from tools.runs.jsonable import jsonable
 
 
@@ -67,6 +82,28 @@ def options(args: argparse.Namespace) -> SitlOptions:
     return SitlOptions(**{f.name: getattr(args, f.name) for f in fields(SitlOptions) if hasattr(args, f.name)})
 
 
+def _legs(opts: SitlOptions, info: dict[str, Any]) -> dict[str, list[LegFigures]]:
+    """The mission's per-leg figures from the run folder, added to the summary (and its summary.json)."""
+    out = Path(str(info.get("out", opts.out)))
+    if opts.no_mission or "error" in info or not isinstance(info.get("mission"), dict) \
+            or not (out / "truth.csv").is_file():
+        return {}
+    cfg = load_config()
+    try:
+        items = (read_mission(opts.mission).items if opts.mission else
+                 get_scenario(scenario_name(opts), cfg).waypoints)
+        legs = folder_legs(out, items, origin_of(cfg), info["mission"])
+    except (OSError, ValueError) as e:
+        print(f"hrc-auv sitl: warning: no per-leg figures: {e}", file=sys.stderr)
+        return {}
+    if legs:
+        info["legs"] = legs_summary(legs)
+        path = out / "summary.json"
+        if path.is_file():
+            path.write_text(json.dumps({**json.loads(path.read_text()), "legs": info["legs"]}, indent=2) + "\n")
+    return legs
+
+
 def run(args: argparse.Namespace) -> int:
     opts = options(args)
     tty = sys.stderr.isatty() and not args.json
@@ -79,8 +116,11 @@ def run(args: argparse.Namespace) -> int:
 
     info = run_sitl(opts, on_ready=ready, on_progress=printer.update if printer is not None else None,
                     on_stop=printer.close if printer is not None else None)
+    legs = _legs(opts, info)
     if args.json:
         print(json.dumps(jsonable(info, drop_private=True)))
     else:
         print(summary_text(info))
+        if legs:
+            print("\n" + legs_text(legs))
     return 1 if run_failed(info) else 0
