@@ -193,7 +193,8 @@ def mission_legs(track: np.ndarray | Sequence[Sequence[float]], items: Sequence[
                  **kw: Any) -> list[LegFigures]:
     """``leg_figures`` of a flown mission: ``items`` the mission's (``drivers.vocab.messages.MissionItem``: a
     point where it has one, the launch point for a return to launch), ``reached_t_s`` when each item (by seq)
-    was finished, ``fillets`` the arcs flown (by item seq). The legs up to the first item not finished."""
+    was finished, ``fillets`` the arcs flown (by item seq), ``launch_ne`` where the mission started (the first
+    leg's start). The legs up to the first item not finished."""
     points: list[MaybePoint] = []
     ends: list[float] = []
     by_index: dict[int, Fillet] = {}
@@ -209,7 +210,11 @@ def mission_legs(track: np.ndarray | Sequence[Sequence[float]], items: Sequence[
             by_index[i] = fillets[it.seq]
     if not points:
         return []
-    return leg_figures(track, points, ends, by_index, **kw)
+    # the launch point heads the polyline, so the first leg's distance from the plan is from the leg flown
+    tr = np.asarray(track, dtype=float)
+    t0 = float(tr[0, 0]) if tr.ndim == 2 and len(tr) else 0.0
+    rows = leg_figures(track, [launch_ne, *points], [t0, *ends], {i + 1: f for i, f in by_index.items()}, **kw)
+    return [dc_replace(r, leg=r.leg - 1) for r in rows[1:]]
 
 
 def legs_json(rows: Sequence[LegFigures]) -> list[dict[str, float | int | None]]:
