@@ -8,7 +8,18 @@ import numpy as np
 import pytest
 
 from app.guidance.fillet import make_fillet
-from tools.analysis.legs import LegsInputError, distance_to_path_m, fillet_path, format_table, leg_figures
+from app.mission_files import change_speed, return_to_launch
+from drivers.vocab.messages import MissionCommand, MissionItem
+from tools.analysis.legs import (
+    LegsInputError,
+    distance_to_path_m,
+    fillet_path,
+    folder_legs,
+    format_table,
+    leg_figures,
+    legs_json,
+    mission_legs,
+)
 
 POINTS = [(0.0, 0.0), (1000.0, 0.0), (1000.0, 1000.0)]
 
@@ -61,3 +72,63 @@ def test_an_item_without_a_point_ends_no_leg() -> None:
     rows = leg_figures(_track_offset(3.0), pts, [0.0, 499.5, 499.5, 999.5])
     assert [r.leg for r in rows] == [0, 1, 3]
     assert rows[2].length_m == pytest.approx(1000.0) and rows[2].mean_xt_m == pytest.approx(3.0)
+
+
+def _wp(seq: int, n: float, e: float) -> MissionItem:
+    return MissionItem(seq=seq, command=int(MissionCommand.NAV_WAYPOINT), lat_deg=1.0, lon_deg=1.0, north_m=n,
+                       east_m=e)
+
+
+def test_a_mission_with_a_speed_change_and_a_return_to_launch_gives_its_legs() -> None:
+    """GIVEN waypoints, a speed change between them and a return to launch (the launch the track's start),
+    each finished at the track's corner times THEN the legs are those of the points, the return leg ends at
+    the launch point; an item never finished ends the legs."""
+    items = [_wp(0, 0.0, 0.0), change_speed(1, 1.5), _wp(2, 1000.0, 0.0), _wp(3, 1000.0, 1000.0),
+             return_to_launch(4)]
+    track = _track_offset(3.0)
+    rows = mission_legs(track, items, {0: 0.0, 1: 0.0, 2: 499.5, 3: 999.5}, (0.0, 0.0), settle_m=50.0)
+    assert [r.leg for r in rows] == [0, 2, 3] and rows[1].mean_xt_m == pytest.approx(3.0)
+    assert mission_legs(track, items, {}, (0.0, 0.0)) == []
+    back = np.vstack([track, [[1500.0, 1000.0 - 3.0, 1000.0]]])
+    rows = mission_legs(back, items, {0: 0.0, 1: 0.0, 2: 499.5, 3: 999.5, 4: 1500.0}, (0.0, 0.0))
+    assert rows[-1].leg == 4 and rows[-1].length_m == pytest.approx(math.hypot(1000.0, 1000.0))
+    js = legs_json(rows)
+    assert js[0]["leg"] == 0 and set(js[0]) >= {"mean_xt_m", "max_from_path_m", "time_s"}
+    assert all(v is None or isinstance(v, (int, float)) for d in js for v in d.values())
+
+
+def test_the_report_tabulates_the_legs_a_summary_carries() -> None:
+    from tools.analysis.report import LEG_HEAD, leg_rows
+
+    rows = mission_legs(_track_offset(3.0), [_wp(0, 0.0, 0.0), _wp(1, 1000.0, 0.0), _wp(2, 1000.0, 1000.0)],
+                        {0: 0.0, 1: 499.5, 2: 999.5}, (0.0, 0.0), settle_m=50.0)
+    table = leg_rows({"truth": legs_json(rows), "mains": legs_json(rows)})
+    assert table[0] == LEG_HEAD and len(table) == 7
+    assert table[2][:2] == ["truth", "1"] and table[2][5] == "3.00" and table[1][5] == "-"
+    assert leg_rows(None) == [] and leg_rows({}) == []
+
+
+def test_a_run_folder_gives_the_legs_of_the_truth_and_of_the_steering_estimate(tmp_path) -> None:
+    """GIVEN a folder with truth.csv and nav.csv (the SITL's) and the logged outcome THEN the legs of both
+    tracks, the plan's points projected on the origin, from the start of RUNNING."""
+    from drivers.vocab.geo import Origin
+    from sim.world import TC, TRUTH_COLUMNS
+
+    origin = Origin(23.15, -82.36)
+    track = _track_offset(3.0)
+    truth = np.zeros((len(track), len(TRUTH_COLUMNS)))
+    truth[:, TC["t_s"]], truth[:, TC["north_m"]], truth[:, TC["east_m"]] = track.T
+    np.savetxt(tmp_path / "truth.csv", truth, delimiter=",", header=",".join(TRUTH_COLUMNS), comments="")
+    lines = ["t_s,strategy,north_m,east_m"] + [f"{t},mains,{n},{e}" for t, n, e in track]
+    (tmp_path / "nav.csv").write_text("\n".join(lines) + "\n")
+    items = []
+    for seq, (n, e) in enumerate(POINTS):
+        lat, lon = origin.to_geodetic(n, e)
+        items.append(MissionItem(seq=seq, command=int(MissionCommand.NAV_WAYPOINT), lat_deg=lat, lon_deg=lon))
+    mission = {"items": [{"seq": 0, "t_s": 0.0}, {"seq": 1, "t_s": 499.5}, {"seq": 2, "t_s": 999.5}],
+               "transitions": ["t=0.00 s ARMED -> RUNNING: mission start"]}
+    legs = folder_legs(tmp_path, items, origin, mission)
+    assert list(legs) == ["truth", "mains"]
+    for rows in legs.values():
+        assert [r.leg for r in rows] == [0, 1, 2] and rows[1].mean_xt_m == pytest.approx(3.0, abs=0.01)
+    assert folder_legs(tmp_path, items, origin, {"items": [], "transitions": []}) == {}
