@@ -48,6 +48,8 @@ from dataclasses import replace as dc_replace
 from enum import IntEnum
 from typing import Any
 
+import numpy as np
+
 from app.config import Config, ConfigError, replace
 from app.guidance.current import FlowEstimate, flow_from_estimate
 from app.mission import CommandRefusedError, MissionError, MissionOutput, MissionResult, MissionState
@@ -63,6 +65,7 @@ from app.nav.heading_cal import (
     straight_legs,
     turn_start_s,
 )
+from app.nav.strategy import make_strategy
 from app.pilot import Pilot
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, MissionItem, NavEstimate
@@ -316,14 +319,13 @@ class VehicleTick:
         return bool(self.estimators) or self.init is not None or not self.names
 
     def _build(self, init: StrategyInit) -> None:
-        from app.nav.strategy import make_strategy
-
         self.init = init
         if init.current_dir_rad is not None:  # an identified current applied, or a known one given
             self._current_identified = True
         out: dict[str, NavStrategy] = {}
         for name in self.names:
             if name == "mains" and self.noise is not None:
+                # the MA-INS's compiled module loads when a filter is built (app.nav.strategy does the same)
                 from app.nav.calibration_data import calibrated_strategy
 
                 out[name] = calibrated_strategy(self.cfg, self.origin, init, self.noise, name=name)
@@ -625,8 +627,6 @@ class VehicleTick:
     def _learn_offset(self, base: DeviationCurve) -> DeviationCurve | None:
         """A from the straight legs the mission just flew at the surface (the GPS velocity against the heading,
         corrected for B..E), laid over ``base``; None, said, when the legs could not give it."""
-        import numpy as np
-
         hc = self.cfg.nav.heading_cal
         if not all(base.identified[1:]):  # B..E uncorrected would read as A on each leg's heading
             self.notice(Severity.INFO, "heading offset A not learnt on this mission: the deviation's B..E are not "

@@ -21,6 +21,10 @@ import numpy as np
 
 from app.config import Config, replace
 from app.guidance.current import FlowEstimate
+from app.mission import MissionLog
+from app.nav.metrics import strategy_metrics
+from app.nav.strategy import StrategyInit, make_strategy
+from app.pilot import Pilot
 from app.vehicle import Arm, StartMission, SteerInput, TickOutput, VehicleTick
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, NavEstimate
@@ -124,8 +128,6 @@ class RunResult:
 
     def metrics(self):  # -> dict[str, app.nav.metrics.StrategyMetrics]
         """Each strategy's accuracy against the truth over the whole run (app/nav/metrics.py)."""
-        from app.nav.metrics import strategy_metrics
-
         t = self.column("t_s")
         out = {}
         for name in self.nav:
@@ -147,8 +149,6 @@ def strategy_init(scenario: Scenario, *, current_speed_mps: float | None = None,
                   current_dir_deg: float | None = None):  # -> app.nav.strategy.StrategyInit
     """What the estimators are told at the start: the start pose, and the current as identified before the
     mission (by default the scenario's true mean; ``NavInit`` or the arguments override it)."""
-    from app.nav.strategy import StrategyInit
-
     ini, nav = scenario.initial, scenario.nav_init
     vc = current_speed_mps if current_speed_mps is not None else (
         nav.current_speed_mps if nav.current_speed_mps is not None else scenario.current_speed_mps)
@@ -164,12 +164,11 @@ def make_estimators(cfg: Config, scenario: Scenario, names: Iterable[str], origi
                     current_speed_mps: float | None = None, current_dir_deg: float | None = None,
                     noise=None) -> dict[str, Estimator]:
     """The named strategies, all started alike; ``noise`` (an EM calibration, ``FilterNoise``) goes to the MA-INS."""
-    from app.nav.strategy import make_strategy
-
     init = strategy_init(scenario, current_speed_mps=current_speed_mps, current_dir_deg=current_dir_deg)
     out: dict[str, Estimator] = {}
     for name in names:
         if name == "mains" and noise is not None:
+            # the MA-INS's compiled module loads when a filter is built (app.nav.strategy does the same)
             from app.nav.calibration_data import calibrated_strategy
 
             out[name] = calibrated_strategy(cfg, origin, init, noise, name=name)
@@ -289,9 +288,6 @@ class MissionController:
 
     def __init__(self, cfg: Config, scenario: Scenario, *, steer_on: str = "truth", record: bool = True,
                  current_id: bool = False) -> None:
-        from app.mission import MissionLog
-        from app.pilot import Pilot
-
         self.pilot = Pilot(replace(cfg, {"mission": {"current_id_enable": current_id}}))
         self.warnings = self.pilot.load(scenario.waypoints)
         self.steer_on = steer_on

@@ -5,8 +5,7 @@ such as matplotlib or rerun that the vehicle's base install lacks, an import cir
 subcommand's ``--help``), and that reason is written as a comment on the import's line or the line above.
 Consecutive imports of one block share the comment above the first of them.
 
-SCANNED lists the files audited so far. To widen the rule to the whole tree, replace SCANNED by every
-``*.py`` under ROOTS (``scanned_files()`` below already walks them; drop the filter).
+Every ``*.py`` under ROOTS is checked.
 """
 
 from __future__ import annotations
@@ -17,35 +16,11 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[2]
 ROOTS = ("app", "drivers", "sim", "tools")
 
-# the audited files (repository-relative); the rest of ROOTS is not checked yet
-SCANNED = frozenset({
-    "app/main.py", "app/replay.py", "app/viz.py", "app/runlog.py",
-    "app/services/nav.py", "app/services/nav_feed.py", "app/services/recorder.py",
-    "sim/scenarios.py", "sim/faults.py", "sim/sitl.py",
-    "tools/__init__.py", "tools/errors.py",
-    *(f"tools/analysis/{n}.py" for n in (
-        "__init__", "campaign", "current_bound", "current_sweep", "em_eval", "evaluation", "golden",
-        "heading_sweep", "legs", "page", "parallel", "plan_turns", "points", "seeds", "step_response", "tables")),
-    *(f"tools/bench/{n}.py" for n in (
-        "__init__", "app", "campaign", "em", "filter", "ks", "nmea", "replay", "sim", "sitl", "xbus")),
-    *(f"tools/calibration/{n}.py" for n in ("__init__", "heading", "identify", "noise")),
-    "tools/captures/__init__.py", "tools/captures/decode.py",
-    *(f"tools/cli/{n}.py" for n in (
-        "__init__", "__main__", "args", "bench", "calibrate", "calibrate_heading", "campaign", "current_sweep",
-        "decode", "demo", "doctor", "em_eval", "evaluate", "gcs", "golden", "identify_current", "ks2d", "live",
-        "progress", "replay", "run", "soak", "step_response")),
-    *(f"tools/fuzz/{n}.py" for n in ("__init__", "__main__", "engine", "surfaces")),
-    *(f"tools/gcs/{n}.py" for n in ("__init__", "client", "session")),
-    *(f"tools/harness/{n}.py" for n in ("__init__", "faults", "processes", "progress", "soak", "warmup")),
-    *(f"tools/preflight/{n}.py" for n in ("__init__", "checks", "identity", "rows")),
-    *(f"tools/runs/{n}.py" for n in ("__init__", "files", "jsonable", "replay")),
-})
 
 
 def scanned_files() -> list[Path]:
-    """The files under ROOTS that SCANNED names."""
-    return sorted(p for root in ROOTS for p in (REPO / root).rglob("*.py")
-                  if p.relative_to(REPO).as_posix() in SCANNED)
+    """Every Python file under ROOTS."""
+    return sorted(p for root in ROOTS for p in (REPO / root).rglob("*.py") if "__pycache__" not in p.parts)
 
 
 def _has_comment(lines: list[str], lineno: int) -> bool:
@@ -79,10 +54,11 @@ def uncommented_function_imports(path: Path) -> list[int]:
     return sorted(bad)
 
 
-def test_scanned_files_exist() -> None:
-    """Every name in SCANNED is a file (a moved or renamed one would otherwise drop out of the check)."""
-    found = {p.relative_to(REPO).as_posix() for p in scanned_files()}
-    assert sorted(SCANNED - found) == []
+def test_the_scan_sees_the_tree() -> None:
+    """The walk finds the packages (a wrong root would pass with nothing scanned)."""
+    names = {p.relative_to(REPO).as_posix() for p in scanned_files()}
+    assert {"app/main.py", "app/nav/strategy.py", "drivers/autopilot.py", "sim/harness.py",
+            "tools/cli/__init__.py"} <= names and len(names) > 150
 
 
 def test_function_level_imports_say_why() -> None:

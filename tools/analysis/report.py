@@ -172,7 +172,7 @@ def make_figures(contents: Any, nav: dict[str, list[Any]], truth: np.ndarray | N
     import matplotlib  # the analysis extra, loaded only to plot (and its file backend chosen first)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # after the backend is chosen
 
     figs: list[tuple[str, str, bytes]] = []
 

@@ -73,7 +73,7 @@ def write_nav_png(path: Path, res: RunResult, title: str) -> None:
     import matplotlib  # the analysis extra, loaded only to plot (and its file backend chosen first)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # after the backend is chosen
 
     t = res.column("t_s")
     tn, te = res.column("north_m"), res.column("east_m")
@@ -115,7 +115,7 @@ def write_track_png(path: Path, res: RunResult, title: str) -> None:
     import matplotlib  # the analysis extra, loaded only to plot (and its file backend chosen first)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # after the backend is chosen
 
     n, e = res.column("north_m"), res.column("east_m")
     fig, ax = plt.subplots(figsize=(7, 7))
