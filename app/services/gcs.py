@@ -1,123 +1,23 @@
 """The ground-station face: to QGroundControl, MAVProxy and MAVSDK the app *is* the vehicle (MAVLink 2, component 1).
 
 ``GcsService(vehicle, links, bus, cfg, params, param_file).run()`` serves every link given (already open,
-built with ``source_system = links.gcs.sysid``, ``source_component = links.gcs.compid``) until cancelled.
-Reference: docs/ground-station.md, and what QGroundControl, MAVProxy and MAVSDK send and expect, observed on
-the wire. Every number below is pymavlink's (``pymavlink.dialects.v20.ardupilotmega``).
+built with ``source_system = links.gcs.sysid``, ``source_component = links.gcs.compid``) until cancelled. What
+a ground station sees (the identity and modes in HEARTBEAT, the commands and their MAV_RESULTs, the telemetry
+table and its rates, parameters, missions, signing, the connect-time probes) is written for its users in
+docs/ground-station.md; every number is pymavlink's (``pymavlink.dialects.v20.ardupilotmega``). Why some of
+it is as it is:
 
-Identity. HEARTBEAT at ``links.gcs.heartbeat_rate_hz`` on every link, and at once when the state, armed or the
-system status change: MAV_TYPE_SUBMARINE, MAV_AUTOPILOT_GENERIC,
-base_mode SAFETY_ARMED while armed and AUTO_ENABLED while CURRENT_ID or RUNNING, never CUSTOM_MODE_ENABLED
-(pymavlink would read custom_mode with ArduSub's table, MAVSDK with PX4's). custom_mode is the mission state:
-
-    custom_mode  state        system_status
-    0            IDLE         STANDBY   (disarmed)
-    1            ARMED        STANDBY
-    2            CURRENT_ID   ACTIVE    (the circle manoeuvre, current identification)
-    3            RUNNING      ACTIVE    (flying the mission items)
-    4            COMPLETE     STANDBY   (last item done, surfaced or surfacing)
-    5            ABORT        CRITICAL  (also CRITICAL in any state while a failsafe is active)
-
-AUTOPILOT_VERSION on MAV_CMD_REQUEST_MESSAGE (148) and MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: capabilities
-MISSION_INT | COMMAND_INT | MAVLINK2 | PARAM_ENCODE_C_CAST (one encoding, as ArduPilot), flight_sw_version
-from the package version, a uid stable per vehicle name and sysid; no MISSION_FENCE or MISSION_RALLY bit, so
-QGroundControl does not ask for a geofence or rally points (asked anyway, they are empty).
-
-PROTOCOL_VERSION (``drivers/mavlink_extra.py``) on MAV_CMD_REQUEST_MESSAGE (300) and
-MAV_CMD_REQUEST_PROTOCOL_VERSION: version 200, min_version 100, max_version 200. QGroundControl asks for it
-on connect (it skips the request for ArduPilot only) and takes a vehicle that refuses it, or does not answer,
-for MAVLink 1: no signing and no extension fields from then on.
-
-Commands (COMMAND_LONG and COMMAND_INT; every one gets a COMMAND_ACK, a refusal also a STATUSTEXT; the
-vehicle's ``Outcome`` is the MAV_RESULT; NaN in an unused param is never read as a value):
-
-    MAV_CMD_COMPONENT_ARM_DISARM (400)    p1 1 arm, 0 disarm (idempotent: "already armed" is ACCEPTED)
-    MAV_CMD_MISSION_START (300)           p1 first, p2 last: 0/NaN (or last = the last item) is the whole
-                                          mission; a partial mission is DENIED. Idempotent.
-    MAV_CMD_DO_SET_MODE (176)             a mission start in the forms MAVProxy's ``mode AUTO`` (p1 1, p2 3 =
-                                          ArduSub AUTO) and MAVSDK's mission_raw.start_mission (p1 1 or 129,
-                                          p2 4, p3 4 = PX4 AUTO / AUTO_MISSION) send; any other mode DENIED
-    MAV_CMD_DO_FLIGHTTERMINATION (185)    abort: p1 1 (>= 0.5) -> ABORT (thruster off, planes to rise);
-                                          p1 0 DENIED (nothing to undo: arm again to leave ABORT)
-    MAV_CMD_USER_1 (31010)                the circle manoeuvre and current identification on demand (ARMED
-                                          only): p1 1 the mission follows it, 0 or NaN back to ARMED after
-    MAV_CMD_REQUEST_MESSAGE (512)         p1 message id: AUTOPILOT_VERSION, PROTOCOL_VERSION, HOME_POSITION,
-                                          GPS_GLOBAL_ORIGIN, HEARTBEAT or any message of the telemetry table,
-                                          sent once after the ACK; TEMPORARILY_REJECTED while there is nothing
-                                          to send (no estimate yet); other ids DENIED (QGroundControl's
-                                          connect-time probes AVAILABLE_MODES, COMPONENT_METADATA and
-                                          COMPONENT_INFORMATION without a STATUSTEXT)
-    MAV_CMD_SET_MESSAGE_INTERVAL (511)    p1 message id of the telemetry table, p2 interval us (0 the default
-                                          rate, -1 off; at most 100 Hz), per link; other ids DENIED
-    MAV_CMD_GET_MESSAGE_INTERVAL (510)    MESSAGE_INTERVAL of this link's rate
-    MAV_CMD_GET_HOME_POSITION (410)       HOME_POSITION after the ACK
-    MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES (520)  AUTOPILOT_VERSION after the ACK
-    MAV_CMD_REQUEST_PROTOCOL_VERSION (519)        PROTOCOL_VERSION after the ACK
-    anything else                         MAV_RESULT_UNSUPPORTED
-
-Telemetry, on every link, at these default rates (each changeable per link with SET_MESSAGE_INTERVAL):
-
-    message               Hz    content
-    HEARTBEAT             1     (links.gcs.heartbeat_rate_hz; not changeable)
-    SYS_STATUS            1     present / enabled / healthy bits: AHRS = 3D_GYRO | 3D_ACCEL | 3D_MAG | AHRS,
-                                GPS = GPS, depth = ABSOLUTE_PRESSURE, autopilot link = MOTOR_OUTPUTS (it
-                                drives the thruster and fins); battery voltage from the autopilot
-    GPS_RAW_INT           1     the last fix received, as received (GGA quality as GPS_FIX_TYPE)
-    ATTITUDE              10    the AHRS sample
-    LOCAL_POSITION_NED    4     the estimate on the mission origin's plane; z = depth
-    GLOBAL_POSITION_INT   4     the estimate: relative_alt = -depth, alt = origin alt - depth, vx/vy the
-                                ground velocity ((u, v) rotated by the heading, plus the current), hdg;
-                                nothing before the estimate exists (QGC drops 0,0 positions)
-    VFR_HUD               4     airspeed = speed through the water u, groundspeed, heading, throttle
-                                (thruster rpm / rpm_max), alt = -depth
-    MISSION_CURRENT       1     and at once on change: the item flown, the last one when COMPLETE
-    WIND_COV              1     the current as the water's velocity, NED: wind_x = V_c cos beta_c (north),
-                                wind_y = V_c sin beta_c (east), beta_c where it flows to; var_horiz the
-                                current speed's variance
-    NAMED_VALUE_FLOAT     1     "cur_spd" m/s, "cur_dir" deg (flowing to, 0-360), "pos_std" m (radial)
-    HOME_POSITION         0.1   and on request; home = the launch point (else the first fix, the origin)
-    GPS_GLOBAL_ORIGIN     0.1   and on request: the mission origin
-    EXTENDED_SYS_STATE    off   sent when asked (MAVSDK does, at 1 Hz): both states UNDEFINED
-
-STATUSTEXT (MAVLink 2 chunks with an id when longer than 50 bytes) for every notice of the vehicle
-(``Topic.NOTICE``), every mission transition ("RUNNING -> COMPLETE: ..."), every item reached or missed (with the
-closest approach), every refusal (command, parameter, mission) and the ground-station failsafe.
-MISSION_ITEM_REACHED for every item finished: "reached", "done" (items without a position to reach) and
-"missed" (passed outside its acceptance radius), as ArduPilot's ``verify_command_callback`` sends it for a
-waypoint it passes, so a ground station that counts "last reached + 1" never waits for an item that will not
-come. A positional item also gets a STATUSTEXT worded as ArduPilot's ("Reached waypoint #N dist D m", INFO;
-"Passed waypoint #N dist D m: missed by M m", WARNING). ``items_reached`` keeps the reached ones only.
-
-Parameters (the table: ``app/params.py``; the protocol: ``app/services/gcs_params.py``): REAL32 only,
-PARAM_REQUEST_LIST streamed a few per loop turn so a UDP burst does not overflow, reads by index and by id,
-PARAM_SET answered by the PARAM_VALUE echo (the old value when refused, with a STATUSTEXT naming the id, the
-value and the allowed range), every retry answered, accepted values written to ``param_file``.
-FS_GCS_TIMEOUT_S and FS_GCS_ACTION are read by this service from the table's present values.
-
-Missions (``app/services/gcs_mission.py``): upload with re-requests and a retry limit, download served as
-uploaded, clear, fence and rally unsupported. A mission the app loaded another way (``--mission``: an
-``UploadMission`` applied by the caller) downloads from ``vehicle.mission_items``: nothing to call here.
-MISSION_SET_CURRENT is refused (the whole mission is flown) with a STATUSTEXT and MISSION_CURRENT.
-
-On connect, what the ground stations ask first: FILE_TRANSFER_PROTOCOL (MAVFTP) is answered with a NAK
-(FileNotFound; ACK to TerminateSession and ResetSessions) so MAVProxy falls back to PARAM_REQUEST_LIST at once;
-PING requests (target 0, 0) are answered; REQUEST_DATA_STREAM is ignored (the rates are the table's, changed only
-by SET_MESSAGE_INTERVAL); MAV_CMD_GET_HOME_POSITION and REQUEST_MESSAGE 242 answer HOME_POSITION.
-
-Who may talk to the vehicle: only ``links.gcs.allowed_sysids``; every message from another system is
-ignored (no answer) and counted by sysid. Messages addressed to another system or component are ignored.
-Ground-station link loss: once a ground station has been heard, no HEARTBEAT from any allowed sysid for
-FS_GCS_TIMEOUT_S -> once, ``Failsafe("gcs", ..., FailsafeAction(FS_GCS_ACTION))`` (0 carry on, 1 abort,
-2 surface) and a STATUSTEXT; when one is heard again, "ground station link regained after N s". The
-heartbeats and telemetry never stop meanwhile. (A vehicle that never heard a ground station, e.g. started
-with ``--mission`` and no radio, does not trip it.)
-
-MAVLink 2 signing (``links.gcs.signing_key_file``; ``drivers/mavlink_signing.py`` has the rules): the links
-sign what they send and refuse what does not verify before it gets here; this service takes their refusal
-counts into ``GcsStats.signing_refused`` (by reason) and ``signing_refused_sysids``, says them in one
-STATUSTEXT per burst (at once, then at most every ``SIGNING_TEXT_PERIOD_S`` while refusals go on: a flood
-must not drown the link in texts), and saves the signing timestamp every few seconds and when it stops.
-SETUP_SIGNING is refused with a STATUSTEXT: the key comes from the vehicle's key file, never from the link.
+- HEARTBEAT never sets CUSTOM_MODE_ENABLED: pymavlink would read custom_mode with ArduSub's table, MAVSDK
+  with PX4's; custom_mode carries the mission state (0 IDLE ... 5 ABORT) for those who read it raw.
+- PROTOCOL_VERSION is answered: QGroundControl takes a vehicle that does not for MAVLink 1 (no signing).
+- MISSION_ITEM_REACHED goes out for every item finished, missed ones too, as ArduPilot's
+  ``verify_command_callback`` does, so a ground station counting "last reached + 1" never waits for nothing.
+- PARAM_REQUEST_LIST is streamed a few per loop turn, so a UDP burst does not overflow a radio's buffer.
+- FILE_TRANSFER_PROTOCOL gets a NAK (FileNotFound), so MAVProxy falls back to PARAM_REQUEST_LIST at once.
+- Signing refusals are said in one STATUSTEXT per burst (then at most every ``SIGNING_TEXT_PERIOD_S``): a
+  flood must not drown the link in texts. SETUP_SIGNING is refused: the key comes from the vehicle's file.
+- Ground-station loss (no HEARTBEAT from an allowed sysid for FS_GCS_TIMEOUT_S, once one was heard) trips one
+  ``Failsafe("gcs", ...)``; a vehicle that never heard a ground station (``--mission``, no radio) does not.
 
 Every message received from and sent to a ground station goes on ``Topic.GCS`` as ``GcsTraffic``.
 """
