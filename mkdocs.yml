@@ -58,6 +58,7 @@ nav:
       - Sensors and drivers: drivers.md
   - Runs afterwards:
       - Replay, report, live view: replay.md
+      - Your own sea-trial data: sea-trial-data.md
       - Evaluation and campaigns: campaigns.md
       - Soak and fuzz: soak-fuzz.md
   - Mathematics: mathematics.md

@@ -47,6 +47,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "current-sweep": ("tools.cli.current_sweep", "S3 sweep: the current identified from GPS, model residual, INS"),
     "step-response": ("tools.cli.step_response", "heading step and depth hold of the autopilot on the NLDM"),
     "ks2d": ("tools.cli.ks2d", "two-sample 2D Kolmogorov-Smirnov test of two CSV point sets"),
+    "import": ("tools.cli.import_run", "sea-trial recordings (MTi Xbus, NMEA, autopilot tlog) to a run folder"),
     "decode": ("tools.cli.decode", "decode a raw Xbus or NMEA capture (binary, text or hex dump)"),
     "bench": ("tools.cli.bench", "benchmarks, each as a ratio against a reference timed in the same run"),
     "demo": ("tools.cli.demo", "a first look: a short mission flown through the whole stack"),

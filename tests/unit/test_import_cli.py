@@ -1,0 +1,42 @@
+"""``hrc-auv import`` through the dispatcher: a run folder written, then replayed by ``hrc-auv replay``; a file
+refused with exit status 2 and its message."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.support.trial_recordings import OFFSET_S, write_trial
+from tools.cli import EXIT_OK, EXIT_USAGE, main
+
+
+@pytest.fixture
+def trial(tmp_path: Path) -> dict[str, Any]:
+    return write_trial(tmp_path)
+
+
+def test_import_then_replay(trial: dict[str, Any], capsys: pytest.CaptureFixture[str]) -> None:
+    d: Path = trial["dir"]
+    rc = main(["import", "--mti", str(d / "mti.bin"), "--gps", str(d / "gps.nmea"), "--autopilot",
+               str(d / "gcs.tlog"), "-o", str(d / "run")])
+    out = capsys.readouterr().out
+    assert rc == EXIT_OK, out
+    assert "3000 MTi samples, 30 fixes, 3000 commands (aligned by utc" in out
+    assert "skipped 1: gps: fix before the first MTi sample" in out
+    s = json.loads((d / "run" / "summary.json").read_text())
+    assert s["time"]["offset_s"] == pytest.approx(OFFSET_S, abs=1e-6)
+    rc = main(["replay", str(d / "run" / "run.tlog"), "--strategy", "baseline,mains", "--no-plot", "--json"])
+    assert rc == EXIT_OK
+    assert (d / "run" / "replay" / "nav.csv").is_file()
+
+
+def test_import_refuses_a_swapped_file(trial: dict[str, Any], capsys: pytest.CaptureFixture[str]) -> None:
+    d: Path = trial["dir"]
+    rc = main(["import", "--mti", str(d / "gps.nmea"), "--gps", str(d / "mti.bin"), "-o", str(d / "run")])
+    assert rc == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "gps.nmea: byte 0: expected a raw Xbus capture" in err
+    assert not (d / "run").exists()

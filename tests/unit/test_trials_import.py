@@ -1,0 +1,190 @@
+"""The sea-trial importer (tools.trials): its readers against the drivers on real captures, a round trip of
+emulator bytes through import and replay, and its refusals of bad files.
+
+Precision of the round trip: the MTi's float32 packets carry each component to float32 (relative 6e-8, ENU
+quaternion mixing aside: 1e-7 absolute), SampleTimeFine to 0.1 ms; the NMEA the emulator writes carries time
+to 0.01 s and positions to 1e-5 arc minute (1.7e-7 deg, 2 cm)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from app.replay import load_run, replay
+from drivers.gps import GpsDevice
+from drivers.mti import MtiDevice
+from drivers.tlog import read_tlog
+from drivers.vocab.geo import Origin
+from drivers.xbus import MID, XbusStreamDecoder
+from tests.support.trial_recordings import MTI_T0_S, OFFSET_S, UTC0_S, mti_bytes, nmea_bytes, write_trial
+from tools.trials.importer import import_run
+from tools.trials.readers import TrialInputError, read_mti_capture, read_nmea_log
+
+DATA = Path(__file__).resolve().parent.parent / "data"
+GOLDEN = DATA / "xsens_mti300_golden_packets.json"
+NMEA_LOGS = sorted((DATA / "nmea").glob("*.log")) + sorted((DATA / "nmea-gpsd-corpus").glob("*.log"))
+
+
+def _same(a: Any, b: Any) -> bool:
+    return repr(dataclasses.astuple(a)) == repr(dataclasses.astuple(b))  # NaN equal to NaN
+
+
+# -- real captures, through the importer's readers and through the drivers ------------------------------------
+
+
+def test_real_mti300_packets_decode_as_the_driver_does(tmp_path: Path) -> None:
+    packets = json.loads(GOLDEN.read_text())["packets"]
+    data = b"".join(bytes.fromhex(p["frame_hex"]) for p in packets)
+    cap = tmp_path / "mti300.bin"
+    cap.write_bytes(data)
+    got = read_mti_capture(cap, rate_hz=100.0)
+    dev = MtiDevice("serial:/dev/null:115200", output_rate_hz=100)  # the driver's own path, no port opened
+    frames = [*XbusStreamDecoder().feed(data)]
+    want = [s for s in (dev._sample(f) for f in frames if f.mid == MID.MT_DATA2) if s is not None]
+    assert len(want) == len(got.samples) >= 5
+    assert all(_same(a, b) for a, b in zip(got.samples, want, strict=True))
+    assert sum(got.skipped[k] for k in got.skipped if "payload" in k) == dev.stats.bad_payloads
+
+
+@pytest.mark.parametrize("log", NMEA_LOGS, ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_real_nmea_logs_decode_as_the_driver_does(log: Path) -> None:
+    raw = log.read_bytes()
+    dev = GpsDevice("serial:/dev/gps-import:4800", clock=lambda: math.nan)
+    want = []
+    for i, line in enumerate(raw.splitlines(keepends=True)):
+        want.extend(dev.on_data(line, float(i)))
+    want.extend(dev.on_loss())
+    try:
+        got = read_nmea_log(log)
+    except TrialInputError as e:  # a log with no timed fix at all: the driver has none either
+        assert not [f for f in want if math.isfinite(f.utc_time_s)], e
+        return
+    by_utc: dict[float, Any] = {}
+    for f in want:
+        by_utc.setdefault(f.utc_time_s, f)
+    fields = ("lat_deg", "lon_deg", "alt_m", "fix_quality", "num_sats", "hdop", "speed_mps", "course_deg")
+    for f in got.fixes:
+        d = by_utc[f.utc_time_s]
+        assert repr([getattr(f, k) for k in fields]) == repr([getattr(d, k) for k in fields])
+    skipped = got.skipped["gps: fix without a UTC time"] + got.skipped["gps: fix repeated or out of order"]
+    assert len(got.fixes) + skipped == len(want)
+
+
+# -- a round trip: emulator bytes, import, replay ------------------------------------------------------------------
+
+
+@pytest.fixture
+def trial(tmp_path: Path) -> dict[str, Any]:
+    return write_trial(tmp_path)
+
+
+def test_round_trip_utc_aligned_import_then_replay(trial: dict[str, Any]) -> None:
+    d: Path = trial["dir"]
+    res = import_run(d / "mti.bin", d / "gps.nmea", d / "run", autopilot_path=d / "gcs.tlog")
+    assert res.alignment == "utc" and res.offset_s == pytest.approx(OFFSET_S, abs=1e-6)
+    assert res.summary["mti"]["rate_from"] == "capture"
+    c = read_tlog(res.log_path, steps=True)
+    assert len(c.imu) == len(trial["src"]) == res.samples
+    for got, want in zip(c.imu, trial["src"], strict=True):
+        assert got.t_s == pytest.approx(want.t_s, abs=5e-5)  # SampleTimeFine: 0.1 ms ticks
+        for a, b in ((got.quat_wxyz, want.quat_wxyz), (got.gyro_frd_radps, want.gyro_frd_radps),
+                     (got.accel_frd_mps2, want.accel_frd_mps2), (got.mag_frd, want.mag_frd)):
+            assert a == pytest.approx(b, abs=1e-6)  # float32 on the wire
+    assert res.skipped["gps: fix before the first MTi sample"] == 1
+    assert len(c.gps) == res.fixes == 30  # fixes at 10:00:00.5 .. 10:00:29.5 within the 30 s of samples
+    for got in c.gps:
+        want = next(f for f in trial["fixes"] if abs(f.utc_time_s - got.utc_time_s) < 1e-6)
+        assert got.t_s == pytest.approx(want.utc_time_s - OFFSET_S, abs=1e-9)
+        assert got.lat_deg == pytest.approx(want.lat_deg, abs=0.5e-5 / 60 + 1e-9)  # 5 minute decimals
+        assert got.lon_deg == pytest.approx(want.lon_deg, abs=0.5e-5 / 60 + 1e-9)
+    assert len(c.commands) == res.samples
+    assert c.commands[-1].thruster_rpm == pytest.approx(600.0, abs=3.0)  # one PWM microsecond: 2.25 rpm
+    assert c.commands[-1].rudder_rad == pytest.approx(0.1, abs=2e-3)
+    inp = load_run(res.log_path)
+    out = replay(inp, ["baseline", "ins", "mains"])
+    assert out.steps == res.samples
+    est = out.started("baseline")
+    assert est and all(math.isfinite(e.north_m) for e in est)
+    fix_ne = inp.origin.to_ned(c.gps[-1].lat_deg, c.gps[-1].lon_deg)
+    assert math.hypot(est[-1].north_m - fix_ne[0], est[-1].east_m - fix_ne[1]) < 50.0
+
+
+def test_offset_without_utc_and_rate_from_the_config(tmp_path: Path) -> None:
+    mti, src = mti_bytes(500, 100.0, utc=False, config_head=False)
+    nmea, _ = nmea_bytes(Origin(43.1, 5.9, 0.0), 4, UTC0_S + 1.0)
+    (tmp_path / "mti.bin").write_bytes(mti)
+    (tmp_path / "gps.nmea").write_bytes(nmea)
+    with pytest.raises(TrialInputError, match=r"no UtcTime.*offset_s"):
+        import_run(tmp_path / "mti.bin", tmp_path / "gps.nmea", tmp_path / "run")
+    res = import_run(tmp_path / "mti.bin", tmp_path / "gps.nmea", tmp_path / "run", offset_s=OFFSET_S)
+    assert (res.alignment, res.fixes, res.commands) == ("offset", 4, 0)
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert s["mti"]["rate_from"] == "config" and s["written"]["samples"] == 500
+    assert any("model-aided" in n for n in s["notes"])
+    c = read_tlog(res.log_path)
+    assert c.gps[0].t_s == pytest.approx(MTI_T0_S + 1.0, abs=1e-9)
+    assert c.imu[0].t_s == pytest.approx(src[0].t_s, abs=5e-5) and len(c.imu) == len(src)
+
+
+# -- bad input -------------------------------------------------------------------------------------------------
+
+
+def test_truncated_and_corrupted_mti_capture_is_counted(tmp_path: Path) -> None:
+    mti, _ = mti_bytes(200, 100.0, utc=False, config_head=False)
+    frame_len = len(mti) // 200
+    bad = bytearray(mti[: -frame_len // 2])  # the last frame cut short
+    bad[10 * frame_len + 20] ^= 0xFF  # one frame's checksum broken
+    (tmp_path / "mti.bin").write_bytes(bytes(bad))
+    got = read_mti_capture(tmp_path / "mti.bin", rate_hz=100.0)
+    assert len(got.samples) == 198
+    assert got.skipped["mti: frame cut short"] == 1 and got.skipped["mti: frame with a bad checksum"] == 1
+    assert ("bad_checksum", 10 * frame_len) in got.rejects
+    assert ("truncated", 199 * frame_len) in got.rejects
+
+
+@pytest.mark.parametrize(("content", "message"), [
+    (b"$GPGGA,100000.00,4306.00000,N,00554.00000,E,1,08,1.2,0.0,M,0.0,M,,*4A\r\n" * 5,
+     r"mti\.bin: byte 0: expected a raw Xbus capture .*it is text \(an NMEA log"),
+    (bytes(range(256)) * 4, r"mti\.bin: byte 0: expected a raw Xbus capture .*1024 bytes without a whole frame"),
+    (b"", r"mti\.bin: byte 0: expected a raw Xbus capture"),
+])
+def test_bad_mti_file_is_refused_with_where_and_what(tmp_path: Path, content: bytes, message: str) -> None:
+    (tmp_path / "mti.bin").write_bytes(content)
+    with pytest.raises(TrialInputError, match=message):
+        read_mti_capture(tmp_path / "mti.bin", rate_hz=100.0)
+
+
+def test_bad_nmea_file_is_refused_with_where_and_what(tmp_path: Path) -> None:
+    mti, _ = mti_bytes(20, 100.0, utc=False, config_head=False)
+    (tmp_path / "gps.nmea").write_bytes(mti)
+    with pytest.raises(TrialInputError, match=r"gps\.nmea: byte 0: expected an NMEA 0183 log .*binary"):
+        read_nmea_log(tmp_path / "gps.nmea")
+    (tmp_path / "gps.nmea").write_text("time,lat,lon\n1,2,3\n")
+    with pytest.raises(TrialInputError, match=r"gps\.nmea: line 1: .*expected NMEA 0183 sentences"):
+        read_nmea_log(tmp_path / "gps.nmea")
+
+
+def test_repeated_and_out_of_order_nmea_lines_are_skipped_and_counted(tmp_path: Path) -> None:
+    nmea, _ = nmea_bytes(Origin(43.1, 5.9, 0.0), 5, UTC0_S)
+    epochs = nmea.split(b"$GPGGA")[1:]
+    shuffled = b"".join(b"$GPGGA" + e for e in (epochs[0], epochs[1], epochs[1], epochs[3], epochs[2], epochs[4]))
+    (tmp_path / "gps.nmea").write_bytes(shuffled + b"$GPGGA,1000")  # and a last line cut short
+    got = read_nmea_log(tmp_path / "gps.nmea")
+    assert [f.utc_time_s - UTC0_S for f in got.fixes] == [0.0, 1.0, 3.0, 4.0]
+    # a repeated epoch is the same epoch to the driver's fix combiner (one fix); the late one is skipped
+    assert got.skipped["gps: fix repeated or out of order"] == 1
+    assert got.skipped["gps: truncated"] == 1
+
+
+def test_autopilot_file_of_another_kind_is_refused(trial: dict[str, Any]) -> None:
+    d: Path = trial["dir"]
+    with pytest.raises(TrialInputError, match=r"gps\.nmea: byte 0: expected a ground-station tlog"):
+        import_run(d / "mti.bin", d / "gps.nmea", d / "run", autopilot_path=d / "gps.nmea")
+    (d / "other.tlog").write_bytes(b"\x00" * 8 + bytes(range(1, 200)))
+    with pytest.raises(TrialInputError, match=r"other\.tlog: no SERVO_OUTPUT_RAW .*expected the autopilot's servo"):
+        import_run(d / "mti.bin", d / "gps.nmea", d / "run", autopilot_path=d / "other.tlog")

@@ -1,0 +1,47 @@
+"""``hrc-auv import --mti FILE --gps FILE [--autopilot FILE] [--offset-s S] [--config FILE] -o RUN_DIR``:
+recordings made without the app (a raw Xbus capture of the MTi, an NMEA 0183 log, a ground-station tlog of
+the autopilot) turned into a run folder that ``hrc-auv replay``, ``report``, ``calibrate`` and
+``identify-current`` take as they take the app's (``tools.trials``; docs: "Your own sea-trial data").
+
+The MTi's clock is the timeline. The GPS and the autopilot are put on it by UTC when the MTi sent UtcTime,
+else by ``--offset-s``: the UTC time of day, in seconds, at which the MTi's SampleTimeFine read zero.
+Prints what was written and what was skipped (also in RUN_DIR/summary.json). Exit status 2: a file refused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from tools.trials.importer import import_run
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("import", help="sea-trial recordings (MTi Xbus, NMEA, autopilot tlog) to a run folder",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--mti", required=True, metavar="FILE", help="the MTi's raw Xbus capture")
+    p.add_argument("--gps", required=True, metavar="FILE", help="the GPS's NMEA 0183 log")
+    p.add_argument("--autopilot", default=None, metavar="FILE",
+                   help="a ground-station tlog with the autopilot's SERVO_OUTPUT_RAW (the commands)")
+    p.add_argument("--offset-s", type=float, default=None, metavar="S",
+                   help="UTC time of day (s) at the MTi's clock zero (needed when the capture has no UtcTime)")
+    p.add_argument("--config", default=None, help="vehicle TOML: the rate, the PWM maps (default config/hrc_auv.toml)")
+    p.add_argument("-o", "--out", required=True, metavar="RUN_DIR", help="the run folder to write")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    res = import_run(args.mti, args.gps, args.out, autopilot_path=args.autopilot, offset_s=args.offset_s,
+                     config=args.config)
+    if args.json:
+        print(json.dumps(res.summary))
+        return 0
+    print(f"wrote {res.log_path}: {res.samples} MTi samples, {res.fixes} fixes, {res.commands} commands "
+          f"(aligned by {res.alignment}, offset {res.offset_s:.3f} s)")
+    for reason, n in sorted(res.skipped.items()):
+        print(f"  skipped {n}: {reason}")
+    for note in res.notes:
+        print(f"  note: {note}")
+    print(f"next: hrc-auv replay {res.log_path} --strategy baseline,ins" + (",mains" if res.commands else ""))
+    return 0

@@ -1,0 +1,186 @@
+"""Recordings made without the app -> a run folder ``hrc-auv replay`` (and report, calibrate, identify-current)
+takes as it takes the app's.
+
+The timeline is the MTi's, as onboard: SampleTimeFine unwrapped by the driver's code. The GPS fixes and the
+autopilot's outputs are on UTC; each goes on the MTi's timeline by ``offset_s``, the UTC (seconds of the day)
+at which the MTi's clock read zero: ``t_s = utc_s - offset_s``, the GPS's less its configured latency as the
+driver places a fix. When the MTi sends UtcTime, the offset is the median of (UtcTime - t_s) over its samples;
+otherwise the caller gives it.
+
+The run folder, as the app's recorder writes it (``drivers.tlog``): ``run.tlog`` with, per MTi sample, the
+fixes placed up to it, the sample, and the autopilot's command in force (the last servo output before it);
+``config.json`` (the config given, or the default); ``summary.json``: the sources, the counts, the offset and
+how it was found, and what was skipped, by reason. The mission origin is the first valid fix.
+
+Without an autopilot log there are no commands: the replay gives the logged command to the tick, so the
+model-aided strategies (and, in this version, the replay as a whole) refuse such a run; ``summary.json`` says so.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import statistics
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from app.config import Config, ConfigError, load_config
+from app.replay import CONFIG_FILE
+from drivers.tlog import TlogWriter
+from drivers.vocab.geo import Origin
+from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample
+from tools.trials.readers import (
+    AutopilotLog,
+    MtiCapture,
+    NmeaLog,
+    TrialInputError,
+    read_autopilot_tlog,
+    read_mti_capture,
+    read_nmea_log,
+)
+
+LOG_FILE = "run.tlog"
+SUMMARY_FILE = "summary.json"
+MODEL_AIDED = ("mains", "vdnm-open-loop")  # the strategies that need the commands (the vehicle model's inputs)
+
+
+@dataclass
+class ImportResult:
+    out_dir: Path
+    log_path: Path
+    samples: int
+    fixes: int
+    commands: int
+    offset_s: float
+    alignment: str  # "utc" (the MTi's UtcTime) or "offset" (given)
+    skipped: Counter[str] = field(default_factory=Counter)
+    notes: list[str] = field(default_factory=list)
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+def _config(config: str | Path | None) -> Config:
+    try:
+        return load_config(config) if config is not None else load_config()
+    except ConfigError as e:
+        raise TrialInputError(f"config {config}: {e}") from None
+
+
+def utc_offset_s(mti: MtiCapture) -> float | None:
+    """The UTC of day at the MTi's clock zero, from its UtcTime packets (None without them)."""
+    d = [u - s.t_s for s, u in zip(mti.samples, mti.utc_of_day_s, strict=True) if math.isfinite(u)]
+    return statistics.median(d) if d else None
+
+
+def _on_timeline(fixes: list[GpsFix], offset_s: float, latency_s: float) -> list[GpsFix]:
+    from dataclasses import replace
+
+    return [replace(f, t_s=f.t_s - offset_s - latency_s) for f in fixes]
+
+
+def import_run(mti_path: str | Path, gps_path: str | Path, out_dir: str | Path, *,
+               autopilot_path: str | Path | None = None, offset_s: float | None = None,
+               config: str | Path | None = None,
+               progress: Callable[[str], None] | None = None) -> ImportResult:
+    """Read the recordings, align them, write the run folder (module docstring). ``offset_s``: the UTC of day
+    (s) at the MTi's clock zero, needed when the MTi capture holds no UtcTime (and then taken over it)."""
+    say = progress or (lambda _m: None)
+    cfg = _config(config)
+    say(f"reading the MTi capture {mti_path}")
+    mti = read_mti_capture(mti_path, rate_hz=cfg.sensors.ahrs.rate_hz)
+    say(f"reading the NMEA log {gps_path}")
+    nmea = read_nmea_log(gps_path)
+    ap: AutopilotLog | None = None
+    if autopilot_path is not None:
+        say(f"reading the autopilot log {autopilot_path}")
+        ap = read_autopilot_tlog(autopilot_path, cfg.links.autopilot)
+    if offset_s is not None:
+        if not math.isfinite(offset_s):
+            raise TrialInputError(f"offset_s {offset_s!r}: a finite number of seconds is expected")
+        off, alignment = float(offset_s), "offset"
+    else:
+        got = utc_offset_s(mti)
+        if got is None:
+            raise TrialInputError(f"{mti.path}: the MTi capture holds no UtcTime, so its clock cannot be put on UTC: "
+                                  "give offset_s, the UTC of day (s) at which the MTi's SampleTimeFine read zero")
+        off, alignment = got, "utc"
+    return write_run(Path(out_dir), cfg, mti, nmea, ap, off, alignment, config_source=str(config or "default"))
+
+
+def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: AutopilotLog | None, offset_s: float,
+              alignment: str, *, config_source: str = "") -> ImportResult:
+    """The run folder from streams already read (``import_run``)."""
+    skipped: Counter[str] = Counter()
+    skipped.update(mti.skipped)
+    skipped.update(nmea.skipped)
+    samples: list[ImuSample] = mti.samples
+    fixes = _on_timeline(nmea.fixes, offset_s, cfg.links.gps.latency_s)
+    commands: list[ActuatorCommand] = []
+    notes: list[str] = []
+    if ap is not None:
+        skipped.update(ap.skipped)
+        commands = [ActuatorCommand(t_s=c.t_s - offset_s, thruster_rpm=c.thruster_rpm, rudder_rad=c.rudder_rad,
+                                    stern_plane_rad=c.stern_plane_rad, thruster_on=c.thruster_on)
+                    for c in ap.commands]
+        first = commands[0].t_s
+        before = sum(s.t_s < first for s in samples)
+        if before:
+            skipped["mti: sample before the autopilot's first output"] = before
+            samples = [s for s in samples if s.t_s >= first]
+        if not samples:
+            raise TrialInputError(f"{ap.path}: the autopilot's outputs start after the MTi's last sample with "
+                                  f"offset_s = {offset_s:.3f}: the streams do not overlap")
+    else:
+        notes.append("no autopilot log: no actuator commands, so the model-aided strategies ("
+                     + ", ".join(MODEL_AIDED) + ") cannot run on this run, and this version's replay refuses a run "
+                     "without commands")
+    t0, t1 = samples[0].t_s, samples[-1].t_s
+    n_before = sum(f.t_s < t0 for f in fixes)
+    n_after = sum(f.t_s > t1 for f in fixes)
+    if n_before:
+        skipped["gps: fix before the first MTi sample"] = n_before
+    if n_after:
+        skipped["gps: fix after the last MTi sample"] = n_after
+    fixes = [f for f in fixes if t0 <= f.t_s <= t1]
+    if not fixes:
+        raise TrialInputError(f"{nmea.path}: no fix falls within the MTi's samples (t = {t0:.2f} .. {t1:.2f} s on "
+                              f"the MTi's clock, offset_s = {offset_s:.3f}): the streams do not overlap")
+    valid = [f for f in fixes if f.valid]
+    if not valid:
+        raise TrialInputError(f"{nmea.path}: no valid fix (quality > 0 with a position) within the MTi's samples")
+    origin = Origin(valid[0].lat_deg, valid[0].lon_deg, valid[0].alt_m if math.isfinite(valid[0].alt_m) else 0.0)
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / LOG_FILE
+    ci, gi, n_cmd = 0, 0, 0
+    with TlogWriter(log, origin=origin) as w:
+        for s in samples:
+            t = s.t_s
+            while gi < len(fixes) and fixes[gi].t_s <= t:
+                w.write_gps(fixes[gi])
+                gi += 1
+            w.write_imu(s)
+            if commands:
+                while ci + 1 < len(commands) and commands[ci + 1].t_s <= t:
+                    ci += 1
+                c = commands[ci]
+                w.write_command(ActuatorCommand(t_s=t, thruster_rpm=c.thruster_rpm, rudder_rad=c.rudder_rad,
+                                                stern_plane_rad=c.stern_plane_rad, thruster_on=c.thruster_on))
+                n_cmd += 1
+    (out / CONFIG_FILE).write_text(cfg.model_dump_json(indent=2) + "\n")
+    summary = {
+        "sources": {"mti": str(mti.path), "gps": str(nmea.path), "autopilot": str(ap.path) if ap else None,
+                    "config": config_source},
+        "mti": {"rate_hz": mti.rate_hz, "rate_from": mti.rate_source,
+                "output_config": [[f"0x{x:04X}", r] for x, r in mti.output_config], "utc_date": mti.utc_date,
+                "rejects": [[k, o] for k, o in mti.rejects]},
+        "time": {"alignment": alignment, "offset_s": offset_s, "t_first_s": t0, "t_last_s": t1},
+        "origin": {"lat_deg": origin.lat_deg, "lon_deg": origin.lon_deg, "alt_m": origin.alt_m},
+        "written": {"samples": len(samples), "fixes": len(fixes), "commands": n_cmd},
+        "skipped": dict(sorted(skipped.items())),
+        "notes": notes,
+    }
+    (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
+    return ImportResult(out_dir=out, log_path=log, samples=len(samples), fixes=len(fixes), commands=n_cmd,
+                        offset_s=offset_s, alignment=alignment, skipped=skipped, notes=notes, summary=summary)
