@@ -23,7 +23,7 @@ import math
 import statistics
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -75,8 +75,6 @@ def utc_offset_s(mti: MtiCapture) -> float | None:
 
 
 def _on_timeline(fixes: list[GpsFix], offset_s: float, latency_s: float) -> list[GpsFix]:
-    from dataclasses import replace
-
     return [replace(f, t_s=f.t_s - offset_s - latency_s) for f in fixes]
 
 
