@@ -25,7 +25,7 @@ import numpy as np
 from app.config import Config, replace
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import DepthSample, GpsFix, ImuSample
-from drivers.vocab.truth_columns import TC, TRUTH_COLUMNS, truth_csv_line  # noqa: F401  (re-exported: the layout)
+from drivers.vocab.truth_columns import TC
 from sim.environment import Environment, EnvSample
 from sim.nldm import Nldm, X, ground_motion
 from sim.scenarios import Scenario

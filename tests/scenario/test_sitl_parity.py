@@ -24,9 +24,9 @@ from app.config import Config
 from drivers.autopilot import Autopilot, pwm_to_command
 from drivers.tlog import read_tlog, tlog_us_to_t_s
 from drivers.vocab.messages import ActuatorCommand
+from drivers.vocab.truth_columns import TC, TRUTH_COLUMNS
 from sim.harness import RunResult
 from sim.sitl import SitlOptions, build_world
-from sim.world import TC, TRUTH_COLUMNS
 from tools.harness import free_udp_port
 from tools.runs.files import write_truth_csv
 

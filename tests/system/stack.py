@@ -31,7 +31,7 @@ def hrc(*args: str) -> list[str]:
 
 
 def truth(out: Path) -> np.ndarray:
-    """A run's truth.csv (``sim.world.TC`` names its columns)."""
+    """A run's truth.csv (``drivers.vocab.truth_columns.TC`` names its columns)."""
     return np.loadtxt(out / "truth.csv", delimiter=",", skiprows=1, ndmin=2)
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from sim.world import TC
+from drivers.vocab.truth_columns import TC
 from tests.support import on_compass_heading
 from tests.system.stack import ROOT, hrc, truth
 from tools.harness import free_udp_port

@@ -27,7 +27,7 @@ from typing import Any
 import pytest
 
 from drivers.tlog import read_tlog
-from sim.world import TC, TRUTH_COLUMNS
+from drivers.vocab.truth_columns import TC, TRUTH_COLUMNS
 from tools.harness import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -21,7 +21,7 @@ from app.config import load_config
 from app.mission_files import read_mission
 from drivers.tlog import read_tlog
 from drivers.vocab.geo import Origin
-from sim.world import TC
+from drivers.vocab.truth_columns import TC
 from tests.system.stack import ROOT, hrc, truth
 from tools.harness import free_udp_port
 

@@ -112,7 +112,7 @@ def test_a_run_folder_gives_the_legs_of_the_truth_and_of_the_steering_estimate(t
     """GIVEN a folder with truth.csv and nav.csv (the SITL's) and the logged outcome THEN the legs of both
     tracks, the plan's points projected on the origin, from the start of RUNNING."""
     from drivers.vocab.geo import Origin
-    from sim.world import TC, TRUTH_COLUMNS
+    from drivers.vocab.truth_columns import TC, TRUTH_COLUMNS
 
     origin = Origin(23.15, -82.36)
     track = _track_offset(3.0)

@@ -33,7 +33,7 @@ from app.guidance.fillet import Fillet
 from app.mission import MissionState, item_has_position
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import MissionCommand, MissionItem
-from sim.world import TC
+from drivers.vocab.truth_columns import TC
 from tools.errors import InputError
 
 if TYPE_CHECKING:

@@ -28,7 +28,7 @@ from app.runlog import (
 )
 from drivers.tlog import TlogError, read_tlog
 from drivers.vocab.geo import Origin
-from sim.world import TC
+from drivers.vocab.truth_columns import TC
 from tools.analysis.page import Section
 from tools.errors import InputError
 

@@ -51,10 +51,10 @@ from app.nav.metrics import metrics_table
 from app.runlog import mission_outcome
 from drivers.tlog import read_tlog
 from drivers.vocab.geo import Origin
+from drivers.vocab.truth_columns import TRUTH_COLUMNS
 from sim.faults import FaultError, parse_faults
 from sim.harness import RunResult
 from sim.scenarios import get_scenario
-from sim.world import TRUTH_COLUMNS
 from tools.gcs.client import GcsClient, GcsError
 from tools.harness.faults import FaultWatch, fault_results, faults_text
 from tools.harness.processes import (

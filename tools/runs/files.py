@@ -15,11 +15,11 @@ from app.config import Config
 from app.replay import CALIBRATION_FILE, CONFIG_FILE, NAV_START_FILE, write_nav_start
 from drivers.tlog import TlogWriter
 from drivers.vocab.messages import NavEstimate
+from drivers.vocab.truth_columns import truth_csv_line
 from sim.harness import TRUTH_COLUMNS, RunResult, strategy_init
 from sim.nldm_reference import rotation_ned_from_body
 from sim.scenarios import Scenario
 from sim.truth import TruthSample
-from sim.world import truth_csv_line
 
 NAV_COLUMNS = ("t_s", "strategy", "north_m", "east_m", "heading_rad", "u_mps", "v_mps", "current_speed_mps",
                "current_dir_rad", "std_north_m", "std_east_m")

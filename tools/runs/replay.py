@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from app.viz import save_run, severity_level
-from sim.world import TC
+from drivers.vocab.truth_columns import TC
 from tools.runs.files import NAV_COLUMNS, nav_csv_line
 
 

@@ -15,9 +15,9 @@ from app.mission import MissionError, MissionState
 from app.mission import mission_summary as summary_of
 from app.nav.strategy import STRATEGIES
 from app.viz import save_run
+from drivers.vocab.truth_columns import TC
 from sim.harness import MissionController, RunResult
 from sim.scenarios import SCENARIOS, Scenario, get_scenario, plan_scenario
-from sim.world import TC
 from tools.errors import InputError
 
 MAX_DURATION_S = 24 * 3600.0
