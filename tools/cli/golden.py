@@ -1,17 +1,8 @@
-"""The golden log: a short SITL run and the MA-INS estimate its replay must give (change indication).
-
-``tests/data/golden/`` holds ``run.tlog.xz`` (the app's tlog of a SITL flight: S2, seed 1, a 135 s circle
-manoeuvre, the current identified onboard, then 15 s toward the first waypoint, the MA-INS alone),
-``config.json`` (the app's config of that run) and ``expected.npz`` (the replayed MA-INS estimate, per AHRS
-sample: t_s, north_m, east_m, current_speed_mps, std_north_m). ``tests/system/test_golden.py`` replays the log
-and fails, saying by how much and from which sample on, when the estimate moves.
-
-    python -m tools.cli.golden            # after a deliberate change of the estimator: expected.npz again
-    python -m tools.cli.golden --refly    # after a change of the log format or the SITL: fly the run again too
-
-(``make golden`` and ``make golden-refly``.) Each prints, per array, by how much the new expected.npz moved
-from the one it replaces (the largest difference and the first sample that moved): paste that into the commit
-message with the change and say why.
+"""``python -m tools.cli.golden [--refly]`` (``make golden``, ``make golden-refly``): the golden log's
+expected.npz recorded again, after a deliberate change of the estimator (``--refly``: of the log format or
+the SITL, so the run is flown again too). It prints, per array, by how much the new expected.npz moved from
+the one it replaces; paste that into the commit message with the change and say why. What the golden log is:
+``tools.analysis.golden``.
 """
 
 from __future__ import annotations
