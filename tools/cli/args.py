@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import argparse
 
+from app.config import Config, ConfigError, load_config
 from tools.analysis.seeds import SeedListError, parse_seed_list
+from tools.cli import ToolError
 
 
 def seed_list(text: str) -> list[int]:
@@ -19,3 +21,12 @@ def seed_list(text: str) -> list[int]:
         return parse_seed_list(text)
     except SeedListError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def config_from_args(args: argparse.Namespace) -> Config:
+    """The vehicle config a subcommand's ``--config`` and ``--profile`` name; a refused one is a usage error
+    (exit status 2) with the schema's message: the key, the value and what is allowed."""
+    try:
+        return load_config(args.config, profiles=args.profile)
+    except ConfigError as e:
+        raise ToolError(str(e)) from None

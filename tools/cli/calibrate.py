@@ -27,7 +27,6 @@ from pathlib import Path
 
 import numpy as np
 
-from app.config import ConfigError, load_config
 from app.nav.calibration_data import (
     MEASUREMENT_NAMES,
     STATE_NAMES,
@@ -44,6 +43,7 @@ from tools.calibration.noise import (
     write_text_atomic,
 )
 from tools.cli import ToolError
+from tools.cli.args import config_from_args
 from tools.cli.progress import em_bar
 
 
@@ -93,10 +93,7 @@ def run(args: argparse.Namespace) -> int:
         raise ToolError(f"-o {out}: is a folder; give the calibration file's name")
     if not out.parent.exists():
         raise ToolError(f"-o {out}: folder {out.parent} does not exist")
-    try:
-        cfg = load_config(args.config, profiles=args.profile)
-    except ConfigError as e:
-        raise ToolError(str(e)) from None
+    cfg = config_from_args(args)
     contents = read_run(args.log)
     for w in contents.warnings:
         print(f"warning: {w}", file=sys.stderr)

@@ -27,7 +27,6 @@ from pathlib import Path
 
 import numpy as np
 
-from app.config import ConfigError, load_config
 from app.nav.calibration_io import read_heading_calibration, write_heading_calibration
 from app.nav.heading_cal import (
     TERMS,
@@ -39,6 +38,7 @@ from tools.analysis.heading_sweep import SWEEP_CASES, s3_sweep, sweep_table
 from tools.calibration.heading import curve_from_samples, write_png
 from tools.calibration.identify import FLAGS, IdentifyError, manoeuvre_window
 from tools.cli import ToolError
+from tools.cli.args import config_from_args
 from tools.cli.progress import Bar
 
 
@@ -113,10 +113,7 @@ def table(curve: DeviationCurve, truth: np.ndarray | None) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        cfg = load_config(args.config, profiles=args.profile)
-    except ConfigError as e:
-        raise ToolError(str(e)) from None
+    cfg = config_from_args(args)
     if args.s3_sweep:
         if args.log is not None:
             raise ToolError("--s3-sweep flies its own runs: give no log")

@@ -33,7 +33,6 @@ import sys
 import time
 from pathlib import Path
 
-from app.config import ConfigError, load_config
 from tools.analysis.campaign import (
     RESULTS,
     STATUS_ERROR,
@@ -50,6 +49,7 @@ from tools.analysis.campaign import (
 )
 from tools.analysis.parallel import dask_client
 from tools.cli import ToolError
+from tools.cli.args import config_from_args
 from tools.cli.progress import Bar
 from tools.runs.jsonable import jsonable
 
@@ -74,10 +74,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        cfg = load_config(args.config, profiles=args.profile)
-    except ConfigError as e:
-        raise ToolError(str(e)) from None
+    cfg = config_from_args(args)
     if args.scheduler is None and args.workers < 1:
         raise ToolError(f"--workers {args.workers}: at least 1")
     spec = load_spec(args.spec, cfg)

@@ -14,9 +14,9 @@ from __future__ import annotations
 import argparse
 import math
 
-from app.config import ConfigError, load_config
 from tools.analysis.plan_turns import check_plan_file
 from tools.cli import EXIT_FINDING, EXIT_OK, ToolError
+from tools.cli.args import config_from_args
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -33,10 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        cfg = load_config(args.config, profiles=args.profile)
-    except ConfigError as e:
-        raise ToolError(str(e)) from None
+    cfg = config_from_args(args)
     speed, direction = args.current_speed_mps, args.current_dir_deg
     if (speed is None) != (direction is None):
         raise ToolError("--current-speed-mps and --current-dir-deg go together")

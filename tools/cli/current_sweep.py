@@ -29,7 +29,6 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from app.config import ConfigError, load_config
 from sim.scenarios import get_scenario
 from tools.analysis.current_sweep import (
     BETA_TOL_DEG,
@@ -45,6 +44,7 @@ from tools.analysis.current_sweep import (
 )
 from tools.calibration.identify import SETTLE_S, SOURCES
 from tools.cli import ToolError
+from tools.cli.args import config_from_args
 
 
 def _floats(text: str, option: str) -> list[float]:
@@ -113,10 +113,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        cfg = load_config(args.config, profiles=args.profile)
-    except ConfigError as e:
-        raise ToolError(str(e)) from None
+    cfg = config_from_args(args)
     speeds = _floats(args.speeds, "--speeds")
     vmax = cfg.environment.current.max_speed_mps
     for v in speeds:

@@ -32,7 +32,6 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from app.config import ConfigError, load_config
 from app.nav.calibration_data import STATE_NAMES
 from app.nav.calibration_io import write_calibration
 from app.nav.offline.em_problem import INS_MODES
@@ -54,7 +53,7 @@ from tools.analysis.em_eval import (
     table,
 )
 from tools.cli import ToolError
-from tools.cli.args import seed_list
+from tools.cli.args import config_from_args, seed_list
 from tools.cli.progress import Bar, em_bar
 
 
@@ -97,10 +96,7 @@ def run(args: argparse.Namespace) -> int:
         raise ToolError(f"--test-seeds must be held out: {both} also in --train-seeds")
     if not (1 <= args.iterations <= 10000):
         raise ToolError(f"--iterations {args.iterations}: allowed 1..10000")
-    try:
-        cfg = load_config(args.config, profiles=args.profile)
-    except ConfigError as e:
-        raise ToolError(str(e)) from None
+    cfg = config_from_args(args)
     try:
         sc = get_scenario(args.scenario, cfg)
     except KeyError as e:

@@ -36,7 +36,6 @@ import sys
 import time
 from pathlib import Path
 
-from app.config import ConfigError, load_config
 from sim.scenarios import SCENARIOS
 from tools.analysis.current_bound import DRAWS
 from tools.analysis.evaluation import (
@@ -50,7 +49,7 @@ from tools.analysis.evaluation import (
 )
 from tools.analysis.seeds import format_seed_list
 from tools.cli import ToolError
-from tools.cli.args import seed_list
+from tools.cli.args import config_from_args, seed_list
 from tools.cli.progress import Bar
 from tools.cli.simulate import nav_names, scenario_of
 from tools.runs.simulate import MAX_DURATION_S
@@ -102,10 +101,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        cfg = load_config(args.config, profiles=args.profile)
-    except ConfigError as e:
-        raise ToolError(str(e)) from None
+    cfg = config_from_args(args)
     if args.jobs < 1:
         raise ToolError(f"--jobs {args.jobs}: at least 1")
     if args.duration_s is not None and not (0.0 < args.duration_s <= MAX_DURATION_S):

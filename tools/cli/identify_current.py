@@ -30,7 +30,6 @@ import json
 from pathlib import Path
 from typing import Any
 
-from app.config import ConfigError, load_config
 from app.nav.current_id import CurrentIdResult
 from drivers.tlog import TlogError, read_tlog
 from tools.calibration.identify import (
@@ -44,6 +43,7 @@ from tools.calibration.identify import (
     write_png,
 )
 from tools.cli import ToolError
+from tools.cli.args import config_from_args
 from tools.cli.progress import Bar
 
 
@@ -106,10 +106,7 @@ def format_result(res: CurrentIdResult, source: str, pos: Positions, window: str
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        cfg = load_config(args.config, profiles=args.profile)
-    except ConfigError as e:
-        raise ToolError(str(e)) from None
+    cfg = config_from_args(args)
     cid = cfg.nav.current_id
     if args.spacing_s is not None:
         if not 0.1 < args.spacing_s <= 600.0:

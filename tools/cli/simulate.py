@@ -19,7 +19,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from app.config import Config, ConfigError, load_config
+from app.config import Config
 from app.nav.metrics import metrics_table
 from app.viz import VizError, add_rerun_argument
 from sim.harness import Harness, MissionController, RunResult
@@ -27,6 +27,7 @@ from sim.scenarios import SCENARIOS, Scenario, run_option_error
 from tools.analysis.legs import LegFigures, leg_tracks, legs_summary, legs_text
 from tools.calibration.noise import load_calibration
 from tools.cli import ToolError
+from tools.cli.args import config_from_args
 from tools.cli.live import hold_if_serving
 from tools.runs.files import write_nav_csv, write_replay_files, write_tlog, write_truth_csv
 from tools.runs.simulate import (
@@ -121,10 +122,7 @@ def scenario_of(args: argparse.Namespace, cfg: Config) -> Scenario:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        cfg = load_config(args.config, profiles=args.profile)
-    except ConfigError as e:
-        raise ToolError(str(e)) from None
+    cfg = config_from_args(args)
     _check_options(args, cfg)
     sc = scenario_of(args, cfg)
     names = nav_names(args)
