@@ -60,8 +60,13 @@ def test_three_links_give_each_statustext_once(tmp_path: Path) -> None:
     named = sorted(t for t in texts if t.startswith("ground station "))
     assert [t.split(":", 1)[0] for t in named] == ["ground station 1", "ground station 2", "ground station 3"]
     assert all(any(t.endswith(f":{p}") for t in named) for p in ports)
-    # no message of the face twice at one record time (the copies per link), heartbeats on link number 0
-    assert max(face.values()) == 1, [k for k, v in face.items() if v > 1][:5]
+    # no copies per link: a copy per link would put every message of the face three times at its record time.
+    # A message twice at one record time can also come from the wall clock: the face's telemetry is paced by
+    # wall time, and when the SITL is descheduled for a telemetry period (a loaded machine) the same state goes
+    # out twice at one simulated time. That is rare, so the share of such messages is held small instead of
+    # zero (per-link copies would make it 100 %); heartbeats on link number 0
+    twice = [k for k, v in face.items() if v > 1]
+    assert len(twice) <= 0.05 * len(face), (len(twice), len(face), twice[:5])
     # (1 Hz of wall time: a few in a lockstep run of 40 simulated s)
     assert links[("HEARTBEAT", 0)] >= 1 and not any(k[0] == "HEARTBEAT" and k[1] for k in links)
     c = read_tlog(path, streams=("texts", "gps"))

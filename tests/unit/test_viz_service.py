@@ -8,6 +8,7 @@ import asyncio
 import logging
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -113,6 +114,14 @@ def test_a_sink_that_cannot_open_is_said_once_and_the_rest_runs_on(caplog: pytes
     assert len(said) == 1
 
 
+async def _until(done: Callable[[], bool], timeout_s: float = 30.0) -> None:
+    """Poll ``done`` on the loop (the service's batches go out every ``batch_s``) until it holds or the timeout
+    passes; the test's assertions then say what was missing."""
+    deadline = time.monotonic() + timeout_s
+    while not done() and time.monotonic() < deadline:
+        await asyncio.sleep(0.01)
+
+
 def test_saved_recording_holds_the_decimated_frames_and_the_events(tmp_path: Path) -> None:
     pytest.importorskip("rerun")
     from rerun.chunk import RrdReader
@@ -123,13 +132,15 @@ def test_saved_recording_holds_the_decimated_frames_and_the_events(tmp_path: Pat
         bus = Bus()
         viz = VizService(bus, RerunTarget("save", str(out)), ["mains"], ORIGIN, batch_s=0.01)
         task = asyncio.create_task(viz.run())
-        await asyncio.sleep(0.05)  # the sink opens in the worker
+        # the sink opens in the worker: waited for by its state, not by a fixed sleep (on a loaded machine the
+        # open takes longer than any sleep chosen here, and the samples would queue behind it)
+        await _until(lambda: viz.logger is not None or viz.failed)
         for k in range(300):
             bus.publish(Topic.RECORD, _record(k))
             if k == 150:
                 bus.publish(Topic.NOTICE, Notice(1.5, Severity.WARNING, "AHRS stale"))
             await asyncio.sleep(0)
-        await asyncio.sleep(0.1)
+        await _until(lambda: viz.samples >= 300 or viz.failed)
         task.cancel()
         with pytest.raises(asyncio.CancelledError):
             await task
