@@ -59,6 +59,7 @@ from app.services.gcs import GcsService
 from app.services.nav import NavService, period_stats_ms
 from app.services.nav_feed import NavFeedService
 from app.services.recorder import Recorder
+from app.services.step_times import StepTimes, step_times_from_env
 from app.services.viz import VizService
 from app.startup import HEADING_CAL_NAME, MISSION_STORE_NAME, AppError
 from app.vehicle import Severity, UploadMission, VehicleTick
@@ -121,6 +122,8 @@ class App:
         self.gcs: GcsService | None = None  # the ground-station face, once built (its counters go in summary.json)
         self.nav_feed: NavFeedService | None = None  # the feed to the autopilot's EKF, when enabled (its counters)
         self.devices: tuple[Any, ...] = ()
+        # where the CPU goes per sample (``app.services.step_times``), when the environment asks (the bench)
+        self.step_times: StepTimes | None = step_times_from_env()
         self._stop = asyncio.Event()
         self.started = time.monotonic()
 
@@ -279,6 +282,9 @@ class App:
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, self.request_stop)
+        if self.step_times is not None:
+            self.step_times.install(loop)
+            parts.nav.time_steps(self.step_times)
         status = 0
         try:
             async with asyncio.TaskGroup() as tg:
@@ -306,13 +312,14 @@ class App:
             *([("nav-feed", p.nav_feed.run)] if p.nav_feed is not None else []),
             ("commands", nav.run_commands),
             *((f"link {link.uri}", link.run) for link in p.gcs_links)]  # reopens a TCP or serial link
+        timed = self.step_times.timed if self.step_times is not None else (lambda _name, c: c)
         for name, factory in restartable:
-            tg.create_task(self._restarting(name, factory, nav), name=name)
+            tg.create_task(timed(name, self._restarting(name, factory, nav)), name=name)
         for name, coro in (("tick", nav.run_tick()), ("watchdog", nav.run_watchdog()),
                            ("recorder", p.recorder.run())):
-            tg.create_task(self._fatal(name, coro), name=name)
+            tg.create_task(timed(name, self._fatal(name, coro)), name=name)
         if p.viz is not None:  # a rerun failure is said once and the view stays off
-            tg.create_task(p.viz.run(), name="viz")
+            tg.create_task(timed("viz", p.viz.run()), name="viz")
         tg.create_task(self._until_stopped(), name="stop")
 
     async def _until_stopped(self) -> None:
@@ -378,6 +385,8 @@ class App:
             info["gcs"] = self.gcs.summary()
         if self.nav_feed is not None:
             info["nav_feed"] = self.nav_feed.summary()
+        if self.step_times is not None:
+            info["step_times"] = self.step_times.summary()
         u = p.mti.unwrapper
         # bad bytes and frames skipped and counted, the timeline's repairs (clock jumps, reboots)
         info["mti"] = {**asdict(p.mti.stats), "timeline": {"wraps": u.wraps, "jumps": u.jumps, "resyncs": u.resyncs,

@@ -46,6 +46,7 @@ from app.mission_files import MissionPlan, write_mission
 from app.nav.calibration_io import write_heading_calibration
 from app.services.bus import Bus, Topic
 from app.services.status import AppliedEvent, DeviceHealth, VehicleStatus
+from app.services.step_times import StepTimes
 from app.vehicle import (
     Arm,
     ClearMission,
@@ -128,6 +129,26 @@ class NavService:
         self._command_group: asyncio.TaskGroup | None = None
         self.command_rate_hz = cfg.links.autopilot.command_rate_hz
         self.sample_dt_s = 1.0 / cfg.sensors.ahrs.rate_hz
+        self.times: StepTimes | None = None  # the step's parts timed (``time_steps``), for the bench
+        self._timed_estimators: object = None
+
+    def time_steps(self, times: StepTimes) -> None:
+        """Time the parts of each step from now on (``app.services.step_times``): the tick, the pilot's and
+        each strategy's step inside it, the command out, the bus."""
+        self.times = times
+        pilot = self.tick.pilot
+        if pilot is not None:
+            times.wrap(pilot, "step", "pilot")
+            times.wrap(pilot.mission, "step", "pilot: mission")
+            times.wrap(pilot.autopilot, "step", "pilot: autopilot")
+
+    def _time_strategies(self, times: StepTimes) -> None:
+        """Each strategy's step timed (the tick builds them at the first fix, and again after a circle)."""
+        ests = self.tick.estimators
+        if ests is not self._timed_estimators:
+            self._timed_estimators = ests
+            for name, est in ests.items():
+                times.wrap(est, "step", f"strategy: {name}")
 
     # -- VehicleView ------------------------------------------------------------------------------
     @property
@@ -315,18 +336,33 @@ class NavService:
     def step(self, imu: ImuSample) -> TickOutput:
         """One sample through the tick and out (module docstring); the step ``run_tick`` runs."""
         t0 = time.perf_counter()
-        gps = tuple(self._gps_in)
+        times = self.times
+        if times is not None:
+            ns = time.perf_counter_ns
+            self._time_strategies(times)
+        gps = tuple(self._gps_in) if self._gps_in else ()
         self._gps_in.clear()
         depth = self._drain_depth()
         tick = self.tick
-        out = tick.step(imu, gps, depth)
+        if times is not None:
+            t1 = ns()
+            out = tick.step(imu, gps, depth)
+            t2 = ns()
+            times.add("tick", t2 - t1)
+        else:
+            out = tick.step(imu, gps, depth)
         if out.heading_cal is not None and self.heading_store is not None:
             self._store_heading(out.heading_cal)
         period = command_period_index(imu.t_s, self.command_rate_hz, self.sample_dt_s)
         if period != self._last_period:
             self._last_period = period
             if self.autopilot is not None:
-                self.autopilot.send_command(out.command)
+                if times is not None:
+                    t1 = ns()
+                    self.autopilot.send_command(out.command)
+                    times.add("command out", ns() - t1)
+                else:
+                    self.autopilot.send_command(out.command)
                 self.stats.commands_sent += 1
         self.stats.samples += 1
         self.last_imu_wall_s = self.clock()
@@ -334,6 +370,8 @@ class NavService:
             self._ahrs_failsafe = False
             self.say(Severity.WARNING, "AHRS samples again: the vehicle stays in "
                      f"{tick.state.name} until commanded")
+        if times is not None:
+            t1 = ns()
         bus = self.bus
         bus.publish(Topic.RECORD, TickRecord(imu, gps, depth, out))
         m = out.mission
@@ -346,6 +384,9 @@ class NavService:
                     log.info("mission: %s", tr)
                     if tr.to_state != MissionState.ABORT:
                         self.failsafe = ""
+        if times is not None:
+            times.add("bus", ns() - t1)
+            times.sample()
         if self.arm_and_start and not self._started and tick.initialised:
             # after this sample's record: the events act from the next sample, and the log says so
             self._started = True

@@ -9,6 +9,11 @@ of one core. Latency: the SITL's, from writing an answer-asking AHRS sample to t
 arriving on the autopilot link (pty, the app's whole step, UDP). The goals (docs/figures.md): CPU at most 5 % of a
 core; latency median 2 ms, p99 10 ms.
 
+The app runs with its step timing on (``app.services.step_times``): its summary.json says, per AHRS sample,
+where the CPU went (the Xbus decode, the tick and the strategies and the pilot in it, the command out, the
+bus, the recorder, the ground-station face, the rest of the tasks, and the event loop with the transports'
+callbacks: the process's CPU less the tasks'), printed as the breakdown table.
+
 ``--rerun``: a third process, the app with the live view saving to a file (``--rerun save=FILE``,
 ``app.services.viz``), measured the same way after the app without it: the view's cost is the difference.
 """
@@ -28,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from app.config import CONFIG_DIR, load_config
+from app.services.step_times import STEP_TIMES_ENV, TASK_PREFIX
 from drivers.autopilot import Autopilot, command_period_index
 from drivers.mti import MtiDevice
 from drivers.vocab.messages import ActuatorCommand
@@ -84,7 +90,8 @@ def measure(kind: str, duration_s: float, strategies: str, tmp: Path) -> dict[st
         else:
             cmd = [sys.executable, "-m", "tools.cli", "bench", "app", "--reference", "--mti",
                    f"serial:{links / 'mti'}:115200", "--autopilot", f"udpout:127.0.0.1:{ap_port}"]
-        client = start_process(cmd, links / f"{kind}.log", stdout_pipe=False)
+        with _env(STEP_TIMES_ENV, "1" if kind.startswith("app") else None):
+            client = start_process(cmd, links / f"{kind}.log", stdout_pipe=False)
         _wait(lines, sitl, "start", 120.0)
         time.sleep(WARMUP_S)
         c0, w0 = cpu_s(client.pid), time.monotonic()
@@ -102,10 +109,70 @@ def measure(kind: str, duration_s: float, strategies: str, tmp: Path) -> dict[st
         s = json.loads(summary.read_text())
         out["imu_period_ms"] = s.get("imu_period_ms")
         out["bus_drops"] = s.get("bus_drops")
+        if s.get("step_times"):
+            out["breakdown"] = breakdown(s["step_times"])
     rrd = links / "app" / "run.rrd"
     if rrd.exists():
         out["rrd_bytes"] = rrd.stat().st_size
     return out
+
+
+@contextlib.contextmanager
+def _env(name: str, value: str | None) -> Any:
+    """``name`` set to ``value`` (None: unset) in this process's environment, for the children started inside."""
+    old = os.environ.get(name)
+    if value is None:
+        os.environ.pop(name, None)
+    else:
+        os.environ[name] = value
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = old
+
+
+# the breakdown's rows: (label, task names summed; "*" ends a prefix), in the order printed
+_TASK_ROWS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("MTi driver: read and Xbus decode", ("mti",)),
+    ("recorder", ("recorder",)),
+    ("ground-station face", ("gcs", "GcsService.*", "MissionServer.*", "ParamServer.*")),
+    ("live view", ("viz", "VizService.*")),
+    ("autopilot driver (its reader, heartbeat)", ("autopilot", "autopilot-events", "Autopilot.*")),
+    ("GPS driver", ("gps",)),
+)
+
+
+def breakdown(st: dict[str, Any]) -> dict[str, Any]:
+    """The app's summary.json ``step_times`` as rows of microseconds per AHRS sample that add up to its CPU:
+    the tick task split into its parts, the other tasks grouped, and the rest (the event loop itself and the
+    transports' read callbacks)."""
+    us: dict[str, float] = st["us_per_sample"]
+    tasks = {k[len(TASK_PREFIX):]: v for k, v in us.items() if k.startswith(TASK_PREFIX)}
+    strategies = {k.split(": ", 1)[1]: v for k, v in us.items() if k.startswith("strategy: ")}
+    tick, pilot = us.get("tick", 0.0), us.get("pilot", 0.0)
+    rows: list[tuple[str, float]] = [(f"strategy {name}", v) for name, v in sorted(strategies.items())]
+    rows += [("pilot: mission and guidance", us.get("pilot: mission", 0.0)),
+             ("pilot: autopilot", us.get("pilot: autopilot", 0.0)),
+             ("pilot: the rest", pilot - us.get("pilot: mission", 0.0) - us.get("pilot: autopilot", 0.0)),
+             ("tick: the rest (placement, heading, flow)", tick - pilot - sum(strategies.values())),
+             ("command out (pack, send)", us.get("command out", 0.0)),
+             ("bus publish", us.get("bus", 0.0)),
+             ("nav service: the rest of the tick task",
+              tasks.pop("tick", 0.0) - tick - us.get("command out", 0.0) - us.get("bus", 0.0))]
+    for label, names in _TASK_ROWS:
+        v = 0.0
+        for name in list(tasks):
+            if any(name == n or (n.endswith("*") and name.startswith(n[:-1])) for n in names):
+                v += tasks.pop(name)
+        rows.append((label, v))
+    rows.append(("other tasks", sum(tasks.values())))
+    cpu = float(st["cpu_us_per_sample"])
+    rows.append(("event loop and transports (CPU less the tasks)", cpu - sum(v for _, v in rows)))
+    return {"cpu_us_per_sample": cpu, "samples": st["samples"], "rate_hz": round(st["samples"] / st["wall_s"], 2),
+            "rows": [[k, round(v, 2)] for k, v in rows]}
 
 
 def _wait(lines: JsonLines, proc: subprocess.Popen[bytes], event: str, timeout_s: float) -> dict[str, Any]:
@@ -165,6 +232,15 @@ def run(opts: Options, say: Say, note: Say) -> int:
         say(f"AHRS period as the app received it: p1 {per['p1']:.2f} ms, p50 {per['p50']:.2f} ms, "
               f"p99 {per['p99']:.2f} ms, max {per['max']:.2f} ms over {per['n']} samples")
     say(f"answers: bare {bare['answers']}/{bare['due']}, app {app['answers']}/{app['due']} command periods")
+    bd = app.get("breakdown")
+    if bd:
+        cpu, pct = bd["cpu_us_per_sample"], bd["rate_hz"] * 1e-4  # us per sample -> % of a core
+        say(f"\nwhere the app's CPU goes, per AHRS sample ({bd['samples']} samples at {bd['rate_hz']:g} Hz; each "
+            "part's wall time, the last row the process's CPU less the parts):")
+        say(f"{'':50}{'us/sample':>10}{'% core':>8}{'share':>8}")
+        for label, v in bd["rows"]:
+            say(f"{label:50}{v:>10.1f}{v * pct:>8.2f}{100.0 * v / cpu:>7.1f}%")
+        say(f"{'the app (process CPU)':50}{cpu:>10.1f}{cpu * pct:>8.2f}")
     if viz is not None:
         lv = viz["latency_ms"] or {}
         say(f"\nthe live view (--rerun save=FILE), same window:{'the app':>12}{'app + view':>12}{'difference':>12}")
