@@ -46,13 +46,13 @@ import math
 from dataclasses import dataclass, field
 from dataclasses import replace as dc_replace
 from enum import IntEnum
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 from app.config import Config, ControlConfig, GuidanceConfig, MissionConfig
 from app.control.autopilot import ActuatorOverride
 from app.guidance.current import CurrentCompensation, FlowEstimate
 from app.guidance.fillet import Fillet, FilletLeg, make_fillet, turn_of, turn_radius_m
-from app.guidance.los import LegStatus, LineOfSight, LosOutput
+from app.guidance.los import LegStatus, LineOfSight
 from app.guidance.plan_check import LegShortfall, PathNode, leg_shortfalls
 from app.guidance.rate_limiter import DepthReference, HeadingRateLimiter
 from drivers.vocab.geo import Origin
@@ -287,6 +287,11 @@ class MissionState(IntEnum):
     ABORT = 5
 
 
+# the states as constants for the step (an enum member's attribute lookup costs a quarter of a microsecond)
+_IDLE, _CURRENT_ID, _RUNNING, _COMPLETE, _ABORT = (MissionState.IDLE, MissionState.CURRENT_ID, MissionState.RUNNING,
+                                                   MissionState.COMPLETE, MissionState.ABORT)
+
+
 @dataclass(frozen=True, slots=True)
 class Transition:
     t_s: float
@@ -347,9 +352,9 @@ class NavInput(Protocol):
     def heading_rad(self) -> float: ...
 
 
-@dataclass(frozen=True, slots=True)
-class MissionOutput:
-    """What the mission asks of control at one step."""
+class MissionOutput(NamedTuple):
+    """What the mission asks of control at one step (immutable; a named tuple, not a frozen dataclass: one is
+    built at every sample, in a third of the time)."""
 
     t_s: float
     state: MissionState
@@ -360,6 +365,8 @@ class MissionOutput:
     reports: tuple[ItemReport, ...] = ()  # items finished at this step (MISSION_ITEM_REACHED)
 
 
+_REACHED, _TRACKING = LegStatus.REACHED, LegStatus.TRACKING
+_DO_CHANGE_SPEED = MissionCommand.DO_CHANGE_SPEED
 _FINS_CENTRED_THRUSTER_OFF = ActuatorOverride(rudder_rad=0.0, stern_plane_rad=0.0, thruster_on=False)
 
 
@@ -380,6 +387,7 @@ class _Run:
     path: FilletLeg | None = None  # fillet mode: the present leg's path
     closest_aim_m: float = math.inf  # fillet mode: closest approach to the exit arc's midpoint on this leg
     segment: str = ""  # fillet mode: the path segment at the previous step
+    target_ne: tuple[float, float] | None = None  # the point of the leg being flown (set with the leg)
 
 
 @dataclass
@@ -537,17 +545,19 @@ class Mission:
             if self.state in (MissionState.RUNNING, MissionState.CURRENT_ID) and lost_s >= self.mcfg.nav_loss_abort_s:
                 self.abort(t_s, f"failsafe: navigation unusable (not finite) for {lost_s:.1f} s "
                                 f"(mission.nav_loss_abort_s = {self.mcfg.nav_loss_abort_s:g} s)")
-        if self.state not in (MissionState.ABORT, MissionState.IDLE) and down > self.gcfg.max_depth_m + 0.5:
+        state = self.state  # the members as module constants below: an enum's attribute costs a lookup each
+        if state is not _ABORT and state is not _IDLE and down > self.gcfg.max_depth_m + 0.5:
             self.abort(t_s, f"failsafe: depth {down:.2f} m beyond guidance.max_depth_m = {self.gcfg.max_depth_m:g} m")
 
-        if self.state == MissionState.RUNNING:
+        state = self.state
+        if state is _RUNNING:
             out = self._step_running(north, east, down, psi, t_s)
-        elif self.state == MissionState.CURRENT_ID:
+        elif state is _CURRENT_ID:
             out = self._step_circle(north, east, down, psi, t_s)
-        elif self.state == MissionState.COMPLETE:
+        elif state is _COMPLETE:
             out = self._step_complete(down, psi, t_s)
         else:
-            out = self._hold(psi, down, t_s, abort=self.state == MissionState.ABORT)
+            out = self._hold(psi, down, t_s, abort=state is _ABORT)
         if not (self._pending or self._new_reports):
             return out
         pending, self._pending = tuple(self._pending), []
@@ -636,9 +646,10 @@ class Mission:
             r.phase = "transit"
         dist = math.nan
         # items that finish at this step hand over to the next one within the same step
-        while r.index < len(self.items):
-            it = self.items[r.index]
-            if it.command == MissionCommand.DO_CHANGE_SPEED:
+        items = self.items
+        while r.index < len(items):
+            it = items[r.index]
+            if it.command == _DO_CHANGE_SPEED:
                 if it.params[1] > 0.0:
                     r.speed_setpoint_rpm = it.params[1] * self.ccfg.rpm_per_mps
                 self._finish_item(it, t_s, "done")
@@ -650,7 +661,7 @@ class Mission:
                 r.leg_start_ne = (north, east)  # it drifted while stopped: the next leg starts here
                 r.entry_fillet = None
                 continue
-            target = self._target_of(it)
+            target = r.target_ne if r.leg_set else self._target_of(it)  # fixed while its leg is flown
             if target is None:
                 r.phase, r.stop_end_s = "stop", t_s + self._stop_length(it)
                 r.stop_outcome = ("done", math.nan, math.nan)
@@ -658,6 +669,7 @@ class Mission:
             if not r.leg_set:
                 self.los.set_leg(r.leg_start_ne, target, it.acceptance_radius_m if item_has_position(it) else 0.0)
                 r.leg_set = True
+                r.target_ne = target
                 r.depth_target_m = 0.0 if it.command == MissionCommand.NAV_RETURN_TO_LAUNCH else it.depth_m
                 self.compensation.reset()
                 r.path = None
@@ -668,9 +680,8 @@ class Mission:
                     r.path = FilletLeg(r.leg_start_ne, target, r.entry_fillet, exit_fillet)
                     r.closest_aim_m = math.inf
                     r.segment = ""
-            los = self.los.update(north, east, t_s)
-            dist = los.distance_m
-            heading, corner_reached = self._guidance_heading(los, north, east, t_s)
+            los_heading, _s, cross_track, leg_length, dist, status = self.los.track(north, east)
+            heading, corner_reached = self._guidance_heading(los_heading, cross_track, leg_length, north, east, t_s)
             if corner_reached:  # a fillet's midpoint line passed (fillet mode)
                 assert r.path is not None and r.path.exit is not None
                 outcome = "reached" if r.closest_aim_m <= self.los.radius_m else "missed"
@@ -678,25 +689,25 @@ class Mission:
                 r.entry_fillet = r.path.exit
                 self._finish_item(it, t_s, outcome, r.closest_aim_m, self.los.radius_m)
                 continue
-            filleted = self.gcfg.fillet_turns and r.path is not None and r.path.exit is not None
-            if los.status == LegStatus.TRACKING or filleted:
+            if status is _TRACKING or (self.gcfg.fillet_turns and r.path is not None and r.path.exit is not None):
                 return self._running_output(it, t_s, heading, thruster_on=True, dist=dist)
-            outcome = "reached" if los.status == LegStatus.REACHED else "missed"
+            outcome = "reached" if status is _REACHED else "missed"
             r.leg_start_ne = target  # the next leg is the planned line from this point
             r.entry_fillet = None
             stop_s = self._stop_length(it)
             if stop_s > 0.0:
                 r.phase, r.stop_end_s = "stop", t_s + stop_s
-                r.stop_outcome = (outcome, los.closest_m, self.los.radius_m)
+                r.stop_outcome = (outcome, self.los.closest_m, self.los.radius_m)
                 continue
-            self._finish_item(it, t_s, outcome, los.closest_m, self.los.radius_m)
+            self._finish_item(it, t_s, outcome, self.los.closest_m, self.los.radius_m)
         last = self.items[-1].seq if self.items else -1
         self._go(t_s, MissionState.COMPLETE, f"last item {last} done")
         return self._step_complete(down, psi, t_s)
 
-    def _guidance_heading(self, los: LosOutput, north: float, east: float, t_s: float) -> tuple[float, bool]:
-        """(heading target, the exit fillet's midpoint line passed). Waypoint mode without compensation: the
-        plain LOS heading itself (the law as before)."""
+    def _guidance_heading(self, los_heading_rad: float, cross_track_m: float, leg_length_m: float, north: float,
+                          east: float, t_s: float) -> tuple[float, bool]:
+        """(heading target, the exit fillet's midpoint line passed), from the LOS law's heading, cross-track and
+        leg length at this step. Waypoint mode without compensation: the plain LOS heading itself."""
         r, g = self._run, self.gcfg
         dt = t_s - self._t_guidance_s if math.isfinite(self._t_guidance_s) else 0.0
         self._t_guidance_s = t_s
@@ -712,10 +723,10 @@ class Mission:
             r.segment = pp.segment
             course, y, integrate = pp.course_rad, pp.cross_track_m, pp.segment == "straight"
         else:
-            if not (g.current_feedforward or g.integral_los) or los.leg_length_m < 1e-9:
-                return los.heading_rad, False
+            if not (g.current_feedforward or g.integral_los) or leg_length_m < 1e-9:
+                return los_heading_rad, False
             n0, e0, n1, e1 = self.los.leg or (0.0, 0.0, 0.0, 0.0)
-            course, y, integrate = math.atan2(e1 - e0, n1 - n0), los.cross_track_m, True
+            course, y, integrate = math.atan2(e1 - e0, n1 - n0), cross_track_m, True
         return self.compensation.heading(course, y, max(dt, 0.0), self.flow, integrate).heading_rad, False
 
     def _turn_speed_mps(self) -> float:

@@ -11,17 +11,16 @@ navigation fault moves the track, not the inner loops. Pure: no I/O, no wall clo
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from app.config import Config
-from app.control.autopilot import Autopilot, ControlMeasurement
+from app.control.autopilot import Autopilot
 from app.guidance.current import FlowEstimate
 from app.mission import Mission, MissionIssue, MissionOutput, NavInput
 from drivers.vocab.messages import ActuatorCommand, ImuSample, MissionItem
 
 
-@dataclass(frozen=True, slots=True)
-class PilotOutput:
+class PilotOutput(NamedTuple):  # one per sample: a named tuple costs a third of a frozen dataclass
     command: ActuatorCommand
     mission: MissionOutput
 
@@ -51,8 +50,8 @@ class Pilot:
         ``flow`` the speed through the water and the current the guidance may use (None: keeps the last)."""
         out = self.mission.step(nav, t_s, flow)
         u = u_mps if math.isfinite(u_mps) else self.cfg.nav.u0_mps
-        meas = ControlMeasurement(heading_rad=imu.heading_rad, yaw_rate_radps=imu.gyro_frd_radps[2],
-                                  depth_m=depth_m, pitch_rad=imu.pitch_rad, pitch_rate_radps=imu.gyro_frd_radps[1],
-                                  u_mps=u)
-        cmd = self.autopilot.step(out.reference, meas, t_s, out.override)
+        gyro = imu.gyro_frd_radps
+        # the measurement as values (``ControlMeasurement``'s fields), not an object per sample
+        cmd = self.autopilot.step_values(out.reference, imu.heading_rad, gyro[2], depth_m, imu.pitch_rad, gyro[1],
+                                         u, t_s, out.override)
         return PilotOutput(command=cmd, mission=out)

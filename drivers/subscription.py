@@ -10,6 +10,8 @@ A ``Subscription`` is bounded; when a slow consumer's queue is full the *oldest*
 from __future__ import annotations
 
 import asyncio
+import contextlib
+from collections import deque
 from collections.abc import Callable
 from types import TracebackType
 from typing import Any, Generic, TypeVar
@@ -23,12 +25,18 @@ class SubscriptionClosedError(ConnectionError):
 
 
 class Subscription(Generic[T]):
-    """A bounded queue of items a producer offers; ``async for item in sub`` until closed."""
+    """A bounded queue of items a producer offers; ``async for item in sub`` until closed.
 
-    def __init__(self, accept: Callable[[T], bool], maxsize: int, on_close: Callable[[Subscription[T]], None],
-                 on_drop: Callable[[], None] | None = None) -> None:
+    A deque and the futures of the consumers waiting on it (what ``asyncio.Queue`` is, without its task
+    accounting and the method calls of each put): an offer to a consumer that drains in batches, the recorder
+    at every AHRS sample, costs an append. ``accept`` None takes every item without a call."""
+
+    def __init__(self, accept: Callable[[T], bool] | None, maxsize: int,
+                 on_close: Callable[[Subscription[T]], None], on_drop: Callable[[], None] | None = None) -> None:
         self._accept = accept
-        self._queue: asyncio.Queue[T] = asyncio.Queue(maxsize=maxsize)
+        self._items: deque[T] = deque()
+        self._maxsize = maxsize if maxsize > 0 else 1 << 62  # 0 or less: unbounded, as asyncio.Queue
+        self._waiters: deque[asyncio.Future[None]] = deque()
         self._on_close = on_close
         self._on_drop = on_drop
         self._closed = False
@@ -38,51 +46,81 @@ class Subscription(Generic[T]):
         return self._closed
 
     def offer(self, item: T) -> None:
-        if self._closed or not self._accept(item):
+        if self._closed:
             return
-        if self._queue.full():
-            self._queue.get_nowait()
+        accept = self._accept
+        if accept is not None and not accept(item):
+            return
+        items = self._items
+        if len(items) >= self._maxsize:
+            items.popleft()
             if self._on_drop is not None:
                 self._on_drop()
-        self._queue.put_nowait(item)
+        items.append(item)
+        if self._waiters:
+            self._wake_one()
+
+    def _wake_one(self) -> None:
+        waiters = self._waiters
+        while waiters:
+            w = waiters.popleft()
+            if not w.done():
+                w.set_result(None)
+                return
 
     async def get(self, timeout_s: float | None = None) -> T:
         """The next item; TimeoutError after ``timeout_s``; SubscriptionClosedError once closed and drained."""
-        q = self._queue
-        if not q.empty():
-            item = q.get_nowait()
-            if item is _CLOSED:
+        items = self._items
+        if not items:
+            if self._closed:
                 raise SubscriptionClosedError("subscription closed")
-            return item
-        if self._closed:
-            raise SubscriptionClosedError("subscription closed")
-        # one future, the queue's own (close() wakes it with a marker): a get costs one loop turn, which
-        # matters to a consumer woken at every AHRS sample
-        if timeout_s is None:
-            item = await q.get()
-        else:
-            try:
-                async with asyncio.timeout(timeout_s):
-                    item = await q.get()
-            except TimeoutError:
-                raise TimeoutError(f"nothing received within {timeout_s} s") from None
+            # one future per wait, set by the offer (or the close's marker): a get costs one loop turn, which
+            # matters to a consumer woken at every AHRS sample
+            if timeout_s is None:
+                await self._wait()
+            else:
+                try:
+                    async with asyncio.timeout(timeout_s):
+                        await self._wait()
+                except TimeoutError:
+                    raise TimeoutError(f"nothing received within {timeout_s} s") from None
+        item = items.popleft()
         if item is _CLOSED:
             raise SubscriptionClosedError("subscription closed")
         return item
 
+    async def _wait(self) -> None:
+        """Until an item is queued (another consumer may take the one it was woken for: then again)."""
+        items = self._items
+        loop = asyncio.get_running_loop()
+        while not items:
+            fut: asyncio.Future[None] = loop.create_future()
+            self._waiters.append(fut)
+            try:
+                await fut
+            except BaseException:
+                fut.cancel()
+                with contextlib.suppress(ValueError):
+                    self._waiters.remove(fut)
+                if items:  # woken for an item but cancelled before taking it: the next consumer's
+                    self._wake_one()
+                raise
+
     def get_nowait(self) -> T | None:
-        if self._queue.empty():
+        items = self._items
+        if not items:
             return None
-        item = self._queue.get_nowait()
+        item = items.popleft()
         return None if item is _CLOSED else item
 
     def close(self) -> None:
         if not self._closed:
             self._closed = True
-            q = self._queue
-            if q.full():  # room for the marker: the oldest item goes (the consumer is closing anyway)
-                q.get_nowait()
-            q.put_nowait(_CLOSED)  # type: ignore[arg-type]
+            items = self._items
+            if len(items) >= self._maxsize:  # room for the marker: the oldest item goes (the consumer is closing)
+                items.popleft()
+            items.append(_CLOSED)
+            self._wake_one()
             self._on_close(self)
 
     def __aiter__(self) -> Subscription[T]:

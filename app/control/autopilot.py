@@ -58,6 +58,9 @@ class ActuatorOverride:
     thruster_rpm: float | None = None  # None: the configured drive's rpm when on
 
 
+_NO_OVERRIDE = ActuatorOverride()
+
+
 class Autopilot:
     """Heading, depth and thruster control for one vehicle; state is the three PIDs and the fin outputs."""
 
@@ -108,17 +111,26 @@ class Autopilot:
     def step(self, ref: GuidanceReference, meas: ControlMeasurement, t_s: float,
              override: ActuatorOverride | None = None) -> ActuatorCommand:
         """One control update at ``t_s`` (every AHRS sample). Returns the actuator command."""
-        dt = 0.0 if not math.isfinite(self.t_last_s) else max(0.0, t_s - self.t_last_s)
-        ov = override or ActuatorOverride()
+        return self.step_values(ref, meas.heading_rad, meas.yaw_rate_radps, meas.depth_m, meas.pitch_rad,
+                                meas.pitch_rate_radps, meas.u_mps, t_s, override, meas.depth_rate_mps)
+
+    def step_values(self, ref: GuidanceReference, heading_rad: float, yaw_rate_radps: float, depth_m: float,
+                    pitch_rad: float, pitch_rate_radps: float, u_mps: float, t_s: float,
+                    override: ActuatorOverride | None = None, depth_rate_mps: float = math.nan) -> ActuatorCommand:
+        """``step`` with the measurement as plain values (``ControlMeasurement``'s fields): what the pilot
+        calls at every sample, without building the measurement."""
+        t_last = self.t_last_s
+        dt = 0.0 if not math.isfinite(t_last) else max(0.0, t_s - t_last)
+        ov = override or _NO_OVERRIDE
 
         # --- lateral: heading -> rudder
         if ov.rudder_rad is None:
             if not self._rudder_closed:  # bumpless return to closed loop from where the rudder is
-                self.heading_pid.reset(output=self.rudder_rad, t_s=self.t_last_s)
+                self.heading_pid.reset(output=self.rudder_rad, t_s=t_last)
                 self._rudder_closed = True
-            err = ssa(ref.heading_ref_rad - meas.heading_rad)
+            err = ssa(ref.heading_ref_rad - heading_rad)
             r_ref = ref.heading_ref_rate_radps
-            self.rudder_rad = self.heading_pid.update(err, r_ref - meas.yaw_rate_radps, t_s, ref_rate=r_ref)
+            self.rudder_rad = self.heading_pid.update(err, r_ref - yaw_rate_radps, t_s, ref_rate=r_ref)
         else:
             c = self.cfg.heading
             self.rudder_rad = self._slew(self.rudder_rad, ov.rudder_rad, c.output_rate_limit, dt,
@@ -128,23 +140,22 @@ class Autopilot:
         # --- longitudinal: depth -> pitch reference -> stern plane
         if ov.stern_plane_rad is None:
             if not self._stern_closed:
-                self.pitch_pid.reset(output=self.stern_plane_rad, t_s=self.t_last_s)
-                self.depth_pid.reset(t_s=self.t_last_s)
+                self.pitch_pid.reset(output=self.stern_plane_rad, t_s=t_last)
+                self.depth_pid.reset(t_s=t_last)
                 self._stern_closed = True
-            z_dot = meas.depth_rate_mps
+            z_dot = depth_rate_mps
             if not math.isfinite(z_dot):
-                z_dot = -meas.u_mps * math.sin(meas.pitch_rad)
-            z_err = ref.depth_ref_m - meas.depth_m
+                z_dot = -u_mps * math.sin(pitch_rad)
+            z_err = ref.depth_ref_m - depth_m
             self.pitch_ref_rad = -self.depth_pid.update(z_err, 0.0 - z_dot, t_s)
-            self.stern_plane_rad = self.pitch_pid.update(
-                meas.pitch_rad - self.pitch_ref_rad, meas.pitch_rate_radps, t_s)
+            self.stern_plane_rad = self.pitch_pid.update(pitch_rad - self.pitch_ref_rad, pitch_rate_radps, t_s)
         else:
             c = self.cfg.pitch
             self.stern_plane_rad = self._slew(self.stern_plane_rad, ov.stern_plane_rad,
                                               c.output_rate_limit, dt, c.output_limit)
             self._stern_closed = False
 
-        if dt > 0.0 or not math.isfinite(self.t_last_s):
+        if dt > 0.0 or not math.isfinite(t_last):
             self.t_last_s = t_s
 
         # --- thruster

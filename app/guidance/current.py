@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 from drivers.vocab.messages import NavState, ssa
 
@@ -33,9 +33,12 @@ if TYPE_CHECKING:
     from drivers.vocab.messages import NavEstimate
 
 
-@dataclass(frozen=True, slots=True)
-class FlowEstimate:
-    """What the guidance knows of the water: the speed through it and the current (NED, where it flows to)."""
+_VC = int(NavState.VC)  # an enum member's lookup at every sample costs more than the rest of the line
+
+
+class FlowEstimate(NamedTuple):
+    """What the guidance knows of the water: the speed through it and the current (NED, where it flows to).
+    Immutable; a named tuple (one is built at every sample, in a third of a frozen dataclass's time)."""
 
     speed_through_water_mps: float = math.nan  # NaN: unknown (the cruise speed is used)
     current_north_mps: float = 0.0
@@ -58,8 +61,8 @@ def flow_from_estimate(est: NavEstimate, identified: bool = True) -> FlowEstimat
     (NaN when the estimate carries no covariance, so the crab term stays off)."""
     std = math.nan
     cov = est.covariance
-    if cov is not None and cov.shape[0] > NavState.VC:
-        var = float(cov[NavState.VC, NavState.VC])
+    if cov is not None and cov.shape[0] > _VC:
+        var = cov.item(_VC, _VC)  # a Python float, as float(cov[VC, VC]), without the numpy scalar
         std = math.sqrt(var) if var >= 0.0 else math.nan
     vc, beta = float(est.current_speed_mps), float(est.current_dir_rad)
     if not (math.isfinite(vc) and math.isfinite(beta)):

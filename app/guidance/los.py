@@ -29,6 +29,10 @@ class LegStatus(Enum):
     PASSED = "passed"  # along-track beyond the waypoint without entering the radius: missed
 
 
+_REACHED, _PASSED, _TRACKING = LegStatus.REACHED, LegStatus.PASSED, LegStatus.TRACKING
+_TWO_PI = 2.0 * math.pi
+
+
 @dataclass(frozen=True, slots=True)
 class LosOutput:
     t_s: float
@@ -73,6 +77,8 @@ class LineOfSight:
         self.leg: tuple[float, float, float, float] | None = None
         self.radius_m = acceptance_radius_m
         self.closest_m = math.inf
+        # the leg's geometry, computed once at ``set_leg`` (the same expressions as ``los_heading``'s)
+        self._alpha = self._cos_a = self._sin_a = self._length = 0.0
 
     @classmethod
     def from_config(cls, cfg: GuidanceConfig) -> LineOfSight:
@@ -87,19 +93,40 @@ class LineOfSight:
         self.leg = (start_ne[0], start_ne[1], waypoint_ne[0], waypoint_ne[1])
         self.radius_m = acceptance_radius_m if acceptance_radius_m > 0.0 else self.acceptance_radius_m
         self.closest_m = math.inf
+        dn, de = waypoint_ne[0] - start_ne[0], waypoint_ne[1] - start_ne[1]
+        self._length = math.hypot(dn, de)
+        self._alpha = math.atan2(de, dn)
+        self._cos_a, self._sin_a = math.cos(self._alpha), math.sin(self._alpha)
 
     def update(self, north_m: float, east_m: float, t_s: float) -> LosOutput:
-        if self.leg is None:
-            raise RuntimeError("LineOfSight.update before set_leg: no leg to track")
-        n0, e0, n1, e1 = self.leg
-        psi, s, y, length = los_heading(n0, e0, n1, e1, north_m, east_m, self.lookahead_m)
-        dist = math.hypot(n1 - north_m, e1 - east_m)
-        self.closest_m = min(self.closest_m, dist)
-        if dist <= self.radius_m:
-            status = LegStatus.REACHED
-        elif s >= length:
-            status = LegStatus.PASSED
-        else:
-            status = LegStatus.TRACKING
+        psi, s, y, length, dist, status = self.track(north_m, east_m)
         return LosOutput(t_s=t_s, heading_rad=psi, along_track_m=s, cross_track_m=y, leg_length_m=length,
                          distance_m=dist, closest_m=self.closest_m, status=status)
+
+    def track(self, north_m: float, east_m: float) -> tuple[float, float, float, float, float, LegStatus]:
+        """``update`` as plain values, for the mission's step at every sample: (LOS heading, along-track,
+        cross-track, leg length, distance to the waypoint, status); ``closest_m`` is kept as in ``update``."""
+        leg = self.leg
+        if leg is None:
+            raise RuntimeError("LineOfSight.update before set_leg: no leg to track")
+        n0, e0, n1, e1 = leg
+        length = self._length
+        if length < 1e-9:  # a degenerate leg steers straight at the waypoint (los_heading's)
+            psi, s, y = math.atan2(e1 - east_m, n1 - north_m), 0.0, 0.0  # not wrapped, as there
+            length = 0.0
+        else:
+            ca, sa = self._cos_a, self._sin_a
+            rn, re = north_m - n0, east_m - e0
+            s = rn * ca + re * sa
+            y = -rn * sa + re * ca
+            psi = (self._alpha - math.atan2(y, self.lookahead_m) + math.pi) % _TWO_PI - math.pi
+        dist = math.hypot(n1 - north_m, e1 - east_m)
+        if dist < self.closest_m:
+            self.closest_m = dist
+        if dist <= self.radius_m:
+            status = _REACHED
+        elif s >= length:
+            status = _PASSED
+        else:
+            status = _TRACKING
+        return psi, s, y, length, dist, status

@@ -57,7 +57,7 @@ class Bus:
         def dropped() -> None:
             self._drops[key] += 1
 
-        sub: Subscription[Any] = Subscription(lambda _x: True, maxsize, remove, dropped)
+        sub: Subscription[Any] = Subscription(None, maxsize, remove, dropped)
         subs.append(sub)
         return sub
 
@@ -73,7 +73,7 @@ class Bus:
         def dropped() -> None:
             self._drops[key] += 1
 
-        sub: Subscription[Any] = Subscription(lambda _x: True, maxsize, remove, dropped)
+        sub: Subscription[Any] = Subscription(None, maxsize, remove, dropped)
         self._merged.append((wanted, sub))
         return sub
 
@@ -81,9 +81,12 @@ class Bus:
         self.published[topic] += 1
         for s in self._subs[topic]:
             s.offer(item)
-        for wanted, s in self._merged:
-            if topic in wanted:
-                s.offer((topic, item))
+        merged = self._merged
+        if merged:
+            pair = (topic, item)  # one tuple for every merged subscriber (it is immutable)
+            for wanted, s in merged:
+                if topic in wanted:
+                    s.offer(pair)
 
     def drops(self) -> dict[str, int]:
         """Items dropped so far, per ``subscriber/topic``."""

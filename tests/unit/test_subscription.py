@@ -40,3 +40,22 @@ def test_close_ends_the_iteration_and_a_later_get_raises() -> None:
         assert closed == [sub] and sub.closed
 
     asyncio.run(scenario())
+
+
+def test_each_offer_wakes_one_waiting_consumer_and_a_cancelled_one_hands_its_item_on() -> None:
+    """GIVEN two consumers waiting WHEN one item is offered and the woken consumer is cancelled before it
+    runs THEN the other gets the item: nothing is stranded in the queue."""
+    async def scenario() -> None:
+        sub: Subscription[int] = Subscription(None, 8, lambda _s: None)
+        first = asyncio.create_task(sub.get())
+        second = asyncio.create_task(sub.get())
+        await asyncio.sleep(0)
+        sub.offer(7)
+        first.cancel()
+        assert await asyncio.wait_for(second, 1.0) == 7
+        with pytest.raises(asyncio.CancelledError):
+            await first
+        sub.offer(8)
+        assert await sub.get(0.5) == 8 and sub.get_nowait() is None
+
+    asyncio.run(scenario())

@@ -171,7 +171,8 @@ def breakdown(st: dict[str, Any]) -> dict[str, Any]:
     rows.append(("other tasks", sum(tasks.values())))
     cpu = float(st["cpu_us_per_sample"])
     rows.append(("event loop and transports (CPU less the tasks)", cpu - sum(v for _, v in rows)))
-    return {"cpu_us_per_sample": cpu, "samples": st["samples"], "rate_hz": round(st["samples"] / st["wall_s"], 2),
+    rate_hz = round(st["samples"] / max(st["wall_s"], 1e-9), 2)
+    return {"cpu_us_per_sample": cpu, "samples": st["samples"], "rate_hz": rate_hz,
             "rows": [[k, round(v, 2)] for k, v in rows]}
 
 
