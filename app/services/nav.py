@@ -62,6 +62,7 @@ from app.vehicle import (
     VehicleTick,
 )
 from drivers.autopilot import AutopilotError, command_period_index
+from drivers.subscription import Subscription
 from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, MissionItem
 
 log = logging.getLogger(__name__)
@@ -109,7 +110,10 @@ class NavService:
         self.mission_store: Path | None = None
         self.heading_store: Path | None = None  # where a deviation curve learnt in a circle is kept (App)
         self.stats = NavStats()
-        self._imu_q: asyncio.Queue[ImuSample] = asyncio.Queue(maxsize=IMU_QUEUE_SAMPLES)
+        # the samples between the reader and the tick: a drop-oldest queue (an offer is an append, the tick's
+        # wait one future; an asyncio.Queue's put and get cost a dozen method calls a sample)
+        self._imu_q: Subscription[ImuSample] = Subscription(None, IMU_QUEUE_SAMPLES, lambda _s: None,
+                                                            self._imu_dropped)
         self.imu_arrivals = ArrivalRing(IMU_ARRIVALS_KEPT)  # monotonic, as the driver gave them
         self._gps_in: list[GpsFix] = []
         # the autopilot driver's depth readings, decoded and stamped as its link parses them (before any task
@@ -140,7 +144,7 @@ class NavService:
         if pilot is not None:
             times.wrap(pilot, "step", "pilot")
             times.wrap(pilot.mission, "step", "pilot: mission")
-            times.wrap(pilot.autopilot, "step", "pilot: autopilot")
+            times.wrap(pilot.autopilot, "step_values", "pilot: autopilot")
 
     def _time_strategies(self, times: StepTimes) -> None:
         """Each strategy's step timed (the tick builds them at the first fix, and again after a circle)."""
@@ -300,21 +304,21 @@ class NavService:
     # -- tasks ------------------------------------------------------------------------------------
     async def run_imu(self, mti: Any) -> None:
         """The MTi driver's samples into the tick's queue (and when each arrived, for the period's jitter)."""
-        q = self._imu_q
+        offer = self._imu_q.offer
         arrivals = self.imu_arrivals
         mono = time.monotonic
         async for s in mti:
             arrivals.append(mono())
-            if q.full():
-                q.get_nowait()
-                self.stats.imu_dropped += 1
-                if self.stats.imu_dropped == 1 or self.stats.imu_dropped % 1000 == 0:
-                    self.say(Severity.ERROR, f"navigation fell behind: {self.stats.imu_dropped} AHRS samples dropped")
-            q.put_nowait(s)
+            offer(s)  # a full queue drops its oldest sample (_imu_dropped)
+
+    def _imu_dropped(self) -> None:
+        self.stats.imu_dropped += 1
+        if self.stats.imu_dropped == 1 or self.stats.imu_dropped % 1000 == 0:
+            self.say(Severity.ERROR, f"navigation fell behind: {self.stats.imu_dropped} AHRS samples dropped")
 
     def put_imu(self, s: ImuSample) -> None:
         """A sample from elsewhere (a bench, a test) into the tick's queue."""
-        self._imu_q.put_nowait(s)
+        self._imu_q.offer(s)
 
     async def run_gps(self, gps: Any) -> None:
         async for fix in gps.fixes():
@@ -328,10 +332,9 @@ class NavService:
         self.last_gps_wall_s = self.clock()
 
     async def run_tick(self) -> None:
-        q = self._imu_q
+        get = self._imu_q.get
         while True:
-            imu = await q.get()
-            self.step(imu)
+            self.step(await get())
 
     def step(self, imu: ImuSample) -> TickOutput:
         """One sample through the tick and out (module docstring); the step ``run_tick`` runs."""

@@ -242,6 +242,9 @@ def run(opts: Options, say: Say, note: Say) -> int:
         for label, v in bd["rows"]:
             say(f"{label:50}{v:>10.1f}{v * pct:>8.2f}{100.0 * v / cpu:>7.1f}%")
         say(f"{'the app (process CPU)':50}{cpu:>10.1f}{cpu * pct:>8.2f}")
+        if bd["rows"][-1][1] < 0.0:
+            say("(the parts' wall time exceeds the CPU the process was given: on a busy machine a part counts its "
+                "waits for a core too, and a send its wake-up of the receiver)")
     if viz is not None:
         lv = viz["latency_ms"] or {}
         say(f"\nthe live view (--rerun save=FILE), same window:{'the app':>12}{'app + view':>12}{'difference':>12}")
