@@ -36,7 +36,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -46,6 +46,7 @@ from app.mission_files import MissionPlan, write_mission
 from app.nav.calibration_io import write_heading_calibration
 from app.services.bus import Bus, Topic
 from app.services.status import AppliedEvent, DeviceHealth, VehicleStatus
+from app.services.step_times import StepTimes
 from app.vehicle import (
     Arm,
     ClearMission,
@@ -61,6 +62,7 @@ from app.vehicle import (
     VehicleTick,
 )
 from drivers.autopilot import AutopilotError, command_period_index
+from drivers.subscription import Subscription
 from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, MissionItem
 
 log = logging.getLogger(__name__)
@@ -70,9 +72,9 @@ IMU_ARRIVALS_KEPT = 360_000  # an hour at 100 Hz of arrival times, for the perio
 WATCHDOG_PERIOD_S = 0.1
 
 
-@dataclass(frozen=True, slots=True)
-class TickRecord:
-    """One AHRS sample's step as the recorder logs it: what went in, in the order it went in, and what came out."""
+class TickRecord(NamedTuple):
+    """One AHRS sample's step as the recorder logs it: what went in, in the order it went in, and what came out
+    (immutable; a named tuple, one per sample, in a third of a frozen dataclass's time)."""
 
     imu: ImuSample
     gps: tuple[GpsFix, ...]
@@ -108,7 +110,10 @@ class NavService:
         self.mission_store: Path | None = None
         self.heading_store: Path | None = None  # where a deviation curve learnt in a circle is kept (App)
         self.stats = NavStats()
-        self._imu_q: asyncio.Queue[ImuSample] = asyncio.Queue(maxsize=IMU_QUEUE_SAMPLES)
+        # the samples between the reader and the tick: a drop-oldest queue (an offer is an append, the tick's
+        # wait one future; an asyncio.Queue's put and get cost a dozen method calls a sample)
+        self._imu_q: Subscription[ImuSample] = Subscription(None, IMU_QUEUE_SAMPLES, lambda _s: None,
+                                                            self._imu_dropped)
         self.imu_arrivals = ArrivalRing(IMU_ARRIVALS_KEPT)  # monotonic, as the driver gave them
         self._gps_in: list[GpsFix] = []
         # the autopilot driver's depth readings, decoded and stamped as its link parses them (before any task
@@ -128,6 +133,26 @@ class NavService:
         self._command_group: asyncio.TaskGroup | None = None
         self.command_rate_hz = cfg.links.autopilot.command_rate_hz
         self.sample_dt_s = 1.0 / cfg.sensors.ahrs.rate_hz
+        self.times: StepTimes | None = None  # the step's parts timed (``time_steps``), for the bench
+        self._timed_estimators: object = None
+
+    def time_steps(self, times: StepTimes) -> None:
+        """Time the parts of each step from now on (``app.services.step_times``): the tick, the pilot's and
+        each strategy's step inside it, the command out, the bus."""
+        self.times = times
+        pilot = self.tick.pilot
+        if pilot is not None:
+            times.wrap(pilot, "step", "pilot")
+            times.wrap(pilot.mission, "step", "pilot: mission")
+            times.wrap(pilot.autopilot, "step_values", "pilot: autopilot")
+
+    def _time_strategies(self, times: StepTimes) -> None:
+        """Each strategy's step timed (the tick builds them at the first fix, and again after a circle)."""
+        ests = self.tick.estimators
+        if ests is not self._timed_estimators:
+            self._timed_estimators = ests
+            for name, est in ests.items():
+                times.wrap(est, "step", f"strategy: {name}")
 
     # -- VehicleView ------------------------------------------------------------------------------
     @property
@@ -279,21 +304,21 @@ class NavService:
     # -- tasks ------------------------------------------------------------------------------------
     async def run_imu(self, mti: Any) -> None:
         """The MTi driver's samples into the tick's queue (and when each arrived, for the period's jitter)."""
-        q = self._imu_q
+        offer = self._imu_q.offer
         arrivals = self.imu_arrivals
         mono = time.monotonic
         async for s in mti:
             arrivals.append(mono())
-            if q.full():
-                q.get_nowait()
-                self.stats.imu_dropped += 1
-                if self.stats.imu_dropped == 1 or self.stats.imu_dropped % 1000 == 0:
-                    self.say(Severity.ERROR, f"navigation fell behind: {self.stats.imu_dropped} AHRS samples dropped")
-            q.put_nowait(s)
+            offer(s)  # a full queue drops its oldest sample (_imu_dropped)
+
+    def _imu_dropped(self) -> None:
+        self.stats.imu_dropped += 1
+        if self.stats.imu_dropped == 1 or self.stats.imu_dropped % 1000 == 0:
+            self.say(Severity.ERROR, f"navigation fell behind: {self.stats.imu_dropped} AHRS samples dropped")
 
     def put_imu(self, s: ImuSample) -> None:
         """A sample from elsewhere (a bench, a test) into the tick's queue."""
-        self._imu_q.put_nowait(s)
+        self._imu_q.offer(s)
 
     async def run_gps(self, gps: Any) -> None:
         async for fix in gps.fixes():
@@ -307,26 +332,40 @@ class NavService:
         self.last_gps_wall_s = self.clock()
 
     async def run_tick(self) -> None:
-        q = self._imu_q
+        get = self._imu_q.get
         while True:
-            imu = await q.get()
-            self.step(imu)
+            self.step(await get())
 
     def step(self, imu: ImuSample) -> TickOutput:
         """One sample through the tick and out (module docstring); the step ``run_tick`` runs."""
         t0 = time.perf_counter()
-        gps = tuple(self._gps_in)
+        times = self.times
+        if times is not None:
+            ns = time.perf_counter_ns
+            self._time_strategies(times)
+        gps = tuple(self._gps_in) if self._gps_in else ()
         self._gps_in.clear()
         depth = self._drain_depth()
         tick = self.tick
-        out = tick.step(imu, gps, depth)
+        if times is not None:
+            t1 = ns()
+            out = tick.step(imu, gps, depth)
+            t2 = ns()
+            times.add("tick", t2 - t1)
+        else:
+            out = tick.step(imu, gps, depth)
         if out.heading_cal is not None and self.heading_store is not None:
             self._store_heading(out.heading_cal)
         period = command_period_index(imu.t_s, self.command_rate_hz, self.sample_dt_s)
         if period != self._last_period:
             self._last_period = period
             if self.autopilot is not None:
-                self.autopilot.send_command(out.command)
+                if times is not None:
+                    t1 = ns()
+                    self.autopilot.send_command(out.command)
+                    times.add("command out", ns() - t1)
+                else:
+                    self.autopilot.send_command(out.command)
                 self.stats.commands_sent += 1
         self.stats.samples += 1
         self.last_imu_wall_s = self.clock()
@@ -334,6 +373,8 @@ class NavService:
             self._ahrs_failsafe = False
             self.say(Severity.WARNING, "AHRS samples again: the vehicle stays in "
                      f"{tick.state.name} until commanded")
+        if times is not None:
+            t1 = ns()
         bus = self.bus
         bus.publish(Topic.RECORD, TickRecord(imu, gps, depth, out))
         m = out.mission
@@ -346,6 +387,9 @@ class NavService:
                     log.info("mission: %s", tr)
                     if tr.to_state != MissionState.ABORT:
                         self.failsafe = ""
+        if times is not None:
+            times.add("bus", ns() - t1)
+            times.sample()
         if self.arm_and_start and not self._started and tick.initialised:
             # after this sample's record: the events act from the next sample, and the log says so
             self._started = True
