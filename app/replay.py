@@ -38,7 +38,7 @@ import numpy as np
 
 from app.config import Config, ConfigError, config_from_dict, load_config
 from app.mission import MissionState
-from app.nav.base import StrategyInit
+from app.nav.base import EST_SMALL, Est, StrategyInit
 from app.params import config_with_params
 from app.runlog import fixes_ne, metrics_against_fixes
 from app.runlog import metrics_against_truth as on_truth
@@ -135,12 +135,27 @@ class StrategyDiff:
 class ReplayResult:
     strategies: tuple[str, ...]
     t_s: np.ndarray  # per replayed step
-    nav: dict[str, list[NavEstimate | None]]  # per step (None before navigation started)
+    rows: dict[str, np.ndarray]  # per step, the estimate row (app.nav.base.Est, no covariance; T NaN: not started)
     steps: int
     skipped_no_command: int  # samples logged without their command (the last one before a cut)
     current_ids: list[Any]  # app.nav.current_id.CurrentIdResult, each identification made
     counters: Any  # app.vehicle.TickCounters
     diffs: dict[str, StrategyDiff] = field(default_factory=dict)
+    builders: dict[str, Any] = field(default_factory=dict)  # per strategy: what builds a row's NavEstimate
+    _nav: dict[str, list[NavEstimate | None]] | None = field(default=None, repr=False)
+
+    @property
+    def nav(self) -> dict[str, list[NavEstimate | None]]:
+        """Per step, each strategy's ``NavEstimate`` (None before navigation started; without the covariance),
+        built from ``rows`` at the first access."""
+        if self._nav is None:
+            out: dict[str, list[NavEstimate | None]] = {}
+            for name in self.strategies:
+                b, rows = self.builders[name], self.rows[name]
+                started = rows[:, Est.T] == rows[:, Est.T]
+                out[name] = [b.estimate_from(rows[k]) if started[k] else None for k in range(rows.shape[0])]
+            self._nav = out
+        return self._nav
 
     def started(self, name: str) -> list[NavEstimate]:
         return [e for e in self.nav[name] if e is not None]
@@ -334,39 +349,47 @@ def replay(inp: ReplayInput, strategies: Sequence[str] | None = None, *, tol_m: 
                        init=inp.init, origin=inp.origin, heading_cal=inp.heading_cal)
     steps = inp.contents.steps
     n = len(steps)
-    t = np.empty(n)
-    nav: dict[str, list[NavEstimate | None]] = {name: [None] * n for name in names}
+    times: list[float] = []
+    est = np.full((n, len(names), EST_SMALL), np.nan)  # the tick writes sample k's estimates into est[k]
+    tick.bind_rows(est)
     pending = sorted(inp.transitions, key=lambda tr: tr.t_s)
     changes = sorted(inp.param_changes, key=lambda c: c[0])
+    next_change = changes[0][0] + _T_RECORD_TOL_S if changes else math.inf
+    next_tr = pending[0].t_s - _T_TEXT_TOL_S if pending else math.inf
     jc = 0
     j = 0
     prev_t = math.nan
     skipped = 0
     ids = []
     used = 0
+    step = tick.step
     for s in steps:
-        ti = s.imu.t_s
-        while jc < len(changes) and changes[jc][0] + _T_RECORD_TOL_S < ti:  # between the samples it came between
-            res_ev = tick.apply(changes[jc][1])
-            if not res_ev.accepted:  # the onboard tick took it: a replay config that refuses it is said
-                raise ReplayError(f"{inp.log_path}: the parameter change at t = {changes[jc][0]:.2f} s, accepted "
-                                  f"onboard, is refused with this config: {res_ev.text}")
-            jc += 1
-        while j < len(pending) and pending[j].t_s <= ti + _T_TEXT_TOL_S:
-            tr = pending[j]
-            # the exact sample time the two-decimal text names (this sample or the one before)
-            exact = ti if abs(ti - tr.t_s) <= _T_TEXT_TOL_S else (
-                prev_t if math.isfinite(prev_t) and abs(prev_t - tr.t_s) <= _T_TEXT_TOL_S else tr.t_s)
-            tick.replay_transition(exact, tr.to_state)
-            j += 1
+        imu = s.imu
+        ti = imu.t_s
+        if ti > next_change:
+            while jc < len(changes) and changes[jc][0] + _T_RECORD_TOL_S < ti:  # between the samples it came between
+                res_ev = tick.apply(changes[jc][1])
+                if not res_ev.accepted:  # the onboard tick took it: a replay config that refuses it is said
+                    raise ReplayError(f"{inp.log_path}: the parameter change at t = {changes[jc][0]:.2f} s, "
+                                      f"accepted onboard, is refused with this config: {res_ev.text}")
+                jc += 1
+            next_change = changes[jc][0] + _T_RECORD_TOL_S if jc < len(changes) else math.inf
+        if ti >= next_tr:
+            while j < len(pending) and pending[j].t_s <= ti + _T_TEXT_TOL_S:
+                tr = pending[j]
+                # the exact sample time the two-decimal text names (this sample or the one before)
+                exact = ti if abs(ti - tr.t_s) <= _T_TEXT_TOL_S else (
+                    prev_t if math.isfinite(prev_t) and abs(prev_t - tr.t_s) <= _T_TEXT_TOL_S else tr.t_s)
+                tick.replay_transition(exact, tr.to_state)
+                j += 1
+            next_tr = pending[j].t_s - _T_TEXT_TOL_S if j < len(pending) else math.inf
         prev_t = ti
-        if s.command is None:  # the sample the log was cut after, or one logged without its command
+        cmd = s.command
+        if cmd is None:  # the sample the log was cut after, or one logged without its command
             skipped += 1
             continue
-        out = tick.step(s.imu, s.gps, s.depth, command=s.command)
-        t[used] = ti
-        for name, est in out.nav.items():
-            nav[name][used] = est
+        out = step(imu, s.gps, s.depth, command=cmd)
+        times.append(ti)
         if out.current_id is not None:
             ids.append(out.current_id)
         used += 1
@@ -374,8 +397,10 @@ def replay(inp: ReplayInput, strategies: Sequence[str] | None = None, *, tol_m: 
             progress(used, n)
     if progress is not None:
         progress(used, n)
-    res = ReplayResult(strategies=names, t_s=t[:used], nav={k: v[:used] for k, v in nav.items()}, steps=used,
-                       skipped_no_command=skipped, current_ids=ids, counters=tick.counters)
+    builders = {name: tick.estimators.get(name) for name in names}
+    res = ReplayResult(strategies=names, t_s=np.array(times, dtype=float),
+                       rows={name: est[:used, k] for k, name in enumerate(names)}, steps=used,
+                       skipped_no_command=skipped, current_ids=ids, counters=tick.counters, builders=builders)
     res.diffs = compare(inp.contents, res, tol_m=tol_m)
     return res
 
@@ -388,24 +413,32 @@ def compare(contents: TlogContents, res: ReplayResult, *, tol_m: float = 1e-9) -
     for name in res.strategies:
         if name not in logged:
             continue
-        by_t = {round(e.t_s, 4): e for e in logged[name]}
-        worst, worst_t, compared = 0.0, math.nan, 0
-        first: tuple[int, float, float] | None = None
-        for k, est in enumerate(res.nav[name]):
-            if est is None:
-                continue
-            e = by_t.get(round(float(res.t_s[k]), 4))
-            if e is None:
-                continue
-            d = math.hypot(e.north_m - est.north_m, e.east_m - est.east_m)
-            if not math.isfinite(d):
-                d = math.inf if math.isfinite(e.north_m) != math.isfinite(est.north_m) else 0.0
-            compared += 1
-            if d > worst:
-                worst, worst_t = d, float(res.t_s[k])
-            if first is None and d > tol_m:
-                first = (k, float(res.t_s[k]), d)
-        out[name] = StrategyDiff(strategy=name, compared=compared, worst_m=worst, worst_t_s=worst_t,
+        # the logged estimate of each replayed sample's time (to 0.1 ms; of several, the last logged)
+        ests = logged[name]
+        lt = np.round(np.array([e.t_s for e in ests], dtype=float), 4)
+        ln = np.array([e.north_m for e in ests], dtype=float)
+        le = np.array([e.east_m for e in ests], dtype=float)
+        keys = lt
+        if len(lt) > 1 and not bool(np.all(lt[1:] > lt[:-1])):  # out of order or repeated: the last logged
+            keys, last = np.unique(lt[::-1], return_index=True)
+            last = len(lt) - 1 - last
+            ln, le = ln[last], le[last]
+        rows = res.rows[name]
+        rt = np.round(res.t_s, 4)
+        at = np.clip(np.searchsorted(keys, rt), 0, max(len(keys) - 1, 0))
+        ok = (rows[:, Est.T] == rows[:, Est.T]) & (keys[at] == rt) if len(keys) else np.zeros(len(rt), bool)
+        idx = np.flatnonzero(ok)
+        rn, re_ = rows[idx, Est.NORTH], rows[idx, Est.EAST]
+        d = np.hypot(ln[at[idx]] - rn, le[at[idx]] - re_)
+        bad = ~np.isfinite(d)
+        d[bad] = np.where(np.isfinite(ln[at[idx]][bad]) != np.isfinite(rn[bad]), math.inf, 0.0)
+        worst, worst_t = 0.0, math.nan
+        if len(d) and d.max() > 0.0:
+            w = int(np.argmax(d))
+            worst, worst_t = float(d[w]), float(res.t_s[idx[w]])
+        over = np.flatnonzero(d > tol_m)
+        first = None if not len(over) else (int(idx[over[0]]), float(res.t_s[idx[over[0]]]), float(d[over[0]]))
+        out[name] = StrategyDiff(strategy=name, compared=len(idx), worst_m=worst, worst_t_s=worst_t,
                                  first_over_index=None if first is None else first[0],
                                  first_over_t_s=None if first is None else first[1],
                                  first_over_m=None if first is None else first[2], tol_m=tol_m)

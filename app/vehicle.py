@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import math
 from array import array
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from dataclasses import replace as dc_replace
 from enum import IntEnum
@@ -53,7 +53,7 @@ import numpy as np
 from app.config import Config, ConfigError, replace
 from app.guidance.current import FlowEstimate, flow_from_estimate
 from app.mission import CommandRefusedError, MissionError, MissionOutput, MissionResult, MissionState
-from app.nav.base import NavStrategy, StrategyInit
+from app.nav.base import EST_WIDTH, N_INP, Inp, NavStrategy, RowStrategy, StrategyInit
 from app.nav.current_id import CircleFixes, CurrentIdError, CurrentIdResult
 from app.nav.heading_cal import (
     DeviationCurve,
@@ -74,6 +74,13 @@ from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSamp
 # sensors' clocks are sampled on the same 10 kHz timeline; this absorbs float rounding of k * dT).
 PLACEMENT_TOL_S = 1e-9
 LEG_COLUMNS = 7  # a straight-leg row: t, heading, u, v, GPS vN, vE, the filtered rate
+EST_CHUNK = 256  # estimate rows allocated at a time (a sample's rows stay valid as long as its output is held)
+# the input row's columns as plain ints: the step writes them through a memoryview (a numpy item set costs 3x)
+_I_T, _I_ROLL, _I_PITCH, _I_HEADING, _I_R_GYRO = int(Inp.T), int(Inp.ROLL), int(Inp.PITCH), int(Inp.HEADING), \
+    int(Inp.R_GYRO)
+_I_FX, _I_FY, _I_FZ, _I_N_CMD, _I_D_CMD = int(Inp.FX), int(Inp.FY), int(Inp.FZ), int(Inp.N_CMD), int(Inp.D_CMD)
+_I_GPS_VALID, _I_GPS_N, _I_GPS_E = int(Inp.GPS_VALID), int(Inp.GPS_N), int(Inp.GPS_E)
+_NAN = math.nan
 
 
 class Outcome(IntEnum):
@@ -214,11 +221,53 @@ class SteerInput:
     flow: FlowEstimate | None = None  # the water as the guidance may use it (None: the tick's estimate's)
 
 
-@dataclass(frozen=True, slots=True)
+class NavRows(Mapping[str, NavEstimate]):
+    """One sample's estimates of every strategy, as the rows the compiled steps wrote (``app.nav.base.Est``);
+    each ``NavEstimate`` is built the first time someone asks for it (the publish rates, the recorder, the
+    pilot), then kept. A strategy outside the row protocol gives its estimate built (``built``)."""
+
+    __slots__ = ("_builders", "_built", "_index", "_out", "_slot")
+
+    def __init__(self, index: Mapping[str, int], builders: Sequence[Any], out: np.ndarray, slot: int,
+                 built: dict[str, NavEstimate] | None = None) -> None:
+        self._index, self._builders, self._out, self._slot = index, builders, out, slot
+        self._built = built
+
+    def __getitem__(self, name: str) -> NavEstimate:
+        b = self._built
+        if b is not None:
+            est = b.get(name)
+            if est is not None:
+                return est
+        else:
+            b = self._built = {}
+        j = self._index[name]
+        est = b[name] = self._builders[j].estimate_from(self._out[self._slot, j])
+        return est
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._index
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._index)
+
+    def __len__(self) -> int:
+        return len(self._index)
+
+    def row(self, name: str) -> np.ndarray | None:
+        """The raw estimate row of a row strategy (``app.nav.base.Est`` columns), None for the others."""
+        j = self._index[name]
+        return None if self._builders[j] is None else self._out[self._slot, j]
+
+
+_NO_NAV = NavRows({}, (), np.empty((0, 0, 0)), 0)
+
+
+@dataclass(slots=True)
 class TickOutput:
     t_s: float
     command: ActuatorCommand
-    nav: dict[str, NavEstimate]  # this sample's estimate of every strategy (empty before initialisation)
+    nav: Mapping[str, NavEstimate]  # this sample's estimate of every strategy (empty before initialisation)
     mission: MissionOutput | None  # None when the command was given from outside
     gps: GpsFix | None  # the fix placed on this sample
     depth_m: float  # the depth reading in use (NaN before the first)
@@ -267,7 +316,7 @@ class VehicleTick:
                  heading_cal: DeviationCurve | None = None) -> None:
         self.cfg = cfg
         # the vehicle's AHRS deviation curve in use (a calibration file, or learnt in a circle); none: raw
-        self.heading_curve: DeviationCurve = heading_cal if heading_cal is not None else DeviationCurve()
+        self.heading_curve = heading_cal if heading_cal is not None else DeviationCurve()
         self._turn: TurnAccumulator | None = None  # the raw samples of the circle flying now
         self._turn_start_s = math.nan
         # per fix while RUNNING: t, heading, u, v, GPS vN, vE, r est, flat in doubles (56 bytes a fix where a
@@ -283,6 +332,17 @@ class VehicleTick:
             raise ValueError(f"steer_on {self.steer_on!r} is not one of the strategies {list(self.names)}")
         self.noise = noise
         self.estimators: dict[str, NavStrategy] = dict(estimators) if estimators is not None else {}
+        # navigation on arrays: one input row per sample (written through a memoryview), each strategy's
+        # estimate a row of ``_est[slot]`` (``bind_rows``: a caller's array instead of the chunks)
+        self._row = np.zeros(N_INP)
+        self._row_mv = memoryview(self._row)
+        self._est = np.empty((0, len(self.names), EST_WIDTH))
+        self._slot = -1
+        self._index: dict[str, int] = {}
+        self._builders: list[Any] = []  # per strategy: itself when it takes rows, else None
+        self._row_steps: list[tuple[int, Any]] = []  # (j, step_row) of the row strategies
+        self._obj_steps: list[tuple[str, NavStrategy]] = []  # the others (a harness's own estimator)
+        self._planned: object = None  # the estimators the lists above were made for
         self.init: StrategyInit | None = init
         # the current is known well enough for guidance: identified (and applied), or given at the start
         self._current_identified = init is not None and init.current_dir_rad is not None
@@ -290,7 +350,7 @@ class VehicleTick:
             self._build(init)
         self.t_s = math.nan  # time of the last sample processed: the vehicle's "now"
         self.last_imu: ImuSample | None = None
-        self.last_nav: dict[str, NavEstimate] = {}
+        self.last_nav: Mapping[str, NavEstimate] = {}
         self.last_gps: GpsFix | None = None  # the last valid fix placed
         self.depth_m = math.nan
         self.last_command: ActuatorCommand | None = None
@@ -304,6 +364,16 @@ class VehicleTick:
         self._notices: list[Notice] = []
         # a replay without a pilot: the mission state the logged run was in (``replay_transition``)
         self.replayed_state: MissionState | None = None
+
+    @property
+    def heading_curve(self) -> DeviationCurve:
+        """The AHRS deviation curve in use (its ``any`` kept: the step asks it every sample)."""
+        return self._heading_curve
+
+    @heading_curve.setter
+    def heading_curve(self, curve: DeviationCurve) -> None:
+        self._heading_curve = curve
+        self._correct_heading = curve.any
 
     def nav_clock(self) -> float:
         """The navigation timeline's now: ``t_s``, NaN before the first sample. The app's one clock: the
@@ -332,6 +402,30 @@ class VehicleTick:
             else:
                 out[name] = make_strategy(name, self.cfg, self.origin, init)
         self.estimators = out
+        self._plan()
+
+    def _plan(self) -> None:
+        """Which strategies step on the shared input row (``RowStrategy`` on this tick's origin: the fix in the
+        row is in its NED), which on the messages."""
+        self._planned = self.estimators
+        self._index = {name: j for j, name in enumerate(self.estimators)}
+        self._builders, self._row_steps, self._obj_steps = [], [], []
+        for j, (name, est) in enumerate(self.estimators.items()):
+            if isinstance(est, RowStrategy) and getattr(est, "origin", None) == self.origin:
+                self._builders.append(est)
+                self._row_steps.append((j, est.step_row))
+            else:
+                self._builders.append(None)
+                self._obj_steps.append((name, est))
+
+    def bind_rows(self, out: np.ndarray) -> None:
+        """Write every strategy's estimate of sample ``k`` (the ``k``-th ``step`` from now) into ``out[k]``
+        (``(samples, strategies, width)``, width ``app.nav.base.EST_SMALL`` for the estimate without its
+        covariance): a replay keeps its rows without copying them. Rows of samples before navigation started
+        are left as they are."""
+        if out.ndim != 3 or out.shape[1] != len(self.names):
+            raise ValueError(f"rows must be (samples, {len(self.names)}, width), got {out.shape}")
+        self._est, self._slot = out, -1
 
     def warm_up(self) -> None:
         """Build the strategies once and step them on a still sample, then forget them: the compiled kernels
@@ -349,6 +443,7 @@ class VehicleTick:
                 est.step(dc_replace(still, t_s=0.01 * k), cmd, None)
         self.estimators = {}
         self.init = saved
+        self._plan()
 
     def _restart_with_current(self, t_s: float, res: CurrentIdResult, heading_rad: float | None = None) -> None:
         """The strategies start again from the steering estimate with the identified current (``heading_rad``:
@@ -547,8 +642,8 @@ class VehicleTick:
         t = imu.t_s
         self.counters.samples += 1
         raw = imu
-        if self.heading_curve.any:
-            imu = correct_imu(imu, self.heading_curve)
+        if self._correct_heading:
+            imu = correct_imu(imu, self._heading_curve)
         if self.circle.active and self.cfg.nav.heading_cal.learn:
             if self._turn is None or self._turn_start_s != self.circle.t_start_s:  # a circle (re)started
                 begin = turn_start_s(self.circle.t_start_s, self.cfg.nav.current_id.settle_s)
@@ -578,9 +673,7 @@ class VehicleTick:
         self.last_command = command
         self.last_mission = mission_out
 
-        estimates: dict[str, NavEstimate] = {}
-        for name, est in self.estimators.items():
-            estimates[name] = est.step(imu, command, fix)
+        estimates = self._navigate(imu, command, fix)
 
         identified: CurrentIdResult | None = None
         if self.circle.active and fix is not None:
@@ -621,8 +714,47 @@ class VehicleTick:
         if self._notices:
             notices = tuple(self._notices)
             self._notices.clear()
-        return TickOutput(t_s=t, command=command, nav=estimates, mission=mission_out, gps=fix,
-                          depth_m=self.depth_m, notices=notices, current_id=identified, heading_cal=learnt)
+        # positional: this runs 100 times a second, and keywords cost a third of the construction
+        return TickOutput(t, command, estimates, mission_out, fix, self.depth_m, notices, identified, learnt)
+
+    def _navigate(self, imu: ImuSample, command: ActuatorCommand, fix: GpsFix | None) -> Mapping[str, NavEstimate]:
+        """Step 4: the input row written once, one compiled call per row strategy into this sample's estimate
+        rows; the others on the messages."""
+        self._slot = slot = self._slot + 1
+        out = self._est
+        if slot >= out.shape[0]:  # a new chunk: the old one stays as long as an output refers to it
+            out = self._est = np.empty((EST_CHUNK, out.shape[1], out.shape[2]))
+            self._slot = slot = 0
+        if not self.estimators:
+            return _NO_NAV
+        if self.estimators is not self._planned:  # replaced from outside
+            self._plan()
+        r = self._row_mv
+        r[_I_T] = imu.t_s
+        r[_I_ROLL] = imu.roll_rad
+        r[_I_PITCH] = imu.pitch_rad
+        r[_I_HEADING] = imu.heading_rad
+        r[_I_R_GYRO] = imu.gyro_frd_radps[2]
+        a = imu.accel_frd_mps2
+        r[_I_FX] = a[0]
+        r[_I_FY] = a[1]
+        r[_I_FZ] = a[2]
+        r[_I_N_CMD] = command.thruster_rpm if command.thruster_on else 0.0
+        r[_I_D_CMD] = command.rudder_rad
+        if fix is not None and fix.fix_quality > 0:
+            r[_I_GPS_VALID] = 1.0
+            r[_I_GPS_N], r[_I_GPS_E] = self.origin.to_ned(fix.lat_deg, fix.lon_deg)
+        else:
+            r[_I_GPS_VALID] = 0.0
+            r[_I_GPS_N] = _NAN
+            r[_I_GPS_E] = _NAN
+        row = self._row
+        for j, step_row in self._row_steps:
+            step_row(row, out, slot, j)
+        built = None
+        if self._obj_steps:
+            built = {name: est.step(imu, command, fix) for name, est in self._obj_steps}
+        return NavRows(self._index, self._builders, out, slot, built)
 
     def _learn_offset(self, base: DeviationCurve) -> DeviationCurve | None:
         """A from the straight legs the mission just flew at the surface (the GPS velocity against the heading,

@@ -14,10 +14,65 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import IntEnum
 from typing import Protocol, runtime_checkable
 
+import numpy as np
+
 from app.config import Config
-from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample, NavEstimate
+from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample, NavEstimate, NavHealth
+
+
+class Inp(IntEnum):
+    """Columns of the strategies' input rows (one row per AHRS sample: what the vehicle tick fills, and the
+    MA-INS's batch input)."""
+
+    T = 0
+    ROLL = 1
+    PITCH = 2
+    HEADING = 3
+    R_GYRO = 4
+    FX = 5
+    FY = 6
+    FZ = 7
+    N_CMD = 8
+    D_CMD = 9
+    GPS_VALID = 10  # 1: a fix arrived with this sample
+    GPS_N = 11
+    GPS_E = 12
+
+
+N_INP = len(Inp)
+
+
+class Est(IntEnum):
+    """Columns of an estimate row: what a strategy's compiled step writes per sample (``RowStrategy``), raw from
+    its state; the ``NavEstimate`` (wrapped heading, current as speed and direction, lat/lon) is built from the
+    row only when someone asks (``RowStrategy.estimate_from``). ``A1..A6`` are the strategy's own quantities
+    (each strategy's row enum names them); ``COV`` the covariance, row-major, in the online rows only."""
+
+    T = 0
+    NORTH = 1
+    EAST = 2
+    PSI = 3  # heading as the state holds it (not wrapped)
+    A1 = 4
+    A2 = 5
+    A3 = 6
+    A4 = 7
+    A5 = 8
+    A6 = 9
+    VAR_N = 10  # the position's variances (NaN: none)
+    VAR_E = 11
+    HEALTH = 12  # NavHealth bits
+    COV = 13  # first of the covariance's N_COV * N_COV, row-major (online rows)
+
+
+# NavHealth's bits as plain ints (the compiled steps write the health into the row)
+H_NO_IMU, H_NO_GPS, H_REJECTED, H_COV_RESET = (int(NavHealth.NO_IMU), int(NavHealth.NO_GPS),
+                                               int(NavHealth.REJECTED_INPUT), int(NavHealth.COVARIANCE_RESET))
+N_COV = 9  # the published covariance: the strategy's first nine states
+EST_SMALL = int(Est.COV)  # a row without the covariance (a replay's rows)
+EST_WIDTH = EST_SMALL + N_COV * N_COV  # with it (the online rows: the publish rates read it)
 
 
 @runtime_checkable
@@ -25,6 +80,21 @@ class NavStrategy(Protocol):
     name: str
 
     def step(self, imu: ImuSample, cmd: ActuatorCommand, gps: GpsFix | None) -> NavEstimate: ...
+
+
+@runtime_checkable
+class RowStrategy(Protocol):
+    """A strategy on preallocated arrays (what the vehicle tick drives): ``step_row`` runs one compiled call on
+    the shared input row (``Inp`` columns) and writes row ``slot`` of ``out[:, j]`` (``Est``
+    columns; the covariance when ``out`` is ``EST_WIDTH`` wide); ``estimate_from`` builds the ``NavEstimate``
+    of such a row (bit for bit what ``step`` returns)."""
+
+    name: str
+    has_covariance: bool
+
+    def step_row(self, row: np.ndarray, out: np.ndarray, slot: int, j: int) -> None: ...
+
+    def estimate_from(self, r: np.ndarray) -> NavEstimate: ...
 
 
 @dataclass(frozen=True, slots=True)

@@ -50,14 +50,26 @@ import numba
 import numpy as np
 
 from app.config import Config
-from app.nav.base import StrategyInit
+from app.nav.base import (
+    EST_SMALL,
+    EST_WIDTH,
+    H_COV_RESET,
+    H_NO_GPS,
+    H_NO_IMU,
+    H_REJECTED,
+    N_COV,
+    N_INP,
+    Est,
+    Inp,
+    StrategyInit,
+)
 from app.nav.ins import INS_ANCHORED, INS_OK, INS_REJECTED, INS_SIZE, InsIdx, ins_step, new_ins_state
 from app.nav.kfcore import W1, Mdl, is_spd, predict_upper, spd_repair, update_scalar_joseph
-from app.nav.mains import N_INP, Inp, input_row, layout_offsets, layout_views
+from app.nav.mains import input_row, layout_offsets, layout_views
 from app.nav.model3dof import P3, Act, Dof3, Model3Dof, actuator_step, rk4_3dof
 from app.vehicle_model import derive
 from drivers.vocab.geo import Origin
-from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample, NavEstimate, NavHealth
+from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample, NavEstimate
 
 
 class E(IntEnum):
@@ -92,6 +104,7 @@ class BPrm(IntEnum):
     USE_GPS = 11
     LAG = 12
     SPD_EVERY = 13
+    GPS_TIMEOUT = 14  # s without a fix: the estimate says NO_GPS
 
 
 N_BPRM = len(BPrm)
@@ -124,6 +137,17 @@ class BAux(IntEnum):
 
 
 N_BAUX = len(BAux)
+
+
+class BEst(IntEnum):
+    """The baseline's own columns of its estimate row (``app.nav.base.Est``; NORTH, EAST, PSI: the corrected
+    INS's)."""
+
+    VN = Est.A1  # the INS's velocity over ground, NED
+    VE = Est.A2
+    R = Est.A3  # the gyro's rate
+    VCN = Est.A4  # the current, NED
+    VCE = Est.A5
 
 
 class BRow(IntEnum):
@@ -419,6 +443,56 @@ def baseline_online(fb: np.ndarray, ib: np.ndarray, strip_x: np.ndarray, strip_w
     return baseline_step(st, m3, wk, fb[O_ROW:O_ROW + N_INP])
 
 
+@numba.njit(cache=True, inline="always")
+def _estimate_row(o: np.ndarray, t: float, r_gyro: float, st: BState, fl: int) -> None:
+    """The estimate row (``BEst``, ``Est``; the covariance when the row is ``EST_WIDTH`` wide) after a step."""
+    ins, e, P, aux, prm = st.ins, st.e, st.P, st.aux, st.prm
+    o[Est.T] = t
+    o[Est.NORTH] = ins[InsIdx.N]
+    o[Est.EAST] = ins[InsIdx.E]
+    o[Est.PSI] = ins[InsIdx.PSI]
+    o[BEst.VN] = ins[InsIdx.VN]
+    o[BEst.VE] = ins[InsIdx.VE]
+    o[BEst.R] = r_gyro
+    o[BEst.VCN] = e[E.VCN]
+    o[BEst.VCE] = e[E.VCE]
+    o[Est.A6] = math.nan
+    o[Est.VAR_N] = P[E.DN, E.DN]
+    o[Est.VAR_E] = P[E.DE, E.DE]
+    h = 0
+    if fl & FLAG_REJECTED:
+        h |= H_REJECTED
+    if fl & FLAG_IMU_REJECTED:
+        h |= H_NO_IMU
+    if fl & FLAG_REPAIRED:
+        h |= H_COV_RESET
+    if not aux[BAux.T] - aux[BAux.GPS_T] <= prm[BPrm.GPS_TIMEOUT]:
+        h |= H_NO_GPS
+    o[Est.HEALTH] = h
+    if o.shape[0] >= EST_WIDTH:
+        for i in range(N_COV):
+            for k in range(N_COV):
+                o[Est.COV + i * N_COV + k] = P[i, k]
+
+
+@numba.njit(cache=True)
+def baseline_online_row(fb: np.ndarray, ib: np.ndarray, strip_x: np.ndarray, strip_w: np.ndarray, row: np.ndarray,
+                        out: np.ndarray, slot: int, j: int) -> None:
+    """The tick's input row through ``baseline_step``, the estimate into ``out[slot, j]`` (``BEst``, ``Est``;
+    the covariance when the row is ``EST_WIDTH`` wide): the strategy's one call per sample."""
+    st, m3, wk = _carve(fb, ib, strip_x, strip_w)
+    fl = baseline_step(st, m3, wk, row)
+    _estimate_row(out[slot, j], row[Inp.T], row[Inp.R_GYRO], st, fl)
+
+
+@numba.njit(cache=True)
+def baseline_estimate_row(fb: np.ndarray, ib: np.ndarray, strip_x: np.ndarray, strip_w: np.ndarray, t: float,
+                          flags: int, out: np.ndarray) -> None:
+    """The estimate row of the present state (after ``step_raw``) into ``out``, as the step writes it."""
+    st, _, _ = _carve(fb, ib, strip_x, strip_w)
+    _estimate_row(out, t, fb[O_ROW + Inp.R_GYRO], st, flags)
+
+
 class BaselineStrategy:
     """The baseline as a navigation strategy: ``step(imu, cmd, gps) -> NavEstimate``. Pure."""
 
@@ -464,6 +538,9 @@ class BaselineStrategy:
         self.prm[BPrm.LAG] = 1.0 if nav.actuator_lag else 0.0
         self.prm[BPrm.SPD_EVERY] = nav.spd_check_every
         self.gps_timeout_s = nav.gps_timeout_s
+        self.prm[BPrm.GPS_TIMEOUT] = nav.gps_timeout_s
+        self.has_covariance = True
+        self._own = np.empty((1, 1, EST_WIDTH))  # step()'s own estimate row
 
     @property
     def counters(self) -> dict[str, int]:
@@ -483,33 +560,33 @@ class BaselineStrategy:
         if gps is not None and self.prm[BPrm.USE_GPS] != 0.0 and gps.fix_quality > 0:
             ne = self.origin.to_ned(gps.lat_deg, gps.lon_deg)
         input_row(imu, cmd, ne, self._row)
-        fl = self.step_buffered()
-        return self.estimate(imu.t_s, fl)
+        self.step_row(self._row, self._own, 0, 0)
+        return self.estimate_from(self._own[0, 0])
+
+    def step_row(self, row: np.ndarray, out: np.ndarray, slot: int, j: int) -> None:
+        """One sample on the tick's input row (``Inp``), the estimate into ``out[slot, j]``
+        (``app.nav.base.RowStrategy``)."""
+        baseline_online_row(self._fbuf, self._ibuf, self._strip_x, self._strip_w, row, out, slot, j)
 
     def estimate(self, t_s: float, flags: int = 0) -> NavEstimate:
-        s = self.ins
-        north, east = float(s[InsIdx.N]), float(s[InsIdx.E])
-        psi = float(s[InsIdx.PSI])
-        vcn, vce = float(self.e[E.VCN]), float(self.e[E.VCE])
+        """The estimate of the present state (after ``step_raw``), ``flags`` its step's."""
+        baseline_estimate_row(self._fbuf, self._ibuf, self._strip_x, self._strip_w, t_s, flags, self._own[0, 0])
+        return self.estimate_from(self._own[0, 0])
+
+    def estimate_from(self, r: np.ndarray) -> NavEstimate:
+        """The ``NavEstimate`` of an estimate row this strategy wrote (``BEst``)."""
+        t, north, east, psi, vn, ve, rate, vcn, vce, _, var_n, var_e, health = r[:EST_SMALL].tolist()
         c, sn = math.cos(psi), math.sin(psi)
-        wn, we = s[InsIdx.VN] - vcn, s[InsIdx.VE] - vce
+        wn, we = vn - vcn, ve - vce
         lat, lon = self.origin.to_geodetic(north, east)
-        h = 0
-        if flags & FLAG_REJECTED:
-            h |= NavHealth.REJECTED_INPUT
-        if flags & FLAG_IMU_REJECTED:
-            h |= NavHealth.NO_IMU
-        if flags & FLAG_REPAIRED:
-            h |= NavHealth.COVARIANCE_RESET
-        if not self.aux[BAux.T] - self.aux[BAux.GPS_T] <= self.gps_timeout_s:
-            h |= NavHealth.NO_GPS
+        cov = r[Est.COV:EST_WIDTH].reshape((N_COV, N_COV)).copy() if r.shape[0] >= EST_WIDTH else None
         return NavEstimate(
-            t_s=t_s, strategy=self.name, north_m=north, east_m=east,
+            t_s=t, strategy=self.name, north_m=north, east_m=east,
             heading_rad=(psi + math.pi) % (2.0 * math.pi) - math.pi,
-            u_mps=float(c * wn + sn * we), v_mps=float(-sn * wn + c * we), r_radps=float(self._row[Inp.R_GYRO]),
+            u_mps=c * wn + sn * we, v_mps=-sn * wn + c * we, r_radps=rate,
             current_speed_mps=math.hypot(vcn, vce), current_dir_rad=math.atan2(vce, vcn),
-            std_north_m=math.sqrt(max(self.P[E.DN, E.DN], 0.0)), std_east_m=math.sqrt(max(self.P[E.DE, E.DE], 0.0)),
-            lat_deg=lat, lon_deg=lon, covariance=self.P.copy(), health=h,
+            std_north_m=math.sqrt(max(var_n, 0.0)), std_east_m=math.sqrt(max(var_e, 0.0)),
+            lat_deg=lat, lon_deg=lon, covariance=cov, health=int(health),
         )
 
 

@@ -32,6 +32,7 @@ from enum import IntEnum
 import numba
 import numpy as np
 
+from app.nav.base import H_NO_GPS, H_NO_IMU, H_REJECTED, Est, Inp
 from drivers.vocab.messages import ImuSample
 
 
@@ -59,6 +60,14 @@ class InsIdx(IntEnum):
 
 
 INS_SIZE = len(InsIdx)
+
+
+class InsRow(IntEnum):
+    """The INS-only strategy's own columns of its estimate row (``app.nav.base.Est``)."""
+
+    U = Est.A1  # body-frame ground velocity
+    V = Est.A2
+    R = Est.A3  # the gyro's rate
 
 # return codes of ins_step
 INS_OK = 0
@@ -185,3 +194,28 @@ class StrapdownIns:
     @property
     def rejected(self) -> int:
         return int(self.state[InsIdx.REJECTED])
+
+
+@numba.njit(cache=True)
+def ins_online_row(s: np.ndarray, row: np.ndarray, max_gap_s: float, out: np.ndarray, slot: int, j: int) -> None:
+    """The INS-only strategy's step on the tick's input row (``Inp``), its estimate into ``out[slot, j]``
+    (``Est``; no covariance: the open-loop INS keeps none)."""
+    code = ins_step(s, row[Inp.T], row[Inp.ROLL], row[Inp.PITCH], row[Inp.HEADING], row[Inp.FX], row[Inp.FY],
+                    row[Inp.FZ], max_gap_s)
+    health = H_NO_GPS
+    if code == INS_REJECTED:
+        health |= H_REJECTED | H_NO_IMU
+    o = out[slot, j]
+    o[Est.T] = row[Inp.T]
+    o[Est.NORTH] = s[InsIdx.N]
+    o[Est.EAST] = s[InsIdx.E]
+    o[Est.PSI] = s[InsIdx.PSI]
+    o[InsRow.U] = s[InsIdx.U]
+    o[InsRow.V] = s[InsIdx.V]
+    o[InsRow.R] = row[Inp.R_GYRO]
+    o[Est.A4] = math.nan
+    o[Est.A5] = math.nan
+    o[Est.A6] = math.nan
+    o[Est.VAR_N] = math.nan
+    o[Est.VAR_E] = math.nan
+    o[Est.HEALTH] = health

@@ -80,8 +80,29 @@ import numba
 import numpy as np
 
 from app.config import Config
-from app.nav.base import StrategyInit
-from app.nav.ins import INS_GAP, INS_OK, INS_REJECTED, INS_SIZE, InsIdx, ins_reset, ins_step, new_ins_state
+from app.nav.base import (
+    EST_SMALL,
+    EST_WIDTH,
+    H_COV_RESET,
+    H_NO_GPS,
+    H_NO_IMU,
+    H_REJECTED,
+    N_COV,
+    N_INP,
+    Est,
+    Inp,
+    StrategyInit,
+)
+from app.nav.ins import (
+    INS_GAP,
+    INS_OK,
+    INS_REJECTED,
+    INS_SIZE,
+    InsIdx,
+    ins_reset,
+    ins_step,
+    new_ins_state,
+)
 from app.nav.kfcore import (
     W1,
     Bz,
@@ -134,9 +155,10 @@ class Prm(IntEnum):
     GATE_U = 27  # |u - u0| above this, m/s: the sway-yaw linearisation does not hold, its process noise
     Q_OFF = 28  # ... times this
     NX = 29  # state dimension in use: N_X, or N_XA with the error states
+    GPS_TIMEOUT = 30  # s without a fix: the estimate says NO_GPS
 
 
-N_PRM = int(Prm.NX) + 1
+N_PRM = int(Prm.GPS_TIMEOUT) + 1
 
 
 class Aux(IntEnum):
@@ -178,25 +200,17 @@ class Cnt(IntEnum):
 N_CNT = len(Cnt)
 
 
-class Inp(IntEnum):
-    """Columns of the filter's input rows (one row per AHRS sample)."""
+class MRow(IntEnum):
+    """The MA-INS's own columns of its estimate row (``app.nav.base.Est``)."""
 
-    T = 0
-    ROLL = 1
-    PITCH = 2
-    HEADING = 3
-    R_GYRO = 4
-    FX = 5
-    FY = 6
-    FZ = 7
-    N_CMD = 8
-    D_CMD = 9
-    GPS_VALID = 10  # 1: a fix arrived with this sample
-    GPS_N = 11
-    GPS_E = 12
+    U = Est.A1  # water-relative body velocities and the rate (the VDNM's states)
+    V = Est.A2
+    R = Est.A3
+    VC = Est.A4  # the current along beta_c
+    VCX = Est.A5  # across it (NaN without the error states)
+    BETA_C = Est.A6  # the direction the model was built with
 
 
-N_INP = len(Inp)
 
 FLAG_REJECTED = 1
 FLAG_REPAIRED = 2
@@ -721,6 +735,57 @@ def mains_online(fb: np.ndarray, ib: np.ndarray, M: np.ndarray, hidx: np.ndarray
     return mains_step(st, wk, KfModel(M, hidx, hv, psi0), fb[O_ROW:O_ROW + N_INP].reshape((1, N_INP)), 0)
 
 
+@numba.njit(cache=True, inline="always")
+def _estimate_row(o: np.ndarray, t: float, x: np.ndarray, P: np.ndarray, aux: np.ndarray, prm: np.ndarray,
+                  flags: int, cov: bool) -> None:
+    """The estimate row (``MRow``, ``Est``) after a step: the state raw, the health from the step's flags."""
+    o[Est.T] = t
+    o[Est.NORTH] = x[S.X]
+    o[Est.EAST] = x[S.Y]
+    o[Est.PSI] = x[S.PSI]
+    o[MRow.U] = x[S.U]
+    o[MRow.V] = x[S.V]
+    o[MRow.R] = x[S.R]
+    o[MRow.VC] = x[S.VC]
+    o[MRow.VCX] = x[VCX] if x.shape[0] > VCX else math.nan
+    o[MRow.BETA_C] = prm[Prm.BETA_C]
+    o[Est.VAR_N] = P[S.X, S.X]
+    o[Est.VAR_E] = P[S.Y, S.Y]
+    h = 0
+    if flags & FLAG_REJECTED:
+        h |= H_REJECTED
+    if flags & FLAG_IMU_REJECTED:
+        h |= H_NO_IMU
+    if flags & FLAG_REPAIRED:
+        h |= H_COV_RESET
+    if not aux[Aux.T] - aux[Aux.GPS_T] <= prm[Prm.GPS_TIMEOUT]:
+        h |= H_NO_GPS
+    o[Est.HEALTH] = h
+    if cov:
+        for i in range(N_COV):
+            for k in range(N_COV):
+                o[Est.COV + i * N_COV + k] = P[i, k]
+
+
+@numba.njit(cache=True)
+def mains_online_row(fb: np.ndarray, ib: np.ndarray, M: np.ndarray, hidx: np.ndarray, hv: np.ndarray, psi0: float,
+                     row: np.ndarray, out: np.ndarray, slot: int, j: int) -> int:
+    """The tick's input row through ``mains_step``, the estimate into ``out[slot, j]`` (the strategy's entry
+    point: one call per sample); returns the FLAG_* bits."""
+    st, wk = _carve(fb, ib)
+    fl = mains_step(st, wk, KfModel(M, hidx, hv, psi0), row.reshape((1, N_INP)), 0)
+    o = out[slot, j]
+    _estimate_row(o, row[Inp.T], st.x, st.P, st.aux, st.prm, fl, o.shape[0] >= EST_WIDTH)
+    return fl
+
+
+@numba.njit(cache=True)
+def mains_estimate_row(fb: np.ndarray, ib: np.ndarray, t: float, flags: int, out: np.ndarray) -> None:
+    """The estimate row of the present state (after ``MainsFilter.step_raw``) into ``out``, as the step writes it."""
+    st, _ = _carve(fb, ib)
+    _estimate_row(out, t, st.x, st.P, st.aux, st.prm, flags, out.shape[0] >= EST_WIDTH)
+
+
 @dataclass(frozen=True)
 class BatchResult:
     """Per-row outputs of a batch replay (rows as the inputs)."""
@@ -812,6 +877,7 @@ class MainsFilter:
                                                    nz.r_pos_ins_m, nz.r_pos_ins_m, nz.r_psi_ahrs_rad]) ** 2
         self.prm[Prm.R_GPS] = gps_var
         self.prm[Prm.NX] = n
+        self.prm[Prm.GPS_TIMEOUT] = nav.gps_timeout_s
         self.prm[Prm.THR] = math.radians(nav.relinearise_deg)
         self.prm[Prm.DT] = nav.dt_s
         self.prm[Prm.MAX_GAP] = nav.max_gap_s
@@ -838,6 +904,8 @@ class MainsFilter:
         self.M, self.hidx, self.hv = self._matrices(self.model)
         self._settle_heading()
         self.gps_timeout_s = nav.gps_timeout_s
+        # the online entry point's first six arguments, as of the operating point in force (``_rebuild``)
+        self.kernel_args = (self._fbuf, self._ibuf, self.M, self.hidx, self.hv, self.model.psi0_rad)
 
     def _matrices(self, model: DiscreteVdnm) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The kernel's matrices for ``model``: its own, or with the error states appended (each a discrete
@@ -896,6 +964,7 @@ class MainsFilter:
         self.M, self.hidx, self.hv = self._matrices(self.model)
         self._settle_heading()
         self.cnt[Cnt.REBUILDS] += 1
+        self.kernel_args = (self._fbuf, self._ibuf, self.M, self.hidx, self.hv, self.model.psi0_rad)
 
     def step_raw(self, inp: np.ndarray) -> int:
         """One input row (``Inp`` columns); returns the FLAG_* bits. State in ``x``, ``P``."""
@@ -1062,30 +1131,45 @@ class MainsStrategy:
         self.filter = MainsFilter(cfg, init, use_measurements=use_measurements, use_gps=use_gps,
                                   ins_feedback=ins_feedback, vdnm=vdnm)
         self._use_gps = bool(self.filter.prm[Prm.USE_GPS])
+        self.has_covariance = True
+        self._own = np.empty((1, 1, EST_WIDTH))  # step()'s own estimate row
 
     def step(self, imu: ImuSample, cmd: ActuatorCommand, gps: GpsFix | None) -> NavEstimate:
         ne = None
         if gps is not None and self._use_gps and gps.fix_quality > 0:
             ne = self.origin.to_ned(gps.lat_deg, gps.lon_deg)
         input_row(imu, cmd, ne, self.filter.row)
-        fl = self.filter.step_buffered()
-        return self.estimate(imu.t_s, fl)
+        self.step_row(self.filter.row, self._own, 0, 0)
+        return self.estimate_from(self._own[0, 0])
+
+    def step_row(self, row: np.ndarray, out: np.ndarray, slot: int, j: int) -> None:
+        """One sample on the tick's input row (``Inp``; a fix there is used when this filter uses fixes), the
+        estimate into ``out[slot, j]`` (``app.nav.base.RowStrategy``)."""
+        f = self.filter
+        a = f.kernel_args
+        fl = mains_online_row(a[0], a[1], a[2], a[3], a[4], a[5], row, out, slot, j)
+        if fl & FLAG_REBUILD:
+            f._rebuild()
+            out[slot, j, Est.PSI] = f.x[S.PSI]  # the rebuild re-expresses the heading near the new psi0
 
     def estimate(self, t_s: float, flags: int = 0) -> NavEstimate:
+        """The estimate of the filter's present state (after ``filter.step_raw``), ``flags`` its step's."""
         f = self.filter
-        x, P = f.x, f.P
-        north, east = float(x[S.X]), float(x[S.Y])
+        mains_estimate_row(f._fbuf, f._ibuf, t_s, flags, self._own[0, 0])
+        return self.estimate_from(self._own[0, 0])
+
+    def estimate_from(self, r: np.ndarray) -> NavEstimate:
+        """The ``NavEstimate`` of an estimate row this strategy wrote (``MRow``)."""
+        t, north, east, psi, u, v, rate, vc, vx, beta, var_n, var_e, health = r[:EST_SMALL].tolist()
         lat, lon = self.origin.to_geodetic(north, east)
-        vc, beta = float(x[S.VC]), f.beta_c_rad
-        if f.bias_states:  # the current as a vector: along beta_c and across it
-            vx = float(x[VCX])
+        if vx == vx:  # the error states: the current as a vector, along beta_c and across it
             vc, beta = math.hypot(vc, vx), beta + math.atan2(vx, vc)
+        cov = r[Est.COV:EST_WIDTH].reshape((N_COV, N_COV)).copy() if r.shape[0] >= EST_WIDTH else None
         return NavEstimate(
-            t_s=t_s, strategy=self.name, north_m=north, east_m=east, heading_rad=wrap_heading(x[S.PSI]),
-            u_mps=float(x[S.U]), v_mps=float(x[S.V]), r_radps=float(x[S.R]),
-            current_speed_mps=vc, current_dir_rad=wrap_heading(beta),
-            std_north_m=math.sqrt(max(P[S.X, S.X], 0.0)), std_east_m=math.sqrt(max(P[S.Y, S.Y], 0.0)),
-            lat_deg=lat, lon_deg=lon, covariance=P[:N_X, :N_X].copy(), health=f.health(flags),
+            t_s=t, strategy=self.name, north_m=north, east_m=east, heading_rad=wrap_heading(psi),
+            u_mps=u, v_mps=v, r_radps=rate, current_speed_mps=vc, current_dir_rad=wrap_heading(beta),
+            std_north_m=math.sqrt(max(var_n, 0.0)), std_east_m=math.sqrt(max(var_e, 0.0)),
+            lat_deg=lat, lon_deg=lon, covariance=cov, health=int(health),
         )
 
 

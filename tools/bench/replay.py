@@ -26,6 +26,7 @@ from tools.analysis.golden import GOLDEN, unpack
 from tools.bench import BenchError, Say, option
 
 STRATEGIES = ("mains", "baseline", "ins", "vdnm-open-loop")
+GOAL_X = 1.5  # a replay through the tick against the batch kernel on the same samples
 
 
 @dataclass
@@ -78,8 +79,8 @@ def run(opts: Options, say: Say, note: Say) -> int:
     for name, v in per.items():
         say(f"{name:<16} {v:>19.2f} {v / kernel:>19.1f}")
     say(f"{'mains (batch)':<16} {kernel:>19.2f} {1.0:>19.1f}")
-    say("\ngoal: an hour of 100 Hz data per strategy in at most 1 s: "
-          + ", ".join(f"{k} {'met' if v <= 1.0 else 'missed'}" for k, v in per.items()))
+    say(f"\ngoal: each strategy through the tick at most {GOAL_X:g}x the batch kernel: "
+          + ", ".join(f"{k} {'met' if v <= GOAL_X * kernel else 'missed'}" for k, v in per.items()))
     return 0
 
 
