@@ -87,6 +87,13 @@ class ReplayInput:
     truth: np.ndarray | None = None  # rows of drivers.vocab.truth_columns.TRUTH_COLUMNS
     truth_source: str | None = None
     params: dict[str, float] = field(default_factory=dict)
+    _tracks: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = field(default=None, repr=False)
+
+    def logged_tracks(self) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """``logged_tracks(contents)``, made once (each replay of this input compares against it)."""
+        if self._tracks is None:
+            self._tracks = logged_tracks(self.contents)
+        return self._tracks
 
     @property
     def origin(self) -> Origin:
@@ -401,28 +408,36 @@ def replay(inp: ReplayInput, strategies: Sequence[str] | None = None, *, tol_m: 
     res = ReplayResult(strategies=names, t_s=np.array(times, dtype=float),
                        rows={name: est[:used, k] for k, name in enumerate(names)}, steps=used,
                        skipped_no_command=skipped, current_ids=ids, counters=tick.counters, builders=builders)
-    res.diffs = compare(inp.contents, res, tol_m=tol_m)
+    res.diffs = compare(inp.contents, res, tol_m=tol_m, tracks=inp.logged_tracks())
     return res
 
 
-def compare(contents: TlogContents, res: ReplayResult, *, tol_m: float = 1e-9) -> dict[str, StrategyDiff]:
+def logged_tracks(contents: TlogContents) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Per logged strategy: its estimates' times (to 0.1 ms, increasing; of several at one time the last
+    logged), north and east, as arrays (what ``compare`` matches the replay against)."""
+    out = {}
+    for name, ests in contents.nav_by_strategy().items():
+        lt = np.round(np.array([e.t_s for e in ests], dtype=float), 4)
+        ln = np.array([e.north_m for e in ests], dtype=float)
+        le = np.array([e.east_m for e in ests], dtype=float)
+        if len(lt) > 1 and not bool(np.all(lt[1:] > lt[:-1])):  # out of order or repeated: the last logged
+            lt, last = np.unique(lt[::-1], return_index=True)
+            last = len(ln) - 1 - last
+            ln, le = ln[last], le[last]
+        out[name] = (lt, ln, le)
+    return out
+
+
+def compare(contents: TlogContents, res: ReplayResult, *, tol_m: float = 1e-9,
+            tracks: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None) -> dict[str, StrategyDiff]:
     """Each replayed strategy the log also holds: the largest horizontal difference, and the first sample
-    over ``tol_m`` (the estimate moved from there on)."""
-    logged = contents.nav_by_strategy()
+    over ``tol_m`` (the estimate moved from there on). ``tracks``: ``logged_tracks(contents)`` already made."""
+    logged = tracks if tracks is not None else logged_tracks(contents)
     out: dict[str, StrategyDiff] = {}
     for name in res.strategies:
         if name not in logged:
             continue
-        # the logged estimate of each replayed sample's time (to 0.1 ms; of several, the last logged)
-        ests = logged[name]
-        lt = np.round(np.array([e.t_s for e in ests], dtype=float), 4)
-        ln = np.array([e.north_m for e in ests], dtype=float)
-        le = np.array([e.east_m for e in ests], dtype=float)
-        keys = lt
-        if len(lt) > 1 and not bool(np.all(lt[1:] > lt[:-1])):  # out of order or repeated: the last logged
-            keys, last = np.unique(lt[::-1], return_index=True)
-            last = len(lt) - 1 - last
-            ln, le = ln[last], le[last]
+        keys, ln, le = logged[name]
         rows = res.rows[name]
         rt = np.round(res.t_s, 4)
         at = np.clip(np.searchsorted(keys, rt), 0, max(len(keys) - 1, 0))

@@ -649,9 +649,11 @@ class VehicleTick:
                 begin = turn_start_s(self.circle.t_start_s, self.cfg.nav.current_id.settle_s)
                 self._turn, self._turn_start_s = TurnAccumulator(t_begin_s=begin), self.circle.t_start_s
             self._turn.add(raw)
-        fix = self._place(t, gps, depth)
-        if fix is not None:
-            self.last_gps = fix
+        fix = None
+        if gps or depth or self._gps_queue or self._depth_queue:  # most samples: nothing arrived, nothing waits
+            fix = self._place(t, gps, depth)
+            if fix is not None:
+                self.last_gps = fix
         if not self.estimators and self.names and fix is not None:
             n, e = self.origin.to_ned(fix.lat_deg, fix.lon_deg)
             self._build(StrategyInit(t_s=t, north_m=n, east_m=e, heading_rad=imu.heading_rad))

@@ -26,6 +26,7 @@ from filterpy.kalman import KalmanFilter
 from tqdm import tqdm
 
 from app.config import Config, load_config, replace
+from app.nav.base import EST_WIDTH
 from app.nav.mains import N_INP, Inp, MainsFilter, MainsStrategy
 from app.nav.strategy import StrategyInit
 from app.nav.vdnm import Meas
@@ -167,8 +168,9 @@ def filterpy_replay(cfg: Config, rows: np.ndarray, init: StrategyInit, filt: Mai
     return time.perf_counter() - t0, time.process_time() - c0, kf.x.ravel()
 
 
-def time_online(cfg: Config, rows: np.ndarray, init: StrategyInit, n: int) -> tuple[float, float, float, float]:
-    """Microseconds per step, wall and CPU: ``MainsFilter.step_raw``, then ``MainsStrategy.step`` on messages."""
+def time_online(cfg: Config, rows: np.ndarray, init: StrategyInit, n: int) -> OnlineTimes:
+    """Microseconds per step, wall and CPU: ``MainsFilter.step_raw``, ``MainsStrategy.step`` on messages, and
+    ``MainsStrategy.step_row`` (what the vehicle tick calls)."""
     n = min(n, len(rows))
     f = MainsFilter(cfg, init)
     for r in rows[:50]:
@@ -197,7 +199,27 @@ def time_online(cfg: Config, rows: np.ndarray, init: StrategyInit, n: int) -> tu
     t0, c0 = time.perf_counter(), time.process_time()
     for imu, cmd, fix in zip(imus, cmds, fixes, strict=True):
         s.step(imu, cmd, fix)
-    return raw_us, raw_cpu_us, 1e6 * (time.perf_counter() - t0) / n, 1e6 * (time.process_time() - c0) / n
+    strat = 1e6 * (time.perf_counter() - t0) / n, 1e6 * (time.process_time() - c0) / n
+    # the vehicle tick's call: the shared input row into a preallocated estimate row (covariance included)
+    s = MainsStrategy(cfg, origin, init)
+    out = np.empty((n, 1, EST_WIDTH))
+    t0, c0 = time.perf_counter(), time.process_time()
+    for k, r in enumerate(rows[:n]):
+        s.step_row(r, out, k, 0)
+    row = 1e6 * (time.perf_counter() - t0) / n, 1e6 * (time.process_time() - c0) / n
+    return OnlineTimes(raw_us, raw_cpu_us, *strat, *row)
+
+
+@dataclass(frozen=True)
+class OnlineTimes:
+    """Microseconds per online step, wall and CPU, of the three entry points."""
+
+    raw_us: float  # MainsFilter.step_raw on a row
+    raw_cpu_us: float
+    strategy_us: float  # MainsStrategy.step on the messages, the NavEstimate built
+    strategy_cpu_us: float
+    row_us: float  # MainsStrategy.step_row: the tick's call, the estimate as a row
+    row_cpu_us: float
 
 
 def run(opts: Options, say: Say, note: Say) -> int:
@@ -245,9 +267,10 @@ def run(opts: Options, say: Say, note: Say) -> int:
     say(f"[the default filter: bias_states {full.nav.bias_states}, surge_follows_speed "
           f"{full.nav.surge_follows_speed}]\n  MA-INS batch replay: {best_full:.3f} s wall ({cpu_full:.3f} s CPU) for "
           f"{opts.steps} steps, {best_full / best9:.2f}x the paper's filter with feedback")
-    raw_us, raw_cpu, strat_us, strat_cpu = time_online(full, rows, init, opts.online_steps)
-    say(f"online: MainsFilter.step_raw {raw_us:.1f} us/step wall ({raw_cpu:.1f} CPU); MainsStrategy.step on "
-          f"messages {strat_us:.1f} us/step wall ({strat_cpu:.1f} CPU) ({opts.online_steps} steps; includes the INS, "
-          f"GPS to NED and the NavEstimate)")
-    say(f"goal: online step 20 us or less -> {'met' if strat_us <= 20.0 else 'NOT met'}")
+    on = time_online(full, rows, init, opts.online_steps)
+    say(f"online: MainsFilter.step_raw {on.raw_us:.1f} us/step wall ({on.raw_cpu_us:.1f} CPU); MainsStrategy.step "
+          f"on messages {on.strategy_us:.1f} us/step wall ({on.strategy_cpu_us:.1f} CPU; includes the INS, GPS to NED "
+          f"and the NavEstimate); MainsStrategy.step_row, the tick's call, {on.row_us:.1f} us/step wall "
+          f"({on.row_cpu_us:.1f} CPU) ({opts.online_steps} steps)")
+    say(f"goal: online step 20 us or less -> {'met' if on.strategy_us <= 20.0 else 'NOT met'}")
     return 0 if ok else 1
