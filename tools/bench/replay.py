@@ -6,7 +6,8 @@ the identified current) unless ``--log`` names another. Reading the tlog is time
 samples); each strategy is then replayed alone through ``app.replay.replay`` (the same ``VehicleTick.step``
 the app runs online, on the logged commands), and the MA-INS once more through ``MainsFilter.run_batch``
 (the compiled loop over input rows, no per-sample objects) as the reference. Figures are seconds per hour of
-100 Hz data.
+100 Hz data, by the wall clock and in CPU time (the process's; on a shared machine the wall clock also counts
+the waits for a core), each the best of ``repeat`` runs.
 """
 
 from __future__ import annotations
@@ -57,11 +58,12 @@ def run(opts: Options, say: Say, note: Say) -> int:
     hours = len(steps) * inp.cfg.sim.dt_s / 3600.0
     say(f"log {log.name}: {len(steps)} AHRS samples ({len(steps) * inp.cfg.sim.dt_s:.0f} s); "
           f"read {t_read:.2f} s = {t_read / hours:.1f} s per hour of data")
-    replay(inp, names[:1])  # the compiled kernels load and the models build once, before any timing
-    per: dict[str, float] = {}
+    for name in names:  # the compiled kernels load and the models build once per strategy, before any timing
+        replay(inp, [name])
+    per: dict[str, tuple[float, float]] = {}
     for name in names:
-        best = min(_timed(lambda name=name: replay(inp, [name])) for _ in range(opts.repeat))
-        per[name] = best / hours
+        runs = [_timed(lambda name=name: replay(inp, [name])) for _ in range(opts.repeat)]
+        per[name] = (min(w for w, _ in runs) / hours, min(c for _, c in runs) / hours)
     # the reference: the MA-INS's compiled loop over the same samples as input rows (the tick's fix placement
     # taken from the replay, no restart: the kernel's cost, not a reproduction)
     res = replay(inp, ["mains"])
@@ -73,18 +75,22 @@ def run(opts: Options, say: Say, note: Say) -> int:
     rows = np.stack([input_row(s.imu, s.command, fixes.get(s.imu.t_s)) for s in steps])
     first = res.started("mains")[0]
     init = StrategyInit(t_s=first.t_s, north_m=first.north_m, east_m=first.east_m, heading_rad=first.heading_rad)
-    batch = min(_timed(lambda: MainsFilter(inp.cfg, init).run_batch(rows)) for _ in range(opts.repeat))
-    kernel = batch / hours
-    say(f"\n{'strategy':<16} {'s per hour of data':>19} {'x the batch kernel':>19}")
-    for name, v in per.items():
-        say(f"{name:<16} {v:>19.2f} {v / kernel:>19.1f}")
-    say(f"{'mains (batch)':<16} {kernel:>19.2f} {1.0:>19.1f}")
-    say(f"\ngoal: each strategy through the tick at most {GOAL_X:g}x the batch kernel: "
-          + ", ".join(f"{k} {'met' if v <= GOAL_X * kernel else 'missed'}" for k, v in per.items()))
+    runs = [_timed(lambda: MainsFilter(inp.cfg, init).run_batch(rows)) for _ in range(opts.repeat)]
+    kernel, kernel_cpu = min(w for w, _ in runs) / hours, min(c for _, c in runs) / hours
+    # CPU time beside the wall clock: on a shared machine the wall clock also counts the time waiting for a core
+    say(f"\n{'strategy':<16} {'s per hour of data':>19} {'x the batch kernel':>19} {'CPU s per hour':>15} "
+        f"{'x kernel (CPU)':>15}")
+    for name, (v, c) in per.items():
+        say(f"{name:<16} {v:>19.2f} {v / kernel:>19.1f} {c:>15.2f} {c / kernel_cpu:>15.2f}")
+    say(f"{'mains (batch)':<16} {kernel:>19.2f} {1.0:>19.1f} {kernel_cpu:>15.2f} {1.0:>15.2f}")
+    say(f"\ngoal: each strategy through the tick at most {GOAL_X:g}x the batch kernel (wall / CPU): "
+          + ", ".join(f"{k} {'met' if v <= GOAL_X * kernel else 'missed'} / "
+                      f"{'met' if c <= GOAL_X * kernel_cpu else 'missed'}" for k, (v, c) in per.items()))
     return 0
 
 
-def _timed(fn: object) -> float:
-    t0 = time.perf_counter()
+def _timed(fn: object) -> tuple[float, float]:
+    """(wall, CPU) seconds of one call."""
+    t0, c0 = time.perf_counter(), time.process_time()
     fn()  # type: ignore[operator]
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - c0
