@@ -10,10 +10,13 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from app.config import load_config
 from drivers.autopilot import command_to_pwm
 from drivers.vocab.geo import Origin
-from drivers.xbus import IMU_XDIS, MID, ImuFrameEncoder, encode_frame, encode_output_configuration
+from drivers.vocab.messages import GpsFix, ImuSample
+from drivers.xbus import IMU_XDIS, MID, ImuFrameEncoder, encode_frame, encode_output_configuration, quat_from_euler_zyx
 from sim.gps_emulator import GpsEmulator, synthetic_fixes
 from sim.mti_emulator import synthetic_samples
 
@@ -80,3 +83,81 @@ def write_trial(tmp_path: Path) -> dict[str, Any]:
     (tmp_path / "gps.nmea").write_bytes(nmea)
     servo_tlog(tmp_path / "gcs.tlog", [UTC0_S - 0.2 + 0.1 * k for k in range(305)], 0.1, 600.0)
     return {"dir": tmp_path, "src": src, "fixes": fixes}
+
+
+def turning_trial(tmp_path: Path, seed: int, offset_s: float, *, duration_s: float = 600.0,
+                  course_noise_deg: float = 0.5, attitude: bool = False) -> dict[str, Any]:
+    """A trial of legs and turns (random, seeded) and no UtcTime, the clocks ``offset_s`` apart (the UTC of day
+    at the MTi's zero): mti.bin (100 Hz from ``MTI_T0_S``), gps.nmea (1 Hz on whole UTC seconds, from 20 s
+    before the MTi to 20 s after, course noise ``course_noise_deg`` rms), gcs.tlog (SERVO_OUTPUT_RAW at 10 Hz;
+    with ``attitude``, ATTITUDE at 10 Hz too, its yaw 0.05 rad off the MTi's, the records 0..5 ms late as a
+    ground station stamps them)."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav2  # as in servo_tlog
+
+    rng = np.random.default_rng(seed)
+    # the rate: straight legs of 15..45 s, turns of 45..180 deg either way at 6..12 deg/s, ramped over 2 s
+    t_lo, t_hi = MTI_T0_S - 30.0, MTI_T0_S + duration_s + 30.0
+    grid = np.arange(t_lo, t_hi, 0.01)
+    r_grid = np.zeros_like(grid)
+    t_at = t_lo + rng.uniform(5.0, 15.0)
+    while t_at < t_hi:
+        rate_max = math.radians(rng.uniform(6.0, 12.0)) * rng.choice((-1.0, 1.0))
+        turn_s = math.radians(rng.uniform(45.0, 180.0)) / abs(rate_max) + 2.0  # the ramps take 1 s of the angle
+        x = grid - t_at
+        r_grid += rate_max * np.clip(np.minimum(x, turn_s - x) / 2.0, 0.0, 1.0)
+        t_at += turn_s + rng.uniform(15.0, 45.0)
+    psi_grid = np.cumsum(r_grid) * 0.01
+
+    def heading(t: np.ndarray) -> np.ndarray:
+        return np.interp(t, grid, psi_grid)
+
+    def rate(t: float) -> float:
+        return float(np.interp(t, grid, r_grid))
+
+    g = 9.80665
+    n = round(duration_s * 100)
+    t_mti = MTI_T0_S + np.arange(n) / 100.0
+    psi = heading(t_mti)
+    enc = ImuFrameEncoder(IMU_XDIS)
+    out = bytearray()
+    for k in range(n):
+        h = math.remainder(float(psi[k]), 2 * math.pi)
+        s = ImuSample(t_s=float(t_mti[k]), quat_wxyz=quat_from_euler_zyx(0.0, 0.0, h), roll_rad=0.0, pitch_rad=0.0,
+                      heading_rad=h, gyro_frd_radps=(0.0, 0.0, rate(float(t_mti[k]))),
+                      accel_frd_mps2=(0.0, 0.0, -g), mag_frd=(0.35 * math.cos(h), -0.35 * math.sin(h), 0.42),
+                      packet_counter=k)
+        out += enc.encode(s, packet_counter=k)
+    (tmp_path / "mti.bin").write_bytes(bytes(out))
+    origin = Origin(43.1, 5.9, 0.0)
+    speed = 1.5
+    u0 = math.ceil(MTI_T0_S + offset_s - 20.0)
+    u_fix = np.arange(u0, MTI_T0_S + offset_s + duration_s + 20.0, 1.0)
+    t_dense = np.arange(u_fix[0] - offset_s, u_fix[-1] - offset_s + 0.01, 0.01)
+    ps = heading(t_dense)
+    north = np.cumsum(speed * np.cos(ps)) * 0.01
+    east = np.cumsum(speed * np.sin(ps)) * 0.01
+    emu = GpsEmulator("/nonexistent/gps-import", day=DAY.date())
+    nmea = bytearray()
+    for u in u_fix:
+        i = min(round((u - offset_s - t_dense[0]) / 0.01), len(t_dense) - 1)
+        lat, lon = origin.to_geodetic(float(north[i]), float(east[i]))
+        course = math.degrees(float(heading(np.array([u - offset_s]))[0])) + rng.normal(0.0, course_noise_deg)
+        nmea += emu.encode(GpsFix(t_s=0.0, lat_deg=lat, lon_deg=lon, alt_m=0.0, fix_quality=1, num_sats=9, hdop=0.9,
+                                  speed_mps=speed, course_deg=course % 360.0, utc_time_s=float(u) % 86400.0))
+    (tmp_path / "gps.nmea").write_bytes(bytes(nmea))
+    ap = load_config().links.autopilot
+    mav = mav2.MAVLink(None, srcSystem=ap.target_sysid, srcComponent=1)
+    pwm = [0] * 8
+    pwm[ap.thruster.channel - 1] = command_to_pwm(600.0, ap.thruster)
+    pwm[ap.rudder.channel - 1] = command_to_pwm(0.0, ap.rudder)
+    pwm[ap.stern_plane.channel - 1] = command_to_pwm(0.0, ap.stern_plane)
+    with open(tmp_path / "gcs.tlog", "wb") as f:
+        for u in np.arange(u_fix[0], u_fix[-1], 0.1):
+            us = round((DAY.timestamp() + u) * 1e6)
+            f.write(struct.pack(">Q", us) + mav2.MAVLink_servo_output_raw_message(0, 0, *pwm).pack(mav))
+            if attitude:
+                yaw = math.remainder(float(heading(np.array([u - offset_s]))[0]) + 0.05, 2 * math.pi)
+                late = round(rng.uniform(0.0, 5e3))
+                f.write(struct.pack(">Q", us + late)
+                        + mav2.MAVLink_attitude_message(0, 0.0, 0.0, yaw, 0.0, 0.0, 0.0).pack(mav))
+    return {"dir": tmp_path, "offset_s": offset_s}

@@ -40,3 +40,20 @@ def test_import_refuses_a_swapped_file(trial: dict[str, Any], capsys: pytest.Cap
     err = capsys.readouterr().err
     assert "gps.nmea: byte 0: expected a raw Xbus capture" in err
     assert not (d / "run").exists()
+
+
+def test_import_with_auto_offset(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from tests.support.trial_recordings import turning_trial
+
+    turning_trial(tmp_path, 3, OFFSET_S + 4.2, duration_s=300.0)
+    rc = main(["import", "--mti", str(tmp_path / "mti.bin"), "--gps", str(tmp_path / "gps.nmea"), "--offset-s",
+               "auto", "-o", str(tmp_path / "run")])
+    out = capsys.readouterr().out
+    assert rc == EXIT_OK, out
+    assert "(aligned by auto, offset " in out and "(GPS course) against" in out and "standard error" in out
+
+
+def test_import_refuses_a_bad_offset(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(["import", "--mti", "m", "--gps", "g", "--offset-s", "soon", "-o", str(tmp_path / "run")])
+    assert rc == EXIT_USAGE
+    assert "'soon': seconds (a finite number) or 'auto' expected" in capsys.readouterr().err

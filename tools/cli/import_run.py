@@ -1,10 +1,12 @@
-"""``hrc-auv import --mti FILE --gps FILE [--autopilot FILE] [--offset-s S] [--config FILE] -o RUN_DIR``:
+"""``hrc-auv import --mti FILE --gps FILE [--autopilot FILE] [--offset-s S|auto] [--config FILE] -o RUN_DIR``:
 recordings made without the app (a raw Xbus capture of the MTi, an NMEA 0183 log, a ground-station tlog of
 the autopilot) turned into a run folder that ``hrc-auv replay``, ``report``, ``calibrate`` and
 ``identify-current`` take as they take the app's (``tools.trials``; docs: "Your own sea-trial data").
 
 The MTi's clock is the timeline. The GPS and the autopilot are put on it by UTC when the MTi sent UtcTime,
-else by ``--offset-s``: the UTC time of day, in seconds, at which the MTi's SampleTimeFine read zero.
+else by ``--offset-s``: the UTC time of day, in seconds, at which the MTi's SampleTimeFine read zero, or
+``auto``: estimated by matching the MTi's heading turns with the autopilot's ATTITUDE yaw (when its tlog
+has it) or the GPS course (printed with its standard error; refused when the match is not clear).
 Prints what was written and what was skipped (also in RUN_DIR/summary.json). Exit status 2: a file refused.
 """
 
@@ -12,8 +14,21 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 
 from tools.trials.importer import import_run
+
+
+def _offset(text: str) -> float | str:
+    if text == "auto":
+        return text
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r}: seconds (a finite number) or 'auto' expected")
+    return v
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -23,8 +38,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gps", required=True, metavar="FILE", help="the GPS's NMEA 0183 log")
     p.add_argument("--autopilot", default=None, metavar="FILE",
                    help="a ground-station tlog with the autopilot's SERVO_OUTPUT_RAW (the commands)")
-    p.add_argument("--offset-s", type=float, default=None, metavar="S",
-                   help="UTC time of day (s) at the MTi's clock zero (needed when the capture has no UtcTime)")
+    p.add_argument("--offset-s", type=_offset, default=None, metavar="S|auto",
+                   help="UTC time of day (s) at the MTi's clock zero (needed when the capture has no UtcTime), "
+                        "or auto: estimated from the heading turns")
     p.add_argument("--config", default=None, help="vehicle TOML: the rate, the PWM maps (default config/hrc_auv.toml)")
     p.add_argument("-o", "--out", required=True, metavar="RUN_DIR", help="the run folder to write")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -39,6 +55,9 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print(f"wrote {res.log_path}: {res.samples} MTi samples, {res.fixes} fixes, {res.commands} commands "
           f"(aligned by {res.alignment}, offset {res.offset_s:.3f} s)")
+    if (e := res.estimate) is not None:
+        print(f"  offset estimated from {e.source}: +/- {e.std_error_s * 1e3:.1f} ms (standard error), "
+              f"correlation {e.correlation:.3f} over {e.intervals} intervals, next best peak {e.runner_up:.2f}")
     for reason, n in sorted(res.skipped.items()):
         print(f"  skipped {n}: {reason}")
     for note in res.notes:

@@ -5,7 +5,10 @@ The timeline is the MTi's, as onboard: SampleTimeFine unwrapped by the driver's 
 autopilot's outputs are on UTC; each goes on the MTi's timeline by ``offset_s``, the UTC (seconds of the day)
 at which the MTi's clock read zero: ``t_s = utc_s - offset_s``, the GPS's less its configured latency as the
 driver places a fix. When the MTi sends UtcTime, the offset is the median of (UtcTime - t_s) over its samples;
-otherwise the caller gives it.
+otherwise the caller gives it, or asks for it to be estimated (``offset_s="auto"``): the MTi's heading
+turns are matched with the autopilot's logged yaw (its ATTITUDE, when the tlog holds at least
+``MIN_YAW_RECORDS``) or else with the GPS course over ground at speed (``tools.trials.offset``). The GPS
+course's estimate gives ``offset_s`` less the GPS latency, so the fixes land where their course matches.
 
 The run folder, as the app's recorder writes it (``drivers.tlog``): ``run.tlog`` with, per MTi sample, the
 fixes placed up to it, the sample, and the autopilot's command in force (the last servo output before it);
@@ -27,11 +30,14 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from app.config import Config, ConfigError, load_config
 from app.replay import CONFIG_FILE
 from drivers.tlog import TlogWriter
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample
+from tools.trials.offset import OffsetEstimate, estimate_shift
 from tools.trials.readers import (
     AutopilotLog,
     MtiCapture,
@@ -45,6 +51,9 @@ from tools.trials.readers import (
 LOG_FILE = "run.tlog"
 SUMMARY_FILE = "summary.json"
 MODEL_AIDED = ("mains", "vdnm-open-loop")  # the strategies that need the commands (the vehicle model's inputs)
+AUTO = "auto"
+MIN_YAW_RECORDS = 100  # ATTITUDE records for the autopilot's yaw to be the offset's reference
+MIN_COURSE_SPEED_MPS = 0.5  # a GPS course below this speed is noise, not the vehicle's heading
 
 
 @dataclass
@@ -55,7 +64,8 @@ class ImportResult:
     fixes: int
     commands: int
     offset_s: float
-    alignment: str  # "utc" (the MTi's UtcTime) or "offset" (given)
+    alignment: str  # "utc" (the MTi's UtcTime), "offset" (given) or "auto" (estimated)
+    estimate: OffsetEstimate | None = None  # how the offset was estimated (alignment "auto")
     skipped: Counter[str] = field(default_factory=Counter)
     notes: list[str] = field(default_factory=list)
     summary: dict[str, Any] = field(default_factory=dict)
@@ -74,16 +84,35 @@ def utc_offset_s(mti: MtiCapture) -> float | None:
     return statistics.median(d) if d else None
 
 
+def estimate_offset(mti: MtiCapture, nmea: NmeaLog, ap: AutopilotLog | None, *,
+                    gps_latency_s: float = 0.0) -> tuple[float, OffsetEstimate]:
+    """The offset (the UTC of day at the MTi's clock zero) from the heading turns (module docstring), and
+    the estimate it came from."""
+    t = np.array([s.t_s for s in mti.samples])
+    psi = np.array([s.heading_rad for s in mti.samples])
+    if ap is not None and len(ap.yaw_t_s) >= MIN_YAW_RECORDS:
+        est = estimate_shift(t, psi, np.array(ap.yaw_t_s), np.array(ap.yaw_rad),
+                             source=f"{ap.path} (ATTITUDE yaw) against {mti.path}")
+        return est.shift_s, est
+    fx = nmea.fixes
+    course = np.radians([f.course_deg for f in fx])
+    ok = np.array([f.valid and f.speed_mps >= MIN_COURSE_SPEED_MPS for f in fx])
+    est = estimate_shift(t, psi, np.array([f.t_s for f in fx]), course, ref_ok=ok,
+                         source=f"{nmea.path} (GPS course) against {mti.path}")
+    return est.shift_s - gps_latency_s, est
+
+
 def _on_timeline(fixes: list[GpsFix], offset_s: float, latency_s: float) -> list[GpsFix]:
     return [replace(f, t_s=f.t_s - offset_s - latency_s) for f in fixes]
 
 
 def import_run(mti_path: str | Path, gps_path: str | Path, out_dir: str | Path, *,
-               autopilot_path: str | Path | None = None, offset_s: float | None = None,
+               autopilot_path: str | Path | None = None, offset_s: float | str | None = None,
                config: str | Path | None = None,
                progress: Callable[[str], None] | None = None) -> ImportResult:
     """Read the recordings, align them, write the run folder (module docstring). ``offset_s``: the UTC of day
-    (s) at the MTi's clock zero, needed when the MTi capture holds no UtcTime (and then taken over it)."""
+    (s) at the MTi's clock zero, needed when the MTi capture holds no UtcTime (and then taken over it), or
+    ``"auto"``: estimated from the heading turns."""
     say = progress or (lambda _m: None)
     cfg = _config(config)
     say(f"reading the MTi capture {mti_path}")
@@ -94,9 +123,14 @@ def import_run(mti_path: str | Path, gps_path: str | Path, out_dir: str | Path, 
     if autopilot_path is not None:
         say(f"reading the autopilot log {autopilot_path}")
         ap = read_autopilot_tlog(autopilot_path, cfg.links.autopilot)
-    if offset_s is not None:
-        if not math.isfinite(offset_s):
-            raise TrialInputError(f"offset_s {offset_s!r}: a finite number of seconds is expected")
+    estimate: OffsetEstimate | None = None
+    if offset_s == AUTO:
+        say("estimating the clock offset from the heading turns")
+        off, estimate = estimate_offset(mti, nmea, ap, gps_latency_s=cfg.links.gps.latency_s)
+        alignment = "auto"
+    elif offset_s is not None:
+        if isinstance(offset_s, str) or not math.isfinite(offset_s):
+            raise TrialInputError(f"offset_s {offset_s!r}: a finite number of seconds or {AUTO!r} is expected")
         off, alignment = float(offset_s), "offset"
     else:
         got = utc_offset_s(mti)
@@ -104,11 +138,12 @@ def import_run(mti_path: str | Path, gps_path: str | Path, out_dir: str | Path, 
             raise TrialInputError(f"{mti.path}: the MTi capture holds no UtcTime, so its clock cannot be put on UTC: "
                                   "give offset_s, the UTC of day (s) at which the MTi's SampleTimeFine read zero")
         off, alignment = got, "utc"
-    return write_run(Path(out_dir), cfg, mti, nmea, ap, off, alignment, config_source=str(config or "default"))
+    return write_run(Path(out_dir), cfg, mti, nmea, ap, off, alignment, config_source=str(config or "default"),
+                     estimate=estimate)
 
 
 def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: AutopilotLog | None, offset_s: float,
-              alignment: str, *, config_source: str = "") -> ImportResult:
+              alignment: str, *, config_source: str = "", estimate: OffsetEstimate | None = None) -> ImportResult:
     """The run folder from streams already read (``import_run``)."""
     skipped: Counter[str] = Counter()
     skipped.update(mti.skipped)
@@ -173,7 +208,12 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
         "mti": {"rate_hz": mti.rate_hz, "rate_from": mti.rate_source,
                 "output_config": [[f"0x{x:04X}", r] for x, r in mti.output_config], "utc_date": mti.utc_date,
                 "rejects": [[k, o] for k, o in mti.rejects]},
-        "time": {"alignment": alignment, "offset_s": offset_s, "t_first_s": t0, "t_last_s": t1},
+        "time": {"alignment": alignment, "offset_s": offset_s, "t_first_s": t0, "t_last_s": t1,
+                 "utc_offset_s": utc_offset_s(mti),
+                 "estimate": None if estimate is None else {
+                     "source": estimate.source, "shift_s": estimate.shift_s, "std_error_s": estimate.std_error_s,
+                     "correlation": estimate.correlation, "runner_up": estimate.runner_up,
+                     "intervals": estimate.intervals, "searched_s": list(estimate.searched_s)}},
         "origin": {"lat_deg": origin.lat_deg, "lon_deg": origin.lon_deg, "alt_m": origin.alt_m},
         "written": {"samples": len(samples), "fixes": len(fixes), "commands": n_cmd},
         "skipped": dict(sorted(skipped.items())),
@@ -181,4 +221,5 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
     }
     (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
     return ImportResult(out_dir=out, log_path=log, samples=len(samples), fixes=len(fixes), commands=n_cmd,
-                        offset_s=offset_s, alignment=alignment, skipped=skipped, notes=notes, summary=summary)
+                        offset_s=offset_s, alignment=alignment, estimate=estimate, skipped=skipped, notes=notes,
+                        summary=summary)

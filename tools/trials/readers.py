@@ -10,7 +10,8 @@
 - GPS: an NMEA 0183 log, decoded by ``drivers.nmea.decode_fixes`` (the driver's sentence decoder and fix
   combiner); a fix's ``t_s`` is then its UTC time of day, unwrapped across midnight.
 - Autopilot: SERVO_OUTPUT_RAW of a ground-station tlog (pymavlink), each record at its ground-station
-  UTC; PWM to rpm and angles by the config's PWM maps (``drivers.autopilot.pwm_to_command``).
+  UTC; PWM to rpm and angles by the config's PWM maps (``drivers.autopilot.pwm_to_command``). Its ATTITUDE
+  yaw, when logged, is kept for estimating the clock offset (``tools.trials.offset``).
 
 Each reader refuses a file it cannot use with a ``TrialInputError`` naming the file, where (byte or line)
 and what was expected; what it skips inside a usable file is counted by reason (``skipped``).
@@ -79,6 +80,8 @@ class AutopilotLog:
     path: Path
     commands: list[ActuatorCommand]  # t_s = UTC seconds from midnight of the first record's day
     skipped: Counter[str] = field(default_factory=Counter)
+    yaw_t_s: list[float] = field(default_factory=list)  # ATTITUDE records, on the commands' timeline
+    yaw_rad: list[float] = field(default_factory=list)  # their yaw (NED, clockwise from north)
 
 
 def _looks_like_text(data: bytes) -> bool:
@@ -257,12 +260,16 @@ def read_autopilot_tlog(path: str | Path, pwm: AutopilotLinkConfig) -> Autopilot
             if mtype == "BAD_DATA":
                 out.skipped["autopilot: bad MAVLink data"] += 1
                 continue
-            if mtype != "SERVO_OUTPUT_RAW" or m.get_srcSystem() != pwm.target_sysid:
+            if mtype not in ("SERVO_OUTPUT_RAW", "ATTITUDE") or m.get_srcSystem() != pwm.target_sysid:
                 continue
             ts = float(m._timestamp)
             if day0 is None:
                 day0 = math.floor(ts / _DAY_S) * _DAY_S
             t = ts - day0
+            if mtype == "ATTITUDE":
+                out.yaw_t_s.append(t)
+                out.yaw_rad.append(float(m.yaw))
+                continue
 
             def ch(n: int, m: object = m) -> int:
                 return int(getattr(m, f"servo{n}_raw", 0) or 0)
