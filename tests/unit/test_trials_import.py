@@ -20,6 +20,7 @@ from drivers.gps import GpsDevice
 from drivers.mti import MtiDevice
 from drivers.tlog import read_tlog
 from drivers.vocab.geo import Origin
+from drivers.vocab.messages import NavHealth
 from drivers.xbus import MID, XbusStreamDecoder
 from tests.support.trial_recordings import MTI_T0_S, OFFSET_S, UTC0_S, mti_bytes, nmea_bytes, write_trial
 from tools.trials.importer import import_run
@@ -188,3 +189,24 @@ def test_autopilot_file_of_another_kind_is_refused(trial: dict[str, Any]) -> Non
     (d / "other.tlog").write_bytes(b"\x00" * 8 + bytes(range(1, 200)))
     with pytest.raises(TrialInputError, match=r"other\.tlog: no SERVO_OUTPUT_RAW .*expected the autopilot's servo"):
         import_run(d / "mti.bin", d / "gps.nmea", d / "run", autopilot_path=d / "other.tlog")
+
+
+def test_without_an_autopilot_log_the_ins_replays_and_the_model_aided_say_so(tmp_path: Path) -> None:
+    mti, _ = mti_bytes(1000, 100.0, utc=True, config_head=True)
+    nmea, fixes = nmea_bytes(Origin(43.1, 5.9, 0.0), 10, UTC0_S)
+    (tmp_path / "mti.bin").write_bytes(mti)
+    (tmp_path / "gps.nmea").write_bytes(nmea)
+    res = import_run(tmp_path / "mti.bin", tmp_path / "gps.nmea", tmp_path / "run")
+    assert res.commands == 0 and res.summary["written"]["commands_unknown"] == res.samples == 1000
+    assert res.summary["strategies"] == ["ins"]
+    inp = load_run(res.log_path)
+    assert inp.origin.lat_deg == pytest.approx(fixes[0].lat_deg, abs=1e-6)  # the run's plane: its first fix
+    assert all(s.command is not None and math.isnan(s.command.thruster_rpm) for s in inp.contents.steps)
+    out = replay(inp, ["ins", "mains", "baseline"])
+    assert out.steps == 1000 and out.skipped_no_command == 0
+    ins = out.started("ins")
+    assert ins and all(math.isfinite(e.north_m) for e in ins)
+    assert not any(e.health & NavHealth.REJECTED_INPUT for e in ins)
+    for name in ("mains", "baseline"):  # every command unknown: rejected, said in each estimate
+        est = out.started(name)
+        assert est and all(e.health & NavHealth.REJECTED_INPUT for e in est), name

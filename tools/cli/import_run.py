@@ -62,5 +62,5 @@ def run(args: argparse.Namespace) -> int:
         print(f"  skipped {n}: {reason}")
     for note in res.notes:
         print(f"  note: {note}")
-    print(f"next: hrc-auv replay {res.log_path} --strategy baseline,ins" + (",mains" if res.commands else ""))
+    print(f"next: hrc-auv replay {res.log_path} --strategy {','.join(res.summary['strategies'])}")
     return 0

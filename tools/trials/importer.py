@@ -15,8 +15,11 @@ fixes placed up to it, the sample, and the autopilot's command in force (the las
 ``config.json`` (the config given, or the default); ``summary.json``: the sources, the counts, the offset and
 how it was found, and what was skipped, by reason. The mission origin is the first valid fix.
 
-Without an autopilot log there are no commands: the replay gives the logged command to the tick, so the
-model-aided strategies (and, in this version, the replay as a whole) refuse such a run; ``summary.json`` says so.
+Without an autopilot log the commands are unknown: each sample is logged with a command of NaN rpm and
+angles (``UNKNOWN_COMMAND``), so the replay runs. The INS (``ins``) does not use the command; the
+model-aided strategies (``MODEL_AIDED``) reject every unknown command, flag each estimate REJECTED_INPUT
+and keep their GPS aiding only, so their estimates are not the paper's; ``summary.json`` and the printout
+say so.
 """
 
 from __future__ import annotations
@@ -50,8 +53,12 @@ from tools.trials.readers import (
 
 LOG_FILE = "run.tlog"
 SUMMARY_FILE = "summary.json"
-MODEL_AIDED = ("mains", "vdnm-open-loop")  # the strategies that need the commands (the vehicle model's inputs)
+MODEL_AIDED = ("mains", "baseline", "vdnm-open-loop")  # the strategies whose vehicle model needs the commands
+COMMAND_FREE = ("ins",)  # the strategies that run on the samples alone
+STRATEGY_ORDER = ("baseline", "ins", "mains")  # what to replay on a run with commands
 AUTO = "auto"
+UNKNOWN_COMMAND = ActuatorCommand(t_s=math.nan, thruster_rpm=math.nan, rudder_rad=math.nan,
+                                  stern_plane_rad=math.nan, thruster_on=False)  # no autopilot log
 MIN_YAW_RECORDS = 100  # ATTITUDE records for the autopilot's yaw to be the offset's reference
 MIN_COURSE_SPEED_MPS = 0.5  # a GPS course below this speed is noise, not the vehicle's heading
 
@@ -100,6 +107,13 @@ def estimate_offset(mti: MtiCapture, nmea: NmeaLog, ap: AutopilotLog | None, *,
     est = estimate_shift(t, psi, np.array([f.t_s for f in fx]), course, ref_ok=ok,
                          source=f"{nmea.path} (GPS course) against {mti.path}")
     return est.shift_s - gps_latency_s, est
+
+
+def _with_origin(cfg: Config, origin: Origin) -> Config:
+    """The config with the mission origin at ``origin``: the run's NED plane (the replay takes it from the
+    config when the log holds no GPS_GLOBAL_ORIGIN, as a log of samples only does)."""
+    gps = cfg.sensors.gps.model_copy(update={"origin_lat_deg": origin.lat_deg, "origin_lon_deg": origin.lon_deg})
+    return cfg.model_copy(update={"sensors": cfg.sensors.model_copy(update={"gps": gps})})
 
 
 def _on_timeline(fixes: list[GpsFix], offset_s: float, latency_s: float) -> list[GpsFix]:
@@ -166,9 +180,10 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
             raise TrialInputError(f"{ap.path}: the autopilot's outputs start after the MTi's last sample with "
                                   f"offset_s = {offset_s:.3f}: the streams do not overlap")
     else:
-        notes.append("no autopilot log: no actuator commands, so the model-aided strategies ("
-                     + ", ".join(MODEL_AIDED) + ") cannot run on this run, and this version's replay refuses a run "
-                     "without commands")
+        notes.append("no autopilot log: the commands are unknown (logged as NaN); replay the INS ("
+                     + ", ".join(COMMAND_FREE) + "): the model-aided strategies (" + ", ".join(MODEL_AIDED)
+                     + ") reject every unknown command and keep their GPS aiding only (each estimate flagged "
+                     "REJECTED_INPUT)")
     t0, t1 = samples[0].t_s, samples[-1].t_s
     n_before = sum(f.t_s < t0 for f in fixes)
     n_after = sum(f.t_s > t1 for f in fixes)
@@ -184,6 +199,7 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
     if not valid:
         raise TrialInputError(f"{nmea.path}: no valid fix (quality > 0 with a position) within the MTi's samples")
     origin = Origin(valid[0].lat_deg, valid[0].lon_deg, valid[0].alt_m if math.isfinite(valid[0].alt_m) else 0.0)
+    cfg = _with_origin(cfg, origin)
     out.mkdir(parents=True, exist_ok=True)
     log = out / LOG_FILE
     ci, gi, n_cmd = 0, 0, 0
@@ -201,6 +217,8 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
                 w.write_command(ActuatorCommand(t_s=t, thruster_rpm=c.thruster_rpm, rudder_rad=c.rudder_rad,
                                                 stern_plane_rad=c.stern_plane_rad, thruster_on=c.thruster_on))
                 n_cmd += 1
+            else:
+                w.write_command(replace(UNKNOWN_COMMAND, t_s=t))
     (out / CONFIG_FILE).write_text(cfg.model_dump_json(indent=2) + "\n")
     summary = {
         "sources": {"mti": str(mti.path), "gps": str(nmea.path), "autopilot": str(ap.path) if ap else None,
@@ -215,7 +233,9 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
                      "correlation": estimate.correlation, "runner_up": estimate.runner_up,
                      "intervals": estimate.intervals, "searched_s": list(estimate.searched_s)}},
         "origin": {"lat_deg": origin.lat_deg, "lon_deg": origin.lon_deg, "alt_m": origin.alt_m},
-        "written": {"samples": len(samples), "fixes": len(fixes), "commands": n_cmd},
+        "written": {"samples": len(samples), "fixes": len(fixes), "commands": n_cmd,
+                    "commands_unknown": 0 if commands else len(samples)},
+        "strategies": list(STRATEGY_ORDER) if commands else list(COMMAND_FREE),
         "skipped": dict(sorted(skipped.items())),
         "notes": notes,
     }
