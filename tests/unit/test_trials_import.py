@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -210,3 +211,87 @@ def test_without_an_autopilot_log_the_ins_replays_and_the_model_aided_say_so(tmp
     for name in ("mains", "baseline"):  # every command unknown: rejected, said in each estimate
         est = out.started(name)
         assert est and all(e.health & NavHealth.REJECTED_INPUT for e in est), name
+
+
+# -- the other autopilot formats, the PWM maps, a receive-time column -------------------------------------------
+
+
+def _commands_csv(path: Path, rows: list[str], header: str = "utc,rpm,rudder_deg,stern_plane_rad") -> None:
+    path.write_text("# commands logged by the boat's PC\n" + header + "\n" + "\n".join(rows) + "\n")
+
+
+def test_a_csv_of_commands(trial: dict[str, Any]) -> None:
+    d: Path = trial["dir"]
+    day = "2024-06-01T"
+    rows = [f"{day}09:59:59.8Z,600,5.0,0.0", "garbage,,", f"{day}10:00:10Z,300,-5.0,0.02",
+            f"{day}10:00:05Z,1,1,1", f"{day}10:00:20Z,0,0,0"]
+    _commands_csv(d / "cmd.csv", rows)
+    res = import_run(d / "mti.bin", d / "gps.nmea", d / "run", autopilot_path=d / "cmd.csv")
+    assert res.summary["autopilot"]["commands_from"] == "CSV"
+    assert res.skipped["autopilot: CSV row unreadable"] == 1
+    assert res.skipped["autopilot: CSV row repeated or out of order"] == 1
+    assert res.summary["autopilot"]["rejects"] == [["unreadable row", 4], ["out of order", 6]]
+    c = read_tlog(res.log_path)
+    by_t = {round(x.t_s - MTI_T0_S, 2): x for x in c.commands}
+    assert by_t[9.99].thruster_rpm == 600.0 and by_t[9.99].rudder_rad == pytest.approx(math.radians(5.0))
+    assert by_t[10.0].thruster_rpm == 300.0 and by_t[10.0].stern_plane_rad == pytest.approx(0.02)
+    assert by_t[25.0].thruster_rpm == 0.0 and not by_t[25.0].thruster_on
+
+
+def test_a_csv_of_commands_without_its_columns_is_refused(tmp_path: Path) -> None:
+    from tools.trials.readers import read_autopilot_csv
+
+    _commands_csv(tmp_path / "cmd.csv", ["1,2,3"], header="time,rpm,rudder")
+    with pytest.raises(TrialInputError, match=r"cmd\.csv: line 2: the header \(time, rpm, rudder\) lacks a time "
+                       r"column \(utc_s, unix_s, utc\), rudder_rad or rudder_deg, stern_plane_rad or stern_plane_deg"):
+        read_autopilot_csv(tmp_path / "cmd.csv")
+    _commands_csv(tmp_path / "cmd.csv", ["x,y,z,w"])
+    with pytest.raises(TrialInputError, match=r"cmd\.csv: line 3: no readable command row"):
+        read_autopilot_csv(tmp_path / "cmd.csv")
+
+
+def test_actuator_output_status_when_no_servo_output_raw(trial: dict[str, Any], tmp_path: Path) -> None:
+    from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+    from app.config import load_config
+    from drivers.autopilot import command_to_pwm
+    from tests.support.trial_recordings import DAY
+
+    d: Path = trial["dir"]
+    ap = load_config().links.autopilot
+    mav = mav2.MAVLink(None, srcSystem=ap.target_sysid, srcComponent=1)
+    act = [0.0] * 32
+    act[ap.thruster.channel - 1] = command_to_pwm(450.0, ap.thruster)
+    act[ap.rudder.channel - 1] = command_to_pwm(-0.2, ap.rudder)
+    act[ap.stern_plane.channel - 1] = command_to_pwm(0.0, ap.stern_plane)
+    with open(d / "px4.tlog", "wb") as f:
+        for k in range(305):
+            us = round((DAY.timestamp() + UTC0_S - 0.2 + 0.1 * k) * 1e6)
+            f.write(struct.pack(">Q", us) + mav2.MAVLink_actuator_output_status_message(us, 0xFF, act).pack(mav))
+    res = import_run(d / "mti.bin", d / "gps.nmea", d / "run", autopilot_path=d / "px4.tlog")
+    assert res.summary["autopilot"]["commands_from"] == "ACTUATOR_OUTPUT_STATUS" and res.commands == res.samples
+    c = read_tlog(res.log_path).commands[-1]
+    assert c.thruster_rpm == pytest.approx(450.0, abs=3.0) and c.rudder_rad == pytest.approx(-0.2, abs=2e-3)
+
+
+def test_pwm_map_from_another_vehicle_file(trial: dict[str, Any], tmp_path: Path) -> None:
+    d: Path = trial["dir"]
+    toml = (Path(__file__).resolve().parents[2] / "config" / "hrc_auv.toml").read_text()
+    head, rudder = toml.split("[links.autopilot.rudder]", 1)
+    (tmp_path / "reversed.toml").write_text(
+        head + "[links.autopilot.rudder]" + rudder.replace("reversed = false", "reversed = true", 1))
+    res = import_run(d / "mti.bin", d / "gps.nmea", d / "run", autopilot_path=d / "gcs.tlog",
+                     pwm_map=tmp_path / "reversed.toml")
+    assert res.summary["autopilot"]["pwm_maps"] == str(tmp_path / "reversed.toml")
+    assert read_tlog(res.log_path).commands[-1].rudder_rad == pytest.approx(-0.1, abs=2e-3)  # 0.1 rad logged
+
+
+@pytest.mark.parametrize("stamp", ["1717236000.125 ", "2024-06-01T10:00:00.125Z,", "2024-06-01 10:00:00.125\t"])
+def test_a_receive_time_column_is_dropped(tmp_path: Path, stamp: str) -> None:
+    nmea, _ = nmea_bytes(Origin(43.1, 5.9, 0.0), 5, UTC0_S)
+    (tmp_path / "plain.nmea").write_bytes(nmea)
+    (tmp_path / "rx.nmea").write_bytes(b"".join(stamp.encode() + line for line in nmea.splitlines(keepends=True)))
+    plain, rx = read_nmea_log(tmp_path / "plain.nmea"), read_nmea_log(tmp_path / "rx.nmea")
+    assert rx.receive_time_lines == 15 and plain.receive_time_lines == 0
+    assert all(_same(a, b) for a, b in zip(rx.fixes, plain.fixes, strict=True)) and len(rx.fixes) == 5
+    assert rx.skipped == plain.skipped

@@ -1,7 +1,8 @@
-"""``hrc-auv import --mti FILE --gps FILE [--autopilot FILE] [--offset-s S|auto] [--config FILE] -o RUN_DIR``:
-recordings made without the app (a raw Xbus capture of the MTi, an NMEA 0183 log, a ground-station tlog of
-the autopilot) turned into a run folder that ``hrc-auv replay``, ``report``, ``calibrate`` and
-``identify-current`` take as they take the app's (``tools.trials``; docs: "Your own sea-trial data").
+"""``hrc-auv import --mti FILE --gps FILE [--autopilot FILE] [--pwm-map FILE] [--offset-s S|auto] [--config FILE]
+-o RUN_DIR``: recordings made without the app (a raw Xbus capture of the MTi, an NMEA 0183 log, a
+ground-station tlog of the autopilot or a CSV of its commands) turned into a run folder that ``hrc-auv
+replay``, ``report``, ``calibrate`` and ``identify-current`` take as they take the app's (``tools.trials``;
+docs: "Your own sea-trial data").
 
 The MTi's clock is the timeline. The GPS and the autopilot are put on it by UTC when the MTi sent UtcTime,
 else by ``--offset-s``: the UTC time of day, in seconds, at which the MTi's SampleTimeFine read zero, or
@@ -37,7 +38,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mti", required=True, metavar="FILE", help="the MTi's raw Xbus capture")
     p.add_argument("--gps", required=True, metavar="FILE", help="the GPS's NMEA 0183 log")
     p.add_argument("--autopilot", default=None, metavar="FILE",
-                   help="a ground-station tlog with the autopilot's SERVO_OUTPUT_RAW (the commands)")
+                   help="the commands: a ground-station tlog (SERVO_OUTPUT_RAW or ACTUATOR_OUTPUT_STATUS) or a "
+                        "CSV of time, rpm and angles")
+    p.add_argument("--pwm-map", default=None, metavar="FILE",
+                   help="vehicle TOML whose links.autopilot PWM maps read the tlog's PWM (default: --config's)")
     p.add_argument("--offset-s", type=_offset, default=None, metavar="S|auto",
                    help="UTC time of day (s) at the MTi's clock zero (needed when the capture has no UtcTime), "
                         "or auto: estimated from the heading turns")
@@ -49,7 +53,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     res = import_run(args.mti, args.gps, args.out, autopilot_path=args.autopilot, offset_s=args.offset_s,
-                     config=args.config)
+                     config=args.config, pwm_map=args.pwm_map)
     if args.json:
         print(json.dumps(res.summary))
         return 0

@@ -46,7 +46,7 @@ from tools.trials.readers import (
     MtiCapture,
     NmeaLog,
     TrialInputError,
-    read_autopilot_tlog,
+    read_autopilot_log,
     read_mti_capture,
     read_nmea_log,
 )
@@ -122,11 +122,12 @@ def _on_timeline(fixes: list[GpsFix], offset_s: float, latency_s: float) -> list
 
 def import_run(mti_path: str | Path, gps_path: str | Path, out_dir: str | Path, *,
                autopilot_path: str | Path | None = None, offset_s: float | str | None = None,
-               config: str | Path | None = None,
+               config: str | Path | None = None, pwm_map: str | Path | None = None,
                progress: Callable[[str], None] | None = None) -> ImportResult:
     """Read the recordings, align them, write the run folder (module docstring). ``offset_s``: the UTC of day
     (s) at the MTi's clock zero, needed when the MTi capture holds no UtcTime (and then taken over it), or
-    ``"auto"``: estimated from the heading turns."""
+    ``"auto"``: estimated from the heading turns. ``pwm_map``: a vehicle file whose ``links.autopilot`` PWM
+    maps turn the autopilot's PWM into commands (default: ``config``'s)."""
     say = progress or (lambda _m: None)
     cfg = _config(config)
     say(f"reading the MTi capture {mti_path}")
@@ -136,7 +137,8 @@ def import_run(mti_path: str | Path, gps_path: str | Path, out_dir: str | Path, 
     ap: AutopilotLog | None = None
     if autopilot_path is not None:
         say(f"reading the autopilot log {autopilot_path}")
-        ap = read_autopilot_tlog(autopilot_path, cfg.links.autopilot)
+        pwm = cfg.links.autopilot if pwm_map is None else _config(pwm_map).links.autopilot
+        ap = read_autopilot_log(autopilot_path, pwm)
     estimate: OffsetEstimate | None = None
     if offset_s == AUTO:
         say("estimating the clock offset from the heading turns")
@@ -153,11 +155,12 @@ def import_run(mti_path: str | Path, gps_path: str | Path, out_dir: str | Path, 
                                   "give offset_s, the UTC of day (s) at which the MTi's SampleTimeFine read zero")
         off, alignment = got, "utc"
     return write_run(Path(out_dir), cfg, mti, nmea, ap, off, alignment, config_source=str(config or "default"),
-                     estimate=estimate)
+                     estimate=estimate, pwm_source=str(pwm_map or config or "default"))
 
 
 def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: AutopilotLog | None, offset_s: float,
-              alignment: str, *, config_source: str = "", estimate: OffsetEstimate | None = None) -> ImportResult:
+              alignment: str, *, config_source: str = "", estimate: OffsetEstimate | None = None,
+              pwm_source: str = "") -> ImportResult:
     """The run folder from streams already read (``import_run``)."""
     skipped: Counter[str] = Counter()
     skipped.update(mti.skipped)
@@ -223,6 +226,10 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
     summary = {
         "sources": {"mti": str(mti.path), "gps": str(nmea.path), "autopilot": str(ap.path) if ap else None,
                     "config": config_source},
+        "autopilot": None if ap is None else {
+            "commands_from": ap.source, "pwm_maps": None if ap.source == "CSV" else pwm_source,
+            "attitude_records": len(ap.yaw_t_s), "rejects": [[k, n] for k, n in ap.rejects]},
+        "gps": {"receive_time_lines": nmea.receive_time_lines},
         "mti": {"rate_hz": mti.rate_hz, "rate_from": mti.rate_source,
                 "output_config": [[f"0x{x:04X}", r] for x, r in mti.output_config], "utc_date": mti.utc_date,
                 "rejects": [[k, o] for k, o in mti.rejects]},

@@ -8,10 +8,12 @@
   caught the configuration, else from the caller. UtcTime packets (XDI 0x1010), when the device sends
   them, give the UTC of each sample.
 - GPS: an NMEA 0183 log, decoded by ``drivers.nmea.decode_fixes`` (the driver's sentence decoder and fix
-  combiner); a fix's ``t_s`` is then its UTC time of day, unwrapped across midnight.
+  combiner), with or without a receive-time column before each sentence (dropped); a fix's ``t_s`` is then
+  its UTC time of day, unwrapped across midnight.
 - Autopilot: SERVO_OUTPUT_RAW of a ground-station tlog (pymavlink), each record at its ground-station
   UTC; PWM to rpm and angles by the config's PWM maps (``drivers.autopilot.pwm_to_command``). Its ATTITUDE
-  yaw, when logged, is kept for estimating the clock offset (``tools.trials.offset``).
+  yaw, when logged, is kept for estimating the clock offset (``tools.trials.offset``). ACTUATOR_OUTPUT_STATUS
+  when the tlog holds no SERVO_OUTPUT_RAW. Or a CSV of time, rpm and angles (``read_autopilot_csv``).
 
 Each reader refuses a file it cannot use with a ``TrialInputError`` naming the file, where (byte or line)
 and what was expected; what it skips inside a usable file is counted by reason (``skipped``).
@@ -19,9 +21,13 @@ and what was expected; what it skips inside a usable file is counted by reason (
 
 from __future__ import annotations
 
+import csv
+import io
 import math
+import re
 import struct
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -73,6 +79,7 @@ class NmeaLog:
     path: Path
     fixes: list[GpsFix]  # t_s = UTC seconds from midnight of the first fix's day (unwrapped)
     skipped: Counter[str] = field(default_factory=Counter)
+    receive_time_lines: int = 0  # lines that began with a receive time (dropped: fixes go by their UTC)
 
 
 @dataclass
@@ -82,6 +89,8 @@ class AutopilotLog:
     skipped: Counter[str] = field(default_factory=Counter)
     yaw_t_s: list[float] = field(default_factory=list)  # ATTITUDE records, on the commands' timeline
     yaw_rad: list[float] = field(default_factory=list)  # their yaw (NED, clockwise from north)
+    source: str = "SERVO_OUTPUT_RAW"  # what the commands came from
+    rejects: list[tuple[str, int]] = field(default_factory=list)  # (reason, line), the first few (CSV)
 
 
 def _looks_like_text(data: bytes) -> bool:
@@ -192,17 +201,29 @@ def _first_bad_line(data: bytes) -> tuple[int, str]:
     return 0, ""
 
 
+# a receive time before each sentence, as loggers write it: Unix seconds or ISO 8601, then a blank, comma,
+# semicolon or tab
+_RX_COLUMN = re.compile(
+    rb"(?m)^[ \t]*(?:\d{4}-\d\d-\d\d[T ][\d:.]+(?:Z|[+-]\d\d:?\d\d)?|\d+(?:\.\d*)?)[ \t,;]+(?=[$!])")
+
+
+def strip_receive_times(data: bytes) -> tuple[bytes, int]:
+    """The log without its receive-time column (fixes are placed by their UTC), and the lines that had one."""
+    return _RX_COLUMN.subn(b"", data)
+
+
 def read_nmea_log(path: str | Path) -> NmeaLog:
     """The fixes of an NMEA 0183 log, decoded as the driver decodes its port; ``t_s`` = UTC of day (unwrapped
     across midnight from the first fix's day). Fixes without a UTC time, repeated or out of order are skipped
-    and counted."""
+    and counted. A receive-time column before the sentences (``strip_receive_times``) is dropped."""
     p = Path(path)
     try:
         data = p.read_bytes()
     except OSError as e:
         raise TrialInputError(f"{p}: cannot read the NMEA log: {e.strerror}") from None
+    data, n_rx = strip_receive_times(data)
     fixes, dec = decode_fixes(data)
-    out = NmeaLog(path=p, fixes=[])
+    out = NmeaLog(path=p, fixes=[], receive_time_lines=n_rx)
     for k, v in dec.counters.as_dict().items():
         if v and k not in ("sentences", "good", "lines"):
             out.skipped[f"gps: {k.replace('_', ' ')}"] = v
@@ -234,9 +255,20 @@ def read_nmea_log(path: str | Path) -> NmeaLog:
     return out
 
 
+def _command(t_s: float, pwm_of: Callable[[int], int], pwm: AutopilotLinkConfig) -> ActuatorCommand | None:
+    th, ru, sp = pwm_of(pwm.thruster.channel), pwm_of(pwm.rudder.channel), pwm_of(pwm.stern_plane.channel)
+    if not (th and ru and sp):
+        return None
+    rpm = pwm_to_command(th, pwm.thruster)
+    return ActuatorCommand(t_s=t_s, thruster_rpm=rpm, rudder_rad=pwm_to_command(ru, pwm.rudder),
+                           stern_plane_rad=pwm_to_command(sp, pwm.stern_plane), thruster_on=rpm != 0.0)
+
+
 def read_autopilot_tlog(path: str | Path, pwm: AutopilotLinkConfig) -> AutopilotLog:
     """The actuator commands of a ground-station tlog: each SERVO_OUTPUT_RAW of the autopilot (its system id
-    ``pwm.target_sysid``) at its record's UTC, PWM turned into rpm and angles by ``pwm``'s maps."""
+    ``pwm.target_sysid``) at its record's UTC, PWM turned into rpm and angles by ``pwm``'s maps; without any
+    SERVO_OUTPUT_RAW, its ACTUATOR_OUTPUT_STATUS (the outputs, in PWM microseconds, channel n at index n - 1).
+    The ATTITUDE yaw is kept for the offset."""
     from pymavlink import mavutil  # drivers (imported above) set MAVLINK20 first
 
     p = Path(path)
@@ -247,9 +279,11 @@ def read_autopilot_tlog(path: str | Path, pwm: AutopilotLinkConfig) -> Autopilot
         raise TrialInputError(f"{p}: byte 0: expected a ground-station tlog (8-byte time, MAVLink frame); the file "
                               "looks like text or an Xbus capture")
     out = AutopilotLog(path=p, commands=[])
+    from_status: list[ActuatorCommand] = []
     conn = mavutil.mavlink_connection(str(p), dialect="ardupilotmega")
     seen: Counter[str] = Counter()
     day0: float | None = None
+    wanted = ("SERVO_OUTPUT_RAW", "ATTITUDE", "ACTUATOR_OUTPUT_STATUS")
     try:
         while True:
             m = conn.recv_match()
@@ -260,7 +294,7 @@ def read_autopilot_tlog(path: str | Path, pwm: AutopilotLinkConfig) -> Autopilot
             if mtype == "BAD_DATA":
                 out.skipped["autopilot: bad MAVLink data"] += 1
                 continue
-            if mtype not in ("SERVO_OUTPUT_RAW", "ATTITUDE") or m.get_srcSystem() != pwm.target_sysid:
+            if mtype not in wanted or m.get_srcSystem() != pwm.target_sysid:
                 continue
             ts = float(m._timestamp)
             if day0 is None:
@@ -270,23 +304,124 @@ def read_autopilot_tlog(path: str | Path, pwm: AutopilotLinkConfig) -> Autopilot
                 out.yaw_t_s.append(t)
                 out.yaw_rad.append(float(m.yaw))
                 continue
-
-            def ch(n: int, m: object = m) -> int:
-                return int(getattr(m, f"servo{n}_raw", 0) or 0)
-
-            th, ru, sp = ch(pwm.thruster.channel), ch(pwm.rudder.channel), ch(pwm.stern_plane.channel)
-            if not (th and ru and sp):
-                out.skipped["autopilot: SERVO_OUTPUT_RAW without the mapped channels"] += 1
-                continue
-            rpm = pwm_to_command(th, pwm.thruster)
-            out.commands.append(ActuatorCommand(t_s=t, thruster_rpm=rpm, rudder_rad=pwm_to_command(ru, pwm.rudder),
-                                                stern_plane_rad=pwm_to_command(sp, pwm.stern_plane),
-                                                thruster_on=rpm != 0.0))
+            if mtype == "SERVO_OUTPUT_RAW":
+                c = _command(t, lambda n, m=m: int(getattr(m, f"servo{n}_raw", 0) or 0), pwm)
+            else:
+                act = list(m.actuator)
+                c = _command(t, lambda n, a=act: round(a[n - 1]) if 0 < n <= len(a) and math.isfinite(a[n - 1])
+                             else 0, pwm)
+            if c is None:
+                out.skipped[f"autopilot: {mtype} without the mapped channels"] += 1
+            elif mtype == "SERVO_OUTPUT_RAW":
+                out.commands.append(c)
+            else:
+                from_status.append(c)
     finally:
         conn.close()
+    if not out.commands and from_status:
+        out.commands = from_status
+        out.source = "ACTUATOR_OUTPUT_STATUS"
+    elif from_status:
+        out.skipped["autopilot: ACTUATOR_OUTPUT_STATUS (SERVO_OUTPUT_RAW used)"] += len(from_status)
     if not out.commands:
         found = ", ".join(f"{k} x{v}" for k, v in sorted(seen.items())) or "no MAVLink messages"
-        raise TrialInputError(f"{p}: no SERVO_OUTPUT_RAW from system {pwm.target_sysid} with channels "
-                              f"{pwm.thruster.channel}, {pwm.rudder.channel}, {pwm.stern_plane.channel} "
-                              f"(found: {found}): expected the autopilot's servo outputs")
+        raise TrialInputError(f"{p}: no SERVO_OUTPUT_RAW or ACTUATOR_OUTPUT_STATUS from system {pwm.target_sysid} "
+                              f"with channels {pwm.thruster.channel}, {pwm.rudder.channel}, "
+                              f"{pwm.stern_plane.channel} (found: {found}): expected the autopilot's servo outputs")
     return out
+
+
+CSV_TIME_COLUMNS = ("utc_s", "unix_s", "utc")  # seconds of the UTC day, seconds since 1970 (UTC), ISO 8601
+CSV_ANGLE_COLUMNS = ("rudder", "stern_plane")  # each as <name>_rad or <name>_deg
+
+
+def _csv_time(kind: str, text: str) -> float:
+    if kind == "utc":
+        d = datetime.fromisoformat(text.replace("Z", "+00:00"))
+        if d.tzinfo is None:
+            d = d.replace(tzinfo=UTC)
+        return d.timestamp()
+    return float(text)
+
+
+def read_autopilot_csv(path: str | Path) -> AutopilotLog:
+    """The commands of a CSV: a header naming a time column (``CSV_TIME_COLUMNS``), ``rpm``, ``rudder_rad``
+    or ``rudder_deg``, ``stern_plane_rad`` or ``stern_plane_deg``, optionally ``thruster_on`` (0 or 1; else
+    rpm != 0); one command a row, in force from its time. A row that does not read is skipped and counted
+    (its line in ``rejects``)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8", errors="replace")
+    except OSError as e:
+        raise TrialInputError(f"{p}: cannot read the commands CSV: {e.strerror}") from None
+    rows = list(csv.reader(io.StringIO(text)))
+    header_at = next((k for k, r in enumerate(rows) if r and not r[0].lstrip().startswith("#")), None)
+    if header_at is None:
+        raise TrialInputError(f"{p}: line 1: expected a header row naming the columns (a time column, rpm, "
+                              "rudder_rad, stern_plane_rad)")
+    names = [c.strip().lower() for c in rows[header_at]]
+    line = header_at + 1
+
+    def col(*options: str) -> tuple[int, str] | None:
+        return next(((names.index(o), o) for o in options if o in names), None)
+
+    tcol = col(*CSV_TIME_COLUMNS)
+    need = {"rpm": col("rpm"), **{a: col(f"{a}_rad", f"{a}_deg") for a in CSV_ANGLE_COLUMNS}}
+    missing = [k for k, v in need.items() if v is None]
+    if tcol is None or missing:
+        what = ([f"a time column ({', '.join(CSV_TIME_COLUMNS)})"] if tcol is None else []) + [
+            m if m == "rpm" else f"{m}_rad or {m}_deg" for m in missing]
+        raise TrialInputError(f"{p}: line {line}: the header ({', '.join(names)}) lacks {', '.join(what)}: "
+                              "expected a CSV of the commands")
+    on_col = col("thruster_on")
+    out = AutopilotLog(path=p, commands=[], source="CSV")
+    day0: float | None = None
+    last = -math.inf
+    for k, r in enumerate(rows[header_at + 1:], header_at + 2):
+        if not r or not any(c.strip() for c in r) or r[0].lstrip().startswith("#"):
+            continue
+        try:
+            ts = _csv_time(tcol[1], r[tcol[0]].strip())
+            vals = {}
+            for key, (i, name) in need.items():  # type: ignore[misc]
+                v = float(r[i])
+                vals[key] = math.radians(v) if name.endswith("_deg") else v
+            on = bool(int(r[on_col[0]])) if on_col is not None else vals["rpm"] != 0.0
+        except (ValueError, IndexError):
+            out.skipped["autopilot: CSV row unreadable"] += 1
+            if len(out.rejects) < MAX_REJECTS_KEPT:
+                out.rejects.append(("unreadable row", k))
+            continue
+        if not all(math.isfinite(v) for v in (ts, *vals.values())):
+            out.skipped["autopilot: CSV row with a value not finite"] += 1
+            continue
+        if tcol[1] == "utc_s":
+            t = ts
+        else:
+            if day0 is None:
+                day0 = math.floor(ts / _DAY_S) * _DAY_S
+            t = ts - day0
+        if t <= last:
+            out.skipped["autopilot: CSV row repeated or out of order"] += 1
+            if len(out.rejects) < MAX_REJECTS_KEPT:
+                out.rejects.append(("out of order", k))
+            continue
+        last = t
+        out.commands.append(ActuatorCommand(t_s=t, thruster_rpm=vals["rpm"], rudder_rad=vals["rudder"],
+                                            stern_plane_rad=vals["stern_plane"], thruster_on=on))
+    if not out.commands:
+        raise TrialInputError(f"{p}: line {line + 1}: no readable command row after the header")
+    return out
+
+
+def read_autopilot_log(path: str | Path, pwm: AutopilotLinkConfig) -> AutopilotLog:
+    """The autopilot's commands from a tlog or a CSV (told apart by their content: a CSV is text)."""
+    p = Path(path)
+    try:
+        with open(p, "rb") as f:
+            head = f.read(512)
+    except OSError as e:
+        raise TrialInputError(f"{p}: cannot read the autopilot log: {e.strerror}") from None
+    if _looks_like_text(head) and not head.lstrip().startswith(b"$"):
+        return read_autopilot_csv(p)
+    return read_autopilot_tlog(p, pwm)
