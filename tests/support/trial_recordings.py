@@ -161,3 +161,34 @@ def turning_trial(tmp_path: Path, seed: int, offset_s: float, *, duration_s: flo
                 f.write(struct.pack(">Q", us + late)
                         + mav2.MAVLink_attitude_message(0, 0.0, 0.0, yaw, 0.0, 0.0, 0.0).pack(mav))
     return {"dir": tmp_path, "offset_s": offset_s}
+
+
+_GPS_EPOCH_UNIX_S = 315964800  # 1980-01-06
+_LEAP_S = 18  # GPS - UTC
+
+
+def dataflash_bin(path: Path, t_utc_of_day_s: list[float], pwm_us: dict[int, int], yaw_deg: list[float] | None = None,
+                  *, gps_time: bool = True) -> None:
+    """A minimal ArduPilot DataFlash log as DFReader reads it: FMT records (ArduPilot's layout: type, length,
+    name, format, columns), then per time a GPS record (GWk, GMS; with ``gps_time``), an RCOU (C1..C14 from
+    ``pwm_us``, channel -> microseconds) and, with ``yaw_deg``, an ATT; the boot clock TimeUS from 5 s."""
+    def fmt(type_id: int, name: str, form: str, cols: str) -> bytes:
+        length = 3 + struct.calcsize("<" + form.replace("n", "4s").replace("N", "16s").replace("Z", "64s"))
+        return b"\xa3\x95\x80" + struct.pack("<BB4s16s64s", type_id, length, name.encode(), form.encode(),
+                                             cols.encode())
+
+    out = bytearray(fmt(0x80, "FMT", "BBnNZ", "Type,Length,Name,Format,Columns"))
+    out += fmt(130, "GPS", "QBIH", "TimeUS,Status,GMS,GWk")
+    out += fmt(131, "RCOU", "Q" + "H" * 14, "TimeUS," + ",".join(f"C{k}" for k in range(1, 15)))
+    out += fmt(132, "ATT", "Qffffff", "TimeUS,DesRoll,Roll,DesPitch,Pitch,DesYaw,Yaw")
+    boot_unix_s = DAY.timestamp() + t_utc_of_day_s[0] - 5.0
+    for k, t in enumerate(t_utc_of_day_s):
+        unix = DAY.timestamp() + t
+        time_us = round((unix - boot_unix_s) * 1e6)
+        gps = unix - _GPS_EPOCH_UNIX_S + _LEAP_S
+        week, ms = (int(gps // 604800), round((gps % 604800) * 1000)) if gps_time else (0, 0)
+        out += b"\xa3\x95" + struct.pack("<BQBIH", 130, time_us, 3 if gps_time else 0, ms, week)
+        out += b"\xa3\x95" + struct.pack("<BQ14H", 131, time_us, *(pwm_us.get(c, 0) for c in range(1, 15)))
+        if yaw_deg is not None:
+            out += b"\xa3\x95" + struct.pack("<BQ6f", 132, time_us, 0, 0, 0, 0, 0, yaw_deg[k])
+    path.write_bytes(bytes(out))

@@ -295,3 +295,56 @@ def test_a_receive_time_column_is_dropped(tmp_path: Path, stamp: str) -> None:
     assert rx.receive_time_lines == 15 and plain.receive_time_lines == 0
     assert all(_same(a, b) for a, b in zip(rx.fixes, plain.fixes, strict=True)) and len(rx.fixes) == 5
     assert rx.skipped == plain.skipped
+
+
+def _boat_pwm(rpm: float, rudder_rad: float) -> dict[int, int]:
+    from app.config import load_config
+    from drivers.autopilot import command_to_pwm
+
+    ap = load_config().links.autopilot
+    return {ap.thruster.channel: command_to_pwm(rpm, ap.thruster),
+            ap.rudder.channel: command_to_pwm(rudder_rad, ap.rudder),
+            ap.stern_plane.channel: command_to_pwm(0.0, ap.stern_plane)}
+
+
+def test_a_dataflash_log(trial: dict[str, Any]) -> None:
+    from tests.support.trial_recordings import dataflash_bin
+
+    d: Path = trial["dir"]
+    times = [UTC0_S - 0.2 + 0.1 * k for k in range(305)]
+    dataflash_bin(d / "ap.bin", times, _boat_pwm(450.0, -0.15), yaw_deg=[10.0] * len(times))
+    res = import_run(d / "mti.bin", d / "gps.nmea", d / "run", autopilot_path=d / "ap.bin")
+    assert res.summary["autopilot"]["commands_from"] == "RCOU" and res.commands == res.samples == 3000
+    assert res.summary["autopilot"]["attitude_records"] == 305
+    assert not res.skipped["mti: sample before the autopilot's first output"]
+    c = read_tlog(res.log_path).commands
+    assert c[-1].thruster_rpm == pytest.approx(450.0, abs=3.0) and c[-1].rudder_rad == pytest.approx(-0.15, abs=2e-3)
+
+
+def test_a_dataflash_log_without_gps_time_or_garbage_is_refused(tmp_path: Path) -> None:
+    from app.config import load_config
+    from tests.support.trial_recordings import dataflash_bin
+    from tools.trials.readers import read_autopilot_dataflash
+
+    pwm = load_config().links.autopilot
+    dataflash_bin(tmp_path / "ap.bin", [UTC0_S + 0.1 * k for k in range(20)], _boat_pwm(0.0, 0.0), gps_time=False)
+    with pytest.raises(TrialInputError, match=r"ap\.bin: the DataFlash log holds no GPS time .*cannot be put on UTC"):
+        read_autopilot_dataflash(tmp_path / "ap.bin", pwm)
+    (tmp_path / "junk.bin").write_bytes(b"\xa3\x95" + bytes(range(256)) * 3)
+    with pytest.raises(TrialInputError, match=r"junk\.bin: (byte 0: expected an ArduPilot DataFlash log|no RCOU)"):
+        read_autopilot_dataflash(tmp_path / "junk.bin", pwm)
+
+
+def test_a_corrupted_dataflash_record_is_skipped_and_counted(tmp_path: Path) -> None:
+    from app.config import load_config
+    from tests.support.trial_recordings import dataflash_bin
+    from tools.trials.readers import read_autopilot_dataflash
+
+    dataflash_bin(tmp_path / "ap.bin", [UTC0_S + 0.1 * k for k in range(50)], _boat_pwm(300.0, 0.0))
+    data = bytearray((tmp_path / "ap.bin").read_bytes())
+    at = data.index(b"\xa3\x95\x83", len(data) // 2)  # an RCOU record's head, mid-log
+    data[at:at + 2] = b"\x00\x00"
+    (tmp_path / "ap.bin").write_bytes(bytes(data))
+    got = read_autopilot_dataflash(tmp_path / "ap.bin", load_config().links.autopilot)
+    assert len(got.commands) == 49
+    assert got.skipped["autopilot: DataFlash bad bytes skipped"] > 0

@@ -13,7 +13,8 @@
 - Autopilot: SERVO_OUTPUT_RAW of a ground-station tlog (pymavlink), each record at its ground-station
   UTC; PWM to rpm and angles by the config's PWM maps (``drivers.autopilot.pwm_to_command``). Its ATTITUDE
   yaw, when logged, is kept for estimating the clock offset (``tools.trials.offset``). ACTUATOR_OUTPUT_STATUS
-  when the tlog holds no SERVO_OUTPUT_RAW. Or a CSV of time, rpm and angles (``read_autopilot_csv``).
+  when the tlog holds no SERVO_OUTPUT_RAW. Or an ArduPilot DataFlash .bin (RCOU, ATT), read with
+  pymavlink's DFReader; or a CSV of time, rpm and angles (``read_autopilot_csv``).
 
 Each reader refuses a file it cannot use with a ``TrialInputError`` naming the file, where (byte or line)
 and what was expected; what it skips inside a usable file is counted by reason (``skipped``).
@@ -21,9 +22,11 @@ and what was expected; what it skips inside a usable file is counted by reason (
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import math
+import os
 import re
 import struct
 from collections import Counter
@@ -414,14 +417,88 @@ def read_autopilot_csv(path: str | Path) -> AutopilotLog:
     return out
 
 
+DATAFLASH_HEAD = b"\xa3\x95"  # every DataFlash record's first two bytes
+_UNIX_1990_S = 631152000.0  # a DataFlash log's clock below this is its boot clock, not GPS time
+
+
+def read_autopilot_dataflash(path: str | Path, pwm: AutopilotLinkConfig) -> AutopilotLog:
+    """The commands of an ArduPilot DataFlash .bin log, read with pymavlink's DFReader: its RCOU records
+    (channel n in ``Cn``, PWM microseconds) through ``pwm``'s maps, its ATT yaw for the offset, each at the
+    log's GPS time (DFReader's clock from the GPS records' GWk and GMS, less the leap seconds). A log
+    without GPS time cannot be put on UTC and is refused. What DFReader skips (bad bytes) is counted."""
+    from pymavlink import DFReader  # as mavutil in read_autopilot_tlog: after the drivers set MAVLINK20
+
+    p = Path(path)
+    said = io.StringIO()  # DFReader reports what it skips by printing: kept out of the output, counted
+    # DFReader's Python indexer, not its C one: the Python one reports each bad byte through sys.stderr,
+    # where it is counted; the C one writes to the process's stderr
+    fast = os.environ.get("PYMAVLINK_FAST_INDEX")
+    os.environ["PYMAVLINK_FAST_INDEX"] = "0"
+    try:
+        with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
+            dfr = DFReader.DFReader_binary(str(p), zero_time_base=False)
+    except OSError as e:
+        raise TrialInputError(f"{p}: cannot read the DataFlash log: {e.strerror}") from None
+    except Exception as e:  # DFReader raises what its parsing meets (struct.error, IndexError, ...)
+        raise TrialInputError(f"{p}: byte 0: expected an ArduPilot DataFlash log (records A3 95 type ...), "
+                              f"DFReader could not read it: {e}") from None
+    finally:
+        if fast is None:
+            os.environ.pop("PYMAVLINK_FAST_INDEX", None)
+        else:
+            os.environ["PYMAVLINK_FAST_INDEX"] = fast
+    out = AutopilotLog(path=p, commands=[], source="RCOU")
+    seen: Counter[str] = Counter()
+    day0: float | None = None
+    no_gps_time = 0
+    try:
+        with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
+            while (m := dfr.recv_match(type=["RCOU", "ATT"])) is not None:
+                mtype = m.get_type()
+                seen[mtype] += 1
+                ts = float(m._timestamp)
+                if ts < _UNIX_1990_S:
+                    no_gps_time += 1
+                    continue
+                if day0 is None:
+                    day0 = math.floor(ts / _DAY_S) * _DAY_S
+                t = ts - day0
+                if mtype == "ATT":
+                    out.yaw_t_s.append(t)
+                    out.yaw_rad.append(math.radians(float(m.Yaw)))
+                    continue
+                c = _command(t, lambda n, m=m: int(getattr(m, f"C{n}", 0) or 0), pwm)
+                if c is None:
+                    out.skipped["autopilot: RCOU without the mapped channels"] += 1
+                else:
+                    out.commands.append(c)
+    finally:
+        dfr.filehandle.close()
+    bad = said.getvalue().count("bad header")
+    if bad:
+        out.skipped["autopilot: DataFlash bad bytes skipped"] = bad
+    if no_gps_time and not out.commands:
+        raise TrialInputError(f"{p}: the DataFlash log holds no GPS time (GPS records with GWk and GMS), so its "
+                              "clock cannot be put on UTC: expected a log of an autopilot with a GPS fix")
+    if not out.commands:
+        found = ", ".join(f"{k} x{v}" for k, v in sorted(seen.items())) or "no RCOU or ATT records"
+        raise TrialInputError(f"{p}: no RCOU with channels {pwm.thruster.channel}, {pwm.rudder.channel}, "
+                              f"{pwm.stern_plane.channel} (found: {found}): expected the autopilot's servo outputs")
+    if no_gps_time:
+        out.skipped["autopilot: DataFlash record before the GPS time"] = no_gps_time
+    return out
+
+
 def read_autopilot_log(path: str | Path, pwm: AutopilotLinkConfig) -> AutopilotLog:
-    """The autopilot's commands from a tlog or a CSV (told apart by their content: a CSV is text)."""
+    """The autopilot's commands from a tlog, a DataFlash .bin or a CSV (told apart by their content)."""
     p = Path(path)
     try:
         with open(p, "rb") as f:
             head = f.read(512)
     except OSError as e:
         raise TrialInputError(f"{p}: cannot read the autopilot log: {e.strerror}") from None
+    if head.startswith(DATAFLASH_HEAD):
+        return read_autopilot_dataflash(p, pwm)
     if _looks_like_text(head) and not head.lstrip().startswith(b"$"):
         return read_autopilot_csv(p)
     return read_autopilot_tlog(p, pwm)
