@@ -25,6 +25,7 @@ BENCHES: dict[str, tuple[str, str]] = {
     "replay": ("tools.bench.replay", "a logged run through the vehicle tick per strategy, against the batch kernel"),
     "app": ("tools.bench.app", "the app at real time against the emulators: CPU and AHRS-to-override latency"),
     "sitl": ("tools.bench.sitl", "the SITL in lockstep against the in-process harness on the same mission"),
+    "import": ("tools.bench.import", "sea-trial import of an hour of recordings against reading the app's tlog"),
     "campaign": ("tools.bench.campaign", "campaign runs on Dask: tasks/min with 1 and 2 workers, per-task overhead"),
 }
 TYPES = {"int": int, "float": float, "str": str}

@@ -98,8 +98,9 @@ def estimate_offset(mti: MtiCapture, nmea: NmeaLog, ap: AutopilotLog | None, *,
     t = np.array([s.t_s for s in mti.samples])
     psi = np.array([s.heading_rad for s in mti.samples])
     if ap is not None and len(ap.yaw_t_s) >= MIN_YAW_RECORDS:
+        yaw = "ATT" if ap.source == "RCOU" else "ATTITUDE"  # a DataFlash log's, a tlog's
         est = estimate_shift(t, psi, np.array(ap.yaw_t_s), np.array(ap.yaw_rad),
-                             source=f"{ap.path} (ATTITUDE yaw) against {mti.path}")
+                             source=f"{ap.path} ({yaw} yaw) against {mti.path}")
         return est.shift_s, est
     fx = nmea.fixes
     course = np.radians([f.course_deg for f in fx])

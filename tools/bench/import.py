@@ -1,0 +1,125 @@
+"""The sea-trial import (``tools.trials``) of an hour of recordings, against reading the app's own tlog of the
+same run.
+
+The recordings, made once per run in a temporary folder by the emulators' encoders: ``--duration-s`` of
+the MTi at 100 Hz as the emulator streams it (MTData2, float32, UtcTime added, the configuration at its
+head), the GPS emulator's NMEA at 1 Hz, and a ground-station tlog of SERVO_OUTPUT_RAW at 10 Hz. Timed:
+``import_run`` on them (reading the three, aligning, writing run.tlog), each reader alone, and the
+reference, ``drivers.tlog.read_tlog(run.tlog, steps=True)``: what the replay reads of a run the app
+recorded, the same samples, fixes and commands. The figure is the import's time over the reference's
+(best of ``--repeats`` each), with the seconds beside it.
+"""
+
+# ruff: noqa: N999  (the bench is named as its subcommand, ``bench import``; loaded by importlib)
+from __future__ import annotations
+
+import math
+import struct
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC, date, datetime
+from pathlib import Path
+
+from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+from app.config import load_config
+from drivers.autopilot import command_to_pwm
+from drivers.tlog import read_tlog
+from drivers.vocab.geo import Origin
+from drivers.xbus import IMU_XDIS, MID, ImuFrameEncoder, encode_frame, encode_output_configuration
+from sim.gps_emulator import GpsEmulator, synthetic_fixes
+from sim.mti_emulator import synthetic_samples
+from tools.bench import BenchError, Say, option
+from tools.trials.importer import import_run
+from tools.trials.readers import read_autopilot_log, read_mti_capture, read_nmea_log
+
+DAY = date(2024, 6, 1)
+UTC0_S = 36000.0  # the MTi's first sample at 10:00 UTC
+MTI_T0_S = 1000.0  # its clock then
+
+
+@dataclass
+class Options:
+    """The bench's parameters (``hrc-auv bench import``'s options, by the same names)."""
+
+    duration_s: float = option(3600.0, 'seconds of recordings (100 Hz MTi, 1 Hz NMEA, 10 Hz servo outputs)')
+    repeats: int = option(3, 'timing repeats (the best is kept)')
+
+
+def _utc_packet(utc_of_day_s: float) -> bytes:
+    secs = math.floor(utc_of_day_s)
+    h, rem = divmod(int(secs), 3600)
+    m, s = divmod(rem, 60)
+    return struct.pack(">HBIHBBBBBB", 0x1010, 12, round((utc_of_day_s - secs) * 1e9), DAY.year, DAY.month,
+                       DAY.day, h, m, s, 0x07)
+
+
+def write_recordings(folder: Path, duration_s: float) -> tuple[Path, Path, Path]:
+    """mti.bin, gps.nmea, gcs.tlog of ``duration_s`` in ``folder``."""
+    n = round(duration_s * 100)
+    enc = ImuFrameEncoder(IMU_XDIS)
+    out = bytearray(encode_frame(MID.SET_OUTPUT_CONFIGURATION_ACK,
+                                 encode_output_configuration([(x, 100) for x in IMU_XDIS])))
+    for k, s in zip(range(n), synthetic_samples(100.0, t0_s=MTI_T0_S), strict=False):
+        frame = enc.encode(s, packet_counter=k)
+        out += encode_frame(MID.MT_DATA2, frame[4:-1] + _utc_packet(UTC0_S - MTI_T0_S + s.t_s))
+    mti = folder / "mti.bin"
+    mti.write_bytes(bytes(out))
+    emu = GpsEmulator("/nonexistent/bench-import", day=DAY)  # encode only: the pty is never opened
+    fixes = zip(range(int(duration_s) + 1), synthetic_fixes(Origin(43.1, 5.9, 0.0), 1.0, UTC0_S), strict=False)
+    gps = folder / "gps.nmea"
+    gps.write_bytes(b"".join(emu.encode(f) for _, f in fixes))
+    ap = load_config().links.autopilot
+    mav = mav2.MAVLink(None, srcSystem=ap.target_sysid, srcComponent=1)
+    pwm = [0] * 8
+    pwm[ap.thruster.channel - 1] = command_to_pwm(600.0, ap.thruster)
+    pwm[ap.rudder.channel - 1] = command_to_pwm(0.1, ap.rudder)
+    pwm[ap.stern_plane.channel - 1] = command_to_pwm(0.0, ap.stern_plane)
+    day_s = datetime(DAY.year, DAY.month, DAY.day, tzinfo=UTC).timestamp()
+    tlog = folder / "gcs.tlog"
+    with open(tlog, "wb") as f:
+        for k in range(round(duration_s * 10) + 2):
+            us = round((day_s + UTC0_S - 0.1 + 0.1 * k) * 1e6)
+            f.write(struct.pack(">Q", us) + mav2.MAVLink_servo_output_raw_message(us & 0xFFFFFFFF, 0, *pwm).pack(mav))
+    return mti, gps, tlog
+
+
+def _best(fn: Callable[[], object], repeats: int) -> float:
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def run(opts: Options, say: Say, note: Say) -> int:
+    if not opts.duration_s >= 10.0:
+        raise BenchError(f"duration_s {opts.duration_s!r}: 10 s or more expected")
+    if opts.repeats < 1:
+        raise BenchError(f"repeats {opts.repeats!r}: 1 or more expected")
+    with tempfile.TemporaryDirectory(prefix="bench-import-") as tmp:
+        d = Path(tmp)
+        note(f"writing {opts.duration_s:g} s of recordings")
+        mti, gps, tlog = write_recordings(d, opts.duration_s)
+        cfg = load_config()
+        note("timing")
+        t_import = _best(lambda: import_run(mti, gps, d / "run", autopilot_path=tlog), opts.repeats)
+        res = import_run(mti, gps, d / "run", autopilot_path=tlog)
+        t_ref = _best(lambda: read_tlog(res.log_path, steps=True), opts.repeats)
+        parts = {
+            "read the MTi capture": _best(lambda: read_mti_capture(mti, rate_hz=cfg.sensors.ahrs.rate_hz),
+                                          opts.repeats),
+            "read the NMEA log": _best(lambda: read_nmea_log(gps), opts.repeats),
+            "read the autopilot tlog": _best(lambda: read_autopilot_log(tlog, cfg.links.autopilot), opts.repeats),
+        }
+        say(f"import of {opts.duration_s:g} s ({res.samples} MTi samples, {res.fixes} fixes, "
+            f"{mti.stat().st_size / 1e6:.1f} MB of Xbus): {t_import:.2f} s; reading its run.tlog "
+            f"(the reference): {t_ref:.2f} s; ratio {t_import / t_ref:.2f}")
+        for name, t in parts.items():
+            say(f"  {name}: {t:.2f} s ({t / t_ref:.2f} of the reference)")
+        rest = t_import - sum(parts.values())
+        say(f"  align and write run.tlog (the rest): {rest:.2f} s ({rest / t_ref:.2f} of the reference)")
+    return 0
