@@ -60,6 +60,7 @@ from drivers.vocab.geo import Origin
 from drivers.vocab.messages import GpsFix, ImuSample
 from drivers.xbus import (
     FLOAT_COMPONENTS,
+    IMU_XDIS,
     INTEGER_FORMATS,
     MID,
     PRECISION_BYTES,
@@ -73,7 +74,11 @@ from drivers.xbus import (
     decode_output_configuration,
     decode_product_code,
     encode_frame,
+    encode_imu_sample,
+    encode_output_configuration,
+    quat_from_euler_zyx,
 )
+from tools.trials.readers import TrialInputError, read_autopilot_log, read_mti_capture, read_nmea_log
 
 # isort: split
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -1301,6 +1306,113 @@ def gen_replay(rng: random.Random) -> bytes:
 
 
 # --------------------------------------------------------------------------------------------------
+# Sea-trial readers (tools.trials): a file in, its records or TrialInputError naming the file and where
+# --------------------------------------------------------------------------------------------------
+
+
+def _trial_outcome(read: Callable[[Path], Any], data: bytes, name: str) -> Outcome:
+    path = _scratch(name)
+    path.write_bytes(data)
+    try:
+        got = read(path)
+    except TrialInputError as e:
+        if not str(e).startswith(str(path)):
+            raise ContractError(f"a refusal that does not name the file first: {e}") from None
+        return _refused(e)
+    skipped = sorted(k.split(":")[0] + ":" + re.sub(r"\d+", "#", k.split(":", 1)[1]) for k in got.skipped)
+    return Outcome("counted" if skipped else "ok", " ".join(skipped))
+
+
+def run_trial_mti(data: bytes) -> Outcome:
+    """A raw Xbus capture through ``read_mti_capture`` (samples, counted rejects, or TrialInputError)."""
+    return _trial_outcome(lambda p: read_mti_capture(p, rate_hz=100.0), data, "trial-mti.bin")
+
+
+def run_trial_nmea(data: bytes) -> Outcome:
+    """An NMEA log (a receive-time column or not) through ``read_nmea_log``."""
+    return _trial_outcome(read_nmea_log, data, "trial-gps.nmea")
+
+
+def run_trial_autopilot(data: bytes) -> Outcome:
+    """An autopilot log through ``read_autopilot_log``: told apart by its content (a DataFlash .bin through
+    DFReader, a CSV of commands, a tlog), each refused or counted in its own terms."""
+    return _trial_outcome(lambda p: read_autopilot_log(p, load_config().links.autopilot), data, "trial-ap.log")
+
+
+@cache
+def trial_mti_seeds() -> list[bytes]:
+    """The real MTi-300 packets as one capture, and an emulator's stretch with UtcTime and its configuration."""
+    head = encode_frame(MID.SET_OUTPUT_CONFIGURATION_ACK, encode_output_configuration([(x, 100) for x in IMU_XDIS]))
+    utc = struct.pack(">HBIHBBBBBB", 0x1010, 12, 500_000_000, 2024, 6, 1, 10, 0, 0, 0x07)
+    frames = []
+    for k in range(12):
+        yaw = 0.05 * k
+        s = ImuSample(t_s=k / 100.0, quat_wxyz=quat_from_euler_zyx(0.0, 0.0, yaw), roll_rad=0.0, pitch_rad=0.0,
+                      heading_rad=yaw, gyro_frd_radps=(0.0, 0.0, 0.05), accel_frd_mps2=(0.0, 0.0, -9.81),
+                      packet_counter=k)
+        frames.append(encode_frame(MID.MT_DATA2, encode_imu_sample(s)[4:-1] + utc))
+    return [b"".join(xbus_seeds()[:6]), head + b"".join(frames)]
+
+
+@cache
+def trial_nmea_seeds() -> list[bytes]:
+    """gpsd capture stretches, plain and with a receive-time column (Unix seconds, ISO 8601)."""
+    base = nmea_seeds()[:4]
+    stamped = [b"".join(b"1717236000.125 " + ln for ln in base[0].splitlines(keepends=True)),
+               b"".join(b"2024-06-01T10:00:00.5Z," + ln for ln in base[1].splitlines(keepends=True))]
+    return [*base, *stamped]
+
+
+@cache
+def trial_autopilot_seeds() -> list[bytes]:
+    """A CSV of commands, a DataFlash log (FMT, GPS time, RCOU, ATT) and a tlog of SERVO_OUTPUT_RAW."""
+    csv_text = (b"# commands\nutc,rpm,rudder_deg,stern_plane_rad,thruster_on\n"
+                b"2024-06-01T10:00:00Z,600,5,0,1\n2024-06-01T10:00:01.5Z,300,-5,0.02,1\n"
+                b"2024-06-01T10:00:03Z,0,0,0,0\n")
+
+    def fmt(type_id: int, name: str, form: str, cols: str, length: int) -> bytes:
+        return b"\xa3\x95\x80" + struct.pack("<BB4s16s64s", type_id, length, name.encode(), form.encode(),
+                                              cols.encode())
+
+    df = bytearray(fmt(0x80, "FMT", "BBnNZ", "Type,Length,Name,Format,Columns", 89))
+    df += fmt(130, "GPS", "QBIH", "TimeUS,Status,GMS,GWk", 18)
+    df += fmt(131, "RCOU", "Q" + "H" * 14, "TimeUS," + ",".join(f"C{k}" for k in range(1, 15)), 39)
+    df += fmt(132, "ATT", "Qffffff", "TimeUS,DesRoll,Roll,DesPitch,Pitch,DesYaw,Yaw", 35)
+    for k in range(6):
+        us = 5_000_000 + 100_000 * k
+        df += b"\xa3\x95" + struct.pack("<BQBIH", 130, us, 3, 468_018_000 + 100 * k, 2316)
+        df += b"\xa3\x95" + struct.pack("<BQ14H", 131, us, 1600, 1500, 1550, *([1500] * 11))
+        df += b"\xa3\x95" + struct.pack("<BQ6f", 132, us, 0, 0, 0, 0, 0, 10.0 * k)
+    ap = load_config().links.autopilot
+    mav = mavlink.MAVLink(None, srcSystem=ap.target_sysid, srcComponent=1)
+    tlog = b"".join(struct.pack(">Q", 1_717_236_000_000_000 + 100_000 * k)
+                    + mavlink.MAVLink_servo_output_raw_message(k, 0, *([1500 + 10 * k] * 8)).pack(mav)
+                    for k in range(6))
+    return [csv_text, bytes(df), tlog]
+
+
+def gen_trial_mti(rng: random.Random) -> bytes:
+    """A seed capture mutated; checksums put right half the time so the payloads reach the decoder."""
+    data = mutate(rng, rng.choice(trial_mti_seeds()), trial_mti_seeds())
+    return fix_xbus_checksums(data) if rng.random() < 0.5 else data
+
+
+def gen_trial_nmea(rng: random.Random) -> bytes:
+    """A seed log with fields or bytes mutated (checksums put right half the time), lines cut or repeated."""
+    data = rng.choice(trial_nmea_seeds())
+    data = mutate_nmea_fields(rng, data) if rng.random() < 0.5 else mutate(rng, data, trial_nmea_seeds())
+    return fix_nmea_checksums(data) if rng.random() < 0.5 else data
+
+
+def gen_trial_autopilot(rng: random.Random) -> bytes:
+    """A seed (CSV, DataFlash, tlog) with tokens or bytes mutated, records spliced or cut."""
+    data = rng.choice(trial_autopilot_seeds())
+    if data[:1] not in (b"\xa3", b"\x00") and rng.random() < 0.6:
+        return bytes(mutate_token(rng, data, rng.randrange(len(data))))
+    return mutate(rng, data, trial_autopilot_seeds())
+
+
+# --------------------------------------------------------------------------------------------------
 # The table of surfaces
 # --------------------------------------------------------------------------------------------------
 
@@ -1333,5 +1445,8 @@ SURFACES: tuple[Surface, ...] = (
     Surface("params", run_params, gen_params, param_seeds, 110_000, "toml"),
     Surface("tlog", run_tlog, gen_tlog, tlog_seeds, 12_000, "tlog"),
     Surface("replay", run_replay, gen_replay, tlog_seeds, 4_000, "tlog"),
+    Surface("trial-mti", run_trial_mti, gen_trial_mti, trial_mti_seeds, 6_000, "bin"),
+    Surface("trial-nmea", run_trial_nmea, gen_trial_nmea, trial_nmea_seeds, 8_000, "nmea"),
+    Surface("trial-autopilot", run_trial_autopilot, gen_trial_autopilot, trial_autopilot_seeds, 6_000, "log"),
 )
 BY_NAME = {s.name: s for s in SURFACES}

@@ -283,7 +283,9 @@ def read_autopilot_tlog(path: str | Path, pwm: AutopilotLinkConfig) -> Autopilot
                               "looks like text or an Xbus capture")
     out = AutopilotLog(path=p, commands=[])
     from_status: list[ActuatorCommand] = []
-    conn = mavutil.mavlink_connection(str(p), dialect="ardupilotmega")
+    # the tlog reader itself: mavlink_connection would pick a reader by the file's name (.bin, .log)
+    mavutil.set_dialect("ardupilotmega")
+    conn = mavutil.mavlogfile(str(p))
     seen: Counter[str] = Counter()
     day0: float | None = None
     wanted = ("SERVO_OUTPUT_RAW", "ATTITUDE", "ACTUATOR_OUTPUT_STATUS")
@@ -453,21 +455,39 @@ def read_autopilot_dataflash(path: str | Path, pwm: AutopilotLinkConfig) -> Auto
     no_gps_time = 0
     try:
         with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
-            while (m := dfr.recv_match(type=["RCOU", "ATT"])) is not None:
+            while True:
+                try:
+                    m = dfr.recv_match(type=["RCOU", "ATT"])
+                except Exception:  # DFReader raises what a damaged record makes its unpacking meet
+                    out.skipped["autopilot: DataFlash log unreadable from here on"] += 1
+                    out.rejects.append(("DataFlash record unreadable (byte offset)", int(dfr.offset)))
+                    break
+                if m is None:
+                    break
                 mtype = m.get_type()
                 seen[mtype] += 1
-                ts = float(m._timestamp)
-                if ts < _UNIX_1990_S:
+                try:
+                    ts = float(m._timestamp)
+                    if mtype == "ATT":
+                        yaw = math.radians(float(m.Yaw))
+                    else:
+                        values = {n: int(getattr(m, f"C{n}", 0) or 0) for n in
+                                  (pwm.thruster.channel, pwm.rudder.channel, pwm.stern_plane.channel)}
+                except (AttributeError, TypeError, ValueError, OverflowError):
+                    out.skipped[f"autopilot: {mtype} without its fields (Yaw, Cn) as numbers"] += 1
+                    continue
+                if not math.isfinite(ts) or ts < _UNIX_1990_S:
                     no_gps_time += 1
                     continue
                 if day0 is None:
                     day0 = math.floor(ts / _DAY_S) * _DAY_S
                 t = ts - day0
                 if mtype == "ATT":
-                    out.yaw_t_s.append(t)
-                    out.yaw_rad.append(math.radians(float(m.Yaw)))
+                    if math.isfinite(yaw):
+                        out.yaw_t_s.append(t)
+                        out.yaw_rad.append(yaw)
                     continue
-                c = _command(t, lambda n, m=m: int(getattr(m, f"C{n}", 0) or 0), pwm)
+                c = _command(t, lambda n, v=values: v[n], pwm)
                 if c is None:
                     out.skipped["autopilot: RCOU without the mapped channels"] += 1
                 else:
