@@ -5,15 +5,21 @@ The timeline is the MTi's, as onboard: SampleTimeFine unwrapped by the driver's 
 autopilot's outputs are on UTC; each goes on the MTi's timeline by ``offset_s``, the UTC (seconds of the day)
 at which the MTi's clock read zero: ``t_s = utc_s - offset_s``, the GPS's less its configured latency as the
 driver places a fix. When the MTi sends UtcTime, the offset is the median of (UtcTime - t_s) over its samples;
-otherwise the caller gives it.
+otherwise the caller gives it, or asks for it to be estimated (``offset_s="auto"``): the MTi's heading
+turns are matched with the autopilot's logged yaw (its ATTITUDE, when the tlog holds at least
+``MIN_YAW_RECORDS``) or else with the GPS course over ground at speed (``tools.trials.offset``). The GPS
+course's estimate gives ``offset_s`` less the GPS latency, so the fixes land where their course matches.
 
 The run folder, as the app's recorder writes it (``drivers.tlog``): ``run.tlog`` with, per MTi sample, the
 fixes placed up to it, the sample, and the autopilot's command in force (the last servo output before it);
 ``config.json`` (the config given, or the default); ``summary.json``: the sources, the counts, the offset and
 how it was found, and what was skipped, by reason. The mission origin is the first valid fix.
 
-Without an autopilot log there are no commands: the replay gives the logged command to the tick, so the
-model-aided strategies (and, in this version, the replay as a whole) refuse such a run; ``summary.json`` says so.
+Without an autopilot log the commands are unknown: each sample is logged with a command of NaN rpm and
+angles (``UNKNOWN_COMMAND``), so the replay runs. The INS (``ins``) does not use the command; the
+model-aided strategies (``MODEL_AIDED``) reject every unknown command, flag each estimate REJECTED_INPUT
+and keep their GPS aiding only, so their estimates are not the paper's; ``summary.json`` and the printout
+say so.
 """
 
 from __future__ import annotations
@@ -27,24 +33,34 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from app.config import Config, ConfigError, load_config
 from app.replay import CONFIG_FILE
 from drivers.tlog import TlogWriter
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample
+from tools.trials.offset import OffsetEstimate, estimate_shift
 from tools.trials.readers import (
     AutopilotLog,
     MtiCapture,
     NmeaLog,
     TrialInputError,
-    read_autopilot_tlog,
+    read_autopilot_log,
     read_mti_capture,
     read_nmea_log,
 )
 
 LOG_FILE = "run.tlog"
 SUMMARY_FILE = "summary.json"
-MODEL_AIDED = ("mains", "vdnm-open-loop")  # the strategies that need the commands (the vehicle model's inputs)
+MODEL_AIDED = ("mains", "baseline", "vdnm-open-loop")  # the strategies whose vehicle model needs the commands
+COMMAND_FREE = ("ins",)  # the strategies that run on the samples alone
+STRATEGY_ORDER = ("baseline", "ins", "mains")  # what to replay on a run with commands
+AUTO = "auto"
+UNKNOWN_COMMAND = ActuatorCommand(t_s=math.nan, thruster_rpm=math.nan, rudder_rad=math.nan,
+                                  stern_plane_rad=math.nan, thruster_on=False)  # no autopilot log
+MIN_YAW_RECORDS = 100  # ATTITUDE records for the autopilot's yaw to be the offset's reference
+MIN_COURSE_SPEED_MPS = 0.5  # a GPS course below this speed is noise, not the vehicle's heading
 
 
 @dataclass
@@ -55,7 +71,8 @@ class ImportResult:
     fixes: int
     commands: int
     offset_s: float
-    alignment: str  # "utc" (the MTi's UtcTime) or "offset" (given)
+    alignment: str  # "utc" (the MTi's UtcTime), "offset" (given) or "auto" (estimated)
+    estimate: OffsetEstimate | None = None  # how the offset was estimated (alignment "auto")
     skipped: Counter[str] = field(default_factory=Counter)
     notes: list[str] = field(default_factory=list)
     summary: dict[str, Any] = field(default_factory=dict)
@@ -74,16 +91,44 @@ def utc_offset_s(mti: MtiCapture) -> float | None:
     return statistics.median(d) if d else None
 
 
+def estimate_offset(mti: MtiCapture, nmea: NmeaLog, ap: AutopilotLog | None, *,
+                    gps_latency_s: float = 0.0) -> tuple[float, OffsetEstimate]:
+    """The offset (the UTC of day at the MTi's clock zero) from the heading turns (module docstring), and
+    the estimate it came from."""
+    t = np.array([s.t_s for s in mti.samples])
+    psi = np.array([s.heading_rad for s in mti.samples])
+    if ap is not None and len(ap.yaw_t_s) >= MIN_YAW_RECORDS:
+        yaw = "ATT" if ap.source == "RCOU" else "ATTITUDE"  # a DataFlash log's, a tlog's
+        est = estimate_shift(t, psi, np.array(ap.yaw_t_s), np.array(ap.yaw_rad),
+                             source=f"{ap.path} ({yaw} yaw) against {mti.path}")
+        return est.shift_s, est
+    fx = nmea.fixes
+    course = np.radians([f.course_deg for f in fx])
+    ok = np.array([f.valid and f.speed_mps >= MIN_COURSE_SPEED_MPS for f in fx])
+    est = estimate_shift(t, psi, np.array([f.t_s for f in fx]), course, ref_ok=ok,
+                         source=f"{nmea.path} (GPS course) against {mti.path}")
+    return est.shift_s - gps_latency_s, est
+
+
+def _with_origin(cfg: Config, origin: Origin) -> Config:
+    """The config with the mission origin at ``origin``: the run's NED plane (the replay takes it from the
+    config when the log holds no GPS_GLOBAL_ORIGIN, as a log of samples only does)."""
+    gps = cfg.sensors.gps.model_copy(update={"origin_lat_deg": origin.lat_deg, "origin_lon_deg": origin.lon_deg})
+    return cfg.model_copy(update={"sensors": cfg.sensors.model_copy(update={"gps": gps})})
+
+
 def _on_timeline(fixes: list[GpsFix], offset_s: float, latency_s: float) -> list[GpsFix]:
     return [replace(f, t_s=f.t_s - offset_s - latency_s) for f in fixes]
 
 
 def import_run(mti_path: str | Path, gps_path: str | Path, out_dir: str | Path, *,
-               autopilot_path: str | Path | None = None, offset_s: float | None = None,
-               config: str | Path | None = None,
+               autopilot_path: str | Path | None = None, offset_s: float | str | None = None,
+               config: str | Path | None = None, pwm_map: str | Path | None = None,
                progress: Callable[[str], None] | None = None) -> ImportResult:
     """Read the recordings, align them, write the run folder (module docstring). ``offset_s``: the UTC of day
-    (s) at the MTi's clock zero, needed when the MTi capture holds no UtcTime (and then taken over it)."""
+    (s) at the MTi's clock zero, needed when the MTi capture holds no UtcTime (and then taken over it), or
+    ``"auto"``: estimated from the heading turns. ``pwm_map``: a vehicle file whose ``links.autopilot`` PWM
+    maps turn the autopilot's PWM into commands (default: ``config``'s)."""
     say = progress or (lambda _m: None)
     cfg = _config(config)
     say(f"reading the MTi capture {mti_path}")
@@ -93,10 +138,16 @@ def import_run(mti_path: str | Path, gps_path: str | Path, out_dir: str | Path, 
     ap: AutopilotLog | None = None
     if autopilot_path is not None:
         say(f"reading the autopilot log {autopilot_path}")
-        ap = read_autopilot_tlog(autopilot_path, cfg.links.autopilot)
-    if offset_s is not None:
-        if not math.isfinite(offset_s):
-            raise TrialInputError(f"offset_s {offset_s!r}: a finite number of seconds is expected")
+        pwm = cfg.links.autopilot if pwm_map is None else _config(pwm_map).links.autopilot
+        ap = read_autopilot_log(autopilot_path, pwm)
+    estimate: OffsetEstimate | None = None
+    if offset_s == AUTO:
+        say("estimating the clock offset from the heading turns")
+        off, estimate = estimate_offset(mti, nmea, ap, gps_latency_s=cfg.links.gps.latency_s)
+        alignment = "auto"
+    elif offset_s is not None:
+        if isinstance(offset_s, str) or not math.isfinite(offset_s):
+            raise TrialInputError(f"offset_s {offset_s!r}: a finite number of seconds or {AUTO!r} is expected")
         off, alignment = float(offset_s), "offset"
     else:
         got = utc_offset_s(mti)
@@ -104,11 +155,13 @@ def import_run(mti_path: str | Path, gps_path: str | Path, out_dir: str | Path, 
             raise TrialInputError(f"{mti.path}: the MTi capture holds no UtcTime, so its clock cannot be put on UTC: "
                                   "give offset_s, the UTC of day (s) at which the MTi's SampleTimeFine read zero")
         off, alignment = got, "utc"
-    return write_run(Path(out_dir), cfg, mti, nmea, ap, off, alignment, config_source=str(config or "default"))
+    return write_run(Path(out_dir), cfg, mti, nmea, ap, off, alignment, config_source=str(config or "default"),
+                     estimate=estimate, pwm_source=str(pwm_map or config or "default"))
 
 
 def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: AutopilotLog | None, offset_s: float,
-              alignment: str, *, config_source: str = "") -> ImportResult:
+              alignment: str, *, config_source: str = "", estimate: OffsetEstimate | None = None,
+              pwm_source: str = "") -> ImportResult:
     """The run folder from streams already read (``import_run``)."""
     skipped: Counter[str] = Counter()
     skipped.update(mti.skipped)
@@ -131,9 +184,10 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
             raise TrialInputError(f"{ap.path}: the autopilot's outputs start after the MTi's last sample with "
                                   f"offset_s = {offset_s:.3f}: the streams do not overlap")
     else:
-        notes.append("no autopilot log: no actuator commands, so the model-aided strategies ("
-                     + ", ".join(MODEL_AIDED) + ") cannot run on this run, and this version's replay refuses a run "
-                     "without commands")
+        notes.append("no autopilot log: the commands are unknown (logged as NaN); replay the INS ("
+                     + ", ".join(COMMAND_FREE) + "): the model-aided strategies (" + ", ".join(MODEL_AIDED)
+                     + ") reject every unknown command and keep their GPS aiding only (each estimate flagged "
+                     "REJECTED_INPUT)")
     t0, t1 = samples[0].t_s, samples[-1].t_s
     n_before = sum(f.t_s < t0 for f in fixes)
     n_after = sum(f.t_s > t1 for f in fixes)
@@ -149,6 +203,7 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
     if not valid:
         raise TrialInputError(f"{nmea.path}: no valid fix (quality > 0 with a position) within the MTi's samples")
     origin = Origin(valid[0].lat_deg, valid[0].lon_deg, valid[0].alt_m if math.isfinite(valid[0].alt_m) else 0.0)
+    cfg = _with_origin(cfg, origin)
     out.mkdir(parents=True, exist_ok=True)
     log = out / LOG_FILE
     ci, gi, n_cmd = 0, 0, 0
@@ -166,19 +221,33 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
                 w.write_command(ActuatorCommand(t_s=t, thruster_rpm=c.thruster_rpm, rudder_rad=c.rudder_rad,
                                                 stern_plane_rad=c.stern_plane_rad, thruster_on=c.thruster_on))
                 n_cmd += 1
+            else:
+                w.write_command(replace(UNKNOWN_COMMAND, t_s=t))
     (out / CONFIG_FILE).write_text(cfg.model_dump_json(indent=2) + "\n")
     summary = {
         "sources": {"mti": str(mti.path), "gps": str(nmea.path), "autopilot": str(ap.path) if ap else None,
                     "config": config_source},
+        "autopilot": None if ap is None else {
+            "commands_from": ap.source, "pwm_maps": None if ap.source == "CSV" else pwm_source,
+            "attitude_records": len(ap.yaw_t_s), "rejects": [[k, n] for k, n in ap.rejects]},
+        "gps": {"receive_time_lines": nmea.receive_time_lines},
         "mti": {"rate_hz": mti.rate_hz, "rate_from": mti.rate_source,
                 "output_config": [[f"0x{x:04X}", r] for x, r in mti.output_config], "utc_date": mti.utc_date,
                 "rejects": [[k, o] for k, o in mti.rejects]},
-        "time": {"alignment": alignment, "offset_s": offset_s, "t_first_s": t0, "t_last_s": t1},
+        "time": {"alignment": alignment, "offset_s": offset_s, "t_first_s": t0, "t_last_s": t1,
+                 "utc_offset_s": utc_offset_s(mti),
+                 "estimate": None if estimate is None else {
+                     "source": estimate.source, "shift_s": estimate.shift_s, "std_error_s": estimate.std_error_s,
+                     "correlation": estimate.correlation, "runner_up": estimate.runner_up,
+                     "intervals": estimate.intervals, "searched_s": list(estimate.searched_s)}},
         "origin": {"lat_deg": origin.lat_deg, "lon_deg": origin.lon_deg, "alt_m": origin.alt_m},
-        "written": {"samples": len(samples), "fixes": len(fixes), "commands": n_cmd},
+        "written": {"samples": len(samples), "fixes": len(fixes), "commands": n_cmd,
+                    "commands_unknown": 0 if commands else len(samples)},
+        "strategies": list(STRATEGY_ORDER) if commands else list(COMMAND_FREE),
         "skipped": dict(sorted(skipped.items())),
         "notes": notes,
     }
     (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
     return ImportResult(out_dir=out, log_path=log, samples=len(samples), fixes=len(fixes), commands=n_cmd,
-                        offset_s=offset_s, alignment=alignment, skipped=skipped, notes=notes, summary=summary)
+                        offset_s=offset_s, alignment=alignment, estimate=estimate, skipped=skipped, notes=notes,
+                        summary=summary)
