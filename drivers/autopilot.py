@@ -37,6 +37,7 @@ from typing import Any, Literal
 
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
+from drivers.mavframe import FramePacker
 from drivers.mavlink_link import MavlinkLink
 from drivers.subscription import Subscription, SubscriptionClosedError
 from drivers.vocab.link_settings import ActuatorPwmConfig, AutopilotLinkConfig
@@ -53,6 +54,8 @@ RC_RELEASE_HIGH = 65534  # channels 9-18
 
 _RX_TYPES = ("HEARTBEAT", "SERVO_OUTPUT_RAW", "SYS_STATUS")  # the receive loop's, into ``on_message``
 _DEPTH_TYPE = "SCALED_PRESSURE"  # decoded as the link parses it (``_on_pressure``)
+# RC_CHANNELS_OVERRIDE packed from its values at the command rate (pymavlink's bytes, without its message object)
+_OVERRIDE = FramePacker(mav2.MAVLink_rc_channels_override_message)
 
 
 def _result_name(result: int) -> str:
@@ -150,6 +153,7 @@ class Autopilot:
         self._last_heartbeat_s: float | None = None
         self._lost_at_s: float | None = None
         self._armed_changed = asyncio.Event()
+        self._command_set = asyncio.Event()  # set_command: the stream has something to send
         self._group: asyncio.TaskGroup | None = None  # start()'s, until stop()
         self._runner: asyncio.Task[None] | None = None
         self._feedback_subs: list[Subscription[ActuatorFeedback]] = []
@@ -238,6 +242,7 @@ class Autopilot:
         self._command = cmd
         self._command_wall_s = self.clock()
         self._stale_reported = False
+        self._command_set.set()
 
     def clear_command(self) -> None:
         """Stop streaming: the autopilot's override timeout then puts its outputs at trim."""
@@ -254,8 +259,7 @@ class Autopilot:
         return actuator_pwms(cmd, self.cfg)
 
     def _send_override(self, vals: list[int]) -> None:
-        self.link.send(mav2.MAVLink_rc_channels_override_message(self.cfg.target_sysid, self.cfg.target_compid,
-                                                                 *vals))
+        self.link.send_packed(_OVERRIDE, self.cfg.target_sysid, self.cfg.target_compid, *vals)
 
     def _send_command_once(self, cmd: ActuatorCommand) -> None:
         pwms = actuator_pwms(cmd, self.cfg)
@@ -273,7 +277,17 @@ class Autopilot:
         next_t = loop.time()
         while True:
             cmd = self._command
-            if cmd is not None and self.link.transport_up:
+            if cmd is None:
+                # nothing to stream (the app paces its commands by the samples): sleep until set_command, then
+                # go on from the tick of the stream's grid that follows, as if the loop had ticked all along
+                self._command_set.clear()
+                await self._command_set.wait()
+                now = loop.time()
+                if next_t < now:
+                    next_t += math.ceil((now - next_t) / period) * period
+                await asyncio.sleep(next_t - now)
+                continue
+            if self.link.transport_up:
                 age = self.clock() - self._command_wall_s
                 if age <= self.cfg.command_stale_s:
                     self._send_command_once(cmd)

@@ -39,6 +39,7 @@ from types import TracebackType
 from typing import Any
 
 import drivers  # noqa: F401  (sets MAVLINK20 before pymavlink's mavutil is imported)
+from drivers.mavframe import FramePacker
 from drivers.mavlink_signing import MavlinkSigning, frame_fields
 from drivers.subscription import Subscription, SubscriptionClosedError
 from drivers.uri import Uri, UriKind, parse_uri
@@ -411,7 +412,27 @@ class MavlinkLink:
         if self.signing is not None:
             # pymavlink signs with mav.signing.timestamp: the vehicle's one sequence, never behind the clock
             mav.signing.timestamp = self.signing.next_timestamp()
-        buf = bytes(msg.pack(mav))
+        return self._write(conn, kind, bytes(msg.pack(mav)))
+
+    def send_packed(self, packer: FramePacker, *args: Any) -> bool:
+        """``send(packer.msg_class(*args))`` without pymavlink's message object: the frame packed straight from
+        the values (``drivers.mavframe``, pymavlink's bytes), for what goes out at the command rate. A signing
+        link sends through pymavlink, which signs."""
+        if self.signing is not None:
+            return self.send(packer.msg_class(*args))
+        conn = self._conn
+        if conn is None:
+            self.stats.send_failures += 1
+            return False
+        kind = self.uri.kind
+        if kind is UriKind.UDPIN and not conn.clients:
+            self.stats.send_failures += 1
+            return False
+        mav = conn.mav
+        return self._write(conn, kind, packer.pack(mav.seq, mav.srcSystem, mav.srcComponent, *args))
+
+    def _write(self, conn: Any, kind: UriKind, buf: bytes) -> bool:
+        mav = conn.mav
         mav.seq = (mav.seq + 1) % 256
         mav.total_packets_sent += 1
         if kind in (UriKind.UDPIN, UriKind.UDPOUT):

@@ -1,6 +1,13 @@
-"""The async Xsens MTi device: opens the serial port (pyserial-asyncio-fast), configures the unit over
-Xbus, then yields ``ImuSample`` in NED/FRD on the navigation timeline, reopening the port when it
-disappears and comes back.
+"""The async Xsens MTi device: opens the serial port, configures the unit over Xbus, then yields ``ImuSample``
+in NED/FRD on the navigation timeline (one at a time, ``samples()``, or each read's together, ``batches()``),
+reopening the port when it disappears and comes back.
+
+The port is a non-blocking fd (pyserial sets the line up) read by the event loop's reader callback
+(``loop.add_reader``): one read takes all the port holds, its frames are decoded there and the MTData2 of the
+layout configured go through ``drivers.xbus.ImuFrameDecoder`` (one struct call each). While measuring, the
+samples reach the consumer in that callback (``run(on_batch)``), or through a queue (``batches()``,
+``samples()``). pyserial-asyncio-fast's transport and stream reader cost more CPU per frame than the bare fd
+(``hrc-auv bench xbus``, the transport rows), and its per-read timeout context (``asyncio.timeout``) more again.
 
 Configuration, each step acknowledged or retried (``links.mti``: ``ack_timeout_s`` per try, ``retries``
 tries): GoToConfig -> ReqDID -> ReqProductCode -> ReqFWRev -> SetOutputConfiguration (the packets of
@@ -11,7 +18,7 @@ while measuring, the device rebooted and is configured again.
 
 Time: ``t_s`` is SampleTimeFine unwrapped (``drivers.xbus.SampleTimeUnwrapper``), kept across
 reconnects, so a cable pull does not move the timeline. ENU -> NED/FRD happens here, once, in
-``drivers.xbus.imu_sample_from_mtdata2``.
+``drivers.xbus`` (``ImuFrameDecoder``, the generic ``imu_sample_from_mtdata2`` for any other layout).
 
 Connection: the URI is ``serial:/dev/ttyX:BAUD`` (``drivers.uri``). After opening, the input buffer is
 flushed (bytes queued before we listened are stale). A read that fails (EIO from an unplugged adapter or a
@@ -35,13 +42,14 @@ import asyncio
 import contextlib
 import logging
 import math
+import os
 import time
 from collections import deque
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 
-import serial_asyncio_fast
+import serial
 
 from drivers.device_events import LATE_BYTES_WAIT_S, DeviceEvent, LinkCounters
 from drivers.uri import Uri, UriError, parse_uri
@@ -51,7 +59,7 @@ from drivers.xbus import (
     IMU_XDIS,
     MID,
     SAMPLE_TIME_FINE_HZ,
-    MtData2Packet,
+    ImuFrameDecoder,
     SampleTimeUnwrapper,
     XbusCounters,
     XbusError,
@@ -60,18 +68,16 @@ from drivers.xbus import (
     decode_device_id,
     decode_error,
     decode_firmware_rev,
-    decode_mtdata2,
     decode_output_configuration,
     decode_product_code,
     encode_frame,
     encode_output_configuration,
-    imu_sample_from_mtdata2,
     mid_name,
 )
 
 log = logging.getLogger(__name__)
 
-READ_CHUNK_BYTES = 4096
+READ_BYTES = 65536  # one read takes everything a port's buffer holds
 CLOSE_TIMEOUT_S = 1.0
 
 
@@ -117,60 +123,174 @@ class _LinkLostError(Exception):
 
 
 class _Link:
-    """One open port: the stream pair, the shared decoder, frames decoded but not yet consumed."""
+    """One open port: its non-blocking fd read by the event loop's reader callback, everything available in one
+    read, decoded there. While measuring, the leading MTData2 frames of a read go to ``sink`` in the callback
+    itself (the samples reach their consumer without a task switch); the rest, and every frame while
+    configuring, queue in ``frames`` for the driver's task, which waits on a future the callback or a timer
+    resolves (woken by a sink-mode read only when it left work or a partial frame).
 
-    def __init__(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, decoder: XbusStreamDecoder,
+    The timer is armed lazily: a wait that ends before the armed deadline keeps it (the stale deadline moves
+    forward with every sample, and re-arming it per sample would cost a heap operation each time), and a timer
+    that fires before the waiter's own deadline only re-arms it."""
+
+    def __init__(self, ser: serial.Serial, loop: asyncio.AbstractEventLoop, decoder: XbusStreamDecoder,
                  stats: MtiStats, partial_frame_timeout_s: float) -> None:
-        self.reader = reader
-        self.writer = writer
+        self.ser = ser
+        self.fd: int = ser.fileno()
+        self.loop = loop
         self.decoder = decoder
         self.stats = stats
         self.partial_frame_timeout_s = partial_frame_timeout_s
         self.frames: deque[XbusFrame] = deque()
+        # takes the frames of a read while the task has none queued; returns how many it took (from the first)
+        self.sink: Callable[[list[XbusFrame]], int] | None = None
+        self.failure: str | None = None  # why the port failed or ended; set once
+        self._partial_wait = False  # the task waits for the rest of a partial frame: any bytes wake it
+        self._waiter: asyncio.Future[float | None] | None = None
+        self._timer: asyncio.TimerHandle | None = None
+        self._timer_at = math.inf
+        self._out = bytearray()
+        self._writing = False
+        loop.add_reader(self.fd, self._on_readable)
+
+    # -- the port -----------------------------------------------------------------------------------
+
+    def _take(self, readable: bool = False) -> bool:
+        """Read and decode what the port holds now; False when it held nothing (or failed). The line is set up
+        with VMIN = VTIME = 0, so an empty port reads as b"": the end of the port only when the loop said
+        it was ``readable`` (a device gone, as pyserial judges it)."""
+        try:
+            data = os.read(self.fd, READ_BYTES)
+        except (BlockingIOError, InterruptedError):
+            return False
+        except OSError as e:  # EIO: an unplugged adapter, a pty whose master closed
+            self._fail(str(e) or type(e).__name__)
+            return False
+        if not data:
+            if readable:
+                self._fail("end of file")
+            return False
+        self.stats.bytes_received += len(data)
+        new = self.decoder.feed(data)
+        if new:
+            sink = self.sink
+            if sink is not None and not self.frames:
+                taken = sink(new)
+                if taken < len(new):
+                    self.frames.extend(new[taken:])
+            else:
+                self.frames.extend(new)
+        return True
+
+    def _on_readable(self) -> None:
+        if self._take(readable=True) and (self.sink is None or self.frames or self._partial_wait
+                                          or self.decoder.buffered_bytes):
+            self._wake(None)
+
+    def _fail(self, why: str) -> None:
+        if self.failure is None:
+            self.failure = why
+            self._detach()
+        self._wake(None)
+
+    def _detach(self) -> None:
+        with contextlib.suppress(Exception):
+            self.loop.remove_reader(self.fd)
+        if self._writing:
+            with contextlib.suppress(Exception):
+                self.loop.remove_writer(self.fd)
+            self._writing = False
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer, self._timer_at = None, math.inf
 
     def send(self, mid: int, data: bytes = b"") -> None:
-        self.writer.write(encode_frame(mid, data))
+        if self.failure is not None:
+            return
+        self._out += encode_frame(mid, data)
+        self._flush()
 
-    async def _read(self, timeout_s: float) -> bytes:
+    def _flush(self) -> None:
         try:
-            async with asyncio.timeout(timeout_s):
-                return await self.reader.read(READ_CHUNK_BYTES)
-        except TimeoutError:  # an OSError too, but no failure of the port
-            raise
-        except OSError as e:  # serial.SerialException is an OSError
-            raise _LinkLostError(str(e) or type(e).__name__) from None
+            n = os.write(self.fd, self._out)
+        except (BlockingIOError, InterruptedError):
+            n = 0
+        except OSError as e:
+            self._fail(str(e) or type(e).__name__)
+            return
+        del self._out[:n]
+        if self._out and not self._writing:
+            self.loop.add_writer(self.fd, self._flush)
+            self._writing = True
+        elif not self._out and self._writing:
+            self.loop.remove_writer(self.fd)
+            self._writing = False
+
+    def shut(self) -> None:
+        """Stop reading now (``MtiDevice.close``): the waiting task wakes and finds the link ended."""
+        self._fail("closed")
+
+    async def close(self) -> None:
+        self._fail("closed")
+        with contextlib.suppress(Exception):
+            self.ser.close()
+
+    # -- waiting ------------------------------------------------------------------------------------
+
+    def _wake(self, value: float | None) -> None:
+        w = self._waiter
+        if w is not None and not w.done():
+            w.set_result(value)
+
+    def _on_timer(self) -> None:
+        at, self._timer, self._timer_at = self._timer_at, None, math.inf
+        self._wake(at)
+
+    async def _wait(self, timeout_s: float) -> bool:
+        """Until bytes come or the port fails (True), or ``timeout_s`` passes (False)."""
+        loop = self.loop
+        when = loop.time() + timeout_s
+        while True:
+            if self._timer_at > when:
+                if self._timer is not None:
+                    self._timer.cancel()
+                self._timer, self._timer_at = loop.call_at(when, self._on_timer), when
+            fut: asyncio.Future[float | None] = loop.create_future()
+            self._waiter = fut
+            try:
+                fired = await fut
+            finally:
+                self._waiter = None
+            if fired is None:
+                return True
+            if fired >= when:
+                return False
 
     async def read_frames(self, timeout_s: float) -> None:
-        """Wait up to ``timeout_s`` for bytes and decode them into ``frames``. Raises TimeoutError, or
+        """Wait up to ``timeout_s`` for bytes (decoded into ``frames``). Raises TimeoutError, or
         _LinkLostError when the port failed or ended."""
-        # a partial frame held: wait only as long as its rest can take (MtiLinkConfig.partial_frame_timeout_s)
-        partial = self.decoder.buffered_bytes > 0 and self.partial_frame_timeout_s < timeout_s
-        try:
-            data = await self._read(self.partial_frame_timeout_s if partial else timeout_s)
-        except TimeoutError:
-            # the timer and the bytes fall due together when this process ran late (a loaded machine, a pause):
-            # the timer can win, though the bytes wait in the port; they are taken before a silence or a
-            # truncated frame is judged, or a stall of ours would pass for the device's
+        if self.failure is None:
+            # a partial frame held: wait only as long as its rest can take (MtiLinkConfig.partial_frame_timeout_s)
+            partial = self.decoder.buffered_bytes > 0 and self.partial_frame_timeout_s < timeout_s
+            self._partial_wait = partial
             try:
-                data = await self._read(LATE_BYTES_WAIT_S)
-            except TimeoutError:
+                # the timer and the bytes fall due together when this process ran late (a loaded machine, a
+                # pause): the timer can win, though the bytes wait in the port; they are taken before a silence
+                # or a truncated frame is judged, or a stall of ours would pass for the device's
+                late = (not await self._wait(self.partial_frame_timeout_s if partial else timeout_s)
+                        and not self._take() and self.failure is None and not await self._wait(LATE_BYTES_WAIT_S))
+            finally:
+                self._partial_wait = False
+            if late:
                 if partial:
                     # its rest is not coming: judge it (truncated) and take the frames hidden in the bytes it
                     # claimed
                     self.stats.partial_frames_flushed += 1
                     self.frames.extend(self.decoder.finish())
                     return
-                raise
-        if not data:
-            raise _LinkLostError("end of file")
-        self.stats.bytes_received += len(data)
-        self.frames.extend(self.decoder.feed(data))
-
-    async def close(self) -> None:
-        self.writer.close()
-        with contextlib.suppress(Exception):
-            async with asyncio.timeout(CLOSE_TIMEOUT_S):
-                await self.writer.wait_closed()
+                raise TimeoutError
+        if self.failure is not None and not self.frames:
+            raise _LinkLostError(self.failure)
 
 
 class MtiDevice:
@@ -194,6 +314,7 @@ class MtiDevice:
         self.xdis = xdis
         self.on_event = on_event
         self.decoder = XbusStreamDecoder()
+        self.frame_decoder = ImuFrameDecoder(xdis)
         # the counter cross-check needs the message period; PacketCounter is in every default configuration
         self.unwrapper = SampleTimeUnwrapper(period_ticks=round(SAMPLE_TIME_FINE_HZ / self.output_rate_hz))
         self.time_scale = time_scale  # sensor seconds per wall second (accelerated SITL), for outage lengths
@@ -205,6 +326,10 @@ class MtiDevice:
         self.measuring = False
         self._closing = False
         self._link: _Link | None = None
+        self._on_batch: Callable[[list[ImuSample]], None] = lambda _b: None  # run()'s consumer
+        self._consumer_error: Exception | None = None
+        self._last_sample_loop_s = -math.inf  # loop time of the last sample (or of the configuration's end)
+        self._loop_time: Callable[[], float] = time.monotonic  # run()'s loop's clock
 
     @property
     def port(self) -> str:
@@ -214,10 +339,10 @@ class MtiDevice:
         return self.samples()
 
     def close(self) -> None:
-        """Stop: the ``samples()`` iterator ends at its next read."""
+        """Stop: the ``samples()`` and ``batches()`` iterators end at once."""
         self._closing = True
         if self._link is not None:
-            self._link.writer.close()
+            self._link.shut()
 
     @property
     def in_outage(self) -> bool:
@@ -292,8 +417,7 @@ class MtiDevice:
 
     def _sample(self, f: XbusFrame) -> ImuSample | None:
         try:
-            packets: list[MtData2Packet] = decode_mtdata2(f.data)
-            s = imu_sample_from_mtdata2(packets, self.unwrapper)
+            s = self.frame_decoder.sample(f.data, self.unwrapper)
         except XbusError as e:
             self.stats.bad_payloads += 1
             if self.stats.bad_payloads <= 10 or self.stats.bad_payloads % 1000 == 0:
@@ -321,8 +445,8 @@ class MtiDevice:
             self.stats.reconnects += 1
             log.debug("MTi %s: configured again (waiting for samples)", self.port)
 
-    def _sample_flowing(self, s: ImuSample) -> None:
-        """A sample arrived: the device is up (the first time) or regained (after a loss)."""
+    def _sample_flowing(self) -> None:
+        """Samples arrived: the device is up (the first time) or regained (after a loss)."""
         now = time.monotonic()
         if self._last_sample_wall is None:
             self.up = True
@@ -350,13 +474,100 @@ class MtiDevice:
             log.debug("MTi %s: %s (%s)", self.port, why, "still lost" if self.in_outage else "never up")
 
     async def samples(self) -> AsyncIterator[ImuSample]:
-        """Connect, configure and yield samples for as long as the device is not closed."""
+        """Connect, configure and yield samples for as long as the device is not closed (``batches()``, one
+        sample at a time)."""
+        async with contextlib.aclosing(self.batches()) as batches:
+            async for batch in batches:
+                for s in batch:
+                    yield s
+                    if self._closing:
+                        return
+
+    async def batches(self) -> AsyncIterator[list[ImuSample]]:
+        """The samples each read of the port brought (in order; a list is never empty), for as long as the
+        device is not closed: ``run()`` in a task of its own, its batches handed over through a queue."""
+        loop = asyncio.get_running_loop()
+        queue: deque[list[ImuSample]] = deque()
+        waiter: list[asyncio.Future[None] | None] = [None]
+
+        def put(batch: list[ImuSample]) -> None:
+            queue.append(batch)
+            w = waiter[0]
+            if w is not None and not w.done():
+                w.set_result(None)
+
+        runner = asyncio.ensure_future(self.run(put))
+        runner.add_done_callback(lambda _t: put([]))  # an empty batch: the end
+        try:
+            while True:
+                while not queue:
+                    waiter[0] = loop.create_future()
+                    try:
+                        await waiter[0]
+                    finally:
+                        waiter[0] = None
+                batch = queue.popleft()
+                if not batch:
+                    break
+                yield batch
+                if self._closing:
+                    break
+            if runner.done():
+                runner.result()  # its failure, raised here
+        finally:
+            if not runner.done():
+                self.close()
+                runner.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await runner
+
+    def _open_port(self) -> serial.Serial:
+        """The port opened non-blocking (pyserial sets the line up: raw, the baud rate), its input flushed."""
+        ser = serial.Serial(self.uri.path, self.uri.baudrate, timeout=0, write_timeout=0)
+        with contextlib.suppress(OSError):
+            ser.reset_input_buffer()  # bytes queued before we listened are stale
+        return ser
+
+    def _deliver(self, batch: list[ImuSample]) -> None:
+        self._last_sample_loop_s = self._loop_time()
+        self._sample_flowing()
+        self._on_batch(batch)
+
+    def _sink(self, frames: list[XbusFrame]) -> int:
+        """The reader callback's: the leading MTData2 frames of a read into samples, to the consumer now; a
+        failure of the consumer ends ``run()`` with it."""
+        batch: list[ImuSample] = []
+        n = 0
+        for f in frames:
+            if f.mid != MID.MT_DATA2:
+                break
+            n += 1
+            s = self._sample(f)
+            if s is not None:
+                batch.append(s)
+        if batch:
+            try:
+                self._deliver(batch)
+            except Exception as e:  # raised by run(), in its task
+                self._consumer_error = e
+                if self._link is not None:
+                    self._link.shut()
+        return n
+
+    async def run(self, on_batch: Callable[[list[ImuSample]], None]) -> None:
+        """Connect, configure and call ``on_batch(samples)`` with the samples of each read of the port (in
+        order; never empty) for as long as the device is not closed; ``on_batch`` runs in the reader's callback
+        (it must not block) and its exception ends ``run()``. The cheapest way in: no task switch per read."""
+        self._on_batch = on_batch
+        self._consumer_error = None
         failures_in_row = 0
         config_failures_in_row = 0
+        loop = asyncio.get_running_loop()
+        self._loop_time = loop.time
+        stale_s = self.cfg.stale_timeout_s
         while not self._closing:
             try:
-                reader, writer = await serial_asyncio_fast.open_serial_connection(
-                    url=self.uri.path, baudrate=self.uri.baudrate)
+                ser = await loop.run_in_executor(None, self._open_port)
             except OSError as e:  # serial.SerialException is an OSError
                 self.stats.open_failures += 1
                 if failures_in_row == 0 and self._last_sample_wall is None:
@@ -367,15 +578,15 @@ class MtiDevice:
                 await asyncio.sleep(self.cfg.reconnect_interval_s)
                 continue
             failures_in_row = 0
-            ser = writer.transport.get_extra_info("serial")
-            if ser is not None:
-                with contextlib.suppress(OSError):
-                    ser.reset_input_buffer()  # bytes queued before we listened are stale
-            link = _Link(reader, writer, self.decoder, self.stats, self.cfg.partial_frame_timeout_s)
+            if self._closing:  # closed while the executor opened it
+                ser.close()
+                break
+            link = _Link(ser, loop, self.decoder, self.stats, self.cfg.partial_frame_timeout_s)
             self._link = link
             try:
                 while not self._closing:
                     try:
+                        link.sink = None  # configuring: every frame to the task
                         await self._configure(link)
                     except MtiConfigError as e:
                         self.stats.config_failures += 1
@@ -390,35 +601,49 @@ class MtiDevice:
                     self._configured()
                     # measure until the device goes silent or reboots (then configure again) or the
                     # link is lost (_LinkLostError)
-                    loop = asyncio.get_running_loop()
-                    deadline = loop.time() + self.cfg.stale_timeout_s
+                    # the stale clock: from the end of the configuration, then from each sample (_deliver)
+                    self._last_sample_loop_s = loop.time()
+                    frames = link.frames
+                    link.sink = self._sink
                     while not self._closing:
-                        f = link.frames.popleft() if link.frames else None
-                        if f is None:
-                            left = deadline - loop.time()
+                        if not frames:
+                            left = self._last_sample_loop_s + stale_s - loop.time()
                             if left <= 0:
                                 self._stale()
                                 break
                             with contextlib.suppress(TimeoutError):
                                 await link.read_frames(left)
-                        elif f.mid == MID.MT_DATA2:
-                            s = self._sample(f)
-                            if s is not None:
-                                deadline = loop.time() + self.cfg.stale_timeout_s
-                                self._sample_flowing(s)
-                                yield s
-                        elif f.mid == MID.WAKE_UP:
+                            continue
+                        # the frames of one read together, up to a frame that changes the device's state
+                        batch: list[ImuSample] = []
+                        control = None
+                        while frames:
+                            f = frames.popleft()
+                            if f.mid == MID.MT_DATA2:
+                                s = self._sample(f)
+                                if s is not None:
+                                    batch.append(s)
+                            elif f.mid == MID.WAKE_UP or f.mid == MID.ERROR:
+                                control = f
+                                break
+                        if batch:
+                            self._deliver(batch)
+                        if control is None:
+                            continue
+                        if control.mid == MID.WAKE_UP:
                             self._rebooted(link)
                             break
-                        elif f.mid == MID.ERROR:
-                            self.stats.device_errors += 1
-                            code, name = decode_error(f.data) if f.data else (-1, "no code")
-                            self._event(MtiEventKind.DEVICE_ERROR, f"Error 0x{code:02X} {name}", logging.WARNING)
+                        self.stats.device_errors += 1
+                        code, name = decode_error(control.data) if control.data else (-1, "no code")
+                        self._event(MtiEventKind.DEVICE_ERROR, f"Error 0x{code:02X} {name}", logging.WARNING)
             except _LinkLostError as e:
+                if self._consumer_error is not None:
+                    raise self._consumer_error from None
                 if not self._closing:
                     self.stats.disconnects += 1
                     self._lose(f"port failed: {e}")
             finally:
+                link.sink = None
                 self.measuring = False
                 self._link = None
                 await link.close()

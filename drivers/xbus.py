@@ -48,6 +48,7 @@ truncated``.
 from __future__ import annotations
 
 import math
+import operator
 import struct
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -1020,3 +1021,81 @@ class ImuFrameEncoder:
         assert self._struct is not None
         body = self._head + self._struct.pack(*vals)
         return body + bytes(((-sum(body[1:])) & 0xFF,))
+
+
+class ImuFrameDecoder:
+    """``imu_sample_from_mtdata2(decode_mtdata2(payload), unwrapper)`` for the MTData2 layout a device was
+    configured with, in one ``struct`` call per message: the driver's path at 100 Hz (the generic one builds a
+    packet object per field and a dict, about ten times the work).
+
+    The layout is the one ``ImuFrameEncoder`` packs fast (float32 or integer types an ``ImuSample`` carries,
+    any coordinate system, each type once, SampleTimeFine and Quaternion among them); the packet headers of
+    each payload are checked against it, and a payload that differs (another layout, a wrong size) or a
+    layout outside that set goes through the generic decoder, errors included. The conversions are the
+    generic path's own functions, so the sample is the same object field for field (a test holds them equal)."""
+
+    def __init__(self, xdis: Sequence[int] = IMU_XDIS) -> None:
+        self.xdis = tuple(xdis)
+        types = [x & XDI_TYPE_MASK for x in self.xdis]
+        self.fast = (len(set(types)) == len(types) and DataId.SAMPLE_TIME_FINE in types
+                     and DataId.QUATERNION in types and all(
+                         t in ImuFrameEncoder._FAST and (x & XDI_COORD_MASK) != 0xC
+                         and (t in INTEGER_FORMATS or (x & XDI_PRECISION_MASK) == Precision.FLOAT32)
+                         for x, t in zip(self.xdis, types, strict=True)))
+        fmt = [">"]
+        heads: list[int] = []
+        want: list[int] = []
+        at: dict[int, tuple[int, CoordSys]] = {}  # data type -> (index of its first value, coordinate system)
+        k = 0
+        for x, t in zip(self.xdis, types, strict=True) if self.fast else ():
+            if t in INTEGER_FORMATS:
+                code, n_vals, size = INTEGER_FORMATS[DataId(t)].lstrip(">"), 1, struct.calcsize(INTEGER_FORMATS[t])
+            else:
+                n_vals = FLOAT_COMPONENTS[DataId(t)]
+                code, size = f"{n_vals}f", 4 * n_vals
+            fmt.append(f"HB{code}")
+            heads += (k, k + 1)
+            want += (x, size)
+            at[t] = (k + 2, CoordSys(x & XDI_COORD_MASK))
+            k += 2 + n_vals
+        self._struct = struct.Struct("".join(fmt)) if self.fast else None
+        self.size = self._struct.size if self._struct is not None else -1
+        self._heads = operator.itemgetter(*heads) if heads else None
+        self._want = tuple(want)
+
+        def first(t: DataId) -> int:  # index of the type's first value in the unpacked tuple; -1: not sent
+            return at[t][0] if t in at else -1
+
+        self._q = first(DataId.QUATERNION)
+        self._q_coord = at[DataId.QUATERNION][1] if self.fast else CoordSys.ENU
+        self._t = first(DataId.SAMPLE_TIME_FINE)
+        self._gyro, self._acc, self._mag = (first(DataId.RATE_OF_TURN), first(DataId.ACCELERATION),
+                                            first(DataId.MAGNETIC_FIELD))
+        self._free = first(DataId.FREE_ACCELERATION)
+        self._free_coord = at[DataId.FREE_ACCELERATION][1] if self._free >= 0 else CoordSys.ENU
+        self._status, self._counter = first(DataId.STATUS_WORD), first(DataId.PACKET_COUNTER)
+
+    def sample(self, payload: bytes, unwrapper: SampleTimeUnwrapper) -> ImuSample:
+        """The sample of one MTData2 payload; ``XbusError`` as the generic decoder raises it."""
+        st = self._struct
+        if st is None or len(payload) != self.size:
+            return imu_sample_from_mtdata2(decode_mtdata2(payload), unwrapper)
+        v = st.unpack(payload)
+        if self._heads(v) != self._want:  # type: ignore[misc]
+            return imu_sample_from_mtdata2(decode_mtdata2(payload), unwrapper)
+        i = self._q
+        q = quat_local_s_to_ned_frd(v[i:i + 4], self._q_coord)
+        roll, pitch, heading = euler_zyx_from_quat(q)
+        i = self._gyro
+        gyro = (v[i], -v[i + 1], -v[i + 2]) if i >= 0 else _NAN3  # vec_s_to_frd, inlined
+        i = self._acc
+        acc = (v[i], -v[i + 1], -v[i + 2]) if i >= 0 else _NAN3
+        i = self._mag
+        mag = (v[i], -v[i + 1], -v[i + 2]) if i >= 0 else (0.0, 0.0, 0.0)
+        i = self._free
+        free = vec_local_to_ned(v[i:i + 3], self._free_coord) if i >= 0 else (0.0, 0.0, 0.0)
+        status = v[self._status] if self._status >= 0 else 0
+        counter = v[self._counter] if self._counter >= 0 else None
+        raw_t = v[self._t]
+        return ImuSample(unwrapper.unwrap(raw_t, counter), q, roll, pitch, heading, gyro, acc, free, mag, status,
+                         counter if counter is not None else 0, raw_t)

@@ -23,6 +23,9 @@ CASES = [
     (mav2.MAVLink_statustext_message, (6, b"nav strategy: mains")),
     (mav2.MAVLink_sim_state_message, (*(float(i) for i in range(21)), 231500000, -823600000)),
     (mav2.MAVLink_local_position_ned_message, (0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),  # an all-zero payload
+    # the autopilot driver's override at the command rate: ours set, 1-8 ignored (65535), 9-18 ignored (0)
+    (mav2.MAVLink_rc_channels_override_message, (1, 1, 1500, 65535, 1620, 1380, 65535, 65535, 65535, 65535,
+                                                 *([0] * 10))),
 ]
 
 

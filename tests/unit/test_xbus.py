@@ -595,3 +595,73 @@ def test_compiled_imu_encoder_gives_the_generic_bytes_in_every_frame() -> None:
     s = next(gen)
     assert not slow.fast
     assert slow.encode(s, 3) == encode_imu_sample(s, slow.xdis, packet_counter=3)
+
+
+def _same_sample(a: ImuSample, b: ImuSample) -> bool:
+    """Field for field, NaN equal to NaN (a missing RateOfTurn is NaN on both paths)."""
+    def same(x: object, y: object) -> bool:
+        if isinstance(x, tuple):
+            return len(x) == len(y) and all(same(u, v) for u, v in zip(x, y, strict=True))  # type: ignore[arg-type]
+        return x == y or (isinstance(x, float) and math.isnan(x) and isinstance(y, float) and math.isnan(y))
+    return all(same(getattr(a, f), getattr(b, f)) for f in a.__slots__)
+
+
+def test_imu_frame_decoder_gives_the_generic_sample_in_every_layout() -> None:
+    """The driver's one-struct decoder against decode_mtdata2 + imu_sample_from_mtdata2: every coordinate
+    system, the default layout and subsets and orders of it, the counter's timeline included."""
+    import dataclasses
+
+    from drivers.xbus import XDI_TYPE_MASK, ImuFrameDecoder, xdi
+    from sim.mti_emulator import synthetic_samples
+
+    rng = random.Random(11)
+    gen = synthetic_samples(100.0)
+    for coord in CoordSys:
+        full = tuple(xdi(DataId(x & XDI_TYPE_MASK), coord=coord) for x in IMU_XDIS)
+        for layout in (full, full[::-1], full[1:3], full[:4], full[2:]):
+            has_stf = any((x & XDI_TYPE_MASK) == DataId.SAMPLE_TIME_FINE for x in layout)
+            dec = ImuFrameDecoder(layout)
+            assert dec.fast == has_stf, layout
+            fast_u, slow_u = SampleTimeUnwrapper(100), SampleTimeUnwrapper(100)
+            for k in range(150):
+                s = dataclasses.replace(next(gen), status_word=rng.getrandbits(32),
+                                        free_accel_ned_mps2=(rng.uniform(-1, 1), rng.uniform(-1, 1), 9.7))
+                payload = encode_imu_sample(s, layout, packet_counter=k)[4:-1]
+                if not has_stf:
+                    with pytest.raises(XbusError):
+                        dec.sample(payload, fast_u)
+                    break
+                got = dec.sample(payload, fast_u)
+                want = imu_sample_from_mtdata2(decode_mtdata2(payload), slow_u)
+                assert _same_sample(got, want), (coord, layout, k)
+
+
+def test_imu_frame_decoder_hands_any_other_payload_to_the_generic_path() -> None:
+    """Another layout than the configured one, a wrong packet size, Euler angles, fixed point, the real
+    MTi-300 captures: the same sample, or the same XbusError, as the generic decoder."""
+    from drivers.xbus import ImuFrameDecoder, xdi
+    from sim.mti_emulator import synthetic_samples
+
+    dec = ImuFrameDecoder()
+    s = next(synthetic_samples(100.0))
+    others = [
+        (xdi(DataId.SAMPLE_TIME_FINE), xdi(DataId.EULER_ANGLES), xdi(DataId.RATE_OF_TURN)),
+        (xdi(DataId.SAMPLE_TIME_FINE), xdi(DataId.QUATERNION, Precision.FP1632), xdi(DataId.ACCELERATION)),
+        (xdi(DataId.PACKET_COUNTER), xdi(DataId.SAMPLE_TIME_FINE), xdi(DataId.QUATERNION, Precision.FLOAT64)),
+    ]
+    payloads = [encode_imu_sample(s, x)[4:-1] for x in others]
+    good = bytearray(encode_imu_sample(s)[4:-1])
+    good[5] = 3  # SampleTimeFine claims 3 bytes: a size the generic decoder refuses
+    payloads.append(bytes(good))
+    payloads.append(encode_imu_sample(s)[4:-2])  # one byte short
+    payloads += [_hex(p["mtdata2_payload_hex"]) for p in _golden()]
+    for payload in payloads:
+        try:
+            want: ImuSample | str = imu_sample_from_mtdata2(decode_mtdata2(payload), SampleTimeUnwrapper())
+        except XbusError as e:
+            want = str(e)
+        try:
+            got: ImuSample | str = dec.sample(payload, SampleTimeUnwrapper())
+        except XbusError as e:
+            got = str(e)
+        assert (got == want if isinstance(want, str) else _same_sample(got, want)), payload.hex()  # type: ignore[arg-type]

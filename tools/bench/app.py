@@ -30,7 +30,7 @@ from typing import Any
 from app.config import CONFIG_DIR, load_config
 from drivers.autopilot import Autopilot, command_period_index
 from drivers.mti import MtiDevice
-from drivers.vocab.messages import ActuatorCommand
+from drivers.vocab.messages import ActuatorCommand, ImuSample
 from tools.bench import Say, option
 from tools.harness import JsonLines, free_udp_port, start_process, stop_process
 
@@ -121,18 +121,23 @@ def _wait(lines: JsonLines, proc: subprocess.Popen[bytes], event: str, timeout_s
 
 
 async def _reference(mti_uri: str, ap_uri: str) -> None:
-    """The bare loop: the MTi driver's samples, one neutral override per command period, nothing else."""
+    """The bare loop: the MTi driver's samples (``MtiDevice.run``: each read's, in the port's reader callback),
+    one neutral override per command period, nothing else."""
     cfg = load_config(profiles=["sitl"])
     ap = Autopilot.from_config(cfg.links.autopilot, uri=ap_uri)
     await ap.start()
     rate, dt = cfg.links.autopilot.command_rate_hz, 1.0 / cfg.sensors.ahrs.rate_hz
     neutral = ActuatorCommand(t_s=0.0, thruster_rpm=0.0, rudder_rad=0.0, stern_plane_rad=0.0, thruster_on=False)
-    last = None
-    async for s in MtiDevice(mti_uri, cfg.links.mti, output_rate_hz=cfg.sensors.ahrs.rate_hz):
-        p = command_period_index(s.t_s, rate, dt)
-        if p != last:
-            last = p
-            ap.send_command(neutral)
+    last = [-1]
+
+    def on_batch(batch: list[ImuSample]) -> None:
+        for s in batch:
+            p = command_period_index(s.t_s, rate, dt)
+            if p != last[0]:
+                last[0] = p
+                ap.send_command(neutral)
+
+    await MtiDevice(mti_uri, cfg.links.mti, output_rate_hz=cfg.sensors.ahrs.rate_hz).run(on_batch)
 
 
 def run(opts: Options, say: Say, note: Say) -> int:
