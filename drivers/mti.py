@@ -43,6 +43,7 @@ import contextlib
 import logging
 import math
 import os
+import select
 import time
 from collections import deque
 from collections.abc import AsyncIterator, Callable
@@ -158,7 +159,7 @@ class _Link:
     def _take(self, readable: bool = False) -> bool:
         """Read and decode what the port holds now; False when it held nothing (or failed). The line is set up
         with VMIN = VTIME = 0, so an empty port reads as b"": the end of the port only when the loop said
-        it was ``readable`` (a device gone, as pyserial judges it)."""
+        it was ``readable`` and it still is (a device gone, as pyserial judges it)."""
         try:
             data = os.read(self.fd, READ_BYTES)
         except (BlockingIOError, InterruptedError):
@@ -167,9 +168,21 @@ class _Link:
             self._fail(str(e) or type(e).__name__)
             return False
         if not data:
-            if readable:
-                self._fail("end of file")
-            return False
+            # the loop's word can be stale by the time its callback runs (and a pty has been seen to wake a reader
+            # with nothing to read): as pyserial judges it, the port has ended when it is readable now and still
+            # reads nothing
+            if readable and select.select([self.fd], [], [], 0)[0]:
+                try:
+                    data = os.read(self.fd, READ_BYTES)
+                except (BlockingIOError, InterruptedError):
+                    return False
+                except OSError as e:
+                    self._fail(str(e) or type(e).__name__)
+                    return False
+                if not data:
+                    self._fail("end of file")
+            if not data:
+                return False
         self.stats.bytes_received += len(data)
         new = self.decoder.feed(data)
         if new:

@@ -390,10 +390,10 @@ def test_a_corrupted_length_byte_does_not_hold_the_next_sample(tmp_path: Path) -
 def test_run_and_batches_deliver_the_samples_in_order_and_a_consumer_fault_ends_run(tmp_path: Path) -> None:
     """``run(on_batch)`` (the reader callback's delivery) and ``batches()`` give the samples ``samples()`` gives:
     every one, in order, bit for bit; an exception of ``on_batch`` ends ``run()`` with it and closes the port."""
-    class ConsumerFault(Exception):
+    class ConsumerFaultError(Exception):
         pass
 
-    async def run() -> tuple[Rig, list[list[ImuSample]], list[ImuSample], BaseException | None]:
+    async def run() -> tuple[Rig, list[list[ImuSample]], list[ImuSample], BaseException | None, MtiDevice]:
         rig = Rig(tmp_path, seed=5)
         await rig.emu.start()
         feeder = asyncio.create_task(rig.feed())
@@ -403,28 +403,29 @@ def test_run_and_batches_deliver_the_samples_in_order_and_a_consumer_fault_ends_
             if sum(map(len, batches)) >= 60:
                 break
         # a second device object on the same port, through run(): its consumer fails at its 30th sample
-        dev2 = MtiDevice(rig.dev.uri.__str__(), rig.dev.cfg, output_rate_hz=RATE_HZ)
+        dev2 = MtiDevice(str(rig.dev.uri), rig.dev.cfg, output_rate_hz=RATE_HZ)
         taken: list[ImuSample] = []
 
         def on_batch(batch: list[ImuSample]) -> None:
             for s in batch:
                 taken.append(s)
                 if len(taken) == 30:
-                    raise ConsumerFault("consumer failed")
+                    raise ConsumerFaultError("consumer failed")
 
         fault: BaseException | None = None
         try:
             await asyncio.wait_for(dev2.run(on_batch), TIMEOUT_S)
-        except ConsumerFault as e:
+        except ConsumerFaultError as e:
             fault = e
         feeder.cancel()
         rig.emu.close()
-        return rig, batches, taken, fault
+        return rig, batches, taken, fault, dev2
 
-    rig, batches, taken, fault = asyncio.run(run())
+    rig, batches, taken, fault, dev2 = asyncio.run(run())
     assert all(batches) and sum(map(len, batches)) >= 60
     for got in ([s for b in batches for s in b], taken):
         assert all(b.sample_time_fine - a.sample_time_fine == 100 for a, b in itertools.pairwise(got))
         rig.check_samples(got)
     assert isinstance(fault, Exception) and str(fault) == "consumer failed"
     assert len(taken) == 30
+    assert dev2._link is None and not dev2.measuring  # the port closed on the way out
