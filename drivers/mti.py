@@ -528,8 +528,7 @@ class MtiDevice:
             if runner.done():
                 runner.result()  # its failure, raised here
         finally:
-            if not runner.done():
-                self.close()
+            if not runner.done():  # the consumer stopped: run() ends, its port closed (the device can run again)
                 runner.cancel()
                 with contextlib.suppress(asyncio.CancelledError):
                     await runner
