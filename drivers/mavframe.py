@@ -13,8 +13,8 @@ from __future__ import annotations
 import struct
 from typing import Any
 
-# the dialect with the messages pymavlink leaves out (PROTOCOL_VERSION) registered in it, for the tlog reader
-from drivers.mavlink_extra import mavlink as mav2
+import numba
+import numpy as np
 
 try:  # pymavlink's own CRC uses fastcrc (one of its dependencies); call it without the wrapper object
     from fastcrc.crc16 import mcrf4xx as _mcrf4xx
@@ -73,130 +73,76 @@ class FramePacker:
 
 
 # --------------------------------------------------------------------------------------------------
-# Reading: tlog records decoded without pymavlink's per-message objects
+# Many frames at once: the writer's per-sample records, packed together
 # --------------------------------------------------------------------------------------------------
 
-
-class LiteMessage:
-    """A decoded MAVLink message with pymavlink's field names and accessors (``get_type()``,
-    ``get_srcSystem()``, ``get_srcComponent()``, ``_timestamp``), for readers that go through millions."""
-
-    __slots__ = ("__dict__", "_comp", "_sys", "_timestamp", "_type")
-
-    def get_type(self) -> str:
-        return self._type
-
-    def get_srcSystem(self) -> int:
-        return self._sys
-
-    def get_srcComponent(self) -> int:
-        return self._comp
+_TIME_LEN = 8  # a tlog record's big-endian microseconds before its frame
+_HEADER_LEN = 10
+_CRC_LEN = 2
+_V2_LEN, _V2_SEQ, _V2_SYS, _V2_COMP, _V2_ID = 1, 4, 5, 6, 7
 
 
-class _Decoder:
-    """One message type's payload to field values (arrays regrouped, char arrays as str, as pymavlink)."""
-
-    __slots__ = ("crc_extra", "fields", "name", "size", "unpack")
-
-    def __init__(self, cls: Any) -> None:
-        types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
-        self.name = cls.msgname
-        self.unpack = cls.unpacker.unpack
-        self.size = cls.unpacker.size
-        self.crc_extra = bytes((cls.crc_extra,))
-        plan = []
-        for f, n in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True):
-            plan.append((f, 0 if types[f] == "char" else n, types[f] == "char"))
-        self.fields = tuple(plan)
-
-    def decode(self, payload: bytes) -> dict[str, Any]:
-        if len(payload) < self.size:  # MAVLink 2 trims trailing zeros
-            payload = payload + bytes(self.size - len(payload))
-        vals = self.unpack(payload[:self.size])
-        out: dict[str, Any] = {}
-        i = 0
-        for f, n, is_char in self.fields:
-            if n:
-                out[f] = list(vals[i:i + n])
-                i += n
-            else:
-                v = vals[i]
-                if is_char:
-                    v = v.split(b"\0", 1)[0].decode("utf-8", "replace")
-                out[f] = v
-                i += 1
-        return out
+def _x25_step(crc: int, b: int) -> int:
+    tmp = (b ^ (crc & 0xFF)) & 0xFF
+    tmp = (tmp ^ (tmp << 4)) & 0xFF
+    return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
 
 
-_DECODERS: dict[int, _Decoder | None] = {}
+CRC_TABLE = np.array([_x25_step(0, b) for b in range(256)], dtype=np.int64)  # crc' = crc >> 8 ^ T[(crc ^ b) & 255]
 
 
-def _decoder(msgid: int) -> _Decoder | None:
-    d = _DECODERS.get(msgid, False)
-    if d is False:
-        cls = mav2.mavlink_map.get(msgid)
-        d = _DECODERS[msgid] = _Decoder(cls) if cls is not None else None
-    return d  # type: ignore[return-value]
+@numba.njit(cache=True, nogil=True)
+def _tlog_records(payload: np.ndarray, size: np.ndarray, msgid: np.ndarray, crc_extra: np.ndarray, seq: np.ndarray,
+                  sysid: int, compid: np.ndarray, stamp: np.ndarray,
+                  table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Tlog records (8-byte big-endian ``stamp``, unsigned MAVLink 2 frame) of the payload rows, each its first
+    ``size`` bytes with the trailing zeros trimmed (at least one kept), CRC with its message's extra; and where
+    each record ends."""
+    n = payload.shape[0]
+    out = np.empty(n * (_TIME_LEN + _HEADER_LEN + _CRC_LEN) + payload.shape[0] * payload.shape[1], dtype=np.uint8)
+    ends = np.empty(n, dtype=np.int64)
+    o = 0
+    for r in range(n):
+        length = size[r]
+        while length > 1 and payload[r, length - 1] == 0:
+            length -= 1
+        t = stamp[r]
+        for k in range(_TIME_LEN):
+            out[o + _TIME_LEN - 1 - k] = (t >> (8 * k)) & 0xFF
+        j = o + _TIME_LEN
+        out[j] = MAVLINK2_STX
+        out[j + _V2_LEN] = length
+        out[j + _V2_LEN + 1] = 0  # incompat flags: unsigned
+        out[j + _V2_LEN + 2] = 0  # compat flags
+        out[j + _V2_SEQ] = seq[r] & 0xFF
+        out[j + _V2_SYS] = sysid
+        out[j + _V2_COMP] = compid[r]
+        m = msgid[r]
+        out[j + _V2_ID] = m & 0xFF
+        out[j + _V2_ID + 1] = (m >> 8) & 0xFF
+        out[j + _V2_ID + 2] = (m >> 16) & 0xFF
+        p = j + _HEADER_LEN
+        out[p:p + length] = payload[r, :length]
+        crc = np.int64(0xFFFF)
+        for k in range(j + 1, p + length):
+            crc = (crc >> 8) ^ table[(crc ^ out[k]) & 0xFF]
+        crc = (crc >> 8) ^ table[(crc ^ crc_extra[r]) & 0xFF]
+        out[p + length] = crc & 0xFF
+        out[p + length + 1] = (crc >> 8) & 0xFF
+        o = p + length + _CRC_LEN
+        ends[r] = o
+    return out[:o], ends
 
 
-END = object()  # iter_tlog's last item: the offset reached
-
-
-def iter_tlog(data: bytes, keep: Any = None) -> Any:
-    """The records of a tlog's bytes, in order: ``(message or None, end offset)``; None for a record that
-    does not check (bad CRC, garbage: the reader then looks for the next record that does, byte by byte, as
-    pymavlink's robust parsing), then ``(END, offset)``: where the complete records end (a cut last record
-    ends the iteration; the caller compares that offset with the size). MAVLink 2 and 1 frames; signed
-    MAVLink 2 frames keep their signature unchecked. ``keep(msgid, compid)``: decode only the records it
-    accepts (the others are stepped over unchecked and not yielded: a reader of the estimates need not
-    decode a million AHRS records)."""
-    n = len(data)
-    i = 0
-    from_bytes = int.from_bytes
-    while i + 9 <= n:
-        us = from_bytes(data[i:i + 8], "big")
-        j = i + 8
-        stx = data[j]
-        msg = None
-        end = -1
-        if stx == 0xFD and j + 10 <= n:
-            length, incompat = data[j + 1], data[j + 2]
-            end = j + 10 + length + 2 + (13 if incompat & 0x01 else 0)
-            if end <= n:
-                msgid = data[j + 7] | (data[j + 8] << 8) | (data[j + 9] << 16)
-                if keep is not None and not keep(msgid, data[j + 6]):
-                    i = end
-                    continue
-                dec = _decoder(msgid)
-                crc = data[j + 10 + length] | (data[j + 11 + length] << 8)
-                if dec is not None and _mcrf4xx(data[j + 1:j + 10 + length] + dec.crc_extra, 0xFFFF) == crc:
-                    msg = LiteMessage()
-                    msg.__dict__.update(dec.decode(data[j + 10:j + 10 + length]))
-                    msg._type, msg._sys, msg._comp = dec.name, data[j + 5], data[j + 6]
-        elif stx == 0xFE and j + 6 <= n:
-            length = data[j + 1]
-            end = j + 6 + length + 2
-            if end <= n:
-                if keep is not None and not keep(data[j + 5], data[j + 4]):
-                    i = end
-                    continue
-                dec = _decoder(data[j + 5])
-                crc = data[j + 6 + length] | (data[j + 7 + length] << 8)
-                if dec is not None and _mcrf4xx(data[j + 1:j + 6 + length] + dec.crc_extra, 0xFFFF) == crc:
-                    msg = LiteMessage()
-                    msg.__dict__.update(dec.decode(data[j + 6:j + 6 + length]))
-                    msg._type, msg._sys, msg._comp = dec.name, data[j + 3], data[j + 4]
-        if end > n:
-            break  # the last record is cut off
-        if msg is not None:
-            msg._timestamp = us / 1e6
-            yield msg, end
-            i = end
-            continue
-        yield None, i
-        # resynchronise: the next byte from which a record (8-byte time, then a start byte) could begin
-        k = i + 1
-        while k + 9 <= n and data[k + 8] not in (0xFD, 0xFE):
-            k += 1
-        i = k
-    yield END, i  # where the records that check end (records stepped over by ``keep`` included)
+def tlog_records(payload: np.ndarray, msg_classes: Any, seq: np.ndarray, sysid: int, compid: np.ndarray,
+                 stamp: np.ndarray) -> tuple[bytes, np.ndarray]:
+    """Tlog records of many messages at once: row ``r`` of ``payload`` (uint8, at least as wide as the widest
+    message) holds the packed payload of a ``msg_classes[r]`` (pymavlink's wire layout, untrimmed), sent with
+    sequence number ``seq[r]`` from ``sysid``/``compid[r]``, stamped ``stamp[r]`` (us). The bytes ``frame`` gives
+    each, with its timestamp before it, all in one; and where each record ends in them."""
+    size = np.array([c.unpacker.size for c in msg_classes], dtype=np.int64)
+    ids = np.array([c.id for c in msg_classes], dtype=np.int64)
+    extra = np.array([c.crc_extra for c in msg_classes], dtype=np.int64)
+    buf, ends = _tlog_records(payload, size, ids, extra, seq.astype(np.int64), sysid, compid.astype(np.int64),
+                              stamp.astype(np.int64), CRC_TABLE)
+    return buf.tobytes(), ends

@@ -73,15 +73,16 @@ import struct
 from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from dataclasses import replace as dc_replace
+from operator import attrgetter
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
 import drivers  # noqa: F401  (sets MAVLINK20 before pymavlink's mavutil is imported)
-from drivers.mavframe import END, FramePacker, iter_tlog
+from drivers.mavframe import FramePacker, tlog_records
+from drivers.tlogscan import TlogScan, message_dtype, scan_tlog
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, NavEstimate
 from drivers.vocab.pressure import depth_to_press_abs_hpa, press_abs_hpa_to_depth_m
@@ -96,8 +97,6 @@ if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # mavutil was imported befor
 
 _US = struct.Struct(">Q")
 _F32 = struct.Struct("<f")
-_FN: dict[int, struct.Struct] = {}
-_F2 = struct.Struct("<2f")
 _PACKERS: dict[Any, FramePacker] = {}
 
 TLOG_EPOCH_S = 1_704_067_200  # 2024-01-01T00:00:00Z: where t_s = 0 lands in the tlog
@@ -240,13 +239,8 @@ def _u16_or_unknown(value: float, scale: float) -> int:
     return int(min(max(round(value * scale), 0), _UINT16_UNKNOWN - 1))
 
 
-def _split_u32(value: int) -> tuple[float, float]:
-    v = int(value) & 0xFFFFFFFF
-    return float(v >> 16), float(v & 0xFFFF)
 
 
-def _join_u32(hi: float, lo: float) -> int:
-    return (int(hi) << 16) | int(lo)
 
 
 def _split3(v: float) -> tuple[float, float, float]:
@@ -262,40 +256,17 @@ def _split3(v: float) -> tuple[float, float, float]:
     return hi, mid, _f32(r - mid)
 
 
-def _rests(values: tuple[float, ...]) -> list[float]:
-    """``[mid, lo]`` of ``_split3`` for each value, flat: the float32 of the value itself (``hi``) is what a
-    float field holds, so only the remainders need a place. Three struct round trips for all the values
-    (the recorder logs a dozen doubles per AHRS sample; one round trip per value costs as much as a frame)."""
-    n = len(values)
-    f = _FN.get(n)
-    if f is None:
-        f = _FN[n] = struct.Struct(f"<{n}f")
-    try:
-        hi = f.unpack(f.pack(*values))
-    except OverflowError:  # beyond float32's range: one by one (_split3 keeps the value in hi)
-        return [p for v in values for p in _split3(v)[1:]]
-    r = [v - h if math.isfinite(v) else 0.0 for v, h in zip(values, hi, strict=True)]
-    mid = f.unpack(f.pack(*r))
-    lo = f.unpack(f.pack(*[a - b for a, b in zip(r, mid, strict=True)]))
-    out: list[float] = []
-    for m, lw in zip(mid, lo, strict=True):
-        out += (m, lw)
-    return out
 
 
 def _t_rest(t_s: float, us: int) -> tuple[float, float, float]:
     """What a record's timestamp (4 us grid) leaves of ``t_s``, as a float32 triple: the reader adds it back
-    (``_t_exact``) and has the double the tick used (the circle manoeuvre's fit and the placement of a fix on
+    and has the double the tick used (the circle manoeuvre's fit and the placement of a fix on
     its sample read the fixes' own times)."""
     return _split3(t_s - tlog_us_to_t_s(us))  # exact: the two are within 2 us of each other
 
 
-def _t_exact(us: int, rest: Sequence[float]) -> float:
-    return tlog_us_to_t_s(us) + _join3(rest[0], rest[1], rest[2])  # zeros in a log without them: the record's
 
 
-def _join3(hi: float, mid: float, lo: float) -> float:
-    return (hi + mid) + lo  # each sum exact: the parts do not overlap
 
 
 def _f32(v: float) -> float:
@@ -315,12 +286,223 @@ def _quantised_origin(origin: Origin) -> Origin:
 
 
 # --------------------------------------------------------------------------------------------------
+# The writer's queue: samples packed in bulk
+# --------------------------------------------------------------------------------------------------
+
+QUEUED_ENTRIES = 512  # queued calls before they are packed (the recorder's 100 Hz records: about a second's)
+_IMU, _DEPTH, _CMD, _NAV = range(4)
+
+
+class _Queued(NamedTuple):
+    """A queued sample: its kind, the sample, its record time (fixed epoch) and stamp shift, the sequence number
+    of its first message, its component, and what else the kind needs (nav: full, with GLOBAL_POSITION_INT)."""
+
+    kind: int
+    sample: Any
+    us: int
+    shift_us: int
+    seq: int
+    comp: int
+    extra: Any
+
+
+def _f32a(x: np.ndarray) -> np.ndarray:
+    """``_f32`` elementwise: what a float field holds (beyond float32's range: inf, as the wire would)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        return x.astype(np.float32).astype(np.float64)
+
+
+def _rests_arr(v: np.ndarray) -> np.ndarray:
+    """The float32 remainders of each value of ``v`` (n, k): (n, 2k), the [mid, lo] of ``_split3`` of each (its
+    hi is what the float field holds, so only the remainders need a place); 0, 0 for a value not finite."""
+    hi = _f32a(v)
+    with np.errstate(invalid="ignore"):
+        r = np.where(np.isfinite(v), v - hi, 0.0)
+    mid = _f32a(r)
+    lo = _f32a(r - mid)
+    return np.stack([mid, lo], axis=2).reshape(v.shape[0], -1)
+
+
+def _split3_arr(v: np.ndarray) -> np.ndarray:
+    """``_split3`` elementwise: (n, 3)."""
+    fin = np.isfinite(v)
+    hi = np.where(fin, _f32a(v), v)
+    with np.errstate(invalid="ignore"):
+        r = np.where(fin, v - hi, 0.0)
+    mid = _f32a(r)
+    lo = _f32a(r - mid)
+    return np.stack([hi, mid, lo], axis=1)
+
+
+def _times(q: list[_Queued]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Record time (us, fixed epoch), its time_boot_ms and the record stamp of each entry."""
+    us = np.array([e.us for e in q], dtype=np.int64)
+    stamp = us + np.array([e.shift_us for e in q], dtype=np.int64)
+    return us, ((us - TLOG_EPOCH_US) // 1000) % 2**32, stamp
+
+
+def _fields(q: list[_Queued], *names: str) -> np.ndarray:
+    """The samples' fields, one attribute fetch per sample: (n,) for one scalar field, (n, k) for k scalar
+    fields or one vector field, (n, k, m) for k vector fields of length m."""
+    get = attrgetter(*names)
+    return np.array([get(e.sample) for e in q], dtype=np.float64)
+
+
+def _frames_of(q: list[_Queued], rows: list[tuple[Any, np.ndarray, np.ndarray]], n_rows: int,
+               row_of_entry: np.ndarray, stamp: np.ndarray, last_row: np.ndarray) -> tuple[bytes, np.ndarray]:
+    """The records of the queued entries: ``rows`` (message class, payload records, their row numbers) laid out
+    in ``n_rows`` rows, entry e's from ``row_of_entry[e]`` to ``last_row[e]``; returns the bytes and where each
+    entry's records end."""
+    width = max(cls.unpacker.size for cls, _, _ in rows)
+    payload = np.zeros((n_rows, width), dtype=np.uint8)
+    classes: list[Any] = [None] * n_rows
+    for cls, arr, at in rows:
+        payload[at, :arr.dtype.itemsize] = arr.view(np.uint8).reshape(len(arr), -1)
+        for r in at.tolist():
+            classes[r] = cls
+    entry = np.repeat(np.arange(len(q)), np.diff(np.append(row_of_entry, n_rows)))
+    seq = np.array([e.seq for e in q], dtype=np.int64)[entry] + (np.arange(n_rows) - row_of_entry[entry])
+    comp = np.array([e.comp for e in q], dtype=np.int64)[entry]
+    buf, ends = tlog_records(payload, classes, seq, TLOG_SYSID, comp, stamp[entry])
+    return buf, ends[last_row]
+
+
+def _dfa_rows(n: int, stamp: np.ndarray, name: bytes, array_id: int, data: np.ndarray) -> np.ndarray:
+    d = np.zeros(n, dtype=message_dtype(mav2.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY))
+    d["time_usec"], d["name"], d["array_id"] = stamp, name, array_id
+    d["data"][:, :data.shape[1]] = data
+    return d
+
+
+def _pack_imu(q: list[_Queued]) -> tuple[bytes, np.ndarray]:
+    """HIGHRES_IMU, ATTITUDE, DEBUG_FLOAT_ARRAY "mti", ATTITUDE_QUATERNION of each sample (``write_imu``)."""
+    n = len(q)
+    us, ms, stamp = _times(q)
+    scal = _fields(q, "t_s", "roll_rad", "pitch_rad", "heading_rad").reshape(n, 4)
+    t, rpy = scal[:, 0], scal[:, 1:]
+    vecs = _fields(q, "accel_frd_mps2", "gyro_frd_radps", "mag_frd", "free_accel_ned_mps2").reshape(n, 4, 3)
+    acc, gyr, mag, free = vecs[:, 0], vecs[:, 1], vecs[:, 2], vecs[:, 3]
+    quat = _fields(q, "quat_wxyz").reshape(n, 4)
+    get_ints = attrgetter("status_word", "packet_counter", "sample_time_fine")
+    ints = np.array([get_ints(e.sample) for e in q], dtype=np.int64).reshape(n, 3)
+    hr = np.zeros(n, dtype=message_dtype(mav2.MAVLINK_MSG_ID_HIGHRES_IMU))
+    hr["time_usec"] = stamp
+    for k, ax in enumerate("xyz"):
+        hr[f"{ax}acc"], hr[f"{ax}gyro"], hr[f"{ax}mag"] = acc[:, k], gyr[:, k], mag[:, k]
+    hr["fields_updated"] = _HIGHRES_FIELDS_ACC_GYRO_MAG
+    att = np.zeros(n, dtype=message_dtype(mav2.MAVLINK_MSG_ID_ATTITUDE))
+    att["time_boot_ms"], att["roll"], att["pitch"], att["yaw"] = ms, rpy[:, 0], rpy[:, 1], rpy[:, 2]
+    att["rollspeed"], att["pitchspeed"], att["yawspeed"] = gyr[:, 0], gyr[:, 1], gyr[:, 2]
+    status, stf = ints[:, 0] & 0xFFFFFFFF, ints[:, 2] & 0xFFFFFFFF
+    t_rest = _split3_arr(t - (us - TLOG_EPOCH_US) / 1e6)
+    data = np.concatenate([free, np.stack([status >> 16, status & 0xFFFF, ints[:, 1] & 0xFFFF, stf >> 16,
+                                           stf & 0xFFFF], axis=1).astype(np.float64),
+                           _rests_arr(np.concatenate([rpy, quat], axis=1)), t_rest], axis=1)
+    dfa = _dfa_rows(n, stamp, b"mti", ARRAY_MTI2, data)
+    aq = np.zeros(n, dtype=message_dtype(mav2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION))
+    aq["time_boot_ms"] = ms
+    aq["q1"], aq["q2"], aq["q3"], aq["q4"] = quat[:, 0], quat[:, 1], quat[:, 2], quat[:, 3]
+    aq["rollspeed"], aq["pitchspeed"], aq["yawspeed"] = gyr[:, 0], gyr[:, 1], gyr[:, 2]
+    first = 4 * np.arange(n)
+    rows = [(mav2.MAVLink_highres_imu_message, hr, first), (mav2.MAVLink_attitude_message, att, first + 1),
+            (mav2.MAVLink_debug_float_array_message, dfa, first + 2),
+            (mav2.MAVLink_attitude_quaternion_message, aq, first + 3)]
+    return _frames_of(q, rows, 4 * n, first, stamp, first + 3)
+
+
+def _pack_depth(q: list[_Queued]) -> tuple[bytes, np.ndarray]:
+    """SCALED_PRESSURE of each depth sample (``write_depth``)."""
+    n = len(q)
+    _, ms, stamp = _times(q)
+    sp = np.zeros(n, dtype=message_dtype(mav2.MAVLINK_MSG_ID_SCALED_PRESSURE))
+    sp["time_boot_ms"], sp["press_abs"] = ms, depth_to_press_abs_hpa(_fields(q, "depth_m"))
+    first = np.arange(n)
+    return _frames_of(q, [(mav2.MAVLink_scaled_pressure_message, sp, first)], n, first, stamp, first)
+
+
+def _pack_commands(q: list[_Queued]) -> tuple[bytes, np.ndarray]:
+    """DEBUG_FLOAT_ARRAY "cmd" and ACTUATOR_CONTROL_TARGET of each command (``write_command``)."""
+    n = len(q)
+    _, _, stamp = _times(q)
+    c = _fields(q, "rudder_rad", "stern_plane_rad", "thruster_rpm", "thruster_on").reshape(n, 4)
+    c[:, 3] = np.where(c[:, 3] != 0.0, 1.0, 0.0)
+    dfa = _dfa_rows(n, stamp, b"cmd", ARRAY_CMD, _rests_arr(c[:, :3]))
+    act = np.zeros(n, dtype=message_dtype(mav2.MAVLINK_MSG_ID_ACTUATOR_CONTROL_TARGET))
+    act["time_usec"] = stamp
+    act["controls"][:, :4] = c  # the float32 controls are the doubles' top parts
+    first = 2 * np.arange(n)
+    rows = [(mav2.MAVLink_debug_float_array_message, dfa, first),
+            (mav2.MAVLink_actuator_control_target_message, act, first + 1)]
+    return _frames_of(q, rows, 2 * n, first, stamp, first + 1)
+
+
+def _pack_nav(q: list[_Queued]) -> tuple[bytes, np.ndarray]:
+    """Each estimate's NAMED_VALUE_FLOATs (full), DEBUG_FLOAT_ARRAY "nav", GLOBAL_POSITION_INT (full, with a
+    position) and LOCAL_POSITION_NED (``write_nav``)."""
+    n = len(q)
+    _, ms, stamp = _times(q)
+    full = np.array([e.extra[0] for e in q], dtype=bool)
+    gpi = np.array([e.extra[1] for e in q], dtype=bool)
+    count = 2 + 2 * full + gpi
+    first = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
+    dfa_at = first + 2 * full
+    lpn_at = dfa_at + 1 + gpi
+    f = _fields(q, "north_m", "east_m", "down_m", "u_mps", "v_mps", "r_radps", "heading_rad", "std_north_m",
+                "std_east_m", "health", "current_speed_mps", "current_dir_rad").reshape(n, 12)
+    north, east, down, u, v, hdg, vc, beta = f[:, 0], f[:, 1], f[:, 2], f[:, 3], f[:, 4], f[:, 6], f[:, 10], f[:, 11]
+    x, y = _f32a(north), _f32a(east)
+    # float32 holds north/east to ~0.1 mm at km; the remainders restore them to ~1e-11 m for replay checks
+    data = np.stack([u, v, f[:, 5], hdg, f[:, 7], f[:, 8], f[:, 9], vc, beta, north - x, east - y], axis=1)
+    dfa = _dfa_rows(n, stamp, b"nav", ARRAY_NAV2, data)
+    cos = np.array([math.cos(h) for h in hdg.tolist()])  # libm's, as the scalar writer had them
+    sin = np.array([math.sin(h) for h in hdg.tolist()])
+    vn = cos * u - sin * v
+    ve = sin * u + cos * v
+    lpn = np.zeros(n, dtype=message_dtype(mav2.MAVLINK_MSG_ID_LOCAL_POSITION_NED))
+    lpn["time_boot_ms"], lpn["x"], lpn["y"], lpn["z"], lpn["vx"], lpn["vy"] = ms, x, y, down, vn, ve
+    rows = [(mav2.MAVLink_debug_float_array_message, dfa, dfa_at),
+            (mav2.MAVLink_local_position_ned_message, lpn, lpn_at)]
+    if full.any():
+        nvf_dt = message_dtype(mav2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT)
+        for k, (name, val) in enumerate(((b"cur_spd", vc), (b"cur_dir", beta))):
+            nvf = np.zeros(int(full.sum()), dtype=nvf_dt)
+            nvf["time_boot_ms"], nvf["name"], nvf["value"] = ms[full], name, val[full]
+            rows.append((mav2.MAVLink_named_value_float_message, nvf, first[full] + k))
+    if gpi.any():
+        g = np.zeros(int(gpi.sum()), dtype=message_dtype(mav2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT))
+        for j, i in enumerate(np.flatnonzero(gpi).tolist()):
+            e = q[i].sample
+            alt_mm = round(-e.down_m * 1e3) if math.isfinite(e.down_m) else 0
+            heading = round(math.degrees(e.heading_rad) * 100.0) % 36000 if math.isfinite(e.heading_rad) \
+                else _UINT16_UNKNOWN
+            g[j] = (int(ms[i]), _deg_e7(e.lat_deg), _deg_e7(e.lon_deg), alt_mm, alt_mm, _cms(float(vn[i])),
+                    _cms(float(ve[i])), 0, heading)
+        rows.append((mav2.MAVLink_global_position_int_message, g, dfa_at[gpi] + 1))
+    return _frames_of(q, rows, int(count.sum()), first, stamp, lpn_at)
+
+
+def _cms(v: float) -> int:
+    """m/s as GLOBAL_POSITION_INT's cm/s (int16, saturated; 0 when unknown)."""
+    return int(min(max(round(v * 100.0), -32767), 32767)) if math.isfinite(v) else 0
+
+
+_PACK_KIND = {_IMU: _pack_imu, _DEPTH: _pack_depth, _CMD: _pack_commands, _NAV: _pack_nav}
+
+
+# --------------------------------------------------------------------------------------------------
 # Writer
 # --------------------------------------------------------------------------------------------------
 
 
 class TlogWriter:
-    """Writes samples as a MAVLink 2 tlog. Use as a context manager; output depends only on the input."""
+    """Writes samples as a MAVLink 2 tlog. Use as a context manager; output depends only on the input.
+
+    The per-sample records (``write_imu``, ``write_command``, ``write_depth``, ``write_nav``: a dozen messages per
+    AHRS sample) are queued as they come and packed together, in bulk (``_pack``: each stream's fields as numpy
+    columns, the frames by ``drivers.mavframe.tlog_records``), when ``QUEUED_ENTRIES`` have gathered and at every
+    ``flush`` and ``close``; what comes rarely (texts, fixes, truth, ground-station traffic) is packed as it
+    comes and queued in its place. The bytes are those of packing each message with pymavlink, in the order of
+    the calls; sequence numbers are counted per component at the call."""
 
     def __init__(self, path: str | Path, origin: Origin | None = None) -> None:
         self.path = Path(path)
@@ -336,6 +518,7 @@ class TlogWriter:
         # the record stamps' epoch less TLOG_EPOCH_US: 0 (the fixed epoch) until set_utc; the messages' content
         # is built on the fixed epoch either way (time_boot_ms, the t_s remainders), only the stamps move
         self._shift_us = 0
+        self._queue: list[Any] = []  # in call order: packed records (bytes) and samples to pack (_Queued)
 
     # -- context manager --------------------------------------------------------------------------
     def __enter__(self) -> TlogWriter:
@@ -347,10 +530,44 @@ class TlogWriter:
 
     def close(self) -> None:
         if not self._f.closed:
+            self._pack()
             self._f.close()
 
     def flush(self) -> None:
+        """Pack what is queued and hand it to the system (what a kill then keeps)."""
+        self._pack()
         self._f.flush()
+
+    def _queue_put(self, entry: Any) -> None:
+        self._queue.append(entry)
+        if len(self._queue) >= QUEUED_ENTRIES:
+            self._pack()
+
+    def _pack(self) -> None:
+        """Write the queue: its samples packed in bulk, per kind, each entry's records in its place."""
+        q, self._queue = self._queue, []
+        if not q:
+            return
+        chunks: list[Any] = list(q)
+        kinds: dict[int, list[int]] = {}
+        for i, e in enumerate(q):
+            if type(e) is _Queued:
+                kinds.setdefault(e.kind, []).append(i)
+        for kind, idx in kinds.items():
+            buf, ends = _PACK_KIND[kind]([q[i] for i in idx])
+            view = memoryview(buf)
+            start = 0
+            for i, end in zip(idx, ends.tolist(), strict=True):
+                chunks[i] = view[start:end]
+                start = end
+        self._f.write(b"".join(chunks))
+
+    def _reserve(self, component: int, n: int) -> int:
+        """The sequence number of the first of ``n`` messages from ``component``; counts them."""
+        seq = self._seq.get(component, 0)
+        self._seq[component] = (seq + n) % 256
+        self.records += n
+        return seq
 
     # -- low level ---------------------------------------------------------------------------------
     def _put(self, us: int, msg: Any, component: int) -> None:
@@ -359,7 +576,7 @@ class TlogWriter:
         self._mav.seq = self._seq.get(component, 0)
         buf = msg.pack(self._mav)
         self._seq[component] = (self._mav.seq + 1) % 256
-        self._f.write(struct.pack(">Q", us + self._shift_us) + buf)
+        self._queue_put(struct.pack(">Q", us + self._shift_us) + buf)
         self.records += 1
 
     def _emit(self, us: int, component: int, msg_class: Any, *args: Any) -> None:
@@ -367,10 +584,8 @@ class TlogWriter:
         packer = _PACKERS.get(msg_class)
         if packer is None:
             packer = _PACKERS[msg_class] = FramePacker(msg_class)
-        seq = self._seq.get(component, 0)
-        self._seq[component] = (seq + 1) % 256
-        self._f.write(_US.pack(us + self._shift_us) + packer.pack(seq, TLOG_SYSID, component, *args))
-        self.records += 1
+        seq = self._reserve(component, 1)
+        self._queue_put(_US.pack(us + self._shift_us) + packer.pack(seq, TLOG_SYSID, component, *args))
 
     def write_message(self, t_s: float, msg: Any, link: int = 0) -> None:
         """Log any MAVLink message at ``t_s``: a received (or already packed) one byte for byte, with its
@@ -381,7 +596,7 @@ class TlogWriter:
         us = t_s_to_tlog_us(t_s)
         buf = bytes(msg.get_msgbuf())
         if buf:
-            self._f.write(struct.pack(">Q", us + self._shift_us + link) + buf)
+            self._queue_put(struct.pack(">Q", us + self._shift_us + link) + buf)
             self.records += 1
         else:
             self._put(us + link, msg, COMP_SAMPLES)
@@ -428,29 +643,11 @@ class TlogWriter:
             self._origin_written = True
         return self._origin
 
-    @staticmethod
-    def _boot_ms(us: int) -> int:
-        return ((us - TLOG_EPOCH_US) // 1000) % 2**32
-
     # -- samples ---------------------------------------------------------------------------------
     def write_imu(self, s: ImuSample) -> None:
+        """HIGHRES_IMU, ATTITUDE, DEBUG_FLOAT_ARRAY "mti" and ATTITUDE_QUATERNION (module docstring), queued."""
         us = t_s_to_tlog_us(s.t_s)
-        ms = self._boot_ms(us)
-        ax, ay, az = s.accel_frd_mps2
-        gx, gy, gz = s.gyro_frd_radps
-        mx, my, mz = s.mag_frd
-        self._emit(us, COMP_SAMPLES, mav2.MAVLink_highres_imu_message,
-                   us + self._shift_us, ax, ay, az, gx, gy, gz, mx, my, mz, 0.0, 0.0, 0.0, 0.0,
-                   _HIGHRES_FIELDS_ACC_GYRO_MAG, 0)
-        self._emit(us, COMP_SAMPLES, mav2.MAVLink_attitude_message,
-                   ms, s.roll_rad, s.pitch_rad, s.heading_rad, gx, gy, gz)
-        qw, qx, qy, qz = s.quat_wxyz
-        rest = _rests((s.roll_rad, s.pitch_rad, s.heading_rad, qw, qx, qy, qz))
-        self._emit(us, COMP_SAMPLES, mav2.MAVLink_debug_float_array_message, us + self._shift_us, b"mti", ARRAY_MTI2,
-                   _dfa((*s.free_accel_ned_mps2, *_split_u32(s.status_word), float(s.packet_counter & 0xFFFF),
-                         *_split_u32(s.sample_time_fine), *rest, *_t_rest(s.t_s, us))))
-        self._emit(us, COMP_SAMPLES, mav2.MAVLink_attitude_quaternion_message,
-                   ms, qw, qx, qy, qz, gx, gy, gz, [0.0, 0.0, 0.0, 0.0])
+        self._queue_put(_Queued(_IMU, s, us, self._shift_us, self._reserve(COMP_SAMPLES, 4), COMP_SAMPLES, 4))
 
     def write_gps(self, fix: GpsFix) -> None:
         us = t_s_to_tlog_us(fix.t_s)
@@ -469,18 +666,12 @@ class TlogWriter:
 
     def write_depth(self, s: DepthSample) -> None:
         us = t_s_to_tlog_us(s.t_s)
-        self._emit(us, COMP_SAMPLES, mav2.MAVLink_scaled_pressure_message,
-                   self._boot_ms(us), depth_to_press_abs_hpa(s.depth_m), 0.0, 0, 0)
+        self._queue_put(_Queued(_DEPTH, s, us, self._shift_us, self._reserve(COMP_SAMPLES, 1), COMP_SAMPLES, 1))
 
     def write_command(self, c: ActuatorCommand) -> None:
+        """DEBUG_FLOAT_ARRAY "cmd" (the float32 remainders) and ACTUATOR_CONTROL_TARGET, queued."""
         us = t_s_to_tlog_us(c.t_s)
-        self._emit(us, COMP_SAMPLES, mav2.MAVLink_debug_float_array_message, us + self._shift_us, b"cmd", ARRAY_CMD,
-                   _dfa(_rests((c.rudder_rad, c.stern_plane_rad, c.thruster_rpm))))
-        # the float32 controls are the doubles' top parts (the message rounds them to float32)
-        controls = [c.rudder_rad, c.stern_plane_rad, c.thruster_rpm, 1.0 if c.thruster_on else 0.0,
-                    0.0, 0.0, 0.0, 0.0]
-        self._emit(us, COMP_SAMPLES, mav2.MAVLink_actuator_control_target_message, us + self._shift_us, 0,
-                   controls)
+        self._queue_put(_Queued(_CMD, c, us, self._shift_us, self._reserve(COMP_SAMPLES, 2), COMP_SAMPLES, 2))
 
     def write_truth(self, s: TruthLike) -> None:
         us = t_s_to_tlog_us(s.t_s)
@@ -518,28 +709,10 @@ class TlogWriter:
         people look at); without it just the DEBUG_FLOAT_ARRAY and LOCAL_POSITION_NED that the reader needs,
         for the app's log of every strategy at the AHRS rate (lat/lon follow from north/east and the origin)."""
         us = t_s_to_tlog_us(e.t_s)
-        ms = self._boot_ms(us)
         comp = self._nav_component(e.strategy, us)
-        if full:
-            self._emit(us, comp, mav2.MAVLink_named_value_float_message, ms, b"cur_spd", e.current_speed_mps)
-            self._emit(us, comp, mav2.MAVLink_named_value_float_message, ms, b"cur_dir", e.current_dir_rad)
-        x, y = _F2.unpack(_F2.pack(e.north_m, e.east_m))
-        # float32 holds north/east to ~0.1 mm at km; the remainders restore them to ~1e-11 m for replay checks
-        self._emit(us, comp, mav2.MAVLink_debug_float_array_message, us + self._shift_us, b"nav", ARRAY_NAV2,
-                   _dfa((e.u_mps, e.v_mps, e.r_radps, e.heading_rad, e.std_north_m, e.std_east_m, float(e.health),
-                         e.current_speed_mps, e.current_dir_rad, e.north_m - x, e.east_m - y)))
-        c, s = math.cos(e.heading_rad), math.sin(e.heading_rad)
-        vn = c * e.u_mps - s * e.v_mps
-        ve = s * e.u_mps + c * e.v_mps
-        if full and math.isfinite(e.lat_deg) and math.isfinite(e.lon_deg):
-            def cms(v: float) -> int:
-                return int(min(max(round(v * 100.0), -32767), 32767)) if math.isfinite(v) else 0
-            hdg = round(math.degrees(e.heading_rad) * 100.0) % 36000 if math.isfinite(e.heading_rad) \
-                else _UINT16_UNKNOWN
-            alt_mm = round(-e.down_m * 1e3) if math.isfinite(e.down_m) else 0
-            self._emit(us, comp, mav2.MAVLink_global_position_int_message,
-                       ms, _deg_e7(e.lat_deg), _deg_e7(e.lon_deg), alt_mm, alt_mm, cms(vn), cms(ve), 0, hdg)
-        self._emit(us, comp, mav2.MAVLink_local_position_ned_message, ms, x, y, e.down_m, vn, ve, 0.0)
+        gpi = full and math.isfinite(e.lat_deg) and math.isfinite(e.lon_deg)
+        n = 2 + (2 if full else 0) + (1 if gpi else 0)
+        self._queue_put(_Queued(_NAV, e, us, self._shift_us, self._reserve(comp, n), comp, (full, gpi)))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -573,18 +746,18 @@ class TlogContents:
     """The samples of one tlog, as the project's message types."""
 
     path: Path
-    imu: list[ImuSample] = field(default_factory=list)
-    gps: list[GpsFix] = field(default_factory=list)
-    depth: list[DepthSample] = field(default_factory=list)
-    commands: list[ActuatorCommand] = field(default_factory=list)
-    truth: list[TruthRecord] = field(default_factory=list)
-    nav: list[NavEstimate] = field(default_factory=list)
+    imu: Sequence[ImuSample] = field(default_factory=list)
+    gps: Sequence[GpsFix] = field(default_factory=list)
+    depth: Sequence[DepthSample] = field(default_factory=list)
+    commands: Sequence[ActuatorCommand] = field(default_factory=list)
+    truth: Sequence[TruthRecord] = field(default_factory=list)
+    nav: Sequence[NavEstimate] = field(default_factory=list)
     texts: list[tuple[float, int, str]] = field(default_factory=list)  # STATUSTEXT of COMP_SAMPLES: t_s, severity
-    steps: list[TickStep] = field(default_factory=list)  # read_tlog(steps=True): the samples with their inputs
+    steps: Sequence[TickStep] = field(default_factory=list)  # read_tlog(steps=True): the samples with their inputs
     origin: Origin | None = None
     message_counts: Counter[str] = field(default_factory=Counter)
     records: int = 0
-    bad_records: int = 0  # frames pymavlink could not parse (bad CRC, garbage), skipped
+    bad_records: int = 0  # damaged stretches (bad CRC, garbage, unknown frames) skipped, each counted once
     file_size: int = 0
     truncated: bool = False
     truncated_at_byte: int | None = None  # where the last complete record ends when truncated
@@ -609,12 +782,49 @@ class TlogContents:
             raise TlogError(f"{self.path}: no {'; no '.join(missing)} in the file (found: {found})")
 
 
-def _pending_key(msg: Any) -> tuple[int, int]:
-    return msg.get_srcSystem(), msg.get_srcComponent()
+class Records(Sequence[Any]):
+    """One stream of a tlog: its columns (``rows``, a numpy structured array, one row per sample, the fields
+    named as the sample type's) and the project's objects built from them the first time they are asked for.
+    Reading a log costs the columns only; a reader that takes the rows (a batch kernel) never builds the
+    objects, one that iterates gets the same objects a list would hold."""
+
+    __slots__ = ("_build", "_items", "rows")
+
+    def __init__(self, rows: np.ndarray, build: Any) -> None:
+        self.rows = rows
+        self._build = build
+        self._items: list[Any] | None = None
+
+    def _all(self) -> list[Any]:
+        if self._items is None:
+            self._items = self._build(self.rows) if len(self.rows) else []
+        return self._items
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __getitem__(self, i: Any) -> Any:
+        return self._all()[i]
+
+    def __iter__(self) -> Any:
+        return iter(self._all())
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, Records | list | tuple):
+            return self._all() == list(other)
+        return NotImplemented
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (list, (self._all(),))  # pickled (to another process) as the list of its objects
+
+    def __repr__(self) -> str:
+        return f"Records({len(self)} rows: {', '.join(self.rows.dtype.names or ())})"
 
 
-def _keeper(streams: Iterable[str] | None) -> Any:
-    """``iter_tlog``'s filter for the records the named streams need (None: every record)."""
+def _keep_mask(streams: Iterable[str] | None, msgid: np.ndarray, comp: np.ndarray) -> np.ndarray | None:
+    """The records the named streams need (None: every record), for ``records`` and ``message_counts``."""
     if streams is None:
         return None
     want = set(streams)
@@ -632,16 +842,164 @@ def _keeper(streams: Iterable[str] | None) -> Any:
         samples.add(ids.MAVLINK_MSG_ID_SCALED_PRESSURE)
     if "commands" in want:
         samples |= {ids.MAVLINK_MSG_ID_ACTUATOR_CONTROL_TARGET, ids.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY}
-    truth, nav = "truth" in want, "nav" in want
-
-    def keep(msgid: int, comp: int) -> bool:
-        if comp == COMP_SAMPLES:
-            return msgid in samples
-        if comp == COMP_TRUTH:
-            return truth
-        return nav and COMP_NAV_FIRST <= comp <= COMP_NAV_LAST
-
+    keep = (comp == COMP_SAMPLES) & np.isin(msgid, np.array(sorted(samples)))
+    if "truth" in want:
+        keep |= comp == COMP_TRUTH
+    if "nav" in want:
+        keep |= (comp >= COMP_NAV_FIRST) & (comp <= COMP_NAV_LAST)
     return keep
+
+
+# the bytes of DEBUG_FLOAT_ARRAY the reader decodes: the header fields and the first floats of data (the most
+# any of the project's arrays holds), not all 58
+_DFA_DATA_READ = 25
+_DFA_READ_BYTES = message_dtype(mav2.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY).fields["data"][1] + 4 * _DFA_DATA_READ
+_READ_BYTES = {mav2.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY: _DFA_READ_BYTES}
+
+
+class _Source:
+    """The records of one source (system, component) of a scanned tlog, with the group rule of the writer:
+    the messages of a sample share its record time and its last message (``closer``) completes it; a message
+    of a group is the last of its kind since the previous closer, taken when its record time is the closer's.
+    Rows are frame rows of the scan (file order)."""
+
+    def __init__(self, scan: TlogScan, mask: np.ndarray, us: np.ndarray, closer: int) -> None:
+        self.scan = scan
+        self.us = us
+        self.mask = mask
+        self.msgid = scan.msgid
+        self.clears = self.rows(closer)
+
+    def rows(self, msgid: int, where: Any = None) -> np.ndarray:
+        """The frame rows of this source holding ``msgid`` (and for which ``where(decoded rows)`` holds)."""
+        every = self.scan.rows_of(msgid)
+        sel = self.mask[every]
+        if where is not None and len(every):
+            sel &= where(self.scan.table(msgid, size=_READ_BYTES.get(msgid)))
+        return every[sel]
+
+    def same(self, key_rows: np.ndarray, at: np.ndarray) -> np.ndarray:
+        """For each row of ``at``: the last of ``key_rows`` before it in its group with its record time, or -1."""
+        if not len(key_rows) or not len(at):
+            return np.full(len(at), -1, dtype=np.int64)
+        k = np.searchsorted(key_rows, at, side="left") - 1
+        cand = np.where(k >= 0, key_rows[np.maximum(k, 0)], -1)
+        c = np.searchsorted(self.clears, at, side="left") - 1
+        last_clear = np.where(c >= 0, self.clears[np.maximum(c, 0)], -1) if len(self.clears) else np.full(len(at), -1)
+        ok = (cand > last_clear) & (self.us[np.maximum(cand, 0)] == self.us[at])
+        return np.where(ok, cand, -1)
+
+
+def _values(scan: TlogScan, msgid: int, rows: np.ndarray) -> np.ndarray:
+    """The decoded payloads of frame ``rows`` of one message id (rows may hold -1: a zero row there)."""
+    have = rows >= 0
+    size = _READ_BYTES.get(msgid)
+    if have.all():
+        return scan.table(msgid, rows, size)
+    out = np.zeros(len(rows), dtype=message_dtype(msgid, size))
+    if have.any():
+        out[have] = scan.table(msgid, rows[have], size)
+    return out
+
+
+def _ints(v: np.ndarray) -> np.ndarray:
+    """Integers the writer carries as floats (status words, counters, health), as int64; a value no integer
+    (NaN, out of range: a damaged record whose CRC still checks) as 0 rather than the whole log refused."""
+    ok = np.isfinite(v) & (np.abs(v) < 2.0**62)
+    return np.where(ok, v, 0.0).astype(np.int64)
+
+
+def _join3_arr(hi: np.ndarray, mid: np.ndarray, lo: np.ndarray) -> np.ndarray:
+    return (hi.astype(np.float64) + mid) + lo  # each sum exact: the parts do not overlap
+
+
+def _to_ned_arr(o: Origin, lat_deg: np.ndarray, lon_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``Origin.to_ned`` elementwise, operation for operation (the same doubles)."""
+    r_n, r_e = o.radii_m
+    north = np.radians(lat_deg - o.lat_deg) * (r_n + o.alt_m)
+    dlon = (lon_deg - o.lon_deg + 180.0) % 360.0 - 180.0
+    east = np.radians(dlon) * (r_e + o.alt_m) * math.cos(math.radians(o.lat_deg))
+    return north, east
+
+
+def _to_geodetic_arr(o: Origin, north_m: np.ndarray, east_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``Origin.to_geodetic`` elementwise, operation for operation."""
+    r_n, r_e = o.radii_m
+    lat = o.lat_deg + np.degrees(north_m / (r_n + o.alt_m))
+    lon = o.lon_deg + np.degrees(east_m / ((r_e + o.alt_m) * math.cos(math.radians(o.lat_deg))))
+    return lat, (lon + 180.0) % 360.0 - 180.0
+
+
+def _text_of(raw: bytes) -> str:
+    return raw.split(b"\0", 1)[0].decode("utf-8", "replace")
+
+
+_IMU_DTYPE = np.dtype([("t_s", "f8"), ("quat_wxyz", "f8", (4,)), ("roll_rad", "f8"), ("pitch_rad", "f8"),
+                       ("heading_rad", "f8"), ("gyro_frd_radps", "f8", (3,)), ("accel_frd_mps2", "f8", (3,)),
+                       ("free_accel_ned_mps2", "f8", (3,)), ("mag_frd", "f8", (3,)), ("status_word", "i8"),
+                       ("packet_counter", "i8"), ("sample_time_fine", "i8"), ("record", "i8")])
+_GPS_DTYPE = np.dtype([("t_s", "f8"), ("lat_deg", "f8"), ("lon_deg", "f8"), ("alt_m", "f8"), ("fix_quality", "i8"),
+                       ("num_sats", "i8"), ("hdop", "f8"), ("speed_mps", "f8"), ("course_deg", "f8"),
+                       ("utc_time_s", "f8"), ("record", "i8")])
+_DEPTH_DTYPE = np.dtype([("t_s", "f8"), ("depth_m", "f8"), ("record", "i8")])
+_CMD_DTYPE = np.dtype([("t_s", "f8"), ("thruster_rpm", "f8"), ("rudder_rad", "f8"), ("stern_plane_rad", "f8"),
+                       ("thruster_on", "?"), ("record", "i8")])
+_NAV_DTYPE = np.dtype([("t_s", "f8"), ("component", "i8"), ("north_m", "f8"), ("east_m", "f8"), ("heading_rad", "f8"),
+                       ("u_mps", "f8"), ("v_mps", "f8"), ("r_radps", "f8"), ("current_speed_mps", "f8"),
+                       ("current_dir_rad", "f8"), ("std_north_m", "f8"), ("std_east_m", "f8"), ("down_m", "f8"),
+                       ("lat_deg", "f8"), ("lon_deg", "f8"), ("health", "i8"), ("record", "i8")])
+_TRUTH_DTYPE = np.dtype([("t_s", "f8"), ("north_m", "f8"), ("east_m", "f8"), ("down_m", "f8"), ("roll_rad", "f8"),
+                         ("pitch_rad", "f8"), ("heading_rad", "f8"), ("vel_ned_mps", "f8", (3,)),
+                         ("accel_ned_mps2", "f8", (3,)), ("gyro_frd_radps", "f8", (3,)), ("nu_r_mps", "f8", (3,)),
+                         ("current_ned_mps", "f8", (3,)), ("wave_heading_rad", "f8"), ("rudder_rad", "f8"),
+                         ("stern_plane_rad", "f8"), ("rpm", "f8"), ("record", "i8")])
+# a step: the index of its AHRS sample in ``imu``, the fixes gps[gps_start:gps_stop] and depths
+# depth[depth_start:depth_stop] handed over with it, and its command's index in ``commands`` (-1: none)
+_STEP_DTYPE = np.dtype([("imu", "i8"), ("gps_start", "i8"), ("gps_stop", "i8"), ("depth_start", "i8"),
+                        ("depth_stop", "i8"), ("command", "i8")])
+_FIX_TYPE_TO_GGA_TABLE = np.array([_FIX_TYPE_TO_GGA.get(k, 1) for k in range(256)], dtype=np.int64)
+
+
+def _build_imu(r: np.ndarray) -> list[ImuSample]:
+    q, g, a, f, m = (r[k].tolist() for k in ("quat_wxyz", "gyro_frd_radps", "accel_frd_mps2", "free_accel_ned_mps2",
+                                             "mag_frd"))
+    return [ImuSample(t, tuple(qi), ro, pi, he, tuple(gi), tuple(ai), tuple(fi), tuple(mi), sw, pc, st)
+            for t, qi, ro, pi, he, gi, ai, fi, mi, sw, pc, st in zip(
+                r["t_s"].tolist(), q, r["roll_rad"].tolist(), r["pitch_rad"].tolist(), r["heading_rad"].tolist(),
+                g, a, f, m, r["status_word"].tolist(), r["packet_counter"].tolist(), r["sample_time_fine"].tolist(),
+                strict=True)]
+
+
+def _columns(r: np.ndarray, names: Sequence[str]) -> list[list[Any]]:
+    return [r[k].tolist() for k in names]
+
+
+def _build_gps(r: np.ndarray) -> list[GpsFix]:
+    cols = _columns(r, [f for f in GpsFix.__dataclass_fields__])
+    return [GpsFix(*v) for v in zip(*cols, strict=True)]
+
+
+def _build_depth(r: np.ndarray) -> list[DepthSample]:
+    return [DepthSample(t, d) for t, d in zip(r["t_s"].tolist(), r["depth_m"].tolist(), strict=True)]
+
+
+def _build_commands(r: np.ndarray) -> list[ActuatorCommand]:
+    cols = _columns(r, ("t_s", "thruster_rpm", "rudder_rad", "stern_plane_rad", "thruster_on"))
+    return [ActuatorCommand(*v) for v in zip(*cols, strict=True)]
+
+
+_NAV_FIELDS = ("north_m", "east_m", "heading_rad", "u_mps", "v_mps", "r_radps", "current_speed_mps",
+               "current_dir_rad", "std_north_m", "std_east_m", "down_m", "lat_deg", "lon_deg")
+
+
+def _build_truth(r: np.ndarray) -> list[TruthRecord]:
+    out = []
+    vecs = ("vel_ned_mps", "accel_ned_mps2", "gyro_frd_radps", "nu_r_mps", "current_ned_mps")
+    scal = _columns(r, ("t_s", "north_m", "east_m", "down_m", "roll_rad", "pitch_rad", "heading_rad"))
+    tail = _columns(r, ("wave_heading_rad", "rudder_rad", "stern_plane_rad", "rpm"))
+    for i, s in enumerate(zip(*scal, strict=True)):
+        out.append(TruthRecord(*s, *(np.array(r[k][i]) for k in vecs), *(c[i] for c in tail)))
+    return out
 
 
 def read_tlog(path: str | Path, require: Iterable[str] = (), origin: Origin | None = None,
@@ -653,10 +1011,13 @@ def read_tlog(path: str | Path, require: Iterable[str] = (), origin: Origin | No
     messages. With none asked, a file holding none of the streams is an error. A file cut short keeps
     the samples before the cut and sets ``truncated`` / ``truncated_at_byte`` (TlogError instead when
     ``allow_truncated`` is false). ``origin`` overrides the file's GPS_GLOBAL_ORIGIN for the truth.
-    ``streams``: read only these (keys of ``STREAMS``, and ``"texts"``), skipping the rest undecoded
-    (``records`` then counts the records decoded); the default reads everything. ``steps``: also group the
-    samples in record order (``TickStep``: each AHRS sample with the fixes and depths logged since the one
-    before, and the command logged after it), as the app's recorder writes them.
+    ``streams``: build only these (keys of ``STREAMS``, and ``"texts"``); ``records`` and ``message_counts``
+    then count the records they need. ``steps``: also group the samples in record order (``TickStep``: each
+    AHRS sample with the fixes and depths logged since the one before, and the command logged after it), as
+    the app's recorder writes them.
+
+    The records come from ``drivers.tlogscan`` (one compiled pass, then the payloads of each message type
+    decoded at once); each stream is a ``Records``: numpy rows, the objects built when first asked for.
     """
     p = Path(path)
     if not p.is_file():
@@ -664,125 +1025,15 @@ def read_tlog(path: str | Path, require: Iterable[str] = (), origin: Origin | No
     out = TlogContents(path=p, file_size=p.stat().st_size)
     if origin is not None:
         out.origin = _quantised_origin(origin)
-    file_origin: Origin | None = None
-    # drivers.mavframe.iter_tlog decodes the records without pymavlink's message objects (a run's tlog holds
-    # about a dozen records per AHRS sample: a million in half an hour); pymavlink's own readers read these
-    # files too (tests/unit/test_tlog.py checks mavlink_connection)
-    records = iter_tlog(p.read_bytes(), _keeper(streams))
-    nav_names: dict[int, str] = {}
-    # Per source: the messages of the group being assembled, keyed by type, with their record time.
-    pending: dict[tuple[int, int], dict[str, tuple[int, Any]]] = {}
-    end_of_good = 0
-    chunks: dict[int, list[str]] = {}  # STATUSTEXT id -> the chunks so far
-    last_us: int | None = None
-    incomplete = 0
-    in_garbage = False
-    step_gps: list[GpsFix] = []
-    step_depth: list[DepthSample] = []
-    shift_us = 0  # the epoch in force less TLOG_EPOCH_US: a SYSTEM_TIME of COMP_SAMPLES sets it
+    scan = scan_tlog(np.fromfile(p, dtype=np.uint8))
+    end_of_good = scan.end_of_good
     try:
-        for msg, end in records:
-            if msg is END:
-                if not in_garbage:
-                    end_of_good = max(end_of_good, end)
-                break
-            if msg is None:
-                if not in_garbage:  # one corrupted stretch is one bad record, however it is resynchronised
-                    out.bad_records += 1
-                in_garbage = True
-                continue
-            in_garbage = False
-            mtype = msg.get_type()
-            end_of_good = end
-            out.records += 1
-            out.message_counts[mtype] += 1
-            sysid, comp = _pending_key(msg)
-            if mtype == "SYSTEM_TIME" and sysid == TLOG_SYSID and comp == COMP_SAMPLES:
-                shift_us = msg.time_unix_usec - msg.time_boot_ms * 1000 - TLOG_EPOCH_US
-            # on the fixed epoch, without the link number: every reading below is the same for either stamping
-            us = (round(msg._timestamp * 1e6) & ~TLOG_LINK_MASK) - shift_us
-            last_us = us
-            if sysid != TLOG_SYSID:
-                continue
-            group = pending.setdefault((sysid, comp), {})
-            if comp == COMP_SAMPLES:
-                if mtype == "ATTITUDE_QUATERNION":
-                    imu = _imu_from(group, us, msg)
-                    if imu is None:
-                        incomplete += 1
-                    else:
-                        out.imu.append(imu)
-                        if steps:
-                            out.steps.append(TickStep(imu, tuple(step_gps), tuple(step_depth), None))
-                            step_gps.clear()
-                            step_depth.clear()
-                    group.clear()
-                elif mtype in ("HIGHRES_IMU", "ATTITUDE"):
-                    group[mtype] = (us, msg)
-                elif mtype == "DEBUG_FLOAT_ARRAY":
-                    group[f"DFA{msg.array_id}"] = (us, msg)
-                elif mtype == "GPS_RAW_INT":
-                    out.gps.append(_gps_from(us, msg, _same(group, f"DFA{ARRAY_GPS}", us)))
-                    step_gps.append(out.gps[-1])
-                elif mtype == "SCALED_PRESSURE":
-                    out.depth.append(DepthSample(t_s=tlog_us_to_t_s(us),
-                                                 depth_m=press_abs_hpa_to_depth_m(msg.press_abs)))
-                    step_depth.append(out.depth[-1])
-                elif mtype == "ACTUATOR_CONTROL_TARGET":
-                    c = list(msg.controls)
-                    rest = _same(group, f"DFA{ARRAY_CMD}", us)
-                    if rest is not None:  # the doubles the tick used, to the bit
-                        d = rest.data
-                        c[0], c[1], c[2] = _join3(c[0], d[0], d[1]), _join3(c[1], d[2], d[3]), _join3(c[2], d[4], d[5])
-                    out.commands.append(ActuatorCommand(t_s=tlog_us_to_t_s(us), thruster_rpm=c[2],
-                                                        rudder_rad=c[0], stern_plane_rad=c[1],
-                                                        thruster_on=c[3] > 0.5))
-                    if steps and out.steps and out.steps[-1].command is None \
-                            and out.steps[-1].imu.t_s == out.commands[-1].t_s:
-                        out.steps[-1] = dc_replace(out.steps[-1], command=out.commands[-1])
-                elif mtype == "GPS_GLOBAL_ORIGIN":
-                    file_origin = Origin(msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1e3)
-                elif mtype == "STATUSTEXT":
-                    text = _statustext(msg, chunks)
-                    if text is not None:
-                        out.texts.append((tlog_us_to_t_s(us), int(msg.severity), text))
-            elif comp == COMP_TRUTH:
-                if mtype == "DEBUG_FLOAT_ARRAY":
-                    group[mtype] = (us, msg)
-                elif mtype == "SIM_STATE":
-                    use = out.origin if out.origin is not None else file_origin
-                    if use is None:
-                        raise TlogError(f"{p}: SIM_STATE truth at byte {end_of_good} but no "
-                                        "GPS_GLOBAL_ORIGIN before it to turn lat/lon into north/east "
-                                        "(pass origin=)")
-                    out.truth.append(_truth_from(group, us, msg, use))
-                    group.clear()
-            elif COMP_NAV_FIRST <= comp <= COMP_NAV_LAST:
-                if mtype == "STATUSTEXT" and msg.text.startswith(NAV_STRATEGY_PREFIX):
-                    nav_names[comp] = msg.text[len(NAV_STRATEGY_PREFIX):]
-                elif mtype == "NAMED_VALUE_FLOAT":
-                    group[msg.name] = (us, msg)
-                elif mtype in ("DEBUG_FLOAT_ARRAY", "GLOBAL_POSITION_INT"):
-                    group[mtype] = (us, msg)
-                elif mtype == "LOCAL_POSITION_NED":
-                    name = nav_names.get(comp)
-                    if name is None:
-                        name = f"component {comp}"
-                        if name not in out.warnings:
-                            out.warnings.append(f"nav estimates from component {comp} without a "
-                                                f"'{NAV_STRATEGY_PREFIX}' STATUSTEXT: named {name!r}")
-                    est = _nav_from(group, us, msg, name, out.origin or file_origin)
-                    if est is None:
-                        incomplete += 1
-                    else:
-                        out.nav.append(est)
-                    group.clear()
+        incomplete, last_us = _assemble(scan, out, streams, steps)
     except TlogError:
         raise
     except Exception as e:  # a foreign file can hold anything; name the file and the place
         raise TlogError(f"{p}: unreadable as a MAVLink tlog near byte {end_of_good}: {e}") from e
-    if file_origin is not None and out.origin is None:
-        out.origin = file_origin
+    out.bad_records = scan.bad_stretches
     if end_of_good < out.file_size:
         out.truncated = True
         out.truncated_at_byte = end_of_good
@@ -813,121 +1064,337 @@ def read_tlog(path: str | Path, require: Iterable[str] = (), origin: Origin | No
     return out
 
 
-def _statustext(msg: Any, chunks: dict[int, list[str]]) -> str | None:
-    """A whole STATUSTEXT line: a lone one, or the chunks of one ``id`` joined once one under 50 bytes ends it."""
-    raw = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
-    text = raw.rstrip("\0")
-    ident = int(getattr(msg, "id", 0) or 0)
+def _assemble(scan: TlogScan, out: TlogContents, streams: Iterable[str] | None,
+              steps: bool) -> tuple[int, int | None]:
+    """The streams of ``out`` from the scanned records; returns the number of incomplete sample groups and the
+    record time (on the fixed epoch) of the last record counted."""
+    ids = mav2
+    msgid, sysid, comp = scan.msgid, scan.sysid, scan.compid
+    n = len(scan)
+    want = set(STREAMS) | {"texts"} if streams is None else set(streams)
+    keep = _keep_mask(streams, msgid, comp)
+    kept = msgid if keep is None else msgid[keep]
+    out.records = len(kept)
+    uniq, counts = np.unique(kept, return_counts=True)
+    out.message_counts = Counter({ids.mavlink_map[int(k)].msgname: int(c) for k, c in zip(uniq, counts, strict=True)})
+    if not len(kept):
+        return 0, None
+    # record times on the fixed epoch, without the link number (a SYSTEM_TIME of COMP_SAMPLES moves the epoch
+    # from its record on): every reading below is the same for either stamping
+    raw = scan.time_us() & np.uint64(~TLOG_LINK_MASK & 0xFFFFFFFFFFFFFFFF)
+    rel = (raw - np.uint64(TLOG_EPOCH_US)).view(np.int64)
+    ours = sysid == TLOG_SYSID
+    samples = ours & (comp == COMP_SAMPLES)
+    st_rows = np.flatnonzero(samples & (msgid == ids.MAVLINK_MSG_ID_SYSTEM_TIME))
+    if len(st_rows):
+        st = scan.table(ids.MAVLINK_MSG_ID_SYSTEM_TIME, st_rows)
+        shifts = (st["time_unix_usec"].astype(np.int64) - st["time_boot_ms"].astype(np.int64) * 1000
+                  - TLOG_EPOCH_US)
+        k = np.searchsorted(st_rows, np.arange(n), side="right") - 1
+        rel = rel - np.where(k >= 0, shifts[np.maximum(k, 0)], 0)
+    t_rec = rel / 1e6
+    last_us = int(rel[-1] if keep is None else rel[keep][-1]) + TLOG_EPOCH_US
+    incomplete = 0
+
+    # -- the samples component ------------------------------------------------------------------------
+    src = _Source(scan, samples, rel, ids.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
+    dfa_id = ids.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY
+
+    def dfa_rows(source: _Source, array_id: int) -> np.ndarray:
+        return source.rows(dfa_id, lambda t: t["array_id"] == array_id)
+
+    origin_rows = src.rows(ids.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+    origins: list[Origin] = []
+    if len(origin_rows):
+        og = scan.table(ids.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, origin_rows)
+        origins = [Origin(la / 1e7, lo / 1e7, al / 1e3) for la, lo, al in
+                   zip(og["latitude"].tolist(), og["longitude"].tolist(), og["altitude"].tolist(), strict=True)]
+
+    def origin_at(rows: np.ndarray) -> np.ndarray:
+        """The index into ``origins`` of the file's origin in force at each row (-1: none yet)."""
+        return np.searchsorted(origin_rows, rows, side="left") - 1
+
+    aq_rows = src.clears
+    imu_ok = np.zeros(0, dtype=bool)
+    imu_rows_arr = np.zeros(0, dtype=_IMU_DTYPE)
+    if "imu" in want or steps:
+        hr_at = src.same(src.rows(ids.MAVLINK_MSG_ID_HIGHRES_IMU), aq_rows)
+        imu_ok = hr_at >= 0
+        incomplete += int((~imu_ok).sum())
+        at = aq_rows[imu_ok]
+        hr = _values(scan, ids.MAVLINK_MSG_ID_HIGHRES_IMU, hr_at[imu_ok])
+        aq = scan.table(ids.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, at)
+        att_at = src.same(src.rows(ids.MAVLINK_MSG_ID_ATTITUDE), at)
+        att = _values(scan, ids.MAVLINK_MSG_ID_ATTITUDE, att_at)
+        d6_at = src.same(dfa_rows(src, ARRAY_MTI2), at)
+        d2_at = src.same(dfa_rows(src, ARRAY_MTI), at)
+        dfa_at = np.where(d6_at >= 0, d6_at, d2_at)
+        dfa = _values(scan, dfa_id, dfa_at)["data"][:, :25].astype(np.float64)
+        r = np.zeros(len(at), dtype=_IMU_DTYPE)
+        quat = np.stack([aq["q1"], aq["q2"], aq["q3"], aq["q4"]], axis=1).astype(np.float64)
+        has_att = att_at >= 0
+        w, x, y, z = quat.T
+        roll = np.where(has_att, att["roll"], np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)))
+        pitch = np.where(has_att, att["pitch"], np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0)))
+        yaw = np.where(has_att, att["yaw"], np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+        has_dfa = dfa_at >= 0
+        d = dfa
+        r["free_accel_ned_mps2"] = np.where(has_dfa[:, None], d[:, 0:3], 0.0)
+        words = _ints(d[:, 3:8])
+        r["status_word"] = np.where(has_dfa, (words[:, 0] << 16) | words[:, 1], 0)
+        r["packet_counter"] = np.where(has_dfa, words[:, 2], 0)
+        r["sample_time_fine"] = np.where(has_dfa, (words[:, 3] << 16) | words[:, 4], 0)
+        exact = (d6_at >= 0) & has_att  # the doubles the driver delivered, to the bit
+        rest = d[:, 8:22]
+        roll = np.where(exact, _join3_arr(roll, rest[:, 0], rest[:, 1]), roll)
+        pitch = np.where(exact, _join3_arr(pitch, rest[:, 2], rest[:, 3]), pitch)
+        yaw = np.where(exact, _join3_arr(yaw, rest[:, 4], rest[:, 5]), yaw)
+        for i in range(4):
+            quat[:, i] = np.where(exact, _join3_arr(quat[:, i], rest[:, 6 + 2 * i], rest[:, 7 + 2 * i]), quat[:, i])
+        r["t_s"] = np.where(d6_at >= 0, t_rec[at] + _join3_arr(d[:, 22], d[:, 23], d[:, 24]), t_rec[at])
+        r["quat_wxyz"] = quat
+        r["roll_rad"], r["pitch_rad"], r["heading_rad"] = roll, pitch, yaw
+        r["gyro_frd_radps"] = np.stack([hr["xgyro"], hr["ygyro"], hr["zgyro"]], axis=1)
+        r["accel_frd_mps2"] = np.stack([hr["xacc"], hr["yacc"], hr["zacc"]], axis=1)
+        r["mag_frd"] = np.stack([hr["xmag"], hr["ymag"], hr["zmag"]], axis=1)
+        r["record"] = at
+        imu_rows_arr = r
+    if "imu" in want:
+        out.imu = Records(imu_rows_arr, _build_imu)
+
+    gps_rows = src.rows(ids.MAVLINK_MSG_ID_GPS_RAW_INT)
+    if "gps" in want or steps:
+        m = scan.table(ids.MAVLINK_MSG_ID_GPS_RAW_INT, gps_rows)
+        ex_at = src.same(dfa_rows(src, ARRAY_GPS), gps_rows)
+        ex = _values(scan, dfa_id, ex_at)["data"][:, :9].astype(np.float64)
+        has = ex_at >= 0
+        r = np.zeros(len(gps_rows), dtype=_GPS_DTYPE)
+        fix_type = m["fix_type"].astype(np.int64)
+        nofix = (fix_type <= 1) & (m["lat"] == 0) & (m["lon"] == 0)
+        lat = np.where(nofix, np.nan, m["lat"] / 1e7)
+        lon = np.where(nofix, np.nan, m["lon"] / 1e7)
+        r["lat_deg"] = np.where(has, _join3_arr(ex[:, 0], ex[:, 1], ex[:, 2]), lat)
+        r["lon_deg"] = np.where(has, _join3_arr(ex[:, 3], ex[:, 4], ex[:, 5]), lon)
+        r["t_s"] = np.where(has, t_rec[gps_rows] + _join3_arr(ex[:, 6], ex[:, 7], ex[:, 8]), t_rec[gps_rows])
+        r["alt_m"] = m["alt"] / 1e3
+        r["fix_quality"] = _FIX_TYPE_TO_GGA_TABLE[fix_type]
+        r["num_sats"] = np.where(m["satellites_visible"] != _SATS_UNKNOWN, m["satellites_visible"], 0)
+        r["hdop"] = np.where(m["eph"] != _UINT16_UNKNOWN, m["eph"] / 100.0, np.nan)
+        r["speed_mps"] = np.where(m["vel"] != _UINT16_UNKNOWN, m["vel"] / 100.0, np.nan)
+        r["course_deg"] = np.where(m["cog"] != _UINT16_UNKNOWN, m["cog"] / 100.0, np.nan)
+        tu = m["time_usec"]
+        r["utc_time_s"] = np.where(tu != 0, (tu - np.uint64(TLOG_EPOCH_US)).view(np.int64) / 1e6, np.nan)
+        r["record"] = gps_rows
+        out.gps = Records(r, _build_gps)
+
+    depth_rows = src.rows(ids.MAVLINK_MSG_ID_SCALED_PRESSURE)
+    if "depth" in want or steps:
+        m = scan.table(ids.MAVLINK_MSG_ID_SCALED_PRESSURE, depth_rows)
+        r = np.zeros(len(depth_rows), dtype=_DEPTH_DTYPE)
+        r["t_s"] = t_rec[depth_rows]
+        r["depth_m"] = press_abs_hpa_to_depth_m(m["press_abs"].astype(np.float64))
+        r["record"] = depth_rows
+        out.depth = Records(r, _build_depth)
+
+    cmd_rows = src.rows(ids.MAVLINK_MSG_ID_ACTUATOR_CONTROL_TARGET)
+    if "commands" in want or steps:
+        m = scan.table(ids.MAVLINK_MSG_ID_ACTUATOR_CONTROL_TARGET, cmd_rows)
+        c = m["controls"].astype(np.float64)
+        rest_at = src.same(dfa_rows(src, ARRAY_CMD), cmd_rows)
+        d = _values(scan, dfa_id, rest_at)["data"][:, :6].astype(np.float64)
+        has = rest_at >= 0  # the doubles the tick used, to the bit
+        r = np.zeros(len(cmd_rows), dtype=_CMD_DTYPE)
+        r["t_s"] = t_rec[cmd_rows]
+        r["rudder_rad"] = np.where(has, _join3_arr(c[:, 0], d[:, 0], d[:, 1]), c[:, 0])
+        r["stern_plane_rad"] = np.where(has, _join3_arr(c[:, 1], d[:, 2], d[:, 3]), c[:, 1])
+        r["thruster_rpm"] = np.where(has, _join3_arr(c[:, 2], d[:, 4], d[:, 5]), c[:, 2])
+        r["thruster_on"] = c[:, 3] > 0.5
+        r["record"] = cmd_rows
+        out.commands = Records(r, _build_commands)
+
+    if steps:
+        out.steps = _steps(out, imu_rows_arr, gps_rows, depth_rows)
+
+    text_rows = src.rows(ids.MAVLINK_MSG_ID_STATUSTEXT)
+    if "texts" in want and len(text_rows):
+        tt = scan.table(ids.MAVLINK_MSG_ID_STATUSTEXT, text_rows)
+        chunks: dict[int, list[str]] = {}
+        for t, sev, raw, ident in zip(t_rec[text_rows].tolist(), tt["severity"].tolist(), tt["text"].tolist(),
+                                      tt["id"].tolist(), strict=True):
+            text = _statustext(raw, int(ident), chunks)
+            if text is not None:
+                out.texts.append((t, int(sev), text))
+
+    # -- the truth ------------------------------------------------------------------------------------
+    truth_src = _Source(scan, ours & (comp == COMP_TRUTH), rel, ids.MAVLINK_MSG_ID_SIM_STATE)
+    ss_rows = truth_src.clears
+    if "truth" in want and len(ss_rows):
+        oi = origin_at(ss_rows)
+        if out.origin is None and (oi < 0).any():
+            first = int(ss_rows[np.flatnonzero(oi < 0)[0]])
+            raise TlogError(f"{out.path}: SIM_STATE truth at byte {int(scan.end[first])} but no "
+                            "GPS_GLOBAL_ORIGIN before it to turn lat/lon into north/east (pass origin=)")
+        m = scan.table(ids.MAVLINK_MSG_ID_SIM_STATE, ss_rows)
+        dfa_at = truth_src.same(truth_src.rows(dfa_id), ss_rows)
+        dv = _values(scan, dfa_id, dfa_at)
+        extra = np.where(((dfa_at >= 0) & (dv["array_id"] == ARRAY_TRUTH))[:, None],
+                         dv["data"][:, :10].astype(np.float64), np.nan)
+        r = np.zeros(len(ss_rows), dtype=_TRUTH_DTYPE)
+        lat_i, lon_i = m["lat_int"] / 1e7, m["lon_int"] / 1e7
+        for k in np.unique(oi):
+            sel = oi == k
+            use = out.origin if out.origin is not None else origins[int(k)]
+            r["north_m"][sel], r["east_m"][sel] = _to_ned_arr(use, lat_i[sel], lon_i[sel])
+            r["down_m"][sel] = use.alt_m - m["alt"][sel].astype(np.float64)
+        r["t_s"] = t_rec[ss_rows]
+        r["roll_rad"], r["pitch_rad"], r["heading_rad"] = m["roll"], m["pitch"], m["yaw"]
+        r["vel_ned_mps"] = np.stack([m["vn"], m["ve"], m["vd"]], axis=1)
+        r["accel_ned_mps2"] = np.stack([m["xacc"], m["yacc"], m["zacc"]], axis=1)
+        r["gyro_frd_radps"] = np.stack([m["xgyro"], m["ygyro"], m["zgyro"]], axis=1)
+        r["nu_r_mps"] = extra[:, 0:3]
+        r["current_ned_mps"] = extra[:, 3:6]
+        r["wave_heading_rad"], r["rudder_rad"] = extra[:, 6], extra[:, 7]
+        r["stern_plane_rad"], r["rpm"] = extra[:, 8], extra[:, 9]
+        r["record"] = ss_rows
+        out.truth = Records(r, _build_truth)
+
+    # -- the navigation strategies, one component each ---------------------------------------------------
+    if "nav" in want:
+        incomplete += _nav(scan, out, ours, comp, rel, t_rec, origins, origin_at)
+    if out.origin is None and origins:
+        out.origin = origins[-1]
+    return incomplete, last_us
+
+
+def _steps(out: TlogContents, imu: np.ndarray, gps_rows: np.ndarray, depth_rows: np.ndarray) -> Records:
+    """Each AHRS sample with the fixes and depths logged since the one before and the command after it."""
+    at = imu["record"]
+    n = len(at)
+    s = np.zeros(n, dtype=_STEP_DTYPE)
+    s["imu"] = np.arange(n)
+    g_stop = np.searchsorted(gps_rows, at)
+    d_stop = np.searchsorted(depth_rows, at)
+    s["gps_stop"], s["depth_stop"] = g_stop, d_stop
+    s["gps_start"][1:], s["depth_start"][1:] = g_stop[:-1], d_stop[:-1]
+    s["command"] = -1
+    cmds = out.commands.rows if isinstance(out.commands, Records) else np.zeros(0, dtype=_CMD_DTYPE)
+    if n and len(cmds):
+        # a command goes with the last sample before it when it has that sample's time, the first such only
+        step_of = np.searchsorted(at, cmds["record"]) - 1
+        ok = step_of >= 0
+        ok[ok] = cmds["t_s"][ok] == imu["t_s"][step_of[ok]]
+        first_steps, first_idx = np.unique(step_of[ok], return_index=True)
+        s["command"][first_steps] = np.flatnonzero(ok)[first_idx]
+    imu_recs = out.imu if isinstance(out.imu, Records) else Records(imu, _build_imu)
+    gps, depth, commands = out.gps, out.depth, out.commands
+
+    def build(rows: np.ndarray) -> list[TickStep]:
+        im, gp, dp, cm = list(imu_recs), list(gps), list(depth), list(commands)
+        return [TickStep(im[i], tuple(gp[g0:g1]), tuple(dp[d0:d1]), cm[c] if c >= 0 else None)
+                for i, g0, g1, d0, d1, c in rows.tolist()]
+
+    return Records(s, build)
+
+
+def _nav(scan: TlogScan, out: TlogContents, ours: np.ndarray, comp: np.ndarray, rel: np.ndarray,
+         t_rec: np.ndarray, origins: list[Origin], origin_at: Any) -> int:
+    ids = mav2
+    dfa_id = ids.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY
+    nav_mask = ours & (comp >= COMP_NAV_FIRST) & (comp <= COMP_NAV_LAST)
+    parts: list[np.ndarray] = []
+    names_of: list[np.ndarray] = []
+    incomplete = 0
+    for c in np.unique(comp[nav_mask]).tolist():
+        src = _Source(scan, nav_mask & (comp == c), rel, ids.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+        lpn = src.clears
+        if not len(lpn):
+            continue
+        # the strategy's name: the last "nav strategy: NAME" STATUSTEXT of the component before the estimate
+        st_rows = src.rows(ids.MAVLINK_MSG_ID_STATUSTEXT)
+        named_rows, named = [], []
+        if len(st_rows):
+            for row, raw in zip(st_rows.tolist(), scan.table(ids.MAVLINK_MSG_ID_STATUSTEXT, st_rows)["text"].tolist(),
+                                strict=True):
+                text = _text_of(raw)
+                if text.startswith(NAV_STRATEGY_PREFIX):
+                    named_rows.append(row)
+                    named.append(text[len(NAV_STRATEGY_PREFIX):])
+        k = np.searchsorted(np.array(named_rows, dtype=np.int64), lpn) - 1
+        if (k < 0).any():
+            fallback = f"component {c}"
+            if fallback not in out.warnings:
+                out.warnings.append(f"nav estimates from component {c} without a "
+                                    f"'{NAV_STRATEGY_PREFIX}' STATUSTEXT: named {fallback!r}")
+        else:
+            fallback = ""
+        labels = np.array([*named, fallback], dtype=object)
+        m = scan.table(ids.MAVLINK_MSG_ID_LOCAL_POSITION_NED, lpn)
+        dfa_at = src.same(src.rows(dfa_id), lpn)
+        dv = _values(scan, dfa_id, dfa_at)
+        aid = dv["array_id"]
+        d = dv["data"][:, :11].astype(np.float64)
+        nav2 = (dfa_at >= 0) & (aid == ARRAY_NAV2)
+        nav1 = (dfa_at >= 0) & (aid == ARRAY_NAV)
+        nvf = ids.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
+        spd_at = src.same(src.rows(nvf, lambda t: t["name"] == b"cur_spd"), lpn)
+        dir_at = src.same(src.rows(nvf, lambda t: t["name"] == b"cur_dir"), lpn)
+        nav1 &= (spd_at >= 0) & (dir_at >= 0)
+        ok = nav1 | nav2
+        incomplete += int((~ok).sum())
+        x, y = m["x"].astype(np.float64), m["y"].astype(np.float64)
+        north, east = np.where(nav2, x + d[:, 9], x), np.where(nav2, y + d[:, 10], y)
+        vc = np.where(nav2, d[:, 7], _values(scan, nvf, spd_at)["value"])
+        beta = np.where(nav2, d[:, 8], _values(scan, nvf, dir_at)["value"])
+        gpi_at = src.same(src.rows(ids.MAVLINK_MSG_ID_GLOBAL_POSITION_INT), lpn)
+        gpi = _values(scan, ids.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, gpi_at)
+        lat = np.where(gpi_at >= 0, gpi["lat"] / 1e7, np.nan)
+        lon = np.where(gpi_at >= 0, gpi["lon"] / 1e7, np.nan)
+        oi = origin_at(lpn)
+        for j in np.unique(oi).tolist():
+            use = out.origin if out.origin is not None else (origins[j] if j >= 0 else None)
+            if use is None:
+                continue
+            sel = (oi == j) & (gpi_at < 0)
+            la, lo = _to_geodetic_arr(use, north[sel], east[sel])
+            lat[sel], lon[sel] = la, lo
+        r = np.zeros(int(ok.sum()), dtype=_NAV_DTYPE)
+        r["t_s"] = t_rec[lpn][ok]
+        r["component"] = c
+        r["north_m"], r["east_m"] = north[ok], east[ok]
+        r["heading_rad"], r["u_mps"], r["v_mps"], r["r_radps"] = d[ok, 3], d[ok, 0], d[ok, 1], d[ok, 2]
+        r["current_speed_mps"], r["current_dir_rad"] = vc[ok], beta[ok]
+        r["std_north_m"], r["std_east_m"] = d[ok, 4], d[ok, 5]
+        r["down_m"] = m["z"][ok]
+        r["lat_deg"], r["lon_deg"] = lat[ok], lon[ok]
+        r["health"] = _ints(d[ok, 6])
+        r["record"] = lpn[ok]
+        parts.append(r)
+        names_of.append(labels[np.where(k >= 0, k, len(named))][ok])
+    if not parts:
+        return incomplete
+    rows = np.concatenate(parts)
+    names = np.concatenate(names_of)
+    order = np.argsort(rows["record"], kind="stable")
+    rows, names = rows[order], names[order]
+
+    def build(r: np.ndarray, names: np.ndarray = names) -> list[NavEstimate]:
+        cols = _columns(r, ("t_s", *_NAV_FIELDS))
+        health = r["health"].tolist()
+        return [NavEstimate(v[0], s, *v[1:], None, h)
+                for v, s, h in zip(zip(*cols, strict=True), names.tolist(), health, strict=True)]
+
+    out.nav = Records(rows, build)
+    return incomplete
+
+
+def _statustext(raw: bytes, ident: int, chunks: dict[int, list[str]]) -> str | None:
+    """A whole STATUSTEXT line: a lone one, or the chunks of one ``id`` joined once one under 50 bytes ends it.
+    ``raw``: the text field as numpy holds it (trailing zeros stripped)."""
+    text = _text_of(raw)
     if ident == 0:
         return text
     parts = chunks.setdefault(ident, [])
     parts.append(text)
-    if len(raw.encode("utf-8", "replace")) < STATUSTEXT_LEN or len(text) < len(raw):
+    if len(raw) < STATUSTEXT_LEN or b"\0" in raw:
         return "".join(chunks.pop(ident))
     return None
-
-
-def _same(group: dict[str, tuple[int, Any]], key: str, us: int) -> Any | None:
-    got = group.get(key)
-    return got[1] if got is not None and got[0] == us else None
-
-
-def _imu_from(group: dict[str, tuple[int, Any]], us: int, aq: Any) -> ImuSample | None:
-    hr = _same(group, "HIGHRES_IMU", us)
-    if hr is None:
-        return None
-    att = _same(group, "ATTITUDE", us)
-    quat = (aq.q1, aq.q2, aq.q3, aq.q4)
-    if att is not None:
-        roll, pitch, yaw = att.roll, att.pitch, att.yaw
-    else:  # a file without ATTITUDE: the Euler angles of the quaternion
-        w, x, y, z = quat
-        roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-        pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    dfa = _same(group, f"DFA{ARRAY_MTI2}", us) or _same(group, f"DFA{ARRAY_MTI}", us)
-    free = (0.0, 0.0, 0.0)
-    status = counter = stf = 0
-    if dfa is not None:
-        d = dfa.data
-        free = (d[0], d[1], d[2])
-        status = _join_u32(d[3], d[4])
-        counter = int(d[5])
-        stf = _join_u32(d[6], d[7])
-        if dfa.array_id == ARRAY_MTI2 and att is not None:  # the doubles the driver delivered, to the bit
-            r = d[8:22]
-            roll, pitch, yaw = _join3(roll, r[0], r[1]), _join3(pitch, r[2], r[3]), _join3(yaw, r[4], r[5])
-            quat = tuple(_join3(q, r[6 + 2 * i], r[7 + 2 * i]) for i, q in enumerate(quat))  # type: ignore[assignment]
-    t_s = _t_exact(us, dfa.data[22:25]) if dfa is not None and dfa.array_id == ARRAY_MTI2 else tlog_us_to_t_s(us)
-    return ImuSample(t_s=t_s, quat_wxyz=quat, roll_rad=roll, pitch_rad=pitch,
-                     heading_rad=yaw, gyro_frd_radps=(hr.xgyro, hr.ygyro, hr.zgyro),
-                     accel_frd_mps2=(hr.xacc, hr.yacc, hr.zacc),
-                     free_accel_ned_mps2=free, mag_frd=(hr.xmag, hr.ymag, hr.zmag), status_word=status,
-                     packet_counter=counter, sample_time_fine=stf)
-
-
-def _gps_from(us: int, m: Any, exact: Any = None) -> GpsFix:
-    quality = _FIX_TYPE_TO_GGA.get(int(m.fix_type), 1)
-    lat: float = m.lat / 1e7
-    lon: float = m.lon / 1e7
-    if m.fix_type <= 1 and m.lat == 0 and m.lon == 0:
-        lat = lon = float("nan")
-    t_s = tlog_us_to_t_s(us)
-    if exact is not None:  # the fix's doubles as the receiver's text gave them (1e-7 deg is about 1 cm)
-        d = exact.data
-        lat, lon = _join3(d[0], d[1], d[2]), _join3(d[3], d[4], d[5])
-        t_s = _t_exact(us, d[6:9])
-    utc = (m.time_usec - TLOG_EPOCH_US) / 1e6 if m.time_usec else float("nan")
-    return GpsFix(t_s=t_s, lat_deg=lat, lon_deg=lon, alt_m=m.alt / 1e3, fix_quality=quality,
-                  num_sats=m.satellites_visible if m.satellites_visible != _SATS_UNKNOWN else 0,
-                  hdop=m.eph / 100.0 if m.eph != _UINT16_UNKNOWN else float("nan"),
-                  speed_mps=m.vel / 100.0 if m.vel != _UINT16_UNKNOWN else float("nan"),
-                  course_deg=m.cog / 100.0 if m.cog != _UINT16_UNKNOWN else float("nan"),
-                  utc_time_s=utc)
-
-
-def _truth_from(group: dict[str, tuple[int, Any]], us: int, m: Any, origin: Origin) -> TruthRecord:
-    north, east = origin.to_ned(m.lat_int / 1e7, m.lon_int / 1e7)
-    dfa = _same(group, "DEBUG_FLOAT_ARRAY", us)
-    if dfa is not None and dfa.array_id == ARRAY_TRUTH:
-        d = dfa.data
-        extra = d[:10]
-    else:  # a SIM_STATE from elsewhere: what it does not carry is unknown
-        extra = [float("nan")] * 10
-    return TruthRecord(
-        t_s=tlog_us_to_t_s(us), north_m=north, east_m=east, down_m=origin.alt_m - m.alt,
-        roll_rad=m.roll, pitch_rad=m.pitch, heading_rad=m.yaw,
-        vel_ned_mps=np.array([m.vn, m.ve, m.vd]), accel_ned_mps2=np.array([m.xacc, m.yacc, m.zacc]),
-        gyro_frd_radps=np.array([m.xgyro, m.ygyro, m.zgyro]), nu_r_mps=np.array(extra[0:3]),
-        current_ned_mps=np.array(extra[3:6]), wave_heading_rad=extra[6], rudder_rad=extra[7],
-        stern_plane_rad=extra[8], rpm=extra[9])
-
-
-def _nav_from(group: dict[str, tuple[int, Any]], us: int, m: Any, strategy: str,
-              origin: Origin | None = None) -> NavEstimate | None:
-    dfa = _same(group, "DEBUG_FLOAT_ARRAY", us)
-    if dfa is None or dfa.array_id not in (ARRAY_NAV, ARRAY_NAV2):
-        return None
-    d = dfa.data
-    north, east = float(m.x), float(m.y)
-    if dfa.array_id == ARRAY_NAV2:
-        vc, beta = d[7], d[8]
-        north += d[9]
-        east += d[10]
-    else:
-        spd = _same(group, "cur_spd", us)
-        cdir = _same(group, "cur_dir", us)
-        if spd is None or cdir is None:
-            return None
-        vc, beta = spd.value, cdir.value
-    gpi = _same(group, "GLOBAL_POSITION_INT", us)
-    if gpi is not None:
-        lat, lon = gpi.lat / 1e7, gpi.lon / 1e7
-    elif origin is not None:
-        lat, lon = origin.to_geodetic(north, east)
-    else:
-        lat = lon = float("nan")
-    return NavEstimate(t_s=tlog_us_to_t_s(us), strategy=strategy, north_m=north, east_m=east, heading_rad=d[3],
-                       u_mps=d[0], v_mps=d[1], r_radps=d[2], current_speed_mps=vc,
-                       current_dir_rad=beta, std_north_m=d[4], std_east_m=d[5], down_m=m.z,
-                       lat_deg=lat, lon_deg=lon, health=int(d[6]))

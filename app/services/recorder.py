@@ -28,9 +28,11 @@ from that clock (the system's) from the start, and from the GPS once a valid fix
 navigation time to UTC has moved by more than ``UTC_RESTAMP_S``. Each mapping goes in the log as a
 SYSTEM_TIME (and a STATUSTEXT saying where it came from), so the log reads back the same.
 
-Durability: what the bus queued is written every ``BATCH_S`` (0.1 s), the file flushed at least every
-``flush_period_s`` (1 s) of wall time, so a kill -9 loses at most the last second; what was flushed reads
-back up to the cut (``read_tlog`` reports the cut). The recorder reads the bus: if it ever falls behind, its
+Writing: what the bus queued goes to the writer every ``BATCH_S`` (0.1 s); the writer queues the per-sample
+records and packs them together, in bulk (``drivers.tlog.TlogWriter``: each stream's fields as numpy columns,
+the frames in one compiled pass), at least every ``flush_period_s`` (1 s) of wall time, when the file is
+flushed, so a kill -9 loses at most the last second; what was flushed reads back up to the cut (``read_tlog``
+reports the cut). The recorder reads the bus: if it ever falls behind, its
 queue drops the oldest items and the drops are counted (``Bus.drops()``) and said in the log, never holding
 up the 100 Hz path.
 """
@@ -127,7 +129,8 @@ class Recorder:
         try:
             while True:
                 # in batches: one wake-up every BATCH_S rather than one per AHRS sample (each costs a loop
-                # turn, as much as writing the sample); the file is flushed at least every flush_period_s
+                # turn, as much as writing the sample); the writer packs what it queued and the file is
+                # flushed at least every flush_period_s
                 await asyncio.sleep(BATCH_S)
                 while (item := sub.get_nowait()) is not None:
                     self._write(*item)

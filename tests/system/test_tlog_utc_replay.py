@@ -14,8 +14,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from app.replay import load_run, replay
-from drivers.mavframe import END, iter_tlog
 from drivers.tlog import COMP_SAMPLES, COMP_TRUTH, TLOG_EPOCH_US, TLOG_SYSID
+from drivers.tlogscan import scan_tlog
 from tools.analysis.golden import EXPECTED, FIELDS, GOLDEN, arrays_of, unpack
 
 pytestmark = pytest.mark.slow(s=40)  # one replay of the golden log
@@ -36,18 +36,18 @@ def restamp(src: Path, dst: Path) -> int:
     start = 0
     epoch = None
     linked = 0
-    for msg, end in iter_tlog(data):
-        if msg is END:
-            break
-        assert msg is not None  # the golden log has no damage
+    scan = scan_tlog(data)
+    assert scan.bad_stretches == 0  # the golden log has no damage
+    for msgid, sysid, compid, end in zip(scan.msgid.tolist(), scan.sysid.tolist(), scan.compid.tolist(),
+                                         scan.end.tolist(), strict=True):
         us = int.from_bytes(data[start:start + 8], "big")
         t_s = (us - TLOG_EPOCH_US) / 1e6
-        if epoch is None or (epoch == UTC_AT_0_US[0] and t_s >= SWITCH_AT and msg.get_type() == "HIGHRES_IMU"):
+        if epoch is None or (epoch == UTC_AT_0_US[0] and t_s >= SWITCH_AT and msgid == mav2.MAVLINK_MSG_ID_HIGHRES_IMU):
             epoch = UTC_AT_0_US[0] if epoch is None else UTC_AT_0_US[1]
             out += (epoch + us - TLOG_EPOCH_US).to_bytes(8, "big") + system_time(mav, epoch, t_s)
         link = 0
-        if msg.get_srcComponent() < COMP_TRUTH:  # the ground-station face's traffic (component 1): on a link number
-            link = 1 + (msg.get_srcSystem() % 3)
+        if compid < COMP_TRUTH:  # the ground-station face's traffic (component 1): on a link number
+            link = 1 + (sysid % 3)
             linked += 1
         out += (epoch + us - TLOG_EPOCH_US + link).to_bytes(8, "big") + data[start + 8:end]
         start = end

@@ -102,7 +102,7 @@ def test_protocol_version_message_is_mavlinks() -> None:
     QGroundControl is built with), and a frame packed by it is parsed back by pymavlink and by the tlog
     reader."""
     from drivers import mavlink_extra
-    from drivers.mavframe import END, iter_tlog
+    from drivers.tlogscan import scan_tlog
 
     cls = mavlink_extra.MAVLink_protocol_version_message
     assert mavlink.mavlink_map[300] is cls and cls.crc_extra == 217 and cls.unpacker.size == 22
@@ -112,9 +112,9 @@ def test_protocol_version_message_is_mavlinks() -> None:
     assert got is not None and len(got) == 1 and got[0].get_type() == "PROTOCOL_VERSION"
     assert (got[0].version, got[0].min_version, got[0].max_version) == (200, 100, 200)
     assert got[0].spec_version_hash == [0] * 8 == got[0].library_version_hash
-    records = list(iter_tlog(bytes(8) + frame))
-    assert records[0][0].get_type() == "PROTOCOL_VERSION" and records[0][0].max_version == 200
-    assert records[1][0] is END
+    scan = scan_tlog(bytes(8) + frame)
+    assert len(scan) == 1 and scan.msgid[0] == 300 and scan.table(300)["max_version"][0] == 200
+    assert scan.stop == 8 + len(frame) and scan.bad_stretches == 0
 
 
 def test_protocol_version_on_both_requests_so_qgc_keeps_mavlink2() -> None:
@@ -218,7 +218,7 @@ def test_a_system_not_allowed_is_ignored_and_counted() -> None:
 
 def test_a_tlog_reader_that_never_met_the_ground_station_face_reads_protocol_version() -> None:
     """GIVEN a PROTOCOL_VERSION frame in a tlog record WHEN a fresh process that imports only the tlog reader
-    (``drivers.mavframe``, as decode and replay do) reads it THEN it decodes it (the class pymavlink leaves
+    (``drivers.tlogscan``, as read_tlog and replay do) reads it THEN it decodes it (the class pymavlink leaves
     out is registered by the drivers, not by the ground-station face a reader never imports)."""
     import subprocess
     import sys
@@ -226,9 +226,10 @@ def test_a_tlog_reader_that_never_met_the_ground_station_face_reads_protocol_ver
     from drivers import mavlink_extra
 
     frame = bytes(mavlink_extra.protocol_version().pack(mavlink.MAVLink(None, srcSystem=1, srcComponent=1)))
-    code = ("import sys; from drivers.mavframe import iter_tlog; "
-            "r = list(iter_tlog(bytes(8) + bytes.fromhex(sys.argv[1]))); "
-            "print(r[0][0].get_type() if r[0][0] is not None else 'bad', r[0][0].max_version if r[0][0] else '')")
+    code = ("import sys; from drivers.tlogscan import scan_tlog, mav2; "
+            "s = scan_tlog(bytes(8) + bytes.fromhex(sys.argv[1])); "
+            "print(mav2.mavlink_map[int(s.msgid[0])].msgname if len(s) else 'bad', "
+            "s.table(int(s.msgid[0]))['max_version'][0] if len(s) else '')")
     out = subprocess.run([sys.executable, "-c", code, frame.hex()], capture_output=True, text=True, timeout=60,
                          check=True).stdout.split()
     assert out == ["PROTOCOL_VERSION", "200"], out

@@ -22,6 +22,7 @@ BENCHES: dict[str, tuple[str, str]] = {
     "em": ("tools.bench.em", "EM over a 30 min run against pykalman"),
     "nmea": ("tools.bench.nmea", "the NMEA parser against pynmeagps"),
     "filter": ("tools.bench.filter", "the MA-INS batch replay and online step against filterpy"),
+    "tlog": ("tools.bench.tlog", "reading a tlog against pymavlink's reader; the recorder's writing per sample"),
     "replay": ("tools.bench.replay", "a logged run through the vehicle tick per strategy, against the batch kernel"),
     "app": ("tools.bench.app", "the app at real time against the emulators: CPU and AHRS-to-override latency"),
     "sitl": ("tools.bench.sitl", "the SITL in lockstep against the in-process harness on the same mission"),

@@ -51,11 +51,12 @@ from app.services.nav import NavService
 from app.vehicle import Arm, UploadMission, VehicleTick
 from drivers.autopilot import _RX_TYPES, Autopilot
 from drivers.gps import GpsDevice
-from drivers.mavframe import END, _mcrf4xx, iter_tlog
+from drivers.mavframe import _mcrf4xx
 from drivers.mavlink_link import MavlinkLink
 from drivers.mti import MtiDevice
 from drivers.nmea import NmeaFieldError, NmeaStreamDecoder, format_gga, format_rmc, format_vtg, parse_sentence
 from drivers.tlog import TlogError, read_tlog
+from drivers.tlogscan import scan_tlog
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import GpsFix, ImuSample
 from drivers.xbus import (
@@ -1228,13 +1229,10 @@ def golden_records() -> list[bytes]:
     head: list[bytes] = []
     texts: list[bytes] = []
     start = 0
-    for msg, end in iter_tlog(data):
-        if msg is END:
-            break
-        if msg is None:
-            continue
+    scan = scan_tlog(data)
+    for msgid, end in zip(scan.msgid.tolist(), scan.end.tolist(), strict=True):
         rec, start = data[start:end], end
-        if msg.get_type() == "STATUSTEXT":
+        if msgid == mavlink.MAVLINK_MSG_ID_STATUSTEXT:
             texts.append(rec)
         elif len(head) < 3000:
             head.append(rec)
@@ -1257,12 +1255,9 @@ def tlog_seeds() -> list[bytes]:
 
 def split_tlog(data: bytes) -> list[bytes]:
     out, start = [], 0
-    for msg, end in iter_tlog(data):
-        if msg is END:
-            break
-        if msg is not None:
-            out.append(data[start:end])
-            start = end
+    for end in scan_tlog(data).end.tolist():
+        out.append(data[start:end])
+        start = end
     return out
 
 

@@ -13,7 +13,7 @@ What is measured, and how:
 - the covariance: the app runs with ``nav.spd_check_every = 1`` (``--spd-check-every``; the vehicle's 100 is a
   CPU saving, not a different filter), so every strategy's own Cholesky test runs on P after every sample and
   a failed one is repaired and flagged ``COVARIANCE_RESET`` on that sample's estimate, which the app's tlog
-  holds for every sample. One pass over the tlog (``scan_nav_health``, compiled: a 10 h log is a few GB)
+  holds for every sample. One pass over the tlog (``scan_nav_health``, compiled, in chunks: a 10 h log is a few GB)
   counts the flags and the non-finite or non-positive standard deviations per strategy. P is symmetric by
   construction (``app/nav/kfcore.py`` computes one triangle and mirrors it), so the Cholesky test is the
   whole SPD test. This is the app's own P on every sample, with no replay; a replay (``hrc-auv replay``)
@@ -53,20 +53,18 @@ import math
 import shutil
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numba
 import numpy as np
-from pymavlink.dialects.v20.ardupilotmega import MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY
 
 from app.config import load_config
 from app.mission_files import MissionPlan, waypoint, write_mission
-from drivers.mavframe import END, iter_tlog
-from drivers.tlog import ARRAY_NAV, ARRAY_NAV2
-from drivers.tlog import COMP_NAV_FIRST as _COMP_NAV_FIRST
+from drivers.mavlink_extra import mavlink as mav2
+from drivers.tlog import ARRAY_NAV, ARRAY_NAV2, COMP_NAV_FIRST
+from drivers.tlogscan import TlogScan, message_dtype, scan_tlog
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import NavHealth
 from sim.scenarios import get_scenario
@@ -90,11 +88,8 @@ BOX_OFFSET_M = 300.0  # the box's first corner north of the start: the first leg
 # the box's laps over the simulated time asked, at a ground speed no vehicle of this size beats (1.9 m/s
 # through the water plus the 0.2 m/s current), so the mission is still flying when the time is up
 LAP_SPEED_MPS = 2.5
-# the compiled tlog pass's constants, as plain ints (numba freezes module globals at compile time)
 COVARIANCE_RESET = int(NavHealth.COVARIANCE_RESET)
-NAV_ARRAYS = (int(ARRAY_NAV), int(ARRAY_NAV2))  # health is data[6] in both
-DEBUG_FLOAT_ARRAY = int(MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY)
-COMP_NAV_FIRST = int(_COMP_NAV_FIRST)
+NAV_ARRAYS = (ARRAY_NAV, ARRAY_NAV2)  # health is data[6] in both
 MAX_NAV = 16
 MIB = 1024.0 * 1024.0
 
@@ -150,89 +145,72 @@ def soak_plan(hours: float, cfg: Any) -> Any:
 # --------------------------------------------------------------------------------------------------
 
 
-@numba.njit(cache=True)
-def _scan(data: np.ndarray, out: np.ndarray) -> int:  # pragma: no cover - compiled
-    """Walk the tlog's records (8-byte time, one MAVLink 2 frame); for each nav DEBUG_FLOAT_ARRAY, per
-    component: out[c, 0] estimates, 1 COVARIANCE_RESET flags, 2 std not finite or not > 0, 3 min std, 4 max
-    std. Returns the bytes skipped (not a frame start: damage). CRCs are not checked (the recorder wrote
-    them; a damaged frame would show as skipped bytes or as a bad value, which is counted)."""
-    n = data.shape[0]
-    i = 0
-    skipped = 0
-    buf = np.zeros(4, dtype=np.uint8)
-    f32 = buf.view(np.float32)  # the four bytes of a float field, read as one
-    vals = np.zeros(3)
-    while i + 8 + 12 <= n:
-        j = i + 8
-        stx = data[j]
-        if stx == 0xFD:
-            length = np.int64(data[j + 1])
-            end = j + 10 + length + 2 + (13 if (data[j + 2] & 1) else 0)
-            if end > n:
-                break
-            msgid = np.int64(data[j + 7]) | (np.int64(data[j + 8]) << 8) | (np.int64(data[j + 9]) << 16)
-            comp = np.int64(data[j + 6]) - COMP_NAV_FIRST
-            if msgid == DEBUG_FLOAT_ARRAY and 0 <= comp < out.shape[0]:
-                p = j + 10
-                aid = np.int64(data[p + 8]) | (np.int64(data[p + 9]) << 8)
-                if aid == NAV_ARRAYS[0] or aid == NAV_ARRAYS[1]:
-                    for q in range(3):  # std N, std E, health: data[4..6] (MAVLink 2 truncates trailing zeros)
-                        off = 20 + 4 * (4 + q)
-                        vals[q] = 0.0
-                        if off + 4 <= length:
-                            for b in range(4):
-                                buf[b] = data[p + off + b]
-                            vals[q] = f32[0]
-                    out[comp, 0] += 1
-                    if int(vals[2]) & COVARIANCE_RESET:
-                        out[comp, 1] += 1
-                    for q in range(2):
-                        s = vals[q]
-                        if not (s > 0.0 and math.isfinite(s)):
-                            out[comp, 2] += 1
-                        else:
-                            out[comp, 3] = min(out[comp, 3], s)
-                            out[comp, 4] = max(out[comp, 4], s)
-            i = end
-        elif stx == 0xFE:
-            i = j + 6 + np.int64(data[j + 1]) + 2
-        else:
-            i += 1
-            skipped += 1
-    return skipped
-
-
-def nav_strategy_names(path: Path, limit_bytes: int = 4_000_000) -> dict[int, str]:
-    """Component -> strategy, from the "nav strategy: NAME" STATUSTEXTs (written before each strategy's first
-    estimate, so near the start: only the first ``limit_bytes`` are read)."""
+def _tlog_chunks(path: Path, chunk_bytes: int = 64 * 1024 * 1024) -> Iterator[TlogScan]:
+    """The tlog's records in scans of about ``chunk_bytes`` (a 10 h log is a few GB): each scan goes up to
+    where its complete records end, the next starts there."""
     with open(path, "rb") as f:
-        head = f.read(limit_bytes)
-    names: dict[int, str] = {}
-    for msg, _ in iter_tlog(head, lambda msgid, comp: msgid == 253 and comp >= COMP_NAV_FIRST):
-        if msg is END or msg is None:
-            continue
-        text = str(getattr(msg, "text", "")).rstrip("\x00")
+        carry = b""
+        while True:
+            block = f.read(chunk_bytes)
+            buf = carry + block
+            if not buf:
+                return
+            scan = scan_tlog(buf)
+            yield scan
+            if not block:
+                return
+            carry = buf[scan.stop:]
+
+
+def _nav_strategy_names(scan: TlogScan, names: dict[int, str]) -> None:
+    """Component -> strategy, from the "nav strategy: NAME" STATUSTEXTs (written before each strategy's first
+    estimate), into ``names``."""
+    rows = scan.rows_of(mav2.MAVLINK_MSG_ID_STATUSTEXT)
+    rows = rows[scan.compid[rows] >= COMP_NAV_FIRST]
+    texts = scan.table(mav2.MAVLINK_MSG_ID_STATUSTEXT, rows)["text"].tolist()
+    for comp, raw in zip(scan.compid[rows].tolist(), texts, strict=True):
+        text = raw.split(b"\0", 1)[0].decode("utf-8", "replace")
         if text.startswith("nav strategy:"):
-            names.setdefault(int(msg._comp), text.split(":", 1)[1].strip())
-    return names
+            names.setdefault(int(comp), text.split(":", 1)[1].strip())
 
 
 def scan_nav_health(path: Path) -> dict[str, Any]:
-    """Per strategy: estimates, COVARIANCE_RESET flags (the repairs), bad standard deviations, their range."""
-    data = np.fromfile(path, dtype=np.uint8)
-    out = np.zeros((MAX_NAV, 5))
-    out[:, 3] = math.inf
-    skipped = _scan(data, out)
-    names = nav_strategy_names(path)
+    """Per strategy: estimates, COVARIANCE_RESET flags (the repairs), bad standard deviations, their range;
+    from the tlog's nav DEBUG_FLOAT_ARRAYs (``drivers.tlogscan``: the records that check). ``skipped_bytes``:
+    the bytes outside them (damage)."""
+    dfa = mav2.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY
+    head = message_dtype(dfa).fields["data"][1] + 4 * 7  # array_id and data[0..6]: std N, E at 4, 5, health at 6
+    names: dict[int, str] = {}
+    acc = np.zeros((MAX_NAV, 5))  # per component: estimates, repairs, bad std, min std, max std
+    acc[:, 3], acc[:, 4] = math.inf, -math.inf
+    size = path.stat().st_size
+    in_records = 0
+    for scan in _tlog_chunks(path):
+        _nav_strategy_names(scan, names)
+        in_records += int((scan.end - scan.start).sum())
+        rows = scan.rows_of(dfa)
+        comp = scan.compid[rows] - COMP_NAV_FIRST
+        tab = scan.table(dfa, size=head)
+        nav = (comp >= 0) & (comp < MAX_NAV) & np.isin(tab["array_id"], NAV_ARRAYS)
+        comp, d = comp[nav], tab["data"][nav].astype(np.float64)
+        for c in np.unique(comp).tolist():
+            sel = comp == c
+            std = d[sel][:, 4:6]
+            good = (std > 0.0) & np.isfinite(std)
+            acc[c, 0] += sel.sum()
+            acc[c, 1] += ((d[sel][:, 6].astype(np.int64) & COVARIANCE_RESET) != 0).sum()
+            acc[c, 2] += (~good).sum()
+            if good.any():
+                acc[c, 3], acc[c, 4] = min(acc[c, 3], std[good].min()), max(acc[c, 4], std[good].max())
     per: dict[str, Any] = {}
     for c in range(MAX_NAV):
-        if out[c, 0] == 0:
+        if acc[c, 0] == 0:
             continue
         name = names.get(COMP_NAV_FIRST + c, f"component {COMP_NAV_FIRST + c}")
-        per[name] = {"estimates": int(out[c, 0]), "repairs": int(out[c, 1]), "bad_std": int(out[c, 2]),
-                     "std_min_m": float(out[c, 3]) if math.isfinite(out[c, 3]) else None,
-                     "std_max_m": float(out[c, 4]) if math.isfinite(out[c, 3]) else None}
-    return {"strategies": per, "skipped_bytes": int(skipped), "tlog_bytes": int(data.size)}
+        ok = math.isfinite(acc[c, 3])
+        per[name] = {"estimates": int(acc[c, 0]), "repairs": int(acc[c, 1]), "bad_std": int(acc[c, 2]),
+                     "std_min_m": float(acc[c, 3]) if ok else None, "std_max_m": float(acc[c, 4]) if ok else None}
+    return {"strategies": per, "skipped_bytes": int(size - in_records), "tlog_bytes": int(size)}
 
 
 # --------------------------------------------------------------------------------------------------
