@@ -165,10 +165,9 @@ def test_a_damaged_log_keeps_what_pymavlink_keeps_and_invents_nothing(tmp_path: 
     frames = [r[8:] for r in recs]
     lost = set(where["flip"]) | set(where["cut"])
     assert [o[5] for o in ours] == [f for i, f in enumerate(frames) if i not in lost]
-    # pymavlink loses the record after garbage without a frame's shape and after a cut frame as well; where it
-    # realigns at once the two read the same
-    only_ours = len(ours) - len(ref)
-    assert 0 < only_ours <= len(where["garbage"]) + len(where["cut"])
+    # pymavlink loses the record after garbage without a frame's shape and after a cut frame as well (one
+    # each); where it realigns at once (a flipped byte, frame-shaped garbage) the two read the same
+    assert len(ours) - len(ref) == len(where["garbage"]) + len(where["cut"])
 
 
 def test_flipped_bytes_and_frame_shaped_garbage_read_the_same_in_both(tmp_path: Path) -> None:

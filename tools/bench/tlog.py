@@ -49,10 +49,6 @@ class Options:
     record_samples: int = option(3000, "AHRS samples written in the recorder part (0: skip it)")
 
 
-def _median_s(fn: Callable[[], Any], repeat: int) -> float:
-    return _timed(fn, repeat)[0]
-
-
 def _timed(fn: Callable[[], Any], repeat: int) -> tuple[float, float]:
     """Median wall and CPU (this process) seconds of ``repeat`` calls."""
     wall, cpu = [], []
@@ -162,13 +158,15 @@ def _bench_recorder(contents: Any, n: int, tmp: Path, say: Say, note: Say) -> No
         _pymavlink_pack(recs, tmp / "bench-reference.tlog")
 
     ours()
-    ours_s = _median_s(ours, 3) / len(recs)
-    ref_s = _median_s(reference, 3) / len(recs)
-    say(f"\nrecorder, {len(recs)} samples (2 strategies; median of 3)   {'us per sample':>14} {'x pymavlink':>12}")
-    say(f"{'Recorder._write_step + close':<44} {ours_s * 1e6:>14.1f} {ours_s / ref_s:>12.3f}")
-    say(f"{'pymavlink message objects, packed (reference)':<44} {ref_s * 1e6:>14.1f} {1.0:>12.3f}")
-    say(f"at 100 Hz: the recorder's writing {ours_s * AHRS_HZ * 100:.2f} % of a core "
-        f"(the reference {ref_s * AHRS_HZ * 100:.2f} %)")
+    ours_s, ours_cpu = (v / len(recs) for v in _timed(ours, 3))
+    ref_s, ref_cpu = (v / len(recs) for v in _timed(reference, 3))
+    say(f"\nrecorder, {len(recs)} samples (2 strategies; median of 3)   {'us per sample':>14} {'x pymavlink':>12}"
+        f" {'CPU us':>8}")
+    say(f"{'Recorder._write_step + close':<44} {ours_s * 1e6:>14.1f} {ours_s / ref_s:>12.3f} {ours_cpu * 1e6:>8.1f}")
+    say(f"{'pymavlink message objects, packed (reference)':<44} {ref_s * 1e6:>14.1f} {1.0:>12.3f}"
+        f" {ref_cpu * 1e6:>8.1f}")
+    say(f"at 100 Hz: the recorder's writing {ours_cpu * AHRS_HZ * 100:.2f} % of a core in CPU "
+        f"(the reference {ref_cpu * AHRS_HZ * 100:.2f} %)")
 
 
 def _pymavlink_pack(recs: list[Any], path: Path) -> None:
