@@ -60,9 +60,12 @@ Messages per sample (a group shares one record timestamp; its last message compl
   remainders: the current in the NAMED_VALUE_FLOATs) read as well. The covariance matrix is not logged.
 
 Every float field round-trips within float32; integers within their MAVLink scaling. Dialect: the
-messages are built with pymavlink's v20 ``ardupilotmega`` module; reading goes through pymavlink's
-``mavutil`` tlog reader (its default dialect ``all`` includes ardupilotmega unchanged), so
-``mavutil.mavlink_connection(path)``, MAVExplorer and mavlogdump read these files as they are.
+messages are built with pymavlink's v20 ``ardupilotmega`` module, so ``mavutil.mavlink_connection(path)``
+(its default dialect ``all`` includes ardupilotmega unchanged), MAVExplorer and mavlogdump read these files as
+they are. Speed: the writer packs the per-sample records in bulk (``TlogWriter``); ``read_tlog`` takes the
+records from one compiled scan of the file (``drivers.tlogscan``: pymavlink's message definitions, every
+payload of a type decoded at once) and assembles the streams as numpy columns, the objects built when a
+stream is first iterated (``Records``).
 """
 
 from __future__ import annotations
@@ -867,7 +870,6 @@ class _Source:
         self.scan = scan
         self.us = us
         self.mask = mask
-        self.msgid = scan.msgid
         self.clears = self.rows(closer)
 
     def rows(self, msgid: int, where: Any = None) -> np.ndarray:
