@@ -1030,7 +1030,8 @@ def read_tlog(path: str | Path, require: Iterable[str] = (), origin: Origin | No
     scan = scan_tlog(np.fromfile(p, dtype=np.uint8))
     end_of_good = scan.end_of_good
     try:
-        incomplete, last_us = _assemble(scan, out, streams, steps)
+        with np.errstate(all="ignore"):  # a file's floats can be anything (signalling NaNs, huge values)
+            incomplete, last_us = _assemble(scan, out, streams, steps)
     except TlogError:
         raise
     except Exception as e:  # a foreign file can hold anything; name the file and the place
