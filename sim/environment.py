@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import IntEnum
 
 import numba
 import numpy as np
@@ -118,6 +119,56 @@ def _env_block(state: np.ndarray, v_mean: float, a_c: float, b_c: float, v_max: 
             state[2 + 2 * c] = phi[1, 0] * x1 + phi[1, 1] * x2 + l_chan[c, 1, 0] * n1 + l_chan[c, 1, 1] * n2
 
 
+class EnvOut(IntEnum):
+    """Slots of one step's environment as ``env_at`` writes them (from an offset in its ``out``)."""
+
+    CUR_N = 0  # current, NED, m/s
+    CUR_E = 1
+    CUR_D = 2
+    SPEED = 3  # current speed, m/s
+    DIR = 4  # current direction (flowing to), rad
+    WAVE_X = 5  # wave orbital velocity, body axes, attenuated, m/s
+    WAVE_Y = 6
+    WAVE_Z = 7
+    WAVE_HEADING = 8  # wave-induced heading, rad
+
+
+class EnvBlk(IntEnum):
+    """Columns of the pre-computed block: the current speed and the three wave outputs at the surface."""
+
+    SPEED = 0
+    HEADING = 1
+    SWAY = 2
+    HEAVE = 3
+
+
+class EnvConst(IntEnum):
+    """The environment's constants handed to ``env_at`` (``Environment.consts``)."""
+
+    BETA0 = 0
+    DRIFT = 1
+    WAVE_NUMBER = 2
+
+
+@numba.njit(cache=True)
+def env_at(blk: np.ndarray, i: int, t_s: float, depth_m: float, c: np.ndarray, out: np.ndarray, o: int) -> None:
+    """Row ``i`` of the block as the environment at ``t_s`` and the hull's depth (``EnvOut`` slots from ``out[o]``)."""
+    vc = blk[i, EnvBlk.SPEED]
+    beta = c[EnvConst.BETA0] + c[EnvConst.DRIFT] * t_s
+    beta = (beta + math.pi) % (2.0 * math.pi) - math.pi
+    # above the surface (negative depth) the hull sees the surface value
+    att = math.exp(-c[EnvConst.WAVE_NUMBER] * depth_m) if depth_m > 0.0 else 1.0
+    out[o + EnvOut.CUR_N] = vc * math.cos(beta)
+    out[o + EnvOut.CUR_E] = vc * math.sin(beta)
+    out[o + EnvOut.CUR_D] = 0.0
+    out[o + EnvOut.SPEED] = vc
+    out[o + EnvOut.DIR] = beta
+    out[o + EnvOut.WAVE_X] = 0.0
+    out[o + EnvOut.WAVE_Y] = blk[i, EnvBlk.SWAY] * att
+    out[o + EnvOut.WAVE_Z] = blk[i, EnvBlk.HEAVE] * att
+    out[o + EnvOut.WAVE_HEADING] = blk[i, EnvBlk.HEADING]
+
+
 @dataclass(frozen=True, slots=True)
 class EnvSample:
     t_s: float
@@ -168,17 +219,24 @@ class Environment:
         for c in range(3):
             p = wave_stationary_cov(wav.omega0_radps, wav.damping_lambda, self.wave_gain[c])
             self._state[1 + 2 * c: 3 + 2 * c] = np.sqrt(np.diag(p)) * self._rng.standard_normal(2)
-        self._vc: list[float] = []
-        self._wave: list[list[float]] = []
+        self.consts = np.array((self.beta0_rad, self.drift_radps, self.wave_number_per_m))  # EnvConst slots
+        self._blk = np.empty((0, len(EnvBlk)))
         self._i = 0
         self._n = 0
 
     def _refill(self, n: int = BLOCK_STEPS) -> None:
         out_vc, out_wave = self.draw(n)
-        self._vc = out_vc.tolist()
-        self._wave = out_wave.tolist()
+        self._blk = np.ascontiguousarray(np.column_stack((out_vc, out_wave)))
         self._i = 0
         self._n = n
+
+    def take(self) -> tuple[np.ndarray, int]:
+        """This step's row of the block: the block and the row index (``env_at``'s inputs); advances."""
+        if self._i >= self._n:
+            self._refill()
+        i = self._i
+        self._i = i + 1
+        return self._blk, i
 
     def draw(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """The next ``n`` steps' current speed (n,) and wave outputs (n, 3) at the surface, as arrays.
@@ -195,21 +253,15 @@ class Environment:
 
     def step(self, t_s: float, depth_m: float) -> EnvSample:
         """The environment at ``t_s`` (for the plant step starting there); then advance by ``dt_s``."""
-        if self._i >= self._n:
-            self._refill()
-        i = self._i
-        self._i = i + 1
-        vc = self._vc[i]
-        psi_w, vw, ww = self._wave[i]
-        beta = self.beta0_rad + self.drift_radps * t_s
-        beta = (beta + math.pi) % (2.0 * math.pi) - math.pi
-        # above the surface (negative depth) the hull sees the surface value
-        att = math.exp(-self.wave_number_per_m * depth_m) if depth_m > 0.0 else 1.0
-        return EnvSample(
-            t_s=t_s,
-            current_ned_mps=np.array((vc * math.cos(beta), vc * math.sin(beta), 0.0)),
-            current_speed_mps=vc,
-            current_dir_rad=beta,
-            wave_body_mps=np.array((0.0, vw * att, ww * att)),
-            wave_heading_rad=psi_w,
-        )
+        blk, i = self.take()
+        out = np.empty(len(EnvOut))
+        env_at(blk, i, t_s, depth_m, self.consts, out, 0)
+        return env_sample(t_s, out, 0)
+
+
+def env_sample(t_s: float, out: np.ndarray, o: int) -> EnvSample:
+    """The ``EnvSample`` of ``env_at``'s slots ``out[o:]`` (its arrays are views of ``out``)."""
+    return EnvSample(t_s=t_s, current_ned_mps=out[o + EnvOut.CUR_N:o + EnvOut.CUR_D + 1],
+                     current_speed_mps=float(out[o + EnvOut.SPEED]), current_dir_rad=float(out[o + EnvOut.DIR]),
+                     wave_body_mps=out[o + EnvOut.WAVE_X:o + EnvOut.WAVE_Z + 1],
+                     wave_heading_rad=float(out[o + EnvOut.WAVE_HEADING]))

@@ -32,23 +32,26 @@ from drivers.vocab.truth_columns import TC, TRUTH_COLUMNS
 from sim.nldm import Nldm
 from sim.scenarios import Scenario
 from sim.truth import TruthSample
-from sim.world import World, scenario_config
+from sim.world import World, WorldSample, scenario_config
 
 __all__ = ["TC", "TRUTH_COLUMNS", "Controller", "DepthKeeper", "Estimator", "Harness", "MissionController",
            "OpenLoopController", "RunResult", "StepContext", "make_estimators", "scenario_config", "strategy_init"]
 
 
-@dataclass(frozen=True, slots=True)
 class StepContext:
-    """What a controller sees at one step: the sensor samples (never the truth, unless it asks)."""
+    """What a controller sees at one step: the sensor samples (never the truth, unless it asks: ``truth`` is
+    built from the world's sample only then)."""
 
-    t_s: float
-    imu: ImuSample
-    gps: GpsFix | None
-    depth: DepthSample | None
-    last_depth: DepthSample | None
-    truth: TruthSample
-    nav: dict[str, NavEstimate]
+    __slots__ = ("_sample", "depth", "gps", "imu", "last_depth", "nav", "t_s")
+
+    def __init__(self, t_s: float, imu: ImuSample, gps: GpsFix | None, depth: DepthSample | None,
+                 last_depth: DepthSample | None, sample: WorldSample, nav: dict[str, NavEstimate]) -> None:
+        self.t_s, self.imu, self.gps, self.depth, self.last_depth, self.nav = t_s, imu, gps, depth, last_depth, nav
+        self._sample = sample
+
+    @property
+    def truth(self) -> TruthSample:
+        return self._sample.truth
 
 
 class Controller(Protocol):
@@ -249,8 +252,7 @@ class Harness:
             res.imu.append(imu)
             if gps is not None:
                 res.gps.append(gps)
-            ctx = StepContext(t_s=t, imu=imu, gps=gps, depth=depth, last_depth=last_depth, truth=ws.truth,
-                              nav=tick.last_nav)
+            ctx = StepContext(t, imu, gps, depth, last_depth, ws, tick.last_nav)
             fixes = (gps,) if gps is not None else ()
             depths = (depth,) if depth is not None else ()
             if mc is not None:

@@ -8,8 +8,10 @@ to the same format (waypoints, depth, initial filter values, GPS availability ar
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -51,13 +53,21 @@ class Schedule:
     segments: tuple[tuple[float, float, float], ...]
 
     def at(self, t_s: float) -> tuple[float, float]:
-        rudder, rpm = 0.0, 0.0
-        for t0, d, n in self.segments:
-            if t_s >= t0:
-                rudder, rpm = d, n
-            else:
-                break
-        return rudder, rpm
+        """The segment in force at ``t_s``: the one before the first that starts after it (none yet: zeros)."""
+        i = bisect_right(self._start_max, t_s)
+        return self._values[i - 1] if i else (0.0, 0.0)
+
+    @cached_property
+    def _start_max(self) -> tuple[float, ...]:
+        # the running maximum of the starts: its first entry after t is the first start after t, sorted or not
+        out: list[float] = []
+        for t0, _, _ in self.segments:
+            out.append(max(t0, out[-1]) if out else t0)
+        return tuple(out)
+
+    @cached_property
+    def _values(self) -> tuple[tuple[float, float], ...]:
+        return tuple((d, n) for _, d, n in self.segments)
 
     def arrays(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         starts = np.array([s[0] for s in self.segments])

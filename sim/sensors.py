@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import IntEnum
 
 import numba
 import numpy as np
@@ -132,7 +133,8 @@ class Ahrs:
         inc, dec = cfg.mag_inclination_deg * DEG, cfg.mag_declination_deg * DEG
         self.mag_ned = (math.cos(inc) * math.cos(dec), math.cos(inc) * math.sin(dec), math.sin(inc))
         self._dev = tuple(float(v) for v in self.deviation_coeffs_rad)
-        self._rows: list[list[float]] = []
+        self.consts = np.array((self.gravity_mps2, *self._dev, *self.mag_ned))  # AhrsConst slots
+        self._blk = np.empty((0, len(AhrsErr)))
         self._i = 0
         self._n = 0
         self._count = 0
@@ -165,75 +167,165 @@ class Ahrs:
 
     def _refill(self) -> None:
         e = self.draw_errors(AHRS_BLOCK)
-        self._rows = np.column_stack((e.gyro_radps, e.accel_mps2, e.attitude_rad, e.heading_rad)).tolist()
+        self._blk = np.ascontiguousarray(np.column_stack((e.gyro_radps, e.accel_mps2, e.attitude_rad, e.heading_rad)))
         self._i = 0
         self._n = AHRS_BLOCK
 
-    def sample(self, truth: TruthSample) -> ImuSample:
-        """The AHRS output for the plant's state at ``truth.t_s``."""
+    def take(self) -> tuple[np.ndarray, int]:
+        """This sample's row of pre-drawn errors: the block and the row index (``ahrs_outputs``' inputs)."""
         if self._i >= self._n:
             self._refill()
-        gx, gy, gz, eax, eay, eaz, droll, dpitch, dpsi = self._rows[self._i]
-        self._i += 1
-        g = self.gravity_mps2
-        phi, theta, psi = truth.roll_rad, truth.pitch_rad, truth.heading_rad
-        cph, sph = math.cos(phi), math.sin(phi)
-        cth, sth = math.cos(theta), math.sin(theta)
-        cps, sps = math.cos(psi), math.sin(psi)
+        i = self._i
+        self._i = i + 1
+        return self._blk, i
+
+    def sample(self, truth: TruthSample) -> ImuSample:
+        """The AHRS output for the plant's state at ``truth.t_s``."""
+        blk, i = self.take()
+        out = np.empty(len(AhrsOut))
         an, ae, ad = truth.accel_ned_mps2.tolist()
-        ad -= g
-        # specific force in the true body frame: R^T (a_n - g_n)
-        fx = cps * cth * an + sps * cth * ae - sth * ad
-        fy = (cps * sth * sph - sps * cph) * an + (sps * sth * sph + cps * cph) * ae + cth * sph * ad
-        fz = (cps * sth * cph + sps * sph) * an + (sps * sth * cph - cps * sph) * ae + cth * cph * ad
-        fx += eax
-        fy += eay
-        fz += eaz
         p, q, r = truth.gyro_frd_radps.tolist()
+        ahrs_outputs(truth.roll_rad, truth.pitch_rad, truth.heading_rad, an, ae, ad, p, q, r,
+                      truth.wave_heading_rad, blk, i, self.consts, out, 0)
+        return self.imu_sample(truth.t_s, out.tolist(), 0)
 
-        a0, b1, c1, d2, e2 = self._dev
-        dev = a0 + b1 * sps + c1 * cps + d2 * (2.0 * sps * cps) + e2 * (cps * cps - sps * sps)
-        roll = phi + droll
-        pitch = theta + dpitch
-        heading = (psi + truth.wave_heading_rad + dev + dpsi + math.pi) % (2.0 * math.pi) - math.pi
-
-        # quaternion body FRD -> NED from the AHRS's own Euler angles (zyx)
-        cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-        cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-        cy, sy = math.cos(0.5 * heading), math.sin(0.5 * heading)
-        qw = cr * cp * cy + sr * sp * sy
-        qx = sr * cp * cy - cr * sp * sy
-        qy = cr * sp * cy + sr * cp * sy
-        qz = cr * cp * sy - sr * sp * cy
-        r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-        r01 = 2.0 * (qx * qy - qw * qz)
-        r02 = 2.0 * (qx * qz + qw * qy)
-        r10 = 2.0 * (qx * qy + qw * qz)
-        r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-        r12 = 2.0 * (qy * qz - qw * qx)
-        r20 = 2.0 * (qx * qz - qw * qy)
-        r21 = 2.0 * (qy * qz + qw * qx)
-        r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-        mn, me, md = self.mag_ned
-
+    def imu_sample(self, t_s: float, v: list[float], o: int) -> ImuSample:
+        """The ``ImuSample`` of ``ahrs_outputs``' values ``v[o:o + len(AhrsOut)]``, counted (packet counter)."""
         count = self._count
         self._count = count + 1
+        # unpacked in AhrsOut's order (one slice, not nineteen lookups: this runs at every plant step)
+        qw, qx, qy, qz, roll, pitch, heading, gx, gy, gz, fx, fy, fz, vn, ve, vd, mx, my, mz = v[o:o + _AHRS_OUTS]
         return ImuSample(
-            t_s=truth.t_s,
+            t_s=t_s,
             quat_wxyz=(qw, qx, qy, qz),
             roll_rad=roll,
             pitch_rad=pitch,
             heading_rad=heading,
-            gyro_frd_radps=(p + gx, q + gy, r + gz),
+            gyro_frd_radps=(gx, gy, gz),
             accel_frd_mps2=(fx, fy, fz),
-            free_accel_ned_mps2=(r00 * fx + r01 * fy + r02 * fz, r10 * fx + r11 * fy + r12 * fz,
-                                 r20 * fx + r21 * fy + r22 * fz + g),
-            mag_frd=(r00 * mn + r10 * me + r20 * md, r01 * mn + r11 * me + r21 * md,
-                     r02 * mn + r12 * me + r22 * md),
+            free_accel_ned_mps2=(vn, ve, vd),
+            mag_frd=(mx, my, mz),
             status_word=STATUS_SELFTEST_OK | STATUS_ORIENTATION_VALID,
             packet_counter=count & 0xFFFF,
-            sample_time_fine=(self._fine0 + round(truth.t_s * SAMPLE_TIME_FINE_HZ)) & 0xFFFFFFFF,
+            sample_time_fine=(self._fine0 + round(t_s * SAMPLE_TIME_FINE_HZ)) & 0xFFFFFFFF,
         )
+
+
+class AhrsOut(IntEnum):
+    """Slots of the AHRS outputs ``ahrs_outputs`` writes (from an offset in its ``out``)."""
+
+    QW = 0
+    QX = 1
+    QY = 2
+    QZ = 3
+    ROLL = 4
+    PITCH = 5
+    HEADING = 6
+    GX = 7
+    GY = 8
+    GZ = 9
+    FX = 10
+    FY = 11
+    FZ = 12
+    FREE_N = 13
+    FREE_E = 14
+    FREE_D = 15
+    MAG_X = 16
+    MAG_Y = 17
+    MAG_Z = 18
+
+
+_AHRS_OUTS = len(AhrsOut)
+class AhrsErr(IntEnum):
+    """Columns of the AHRS's pre-drawn error block (``Ahrs._refill``)."""
+
+    GX = 0
+    GY = 1
+    GZ = 2
+    AX = 3
+    AY = 4
+    AZ = 5
+    ROLL = 6
+    PITCH = 7
+    HEADING = 8
+
+
+class AhrsConst(IntEnum):
+    """The AHRS's per-run constants handed to ``ahrs_outputs`` (``Ahrs.consts``)."""
+
+    G = 0
+    DEV_A = 1
+    DEV_B = 2
+    DEV_C = 3
+    DEV_D = 4
+    DEV_E = 5
+    MAG_N = 6
+    MAG_E = 7
+    MAG_D = 8
+
+
+@numba.njit(cache=True)
+def ahrs_outputs(phi: float, theta: float, psi: float, an: float, ae: float, ad: float, p: float, q: float,
+                  r: float, wave_heading: float, err: np.ndarray, i: int, c: np.ndarray, out: np.ndarray,
+                  o: int) -> None:
+    """The AHRS's outputs (``AhrsOut`` slots from ``out[o]``) for the true attitude, kinematic acceleration (NED) and
+    body rates, with row ``i`` of the error block ``err`` (compiled: every plant step of every simulation)."""
+    g = c[AhrsConst.G]
+    cph, sph = math.cos(phi), math.sin(phi)
+    cth, sth = math.cos(theta), math.sin(theta)
+    cps, sps = math.cos(psi), math.sin(psi)
+    ad -= g
+    # specific force in the true body frame: R^T (a_n - g_n)
+    fx = cps * cth * an + sps * cth * ae - sth * ad
+    fy = (cps * sth * sph - sps * cph) * an + (sps * sth * sph + cps * cph) * ae + cth * sph * ad
+    fz = (cps * sth * cph + sps * sph) * an + (sps * sth * cph - cps * sph) * ae + cth * cph * ad
+    fx += err[i, AhrsErr.AX]
+    fy += err[i, AhrsErr.AY]
+    fz += err[i, AhrsErr.AZ]
+
+    dev = c[AhrsConst.DEV_A] + c[AhrsConst.DEV_B] * sps + c[AhrsConst.DEV_C] * cps \
+        + c[AhrsConst.DEV_D] * (2.0 * sps * cps) + c[AhrsConst.DEV_E] * (cps * cps - sps * sps)
+    roll = phi + err[i, AhrsErr.ROLL]
+    pitch = theta + err[i, AhrsErr.PITCH]
+    heading = (psi + wave_heading + dev + err[i, AhrsErr.HEADING] + math.pi) % (2.0 * math.pi) - math.pi
+
+    # quaternion body FRD -> NED from the AHRS's own Euler angles (zyx)
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * heading), math.sin(0.5 * heading)
+    qw = cr * cp * cy + sr * sp * sy
+    qx = sr * cp * cy - cr * sp * sy
+    qy = cr * sp * cy + sr * cp * sy
+    qz = cr * cp * sy - sr * sp * cy
+    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+    r01 = 2.0 * (qx * qy - qw * qz)
+    r02 = 2.0 * (qx * qz + qw * qy)
+    r10 = 2.0 * (qx * qy + qw * qz)
+    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+    r12 = 2.0 * (qy * qz - qw * qx)
+    r20 = 2.0 * (qx * qz - qw * qy)
+    r21 = 2.0 * (qy * qz + qw * qx)
+    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    mn, me, md = c[AhrsConst.MAG_N], c[AhrsConst.MAG_E], c[AhrsConst.MAG_D]
+    out[o + AhrsOut.QW] = qw
+    out[o + AhrsOut.QX] = qx
+    out[o + AhrsOut.QY] = qy
+    out[o + AhrsOut.QZ] = qz
+    out[o + AhrsOut.ROLL] = roll
+    out[o + AhrsOut.PITCH] = pitch
+    out[o + AhrsOut.HEADING] = heading
+    out[o + AhrsOut.GX] = p + err[i, AhrsErr.GX]
+    out[o + AhrsOut.GY] = q + err[i, AhrsErr.GY]
+    out[o + AhrsOut.GZ] = r + err[i, AhrsErr.GZ]
+    out[o + AhrsOut.FX] = fx
+    out[o + AhrsOut.FY] = fy
+    out[o + AhrsOut.FZ] = fz
+    out[o + AhrsOut.FREE_N] = r00 * fx + r01 * fy + r02 * fz
+    out[o + AhrsOut.FREE_E] = r10 * fx + r11 * fy + r12 * fz
+    out[o + AhrsOut.FREE_D] = r20 * fx + r21 * fy + r22 * fz + g
+    out[o + AhrsOut.MAG_X] = r00 * mn + r10 * me + r20 * md
+    out[o + AhrsOut.MAG_Y] = r01 * mn + r11 * me + r21 * md
+    out[o + AhrsOut.MAG_Z] = r02 * mn + r12 * me + r22 * md
 
 
 class _Schedule:
@@ -282,6 +374,15 @@ class Gps:
         epoch = self._schedule.due(truth.t_s)
         if epoch < 0:
             return None
+        return self.fix(epoch, truth)
+
+    def due(self, t_s: float) -> int:
+        """The epoch due at ``t_s`` (then ``fix(epoch, truth)`` must follow), or -1: ``sample`` in two halves, so
+        a caller builds the truth only at an epoch."""
+        return self._schedule.due(t_s)
+
+    def fix(self, epoch: int, truth: TruthSample) -> GpsFix | None:
+        """The fix of a due ``epoch`` (the error process advanced to it), None with the antenna under water."""
         z_gn, z_ge, z_wn, z_we, z_vn, z_ve = self._next_normals()
         if self._last_epoch is not None:
             # exact Gauss-Markov step over however many epochs have passed since the last one
@@ -317,14 +418,18 @@ class DepthSensor:
         self._i = 0
 
     def sample(self, truth: TruthSample) -> DepthSample | None:
-        if self._schedule.due(truth.t_s) < 0:
+        return self.reading(truth.t_s, truth.down_m)
+
+    def reading(self, t_s: float, down_m: float) -> DepthSample | None:
+        """A reading of the true depth ``down_m`` if one is due at ``t_s``, else None."""
+        if self._schedule.due(t_s) < 0:
             return None
         if self._i >= len(self._noise):
             self._noise = (self.cfg.noise_m * self._rng.standard_normal(DEPTH_BLOCK)).tolist()
             self._i = 0
         z = self._noise[self._i]
         self._i += 1
-        return DepthSample(t_s=truth.t_s, depth_m=truth.down_m + z)
+        return DepthSample(t_s=t_s, depth_m=down_m + z)
 
 
 class SensorSuite:

@@ -17,7 +17,7 @@ the device twins on pseudo-terminals and UDP).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from enum import IntEnum
 
 import numba
 import numpy as np
@@ -26,10 +26,10 @@ from app.config import Config, replace
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import DepthSample, GpsFix, ImuSample
 from drivers.vocab.truth_columns import TC
-from sim.environment import Environment, EnvSample
-from sim.nldm import Nldm, X, ground_motion
+from sim.environment import Environment, EnvOut, EnvSample, env_at, env_sample
+from sim.nldm import STATE_DIM, Nldm, X, derivatives, ground_motion, rk4_step
 from sim.scenarios import Scenario
-from sim.sensors import SensorSuite
+from sim.sensors import AhrsOut, SensorSuite, ahrs_outputs
 from sim.truth import TruthSample
 
 
@@ -41,28 +41,96 @@ def scenario_config(cfg: Config, scenario: Scenario) -> Config:
     }})
 
 
-@dataclass(frozen=True, slots=True)
-class WorldSample:
-    """What the world gives at one step: the truth and what the sensors make of it."""
+class G(IntEnum):
+    """Slots of ``sim.nldm.ground_motion``'s output: ground velocity and kinematic acceleration (NED), ground
+    velocity (body)."""
 
-    k: int
-    t_s: float
-    truth: TruthSample
-    env: EnvSample
-    imu: ImuSample
-    gps: GpsFix | None
-    depth: DepthSample | None
+    VN = 0
+    VE = 1
+    VD = 2
+    AN = 3
+    AE = 4
+    AD = 5
+    U = 6
+    V = 7
+    W = 8
 
 
-def _truth_sample(x: np.ndarray, gm: np.ndarray, env: EnvSample, t_s: float) -> TruthSample:
+class WS(IntEnum):
+    """Offsets of the parts of one step's sample buffer that ``_sense`` fills: the plant state (``X`` slots),
+    the ground motion (``G`` slots), the environment (``sim.environment.EnvOut``), the AHRS outputs
+    (``sim.sensors.AhrsOut``)."""
+
+    X = 0
+    GM = STATE_DIM
+    ENV = STATE_DIM + len(G)
+    AHRS = STATE_DIM + len(G) + len(EnvOut)
+    SIZE = STATE_DIM + len(G) + len(EnvOut) + len(AhrsOut)
+
+
+def _truth_sample(t_s: float, buf: np.ndarray, v: list[float]) -> TruthSample:
+    """The ``TruthSample`` of a step's sample buffer ``buf`` (``v``: its values as floats); the arrays are views."""
+    env, gm = WS.ENV, WS.GM
     return TruthSample(
-        t_s=t_s, north_m=float(x[X.N]), east_m=float(x[X.E]), down_m=float(x[X.D]),
-        roll_rad=float(x[X.PHI]), pitch_rad=float(x[X.THETA]), heading_rad=float(x[X.PSI]),
-        vel_ned_mps=gm[0:3].copy(), accel_ned_mps2=gm[3:6].copy(), gyro_frd_radps=x[X.P:X.R + 1].copy(),
-        nu_r_mps=x[X.UR:X.WR + 1].copy(), current_ned_mps=env.current_ned_mps,
-        wave_heading_rad=env.wave_heading_rad, rudder_rad=float(x[X.DELTA_R]),
-        stern_plane_rad=float(x[X.DELTA_S]), rpm=float(x[X.RPM]),
+        t_s=t_s, north_m=v[X.N], east_m=v[X.E], down_m=v[X.D], roll_rad=v[X.PHI], pitch_rad=v[X.THETA],
+        heading_rad=v[X.PSI], vel_ned_mps=buf[gm + G.VN:gm + G.VD + 1], accel_ned_mps2=buf[gm + G.AN:gm + G.AD + 1],
+        gyro_frd_radps=buf[X.P:X.R + 1], nu_r_mps=buf[X.UR:X.WR + 1],
+        current_ned_mps=buf[env + EnvOut.CUR_N:env + EnvOut.CUR_D + 1],
+        wave_heading_rad=v[env + EnvOut.WAVE_HEADING], rudder_rad=v[X.DELTA_R], stern_plane_rad=v[X.DELTA_S],
+        rpm=v[X.RPM],
     )
+
+
+class WorldSample:
+    """What the world gives at one step: the sensors' samples, and the truth and the environment they were made
+    from (built from the step's sample buffer when first asked for: most steps of most runs never look)."""
+
+    __slots__ = ("_env", "_truth", "_v", "buf", "depth", "gps", "imu", "k", "t_s")
+
+    def __init__(self, k: int, t_s: float, buf: np.ndarray, v: list[float], imu: ImuSample, gps: GpsFix | None,
+                 depth: DepthSample | None, truth: TruthSample | None = None) -> None:
+        self.k, self.t_s, self.buf, self._v = k, t_s, buf, v
+        self.imu, self.gps, self.depth = imu, gps, depth
+        self._truth = truth
+        self._env: EnvSample | None = None
+
+    @property
+    def truth(self) -> TruthSample:
+        if self._truth is None:
+            self._truth = _truth_sample(self.t_s, self.buf, self._v)
+        return self._truth
+
+    @property
+    def env(self) -> EnvSample:
+        if self._env is None:
+            self._env = env_sample(self.t_s, self.buf, WS.ENV)
+        return self._env
+
+
+@numba.njit(cache=True)
+def _sense(x: np.ndarray, cmd: np.ndarray, p: np.ndarray, minv: np.ndarray, strip_x: np.ndarray,
+           strip_w: np.ndarray, env_blk: np.ndarray, env_i: int, env_c: np.ndarray, t_s: float, ahrs_blk: np.ndarray,
+           ahrs_i: int, ahrs_c: np.ndarray, xdot: np.ndarray, out: np.ndarray) -> None:
+    """One step's sample buffer (``WS``): the environment at ``t_s`` and the hull's depth, the plant's
+    derivative under the command in force, the ground motion, the AHRS outputs (compiled, in one call: the
+    same functions ``Environment.step``, ``Nldm.xdot`` and ``Ahrs.sample`` run one by one)."""
+    for j in range(x.shape[0]):
+        out[WS.X + j] = x[j]
+    env_at(env_blk, env_i, t_s, x[X.D], env_c, out, WS.ENV)
+    cur = out[WS.ENV + EnvOut.CUR_N:WS.ENV + EnvOut.CUR_D + 1]
+    wave = out[WS.ENV + EnvOut.WAVE_X:WS.ENV + EnvOut.WAVE_Z + 1]
+    derivatives(x, cmd, cur, wave, p, minv, strip_x, strip_w, xdot)
+    ground_motion(x, xdot, cur, wave, out[WS.GM:WS.GM + G.W + 1])
+    ahrs_outputs(x[X.PHI], x[X.THETA], x[X.PSI], out[WS.GM + G.AN], out[WS.GM + G.AE], out[WS.GM + G.AD],
+                  x[X.P], x[X.Q], x[X.R], out[WS.ENV + EnvOut.WAVE_HEADING], ahrs_blk, ahrs_i, ahrs_c, out, WS.AHRS)
+
+
+@numba.njit(cache=True)
+def _advance(x: np.ndarray, cmd: np.ndarray, buf: np.ndarray, p: np.ndarray, minv: np.ndarray,
+             strip_x: np.ndarray, strip_w: np.ndarray, dt: float, out: np.ndarray) -> None:
+    """The plant step (``sim.nldm.rk4_step``) over this step's environment in the sample buffer."""
+    rk4_step(x, cmd, buf[WS.ENV + EnvOut.CUR_N:WS.ENV + EnvOut.CUR_D + 1],
+             buf[WS.ENV + EnvOut.WAVE_X:WS.ENV + EnvOut.WAVE_Z + 1], p, minv, strip_x, strip_w, dt, out)
 
 
 class World:
@@ -87,10 +155,11 @@ class World:
                                           u_mps=0.0 if at_rest else init.u_mps, rpm=0.0 if at_rest else init.rpm)
         self._x_next = np.empty_like(self.x)
         self._xdot = np.empty_like(self.x)
-        self._gm = np.empty(9)
+        self._strip_x = np.ascontiguousarray(self.plant.hydro.strip_x, dtype=float)
+        self._strip_w = np.ascontiguousarray(self.plant.hydro.strip_w, dtype=float)
         self.cmd_vec = np.zeros(3)
         self.k = 0
-        self._env: EnvSample | None = None
+        self._buf: np.ndarray | None = None  # the last sense()'s sample buffer (WS)
 
     @property
     def t_s(self) -> float:
@@ -104,26 +173,33 @@ class World:
     def sense(self) -> WorldSample:
         """Advance the environment to this step's time and sample the truth and the sensors."""
         t = self.k * self.dt_s
-        x = self.x
-        env = self.env.step(t, float(x[X.D]))
-        self.plant.xdot(x, self.cmd_vec, env.current_ned_mps, env.wave_body_mps, out=self._xdot)
-        ground_motion(x, self._xdot, env.current_ned_mps, env.wave_body_mps, self._gm)
-        ts = _truth_sample(x, self._gm, env, t)
+        env_blk, env_i = self.env.take()
         s = self.sensors
-        imu = s.ahrs.sample(ts)
-        gps = s.gps.sample(ts)
-        if gps is not None and not self.scenario.gps_allowed(t):
-            gps = None
-        depth = s.depth.sample(ts)
-        self._env = env
-        return WorldSample(k=self.k, t_s=t, truth=ts, env=env, imu=imu, gps=gps, depth=depth)
+        ahrs = s.ahrs
+        ahrs_blk, ahrs_i = ahrs.take()
+        buf = np.empty(WS.SIZE)
+        pl = self.plant
+        _sense(self.x, self.cmd_vec, pl.params, pl.minv, self._strip_x, self._strip_w, env_blk, env_i,
+               self.env.consts, t, ahrs_blk, ahrs_i, ahrs.consts, self._xdot, buf)
+        v = buf.tolist()
+        imu = ahrs.imu_sample(t, v, WS.AHRS)
+        truth = None
+        gps = None
+        epoch = s.gps.due(t)
+        if epoch >= 0:
+            truth = _truth_sample(t, buf, v)
+            gps = s.gps.fix(epoch, truth)
+            if gps is not None and not self.scenario.gps_allowed(t):
+                gps = None
+        depth = s.depth.reading(t, v[X.D])
+        self._buf = buf
+        return WorldSample(self.k, t, buf, v, imu, gps, depth, truth)
 
     def record(self, row: np.ndarray) -> None:
         """This step's ``TRUTH_COLUMNS`` row (after ``set_command``, before ``advance``)."""
-        env = self._env
-        assert env is not None, "record() after sense()"
-        _record(row, self.k * self.dt_s, self.x, self._gm, env.current_ned_mps, env.current_speed_mps,
-                env.current_dir_rad, env.wave_heading_rad, self.cmd_vec)
+        buf = self._buf
+        assert buf is not None, "record() after sense()"
+        _record(row, self.k * self.dt_s, buf, self.cmd_vec)
 
     def set_command(self, rudder_rad: float, stern_plane_rad: float, rpm: float) -> None:
         """The plant input from now on (held until changed)."""
@@ -133,9 +209,11 @@ class World:
 
     def advance(self) -> None:
         """Integrate the command in force over one step."""
-        env = self._env
-        assert env is not None, "advance() after sense()"
-        self.plant.step(self.x, self.cmd_vec, env.current_ned_mps, env.wave_body_mps, self.dt_s, self._x_next)
+        buf = self._buf
+        assert buf is not None, "advance() after sense()"
+        pl = self.plant
+        _advance(self.x, self.cmd_vec, buf, pl.params, pl.minv, self._strip_x, self._strip_w, self.dt_s,
+                 self._x_next)
         self.x, self._x_next = self._x_next, self.x
         self.k += 1
 
@@ -151,21 +229,20 @@ _RPM_CMD, _RUDDER_CMD, _STERN_CMD = TC["rpm_cmd"], TC["rudder_cmd_rad"], TC["ste
 
 
 @numba.njit(cache=True)
-def _record(row: np.ndarray, t: float, x: np.ndarray, gm: np.ndarray, current_ned: np.ndarray, current_speed: float,
-            current_dir: float, wave_heading: float, cmd_vec: np.ndarray) -> None:
-    """One row of TRUTH_COLUMNS (compiled: it runs at every step)."""
+def _record(row: np.ndarray, t: float, buf: np.ndarray, cmd_vec: np.ndarray) -> None:
+    """One row of TRUTH_COLUMNS from the step's sample buffer (compiled: it runs at every step)."""
     row[_T] = t
-    row[_N:_HEADING + 1] = x[X.N:X.PSI + 1]
-    row[_U:_W + 1] = gm[6:9]
-    row[_UR:_R + 1] = x[X.UR:X.R + 1]
-    row[_CUR_N] = current_ned[0]
-    row[_CUR_E] = current_ned[1]
-    row[_CUR_SPEED] = current_speed
-    row[_CUR_DIR] = current_dir
-    row[_WAVE] = wave_heading
-    row[_RPM] = x[X.RPM]
-    row[_RUDDER] = x[X.DELTA_R]
-    row[_STERN] = x[X.DELTA_S]
+    row[_N:_HEADING + 1] = buf[WS.X + X.N:WS.X + X.PSI + 1]
+    row[_U:_W + 1] = buf[WS.GM + G.U:WS.GM + G.W + 1]
+    row[_UR:_R + 1] = buf[WS.X + X.UR:WS.X + X.R + 1]
+    row[_CUR_N] = buf[WS.ENV + EnvOut.CUR_N]
+    row[_CUR_E] = buf[WS.ENV + EnvOut.CUR_E]
+    row[_CUR_SPEED] = buf[WS.ENV + EnvOut.SPEED]
+    row[_CUR_DIR] = buf[WS.ENV + EnvOut.DIR]
+    row[_WAVE] = buf[WS.ENV + EnvOut.WAVE_HEADING]
+    row[_RPM] = buf[WS.X + X.RPM]
+    row[_RUDDER] = buf[WS.X + X.DELTA_R]
+    row[_STERN] = buf[WS.X + X.DELTA_S]
     row[_RPM_CMD] = cmd_vec[2]
     row[_RUDDER_CMD] = cmd_vec[0]
     row[_STERN_CMD] = cmd_vec[1]
