@@ -123,6 +123,7 @@ class AutopilotEmulator:
         # the link cut both ways (a fault injected, sim/faults.py): nothing sent, everything received dropped
         self.link_down = False
         self._tasks: list[asyncio.Task[None]] = []
+        self._stop_listening: Callable[[], None] | None = None
         # the app's navigation feed to the EKF (sim/nav_feed_sink.py): origin, ODOMETRY & co, recorded
         self.nav_feed = NavFeedSink(self.sysid, clock, self._send)
 
@@ -321,9 +322,10 @@ class AutopilotEmulator:
     # -- lifecycle ---------------------------------------------------------------------------------
     async def start(self) -> None:
         await self.link.open()
-        rx = self.link.subscribe(("RC_CHANNELS_OVERRIDE", "COMMAND_LONG"), maxsize=1024)
-        self._tasks = [asyncio.create_task(self._rx_loop(rx), name="emulator-rx"),
-                       asyncio.create_task(self._heartbeat_loop(), name="emulator-heartbeat"),
+        # the commands are taken in the link's reader callback, as they are parsed: an answer the SITL waits
+        # for then resolves its wait without a task's wake-up in between
+        self._stop_listening = self.link.listen(self._on_command, ("RC_CHANNELS_OVERRIDE", "COMMAND_LONG"))
+        self._tasks = [asyncio.create_task(self._heartbeat_loop(), name="emulator-heartbeat"),
                        asyncio.create_task(self._telemetry_loop(), name="emulator-telemetry")]
         params_rx = self.link.subscribe(("PARAM_REQUEST_READ", "PARAM_REQUEST_LIST"), maxsize=256)
         self._tasks.append(asyncio.create_task(self._param_loop(params_rx), name="emulator-params"))
@@ -332,6 +334,9 @@ class AutopilotEmulator:
                                                name="emulator-nav-feed"))
 
     async def stop(self) -> None:
+        if self._stop_listening is not None:
+            self._stop_listening()
+            self._stop_listening = None
         for t in self._tasks:
             t.cancel()
         for t in self._tasks:
@@ -348,16 +353,14 @@ class AutopilotEmulator:
         await self.stop()
 
     # -- receive -----------------------------------------------------------------------------------
-    async def _rx_loop(self, rx: Any) -> None:
-        with rx:
-            async for msg in rx:
-                if self.link_down:
-                    self.stats.dropped_link_down += 1
-                    continue
-                if msg.get_type() == "RC_CHANNELS_OVERRIDE":
-                    self._on_override(msg)
-                else:
-                    self._on_command_long(msg)
+    def _on_command(self, msg: Any) -> None:
+        if self.link_down:
+            self.stats.dropped_link_down += 1
+            return
+        if msg.get_type() == "RC_CHANNELS_OVERRIDE":
+            self._on_override(msg)
+        else:
+            self._on_command_long(msg)
 
     def _on_override(self, msg: Any) -> None:
         if msg.get_srcSystem() != self.gcs_sysid:

@@ -23,7 +23,8 @@ Behaviour, after the MTi low-level protocol:
   the configured packets (``drivers.xbus.encode_imu_sample``'s bytes, through its compiled form
   ``ImuFrameEncoder``: float32 ENU by default, as shipped),
   each packet at its configured rate. Writes never block: what the pty cannot take is dropped and
-  counted, as bytes on a serial line nobody reads are lost.
+  counted, as bytes on a serial line nobody reads are lost. With ``hold`` set the frames are kept and go out
+  together at ``flush()`` (or before anything else the device writes), byte for byte the same stream.
 
 Run standalone (``python -m sim.mti_emulator --link /tmp/mti``) it streams a synthetic steady turn, for
 trying the driver or measuring it from another process.
@@ -143,6 +144,12 @@ class MtiEmulator:
         self.last_corrupted = False  # the last frame written had corrupted bytes (the app cannot take it)
         self._rng = np.random.default_rng(0x3713)
         self._encoders: dict[tuple[int, ...], ImuFrameEncoder] = {}
+        # hold: samples' frames are kept and written together at ``flush()`` (the SITL's lockstep, once per
+        # command period: one write and one wake-up of the reader instead of one per sample); anything else
+        # written (a reply, WakeUp, the cable pulled) flushes them first
+        self.hold = False
+        self._held = bytearray()
+        self._held_ends: list[int] = []  # the end offset of each held frame in _held
 
     # -- the cable ---------------------------------------------------------------------------------
 
@@ -188,6 +195,7 @@ class MtiEmulator:
         its state; ``plug()`` restores the link."""
         if not self.plugged:
             return
+        self.flush()  # the held samples were measured with the cable in
         assert self._master is not None and self._slave is not None and self._loop is not None
         self._loop.remove_reader(self._master)
         os.close(self._master)
@@ -242,25 +250,56 @@ class MtiEmulator:
         if self.state is EmulatorState.BOOTING:
             self.state = EmulatorState.MEASUREMENT  # nobody answered: start measuring, as the MTi does
 
-    def _write(self, frame: bytes) -> bool:
-        if self._master is None:
-            return False
+    def _corrupt(self, frame: bytes) -> bytes:
+        """The frame as line noise (``corrupt_rate``, a fault injected) leaves it."""
         if self.corrupt_rate > 0.0:
             frame, n = corrupt_bytes(frame, self.corrupt_rate, self._rng)
             self.last_corrupted = n > 0
             if n:
                 self.stats.corrupted_frames += 1
                 self.stats.corrupted_bytes += n
+        return frame
+
+    def _put(self, data: bytes | bytearray) -> int:
+        """Bytes of ``data`` the pty took (the rest is dropped and counted)."""
+        assert self._master is not None
         try:
-            n = os.write(self._master, frame)
+            n = os.write(self._master, data)
         except BlockingIOError:
             n = 0
         except OSError:  # the pty is going away
             n = 0
-        if n < len(frame):
-            self.stats.dropped_bytes += len(frame) - n
+        if n < len(data):
+            self.stats.dropped_bytes += len(data) - n
+        return n
+
+    def _write(self, frame: bytes) -> bool:
+        if self._master is None:
             return False
-        return True
+        self.flush()  # held samples first: the line carries everything in the order it was made
+        frame = self._corrupt(frame)
+        return self._put(frame) == len(frame)
+
+    def flush(self) -> int:
+        """Write the held samples' frames (``hold``) in one write; the number of them that did not go out whole
+        (0: all did, or none was held)."""
+        ends = self._held_ends
+        if not ends:
+            return 0
+        held = self._held
+        if self._master is None:
+            lost = len(ends)
+            self.stats.dropped_bytes += len(held)
+        else:
+            t0 = time.perf_counter()
+            n = self._put(held)
+            self.stats.write_s += time.perf_counter() - t0
+            whole = sum(1 for e in ends if e <= n)
+            self.stats.frames_sent += whole
+            lost = len(ends) - whole
+        held.clear()
+        ends.clear()
+        return lost
 
     def _error(self, code: ErrorCode) -> None:
         self.stats.errors_sent += 1
@@ -368,6 +407,11 @@ class MtiEmulator:
             enc = self._encoders[key] = ImuFrameEncoder(key)
         frame = enc.encode(sample, packet_counter=self._counter, dt_s=divisor / self.source_rate_hz)
         self._counter = (self._counter + 1) & 0xFFFF
+        if self.hold:
+            self._held += self._corrupt(frame)
+            self._held_ends.append(len(self._held))
+            self.stats.encode_s += time.perf_counter() - t0
+            return True
         t1 = time.perf_counter()
         ok = self._write(frame)
         self.stats.encode_s += t1 - t0

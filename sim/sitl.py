@@ -14,7 +14,7 @@ One step k per AHRS period (``sim.dt_s``), in this order (the app's determinism 
 
     ws = world.sense()
     the GPS fix (if any) to the GPS pty, the depth (if any) as the autopilot's SCALED_PRESSURE
-    the AHRS sample to the MTi pty
+    the AHRS sample to the MTi pty (lockstep: held, and written with the period's others at its last sample)
     lockstep, at the last sample of a command period (``drivers.autopilot.command_period_index``):
         wait for the app's one answer to that sample (one RC_CHANNELS_OVERRIDE, or three DO_SET_SERVO),
         and take the autopilot's outputs as that answer left them, for the period
@@ -28,9 +28,10 @@ SITL waits there, so what the app sends takes effect at a command-period boundar
 answer and goes on (the override timeout then neutralises the outputs, in simulated time). Such a timeout, a
 stall of the SITL itself longer than the app's MTi silence timer, or a clock started without the app lets
 the wall clock into the run: the summary's ``reproducible`` is then false and ``not_reproducible_because``
-says which, when. Every sample is written at its step, also in lockstep, so the app works on
-the samples of a period while the SITL computes them (the overlap is what keeps lockstep fast on two cores:
-docs/notes.md, The SITL). ``--speed N`` paces
+says which, when. In lockstep a command period's AHRS samples go to the pty in one write at its last sample
+(``LOCKSTEP_ONE_WRITE``; the held frames go out first whenever a GPS fix or a depth is sent, so each link
+carries the samples in step order): the app wakes once a period, not at each sample (docs/notes.md, The
+SITL). ``--speed N`` paces
 simulated time N times faster than the wall clock, on a schedule from the start (no drift), and waits for
 nothing: the plant takes whatever PWM the emulator has.
 Before the first step the SITL waits (``--start-timeout-s``) for the app to configure the MTi and to be
@@ -141,6 +142,8 @@ MAX_LISTED = 50  # sim times of timeouts and stalls listed in the summary (the c
 # at once (a few ms)
 LOG_BACKLOG_MAX = 2000
 START_POLL_S = 0.02
+# lockstep: a command period's AHRS samples written to the pty together, at its last sample
+LOCKSTEP_ONE_WRITE = True
 # the truth's track on each progress line: one (t, north, east) per this many simulated s, so a watcher can
 # hold an estimate of any time against the truth however fast the clock runs (a line per wall second is
 # tens of simulated seconds apart in lockstep)
@@ -546,7 +549,7 @@ class Sitl:
         self._task: asyncio.Task[Any] | None = None
         self._csv: TruthCsv | None = None
         self._tlog: TlogWriter | None = None
-        self._last_truth: Any = None
+        self._last_sample: Any = None  # the last step's WorldSample (its truth built when a report needs it)
         self.track_every = max(1, round(TRACK_PERIOD_S / self.dt_s))
         self._track: list[list[float]] = []  # the truth's track since the last progress line
         # (write function, its arguments) in the order of the writes, done while waiting (lockstep)
@@ -721,6 +724,7 @@ class Sitl:
         base_lockstep = lockstep
         next_fault_k = self.faults.next_k
         pace_wall0, pace_k0 = 0.0, 0
+        self._hold_samples(lockstep)
         free_from = wall0  # lockstep: when the SITL last stopped waiting for the app (or ended a step)
         stall_limit = self.stall_limit_s
         track_every = self.track_every
@@ -736,6 +740,7 @@ class Sitl:
                     self._pacing = pacing
                     held = None
                     lockstep = base_lockstep and not pacing
+                    self._hold_samples(lockstep)
                     if pacing:
                         pace_wall0, pace_k0 = mono(), k
                     elif not base_lockstep:  # back on the run's own schedule, from here
@@ -761,6 +766,9 @@ class Sitl:
             period = command_period_index(t, rate, dt)
             due = period != prev_period
             prev_period = period
+            if mti.hold and (ws.gps is not None or ws.depth is not None):
+                # the held samples go out first: each line carries the samples in the order they were made
+                self.samples_not_sent += mti.flush()
             if ws.gps is not None:
                 gps.send(ws.gps)
                 if log_samples:
@@ -776,6 +784,12 @@ class Sitl:
                 prof.depth_s += c - b
                 b = c
             sent = mti.send_sample(ws.imu)
+            if due and mti.hold:
+                # the period's samples in one write, the one that asks for the answer last
+                lost = mti.flush()
+                if sent and lost:
+                    sent = False
+                    self.samples_not_sent += lost - 1  # this one is counted below
             if log_samples:
                 put((tlog.write_imu, (ws.imu,)))
             truth_row = k % every == 0
@@ -828,7 +842,7 @@ class Sitl:
                 self._write_backlog()
             k += 1
             self.steps = k
-            self._last_truth = ws.truth
+            self._last_sample = ws
             if k % track_every == 0:
                 tr = ws.truth
                 self._track.append([round(tr.t_s, 3), round(tr.north_m, 3), round(tr.east_m, 3)])
@@ -840,10 +854,19 @@ class Sitl:
                 next_tick = now + interval
                 self._tick(now)
         self._t_s = k * dt
+        self.samples_not_sent += mti.flush()
         self._write_backlog()
         self._mark_end()
         if self.app_configured_mti:  # someone reads the pty
             await self._drain_mti()
+
+    def _hold_samples(self, lockstep: bool) -> None:
+        """Lockstep: the AHRS samples of a command period go to the pty in one write at its last sample (the app
+        wakes once a period, not at every sample; LOCKSTEP_ONE_WRITE); paced: each at its step."""
+        hold = lockstep and LOCKSTEP_ONE_WRITE
+        if not hold:
+            self.samples_not_sent += self.mti.flush()
+        self.mti.hold = hold
 
     def _gap(self, t: float, gap_s: float, limit_s: float) -> None:
         """Lockstep: a span in which the SITL wrote nothing while not waiting for the app, the longest yet or
@@ -941,7 +964,7 @@ class Sitl:
             deadline = loop.time() + timeout
             while True:
                 if mti.plugged and mti.state is EmulatorState.MEASUREMENT:
-                    sent = mti.send_sample(imu)
+                    sent = mti.send_sample(imu) and mti.flush() == 0
                 if sent or loop.time() >= deadline:
                     break
                 await asyncio.sleep(MTI_WAIT_POLL_S)
@@ -1001,7 +1024,7 @@ class Sitl:
         self._write_backlog()
         self._csv.flush()
         self._tlog.flush()
-        ts = self._last_truth
+        ts = self._last_sample.truth if self._last_sample is not None else None
         sim_s = self.steps * self.dt_s
         wall = max(now - self.wall_start, 1e-9)
         emit({"event": "progress", "t_s": round(ts.t_s, 3), "north_m": round(ts.north_m, 3),
@@ -1064,7 +1087,7 @@ class Sitl:
         ap, link = self.autopilot, self.autopilot.link
         lockstep = o.speed is None
         kept_up = None if o.speed is None else bool(self.started and rtf >= 0.98 * o.speed)
-        ts = self._last_truth
+        ts = self._last_sample.truth if self._last_sample is not None else None
         return {
             "reason": self.stop_reason,
             "scenario": self.world.scenario.name,

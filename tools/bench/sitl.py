@@ -48,8 +48,13 @@ def lockstep(opts: Options, out: Path) -> dict[str, Any]:
     if proc.returncode != 0:
         raise RuntimeError(f"hrc-auv sitl failed: {proc.stderr[-2000:]}")
     info = json.loads(proc.stdout.strip().splitlines()[-1])
+    # each process's CPU: the SITL's over its clock's run, the app's over its life (start-up included)
+    sim = json.loads((out / "sim" / "summary.json").read_text())
+    app = json.loads((out / "app" / "summary.json").read_text())
     return {"rtf": info["sim"]["rtf"], "sim_s": info["sim"]["sim_time_s"], "wall_s": info["sim"]["wall_time_s"],
-            "answers": info["sim"]["answers_received"], "timeouts": info["sim"]["answer_timeouts"]}
+            "answers": info["sim"]["answers_received"], "timeouts": info["sim"]["answer_timeouts"],
+            "sitl_cpu_s": sim.get("cpu_s"), "sitl_wait_s": sim.get("profile_s", {}).get("wait_s"),
+            "app_cpu_s": app.get("cpu_s")}
 
 
 def in_process(opts: Options) -> dict[str, Any]:
@@ -58,10 +63,10 @@ def in_process(opts: Options) -> dict[str, Any]:
     names = [n.strip() for n in opts.strategies.split(",")]
     h = Harness(cfg, sc, seed=opts.seed, controller=MissionController(cfg, sc, steer_on=names[0], record=False),
                 nav=names)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     h.run()
-    wall = time.perf_counter() - t0
-    return {"rtf": round(opts.sim_s / wall, 2), "sim_s": opts.sim_s, "wall_s": round(wall, 3)}
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return {"rtf": round(opts.sim_s / wall, 2), "sim_s": opts.sim_s, "wall_s": round(wall, 3), "cpu_s": round(cpu, 3)}
 
 
 def run(opts: Options, say: Say, note: Say) -> int:
@@ -81,6 +86,11 @@ def run(opts: Options, say: Say, note: Say) -> int:
           f"{ls['answers']}, timeouts {ls['timeouts']}")
     say(f"{'in-process harness, same mission':34}{ip['rtf']:>12.1f}{ip['wall_s']:>9.1f}")
     say(f"{'ratio SITL / in-process':34}{ls['rtf'] / ip['rtf']:>12.2f}")
+    if ls.get("sitl_cpu_s") is not None and ls.get("app_cpu_s") is not None:
+        ms_per_s = 1e3 / ls["sim_s"]
+        say(f"CPU per simulated s: SITL {ls['sitl_cpu_s'] * ms_per_s:.1f} ms (it waited for the app "
+            f"{ls['sitl_wait_s']:.1f} of {ls['wall_s']:.1f} wall s), app {ls['app_cpu_s'] * ms_per_s:.1f} ms (start-up "
+            f"included), in-process harness {ip['cpu_s'] * ms_per_s:.1f} ms")
     per = rt.get("imu_period_ms") or {}
     if per:
         say(f"at --speed 1: AHRS period as the app received it p50 {per['p50']:.2f} ms, p99 {per['p99']:.2f} ms "
