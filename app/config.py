@@ -319,6 +319,12 @@ class NavConfig(Section):
                          gt=0.0, le=60.0)
     spd_check_every: int = P(100, "steps", "Cholesky test of the covariance every this many steps",
                              ge=1, le=1000000)
+    # the circle's fits (the current, the deviation curve) and the straight legs' (its offset) run beside the
+    # tick, not in it; their result acts at a sample the data fixes, so every run of the same data is the same
+    fit_apply_delay_s: float = P(10.0, "s", "a manoeuvre's fits act from the first sample this long after it ends "
+                                 "(the tick waits, and says so, if one is not done by then). Measured: the 30-minute "
+                                 "circle's fits take 45-60 ms of CPU, 0.2-3.7 s of wall time on a 2-core x86 under "
+                                 "a load of 12; a Raspberry Pi 4 is about 3x slower a core", ge=0.0, le=600.0)
     noise: MainsNoiseConfig = MainsNoiseConfig()
     baseline: BaselineConfig = BaselineConfig()
     current_id: CurrentIdConfig = CurrentIdConfig()

@@ -44,6 +44,7 @@ import math
 import signal
 import time
 from collections.abc import Awaitable, Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -196,8 +197,11 @@ class App:
         """The vehicle tick, warmed up (the filters' first step is not paid on the loop), and what to say
         about the heading curve it starts with (None: nothing)."""
         curve, note = self._heading_curve(self.param_file.with_name(HEADING_CAL_NAME))
+        # the manoeuvres' fits (the circle's current and deviation curve, the legs' offset) on a thread beside the
+        # loop: their results act at a sample the data fix (nav.fit_apply_delay_s), not when the thread is done
+        fits = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hrc-auv-fits")
         tick = VehicleTick(cfg, strategies=self.strategies, steer_on=self.strategies[0], noise=noise,
-                           heading_cal=curve)
+                           heading_cal=curve, fits=fits)
         tick.warm_up()
         return tick, ((Severity.INFO if curve is not None else Severity.ERROR, note) if note else None)
 

@@ -17,15 +17,18 @@ The order of work in one step, a contract:
    strategy's estimate of sample k-1* (position and heading; depth always from the pressure sensor),
    giving command k. An external command (open-loop test manoeuvres) replaces the pilot's.
 4. Every navigation strategy steps on (sample k, command k, the fix placed on k).
-5. The circle manoeuvre's fixes are collected while CURRENT_ID; when it ends the current is identified
-   onboard (``app.nav.current_id.CircleFixes``) and the strategies restart from their present estimate
-   with the identified current (speed, direction, standard error).
+5. The circle manoeuvre's fixes are collected while CURRENT_ID; when it ends (sample k) the current's
+   identification (``app.nav.current_id``) is handed to the fit runner, and from the first sample at or
+   after t_k + ``nav.fit_apply_delay_s`` the strategies restart from their present estimate with the
+   identified current (speed, direction, standard error). Where the fit ran (the app's worker thread, or
+   inline in the simulation and the replay) and how long it took change nothing: the data fix the sample.
 0. Before all of it, the AHRS sample's heading is corrected by the vehicle's deviation curve
    (``app.nav.heading_cal``), so navigation and control both see the corrected heading. While CURRENT_ID
    the raw samples are binned (compass against gyro); when the circle ends the curve's B..E are fitted
-   (``nav.heading_cal``), laid over the curve in use (A kept: the circle cannot see it) and applied from
-   the next sample; the restart of step 5 starts the strategies on the corrected heading. The new curve
-   comes out once in ``TickOutput.heading_cal`` for the app to keep.
+   (``nav.heading_cal``) beside the current, laid over the curve in use (A kept: the circle cannot see it)
+   at the sample the current acts and applied from the next; the restart of step 5 starts the strategies
+   on the corrected heading. A, from the straight legs, is fitted the same way when the mission stops
+   running. The new curve comes out once in ``TickOutput.heading_cal`` for the app to keep.
 
 Events from the ground station, the command line or the app's failsafes (``Arm``, ``StartMission``,
 ``UploadMission``, ``SetParams``, ``Failsafe``, ...) go through ``apply(event)`` *between* samples: they
@@ -34,19 +37,22 @@ answer (``EventResult``) comes back at once, so a ground station's command is ac
 AHRS is silent. A recorder that logs each event after the sample it followed lets a replay apply it at
 the same place.
 
-Pure: no I/O, no clock, no asyncio. ``Outcome`` and ``Severity`` copy MAVLink's MAV_RESULT and
+Pure: no I/O, no asyncio, and no clock decides anything (one is read only to say how long the tick waited
+for a fit that was not done at its sample). ``Outcome`` and ``Severity`` copy MAVLink's MAV_RESULT and
 MAV_SEVERITY numbers (a test pins them to pymavlink's).
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
+import time
 from array import array
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from dataclasses import replace as dc_replace
 from enum import IntEnum
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -54,15 +60,14 @@ from app.config import Config, ConfigError, replace
 from app.guidance.current import FlowEstimate, flow_from_estimate
 from app.mission import CommandRefusedError, MissionError, MissionOutput, MissionResult, MissionState
 from app.nav.base import NavStrategy, StrategyInit
-from app.nav.current_id import CircleFixes, CurrentIdError, CurrentIdResult
+from app.nav.current_id import CircleFixes, CurrentIdError, CurrentIdResult, identify_fixes
 from app.nav.heading_cal import (
     DeviationCurve,
     HeadingCalError,
     TurnAccumulator,
     correct_imu,
-    fit_legs,
+    fit_leg_rows,
     fit_turn,
-    straight_legs,
     turn_start_s,
 )
 from app.nav.strategy import make_strategy
@@ -223,7 +228,7 @@ class TickOutput:
     gps: GpsFix | None  # the fix placed on this sample
     depth_m: float  # the depth reading in use (NaN before the first)
     notices: tuple[Notice, ...] = ()
-    current_id: CurrentIdResult | None = None  # the identification that ended at this sample
+    current_id: CurrentIdResult | None = None  # the identification acting from this sample (restart)
     heading_cal: DeviationCurve | None = None  # the deviation curve learnt at this sample (applied from the next)
 
 
@@ -237,6 +242,58 @@ class TickCounters:
     depth_placed: int = 0
     events: int = 0
     events_refused: int = 0
+
+
+class FitHandle(Protocol):
+    """A fit handed to a runner (``concurrent.futures.Future`` is one)."""
+
+    def done(self) -> bool: ...
+
+    def result(self) -> Any: ...  # the fit's value, or its exception raised again
+
+
+class FitRunner(Protocol):
+    """Where the manoeuvres' fits run, off the sample path (``concurrent.futures.Executor`` is one: the app's
+    worker thread)."""
+
+    def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> FitHandle: ...
+
+
+@dataclass(frozen=True, slots=True)
+class _Done:
+    value: Any = None
+    error: Exception | None = None
+
+    def done(self) -> bool:
+        return True
+
+    def result(self) -> Any:
+        if self.error is not None:
+            raise self.error
+        return self.value
+
+
+class InlineFits:
+    """The fit runner of the simulation, the replay and the tests: each fit at once, on the tick's thread. Its
+    result still acts at the sample the data fix, as the app's worker's does: the same estimate either way."""
+
+    def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> FitHandle:
+        try:
+            return _Done(fn(*args, **kwargs))
+        except Exception as e:  # the fit's refusal (or a fault), raised again where its result is taken
+            return _Done(error=e)
+
+
+@dataclass(slots=True)
+class _PendingFits:
+    """A manoeuvre's fits, handed to the runner at its end, and the time from which their results act."""
+
+    due_t_s: float
+    what: str  # "circle" or "straight legs", for the notice of a wait
+    current: FitHandle | None = None  # identify_fixes
+    turn: FitHandle | None = None  # fit_turn
+    legs: FitHandle | None = None  # fit_leg_rows
+    legs_base: DeviationCurve | None = None  # the curve the legs were flown on
 
 
 @dataclass(frozen=True, slots=True)
@@ -258,14 +315,17 @@ class VehicleTick:
     already built (the harness's own). ``steer_on``: the strategy whose estimate the guidance steers on.
     ``init``: the navigation start (else the first fix); ``noise``: an EM calibration for the MA-INS
     (``app.nav.calibration_data.FilterNoise``). ``pilot``: False for a tick without mission and autopilot
-    (every step then needs an external command); a ``Pilot`` to use one built elsewhere.
+    (every step then needs an external command); a ``Pilot`` to use one built elsewhere. ``fits``: where the
+    manoeuvres' fits run (the app passes a worker thread; default ``InlineFits``).
     """
 
     def __init__(self, cfg: Config, *, strategies: Sequence[str] = ("mains",), steer_on: str | None = None,
                  init: StrategyInit | None = None, noise: Any = None, pilot: Pilot | bool = True,
                  estimators: Mapping[str, NavStrategy] | None = None, origin: Origin | None = None,
-                 heading_cal: DeviationCurve | None = None) -> None:
+                 heading_cal: DeviationCurve | None = None, fits: FitRunner | None = None) -> None:
         self.cfg = cfg
+        self.fits: FitRunner = fits if fits is not None else InlineFits()
+        self._pending: list[_PendingFits] = []  # fits handed to the runner, in the order they act
         # the vehicle's AHRS deviation curve in use (a calibration file, or learnt in a circle); none: raw
         self.heading_curve: DeviationCurve = heading_cal if heading_cal is not None else DeviationCurve()
         self._turn: TurnAccumulator | None = None  # the raw samples of the circle flying now
@@ -582,16 +642,17 @@ class VehicleTick:
         for name, est in self.estimators.items():
             estimates[name] = est.step(imu, command, fix)
 
-        identified: CurrentIdResult | None = None
         if self.circle.active and fix is not None:
             n, e = self.origin.to_ned(fix.lat_deg, fix.lon_deg)
             self.circle.add(fix.t_s, n, e)
         state = mission_out.state if mission_out is not None else self.replayed_state
-        learnt: DeviationCurve | None = None
         if self.circle.active and state is not None and state != MissionState.CURRENT_ID:
-            identified = self._identify(t, state)
+            pending = _PendingFits(due_t_s=t + self.cfg.nav.fit_apply_delay_s, what="circle")
+            pending.current = self._identify(t, state)
             if state in (MissionState.RUNNING, MissionState.ARMED):  # flown to its end, not cut short
-                learnt = self._learn_heading()
+                pending.turn = self._learn_heading()
+            if pending.current is not None or pending.turn is not None:
+                self._pending.append(pending)
             self._turn = None
         hc = self.cfg.nav.heading_cal
         if hc.learn_offset and fix is not None and state == MissionState.RUNNING and self.steer_on in estimates:
@@ -604,11 +665,13 @@ class VehicleTick:
                                    fix.speed_mps * math.sin(c), est.r_radps))  # the filtered rate: a raw
                 # gyro sample has 0.3 deg/s of noise at 100 Hz, the straight-leg threshold's size
         if self._legs and state is not None and state != MissionState.RUNNING and self._legs_state_was_running:
-            offset = self._learn_offset(learnt or self.heading_curve)
-            if offset is not None:
-                learnt = offset
+            self._learn_offset(t, self.heading_curve)
             self._legs = array("d")
         self._legs_state_was_running = state == MissionState.RUNNING
+        identified: CurrentIdResult | None = None
+        learnt: DeviationCurve | None = None
+        if self._pending and t >= self._pending[0].due_t_s - PLACEMENT_TOL_S:
+            identified, learnt = self._take_fits(t)
         self.t_s = t
         self.last_imu = imu
         self.last_nav = estimates
@@ -624,19 +687,53 @@ class VehicleTick:
         return TickOutput(t_s=t, command=command, nav=estimates, mission=mission_out, gps=fix,
                           depth_m=self.depth_m, notices=notices, current_id=identified, heading_cal=learnt)
 
-    def _learn_offset(self, base: DeviationCurve) -> DeviationCurve | None:
+    def _take_fits(self, t: float) -> tuple[CurrentIdResult | None, DeviationCurve | None]:
+        """The results of the fits due at this sample (``t``), each said: the identified current and the deviation
+        curve to apply (None each when there is none). A fit not done yet is waited for here, the one long tick
+        left, and the wait is said (``nav.fit_apply_delay_s`` too short for this computer)."""
+        due = [p for p in self._pending if t >= p.due_t_s - PLACEMENT_TOL_S]
+        self._pending = [p for p in self._pending if t < p.due_t_s - PLACEMENT_TOL_S]
+        identified: CurrentIdResult | None = None
+        learnt: DeviationCurve | None = None
+        for p in due:
+            handles = [h for h in (p.current, p.turn, p.legs) if h is not None]
+            if not all(h.done() for h in handles):
+                w0 = time.perf_counter()
+                for h in handles:
+                    with contextlib.suppress(Exception):  # a refusal is taken and said below
+                        h.result()
+                self.notice(Severity.WARNING, f"the {p.what} fits were not done at their sample: the tick waited "
+                            f"{1e3 * (time.perf_counter() - w0):.0f} ms for them (nav.fit_apply_delay_s "
+                            f"{self.cfg.nav.fit_apply_delay_s:g} s is too short for this computer)")
+            if p.current is not None:
+                identified = self._identified(p.current) or identified
+            if p.turn is not None:
+                learnt = self._learnt_heading(p.turn, learnt or self.heading_curve) or learnt
+            if p.legs is not None and p.legs_base is not None:
+                learnt = self._learnt_offset(p.legs, p.legs_base, learnt or self.heading_curve) or learnt
+        return identified, learnt
+
+    def _learn_offset(self, t: float, base: DeviationCurve) -> None:
         """A from the straight legs the mission just flew at the surface (the GPS velocity against the heading,
-        corrected for B..E), laid over ``base``; None, said, when the legs could not give it."""
+        corrected for B..E by ``base``, the curve in use): handed to the fit runner, acting from
+        ``nav.fit_apply_delay_s`` on (``_learnt_offset``); said when the legs cannot give it."""
         hc = self.cfg.nav.heading_cal
         if not all(base.identified[1:]):  # B..E uncorrected would read as A on each leg's heading
             self.notice(Severity.INFO, "heading offset A not learnt on this mission: the deviation's B..E are not "
                         "calibrated yet (the circle manoeuvre learns them)")
-            return None
-        cols = np.array(self._legs, dtype=float).reshape(-1, LEG_COLUMNS).T
-        t, psi, u, v, vn, ve, r = cols
-        legs = straight_legs(t, r, max_rate_radps=math.radians(hc.leg_max_rate_degps), min_leg_s=hc.leg_min_s)
+            return
+        rows = np.array(self._legs, dtype=float)  # a copy: the worker's, the tick's buffer starts again
+        handle = self.fits.submit(fit_leg_rows, rows, LEG_COLUMNS, max_rate_radps=math.radians(hc.leg_max_rate_degps),
+                                  min_leg_s=hc.leg_min_s)
+        self._pending.append(_PendingFits(due_t_s=t + self.cfg.nav.fit_apply_delay_s, what="straight legs",
+                                          legs=handle, legs_base=base))
+
+    def _learnt_offset(self, handle: FitHandle, base: DeviationCurve, curve: DeviationCurve) -> DeviationCurve | None:
+        """The straight legs' A, added to ``base``'s (the legs saw the heading as corrected then), laid over
+        ``curve``; None, said, when the fit failed or is not good enough."""
+        hc = self.cfg.nav.heading_cal
         try:
-            fit = fit_legs(t, psi, u, v, vn, ve, legs)
+            fit, n_legs = handle.result()
         except HeadingCalError as e:
             self.notice(Severity.INFO, f"heading offset A not learnt on this mission: {e}")
             return None
@@ -645,26 +742,31 @@ class VehicleTick:
             self.notice(Severity.WARNING, f"heading offset A not applied: {math.degrees(a):+.2f} deg with std error "
                         f"{math.degrees(se):.2f} deg above nav.heading_cal.max_se_deg {hc.max_se_deg:g}")
             return None
-        # the legs saw the heading as corrected then: A adds to the A already in use
         total = DeviationCurve(coeffs_rad=(base.coeffs_rad[0] + a, 0.0, 0.0, 0.0, 0.0), se_rad=fit.curve.se_rad,
                                identified=fit.curve.identified, sources=fit.curve.sources,
                                residual_rms_rad=base.residual_rms_rad, n_samples=fit.n_fixes)
-        self.notice(Severity.INFO, f"heading offset A learnt from {len(legs)} straight legs "
+        self.notice(Severity.INFO, f"heading offset A learnt from {n_legs} straight legs "
                     f"({', '.join(f'{h:.0f}' for h in fit.headings_deg)} deg): {math.degrees(total.coeffs_rad[0]):+.2f}"
                     f" +- {math.degrees(se):.2f} deg (current {fit.current_north_mps:+.3f}, "
                     f"{fit.current_east_mps:+.3f} m/s N, E)")
-        return base.merged(total)
+        return curve.merged(total)
 
-    def _learn_heading(self) -> DeviationCurve | None:
-        """B..E from the circle just flown (compass against gyro), laid over the curve in use; None, said,
-        when the circle could not give them to ``nav.heading_cal.max_se_deg``."""
+    def _learn_heading(self) -> FitHandle | None:
+        """B..E from the circle just flown (compass against gyro), handed to the fit runner (``_learnt_heading``
+        takes the result); None when not learning."""
         hc = self.cfg.nav.heading_cal
         if not hc.learn or self._turn is None:
             return None
         t, pm, pg = self._turn.arrays()
+        return self.fits.submit(fit_turn, t, pm, pg, slow_knot_s=hc.slow_knot_s, hac_lag_bins=hc.hac_lag_bins,
+                                min_turns=hc.min_turns)
+
+    def _learnt_heading(self, handle: FitHandle, curve: DeviationCurve) -> DeviationCurve | None:
+        """The circle's B..E laid over ``curve``; None, said, when the circle could not give them to
+        ``nav.heading_cal.max_se_deg``."""
+        hc = self.cfg.nav.heading_cal
         try:
-            fit = fit_turn(t, pm, pg, slow_knot_s=hc.slow_knot_s, hac_lag_bins=hc.hac_lag_bins,
-                           min_turns=hc.min_turns)
+            fit = handle.result()
         except HeadingCalError as e:
             self.notice(Severity.WARNING, f"heading deviation not learnt: {e}")
             return None
@@ -677,15 +779,20 @@ class VehicleTick:
             return None
         self.notice(Severity.INFO, f"heading deviation learnt from {fit.turns:.1f} turns: {text} deg "
                     f"(+-{math.degrees(worst):.2f}), RMS {math.degrees(fit.curve.rms_rad):.2f} deg")
-        return self.heading_curve.merged(fit.curve)
+        return curve.merged(fit.curve)
 
-    def _identify(self, t: float, state: MissionState) -> CurrentIdResult | None:
+    def _identify(self, t: float, state: MissionState) -> FitHandle | None:
+        """The circle's fixes handed to the fit runner (``_identified`` takes the result); None, said, when the
+        manoeuvre was cut short."""
         if state not in (MissionState.RUNNING, MissionState.ARMED):
             self.circle.t_start_s = math.nan  # the manoeuvre was cut short (abort, disarm): nothing to fit
             self.notice(Severity.WARNING, f"circle manoeuvre cut short ({state.name}): current not identified")
             return None
+        return self.fits.submit(identify_fixes, *self.circle.take(), self.circle.cfg)
+
+    def _identified(self, handle: FitHandle) -> CurrentIdResult | None:
         try:
-            res = self.circle.identify()
+            res = handle.result()
         except CurrentIdError as e:
             self.notice(Severity.WARNING, f"current not identified: {e}; navigation keeps "
                         f"{self.cfg.nav.current_speed0_mps:g} m/s to {self.cfg.nav.current_direction_deg:g} deg")

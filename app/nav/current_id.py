@@ -586,11 +586,23 @@ class CircleFixes:
         self._n.append(float(north_m))
         self._e.append(float(east_m))
 
-    def identify(self) -> CurrentIdResult:
-        """The current from the collected fixes; the collection ends either way."""
+    def take(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The collected fixes (t, north, east) as arrays; the collection ends. What ``identify_fixes`` takes,
+        so the vehicle can hand the fit to a worker and keep its sample path short."""
         t, n, e = np.array(self._t), np.array(self._n), np.array(self._e)
         self.t_start_s = math.nan
-        if t.size < 3:
-            raise CurrentIdError(f"only {t.size} GPS fixes during the circle manoeuvre (after the first "
-                                 f"{self.cfg.settle_s:g} s): no fix under water, or the GPS was lost")
-        return identify_current(t, n, e, self.cfg)
+        return t, n, e
+
+    def identify(self) -> CurrentIdResult:
+        """The current from the collected fixes; the collection ends either way."""
+        return identify_fixes(*self.take(), self.cfg)
+
+
+def identify_fixes(t_s: np.ndarray, north_m: np.ndarray, east_m: np.ndarray,
+                   cfg: CurrentIdConfig) -> CurrentIdResult:
+    """``identify_current`` on a circle manoeuvre's onboard fixes (``CircleFixes.take``), saying when too few
+    were collected (no fix under water, the GPS lost)."""
+    if t_s.size < 3:
+        raise CurrentIdError(f"only {t_s.size} GPS fixes during the circle manoeuvre (after the first "
+                             f"{cfg.settle_s:g} s): no fix under water, or the GPS was lost")
+    return identify_current(t_s, north_m, east_m, cfg)

@@ -479,3 +479,12 @@ def fit_legs(t_s: Any, heading_rad: Any, u_mps: Any, v_mps: Any, gps_vn_mps: Any
     return LegFit(curve=curve, current_north_mps=float(beta[1]), current_east_mps=float(beta[2]),
                   speed_scale=float(beta[3]), headings_deg=tuple(leg_headings),
                   residual_rms_mps=float(np.sqrt(np.mean(e ** 2))), n_fixes=int(n))
+
+
+def fit_leg_rows(rows: Any, columns: int, *, max_rate_radps: float, min_leg_s: float) -> tuple[LegFit, int]:
+    """``fit_legs`` on the rows the vehicle kept per fix while the mission ran (flat, ``columns`` a row: t,
+    heading, u, v, GPS vN, vE, the filtered turn rate), its straight legs found first; the fit and the number of
+    legs. One call, so the vehicle can hand it to a worker and keep its sample path short."""
+    t, psi, u, v, vn, ve, r = np.asarray(rows, dtype=np.float64).reshape(-1, columns).T
+    legs = straight_legs(t, r, max_rate_radps=max_rate_radps, min_leg_s=min_leg_s)
+    return fit_legs(t, psi, u, v, vn, ve, legs), len(legs)

@@ -1,7 +1,8 @@
 """The golden log: a short SITL run and the MA-INS estimate its replay must give (change indication).
 
 ``tests/data/golden/`` holds ``run.tlog.xz`` (the app's tlog of a SITL flight: S2, seed 1, a 135 s circle
-manoeuvre, the current identified onboard, then 15 s toward the first waypoint, the MA-INS alone),
+manoeuvre, the current identified onboard and acting ``nav.fit_apply_delay_s`` (10 s) after the circle's end,
+then 15 s more toward the first waypoint, the MA-INS alone),
 ``config.json`` (the app's config of that run) and ``expected.npz`` (the replayed MA-INS estimate, per AHRS
 sample: t_s, north_m, east_m, current_speed_mps, std_north_m). ``tests/system/test_golden.py`` replays the log
 and fails, saying by how much and from which sample on, when the estimate moves.
@@ -51,17 +52,18 @@ FIELDS = ("t_s", "north_m", "east_m", "current_speed_mps", "std_north_m")
 # small matrix products and ~100 for a library that differs in more than the last bits (another libm, vector width),
 # the allowances are about 2000x the worst measured. Still a micrometre: a change of the estimator meant moves far
 # more (a circle-fit settle time of 40 s instead of 20 moves the estimate by up to 0.76 m, 21 mm one sample after it
-# acts: test_replay_cli.py).
+# acts: test_replay_cli.py). These figures were measured on the log flown when the current acted at the circle's
+# end, with 14 s after it; the current now acts 10 s later, with 15 s after it: the same dead reckoning.
 TOL_POSITION_M = 1e-6  # north/east (their horizontal distance) and std_north_m; measured worst 5.6e-10 m
 TOL_SPEED_MPS = 1e-7  # current_speed_mps; measured worst 5.4e-11 m/s
 # each array's allowance (tests/system/test_golden.py; north and east as their horizontal distance there)
 ALLOWANCE = {"t_s": 0.0, "north_m": TOL_POSITION_M, "east_m": TOL_POSITION_M, "current_speed_mps": TOL_SPEED_MPS,
              "std_north_m": TOL_POSITION_M}
 
-# the flight: long enough for the circle fit (at least one turn after the 20 s settle), short enough to stay a
-# few MB
+# the flight: long enough for the circle fit (at least one turn after the 20 s settle) and 15 s of the filter
+# restarted on its current (10 s after the circle's end), short enough to stay a few MB
 SITL_ARGS = ("--scenario", "S2", "--seed", "1", "--speed", "max", "--param", "CID_DURATION_S=135",
-             "--duration-s", "150", "--strategies", "mains", "--no-plot")
+             "--duration-s", "160", "--strategies", "mains", "--no-plot")
 
 
 def unpack(folder: Path, dest: Path) -> Path:
