@@ -3,7 +3,10 @@ identity check (``identity``). ``run_doctor(cfg, param_file)`` runs every check 
 here prints."""
 
 from tools.preflight.checks import (
+    APP_CPU_BUDGET_PCT,
     CLOCK_TOLERANCE_S,
+    app_cpu_row,
+    app_cpu_rows,
     check_gcs,
     clock_row,
     diagnose,
@@ -17,6 +20,25 @@ from tools.preflight.checks import (
 from tools.preflight.identity import Heard, identity_rows
 from tools.preflight.rows import FAIL, OK, WARN, Row, table
 
-__all__ = ["CLOCK_TOLERANCE_S", "FAIL", "OK", "WARN", "Heard", "Row", "check_gcs", "clock_row", "diagnose",
-           "identity_rows", "listen_gcs", "mti_rate_row", "mti_status_row", "override_time_row", "param_rows",
-           "run_doctor", "table"]
+__all__ = [
+    "APP_CPU_BUDGET_PCT",
+    "CLOCK_TOLERANCE_S",
+    "FAIL",
+    "OK",
+    "WARN",
+    "Heard",
+    "Row",
+    "app_cpu_row",
+    "app_cpu_rows",
+    "check_gcs",
+    "clock_row",
+    "diagnose",
+    "identity_rows",
+    "listen_gcs",
+    "mti_rate_row",
+    "mti_status_row",
+    "override_time_row",
+    "param_rows",
+    "run_doctor",
+    "table",
+]

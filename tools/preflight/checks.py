@@ -5,7 +5,9 @@ the fix in words (``hrc-auv doctor`` prints them as one table).
 Rows (each check has its own timeout; they run side by side, the whole within about 15 s):
 
 * the app itself: ``hrc-auv run`` must not be running on the same ports (the doctor would configure the MTi
-  under it): the process holding one of them, or the systemd unit, is named;
+  under it): the process holding one of them, or the systemd unit, is named; and that app (the holder found
+  in /proc by its command line and open ports, or the unit's main process) has its CPU sampled over
+  ``APP_CPU_WINDOW_S`` against the budget (``app_cpu_row``);
 * MTi (``drivers/mti.py``, the app's own driver): the port, the configuration handshake (product code,
   firmware), the output rate measured on the device's clock (SampleTimeFine) against ``sensors.ahrs.rate_hz``
   and samples lost (PacketCounter gaps), the StatusWord (self-test, filter valid, clipping);
@@ -75,6 +77,10 @@ CLOCK_TOLERANCE_S = 10.0  # run folder names and log times; a board without RTC 
 MIN_FREE_MIB = 200.0  # about an hour of tlog (make soak: ~190 MiB/h with mains + baseline)
 RATE_TOLERANCE = 0.01  # the MTi's rate on its own clock: it is exact when configured (1 %)
 GPS_RATE_TOLERANCE = 0.1
+APP_CPU_WINDOW_S = 3.0  # the running app's CPU sampled over this: 300 samples at 100 Hz, 300 CPU ticks at 100 Hz
+# the app at 100 Hz with mains and baseline, the recorder and one GCS link, on the project's 2-core x86 machine;
+# another computer's own budget is 1.5x its bare MTi loop (``hrc-auv bench app`` there: the ratio it prints)
+APP_CPU_BUDGET_PCT = 3.0
 
 # ArduPilot's SERVOn_FUNCTION values the app relies on (ArduPilot's SRV_Channel: k_rcin1 = 51 ... k_rcin16 = 66)
 FUNCTION_DISABLED = 0
@@ -150,6 +156,44 @@ def app_holders(paths: list[str]) -> list[tuple[int, str]]:
     return out
 
 
+def cpu_seconds(pid: int) -> float | None:
+    """The CPU (user + system, every thread) a process has used, from /proc/PID/stat; None when it is gone."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = stat[stat.rindex(")") + 2:].split()  # after "pid (comm) ": state is fields[0], utime fields[11]
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def app_cpu_row(pid: int, cpu_s: float, wall_s: float, budget_pct: float = APP_CPU_BUDGET_PCT) -> Row:
+    """The running app's CPU over a window, in % of one core, against the budget."""
+    pct = 100.0 * cpu_s / wall_s
+    value = (f"pid {pid}: {pct:.1f} % of one core over {wall_s:.1f} s (budget {budget_pct:g} % at 100 Hz on a 2-core "
+             "x86; elsewhere 1.5x the bare MTi loop of `hrc-auv bench app`)")
+    if pct <= budget_pct:
+        return Row("app CPU", OK, value)
+    return Row("app CPU", WARN, value, "on a slower computer run `hrc-auv bench app` there: the app is within its "
+               "budget at most 1.5x the bare MTi loop it prints; else profile it (py-spy dump --pid)")
+
+
+async def app_cpu_rows(apps: list[tuple[int, str]], window_s: float = APP_CPU_WINDOW_S) -> list[Row]:
+    """A row per app process ``apps`` (pid, command line): its CPU sampled over ``window_s``."""
+    if not apps:
+        return []
+    t0 = time.monotonic()
+    before = {pid: cpu_seconds(pid) for pid, _ in apps}
+    await asyncio.sleep(window_s)
+    wall = time.monotonic() - t0
+    rows = []
+    for pid, _cmd in apps:
+        a, b = before[pid], cpu_seconds(pid)
+        if a is None or b is None:
+            continue  # it stopped meanwhile
+        rows.append(app_cpu_row(pid, b - a, wall))
+    return rows
+
+
 def unit_active(name: str = "hrc-auv") -> bool | None:
     """Whether the systemd unit is running (None: no systemd here)."""
     if shutil.which("systemctl") is None or not Path("/run/systemd/system").is_dir():
@@ -161,10 +205,36 @@ def unit_active(name: str = "hrc-auv") -> bool | None:
     return r.returncode == 0
 
 
-def check_app(cfg: Any) -> Row:
-    paths = [u.path for u in (parse_uri(cfg.links.mti_uri), parse_uri(cfg.links.gps_uri),
-                              parse_uri(cfg.links.autopilot_uri)) if u.is_serial]
-    holders = app_holders(paths)
+def unit_pid(name: str = "hrc-auv") -> int | None:
+    """The systemd unit's main process (None: not running, or no systemd here)."""
+    if shutil.which("systemctl") is None or not Path("/run/systemd/system").is_dir():
+        return None
+    try:
+        r = subprocess.run(["systemctl", "show", "--property", "MainPID", "--value", name], timeout=2.0,
+                           check=False, capture_output=True, text=True)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    pid = r.stdout.strip()
+    return int(pid) if pid.isdigit() and int(pid) > 0 else None
+
+
+def app_ports(cfg: Any) -> list[str]:
+    """The configured serial ports the app opens (the MTi's, the GPS's, the autopilot's when serial)."""
+    return [u.path for u in (parse_uri(cfg.links.mti_uri), parse_uri(cfg.links.gps_uri),
+                             parse_uri(cfg.links.autopilot_uri)) if u.is_serial]
+
+
+def running_apps(holders: list[tuple[int, str]]) -> list[tuple[int, str]]:
+    """This vehicle's app processes: those holding its ports, and the systemd unit's main process."""
+    out = list(holders)
+    pid = unit_pid() if unit_active() else None
+    if pid is not None and pid not in {p for p, _ in out}:
+        out.append((pid, "hrc-auv.service"))
+    return out
+
+
+def check_app(cfg: Any, holders: list[tuple[int, str]] | None = None) -> Row:
+    holders = app_holders(app_ports(cfg)) if holders is None else holders
     active = unit_active()
     if holders:
         pid, cmd = holders[0]
@@ -684,19 +754,22 @@ async def _guard(name: str, coro: Awaitable[Any], timeout_s: float, default: Cal
 
 
 async def diagnose(cfg: Any, param_file: Path) -> list[Row]:
-    app = check_app(cfg)
-    if app.status == FAIL:  # never configure the MTi under a running app
-        return [app, clock_row(math.nan), *disk_rows(cfg)]
+    holders = app_holders(app_ports(cfg))
+    app = check_app(cfg, holders)
 
     def failed(check: str) -> Callable[[str], Any]:
         return lambda why: [Row(check, FAIL, why, "run the doctor again; if it stays, report it")]
 
-    mti, gps, auto, gcs = await asyncio.gather(
+    cpu = _guard("app CPU", app_cpu_rows(running_apps(holders)), APP_CPU_WINDOW_S + 2.0, failed("app CPU"))
+    if app.status == FAIL:  # never configure the MTi under a running app
+        return [app, *await cpu, clock_row(math.nan), *disk_rows(cfg)]
+    cpu_rows, mti, gps, auto, gcs = await asyncio.gather(
+        cpu,
         _guard("MTi", check_mti(cfg), MTI_TIMEOUT_S + 2.0, failed("MTi")),
         _guard("GPS", check_gps(cfg), GPS_TIMEOUT_S + 2.0, lambda why: GpsResult(failed("GPS")(why))),
         _guard("autopilot", check_autopilot(cfg), AUTOPILOT_TIMEOUT_S, failed("autopilot")),
         _guard("ground stations", check_gcs(cfg, param_file), IDENTITY_LISTEN_S + 2.0, failed("ground stations")))
-    return [app, *mti, *gps.rows, *auto, *gcs, clock_row(gps.clock_offset_s), *disk_rows(cfg)]
+    return [app, *cpu_rows, *mti, *gps.rows, *auto, *gcs, clock_row(gps.clock_offset_s), *disk_rows(cfg)]
 
 
 def run_doctor(cfg: Any, param_file: Path) -> tuple[list[Row], float]:
