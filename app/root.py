@@ -38,6 +38,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import ctypes
+import gc
 import json
 import logging
 import math
@@ -97,6 +99,31 @@ class _Parts:
     gcs_links: list[MavlinkLink]
     gcs: GcsService
     nav_feed: NavFeedService | None
+
+
+def single_threaded_blas() -> None:
+    """OpenBLAS (numpy's and scipy's copies) on one thread in this process. The tick's matrices are too small for
+    it to thread; the fits' least squares are not, and its threads spin-wait on the cores the tick needs: with them,
+    a 100 Hz loop beside the circle's fits on this 2-core machine saw 28 ms ticks (p99 7.9 ms), and the fits took
+    1-3 s of wall time; on one thread the loop's ticks stayed at 0.3 ms and the fits took 0.1 s, the same numbers to
+    the bit. The libraries are found among this process's mappings (Linux), as threadpoolctl does; none found, or
+    another BLAS: nothing done."""
+    try:
+        maps = Path("/proc/self/maps").read_text()
+    except OSError:
+        return
+    paths = {line.split(None, 5)[-1] for line in maps.splitlines() if "openblas" in line and "/" in line}
+    for path in paths:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for name in ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads",
+                     "openblas_set_num_threads64_", "openblas_set_num_threads"):
+            fn = getattr(lib, name, None)
+            if fn is not None:
+                fn(1)
+                break
 
 
 class App:
@@ -159,6 +186,10 @@ class App:
         self.gcs = GcsService(nav, gcs_links, bus, cfg, self.params, self.param_file, signing=signing)
         self.nav_feed = self._nav_feed(cfg, bus, autopilot, tick)
         parts = _Parts(bus, tick, autopilot, nav, mti, gps, recorder, viz, gcs_links, self.gcs, self.nav_feed)
+        # everything built so far (the modules, numba, pymavlink, the config) lives as long as the app: out of the
+        # collector's sight, so a full collection in flight is short (the first one took 135 ms of CPU, 450 ms
+        # of wall time on a loaded machine, inside a tick 10 s into the soak's mission)
+        gc.freeze()
         log.info("app: MTi %s, GPS %s, autopilot %s, ground stations %s; strategies %s; run folder %s",
                  cfg.links.mti_uri, cfg.links.gps_uri, cfg.links.autopilot_uri, ", ".join(cfg.links.gcs_uris),
                  ",".join(self.strategies), self.run_dir)
@@ -199,7 +230,7 @@ class App:
         curve, note = self._heading_curve(self.param_file.with_name(HEADING_CAL_NAME))
         # the manoeuvres' fits (the circle's current and deviation curve, the legs' offset) on a thread beside the
         # loop: their results act at a sample the data fix (nav.fit_apply_delay_s), not when the thread is done
-        fits = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hrc-auv-fits")
+        fits = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hrc-auv-fits", initializer=single_threaded_blas)
         tick = VehicleTick(cfg, strategies=self.strategies, steer_on=self.strategies[0], noise=noise,
                            heading_cal=curve, fits=fits)
         tick.warm_up()
