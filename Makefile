@@ -12,13 +12,21 @@ venv: $(STAMP)
 # for the install, against 27 s without and 20 s for compileall -j0). It must be compiled: this machine runs
 # with PYTHONDONTWRITEBYTECODE=1, so a module without its .pyc is compiled again in every process that imports
 # it (the suite's CPU rose by a quarter when the install skipped it). A file that does not compile is left to
-# its import, as pip leaves it
+# its import, as pip leaves it. Then the numba kernels are compiled into their cache (tools/harness/warmup.py:
+# every strategy's step, the plant's and the batch MA-INS), so the first `hrc-auv run` loads them instead of
+# compiling for half a minute before its first sample (docs/vehicle.md does the same on a vehicle, into the
+# service's NUMBA_CACHE_DIR); `make warm` again after an edit of a kernel's module
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet --no-compile -e '.[dev,docs]'
 	$(BIN)/python -m compileall -q -j0 $(VENV)/lib > /dev/null || true
+	$(BIN)/python -m tools.harness.warmup
 	touch $(STAMP)
+
+.PHONY: warm
+warm: $(STAMP)
+	$(BIN)/python -m tools.harness.warmup
 
 demo: $(STAMP)
 	$(BIN)/hrc-auv demo
