@@ -62,19 +62,20 @@ def test_replay_writes_nav_csv_png_and_a_summary_and_judges_against_gps(golden: 
 
 
 def test_a_what_if_parameter_moves_the_estimate_from_where_it_acts(golden: Path) -> None:
-    # the circle fit skipping 40 s instead of 20 identifies another current: the estimate moves at the end of
-    # the circle manoeuvre (t = 136 s), not before (``--param CID_SETTLE_S=40 --check`` exits 1 on it)
+    # the circle fit skipping 40 s instead of 20 identifies another current: the estimate moves where it acts
+    # (t = 146 s: the circle's end at 136 s plus nav.fit_apply_delay_s), not before (``--param CID_SETTLE_S=40
+    # --check`` exits 1 on it)
     # (against the tlog's estimate, computed on another machine: over the cross-machine allowance, not 1e-9 m)
     res = replay(load_run(golden, params={"CID_SETTLE_S": 40.0}), tol_m=TOL_POSITION_M)
     d = res.diffs["mains"]
-    assert not d.identical and 135.0 < d.first_over_t_s < 137.0 and d.worst_m > 1e3 * TOL_POSITION_M, d
+    assert not d.identical and 145.0 < d.first_over_t_s < 147.0 and d.worst_m > 1e3 * TOL_POSITION_M, d
 
 
 def test_a_parameter_change_in_flight_is_applied_again_between_the_same_samples(golden: Path) -> None:
     """A ground station's PARAM_SET, logged by the recorder as the event it became, reaches the replayed tick
     after the sample it followed: the circle fit's settle time set to 40 s at t = 10 s (the circle started at 1 s,
     no fix collected yet: the onboard tick would collect from 41 s on) gives what the run started with 40 s gives,
-    and nothing moves before the end of the circle. (Set after 21 s, the fixes already collected would stay: the
+    and nothing moves before the identified current acts. (Set after 21 s, the fixes already collected would stay: the
     replay does what the vehicle did.) The two replays are computed here, by one build: bit for bit."""
     from app.replay import logged_param_changes
     from app.vehicle import SetParams
@@ -91,7 +92,7 @@ def test_a_parameter_change_in_flight_is_applied_again_between_the_same_samples(
     b = [e.north_m for e in from_start.started("mains")]
     assert a == b
     d = changed.diffs["mains"]
-    assert not d.identical and 135.0 < d.first_over_t_s < 137.0, d
+    assert not d.identical and 145.0 < d.first_over_t_s < 147.0, d
 
 
 def test_a_log_cut_short_replays_up_to_the_cut_and_says_where(golden: Path, tmp_path: Path,
