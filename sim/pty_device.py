@@ -17,7 +17,10 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import fcntl
 import os
+import struct
+import termios
 import tty
 from pathlib import Path
 
@@ -89,6 +92,16 @@ class PtyDevice:
         self.bytes_written += n
         self.dropped_bytes += len(data) - n
         return n
+
+    def unread_bytes(self) -> int:
+        """Bytes the app has not read yet (the slave's line-discipline queue; a write takes a moment, a kernel
+        work item, to get there): 0 when closed."""
+        if self._slave < 0:
+            return 0
+        try:
+            return int(struct.unpack("i", fcntl.ioctl(self._slave, termios.FIONREAD, b"\0\0\0\0"))[0])
+        except OSError:
+            return 0
 
     def read(self, max_bytes: int = 4096) -> bytes:
         """What the app sent to the device, without blocking (b"" when nothing is waiting)."""

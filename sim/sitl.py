@@ -123,6 +123,9 @@ MAX_DURATION_S = 7 * 24 * 3600.0
 MAX_SPEED = 1000.0
 DEFAULT_LINK_DIR = Path(tempfile.gettempdir())
 MTI_WAIT_POLL_S = 0.005  # while holding the clock for the MTi to measure again (lockstep)
+GPS_POLL_S = 0.0002  # lockstep: between looks at whether the app has read a GPS epoch (reads take ~0.05 ms)
+GPS_PUSH_WAIT_S = 0.02  # lockstep: longest wait for a written epoch to reach the app's queue (0.03-0.3 ms
+# measured on an idle machine): past it the app has read it already
 # --answer-timeout-s when not given, wall s. Lockstep: the wait is what makes a seed give one run, so it
 # outlasts any stall of a live app: the numba compile of a cold cache (READY_TIMEOUT_S in tools/harness/sitl.py allows
 # 120 s for the SITL's), a machine loaded many times over, a debugger's pause; only a dead or hung app should
@@ -531,6 +534,7 @@ class Sitl:
         self.stall_list: list[tuple[float, float]] = []
         self.max_gap_s = 0.0  # the longest such span, lockstep
         self.samples_not_sent = 0  # AHRS samples the MTi emulator did not stream (not measuring, pty full)
+        self._gps_read_by_app = False  # lockstep: whether the app drains the GPS pty (_gps_taken)
         self.unanswerable = 0  # lockstep: due samples that could not go out within the timeout (not answered)
         self.corrupted_due = 0  # lockstep: due samples whose frame was corrupted (a fault): not waited for
         # lockstep: the actuator message count that answers the sample being waited for (0: none waited for);
@@ -771,6 +775,8 @@ class Sitl:
                 self.samples_not_sent += mti.flush()
             if ws.gps is not None:
                 gps.send(ws.gps)
+                if lockstep:
+                    await self._gps_taken()
                 if log_samples:
                     put((tlog.write_gps, (ws.gps,)))
                 c = pc()
@@ -949,6 +955,35 @@ class Sitl:
         await asyncio.sleep(MTI_WAIT_POLL_S)  # a write reaches the reader's queue a moment later
         while self.mti.unread_bytes() > 0 and loop.time() < deadline:
             await asyncio.sleep(MTI_WAIT_POLL_S)
+
+    async def _gps_taken(self) -> None:
+        """Lockstep: hold the clock until the app has read the GPS epoch just written, before the AHRS sample of
+        the same step goes out. The two arrive on two ptys, and nothing else orders them at the app: an app that
+        read the sample first would place the fix one period late, in one run and not in another (the
+        determinism test caught it). Only while the app reads the port (it drained an earlier epoch): before it
+        opens the port, or when it stopped reading, this would only stall the clock. A write takes a moment (a
+        kernel work item) to reach the reader's queue, so first the bytes are seen there (or GPS_PUSH_WAIT_S
+        passes: an app quick enough to read them first), then gone; at most the answer timeout."""
+        dev = self.gps.device
+        if not dev.is_open:
+            return
+        reading = self._gps_read_by_app
+        limit = self.o.answer_wait_s if reading else 2 * GPS_PUSH_WAIT_S  # unknown: a short look only
+        mono = time.monotonic
+        t0 = mono()
+        seen = False
+        while True:
+            n = dev.unread_bytes()
+            if n > 0:
+                seen = True
+            elif seen or mono() - t0 > GPS_PUSH_WAIT_S:
+                self._gps_read_by_app = True
+                return
+            if mono() - t0 > limit:
+                self._gps_read_by_app = False  # waited for again once the app drains an epoch in the short look
+                return
+            # short sleeps: the read is a few tens of microseconds away, and the clock waits on it
+            await asyncio.sleep(GPS_POLL_S)
 
     async def _answer(self, imu: Any, sent: bool) -> tuple[bool, tuple[int, ...] | None]:
         """Lockstep: wait for the app's answer to this (last-of-period) sample: whether the sample went out, and
