@@ -36,24 +36,24 @@ CONFIG = "config.json"
 EXPECTED = "expected.npz"
 FIELDS = ("t_s", "north_m", "east_m", "current_speed_mps", "std_north_m")
 # How far a replay on another machine may be from expected.npz (and from the estimate the tlog logged, flown on the
-# machine that recorded it). One build on one machine replays bit for bit; across CPUs the last bits move. Measured on
-# a 2-core AMD EPYC with AVX-512, FMA and AVX2, each library masked alone against the native build: numba built for a
-# generic x86-64 instead of the host gives the same estimate bit for bit (its kernels are built without fastmath, so
-# no FMA contraction); glibc's libm without FMA/AVX2 moves one diagnostic sample by one ulp, nothing downstream;
-# OpenBLAS's kernel (``OPENBLAS_CORETYPE``) moves the end by 1.1e-10 m, numpy's SIMD loops (AVX-512 against its
-# baseline) by 5.6e-10 m. Everything agrees bit for bit up to the end of the circle manoeuvre at t = 136 s (sample
-# 13500): there the current is identified (numpy, OpenBLAS) and the filter restarts from it; the 14 s left are dead
-# reckoning without a fix to pull a difference back, so the roundings the library calls differ by (u = 1.1e-16
-# relative per operation) grow over the 1400 steps: from 3.6e-15 m at sample 13502 to at most 5.6e-10 m (position),
-# 5.4e-11 m/s (current speed), 3.4e-10 m (std_north_m) at the end, the largest over four builds (the recording
-# machine's, this one's native, masked, and per library). The fit is not the main source: moving the identified
-# current by 1e-12 relative (the worst-case rounding bound of its sums) moves the end by 2.4e-12 m only. A sum of k
-# terms in another order may differ by up to k*u instead of the few u these show: with k up to ~10 in the filter's
-# small matrix products and ~100 for a library that differs in more than the last bits (another libm, vector width),
-# the allowances are about 2000x the worst measured. Still a micrometre: a change of the estimator meant moves far
-# more (a circle-fit settle time of 40 s instead of 20 moves the estimate by up to 0.76 m, 21 mm one sample after it
-# acts: test_replay_cli.py). These figures were measured on the log flown when the current acted at the circle's
-# end, with 14 s after it; the current now acts 10 s later, with 15 s after it: the same dead reckoning.
+# machine that recorded it). One build on one machine replays bit for bit; across CPUs the last bits move. Measured on a
+# 2-core AMD EPYC with AVX-512, FMA and AVX2, each library masked alone against the native build: numba built for a
+# generic x86-64 instead of the host gives the same estimate bit for bit (its kernels are built without fastmath, so no
+# FMA contraction); glibc's libm without FMA/AVX2 moves one diagnostic sample by one ulp, nothing downstream; OpenBLAS's
+# kernel (``OPENBLAS_CORETYPE``) moves the end by 1.1e-10 m, numpy's SIMD loops (AVX-512 against its baseline) by
+# 5.6e-10 m. Everything agrees bit for bit up to the filters' restart from the identified current at t = 146 s (the
+# circle manoeuvre ends at 136 s, its fits act ``nav.fit_apply_delay_s`` later; the current is identified with numpy and
+# OpenBLAS); the seconds left are dead reckoning without a fix to pull a difference back, so the roundings the library
+# calls differ by (u = 1.1e-16 relative per operation) grow over the steps to the end: from 3.6e-15 m at sample 13502 to
+# at most 5.6e-10 m (position), 5.4e-11 m/s (current speed), 3.4e-10 m (std_north_m) at the end, the largest over four
+# builds (the recording machine's, this one's native, masked, and per library). The fit is not the main source: moving
+# the identified current by 1e-12 relative (the worst-case rounding bound of its sums) moves the end by 2.4e-12 m only.
+# A sum of k terms in another order may differ by up to k*u instead of the few u these show: with k up to ~10 in the
+# filter's small matrix products and ~100 for a library that differs in more than the last bits (another libm, vector
+# width), the allowances are about 2000x the worst measured. Still a micrometre: a change of the estimator meant moves
+# far more (a circle-fit settle time of 40 s instead of 20 moves the estimate by up to 0.76 m, 21 mm one sample after it
+# acts: test_replay_cli.py). These figures were measured on the log flown when the current acted at the circle's end,
+# with 14 s after it; the current now acts 10 s later, with 15 s after it: the same dead reckoning.
 TOL_POSITION_M = 1e-6  # north/east (their horizontal distance) and std_north_m; measured worst 5.6e-10 m
 TOL_SPEED_MPS = 1e-7  # current_speed_mps; measured worst 5.4e-11 m/s
 # each array's allowance (tests/system/test_golden.py; north and east as their horizontal distance there)
