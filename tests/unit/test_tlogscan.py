@@ -155,19 +155,28 @@ def test_a_damaged_log_keeps_what_pymavlink_keeps_and_invents_nothing(tmp_path: 
     assert n_damage >= 40 and s.bad_stretches == n_damage
     # every message pymavlink reads, the scan reads, in order and equal
     j = 0
+    matched: set[int] = set()
     for m in ref:
         while j < len(ours) and not _same_message(ours[j], m):
             j += 1
         assert j < len(ours), f"pymavlink's {m[:4]} is not in the scan's reading (in order)"
+        matched.add(j)
         j += 1
     # the scan invents nothing: each message it reads is a record of the original (intact, in order); it loses
     # only the damaged ones (a flipped byte, a cut frame)
     frames = [r[8:] for r in recs]
     lost = set(where["flip"]) | set(where["cut"])
     assert [o[5] for o in ours] == [f for i, f in enumerate(frames) if i not in lost]
-    # pymavlink loses the record after garbage without a frame's shape and after a cut frame as well (one
-    # each); where it realigns at once (a flipped byte, frame-shaped garbage) the two read the same
-    assert len(ours) - len(ref) == len(where["garbage"]) + len(where["cut"])
+    # what the scan reads beyond pymavlink are records just after garbage without a frame's shape or a cut
+    # frame: pymavlink reads the 8 bytes where it lands as the next record's timestamp and loses one record or a
+    # run of them there until it happens to land on a record's start again (up to 6 on the golden log's bytes;
+    # how many depends on the bytes that follow, so up to 8 allowed); where it realigns at once (a flipped byte,
+    # frame-shaped garbage) the two read the same
+    kept = [i for i in range(len(frames)) if i not in lost]
+    extra = [kept[k] for k in range(len(ours)) if k not in matched]
+    losing = sorted(where["garbage"] + where["cut"])
+    assert extra and all(any(0 <= i - d <= 8 for d in losing) for i in extra), (extra[:10], losing[:10])
+    assert len(extra) <= 8 * len(losing)
 
 
 def test_flipped_bytes_and_frame_shaped_garbage_read_the_same_in_both(tmp_path: Path) -> None:
