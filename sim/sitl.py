@@ -777,6 +777,7 @@ class Sitl:
                 gps.send(ws.gps)
                 if lockstep:
                     await self._gps_taken()
+                    free_from = mono()  # the wait was the app's time (a start-up, a stop), not a stall of ours
                 if log_samples:
                     put((tlog.write_gps, (ws.gps,)))
                 c = pc()

@@ -141,8 +141,17 @@ def test_sigterm_neutralises_then_restart_keeps_parameters_then_kill9_leaves_a_r
     # exit 0 within the stop timeout the vehicle's systemd unit gives the app (after it, systemd SIGKILLs and
     # the tlog is cut); 1.8 s on a quiet machine, 3-5 s with the machine's 2 cores several times oversubscribed
     assert rc == 0 and took < unit_stop_timeout_s(), stack.app_log()[-2000:]
-    time.sleep(0.5)
-    prog = stack.last_progress()
+    # the SITL's progress line comes once a wall second: the first one after the exit (not the last one before
+    # it, when the app stops in under a second) shows the outputs the app left; well inside the autopilot's
+    # override timeout, so a trim here is the app's neutral command, not the timeout's
+    stack.poll_sim()  # what it printed up to the exit
+    seen = len(stack.sim_events)
+    prog = None
+    deadline = time.monotonic() + 5.0
+    while prog is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+        stack.poll_sim()
+        prog = next((e for e in stack.sim_events[seen:] if e.get("event") == "progress"), None)
     assert prog is not None and prog["pwm"]["thruster"] == CFG.links.autopilot.thruster.pwm_trim
     c = read_tlog(run1 / "run.tlog", allow_truncated=False)  # pymavlink reads it to the end
     assert c.imu and c.commands and c.nav and not c.truncated
