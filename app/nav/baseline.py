@@ -53,10 +53,6 @@ from app.config import Config
 from app.nav.base import (
     EST_SMALL,
     EST_WIDTH,
-    H_COV_RESET,
-    H_NO_GPS,
-    H_NO_IMU,
-    H_REJECTED,
     N_COV,
     N_INP,
     Est,
@@ -64,7 +60,7 @@ from app.nav.base import (
     StrategyInit,
 )
 from app.nav.ins import INS_ANCHORED, INS_OK, INS_REJECTED, INS_SIZE, InsIdx, ins_step, new_ins_state
-from app.nav.kfcore import W1, Mdl, is_spd, predict_upper, spd_repair, update_scalar_joseph
+from app.nav.kfcore import W1, Mdl, finish_estimate_row, is_spd, predict_upper, spd_repair, update_scalar_joseph
 from app.nav.mains import input_row, layout_offsets, layout_views
 from app.nav.model3dof import P3, Act, Dof3, Model3Dof, actuator_step, rk4_3dof
 from app.vehicle_model import derive
@@ -459,20 +455,8 @@ def _estimate_row(o: np.ndarray, t: float, r_gyro: float, st: BState, fl: int) -
     o[Est.A6] = math.nan
     o[Est.VAR_N] = P[E.DN, E.DN]
     o[Est.VAR_E] = P[E.DE, E.DE]
-    h = 0
-    if fl & FLAG_REJECTED:
-        h |= H_REJECTED
-    if fl & FLAG_IMU_REJECTED:
-        h |= H_NO_IMU
-    if fl & FLAG_REPAIRED:
-        h |= H_COV_RESET
-    if not aux[BAux.T] - aux[BAux.GPS_T] <= prm[BPrm.GPS_TIMEOUT]:
-        h |= H_NO_GPS
-    o[Est.HEALTH] = h
-    if o.shape[0] >= EST_WIDTH:
-        for i in range(N_COV):
-            for k in range(N_COV):
-                o[Est.COV + i * N_COV + k] = P[i, k]
+    finish_estimate_row(o, P, fl & FLAG_REJECTED != 0, fl & FLAG_IMU_REJECTED != 0, fl & FLAG_REPAIRED != 0,
+                        aux[BAux.T] - aux[BAux.GPS_T], prm[BPrm.GPS_TIMEOUT])
 
 
 @numba.njit(cache=True)

@@ -33,6 +33,8 @@ from enum import IntEnum
 import numba
 import numpy as np
 
+from app.nav.base import EST_WIDTH, H_COV_RESET, H_NO_GPS, H_NO_IMU, H_REJECTED, N_COV, Est
+
 TWO_PI = 2.0 * math.pi
 
 
@@ -80,6 +82,28 @@ class Bz(IntEnum):
     INNOV = 1  # out
     VAR = 2  # out: the innovations' variances
     REPS = 3  # the increments' variances
+
+
+@numba.njit(cache=True, inline="always")
+def finish_estimate_row(o: np.ndarray, P: np.ndarray, rejected: bool, imu_rejected: bool, repaired: bool,
+                        gps_age_s: float, gps_timeout_s: float) -> None:
+    """The part of an estimate row (``Est``) every Kalman strategy fills alike after its step: the health bits
+    (a NaN age, no fix yet, counts as no GPS) and, on a row ``EST_WIDTH`` wide, the first ``N_COV`` states'
+    covariance."""
+    h = 0
+    if rejected:
+        h |= H_REJECTED
+    if imu_rejected:
+        h |= H_NO_IMU
+    if repaired:
+        h |= H_COV_RESET
+    if not gps_age_s <= gps_timeout_s:
+        h |= H_NO_GPS
+    o[Est.HEALTH] = h
+    if o.shape[0] >= EST_WIDTH:
+        for i in range(N_COV):
+            for k in range(N_COV):
+                o[Est.COV + i * N_COV + k] = P[i, k]
 
 
 @numba.njit(cache=True, inline="always")

@@ -83,10 +83,6 @@ from app.config import Config
 from app.nav.base import (
     EST_SMALL,
     EST_WIDTH,
-    H_COV_RESET,
-    H_NO_GPS,
-    H_NO_IMU,
-    H_REJECTED,
     N_COV,
     N_INP,
     Est,
@@ -109,6 +105,7 @@ from app.nav.kfcore import (
     Mdl,
     Wb,
     Ws,
+    finish_estimate_row,
     is_spd,
     predict,
     spd_repair,
@@ -737,7 +734,7 @@ def mains_online(fb: np.ndarray, ib: np.ndarray, M: np.ndarray, hidx: np.ndarray
 
 @numba.njit(cache=True, inline="always")
 def _estimate_row(o: np.ndarray, t: float, x: np.ndarray, P: np.ndarray, aux: np.ndarray, prm: np.ndarray,
-                  flags: int, cov: bool) -> None:
+                  flags: int) -> None:
     """The estimate row (``MRow``, ``Est``) after a step: the state raw, the health from the step's flags."""
     o[Est.T] = t
     o[Est.NORTH] = x[S.X]
@@ -751,20 +748,8 @@ def _estimate_row(o: np.ndarray, t: float, x: np.ndarray, P: np.ndarray, aux: np
     o[MRow.BETA_C] = prm[Prm.BETA_C]
     o[Est.VAR_N] = P[S.X, S.X]
     o[Est.VAR_E] = P[S.Y, S.Y]
-    h = 0
-    if flags & FLAG_REJECTED:
-        h |= H_REJECTED
-    if flags & FLAG_IMU_REJECTED:
-        h |= H_NO_IMU
-    if flags & FLAG_REPAIRED:
-        h |= H_COV_RESET
-    if not aux[Aux.T] - aux[Aux.GPS_T] <= prm[Prm.GPS_TIMEOUT]:
-        h |= H_NO_GPS
-    o[Est.HEALTH] = h
-    if cov:
-        for i in range(N_COV):
-            for k in range(N_COV):
-                o[Est.COV + i * N_COV + k] = P[i, k]
+    finish_estimate_row(o, P, flags & FLAG_REJECTED != 0, flags & FLAG_IMU_REJECTED != 0,
+                        flags & FLAG_REPAIRED != 0, aux[Aux.T] - aux[Aux.GPS_T], prm[Prm.GPS_TIMEOUT])
 
 
 @numba.njit(cache=True)
@@ -775,7 +760,7 @@ def mains_online_row(fb: np.ndarray, ib: np.ndarray, M: np.ndarray, hidx: np.nda
     st, wk = _carve(fb, ib)
     fl = mains_step(st, wk, KfModel(M, hidx, hv, psi0), row.reshape((1, N_INP)), 0)
     o = out[slot, j]
-    _estimate_row(o, row[Inp.T], st.x, st.P, st.aux, st.prm, fl, o.shape[0] >= EST_WIDTH)
+    _estimate_row(o, row[Inp.T], st.x, st.P, st.aux, st.prm, fl)
     return fl
 
 
@@ -783,7 +768,7 @@ def mains_online_row(fb: np.ndarray, ib: np.ndarray, M: np.ndarray, hidx: np.nda
 def mains_estimate_row(fb: np.ndarray, ib: np.ndarray, t: float, flags: int, out: np.ndarray) -> None:
     """The estimate row of the present state (after ``MainsFilter.step_raw``) into ``out``, as the step writes it."""
     st, _ = _carve(fb, ib)
-    _estimate_row(out, t, st.x, st.P, st.aux, st.prm, flags, out.shape[0] >= EST_WIDTH)
+    _estimate_row(out, t, st.x, st.P, st.aux, st.prm, flags)
 
 
 @dataclass(frozen=True)
