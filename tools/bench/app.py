@@ -6,8 +6,9 @@ first the bare loop, then the app flying ``config/missions/demo.plan`` (circle m
 default strategies, its recorder and a ground-station link. CPU: the process's user + system time over a
 window that starts ``WARMUP_S`` after the SITL's clock does (imports and compilation left out), as a share
 of one core. Latency: the SITL's, from writing an answer-asking AHRS sample to the pty to the override
-arriving on the autopilot link (pty, the app's whole step, UDP). The goals (docs/figures.md): CPU at most 5 % of a
-core; latency median 2 ms, p99 10 ms.
+arriving on the autopilot link (pty, the app's whole step, UDP). The goals (``GOALS``, docs/figures.md): CPU
+at most 3 % of a core and 1.5x the bare loop, the bare loop at most 1.5 %; latency median 1 ms, p99 5 ms, max
+10 ms.
 
 The app runs with its step timing on (``app.services.step_times``): its summary.json says, per AHRS sample,
 where the CPU went (the Xbus decode, the tick and the strategies and the pilot in it, the command out, the
@@ -41,6 +42,11 @@ from tools.bench import Say, option
 from tools.harness import JsonLines, free_udp_port, start_process, stop_process
 
 WARMUP_S = 5.0
+# the budget of the app at 100 Hz with two strategies, the recorder and one GCS link, on a 2-core x86 (a Raspberry
+# Pi 4 is about three times slower a core, and carries BlueOS and a video stream beside it): CPU as a share of one
+# core, and against the bare MTi loop measured in the same run (the figure that travels to another computer)
+GOALS = {"cpu_pct": 3.0, "cpu_ratio": 1.5, "bare_cpu_pct": 1.5, "latency_p50_ms": 1.0, "latency_p99_ms": 5.0,
+         "latency_max_ms": 10.0}
 PLAN = CONFIG_DIR / "missions" / "demo.plan"
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
@@ -220,7 +226,7 @@ def run(opts: Options, say: Say, note: Say) -> int:
         bare = measure("bare", opts.duration_s, opts.strategies, tmp)
         app = measure("app", opts.duration_s, opts.strategies, tmp)
         viz = measure("app+viz", opts.duration_s, opts.strategies, tmp) if opts.rerun else None
-    res = {"bare": bare, "app": app, "goal": {"cpu_pct": 5.0, "latency_p50_ms": 2.0, "latency_p99_ms": 10.0}}
+    res = {"bare": bare, "app": app, "goal": GOALS}
     if viz is not None:
         res["app_viz"] = viz
     if opts.json:
@@ -229,10 +235,14 @@ def run(opts: Options, say: Say, note: Say) -> int:
     la, lb = app["latency_ms"] or {}, bare["latency_ms"] or {}
     say(f"{'':22}{'bare MTi loop':>16}{'the app':>12}{'ratio':>8}{'goal':>10}")
     say(f"{'CPU, % of one core':22}{bare['cpu_pct']:>16.2f}{app['cpu_pct']:>12.2f}"
-          f"{app['cpu_pct'] / max(bare['cpu_pct'], 1e-9):>8.2f}{'<= 5':>10}")
-    for key, goal in (("p50", "<= 2"), ("p99", "<= 10"), ("max", "")):
+          f"{app['cpu_pct'] / max(bare['cpu_pct'], 1e-9):>8.2f}{'<= ' + format(GOALS['cpu_pct'], 'g'):>10}")
+    say(f"{'':22}{'goal <= ' + format(GOALS['bare_cpu_pct'], 'g'):>16}{'':>12}"
+        f"{'<= ' + format(GOALS['cpu_ratio'], 'g'):>8}")
+    for key, goal in (("p50", GOALS["latency_p50_ms"]), ("p99", GOALS["latency_p99_ms"]),
+                      ("max", GOALS["latency_max_ms"])):
         a, b = la.get(key, float("nan")), lb.get(key, float("nan"))
-        say(f"{'latency ' + key + ', ms':22}{b:>16.3f}{a:>12.3f}{a / b if b else float('nan'):>8.2f}{goal:>10}")
+        say(f"{'latency ' + key + ', ms':22}{b:>16.3f}{a:>12.3f}{a / b if b else float('nan'):>8.2f}"
+            f"{'<= ' + format(goal, 'g'):>10}")
     per = app.get("imu_period_ms") or {}
     if per:
         say(f"AHRS period as the app received it: p1 {per['p1']:.2f} ms, p50 {per['p50']:.2f} ms, "
