@@ -126,6 +126,9 @@ MTI_WAIT_POLL_S = 0.005  # while holding the clock for the MTi to measure again 
 GPS_POLL_S = 0.0002  # lockstep: between looks at whether the app has read a GPS epoch (reads take ~0.05 ms)
 GPS_PUSH_WAIT_S = 0.02  # lockstep: longest wait for a written epoch to reach the app's queue (0.03-0.3 ms
 # measured on an idle machine): past it the app has read it already
+GPS_READ_WAIT_S = 0.5  # lockstep: longest wait for the app to read an epoch (a read takes well under 1 ms). Not
+# the answer timeout: an app whose GPS port is closed (its driver reopening a port silent for its wall-clock
+# stale timeout) reads nothing, and waiting on it would starve its AHRS too (a 6.5 s stall was seen)
 # --answer-timeout-s when not given, wall s. Lockstep: the wait is what makes a seed give one run, so it
 # outlasts any stall of a live app: the numba compile of a cold cache (READY_TIMEOUT_S in tools/harness/sitl.py allows
 # 120 s for the SITL's), a machine loaded many times over, a debugger's pause; only a dead or hung app should
@@ -964,12 +967,12 @@ class Sitl:
         determinism test caught it). Only while the app reads the port (it drained an earlier epoch): before it
         opens the port, or when it stopped reading, this would only stall the clock. A write takes a moment (a
         kernel work item) to reach the reader's queue, so first the bytes are seen there (or GPS_PUSH_WAIT_S
-        passes: an app quick enough to read them first), then gone; at most the answer timeout."""
+        passes: an app quick enough to read them first), then gone; at most GPS_READ_WAIT_S."""
         dev = self.gps.device
         if not dev.is_open:
             return
         reading = self._gps_read_by_app
-        limit = self.o.answer_wait_s if reading else 2 * GPS_PUSH_WAIT_S  # unknown: a short look only
+        limit = GPS_READ_WAIT_S if reading else 2 * GPS_PUSH_WAIT_S  # unknown: a short look only
         mono = time.monotonic
         t0 = mono()
         seen = False
