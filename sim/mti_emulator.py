@@ -35,13 +35,11 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import fcntl
 import logging
 import math
 import os
 import struct
 import tempfile
-import termios
 import time
 import tty
 from collections.abc import Iterator
@@ -71,6 +69,7 @@ from drivers.xbus import (
     quat_from_euler_zyx,
 )
 from sim.faults import corrupt_bytes
+from sim.pty_device import pty_unread_bytes
 
 log = logging.getLogger(__name__)
 
@@ -207,14 +206,11 @@ class MtiEmulator:
         log.info("MTi emulator unplugged from %s", self.link_path)
 
     def unread_bytes(self) -> int:
-        """Bytes the app has not read yet from the pty (its line discipline's queue; a write may take a moment
-        to get there): a run that ends waits for this to reach 0, so the app gets the last samples."""
+        """Bytes the app has not read yet from the pty, exact (``sim.pty_device.pty_unread_bytes``): a run that
+        ends waits for this to reach 0, so the app gets the last samples."""
         if self._slave is None:
             return 0
-        try:
-            return int(struct.unpack("i", fcntl.ioctl(self._slave, termios.FIONREAD, b"\0\0\0\0"))[0])
-        except OSError:
-            return 0
+        return pty_unread_bytes(self._slave)
 
     def power_cycle(self) -> None:
         """Reboot the device with the cable in: it sends WakeUp and, unanswered, starts measuring again."""

@@ -19,10 +19,25 @@ import contextlib
 import errno
 import fcntl
 import os
+import select
 import struct
 import termios
 import tty
 from pathlib import Path
+
+
+def pty_unread_bytes(slave_fd: int) -> int:
+    """Bytes in a pty's slave-side input not yet read, counting those still on their way there. A write to the
+    master reaches the slave's line discipline through a kernel work item, later: on a loaded machine tens of
+    ms later (an immediate FIONREAD saw 3 of 2000 writes of 200 B with three busy loops on two cores, 1968 of
+    2000 idle). A poll of the slave runs that work item first when the queue looks empty (n_tty_poll's
+    tty_buffer_flush_work), so after a zero-timeout select FIONREAD counts every byte written and not read
+    (2000 of 2000, loaded or not): 0 then means the reader has them. 0 when the fd is closed."""
+    try:
+        select.select([slave_fd], [], [], 0)
+        return int(struct.unpack("i", fcntl.ioctl(slave_fd, termios.FIONREAD, b"\0\0\0\0"))[0])
+    except (OSError, ValueError):
+        return 0
 
 
 class PtyDevice:
@@ -94,14 +109,10 @@ class PtyDevice:
         return n
 
     def unread_bytes(self) -> int:
-        """Bytes the app has not read yet (the slave's line-discipline queue; a write takes a moment, a kernel
-        work item, to get there): 0 when closed."""
+        """Bytes written and not yet read by the app: exact, 0 when closed (``pty_unread_bytes``)."""
         if self._slave < 0:
             return 0
-        try:
-            return int(struct.unpack("i", fcntl.ioctl(self._slave, termios.FIONREAD, b"\0\0\0\0"))[0])
-        except OSError:
-            return 0
+        return pty_unread_bytes(self._slave)
 
     def read(self, max_bytes: int = 4096) -> bytes:
         """What the app sent to the device, without blocking (b"" when nothing is waiting)."""

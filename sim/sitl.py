@@ -124,11 +124,11 @@ MAX_SPEED = 1000.0
 DEFAULT_LINK_DIR = Path(tempfile.gettempdir())
 MTI_WAIT_POLL_S = 0.005  # while holding the clock for the MTi to measure again (lockstep)
 GPS_POLL_S = 0.0002  # lockstep: between looks at whether the app has read a GPS epoch (reads take ~0.05 ms)
-GPS_PUSH_WAIT_S = 0.02  # lockstep: longest wait for a written epoch to reach the app's queue (0.03-0.3 ms
-# measured on an idle machine): past it the app has read it already
-GPS_READ_WAIT_S = 0.5  # lockstep: longest wait for the app to read an epoch (a read takes well under 1 ms). Not
-# the answer timeout: an app whose GPS port is closed (its driver reopening a port silent for its wall-clock
-# stale timeout) reads nothing, and waiting on it would starve its AHRS too (a 6.5 s stall was seen)
+GPS_LOOK_S = 0.04  # lockstep: the wait for an app not known to read the GPS port (starting, or its port closed)
+GPS_READ_WAIT_S = 3.0  # lockstep: longest wait for an app that reads the port to read an epoch (a read takes well
+# under 1 ms; 3 s outlasts the determinism test's 2.5 s SIGSTOP). Not the answer timeout: an app whose GPS port
+# closed meanwhile (its driver reopening a port silent for its wall-clock stale timeout) reads nothing, and a
+# longer wait would starve its AHRS too (a 6.5 s stall was seen); one such wait marks the app not reading
 # --answer-timeout-s when not given, wall s. Lockstep: the wait is what makes a seed give one run, so it
 # outlasts any stall of a live app: the numba compile of a cold cache (READY_TIMEOUT_S in tools/harness/sitl.py allows
 # 120 s for the SITL's), a machine loaded many times over, a debugger's pause; only a dead or hung app should
@@ -964,30 +964,23 @@ class Sitl:
         """Lockstep: hold the clock until the app has read the GPS epoch just written, before the AHRS sample of
         the same step goes out. The two arrive on two ptys, and nothing else orders them at the app: an app that
         read the sample first would place the fix one period late, in one run and not in another (the
-        determinism test caught it). Only while the app reads the port (it drained an earlier epoch): before it
-        opens the port, or when it stopped reading, this would only stall the clock. A write takes a moment (a
-        kernel work item) to reach the reader's queue, so first the bytes are seen there (or GPS_PUSH_WAIT_S
-        passes: an app quick enough to read them first), then gone; at most GPS_READ_WAIT_S."""
+        determinism test caught it). The count of unread bytes is exact (``pty_unread_bytes``: it runs the
+        kernel's delivery first), so 0 means the app has them. Only while the app reads the port (it took an
+        earlier epoch): before it opens the port, or when it stopped reading, a short look only, which marks it
+        reading again once it takes an epoch there. At most GPS_READ_WAIT_S."""
         dev = self.gps.device
         if not dev.is_open:
             return
-        reading = self._gps_read_by_app
-        limit = GPS_READ_WAIT_S if reading else 2 * GPS_PUSH_WAIT_S  # unknown: a short look only
+        limit = GPS_READ_WAIT_S if self._gps_read_by_app else GPS_LOOK_S
         mono = time.monotonic
         t0 = mono()
-        seen = False
-        while True:
-            n = dev.unread_bytes()
-            if n > 0:
-                seen = True
-            elif seen or mono() - t0 > GPS_PUSH_WAIT_S:
-                self._gps_read_by_app = True
-                return
+        while dev.unread_bytes() > 0:
             if mono() - t0 > limit:
-                self._gps_read_by_app = False  # waited for again once the app drains an epoch in the short look
+                self._gps_read_by_app = False
                 return
             # short sleeps: the read is a few tens of microseconds away, and the clock waits on it
             await asyncio.sleep(GPS_POLL_S)
+        self._gps_read_by_app = True
 
     async def _answer(self, imu: Any, sent: bool) -> tuple[bool, tuple[int, ...] | None]:
         """Lockstep: wait for the app's answer to this (last-of-period) sample: whether the sample went out, and
