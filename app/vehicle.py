@@ -464,6 +464,11 @@ class VehicleTick:
         self.estimators = out
         self._plan()
 
+    def refresh_steps(self) -> None:
+        """Take the strategies' step methods again: a wrapper replaced them on the instances (the bench's step
+        timing, ``app.services.step_times``), and the tick holds the bound methods it took."""
+        self._plan()
+
     def _plan(self) -> None:
         """Which strategies step on the shared input row (``RowStrategy`` on this tick's origin: the fix in the
         row is in its NED), which on the messages."""

@@ -153,6 +153,9 @@ class NavService:
             self._timed_estimators = ests
             for name, est in ests.items():
                 times.wrap(est, "step", f"strategy: {name}")
+                if hasattr(est, "step_row"):  # the tick steps a row strategy by step_row, not step
+                    times.wrap(est, "step_row", f"strategy: {name}")
+            self.tick.refresh_steps()  # the tick holds the bound methods: it takes the wrapped ones
 
     # -- VehicleView ------------------------------------------------------------------------------
     @property

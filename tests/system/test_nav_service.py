@@ -16,6 +16,7 @@ from app.mission import MissionState
 from app.mission_files import waypoint
 from app.services.bus import Bus, Topic
 from app.services.nav import NavService
+from app.services.step_times import StepTimes
 from app.vehicle import Arm, Notice, Severity, StartMission, UploadMission, VehicleTick
 from drivers.autopilot import Autopilot, actuator_pwms
 from drivers.vocab.messages import GpsFix, ImuSample
@@ -299,3 +300,32 @@ def test_a_stalled_subscriber_loses_its_own_oldest_items_and_never_blocks_the_pu
     stalled.close()
     assert bus.subscribers(Topic.RECORD) == 1
 
+
+
+def test_the_benchs_step_timing_times_each_strategy_the_tick_steps_and_changes_no_estimate(cfg: Config) -> None:
+    """GIVEN two services on one sample stream, one with the bench's step timing on (``time_steps``) WHEN
+    samples and a fix go through both THEN the timed one counts a call of each strategy per sample (the tick
+    steps a row strategy by ``step_row``, held as a bound method: the timing must reach it), and both give the
+    same estimates, bit for bit (same build, same machine)."""
+    c = replace(cfg, {"mission": {"current_id_enable": False}})
+    services = []
+    for timed in (False, True):
+        tick = VehicleTick(c, strategies=("mains", "baseline"))
+        nav = NavService(c, tick, Bus())
+        if timed:
+            nav.time_steps(StepTimes(warmup_samples=0))
+        services.append(nav)
+    lat, lon = services[0].tick.origin.to_geodetic(0.0, 0.0)
+    n = 50
+    for nav in services:
+        nav.put_gps(GpsFix(t_s=0.0, lat_deg=lat, lon_deg=lon, fix_quality=1))
+        for k in range(n):
+            nav.step(imu(DT_S * (k + 1)))
+    times = services[1].times
+    assert times is not None
+    assert times.calls.get("strategy: mains", 0) >= n - 1 and times.calls.get("strategy: baseline", 0) >= n - 1, \
+        times.calls
+    plain, timed_est = (nav.tick.last_nav for nav in services)
+    assert set(plain) == set(timed_est) == {"mains", "baseline"}
+    for name in plain:
+        assert (plain[name].north_m, plain[name].east_m) == (timed_est[name].north_m, timed_est[name].east_m)

@@ -10,10 +10,14 @@ arriving on the autopilot link (pty, the app's whole step, UDP). The goals (``GO
 at most 3 % of a core and 1.5x the bare loop, the bare loop at most 1.5 %; latency median 1 ms, p99 5 ms, max
 10 ms.
 
-The app runs with its step timing on (``app.services.step_times``): its summary.json says, per AHRS sample,
-where the CPU went (the Xbus decode, the tick and the strategies and the pilot in it, the command out, the
-bus, the recorder, the ground-station face, the rest of the tasks, and the event loop with the transports'
-callbacks: the process's CPU less the tasks'), printed as the breakdown table.
+The app's CPU and latency are those of the app as a vehicle runs it: its step timing off. A third process, the
+app with its step timing on (``app.services.step_times``; ``--no-breakdown`` skips it), gives the breakdown:
+its summary.json says, per AHRS sample, where the CPU went (the Xbus decode, the tick and the strategies and
+the pilot in it, the command out, the bus, the recorder, the ground-station face, the rest of the tasks, and
+the event loop with the transports' callbacks: the process's CPU less the tasks'). The timing wraps every
+task's resumption and every part of the step in two clock reads, which is not free (a profile of the timed
+app put a sixth of its busy samples in the wrappers), so that run's CPU is printed beside the app's as the
+timing's own cost and never stands for the app's.
 
 ``--rerun``: a third process, the app with the live view saving to a file (``--rerun save=FILE``,
 ``app.services.viz``), measured the same way after the app without it: the view's cost is the difference.
@@ -58,6 +62,7 @@ class Options:
     duration_s: float = option(30.0, 'measured window per process (default %(default)s)')
     strategies: str = option('mains,baseline', "the app's strategies (default %(default)s)")
     rerun: bool = option(False, 'also measure the app with its live view saving an .rrd (--rerun save=FILE)')
+    no_breakdown: bool = option(False, "skip the run with the app's step timing on that gives the breakdown")
     json: bool = option(False)
     reference: bool = option(False, hidden=True)
     mti: str | None = option(None, hidden=True)
@@ -71,7 +76,8 @@ def cpu_s(pid: int) -> float:
 
 
 def measure(kind: str, duration_s: float, strategies: str, tmp: Path) -> dict[str, Any]:
-    """One process (``kind`` "app", "app+viz" or "bare") against its own SITL at real time; its figures."""
+    """One process (``kind`` "app", "app+timed", "app+viz" or "bare") against its own SITL at real time; its
+    figures."""
     links = tmp / kind
     links.mkdir(parents=True, exist_ok=True)
     ap_port = free_udp_port()
@@ -96,7 +102,7 @@ def measure(kind: str, duration_s: float, strategies: str, tmp: Path) -> dict[st
         else:
             cmd = [sys.executable, "-m", "tools.cli", "bench", "app", "--reference", "--mti",
                    f"serial:{links / 'mti'}:115200", "--autopilot", f"udpout:127.0.0.1:{ap_port}"]
-        with _env(STEP_TIMES_ENV, "1" if kind.startswith("app") else None):
+        with _env(STEP_TIMES_ENV, "1" if kind == "app+timed" else None):
             client = start_process(cmd, links / f"{kind}.log", stdout_pipe=False)
         _wait(lines, sitl, "start", 120.0)
         time.sleep(WARMUP_S)
@@ -225,8 +231,11 @@ def run(opts: Options, say: Say, note: Say) -> int:
              f"({opts.strategies}, recorder, ground-station link, flying {PLAN.name})")
         bare = measure("bare", opts.duration_s, opts.strategies, tmp)
         app = measure("app", opts.duration_s, opts.strategies, tmp)
+        timed = None if opts.no_breakdown else measure("app+timed", opts.duration_s, opts.strategies, tmp)
         viz = measure("app+viz", opts.duration_s, opts.strategies, tmp) if opts.rerun else None
     res = {"bare": bare, "app": app, "goal": GOALS}
+    if timed is not None:
+        res["app_timed"] = timed
     if viz is not None:
         res["app_viz"] = viz
     if opts.json:
@@ -248,11 +257,13 @@ def run(opts: Options, say: Say, note: Say) -> int:
         say(f"AHRS period as the app received it: p1 {per['p1']:.2f} ms, p50 {per['p50']:.2f} ms, "
               f"p99 {per['p99']:.2f} ms, max {per['max']:.2f} ms over {per['n']} samples")
     say(f"answers: bare {bare['answers']}/{bare['due']}, app {app['answers']}/{app['due']} command periods")
-    bd = app.get("breakdown")
-    if bd:
+    bd = (timed or {}).get("breakdown")
+    if timed is not None and bd:
         cpu, pct = bd["cpu_us_per_sample"], bd["rate_hz"] * 1e-4  # us per sample -> % of a core
-        say(f"\nwhere the app's CPU goes, per AHRS sample ({bd['samples']} samples at {bd['rate_hz']:g} Hz; each "
-            "part's wall time, the last row the process's CPU less the parts):")
+        say(f"\nwhere the app's CPU goes, per AHRS sample, from a third run with its step timing on "
+            f"({timed['cpu_pct']:.2f} % of a core against the app's {app['cpu_pct']:.2f} %: the timing's own cost "
+            f"is {timed['cpu_pct'] - app['cpu_pct']:+.2f} %, inside the rows; {bd['samples']} samples at "
+            f"{bd['rate_hz']:g} Hz; each part's wall time, the last row the process's CPU less the parts):")
         say(f"{'':50}{'us/sample':>10}{'% core':>8}{'share':>8}")
         for label, v in bd["rows"]:
             say(f"{label:50}{v:>10.1f}{v * pct:>8.2f}{100.0 * v / cpu:>7.1f}%")
