@@ -53,6 +53,48 @@ def test_real_mti300_packets_decode_as_the_driver_does(tmp_path: Path) -> None:
     assert sum(got.skipped[k] for k in got.skipped if "payload" in k) == dev.stats.bad_payloads
 
 
+def test_bulk_read_gives_the_drivers_samples_on_a_mixed_capture(tmp_path: Path) -> None:
+    """The payloads of the configured layout are read in bulk (tools.trials.xbus_bulk), the others one by one;
+    each sample and UtcTime equals the driver's generic path on the same stream, clock placement included."""
+    from drivers.xbus import (
+        SampleTimeUnwrapper,
+        decode_mtdata2,
+        encode_frame,
+        imu_sample_from_mtdata2,
+    )
+    from tools.trials.xbus_bulk import bulk_samples
+
+    mti, _ = mti_bytes(400, 100.0, utc=True, config_head=True)
+    frames = [*XbusStreamDecoder().feed(mti)]
+    mt = [f for f in frames if f.mid == MID.MT_DATA2]
+    odd = mt[50].data[:-15]  # a payload without its UtcTime: another size, the generic path
+    swapped = bytearray(mt[60].data)
+    swapped[1] ^= 0x01  # its PacketCounter's format bits set (0x1021), same size: the headers' check sends it to
+    # the generic path, which reads it as a PacketCounter still
+    lost = set(range(100, 110))  # ten samples lost on the line: a gap the counter bears out
+    out = bytearray(encode_frame(frames[0].mid, frames[0].data))
+    payloads = []
+    for k, f in enumerate(mt):
+        if k in lost:
+            continue
+        data = odd if k == 50 else bytes(swapped) if k == 60 else f.data
+        payloads.append(data)
+        out += encode_frame(MID.MT_DATA2, data)
+    (tmp_path / "mti.bin").write_bytes(bytes(out))
+    rows = bulk_samples(payloads).row  # type: ignore[union-attr]
+    assert rows[50] == rows[60] == -1 and sum(r >= 0 for r in rows) == len(payloads) - 2  # both paths taken
+    got = read_mti_capture(tmp_path / "mti.bin", rate_hz=100.0)
+    unwrapper = SampleTimeUnwrapper(period_ticks=100)
+    want = [imu_sample_from_mtdata2(decode_mtdata2(data), unwrapper) for data in payloads]
+    assert len(got.samples) == len(want) == 390  # 400 less the 10 lost
+    assert all(_same(a, b) for a, b in zip(got.samples, want, strict=True))
+    assert got.samples[100].t_s - got.samples[99].t_s == pytest.approx(0.11)  # the gap kept, as the driver does
+    utc = [u - s.t_s for s, u in zip(got.samples, got.utc_of_day_s, strict=True)]
+    assert math.isnan(utc[50]) and sum(math.isnan(u) for u in utc) == 1
+    assert max(abs(u - OFFSET_S) for u in utc if not math.isnan(u)) < 1e-6
+    assert got.utc_date == "2024-06-01"
+
+
 @pytest.mark.parametrize("log", NMEA_LOGS, ids=lambda p: f"{p.parent.name}/{p.name}")
 def test_real_nmea_logs_decode_as_the_driver_does(log: Path) -> None:
     raw = log.read_bytes()

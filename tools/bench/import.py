@@ -7,13 +7,15 @@ head), the GPS emulator's NMEA at 1 Hz, and a ground-station tlog of SERVO_OUTPU
 ``import_run`` on them (reading the three, aligning, writing run.tlog), each reader alone, and the
 reference, ``drivers.tlog.read_tlog(run.tlog, steps=True)``: what the replay reads of a run the app
 recorded, the same samples, fixes and commands. The figure is the import's time over the reference's
-(best of ``--repeats`` each), with the seconds beside it.
+(the median of ``--repeats`` each), with the seconds beside it: wall and this process's CPU (the CPU
+figures hold on a loaded machine, where the wall clock also counts the other processes' turns).
 """
 
 # ruff: noqa: N999  (the bench is named as its subcommand, ``bench import``; loaded by importlib)
 from __future__ import annotations
 
 import math
+import statistics
 import struct
 import tempfile
 import time
@@ -45,7 +47,7 @@ class Options:
     """The bench's parameters (``hrc-auv bench import``'s options, by the same names)."""
 
     duration_s: float = option(3600.0, 'seconds of recordings (100 Hz MTi, 1 Hz NMEA, 10 Hz servo outputs)')
-    repeats: int = option(3, 'timing repeats (the best is kept)')
+    repeats: int = option(3, 'timing repeats (the median is kept)')
 
 
 def _utc_packet(utc_of_day_s: float) -> bytes:
@@ -86,13 +88,15 @@ def write_recordings(folder: Path, duration_s: float) -> tuple[Path, Path, Path]
     return mti, gps, tlog
 
 
-def _best(fn: Callable[[], object], repeats: int) -> float:
-    best = math.inf
+def _median(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
+    """The median wall and CPU seconds of ``repeats`` calls."""
+    wall, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def run(opts: Options, say: Say, note: Say) -> int:
@@ -106,20 +110,25 @@ def run(opts: Options, say: Say, note: Say) -> int:
         mti, gps, tlog = write_recordings(d, opts.duration_s)
         cfg = load_config()
         note("timing")
-        t_import = _best(lambda: import_run(mti, gps, d / "run", autopilot_path=tlog), opts.repeats)
+        # once untimed: the compiled kernels (the tlog writer's and scan's) load from numba's cache in a process's
+        # first call, a constant of about a second that is not the import's per-sample work
         res = import_run(mti, gps, d / "run", autopilot_path=tlog)
-        t_ref = _best(lambda: read_tlog(res.log_path, steps=True), opts.repeats)
+        read_tlog(res.log_path, steps=True)
+        wall, cpu = _median(lambda: import_run(mti, gps, d / "run", autopilot_path=tlog), opts.repeats)
+        ref_wall, ref_cpu = _median(lambda: read_tlog(res.log_path, steps=True), opts.repeats)
         parts = {
-            "read the MTi capture": _best(lambda: read_mti_capture(mti, rate_hz=cfg.sensors.ahrs.rate_hz),
-                                          opts.repeats),
-            "read the NMEA log": _best(lambda: read_nmea_log(gps), opts.repeats),
-            "read the autopilot tlog": _best(lambda: read_autopilot_log(tlog, cfg.links.autopilot), opts.repeats),
+            "read the MTi capture": _median(lambda: read_mti_capture(mti, rate_hz=cfg.sensors.ahrs.rate_hz),
+                                            opts.repeats),
+            "read the NMEA log": _median(lambda: read_nmea_log(gps), opts.repeats),
+            "read the autopilot tlog": _median(lambda: read_autopilot_log(tlog, cfg.links.autopilot), opts.repeats),
         }
         say(f"import of {opts.duration_s:g} s ({res.samples} MTi samples, {res.fixes} fixes, "
-            f"{mti.stat().st_size / 1e6:.1f} MB of Xbus): {t_import:.2f} s; reading its run.tlog "
-            f"(the reference): {t_ref:.2f} s; ratio {t_import / t_ref:.2f}")
-        for name, t in parts.items():
-            say(f"  {name}: {t:.2f} s ({t / t_ref:.2f} of the reference)")
-        rest = t_import - sum(parts.values())
-        say(f"  align and write run.tlog (the rest): {rest:.2f} s ({rest / t_ref:.2f} of the reference)")
+            f"{mti.stat().st_size / 1e6:.1f} MB of Xbus), medians of {opts.repeats}: {wall:.2f} s wall, "
+            f"{cpu:.2f} s CPU; reading its run.tlog (the reference): {ref_wall:.2f} s wall, {ref_cpu:.2f} s CPU; "
+            f"ratio {wall / ref_wall:.2f} wall, {cpu / ref_cpu:.2f} CPU")
+        for name, (w, c) in parts.items():
+            say(f"  {name}: {w:.2f} s wall, {c:.2f} s CPU ({c / ref_cpu:.2f} of the reference's CPU)")
+        rest_w, rest_c = wall - sum(w for w, _ in parts.values()), cpu - sum(c for _, c in parts.values())
+        say(f"  align and write run.tlog (the rest): {rest_w:.2f} s wall, {rest_c:.2f} s CPU "
+            f"({rest_c / ref_cpu:.2f} of the reference's CPU)")
     return 0

@@ -32,7 +32,7 @@ import struct
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
+from datetime import UTC, date, datetime
 from pathlib import Path
 
 from drivers.autopilot import pwm_to_command
@@ -53,8 +53,8 @@ from drivers.xbus import (
     imu_sample_from_mtdata2,
 )
 from tools.errors import InputError
+from tools.trials.xbus_bulk import UTC_TIME_XDI, bulk_samples, utc_time_of_day_s
 
-UTC_TIME_XDI = 0x1010  # MTData2 UtcTime: ns u32, year u16, month, day, hour, minute, second, flags u8
 _UTC_TIME = struct.Struct(">IHBBBBBB")
 _UTC_VALID_TIME_OF_DAY = 0x02
 _DAY_S = 86400.0
@@ -69,12 +69,15 @@ class MtiCapture:
     path: Path
     samples: list[ImuSample]
     rate_hz: float
-    rate_source: str  # "capture" (its SetOutputConfiguration) or "config"
+    rate_source: str  # "capture" (its SetOutputConfiguration), "export" (its Update Rate line) or "config"
     output_config: list[tuple[int, int]]  # (XDI, rate) as configured, empty when the capture lacks it
     utc_of_day_s: list[float]  # per sample: UtcTime as seconds of the first sample's UTC day (NaN: none)
     utc_date: str | None  # the first valid UtcTime's date, ISO
     skipped: Counter[str] = field(default_factory=Counter)
-    rejects: list[tuple[str, int]] = field(default_factory=list)  # (reason, byte offset), the first few
+    # (reason, byte offset; an MT Manager export's: its line), the first few
+    rejects: list[tuple[str, int]] = field(default_factory=list)
+    source: str = "xbus"  # "xbus" (a raw capture) or "mt-manager-text" (MT Manager's ASCII export)
+    ignored_columns: list[str] = field(default_factory=list)  # an export's columns not read
 
 
 @dataclass
@@ -101,7 +104,9 @@ def _looks_like_text(data: bytes) -> bool:
     return bool(head) and sum(32 <= b < 127 or b in (9, 10, 13) for b in head) >= 0.95 * len(head)
 
 
-def _utc_of(raw: bytes) -> tuple[datetime, float] | None:
+def _utc_of(raw: bytes) -> tuple[int, float] | None:
+    """A UtcTime packet's day (days since 0001-01-01) and time of day (s); None when its time of day is not
+    valid or its date not a date."""
     if len(raw) != _UTC_TIME.size:
         return None
     ns, year, month, day, hour, minute, second, flags = _UTC_TIME.unpack(raw)
@@ -111,7 +116,7 @@ def _utc_of(raw: bytes) -> tuple[datetime, float] | None:
         d = datetime(year, month, day, tzinfo=UTC)
     except ValueError:
         return None
-    return d, hour * 3600.0 + minute * 60.0 + second + ns * 1e-9
+    return d.toordinal(), utc_time_of_day_s(float(hour), float(minute), float(second), float(ns))  # type: ignore[return-value]
 
 
 MAX_REJECTS_KEPT = 20
@@ -128,7 +133,8 @@ def read_mti_capture(path: str | Path, *, rate_hz: float) -> MtiCapture:
     dec = XbusStreamDecoder(keep_rejects=True)
     frames = [*dec.feed(data), *dec.finish()]
     if not frames:
-        what = ("it is text (an NMEA log or an MT Manager export?)" if _looks_like_text(data)
+        what = ("it is text (an NMEA log, or an MT Manager export without its '//' header and column line?)"
+                if _looks_like_text(data)
                 else f"{len(data)} bytes without a whole frame")
         raise TrialInputError(f"{p}: byte 0: expected a raw Xbus capture (frames FA FF MID LEN ... checksum) from "
                               f"the MTi; {what}")
@@ -149,30 +155,46 @@ def read_mti_capture(path: str | Path, *, rate_hz: float) -> MtiCapture:
     unwrapper = SampleTimeUnwrapper(period_ticks=round(SAMPLE_TIME_FINE_HZ / rate))
     out = MtiCapture(path=p, samples=[], rate_hz=rate, rate_source=source, output_config=config,
                      utc_of_day_s=[], utc_date=None)
-    day0: datetime | None = None
-    for f in frames:
-        if f.mid != MID.MT_DATA2:
-            continue
-        try:
-            packets = decode_mtdata2(f.data)
-            s = imu_sample_from_mtdata2(packets, unwrapper)
-        except XbusError:
-            out.skipped["mti: MTData2 payload without a usable sample"] += 1
-            if len(out.rejects) < MAX_REJECTS_KEPT:
-                out.rejects.append(("bad_payload", f.offset))
-            continue
-        utc = math.nan
-        for pk in packets:
-            if pk.xdi & XDI_TYPE_MASK == UTC_TIME_XDI and isinstance(pk.value, bytes):
-                got = _utc_of(pk.value)
-                if got is not None:
-                    if day0 is None:
-                        day0 = got[0]
-                        out.utc_date = day0.date().isoformat()
-                    utc = (got[0] - day0).days * _DAY_S + got[1]
-                break
-        out.samples.append(s)
-        out.utc_of_day_s.append(utc)
+    mt = [f for f in frames if f.mid == MID.MT_DATA2]
+    # the payloads of the configured layout in bulk (tools.trials.xbus_bulk: the driver's values to the bit),
+    # the others one by one through the driver's generic decoder; every sample placed in stream order
+    bulk = bulk_samples([f.data for f in mt])
+    rows = bulk.row if bulk is not None else [-1] * len(mt)
+    unwrap = unwrapper.unwrap
+    day0: int | None = None  # the first valid UtcTime's day (days since 0001-01-01)
+    samples, utcs = out.samples, out.utc_of_day_s
+    nan = math.nan
+    for f, r in zip(mt, rows, strict=True):
+        if r >= 0:
+            b = bulk
+            assert b is not None
+            raw_t, counter = b.sample_time_fine[r], b.counter[r]
+            samples.append(ImuSample(unwrap(raw_t, counter), b.quat[r], b.roll[r], b.pitch[r], b.heading[r],
+                                     b.gyro[r], b.acc[r], b.free[r], b.mag[r], b.status[r],
+                                     counter if counter is not None else 0, raw_t))
+            if b.utc_ordinal is None or b.utc_ordinal[r] < 0:
+                utcs.append(nan)
+                continue
+            day, tod = b.utc_ordinal[r], b.utc_time_of_day_s[r]  # type: ignore[index]
+        else:
+            try:
+                packets = decode_mtdata2(f.data)
+                samples.append(imu_sample_from_mtdata2(packets, unwrapper))
+            except XbusError:
+                out.skipped["mti: MTData2 payload without a usable sample"] += 1
+                if len(out.rejects) < MAX_REJECTS_KEPT:
+                    out.rejects.append(("bad_payload", f.offset))
+                continue
+            raw = next((pk.value for pk in packets if pk.xdi & XDI_TYPE_MASK == UTC_TIME_XDI), None)
+            got = _utc_of(raw) if isinstance(raw, bytes) else None
+            if got is None:
+                utcs.append(nan)
+                continue
+            day, tod = got
+        if day0 is None:
+            day0 = day
+            out.utc_date = date.fromordinal(day).isoformat()
+        utcs.append((day - day0) * _DAY_S + tod)
     c = dec.counters
     if c.bad_checksum:
         out.skipped["mti: frame with a bad checksum"] = c.bad_checksum

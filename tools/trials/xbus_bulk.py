@@ -1,0 +1,216 @@
+"""The MTData2 payloads of a capture decoded as numpy columns, for the importer's speed.
+
+An hour of 100 Hz MTi data is 360 000 payloads; the driver's per-message decoder (``drivers.xbus.ImuFrameDecoder``,
+one ``struct`` call and the conversions in Python floats) costs about 12 us each, most of an import's time.
+Here every payload of the layout the device was configured with (the first MTData2's packets: the types
+``ImuFrameDecoder`` takes fast, plus UtcTime) is read at once through a numpy structured dtype, its packet
+headers checked row by row, and the conversions done as ``ImuFrameDecoder`` does them: the same arithmetic
+on float64 columns (IEEE operations, each rounded as Python rounds it) and the functions that are not plain
+arithmetic (atan2, asin, ``ssa``) called from ``math`` per value, so each value is the driver's to the bit
+(``tests/unit/test_trials_import.py`` holds the samples equal). SampleTimeFine is not unwrapped here: the
+reader places every sample with the driver's ``SampleTimeUnwrapper``, in stream order, payloads of another
+layout (decoded by the generic path) included.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from datetime import UTC, datetime
+
+import numpy as np
+
+from drivers.vocab.messages import ssa
+from drivers.xbus import (
+    FLOAT_COMPONENTS,
+    INTEGER_FORMATS,
+    XDI_COORD_MASK,
+    XDI_TYPE_MASK,
+    CoordSys,
+    DataId,
+    ImuFrameDecoder,
+    XbusError,
+    decode_mtdata2,
+)
+
+UTC_TIME_XDI = 0x1010  # MTData2 UtcTime: ns u32, year u16, month, day, hour, minute, second, flags u8
+UTC_TIME_SIZE = 12
+UTC_VALID_TIME_OF_DAY = 0x02
+_UTC_FIELDS = (("ns", ">u4"), ("year", ">u2"), ("month", "u1"), ("day", "u1"), ("hour", "u1"), ("minute", "u1"),
+               ("second", "u1"), ("flags", "u1"))
+_INT_DTYPES = {">H": ">u2", ">I": ">u4"}
+_S2 = math.sqrt(0.5)  # as drivers.xbus's
+
+
+@dataclass
+class BulkSamples:
+    """The columns of the payloads of the configured layout; ``row[i]``: payload i's row, -1 for a payload the
+    generic decoder takes (another size or layout). Values as Python lists, ready for ``ImuSample``."""
+
+    row: list[int]
+    sample_time_fine: list[int]
+    counter: list[int | None]
+    quat: list[tuple[float, float, float, float]]
+    roll: list[float]
+    pitch: list[float]
+    heading: list[float]
+    gyro: list[tuple[float, float, float]]
+    acc: list[tuple[float, float, float]]
+    free: list[tuple[float, float, float]]
+    mag: list[tuple[float, float, float]]
+    status: list[int]
+    # UtcTime, when the layout carries it: the days since 0001-01-01 (-1: no valid time of day, or no valid date)
+    # and the time of day (s)
+    utc_ordinal: list[int] | None
+    utc_time_of_day_s: list[float] | None
+
+
+def _vec3(a: np.ndarray) -> list[tuple[float, float, float]]:
+    return list(zip(*(a[:, k].tolist() for k in range(3)), strict=True))
+
+
+def utc_time_of_day_s(hour: object, minute: object, second: object, ns: object) -> object:
+    """The seconds of the day of a UtcTime's fields, scalars or float64 columns, in one order of operations (so
+    the per-payload and the columnar reading agree to the bit)."""
+    return hour * 3600.0 + minute * 60.0 + second + ns * 1e-9  # type: ignore[operator]
+
+
+def _layout(payload: bytes) -> tuple[np.dtype, list[tuple[str, int, int]], list[int]] | None:
+    """The structured dtype of payloads laid out as ``payload`` is, the (field, XDI, size) of each packet header,
+    and the XDIs other than UtcTime; None when that layout is not one ``ImuFrameDecoder`` takes fast."""
+    try:
+        packets = decode_mtdata2(payload)
+    except XbusError:
+        return None
+    fields: list[tuple] = []
+    heads: list[tuple[str, int, int]] = []
+    xdis: list[int] = []
+    off = 0
+    utc = False
+    for k, pk in enumerate(packets):
+        size = payload[off + 2]
+        off += 3 + size
+        t = pk.xdi & XDI_TYPE_MASK
+        fields += [(f"x{k}", ">u2"), (f"n{k}", "u1")]
+        heads.append((f"x{k}", pk.xdi, size))
+        if t == UTC_TIME_XDI and size == UTC_TIME_SIZE and not utc:
+            utc = True
+            fields += [(f"utc_{name}", dt) for name, dt in _UTC_FIELDS]
+            continue
+        xdis.append(pk.xdi)
+        if t in INTEGER_FORMATS:
+            fields.append((f"t{t:04x}", _INT_DTYPES[INTEGER_FORMATS[DataId(t)]]))
+        elif t in FLOAT_COMPONENTS and size == 4 * FLOAT_COMPONENTS[DataId(t)]:
+            fields.append((f"t{t:04x}", ">f4", (FLOAT_COMPONENTS[DataId(t)],)))
+        else:
+            return None
+    if not ImuFrameDecoder(xdis).fast:
+        return None
+    dt = np.dtype(fields)
+    return (dt, heads, xdis) if dt.itemsize == len(payload) else None
+
+
+def _quat_to_ned_frd(q: np.ndarray, coord: CoordSys) -> np.ndarray:
+    """``drivers.xbus.quat_local_s_to_ned_frd`` on rows."""
+    w, x, y, z = (q[:, k] for k in range(4))
+    if coord is CoordSys.ENU:
+        cols = ((w + z) * _S2, (x + y) * _S2, (x - y) * _S2, (w - z) * _S2)
+    elif coord is CoordSys.NED:
+        cols = (x, -w, -z, y)
+    else:
+        cols = (w, x, -y, -z)
+    return np.stack(cols, axis=1)
+
+
+def _vec_to_ned(v: np.ndarray, coord: CoordSys) -> np.ndarray:
+    """``drivers.xbus.vec_local_to_ned`` on rows."""
+    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+    if coord is CoordSys.ENU:
+        cols = (y, x, -z)
+    elif coord is CoordSys.NED:
+        cols = (x, y, z)
+    else:
+        cols = (x, -y, -z)
+    return np.stack(cols, axis=1)
+
+
+def _s_to_frd(v: np.ndarray) -> np.ndarray:
+    return np.stack((v[:, 0], -v[:, 1], -v[:, 2]), axis=1)
+
+
+def _clip1(v: np.ndarray) -> np.ndarray:
+    """``max(-1.0, min(1.0, v))`` as Python evaluates it, NaN included (it gives 1.0, not NaN)."""
+    m = np.where(v < 1.0, v, 1.0)
+    return np.where(m > -1.0, m, -1.0)
+
+
+def bulk_samples(payloads: list[bytes]) -> BulkSamples | None:
+    """The columns of the payloads laid out as the first one is (module docstring); None when that layout is not
+    one to read in bulk (the caller then decodes each payload as the driver does)."""
+    if not payloads:
+        return None
+    got = _layout(payloads[0])
+    if got is None:
+        return None
+    dt, heads, xdis = got
+    size = dt.itemsize
+    idx = [i for i, p in enumerate(payloads) if len(p) == size]
+    rec = np.frombuffer(b"".join(payloads[i] for i in idx), dtype=dt)
+    ok = np.ones(len(rec), dtype=bool)
+    for name, x, n in heads:
+        ok &= (rec[name] == x) & (rec[f"n{name[1:]}"] == n)
+    rec = rec[ok]
+    row = [-1] * len(payloads)
+    for r, i in enumerate(np.asarray(idx, dtype=np.int64)[ok].tolist()):
+        row[i] = r
+    n_rows = len(rec)
+    coord = {x & XDI_TYPE_MASK: CoordSys(x & XDI_COORD_MASK) for x in xdis}
+
+    def col(t: DataId) -> np.ndarray | None:
+        name = f"t{int(t):04x}"
+        return rec[name].astype(np.float64) if name in rec.dtype.names else None  # type: ignore[operator]
+
+    q = _quat_to_ned_frd(col(DataId.QUATERNION), coord[DataId.QUATERNION])  # type: ignore[arg-type]
+    w, x, y, z = (q[:, k] for k in range(4))
+    # drivers.xbus.euler_zyx_from_quat: the arithmetic on columns, the functions per value
+    roll = list(map(math.atan2, (2.0 * (w * x + y * z)).tolist(), (1.0 - 2.0 * (x * x + y * y)).tolist()))
+    pitch = list(map(math.asin, _clip1(2.0 * (w * y - z * x)).tolist()))
+    heading = list(map(ssa, map(math.atan2, (2.0 * (w * z + x * y)).tolist(), (1.0 - 2.0 * (y * y + z * z)).tolist())))
+    nan3 = [(math.nan, math.nan, math.nan)] * n_rows
+    zero3 = [(0.0, 0.0, 0.0)] * n_rows
+    gyro, acc, mag, free = (col(DataId.RATE_OF_TURN), col(DataId.ACCELERATION), col(DataId.MAGNETIC_FIELD),
+                            col(DataId.FREE_ACCELERATION))
+
+    def ints(t: DataId) -> list[int] | None:
+        name = f"t{int(t):04x}"
+        return rec[name].astype(np.int64).tolist() if name in rec.dtype.names else None  # type: ignore[operator]
+
+    counter, status = ints(DataId.PACKET_COUNTER), ints(DataId.STATUS_WORD)
+    out = BulkSamples(
+        row=row, sample_time_fine=ints(DataId.SAMPLE_TIME_FINE),  # type: ignore[arg-type]
+        counter=counter if counter is not None else [None] * n_rows,  # type: ignore[arg-type]
+        quat=list(zip(*(q[:, k].tolist() for k in range(4)), strict=True)),
+        roll=roll, pitch=pitch, heading=heading,
+        gyro=_vec3(_s_to_frd(gyro)) if gyro is not None else nan3,
+        acc=_vec3(_s_to_frd(acc)) if acc is not None else nan3,
+        free=_vec3(_vec_to_ned(free, coord[DataId.FREE_ACCELERATION])) if free is not None else zero3,
+        mag=_vec3(_s_to_frd(mag)) if mag is not None else zero3,
+        status=status if status is not None else [0] * n_rows,
+        utc_ordinal=None, utc_time_of_day_s=None)
+    if "utc_ns" in rec.dtype.names:  # type: ignore[operator]
+        ordinal = np.full(n_rows, -1, dtype=np.int64)
+        dates = (rec["utc_year"].astype(np.int64) * 10000 + rec["utc_month"].astype(np.int64) * 100
+                 + rec["utc_day"].astype(np.int64))
+        valid = (rec["utc_flags"] & UTC_VALID_TIME_OF_DAY) != 0
+        for ymd in np.unique(dates[valid]).tolist():
+            try:
+                o = datetime(ymd // 10000, ymd // 100 % 100, ymd % 100, tzinfo=UTC).toordinal()
+            except ValueError:
+                continue  # not a date: no UTC for these samples, as the per-payload reading gives
+            ordinal[valid & (dates == ymd)] = o
+        out.utc_ordinal = ordinal.tolist()
+        f64 = np.float64
+        out.utc_time_of_day_s = utc_time_of_day_s(rec["utc_hour"].astype(f64), rec["utc_minute"].astype(f64),
+                                                  rec["utc_second"].astype(f64),
+                                                  rec["utc_ns"].astype(f64)).tolist()  # type: ignore[union-attr]
+    return out
