@@ -1,6 +1,6 @@
 """Sea-trial recordings for the importer's tests, made by the emulators' own encoders: an MTi capture as the
 MTi emulator streams it (with UtcTime packets added, as an MTi with a GNSS time source sends them), the GPS
-emulator's NMEA, and a ground-station tlog of SERVO_OUTPUT_RAW."""
+emulator's NMEA, a ground-station tlog of SERVO_OUTPUT_RAW, and MT Manager's ASCII export of an MTi capture."""
 
 from __future__ import annotations
 
@@ -16,7 +16,18 @@ from app.config import load_config
 from drivers.autopilot import command_to_pwm
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import GpsFix, ImuSample
-from drivers.xbus import IMU_XDIS, MID, ImuFrameEncoder, encode_frame, encode_output_configuration, quat_from_euler_zyx
+from drivers.xbus import (
+    IMU_XDIS,
+    MID,
+    DataId,
+    ImuFrameEncoder,
+    XbusStreamDecoder,
+    decode_mtdata2,
+    encode_frame,
+    encode_output_configuration,
+    euler_zyx_from_quat,
+    quat_from_euler_zyx,
+)
 from sim.gps_emulator import GpsEmulator, synthetic_fixes
 from sim.mti_emulator import synthetic_samples
 
@@ -192,3 +203,44 @@ def dataflash_bin(path: Path, t_utc_of_day_s: list[float], pwm_us: dict[int, int
         if yaw_deg is not None:
             out += b"\xa3\x95" + struct.pack("<BQ6f", 132, time_us, 0, 0, 0, 0, 0, yaw_deg[k])
     path.write_bytes(bytes(out))
+
+
+MT_MANAGER_HEADER = ("// Start Time: Unknown", "// Update Rate: 100.0Hz", "// Filter Profile: general (39.1)",
+                     "// Option Flags: AHS Disabled ICC Disabled", "// Firmware Version: 1.8.2")
+
+
+def mt_manager_text(mti: bytes, *, sep: str = "\t", decimals: int = 6, euler: bool = False,
+                    header: tuple[str, ...] = MT_MANAGER_HEADER) -> str:
+    """MT Manager's ASCII export of a raw Xbus capture's MTData2 messages, as MT Manager writes it: the ``//``
+    header, the column line, one line per message with its values printed to ``decimals`` (the device's frame
+    and units, as sent); ``euler``: the orientation as Roll, Pitch, Yaw (deg) instead of the quaternion."""
+    cols = ["PacketCounter", "SampleTimeFine"]
+    utc_cols = ["UTC_Nano", "UTC_Year", "UTC_Month", "UTC_Day", "UTC_Hour", "UTC_Minute", "UTC_Second", "UTC_Valid"]
+    vec = {DataId.ACCELERATION: "Acc", DataId.RATE_OF_TURN: "Gyr", DataId.MAGNETIC_FIELD: "Mag"}
+    rows = []
+    have_utc = False
+    for f in XbusStreamDecoder().feed(mti):
+        if f.mid != MID.MT_DATA2:
+            continue
+        by = {p.xdi & 0xFFF0: p.value for p in decode_mtdata2(f.data)}
+        row = {"PacketCounter": f"{by[DataId.PACKET_COUNTER]:05d}", "SampleTimeFine": str(by[DataId.SAMPLE_TIME_FINE])}
+        if 0x1010 in by:
+            have_utc = True
+            row.update(zip(utc_cols, (str(v) for v in struct.unpack(">IHBBBBBB", by[0x1010])), strict=True))
+        if euler:
+            # the MTi's own Euler output: ZYX of its quaternion, in its local frame (ENU here), deg
+            rpy = euler_zyx_from_quat(by[DataId.QUATERNION])
+            row.update(zip(("Roll", "Pitch", "Yaw"), (f"{math.degrees(a):.{decimals}f}" for a in rpy), strict=True))
+        else:
+            row.update((f"Quat_q{k}", f"{v:.{decimals}f}") for k, v in enumerate(by[DataId.QUATERNION]))
+        for t, name in vec.items():
+            row.update((f"{name}_{ax}", f"{v:.{decimals}f}") for ax, v in zip("XYZ", by[t], strict=True))
+        row.update((f"FreeAcc_{ax}", f"{v:.{decimals}f}")
+                   for ax, v in zip("ENU", by[DataId.FREE_ACCELERATION], strict=True))
+        row["StatusWord"] = str(by[DataId.STATUS_WORD])
+        rows.append(row)
+    names = cols + (utc_cols if have_utc else []) + (["Roll", "Pitch", "Yaw"] if euler else
+                                                     [f"Quat_q{k}" for k in range(4)])
+    names += [f"{n}_{ax}" for n in vec.values() for ax in "XYZ"] + [f"FreeAcc_{ax}" for ax in "ENU"] + ["StatusWord"]
+    lines = [*header, sep.join(names)] + [sep.join(r.get(n, "") for n in names) for r in rows]
+    return "\n".join(lines) + "\n"

@@ -1,5 +1,6 @@
 """``hrc-auv import --mti FILE --gps FILE [--autopilot FILE] [--pwm-map FILE] [--offset-s S|auto] [--config FILE]
--o RUN_DIR``: recordings made without the app (a raw Xbus capture of the MTi, an NMEA 0183 log, a
+-o RUN_DIR``: recordings made without the app (a raw Xbus capture of the MTi or MT Manager's ASCII export of
+it, told apart by their content, an NMEA 0183 log, a
 ground-station tlog of the autopilot or a CSV of its commands) turned into a run folder that ``hrc-auv
 replay``, ``report``, ``calibrate`` and ``identify-current`` take as they take the app's (``tools.trials``;
 docs: "Your own sea-trial data").
@@ -35,7 +36,8 @@ def _offset(text: str) -> float | str:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("import", help="sea-trial recordings (MTi Xbus, NMEA, autopilot tlog) to a run folder",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--mti", required=True, metavar="FILE", help="the MTi's raw Xbus capture")
+    p.add_argument("--mti", required=True, metavar="FILE",
+                   help="the MTi's raw Xbus capture, or MT Manager's ASCII export (.txt): told apart by content")
     p.add_argument("--gps", required=True, metavar="FILE", help="the GPS's NMEA 0183 log")
     p.add_argument("--autopilot", default=None, metavar="FILE",
                    help="the commands: a ground-station tlog (SERVO_OUTPUT_RAW or ACTUATOR_OUTPUT_STATUS) or a "

@@ -79,6 +79,7 @@ from drivers.xbus import (
     encode_output_configuration,
     quat_from_euler_zyx,
 )
+from tools.trials.mt_manager import read_mti
 from tools.trials.readers import TrialInputError, read_autopilot_log, read_mti_capture, read_nmea_log
 
 # isort: split
@@ -1323,6 +1324,12 @@ def run_trial_mti(data: bytes) -> Outcome:
     return _trial_outcome(lambda p: read_mti_capture(p, rate_hz=100.0), data, "trial-mti.bin")
 
 
+def run_trial_mti_text(data: bytes) -> Outcome:
+    """An MTi recording through ``read_mti``: MT Manager's ASCII export (or, when the mutations left it no longer
+    one, the Xbus reader's refusal of text), its lines counted or the file refused naming the line."""
+    return _trial_outcome(lambda p: read_mti(p, rate_hz=100.0), data, "trial-mti.txt")
+
+
 def run_trial_nmea(data: bytes) -> Outcome:
     """An NMEA log (a receive-time column or not) through ``read_nmea_log``."""
     return _trial_outcome(read_nmea_log, data, "trial-gps.nmea")
@@ -1347,6 +1354,26 @@ def trial_mti_seeds() -> list[bytes]:
                       packet_counter=k)
         frames.append(encode_frame(MID.MT_DATA2, encode_imu_sample(s)[4:-1] + utc))
     return [b"".join(xbus_seeds()[:6]), head + b"".join(frames)]
+
+
+@cache
+def trial_mti_text_seeds() -> list[bytes]:
+    """MT Manager exports: tab separated with the quaternion and UtcTime, comma separated with Euler angles and
+    an NED free acceleration, and one with the coordinate system in its header and an ignored column."""
+    head = "// Start Time: Unknown\n// Update Rate: 100.0Hz\n// Filter Profile: general (39.1)\n"
+    tab = head + "\t".join(("PacketCounter", "SampleTimeFine", "UTC_Nano", "UTC_Year", "UTC_Month", "UTC_Day",
+                            "UTC_Hour", "UTC_Minute", "UTC_Second", "UTC_Valid", "Quat_q0", "Quat_q1", "Quat_q2",
+                            "Quat_q3", "Acc_X", "Acc_Y", "Acc_Z", "Gyr_X", "Gyr_Y", "Gyr_Z", "StatusWord")) + "\n"
+    for k in range(8):
+        tab += "\t".join((f"{k:05d}", str(10_000_000 + 100 * k), str(10_000_000 * k), "2024", "6", "1", "10", "0",
+                          "0", "7", "0.707107", "0.000000", "0.000000", f"{0.707107 - 0.01 * k:.6f}", "0.010000",
+                          "-0.020000", "9.810000", "0.001000", "0.000000", f"{0.05 * k:.6f}", "3")) + "\n"
+    csv = "PacketCounter,SampleTimeFine,Roll,Pitch,Yaw,FreeAcc_N,FreeAcc_E,FreeAcc_D,Mag_X,Mag_Y,Mag_Z\n"
+    csv += "".join(f"{k},{65_535 * k},{0.5 * k:.4f},-1.2500,{170.0 + 3 * k:.4f},0.0100,0.0000,-0.0200,"
+                   f"0.9,0.1,-0.3\n" for k in range(8))
+    ned = ("// Coordinate system: NED\nPacketCounter;SampleTimeFine;Euler_X;Euler_Y;Euler_Z;Temperature\n"
+           + "".join(f"{k};{4_294_967_000 + 100 * k};1.0;2.0;{-179.5 + k};21.5\n" for k in range(8)))
+    return [tab.encode(), csv.encode(), ned.encode()]
 
 
 @cache
@@ -1390,6 +1417,16 @@ def gen_trial_mti(rng: random.Random) -> bytes:
     """A seed capture mutated; checksums put right half the time so the payloads reach the decoder."""
     data = mutate(rng, rng.choice(trial_mti_seeds()), trial_mti_seeds())
     return fix_xbus_checksums(data) if rng.random() < 0.5 else data
+
+
+def gen_trial_mti_text(rng: random.Random) -> bytes:
+    """A seed export with tokens (numbers, column names) replaced, or bytes mutated, lines cut or spliced."""
+    data = rng.choice(trial_mti_text_seeds())
+    if rng.random() < 0.6:
+        for _ in range(1 + int(rng.expovariate(1.0))):
+            data = bytes(mutate_token(rng, data))
+        return data
+    return mutate(rng, data, trial_mti_text_seeds())
 
 
 def gen_trial_nmea(rng: random.Random) -> bytes:
@@ -1441,6 +1478,7 @@ SURFACES: tuple[Surface, ...] = (
     Surface("tlog", run_tlog, gen_tlog, tlog_seeds, 12_000, "tlog"),
     Surface("replay", run_replay, gen_replay, tlog_seeds, 4_000, "tlog"),
     Surface("trial-mti", run_trial_mti, gen_trial_mti, trial_mti_seeds, 6_000, "bin"),
+    Surface("trial-mti-text", run_trial_mti_text, gen_trial_mti_text, trial_mti_text_seeds, 6_000, "txt"),
     Surface("trial-nmea", run_trial_nmea, gen_trial_nmea, trial_nmea_seeds, 8_000, "nmea"),
     Surface("trial-autopilot", run_trial_autopilot, gen_trial_autopilot, trial_autopilot_seeds, 6_000, "log"),
 )

@@ -40,6 +40,7 @@ from app.replay import CONFIG_FILE
 from drivers.tlog import TlogWriter
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample
+from tools.trials.mt_manager import read_mti
 from tools.trials.offset import OffsetEstimate, estimate_shift
 from tools.trials.readers import (
     AutopilotLog,
@@ -47,7 +48,6 @@ from tools.trials.readers import (
     NmeaLog,
     TrialInputError,
     read_autopilot_log,
-    read_mti_capture,
     read_nmea_log,
 )
 
@@ -131,8 +131,8 @@ def import_run(mti_path: str | Path, gps_path: str | Path, out_dir: str | Path, 
     maps turn the autopilot's PWM into commands (default: ``config``'s)."""
     say = progress or (lambda _m: None)
     cfg = _config(config)
-    say(f"reading the MTi capture {mti_path}")
-    mti = read_mti_capture(mti_path, rate_hz=cfg.sensors.ahrs.rate_hz)
+    say(f"reading the MTi recording {mti_path}")
+    mti = read_mti(mti_path, rate_hz=cfg.sensors.ahrs.rate_hz)  # a raw Xbus capture or MT Manager's export
     say(f"reading the NMEA log {gps_path}")
     nmea = read_nmea_log(gps_path)
     ap: AutopilotLog | None = None
@@ -231,7 +231,8 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
             "commands_from": ap.source, "pwm_maps": None if ap.source == "CSV" else pwm_source,
             "attitude_records": len(ap.yaw_t_s), "rejects": [[k, n] for k, n in ap.rejects]},
         "gps": {"receive_time_lines": nmea.receive_time_lines},
-        "mti": {"rate_hz": mti.rate_hz, "rate_from": mti.rate_source,
+        "mti": {"format": mti.source, "rate_hz": mti.rate_hz, "rate_from": mti.rate_source,
+                "ignored_columns": mti.ignored_columns,
                 "output_config": [[f"0x{x:04X}", r] for x, r in mti.output_config], "utc_date": mti.utc_date,
                 "rejects": [[k, o] for k, o in mti.rejects]},
         "time": {"alignment": alignment, "offset_s": offset_s, "t_first_s": t0, "t_last_s": t1,
