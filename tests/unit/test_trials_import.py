@@ -62,7 +62,7 @@ def test_bulk_read_gives_the_drivers_samples_on_a_mixed_capture(tmp_path: Path) 
         encode_frame,
         imu_sample_from_mtdata2,
     )
-    from tools.trials.xbus_bulk import bulk_samples
+    from tools.trials.xbus_bulk import bulk_samples, split_capture
 
     mti, _ = mti_bytes(400, 100.0, utc=True, config_head=True)
     frames = [*XbusStreamDecoder().feed(mti)]
@@ -81,8 +81,10 @@ def test_bulk_read_gives_the_drivers_samples_on_a_mixed_capture(tmp_path: Path) 
         payloads.append(data)
         out += encode_frame(MID.MT_DATA2, data)
     (tmp_path / "mti.bin").write_bytes(bytes(out))
-    rows = bulk_samples(payloads).row  # type: ignore[union-attr]
-    assert rows[50] == rows[60] == -1 and sum(r >= 0 for r in rows) == len(payloads) - 2  # both paths taken
+    cap = split_capture(bytes(out))
+    rows = bulk_samples(cap.payloads, cap.template).row  # type: ignore[union-attr]
+    # both paths taken: the odd size by the stream decoder, the changed header in the matrix but not in bulk
+    assert sum(not isinstance(m, int) for m in cap.mt) >= 1 and int((rows < 0).sum()) == 1
     got = read_mti_capture(tmp_path / "mti.bin", rate_hz=100.0)
     unwrapper = SampleTimeUnwrapper(period_ticks=100)
     want = [imu_sample_from_mtdata2(decode_mtdata2(data), unwrapper) for data in payloads]
@@ -390,3 +392,50 @@ def test_a_corrupted_dataflash_record_is_skipped_and_counted(tmp_path: Path) -> 
     got = read_autopilot_dataflash(tmp_path / "ap.bin", load_config().links.autopilot)
     assert len(got.commands) == 49
     assert got.skipped["autopilot: DataFlash bad bytes skipped"] > 0
+
+
+def _decoder_view(data: bytes) -> tuple[list[tuple[int, bytes, int]], int, int, list[tuple[str, int]]]:
+    dec = XbusStreamDecoder(keep_rejects=True)
+    frames = [*dec.feed(data), *dec.finish()]
+    return ([(f.mid, f.data, f.offset) for f in frames], dec.counters.bad_checksum, dec.counters.truncated,
+            [(k, o) for k, o, _ in dec.rejects])
+
+
+def _split_view(data: bytes) -> tuple[list[tuple[int, bytes, int]], int, int, list[tuple[str, int]]]:
+    from tools.trials.xbus_bulk import split_capture
+
+    cap = split_capture(data)
+    frames = [(f.mid, f.data, f.offset) for f in cap.frames]
+    frames += [(MID.MT_DATA2, row.tobytes(), int(o)) for row, o in zip(cap.payloads, cap.row_offsets, strict=True)]
+    return sorted(frames, key=lambda f: f[2]), cap.bad_checksum, cap.truncated, cap.rejects
+
+
+def test_split_capture_finds_the_frames_the_stream_decoder_finds_on_damaged_captures() -> None:
+    """tools.trials.xbus_bulk.split_capture takes the runs of like frames as one matrix; on 60 seeded damaged
+    copies of a capture (bits flipped, bytes cut, garbage and preambles inserted, stretches repeated) it gives
+    what one XbusStreamDecoder fed the whole copy gives: the frames, their offsets, the counts and the rejects."""
+    import random
+
+    from tools.trials.xbus_bulk import split_capture
+
+    mti, _ = mti_bytes(300, 100.0, utc=True, config_head=True)
+    assert len(split_capture(mti).payloads) == 299  # undamaged: one run after the first MTData2
+    rng = random.Random(27)
+    for _ in range(60):
+        b = bytearray(mti)
+        for _ in range(rng.randint(1, 6)):
+            i = rng.randrange(len(b))
+            op = rng.randrange(5)
+            if op == 0:
+                b[i] ^= 1 << rng.randrange(8)
+            elif op == 1:
+                del b[i:i + rng.randint(1, 200)]
+            elif op == 2:
+                b[i:i] = rng.randbytes(rng.randint(1, 40))
+            elif op == 3:
+                b[i:i] = bytes.fromhex("FAFF36") + rng.randbytes(rng.randint(0, 130))  # a false frame start
+            else:
+                j = rng.randrange(len(b))
+                b[i:i] = b[j:j + rng.randint(1, 500)]
+        data = bytes(b)
+        assert _split_view(data) == _decoder_view(data)

@@ -47,13 +47,13 @@ from drivers.xbus import (
     DataId,
     SampleTimeUnwrapper,
     XbusError,
-    XbusStreamDecoder,
+    XbusFrame,
     decode_mtdata2,
     decode_output_configuration,
     imu_sample_from_mtdata2,
 )
 from tools.errors import InputError
-from tools.trials.xbus_bulk import UTC_TIME_XDI, bulk_samples, utc_time_of_day_s
+from tools.trials.xbus_bulk import UTC_TIME_XDI, bulk_samples, split_capture, utc_time_of_day_s
 
 _UTC_TIME = struct.Struct(">IHBBBBBB")
 _UTC_VALID_TIME_OF_DAY = 0x02
@@ -130,9 +130,10 @@ def read_mti_capture(path: str | Path, *, rate_hz: float) -> MtiCapture:
         data = p.read_bytes()
     except OSError as e:
         raise TrialInputError(f"{p}: cannot read the MTi capture: {e.strerror}") from None
-    dec = XbusStreamDecoder(keep_rejects=True)
-    frames = [*dec.feed(data), *dec.finish()]
-    if not frames:
+    # the frames as XbusStreamDecoder finds them, the runs of MTData2 alike as one matrix (xbus_bulk)
+    cap = split_capture(data)
+    frames = cap.frames
+    if not cap.n_frames:
         what = ("it is text (an NMEA log, or an MT Manager export without its '//' header and column line?)"
                 if _looks_like_text(data)
                 else f"{len(data)} bytes without a whole frame")
@@ -155,16 +156,21 @@ def read_mti_capture(path: str | Path, *, rate_hz: float) -> MtiCapture:
     unwrapper = SampleTimeUnwrapper(period_ticks=round(SAMPLE_TIME_FINE_HZ / rate))
     out = MtiCapture(path=p, samples=[], rate_hz=rate, rate_source=source, output_config=config,
                      utc_of_day_s=[], utc_date=None)
-    mt = [f for f in frames if f.mid == MID.MT_DATA2]
-    # the payloads of the configured layout in bulk (tools.trials.xbus_bulk: the driver's values to the bit),
-    # the others one by one through the driver's generic decoder; every sample placed in stream order
-    bulk = bulk_samples([f.data for f in mt])
-    rows = bulk.row if bulk is not None else [-1] * len(mt)
+    # the rows of the configured layout in bulk (tools.trials.xbus_bulk: the driver's values to the bit), the
+    # other payloads one by one through the driver's generic decoder; every sample placed in stream order
+    bulk = bulk_samples(cap.payloads, cap.template) if len(cap.payloads) else None
+    rows = bulk.row.tolist() if bulk is not None else None
     unwrap = unwrapper.unwrap
     day0: int | None = None  # the first valid UtcTime's day (days since 0001-01-01)
     samples, utcs = out.samples, out.utc_of_day_s
     nan = math.nan
-    for f, r in zip(mt, rows, strict=True):
+    for item in cap.mt:
+        if type(item) is int:
+            r = rows[item] if rows is not None else -1
+            f = XbusFrame(MID.MT_DATA2, cap.payloads[item].tobytes(), offset=int(cap.row_offsets[item])) \
+                if r < 0 else None
+        else:
+            r, f = -1, item  # type: ignore[assignment]
         if r >= 0:
             b = bulk
             assert b is not None
@@ -177,6 +183,7 @@ def read_mti_capture(path: str | Path, *, rate_hz: float) -> MtiCapture:
                 continue
             day, tod = b.utc_ordinal[r], b.utc_time_of_day_s[r]  # type: ignore[index]
         else:
+            assert f is not None
             try:
                 packets = decode_mtdata2(f.data)
                 samples.append(imu_sample_from_mtdata2(packets, unwrapper))
@@ -195,15 +202,13 @@ def read_mti_capture(path: str | Path, *, rate_hz: float) -> MtiCapture:
             day0 = day
             out.utc_date = date.fromordinal(day).isoformat()
         utcs.append((day - day0) * _DAY_S + tod)
-    c = dec.counters
-    if c.bad_checksum:
-        out.skipped["mti: frame with a bad checksum"] = c.bad_checksum
-    if c.truncated:
-        out.skipped["mti: frame cut short"] = c.truncated
-    for kind, offset, _raw in dec.rejects[:MAX_REJECTS_KEPT - len(out.rejects)]:
-        out.rejects.append((kind, offset))
+    if cap.bad_checksum:
+        out.skipped["mti: frame with a bad checksum"] = cap.bad_checksum
+    if cap.truncated:
+        out.skipped["mti: frame cut short"] = cap.truncated
+    out.rejects += cap.rejects[:max(MAX_REJECTS_KEPT - len(out.rejects), 0)]
     if not out.samples:
-        raise TrialInputError(f"{p}: {len(frames)} Xbus frame(s) but no MTData2 sample with SampleTimeFine and an "
+        raise TrialInputError(f"{p}: {cap.n_frames} Xbus frame(s) but no MTData2 sample with SampleTimeFine and an "
                               "orientation (Quaternion or EulerAngles): expected the MTi's measurement output")
     for name, n in (("wraps", unwrapper.wraps), ("jumps", unwrapper.jumps),
                     ("backward_jumps", unwrapper.backward_jumps)):

@@ -15,7 +15,7 @@ layout (decoded by the generic path) included.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 
 import numpy as np
@@ -24,12 +24,15 @@ from drivers.vocab.messages import ssa
 from drivers.xbus import (
     FLOAT_COMPONENTS,
     INTEGER_FORMATS,
+    MID,
     XDI_COORD_MASK,
     XDI_TYPE_MASK,
     CoordSys,
     DataId,
     ImuFrameDecoder,
     XbusError,
+    XbusFrame,
+    XbusStreamDecoder,
     decode_mtdata2,
 )
 
@@ -45,9 +48,9 @@ _S2 = math.sqrt(0.5)  # as drivers.xbus's
 @dataclass
 class BulkSamples:
     """The columns of the payloads of the configured layout; ``row[i]``: payload i's row, -1 for a payload the
-    generic decoder takes (another size or layout). Values as Python lists, ready for ``ImuSample``."""
+    generic decoder takes (its packet headers differ). Values as Python lists, ready for ``ImuSample``."""
 
-    row: list[int]
+    row: np.ndarray
     sample_time_fine: list[int]
     counter: list[int | None]
     quat: list[tuple[float, float, float, float]]
@@ -144,25 +147,21 @@ def _clip1(v: np.ndarray) -> np.ndarray:
     return np.where(m > -1.0, m, -1.0)
 
 
-def bulk_samples(payloads: list[bytes]) -> BulkSamples | None:
-    """The columns of the payloads laid out as the first one is (module docstring); None when that layout is not
-    one to read in bulk (the caller then decodes each payload as the driver does)."""
-    if not payloads:
-        return None
-    got = _layout(payloads[0])
-    if got is None:
+def bulk_samples(payloads: np.ndarray, template: bytes) -> BulkSamples | None:
+    """The columns of the payloads (rows of a uint8 matrix, each as long as ``template``) laid out as ``template``
+    is (module docstring); None when that layout is not one to read in bulk (the caller then decodes each
+    payload as the driver does)."""
+    got = _layout(template)
+    if got is None or payloads.shape[1] != len(template):
         return None
     dt, heads, xdis = got
-    size = dt.itemsize
-    idx = [i for i, p in enumerate(payloads) if len(p) == size]
-    rec = np.frombuffer(b"".join(payloads[i] for i in idx), dtype=dt)
+    rec = np.ascontiguousarray(payloads).view(dt).reshape(-1)
     ok = np.ones(len(rec), dtype=bool)
     for name, x, n in heads:
         ok &= (rec[name] == x) & (rec[f"n{name[1:]}"] == n)
     rec = rec[ok]
-    row = [-1] * len(payloads)
-    for r, i in enumerate(np.asarray(idx, dtype=np.int64)[ok].tolist()):
-        row[i] = r
+    row = np.full(len(ok), -1, dtype=np.int64)
+    row[ok] = np.arange(len(rec))
     n_rows = len(rec)
     coord = {x & XDI_TYPE_MASK: CoordSys(x & XDI_COORD_MASK) for x in xdis}
 
@@ -213,4 +212,117 @@ def bulk_samples(payloads: list[bytes]) -> BulkSamples | None:
         out.utc_time_of_day_s = utc_time_of_day_s(rec["utc_hour"].astype(f64), rec["utc_minute"].astype(f64),
                                                   rec["utc_second"].astype(f64),
                                                   rec["utc_ns"].astype(f64)).tolist()  # type: ignore[union-attr]
+    return out
+
+
+@dataclass
+class FramedCapture:
+    """A capture's frames as ``XbusStreamDecoder`` finds them, in two parts: the runs of back-to-back frames
+    alike (the MTData2 stream: same MID, same length, headers and checksums right) as the rows of one payload
+    matrix, and the frames elsewhere (the configuration, what is around garbage or a cut) as the decoder
+    gives them. ``mt`` is the MTData2 messages in stream order: a row of ``payloads`` (int) or a frame."""
+
+    frames: list[XbusFrame]  # the frames outside the runs, every MID, stream offsets
+    mt: list[XbusFrame | int]
+    payloads: np.ndarray  # (rows, payload length) uint8
+    row_offsets: np.ndarray  # each row's frame's stream offset
+    template: bytes  # the first MTData2 payload: its layout is the rows' (a row may still differ inside)
+    bad_checksum: int = 0
+    truncated: int = 0
+    rejects: list[tuple[str, int]] = field(default_factory=list)  # (reason, stream offset) as the decoder's
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.frames) + len(self.row_offsets)
+
+
+RUN_MIN_FRAMES = 8  # a shorter run is left to the decoder (a run's set-up costs more than its frames)
+_PROBE_BYTES = 1 << 16  # where the first MTData2 frame (the runs' template) is looked for
+
+
+def _decoder_pass(dec: XbusStreamDecoder, base: int, chunk: bytes, out: FramedCapture, *, final: bool) -> None:
+    frames = dec.feed(chunk)
+    if final:
+        frames += dec.finish()
+    for f in frames:
+        f = f._replace(offset=f.offset + base)
+        out.frames.append(f)
+        if f.mid == MID.MT_DATA2:
+            out.mt.append(f)
+
+
+def _close_decoder(dec: XbusStreamDecoder, base: int, out: FramedCapture) -> None:
+    c = dec.counters
+    out.bad_checksum += c.bad_checksum
+    out.truncated += c.truncated
+    out.rejects += [(kind, off + base) for kind, off, _raw in dec.rejects]
+
+
+def split_capture(data: bytes) -> FramedCapture:
+    """The frames of ``data`` exactly as one ``XbusStreamDecoder(keep_rejects=True)`` fed it whole finds them
+    (the same frames, order, counts of bad checksums and cut frames, rejects and offsets), the long runs of
+    MTData2 frames alike taken as one matrix instead of a frame object each.
+
+    Why it is the decoder's result: the decoder is incremental, so its state after a prefix it has judged to the
+    last byte (nothing held back as an unfinished frame, the last thing it met a good frame) is a fresh
+    decoder's; from such a point, frames that are each valid and back to back are each found where the last
+    ended, and nothing else happens. So the stream is decoded by decoders fed up to candidate frame ends; at each
+    point where one has nothing held back and has just given a frame ending there, the run of valid template
+    frames from there (found by numpy: header bytes and checksum, a cumulative byte sum mod 256) is taken whole,
+    and a fresh decoder goes on after it."""
+    arr = np.frombuffer(data, dtype=np.uint8)
+    n = len(arr)
+    probe = XbusStreamDecoder()
+    first = next((f for f in probe.feed(data[:_PROBE_BYTES]) if f.mid == MID.MT_DATA2), None)
+    out = FramedCapture(frames=[], mt=[], payloads=np.zeros((0, 0), dtype=np.uint8),
+                        row_offsets=np.zeros(0, dtype=np.int64), template=first.data if first else b"")
+    if first is None:  # no MTData2 in the head: no template, the decoder alone
+        dec = XbusStreamDecoder(keep_rejects=True)
+        _decoder_pass(dec, 0, data, out, final=True)
+        _close_decoder(dec, 0, out)
+        return out
+    head = bytes(arr[first.offset:first.offset + (6 if first.data and len(first.data) > 254 else 4)])
+    flen = len(head) + len(first.data) + 1
+    # candidate frames: the template's header bytes, checksum right (bus id .. checksum sum to 0 mod 256)
+    starts = np.flatnonzero(arr[:max(n - flen + 1, 0)] == head[0])
+    for k in range(1, len(head)):
+        starts = starts[arr[starts + k] == head[k]]
+    csum = np.cumsum(arr, dtype=np.uint8)  # wraps: the sums mod 256
+    starts = starts[(csum[starts + flen - 1] - csum[starts]) == 0]
+    is_frame = np.zeros(n + 1, dtype=bool)
+    is_frame[starts] = True
+    ends = starts + flen
+    blocks: list[tuple[int, int]] = []  # (start, frames) of the runs
+    pos = 0
+    while pos < n:
+        dec = XbusStreamDecoder(keep_rejects=True)
+        base = fed = pos
+        handed = False
+        j = int(np.searchsorted(ends, fed, side="right"))
+        while j < len(ends):
+            x = int(ends[j])
+            _decoder_pass(dec, base, data[fed:x], out, final=False)
+            fed = x
+            last = out.frames[-1] if out.frames else None
+            if (dec.buffered_bytes == 0 and last is not None and last.offset >= base
+                    and last.offset + (6 if len(last.data) > 254 else 4) + len(last.data) + 1 == x
+                    and bool(is_frame[x])):
+                run = is_frame[x:n - flen + 1:flen]
+                count = int(np.argmin(run)) if not run.all() else len(run)
+                if count >= RUN_MIN_FRAMES:
+                    handed = True
+                    break
+            j = int(np.searchsorted(ends, fed, side="right"))
+        if not handed:
+            _decoder_pass(dec, base, data[fed:], out, final=True)
+            _close_decoder(dec, base, out)
+            break
+        _close_decoder(dec, base, out)
+        row0 = sum(c for _, c in blocks)
+        blocks.append((fed, count))
+        out.mt.extend(range(row0, row0 + count))
+        pos = fed + count * flen
+    if blocks:
+        out.payloads = np.concatenate([arr[s:s + c * flen].reshape(c, flen)[:, len(head):-1] for s, c in blocks])
+        out.row_offsets = np.concatenate([s + flen * np.arange(c, dtype=np.int64) for s, c in blocks])
     return out
