@@ -55,6 +55,8 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import NamedTuple
 
+import numpy as np
+
 from drivers.vocab.messages import ImuSample, ssa
 
 PREAMBLE = 0xFA
@@ -831,6 +833,50 @@ class SampleTimeUnwrapper:
         self._last = raw
         self._last_counter = counter
         return self.ticks / SAMPLE_TIME_FINE_HZ
+
+    UNWRAP_WINDOW = 4096  # samples looked at per step of ``unwrap_many`` (bounds its work to linear)
+
+    def unwrap_many(self, raw: Sequence[int], counter: Sequence[int] | None) -> list[float]:
+        """``[self.unwrap(r, c) for r, c in zip(raw, counter)]``, the same times and counts: the steps the
+        counter bears out (a forward step of whole periods matching the counter's, no resync pending: ``unwrap``'s
+        first branch) are taken as numpy columns, a window at a time; every other sample goes through ``unwrap``
+        itself. For reading a recording's hour of samples at once (the sea-trial import)."""
+        n = len(raw)
+        if counter is None:
+            return [self.unwrap(r) for r in raw]
+        if len(counter) != n:
+            raise ValueError(f"unwrap_many: {n} times but {len(counter)} counters")
+        out: list[float] = []
+        r_all = np.asarray(raw, dtype=np.int64) & 0xFFFFFFFF
+        c_all = np.asarray(counter, dtype=np.int64)
+        period = self.period_ticks
+        i = 0
+        while i < n:
+            last, lc = self._last, self._last_counter
+            if not period or last is None or lc is None or self._resync_ticks is not None:
+                out.append(self.unwrap(int(r_all[i]), int(c_all[i])))
+                i += 1
+                continue
+            r = r_all[i:i + self.UNWRAP_WINDOW]
+            c = c_all[i:i + self.UNWRAP_WINDOW]
+            prev_r = np.concatenate(([last], r[:-1]))
+            step = (r - prev_r) & 0xFFFFFFFF
+            steps_n = (c - np.concatenate(([lc], c[:-1]))) & 0xFFFF
+            periods = np.round(step / period).astype(np.int64)  # Python's round: half to even, as np.round
+            ok = (steps_n != 0) & (np.abs(step - periods * period) <= period // 2) & (
+                (periods - steps_n) % self.COUNTER_WRAP == 0)
+            k = len(ok) if ok.all() else int(np.argmin(ok))
+            if k == 0:
+                out.append(self.unwrap(int(r_all[i]), int(c_all[i])))
+                i += 1
+                continue
+            ticks = self.ticks + np.cumsum(step[:k])
+            out.extend((ticks / SAMPLE_TIME_FINE_HZ).tolist())
+            self.wraps += int(np.count_nonzero(r[:k] < prev_r[:k]))
+            self.ticks = int(ticks[-1])
+            self._last, self._last_counter = int(r[k - 1]), int(c[k - 1])
+            i += k
+        return out
 
 
 _NAN3: Vec3 = (math.nan, math.nan, math.nan)

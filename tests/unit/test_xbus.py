@@ -665,3 +665,36 @@ def test_imu_frame_decoder_hands_any_other_payload_to_the_generic_path() -> None
         except XbusError as e:
             got = str(e)
         assert (got == want if isinstance(want, str) else _same_sample(got, want)), payload.hex()  # type: ignore[arg-type]
+
+
+def test_unwrap_many_gives_unwraps_times_and_counts() -> None:
+    """SampleTimeUnwrapper.unwrap_many (the sea-trial import's) equals unwrap called per sample: the same times,
+    wraps, jumps and state after, on seeded streams with lost samples, clock jumps and resets, a SampleTimeFine
+    wrap and counter wraps, continued across calls."""
+    import random
+
+    rng = random.Random(5)
+    wraps = jumps = 0
+    for case in range(40):
+        period = rng.choice((100, 250, 400))
+        raw, counter = [], []
+        t, c = rng.randrange(1 << 32) if case % 4 else (1 << 32) - 5000, rng.randrange(1 << 16)
+        for _ in range(rng.randint(1, 3000)):
+            u = rng.random()
+            if u < 0.01:
+                t += rng.randint(-10 ** 7, 10 ** 7)  # a jump or a reset of the clock alone
+            elif u < 0.02:
+                k = rng.randint(2, 300)  # samples lost: both move
+                t, c = t + k * period, c + k
+            else:
+                t, c = t + period + (rng.randint(-3, 3) if u < 0.05 else 0), c + 1
+            raw.append(t & 0xFFFFFFFF)
+            counter.append(c & 0xFFFF)
+        one, many = SampleTimeUnwrapper(period_ticks=period), SampleTimeUnwrapper(period_ticks=period)
+        want = [one.unwrap(r, k) for r, k in zip(raw, counter, strict=True)]
+        cut = rng.randrange(len(raw) + 1)
+        got = many.unwrap_many(raw[:cut], counter[:cut]) + many.unwrap_many(raw[cut:], counter[cut:])
+        assert got == want, case
+        assert vars(many) == vars(one), case
+        wraps, jumps = wraps + one.wraps, jumps + one.jumps
+    assert wraps >= 5 and jumps >= 40  # both branches met (7 wraps, over 40 jumps with this seed)

@@ -35,6 +35,8 @@ from dataclasses import dataclass, field
 from datetime import UTC, date, datetime
 from pathlib import Path
 
+import numpy as np
+
 from drivers.autopilot import pwm_to_command
 from drivers.nmea import decode_fixes, parse_sentence
 from drivers.vocab.link_settings import AutopilotLinkConfig
@@ -160,48 +162,73 @@ def read_mti_capture(path: str | Path, *, rate_hz: float) -> MtiCapture:
     # other payloads one by one through the driver's generic decoder; every sample placed in stream order
     bulk = bulk_samples(cap.payloads, cap.template) if len(cap.payloads) else None
     rows = bulk.row.tolist() if bulk is not None else None
-    unwrap = unwrapper.unwrap
     day0: int | None = None  # the first valid UtcTime's day (days since 0001-01-01)
     samples, utcs = out.samples, out.utc_of_day_s
-    nan = math.nan
-    for item in cap.mt:
-        if type(item) is int:
-            r = rows[item] if rows is not None else -1
-            f = XbusFrame(MID.MT_DATA2, cap.payloads[item].tobytes(), offset=int(cap.row_offsets[item])) \
-                if r < 0 else None
-        else:
-            r, f = -1, item  # type: ignore[assignment]
-        if r >= 0:
-            b = bulk
-            assert b is not None
-            raw_t, counter = b.sample_time_fine[r], b.counter[r]
-            samples.append(ImuSample(unwrap(raw_t, counter), b.quat[r], b.roll[r], b.pitch[r], b.heading[r],
-                                     b.gyro[r], b.acc[r], b.free[r], b.mag[r], b.status[r],
-                                     counter if counter is not None else 0, raw_t))
-            if b.utc_ordinal is None or b.utc_ordinal[r] < 0:
-                utcs.append(nan)
-                continue
-            day, tod = b.utc_ordinal[r], b.utc_time_of_day_s[r]  # type: ignore[index]
-        else:
-            assert f is not None
-            try:
-                packets = decode_mtdata2(f.data)
-                samples.append(imu_sample_from_mtdata2(packets, unwrapper))
-            except XbusError:
-                out.skipped["mti: MTData2 payload without a usable sample"] += 1
-                if len(out.rejects) < MAX_REJECTS_KEPT:
-                    out.rejects.append(("bad_payload", f.offset))
-                continue
-            raw = next((pk.value for pk in packets if pk.xdi & XDI_TYPE_MASK == UTC_TIME_XDI), None)
-            got = _utc_of(raw) if isinstance(raw, bytes) else None
-            if got is None:
-                utcs.append(nan)
-                continue
-            day, tod = got
+
+    def utc_of_day(day: int, tod: float) -> float:
+        nonlocal day0
         if day0 is None:
             day0 = day
             out.utc_date = date.fromordinal(day).isoformat()
-        utcs.append((day - day0) * _DAY_S + tod)
+        return (day - day0) * _DAY_S + tod
+
+    mt = cap.mt
+    # each MTData2 message's bulk row (-1: the generic decoder's), stretches of bulk rows taken at once
+    item_rows = np.array([rows[m] if type(m) is int else -1 for m in mt] if rows is not None else [-1] * len(mt),
+                         dtype=np.int64)
+    bulk_at = item_rows >= 0
+    edges = np.flatnonzero(np.diff(np.concatenate(([False], bulk_at, [False])).astype(np.int8)))
+    stretch_end = dict(zip(edges[0::2].tolist(), edges[1::2].tolist(), strict=True))
+    i = 0
+    while i < len(mt):
+        item = mt[i]
+        end = stretch_end.get(i)
+        if end is not None:
+            # a stretch of rows decoded in bulk: placed on the timeline at once (the unwrapper's unwrap_many)
+            b = bulk
+            assert b is not None
+            seg = item_rows[i:end]
+            r0 = int(seg[0])
+            if int(seg[-1]) - r0 == len(seg) - 1:  # consecutive rows (always, from split_capture): slices
+                def pick(col: list, r0: int = r0, r1: int = r0 + len(seg)) -> list:
+                    return col[r0:r1]
+            else:
+                idx = seg.tolist()
+
+                def pick(col: list, idx: list = idx) -> list:  # type: ignore[misc]
+                    return [col[k] for k in idx]
+            stf, counters = pick(b.sample_time_fine), pick(b.counter)
+            times = unwrapper.unwrap_many(stf, None if counters[0] is None else counters)
+            samples.extend(map(ImuSample, times, pick(b.quat), pick(b.roll), pick(b.pitch), pick(b.heading),
+                               pick(b.gyro), pick(b.acc), pick(b.free), pick(b.mag), pick(b.status),
+                               [0] * len(seg) if counters[0] is None else counters, stf))
+            if b.utc_ordinal is None:
+                utcs.extend([math.nan] * len(seg))
+            else:
+                day = np.array(pick(b.utc_ordinal), dtype=np.int64)
+                valid = day >= 0
+                if day0 is None and valid.any():
+                    utc_of_day(int(day[np.argmax(valid)]), 0.0)  # sets day0 and the date
+                tod = np.array(pick(b.utc_time_of_day_s))
+                u = np.where(valid, (day - (day0 if day0 is not None else 0)) * _DAY_S + tod, math.nan)
+                utcs.extend(u.tolist())
+            i = end
+            continue
+        i += 1
+        # a payload of another layout (or a row whose packet headers differ): the driver's generic decoder
+        f = item if not isinstance(item, int) else XbusFrame(MID.MT_DATA2, cap.payloads[item].tobytes(),
+                                                              offset=int(cap.row_offsets[item]))
+        try:
+            packets = decode_mtdata2(f.data)
+            samples.append(imu_sample_from_mtdata2(packets, unwrapper))
+        except XbusError:
+            out.skipped["mti: MTData2 payload without a usable sample"] += 1
+            if len(out.rejects) < MAX_REJECTS_KEPT:
+                out.rejects.append(("bad_payload", f.offset))
+            continue
+        raw = next((pk.value for pk in packets if pk.xdi & XDI_TYPE_MASK == UTC_TIME_XDI), None)
+        got = _utc_of(raw) if isinstance(raw, bytes) else None
+        utcs.append(math.nan if got is None else utc_of_day(*got))
     if cap.bad_checksum:
         out.skipped["mti: frame with a bad checksum"] = cap.bad_checksum
     if cap.truncated:
