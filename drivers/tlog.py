@@ -75,7 +75,7 @@ import os
 import struct
 from collections import Counter
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from operator import attrgetter
 from pathlib import Path
 from types import TracebackType
@@ -651,6 +651,42 @@ class TlogWriter:
         """HIGHRES_IMU, ATTITUDE, DEBUG_FLOAT_ARRAY "mti" and ATTITUDE_QUATERNION (module docstring), queued."""
         us = t_s_to_tlog_us(s.t_s)
         self._queue_put(_Queued(_IMU, s, us, self._shift_us, self._reserve(COMP_SAMPLES, 4), COMP_SAMPLES, 4))
+
+    def write_imu_with_commands(self, samples: Sequence[ImuSample], commands: Sequence[ActuatorCommand]) -> None:
+        """For each sample in turn, ``write_imu(s)`` then ``write_command`` of ``commands[k]`` logged at the sample's
+        time (its own ``t_s`` unused: the command in force at the sample, as the recorder logs it): the same
+        records, byte for byte, queued a batch at a time instead of two calls a sample (a sea-trial import writes
+        an hour of samples at once). A time that is not finite or out of range raises as ``write_imu`` does."""
+        n = len(samples)
+        if len(commands) != n:
+            raise ValueError(f"write_imu_with_commands: {n} samples but {len(commands)} commands")
+        if not n:
+            return
+        t = np.array([s.t_s for s in samples], dtype=np.float64)
+        q = TLOG_TIME_QUANTUM_US
+        with np.errstate(invalid="ignore", over="ignore"):
+            steps = np.round(t * 1e6 / q)  # round half to even, as t_s_to_tlog_us's round
+        if not (np.isfinite(t).all() and (np.abs(steps) < 2**52).all()):
+            for s, c in zip(samples, commands, strict=True):  # the per-call path, its errors
+                self.write_imu(s)
+                self.write_command(replace(c, t_s=s.t_s))
+            return
+        us = (TLOG_EPOCH_US + steps.astype(np.int64) * q).tolist()
+        if not (min(us) >= 0 and max(us) < 2**64):
+            raise ValueError(f"t_s={samples[int(np.argmin(t))].t_s!r} is outside what a tlog timestamp can hold")
+        comp, shift = COMP_SAMPLES, self._shift_us
+        step = QUEUED_ENTRIES // 2
+        for a in range(0, n, step):
+            seq = self._seq.get(comp, 0)
+            for k in range(a, min(a + step, n)):
+                u = us[k]
+                self._queue.append(_Queued(_IMU, samples[k], u, shift, seq, comp, 4))
+                self._queue.append(_Queued(_CMD, commands[k], u, shift, (seq + 4) % 256, comp, 2))
+                seq = (seq + 6) % 256
+            self._seq[comp] = seq
+            self.records += 6 * (min(a + step, n) - a)
+            if len(self._queue) >= QUEUED_ENTRIES:
+                self._pack()
 
     def write_gps(self, fix: GpsFix) -> None:
         us = t_s_to_tlog_us(fix.t_s)

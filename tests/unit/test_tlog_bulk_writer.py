@@ -175,3 +175,39 @@ def test_mavutil_reads_back_what_the_recorder_recorded(tmp_path: Path) -> None:
             assert abs(g.north_m - e.north_m) < 1e-9 and abs(g.east_m - e.east_m) < 1e-9
             assert (g.u_mps, g.std_north_m, g.current_speed_mps) == (f32(e.u_mps), f32(e.std_north_m),
                                                                      f32(e.current_speed_mps))
+
+
+def test_imu_with_commands_in_batches_writes_the_per_call_bytes(tmp_path: Path) -> None:
+    """GIVEN the same samples, commands in force and fixes between them WHEN written by write_imu_with_commands
+    in stretches (an import's way) and by write_imu / write_command per sample (the command at the sample's
+    time) THEN the files are the same bytes: stamps, sequence numbers (past 256), UTC stamping after set_utc,
+    and a batch of a time that is not finite refused as write_imu refuses it."""
+    steps = samples(3 * QUEUED_ENTRIES, seed=3, jitter_s=1e-6)
+    in_force = [steps[max(k - k % 7, 0)].out.command for k in range(len(steps))]  # a command held for 7 samples
+    per_call, batched = tmp_path / "a.tlog", tmp_path / "b.tlog"
+    with TlogWriter(per_call, origin=ORIGIN) as w:
+        for k, st in enumerate(steps):
+            if k == 100:
+                w.set_utc(st.imu.t_s, 1_717_236_000.0 + st.imu.t_s)
+            for g in st.gps:
+                w.write_gps(g)
+            w.write_imu(st.imu)
+            c = in_force[k]
+            w.write_command(ActuatorCommand(t_s=st.imu.t_s, thruster_rpm=c.thruster_rpm, rudder_rad=c.rudder_rad,
+                                            stern_plane_rad=c.stern_plane_rad, thruster_on=c.thruster_on))
+    with TlogWriter(batched, origin=ORIGIN) as w:
+        start = 0
+        for k, st in enumerate(steps):
+            if k == 100 or st.gps:
+                w.write_imu_with_commands([s.imu for s in steps[start:k]], in_force[start:k])
+                start = k
+            if k == 100:
+                w.set_utc(st.imu.t_s, 1_717_236_000.0 + st.imu.t_s)
+            for g in st.gps:
+                w.write_gps(g)
+        w.write_imu_with_commands([s.imu for s in steps[start:]], in_force[start:])
+    assert per_call.read_bytes() == batched.read_bytes()
+    bad = ImuSample(t_s=math.nan, quat_wxyz=(1.0, 0.0, 0.0, 0.0), roll_rad=0.0, pitch_rad=0.0, heading_rad=0.0,
+                    gyro_frd_radps=(0.0, 0.0, 0.0), accel_frd_mps2=(0.0, 0.0, 0.0))
+    with TlogWriter(tmp_path / "c.tlog") as w, pytest.raises(ValueError, match="t_s must be finite"):
+        w.write_imu_with_commands([steps[0].imu, bad], in_force[:2])

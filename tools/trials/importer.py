@@ -121,6 +121,21 @@ def _on_timeline(fixes: list[GpsFix], offset_s: float, latency_s: float) -> list
     return [replace(f, t_s=f.t_s - offset_s - latency_s) for f in fixes]
 
 
+def _positions(values: list[float], sorted_times: np.ndarray, *, side: str) -> np.ndarray:
+    """For each value, where it goes among ``sorted_times`` (``np.searchsorted``): the first index whose time is at
+    or after it (``side="left"``), or after it (``"right"``); a time series not in order is searched as the
+    write loop did, one step at a time (a run's clocks are monotonic, so this is the rare case)."""
+    v = np.asarray(values, dtype=np.float64)
+    if len(sorted_times) < 2 or bool(np.all(np.diff(sorted_times) >= 0)):
+        return np.searchsorted(sorted_times, v, side=side)  # type: ignore[call-overload]
+    out, j = [], 0
+    for x in v.tolist():
+        while j < len(sorted_times) and (sorted_times[j] < x if side == "left" else sorted_times[j] <= x):
+            j += 1
+        out.append(j)
+    return np.array(out, dtype=np.int64)
+
+
 def import_run(mti_path: str | Path, gps_path: str | Path, out_dir: str | Path, *,
                autopilot_path: str | Path | None = None, offset_s: float | str | None = None,
                config: str | Path | None = None, pwm_map: str | Path | None = None,
@@ -206,23 +221,24 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
     cfg = _with_origin(cfg, origin)
     out.mkdir(parents=True, exist_ok=True)
     log = out / LOG_FILE
-    ci, gi, n_cmd = 0, 0, 0
+    # per sample, as the app's recorder logs a tick: the fixes placed up to it, the sample, the command in force
+    # (the last output at or before it); written a stretch between two fixes at a time (write_imu_with_commands)
+    t_samples = np.array([s.t_s for s in samples])
+    fix_at = _positions([f.t_s for f in fixes], t_samples, side="left")  # fix k goes before sample fix_at[k]
+    if commands:
+        in_force = np.maximum(_positions(t_samples.tolist(), np.array([c.t_s for c in commands]), side="right")
+                              - 1, 0)
+        logged = [commands[k] for k in in_force.tolist()]
+    else:
+        logged = [UNKNOWN_COMMAND] * len(samples)
+    n_cmd = len(samples) if commands else 0
     with TlogWriter(log, origin=origin) as w:
-        for s in samples:
-            t = s.t_s
-            while gi < len(fixes) and fixes[gi].t_s <= t:
-                w.write_gps(fixes[gi])
-                gi += 1
-            w.write_imu(s)
-            if commands:
-                while ci + 1 < len(commands) and commands[ci + 1].t_s <= t:
-                    ci += 1
-                c = commands[ci]
-                w.write_command(ActuatorCommand(t_s=t, thruster_rpm=c.thruster_rpm, rudder_rad=c.rudder_rad,
-                                                stern_plane_rad=c.stern_plane_rad, thruster_on=c.thruster_on))
-                n_cmd += 1
-            else:
-                w.write_command(replace(UNKNOWN_COMMAND, t_s=t))
+        start = 0
+        for k, at in enumerate([*fix_at.tolist(), len(samples)]):
+            w.write_imu_with_commands(samples[start:at], logged[start:at])
+            start = max(start, at)
+            if k < len(fixes):
+                w.write_gps(fixes[k])
     (out / CONFIG_FILE).write_text(cfg.model_dump_json(indent=2) + "\n")
     summary = {
         "sources": {"mti": str(mti.path), "gps": str(nmea.path), "autopilot": str(ap.path) if ap else None,
