@@ -143,6 +143,14 @@ def tlog_records(payload: np.ndarray, msg_classes: Any, seq: np.ndarray, sysid: 
     size = np.array([c.unpacker.size for c in msg_classes], dtype=np.int64)
     ids = np.array([c.id for c in msg_classes], dtype=np.int64)
     extra = np.array([c.crc_extra for c in msg_classes], dtype=np.int64)
-    buf, ends = _tlog_records(payload, size, ids, extra, seq.astype(np.int64), sysid, compid.astype(np.int64),
-                              stamp.astype(np.int64), CRC_TABLE)
+    return tlog_records_of(payload, size, ids, extra, seq, sysid, compid, stamp)
+
+
+def tlog_records_of(payload: np.ndarray, size: np.ndarray, msgid: np.ndarray, crc_extra: np.ndarray, seq: np.ndarray,
+                    sysid: int, compid: np.ndarray, stamp: np.ndarray) -> tuple[bytes, np.ndarray]:
+    """``tlog_records`` with each row's message given by its wire size, id and CRC extra (the message classes'
+    ``unpacker.size``, ``id``, ``crc_extra``) as columns: for a caller that knows them per class, not per row."""
+    buf, ends = _tlog_records(payload, size.astype(np.int64), msgid.astype(np.int64), crc_extra.astype(np.int64),
+                              seq.astype(np.int64), sysid, compid.astype(np.int64), stamp.astype(np.int64),
+                              CRC_TABLE)
     return buf.tobytes(), ends

@@ -84,7 +84,7 @@ from typing import Any, NamedTuple, Protocol
 import numpy as np
 
 import drivers  # noqa: F401  (sets MAVLINK20 before pymavlink's mavutil is imported)
-from drivers.mavframe import FramePacker, tlog_records
+from drivers.mavframe import FramePacker, tlog_records_of
 from drivers.tlogscan import TlogScan, message_dtype, scan_tlog
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, NavEstimate
@@ -358,15 +358,15 @@ def _frames_of(q: list[_Queued], rows: list[tuple[Any, np.ndarray, np.ndarray]],
     entry's records end."""
     width = max(cls.unpacker.size for cls, _, _ in rows)
     payload = np.zeros((n_rows, width), dtype=np.uint8)
-    classes: list[Any] = [None] * n_rows
+    # each row's message size, id and CRC extra, set per message class (not per row: a pack is thousands of rows)
+    size, ids, extra = (np.zeros(n_rows, dtype=np.int64) for _ in range(3))
     for cls, arr, at in rows:
         payload[at, :arr.dtype.itemsize] = arr.view(np.uint8).reshape(len(arr), -1)
-        for r in at.tolist():
-            classes[r] = cls
+        size[at], ids[at], extra[at] = cls.unpacker.size, cls.id, cls.crc_extra
     entry = np.repeat(np.arange(len(q)), np.diff(np.append(row_of_entry, n_rows)))
     seq = np.array([e.seq for e in q], dtype=np.int64)[entry] + (np.arange(n_rows) - row_of_entry[entry])
     comp = np.array([e.comp for e in q], dtype=np.int64)[entry]
-    buf, ends = tlog_records(payload, classes, seq, TLOG_SYSID, comp, stamp[entry])
+    buf, ends = tlog_records_of(payload, size, ids, extra, seq, TLOG_SYSID, comp, stamp[entry])
     return buf, ends[last_row]
 
 
