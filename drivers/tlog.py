@@ -75,7 +75,7 @@ import os
 import struct
 from collections import Counter
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from operator import attrgetter
 from pathlib import Path
 from types import TracebackType
@@ -84,7 +84,7 @@ from typing import Any, NamedTuple, Protocol
 import numpy as np
 
 import drivers  # noqa: F401  (sets MAVLINK20 before pymavlink's mavutil is imported)
-from drivers.mavframe import FramePacker, tlog_records
+from drivers.mavframe import FramePacker, tlog_records_of
 from drivers.tlogscan import TlogScan, message_dtype, scan_tlog
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, NavEstimate
@@ -358,15 +358,15 @@ def _frames_of(q: list[_Queued], rows: list[tuple[Any, np.ndarray, np.ndarray]],
     entry's records end."""
     width = max(cls.unpacker.size for cls, _, _ in rows)
     payload = np.zeros((n_rows, width), dtype=np.uint8)
-    classes: list[Any] = [None] * n_rows
+    # each row's message size, id and CRC extra, set per message class (not per row: a pack is thousands of rows)
+    size, ids, extra = (np.zeros(n_rows, dtype=np.int64) for _ in range(3))
     for cls, arr, at in rows:
         payload[at, :arr.dtype.itemsize] = arr.view(np.uint8).reshape(len(arr), -1)
-        for r in at.tolist():
-            classes[r] = cls
+        size[at], ids[at], extra[at] = cls.unpacker.size, cls.id, cls.crc_extra
     entry = np.repeat(np.arange(len(q)), np.diff(np.append(row_of_entry, n_rows)))
     seq = np.array([e.seq for e in q], dtype=np.int64)[entry] + (np.arange(n_rows) - row_of_entry[entry])
     comp = np.array([e.comp for e in q], dtype=np.int64)[entry]
-    buf, ends = tlog_records(payload, classes, seq, TLOG_SYSID, comp, stamp[entry])
+    buf, ends = tlog_records_of(payload, size, ids, extra, seq, TLOG_SYSID, comp, stamp[entry])
     return buf, ends[last_row]
 
 
@@ -651,6 +651,42 @@ class TlogWriter:
         """HIGHRES_IMU, ATTITUDE, DEBUG_FLOAT_ARRAY "mti" and ATTITUDE_QUATERNION (module docstring), queued."""
         us = t_s_to_tlog_us(s.t_s)
         self._queue_put(_Queued(_IMU, s, us, self._shift_us, self._reserve(COMP_SAMPLES, 4), COMP_SAMPLES, 4))
+
+    def write_imu_with_commands(self, samples: Sequence[ImuSample], commands: Sequence[ActuatorCommand]) -> None:
+        """For each sample in turn, ``write_imu(s)`` then ``write_command`` of ``commands[k]`` logged at the sample's
+        time (its own ``t_s`` unused: the command in force at the sample, as the recorder logs it): the same
+        records, byte for byte, queued a batch at a time instead of two calls a sample (a sea-trial import writes
+        an hour of samples at once). A time that is not finite or out of range raises as ``write_imu`` does."""
+        n = len(samples)
+        if len(commands) != n:
+            raise ValueError(f"write_imu_with_commands: {n} samples but {len(commands)} commands")
+        if not n:
+            return
+        t = np.array([s.t_s for s in samples], dtype=np.float64)
+        q = TLOG_TIME_QUANTUM_US
+        with np.errstate(invalid="ignore", over="ignore"):
+            steps = np.round(t * 1e6 / q)  # round half to even, as t_s_to_tlog_us's round
+        if not (np.isfinite(t).all() and (np.abs(steps) < 2**52).all()):
+            for s, c in zip(samples, commands, strict=True):  # the per-call path, its errors
+                self.write_imu(s)
+                self.write_command(replace(c, t_s=s.t_s))
+            return
+        us = (TLOG_EPOCH_US + steps.astype(np.int64) * q).tolist()
+        if not (min(us) >= 0 and max(us) < 2**64):
+            raise ValueError(f"t_s={samples[int(np.argmin(t))].t_s!r} is outside what a tlog timestamp can hold")
+        comp, shift = COMP_SAMPLES, self._shift_us
+        step = QUEUED_ENTRIES // 2
+        for a in range(0, n, step):
+            seq = self._seq.get(comp, 0)
+            for k in range(a, min(a + step, n)):
+                u = us[k]
+                self._queue.append(_Queued(_IMU, samples[k], u, shift, seq, comp, 4))
+                self._queue.append(_Queued(_CMD, commands[k], u, shift, (seq + 4) % 256, comp, 2))
+                seq = (seq + 6) % 256
+            self._seq[comp] = seq
+            self.records += 6 * (min(a + step, n) - a)
+            if len(self._queue) >= QUEUED_ENTRIES:
+                self._pack()
 
     def write_gps(self, fix: GpsFix) -> None:
         us = t_s_to_tlog_us(fix.t_s)

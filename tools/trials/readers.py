@@ -32,8 +32,10 @@ import struct
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
+from datetime import UTC, date, datetime
 from pathlib import Path
+
+import numpy as np
 
 from drivers.autopilot import pwm_to_command
 from drivers.nmea import decode_fixes, parse_sentence
@@ -47,14 +49,14 @@ from drivers.xbus import (
     DataId,
     SampleTimeUnwrapper,
     XbusError,
-    XbusStreamDecoder,
+    XbusFrame,
     decode_mtdata2,
     decode_output_configuration,
     imu_sample_from_mtdata2,
 )
 from tools.errors import InputError
+from tools.trials.xbus_bulk import UTC_TIME_XDI, bulk_samples, split_capture, utc_time_of_day_s
 
-UTC_TIME_XDI = 0x1010  # MTData2 UtcTime: ns u32, year u16, month, day, hour, minute, second, flags u8
 _UTC_TIME = struct.Struct(">IHBBBBBB")
 _UTC_VALID_TIME_OF_DAY = 0x02
 _DAY_S = 86400.0
@@ -69,12 +71,15 @@ class MtiCapture:
     path: Path
     samples: list[ImuSample]
     rate_hz: float
-    rate_source: str  # "capture" (its SetOutputConfiguration) or "config"
+    rate_source: str  # "capture" (its SetOutputConfiguration), "export" (its Update Rate line) or "config"
     output_config: list[tuple[int, int]]  # (XDI, rate) as configured, empty when the capture lacks it
     utc_of_day_s: list[float]  # per sample: UtcTime as seconds of the first sample's UTC day (NaN: none)
     utc_date: str | None  # the first valid UtcTime's date, ISO
     skipped: Counter[str] = field(default_factory=Counter)
-    rejects: list[tuple[str, int]] = field(default_factory=list)  # (reason, byte offset), the first few
+    # (reason, byte offset; an MT Manager export's: its line), the first few
+    rejects: list[tuple[str, int]] = field(default_factory=list)
+    source: str = "xbus"  # "xbus" (a raw capture) or "mt-manager-text" (MT Manager's ASCII export)
+    ignored_columns: list[str] = field(default_factory=list)  # an export's columns not read
 
 
 @dataclass
@@ -101,7 +106,9 @@ def _looks_like_text(data: bytes) -> bool:
     return bool(head) and sum(32 <= b < 127 or b in (9, 10, 13) for b in head) >= 0.95 * len(head)
 
 
-def _utc_of(raw: bytes) -> tuple[datetime, float] | None:
+def _utc_of(raw: bytes) -> tuple[int, float] | None:
+    """A UtcTime packet's day (days since 0001-01-01) and time of day (s); None when its time of day is not
+    valid or its date not a date."""
     if len(raw) != _UTC_TIME.size:
         return None
     ns, year, month, day, hour, minute, second, flags = _UTC_TIME.unpack(raw)
@@ -111,7 +118,7 @@ def _utc_of(raw: bytes) -> tuple[datetime, float] | None:
         d = datetime(year, month, day, tzinfo=UTC)
     except ValueError:
         return None
-    return d, hour * 3600.0 + minute * 60.0 + second + ns * 1e-9
+    return d.toordinal(), utc_time_of_day_s(float(hour), float(minute), float(second), float(ns))  # type: ignore[return-value]
 
 
 MAX_REJECTS_KEPT = 20
@@ -125,10 +132,12 @@ def read_mti_capture(path: str | Path, *, rate_hz: float) -> MtiCapture:
         data = p.read_bytes()
     except OSError as e:
         raise TrialInputError(f"{p}: cannot read the MTi capture: {e.strerror}") from None
-    dec = XbusStreamDecoder(keep_rejects=True)
-    frames = [*dec.feed(data), *dec.finish()]
-    if not frames:
-        what = ("it is text (an NMEA log or an MT Manager export?)" if _looks_like_text(data)
+    # the frames as XbusStreamDecoder finds them, the runs of MTData2 alike as one matrix (xbus_bulk)
+    cap = split_capture(data)
+    frames = cap.frames
+    if not cap.n_frames:
+        what = ("it is text (an NMEA log, or an MT Manager export without its '//' header and column line?)"
+                if _looks_like_text(data)
                 else f"{len(data)} bytes without a whole frame")
         raise TrialInputError(f"{p}: byte 0: expected a raw Xbus capture (frames FA FF MID LEN ... checksum) from "
                               f"the MTi; {what}")
@@ -149,39 +158,84 @@ def read_mti_capture(path: str | Path, *, rate_hz: float) -> MtiCapture:
     unwrapper = SampleTimeUnwrapper(period_ticks=round(SAMPLE_TIME_FINE_HZ / rate))
     out = MtiCapture(path=p, samples=[], rate_hz=rate, rate_source=source, output_config=config,
                      utc_of_day_s=[], utc_date=None)
-    day0: datetime | None = None
-    for f in frames:
-        if f.mid != MID.MT_DATA2:
+    # the rows of the configured layout in bulk (tools.trials.xbus_bulk: the driver's values to the bit), the
+    # other payloads one by one through the driver's generic decoder; every sample placed in stream order
+    bulk = bulk_samples(cap.payloads, cap.template) if len(cap.payloads) else None
+    rows = bulk.row.tolist() if bulk is not None else None
+    day0: int | None = None  # the first valid UtcTime's day (days since 0001-01-01)
+    samples, utcs = out.samples, out.utc_of_day_s
+
+    def utc_of_day(day: int, tod: float) -> float:
+        nonlocal day0
+        if day0 is None:
+            day0 = day
+            out.utc_date = date.fromordinal(day).isoformat()
+        return (day - day0) * _DAY_S + tod
+
+    mt = cap.mt
+    # each MTData2 message's bulk row (-1: the generic decoder's), stretches of bulk rows taken at once
+    item_rows = np.array([rows[m] if type(m) is int else -1 for m in mt] if rows is not None else [-1] * len(mt),
+                         dtype=np.int64)
+    bulk_at = item_rows >= 0
+    edges = np.flatnonzero(np.diff(np.concatenate(([False], bulk_at, [False])).astype(np.int8)))
+    stretch_end = dict(zip(edges[0::2].tolist(), edges[1::2].tolist(), strict=True))
+    i = 0
+    while i < len(mt):
+        item = mt[i]
+        end = stretch_end.get(i)
+        if end is not None:
+            # a stretch of rows decoded in bulk: placed on the timeline at once (the unwrapper's unwrap_many)
+            b = bulk
+            assert b is not None
+            seg = item_rows[i:end]
+            r0 = int(seg[0])
+            if int(seg[-1]) - r0 == len(seg) - 1:  # consecutive rows (always, from split_capture): slices
+                def pick(col: list, r0: int = r0, r1: int = r0 + len(seg)) -> list:
+                    return col[r0:r1]
+            else:
+                idx = seg.tolist()
+
+                def pick(col: list, idx: list = idx) -> list:  # type: ignore[misc]
+                    return [col[k] for k in idx]
+            stf, counters = pick(b.sample_time_fine), pick(b.counter)
+            times = unwrapper.unwrap_many(stf, None if counters[0] is None else counters)
+            samples.extend(map(ImuSample, times, pick(b.quat), pick(b.roll), pick(b.pitch), pick(b.heading),
+                               pick(b.gyro), pick(b.acc), pick(b.free), pick(b.mag), pick(b.status),
+                               [0] * len(seg) if counters[0] is None else counters, stf))
+            if b.utc_ordinal is None:
+                utcs.extend([math.nan] * len(seg))
+            else:
+                day = np.array(pick(b.utc_ordinal), dtype=np.int64)
+                valid = day >= 0
+                if day0 is None and valid.any():
+                    utc_of_day(int(day[np.argmax(valid)]), 0.0)  # sets day0 and the date
+                tod = np.array(pick(b.utc_time_of_day_s))
+                u = np.where(valid, (day - (day0 if day0 is not None else 0)) * _DAY_S + tod, math.nan)
+                utcs.extend(u.tolist())
+            i = end
             continue
+        i += 1
+        # a payload of another layout (or a row whose packet headers differ): the driver's generic decoder
+        f = item if not isinstance(item, int) else XbusFrame(MID.MT_DATA2, cap.payloads[item].tobytes(),
+                                                              offset=int(cap.row_offsets[item]))
         try:
             packets = decode_mtdata2(f.data)
-            s = imu_sample_from_mtdata2(packets, unwrapper)
+            samples.append(imu_sample_from_mtdata2(packets, unwrapper))
         except XbusError:
             out.skipped["mti: MTData2 payload without a usable sample"] += 1
             if len(out.rejects) < MAX_REJECTS_KEPT:
                 out.rejects.append(("bad_payload", f.offset))
             continue
-        utc = math.nan
-        for pk in packets:
-            if pk.xdi & XDI_TYPE_MASK == UTC_TIME_XDI and isinstance(pk.value, bytes):
-                got = _utc_of(pk.value)
-                if got is not None:
-                    if day0 is None:
-                        day0 = got[0]
-                        out.utc_date = day0.date().isoformat()
-                    utc = (got[0] - day0).days * _DAY_S + got[1]
-                break
-        out.samples.append(s)
-        out.utc_of_day_s.append(utc)
-    c = dec.counters
-    if c.bad_checksum:
-        out.skipped["mti: frame with a bad checksum"] = c.bad_checksum
-    if c.truncated:
-        out.skipped["mti: frame cut short"] = c.truncated
-    for kind, offset, _raw in dec.rejects[:MAX_REJECTS_KEPT - len(out.rejects)]:
-        out.rejects.append((kind, offset))
+        raw = next((pk.value for pk in packets if pk.xdi & XDI_TYPE_MASK == UTC_TIME_XDI), None)
+        got = _utc_of(raw) if isinstance(raw, bytes) else None
+        utcs.append(math.nan if got is None else utc_of_day(*got))
+    if cap.bad_checksum:
+        out.skipped["mti: frame with a bad checksum"] = cap.bad_checksum
+    if cap.truncated:
+        out.skipped["mti: frame cut short"] = cap.truncated
+    out.rejects += cap.rejects[:max(MAX_REJECTS_KEPT - len(out.rejects), 0)]
     if not out.samples:
-        raise TrialInputError(f"{p}: {len(frames)} Xbus frame(s) but no MTData2 sample with SampleTimeFine and an "
+        raise TrialInputError(f"{p}: {cap.n_frames} Xbus frame(s) but no MTData2 sample with SampleTimeFine and an "
                               "orientation (Quaternion or EulerAngles): expected the MTi's measurement output")
     for name, n in (("wraps", unwrapper.wraps), ("jumps", unwrapper.jumps),
                     ("backward_jumps", unwrapper.backward_jumps)):
