@@ -52,7 +52,7 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from dataclasses import replace as dc_replace
 from enum import IntEnum
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -345,12 +345,17 @@ class _PendingFits:
     legs_base: DeviationCurve | None = None  # the curve the legs were flown on
 
 
-@dataclass(frozen=True, slots=True)
-class _NavPoint:
+class _NavPoint(NamedTuple):
+    """What the guidance steers on this sample (a named tuple: built every sample, cheaper than a dataclass)."""
+
     north_m: float
     east_m: float
     down_m: float
     heading_rad: float
+
+
+# the states the step compares with, as module constants (an enum member's lookup costs an attribute access)
+_RUNNING, _CURRENT_ID, _ARMED = MissionState.RUNNING, MissionState.CURRENT_ID, MissionState.ARMED
 
 
 def _neutral(t_s: float) -> ActuatorCommand:
@@ -406,6 +411,8 @@ class VehicleTick:
         self.init: StrategyInit | None = init
         # the current is known well enough for guidance: identified (and applied), or given at the start
         self._current_identified = init is not None and init.current_dir_rad is not None
+        # the estimate (and its identification flag) whose flow the last samples did not build, nothing reading it
+        self._flow_skipped: tuple[NavEstimate, bool] | None = None
         if estimators is None and init is not None:
             self._build(init)
         self.t_s = math.nan  # time of the last sample processed: the vehicle's "now"
@@ -626,6 +633,7 @@ class VehicleTick:
             if isinstance(ev, Failsafe):
                 return self._failsafe(ev, t)
             if isinstance(ev, UploadMission):
+                self._refresh_flow(m)
                 warnings = m.load(ev.items, t, home_ne=self.home)  # the leg from launch too, once known
                 for w in warnings:
                     self.notice(Severity.WARNING, f"mission: {w}")
@@ -729,13 +737,22 @@ class VehicleTick:
             if self.pilot is None:
                 raise ValueError("a tick without a pilot needs an external command at every step")
             nav, u = self._steering(imu, steer)
-            flow = steer.flow if steer is not None else (
-                flow_from_estimate(est, identified=self._current_identified)
-                if (est := self.estimate) is not None else None)
+            if steer is not None:
+                flow = steer.flow
+                self._flow_skipped = None
+            elif (g := self.pilot.mission.gcfg).current_feedforward or g.fillet_turns:
+                # the guidance uses the current (feed-forward, fillets): this estimate's flow
+                flow = flow_from_estimate(est, identified=self._current_identified) if (
+                    est := self.estimate) is not None else None
+                self._flow_skipped = None
+            else:  # nothing reads it this sample: kept to build if a mission is loaded (_refresh_flow)
+                flow = None
+                if (est := self.estimate) is not None:
+                    self._flow_skipped = (est, self._current_identified)
             was = self.pilot.mission.state
             po = self.pilot.step(t, imu, self.depth_m if math.isfinite(self.depth_m) else 0.0, nav, u, flow)
             mission_out, command = po.mission, po.command
-            if was != MissionState.RUNNING and mission_out.state == MissionState.RUNNING and self.home is None:
+            if was != _RUNNING and mission_out.state == _RUNNING and self.home is None:
                 self.home = (nav.north_m, nav.east_m)
         self.last_command = command
         self.last_mission = mission_out
@@ -746,16 +763,16 @@ class VehicleTick:
             n, e = self.origin.to_ned(fix.lat_deg, fix.lon_deg)
             self.circle.add(fix.t_s, n, e)
         state = mission_out.state if mission_out is not None else self.replayed_state
-        if self.circle.active and state is not None and state != MissionState.CURRENT_ID:
+        if self.circle.active and state is not None and state != _CURRENT_ID:
             pending = _PendingFits(due_t_s=t + self.cfg.nav.fit_apply_delay_s, what="circle")
             pending.current = self._identify(t, state)
-            if state in (MissionState.RUNNING, MissionState.ARMED):  # flown to its end, not cut short
+            if state in (_RUNNING, _ARMED):  # flown to its end, not cut short
                 pending.turn = self._learn_heading()
             if pending.current is not None or pending.turn is not None:
                 self._pending.append(pending)
             self._turn = None
         hc = self.cfg.nav.heading_cal
-        if hc.learn_offset and fix is not None and state == MissionState.RUNNING and self.steer_on in estimates:
+        if hc.learn_offset and fix is not None and state == _RUNNING and self.steer_on in estimates:
             # a fix at the surface while the mission runs: a row for A (straight legs, GPS velocity)
             est = estimates[self.steer_on]
             # under way only: stopped, the speed through the water says nothing of the heading (the full stop)
@@ -764,10 +781,10 @@ class VehicleTick:
                 self._legs.extend((t, imu.heading_rad, est.u_mps, est.v_mps, fix.speed_mps * math.cos(c),
                                    fix.speed_mps * math.sin(c), est.r_radps))  # the filtered rate: a raw
                 # gyro sample has 0.3 deg/s of noise at 100 Hz, the straight-leg threshold's size
-        if self._legs and state is not None and state != MissionState.RUNNING and self._legs_state_was_running:
+        if self._legs and state is not None and state != _RUNNING and self._legs_state_was_running:
             self._learn_offset(t, self.heading_curve)
             self._legs = array("d")
-        self._legs_state_was_running = state == MissionState.RUNNING
+        self._legs_state_was_running = state == _RUNNING
         identified: CurrentIdResult | None = None
         learnt: DeviationCurve | None = None
         if self._pending and t >= self._pending[0].due_t_s - PLACEMENT_TOL_S:
@@ -940,6 +957,14 @@ class VehicleTick:
         self.notice(Severity.INFO, f"current identified: {res.V_c_mps:.3f} +- {res.V_c_se_mps:.3f} m/s to "
                     f"{res.beta_c_deg:.1f} +- {res.beta_c_se_deg:.1f} deg from {res.n_centres_used} centres")
         return res
+
+    def _refresh_flow(self, m: Any) -> None:
+        """The mission's flow as the samples would have given it had they built it (a mission checked against
+        the current it will fly in, even if the fillets were switched on since the last sample)."""
+        if self._flow_skipped is not None:
+            est, identified = self._flow_skipped
+            m.flow = flow_from_estimate(est, identified=identified)
+            self._flow_skipped = None
 
     def _steering(self, imu: ImuSample, steer: SteerInput | None) -> tuple[Any, float]:
         if steer is not None:

@@ -36,7 +36,7 @@ class FramePacker:
     are zero), ``frame(seq, sysid, compid, *values)`` the values already in wire order
     (``ordered_fieldnames``, arrays flattened): the faster of the two."""
 
-    __slots__ = ("_arrays", "_crc_extra", "_msgid", "_n_args", "_order", "_struct", "msg_class")
+    __slots__ = ("_arrays", "_crc_extra", "_msgid", "_n_args", "_order", "_struct", "_values", "msg_class")
 
     def __init__(self, msg_class: Any) -> None:
         self.msg_class = msg_class
@@ -58,12 +58,28 @@ class FramePacker:
         self._n_args = len(names)
         self._arrays = {i: n for f, n in zip(msg_class.ordered_fieldnames, msg_class.array_lengths, strict=True)
                         if n and types[(i := names.index(f))] != "char"}
+        # a built message's wire values, read as its generated ``pack`` reads them: a char array from its raw
+        # bytes (``_<name>_raw``), a numeric array element by element
+        got = []
+        for f, n in zip(msg_class.ordered_fieldnames, msg_class.array_lengths, strict=True):
+            if n and types[names.index(f)] == "char":
+                got.append(f"m._{f}_raw")
+            elif n:
+                got.extend(f"m.{f}[{k}]" for k in range(n))
+            else:
+                got.append(f"m.{f}")
+        exec(f"def values(m):\n    return ({', '.join(got)},)", namespace)
+        self._values = namespace["values"]
 
     def frame(self, seq: int, sysid: int, compid: int, *values: Any) -> bytes:
         payload = self._struct.pack(*values).rstrip(b"\0") or b"\0"
         head = bytes((MAVLINK2_STX, len(payload), 0, 0, seq & 0xFF, sysid, compid)) + self._msgid
         body = head + payload
         return body + _CRC.pack(_mcrf4xx(body[1:] + self._crc_extra, 0xFFFF))
+
+    def frame_of(self, seq: int, sysid: int, compid: int, msg: Any) -> bytes:
+        """A built message's frame (``msg.pack`` on an unsigned MAVLink 2 connection with these ids)."""
+        return self.frame(seq, sysid, compid, *self._values(msg))
 
     def pack(self, seq: int, sysid: int, compid: int, *args: Any) -> bytes:
         if len(args) < self._n_args:  # extension fields left out are zero, as in pymavlink's constructors

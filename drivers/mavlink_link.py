@@ -32,6 +32,7 @@ import contextlib
 import logging
 import math
 import os
+import sys
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -57,6 +58,18 @@ _MAX_DATAGRAMS_PER_WAKEUP = 64  # drain a burst but give other callbacks their t
 _READ_CHUNK = 4096
 _HEADER_LEN_V1 = 6
 _MAX_OUT_BUFFER = 65536  # bytes queued toward a slow TCP / serial peer before frames are dropped
+
+
+_PACKERS: dict[type, FramePacker | None] = {}  # per message class: its packer, None where pymavlink packs
+_UNKNOWN = object()
+
+
+def _packer_for(cls: type) -> FramePacker | None:
+    """A message class's packer when its frames are MAVLink 2 (its dialect module's wire version), else None."""
+    module = sys.modules.get(cls.__module__)
+    if getattr(module, "WIRE_PROTOCOL_VERSION", None) != "2.0":
+        return None
+    return FramePacker(cls)
 
 
 class LinkError(ConnectionError):
@@ -412,7 +425,24 @@ class MavlinkLink:
         if self.signing is not None:
             # pymavlink signs with mav.signing.timestamp: the vehicle's one sequence, never behind the clock
             mav.signing.timestamp = self.signing.next_timestamp()
-        return self._write(conn, kind, bytes(msg.pack(mav)))
+            return self._write(conn, kind, bytes(msg.pack(mav)))
+        # unsigned: pymavlink's bytes from the message's own packer (``drivers.mavframe``), in half the time;
+        # the message keeps its frame and header as ``pack`` leaves them (the recorder logs the frame sent)
+        cls = type(msg)
+        packer = _PACKERS.get(cls, _UNKNOWN)
+        if packer is _UNKNOWN:
+            packer = _PACKERS[cls] = _packer_for(cls)
+        if packer is None:
+            return self._write(conn, kind, bytes(msg.pack(mav)))
+        seq, src, comp = mav.seq, mav.srcSystem, mav.srcComponent
+        buf = packer.frame_of(seq, src, comp, msg)
+        header = msg._header
+        msg._header = type(header)(header.msgId, incompat_flags=0, compat_flags=0, mlen=buf[1], seq=seq,
+                                   srcSystem=src, srcComponent=comp)
+        msg._payload = buf[10:-2]
+        msg._crc = buf[-2] | buf[-1] << 8
+        msg._msgbuf = bytearray(buf)
+        return self._write(conn, kind, buf)
 
     def send_packed(self, packer: FramePacker, *args: Any) -> bool:
         """``send(packer.msg_class(*args))`` without pymavlink's message object: the frame packed straight from

@@ -306,13 +306,20 @@ class NavService:
 
     # -- tasks ------------------------------------------------------------------------------------
     async def run_imu(self, mti: Any) -> None:
-        """The MTi driver's samples into the tick's queue (and when each arrived, for the period's jitter)."""
+        """The MTi driver's samples into the tick's queue, in order (and when each arrived, for the period's
+        jitter: a read's samples arrived together). They are taken in the driver's reader callback
+        (``MtiDevice.run``): no task switch per read."""
         offer = self._imu_q.offer
-        arrivals = self.imu_arrivals
+        append = self.imu_arrivals.append
         mono = time.monotonic
-        async for s in mti:
-            arrivals.append(mono())
-            offer(s)  # a full queue drops its oldest sample (_imu_dropped)
+
+        def on_batch(samples: list[ImuSample]) -> None:
+            t = mono()
+            for s in samples:
+                append(t)
+                offer(s)  # a full queue drops its oldest sample (_imu_dropped)
+
+        await mti.run(on_batch)
 
     def _imu_dropped(self) -> None:
         self.stats.imu_dropped += 1

@@ -148,3 +148,38 @@ def test_serial_on_a_pseudo_terminal() -> None:
     finally:
         os.close(master)
         os.close(slave)
+
+
+def test_an_unsigned_send_is_pymavlinks_frame_and_the_message_keeps_it() -> None:
+    """GIVEN a udpout link and a UDP peer
+    WHEN the link sends built messages (telemetry, a status text, a parameter)
+    THEN the peer receives pymavlink's frames with the link's ids and sequence, and each message's frame and
+    header are what ``msg.pack`` leaves (the recorder logs a sent message's frame)."""
+    port = free_port()
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", port))
+    peer.settimeout(5.0)
+    msgs = [mav2.MAVLink_heartbeat_message(12, 3, 0, 0, 4, 3),
+            mav2.MAVLink_attitude_message(1234, 0.1, -0.2, 2.5, 0.0, 0.0, 0.0),
+            mav2.MAVLink_global_position_int_message(1000, 231512345, -823598765, -1500, 1500, 10, -20, 0, 9000),
+            mav2.MAVLink_statustext_message(6, b"mission: RUNNING"),
+            mav2.MAVLink_param_value_message(b"WP_RADIUS", 2.5, 9, 120, 9)]
+
+    async def scenario() -> None:
+        async with MavlinkLink(f"udpout:127.0.0.1:{port}", source_system=1, source_component=191) as link:
+            for i, msg in enumerate(msgs):
+                assert link.send(msg)
+                got = peer.recv(512)
+                want = frame(type(msg)(*(getattr(msg, f) if type(msg).fieldtypes[k] != "char"  # type: ignore
+                                         else getattr(msg, f"_{f}_raw")
+                                         for k, f in enumerate(type(msg).fieldnames))), 1, 191, seq=i)
+                assert got == want, type(msg).__name__
+                assert bytes(msg.get_msgbuf()) == want
+                h = msg.get_header()
+                assert (h.seq, h.srcSystem, h.srcComponent, h.mlen) == (i, 1, 191, want[1])
+                assert bytes(msg.get_payload()) == want[10:-2] and msg.get_crc() == want[-2] | want[-1] << 8
+
+    try:
+        asyncio.run(scenario())
+    finally:
+        peer.close()
