@@ -259,7 +259,8 @@ class GpsDevice:
                         try:
                             # asyncio.timeout, not wait_for: no task of its own, so the fix reaches its consumer in
                             # the loop turn after its bytes (the SITL's lockstep relies on it coming before the next
-                            # sample)
+                            # sample; the argument is app/services/nav.py's NavService.run_gps): nothing between
+                            # this read and the yield below may suspend
                             async with asyncio.timeout(max(0.0, wait_s)):
                                 data = await reader.read(READ_CHUNK_BYTES)
                         except TimeoutError:

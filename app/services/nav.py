@@ -11,9 +11,13 @@ Tasks (each supervised in the app's TaskGroup, ``app/root.py``):
   the first sample of each command period (``drivers.autopilot.command_period_index``) the command goes to
   the autopilot at once (``Autopilot.send_command``); then the output is published on the bus
   (``Topic.RECORD``, and ``Topic.MISSION`` / ``Topic.NOTICE`` when it carries transitions, item reports or
-  notices). The MTi reader and the tick run in two tasks so that a GPS fix or depth reading that arrived
-  with a sample is in the inbox before that sample is stepped, whatever order the event loop woke the
-  readers in (the SITL's lockstep relies on it: it writes a step's fix and depth before its AHRS sample);
+  notices). The MTi driver's reader callback queues a read's samples and the tick steps them in a task of
+  its own, one loop turn later, so that what reached the app before a sample is in the inbox when that
+  sample is stepped (the SITL's lockstep relies on it: it writes a step's fix and depth before its AHRS
+  sample): a depth reading is stamped and queued in the autopilot link's reader callback, so even one read
+  in the same select as the sample is in time; a GPS fix takes one turn more (``run_gps`` gives the
+  argument), so it is in time when its epoch was read in an earlier select than the sample, as the SITL's
+  lockstep makes sure (``sim/sitl.py`` ``_gps_taken``);
 - ``run_watchdog``: failsafes on the wall clock (docs/architecture.md, 'Timelines'): AHRS silent for
   ``mission.ahrs_timeout_s`` -> ``Failsafe("ahrs")`` ABORT, and while silent the abort outputs are streamed
   to the autopilot on its wall-clock stream (there are no samples to pace it); the autopilot link lost ->
@@ -331,6 +335,27 @@ class NavService:
         self._imu_q.offer(s)
 
     async def run_gps(self, gps: Any) -> None:
+        """The GPS driver's fixes into the tick's inbox, in this task: nothing suspends between the driver's
+        read of an epoch and the fix's append here.
+
+        The order against the AHRS samples, from asyncio's loop order: an iteration of the loop runs the
+        callbacks already in its ready queue, then the I/O callbacks of the select it made at its start; what
+        they schedule (a future's done callbacks, so a woken task's step) runs in the next iteration, ahead of
+        that iteration's I/O callbacks. Say the GPS transport's reader callback (serial_asyncio_fast) reads
+        an epoch's last byte in iteration N; it feeds the StreamReader, whose waiter wakes this task:
+
+        - this task steps in iteration N+1, before any I/O callback of N+1, and in that one step the driver's
+          ``reader.read`` returns, its ``asyncio.timeout`` exits, the epoch is decoded and placed (on the
+          tick's clock), the generator yields and the fix is appended below: none of these suspends;
+        - AHRS bytes written after that read (the SITL writes them only then: ``sim/sitl.py``
+          ``_gps_taken``) are seen by the select of N+1 at the earliest, so the MTi reader callback queues
+          their samples in N+1 or later, after this task's step, and the tick, woken from that callback,
+          steps them in N+2 or later, with the fix in its inbox.
+
+        One hop to spare: a fix one loop turn later still comes first (in N+2, ahead of the tick's step that
+        an I/O callback of N+1 scheduled), two turns later it does not; ``tests/system/test_nav_gps_order.py``
+        writes the sample from inside the GPS read callback and holds both. An epoch and a sample read in the
+        same select are outside the argument (their order would be epoll's); the SITL never writes them so."""
         async for fix in gps.fixes():
             self._gps_in.append(fix)
             self.last_gps = fix
