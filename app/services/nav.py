@@ -11,13 +11,14 @@ Tasks (each supervised in the app's TaskGroup, ``app/root.py``):
   the first sample of each command period (``drivers.autopilot.command_period_index``) the command goes to
   the autopilot at once (``Autopilot.send_command``); then the output is published on the bus
   (``Topic.RECORD``, and ``Topic.MISSION`` / ``Topic.NOTICE`` when it carries transitions, item reports or
-  notices). The MTi driver's reader callback queues a read's samples and the tick steps them in a task of
-  its own, one loop turn later, so that what reached the app before a sample is in the inbox when that
-  sample is stepped (the SITL's lockstep relies on it: it writes a step's fix and depth before its AHRS
-  sample): a depth reading is stamped and queued in the autopilot link's reader callback, so even one read
-  in the same select as the sample is in time; a GPS fix takes one turn more (``run_gps`` gives the
-  argument), so it is in time when its epoch was read in an earlier select than the sample, as the SITL's
-  lockstep makes sure (``sim/sitl.py`` ``_gps_taken``);
+  notices). The samples of a read the MTi driver's reader callback takes in loop iteration N are queued
+  in N+1 (``run_imu``) and stepped by the tick, a task of its own, in N+2, so that what reached the app
+  before a sample is in the inbox when that sample is stepped (the SITL's lockstep relies on it: it writes
+  a step's fix and depth before its AHRS sample). A depth reading is stamped and queued in the autopilot
+  link's reader callback: in time when read in N or N+1 (iteration N+1 runs its I/O callbacks before the
+  tick's step of N+2). A GPS fix is in the inbox one turn after its epoch's read (``run_gps`` gives the
+  argument): in time when the epoch was read in an earlier iteration than the sample, as the SITL's lockstep
+  makes sure (``sim/sitl.py`` ``_gps_taken``), and with two turns to spare;
 - ``run_watchdog``: failsafes on the wall clock (docs/architecture.md, 'Timelines'): AHRS silent for
   ``mission.ahrs_timeout_s`` -> ``Failsafe("ahrs")`` ABORT, and while silent the abort outputs are streamed
   to the autopilot on its wall-clock stream (there are no samples to pace it); the autopilot link lost ->
@@ -312,16 +313,28 @@ class NavService:
     async def run_imu(self, mti: Any) -> None:
         """The MTi driver's samples into the tick's queue, in order (and when each arrived, for the period's
         jitter: a read's samples arrived together). They are taken in the driver's reader callback
-        (``MtiDevice.run``): no task switch per read."""
+        (``MtiDevice.run``): no task switch per read. They go into the queue one loop turn after the read
+        (a ``call_soon``, a microsecond), so the tick steps a read of iteration N in N+2: a depth datagram
+        the autopilot link's callback reads in N+1 is still stamped and queued before the tick drains the
+        depth (the module docstring). Without that turn (the samples queued in the callback, the tick in N+1)
+        a datagram the kernel delivered just after the AHRS bytes went with the next period: the lockstep SITL
+        sends a step's depth before its AHRS sample, but loopback UDP and a pty deliver through different
+        kernel threads, and on a loaded machine the depth was seen last (test_sitl_determinism: 4 of 4 runs
+        wrote different nav.csv, a depth stamped 26.94 instead of 26.89)."""
         offer = self._imu_q.offer
         append = self.imu_arrivals.append
         mono = time.monotonic
+        call_soon = asyncio.get_running_loop().call_soon
+
+        def queue(samples: list[ImuSample]) -> None:
+            for s in samples:
+                offer(s)  # a full queue drops its oldest sample (_imu_dropped)
 
         def on_batch(samples: list[ImuSample]) -> None:
             t = mono()
-            for s in samples:
+            for _ in samples:
                 append(t)
-                offer(s)  # a full queue drops its oldest sample (_imu_dropped)
+            call_soon(queue, samples)
 
         await mti.run(on_batch)
 
@@ -348,14 +361,15 @@ class NavService:
           ``reader.read`` returns, its ``asyncio.timeout`` exits, the epoch is decoded and placed (on the
           tick's clock), the generator yields and the fix is appended below: none of these suspends;
         - AHRS bytes written after that read (the SITL writes them only then: ``sim/sitl.py``
-          ``_gps_taken``) are seen by the select of N+1 at the earliest, so the MTi reader callback queues
-          their samples in N+1 or later, after this task's step, and the tick, woken from that callback,
-          steps them in N+2 or later, with the fix in its inbox.
+          ``_gps_taken``) are seen by the select of N+1 at the earliest, so the MTi reader callback takes
+          them in N+1 or later, after this task's step; ``run_imu`` queues them a turn later and the tick
+          steps them in N+3 or later, with the fix in its inbox.
 
-        One hop to spare: a fix one loop turn later still comes first (in N+2, ahead of the tick's step that
-        an I/O callback of N+1 scheduled), two turns later it does not; ``tests/system/test_nav_gps_order.py``
-        writes the sample from inside the GPS read callback and holds both. An epoch and a sample read in the
-        same select are outside the argument (their order would be epoll's); the SITL never writes them so."""
+        Two hops to spare: a fix two loop turns later still comes first (in N+3, ahead of the tick's step
+        that N+2 scheduled), three turns later it does not; ``tests/system/test_nav_gps_order.py`` writes the
+        sample from inside the GPS read callback and holds both. An epoch and a sample read in the same
+        select are in time too (the fix in N+1, the tick in N+2); an epoch read after the sample is not, and
+        the SITL never writes them so."""
         async for fix in gps.fixes():
             self._gps_in.append(fix)
             self.last_gps = fix

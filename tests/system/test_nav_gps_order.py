@@ -3,7 +3,7 @@ pseudo-terminals (the MTi and GPS emulators): a fix whose epoch the GPS port's r
 bytes of an AHRS sample reached the app is in the tick's inbox when that sample is stepped, even when the
 sample's bytes are written from inside that read callback (the earliest the SITL's lockstep can write them:
 ``sim/sitl.py`` ``_gps_taken`` waits until the app has read the epoch). The argument, from the event loop's
-order, is in ``NavService.run_gps``; it holds with one hop to spare on the GPS side, and the same rig with two
+order, is in ``NavService.run_gps``; it holds with two hops to spare on the GPS side, and the same rig with three
 extra hops on that side puts each fix on the sample after, which shows the rig sees a break of the order."""
 
 from __future__ import annotations
@@ -161,13 +161,13 @@ async def _fly(tmp: Path, cfg: Config, extra_hops: int, monkeypatch: pytest.Monk
     return {e: taken_at[e] - at for e, at in measured_at.items()}
 
 
-@pytest.mark.parametrize(("extra_hops", "late_by"), [(0, 0), (1, 0), (2, 1)])
+@pytest.mark.parametrize(("extra_hops", "late_by"), [(0, 0), (2, 0), (3, 1)])
 def test_a_fix_read_before_an_ahrs_sample_is_stepped_with_it(tmp_path: Path, cfg: Config, extra_hops: int,
                                                               late_by: int, monkeypatch: pytest.MonkeyPatch) -> None:
     """GIVEN the navigation service on the MTi and GPS emulators' ptys, the tick stepped up to date, WHEN a GPS
     epoch is written and the next AHRS sample is written from inside the read callback that takes the epoch's
     last byte, THEN the app's GPS path as it is (0 extra hops) steps every such sample with the epoch's fix, and
-    so would a GPS path one loop turn longer; with two turns more each fix lands on the sample after (the
+    so would a GPS path two loop turns longer; with three turns more each fix lands on the sample after (the
     control: the rig detects a break of the order)."""
     got = asyncio.run(_fly(tmp_path, cfg, extra_hops, monkeypatch))
     assert got == {e: late_by for e in range(WARM_EPOCHS, WARM_EPOCHS + MEASURED_EPOCHS)}
