@@ -366,7 +366,7 @@ class NavService:
           steps them in N+3 or later, with the fix in its inbox.
 
         Two hops to spare: a fix two loop turns later still comes first (in N+3, ahead of the tick's step
-        that N+2 scheduled), three turns later it does not; ``tests/system/test_nav_gps_order.py`` writes the
+        that N+2 scheduled), three turns later it does not; ``tests/system/test_nav_input_order.py`` writes the
         sample from inside the GPS read callback and holds both. An epoch and a sample read in the same
         select are in time too (the fix in N+1, the tick in N+2); an epoch read after the sample is not, and
         the SITL never writes them so."""

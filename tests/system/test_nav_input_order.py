@@ -1,7 +1,14 @@
-"""The order of a GPS fix against the AHRS sample after it, in the app's navigation service over real
-pseudo-terminals (the MTi and GPS emulators): a fix whose epoch the GPS port's read callback took before the
-bytes of an AHRS sample reached the app is in the tick's inbox when that sample is stepped, even when the
-sample's bytes are written from inside that read callback (the earliest the SITL's lockstep can write them:
+"""The order of the tick's inputs in the app's navigation service, over real pseudo-terminals and UDP (the MTi,
+GPS and autopilot emulators).
+
+A depth reading the autopilot link reads in the loop iteration after the one whose MTi read took an AHRS
+batch (the SITL sends a step's depth first, but the kernel may deliver the pty's bytes before the loopback
+datagram) is stamped and placed on that batch's first sample; one more turn later it lands on the next batch
+(the control). The datagram is sent from inside the MTi read callback, so it is seen one iteration later.
+
+GPS: a fix whose epoch the GPS port's read callback took before the bytes of an AHRS sample reached the app is
+in the tick's inbox when that sample is stepped, even when the sample's bytes are written from inside that read
+callback (the earliest the SITL's lockstep can write them:
 ``sim/sitl.py`` ``_gps_taken`` waits until the app has read the epoch). The argument, from the event loop's
 order, is in ``NavService.run_gps``; it holds with two hops to spare on the GPS side, and the same rig with three
 extra hops on that side puts each fix on the sample after, which shows the rig sees a break of the order."""
@@ -11,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import select
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 from typing import Any
@@ -18,21 +26,26 @@ from typing import Any
 import pytest
 import serial.serialposix
 
+import drivers.mti
 from app.config import Config, replace
 from app.services.bus import Bus, Topic
 from app.services.nav import NavService, TickRecord
 from app.vehicle import VehicleTick
+from drivers.autopilot import Autopilot
 from drivers.gps import GpsDevice
 from drivers.mti import MtiDevice
 from drivers.vocab.messages import GpsFix, ImuSample
+from sim.autopilot_emulator import AutopilotEmulator
 from sim.gps_emulator import GpsEmulator
 from sim.mti_emulator import EmulatorState, MtiEmulator
+from tools.harness import free_udp_port
 
 RATE_HZ = 100.0
 WAIT_S = 10.0  # an upper bound for the app to act on a loaded machine; nothing here is a timing assertion
 WARM_EPOCHS = 2  # the NMEA combiner learns an epoch's sentence types from the first (emitted at the second)
 MEASURED_EPOCHS = 5
 SAMPLES_PER_EPOCH = 10
+BATCH = 5  # the AHRS samples of one 20 Hz command period, written together as the lockstep SITL does
 
 
 def _imu(k: int) -> ImuSample:
@@ -171,3 +184,104 @@ def test_a_fix_read_before_an_ahrs_sample_is_stepped_with_it(tmp_path: Path, cfg
     control: the rig detects a break of the order)."""
     got = asyncio.run(_fly(tmp_path, cfg, extra_hops, monkeypatch))
     assert got == {e: late_by for e in range(WARM_EPOCHS, WARM_EPOCHS + MEASURED_EPOCHS)}
+
+
+async def _fly_depth(tmp: Path, cfg: Config, turns: int, monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """Each measured depth reading: the sample whose step took it, minus the first sample of the batch whose MTi
+    read sent it (0: on time), the datagram going out ``turns`` loop turns after that read."""
+    cfg = replace(cfg, {"links": {"mti": {"stale_timeout_s": 60.0}}})
+    port = free_udp_port()
+    ap_emu = AutopilotEmulator(cfg.links.autopilot, f"udpin:127.0.0.1:{port}", pressure_on_telemetry=False)
+    await ap_emu.start()
+    mti_emu = MtiEmulator(tmp / "mti", source_rate_hz=RATE_HZ)
+    await mti_emu.start()
+    tick = VehicleTick(cfg, strategies=("mains",))
+    tick.warm_up()
+    bus = Bus()
+    records = bus.subscribe(Topic.RECORD, "test", maxsize=0)
+    ap = Autopilot.from_config(cfg.links.autopilot, uri=f"udpout:127.0.0.1:{port}", nav_clock=tick.nav_clock)
+    nav = NavService(cfg, tick, bus, autopilot=ap)
+    mti = MtiDevice(f"serial:{mti_emu.link_path}:115200", cfg.links.mti, output_rate_hz=RATE_HZ)
+    loop = asyncio.get_running_loop()
+    armed: list[float] = []  # the depth to send on the next MTi read that takes samples
+    take = drivers.mti._Link._take
+
+    def send(depth_m: float, turns_left: int) -> None:
+        if turns_left > 0:
+            loop.call_soon(send, depth_m, turns_left - 1)
+            return
+        assert ap_emu.send_scaled_pressure(depth_m)
+        fd = ap.link._fd
+        deadline = loop.time() + WAIT_S
+        # delivered to the app's socket before this callback returns (loopback is normally synchronous; a
+        # deferred delivery would only make the reading later than the rig means it to be)
+        while not select.select([fd], [], [], 0)[0]:
+            assert loop.time() < deadline, "the datagram never reached the app's socket"
+
+    def take_then_depth(self: Any, readable: bool = False) -> bool:
+        n = mti.stats.samples
+        took = take(self, readable)
+        if took and armed and mti.stats.samples > n:
+            send(armed.pop(), turns)
+        return took
+
+    monkeypatch.setattr(drivers.mti._Link, "_take", take_then_depth)
+    await ap.start()
+    tasks = [asyncio.create_task(c) for c in (nav.run_imu(mti), nav.run_tick())]
+    try:
+        await _until(lambda: mti_emu.state is EmulatorState.MEASUREMENT and ap.link_up, "the MTi and the autopilot")
+        k = 0
+        while nav.stats.samples == 0:
+            assert mti_emu.send_sample(_imu(k))
+            k += 1
+            await asyncio.sleep(1.0 / RATE_HZ)
+        await asyncio.sleep(0.1)
+        dropped = k - nav.stats.samples
+
+        async def batch(n: int) -> None:  # n samples in one write, as the lockstep SITL writes a period's
+            nonlocal k
+            mti_emu.hold = True
+            for _ in range(n):
+                assert mti_emu.send_sample(_imu(k))
+                k += 1
+            assert mti_emu.flush() == 0
+            mti_emu.hold = False
+            await _until(lambda: nav.stats.samples + dropped == k, f"sample {k - 1} stepped")
+
+        measured_at: list[int] = []
+        for m in range(MEASURED_EPOCHS):
+            await batch(SAMPLES_PER_EPOCH)
+            armed[:] = [1.0 + 0.5 * m]
+            measured_at.append(nav.stats.samples)
+            await batch(BATCH)
+        await batch(BATCH)
+    finally:
+        mti.close()
+        for t in tasks:
+            t.cancel()
+        for t in tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await t
+        await ap.stop()
+        await ap_emu.stop()
+        mti_emu.close()
+    taken_at: list[int] = []
+    n = 0
+    while (rec := records.get_nowait()) is not None:
+        assert isinstance(rec, TickRecord)
+        taken_at += [n] * len(rec.depth)
+        n += 1
+    assert n == nav.stats.samples and len(taken_at) == MEASURED_EPOCHS, taken_at
+    return [t - at for t, at in zip(taken_at, measured_at, strict=True)]
+
+
+@pytest.mark.parametrize(("turns", "late_by"), [(0, 0), (1, BATCH)])
+def test_a_depth_read_the_iteration_after_an_ahrs_batch_is_stepped_with_its_first_sample(
+        tmp_path: Path, cfg: Config, turns: int, late_by: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """GIVEN the navigation service on the MTi emulator's pty and the autopilot emulator over UDP, the tick up to
+    date, WHEN an AHRS batch of BATCH samples is written and a SCALED_PRESSURE goes out from inside the MTi read
+    callback that takes the batch (the app's loop sees it one iteration after the batch), THEN every such
+    reading is placed on the batch's first sample; sent one loop turn later (the control) each lands on the
+    next batch's first: the rig sees a break of the order."""
+    got = asyncio.run(_fly_depth(tmp_path, cfg, turns, monkeypatch))
+    assert got == [late_by] * MEASURED_EPOCHS
