@@ -40,6 +40,7 @@ from sim.gps_emulator import GpsEmulator
 from sim.mti_emulator import EmulatorState, MtiEmulator
 from tools.harness import free_udp_port
 
+pytestmark = pytest.mark.slow(s=15)  # five short flights of the navigation service over ptys and UDP
 RATE_HZ = 100.0
 WAIT_S = 10.0  # an upper bound for the app to act on a loaded machine; nothing here is a timing assertion
 WARM_EPOCHS = 2  # the NMEA combiner learns an epoch's sentence types from the first (emitted at the second)
