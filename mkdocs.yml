@@ -53,6 +53,7 @@ nav:
       - The app: app.md
       - Ground-station face: ground-station.md
       - Flying it: flying.md
+      - Path following: path-following.md
       - SITL and faults: sitl.md
       - On the vehicle: vehicle.md
       - Sensors and drivers: drivers.md

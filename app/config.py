@@ -348,18 +348,21 @@ class GuidanceConfig(Section):
     depth_rate_limit_mps: float = P(0.2, "m/s", "rate limit of the depth reference (gentle dives)",
                                     gt=0.0, le=2.0)
     # corners and the current (app/guidance/fillet.py, app/guidance/current.py)
-    fillet_turns: bool = Field(False, description="each corner flown through as an arc of the turn radius the "
+    fillet_turns: bool = Field(True, description="each corner flown through as an arc of the turn radius the "
                                "heading-rate limit allows, reached at the arc's midpoint; off: each leg a line "
                                "to the point, reached within the acceptance radius")
     turn_speed_mps: float = P(1.9, "m/s", "speed through the water the turn radius is planned for when no faster "
                               "speed is estimated or commanded (the paper's cruise)", gt=0.1, le=5.0)
     turn_radius_margin: float = P(1.1, "-", "fillet radius over the smallest the rate limit allows: headroom for "
                                   "the cross-track loop inside the turn", ge=1.0, le=3.0)
+    restart_straight_m: float = P(50.0, "m", "straight kept before the arc of a leg flown from rest (after a stop, "
+                                  "or the launch): the thruster restarts and the cross-track loop takes the line "
+                                  "before the turn begins", ge=0.0, le=1000.0)
     plan_current_mps: float = P(0.2, "m/s", "current (any direction) a plan's fillets are checked for when no "
                                 "current is identified", ge=0.0, le=1.5)
-    current_feedforward: bool = Field(False, description="the LOS course made good over the ground: the crab "
+    current_feedforward: bool = Field(True, description="the LOS course made good over the ground: the crab "
                                       "angle of the estimated current fed forward (plain LOS while it is unknown)")
-    integral_los: bool = Field(False, description="integral LOS: an integral of the cross-track offset in the "
+    integral_los: bool = Field(True, description="integral LOS: an integral of the cross-track offset in the "
                                "LOS angle (removes a constant offset the feed-forward leaves)")
     current_std_max_mps: float = P(0.05, "m/s", "the crab feed-forward is used only while the current speed's "
                                    "std is within this", ge=0.0, le=1.0)

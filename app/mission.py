@@ -259,7 +259,8 @@ def fillet_shortfalls(items: tuple[MissionItem, ...] | list[MissionItem], cfg: G
     ``current_ne_mps`` when identified, else ``cfg.plan_current_mps`` in any direction."""
     nodes = plan_nodes(items, origin, home_ne, cfg.turn_speed_mps)
     return leg_shortfalls(nodes, cfg.heading_rate_limit_degps, cfg.turn_radius_margin,
-                          current_ne_mps=current_ne_mps, current_any_mps=cfg.plan_current_mps)
+                          current_ne_mps=current_ne_mps, current_any_mps=cfg.plan_current_mps,
+                          restart_straight_m=cfg.restart_straight_m)
 
 
 def validate_mission(items: tuple[MissionItem, ...] | list[MissionItem], cfg: GuidanceConfig, origin: Origin,
@@ -388,6 +389,9 @@ class _Run:
     closest_aim_m: float = math.inf  # fillet mode: closest approach to the exit arc's midpoint on this leg
     segment: str = ""  # fillet mode: the path segment at the previous step
     target_ne: tuple[float, float] | None = None  # the point of the leg being flown (set with the leg)
+    # the present leg starts from rest (the launch, or the end of a stop): its exit arc begins no sooner than
+    # guidance.restart_straight_m along it (from rest the vehicle cannot take an arc at once)
+    from_rest: bool = True
 
 
 @dataclass
@@ -660,6 +664,7 @@ class Mission:
                 self._finish_item(it, t_s, *r.stop_outcome)
                 r.leg_start_ne = (north, east)  # it drifted while stopped: the next leg starts here
                 r.entry_fillet = None
+                r.from_rest = True
                 continue
             target = r.target_ne if r.leg_set else self._target_of(it)  # fixed while its leg is flown
             if target is None:
@@ -687,6 +692,7 @@ class Mission:
                 outcome = "reached" if r.closest_aim_m <= self.los.radius_m else "missed"
                 r.leg_start_ne = target
                 r.entry_fillet = r.path.exit
+                r.from_rest = False
                 self._finish_item(it, t_s, outcome, r.closest_aim_m, self.los.radius_m)
                 continue
             if status is _TRACKING or (self.gcfg.fillet_turns and r.path is not None and r.path.exit is not None):
@@ -699,6 +705,7 @@ class Mission:
                 r.phase, r.stop_end_s = "stop", t_s + stop_s
                 r.stop_outcome = (outcome, self.los.closest_m, self.los.radius_m)
                 continue
+            r.from_rest = False  # reached or passed under way: the next leg starts at speed
             self._finish_item(it, t_s, outcome, self.los.closest_m, self.los.radius_m)
         last = self.items[-1].seq if self.items else -1
         self._go(t_s, MissionState.COMPLETE, f"last item {last} done")
@@ -759,7 +766,8 @@ class Mission:
 
     def _exit_fillet(self, start_ne: tuple[float, float], corner_ne: tuple[float, float]) -> Fillet | None:
         """The arc at the present item's point, for the present flow; its tangent within what the legs leave:
-        the leg in less the entry arc's tangent, and its share of the leg out (by the next corner's need)."""
+        the leg in less the entry arc's tangent (from rest: less ``guidance.restart_straight_m``, so the arc does
+        not begin where the vehicle stopped), and its share of the leg out (by the next corner's need)."""
         nxt = self._next_point(self._run.index)
         if nxt is None:
             return None
@@ -780,7 +788,9 @@ class Mission:
             delta = abs(turn_of(a, c, b))
             return radius(a, c, b) * math.tan(0.5 * min(delta, math.radians(179.0)))
 
-        avail_in = math.dist(start_ne, corner_ne) - (r.entry_fillet.tangent_m if r.entry_fillet is not None else 0.0)
+        before = (r.entry_fillet.tangent_m if r.entry_fillet is not None
+                  else g.restart_straight_m if r.from_rest else 0.0)
+        avail_in = math.dist(start_ne, corner_ne) - before
         leg_out = math.dist(corner_ne, nxt)
         avail_out = leg_out
         j = self._next_index(r.index)

@@ -70,6 +70,7 @@ _TABLE: tuple[tuple[str, str, float, str], ...] = (
     ("WP_FILLET", "guidance.fillet_turns", 1.0, ""),
     ("TURN_MARGIN", "guidance.turn_radius_margin", 1.0, ""),
     ("TURN_SPD_MPS", "guidance.turn_speed_mps", 1.0, ""),
+    ("TURN_RESTART_M", "guidance.restart_straight_m", 1.0, ""),
     ("PLAN_CUR_MPS", "guidance.plan_current_mps", 1.0, ""),
     ("CUR_FF", "guidance.current_feedforward", 1.0, ""),
     ("CUR_STD_MAX", "guidance.current_std_max_mps", 1.0, ""),

@@ -30,7 +30,7 @@ from drivers.vocab.geo import Origin
 from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, NavEstimate
 from drivers.vocab.truth_columns import TC, TRUTH_COLUMNS
 from sim.nldm import Nldm
-from sim.scenarios import Scenario
+from sim.scenarios import Scenario, mission_config
 from sim.truth import TruthSample
 from sim.world import World, WorldSample, scenario_config
 
@@ -290,7 +290,8 @@ class MissionController:
 
     def __init__(self, cfg: Config, scenario: Scenario, *, steer_on: str = "truth", record: bool = True,
                  current_id: bool = False) -> None:
-        self.pilot = Pilot(replace(cfg, {"mission": {"current_id_enable": current_id}}))
+        # the scenario's profiles (S1..S5: the paper's guidance) over the run's config
+        self.pilot = Pilot(replace(mission_config(cfg, scenario), {"mission": {"current_id_enable": current_id}}))
         self.warnings = self.pilot.load(scenario.waypoints)
         self.steer_on = steer_on
         self.log = MissionLog()

@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from app.config import CONFIG_DIR, Config
+from app.config import CONFIG_DIR, Config, profile_path, read_toml
+from app.config import replace as config_replace
 from app.mission import MissionError, MissionResult, validate_mission
 from app.vehicle_model import steady_surge_speed_mps
 from drivers.vocab.geo import Origin
@@ -97,6 +98,9 @@ class Scenario:
     gps_windows: tuple[tuple[float, float], ...] | None = None
     paper: str = ""
     extra: dict[str, float] = field(default_factory=dict)
+    # config profiles (config/profiles) the mission is flown with, over the run's config: the paper's scenarios
+    # fly the paper's guidance (PAPER_GUIDANCE); a user's plan (plan_scenario) flies the app's own
+    profiles: tuple[str, ...] = ()
 
     def with_overrides(self, *, duration_s: float | None = None, current_speed_mps: float | None = None,
                        current_dir_deg: float | None = None, rpm: float | None = None,
@@ -123,6 +127,22 @@ class Scenario:
         if self.gps_windows is None:
             return True
         return any(a <= t_s <= b for a, b in self.gps_windows)
+
+
+# The guidance the paper flew (plain LOS, corners turned at the waypoint, no current in the law), as a config
+# profile declared once in config/profiles/paper.toml: S1..S5 reproduce the paper's figures and keep it, while the
+# app's defaults (and a user's plan flown with --mission) fly fillets and compensate the current. Measured on S2
+# (seed 1, steering on the MA-INS): with the app's guidance the mission ends at 1428 s instead of 2410 s, the
+# vehicle flies 2687 m instead of 4356 m, and the MA-INS's RMS error moves from 2.54 to 1.82 m: the paper's
+# Table 6 and Fig. 16-21 would no longer be the paper's flight.
+PAPER_GUIDANCE = "paper"
+
+
+def mission_config(cfg: Config, scenario: Scenario) -> Config:
+    """``cfg`` with the scenario's profiles layered over it: the config its mission is flown with."""
+    for name in scenario.profiles:
+        cfg = config_replace(cfg, read_toml(profile_path(name)))
+    return cfg
 
 
 def steady_turn_rate_radps(plant: Nldm, rudder_rad: float, rpm: float, settle_s: float = 120.0,
@@ -193,6 +213,7 @@ def s1_turns_4km(cfg: Config, plant: Nldm | None = None) -> Scenario:
         sea_state=2, schedule=Schedule(tuple(segs)), nav_init=NavInit(current_speed_std_mps=0.02),
         paper="Fig. 13-15: VDNM vs NLDM open loop",
         extra={"turn_rudder_rad": delta},
+        profiles=(PAPER_GUIDANCE,),
     )
 
 
@@ -204,7 +225,7 @@ def s3_circle(cfg: Config) -> Scenario:
         name="S3", description="circle: constant rudder for several turns, the circles slide with the current",
         duration_s=cfg.mission.current_id_duration_s, initial=InitialState(rpm=rpm), current_speed_mps=0.2,
         current_dir_deg=30.0, sea_state=2, schedule=Schedule(((0.0, 0.0, rpm), (20.0, rud, rpm))),
-        paper="Fig. 7-8, Table 3",
+        paper="Fig. 7-8, Table 3", profiles=(PAPER_GUIDANCE,),
     )
 
 
@@ -244,6 +265,7 @@ def s2_a_to_e(cfg: Config) -> Scenario:
         name="S2", description="a-to-e: A-B-C-D-E waypoints, hard turns at B and C, a full stop between B and C",
         duration_s=2700.0, initial=InitialState(rpm=rpm), current_speed_mps=0.2, current_dir_deg=100.0,
         sea_state=2, waypoints=mission_items(A_TO_E_PLAN), nav_init=IDENTIFIED_CURRENT, paper="Fig. 16-21, Table 6",
+        profiles=(PAPER_GUIDANCE,),
     )
 
 
@@ -299,6 +321,7 @@ def plan_scenario(base: Scenario, path: str | Path, cfg: Config) -> Scenario:
     """``base``'s environment flying the plan at ``path``: it starts at the plan's home (else its first item),
     heading down the first leg, and lasts the planned path at cruise speed with margin, plus the stops.
     The one rule for ``hrc-auv simulate --mission`` and the SITL's ``--mission``, so both fly the same run.
+    A user's plan flies the app's guidance: the base's profiles (the paper's guidance of S1..S5) are dropped.
     ``MissionError`` (a ValueError) names a refused plan or item."""
     from app.mission_files import read_mission  # (as in mission_items)
 
@@ -315,6 +338,6 @@ def plan_scenario(base: Scenario, path: str | Path, cfg: Config) -> Scenario:
     duration = 1.4 * length / cfg.nav.u0_mps + sum(it.hold_s for it in items) + 300.0
     name = Path(path).name
     return replace(base, name=f"mission:{name}", description=f"{name} flown in {base.name}'s environment",
-                   waypoints=plan.items, schedule=None, duration_s=duration,
+                   waypoints=plan.items, schedule=None, duration_s=duration, profiles=(),
                    initial=InitialState(north_m=start[0], east_m=start[1], heading_deg=heading,
                                         rpm=cfg.control.thruster_rpm))

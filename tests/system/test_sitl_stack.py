@@ -7,6 +7,7 @@ nothing behind. A ground station flying a waiting vehicle: test_sitl_gcs_fly.py.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -18,6 +19,7 @@ import numpy as np
 import pytest
 
 from app.config import load_config
+from app.guidance.fillet import make_fillet, turn_radius_m
 from app.mission_files import read_mission
 from drivers.tlog import read_tlog
 from drivers.vocab.geo import Origin
@@ -58,11 +60,22 @@ def test_a_short_mission_in_lockstep_reaches_every_item_at_the_truth(flown: tupl
     assert sim["answer_timeouts"] == 0
     assert sim["answers_received"] + int(sim["answer_pending_at_stop"]) == sim["due_samples"], sim
     tr = truth(out)
-    for it in items:
-        n, e = ORIGIN.to_ned(it.lat_deg, it.lon_deg)
+    plan = read_mission(PLAN)
+    pts = [ORIGIN.to_ned(plan.home_lat_deg, plan.home_lon_deg)] + [ORIGIN.to_ned(it.lat_deg, it.lon_deg)
+                                                                     for it in items]
+    g = CFG.guidance
+    # the app's guidance flies the corner (item 0, 45 deg) as a fillet, reached at the arc's midpoint: that lies
+    # R (1 / cos(delta / 2) - 1) from the point, at most 15.1 m for the largest radius it may choose (the planned
+    # current in any direction, 183 m); the last item is an end point, reached at the point itself
+    r_max = turn_radius_m(g.turn_speed_mps, g.heading_rate_limit_degps, current_north_mps=g.plan_current_mps,
+                          margin=g.turn_radius_margin)
+    for k, it in enumerate(items):
+        n, e = pts[k + 1]
+        arc = make_fillet(pts[k], pts[k + 1], pts[k + 2], r_max) if k + 2 < len(pts) else None
+        aim_m = arc.radius_m * (1.0 / math.cos(0.5 * arc.turn_rad) - 1.0) if arc is not None else 0.0
         closest = float(np.min(np.hypot(tr[:, TC["north_m"]] - n, tr[:, TC["east_m"]] - e)))
         # reached on the estimate within the 10 m radius; the truth within that plus the estimate's error
-        assert closest < CFG.guidance.acceptance_radius_m + 5.0, (it.seq, closest)
+        assert closest < g.acceptance_radius_m + 5.0 + aim_m, (it.seq, closest, aim_m)
     for name in ("truth.csv", "nav.csv", "summary.json", "app/run.tlog", "sim/sim.tlog", "app/run.rrd"):
         assert (out / name).exists(), name
     mains = info["nav"]["mains"]

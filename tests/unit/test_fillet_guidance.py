@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from app.config import CONFIG_DIR, Config, replace
+from app.config import CONFIG_DIR, Config, load_config, profile_path, read_toml, replace
 from app.guidance.current import CurrentCompensation, FlowEstimate, crab_heading_rad
 from app.guidance.fillet import FilletLeg, make_fillet, tangent_length_m, turn_radius_m
 from app.guidance.plan_check import PathNode, leg_shortfalls
@@ -25,9 +25,18 @@ from app.mission import (
     find_issues,
     item_report_text,
 )
-from app.mission_files import MissionPlan, change_speed, read_mission, return_to_launch, waypoint, write_mission
+from app.mission_files import (
+    MissionPlan,
+    change_speed,
+    loiter_time,
+    read_mission,
+    return_to_launch,
+    waypoint,
+    write_mission,
+)
 from drivers.vocab.geo import Origin
-from drivers.vocab.messages import MissionCommand, ssa
+from drivers.vocab.messages import MissionCommand, MissionItem, ssa
+from sim.scenarios import PAPER_GUIDANCE
 
 OMEGA = math.radians(0.8)
 U = 1.9
@@ -231,11 +240,66 @@ def test_corners_across_a_speed_change_and_before_the_return_home_stops_excepted
     assert m.state.name == "COMPLETE"
 
 
-def test_the_waypoint_mode_is_the_old_law() -> None:
-    # plain LOS with the defaults: a corner is reached within the acceptance radius of the point itself
-    m, _ = _kinematic_flight(Config(), LAWNMOWER, (0.0, 0.0), None)
+def test_the_app_flies_fillets_and_the_current_by_default_the_paper_profile_the_old_law() -> None:
+    # the app's defaults: fillets, crab feed-forward and integral LOS (a user's plan), in the file and the model
+    for g in (Config().guidance, load_config().guidance):
+        assert g.fillet_turns and g.current_feedforward and g.integral_los
+    # the paper's guidance (S1..S5): plain LOS, a corner reached within the acceptance radius of the point itself
+    paper = replace(Config(), read_toml(profile_path(PAPER_GUIDANCE)))
+    assert not (paper.guidance.fillet_turns or paper.guidance.current_feedforward or paper.guidance.integral_los)
+    m, _ = _kinematic_flight(paper, LAWNMOWER, (0.0, 0.0), None)
     assert m.fillets == {}
     assert [r.seq for r in m.reports] == list(range(12))
+
+
+def _stop_then_corner() -> tuple[MissionItem, ...]:
+    """S2's leg from its full stop to C, alone: 0 -> a 60 s stop at 450 m -> C at 900 m -> a 150 deg turn."""
+    d = math.radians(150.0)
+    pts = ((0.0, 0.0), (450.0, 0.0), (900.0, 0.0), (900.0 + 900.0 * math.cos(d), 900.0 * math.sin(d)))
+    geo = [ORIGIN.to_geodetic(n, e) for n, e in pts]
+    return (waypoint(0, *geo[0]), loiter_time(1, *geo[1], 60.0), waypoint(2, *geo[2]), waypoint(3, *geo[3]))
+
+
+def test_a_leg_after_a_stop_keeps_its_straight_before_the_arc() -> None:
+    # GIVEN the app's guidance, S2's stop-to-C leg (450 m, then 150 deg: the arc wants 680 m of tangent)
+    cfg = Config()
+    m = Mission(cfg.guidance, cfg.mission, cfg.control, ORIGIN)
+    m.load(_stop_then_corner())
+    m.arm(0.0)
+    m.start(0.0)
+
+    @dataclass
+    class Nav:
+        north_m: float
+        east_m: float
+        down_m: float
+        heading_rad: float
+
+    # WHEN a kinematic vehicle flies it, standing still while the thruster is off
+    nav, dt, restart = Nav(0.0, 0.0, 0.0, 0.0), 0.5, None
+    for k in range(8000):
+        out = m.step(nav, k * dt, None)
+        if any(r.seq == 1 for r in out.reports):
+            restart = (nav.north_m, nav.east_m)  # the stop ended here: the next leg starts from rest
+        if out.state.name != "RUNNING":
+            break
+        nav.heading_rad = psi = out.reference.heading_ref_rad
+        u = U if out.reference.thruster_on else 0.0
+        nav.north_m += dt * u * math.cos(psi)
+        nav.east_m += dt * u * math.sin(psi)
+    assert restart is not None and m.state.name == "COMPLETE"
+    # THEN C's arc begins guidance.restart_straight_m along the leg from where the vehicle stopped, not at once
+    # (without the straight it began at the stop, its whole tangent taken from a leg flown from rest)
+    f = m.fillets[2]
+    leg_m = math.dist(restart, f.corner_ne)
+    assert cfg.guidance.restart_straight_m == 50.0
+    assert f.tangent_m == pytest.approx(leg_m - 50.0, abs=1e-6)
+    assert math.dist(restart, f.in_ne) == pytest.approx(50.0, abs=1e-6)
+    # AND the plan check asks for that straight plus the tangent, and says which is which
+    short = {s.seq: s for s in fillet_shortfalls(_stop_then_corner(), cfg.guidance, ORIGIN)}
+    t = tangent_length_m(math.radians(150.0), turn_radius_m(U, 0.8, current_north_mps=0.2, margin=1.1))
+    assert short[2].from_rest and short[2].shortest_m == pytest.approx(50.0 + t)
+    assert "50 m of straight from rest" in short[2].text()
 
 
 def test_the_plan_check_names_the_short_legs_and_the_shortest_that_works() -> None:
@@ -303,3 +367,30 @@ def test_the_upload_check_uses_the_current_once_identified() -> None:
     # THEN the warning says so, and asks less of the crossings than the any-direction case
     assert "in any direction" in unknown[0].message and "as identified" in known[0].message
     assert len(known) == len(unknown) == 5
+
+
+def test_the_paper_scenarios_fly_the_papers_guidance_a_users_plan_the_apps(tmp_path: Path) -> None:
+    from sim.harness import MissionController
+    from sim.scenarios import SCENARIOS, get_scenario, plan_scenario
+    from tools.harness.sitl import SitlOptions, build_commands
+
+    cfg = load_config()
+    # GIVEN the paper's scenarios: each carries the paper's guidance, and S2's mission is flown with it
+    for name in ("S1", "S2", "S3", "S4", "S5"):
+        assert get_scenario(name, cfg).profiles == (PAPER_GUIDANCE,)
+    assert "straight" in SCENARIOS and get_scenario("straight", cfg).profiles == ()
+    s2 = get_scenario("S2", cfg)
+    g = MissionController(cfg, s2, record=False).pilot.cfg.guidance
+    assert not (g.fillet_turns or g.current_feedforward or g.integral_los)
+    # WHEN the same plan is flown as a user's (--mission): the app's guidance
+    user = plan_scenario(s2, CONFIG_DIR / "missions" / "a_to_e.plan", cfg)
+    assert user.profiles == ()
+    g = MissionController(cfg, user, record=False).pilot.cfg.guidance
+    assert g.fillet_turns and g.current_feedforward and g.integral_los
+    # AND in the SITL the app gets the paper's profile for S2's own plan only
+    def app_cmd(opts: SitlOptions) -> list[str]:
+        return build_commands(opts, tmp_path, tmp_path, 1, 2, tmp_path / "m.plan")[1]
+
+    assert app_cmd(SitlOptions(scenario="S5")).count("--profile") == 2 and "paper" in app_cmd(SitlOptions())
+    assert "paper" not in app_cmd(SitlOptions(mission=str(LAWNMOWER)))
+    assert "paper" not in app_cmd(SitlOptions(no_mission=True))

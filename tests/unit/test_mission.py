@@ -244,7 +244,10 @@ def test_a_missed_waypoint_is_passed_and_reported_by_how_much() -> None:
 
 
 def test_speed_change_and_return_to_launch() -> None:
-    cfg = cfg_replace(CFG, {"control": {"thruster_mode": "rpm_setpoint"}})
+    # corners turned at the points (the paper's guidance): the 158 deg turn at item 2 toward home has 617 m for the
+    # 940 m tangent its fillet wants, so a fillet there is flown wide and missed (the corners' law is
+    # test_fillet_guidance's); this test is the speed change and the return
+    cfg = cfg_replace(CFG, {"control": {"thruster_mode": "rpm_setpoint"}, "guidance": {"fillet_turns": False}})
     m = _mission(cfg)
     m.load([at(0, 300, 0), change_speed(1, 1.0), at(2, 300, 800), return_to_launch(3)])
     m.arm(0.0)

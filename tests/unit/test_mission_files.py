@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from app.config import CONFIG_DIR, load_config
+from app.config import CONFIG_DIR, load_config, profile_path, read_toml
 from app.config import replace as cfg_replace
 from app.mission import MissionError, MissionResult, validate_mission
 from app.mission_files import (
@@ -28,6 +28,7 @@ from app.mission_files import (
 )
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import MissionCommand, ssa
+from sim.scenarios import PAPER_GUIDANCE
 
 CFG = load_config()
 ORIGIN = Origin(CFG.sensors.gps.origin_lat_deg, CFG.sensors.gps.origin_lon_deg)
@@ -168,8 +169,14 @@ def test_missing_file() -> None:
 def test_the_a_to_e_plan() -> None:
     # GIVEN the S2 plan shipped in config/missions
     plan = read_mission(A_TO_E)
-    items, warnings = validate_mission(plan.items, CFG.guidance, ORIGIN)
+    # flown as S2 flies it (the paper's guidance: corners turned at the points) nothing is warned about
+    paper = cfg_replace(CFG, read_toml(profile_path(PAPER_GUIDANCE))).guidance
+    items, warnings = validate_mission(plan.items, paper, ORIGIN)
     assert warnings == []
+    # with the app's guidance (fillets), the two 450 m legs beside the stop are too short for B's and C's
+    # 150 deg arcs (682 m of tangent each; the leg from the stop also keeps 50 m of straight from rest)
+    _, warnings = validate_mission(plan.items, CFG.guidance, ORIGIN)
+    assert [(w.item_seq, w.rule, w.refuse) for w in warnings] == [(2, "fillet leg", False), (3, "fillet leg", False)]
     # THEN: A, B, a full stop, C, D, E; home at A near the GPS origin
     assert [it.command for it in items] == [16, 16, int(MissionCommand.NAV_LOITER_TIME), 16, 16, 16]
     assert math.hypot(*ORIGIN.to_ned(plan.home_lat_deg, plan.home_lon_deg)) < 500.0

@@ -10,9 +10,11 @@ stops both cleanly (the app first: it neutralises its outputs), and returns the 
 navigation metrics against the truth (``summary_text`` renders them as ``hrc-auv simulate``'s table).
 
 What is flown: ``scenario`` S2|S5 (its plan, loaded by the app as if uploaded, armed and started at once;
-the circle manoeuvre first when CID_ENABLE is 1), ``mission`` FILE (the same with any plan, in S2's sea
-by default), or ``no_mission`` (the vehicle waits disarmed at the surface for a ground station to upload a
-mission, arm and start it: QGroundControl or MAVProxy on udp 14550, ``hrc-auv gcs fly``, MAVSDK).
+the circle manoeuvre first when CID_ENABLE is 1; the app with the scenario's profiles too: the paper's
+guidance, as ``hrc-auv simulate S2`` flies it), ``mission`` FILE (the same with any plan, in S2's sea
+by default, with the app's own guidance), or ``no_mission`` (the vehicle waits disarmed at the surface for a
+ground station to upload a mission, arm and start it: QGroundControl or MAVProxy on udp 14550, ``hrc-auv gcs
+fly``, MAVSDK).
 Speeds: ``"1"`` real time, ``"N"`` N times faster, ``"max"`` lockstep (the SITL waits for the app's answer to
 each command period: same seed, same run, whatever the load). The summary says whether the run is
 reproducible: a warning names what let the wall clock in (an answer timeout taken, a stall of the SITL, the
@@ -143,6 +145,8 @@ def build_commands(opts: SitlOptions, out: Path, links_dir: Path, ap_port: int, 
            "--gps", f"serial:{links_dir / 'gps'}:4800", "--autopilot", f"udpout:127.0.0.1:{ap_port}",
            "--gcs", f"udpout:127.0.0.1:{mon_port}", "--out", str(out / "app"), "--strategies", opts.strategies,
            "--param-file", str(out / "params.toml"), "--time-scale", repr(scale)]
+    for prof in scenario_profiles(opts):  # S2's and S5's own plan: the paper's guidance, as in-process
+        app += ["--profile", prof]
     for g in (opts.gcs if opts.gcs is not None else [DEFAULT_GCS]):
         app += ["--gcs", g]
     for prm in opts.param:
@@ -179,6 +183,17 @@ def check_options(opts: SitlOptions) -> None:
     if bad:
         raise HarnessError(f"strategies {opts.strategies!r}: unknown {', '.join(bad)}; "
                            f"known {', '.join(STRATEGIES_ALL)}")
+
+
+def scenario_profiles(opts: SitlOptions) -> tuple[str, ...]:
+    """The config profiles the app flies the scenario's own plan with (``sim.scenarios.Scenario.profiles``: S2
+    and S5 the paper's guidance); none for a plan of the user's (``mission``) or one a ground station uploads."""
+    if opts.no_mission or opts.mission is not None:
+        return ()
+    try:
+        return get_scenario(scenario_name(opts), load_config()).profiles
+    except KeyError as e:
+        raise HarnessError(str(e.args[0])) from None
 
 
 def plan_file(opts: SitlOptions, out: Path) -> Path | None:
