@@ -107,6 +107,13 @@ bench: $(STAMP)
 soak: $(STAMP)
 	$(BIN)/hrc-auv soak $(SOAK_ARGS)
 
+# the path-following goals' grid (docs/path-following.md) at its full size (3 plans x 3 currents x 4 directions x 3 seeds, the app's guidance
+# and the paper's plain LOS: 216 in-process runs, hours); make test flies its small size
+# (tests/scenario/test_path_grid.py); PATH_GRID_ARGS="--plans lawnmower --seeds 1" for a part of it
+.PHONY: path-grid
+path-grid: $(STAMP)
+	$(BIN)/hrc-auv path-grid --size full --workers 2 --jsonl out/path-grid.jsonl $(PATH_GRID_ARGS)
+
 # every parser and input surface under 10^6 generated inputs, one process (tools/fuzz/; a table at the end;
 # exit 1 on a finding); FUZZ_ARGS="--budget 2e4" for a quick one, "--save --update-corpus" to keep inputs for
 # tests/unit/test_fuzz_corpus.py

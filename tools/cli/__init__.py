@@ -53,6 +53,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("tools.cli.demo", "a first look: a short mission flown through the whole stack"),
     "soak": ("tools.cli.soak", "a long simulated mission in lockstep (10 h): covariance, memory and latency drift"),
     "check-plan": ("tools.cli.check_plan", "a plan file checked for the turns the vehicle can fly (fillets, legs)"),
+    "path-grid": ("tools.cli.path_grid", "path-following goals over plans x currents x directions x seeds, plain LOS "
+                  "beside"),
     "doctor": ("tools.cli.doctor", "before a dive: every device and link checked, one table, the fixes named"),
 }
 

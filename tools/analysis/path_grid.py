@@ -1,0 +1,199 @@
+"""The path-following grid of the path-following goals (docs/path-following.md): plans x currents x directions x seeds,
+each flown in-process with the app's guidance (fillets, crab feed-forward, integral LOS) and with the paper's
+(plain LOS), steering on the MA-INS, and held against the goals:
+
+- ``mean_xt``: the steady mean cross-track offset at most ``MEAN_XT_GOAL_M`` in magnitude on every leg (the
+  estimate's track: what the guidance steers on; the truth's beside it);
+- ``path_rms``: the RMS distance from the vehicle's own path (its fillets; plain LOS: the polyline) at most
+  ``PATH_RMS_GOAL_M`` on every leg;
+- ``plan_max``: the largest distance from the planned polyline at most what the fillets need (the largest arc's
+  offset from its legs, ``Fillet.offset_from_legs_m``: 0.29 R at a 90 deg corner) plus ``PLAN_MAX_MARGIN_M``;
+- ``time``: the mission no longer than with plain LOS (the same plan, current and seed).
+
+``fly_case`` flies one case (a ``GridRow``); ``grid_cases`` enumerates a size; ``summarise`` and ``format_table``
+give the table, plain LOS beside the app's guidance. A library: no printing (``hrc-auv path-grid`` prints).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from app.config import CONFIG_DIR, Config
+from sim.harness import Harness, MissionController
+from sim.scenarios import PAPER_GUIDANCE, get_scenario, plan_scenario
+from tools.analysis.legs import LegFigures, leg_tracks
+from tools.errors import InputError
+
+MEAN_XT_GOAL_M = 1.0  # the goal: steady mean cross-track offset on every leg
+PATH_RMS_GOAL_M = 10.0  # the goal: distance from the vehicle's own fillet path, RMS
+PLAN_MAX_MARGIN_M = 10.0  # the goal: largest distance from the polyline beyond what the fillet needs
+
+PLANS = {"S2": CONFIG_DIR / "missions" / "a_to_e.plan", "demo": CONFIG_DIR / "missions" / "demo.plan",
+         "lawnmower": CONFIG_DIR / "missions" / "lawnmower.plan"}
+GUIDANCES = ("app", "paper")  # the app's defaults; the paper's (config/profiles/paper.toml)
+
+
+class PathGridInputError(InputError):
+    """A plan, current or size the grid cannot fly."""
+
+
+@dataclass(frozen=True, slots=True)
+class GridSize:
+    plans: tuple[str, ...]  # names in PLANS or paths to plan files
+    currents_mps: tuple[float, ...]
+    dirs_deg: tuple[float, ...]
+    seeds: tuple[int, ...]
+    duration_s: float | None = None  # None: the plan's own length (sim.scenarios.plan_scenario)
+    steer_on: str = "mains"
+
+
+# the goals' grid: 3 plans x 3 currents x 4 directions x 3 seeds, each flown both ways (216 runs)
+FULL = GridSize(tuple(PLANS), (0.1, 0.2, 0.3), (0.0, 90.0, 180.0, 270.0), (1, 2, 3))
+# a first look (``--size small``): the demo plan's two legs and one corner, one current across the first leg, both
+# ways, steering on truth (no estimator: a minute); make test flies the same on the shorter test plan
+SMALL = GridSize(("demo",), (0.2,), (90.0,), (1,), duration_s=600.0, steer_on="truth")
+
+
+@dataclass(frozen=True, slots=True)
+class GridCase:
+    plan: str
+    guidance: str
+    current_mps: float
+    dir_deg: float
+    seed: int
+    duration_s: float | None = None
+    steer_on: str = "mains"
+
+
+@dataclass(frozen=True, slots=True)
+class GridRow:
+    case: GridCase
+    complete: bool
+    mission_s: float  # the time to COMPLETE (NaN: not completed within the run)
+    legs: int  # legs with a steady part, on the estimate's track
+    mean_xt_worst_m: float  # the largest |mean cross-track| over the legs' steady parts, the estimate's track
+    mean_xt_worst_truth_m: float
+    path_rms_worst_m: float  # the largest per-leg RMS distance from its own path (estimate)
+    plan_max_m: float  # the largest distance from the planned polyline (truth)
+    plan_allow_m: float  # what the fillets need plus PLAN_MAX_MARGIN_M
+    wall_s: float
+
+    @property
+    def mean_xt_ok(self) -> bool:
+        return self.mean_xt_worst_m <= MEAN_XT_GOAL_M
+
+    @property
+    def path_rms_ok(self) -> bool:
+        return self.path_rms_worst_m <= PATH_RMS_GOAL_M
+
+    @property
+    def plan_max_ok(self) -> bool:
+        return self.plan_max_m <= self.plan_allow_m
+
+
+def plan_path(name: str) -> Path:
+    p = PLANS.get(name, Path(name))
+    if not p.is_file():
+        raise PathGridInputError(f"plan {name!r}: not one of {', '.join(PLANS)} nor a plan file")
+    return p
+
+
+def grid_cases(size: GridSize, guidances: Sequence[str] = GUIDANCES) -> list[GridCase]:
+    """Every case of ``size``, both guidances of a (plan, current, direction, seed) next to each other."""
+    for g in guidances:
+        if g not in GUIDANCES:
+            raise PathGridInputError(f"guidance {g!r}: one of {', '.join(GUIDANCES)}")
+    for p in size.plans:
+        plan_path(p)
+    return [GridCase(p, g, v, d, s, size.duration_s, size.steer_on) for p in size.plans for v in size.currents_mps
+            for d in size.dirs_deg for s in size.seeds for g in guidances]
+
+
+def _worst(rows: Sequence[LegFigures], attr: str) -> float:
+    return _maxf([abs(getattr(r, attr)) for r in rows])
+
+
+def fly_case(cfg: Config, case: GridCase) -> GridRow:
+    """One case flown in-process in S2's sea (sea state 2) with the case's current: its figures."""
+    t0 = time.perf_counter()
+    sc = plan_scenario(get_scenario("S2", cfg), plan_path(case.plan), cfg)
+    sc = sc.with_overrides(current_speed_mps=case.current_mps, current_dir_deg=case.dir_deg,
+                           duration_s=case.duration_s)
+    if case.guidance == "paper":
+        sc = replace(sc, profiles=(PAPER_GUIDANCE,))
+    nav = [] if case.steer_on == "truth" else [case.steer_on]
+    mc = MissionController(cfg, sc, steer_on=case.steer_on, record=False)
+    res = Harness(cfg, sc, seed=case.seed, nav=nav, controller=mc).run()
+    legs = leg_tracks(res, mc)
+    est = legs.get(case.steer_on, legs.get("truth", []))
+    truth = legs.get("truth", [])
+    done = [tr.t_s for tr in mc.log.transitions if tr.to_state.name == "COMPLETE"]
+    start = [tr.t_s for tr in mc.log.transitions if tr.to_state.name == "RUNNING"]
+    need = max((f.offset_from_legs_m for f in mc.mission.fillets.values()), default=0.0)
+    return GridRow(case=case, complete=bool(done), mission_s=done[0] - start[0] if done and start else math.nan,
+                   legs=sum(1 for r in est if r.steady_samples > 0),
+                   mean_xt_worst_m=_worst(est, "mean_xt_m"), mean_xt_worst_truth_m=_worst(truth, "mean_xt_m"),
+                   path_rms_worst_m=_worst(est, "rms_from_path_m"), plan_max_m=_worst(truth, "max_from_plan_m"),
+                   plan_allow_m=need + PLAN_MAX_MARGIN_M, wall_s=time.perf_counter() - t0)
+
+
+def time_ok(rows: Sequence[GridRow]) -> dict[GridCase, bool]:
+    """Per app-guidance case: its mission no longer than plain LOS's on the same plan, current and seed."""
+    paper = {replace(r.case, guidance="app"): r for r in rows if r.case.guidance == "paper"}
+    out = {}
+    for r in rows:
+        p = paper.get(r.case)
+        if r.case.guidance == "app" and p is not None:
+            out[r.case] = r.complete and (not p.complete or r.mission_s <= p.mission_s)
+    return out
+
+
+def _maxf(vals: Sequence[float]) -> float:
+    """The largest finite value (NaN: none)."""
+    fin = [v for v in vals if math.isfinite(v)]
+    return max(fin) if fin else math.nan
+
+
+def _f(v: float, fmt: str = "6.1f") -> str:
+    return format(v, fmt) if math.isfinite(v) else "   -  "
+
+
+def format_table(rows: Sequence[GridRow]) -> str:
+    """One line per case, the goals' verdicts, then per plan and guidance the worst figures and the passes."""
+    tok = time_ok(rows)
+    head = (f"{'plan':<10} {'guid':<5} {'V_c':>4} {'dir':>4} {'seed':>4} {'done':>4} {'time s':>7} "
+            f"{'|xt| est':>8} {'|xt| tru':>8} {'path rms':>8} {'plan max':>8} {'allow':>6}  goals")
+    lines = [head]
+    for r in rows:
+        c = r.case
+        goals = "".join(("x" if r.mean_xt_ok else "-", "p" if r.path_rms_ok else "-", "m" if r.plan_max_ok else "-",
+                         ("t" if tok[c] else "-") if c in tok else " "))
+        lines.append(f"{Path(c.plan).stem[:10]:<10} {c.guidance:<5} {c.current_mps:>4.1f} {c.dir_deg:>4.0f} "
+                     f"{c.seed:>4d} {'yes' if r.complete else 'no':>4} {_f(r.mission_s, '7.0f')} "
+                     f"{_f(r.mean_xt_worst_m, '8.2f')} {_f(r.mean_xt_worst_truth_m, '8.2f')} "
+                     f"{_f(r.path_rms_worst_m, '8.1f')} {_f(r.plan_max_m, '8.1f')} {_f(r.plan_allow_m, '6.0f')}  "
+                     f"{goals}")
+    lines.append("")
+    lines.append("goals: x |mean xt| <= 1 m every leg (estimate), p path RMS <= 10 m, m plan max <= fillet need "
+                 "+ 10 m, t time <= plain LOS's")
+    lines.append(f"{'plan':<10} {'guid':<5} {'runs':>4} {'worst |xt|':>10} {'worst rms':>9} {'worst max':>9} "
+                 f"{'mean time':>9}  passes x/p/m/t")
+    for plan in dict.fromkeys(r.case.plan for r in rows):
+        for g in GUIDANCES:
+            sel = [r for r in rows if r.case.plan == plan and r.case.guidance == g]
+            if not sel:
+                continue
+            times = [r.mission_s for r in sel if math.isfinite(r.mission_s)]
+            passes = (sum(r.mean_xt_ok for r in sel), sum(r.path_rms_ok for r in sel), sum(r.plan_max_ok for r in sel),
+                      sum(tok.get(r.case, False) for r in sel) if g == "app" else None)
+            lines.append(f"{Path(plan).stem[:10]:<10} {g:<5} {len(sel):>4d} "
+                         f"{_f(_maxf([r.mean_xt_worst_m for r in sel]), '10.2f')} "
+                         f"{_f(_maxf([r.path_rms_worst_m for r in sel]), '9.1f')} "
+                         f"{_f(_maxf([r.plan_max_m for r in sel]), '9.1f')} "
+                         f"{_f(sum(times) / len(times) if times else math.nan, '9.0f')}  "
+                         f"{passes[0]}/{passes[1]}/{passes[2]}/{'-' if passes[3] is None else passes[3]}")
+    return "\n".join(lines)
