@@ -355,7 +355,7 @@ class GuidanceConfig(Section):
                               "speed is estimated or commanded (the paper's cruise)", gt=0.1, le=5.0)
     turn_radius_margin: float = P(1.1, "-", "fillet radius over the smallest the rate limit allows: headroom for "
                                   "the cross-track loop inside the turn", ge=1.0, le=3.0)
-    restart_straight_m: float = P(50.0, "m", "straight kept before the arc of a leg flown from rest (after a stop, "
+    restart_straight_m: float = P(0.0, "m", "straight kept before the arc of a leg flown from rest (after a stop, "
                                   "or the launch): the thruster restarts and the cross-track loop takes the line "
                                   "before the turn begins", ge=0.0, le=1000.0)
     plan_current_mps: float = P(0.2, "m/s", "current (any direction) a plan's fillets are checked for when no "

@@ -51,7 +51,7 @@ from typing import NamedTuple, Protocol
 from app.config import Config, ControlConfig, GuidanceConfig, MissionConfig
 from app.control.autopilot import ActuatorOverride
 from app.guidance.current import CurrentCompensation, FlowEstimate
-from app.guidance.fillet import Fillet, FilletLeg, make_fillet, turn_of, turn_radius_m
+from app.guidance.fillet import Fillet, FilletLeg, leg_start_m, make_fillet, turn_of, turn_radius_m
 from app.guidance.los import LegStatus, LineOfSight
 from app.guidance.plan_check import LegShortfall, PathNode, leg_shortfalls
 from app.guidance.rate_limiter import DepthReference, HeadingRateLimiter
@@ -390,7 +390,8 @@ class _Run:
     segment: str = ""  # fillet mode: the path segment at the previous step
     target_ne: tuple[float, float] | None = None  # the point of the leg being flown (set with the leg)
     # the present leg starts from rest (the launch, or the end of a stop): its exit arc begins no sooner than
-    # guidance.restart_straight_m along it (from rest the vehicle cannot take an arc at once)
+    # guidance.restart_straight_m along it (0 by default: measured, the straight costs more than it gives on a
+    # leg too short for its arc, config/hrc_auv.toml)
     from_rest: bool = True
 
 
@@ -788,9 +789,9 @@ class Mission:
             delta = abs(turn_of(a, c, b))
             return radius(a, c, b) * math.tan(0.5 * min(delta, math.radians(179.0)))
 
-        before = (r.entry_fillet.tangent_m if r.entry_fillet is not None
-                  else g.restart_straight_m if r.from_rest else 0.0)
-        avail_in = math.dist(start_ne, corner_ne) - before
+        avail_in = math.dist(start_ne, corner_ne) - leg_start_m(
+            r.entry_fillet.tangent_m if r.entry_fillet is not None else 0.0, from_rest=r.from_rest,
+            restart_straight_m=g.restart_straight_m)
         leg_out = math.dist(corner_ne, nxt)
         avail_out = leg_out
         j = self._next_index(r.index)

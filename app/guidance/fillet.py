@@ -126,6 +126,15 @@ def turn_radius_m(speed_through_water_mps: float, rate_limit_degps: float, *, cu
     return margin * need / omega
 
 
+def leg_start_m(entry_tangent_m: float = 0.0, *, from_rest: bool = False, restart_straight_m: float = 0.0) -> float:
+    """How much of a leg its start takes before the arc at its end may begin: the entry arc's tangent, or, for a
+    leg flown from rest (after a stop, or the launch; no entry arc), the straight ``restart_straight_m`` kept so
+    the arc does not begin where the vehicle stopped (it gathers way and takes the line first)."""
+    if entry_tangent_m > 0.0:
+        return entry_tangent_m
+    return restart_straight_m if from_rest else 0.0
+
+
 def make_fillet(prev_ne: tuple[float, float], corner_ne: tuple[float, float], next_ne: tuple[float, float],
                 radius_m: float, max_tangent_m: float = math.inf) -> Fillet | None:
     """The arc at ``corner_ne``; its tangent length capped at ``max_tangent_m`` (the radius shrinks to fit).

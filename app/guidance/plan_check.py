@@ -20,7 +20,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from app.guidance.fillet import course_rad, tangent_length_m, turn_of, turn_radius_m
+from app.guidance.fillet import course_rad, leg_start_m, tangent_length_m, turn_of, turn_radius_m
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,7 +54,7 @@ class LegShortfall:
 
     def text(self) -> str:
         frm = "the launch point" if self.from_seq < 0 else f"item {self.from_seq}"
-        start = (f"{self.tangent_start_m:.0f} m of straight from rest" if self.from_rest
+        start = (f"{self.tangent_start_m:.0f} m of straight from rest" if self.from_rest and self.tangent_start_m > 0.0
                  else f"{self.tangent_start_m:.0f} m after the turn at its start")
         return (f"the leg from {frm} is {self.leg_m:.0f} m, shorter than the {self.shortest_m:.0f} m its turns need "
                 f"({start}, {self.tangent_end_m:.0f} m before the one at its end)")
@@ -94,8 +94,8 @@ def leg_shortfalls(nodes: Sequence[PathNode], rate_limit_degps: float, margin: f
         a, b = nodes[i - 1], nodes[i]
         tb = plans[i].tangent_m if plans[i] is not None else 0.0  # type: ignore[union-attr]
         from_rest = not a.through and tb > 0.0  # no arc at its start: a stop or the launch, then a turn
-        ta = plans[i - 1].tangent_m if plans[i - 1] is not None else (  # type: ignore[union-attr]
-            restart_straight_m if from_rest else 0.0)
+        t_entry = plans[i - 1].tangent_m if plans[i - 1] is not None else 0.0  # type: ignore[union-attr]
+        ta = leg_start_m(t_entry, from_rest=from_rest, restart_straight_m=restart_straight_m)
         leg = math.hypot(b.north_m - a.north_m, b.east_m - a.east_m)
         if ta + tb > leg:
             out.append(LegShortfall(b.seq, a.seq, leg, ta + tb, ta, tb, from_rest))

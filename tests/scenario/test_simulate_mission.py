@@ -27,7 +27,7 @@ def test_simulate_flies_a_plan_file_and_reports_each_item(tmp_path: Path, capsys
     assert [(i["seq"], i["outcome"]) for i in m["items"]][:2] == [(0, "reached"), (1, "reached")]
     assert m["items"][1]["closest_m"] <= m["items"][1]["acceptance_radius_m"]
     assert 300.0 < m["items"][1]["t_s"] < 370.0
-    # AND the stop (60 s) and C are done within the 10 min (measured 479 s and 595 s), D and E still to fly
+    # AND the stop (60 s) and C are done within the 10 min (measured 479 s and 576 s), D and E still to fly
     assert [(i["seq"], i["outcome"]) for i in m["items"]][2:] == [(2, "reached"), (3, "reached")]
     assert m["not_reached"] == [4, 5] and m["final_state"] == "RUNNING"
     # AND the legs beside the stop are said too short for their arcs (warned: short_leg_policy 'warn')

@@ -14,7 +14,7 @@ import pytest
 
 from app.config import CONFIG_DIR, Config, load_config, profile_path, read_toml, replace
 from app.guidance.current import CurrentCompensation, FlowEstimate, crab_heading_rad
-from app.guidance.fillet import FilletLeg, make_fillet, tangent_length_m, turn_radius_m
+from app.guidance.fillet import FilletLeg, leg_start_m, make_fillet, tangent_length_m, turn_radius_m
 from app.guidance.plan_check import PathNode, leg_shortfalls
 from app.mission import (
     ItemReport,
@@ -261,8 +261,9 @@ def _stop_then_corner() -> tuple[MissionItem, ...]:
 
 
 def test_a_leg_after_a_stop_keeps_its_straight_before_the_arc() -> None:
-    # GIVEN the app's guidance, S2's stop-to-C leg (450 m, then 150 deg: the arc wants 680 m of tangent)
-    cfg = Config()
+    # GIVEN the app's guidance with 50 m of straight from rest (the default is 0: docs/path-following.md), S2's
+    # stop-to-C leg (450 m, then 150 deg: the arc wants 680 m of tangent)
+    cfg = replace(Config(), {"guidance": {"restart_straight_m": 50.0}})
     m = Mission(cfg.guidance, cfg.mission, cfg.control, ORIGIN)
     m.load(_stop_then_corner())
     m.arm(0.0)
@@ -292,9 +293,13 @@ def test_a_leg_after_a_stop_keeps_its_straight_before_the_arc() -> None:
     # (without the straight it began at the stop, its whole tangent taken from a leg flown from rest)
     f = m.fillets[2]
     leg_m = math.dist(restart, f.corner_ne)
-    assert cfg.guidance.restart_straight_m == 50.0
     assert f.tangent_m == pytest.approx(leg_m - 50.0, abs=1e-6)
     assert math.dist(restart, f.in_ne) == pytest.approx(50.0, abs=1e-6)
+    # AND the rule is the guidance's (app.guidance.fillet.leg_start_m): from rest the straight, after a corner
+    # the entry arc's tangent, under way through a point nothing
+    assert leg_start_m(0.0, from_rest=True, restart_straight_m=50.0) == 50.0
+    assert leg_start_m(120.0, from_rest=True, restart_straight_m=50.0) == 120.0
+    assert leg_start_m(0.0, from_rest=False, restart_straight_m=50.0) == 0.0
     # AND the plan check asks for that straight plus the tangent, and says which is which
     short = {s.seq: s for s in fillet_shortfalls(_stop_then_corner(), cfg.guidance, ORIGIN)}
     t = tangent_length_m(math.radians(150.0), turn_radius_m(U, 0.8, current_north_mps=0.2, margin=1.1))

@@ -174,7 +174,7 @@ def test_the_a_to_e_plan() -> None:
     items, warnings = validate_mission(plan.items, paper, ORIGIN)
     assert warnings == []
     # with the app's guidance (fillets), the two 450 m legs beside the stop are too short for B's and C's
-    # 150 deg arcs (682 m of tangent each; the leg from the stop also keeps 50 m of straight from rest)
+    # 150 deg arcs (682 m of tangent each)
     _, warnings = validate_mission(plan.items, CFG.guidance, ORIGIN)
     assert [(w.item_seq, w.rule, w.refuse) for w in warnings] == [(2, "fillet leg", False), (3, "fillet leg", False)]
     # THEN: A, B, a full stop, C, D, E; home at A near the GPS origin
