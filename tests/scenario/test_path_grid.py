@@ -5,6 +5,7 @@ no false-failure rate. ``make path-grid`` flies the full 216-run grid of the pat
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -12,7 +13,16 @@ from pathlib import Path
 import pytest
 
 from app.config import Config
-from tools.analysis.path_grid import FULL, SMALL, fly_case, format_table, grid_cases, time_ok
+from tools.analysis.path_grid import (
+    FULL,
+    SMALL,
+    fly_case,
+    format_table,
+    grid_cases,
+    row_from_json,
+    row_json,
+    time_ok,
+)
 
 pytestmark = pytest.mark.slow(s=25)
 
@@ -36,3 +46,6 @@ def test_the_full_grid_is_the_goals_and_the_small_one_flies_both_guidances(cfg: 
     assert math.isfinite(app.plan_allow_m) and app.plan_allow_m > 10.0  # the fillet's need is counted
     text = format_table(rows)
     assert "short      app" in text and "1/1/1/1" in text
+    # AND a row read back from its --jsonl line is the row (NaN kept as NaN through None)
+    back = [row_from_json(json.loads(json.dumps(row_json(r)))) for r in rows]
+    assert format_table(back) == text and [b.case for b in back] == [r.case for r in rows]

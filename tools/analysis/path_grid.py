@@ -19,8 +19,9 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import Any
 
 from app.config import CONFIG_DIR, Config
 from sim.harness import Harness, MissionController
@@ -139,6 +140,18 @@ def fly_case(cfg: Config, case: GridCase) -> GridRow:
                    mean_xt_worst_m=_worst(est, "mean_xt_m"), mean_xt_worst_truth_m=_worst(truth, "mean_xt_m"),
                    path_rms_worst_m=_worst(est, "rms_from_path_m"), plan_max_m=_worst(truth, "max_from_plan_m"),
                    plan_allow_m=need + PLAN_MAX_MARGIN_M, wall_s=time.perf_counter() - t0)
+
+
+def row_json(r: GridRow) -> dict[str, Any]:
+    """A row JSON-ready (NaN as None), as ``hrc-auv path-grid --jsonl`` writes it."""
+    d = asdict(r)
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+
+
+def row_from_json(d: dict[str, Any]) -> GridRow:
+    """``row_json``'s inverse (None back to NaN)."""
+    vals = {k: (math.nan if v is None else v) for k, v in d.items() if k != "case"}
+    return GridRow(case=GridCase(**d["case"]), **vals)
 
 
 def time_ok(rows: Sequence[GridRow]) -> dict[GridCase, bool]:

@@ -12,9 +12,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, replace
+from dataclasses import replace
 from pathlib import Path
 
 from app.config import Config
@@ -27,6 +26,8 @@ from tools.analysis.path_grid import (
     fly_case,
     format_table,
     grid_cases,
+    row_from_json,
+    row_json,
     time_ok,
 )
 from tools.cli import EXIT_FINDING, EXIT_OK, ToolError
@@ -48,6 +49,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--guidance", default=",".join(GUIDANCES), help="app, paper or both (default both)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--jsonl", type=Path, default=None, help="append each row to this file as it ends")
+    p.add_argument("--from-jsonl", type=Path, action="append", default=[], metavar="FILE",
+                   help="fly nothing: the table of the rows in these files (repeatable; a later row of the same "
+                        "case replaces an earlier one)")
     p.add_argument("--config", default=None, help="vehicle TOML (default config/hrc_auv.toml)")
     p.add_argument("--profile", action="append", default=[], help="config profile to layer (repeatable)")
     p.set_defaults(func=run)
@@ -59,6 +63,8 @@ def _fly(job: tuple[Config, object]) -> GridRow:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.from_jsonl:
+        return _table_from(args.from_jsonl)
     cfg = config_from_args(args)
     size = FULL if args.size == "full" else SMALL
     try:
@@ -90,9 +96,7 @@ def run(args: argparse.Namespace) -> int:
               f"[{r.wall_s:.0f} s]", flush=True)
         if args.jsonl is not None:
             with args.jsonl.open("a") as f:
-                d = asdict(r)
-                f.write(json.dumps({k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                                    for k, v in d.items()}) + "\n")
+                f.write(json.dumps(row_json(r)) + "\n")
 
     if args.workers == 1:
         for c in cases:
@@ -103,8 +107,32 @@ def run(args: argparse.Namespace) -> int:
                 done(fut.result())
     order = {c: i for i, c in enumerate(cases)}
     rows.sort(key=lambda r: order[r.case])
+    return _verdict(rows)
+
+
+def _verdict(rows: list[GridRow]) -> int:
     print(format_table(rows))
     tok = time_ok(rows)
     app = [r for r in rows if r.case.guidance == "app"]
     ok = all(r.mean_xt_ok and r.path_rms_ok and r.plan_max_ok and tok.get(r.case, True) for r in app)
     return EXIT_OK if ok else EXIT_FINDING
+
+
+def _table_from(paths: list[Path]) -> int:
+    by_case: dict[object, GridRow] = {}
+    for p in paths:
+        try:
+            lines = p.read_text().splitlines()
+        except OSError as e:
+            raise ToolError(f"--from-jsonl {p}: {e.strerror}") from None
+        for k, line in enumerate(lines, 1):
+            if not line.strip():
+                continue
+            try:
+                r = row_from_json(json.loads(line))
+            except (ValueError, TypeError, KeyError) as e:
+                raise ToolError(f"--from-jsonl {p}:{k}: not a path-grid row ({e})") from None
+            by_case[r.case] = r
+    rows = sorted(by_case.values(), key=lambda r: (r.case.plan, r.case.current_mps, r.case.dir_deg, r.case.seed,
+                                                   GUIDANCES.index(r.case.guidance)))
+    return _verdict(rows)
