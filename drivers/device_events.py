@@ -17,6 +17,11 @@ from dataclasses import dataclass
 # meanwhile fall due in the same loop turn, and the timer must not win. A loop turn's worth, far below any
 # timeout of the links (partial_frame_timeout_s, stale_timeout_s)
 LATE_BYTES_WAIT_S = 0.01
+# wall s past its deadline a stale timer may fire and still judge the device: later than that, the app itself
+# did not run at the deadline (its loop blocked by a long step, the process stopped or starved), and the
+# device's silence since then is not known; its stale clock restarts when the app runs again (counted in
+# ``app_stalls``). A loop turn is ms even on a loaded machine; a blocked loop or a stopped process is far more
+APP_STALL_S = 0.25
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,6 +45,7 @@ class LinkCounters:
     reconnects: int = 0  # of which after the first
     disconnects: int = 0  # the port failed or ended
     stale_timeouts: int = 0  # the port open but silent for the stale timeout
+    app_stalls: int = 0  # the stale timer fired over APP_STALL_S late: the app's stall, the clock restarted
     open_failures: int = 0
     bytes_received: int = 0
     losses: int = 0  # "lost" events: outages declared

@@ -52,7 +52,7 @@ from enum import StrEnum
 
 import serial
 
-from drivers.device_events import LATE_BYTES_WAIT_S, DeviceEvent, LinkCounters
+from drivers.device_events import APP_STALL_S, LATE_BYTES_WAIT_S, DeviceEvent, LinkCounters
 from drivers.uri import Uri, UriError, parse_uri
 from drivers.vocab.link_settings import MtiLinkConfig
 from drivers.vocab.messages import ImuSample
@@ -619,7 +619,11 @@ class MtiDevice:
                     link.sink = self._sink
                     while not self._closing:
                         if not frames:
-                            left = self._last_sample_loop_s + stale_s - loop.time()
+                            now = loop.time()
+                            left = self._last_sample_loop_s + stale_s - now
+                            if left < -APP_STALL_S:  # the app did not run at the deadline: not the device's silence
+                                self._app_stalled(-left)
+                                continue
                             if left <= 0:
                                 self._stale()
                                 break
@@ -662,6 +666,13 @@ class MtiDevice:
                 self.decoder.finish()  # a frame cut by the loss counts as truncated
             if not self._closing:
                 await asyncio.sleep(self.cfg.reconnect_interval_s)
+
+    def _app_stalled(self, late_s: float) -> None:
+        """The stale timer fired ``late_s`` past its deadline: the app itself stalled; the clock restarts now."""
+        self.stats.app_stalls += 1
+        self._last_sample_loop_s = self._loop_time()
+        log.info("MTi %s: the app did not run for %.2f s past the silence deadline: its clock restarts",
+                 self.port, late_s)
 
     def _stale(self) -> None:
         self.stats.stale_timeouts += 1

@@ -124,7 +124,10 @@ MAX_SPEED = 1000.0
 DEFAULT_LINK_DIR = Path(tempfile.gettempdir())
 MTI_WAIT_POLL_S = 0.005  # while holding the clock for the MTi to measure again (lockstep)
 GPS_POLL_S = 0.0002  # lockstep: between looks at whether the app has read a GPS epoch (reads take ~0.05 ms)
-GPS_LOOK_S = 0.04  # lockstep: the wait for an app not known to read the GPS port (starting, or its port closed)
+GPS_FIRST_LOOK_S = 0.5  # lockstep: the wait at the first epoch, the app's port not yet seen read: long enough
+# for a loaded machine (the first epoch's order is a run's like any other's), under the app's 1 s MTi silence
+# timer (an app without a GPS pays it once)
+GPS_LOOK_S = 0.04  # lockstep: the wait for an app seen to stop reading the GPS port (its port closed)
 GPS_READ_WAIT_S = 3.0  # lockstep: longest wait for an app that reads the port to read an epoch (a read takes well
 # under 1 ms; 3 s outlasts the determinism test's 2.5 s SIGSTOP). Not the answer timeout: an app whose GPS port
 # closed meanwhile (its driver reopening a port silent for its wall-clock stale timeout) reads nothing, and a
@@ -537,7 +540,7 @@ class Sitl:
         self.stall_list: list[tuple[float, float]] = []
         self.max_gap_s = 0.0  # the longest such span, lockstep
         self.samples_not_sent = 0  # AHRS samples the MTi emulator did not stream (not measuring, pty full)
-        self._gps_read_by_app = False  # lockstep: whether the app drains the GPS pty (_gps_taken)
+        self._gps_read_by_app: bool | None = None  # lockstep: whether the app drains the GPS pty (_gps_taken)
         self.unanswerable = 0  # lockstep: due samples that could not go out within the timeout (not answered)
         self.corrupted_due = 0  # lockstep: due samples whose frame was corrupted (a fault): not waited for
         # lockstep: the actuator message count that answers the sample being waited for (0: none waited for);
@@ -966,12 +969,13 @@ class Sitl:
         read the sample first would place the fix one period late, in one run and not in another (the
         determinism test caught it). The count of unread bytes is exact (``pty_unread_bytes``: it runs the
         kernel's delivery first), so 0 means the app has them. Only while the app reads the port (it took an
-        earlier epoch): before it opens the port, or when it stopped reading, a short look only, which marks it
-        reading again once it takes an epoch there. At most GPS_READ_WAIT_S."""
+        earlier epoch): at the first epoch a look of GPS_FIRST_LOOK_S; when it stopped reading, a short look
+        only, which marks it reading again once it takes an epoch there. At most GPS_READ_WAIT_S."""
         dev = self.gps.device
         if not dev.is_open:
             return
-        limit = GPS_READ_WAIT_S if self._gps_read_by_app else GPS_LOOK_S
+        reading = self._gps_read_by_app
+        limit = GPS_FIRST_LOOK_S if reading is None else GPS_READ_WAIT_S if reading else GPS_LOOK_S
         mono = time.monotonic
         t0 = mono()
         while dev.unread_bytes() > 0:

@@ -14,6 +14,7 @@ import itertools
 import math
 import os
 import struct
+import time
 from collections.abc import Callable
 from dataclasses import replace as dc_replace
 from pathlib import Path
@@ -269,6 +270,34 @@ def test_a_device_silent_for_many_stale_timeouts_is_one_loss_and_one_return(tmp_
     st = rig.dev.stats
     assert st.stale_timeouts >= 2 and st.connects >= 3  # configured again and again, silently
     assert (st.losses, st.regains, st.disconnects) == (1, 1, 0)
+    assert all(b.t_s > a.t_s for a, b in itertools.pairwise(rig.got))
+
+
+def test_the_apps_own_stall_past_the_stale_timeout_is_not_the_devices_silence(tmp_path: Path) -> None:
+    """GIVEN a measuring device (stale_timeout_s 0.5 s) and its feeder in the app's loop WHEN the app blocks its
+    loop for 1.5 s (a long step: the feeder is held too, so nothing is sent meanwhile) THEN the stale timer,
+    firing a second late, restarts the clock instead of declaring the device lost (``app_stalls`` 1, no
+    "lost", no reconfiguration), and the samples flow on in order. Without the rule the driver declared "no
+    MTData2 for 0.5 s" and configured the device again (a lockstep SITL run then lost samples to it)."""
+    async def run() -> Rig:
+        rig = Rig(tmp_path, seed=5)
+        await rig.emu.start()
+        feeder = asyncio.create_task(rig.feed())
+        consumer = asyncio.create_task(rig.consume())
+        await rig.until(lambda: len(rig.got) >= 50)
+        time.sleep(1.5)  # the app's own stall: the whole loop blocked
+        n = len(rig.got)
+        await rig.until(lambda: len(rig.got) >= n + 50)
+        rig.dev.close()
+        await asyncio.wait_for(consumer, TIMEOUT_S)
+        feeder.cancel()
+        rig.emu.close()
+        return rig
+
+    rig = asyncio.run(run())
+    st = rig.dev.stats
+    assert rig.kinds() == [MtiEventKind.UP], rig.events
+    assert (st.app_stalls, st.stale_timeouts, st.losses, st.connects) == (1, 0, 0, 1)
     assert all(b.t_s > a.t_s for a, b in itertools.pairwise(rig.got))
 
 
