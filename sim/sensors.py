@@ -236,6 +236,8 @@ class AhrsOut(IntEnum):
 
 
 _AHRS_OUTS = len(AhrsOut)
+
+
 class AhrsErr(IntEnum):
     """Columns of the AHRS's pre-drawn error block (``Ahrs._refill``)."""
 
