@@ -52,6 +52,7 @@ from pathlib import Path
 from typing import Any
 
 from app.config import Config, replace
+from app.kernel_watch import KernelWatch
 from app.mission import MissionError
 from app.mission_files import read_mission
 from app.nav.calibration_data import load_filter_noise
@@ -71,6 +72,7 @@ from drivers.gps import GpsDevice
 from drivers.mavlink_link import LinkError, MavlinkLink
 from drivers.mavlink_signing import MavlinkSigning, SigningKeyError
 from drivers.mti import MtiDevice
+from drivers.tlog import warm_up as warm_up_tlog
 from drivers.vocab.messages import ActuatorCommand
 
 log = logging.getLogger("app")
@@ -152,6 +154,8 @@ class App:
         self.devices: tuple[Any, ...] = ()
         # where the CPU goes per sample (``app.services.step_times``), when the environment asks (the bench)
         self.step_times: StepTimes | None = step_times_from_env()
+        # the numba kernels' first calls that still land on the loop once everything is warm (app.kernel_watch)
+        self.kernel_watch = KernelWatch()
         self._stop = asyncio.Event()
         self.started = time.monotonic()
 
@@ -179,6 +183,7 @@ class App:
         self.devices = (mti, gps)  # their counters go in summary.json
         recorder = Recorder(bus, self.run_dir / "run.tlog", tick.origin, nav_clock=nav_clock,
                             utc_clock=time.time if cfg.log.tlog_time == "utc" else None)
+        warm_up_tlog()  # the recorder's packing kernel, like the tick's (tick.warm_up): not at its first batch
         viz = self._viz(bus, tick)
         try:
             self._load_mission(nav)
@@ -196,7 +201,11 @@ class App:
         log.info("app: MTi %s, GPS %s, autopilot %s, ground stations %s; strategies %s; run folder %s",
                  cfg.links.mti_uri, cfg.links.gps_uri, cfg.links.autopilot_uri, ", ".join(cfg.links.gcs_uris),
                  ",".join(self.strategies), self.run_dir)
-        status = await self._serve(parts)
+        self.kernel_watch.arm()  # on the loop's thread: every kernel the app calls is warm from here
+        try:
+            status = await self._serve(parts)
+        finally:
+            self.kernel_watch.close()
         self._write_summary(parts, status)
         return status
 
@@ -416,6 +425,7 @@ class App:
                 "state": nav.tick.state.name, "imu_period_ms": period_stats_ms(nav.imu_arrivals),
                 # the process's CPU over its life, beside its wall time: the app's load on the companion
                 "cpu_s": round(time.process_time(), 3), "wall_s": round(time.monotonic() - self.started, 3)}
+        info["kernels_on_loop"] = self.kernel_watch.summary()
         if self.gcs is not None:
             info["gcs"] = self.gcs.summary()
         if self.nav_feed is not None:

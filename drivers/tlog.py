@@ -768,6 +768,16 @@ STREAMS: dict[str, str] = {
 }
 
 
+def warm_up() -> None:
+    """Load (or compile, on a cold cache) the writer's compiled packing kernel now, by packing one sample to
+    nowhere: the first batch a recorder packs must not pay for it on the app's loop (a fresh install's cold cache
+    compiled it there in 3.9 s; ``app.kernel_watch``)."""
+    still = ImuSample(t_s=0.0, quat_wxyz=(1.0, 0.0, 0.0, 0.0), roll_rad=0.0, pitch_rad=0.0, heading_rad=0.0,
+                      gyro_frd_radps=(0.0, 0.0, 0.0), accel_frd_mps2=(0.0, 0.0, -9.81))
+    with TlogWriter(os.devnull) as w:
+        w.write_imu(still)
+
+
 @dataclass(frozen=True, slots=True)
 class TickStep:
     """One AHRS sample's step as the app's recorder logged it, in record order: the GPS fixes and depth

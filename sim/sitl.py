@@ -100,6 +100,7 @@ from app.mission import MissionError
 from drivers.autopilot import actuator_pwms, command_period_index
 from drivers.mavlink_link import LinkError
 from drivers.tlog import TlogWriter
+from drivers.tlog import warm_up as warm_up_tlog
 from drivers.uri import UriError, UriKind, parse_uri
 from drivers.vocab.messages import ActuatorCommand
 from drivers.vocab.truth_columns import TRUTH_COLUMNS, truth_csv_line
@@ -414,11 +415,14 @@ def build_world(o: SitlOptions, cfg: Config) -> tuple[World, float | None]:
 
 def warm_up(world: World) -> None:
     """Load the world's compiled functions (numba, from its cache: about 0.6 s on the first call) with one
-    step of a throwaway twin, so the first paced steps are on time; the run's own generator is not touched."""
+    step of a throwaway twin, so the first paced steps are on time; the run's own generator is not touched. The
+    tlog writer's packing kernel too (``drivers.tlog.warm_up``): compiled on a cold cache at the first log
+    write, it stalled the clock for seconds."""
     twin = World(world.cfg, world.scenario, seed=world.seed, at_rest=True)
     twin.sense()
     twin.record(np.empty(len(TRUTH_COLUMNS)))
     twin.advance()
+    warm_up_tlog()
 
 
 # --------------------------------------------------------------------------------------------------

@@ -80,6 +80,10 @@ def test_a_short_mission_in_lockstep_reaches_every_item_at_the_truth(flown: tupl
         assert (out / name).exists(), name
     mains = info["nav"]["mains"]
     assert mains["rms_error_m"] < 10.0  # GPS at the surface throughout
+    # no numba kernel loaded or compiled on the app's loop: all warmed before it served (app/kernel_watch.py; a
+    # recorder kernel compiled at its first batch on a fresh clone stalled the app 3.9 s, and the lockstep with it)
+    app = json.loads((out / "app" / "summary.json").read_text())
+    assert app["kernels_on_loop"] == {"entries": 0, "seconds": 0.0, "compiled": []}, app["kernels_on_loop"]
 
 
 def test_two_lockstep_runs_with_one_seed_give_identical_estimates(tmp_path: Path,

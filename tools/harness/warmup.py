@@ -9,7 +9,8 @@ workers start; with a warm cache it takes about 3 s. ``python -m tools.harness.w
 Two parts, in two processes at once (the machine has two cores and compiling is single-threaded): ``online``
 flies two seconds of S2 with every strategy stepping online (the world's kernels and each strategy's step);
 ``batch`` flies the same two seconds without estimators and replays them through the MA-INS's batch kernel
-(``mains_run``: replay, EM evaluation, the bench and many tests use it), and runs a small 2D KS test.
+(``mains_run``: replay, EM evaluation, the bench and many tests use it), runs a small 2D KS test, and writes
+and reads a small tlog (the recorder's packing kernel and the reader's scan).
 """
 
 from __future__ import annotations
@@ -59,6 +60,19 @@ def warm(part: str) -> float:
             inputs_from_samples(res.imu, res.commands, res.gps, res.origin))
         rng = np.random.default_rng(0)
         ks2d_test(rng.normal(size=(50, 2)), rng.normal(size=(60, 2)))
+        # the tlog's writer and reader (the app's recorder, the SITL's log, replay and nearly every system test)
+        import tempfile
+
+        from drivers.tlog import TlogWriter, read_tlog
+
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "warm.tlog"
+            with TlogWriter(path, origin=res.origin) as w:
+                for s in res.imu[:10]:
+                    w.write_imu(s)
+                for fix in res.gps[:2]:
+                    w.write_gps(fix)
+            read_tlog(path)
     return time.perf_counter() - t0
 
 
