@@ -23,8 +23,12 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from app.config import CONFIG_DIR, Config
-from sim.harness import Harness, MissionController
+from app.guidance.fillet import Fillet
+from app.mission import item_has_position
+from sim.harness import Harness, MissionController, RunResult
 from sim.scenarios import PAPER_GUIDANCE, get_scenario, plan_scenario
 from tools.analysis.legs import LegFigures, leg_tracks
 from tools.errors import InputError
@@ -118,9 +122,8 @@ def _worst(rows: Sequence[LegFigures], attr: str) -> float:
     return _maxf([abs(getattr(r, attr)) for r in rows])
 
 
-def fly_case(cfg: Config, case: GridCase) -> GridRow:
-    """One case flown in-process in S2's sea (sea state 2) with the case's current: its figures."""
-    t0 = time.perf_counter()
+def _fly(cfg: Config, case: GridCase) -> tuple[RunResult, MissionController]:
+    """One case flown in-process in S2's sea (sea state 2) with the case's current."""
     sc = plan_scenario(get_scenario("S2", cfg), plan_path(case.plan), cfg)
     sc = sc.with_overrides(current_speed_mps=case.current_mps, current_dir_deg=case.dir_deg,
                            duration_s=case.duration_s)
@@ -128,7 +131,17 @@ def fly_case(cfg: Config, case: GridCase) -> GridRow:
         sc = replace(sc, profiles=(PAPER_GUIDANCE,))
     nav = [] if case.steer_on == "truth" else [case.steer_on]
     mc = MissionController(cfg, sc, steer_on=case.steer_on, record=False)
-    res = Harness(cfg, sc, seed=case.seed, nav=nav, controller=mc).run()
+    return Harness(cfg, sc, seed=case.seed, nav=nav, controller=mc).run(), mc
+
+
+def fly_case(cfg: Config, case: GridCase) -> GridRow:
+    """One case flown in-process in S2's sea (sea state 2) with the case's current: its figures."""
+    t0 = time.perf_counter()
+    res, mc = _fly(cfg, case)
+    return _row(case, res, mc, t0)
+
+
+def _row(case: GridCase, res: RunResult, mc: MissionController, t0: float) -> GridRow:
     legs = leg_tracks(res, mc)
     est = legs.get(case.steer_on, legs.get("truth", []))
     truth = legs.get("truth", [])
@@ -140,6 +153,86 @@ def fly_case(cfg: Config, case: GridCase) -> GridRow:
                    mean_xt_worst_m=_worst(est, "mean_xt_m"), mean_xt_worst_truth_m=_worst(truth, "mean_xt_m"),
                    path_rms_worst_m=_worst(est, "rms_from_path_m"), plan_max_m=_worst(truth, "max_from_plan_m"),
                    plan_allow_m=need + PLAN_MAX_MARGIN_M, wall_s=time.perf_counter() - t0)
+
+
+@dataclass(frozen=True)
+class CaseTrack:
+    """One case as flown, for the figure: its figures, the plan's points (the launch point first, NED m), the
+    arcs flown (the app's guidance) and the tracks (time s, north m, east m) of the truth and of the estimate
+    steered on (None: steered on truth)."""
+
+    row: GridRow
+    plan_ne: list[tuple[float, float]]
+    fillets: list[Fillet]
+    truth: np.ndarray
+    estimate: np.ndarray | None
+
+
+def fly_track(cfg: Config, case: GridCase) -> CaseTrack:
+    """``fly_case``, keeping the track: the mission's part (from its start to its end), for ``plot_tracks``."""
+    t0 = time.perf_counter()
+    res, mc = _fly(cfg, case)
+    row = _row(case, res, mc, t0)
+    started = [tr.t_s for tr in mc.log.transitions if tr.to_state.name == "RUNNING"]
+    done = [tr.t_s for tr in mc.log.transitions if tr.to_state.name == "COMPLETE"]
+    t = res.column("t_s")
+    keep = (t >= (started[0] if started else 0.0)) & (t <= (done[0] if done else math.inf))
+    truth = np.column_stack((t, res.column("north_m"), res.column("east_m")))[keep]
+    est = None
+    if case.steer_on in res.nav:
+        est = np.column_stack((t, res.nav_array(case.steer_on, "north_m"), res.nav_array(case.steer_on, "east_m")))
+        est = est[keep]
+    launch = (float(truth[0, 1]), float(truth[0, 2])) if len(truth) else (0.0, 0.0)
+    pts = [launch] + [(it.north_m, it.east_m) for it in mc.mission.items if item_has_position(it)]
+    return CaseTrack(row, pts, list(mc.mission.fillets.values()), truth, est)
+
+
+def arc_points(f: Fillet, n: int = 40) -> np.ndarray:
+    """Points along an arc flown, from its tangent point in to its tangent point out (north, east)."""
+    cn, ce = f.center_ne
+    a0 = math.atan2(f.in_ne[1] - ce, f.in_ne[0] - cn)
+    a1 = math.atan2(f.out_ne[1] - ce, f.out_ne[0] - cn)
+    sweep = (a1 - a0 + math.pi) % (2.0 * math.pi) - math.pi  # the short way round: a fillet turns under 180 deg
+    a = a0 + sweep * np.linspace(0.0, 1.0, n)
+    return np.column_stack((cn + f.radius_m * np.cos(a), ce + f.radius_m * np.sin(a)))
+
+
+def plot_tracks(tracks: Sequence[CaseTrack], path: Path) -> Path:
+    """One panel per case, side by side (the app's guidance and plain LOS on the same plan, current and seed):
+    the planned polyline, the arcs the app's guidance flies, the true track and the estimate steered on, east
+    to the right and north up, with the case's worst figures in each title. A PNG at ``path``."""
+    import matplotlib  # the analysis extra, loaded only to plot (and its file backend chosen first)
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # (the extra, once its backend is chosen)
+
+    fig, axes = plt.subplots(1, len(tracks), figsize=(6.5 * len(tracks), 6.5), squeeze=False, sharex=True,
+                             sharey=True)
+    for ax, tr in zip(axes[0], tracks, strict=True):
+        c, r = tr.row.case, tr.row
+        plan = np.array(tr.plan_ne)
+        ax.plot(plan[:, 1], plan[:, 0], "k--", lw=1.0, label="plan")
+        for k, f in enumerate(tr.fillets):
+            arc = arc_points(f)
+            ax.plot(arc[:, 1], arc[:, 0], color="tab:green", lw=2.0, label="arcs flown" if k == 0 else None)
+        ax.plot(tr.truth[:, 2], tr.truth[:, 1], color="tab:blue", lw=1.2, label="truth")
+        if tr.estimate is not None:
+            ax.plot(tr.estimate[:, 2], tr.estimate[:, 1], color="tab:orange", lw=0.8, ls=":",
+                    label=f"estimate ({c.steer_on})")
+        name = "app guidance (fillets, crab feed-forward, ILOS)" if c.guidance == "app" else "plain LOS (paper)"
+        ax.set_title(f"{name}\n{Path(c.plan).stem}, current {c.current_mps:g} m/s to {c.dir_deg:g} deg, seed "
+                     f"{c.seed}\nworst |mean xt| {r.mean_xt_worst_m:.2f} m, path RMS {r.path_rms_worst_m:.1f} m, "
+                     f"plan max {r.plan_max_m:.0f} m, {r.mission_s:.0f} s", fontsize=9)
+        ax.set_xlabel("east (m)")
+        ax.set_aspect("equal")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    axes[0][0].set_ylabel("north (m)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def row_json(r: GridRow) -> dict[str, Any]:

@@ -24,8 +24,10 @@ from tools.analysis.path_grid import (
     GridRow,
     PathGridInputError,
     fly_case,
+    fly_track,
     format_table,
     grid_cases,
+    plot_tracks,
     row_from_json,
     row_json,
     time_ok,
@@ -52,6 +54,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--from-jsonl", type=Path, action="append", default=[], metavar="FILE",
                    help="fly nothing: the table of the rows in these files (repeatable; a later row of the same "
                         "case replaces an earlier one)")
+    p.add_argument("--figure", type=Path, default=None, metavar="PNG",
+                   help="fly only the selection's first plan, current, direction and seed, each guidance, and draw "
+                        "their tracks side by side into this PNG (the plan, the arcs flown, truth and estimate)")
     p.add_argument("--config", default=None, help="vehicle TOML (default config/hrc_auv.toml)")
     p.add_argument("--profile", action="append", default=[], help="config profile to layer (repeatable)")
     p.set_defaults(func=run)
@@ -84,6 +89,8 @@ def run(args: argparse.Namespace) -> int:
         cases = grid_cases(size, tuple(args.guidance.split(",")))
     except PathGridInputError as e:
         raise ToolError(str(e)) from None
+    if args.figure is not None:
+        return _figure(cfg, cases, args.figure)
     print(f"{len(cases)} cases")
     rows: list[GridRow] = []
 
@@ -108,6 +115,21 @@ def run(args: argparse.Namespace) -> int:
     order = {c: i for i, c in enumerate(cases)}
     rows.sort(key=lambda r: order[r.case])
     return _verdict(rows)
+
+
+def _figure(cfg: Config, cases: list, path: Path) -> int:
+    """``--figure``: the first case of the selection, each guidance asked for, flown and drawn."""
+    first = cases[0]
+    same = [c for c in cases if replace(c, guidance=first.guidance) == first]
+    print(f"{len(same)} cases for the figure: {Path(first.plan).stem}, V_c {first.current_mps:g} m/s to "
+          f"{first.dir_deg:g} deg, seed {first.seed}", flush=True)
+    tracks = []
+    for c in same:
+        tr = fly_track(cfg, c)
+        print(f"  {c.guidance}: flown in {tr.row.wall_s:.0f} s", flush=True)
+        tracks.append(tr)
+    print(f"figure: {plot_tracks(tracks, path)}")
+    return _verdict([tr.row for tr in tracks])
 
 
 def _verdict(rows: list[GridRow]) -> int:
