@@ -314,6 +314,7 @@ class ItemReport:
     outcome: str  # "reached" (within the radius), "missed" (passed along-track), "done" (non-positional)
     closest_m: float = math.nan  # to the point aimed at: the waypoint, or its fillet's midpoint
     acceptance_radius_m: float = math.nan
+    arc: Fillet | None = None  # the arc flown at the item's corner (fillet mode), logged for the per-leg figures
 
     @property
     def miss_m(self) -> float:
@@ -633,8 +634,8 @@ class Mission:
         return 0.0
 
     def _finish_item(self, it: MissionItem, t_s: float, outcome: str, closest_m: float = math.nan,
-                     radius_m: float = math.nan) -> None:
-        rep = ItemReport(t_s, it.seq, it.command, outcome, closest_m, radius_m)
+                     radius_m: float = math.nan, arc: Fillet | None = None) -> None:
+        rep = ItemReport(t_s, it.seq, it.command, outcome, closest_m, radius_m, arc)
         self._new_reports.append(rep)
         self.reports.append(rep)
         r = self._run
@@ -694,7 +695,7 @@ class Mission:
                 r.leg_start_ne = target
                 r.entry_fillet = r.path.exit
                 r.from_rest = False
-                self._finish_item(it, t_s, outcome, r.closest_aim_m, self.los.radius_m)
+                self._finish_item(it, t_s, outcome, r.closest_aim_m, self.los.radius_m, r.path.exit)
                 continue
             if status is _TRACKING or (self.gcfg.fillet_turns and r.path is not None and r.path.exit is not None):
                 return self._running_output(it, t_s, heading, thruster_on=True, dist=dist)

@@ -3,8 +3,10 @@ report``): the mission's items and transitions, the current identified onboard, 
 the estimates against the truth or the GPS fixes, the 2D KS test of the estimates against the fixes.
 
 The texts are the recorder's STATUSTEXT lines (app/services/recorder.py): ``mission: t=... A -> B: reason``,
-``mission: item N reached at t=... s, closest ... m``, ``current identified: ...``, and every notice of the
-vehicle and its drivers with its MAVLink severity. No printing; numpy only (no plotting).
+``mission: item N reached at t=... s, closest ... m``, ``mission: item N arc R ... m corner N,E in N,E out N,E``
+(the arc flown at the item's corner, after its outcome; ``app.guidance.fillet.arc_text``),
+``current identified: ...``, and every notice of the vehicle and its drivers with its MAVLink severity. No
+printing; numpy only (no plotting).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from app.guidance.fillet import parse_arc_text
 from app.nav.metrics import strategy_metrics
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import GpsFix, NavEstimate
@@ -33,7 +36,7 @@ _LINK_WORDS = ("connected", "disconnected", "lost", "link", "back", "silent", "r
 @dataclass
 class MissionOutcome:
     final_state: str | None = None
-    items: list[dict[str, Any]] = field(default_factory=list)  # seq, outcome, t_s, closest_m
+    items: list[dict[str, Any]] = field(default_factory=list)  # seq, outcome, t_s, closest_m (and arc)
     transitions: list[dict[str, Any]] = field(default_factory=list)  # t_s, from, to, reason
     current_ids: list[dict[str, float]] = field(default_factory=list)  # speed_mps, dir_deg, se_mps, se_deg, t_s
     events: list[dict[str, Any]] = field(default_factory=list)  # t_s, severity, text: failsafes and link events
@@ -46,10 +49,19 @@ class MissionOutcome:
 
 
 def mission_outcome(texts: Sequence[tuple[float, int, str]]) -> MissionOutcome:
-    """The items, transitions, identifications and events of a run, from its logged STATUSTEXT lines."""
+    """The items, transitions, identifications and events of a run, from its logged STATUSTEXT lines (an item
+    flown as an arc gets its ``arc``: radius_m, corner_ne, in_ne, out_ne)."""
     out = MissionOutcome()
     for t_s, severity, text in texts:
         if text.startswith("mission: item "):
+            arc = parse_arc_text(text)
+            if arc is not None:
+                seq, a = arc
+                for it in reversed(out.items):
+                    if it["seq"] == seq:
+                        it["arc"] = a
+                        break
+                continue
             m = _ITEM.match(text)
             if m:
                 out.items.append({"seq": int(m.group(1)), "outcome": m.group(2), "t_s": float(m.group(3)),

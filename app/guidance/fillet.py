@@ -27,7 +27,9 @@ the cross-track offset from the path, positive to its right). Pure: no I/O, no c
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
+from typing import Any
 
 from drivers.vocab.messages import ssa
 
@@ -157,6 +159,30 @@ def make_fillet(prev_ne: tuple[float, float], corner_ne: tuple[float, float], ne
     center = (in_ne[0] + radius_m * math.cos(side), in_ne[1] + radius_m * math.sin(side))
     return Fillet(corner_ne=corner_ne, center_ne=center, radius_m=radius_m, turn_rad=d * 2.0 * half,
                   tangent_m=tangent, in_ne=in_ne, out_ne=out_ne, course_in_rad=chi_in, course_out_rad=chi_out)
+
+
+_NUM = r"(-?[\d.]+)"
+_ARC_TEXT = re.compile(rf"^mission: item (\d+) arc R {_NUM} m corner {_NUM},{_NUM} in {_NUM},{_NUM} "
+                       rf"out {_NUM},{_NUM}$")
+
+
+def arc_text(seq: int, arc: Fillet) -> str:
+    """The log's line for the arc flown at item ``seq``'s corner (the recorder writes it after the item's outcome):
+    its radius and its corner, tangent point in and tangent point out (north, east m on the mission's tangent
+    plane), to the centimetre. ``parse_arc_text`` reads it back; the corner's legs through the tangent points with
+    the radius give the same arc again (``tools.analysis.legs.logged_arcs``)."""
+    (cn, ce), (i_n, i_e), (o_n, o_e) = arc.corner_ne, arc.in_ne, arc.out_ne
+    return (f"mission: item {seq} arc R {arc.radius_m:.2f} m corner {cn:.2f},{ce:.2f} in {i_n:.2f},{i_e:.2f} "
+            f"out {o_n:.2f},{o_e:.2f}")
+
+
+def parse_arc_text(text: str) -> tuple[int, dict[str, Any]] | None:
+    """``arc_text``'s line back: (seq, {radius_m, corner_ne, in_ne, out_ne}); None for any other text."""
+    m = _ARC_TEXT.match(text)
+    if m is None:
+        return None
+    v = [float(x) for x in m.groups()[1:]]
+    return int(m.group(1)), {"radius_m": v[0], "corner_ne": v[1:3], "in_ne": v[3:5], "out_ne": v[5:7]}
 
 
 def _arc_geometry(f: Fillet, north_m: float, east_m: float) -> tuple[float, float]:

@@ -50,6 +50,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from app.guidance.fillet import arc_text
 from app.services.bus import Bus, Topic
 from app.services.gcs_telemetry import statustext_chunks
 from app.services.status import AppliedEvent, GcsTraffic
@@ -272,6 +273,8 @@ class Recorder:
             for rep in m.reports:
                 closest = f", closest {rep.closest_m:.1f} m" if math.isfinite(rep.closest_m) else ""
                 w.write_text(t, 6, f"mission: item {rep.seq} {rep.outcome} at t={rep.t_s:.2f} s{closest}")
+                if rep.arc is not None:
+                    w.write_text(t, 6, arc_text(rep.seq, rep.arc))
         if out.current_id is not None:
             c = out.current_id
             w.write_text(t, 5, f"current identified: {c.V_c_mps:.4f} m/s to {c.beta_c_deg:.2f} deg "

@@ -77,6 +77,10 @@ def test_sensor_faults_are_survived_and_the_mission_completes(tmp_path: Path) ->
                 "--fault", "clock-jump@60")
     assert info["stopped_by"] == "mission complete", info
     assert info["mission"]["final_state"] == "COMPLETE"
+    # the reconnects and the reboot called no kernel first on the loop (app/kernel_watch.py): a compile there
+    # stalls the app for seconds, and its silence timers with it
+    kernels = json.loads((out / "app" / "summary.json").read_text())["kernels_on_loop"]
+    assert kernels["entries"] == 0, kernels
     f = info["faults"]
     app = f["app"]["counters"]
     # unplugged and back, rebooted: configured again and measuring within 2 s of the device's return

@@ -76,6 +76,12 @@ def test_a_short_mission_in_lockstep_reaches_every_item_at_the_truth(flown: tupl
         closest = float(np.min(np.hypot(tr[:, TC["north_m"]] - n, tr[:, TC["east_m"]] - e)))
         # reached on the estimate within the 10 m radius; the truth within that plus the estimate's error
         assert closest < g.acceptance_radius_m + 5.0 + aim_m, (it.seq, closest, aim_m)
+    # the arc flown at item 0's corner is in the log (app.guidance.fillet.arc_text), so the per-leg figures are
+    # against the vehicle's own path, as in-process: within the path goal (10 m RMS) on every leg, on the truth
+    arc = info["mission"]["items"][0]["arc"]
+    assert 0.0 < arc["radius_m"] <= r_max + 0.01, arc
+    rms = [row["rms_from_path_m"] for row in info["legs"]["truth"] if row["rms_from_path_m"] is not None]
+    assert rms and max(rms) < 10.0, info["legs"]["truth"]
     for name in ("truth.csv", "nav.csv", "summary.json", "app/run.tlog", "sim/sim.tlog", "app/run.rrd"):
         assert (out / name).exists(), name
     mains = info["nav"]["mains"]

@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from app.guidance.fillet import make_fillet
+from app.guidance.fillet import arc_text, make_fillet, parse_arc_text
 from app.mission_files import change_speed, return_to_launch
+from app.runlog import mission_outcome
 from drivers.vocab.messages import MissionCommand, MissionItem
 from tools.analysis.legs import (
     LegsInputError,
@@ -18,6 +19,7 @@ from tools.analysis.legs import (
     format_table,
     leg_figures,
     legs_json,
+    logged_arcs,
     mission_legs,
 )
 
@@ -132,3 +134,27 @@ def test_a_run_folder_gives_the_legs_of_the_truth_and_of_the_steering_estimate(t
     for rows in legs.values():
         assert [r.leg for r in rows] == [0, 1, 2] and rows[1].mean_xt_m == pytest.approx(3.0, abs=0.01)
     assert folder_legs(tmp_path, items, origin, {"items": [], "transitions": []}) == {}
+
+
+@pytest.mark.parametrize("prev, corner, nxt, radius_m", [
+    ((0.0, 0.0), (1000.0, 0.0), (1000.0, 1000.0), 136.4),  # 90 deg right: north, then east
+    ((-123.45, 67.8), (400.0, -250.0), (-300.0, -900.0), 183.2),  # 140 deg, negative coordinates
+    ((0.0, 0.0), (400.0, 0.0), (650.0, 250.0), 57.0),  # 45 deg
+])
+def test_an_arc_logged_as_text_is_rebuilt_as_the_vehicle_flew_it(prev, corner, nxt, radius_m) -> None:
+    """GIVEN an arc the mission flew, WHEN its line goes through the log (the recorder's text, the run log's
+    outcome) THEN the per-leg tools rebuild it to the log's centimetre: same centre, radius, tangent points and
+    turn; the item's other texts are left alone."""
+    f = make_fillet(prev, corner, nxt, radius_m)
+    assert f is not None
+    text = arc_text(7, f)
+    assert parse_arc_text("mission: item 7 reached at t=12.00 s, closest 0.4 m") is None
+    out = mission_outcome([(10.0, 6, "mission: item 7 reached at t=12.00 s, closest 0.4 m"), (10.0, 6, text)])
+    assert [it["seq"] for it in out.items] == [7] and out.items[0]["outcome"] == "reached"
+    g = logged_arcs(out.to_dict())[7]
+    assert g.radius_m == pytest.approx(f.radius_m, abs=0.005)
+    for a, b in ((g.center_ne, f.center_ne), (g.in_ne, f.in_ne), (g.out_ne, f.out_ne), (g.corner_ne, f.corner_ne)):
+        # the rounding of each logged coordinate (5 mm) moves the rebuilt legs' directions by under 5 mm / tangent
+        assert math.dist(a, b) < 0.05, (a, b)
+    assert g.turn_rad == pytest.approx(f.turn_rad, abs=1e-4)
+    assert logged_arcs({"items": [{"seq": 1, "t_s": 3.0}]}) == {}

@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from app.guidance.fillet import Fillet
+from app.guidance.fillet import Fillet, make_fillet
 from app.mission import MissionState, item_has_position
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import MissionCommand, MissionItem
@@ -267,7 +267,8 @@ def folder_legs(folder: Path, items: Sequence[MissionItem], origin: Origin, miss
     """The per-leg figures of a run folder that has ``truth.csv`` and ``nav.csv`` (``hrc-auv sitl``'s): the truth
     track and the first strategy's (the one steered on), from the mission's logged outcome (``mission``:
     ``app.runlog.MissionOutcome.to_dict()``'s items and transitions). ``items`` as planned (lat, lon: projected
-    on ``origin`` here). No fillets are logged: the path is the planned polyline."""
+    on ``origin`` here). The arcs flown at the corners (the app's fillet guidance) come from the log's arc lines
+    (``app.runlog.arc_text``): the path is the vehicle's own, as in-process; without them, the polyline."""
     starts = [float(m.group(1)) for tr in mission.get("transitions", []) if (m := _TO_RUNNING.match(str(tr)))]
     reached = {int(it["seq"]): float(it["t_s"]) for it in mission.get("items", [])}
     if not starts or not reached:
@@ -278,6 +279,7 @@ def folder_legs(folder: Path, items: Sequence[MissionItem], origin: Origin, miss
             n, e = origin.to_ned(it.lat_deg, it.lon_deg)
             it = dc_replace(it, north_m=n, east_m=e)
         planned.append(it)
+    arcs = logged_arcs(mission)
     truth = np.loadtxt(folder / "truth.csv", delimiter=",", skiprows=1, ndmin=2)
     tracks = {"truth": truth[:, [TC["t_s"], TC["north_m"], TC["east_m"]]]}
     nav_path = folder / "nav.csv"
@@ -292,5 +294,22 @@ def folder_legs(folder: Path, items: Sequence[MissionItem], origin: Origin, miss
     for name, tr in tracks.items():
         tr = tr[(tr[:, 0] >= starts[0]) & np.isfinite(tr[:, 1]) & np.isfinite(tr[:, 2])]
         if len(tr):
-            out[name] = mission_legs(tr, planned, reached, (float(tr[0, 1]), float(tr[0, 2])))
+            out[name] = mission_legs(tr, planned, reached, (float(tr[0, 1]), float(tr[0, 2])), arcs or None)
+    return out
+
+
+def logged_arcs(mission: Mapping[str, Any]) -> dict[int, Fillet]:
+    """The arcs flown, by item seq, rebuilt from a mission outcome's logged arc lines (``app.runlog.arc_text``):
+    the corner's legs, through its tangent points and drawn out past them (the centimetre rounding must not make a
+    leg shorter than its tangent), with the logged radius give the arc the vehicle flew."""
+    out: dict[int, Fillet] = {}
+    for it in mission.get("items", []):
+        a = it.get("arc")
+        if not a:
+            continue
+        (cn, ce), (i_n, i_e), (o_n, o_e) = a["corner_ne"], a["in_ne"], a["out_ne"]
+        f = make_fillet((cn + 2.0 * (i_n - cn), ce + 2.0 * (i_e - ce)), (cn, ce),
+                        (cn + 2.0 * (o_n - cn), ce + 2.0 * (o_e - ce)), float(a["radius_m"]))
+        if f is not None:
+            out[int(it["seq"])] = f
     return out
