@@ -441,6 +441,13 @@ class AutopilotEmulatorConfig(Section):
     telemetry_rate_hz: float = P(10.0, "Hz", "SERVO_OUTPUT_RAW, SYS_STATUS and SCALED_PRESSURE rate",
                                  gt=0.1, le=100.0)
     heartbeat_rate_hz: float = P(1.0, "Hz", "the emulated autopilot's HEARTBEAT rate", gt=0.1, le=50.0)
+    # the SITL's --capture (sim/capture.py): the autopilot's side as a ground station and its own log record it
+    attitude_rate_hz: float = P(10.0, "Hz", "ATTITUDE rate in the capture's tlog (ArduSub's EXTRA1 stream, "
+                                "SRn_EXTRA1 at its 10 Hz top)", gt=0.1, le=100.0)
+    dataflash_rate_hz: float = P(10.0, "Hz", "RCOU and ATT records in the capture's DataFlash log (ArduSub's "
+                                 "10 Hz logging loop)", gt=0.1, le=100.0)
+    gps_rate_hz: float = P(5.0, "Hz", "the autopilot's own GPS records in the capture's DataFlash log "
+                           "(GPS_RATE_MS 200)", gt=0.1, le=20.0)
     battery_v: float = P(24.0, "V", "battery voltage reported in SYS_STATUS (paper: 24 V lead-acid pack)",
                          ge=0.0, le=100.0)
 

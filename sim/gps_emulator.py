@@ -23,7 +23,7 @@ import asyncio
 import math
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from datetime import date, timedelta
 from pathlib import Path
 
@@ -61,6 +61,8 @@ class GpsEmulator:
         self.silent = False
         self.corrupt_rate = 0.0
         self.epochs_silenced = 0
+        # a logger on the line (the SITL's --capture): given the bytes of each epoch the pty took
+        self.tee: Callable[[bytes], None] | None = None
         self.corrupted_epochs = 0
         self.corrupted_bytes = 0
         self._rng = np.random.default_rng(0x6B5)
@@ -110,7 +112,9 @@ class GpsEmulator:
             if n:
                 self.corrupted_epochs += 1
                 self.corrupted_bytes += n
-        self.device.write(data)
+        n = self.device.write(data)
+        if self.tee is not None and n:
+            self.tee(data[:n])
         self.epochs_sent += 1
         return data
 

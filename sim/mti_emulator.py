@@ -25,6 +25,7 @@ Behaviour, after the MTi low-level protocol:
   each packet at its configured rate. Writes never block: what the pty cannot take is dropped and
   counted, as bytes on a serial line nobody reads are lost. With ``hold`` set the frames are kept and go out
   together at ``flush()`` (or before anything else the device writes), byte for byte the same stream.
+- ``tee``: a callable given every byte the pty took, as written (a logger on the line: the SITL's ``--capture``).
 
 Run standalone (``python -m sim.mti_emulator --link /tmp/mti``) it streams a synthetic steady turn, for
 trying the driver or measuring it from another process.
@@ -42,7 +43,7 @@ import struct
 import tempfile
 import time
 import tty
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from dataclasses import replace as dc_replace
 from enum import Enum
@@ -147,6 +148,8 @@ class MtiEmulator:
         # command period: one write and one wake-up of the reader instead of one per sample); anything else
         # written (a reply, WakeUp, the cable pulled) flushes them first
         self.hold = False
+        # a logger on the line (the SITL's --capture): given every byte the pty took, in the order written
+        self.tee: Callable[[bytes], None] | None = None
         self._held = bytearray()
         self._held_ends: list[int] = []  # the end offset of each held frame in _held
 
@@ -267,6 +270,8 @@ class MtiEmulator:
             n = 0
         if n < len(data):
             self.stats.dropped_bytes += len(data) - n
+        if self.tee is not None and n:
+            self.tee(bytes(data[:n]))
         return n
 
     def _write(self, frame: bytes) -> bool:

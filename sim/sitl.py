@@ -105,6 +105,7 @@ from drivers.uri import UriError, UriKind, parse_uri
 from drivers.vocab.messages import ActuatorCommand
 from drivers.vocab.truth_columns import TRUTH_COLUMNS, truth_csv_line
 from sim.autopilot_emulator import AutopilotEmulator
+from sim.capture import CAPTURE_DIR, CaptureClocks, CaptureWriter
 from sim.faults import (
     KINDS,
     SAMPLE_TIME_WRAP_S,
@@ -241,6 +242,10 @@ def build_parser() -> argparse.ArgumentParser:
     out.add_argument("--log-samples", action="store_true",
                      help="also log every sensor sample sent in sim.tlog (the app's own tlog has them all)")
     out.add_argument("--out", type=Path, default=Path("out/sitl"), help="output folder (default %(default)s)")
+    out.add_argument("--capture", action="store_true",
+                     help="also write what a boat's logger would have recorded in OUT/capture/ (sim/capture.py): "
+                     "the MTi's bytes, the GPS's NMEA, a ground station's tlog and a DataFlash log of the autopilot, "
+                     "on clocks offset by the seed (said in the summary), for hrc-auv import")
     flt = p.add_argument_group("faults (sim/faults.py; simulated seconds; repeatable)")
     flt.add_argument("--fault", action="append", default=[], metavar="KIND@T[+DURATION][:ARG]",
                      help="inject a fault, e.g. mti-unplug@60+5, mti-garbage@30+60:0.001, clock-jump@90; kinds: "
@@ -274,6 +279,7 @@ class SitlOptions:
     log_samples: bool = False
     faults: tuple[Fault, ...] = ()
     autopilot_params: tuple[tuple[str, float], ...] = ()  # --autopilot-param, in order
+    capture: bool = False  # --capture: the recordings of a logger on the boat (sim/capture.py)
 
     @classmethod
     def from_args(cls, a: argparse.Namespace) -> SitlOptions:
@@ -285,7 +291,7 @@ class SitlOptions:
                    autopilot_listen=a.autopilot_listen, config=a.config, profiles=tuple(a.profile),
                    truth_rate_hz=a.truth_rate_hz, out=a.out, sim_state_rate_hz=a.sim_state_rate_hz,
                    log_samples=a.log_samples, faults=parse_faults(a.fault),
-                   autopilot_params=parse_autopilot_params(a.autopilot_param))
+                   autopilot_params=parse_autopilot_params(a.autopilot_param), capture=a.capture)
 
     @classmethod
     def parse(cls, argv: list[str]) -> SitlOptions:
@@ -525,6 +531,11 @@ class Sitl:
         except ValueError as e:  # a parameter the emulator does not serve
             raise SitlError(f"--autopilot-param: {e}") from None
         self.autopilot.actuator_times = []  # the answers' latency, in the summary
+        # --capture: the logger's recordings (sim/capture.py); the MTi switched on at a UTC the seed picks, so
+        # the GPS's UTC is moved by that much (the app places fixes by its own estimate of the UTC's offset)
+        self.capture_clocks = (CaptureClocks.from_seed(self.world.seed, self.cfg.sensors.gps.utc_start_s,
+                                                       self.gps.day) if o.capture else None)
+        self.capture: CaptureWriter | None = None
         self.faults = FaultPlan(o.faults, self.dt_s)
         self.fault_log: list[dict[str, Any]] = []  # what was injected when, and what was measured about it
         self._pacing = False
@@ -652,6 +663,14 @@ class Sitl:
         o.out.mkdir(parents=True, exist_ok=True)
         self._csv = TruthCsv(o.out / "truth.csv")
         self._tlog = TlogWriter(o.out / "sim.tlog", origin=self.world.origin)
+        if self.capture_clocks is not None:
+            try:
+                self.capture = CaptureWriter(o.out / CAPTURE_DIR, self.capture_clocks,
+                                             self.cfg.links.autopilot.emulator.sysid)
+            except OSError as e:
+                raise SitlError(f"--capture {o.out / CAPTURE_DIR}: {e}") from None
+            self.mti.tee = self.capture.mti_bytes  # from the WakeUp at power-up on
+            self.gps.tee = self.capture.gps_bytes
         try:
             await self.autopilot.start()  # first: a port in use then fails before any pty is made
             await self.mti.start()
@@ -679,6 +698,9 @@ class Sitl:
         if self._tlog is not None:
             with contextlib.suppress(Exception):
                 self._tlog.close()
+        if self.capture is not None:
+            with contextlib.suppress(Exception):
+                self.capture.close()
 
     async def _wait_for_app(self) -> None:
         """Hold the clock until the app has configured the MTi (GoToMeasurement) and been heard on the
@@ -742,6 +764,17 @@ class Sitl:
         free_from = wall0  # lockstep: when the SITL last stopped waiting for the app (or ended a step)
         stall_limit = self.stall_limit_s
         track_every = self.track_every
+        cap = self.capture
+        utc_shift = self.capture_clocks.mti_zero_after_s if self.capture_clocks is not None else 0.0
+        emu_cfg = ap_cfg.emulator
+
+        def every_of(rate_hz: float) -> int:
+            return max(1, round(1.0 / (rate_hz * dt)))
+
+        servo_every, att_every = every_of(emu_cfg.telemetry_rate_hz), every_of(emu_cfg.attitude_rate_hz)
+        df_every, df_gps_every = every_of(emu_cfg.dataflash_rate_hz), every_of(emu_cfg.gps_rate_hz)
+        fix_depth_m = self.cfg.sensors.gps.max_fix_depth_m
+        origin = world.origin
         while n_steps is None or k < n_steps:
             t = k * dt
             if k >= next_fault_k:
@@ -784,12 +817,15 @@ class Sitl:
                 # the held samples go out first: each line carries the samples in the order they were made
                 self.samples_not_sent += mti.flush()
             if ws.gps is not None:
-                gps.send(ws.gps)
+                fix = ws.gps
+                if utc_shift:  # --capture: the MTi's zero at the seed's UTC (sim/capture.py)
+                    fix = dc_replace(fix, utc_time_s=(fix.utc_time_s + utc_shift) % 86400.0)
+                gps.send(fix)
                 if lockstep:
                     await self._gps_taken()
                     free_from = mono()  # the wait was the app's time (a start-up, a stop), not a stall of ours
                 if log_samples:
-                    put((tlog.write_gps, (ws.gps,)))
+                    put((tlog.write_gps, (fix,)))
                 c = pc()
                 prof.gps_s += c - b
                 b = c
@@ -850,6 +886,28 @@ class Sitl:
                 # (ACTUATOR_CONTROL_TARGET carries float32)
                 put((tlog.write_message, (t, mav2.MAVLink_servo_output_raw_message(
                     int(t * 1e6) & 0xFFFFFFFF, 0, *pwm[:16]))))
+            if cap is not None:
+                # the autopilot's side as a ground station and its own log record it: the outputs in force
+                # for this step, the attitude (its AHRS: the truth's) at its stream rates
+                if k % servo_every == 0:
+                    put((cap.servo, (t, pwm)))
+                if k % df_every == 0:
+                    put((cap.dataflash_outputs, (t, pwm)))
+                if k % att_every == 0 or k % df_every == 0 or k % df_gps_every == 0:
+                    tr = ws.truth
+                    # the hull's yaw as any AHRS aboard sees it: the waves' part too (sim/sensors.py), without
+                    # the MTi's compass deviation and noise
+                    yaw = tr.heading_rad + tr.wave_heading_rad
+                    if k % att_every == 0:
+                        rates = tuple(float(x) for x in tr.gyro_frd_radps)
+                        put((cap.attitude, (t, tr.roll_rad, tr.pitch_rad, yaw, rates)))
+                    if k % df_every == 0:
+                        put((cap.dataflash_attitude, (t, tr.roll_rad, tr.pitch_rad, yaw)))
+                    if k % df_gps_every == 0:
+                        lat, lon = origin.to_geodetic(tr.north_m, tr.east_m)
+                        vn, ve = float(tr.vel_ned_mps[0]), float(tr.vel_ned_mps[1])
+                        put((cap.dataflash_gps, (t, lat, lon, origin.alt_m - tr.down_m, math.hypot(vn, ve),
+                                                 math.degrees(math.atan2(ve, vn)), tr.down_m < fix_depth_m)))
             if truth_row:
                 world.record(row)
                 put((csv.add, (row.copy(),)))
@@ -1064,6 +1122,8 @@ class Sitl:
         self._write_backlog()
         self._csv.flush()
         self._tlog.flush()
+        if self.capture is not None:
+            self.capture.flush()
         ts = self._last_sample.truth if self._last_sample is not None else None
         sim_s = self.steps * self.dt_s
         wall = max(now - self.wall_start, 1e-9)
@@ -1176,6 +1236,8 @@ class Sitl:
                     "corrupted_epochs": self.gps.corrupted_epochs, "corrupted_bytes": self.gps.corrupted_bytes},
             "faults": self.fault_log,
             "mti_clock_offset_s": self.mti.clock_offset_s,
+            # --capture: the recordings, their clocks (clocks.mti_zero_utc_s is hrc-auv import's --offset-s)
+            "capture": self.capture.summary() if self.capture is not None else None,
             "autopilot": {"armed": ap.armed, **asdict(ap.stats), "received": link.stats.received,
                           "sent": link.stats.sent, "send_failures": link.stats.send_failures,
                           "bad_frames": link.stats.bad_frames},

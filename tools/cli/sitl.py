@@ -72,6 +72,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "a timeout taken makes the run not reproducible, said in the summary)")
     p.add_argument("--log-samples", action="store_true",
                    help="the SITL logs every sensor sample it sent in sim/sim.tlog (to check what the app accepted)")
+    p.add_argument("--capture", action="store_true",
+                   help="also write what a boat's logger would have recorded (OUT/sim/capture: the MTi's bytes, the "
+                   "GPS's NMEA, a ground station's tlog and a DataFlash log of the autopilot, their clocks offset "
+                   "as real devices' are), for hrc-auv import")
     add_rerun_argument(p, default=None, extra="default save=OUT/app/run.rrd (the app's live view, beside its tlog)")
     p.set_defaults(func=run)
 

@@ -24,9 +24,11 @@ Faults (``sim/faults.py``; the fault table in docs/sitl.md) go to the SITL; two 
 when the SITL says they begin (``tools.harness.faults``): ``gcs-loss`` and ``app-kill``.
 
 Outputs in ``out``: ``app/`` (the app's run.tlog, config.json, params.toml, app.log), ``sim/`` (the
-simulator's truth tlog sim.tlog, truth.csv), and beside them ``truth.csv``, ``nav.csv`` (every strategy's
-estimate at the AHRS rate: ``hrc-auv simulate``'s columns), ``track.png``, ``nav.png``, ``summary.json``.
-The app's live view is saved beside its tlog, ``app/run.rrd``, unless ``rerun`` says otherwise.
+simulator's truth tlog sim.tlog, truth.csv; with ``capture``, ``sim/capture/``: what a boat's logger would have
+recorded, for ``hrc-auv import``, its clocks in ``sim/summary.json``), and beside them ``truth.csv``,
+``nav.csv`` (every strategy's estimate at the AHRS rate: ``hrc-auv simulate``'s columns), ``track.png``,
+``nav.png``, ``summary.json``. The app's live view is saved beside its tlog, ``app/run.rrd``, unless ``rerun``
+says otherwise.
 """
 
 from __future__ import annotations
@@ -101,6 +103,7 @@ class SitlOptions:
     fault: list[str] = field(default_factory=list)  # KIND@T[+DURATION][:ARG]
     answer_timeout_s: float | None = None
     log_samples: bool = False
+    capture: bool = False  # the SITL also writes a boat logger's recordings in out/sim/capture (sim/capture.py)
     rerun: str | None = None  # the app's live view (None: save beside its tlog)
     progress_interval_s: float | None = None  # the SITL's progress lines, wall s (the soak's, to its sampling)
 
@@ -135,6 +138,8 @@ def build_commands(opts: SitlOptions, out: Path, links_dir: Path, ap_port: int, 
         sim += ["--fault", f]
     if opts.log_samples:
         sim += ["--log-samples"]
+    if opts.capture:
+        sim += ["--capture"]
     if opts.answer_timeout_s is not None:
         sim += ["--answer-timeout-s", repr(opts.answer_timeout_s)]
     if opts.progress_interval_s is not None:  # the soak's, to its RSS sampling
@@ -378,7 +383,7 @@ def _results(opts: SitlOptions, out: Path, plan: Path | None) -> dict[str, Any]:
         info["sim"] = {k: s.get(k) for k in ("sim_time_s", "wall_time_s", "rtf", "answers_received",
                                              "answer_timeouts", "answer_pending_at_stop", "due_samples", "steps",
                                              "seed", "answer_timeout_s", "answer_timeout_t_s", "stalls",
-                                             "reproducible", "not_reproducible_because") if k in s}
+                                             "reproducible", "not_reproducible_because", "capture") if k in s}
         if s.get("speed") == "max" and not opts.fault:
             why = _app_wall_clock_reasons(out)
             if why:
@@ -462,6 +467,12 @@ def summary_text(info: dict[str, Any]) -> str:
     if info.get("_metrics"):
         lines.append("\nnavigation against truth:")
         lines.append(metrics_table(info["_metrics"]))
+    cap = (info.get("sim") or {}).get("capture")
+    if cap:
+        c = cap["clocks"]
+        lines.append(f"\ncapture: {cap['folder']}/ (mti.xbus, gps.nmea, autopilot.tlog, autopilot.bin): the MTi's zero "
+                     f"at {c['mti_zero_utc']} (--offset-s {c['mti_zero_utc_s']:.2f}), the autopilot booted "
+                     f"{c['autopilot_boot_s']:.3f} s before it")
     table = (info.get("faults") or {}).get("table")
     if table:
         lines.append("\nfaults:")

@@ -37,6 +37,7 @@ import numpy as np
 
 from app.config import Config, ConfigError, load_config
 from app.replay import CONFIG_FILE
+from app.vehicle import PLACEMENT_TOL_S as TOL
 from drivers.tlog import TlogWriter
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample
@@ -190,7 +191,7 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
         commands = [ActuatorCommand(t_s=c.t_s - offset_s, thruster_rpm=c.thruster_rpm, rudder_rad=c.rudder_rad,
                                     stern_plane_rad=c.stern_plane_rad, thruster_on=c.thruster_on)
                     for c in ap.commands]
-        first = commands[0].t_s
+        first = commands[0].t_s - TOL
         before = sum(s.t_s < first for s in samples)
         if before:
             skipped["mti: sample before the autopilot's first output"] = before
@@ -204,13 +205,13 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
                      + ") reject every unknown command and keep their GPS aiding only (each estimate flagged "
                      "REJECTED_INPUT)")
     t0, t1 = samples[0].t_s, samples[-1].t_s
-    n_before = sum(f.t_s < t0 for f in fixes)
-    n_after = sum(f.t_s > t1 for f in fixes)
+    n_before = sum(f.t_s < t0 - TOL for f in fixes)
+    n_after = sum(f.t_s > t1 + TOL for f in fixes)
     if n_before:
         skipped["gps: fix before the first MTi sample"] = n_before
     if n_after:
         skipped["gps: fix after the last MTi sample"] = n_after
-    fixes = [f for f in fixes if t0 <= f.t_s <= t1]
+    fixes = [f for f in fixes if t0 - TOL <= f.t_s <= t1 + TOL]
     if not fixes:
         raise TrialInputError(f"{nmea.path}: no fix falls within the MTi's samples (t = {t0:.2f} .. {t1:.2f} s on "
                               f"the MTi's clock, offset_s = {offset_s:.3f}): the streams do not overlap")
@@ -224,9 +225,11 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
     # per sample, as the app's recorder logs a tick: the fixes placed up to it, the sample, the command in force
     # (the last output at or before it); written a stretch between two fixes at a time (write_imu_with_commands)
     t_samples = np.array([s.t_s for s in samples])
-    fix_at = _positions([f.t_s for f in fixes], t_samples, side="left")  # fix k goes before sample fix_at[k]
+    # fix k goes before sample fix_at[k]: the first at or after it, within the tick's tolerance (a UTC less the
+    # offset lands 1e-11 s either side of its sample's time; one sample late otherwise, as the round trip saw)
+    fix_at = _positions([f.t_s - TOL for f in fixes], t_samples, side="left")
     if commands:
-        in_force = np.maximum(_positions(t_samples.tolist(), np.array([c.t_s for c in commands]), side="right")
+        in_force = np.maximum(_positions((t_samples + TOL).tolist(), np.array([c.t_s for c in commands]), side="right")
                               - 1, 0)
         logged = [commands[k] for k in in_force.tolist()]
     else:
