@@ -9,7 +9,8 @@ declination, the AHRS's heading reference, a steady crab angle) cancel in the in
 - **Coarse:** the centred correlation of ``dh`` with ``dpsi(d)`` at every shift on a grid of ``grid_s``, by FFT
   over all shifts at which the streams overlap by at least half of what they can;
 - **fine:** around the peak, the correlation with the MTi's heading interpolated at the exact interval
-  ends, on a grid of ``fine_step_s``, the peak placed by a parabola through its neighbours;
+  ends, on a grid of ``fine_step_s``, the peak placed by a parabola fitted over ``peak_periods`` MTi sample
+  periods either side of the best point (``_peak``: not biased toward half-sample shifts);
 - **standard error:** of the least-squares fit ``dh = a dpsi(d) + b``, from the residuals and the
   sensitivity of ``dpsi`` to ``d`` (the heading rate's change over each interval); independent residuals
   assumed, so it is a lower bound when the reference's errors are correlated from one interval to the next.
@@ -56,12 +57,36 @@ def _corr(x: np.ndarray, y: np.ndarray) -> float:
     return float(xc @ yc) / den if den > 0 else 0.0
 
 
+def _peak(ds: np.ndarray, rs: np.ndarray, half_width_s: float) -> float:
+    """The shift at the top of the correlation ``rs`` over ``ds``: the vertex of a parabola fitted by least
+    squares to the points within ``half_width_s`` of the best one, recentred on the vertex once. Not the
+    parabola through the best point's two neighbours: the MTi's heading interpolated between two samples has
+    less of their noise half-way between them, so with reference records in step with the samples (a SITL's,
+    a logger on the same clock) the correlation bumps up at every half sample, and the top of three points
+    sat on the bump (5 ms off on all five of the SITL's seeds); a fit over whole sample periods of it does
+    not see the bumps. A top the fit cannot place (not concave, or outside its points) is the best point."""
+    i = int(np.argmax(rs))
+    centre = float(ds[i])
+    for _ in range(2):
+        near = np.abs(ds - centre) <= half_width_s
+        if int(near.sum()) < 3:
+            return float(ds[i])
+        a, b, _c = np.polyfit(ds[near] - centre, rs[near], 2)
+        if not a < 0.0:
+            return float(ds[i])
+        vertex = centre - b / (2.0 * a)
+        if abs(vertex - centre) > half_width_s:
+            return float(ds[i])
+        centre = float(vertex)
+    return centre
+
+
 def estimate_shift(mti_t_s: np.ndarray, mti_heading_rad: np.ndarray, ref_t_s: np.ndarray,
                    ref_heading_rad: np.ndarray, *, source: str, ref_ok: np.ndarray | None = None,
                    mti_max_gap_s: float = 0.1, grid_s: float = 0.02, fine_half_width_s: float = 0.3,
                    fine_step_s: float = 0.002, min_intervals: int = 20, min_correlation: float = 0.6,
                    z_margin: float = 5.0, max_std_error_s: float = 0.2,
-                   max_rate_radps: float = 1.0) -> OffsetEstimate:
+                   max_rate_radps: float = 1.0, peak_periods: float = 5.0) -> OffsetEstimate:
     """The shift ``d`` with the MTi's heading at ``t`` matching the reference's at ``t + d`` (module
     docstring). ``ref_ok``: the reference samples whose heading is meaningful (a course at speed)."""
     t = np.asarray(mti_t_s, dtype=float)
@@ -150,13 +175,7 @@ def estimate_shift(mti_t_s: np.ndarray, mti_heading_rad: np.ndarray, ref_t_s: np
                           f"{min_intervals} needed")
     ds = shifts[best] + np.arange(-fine_half_width_s, fine_half_width_s + fine_step_s / 2, fine_step_s)
     rs = np.array([_corr(x_at(float(d)), y) for d in ds])
-    i = int(np.argmax(rs))
-    d_hat = float(ds[i])
-    if 0 < i < len(ds) - 1:
-        a, b, c = rs[i - 1], rs[i], rs[i + 1]
-        den = a - 2 * b + c
-        if den < 0:
-            d_hat += 0.5 * fine_step_s * float(a - c) / float(den)
+    d_hat = _peak(ds, rs, max(peak_periods * float(np.median(np.diff(t))), 3.0 * fine_step_s))
     x = x_at(d_hat)
     r_fine = _corr(x, y)
     # the least-squares fit dh = a dpsi + b, and d's standard error from the residuals
