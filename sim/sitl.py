@@ -49,6 +49,9 @@ Outputs in ``--out``: ``truth.csv`` (``drivers.vocab.truth_columns.TRUTH_COLUMNS
 rate, every sensor sample sent, and the plant command applied, as ACTUATOR_CONTROL_TARGET with the autopilot's
 servo outputs as SERVO_OUTPUT_RAW, whenever it changes: it holds until the next, and the PWM gives it back
 exactly) and ``summary.json``. Both streams are flushed about once a wall second, so a kill leaves them readable.
+With ``--capture``, ``capture/`` too: what a boat's logger would have recorded (``sim/capture.py``: the MTi's
+bytes and the GPS's NMEA as written to the ptys, a ground station's tlog and a DataFlash log of the autopilot),
+on clocks the seed offsets (the summary's ``capture.clocks``; the GPS's UTC moved by the MTi's).
 In lockstep the writing is queued and done while the SITL waits for the app's answers (it would otherwise
 be idle there), in the order queued; whatever is left goes out at each flush.
 
@@ -1245,7 +1248,8 @@ class Sitl:
             "nav_feed": ap.nav_feed.summary(),
             "heading_deviation_coeffs_rad": [float(v) for v in self.world.sensors.ahrs.deviation_coeffs_rad],
             "outputs": {"truth_csv": str(o.out / "truth.csv"), "tlog": str(o.out / "sim.tlog"),
-                        "summary": str(o.out / "summary.json")},
+                        "summary": str(o.out / "summary.json"),
+                        "capture": str(o.out / CAPTURE_DIR) if self.capture is not None else None},
         }
 
     def _reproducibility(self) -> dict[str, Any]:

@@ -6,15 +6,16 @@ station's tlog and a DataFlash log of the autopilot, on clocks seconds apart), W
 with the offset the SITL says and replayed, THEN:
 
 - with the app's own commands (its log as a CSV of commands), the MA-INS and the INS are the app's to the
-  two runs' NED planes (the import's origin is its first fix, the app's the config's: 1e-8 of the distance
-  travelled): the samples (float32 in Xbus, read by the driver's own code), the fixes (the NMEA's 1e-5 minute,
-  0.01 s) and their placement on the samples are the app's to the bit;
+  two runs' NED planes (the import's origin is its first fix, the app's the config's: 1e-8 to 1e-7 of the
+  distance from the origin, ``_planes_m``): the samples (float32 in Xbus, read by the driver's own code),
+  the fixes (the NMEA's 1e-5 minute, 0.01 s) and their placement on the samples are the app's to the bit;
 - with the autopilot's tlog, the MA-INS is within what the tlog holds of the commands: the PWM the autopilot
   output, in whole microseconds (1.3 mrad of rudder, 2.25 rpm), ten times a second (the app's commands change
   at every sample): measured 0.11 m at worst and 0.03 m median on this seed, so 0.25 m and 0.05 m bound it;
-  the INS (no commands) is the app's to the planes' 1e-8;
-- the metrics against the truth agree with the app's run within 1 %;
-- ``--offset-s auto`` finds the offset from the tlog's ATTITUDE and from the DataFlash log's ATT within 20 ms.
+  the INS (no commands) is the app's to the planes' difference;
+- the metrics against the truth (RMS, CEP50, CEP95, maximum) agree with the app's run within 1 %;
+- ``--offset-s auto`` finds the offset from the tlog's ATTITUDE and from the DataFlash log's ATT within 20 ms
+  (the issue's figure; 2 ms is asserted).
 
 The app's first GPS epoch came before any MTi sample (the SITL sends a step's fix before its sample) and could
 not be placed (its summary counts it); the import places it on the first sample, so the NMEA is imported
@@ -23,8 +24,11 @@ without that epoch, as the app had it.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import math
+import shutil
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -37,6 +41,7 @@ from drivers.tlog import read_tlog
 from drivers.vocab.geo import Origin
 from drivers.vocab.truth_columns import TC
 from tests.system.stack import ROOT, hrc
+from tools.cli import main
 from tools.harness import free_udp_port
 
 PLAN = Path(__file__).resolve().parents[1] / "data" / "short.plan"
@@ -44,14 +49,25 @@ CFG = load_config()
 APP_ORIGIN = Origin(CFG.sensors.gps.origin_lat_deg, CFG.sensors.gps.origin_lon_deg)
 SEED = 3
 DURATION_S = 190.0  # the first leg and the fillet turn (100-175 s): what the offset's estimate needs
-METRICS = ("rms_error_m", "cep50_m", "cep95_m", "max_error_m", "final_error_m")
-pytestmark = pytest.mark.slow(s=60)  # one SITL run in lockstep (190 simulated s), four imports and replays
+# the metrics over the run; not the final error, one sample's, which the commands' precision moves by a few %
+METRICS = ("rms_error_m", "cep50_m", "cep95_m", "max_error_m")
+pytestmark = pytest.mark.slow(s=40)  # one SITL run in lockstep (190 simulated s), four imports and replays
 
 
 def _run(cmd: list[str], timeout_s: float = 240.0) -> str:
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=timeout_s)
     assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-2000:]
     return proc.stdout
+
+
+def _cli(*args: str) -> dict[str, Any]:
+    """``hrc-auv ARGS --json`` in this process (an import or a replay: no interpreter to start each time); its
+    JSON summary."""
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main([*args, "--json"])
+    assert rc == 0, buf.getvalue()[-3000:]
+    return json.loads(buf.getvalue().strip().splitlines()[-1])
 
 
 @pytest.fixture(scope="module")
@@ -77,29 +93,41 @@ def _import(out: Path, name: str, autopilot: Path | None, offset: str) -> dict[s
     then ``hrc-auv replay`` of mains and ins; the replay's summary, and the import's."""
     cap, run = out / "sim" / "capture", out / name
     cmd = ["import", "--mti", str(cap / "mti.xbus"), "--gps", str(out / "gps_as_placed.nmea"), "--offset-s", offset,
-           "-o", str(run), "--json"]
+           "-o", str(run)]
     if autopilot is not None:
         cmd += ["--autopilot", str(autopilot)]
-    imported = json.loads(_run(hrc(*cmd)).strip().splitlines()[-1])
+    imported = _cli(*cmd)
     o = Origin(imported["origin"]["lat_deg"], imported["origin"]["lon_deg"])
-    truth = np.loadtxt(out / "truth.csv", delimiter=",", skiprows=1, ndmin=2)
-    header = (out / "truth.csv").read_text().splitlines()[0]
-    for row in truth:
-        row[TC["north_m"]], row[TC["east_m"]] = o.to_ned(*APP_ORIGIN.to_geodetic(row[TC["north_m"]],
-                                                                                row[TC["east_m"]]))
-    np.savetxt(run / "truth.csv", truth, delimiter=",", header=header, comments="", fmt="%.17g")
-    replayed = json.loads(_run(hrc("replay", str(run / "run.tlog"), "--strategy", "mains,ins", "--no-plot",
-                                   "--json")).strip().splitlines()[-1])
+    moved = out / f"truth_at_{o.lat_deg!r}_{o.lon_deg!r}.csv"  # the imports of one NMEA share their origin
+    if not moved.exists():
+        truth = np.loadtxt(out / "truth.csv", delimiter=",", skiprows=1, ndmin=2)
+        header = (out / "truth.csv").read_text().splitlines()[0]
+        for row in truth:
+            row[TC["north_m"]], row[TC["east_m"]] = o.to_ned(*APP_ORIGIN.to_geodetic(row[TC["north_m"]],
+                                                                                    row[TC["east_m"]]))
+        np.savetxt(moved, truth, delimiter=",", header=header, comments="", fmt="%.17g")
+    shutil.copyfile(moved, run / "truth.csv")
+    replayed = _cli("replay", str(run / "run.tlog"), "--strategy", "mains,ins", "--no-plot")
     return {"import": imported, "replay": replayed, "origin": o, "dir": run}
+
+
+def _planes_m(got: dict[str, Any], reach_m: float) -> float:
+    """How far apart the import's NED plane (its origin at its first fix) and the app's (the config's origin) put
+    one point ``reach_m`` from the origins: the east axis's scale goes with the cosine of the origin's latitude,
+    the radii with its latitude too (``drivers.vocab.geo.Origin``), so twice the latitudes' difference in radians
+    times (|tan(latitude)| + 1) of the reach bounds it, with 10 nm for the sums' rounding."""
+    o: Origin = got["origin"]
+    dlat = math.radians(abs(o.lat_deg - APP_ORIGIN.lat_deg))
+    return 2.0 * dlat * (abs(math.tan(math.radians(o.lat_deg))) + 1.0) * reach_m + 1e-8
 
 
 def _diff_m(out: Path, got: dict[str, Any]) -> dict[str, np.ndarray]:
     """Per strategy, the distance (m) of each replayed estimate from the app's at the same sample, both in the
-    app's NED plane."""
+    app's NED plane; and (key ``reach_m``) how far from the origin the app's estimates went."""
     logged = read_tlog(out / "app" / "run.tlog", streams=("nav",)).nav_by_strategy()
     rows = np.genfromtxt(got["dir"] / "replay" / "nav.csv", delimiter=",", names=True, dtype=None, encoding=None)
     o: Origin = got["origin"]
-    res = {}
+    res = {"reach_m": np.array([max(math.hypot(e.north_m, e.east_m) for n in ("mains", "ins") for e in logged[n])])}
     for name in ("mains", "ins"):
         app = {round(e.t_s * 100): (e.north_m, e.east_m) for e in logged[name]}
         d = []
@@ -142,9 +170,9 @@ def test_with_the_apps_commands_the_import_replays_to_the_apps_estimates(
     (out / "app_commands.csv").write_text("\n".join(lines) + "\n")
     got = _import(out, "imported_app_commands", out / "app_commands.csv", repr(off))
     d = _diff_m(out, got)
-    travelled = 1500.0  # the INS's drift from the origin, at most, m: the planes differ by 1e-8 of it
-    assert d["ins"].max() < 1e-7 * travelled + 1e-8, d["ins"].max()
-    assert d["mains"].max() < 1e-7 * travelled + 1e-8, d["mains"].max()
+    planes = _planes_m(got, float(d["reach_m"][0]))
+    assert d["ins"].max() < planes, (d["ins"].max(), planes)
+    assert d["mains"].max() < planes, (d["mains"].max(), planes)
 
 
 def test_from_the_autopilots_tlog_the_import_replays_within_the_commands_precision(
@@ -153,7 +181,7 @@ def test_from_the_autopilots_tlog_the_import_replays_within_the_commands_precisi
     got = _import(out, "imported_tlog", out / "sim" / "capture" / "autopilot.tlog", repr(_offset(info)))
     assert got["import"]["written"]["commands"] == got["import"]["written"]["samples"] > 18000
     d = _diff_m(out, got)
-    assert d["ins"].max() < 1e-7 * 1500.0, d["ins"].max()
+    assert d["ins"].max() < _planes_m(got, float(d["reach_m"][0])), d["ins"].max()
     assert d["mains"].max() < 0.25 and float(np.median(d["mains"])) < 0.05, (d["mains"].max(), np.median(d["mains"]))
     r = got["replay"]
     assert r["against"].startswith("truth")
@@ -176,10 +204,11 @@ def test_the_dataflash_log_imports_as_the_tlog_does(captured: tuple[Path, dict[s
 def test_auto_offset_finds_the_clocks_offset_within_20_ms(captured: tuple[Path, dict[str, Any]], log: str) -> None:
     out, info = captured
     cap = out / "sim" / "capture"
-    got = json.loads(_run(hrc("import", "--mti", str(cap / "mti.xbus"), "--gps", str(out / "gps_as_placed.nmea"),
-                              "--autopilot", str(cap / log), "--offset-s", "auto", "-o", str(out / f"auto_{log}"),
-                              "--json")).strip().splitlines()[-1])
+    got = _cli("import", "--mti", str(cap / "mti.xbus"), "--gps", str(out / "gps_as_placed.nmea"), "--autopilot",
+               str(cap / log), "--offset-s", "auto", "-o", str(out / f"auto_{log}"))
     t = got["time"]
     assert t["alignment"] == "auto"
-    assert abs(t["offset_s"] - _offset(info)) < 0.020, (t["offset_s"], _offset(info), t["estimate"])
-    assert t["estimate"]["std_error_s"] < 0.020
+    # the issue's 20 ms, and 2 ms: five seeds were within 0.6 ms (standard error 0.35 ms, so a false failure
+    # is a 5.7-sigma event); the half-sample bias the fine peak's fit removed was 5 ms
+    assert abs(t["offset_s"] - _offset(info)) < 0.002, (t["offset_s"], _offset(info), t["estimate"])
+    assert t["estimate"]["std_error_s"] < 0.002
