@@ -40,8 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the MTi's raw Xbus capture, or MT Manager's ASCII export (.txt): told apart by content")
     p.add_argument("--gps", required=True, metavar="FILE", help="the GPS's NMEA 0183 log")
     p.add_argument("--autopilot", default=None, metavar="FILE",
-                   help="the commands: a ground-station tlog (SERVO_OUTPUT_RAW or ACTUATOR_OUTPUT_STATUS) or a "
-                        "CSV of time, rpm and angles")
+                   help="the commands: a ground-station tlog (SERVO_OUTPUT_RAW or ACTUATOR_OUTPUT_STATUS), an "
+                        "ArduPilot DataFlash .bin (RCOU) or a CSV of time, rpm and angles: told apart by content")
     p.add_argument("--pwm-map", default=None, metavar="FILE",
                    help="vehicle TOML whose links.autopilot PWM maps read the tlog's PWM (default: --config's)")
     p.add_argument("--offset-s", type=_offset, default=None, metavar="S|auto",
