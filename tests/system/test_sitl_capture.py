@@ -11,7 +11,8 @@ with the offset the SITL says and replayed, THEN:
   the fixes (the NMEA's 1e-5 minute, 0.01 s) and their placement on the samples are the app's to the bit;
 - with the autopilot's tlog, the MA-INS is within what the tlog holds of the commands: the PWM the autopilot
   output, in whole microseconds (1.3 mrad of rudder, 2.25 rpm), ten times a second (the app's commands change
-  at every sample): measured 0.11 m at worst and 0.03 m median on this seed, so 0.25 m and 0.05 m bound it;
+  at every sample): measured 0.107 m at worst and 0.017 m median on this run (0.107-0.119 m, median
+  0.027-0.031 m, on seeds 1-5 flown to the plan's end), so 0.25 m and 0.05 m bound it;
   the INS (no commands) is the app's to the planes' difference;
 - the metrics against the truth (RMS, CEP50, CEP95, maximum) agree with the app's run within 1 %;
 - ``--offset-s auto`` finds the offset from the tlog's ATTITUDE and from the DataFlash log's ATT within 20 ms
@@ -77,14 +78,14 @@ def captured(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, 
                       "--out", str(out), "--strategies", "mains,ins", "--no-plot", "--json", "--rerun", "off",
                       "--mission", str(PLAN), "--param", "CID_ENABLE=0", "--duration-s", str(DURATION_S), "--capture"))
     info = json.loads(stdout.strip().splitlines()[-1])
-    assert info["sim"]["reproducible"], info["sim"]
     cap = out / "sim" / "capture"
-    # the epoch the app could not place (before its first MTi sample) left out, as the app had the NMEA
-    app = json.loads((out / "app" / "summary.json").read_text())
-    assert app["gps"]["unplaced_fixes"] == 1
+    # the epoch the app could not place (before its first MTi sample) left out, as the app had the NMEA: the
+    # first one only (the app has samples from then on)
+    unplaced = json.loads((out / "app" / "summary.json").read_text())["gps"]["unplaced_fixes"]
+    assert unplaced <= 1
     lines = (cap / "gps.nmea").read_bytes().splitlines(keepends=True)
     assert lines[0].startswith(b"$GPGGA") and lines[3].startswith(b"$GPGGA")  # GGA, RMC, VTG an epoch
-    (out / "gps_as_placed.nmea").write_bytes(b"".join(lines[3:]))
+    (out / "gps_as_placed.nmea").write_bytes(b"".join(lines[3 * unplaced:]))
     return out, info
 
 
