@@ -7,6 +7,7 @@
   statuses) and the argparse types (``tools.cli.args``), never by importing a front-end module.
 - A library refuses input in its own terms: no module outside ``tools/cli`` raises or imports the front-ends'
   option-worded ``ToolError``, or words a refusal as a command-line option (``"--seeds ..."``).
+- No two test modules share a basename (the test folders are not packages).
 """
 
 from __future__ import annotations
@@ -94,3 +95,13 @@ def test_no_library_refuses_input_in_command_line_words() -> None:
                 if re.search(r"""\(f?['"]--[a-z]""", text):
                     hits.append(f"{p.relative_to(ROOT)}:{node.lineno}: {text[:90]}")
     assert not hits, "\n".join(hits)
+
+
+def test_no_two_test_modules_share_a_name() -> None:
+    """The test folders are not packages: pytest imports each module by its basename, and a second module of the
+    same name anywhere under tests/ is an import-mismatch error that fails make test."""
+    seen: dict[str, Path] = {}
+    for p in sorted((ROOT / "tests").rglob("test_*.py")):
+        assert p.name not in seen, f"{p.relative_to(ROOT)} and {seen[p.name].relative_to(ROOT)} share a name"
+        seen[p.name] = p
+    assert len(seen) > 100
