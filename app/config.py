@@ -305,9 +305,15 @@ class NavConfig(Section):
     # the average of thousands of correlated readings, and its covariance is 10 times too small.
     bias_states: bool = Field(True, description="the MA-INS carries the AHRS heading error, the GPS error "
                               "(north, east) as first-order Gauss-Markov states and the current across beta_c")
-    heading_bias_std_deg: float = P(0.35, "deg", "stationary std of the AHRS heading error state: the sensor model's "
-                                    "0.3 deg Gauss-Markov and the learnt curve's residual (0.18 deg RMS)",
+    heading_bias_std_deg: float = P(0.35, "deg", "stationary std of the AHRS heading error state while a learnt "
+                                    "deviation curve (B..E) corrects the AHRS: the sensor model's 0.3 deg "
+                                    "Gauss-Markov and the learnt curve's residual (0.18 deg RMS)",
                                     gt=0.0, le=30.0)
+    heading_bias_uncalibrated_std_deg: float = P(
+        1.04, "deg", "stationary std of the AHRS heading error state while no learnt curve (B..E) corrects the AHRS: "
+        "the uncorrected compass, its deviation curve (1 deg RMS over headings) with its 0.3 deg Gauss-Markov; "
+        "the fed-back INS is then turned by the AHRS heading less that state, so the GPS track sees it",
+        gt=0.0, le=30.0)
     heading_bias_time_s: float = P(300.0, "s", "correlation time of the AHRS heading error (the sensor model's 300 s)",
                                    gt=1.0, le=1e6)
     gps_correlated_fraction: float = P(0.8, "-", "share of gps_variance_m2 that is the GPS error state (the sensor "

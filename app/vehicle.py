@@ -456,6 +456,8 @@ class VehicleTick:
         return bool(self.estimators) or self.init is not None or not self.names
 
     def _build(self, init: StrategyInit) -> None:
+        # the strategies get the AHRS heading as this tick corrects it: with the curve in use or without it
+        init = dc_replace(init, heading_calibrated=self._heading_curve.corrects_turns)
         self.init = init
         if init.current_dir_rad is not None:  # an identified current applied, or a known one given
             self._current_identified = True

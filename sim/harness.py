@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from dataclasses import replace as dc_replace
 from typing import Protocol
 
 import numpy as np
@@ -165,9 +166,11 @@ def strategy_init(scenario: Scenario, *, current_speed_mps: float | None = None,
 
 def make_estimators(cfg: Config, scenario: Scenario, names: Iterable[str], origin: Origin, *,
                     current_speed_mps: float | None = None, current_dir_deg: float | None = None,
-                    noise=None) -> dict[str, Estimator]:
-    """The named strategies, all started alike; ``noise`` (an EM calibration, ``FilterNoise``) goes to the MA-INS."""
-    init = strategy_init(scenario, current_speed_mps=current_speed_mps, current_dir_deg=current_dir_deg)
+                    noise=None, heading_calibrated: bool = False) -> dict[str, Estimator]:
+    """The named strategies, all started alike; ``noise`` (an EM calibration, ``FilterNoise``) goes to the MA-INS;
+    ``heading_calibrated``: the AHRS heading they get is corrected by a learnt curve (``StrategyInit``)."""
+    init = dc_replace(strategy_init(scenario, current_speed_mps=current_speed_mps, current_dir_deg=current_dir_deg),
+                      heading_calibrated=heading_calibrated)
     out: dict[str, Estimator] = {}
     for name in names:
         if name == "mains" and noise is not None:
@@ -207,7 +210,9 @@ class Harness:
             # the estimators get the vehicle file's config (nav section, calibration), not the truth's
             self.estimators.update(make_estimators(nav_cfg or cfg, scenario, nav, self.origin,
                                                    current_speed_mps=nav_current_speed_mps,
-                                                   current_dir_deg=nav_current_dir_deg, noise=nav_noise))
+                                                   current_dir_deg=nav_current_dir_deg, noise=nav_noise,
+                                                   heading_calibrated=heading_cal is not None
+                                                   and heading_cal.corrects_turns))
         self.keep_truth_samples = keep_truth_samples
         self._vehicle_cfg = cfg
         self.heading_cal = heading_cal  # an app.nav.heading_cal.DeviationCurve the tick corrects the AHRS by

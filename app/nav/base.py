@@ -121,6 +121,10 @@ class StrategyInit:
     # how well the start's current is known (the identification manoeuvre's standard error); None: the
     # config's p0 (nav.noise.p0_vc_mps, nav.baseline.p0_current_mps), for a current that is only guessed
     current_speed_std_mps: float | None = None
+    # the AHRS heading the strategy gets is corrected by a learnt deviation curve's heading-dependent terms (B..E):
+    # the MA-INS's heading error state is then the curve's residual (nav.heading_bias_std_deg), else the
+    # uncorrected compass's (nav.heading_bias_uncalibrated_std_deg). False unless told: a raw AHRS is uncorrected
+    heading_calibrated: bool = False
 
     def current_speed(self, cfg: Config) -> float:
         return cfg.nav.current_speed0_mps if self.current_speed_mps is None else float(self.current_speed_mps)

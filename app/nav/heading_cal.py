@@ -112,6 +112,12 @@ class DeviationCurve:
         return any(self.identified)
 
     @property
+    def corrects_turns(self) -> bool:
+        """B..E all learnt: what is left of the compass's error no longer changes with the heading (A may be
+        missing: a constant offset). The MA-INS's heading error state is sized by it (``StrategyInit``)."""
+        return all(self.identified[1:])
+
+    @property
     def rms_rad(self) -> float:
         """RMS over headings of the curve as learnt."""
         c = self.coeffs_rad

@@ -50,6 +50,10 @@ variance), each a first-order Gauss-Markov discretised exactly; and the current 
 water's flow across the identified direction (a degree or two of identification error, the current's own wander)
 has nowhere to go, and the NEES grows through the mission (the figures, part by part: docs/figures.md). The
 published current is then the vector; the published state and covariance stay the nine of ``NavState``.
+Without a learnt deviation curve (``StrategyInit.heading_calibrated`` false: the paper's experiments, a vehicle
+before its first circle) the AHRS's error is the compass's whole curve: ``b_psi`` is sized for it
+(``nav.heading_bias_uncalibrated_std_deg``) and the fed-back INS turns by the AHRS heading less ``b_psi``, with
+that state's column in the INS position rows, so the GPS track sees it (docs/mathematics.md, 'The error states').
 
 Refused inputs (counted, flagged ``REJECTED_INPUT``; never fatal): a non-finite AHRS sample (the step
 is skipped: no prediction, no update; ``NO_IMU`` is flagged), a time that does not advance, a
@@ -153,9 +157,10 @@ class Prm(IntEnum):
     Q_OFF = 28  # ... times this
     NX = 29  # state dimension in use: N_X, or N_XA with the error states
     GPS_TIMEOUT = 30  # s without a fix: the estimate says NO_GPS
+    HEADING_FB = 31  # 1: the fed-back INS turns by the AHRS heading less b_psi (D's b_psi column)
 
 
-N_PRM = int(Prm.GPS_TIMEOUT) + 1
+N_PRM = int(Prm.HEADING_FB) + 1
 
 
 class Aux(IntEnum):
@@ -370,7 +375,8 @@ def _carve(fb: np.ndarray, ib: np.ndarray) -> tuple[KfState, KfWork]:
 
 
 @numba.njit(cache=True, inline="always")
-def _block_d(D: np.ndarray, n: int, beta: float, psi_prev: float, psi_now: float, dt: float) -> None:
+def _block_d(D: np.ndarray, n: int, beta: float, psi_prev: float, psi_now: float, dt: float,
+             x: np.ndarray, heading_fb: bool) -> None:
     """``D`` of the fed-back INS rows (``kf_update``'s docstring)."""
     cd, sd = math.cos(psi_now - psi_prev), math.sin(psi_now - psi_prev)
     cp, sp = math.cos(psi_prev), math.sin(psi_prev)
@@ -393,6 +399,13 @@ def _block_d(D: np.ndarray, n: int, beta: float, psi_prev: float, psi_now: float
     if n > VCX:  # the current across beta_c (an error state)
         D[Blk.X, VCX] = -dt * sb
         D[Blk.Y, VCX] = dt * cb
+    if heading_fb and n > BPSI:
+        # the INS turned by the AHRS heading less b_psi (``feedback_reset``): its position increment depends on the
+        # previous b_psi as d/db of dt R(psi_ahrs - b) [u, v]; [u, v] the prior's (one step from the previous
+        # posterior's: a change of 1e-4 relative in a coefficient already dt small)
+        u, v = x[S.U], x[S.V]
+        D[Blk.X, BPSI] = dt * (sp * u + cp * v)
+        D[Blk.Y, BPSI] = -dt * (cp * u - sp * v)
 
 
 @numba.njit(cache=True, inline="always")
@@ -414,9 +427,10 @@ def _block_rows(x: np.ndarray, P: np.ndarray, prm: np.ndarray, M: np.ndarray, zb
     for a in range(N_BLK):
         bz[Bz.Z, a] = zbuf[BLOCK_ROWS[a]]
         bz[Bz.REPS, a] = prm[Prm.RD0 + a]
-    _block_d(D, x.shape[0], prm[Prm.BETA_C], psi_prev, psi_now, dt)
-    # Known limit: these position rows hold no column on psi, so b_psi is hardly observable (docs/notes.md,
-    # 'The MA-INS').
+    _block_d(D, x.shape[0], prm[Prm.BETA_C], psi_prev, psi_now, dt, x, prm[Prm.HEADING_FB] != 0.0)
+    # With a learnt curve these position rows hold no column on psi or b_psi, so b_psi is hardly observable (a
+    # known limit, docs/notes.md 'The MA-INS'); without one the INS is turned by the AHRS heading less b_psi, and
+    # D's b_psi column lets the GPS track see the compass's error (Prm.HEADING_FB)
     if not update_block_correlated(x, P, W2[Mat.P_PREV], M, gstate, D, bz, wb, ws):
         return 0.0, False
     nis = 0.0
@@ -468,7 +482,7 @@ def kf_update(st: KfState, wk: KfWork, lin: KfModel, block_ok: bool, psi_prev: f
 
 
 @numba.njit(cache=True)
-def feedback_reset(x: np.ndarray, ins: np.ndarray) -> None:
+def feedback_reset(x: np.ndarray, ins: np.ndarray, heading_fb: bool = False) -> None:
     """Feedback: the INS takes the estimate's position and its water-relative velocity ``R(psi) [u, v]``.
 
     The velocity goes to NED through the heading the INS itself used, so the INS's next ``[u_ins, v_ins]``
@@ -477,6 +491,9 @@ def feedback_reset(x: np.ndarray, ins: np.ndarray) -> None:
     the filter's own current would only echo it back (and rotate it with every turn, which the VDNM's
     fixed-``psi0`` projection would read as information about ``V_c``).
     """
+    if heading_fb and x.shape[0] > BPSI:
+        ins[InsIdx.PSI] += ins[InsIdx.HCORR] - x[BPSI]
+        ins[InsIdx.HCORR] = x[BPSI]
     psi = ins[InsIdx.PSI]
     c, sn = math.cos(psi), math.sin(psi)
     ins_reset(ins, x[S.X], x[S.Y], c * x[S.U] - sn * x[S.V], sn * x[S.U] + c * x[S.V])
@@ -690,7 +707,7 @@ def mains_step(st: KfState, wk: KfWork, lin: KfModel, inputs: np.ndarray, k: int
     g = _gps_update(x, P, aux, cnt, prm, wk, inputs, k)
     flags |= g
     if (updated or g == FLAG_GPS) and prm[Prm.FEEDBACK] != 0.0:
-        feedback_reset(x, ins)
+        feedback_reset(x, ins, prm[Prm.HEADING_FB] != 0.0)
     flags |= _hygiene(P, cnt, prm, W2)
     if abs(wrap_pi(x[S.PSI] - lin.psi0)) > prm[Prm.THR]:
         flags |= FLAG_REBUILD
@@ -837,7 +854,8 @@ class MainsFilter:
         if self.bias_states:
             # the error states start at their stationary variance; the fix's white part is what is left
             f = nav.gps_correlated_fraction
-            sd = math.radians(nav.heading_bias_std_deg)
+            sd = math.radians(nav.heading_bias_std_deg if init.heading_calibrated
+                              else nav.heading_bias_uncalibrated_std_deg)
             self._bias_var = np.array([sd * sd, f * gps_var, f * gps_var])
             self._bias_a = np.exp(-nav.dt_s / np.array([nav.heading_bias_time_s, nav.gps_correlation_time_s,
                                                         nav.gps_correlation_time_s]))
@@ -863,6 +881,10 @@ class MainsFilter:
         self.prm[Prm.R_GPS] = gps_var
         self.prm[Prm.NX] = n
         self.prm[Prm.GPS_TIMEOUT] = nav.gps_timeout_s
+        # no learnt curve: the AHRS error is the compass's whole deviation, which the INS would carry into the
+        # position unseen; turned by the AHRS heading less b_psi, the GPS track sees it (``heading_feedback``)
+        self.heading_feedback = self.bias_states and not init.heading_calibrated
+        self.prm[Prm.HEADING_FB] = 1.0 if self.heading_feedback else 0.0
         self.prm[Prm.THR] = math.radians(nav.relinearise_deg)
         self.prm[Prm.DT] = nav.dt_s
         self.prm[Prm.MAX_GAP] = nav.max_gap_s

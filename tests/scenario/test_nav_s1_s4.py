@@ -7,8 +7,8 @@ What this simulator makes of the paper's claims, measured (seed 1, full S1, 4.2 
 the open-loop VDNM drifts from the NLDM by metres only (both come from the same parameter file, and the
 VDNM's operating point follows the heading), so told the exact current it is nearly an oracle; told a
 mis-identified one it drifts by the error times the time. The MA-INS's heading follows the AHRS, whose
-heading-dependent deviation (1 deg RMS, the sensor model) no estimator is told, and its current estimate carries
-the cross-track part of it.
+heading-dependent deviation (1 deg RMS, the sensor model) is not corrected here; its heading error state, sized for
+the uncorrected compass, takes what the GPS track shows of it, and its current estimate carries the rest.
 """
 
 from __future__ import annotations
@@ -88,8 +88,8 @@ def test_s1_mains_beats_ins_alone_by_orders_of_magnitude(s1_run: RunResult) -> N
     # GIVEN the same AHRS samples; WHEN the INS runs alone it drifts away within minutes (3 mg biases)
     assert m["ins"].final_error_m > 1000.0  # 13 228 m
     # THEN the MA-INS stays near the truth: GPS-bounded
-    assert m["mains"].cep95_m < 10.0 and m["mains"].final_error_m < 10.0  # CEP95 3.0 m, final 2.3 m
-    assert m["ins"].final_error_m > 100.0 * m["mains"].final_error_m  # 5800 times
+    assert m["mains"].cep95_m < 10.0 and m["mains"].final_error_m < 10.0  # CEP95 2.6 m, final 1.4 m
+    assert m["ins"].final_error_m > 100.0 * m["mains"].final_error_m  # 9500 times
 
 
 def test_s1_mains_beats_the_open_loop_vdnm_when_the_current_is_misidentified(s1_run: RunResult) -> None:
@@ -107,8 +107,8 @@ def test_s1_mains_and_baseline_both_navigate(s1_run: RunResult) -> None:
     m = s1_run.metrics()
     # the comparison is reported (the table above), not decided here; both must work on the same inputs
     for name in ("mains", "baseline"):
-        assert m[name].cep95_m < 10.0, name  # seeded: 3.0 and 4.5 m
-        assert m[name].final_error_pct_distance < 0.5, name  # 0.16 and 0.08 %
+        assert m[name].cep95_m < 10.0, name  # seeded: 2.6 and 4.5 m
+        assert m[name].final_error_pct_distance < 0.5, name  # 0.10 and 0.08 %
     # the baseline estimates the current's direction too; it must land near the identified one
     assert abs(m["baseline"].current_dir_error_final_deg) < 10.0  # +0.7 deg
 
@@ -131,12 +131,13 @@ def test_s4_current_speed_converges_from_a_wrong_start(s1_run: RunResult) -> Non
           f"{np.abs(vc - truth)[late].max():.4f} m/s; second-half mean {mean2:.4f} m/s against {true2:.4f} "
           f"({100 * (mean2 - true2) / true2:+.1f} %)")
     assert first <= 120.0  # seeded: 9 s
-    assert np.abs(vc - truth)[late].max() < 0.05  # 0.013 m/s
+    assert np.abs(vc - truth)[late].max() < 0.05  # 0.026 m/s
     # ... and its mean over the second half is within 15 %. The goal asks 10 % within 60 s and 2 %: not met
-    # here. The speed state has a fixed direction, so the cross-track velocity of the AHRS's heading error
-    # (deviation curve, 1 deg RMS, unknown to the filter) goes into it: on S1's north legs, with the water
-    # flowing to 100 deg, 1 deg of heading error reads as 0.033 m/s of current, 16 % of 0.2
-    assert abs(mean2 - true2) <= 0.15 * true2  # seeded: -2.1 %
+    # here. The AHRS's heading error (deviation curve, 1 deg RMS, not corrected here) moves the track across: on
+    # S1's north legs, with the water flowing to 100 deg, 1 deg of it reads as 0.033 m/s of current, 16 % of 0.2.
+    # The heading error state, sized for the uncorrected compass, takes part of it (the test below); what the
+    # GPS cannot tell from current in 350 s stays in the estimate
+    assert abs(mean2 - true2) <= 0.15 * true2  # seeded: +5.2 %
     # and the wrong start is forgotten: the S1 filter told 0.2 ends at the same estimate
     assert vc[-1] == pytest.approx(s1_run.nav_array("mains", "current_speed_mps")[-1], abs=2e-3)
 
@@ -154,7 +155,7 @@ def test_s4_goals_are_judged_beside_the_filters_own_std_of_the_current(s1_run: R
     # THEN its std of the current shrinks as GPS and the turns inform it, and the second half's mean error
     # is within a few of its own stds (the filter knows what it does not know)
     assert 0.0 < rec["current_std_2nd_half_mps"] < rec["current_std_60s_mps"] < 0.1
-    # (seeded: 0.0061 < 0.035 m/s; z -0.70 against 4)
+    # (seeded: 0.0102 < 0.040 m/s; z +1.03 against 4)
     assert math.isfinite(rec["current_z_2nd_half"]) and abs(rec["current_z_2nd_half"]) < 4.0
     # AND the goals are the metrics' figures against the goals' limits
     report = {"seed": 1, "strategies": {"mains": rec}}
@@ -226,7 +227,7 @@ def test_the_mains_claims_no_more_about_the_current_than_an_ideal_estimator_coul
           f"{100 * b.std_60s_frac:.1f} %; second half {100 * rec['current_std_2nd_half_mps'] / true_mean:.2f} % "
           f"vs {100 * b.std_2nd_half_frac:.2f} %")
     for key, ideal in (("current_std_60s_mps", b.std_60s_frac), ("current_std_2nd_half_mps", b.std_2nd_half_frac)):
-        assert 0.9 * ideal <= rec[key] / sc.current_speed_mps <= 3.0 * ideal, key  # seeded: 1.066, 0.987 of it
+        assert 0.9 * ideal <= rec[key] / sc.current_speed_mps <= 3.0 * ideal, key  # seeded: 1.22, 1.64 of it
     # AND the bound answers the sensors: a precise GPS pins the current sooner, no AHRS heading error leaves
     # less of it in the second half
     precise = bound(replace(cfg, {"sensors": {"gps": {"horizontal_variance_m2": 0.05}}}), draws=200)
@@ -311,3 +312,38 @@ def test_evaluate_reports_the_ideal_on_each_seeds_own_errors_beside_the_mains() 
     assert "beta_c known: within 10 % in 60 s on 1/2 seeds, 2nd-half mean within 2 % on 1/2" in line
     assert "unknown: within 10 % in 60 s on 0/2 seeds, 2nd-half mean within 2 % on 1/2" in line
     assert ideal_own_line({"goals": goal, "per_seed": [{"seed": 1, "strategies": {"mains": rec}}]}) is None
+
+
+def test_s4_with_the_compass_uncorrected_the_mains_no_longer_takes_its_curve_for_current(cfg: Config,
+                                                                                          plant: Nldm) -> None:
+    """``hrc-auv simulate S4`` with the defaults: the AHRS's deviation curve (1 deg RMS) is not corrected, as in
+    the paper. Told so (no learnt curve: ``StrategyInit.heading_calibrated`` False), the MA-INS sizes its heading
+    error state by the uncorrected compass and turns its INS by the AHRS heading less it (docs/mathematics.md, 'The
+    error states'); believing the compass (the error state sized for a learnt curve's residual, the INS turned by
+    the AHRS heading) it read the curve's cross-track velocity as current. Seed 17 is the issue's run (the full S4:
+    -15.1 % and first within 10 % after 1405 s before; docs/figures.md has the 20 seeds), flown 600 s here. Seeded
+    and deterministic: a failure is a change of the filter or the simulator, not chance."""
+    from dataclasses import replace as dc_replace
+
+    s4 = get_scenario("S4", cfg).with_overrides(duration_s=600.0)
+    h = Harness(cfg, s4, seed=17, plant=plant)
+    raw = strategy_init(s4)
+    assert raw.heading_calibrated is False  # the harness's start: no curve corrects the AHRS
+    est = {"mains": make_strategy("mains", cfg, h.origin, raw)}
+    believing = make_strategy("mains", cfg, h.origin, dc_replace(raw, heading_calibrated=True))
+    believing.name = "mains@believes-compass"
+    est[believing.name] = believing
+    h.estimators = est
+    res = h.run()
+    truth = res.column("current_speed_mps")
+    half = len(truth) // 2
+
+    def err_pct(name: str) -> float:
+        return 100.0 * (float(np.mean(res.nav_array(name, "current_speed_mps")[half:])) / float(np.mean(truth[half:]))
+                        - 1.0)
+
+    told, believed = err_pct("mains"), err_pct("mains@believes-compass")
+    print(f"\nS4 seed 17, 600 s, compass uncorrected: second-half V_c error {told:+.2f} % (the default), "
+          f"{believed:+.2f} % believing the compass")
+    assert abs(told) < 5.0  # seeded: +1.57 %
+    assert abs(believed) > 10.0  # seeded: -16.7 %: what the default did before

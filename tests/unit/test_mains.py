@@ -130,7 +130,10 @@ def test_feedback_step_equals_filterpy_update_correlated(cfg: Config) -> None:
 
 def init_for(cfg: Config, heading: float, vc: float = 0.2) -> StrategyInit:
     u = steady_surge_speed_mps(derive(cfg.vehicle), 500.0)
-    return StrategyInit(heading_rad=heading, u_mps=u, rpm=500.0, current_speed_mps=vc, current_dir_rad=BETA)
+    # the synthetic runs' AHRS heading has no deviation curve: the filter is told so (heading_calibrated), as when a
+    # learnt curve corrects it (the uncorrected compass's rule: test_mains_bias_states.py)
+    return StrategyInit(heading_rad=heading, u_mps=u, rpm=500.0, current_speed_mps=vc, current_dir_rad=BETA,
+                        heading_calibrated=True)
 
 
 @pytest.mark.parametrize("feedback", [True, False])

@@ -25,9 +25,12 @@ def _on(cfg: Config, on: bool = True) -> Config:
     return replace(cfg, {"nav": {"bias_states": on}})
 
 
-def _init(cfg: Config, heading: float, beta: float = BETA) -> StrategyInit:
+def _init(cfg: Config, heading: float, beta: float = BETA, calibrated: bool = True) -> StrategyInit:
+    """The start; ``calibrated``: the AHRS heading is corrected by a learnt curve (the synthetic runs' heading has
+    none to correct: their compass is exact)."""
     u = steady_surge_speed_mps(derive(cfg.vehicle), 500.0)
-    return StrategyInit(heading_rad=heading, u_mps=u, rpm=500.0, current_speed_mps=0.2, current_dir_rad=beta)
+    return StrategyInit(heading_rad=heading, u_mps=u, rpm=500.0, current_speed_mps=0.2, current_dir_rad=beta,
+                        heading_calibrated=calibrated)
 
 
 def _correlated_gps(rows: np.ndarray, truth: np.ndarray, seed: int, var_m2: float = 5.26, frac: float = 0.8,
@@ -45,6 +48,44 @@ def _correlated_gps(rows: np.ndarray, truth: np.ndarray, seed: int, var_m2: floa
         out[i, Inp.GPS_N] = truth[i, 0] + b[0] + s_w * rng.standard_normal()
         out[i, Inp.GPS_E] = truth[i, 1] + b[1] + s_w * rng.standard_normal()
     return out
+
+
+def test_the_heading_error_state_is_the_uncorrected_compass_s_until_a_learnt_curve_corrects_it(cfg: Config) -> None:
+    from dataclasses import replace as dc_replace
+
+    from app.nav.heading_cal import DeviationCurve
+    from app.vehicle import VehicleTick
+
+    # GIVEN the error states on, and an AHRS heading with no learnt curve (the default start) or with B..E learnt
+    raw = MainsFilter(_on(cfg), _init(cfg, 0.4, calibrated=False))
+    cal = MainsFilter(_on(cfg), _init(cfg, 0.4))
+    # THEN uncorrected the heading error state is the compass's whole error, as the config declares it, and the
+    # fed-back INS is turned by the AHRS heading less it; corrected, the curve's residual and the AHRS heading
+    nav = cfg.nav
+    assert raw.P[BPSI, BPSI] == pytest.approx(math.radians(nav.heading_bias_uncalibrated_std_deg) ** 2, rel=1e-12)
+    assert cal.P[BPSI, BPSI] == pytest.approx(math.radians(nav.heading_bias_std_deg) ** 2, rel=1e-12)
+    assert nav.heading_bias_uncalibrated_std_deg > 2.0 * nav.heading_bias_std_deg
+    assert raw.heading_feedback and not cal.heading_feedback
+    assert not MainsFilter(_on(cfg, False), _init(cfg, 0.4, calibrated=False)).heading_feedback  # nine states
+    assert StrategyInit().heading_calibrated is False  # a raw AHRS unless told
+    # WHEN the filter runs a straight leg whose AHRS heading reads 1 deg off, the INS turns by its estimate
+    u = steady_surge_speed_mps(derive(cfg.vehicle), 500.0)
+    rows, _ = straight_run(6000, heading_rad=0.4, u_mps=u, vc_mps=0.2, beta_rad=BETA, gps_std_m=1.0, seed=3)
+    rows[:, Inp.HEADING] += math.radians(1.0)
+    raw.run_batch(rows)
+    cal.run_batch(rows)
+    assert raw.ins[15] == pytest.approx(raw.x[BPSI], abs=1e-6)  # InsIdx.HCORR: b_psi of the last reset
+    assert cal.ins[15] == 0.0
+    # AND the vehicle tick tells its strategies which case they are in: its curve's B..E learnt or not
+    assert not DeviationCurve().corrects_turns
+    learnt = DeviationCurve(identified=(False, True, True, True, True))
+    assert learnt.corrects_turns and not DeviationCurve(identified=(True, False, True, True, True)).corrects_turns
+    for curve, want in ((None, False), (learnt, True)):
+        # (told the opposite at the start: the tick's own curve decides)
+        tick = VehicleTick(_on(cfg), pilot=False, strategies=("mains",), origin=Origin(59.0, 10.0),
+                           init=dc_replace(_init(cfg, 0.4), heading_calibrated=not want), heading_cal=curve)
+        assert tick.init is not None and tick.init.heading_calibrated is want
+        assert tick.estimators["mains"].filter.heading_feedback is (not want)
 
 
 @pytest.mark.portable  # bit for bit, one build
