@@ -719,10 +719,11 @@ class Mission:
         r, g = self._run, self.gcfg
         dt = t_s - self._t_guidance_s if math.isfinite(self._t_guidance_s) else 0.0
         self._t_guidance_s = t_s
-        if g.fillet_turns and r.path is not None:
-            pp = r.path.locate(north, east)
-            if r.path.exit is not None:
-                mid = r.path.exit.midpoint_ne
+        path = r.path
+        if g.fillet_turns and path is not None:
+            pp = path.locate(north, east)
+            mid = path.exit_midpoint_ne  # the exit arc's, computed with the leg
+            if mid is not None:
                 r.closest_aim_m = min(r.closest_aim_m, math.hypot(north - mid[0], east - mid[1]))
             if pp.reached:
                 return math.nan, True
@@ -733,9 +734,8 @@ class Mission:
         else:
             if not (g.current_feedforward or g.integral_los) or leg_length_m < 1e-9:
                 return los_heading_rad, False
-            n0, e0, n1, e1 = self.los.leg or (0.0, 0.0, 0.0, 0.0)
-            course, y, integrate = math.atan2(e1 - e0, n1 - n0), cross_track_m, True
-        return self.compensation.heading(course, y, max(dt, 0.0), self.flow, integrate).heading_rad, False
+            course, y, integrate = self.los.path_course_rad, cross_track_m, True
+        return self.compensation.heading_rad(course, y, max(dt, 0.0), self.flow, integrate), False
 
     def _turn_speed_mps(self) -> float:
         u = self.gcfg.turn_speed_mps

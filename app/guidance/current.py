@@ -34,6 +34,7 @@ if TYPE_CHECKING:
 
 
 _VC = int(NavState.VC)  # an enum member's lookup at every sample costs more than the rest of the line
+_TWO_PI = 2.0 * math.pi  # ssa's, inlined in the law at every sample
 
 
 class FlowEstimate(NamedTuple):
@@ -89,7 +90,10 @@ class CompensationStep:
 
 
 class CurrentCompensation:
-    """The LOS law with the configured current compensation, for one leg at a time (``reset`` at each)."""
+    """The LOS law with the configured current compensation, for one leg at a time (``reset`` at each).
+
+    Its settings are fixed at construction (the mission builds a new one when they change in flight), so what
+    the mode selects is decided once here, not at every sample."""
 
     def __init__(self, mode: str, lookahead_m: float, ilos_gain: float, ilos_limit_m: float,
                  std_max_mps: float, cruise_speed_mps: float, ilos_band_m: float = math.inf) -> None:
@@ -103,6 +107,10 @@ class CurrentCompensation:
         self.cruise_speed_mps = cruise_speed_mps
         self.ilos_band_m = ilos_band_m
         self.y_int_m = 0.0
+        self._use_ilos = mode in ("ilos", "crab+ilos")
+        self._use_crab = mode in ("crab", "crab+ilos")
+        self._band_m = min(lookahead_m, ilos_band_m)  # ILOS integrates within this offset of the line
+        self._delta2 = lookahead_m * lookahead_m
 
     def reset(self) -> None:
         self.y_int_m = 0.0
@@ -110,24 +118,31 @@ class CurrentCompensation:
     def heading(self, path_course_rad: float, cross_track_m: float, dt_s: float,
                 flow: FlowEstimate | None, integrate: bool = True) -> CompensationStep:
         """The heading target for path course ``path_course_rad`` and cross-track ``cross_track_m`` (right +);
-        ``integrate`` False holds the integral state (on an arc)."""
+        ``integrate`` False holds the integral state (on an arc). With what was applied (``CompensationStep``)."""
+        heading, course, crab = self._law(path_course_rad, cross_track_m, dt_s, flow, integrate)
+        mode = ("crab+ilos" if crab else "ilos") if self._use_ilos else ("crab" if crab else "plain")
+        return CompensationStep(heading_rad=heading, crab_rad=ssa(heading - course), y_int_m=self.y_int_m,
+                                mode=mode)
+
+    def heading_rad(self, path_course_rad: float, cross_track_m: float, dt_s: float,
+                    flow: FlowEstimate | None, integrate: bool = True) -> float:
+        """``heading``'s heading target alone, for the mission's step at every sample (no object built)."""
+        return self._law(path_course_rad, cross_track_m, dt_s, flow, integrate)[0]
+
+    def _law(self, path_course_rad: float, cross_track_m: float, dt_s: float, flow: FlowEstimate | None,
+             integrate: bool) -> tuple[float, float, bool]:
+        """(heading target, the LOS course before the crab term, whether the crab term was applied)."""
         delta = self.lookahead_m
-        use_ilos = self.mode in ("ilos", "crab+ilos")
         y_eff = cross_track_m
-        if use_ilos:
-            band = min(delta, self.ilos_band_m)
-            if integrate and dt_s > 0.0 and math.isfinite(cross_track_m) and abs(cross_track_m) <= band:
+        if self._use_ilos:
+            if integrate and dt_s > 0.0 and math.isfinite(cross_track_m) and abs(cross_track_m) <= self._band_m:
                 y_cur = cross_track_m + self.ilos_gain * self.y_int_m
-                self.y_int_m += dt_s * delta * cross_track_m / (y_cur * y_cur + delta * delta)
+                self.y_int_m += dt_s * delta * cross_track_m / (y_cur * y_cur + self._delta2)
                 self.y_int_m = max(-self.ilos_limit_m, min(self.ilos_limit_m, self.y_int_m))
             y_eff = cross_track_m + self.ilos_gain * self.y_int_m
-        course = ssa(path_course_rad - math.atan2(y_eff, delta))
-        applied = "ilos" if use_ilos else "plain"
-        heading = course
-        if self.mode in ("crab", "crab+ilos") and flow is not None and flow.usable(self.std_max_mps):
+        course = (path_course_rad - math.atan2(y_eff, delta) + math.pi) % _TWO_PI - math.pi  # ssa
+        if self._use_crab and flow is not None and flow.usable(self.std_max_mps):
             u = flow.speed_through_water_mps
             u = u if math.isfinite(u) and u > 0.5 * self.cruise_speed_mps else self.cruise_speed_mps
-            heading = crab_heading_rad(course, u, flow.current_north_mps, flow.current_east_mps)
-            applied = "crab+ilos" if use_ilos else "crab"
-        return CompensationStep(heading_rad=heading, crab_rad=ssa(heading - course), y_int_m=self.y_int_m,
-                                mode=applied)
+            return crab_heading_rad(course, u, flow.current_north_mps, flow.current_east_mps), course, True
+        return course, course, False

@@ -28,12 +28,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from drivers.vocab.messages import ssa
 
 MIN_TURN_RAD = math.radians(1.0)  # a corner turning less than this is flown straight through (no arc)
 MAX_TURN_RAD = math.radians(179.0)  # a reversal has no tangent arc (T grows without bound): capped here
 COURSE_STEP_RAD = math.radians(2.0)  # the courses of an arc are sampled this finely for the radius
+_TWO_PI = 2.0 * math.pi  # ssa's, inlined in the per-sample arc geometry
 
 
 @dataclass(frozen=True, slots=True)
@@ -159,22 +161,9 @@ def make_fillet(prev_ne: tuple[float, float], corner_ne: tuple[float, float], ne
                   tangent_m=tangent, in_ne=in_ne, out_ne=out_ne, course_in_rad=chi_in, course_out_rad=chi_out)
 
 
-def _arc_geometry(f: Fillet, north_m: float, east_m: float) -> tuple[float, float]:
-    """(path course at the projection, cross-track offset positive right of the path) for the arc's circle."""
-    rn, re = north_m - f.center_ne[0], east_m - f.center_ne[1]
-    rho = math.hypot(rn, re)
-    phi = math.atan2(re, rn)
-    return ssa(phi + f.direction * 0.5 * math.pi), f.direction * (f.radius_m - rho)
-
-
-def _beyond(f: Fillet, course: float, north_m: float, east_m: float) -> bool:
-    """Past the line through the arc's centre square to the path course ``course`` (a point of the arc)."""
-    return (north_m - f.center_ne[0]) * math.cos(course) + (east_m - f.center_ne[1]) * math.sin(course) >= 0.0
-
-
-@dataclass(frozen=True, slots=True)
-class PathPoint:
-    """The path's local geometry at the vehicle: course and cross-track offset, the segment on."""
+class PathPoint(NamedTuple):
+    """The path's local geometry at the vehicle: course and cross-track offset, the segment on. A named tuple:
+    one is built at every sample, in a third of a frozen dataclass's time."""
 
     course_rad: float  # path course at the vehicle's projection
     cross_track_m: float  # positive: right of the path
@@ -184,10 +173,37 @@ class PathPoint:
     straight_end_passed: bool  # past the end of the straight part (no exit fillet: the waypoint's square line)
 
 
+class _ArcFrame(NamedTuple):
+    """An arc's constants for ``FilletLeg.locate``, computed once per leg. On the arc, with ``r`` the vehicle's
+    offset from the centre: the path course ``ssa(atan2(r_e, r_n) + direction pi/2)``, the cross-track offset
+    ``direction (R - |r|)``; the segment ends past the line through the centre square to a course ``chi`` of
+    the arc (``r . (cos chi, sin chi) >= 0``): the arc's end for the entry arc, its midpoint for the exit arc."""
+
+    center_n: float
+    center_e: float
+    radius_m: float
+    direction: float  # +1 right, -1 left (``Fillet.direction``)
+    quarter_rad: float  # ``direction * 0.5 * pi``: from the radius to the path course
+    cos_line: float  # cos and sin of the course ``chi`` square to the line that ends the segment
+    sin_line: float
+
+    @classmethod
+    def of(cls, f: Fillet, line_course_rad: float) -> _ArcFrame:
+        d = f.direction
+        return cls(f.center_ne[0], f.center_ne[1], f.radius_m, d, d * 0.5 * math.pi, math.cos(line_course_rad),
+                   math.sin(line_course_rad))
+
+
 class FilletLeg:
     """One mission leg as a path: the entry arc's second half (if the leg starts at a filleted corner), the
     straight from its end (or ``start_ne``) to the exit arc's start (or the waypoint), the exit arc's first half
-    (if the waypoint is a filleted corner). The segment only moves forward."""
+    (if the waypoint is a filleted corner). The segment only moves forward.
+
+    Everything of the leg's geometry that does not depend on the vehicle's position (the straight's course, its
+    unit vector and length, each arc's centre and turn direction, the course of the line that ends each arc,
+    the exit arc's midpoint) is computed here, once per leg, by the expressions ``locate`` evaluated at every
+    sample before; ``locate`` computes only what the position changes, and its results are the same bit for bit
+    (``tests/unit/test_fillet_guidance.py`` flies a mission through both)."""
 
     def __init__(self, start_ne: tuple[float, float], waypoint_ne: tuple[float, float],
                  entry: Fillet | None = None, exit: Fillet | None = None) -> None:
@@ -198,6 +214,18 @@ class FilletLeg:
         self.line_from_ne = entry.out_ne if entry is not None else start_ne
         self.line_to_ne = exit.in_ne if exit is not None else waypoint_ne
         self.segment = "entry_arc" if entry is not None else "straight"
+        n0, e0 = self.line_from_ne
+        n1, e1 = self.line_to_ne
+        self._n0, self._e0 = n0, e0
+        self._length = length = math.hypot(n1 - n0, e1 - e0)
+        # a straight of no length (the arcs meet): its course is the exit arc's, or the bearing to the waypoint,
+        # which moves with the vehicle (NaN here: computed per sample)
+        self._alpha = math.atan2(e1 - e0, n1 - n0) if length > 1e-9 else (
+            exit.course_in_rad if exit is not None else math.nan)
+        self._cos_a, self._sin_a = math.cos(self._alpha), math.sin(self._alpha)
+        self._entry = _ArcFrame.of(entry, entry.course_out_rad) if entry is not None else None
+        self._exit = _ArcFrame.of(exit, exit.course_mid_rad) if exit is not None else None
+        self.exit_midpoint_ne: tuple[float, float] | None = exit.midpoint_ne if exit is not None else None
 
     @property
     def line_length_m(self) -> float:
@@ -205,27 +233,36 @@ class FilletLeg:
 
     def locate(self, north_m: float, east_m: float) -> PathPoint:
         """Advance the segment as its end lines are passed, and give the geometry on the present one."""
-        if self.segment == "entry_arc":
-            assert self.entry is not None
-            if _beyond(self.entry, self.entry.course_out_rad, north_m, east_m):
-                self.segment = "straight"
-        n0, e0 = self.line_from_ne
-        n1, e1 = self.line_to_ne
-        length = math.hypot(n1 - n0, e1 - e0)
-        alpha = math.atan2(e1 - e0, n1 - n0) if length > 1e-9 else (
-            self.exit.course_in_rad if self.exit is not None else course_rad((north_m, east_m), self.waypoint_ne))
-        rn, re = north_m - n0, east_m - e0
-        s = rn * math.cos(alpha) + re * math.sin(alpha)
-        y = -rn * math.sin(alpha) + re * math.cos(alpha)
-        if self.segment == "straight" and self.exit is not None and s >= length:
+        segment = self.segment
+        if segment == "entry_arc":
+            a = self._entry
+            assert a is not None
+            if (north_m - a.center_n) * a.cos_line + (east_m - a.center_e) * a.sin_line >= 0.0:  # its end passed
+                self.segment = segment = "straight"
+            else:
+                return _on_arc(a, north_m, east_m, "entry_arc", False)
+        if segment == "straight":
+            length = self._length
+            alpha, ca, sa = self._alpha, self._cos_a, self._sin_a
+            if alpha != alpha:  # NaN: a straight of no length to the waypoint, the bearing to it from here
+                alpha = course_rad((north_m, east_m), self.waypoint_ne)
+                ca, sa = math.cos(alpha), math.sin(alpha)
+            rn, re = north_m - self._n0, east_m - self._e0
+            s = rn * ca + re * sa
+            if self._exit is None or not s >= length:
+                y = -rn * sa + re * ca
+                return PathPoint(alpha, y, s, "straight", False, s >= length)
             self.segment = "exit_arc"
-        if self.segment == "entry_arc":
-            assert self.entry is not None
-            chi, ya = _arc_geometry(self.entry, north_m, east_m)
-            return PathPoint(chi, ya, math.nan, "entry_arc", False, False)
-        if self.segment == "exit_arc":
-            assert self.exit is not None
-            chi, ya = _arc_geometry(self.exit, north_m, east_m)
-            reached = _beyond(self.exit, self.exit.course_mid_rad, north_m, east_m)
-            return PathPoint(chi, ya, math.nan, "exit_arc", reached, True)
-        return PathPoint(alpha, y, s, "straight", False, s >= length)
+        a = self._exit
+        assert a is not None
+        reached = (north_m - a.center_n) * a.cos_line + (east_m - a.center_e) * a.sin_line >= 0.0  # midpoint line
+        return _on_arc(a, north_m, east_m, "exit_arc", reached)
+
+
+def _on_arc(a: _ArcFrame, north_m: float, east_m: float, segment: str, reached: bool) -> PathPoint:
+    """The path point on an arc (``_ArcFrame``): the course at the projection, the cross-track offset (right +)."""
+    rn, re = north_m - a.center_n, east_m - a.center_e
+    rho = math.hypot(rn, re)
+    phi = math.atan2(re, rn)
+    return PathPoint((phi + a.quarter_rad + math.pi) % _TWO_PI - math.pi, a.direction * (a.radius_m - rho),
+                     math.nan, segment, reached, segment == "exit_arc")

@@ -98,6 +98,11 @@ class LineOfSight:
         self._alpha = math.atan2(de, dn)
         self._cos_a, self._sin_a = math.cos(self._alpha), math.sin(self._alpha)
 
+    @property
+    def path_course_rad(self) -> float:
+        """The leg's course, ``atan2(e1 - e0, n1 - n0)``, computed once at ``set_leg`` (0 before any leg)."""
+        return self._alpha
+
     def update(self, north_m: float, east_m: float, t_s: float) -> LosOutput:
         psi, s, y, length, dist, status = self.track(north_m, east_m)
         return LosOutput(t_s=t_s, heading_rad=psi, along_track_m=s, cross_track_m=y, leg_length_m=length,

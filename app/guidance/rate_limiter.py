@@ -18,6 +18,7 @@ from drivers.vocab.messages import ssa
 
 HARD_LIMIT_DEGPS = 4.0  # the vehicle's maximum rate of turn (paper): no configuration may exceed it
 HARD_LIMIT_RADPS = math.radians(HARD_LIMIT_DEGPS)
+_TWO_PI = 2.0 * math.pi
 
 
 class HeadingRateLimiter:
@@ -57,16 +58,17 @@ class HeadingRateLimiter:
         """
         if not math.isfinite(target_rad):
             raise ValueError(f"heading target not finite: {target_rad}")
-        if not self.initialised:
+        heading = self.heading_rad
+        if not math.isfinite(heading):  # not initialised
             self.reset(target_rad, t_s)
             return self.heading_rad, 0.0
         dt = t_s - self.t_last_s
         if not dt > 0.0:
-            return self.heading_rad, self.rate_out_radps
+            return heading, self.rate_out_radps
         step_max = self.rate_radps * dt
-        delta = ssa(target_rad - self.heading_rad)
+        delta = (target_rad - heading + math.pi) % _TWO_PI - math.pi  # ssa, inlined: this runs at every sample
         step = delta if abs(delta) <= step_max else math.copysign(step_max, delta)
-        self.heading_rad = ssa(self.heading_rad + step)
+        self.heading_rad = (heading + step + math.pi) % _TWO_PI - math.pi
         self.rate_out_radps = step / dt
         self.t_last_s = t_s
         return self.heading_rad, self.rate_out_radps
@@ -100,7 +102,7 @@ class DepthReference:
         """Move toward ``target_m`` (clipped to the allowed range); returns (reference m, rate m/s)."""
         if not math.isfinite(target_m):
             raise ValueError(f"depth target not finite: {target_m}")
-        target = self._clip(target_m)
+        target = min(max(target_m, 0.0), self.max_depth_m)  # _clip, inlined: this runs at every sample
         if not math.isfinite(self.depth_m):
             self.reset(target, t_s)
             return self.depth_m, 0.0

@@ -7,14 +7,16 @@ test is the guidance's geometry and sequencing, not the autopilot."""
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
 from app.config import CONFIG_DIR, Config, load_config, profile_path, read_toml, replace
 from app.guidance.current import CurrentCompensation, FlowEstimate, crab_heading_rad
-from app.guidance.fillet import FilletLeg, leg_start_m, make_fillet, tangent_length_m, turn_radius_m
+from app.guidance.fillet import Fillet, FilletLeg, PathPoint, leg_start_m, make_fillet, tangent_length_m, turn_radius_m
 from app.guidance.plan_check import PathNode, leg_shortfalls
 from app.mission import (
     ItemReport,
@@ -399,3 +401,122 @@ def test_the_paper_scenarios_fly_the_papers_guidance_a_users_plan_the_apps(tmp_p
     assert app_cmd(SitlOptions(scenario="S5")).count("--profile") == 2 and "paper" in app_cmd(SitlOptions())
     assert "paper" not in app_cmd(SitlOptions(mission=str(LAWNMOWER)))
     assert "paper" not in app_cmd(SitlOptions(no_mission=True))
+
+
+# ------------------------------------------------------------------------------------------------------------
+# The per-leg geometry against the per-sample formulas it replaced (issue 25: the guidance's cost per sample)
+# ------------------------------------------------------------------------------------------------------------
+
+
+def _bits(v: object) -> object:
+    """A value compared bit for bit: a float by its IEEE bytes (NaN equals NaN, -0.0 differs from 0.0)."""
+    return struct.pack("<d", v) if isinstance(v, float) else v
+
+
+class _PerSampleLeg:
+    """``FilletLeg.locate`` as it was before its geometry was computed once per leg: every expression evaluated
+    at every sample, from the ``Fillet``'s fields."""
+
+    def __init__(self, leg: FilletLeg) -> None:
+        self.waypoint_ne, self.entry, self.exit = leg.waypoint_ne, leg.entry, leg.exit
+        self.line_from_ne, self.line_to_ne, self.segment = leg.line_from_ne, leg.line_to_ne, leg.segment
+
+    @staticmethod
+    def _arc(f: Fillet, n: float, e: float) -> tuple[float, float]:
+        rn, re = n - f.center_ne[0], e - f.center_ne[1]
+        return ssa(math.atan2(re, rn) + f.direction * 0.5 * math.pi), f.direction * (f.radius_m - math.hypot(rn, re))
+
+    @staticmethod
+    def _beyond(f: Fillet, course: float, n: float, e: float) -> bool:
+        return (n - f.center_ne[0]) * math.cos(course) + (e - f.center_ne[1]) * math.sin(course) >= 0.0
+
+    def locate(self, n: float, e: float) -> tuple[object, ...]:
+        if self.segment == "entry_arc" and self._beyond(self.entry, self.entry.course_out_rad, n, e):
+            self.segment = "straight"
+        (n0, e0), (n1, e1) = self.line_from_ne, self.line_to_ne
+        length = math.hypot(n1 - n0, e1 - e0)
+        alpha = math.atan2(e1 - e0, n1 - n0) if length > 1e-9 else (
+            self.exit.course_in_rad if self.exit is not None else math.atan2(self.waypoint_ne[1] - e,
+                                                                             self.waypoint_ne[0] - n))
+        rn, re = n - n0, e - e0
+        s = rn * math.cos(alpha) + re * math.sin(alpha)
+        y = -rn * math.sin(alpha) + re * math.cos(alpha)
+        if self.segment == "straight" and self.exit is not None and s >= length:
+            self.segment = "exit_arc"
+        if self.segment == "entry_arc":
+            return (*self._arc(self.entry, n, e), math.nan, "entry_arc", False, False)
+        if self.segment == "exit_arc":
+            reached = self._beyond(self.exit, self.exit.course_mid_rad, n, e)
+            return (*self._arc(self.exit, n, e), math.nan, "exit_arc", reached, True)
+        return (alpha, y, s, "straight", False, s >= length)
+
+
+def _per_sample_law(c: CurrentCompensation, y_int: float, course: float, y: float, dt: float,
+                    flow: FlowEstimate | None, integrate: bool) -> tuple[float, float]:
+    """``CurrentCompensation``'s law as it was, its mode read at every sample: (heading, the new integral)."""
+    delta, use_ilos, y_eff = c.lookahead_m, c.mode in ("ilos", "crab+ilos"), y
+    if use_ilos:
+        if integrate and dt > 0.0 and math.isfinite(y) and abs(y) <= min(delta, c.ilos_band_m):
+            y_cur = y + c.ilos_gain * y_int
+            y_int = max(-c.ilos_limit_m, min(c.ilos_limit_m, y_int + dt * delta * y / (y_cur * y_cur + delta * delta)))
+        y_eff = y + c.ilos_gain * y_int
+    heading = ssa(course - math.atan2(y_eff, delta))
+    if c.mode in ("crab", "crab+ilos") and flow is not None and flow.usable(c.std_max_mps):
+        u = flow.speed_through_water_mps
+        u = u if math.isfinite(u) and u > 0.5 * c.cruise_speed_mps else c.cruise_speed_mps
+        heading = crab_heading_rad(heading, u, flow.current_north_mps, flow.current_east_mps)
+    return heading, y_int
+
+
+def test_the_leg_geometry_kept_per_leg_steers_as_the_per_sample_formulas_bit_for_bit(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # GIVEN the lawnmower flown with fillets, crab + ILOS, in a current the guidance knows (every segment kind,
+    # corners both ways, the straights' integral), its flow changing at every sample as the estimate's does
+    cfg = replace(Config(), {"guidance": {"fillet_turns": True, "current_feedforward": True, "integral_los": True}})
+    located: list[tuple[FilletLeg, float, float, PathPoint]] = []
+    laws: list[tuple[CurrentCompensation, float, tuple[object, ...], float, float]] = []
+    locate, law = FilletLeg.locate, CurrentCompensation.heading_rad
+
+    def spy_locate(leg: FilletLeg, n: float, e: float) -> PathPoint:
+        p = locate(leg, n, e)
+        located.append((leg, n, e, p))
+        return p
+
+    def spy_law(comp: CurrentCompensation, *args: object) -> float:
+        y0 = comp.y_int_m
+        h = law(comp, *args)  # type: ignore[arg-type]
+        laws.append((comp, y0, args, h, comp.y_int_m))
+        return h
+
+    monkeypatch.setattr(FilletLeg, "locate", spy_locate)
+    monkeypatch.setattr(CurrentCompensation, "heading_rad", spy_law)
+    m = Mission.from_config(cfg)
+    m.load(read_mission(LAWNMOWER).items)
+    m.arm(0.0)
+    m.start(0.0)
+    nav = SimpleNamespace(north_m=0.0, east_m=0.0, down_m=0.0, heading_rad=0.0)
+    dt = 0.1
+    for k in range(int(6000.0 / dt)):
+        flow = FlowEstimate(U + 0.01 * math.sin(0.1 * k), 0.002 * math.cos(0.03 * k), 0.2, 0.02, identified=True)
+        out = m.step(nav, k * dt, flow)
+        if out.state.name != "RUNNING":
+            break
+        psi = out.reference.heading_ref_rad
+        nav.heading_rad = psi
+        nav.north_m += dt * U * math.cos(psi)
+        nav.east_m += dt * (U * math.sin(psi) + 0.2)
+    assert [r.seq for r in m.reports] == list(range(12))  # the whole plan flown
+    # THEN every path point is the per-sample formulas' own, bit for bit, each leg's segments followed alike
+    refs: dict[int, _PerSampleLeg] = {}
+    for leg, n, e, p in located:
+        ref = refs.setdefault(id(leg), _PerSampleLeg(FilletLeg(leg.start_ne, leg.waypoint_ne, leg.entry, leg.exit)))
+        assert tuple(map(_bits, p)) == tuple(map(_bits, ref.locate(n, e))), (n, e, p)
+    assert {p.segment for *_, p in located} == {"entry_arc", "straight", "exit_arc"}
+    assert len(refs) == 12
+    # AND the exit arc's midpoint kept with the leg is the fillet's
+    assert all(leg.exit_midpoint_ne == (leg.exit.midpoint_ne if leg.exit else None) for leg, *_ in located)
+    # AND every heading of the current's law, and its integral, are the per-sample law's
+    assert len(laws) == len(located) - sum(p.reached for *_, p in located)  # none at a corner's reached line
+    for comp, y0, args, h, y1 in laws:
+        assert (_bits(h), _bits(y1)) == tuple(map(_bits, _per_sample_law(comp, y0, *args)))  # type: ignore[arg-type]
+    assert sum(1 for *_, y0, _, _, y1 in laws if y1 != y0) > 1000  # the integral did wind (ILOS exercised)
