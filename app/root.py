@@ -420,6 +420,9 @@ class App:
         nav, s = p.nav, p.nav.stats
         info = {"status": status, "failed": self.failed, "samples": s.samples, "imu_dropped": s.imu_dropped,
                 "commands_sent": s.commands_sent, "tick_max_ms": round(1e3 * s.tick_max_s, 3),
+                "tick_max_at_s": round(s.tick_max_at_s, 3) if math.isfinite(s.tick_max_at_s) else None,
+                "tick_max_state": s.tick_max_state, "tick_max_send_ms": round(1e3 * s.tick_max_send_s, 3),
+                "send_max_ms": round(1e3 * s.send_max_s, 3), "ticks_long": s.ticks_long,
                 "ahrs_failsafes": s.ahrs_failsafes, "autopilot_failsafes": s.autopilot_failsafes,
                 "bus_drops": p.bus.drops(), "tick": dict(vars(nav.tick.counters)),
                 "state": nav.tick.state.name, "imu_period_ms": period_stats_ms(nav.imu_arrivals),

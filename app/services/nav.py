@@ -75,6 +75,9 @@ log = logging.getLogger(__name__)
 IMU_QUEUE_SAMPLES = 2000  # 20 s at 100 Hz: the tick would have to stall that long before a sample is lost
 IMU_ARRIVALS_KEPT = 360_000  # an hour at 100 Hz of arrival times, for the period jitter in the run's summary
 WATCHDOG_PERIOD_S = 0.1
+# a step longer than this is counted (NavStats.ticks_long): the longest a step may take at any moment of a
+# mission, two samples at 100 Hz (the soak's table shows the count and the longest step)
+TICK_LONG_S = 0.020
 
 
 class TickRecord(NamedTuple):
@@ -93,6 +96,14 @@ class NavStats:
     imu_dropped: int = 0  # the tick's queue overflowed
     commands_sent: int = 0
     tick_max_s: float = 0.0  # longest step (wall), for people chasing latency
+    # the longest step's sample time, the mission's state then, and how much of it the command's send took: on a
+    # busy machine the send wakes the receiver (the SITL in lockstep) and the kernel may run it, and others,
+    # before this process gets a core back, so a long step whose time is its send is a wait, not work
+    tick_max_at_s: float = math.nan
+    tick_max_state: str = ""
+    tick_max_send_s: float = 0.0
+    send_max_s: float = 0.0  # longest send of a command (wall)
+    ticks_long: int = 0  # steps longer than TICK_LONG_S (wall)
     ahrs_failsafes: int = 0
     autopilot_failsafes: int = 0
 
@@ -201,22 +212,27 @@ class NavService:
             self.say(Severity.WARNING, f"the mission could not be kept in {path} ({e}): a restart would come up "
                      "without it")
 
-    def _store_heading(self, curve: Any) -> None:
-        """Keep the deviation curve just learnt for the next runs, whole and renamed into place; a store that
-        cannot be written is said (this run goes on with the curve)."""
+    async def _store_heading(self, curve: Any) -> None:
+        """Keep the deviation curve just learnt for the next runs, whole and renamed into place, in a worker
+        thread (file I/O stays out of the loop's thread); a store that cannot be written is said (this run goes
+        on with the curve)."""
         path = self.heading_store
         assert path is not None
-        try:
+
+        def write() -> None:
             path.parent.mkdir(parents=True, exist_ok=True)
             write_heading_calibration(path, curve)
+
+        try:
+            await asyncio.to_thread(write)
         except OSError as e:
             self.say(Severity.WARNING, f"the heading calibration could not be kept in {path} ({e})")
             return
         self.say(Severity.INFO, f"heading calibration kept in {path} for the next runs")
 
     def _background(self, coro: Any) -> None:
-        """A short command to a device (arming the autopilot), outside the 100 Hz path, as a task of
-        ``run_commands``' TaskGroup (held until that runs)."""
+        """A short job outside the 100 Hz path (a command to a device, arming the autopilot; a calibration
+        kept), as a task of ``run_commands``' TaskGroup (held until that runs)."""
         group = self._command_group
         if group is None:
             self._commands.append(coro)
@@ -404,17 +420,22 @@ class NavService:
         else:
             out = tick.step(imu, gps, depth)
         if out.heading_cal is not None and self.heading_store is not None:
-            self._store_heading(out.heading_cal)
+            self._background(self._store_heading(out.heading_cal))  # a file written: not in the 100 Hz step
         period = command_period_index(imu.t_s, self.command_rate_hz, self.sample_dt_s)
+        send_s = 0.0
         if period != self._last_period:
             self._last_period = period
             if self.autopilot is not None:
+                s0 = time.perf_counter()
                 if times is not None:
                     t1 = ns()
                     self.autopilot.send_command(out.command)
                     times.add("command out", ns() - t1)
                 else:
                     self.autopilot.send_command(out.command)
+                send_s = time.perf_counter() - s0
+                if send_s > self.stats.send_max_s:
+                    self.stats.send_max_s = send_s
                 self.stats.commands_sent += 1
         self.stats.samples += 1
         self.last_imu_wall_s = self.clock()
@@ -447,8 +468,12 @@ class NavService:
                 if not r.accepted:
                     self.say(Severity.ERROR, f"--arm-and-start: {r.text}")
         dt = time.perf_counter() - t0
+        if dt > TICK_LONG_S:
+            self.stats.ticks_long += 1
         if dt > self.stats.tick_max_s:
-            self.stats.tick_max_s = dt
+            st = self.stats
+            st.tick_max_s, st.tick_max_at_s, st.tick_max_send_s = dt, imu.t_s, send_s
+            st.tick_max_state = tick.state.name
         return out
 
     def _drain_depth(self) -> tuple[DepthSample, ...]:

@@ -54,7 +54,7 @@ def test_a_short_soak_prints_its_table_and_passes(soaked: tuple[Path, subprocess
     out, proc = soaked
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     for row in ("covariance mains", "covariance baseline", "app RSS", "latency first window", "latency slope",
-                "bus drops 0", "timeouts 0", "nav error", "PASSED"):
+                "bus drops 0", "timeouts 0", "nav error", "app longest step", "PASSED"):
         assert row in proc.stdout, row
     info = json.loads((out / "soak.json").read_text())
     assert info["passed"] and info["stopped_by"] == "duration"
@@ -75,6 +75,10 @@ def test_a_short_soak_prints_its_table_and_passes(soaked: tuple[Path, subprocess
     lat = info["latency"]
     assert lat["windows"] and lat["first"]["n"] > 0 and 0 < lat["first"]["p50_ms"] <= lat["first"]["p99_ms"]
     assert info["answer_timeouts"] == 0 and info["app"]["bus_drops"] == 0 and info["tlog_mib"] > 0
+    # the longest step is placed on the mission's timeline, its send's share of it said
+    app = info["app"]
+    assert 0.0 <= app["tick_max_at_s"] <= HOURS * 3600.0 and app["tick_max_state"]
+    assert 0.0 <= app["tick_max_send_ms"] <= app["tick_max_ms"] and app["ticks_long"] >= 0
     assert info["nav_error_m"]["final"] < 30.0
     assert len(info["samples"]["rss"]) >= mem["samples"]
 

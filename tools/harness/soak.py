@@ -62,6 +62,7 @@ import numpy as np
 
 from app.config import load_config
 from app.mission_files import MissionPlan, waypoint, write_mission
+from app.services.nav import TICK_LONG_S
 from drivers.mavlink_extra import mavlink as mav2
 from drivers.tlog import ARRAY_NAV, ARRAY_NAV2, COMP_NAV_FIRST
 from drivers.tlogscan import TlogScan, message_dtype, scan_tlog
@@ -438,6 +439,9 @@ def figures(opts: SoakOptions, out: Path, s: Samples, wall_s: float) -> dict[str
     info["app"] = {"bus_drops": sum(a.get("bus_drops", {}).values()) if "bus_drops" in a else None,
                    "bus_drops_by_topic": a.get("bus_drops"), "imu_dropped": a.get("imu_dropped"),
                    "samples": a.get("samples"), "tick_max_ms": a.get("tick_max_ms"), "cpu_s": a.get("cpu_s"),
+                   "tick_max_at_s": a.get("tick_max_at_s"), "tick_max_state": a.get("tick_max_state"),
+                   "tick_max_send_ms": a.get("tick_max_send_ms"), "send_max_ms": a.get("send_max_ms"),
+                   "ticks_long": a.get("ticks_long"),
                    "exit_status": a.get("status")}
     tlog = out / "app" / "run.tlog"
     if tlog.is_file():
@@ -581,6 +585,13 @@ def table(info: dict[str, Any]) -> str:
     rows.append(("app", f"bus drops {_fmt(app.get('bus_drops'))}, AHRS samples dropped {_fmt(app.get('imu_dropped'))},"
                  f" samples {_fmt(app.get('samples'))}, tick max {_fmt(app.get('tick_max_ms'))} ms, CPU "
                  f"{_fmt(app.get('cpu_s'))} s"))
+    if app.get("tick_max_at_s") is not None:
+        # when the longest step was, and how much of it the command's send took (a wait for a core once the send
+        # woke the SITL, on a busy machine), beside the count of steps over the bound
+        rows.append(("app longest step", f"{_fmt(app.get('tick_max_ms'))} ms at {_fmt(app.get('tick_max_at_s'))} s "
+                     f"({app.get('tick_max_state')}), of which the command's send {_fmt(app.get('tick_max_send_ms'))}"
+                     f" ms; longest send {_fmt(app.get('send_max_ms'))} ms; steps over "
+                     f"{1e3 * TICK_LONG_S:g} ms: {_fmt(app.get('ticks_long'))}"))
     rows.append(("tlog", f"{_fmt(info.get('tlog_mib'))} MiB (scanned in {_fmt(cov.get('scan_s'))} s, "
                  f"{_fmt(cov.get('skipped_bytes'))} bytes skipped)"))
     ne = info.get("nav_error_m")
