@@ -149,7 +149,10 @@ def correct_imu(imu: ImuSample, curve: DeviationCurve) -> ImuSample:
     w, x, y, z = imu.quat_wxyz
     q = (ch * w - sh * z, ch * x - sh * y, ch * y + sh * x, ch * z + sh * w)
     heading = (psi + math.pi) % TWO_PI - math.pi
-    return replace(imu, heading_rad=heading, quat_wxyz=q)
+    # every field by position, the two corrected in their places: dataclasses.replace costs twice this at every
+    # sample (it reads the fields and passes keywords); test_heading_cal checks that every other field is kept
+    return ImuSample(imu.t_s, q, imu.roll_rad, imu.pitch_rad, heading, imu.gyro_frd_radps, imu.accel_frd_mps2,
+                     imu.free_accel_ned_mps2, imu.mag_frd, imu.status_word, imu.packet_counter, imu.sample_time_fine)
 
 
 # --------------------------------------------------------------------------------------------------

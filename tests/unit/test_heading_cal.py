@@ -9,6 +9,7 @@ Carlo of the size of a normal distribution's), and a heading that never turns is
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -120,6 +121,14 @@ def test_the_corrected_sample_keeps_roll_and_pitch_and_its_quaternion_agrees_wit
     assert math.asin(2 * (w * y - z * x)) == pytest.approx(pitch, abs=1e-12)
     assert math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)) == pytest.approx(roll, abs=1e-12)
     assert out.roll_rad == roll and out.pitch_rad == pitch
+    # AND every other field of the sample is kept (each set apart from its default), the corrected two replaced
+    full = dataclasses.replace(imu, free_accel_ned_mps2=(0.1, 0.2, 0.3), mag_frd=(0.4, 0.5, 0.6), status_word=7,
+                               packet_counter=9, sample_time_fine=11)
+    assert correct_imu(full, curve) == dataclasses.replace(full, heading_rad=out.heading_rad, quat_wxyz=out.quat_wxyz)
+    assert {f.name for f in dataclasses.fields(ImuSample)} == {
+        "t_s", "quat_wxyz", "roll_rad", "pitch_rad", "heading_rad", "gyro_frd_radps", "accel_frd_mps2",
+        "free_accel_ned_mps2", "mag_frd", "status_word", "packet_counter", "sample_time_fine"}, \
+        "a new ImuSample field: correct_imu must pass it on"
 
 
 def test_the_inverse_holds_all_round_the_compass() -> None:
