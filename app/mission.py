@@ -810,11 +810,11 @@ class Mission:
         # the limited rate when the thruster restarts, so the reference never jumps while RUNNING.
         heading, rate = self.heading_ref.update(heading_target if thruster_on else self.heading_ref.heading_rad, t_s)
         depth_ref, _ = self.depth_ref.update(r.depth_target_m, t_s)
-        ref = GuidanceReference(t_s=t_s, heading_ref_rad=heading, depth_ref_m=depth_ref, thruster_on=thruster_on,
-                                heading_ref_rate_radps=rate, active_waypoint=it.seq, distance_to_waypoint_m=dist,
-                                thruster_rpm_setpoint=r.speed_setpoint_rpm)
+        # by position (t_s, heading_ref_rad, depth_ref_m, thruster_on, heading_ref_rate_radps, active_waypoint,
+        # distance_to_waypoint_m, thruster_rpm_setpoint): keywords cost half as much again, at every sample
+        ref = GuidanceReference(t_s, heading, depth_ref, thruster_on, rate, it.seq, dist, r.speed_setpoint_rpm)
         override = None if thruster_on else self._stopped_override
-        return MissionOutput(t_s=t_s, state=self.state, reference=ref, override=override, current_seq=it.seq)
+        return MissionOutput(t_s, self.state, ref, override, it.seq)
 
 
 def _compensation(g: GuidanceConfig) -> CurrentCompensation:

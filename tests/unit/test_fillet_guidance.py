@@ -6,6 +6,7 @@ test is the guidance's geometry and sequencing, not the autopilot."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 from dataclasses import dataclass
@@ -37,7 +38,7 @@ from app.mission_files import (
     write_mission,
 )
 from drivers.vocab.geo import Origin
-from drivers.vocab.messages import MissionCommand, MissionItem, ssa
+from drivers.vocab.messages import GuidanceReference, MissionCommand, MissionItem, ssa
 from sim.scenarios import PAPER_GUIDANCE
 
 OMEGA = math.radians(0.8)
@@ -506,6 +507,10 @@ def test_the_leg_geometry_kept_per_leg_steers_as_the_per_sample_formulas_bit_for
         nav.north_m += dt * U * math.cos(psi)
         nav.east_m += dt * (U * math.sin(psi) + 0.2)
     assert [r.seq for r in m.reports] == list(range(12))  # the whole plan flown
+    # (the mission builds its reference by position: the fields in the order it passes them)
+    assert [f.name for f in dataclasses.fields(GuidanceReference)] == [
+        "t_s", "heading_ref_rad", "depth_ref_m", "thruster_on", "heading_ref_rate_radps", "active_waypoint",
+        "distance_to_waypoint_m", "thruster_rpm_setpoint"]
     # THEN every path point is the per-sample formulas' own, bit for bit, each leg's segments followed alike
     refs: dict[int, _PerSampleLeg] = {}
     for leg, n, e, p in located:
