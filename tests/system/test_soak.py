@@ -20,10 +20,20 @@ from typing import Any
 import pytest
 
 from app.config import load_config
+from drivers.mavlink_extra import mavlink as mav2
 from drivers.tlog import TlogWriter
 from drivers.vocab.messages import NavEstimate, NavHealth
 from tests.system.stack import ROOT, hrc
-from tools.harness.soak import SoakOptions, checks, memory_figures, rss_kib, scan_nav_health, soak_plan, table
+from tools.harness.soak import (
+    SoakOptions,
+    _tlog_chunks,
+    checks,
+    memory_figures,
+    rss_kib,
+    scan_nav_health,
+    soak_plan,
+    table,
+)
 
 pytestmark = pytest.mark.slow(s=25)  # one short lockstep run and its checks
 HOURS = 0.02  # 72 s simulated: about 6 s of flying at lockstep speed, the rest is the two processes starting
@@ -220,3 +230,20 @@ def test_the_rss_check_passes_a_set_up_and_fails_a_real_leak(
     # and the set-up's own growth is why the window starts after it: measured from the start, the healthy
     # process's 40 MiB would fail it too
     assert failed_from_start == {"app RSS slope, MiB per sim h"} and from_start["slope_mib_per_h"] > 10.0
+
+
+def test_the_tlog_pass_in_chunks_loses_no_record_where_a_chunk_cuts_one(tmp_path: Path) -> None:
+    # GIVEN a log of nav records, scanned in chunks that cut records at every kind of place (inside the time,
+    # the header, the payload)
+    path = tmp_path / "run.tlog"
+    with TlogWriter(path) as w:
+        for k in range(200):
+            w.write_nav(NavEstimate(t_s=0.01 * k, strategy="mains", north_m=1.0, east_m=2.0, heading_rad=0.1,
+                                    u_mps=1.5, v_mps=0.0, r_radps=0.0, current_speed_mps=0.2, current_dir_rad=1.7,
+                                    std_north_m=1.0, std_east_m=1.0), full=False)
+    size = path.stat().st_size
+    for chunk in range(97, 160):
+        # THEN every byte is in a record once, and every record is read once, whatever the cut
+        scans = list(_tlog_chunks(path, chunk_bytes=chunk))
+        assert sum(int((s.end - s.start).sum()) for s in scans) == size, chunk
+        assert sum(len(s.rows_of(mav2.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY)) for s in scans) == 200, chunk
