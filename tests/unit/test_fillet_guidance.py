@@ -405,7 +405,7 @@ def test_the_paper_scenarios_fly_the_papers_guidance_a_users_plan_the_apps(tmp_p
 
 
 # ------------------------------------------------------------------------------------------------------------
-# The per-leg geometry against the per-sample formulas it replaced (issue 25: the guidance's cost per sample)
+# The per-leg geometry against the per-sample formulas it replaced (the guidance's cost per sample)
 # ------------------------------------------------------------------------------------------------------------
 
 
