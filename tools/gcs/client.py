@@ -220,6 +220,9 @@ class VehicleState:
     texts: deque[StatusText] = field(default_factory=lambda: deque(maxlen=200))
     current: CurrentEstimate = field(default_factory=CurrentEstimate)
     position: Position | None = None
+    # every position report since the last take, oldest first (``position`` is only the newest): a watcher
+    # that polls a fast lockstep run a few times a simulated second would otherwise see them seconds apart
+    positions: deque[Position] = field(default_factory=lambda: deque(maxlen=4096))
 
     @property
     def state_name(self) -> str:
@@ -468,6 +471,7 @@ class GcsClient:
             hdg = math.nan if m.hdg == 0xFFFF else m.hdg / 100.0  # UINT16_MAX: heading unknown
             depth_m = -m.relative_alt / 1000.0 + 0.0  # + 0.0: the surface reads 0.0, not -0.0
             s.position = Position(m.lat / DEG_E7, m.lon / DEG_E7, depth_m, hdg, t, m.time_boot_ms / 1000.0)
+            s.positions.append(s.position)
 
     def _set_current(self, c: CurrentEstimate) -> None:
         old = self.state.current

@@ -351,9 +351,10 @@ def _fly(opts: SoakOptions, out: Path, plan: Path, profile: Path,
                         # (the SITL's navigation time is its simulated time)
                         s.setup_end_s = max(float(s.progress.get("t_s", 0.0)),
                                             st.position.time_boot_s if st.position is not None else 0.0)
-                if st.position is not None and (not estimates or estimates[-1][0] != st.position.time_boot_s):
-                    estimates.append((st.position.time_boot_s,
-                                      *origin.to_ned(st.position.lat_deg, st.position.lon_deg)))
+                while st.positions:  # every report, not the newest per poll: at x30 a poll is 3 simulated s
+                    pos = st.positions.popleft()
+                    if not estimates or estimates[-1][0] != pos.time_boot_s:
+                        estimates.append((pos.time_boot_s, *origin.to_ned(pos.lat_deg, pos.lon_deg)))
                 while truth_due and estimates and estimates[-1][0] >= truth_due[0][0]:
                     t_due = truth_due[0][0]
                     err = error_at_truth(truth_due[:1], estimates)
