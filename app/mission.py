@@ -720,10 +720,11 @@ class Mission:
         r, g = self._run, self.gcfg
         dt = t_s - self._t_guidance_s if math.isfinite(self._t_guidance_s) else 0.0
         self._t_guidance_s = t_s
-        if g.fillet_turns and r.path is not None:
-            pp = r.path.locate(north, east)
-            if r.path.exit is not None:
-                mid = r.path.exit.midpoint_ne
+        path = r.path
+        if g.fillet_turns and path is not None:
+            pp = path.locate(north, east)
+            mid = path.exit_midpoint_ne  # the exit arc's, computed with the leg
+            if mid is not None:
                 r.closest_aim_m = min(r.closest_aim_m, math.hypot(north - mid[0], east - mid[1]))
             if pp.reached:
                 return math.nan, True
@@ -734,9 +735,8 @@ class Mission:
         else:
             if not (g.current_feedforward or g.integral_los) or leg_length_m < 1e-9:
                 return los_heading_rad, False
-            n0, e0, n1, e1 = self.los.leg or (0.0, 0.0, 0.0, 0.0)
-            course, y, integrate = math.atan2(e1 - e0, n1 - n0), cross_track_m, True
-        return self.compensation.heading(course, y, max(dt, 0.0), self.flow, integrate).heading_rad, False
+            course, y, integrate = self.los.path_course_rad, cross_track_m, True
+        return self.compensation.heading_rad(course, y, max(dt, 0.0), self.flow, integrate), False
 
     def _turn_speed_mps(self) -> float:
         u = self.gcfg.turn_speed_mps
@@ -811,11 +811,11 @@ class Mission:
         # the limited rate when the thruster restarts, so the reference never jumps while RUNNING.
         heading, rate = self.heading_ref.update(heading_target if thruster_on else self.heading_ref.heading_rad, t_s)
         depth_ref, _ = self.depth_ref.update(r.depth_target_m, t_s)
-        ref = GuidanceReference(t_s=t_s, heading_ref_rad=heading, depth_ref_m=depth_ref, thruster_on=thruster_on,
-                                heading_ref_rate_radps=rate, active_waypoint=it.seq, distance_to_waypoint_m=dist,
-                                thruster_rpm_setpoint=r.speed_setpoint_rpm)
+        # by position (t_s, heading_ref_rad, depth_ref_m, thruster_on, heading_ref_rate_radps, active_waypoint,
+        # distance_to_waypoint_m, thruster_rpm_setpoint): keywords cost half as much again, at every sample
+        ref = GuidanceReference(t_s, heading, depth_ref, thruster_on, rate, it.seq, dist, r.speed_setpoint_rpm)
         override = None if thruster_on else self._stopped_override
-        return MissionOutput(t_s=t_s, state=self.state, reference=ref, override=override, current_seq=it.seq)
+        return MissionOutput(t_s, self.state, ref, override, it.seq)
 
 
 def _compensation(g: GuidanceConfig) -> CurrentCompensation:

@@ -62,6 +62,7 @@ import numpy as np
 
 from app.config import load_config
 from app.mission_files import MissionPlan, waypoint, write_mission
+from app.services.nav import TICK_LONG_S
 from drivers.mavlink_extra import mavlink as mav2
 from drivers.tlog import ARRAY_NAV, ARRAY_NAV2, COMP_NAV_FIRST
 from drivers.tlogscan import TlogScan, message_dtype, scan_tlog
@@ -147,7 +148,9 @@ def soak_plan(hours: float, cfg: Any) -> Any:
 
 def _tlog_chunks(path: Path, chunk_bytes: int = 64 * 1024 * 1024) -> Iterator[TlogScan]:
     """The tlog's records in scans of about ``chunk_bytes`` (a 10 h log is a few GB): each scan goes up to
-    where its complete records end, the next starts there."""
+    where its complete records end, the next starts there. A chunk that ends inside a record's header reads as
+    damage to the scanner (its ``stop`` past it), so the next chunk starts after the last record that checked
+    (``end_of_good``) and reads that record whole; a chunk without one goes on from its ``stop``."""
     with open(path, "rb") as f:
         carry = b""
         while True:
@@ -159,7 +162,7 @@ def _tlog_chunks(path: Path, chunk_bytes: int = 64 * 1024 * 1024) -> Iterator[Tl
             yield scan
             if not block:
                 return
-            carry = buf[scan.stop:]
+            carry = buf[scan.end_of_good if len(scan) else scan.stop:]
 
 
 def _nav_strategy_names(scan: TlogScan, names: dict[int, str]) -> None:
@@ -348,9 +351,10 @@ def _fly(opts: SoakOptions, out: Path, plan: Path, profile: Path,
                         # (the SITL's navigation time is its simulated time)
                         s.setup_end_s = max(float(s.progress.get("t_s", 0.0)),
                                             st.position.time_boot_s if st.position is not None else 0.0)
-                if st.position is not None and (not estimates or estimates[-1][0] != st.position.time_boot_s):
-                    estimates.append((st.position.time_boot_s,
-                                      *origin.to_ned(st.position.lat_deg, st.position.lon_deg)))
+                while st.positions:  # every report, not the newest per poll: at x30 a poll is 3 simulated s
+                    pos = st.positions.popleft()
+                    if not estimates or estimates[-1][0] != pos.time_boot_s:
+                        estimates.append((pos.time_boot_s, *origin.to_ned(pos.lat_deg, pos.lon_deg)))
                 while truth_due and estimates and estimates[-1][0] >= truth_due[0][0]:
                     t_due = truth_due[0][0]
                     err = error_at_truth(truth_due[:1], estimates)
@@ -438,6 +442,9 @@ def figures(opts: SoakOptions, out: Path, s: Samples, wall_s: float) -> dict[str
     info["app"] = {"bus_drops": sum(a.get("bus_drops", {}).values()) if "bus_drops" in a else None,
                    "bus_drops_by_topic": a.get("bus_drops"), "imu_dropped": a.get("imu_dropped"),
                    "samples": a.get("samples"), "tick_max_ms": a.get("tick_max_ms"), "cpu_s": a.get("cpu_s"),
+                   "tick_max_at_s": a.get("tick_max_at_s"), "tick_max_state": a.get("tick_max_state"),
+                   "tick_max_send_ms": a.get("tick_max_send_ms"), "send_max_ms": a.get("send_max_ms"),
+                   "ticks_long": a.get("ticks_long"),
                    "exit_status": a.get("status")}
     tlog = out / "app" / "run.tlog"
     if tlog.is_file():
@@ -581,6 +588,13 @@ def table(info: dict[str, Any]) -> str:
     rows.append(("app", f"bus drops {_fmt(app.get('bus_drops'))}, AHRS samples dropped {_fmt(app.get('imu_dropped'))},"
                  f" samples {_fmt(app.get('samples'))}, tick max {_fmt(app.get('tick_max_ms'))} ms, CPU "
                  f"{_fmt(app.get('cpu_s'))} s"))
+    if app.get("tick_max_at_s") is not None:
+        # when the longest step was, and how much of it the command's send took (a wait for a core once the send
+        # woke the SITL, on a busy machine), beside the count of steps over the bound
+        rows.append(("app longest step", f"{_fmt(app.get('tick_max_ms'))} ms at {_fmt(app.get('tick_max_at_s'))} s "
+                     f"({app.get('tick_max_state')}), of which the command's send {_fmt(app.get('tick_max_send_ms'))}"
+                     f" ms; longest send {_fmt(app.get('send_max_ms'))} ms; steps over "
+                     f"{1e3 * TICK_LONG_S:g} ms: {_fmt(app.get('ticks_long'))}"))
     rows.append(("tlog", f"{_fmt(info.get('tlog_mib'))} MiB (scanned in {_fmt(cov.get('scan_s'))} s, "
                  f"{_fmt(cov.get('skipped_bytes'))} bytes skipped)"))
     ne = info.get("nav_error_m")
