@@ -311,3 +311,31 @@ def test_evaluate_reports_the_ideal_on_each_seeds_own_errors_beside_the_mains() 
     assert "beta_c known: within 10 % in 60 s on 1/2 seeds, 2nd-half mean within 2 % on 1/2" in line
     assert "unknown: within 10 % in 60 s on 0/2 seeds, 2nd-half mean within 2 % on 1/2" in line
     assert ideal_own_line({"goals": goal, "per_seed": [{"seed": 1, "strategies": {"mains": rec}}]}) is None
+
+
+def test_evaluate_prints_the_mains_over_the_ideal_ratio_and_the_median_first_times() -> None:
+    """Issue 26's figure: the RMS over the seeds of the MA-INS's second-half mean current error over the ideal's
+    (on the same seeds' errors, the current across beta_c unknown), and both median first times within 10 %."""
+    from tools.analysis.evaluation import ideal_ratio, ideal_ratio_line
+
+    def mains(err_pct: float, first_s: float) -> dict[str, float]:
+        return {"current_true_mean_2nd_half_mps": 0.2, "current_mean_2nd_half_mps": 0.2 * (1.0 + err_pct / 100.0),
+                "current_first_10pct_s": first_s}
+
+    seeds = [{"seed": 1, "strategies": {"mains": mains(3.0, 9.0)},
+              "current_ideal_own_cross": {"mean_err_2nd_half_frac": 0.02, "first_within_s": 81.0}},
+             {"seed": 2, "strategies": {"mains": mains(-4.0, 238.0)},
+              "current_ideal_own_cross": {"mean_err_2nd_half_frac": 0.0, "first_within_s": None}},
+             {"seed": 3, "strategies": {"mains": mains(1.0, 25.0)},
+              "current_ideal_own_cross": {"mean_err_2nd_half_frac": -0.01, "first_within_s": 30.0}}]
+    r = ideal_ratio({"per_seed": seeds})
+    assert r is not None
+    # THEN RMS sqrt((9 + 16 + 1) / 3) over sqrt((4 + 0 + 1) / 3); the medians of 9, 238, 25 and of 81, never, 30
+    assert r["mains_rms_pct"] == pytest.approx(math.sqrt(26 / 3)) and r["ideal_rms_pct"] == pytest.approx(
+        math.sqrt(5 / 3))
+    assert r["ratio"] == pytest.approx(math.sqrt(26 / 5))
+    assert r["mains_first_median_s"] == 25.0 and r["ideal_first_median_s"] == 81.0
+    line = ideal_ratio_line({"per_seed": seeds})
+    assert line is not None and "ratio 2.28 (goal <= 1.10)" in line and "25 s against 81 s" in line
+    # AND a seed without the ideal's run: no figure
+    assert ideal_ratio({"per_seed": [*seeds, {"seed": 4, "strategies": {"mains": mains(1.0, 9.0)}}]}) is None

@@ -661,6 +661,48 @@ def ideal_own_line(report: dict[str, Any]) -> str | None:
             "the ideal-own rows above): " + "; ".join(parts))
 
 
+GOAL_IDEAL_RATIO = 1.10  # issue 26: the MA-INS's second-half RMS current error within 10 % of the ideal's ...
+GOAL_IDEAL_FIRST_S = 15.0  # ... and its median first time within 10 % at most the ideal's median plus this
+
+
+def ideal_ratio(report: dict[str, Any], key: str = "current_ideal_own_cross") -> dict[str, Any] | None:
+    """The MA-INS against the ideal estimator on the same seeds' own errors (``key``; default the current across
+    ``beta_c`` unknown, as the MA-INS carries it), over the seeds: the RMS of each one's second-half mean error
+    (per cent of the truth's mean), their ratio, and the medians of the first time within 10 % (a never counts as
+    infinite). None unless every seed has both."""
+    pairs = []
+    for s in report["per_seed"]:
+        r, o = s["strategies"].get("mains"), s.get(key)
+        if r is None or o is None:
+            return None
+        est, tru = r.get("current_mean_2nd_half_mps"), r.get("current_true_mean_2nd_half_mps")
+        if est is None or not tru:
+            return None
+        first_o = o["first_within_s"]
+        pairs.append((100.0 * (est / tru - 1.0), 100.0 * o["mean_err_2nd_half_frac"],
+                      r.get("current_first_10pct_s"), first_o if _finite_le(first_o, math.inf) else math.inf))
+    if not pairs:
+        return None
+    a = np.array([[math.inf if v is None else v for v in p] for p in pairs], float)
+    m_rms, i_rms = float(np.sqrt(np.mean(a[:, 0] ** 2))), float(np.sqrt(np.mean(a[:, 1] ** 2)))
+    return {"seeds": len(pairs), "mains_rms_pct": m_rms, "ideal_rms_pct": i_rms,
+            "ratio": m_rms / i_rms if i_rms > 0.0 else math.nan,
+            "mains_first_median_s": float(np.median(a[:, 2])), "ideal_first_median_s": float(np.median(a[:, 3]))}
+
+
+def ideal_ratio_line(report: dict[str, Any]) -> str | None:
+    """Issue 26's figure: the MA-INS's second-half RMS current error over the ideal's on the same seeds' errors,
+    and the medians of the first time within 10 %, each against its goal (None when not computed)."""
+    r = ideal_ratio(report)
+    if r is None:
+        return None
+    return (f"the MA-INS against the ideal on the same {r['seeds']} seeds' own errors (the current across beta_c "
+            f"unknown): second-half RMS {r['mains_rms_pct']:.2f} % against {r['ideal_rms_pct']:.2f} %, ratio "
+            f"{r['ratio']:.2f} (goal <= {GOAL_IDEAL_RATIO:.2f}); median first within 10 % "
+            f"{r['mains_first_median_s']:.0f} s against {r['ideal_first_median_s']:.0f} s (goal <= the ideal's + "
+            f"{GOAL_IDEAL_FIRST_S:g} s)")
+
+
 def aggregate_table(report: dict[str, Any]) -> str:
     return text_table(aggregate_rows(report))
 
@@ -767,6 +809,9 @@ def format_report(report: dict[str, Any]) -> str:
         own_line = ideal_own_line(report)
         if own_line is not None:
             lines.append(own_line)
+        ratio_line = ideal_ratio_line(report)
+        if ratio_line is not None:
+            lines.append(ratio_line)
     if report["goals"]:
         lines += ["", "goals:"]
         for g in report["goals"]:

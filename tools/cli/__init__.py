@@ -40,6 +40,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
                  "a scenario over many seeds: navigation figures per strategy against their goals"),
     "campaign": ("tools.cli.campaign", "a grid of evaluate runs (scenarios x seeds x cells) on Dask distributed"),
     "calibrate": ("tools.cli.calibrate", "EM calibration of the MA-INS's Q and R from a tlog"),
+    "s4-gap": ("tools.cli.s4_gap", "S4: where the MA-INS loses to the ideal estimator of the current (ablations)"),
     "em-eval": ("tools.cli.em_eval", "EM-calibrated vs data-sheet Q and R on held-out seeds (RMS position ratio)"),
     "calibrate-heading": ("tools.cli.calibrate_heading",
                           "the AHRS heading deviation curve from a logged circle manoeuvre"),

@@ -1,0 +1,490 @@
+"""S4's gap between the MA-INS and the ideal estimator of the current, located by ablation (``hrc-auv s4-gap``).
+
+Issue 26 asks the MA-INS's second-half current-speed error on S4 (each seed's own sensor errors, the current
+across ``beta_c`` unknown as on the vehicle, the curve from an earlier run: ``--heading-cal earlier-run``) to be
+within 1.10x the ideal estimator's (``tools/analysis/current_bound.py``'s ``ideal_on_run_errors``, the
+``ideal-own-cross`` rows of ``hrc-auv evaluate S4``), and the gap located. Each candidate is measured by an
+ablation: the filter is given the truth (or the ideal's model) for that one thing and the ratio is measured
+again on the same flights.
+
+How: every seed is flown once (``fly_seed``: the evaluation's own run, ``tools/analysis/evaluation.py``) with a
+recorder beside the MA-INS that keeps the very input rows the vehicle tick fed it (the AHRS sample corrected by
+the curve in use, the command, the fix as placed), the truth, the AHRS's own heading error, the simulator's GPS
+Gauss-Markov state at each fix. S4 is flown open loop (a rudder schedule), so the flight does not depend on the
+estimator, and every ablation is a replay of the MA-INS on those rows (``replay``): the filter as the vehicle
+runs it (checked against the online estimate of the same flight), or a variant. The variants live here, not in
+``app/nav``: a tools-only step (``_oracle_step``) built from the filter's own compiled parts, reading the truth
+from an oracle array that the vehicle's code path never sees.
+
+Ratio: the RMS over the seeds of the MA-INS's second-half mean error (per cent of the truth's mean there) over
+the same RMS of the ideal estimator on the same seeds' errors; "first within 10 %" as ``app/nav/metrics.py``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.config import Config, replace
+from app.nav.base import N_INP, Inp
+from app.nav.heading_cal import basis
+from app.nav.mains import MainsFilter, input_row
+from app.nav.metrics import wrap_rad
+from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample, NavEstimate
+from sim.harness import Harness, strategy_init
+from sim.scenarios import Scenario
+from tools.analysis.current_bound import ideal_on_run_errors, run_heading_error_rad
+from tools.analysis.evaluation import SeedJob, _seed_config
+from tools.analysis.parallel import run_in_processes
+from tools.analysis.s4_replay import (
+    M_CLAMP_TURNS,
+    M_CLAMP_UV,
+    M_INS_BPSI,
+    M_INS_TRUE,
+    N_ORA,
+    O_HERR,
+    O_TURN,
+    O_UR,
+    O_VR,
+    replay_rows,
+)
+from tools.analysis.seeds import format_seed_list
+from tools.analysis.tables import text_table
+
+WITHIN_FRAC = 0.10  # S4's "first within 10 %"
+REPLAY_TOL_MPS = 1e-9  # the as-flown replay against the online estimate (the same compiled parts: bit for bit)
+FLIGHT_VERSION = 1  # the cached flight's layout (npz); a mismatch flies again
+# the truth columns a replay and its oracles read
+TRUTH_KEEP = ("t_s", "north_m", "east_m", "heading_rad", "wave_heading_rad", "ur_mps", "vr_mps", "r_radps",
+              "current_speed_mps", "current_dir_rad")
+
+
+class _Recorder:
+    """An estimator beside the MA-INS that keeps its input rows (``app.nav.mains.input_row``'s layout) as the
+    tick builds them for the row strategies: the corrected AHRS sample, the command, the placed fix."""
+
+    def __init__(self) -> None:
+        self.origin: Any = None
+        self.rows: list[np.ndarray] = []
+        self._est = NavEstimate(t_s=0.0, strategy="rec", north_m=0.0, east_m=0.0, heading_rad=0.0, u_mps=0.0,
+                                v_mps=0.0, r_radps=0.0, current_speed_mps=math.nan, current_dir_rad=math.nan,
+                                std_north_m=math.nan, std_east_m=math.nan, lat_deg=0.0, lon_deg=0.0)
+
+    def step(self, imu: ImuSample, cmd: ActuatorCommand, gps: GpsFix | None) -> NavEstimate:
+        ne = self.origin.to_ned(gps.lat_deg, gps.lon_deg) if gps is not None and gps.fix_quality > 0 else None
+        self.rows.append(input_row(imu, cmd, ne))
+        return self._est
+
+
+@dataclass
+class Flight:
+    """One seed's S4 flight as the replays need it (``fly_seed``; saved and loaded as npz)."""
+
+    seed: int
+    rows: np.ndarray  # (N, N_INP): the MA-INS's input rows as the tick fed them
+    truth: dict[str, np.ndarray]  # TRUTH_KEEP, per row
+    raw_heading_rad: np.ndarray  # the AHRS's heading before the curve's correction
+    ahrs_err_rad: np.ndarray  # the AHRS's Gauss-Markov + white heading error (the curve and the waves out)
+    gps_gm_ne_m: np.ndarray  # (N, 2): the simulator's GPS Gauss-Markov error at each fix row, NaN elsewhere
+    dev_true_rad: np.ndarray  # the simulator's A..E
+    curve_used_rad: np.ndarray  # the curve the tick corrected by (an earlier run's)
+    online_vc_mps: np.ndarray  # the online MA-INS's published current speed (the replay's check)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def save(self, path: Path) -> None:
+        arrays = {f"truth_{k}": v for k, v in self.truth.items()}
+        tmp = path.with_name(f".{path.name}.part")
+        with open(tmp, "wb") as fh:  # written beside and renamed: a reader never sees half a flight
+            np.savez_compressed(fh, version=FLIGHT_VERSION, seed=self.seed, rows=self.rows,
+                                raw_heading_rad=self.raw_heading_rad, ahrs_err_rad=self.ahrs_err_rad,
+                                gps_gm_ne_m=self.gps_gm_ne_m, dev_true_rad=self.dev_true_rad,
+                                curve_used_rad=self.curve_used_rad, online_vc_mps=self.online_vc_mps, **arrays)
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: Path) -> Flight | None:
+        with np.load(path) as z:
+            if int(z["version"]) != FLIGHT_VERSION:
+                return None
+            return cls(seed=int(z["seed"]), rows=z["rows"], truth={k: z[f"truth_{k}"] for k in TRUTH_KEEP},
+                       raw_heading_rad=z["raw_heading_rad"], ahrs_err_rad=z["ahrs_err_rad"],
+                       gps_gm_ne_m=z["gps_gm_ne_m"], dev_true_rad=z["dev_true_rad"],
+                       curve_used_rad=z["curve_used_rad"], online_vc_mps=z["online_vc_mps"])
+
+
+def seed_job(cfg: Config, sc: Scenario, seed: int, *, earlier_circle_s: float = 600.0,
+             heading_cal: str = "earlier-run") -> SeedJob:
+    """The evaluation's job for one seed, as ``hrc-auv evaluate S4 --heading-cal earlier-run`` builds it."""
+    return SeedJob(cfg=cfg, scenario=sc, seed=seed, nav=("mains",), heading_cal=heading_cal,
+                   earlier_circle_s=earlier_circle_s)
+
+
+def fly_seed(job: SeedJob) -> Flight:
+    """Fly one seed of S4 as ``hrc-auv evaluate`` does (``evaluation.run_seed``'s config, curve and harness), with
+    the recorder beside the MA-INS (a module-level function: it pickles for the worker processes)."""
+    cfg, sc, curve = _seed_config(job)
+    if sc.schedule is None:
+        raise ValueError(f"s4-gap: scenario {sc.name} is flown closed loop; the replays need an open-loop one")
+    rec = _Recorder()
+    harness = Harness(cfg, sc, seed=job.seed, nav=("mains",), heading_cal=curve, estimators={"rec": rec})
+    rec.origin = harness.origin
+    gps = harness.world.sensors.gps
+    gm: dict[float, tuple[float, float]] = {}
+
+    def keep_gm(ctx: Any, _cmd: ActuatorCommand) -> None:
+        if ctx.gps is not None:  # the error process's state the fix was made with
+            gm[ctx.t_s] = (gps._gm_n, gps._gm_e)
+
+    res = harness.run(hooks=(keep_gm,))
+    rows = np.array(rec.rows, float).reshape(-1, N_INP)
+    t = res.column("t_s")
+    if rows.shape[0] != t.size:
+        raise RuntimeError(f"s4-gap: {rows.shape[0]} recorded rows against {t.size} steps")
+    gm_ne = np.full((t.size, 2), np.nan)
+    for k in np.flatnonzero(rows[:, Inp.GPS_VALID] != 0.0):
+        v = gm.get(float(rows[k, Inp.T]))
+        if v is not None:
+            gm_ne[k] = v
+    raw = np.array([s.heading_rad for s in res.imu], float)
+    dev = np.asarray(res.deviation_coeffs_rad, float)
+    used = harness.tick.heading_curve
+    return Flight(seed=job.seed, rows=rows, truth={k: res.column(k).copy() for k in TRUTH_KEEP},
+                  raw_heading_rad=raw,
+                  ahrs_err_rad=run_heading_error_rad(raw, res.column("heading_rad"), res.column("wave_heading_rad"),
+                                                     dev),
+                  gps_gm_ne_m=gm_ne, dev_true_rad=dev,
+                  curve_used_rad=np.array([v if used.identified[i] else 0.0 for i, v in enumerate(used.coeffs_rad)]),
+                  online_vc_mps=res.nav_array("mains", "current_speed_mps"))
+
+
+def flight_path(folder: Path, seed: int) -> Path:
+    return folder / f"s4_seed{seed}.npz"
+
+
+def fly_and_save(job: SeedJob, folder: Path) -> Path:
+    """``fly_seed`` and the flight saved into ``folder`` at once (a worker's function: a long run keeps what it
+    has flown)."""
+    path = flight_path(folder, job.seed)
+    fly_seed(job).save(path)
+    return path
+
+
+def flights(jobs: Sequence[SeedJob], folder: Path, workers: int, *,
+            progress: Callable[[int], None] | None = None) -> dict[int, Flight]:
+    """Each job's flight, from ``folder`` when it holds one, else flown (``workers`` processes) and saved there."""
+    folder.mkdir(parents=True, exist_ok=True)
+    todo = []
+    for j in jobs:
+        p = flight_path(folder, j.seed)
+        if p.is_file() and Flight.load(p) is not None:
+            if progress is not None:
+                progress(1)
+        else:
+            todo.append(j)
+    if todo:
+        run_in_processes(partial(fly_and_save, folder=folder), todo, workers,
+                         note=lambda j: f"s4-gap: seed {j.seed}", progress=progress)
+    out = {}
+    for j in jobs:
+        f = Flight.load(flight_path(folder, j.seed))
+        if f is None:
+            raise RuntimeError(f"s4-gap: the flight of seed {j.seed} in {folder} is of another layout")
+        out[j.seed] = f
+    return dict(sorted(out.items()))
+
+
+# --------------------------------------------------------------------------------------------------
+# The replay: the MA-INS's own compiled step, with the oracles' hooks
+# --------------------------------------------------------------------------------------------------
+
+TURN_RATE_RADPS = math.radians(0.1)  # a turn: the true rate above this (S4's turns are 0.8 deg/s) ...
+TURN_TAIL_S = 30.0  # ... and the sway's settling after it (the surge's time constant is 1.7 s)
+
+
+def replay(cfg: Config, sc: Scenario, rows: np.ndarray, ora: np.ndarray, mode: int) -> np.ndarray:
+    """The MA-INS of ``cfg`` started as the harness starts it on ``sc`` (``sim.harness.strategy_init``), over
+    ``rows``, with the hooks of ``mode`` reading ``ora``; its published current speed per row."""
+    f = MainsFilter(cfg, strategy_init(sc))
+    rows = np.ascontiguousarray(rows, float)
+    ora = np.ascontiguousarray(ora, float)
+    out = np.empty(rows.shape[0])
+    k = 0
+    while k < rows.shape[0]:
+        k = replay_rows(f._fbuf, f._ibuf, rows, ora, int(mode), k, f.M, f.hidx, f.hv, f.model.psi0_rad, out)
+        if k < rows.shape[0]:
+            f._rebuild()
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# The ablations
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Ablation:
+    """One variant of the replay: what the MA-INS is given (``mode``'s oracles, its config's ``nav`` section,
+    its input rows) and the data the ideal runs on."""
+
+    candidate: str  # the candidate of issue 26 it measures
+    what: str
+    mode: int = 0
+    nav: dict[str, Any] = field(default_factory=dict)  # overrides of the filter's [nav]
+    # the rows: "as-flown", "true-curve" (the heading corrected by the simulator's own curve), "gps-white" (the
+    # fixes less the simulator's Gauss-Markov error)
+    rows: str = "as-flown"
+    # the ideal's data: "as-flown", or "gps-white" (the same fixes as the rows, its GPS model white)
+    ideal: str = "as-flown"
+
+
+GPS_TINY_FRACTION = 1e-6  # a GPS "without" its correlated part: its state kept, as good as absent
+ABLATIONS: dict[str, Ablation] = {
+    "as-flown": Ablation("-", "the MA-INS as the vehicle runs it, on the flight's own rows (the reference)"),
+    "true-curve": Ablation(
+        "(not listed) the learnt curve's residual",
+        "the AHRS heading corrected by the simulator's own curve, not the earlier run's (the ideal takes it out)",
+        rows="true-curve"),
+    "ins-true-heading": Ablation(
+        "1 the INS feedback", "oracle: the fed-back INS turned by the true heading (the AHRS less its own "
+        "Gauss-Markov and white error); the AHRS row as measured", mode=M_INS_TRUE),
+    "ins-bpsi": Ablation(
+        "1 the INS feedback", "no truth: the INS turned by the AHRS less the filter's b_psi, with b_psi's column "
+        "in its position rows (dt J R(psi) [u, v], the ideal's coupling of the heading error to the position)",
+        mode=M_INS_BPSI),
+    "water-velocity": Ablation(
+        "2 (upper bound) the model's water velocity", "oracle: u, v the truth's water velocity at every step",
+        mode=M_CLAMP_UV),
+    "turns-velocity": Ablation(
+        "2 the linearisation at u0 in turns", "oracle: u, v the truth's in the turns (|r| > 0.1 deg/s and "
+        f"{TURN_TAIL_S:g} s after) only", mode=M_CLAMP_UV | M_CLAMP_TURNS),
+    "relinearise-0.5": Ablation(
+        "2 the linearisation in heading", "no truth: the operating point rebuilt every 0.5 deg (psi0 grid "
+        "0.1 deg) instead of 6 deg", nav={"relinearise_deg": 0.5, "psi0_quantum_deg": 0.1}),
+    "gps-white": Ablation(
+        "3 the correlated GPS", "both given the fixes less the simulator's Gauss-Markov error and told the GPS "
+        "is white (its white part); the ideal again on those fixes", rows="gps-white", ideal="gps-white"),
+    "gps-oracle": Ablation(
+        "3 the correlated GPS (upper bound)", "oracle, the MA-INS only: the fixes less the simulator's "
+        "Gauss-Markov error, told white; the ideal as flown", rows="gps-white"),
+    "bias-sim": Ablation(
+        "4 heading_bias_* against the simulator", "heading_bias_std_deg 0.3, heading_bias_time_s 300 (the "
+        "simulator's heading Gauss-Markov)", nav={"heading_bias_std_deg": 0.3, "heading_bias_time_s": 300.0}),
+    "bias-std-0.6": Ablation("4 heading_bias_* (sweep)", "heading_bias_std_deg 0.6", nav={"heading_bias_std_deg": 0.6}),
+    "bias-time-1000": Ablation("4 heading_bias_* (sweep)", "heading_bias_time_s 1000",
+                               nav={"heading_bias_time_s": 1000.0}),
+    "current-q-third": Ablation(
+        "(not listed) the current's process", "nav.noise.q_vc_mps_rthz a third (0.0001): the ideal's current "
+        "is a constant mean and a bounded 0.005 m/s wander, the MA-INS's a random walk of 0.014 m/s over S4",
+        nav={"noise": {"q_vc_mps_rthz": 0.0001}}),
+    "bpsi+turns": Ablation(
+        "1+2 together", "ins-bpsi and turns-velocity together: the two candidates that move the ratio",
+        mode=M_INS_BPSI | M_CLAMP_UV | M_CLAMP_TURNS),
+    "all-oracles": Ablation(
+        "1+2+curve", "true-curve, ins-true-heading and water-velocity together", mode=M_INS_TRUE | M_CLAMP_UV,
+        rows="true-curve"),
+}
+DEFAULT_ABLATIONS = tuple(ABLATIONS)
+
+
+def oracle_array(fl: Flight) -> np.ndarray:
+    """The oracle columns (``O_*``) of a flight: what the hooks read, per row."""
+    tr = fl.truth
+    t = tr["t_s"]
+    turning = np.abs(tr["r_radps"]) > TURN_RATE_RADPS
+    # a turn and its tail: every row within TURN_TAIL_S after a turning row
+    last = np.where(turning, t, -np.inf)
+    last = np.maximum.accumulate(last)
+    ora = np.zeros((t.size, N_ORA))
+    ora[:, O_HERR] = fl.ahrs_err_rad
+    ora[:, O_UR] = tr["ur_mps"]
+    ora[:, O_VR] = tr["vr_mps"]
+    ora[:, O_TURN] = (t - last <= TURN_TAIL_S).astype(float)
+    return ora
+
+
+def variant_rows(fl: Flight, how: str) -> np.ndarray:
+    """The input rows of a variant (``Ablation.rows``)."""
+    rows = fl.rows.copy()
+    if how == "true-curve":
+        dev = basis(fl.truth["heading_rad"]) @ fl.dev_true_rad
+        rows[:, Inp.HEADING] = wrap_rad(fl.raw_heading_rad - dev)
+    elif how == "gps-white":
+        k = np.flatnonzero(rows[:, Inp.GPS_VALID] != 0.0)
+        rows[k, Inp.GPS_N] -= fl.gps_gm_ne_m[k, 0]
+        rows[k, Inp.GPS_E] -= fl.gps_gm_ne_m[k, 1]
+    elif how != "as-flown":
+        raise ValueError(f"s4-gap: rows {how!r}")
+    return rows
+
+
+def white_gps_nav(cfg: Config) -> dict[str, Any]:
+    """The filter's [nav] for a GPS without its correlated part: the white part's variance, its state idle."""
+    return {"gps_variance_m2": (1.0 - cfg.nav.gps_correlated_fraction) * cfg.nav.gps_variance_m2,
+            "gps_correlated_fraction": GPS_TINY_FRACTION}
+
+
+def current_figures(t_s: np.ndarray, est_mps: np.ndarray, true_mps: np.ndarray) -> dict[str, float]:
+    """S4's figures of one estimate of the current speed, as ``app/nav/metrics.py`` takes them: the second
+    half's mean error (per cent of the truth's mean there) and the first time within 10 % (inf: never)."""
+    half = t_s.size // 2
+    mean_err = float(np.mean(est_mps[half:]) / np.mean(true_mps[half:]) - 1.0)
+    within = np.flatnonzero(np.abs(est_mps - true_mps) <= WITHIN_FRAC * np.abs(true_mps))
+    return {"err_pct": 100.0 * mean_err,
+            "first_s": float(t_s[within[0]] - t_s[0]) if within.size else math.inf}
+
+
+def ideal_figures(cfg: Config, sc: Scenario, fl: Flight, rows: np.ndarray, gps_white: bool) -> dict[str, float]:
+    """The ideal estimator on this flight's own errors (``ideal_on_run_errors``, the current across ``beta_c``
+    unknown: ``hrc-auv evaluate``'s ``ideal-own-cross``), on the fixes of ``rows``; ``gps_white``: its GPS model
+    the white part alone."""
+    tr = fl.truth
+    k = np.flatnonzero(rows[:, Inp.GPS_VALID] != 0.0)
+    vc0 = sc.nav_init.current_speed_mps if sc.nav_init.current_speed_mps is not None else sc.current_speed_mps
+    vc0_std = (sc.nav_init.current_speed_std_mps if sc.nav_init.current_speed_std_mps is not None
+               else cfg.nav.noise.p0_vc_mps)
+    icfg = cfg
+    if gps_white:
+        g = cfg.sensors.gps
+        icfg = replace(cfg, {"sensors": {"gps": {
+            "horizontal_variance_m2": (1.0 - g.correlated_fraction) * g.horizontal_variance_m2,
+            "correlated_fraction": GPS_TINY_FRACTION}}})
+    own = ideal_on_run_errors(
+        icfg, tr["t_s"], tr["heading_rad"], fl.ahrs_err_rad, tr["ur_mps"], tr["vr_mps"],
+        (float(tr["north_m"][0]), float(tr["east_m"][0])), rows[k, Inp.T], rows[k][:, [Inp.GPS_N, Inp.GPS_E]],
+        tr["current_speed_mps"], beta_c_rad=math.radians(sc.current_dir_deg), vc0_mps=vc0, vc0_std_mps=vc0_std,
+        within_frac=WITHIN_FRAC, cross_current_std_mps=vc0_std if cfg.nav.bias_states else 0.0)
+    return {"err_pct": 100.0 * own.mean_err_2nd_half_frac,
+            "first_s": own.first_within_s if math.isfinite(own.first_within_s) else math.inf}
+
+
+def run_variant(cfg: Config, sc: Scenario, fl: Flight, name: str) -> dict[str, Any]:
+    """One seed, one variant: the MA-INS's figures and the ideal's beside them."""
+    ab = ABLATIONS[name]
+    nav = dict(ab.nav)
+    if ab.rows == "gps-white":
+        nav.update(white_gps_nav(cfg))
+    fcfg = replace(cfg, {"nav": nav}) if nav else cfg
+    rows = variant_rows(fl, ab.rows)
+    vc = replay(fcfg, sc, rows, oracle_array(fl), ab.mode)
+    t, true_vc = fl.truth["t_s"], fl.truth["current_speed_mps"]
+    out: dict[str, Any] = {"seed": fl.seed, "mains": current_figures(t, vc, true_vc),
+                           "ideal": ideal_figures(cfg, sc, fl, rows if ab.ideal == "gps-white" else fl.rows,
+                                                  ab.ideal == "gps-white")}
+    if name == "as-flown":  # the replay against the flight's own online estimate
+        out["replay_max_diff_mps"] = float(np.max(np.abs(vc - fl.online_vc_mps)))
+    return out
+
+
+def _rms(v: Sequence[float]) -> float:
+    a = np.asarray(v, float)
+    return float(np.sqrt(np.mean(a * a)))
+
+
+def summarise(per_seed: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """A variant over the seeds: both RMS, their ratio, the medians of the first time within 10 %."""
+    m = _rms([s["mains"]["err_pct"] for s in per_seed])
+    i = _rms([s["ideal"]["err_pct"] for s in per_seed])
+    return {"seeds": len(per_seed), "mains_rms_pct": m, "ideal_rms_pct": i, "ratio": m / i if i > 0.0 else math.nan,
+            "mains_first_median_s": float(np.median([s["mains"]["first_s"] for s in per_seed])),
+            "ideal_first_median_s": float(np.median([s["ideal"]["first_s"] for s in per_seed]))}
+
+
+def fingerprint(cfg: Config, fl: Flight, name: str) -> str:
+    """What a variant's result depends on: the flight's rows and truth, the config, the variant, the code of the
+    replay, the filter and the ideal (a kept result is used again only for the same)."""
+    h = hashlib.sha256()
+    for a in (fl.rows, fl.ahrs_err_rad, fl.gps_gm_ne_m, fl.dev_true_rad, *fl.truth.values()):
+        h.update(np.ascontiguousarray(a).tobytes())
+    h.update(json.dumps(cfg.model_dump(), sort_keys=True, default=str).encode())
+    h.update(repr(ABLATIONS[name]).encode())
+    root = Path(__file__).resolve().parents[2]
+    for rel in _CODE:
+        h.update((root / rel).read_bytes())
+    for fn in (run_variant, variant_rows, oracle_array, current_figures, ideal_figures, white_gps_nav, replay):
+        h.update(inspect.getsource(fn).encode())
+    return h.hexdigest()[:16]
+
+
+# the code a replay runs beside this module's functions (``fingerprint``)
+_CODE = ("tools/analysis/s4_replay.py", "tools/analysis/current_bound.py", "app/nav/mains.py", "app/nav/kfcore.py",
+         "app/nav/ins.py", "app/nav/vdnm.py", "app/nav/model3dof.py", "app/nav/base.py")
+
+
+def gap_report(cfg: Config, sc: Scenario, fl: dict[int, Flight], names: Sequence[str], *,
+               progress: Callable[[int], None] | None = None, results: Path | None = None) -> dict[str, Any]:
+    """Every variant over every flight: per seed, the summary, and each variant's share of the as-flown gap
+    (``(ratio_as_flown - ratio) / (ratio_as_flown - 1)``: 1 closes it, above 1 overshoots to below the ideal).
+    ``results``: a JSON-lines file of (seed, variant, fingerprint) records: those found are not replayed again,
+    the new ones are appended as they are done (a long run keeps what it has)."""
+    names = ["as-flown", *[n for n in names if n != "as-flown"]]
+    kept: dict[tuple[int, str, str], dict[str, Any]] = {}
+    if results is not None and results.is_file():
+        for line in results.read_text().splitlines():
+            if line.strip():
+                r = json.loads(line)
+                kept[(r["seed"], r["variant"], r["fingerprint"])] = r["result"]
+    variants: dict[str, Any] = {}
+    if progress is not None:
+        progress(0)
+    for name in names:
+        per = []
+        for seed, f in fl.items():
+            key = (seed, name, fingerprint(cfg, f, name))
+            r = kept.get(key)
+            if r is None:
+                r = run_variant(cfg, sc, f, name)
+                if results is not None:
+                    with open(results, "a") as fh:
+                        fh.write(json.dumps({"seed": seed, "variant": name, "fingerprint": key[2],
+                                             "result": r}) + "\n")
+            per.append(r)
+            if progress is not None:
+                progress(1)
+        variants[name] = {"candidate": ABLATIONS[name].candidate, "what": ABLATIONS[name].what,
+                          "summary": summarise(per), "per_seed": per}
+    r0 = variants["as-flown"]["summary"]["ratio"]
+    for v in variants.values():
+        r = v["summary"]["ratio"]
+        v["summary"]["share_of_gap"] = (r0 - r) / (r0 - 1.0) if r0 != 1.0 else math.nan
+    check = [s.get("replay_max_diff_mps", math.nan) for s in variants["as-flown"]["per_seed"]]
+    if not max(check) <= REPLAY_TOL_MPS:
+        raise RuntimeError(f"s4-gap: the as-flown replay is {max(check):.3g} m/s off the flight's online MA-INS: "
+                           "the replay's step is not the vehicle's (a stale compiled cache of "
+                           "tools/analysis/s4_replay.py after a change of app/nav/mains.py: touch it)")
+    return {"scenario": sc.name, "seeds": sorted(fl), "replay_max_diff_mps": float(np.max(check)),
+            "variants": variants}
+
+
+def format_gap(report: dict[str, Any]) -> str:
+    """The tables: per variant over the seeds, then per seed the second-half error of each variant."""
+    v = report["variants"]
+    rows = [["variant", "candidate", "ratio", "share", "MA-INS RMS %", "ideal RMS %", "MA first med s",
+             "ideal first med s"]]
+    for name, a in v.items():
+        s = a["summary"]
+        rows.append([name, a["candidate"], f"{s['ratio']:.3f}", "-" if name == "as-flown" else
+                     f"{100 * s['share_of_gap']:+.0f} %", f"{s['mains_rms_pct']:.2f}", f"{s['ideal_rms_pct']:.2f}",
+                     f"{s['mains_first_median_s']:.0f}", f"{s['ideal_first_median_s']:.0f}"])
+    seeds = report["seeds"]
+    per = [["seed", "ideal %", *v.keys()]]
+    for j, seed in enumerate(seeds):
+        per.append([str(seed), f"{v['as-flown']['per_seed'][j]['ideal']['err_pct']:+.2f}",
+                    *[f"{a['per_seed'][j]['mains']['err_pct']:+.2f}" for a in v.values()]])
+    lines = [f"{report['scenario']}, seeds {format_seed_list(seeds)}: the MA-INS's second-half mean current-speed "
+             "error against the ideal estimator's on the same seeds' errors (the current across beta_c unknown); "
+             f"the as-flown replay within {report['replay_max_diff_mps']:.1e} m/s of the online estimate", "",
+             text_table(rows), "", "ratio: RMS over the seeds of the MA-INS's second-half error over the ideal's; "
+             "share: the part of the as-flown ratio's excess over 1 the variant closes", "",
+             "per seed, second-half mean error % (the ideal as flown; a variant's own ideal in the JSON):",
+             text_table(per), "", "variants:"]
+    lines += [f"  {n}: {a['what']}" for n, a in v.items()]
+    return "\n".join(lines)
