@@ -67,6 +67,9 @@ def test_the_replays_as_flown_and_with_an_oracle(cfg: Config, flight: tuple[Flig
     base, oracle, gps = (v[k]["per_seed"][0] for k in ("as-flown", "ins-true-heading", "gps-white"))
     assert abs(oracle["mains"]["err_pct"] - base["mains"]["err_pct"]) > 1e-3
     assert oracle["ideal"] == base["ideal"] and abs(gps["ideal"]["err_pct"] - base["ideal"]["err_pct"]) > 1e-3
+    # AND the reverse ablation (the ideal without its heading coupling) is another estimator on the same data
+    nc = rep["ideal_without_heading_coupling"]
+    assert abs(nc["per_seed"][0]["err_pct"] - base["ideal"]["err_pct"]) > 1e-9 and math.isfinite(nc["ratio_to_ideal"])
     # AND the ratio is the two RMS over the seeds, as hrc-auv evaluate's line computes it from its own records
     s = v["as-flown"]["summary"]
     assert s["ratio"] == pytest.approx(abs(base["mains"]["err_pct"] / base["ideal"]["err_pct"]), rel=1e-12)

@@ -42,7 +42,17 @@ from app.nav.metrics import wrap_rad
 from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample, NavEstimate
 from sim.harness import Harness, strategy_init
 from sim.scenarios import Scenario
-from tools.analysis.current_bound import ideal_on_run_errors, run_heading_error_rad
+from tools.analysis.current_bound import (
+    DT_S,
+    VBAR,
+    VGM,
+    _grid,
+    _model,
+    _ned_water_velocity,
+    _update,
+    ideal_on_run_errors,
+    run_heading_error_rad,
+)
 from tools.analysis.evaluation import SeedJob, _seed_config
 from tools.analysis.parallel import run_in_processes
 from tools.analysis.s4_replay import (
@@ -288,6 +298,10 @@ ABLATIONS: dict[str, Ablation] = {
     "bpsi+turns": Ablation(
         "1+2 together", "ins-bpsi and turns-velocity together: the two candidates that move the ratio",
         mode=M_INS_BPSI | M_CLAMP_UV | M_CLAMP_TURNS),
+    "bpsi+water": Ablation(
+        "1+2 the ideal's two advantages", "ins-bpsi and water-velocity together: the ideal's coupling of the "
+        "heading error to the position and its water velocity, no truth of the heading error",
+        mode=M_INS_BPSI | M_CLAMP_UV),
     "all-oracles": Ablation(
         "1+2+curve", "true-curve, ins-true-heading and water-velocity together", mode=M_INS_TRUE | M_CLAMP_UV,
         rows="true-curve"),
@@ -364,6 +378,42 @@ def ideal_figures(cfg: Config, sc: Scenario, fl: Flight, rows: np.ndarray, gps_w
         within_frac=WITHIN_FRAC, cross_current_std_mps=vc0_std if cfg.nav.bias_states else 0.0)
     return {"err_pct": 100.0 * own.mean_err_2nd_half_frac,
             "first_s": own.first_within_s if math.isfinite(own.first_within_s) else math.inf}
+
+
+def ideal_without_heading_coupling(cfg: Config, sc: Scenario, fl: Flight) -> dict[str, float]:
+    """The reverse ablation of candidate 1: the ideal estimator on this flight's own errors (as ``ideal_figures``)
+    with its one structural advantage on the heading taken away, the heading error's effect on the position
+    (``d dp / dt = -J w e``: ``F``'s heading-error columns on the position rows) left out of its model, as the
+    MA-INS's fed-back INS rows leave ``b_psi`` out. The data still carry the error; the estimator takes the AHRS
+    heading for the true one."""
+    tr = fl.truth
+    t = tr["t_s"]
+    k = np.flatnonzero(fl.rows[:, Inp.GPS_VALID] != 0.0)
+    vc0 = sc.nav_init.current_speed_mps if sc.nav_init.current_speed_mps is not None else sc.current_speed_mps
+    vc0_std = (sc.nav_init.current_speed_std_mps if sc.nav_init.current_speed_std_mps is not None
+               else cfg.nav.noise.p0_vc_mps)
+    dt = np.diff(t, append=t[-1])
+    w_run = _ned_water_velocity(tr["heading_rad"] + fl.ahrs_err_rad, tr["ur_mps"], tr["vr_mps"])
+    dr_n = tr["north_m"][0] + np.concatenate(([0.0], np.cumsum(w_run[0, :-1] * dt[:-1])))
+    dr_e = tr["east_m"][0] + np.concatenate(([0.0], np.cumsum(w_run[1, :-1] * dt[:-1])))
+    grid, idx = _grid(t)
+    y_at: dict[int, np.ndarray] = {}
+    for j in k:
+        g = int(np.clip(np.searchsorted(grid, fl.rows[j, Inp.T] - 0.5 * DT_S), 0, grid.size - 1))
+        y_at[g] = np.array([[fl.rows[j, Inp.GPS_N] - dr_n[j]], [fl.rows[j, Inp.GPS_E] - dr_e[j]]])
+    m = _model(cfg, math.radians(sc.current_dir_deg), vc0_std, vc0_std if cfg.nav.bias_states else 0.0)
+    F, P = m.F, m.P0  # F's heading-error columns stay 0: the coupling left out
+    xh = np.zeros((P.shape[0], 1))
+    xh[VBAR] = vc0
+    est = np.empty(grid.size)
+    for g in range(grid.size):
+        if g > 0:
+            xh = F @ xh
+            P = F @ P @ F.T + m.Qd
+        if g in y_at:
+            xh, P = _update(xh, P, m.H, y_at[g], m.r_var)
+        est[g] = xh[VBAR, 0] + xh[VGM, 0]
+    return current_figures(grid, est, tr["current_speed_mps"][idx])
 
 
 def run_variant(cfg: Config, sc: Scenario, fl: Flight, name: str) -> dict[str, Any]:
@@ -455,13 +505,30 @@ def gap_report(cfg: Config, sc: Scenario, fl: dict[int, Flight], names: Sequence
     for v in variants.values():
         r = v["summary"]["ratio"]
         v["summary"]["share_of_gap"] = (r0 - r) / (r0 - 1.0) if r0 != 1.0 else math.nan
+    # the reverse ablation of candidate 1: the ideal without its heading coupling, against the ideal
+    rev = [ideal_without_heading_coupling(cfg, sc, f) for f in fl.values()]
+    i_rms = variants["as-flown"]["summary"]["ideal_rms_pct"]
+    r_rev = _rms([r["err_pct"] for r in rev]) / i_rms if i_rms > 0.0 else math.nan
+    reverse = {"what": "the ideal with the heading error's effect on the position left out of its model (as the "
+                       "MA-INS's INS rows leave b_psi out), against the ideal: the gap that one advantage makes",
+               "per_seed": rev, "rms_pct": _rms([r["err_pct"] for r in rev]), "ratio_to_ideal": r_rev,
+               "first_median_s": float(np.median([r["first_s"] for r in rev])),
+               "share_of_gap": (r_rev - 1.0) / (r0 - 1.0) if r0 != 1.0 else math.nan}
     check = [s.get("replay_max_diff_mps", math.nan) for s in variants["as-flown"]["per_seed"]]
     if not max(check) <= REPLAY_TOL_MPS:
         raise RuntimeError(f"s4-gap: the as-flown replay is {max(check):.3g} m/s off the flight's online MA-INS: "
                            "the replay's step is not the vehicle's (a stale compiled cache of "
                            "tools/analysis/s4_replay.py after a change of app/nav/mains.py: touch it)")
     return {"scenario": sc.name, "seeds": sorted(fl), "replay_max_diff_mps": float(np.max(check)),
-            "variants": variants}
+            "variants": variants, "ideal_without_heading_coupling": reverse}
+
+
+def _reverse_line(report: dict[str, Any]) -> str:
+    r = report["ideal_without_heading_coupling"]
+    return (f"reverse, candidate 1: the ideal without the heading error's effect on the position in its model "
+            f"(the data unchanged): RMS {r['rms_pct']:.2f} %, {r['ratio_to_ideal']:.3f}x the ideal's, "
+            f"{100 * r['share_of_gap']:+.0f} % of the as-flown gap; first within 10 % median "
+            f"{r['first_median_s']:.0f} s")
 
 
 def format_gap(report: dict[str, Any]) -> str:
@@ -475,16 +542,19 @@ def format_gap(report: dict[str, Any]) -> str:
                      f"{100 * s['share_of_gap']:+.0f} %", f"{s['mains_rms_pct']:.2f}", f"{s['ideal_rms_pct']:.2f}",
                      f"{s['mains_first_median_s']:.0f}", f"{s['ideal_first_median_s']:.0f}"])
     seeds = report["seeds"]
-    per = [["seed", "ideal %", *v.keys()]]
+    rev = report["ideal_without_heading_coupling"]["per_seed"]
+    per = [["seed", "ideal %", "ideal-nc %", *v.keys()]]
     for j, seed in enumerate(seeds):
-        per.append([str(seed), f"{v['as-flown']['per_seed'][j]['ideal']['err_pct']:+.2f}",
+        per.append([str(seed), f"{v['as-flown']['per_seed'][j]['ideal']['err_pct']:+.2f}", f"{rev[j]['err_pct']:+.2f}",
                     *[f"{a['per_seed'][j]['mains']['err_pct']:+.2f}" for a in v.values()]])
     lines = [f"{report['scenario']}, seeds {format_seed_list(seeds)}: the MA-INS's second-half mean current-speed "
              "error against the ideal estimator's on the same seeds' errors (the current across beta_c unknown); "
              f"the as-flown replay within {report['replay_max_diff_mps']:.1e} m/s of the online estimate", "",
-             text_table(rows), "", "ratio: RMS over the seeds of the MA-INS's second-half error over the ideal's; "
+             text_table(rows), "", _reverse_line(report), "",
+             "ratio: RMS over the seeds of the MA-INS's second-half error over the ideal's; "
              "share: the part of the as-flown ratio's excess over 1 the variant closes", "",
-             "per seed, second-half mean error % (the ideal as flown; a variant's own ideal in the JSON):",
+             "per seed, second-half mean error % (the ideal as flown, ideal-nc without its heading coupling; a "
+             "variant's own ideal in the JSON):",
              text_table(per), "", "variants:"]
     lines += [f"  {n}: {a['what']}" for n, a in v.items()]
     return "\n".join(lines)
