@@ -314,8 +314,9 @@ def test_evaluate_reports_the_ideal_on_each_seeds_own_errors_beside_the_mains() 
 
 
 def test_evaluate_prints_the_mains_over_the_ideal_ratio_and_the_median_first_times() -> None:
-    """Issue 26's figure: the RMS over the seeds of the MA-INS's second-half mean current error over the ideal's
-    (on the same seeds' errors, the current across beta_c unknown), and both median first times within 10 %."""
+    """S4's figure against the ideal: the RMS over the seeds of the MA-INS's second-half mean current error over
+    the ideal's (on the same seeds' errors, the current across beta_c unknown), and both median first times within
+    10 %."""
     from tools.analysis.evaluation import ideal_ratio, ideal_ratio_line
 
     def mains(err_pct: float, first_s: float) -> dict[str, float]:

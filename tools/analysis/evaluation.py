@@ -661,7 +661,7 @@ def ideal_own_line(report: dict[str, Any]) -> str | None:
             "the ideal-own rows above): " + "; ".join(parts))
 
 
-GOAL_IDEAL_RATIO = 1.10  # issue 26: the MA-INS's second-half RMS current error within 10 % of the ideal's ...
+GOAL_IDEAL_RATIO = 1.10  # S4: the MA-INS's second-half RMS current error within 10 % of the ideal's ...
 GOAL_IDEAL_FIRST_S = 15.0  # ... and its median first time within 10 % at most the ideal's median plus this
 
 
@@ -691,8 +691,8 @@ def ideal_ratio(report: dict[str, Any], key: str = "current_ideal_own_cross") ->
 
 
 def ideal_ratio_line(report: dict[str, Any]) -> str | None:
-    """Issue 26's figure: the MA-INS's second-half RMS current error over the ideal's on the same seeds' errors,
-    and the medians of the first time within 10 %, each against its goal (None when not computed)."""
+    """S4's figure against the ideal: the MA-INS's second-half RMS current error over the ideal's on the same seeds'
+    errors, and the medians of the first time within 10 %, each against its goal (None when not computed)."""
     r = ideal_ratio(report)
     if r is None:
         return None

@@ -1,20 +1,21 @@
 """S4's gap between the MA-INS and the ideal estimator of the current, located by ablation (``hrc-auv s4-gap``).
 
-Issue 26 asks the MA-INS's second-half current-speed error on S4 (each seed's own sensor errors, the current
-across ``beta_c`` unknown as on the vehicle, the curve from an earlier run: ``--heading-cal earlier-run``) to be
+S4's goal against the ideal asks the MA-INS's second-half current-speed error (each seed's own sensor errors, the
+current across ``beta_c`` unknown as on the vehicle, the curve from an earlier run: ``--heading-cal earlier-run``) to be
 within 1.10x the ideal estimator's (``tools/analysis/current_bound.py``'s ``ideal_on_run_errors``, the
 ``ideal-own-cross`` rows of ``hrc-auv evaluate S4``), and the gap located. Each candidate is measured by an
 ablation: the filter is given the truth (or the ideal's model) for that one thing and the ratio is measured
-again on the same flights.
+again on the same flights; and two reverse ablations take one advantage away from the ideal instead
+(``ideal_without_heading_coupling``, ``ideal_on_learnt_curve``).
 
 How: every seed is flown once (``fly_seed``: the evaluation's own run, ``tools/analysis/evaluation.py``) with a
 recorder beside the MA-INS that keeps the very input rows the vehicle tick fed it (the AHRS sample corrected by
 the curve in use, the command, the fix as placed), the truth, the AHRS's own heading error, the simulator's GPS
 Gauss-Markov state at each fix. S4 is flown open loop (a rudder schedule), so the flight does not depend on the
 estimator, and every ablation is a replay of the MA-INS on those rows (``replay``): the filter as the vehicle
-runs it (checked against the online estimate of the same flight), or a variant. The variants live here, not in
-``app/nav``: a tools-only step (``_oracle_step``) built from the filter's own compiled parts, reading the truth
-from an oracle array that the vehicle's code path never sees.
+runs it (checked against the online estimate of the same flight), or a variant. The variants live in tools, not
+in ``app/nav``: a tools-only step (``tools/analysis/s4_replay.py``) built from the filter's own compiled parts,
+reading the truth from an oracle array that the vehicle's code path never sees.
 
 Ratio: the RMS over the seeds of the MA-INS's second-half mean error (per cent of the truth's mean there) over
 the same RMS of the ideal estimator on the same seeds' errors; "first within 10 %" as ``app/nav/metrics.py``.
@@ -245,7 +246,7 @@ class Ablation:
     """One variant of the replay: what the MA-INS is given (``mode``'s oracles, its config's ``nav`` section,
     its input rows) and the data the ideal runs on."""
 
-    candidate: str  # the candidate of issue 26 it measures
+    candidate: str  # the candidate cause of the gap it measures
     what: str
     mode: int = 0
     nav: dict[str, Any] = field(default_factory=dict)  # overrides of the filter's [nav]
@@ -302,6 +303,13 @@ ABLATIONS: dict[str, Ablation] = {
         "1+2 the ideal's two advantages", "ins-bpsi and water-velocity together: the ideal's coupling of the "
         "heading error to the position and its water velocity, no truth of the heading error",
         mode=M_INS_BPSI | M_CLAMP_UV),
+    "curve+water": Ablation(
+        "(not listed) the curve's residual", "true-curve and water-velocity together: whether the learnt curve "
+        "(its A from the MA-INS's own water velocity on an earlier mission's legs) makes up for a bias of that "
+        "velocity", mode=M_CLAMP_UV, rows="true-curve"),
+    "bpsi+curve": Ablation(
+        "1 and the curve's residual", "ins-bpsi on the rows corrected by the simulator's own curve: the coupling "
+        "on the data the ideal sees", mode=M_INS_BPSI, rows="true-curve"),
     "all-oracles": Ablation(
         "1+2+curve", "true-curve, ins-true-heading and water-velocity together", mode=M_INS_TRUE | M_CLAMP_UV,
         rows="true-curve"),
@@ -416,6 +424,18 @@ def ideal_without_heading_coupling(cfg: Config, sc: Scenario, fl: Flight) -> dic
     return current_figures(grid, est, tr["current_speed_mps"][idx])
 
 
+def ideal_on_learnt_curve(cfg: Config, sc: Scenario, fl: Flight) -> dict[str, float]:
+    """The ideal estimator (as ``ideal_figures``) on the heading the MA-INS had: the AHRS corrected by the learnt
+    curve, not the simulator's, so the curve's residual is in its heading error (and not in its model, which still
+    takes that error for the sensor's 0.3 deg Gauss-Markov): the ideal on the MA-INS's own heading data."""
+    tr = fl.truth
+    herr = wrap_rad(fl.rows[:, Inp.HEADING] - tr["heading_rad"] - tr["wave_heading_rad"])
+    twin = Flight(seed=fl.seed, rows=fl.rows, truth=tr, raw_heading_rad=fl.raw_heading_rad, ahrs_err_rad=herr,
+                  gps_gm_ne_m=fl.gps_gm_ne_m, dev_true_rad=fl.dev_true_rad, curve_used_rad=fl.curve_used_rad,
+                  online_vc_mps=fl.online_vc_mps)
+    return ideal_figures(cfg, sc, twin, fl.rows, False)
+
+
 def run_variant(cfg: Config, sc: Scenario, fl: Flight, name: str) -> dict[str, Any]:
     """One seed, one variant: the MA-INS's figures and the ideal's beside them."""
     ab = ABLATIONS[name]
@@ -469,6 +489,43 @@ _CODE = ("tools/analysis/s4_replay.py", "tools/analysis/current_bound.py", "app/
          "app/nav/ins.py", "app/nav/vdnm.py", "app/nav/model3dof.py", "app/nav/base.py")
 
 
+BOOTSTRAP_DRAWS = 2000  # resamples of the seeds for a share's interval
+SHARE_INTERVAL = (0.16, 0.84)  # its quantiles: one standard error each side, were it Gaussian
+
+
+def _ratio_of(rows: Sequence[dict[str, Any]], idx: np.ndarray) -> np.ndarray:
+    """The ratio of the two RMS over the seeds ``idx`` (one resample per row of ``idx``)."""
+    m = np.array([r["mains"]["err_pct"] for r in rows])[idx]
+    i = np.array([r["ideal"]["err_pct"] for r in rows])[idx]
+    return np.sqrt(np.mean(m * m, axis=-1)) / np.sqrt(np.mean(i * i, axis=-1))
+
+
+def share_interval(base: Sequence[dict[str, Any]], var: Sequence[dict[str, Any]]) -> list[float]:
+    """A variant's share of the gap over resamples of the seeds (the same seeds for the as-flown ratio and the
+    variant's: paired), at ``SHARE_INTERVAL``: how much of a share is the seeds' draw. Few seeds, a wide interval."""
+    n = len(base)
+    idx = np.random.default_rng(0).integers(0, n, size=(BOOTSTRAP_DRAWS, n))
+    r0, r = _ratio_of(base, idx), _ratio_of(var, idx)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        share = (r0 - r) / (r0 - 1.0)
+    share = share[np.isfinite(share)]
+    return [float(np.quantile(share, q)) for q in SHARE_INTERVAL] if share.size else [math.nan, math.nan]
+
+
+def reverse_interval(base: Sequence[dict[str, Any]], rev: Sequence[dict[str, float]]) -> list[float]:
+    """The reverse ablation's share, ``(RMS_nc / RMS_ideal - 1) / (ratio_as_flown - 1)``, over the same resamples
+    of the seeds as ``share_interval``."""
+    n = len(base)
+    idx = np.random.default_rng(0).integers(0, n, size=(BOOTSTRAP_DRAWS, n))
+    r0 = _ratio_of(base, idx)
+    i = np.array([b["ideal"]["err_pct"] for b in base])[idx]
+    nc = np.array([r["err_pct"] for r in rev])[idx]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        share = (np.sqrt(np.mean(nc * nc, axis=-1)) / np.sqrt(np.mean(i * i, axis=-1)) - 1.0) / (r0 - 1.0)
+    share = share[np.isfinite(share)]
+    return [float(np.quantile(share, q)) for q in SHARE_INTERVAL] if share.size else [math.nan, math.nan]
+
+
 def gap_report(cfg: Config, sc: Scenario, fl: dict[int, Flight], names: Sequence[str], *,
                progress: Callable[[int], None] | None = None, results: Path | None = None) -> dict[str, Any]:
     """Every variant over every flight: per seed, the summary, and each variant's share of the as-flown gap
@@ -502,9 +559,11 @@ def gap_report(cfg: Config, sc: Scenario, fl: dict[int, Flight], names: Sequence
         variants[name] = {"candidate": ABLATIONS[name].candidate, "what": ABLATIONS[name].what,
                           "summary": summarise(per), "per_seed": per}
     r0 = variants["as-flown"]["summary"]["ratio"]
+    base = variants["as-flown"]["per_seed"]
     for v in variants.values():
         r = v["summary"]["ratio"]
         v["summary"]["share_of_gap"] = (r0 - r) / (r0 - 1.0) if r0 != 1.0 else math.nan
+        v["summary"]["share_interval"] = share_interval(base, v["per_seed"])
     # the reverse ablation of candidate 1: the ideal without its heading coupling, against the ideal
     rev = [ideal_without_heading_coupling(cfg, sc, f) for f in fl.values()]
     i_rms = variants["as-flown"]["summary"]["ideal_rms_pct"]
@@ -513,33 +572,51 @@ def gap_report(cfg: Config, sc: Scenario, fl: dict[int, Flight], names: Sequence
                        "MA-INS's INS rows leave b_psi out), against the ideal: the gap that one advantage makes",
                "per_seed": rev, "rms_pct": _rms([r["err_pct"] for r in rev]), "ratio_to_ideal": r_rev,
                "first_median_s": float(np.median([r["first_s"] for r in rev])),
-               "share_of_gap": (r_rev - 1.0) / (r0 - 1.0) if r0 != 1.0 else math.nan}
+               "share_of_gap": (r_rev - 1.0) / (r0 - 1.0) if r0 != 1.0 else math.nan,
+               "share_interval": reverse_interval(base, rev)}
+    # the ideal on the MA-INS's own heading (the learnt curve's residual in it): the ratio against that ideal
+    lc = [ideal_on_learnt_curve(cfg, sc, f) for f in fl.values()]
+    lc_rms = _rms([r["err_pct"] for r in lc])
+    learnt = {"what": "the ideal on the heading the MA-INS had (the AHRS corrected by the learnt curve: its residual "
+                      "in the ideal's heading error, not in its model)", "per_seed": lc, "rms_pct": lc_rms,
+              "mains_ratio": variants["as-flown"]["summary"]["mains_rms_pct"] / lc_rms if lc_rms > 0.0 else math.nan,
+              "first_median_s": float(np.median([r["first_s"] for r in lc]))}
     check = [s.get("replay_max_diff_mps", math.nan) for s in variants["as-flown"]["per_seed"]]
     if not max(check) <= REPLAY_TOL_MPS:
         raise RuntimeError(f"s4-gap: the as-flown replay is {max(check):.3g} m/s off the flight's online MA-INS: "
                            "the replay's step is not the vehicle's (a stale compiled cache of "
                            "tools/analysis/s4_replay.py after a change of app/nav/mains.py: touch it)")
     return {"scenario": sc.name, "seeds": sorted(fl), "replay_max_diff_mps": float(np.max(check)),
-            "variants": variants, "ideal_without_heading_coupling": reverse}
+            "variants": variants, "ideal_without_heading_coupling": reverse, "ideal_on_learnt_curve": learnt}
 
 
 def _reverse_line(report: dict[str, Any]) -> str:
     r = report["ideal_without_heading_coupling"]
     return (f"reverse, candidate 1: the ideal without the heading error's effect on the position in its model "
             f"(the data unchanged): RMS {r['rms_pct']:.2f} %, {r['ratio_to_ideal']:.3f}x the ideal's, "
-            f"{100 * r['share_of_gap']:+.0f} % of the as-flown gap; first within 10 % median "
+            f"{100 * r['share_of_gap']:+.0f} % of the as-flown gap ({100 * r['share_interval'][0]:+.0f}.."
+            f"{100 * r['share_interval'][1]:+.0f}); first within 10 % median "
+            f"{r['first_median_s']:.0f} s")
+
+
+def _learnt_line(report: dict[str, Any]) -> str:
+    r = report["ideal_on_learnt_curve"]
+    return (f"the ideal on the MA-INS's own heading (the learnt curve's residual in it, not in its model): RMS "
+            f"{r['rms_pct']:.2f} %; the as-flown MA-INS {r['mains_ratio']:.3f}x that; first within 10 % median "
             f"{r['first_median_s']:.0f} s")
 
 
 def format_gap(report: dict[str, Any]) -> str:
     """The tables: per variant over the seeds, then per seed the second-half error of each variant."""
     v = report["variants"]
-    rows = [["variant", "candidate", "ratio", "share", "MA-INS RMS %", "ideal RMS %", "MA first med s",
+    rows = [["variant", "candidate", "ratio", "share (68 %)", "MA-INS RMS %", "ideal RMS %", "MA first med s",
              "ideal first med s"]]
     for name, a in v.items():
         s = a["summary"]
+        lo, hi = s["share_interval"]
         rows.append([name, a["candidate"], f"{s['ratio']:.3f}", "-" if name == "as-flown" else
-                     f"{100 * s['share_of_gap']:+.0f} %", f"{s['mains_rms_pct']:.2f}", f"{s['ideal_rms_pct']:.2f}",
+                     f"{100 * s['share_of_gap']:+.0f} % ({100 * lo:+.0f}..{100 * hi:+.0f})",
+                     f"{s['mains_rms_pct']:.2f}", f"{s['ideal_rms_pct']:.2f}",
                      f"{s['mains_first_median_s']:.0f}", f"{s['ideal_first_median_s']:.0f}"])
     seeds = report["seeds"]
     rev = report["ideal_without_heading_coupling"]["per_seed"]
@@ -550,9 +627,10 @@ def format_gap(report: dict[str, Any]) -> str:
     lines = [f"{report['scenario']}, seeds {format_seed_list(seeds)}: the MA-INS's second-half mean current-speed "
              "error against the ideal estimator's on the same seeds' errors (the current across beta_c unknown); "
              f"the as-flown replay within {report['replay_max_diff_mps']:.1e} m/s of the online estimate", "",
-             text_table(rows), "", _reverse_line(report), "",
+             text_table(rows), "", _reverse_line(report), _learnt_line(report), "",
              "ratio: RMS over the seeds of the MA-INS's second-half error over the ideal's; "
-             "share: the part of the as-flown ratio's excess over 1 the variant closes", "",
+             "share: the part of the as-flown ratio's excess over 1 the variant closes, in brackets its 16-84 % over "
+             f"{BOOTSTRAP_DRAWS} resamples of the seeds (paired)", "",
              "per seed, second-half mean error % (the ideal as flown, ideal-nc without its heading coupling; a "
              "variant's own ideal in the JSON):",
              text_table(per), "", "variants:"]

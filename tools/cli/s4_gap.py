@@ -1,4 +1,4 @@
-"""``hrc-auv s4-gap``: where the MA-INS loses to the ideal estimator of the current on S4 (issue 26), by ablation.
+"""``hrc-auv s4-gap``: where the MA-INS loses to the ideal estimator of the current on S4, by ablation.
 
 Each seed is flown once, as ``hrc-auv evaluate S4 --heading-cal earlier-run`` flies it (kept in ``--flights``, so
 a second call replays without flying), and the MA-INS is replayed on the same input rows as the vehicle runs it
