@@ -261,7 +261,7 @@ GPS_TINY_FRACTION = 1e-6  # a GPS "without" its correlated part: its state kept,
 ABLATIONS: dict[str, Ablation] = {
     "as-flown": Ablation("-", "the MA-INS as the vehicle runs it, on the flight's own rows (the reference)"),
     "true-curve": Ablation(
-        "(not listed) the learnt curve's residual",
+        "(beyond the four) the learnt curve's residual",
         "the AHRS heading corrected by the simulator's own curve, not the earlier run's (the ideal takes it out)",
         rows="true-curve"),
     "ins-true-heading": Ablation(
@@ -275,8 +275,8 @@ ABLATIONS: dict[str, Ablation] = {
         "2 (upper bound) the model's water velocity", "oracle: u, v the truth's water velocity at every step",
         mode=M_CLAMP_UV),
     "turns-velocity": Ablation(
-        "2 the linearisation at u0 in turns", "oracle: u, v the truth's in the turns (|r| > 0.1 deg/s and "
-        f"{TURN_TAIL_S:g} s after) only", mode=M_CLAMP_UV | M_CLAMP_TURNS),
+        "2 the linearisation at u0 in turns", "oracle: u, v the truth's in the turns (the true rate above 0.1 "
+        f"deg/s, and {TURN_TAIL_S:g} s after) only", mode=M_CLAMP_UV | M_CLAMP_TURNS),
     "relinearise-0.5": Ablation(
         "2 the linearisation in heading", "no truth: the operating point rebuilt every 0.5 deg (psi0 grid "
         "0.1 deg) instead of 6 deg", nav={"relinearise_deg": 0.5, "psi0_quantum_deg": 0.1}),
@@ -293,18 +293,18 @@ ABLATIONS: dict[str, Ablation] = {
     "bias-time-1000": Ablation("4 heading_bias_* (sweep)", "heading_bias_time_s 1000",
                                nav={"heading_bias_time_s": 1000.0}),
     "current-q-third": Ablation(
-        "(not listed) the current's process", "nav.noise.q_vc_mps_rthz a third (0.0001): the ideal's current "
+        "(beyond the four) the current's process", "nav.noise.q_vc_mps_rthz a third (0.0001): the ideal's current "
         "is a constant mean and a bounded 0.005 m/s wander, the MA-INS's a random walk of 0.014 m/s over S4",
         nav={"noise": {"q_vc_mps_rthz": 0.0001}}),
     "bpsi+turns": Ablation(
-        "1+2 together", "ins-bpsi and turns-velocity together: the two candidates that move the ratio",
+        "1+2 together", "ins-bpsi and turns-velocity together",
         mode=M_INS_BPSI | M_CLAMP_UV | M_CLAMP_TURNS),
     "bpsi+water": Ablation(
         "1+2 the ideal's two advantages", "ins-bpsi and water-velocity together: the ideal's coupling of the "
         "heading error to the position and its water velocity, no truth of the heading error",
         mode=M_INS_BPSI | M_CLAMP_UV),
     "curve+water": Ablation(
-        "(not listed) the curve's residual", "true-curve and water-velocity together: whether the learnt curve "
+        "(beyond the four) the curve's residual", "true-curve and water-velocity together: whether the learnt curve "
         "(its A from the MA-INS's own water velocity on an earlier mission's legs) makes up for a bias of that "
         "velocity", mode=M_CLAMP_UV, rows="true-curve"),
     "bpsi+curve": Ablation(
