@@ -77,7 +77,7 @@ def rows_bpsi(st: KfState, wk: KfWork, lin: KfModel, psi_prev: float, psi_now: f
     for a in range(N_BLK):
         bz[Bz.Z, a] = z[BLOCK_ROWS[a]]
         bz[Bz.REPS, a] = prm[Prm.RD0 + a]
-    _block_d(D, x.shape[0], prm[Prm.BETA_C], psi_prev, psi_now, dt)
+    _block_d(D, x.shape[0], prm[Prm.BETA_C], psi_prev, psi_now, dt, x, False)  # its own b_psi column below
     cp, sp = math.cos(psi_prev), math.sin(psi_prev)
     wn, we = cp * x[S.U] - sp * x[S.V], sp * x[S.U] + cp * x[S.V]
     D[Blk.X, BPSI] = dt * we
@@ -171,7 +171,7 @@ def step(st: KfState, wk: KfWork, lin: KfModel, inputs: np.ndarray, ora: np.ndar
         P[S.U, S.U] = CLAMP_VAR
         P[S.V, S.V] = CLAMP_VAR
     if (updated or g == FLAG_GPS) and prm[Prm.FEEDBACK] != 0.0:
-        feedback_reset(x, ins)
+        feedback_reset(x, ins, prm[Prm.HEADING_FB] != 0.0)  # as mains_step: the INS turned by AHRS less b_psi
     flags |= _hygiene(P, cnt, prm, W2)
     if abs(wrap_pi(x[S.PSI] - lin.psi0)) > prm[Prm.THR]:
         flags |= FLAG_REBUILD
