@@ -7,7 +7,8 @@ frames (signatures stepped over, unchecked: the tlog is not a link) and MAVLink 
 not check (a bad CRC, an unknown message id, flags pymavlink refuses, garbage) starts a damaged stretch: the
 scan looks for the next record byte by byte (the next place where an 8-byte time is followed by a start
 byte and a frame that checks); each stretch counts once, whatever its length, and is never fatal. A record
-cut off by the end of the file ends the scan (``stop``: where the complete records end).
+cut off by the end of the file, in its header or after it, ends the scan (``stop``: where the complete records
+end).
 
 ``TlogScan.table(msgid)`` then decodes every frame of one message type at once into a numpy structured
 array whose fields are pymavlink's, in wire order, with their types and array lengths (``message_dtype``);
@@ -121,6 +122,9 @@ def _scan(data: np.ndarray, crc_extra: np.ndarray, table: np.ndarray,
         hdr = 0
         msgid = 0
         length = 0
+        # a start byte whose header the data's end cuts is a record cut short, as one whose payload it cuts (a
+        # capture or a chunk of a file read in pieces ends anywhere): not damage
+        header_cut = (stx == STX_V2 and j + HEADER_LEN_V2 > n) or (stx == STX_V1 and j + HEADER_LEN_V1 > n)
         if stx == STX_V2 and j + HEADER_LEN_V2 <= n:
             length = np.int64(data[j + _V2_LEN])
             incompat = data[j + _V2_INCOMPAT]
@@ -143,7 +147,7 @@ def _scan(data: np.ndarray, crc_extra: np.ndarray, table: np.ndarray,
                     c = j + HEADER_LEN_V1 + length
                     ok = _crc_ok(data, j + 1, c, crc_extra[msgid], np.int64(data[c]) | (np.int64(data[c + 1]) << 8),
                                   table)
-        if end > n and not in_garbage:
+        if (end > n or header_cut) and not in_garbage:
             break  # the last record is cut off (within a damaged stretch, a start byte is only a candidate)
         if ok:
             if rows == out.shape[0]:

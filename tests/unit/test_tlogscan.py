@@ -207,3 +207,14 @@ def test_a_cut_last_record_ends_the_scan_where_the_complete_records_end() -> Non
     s = scan_tlog(data[:-5])
     assert len(s) == 49 and s.stop == len(data) - len(recs[-1]) and s.bad_stretches == 0
     assert s.end_of_good == s.stop
+
+
+def test_a_last_record_cut_anywhere_is_cut_short_not_damage() -> None:
+    """Cut in its timestamp, at its start byte, inside its header or its payload: the scan ends where the complete
+    records end and counts no damage (a header cut at the end once read as a damaged stretch)."""
+    recs = _records(_golden()[:200_000])[:50]
+    data = b"".join(recs)
+    first = len(data) - len(recs[-1])
+    for keep in range(len(recs[-1])):
+        s = scan_tlog(data[:first + keep])
+        assert (len(s), s.stop, s.bad_stretches, s.ends_in_garbage) == (49, first, 0, False), keep

@@ -148,9 +148,10 @@ def soak_plan(hours: float, cfg: Any) -> Any:
 
 def _tlog_chunks(path: Path, chunk_bytes: int = 64 * 1024 * 1024) -> Iterator[TlogScan]:
     """The tlog's records in scans of about ``chunk_bytes`` (a 10 h log is a few GB): each scan goes up to
-    where its complete records end, the next starts there. A chunk that ends inside a record's header reads as
-    damage to the scanner (its ``stop`` past it), so the next chunk starts after the last record that checked
-    (``end_of_good``) and reads that record whole; a chunk without one goes on from its ``stop``."""
+    where its complete records end, the next starts there. A chunk that ends inside damage (a record's start
+    inside a damaged stretch is only a candidate, so the scanner's ``stop`` can lie past it) goes on from after
+    the last record that checked (``end_of_good``) and reads what follows whole; a chunk without one goes on
+    from its ``stop``."""
     with open(path, "rb") as f:
         carry = b""
         while True:
