@@ -423,6 +423,9 @@ class App:
                 "tick_max_at_s": round(s.tick_max_at_s, 3) if math.isfinite(s.tick_max_at_s) else None,
                 "tick_max_state": s.tick_max_state, "tick_max_send_ms": round(1e3 * s.tick_max_send_s, 3),
                 "send_max_ms": round(1e3 * s.send_max_s, 3), "ticks_long": s.ticks_long,
+                # the longest step's CPU (None: it was under the read threshold) and the most CPU any step used
+                "tick_max_cpu_ms": round(1e3 * s.tick_max_cpu_s, 3) if math.isfinite(s.tick_max_cpu_s) else None,
+                "tick_cpu_max_ms": round(1e3 * s.tick_cpu_max_s, 3),
                 "ahrs_failsafes": s.ahrs_failsafes, "autopilot_failsafes": s.autopilot_failsafes,
                 "bus_drops": p.bus.drops(), "tick": dict(vars(nav.tick.counters)),
                 "state": nav.tick.state.name, "imu_period_ms": period_stats_ms(nav.imu_arrivals),

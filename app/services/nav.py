@@ -78,6 +78,10 @@ WATCHDOG_PERIOD_S = 0.1
 # a step longer than this is counted (NavStats.ticks_long): the longest a step may take at any moment of a
 # mission, two samples at 100 Hz (the soak's table shows the count and the longest step)
 TICK_LONG_S = 0.020
+# a step's CPU time is read at its end only when its wall time passes this (reading the thread's clock costs
+# 1.8 us here, once per step at the start): a step that used more CPU than this took at least as long in wall
+# time, so NavStats.tick_cpu_max_s is exact whenever it is above this, and "below it" otherwise
+TICK_CPU_READ_S = 0.005
 
 
 class TickRecord(NamedTuple):
@@ -104,6 +108,10 @@ class NavStats:
     tick_max_send_s: float = 0.0
     send_max_s: float = 0.0  # longest send of a command (wall)
     ticks_long: int = 0  # steps longer than TICK_LONG_S (wall)
+    # the CPU time (this thread's) of the longest step, and the most any step used (exact above TICK_CPU_READ_S,
+    # 0 when none went past it): a long step with little CPU waited for a core, one with much did work
+    tick_max_cpu_s: float = 0.0
+    tick_cpu_max_s: float = 0.0
     ahrs_failsafes: int = 0
     autopilot_failsafes: int = 0
 
@@ -404,6 +412,7 @@ class NavService:
     def step(self, imu: ImuSample) -> TickOutput:
         """One sample through the tick and out (module docstring); the step ``run_tick`` runs."""
         t0 = time.perf_counter()
+        c0 = time.thread_time()
         times = self.times
         if times is not None:
             ns = time.perf_counter_ns
@@ -468,12 +477,19 @@ class NavService:
                 if not r.accepted:
                     self.say(Severity.ERROR, f"--arm-and-start: {r.text}")
         dt = time.perf_counter() - t0
-        if dt > TICK_LONG_S:
-            self.stats.ticks_long += 1
+        if dt > TICK_CPU_READ_S:
+            st = self.stats
+            cpu = time.thread_time() - c0
+            st.tick_cpu_max_s = max(st.tick_cpu_max_s, cpu)
+            if dt > TICK_LONG_S:
+                st.ticks_long += 1
+        else:
+            cpu = math.nan  # not read: at most dt
         if dt > self.stats.tick_max_s:
             st = self.stats
             st.tick_max_s, st.tick_max_at_s, st.tick_max_send_s = dt, imu.t_s, send_s
             st.tick_max_state = tick.state.name
+            st.tick_max_cpu_s = cpu
         return out
 
     def _drain_depth(self) -> tuple[DepthSample, ...]:

@@ -20,6 +20,7 @@ from typing import Any
 import pytest
 
 from app.config import load_config
+from app.services.nav import TICK_CPU_READ_S
 from drivers.mavlink_extra import mavlink as mav2
 from drivers.tlog import TlogWriter
 from drivers.vocab.messages import NavEstimate, NavHealth
@@ -89,6 +90,10 @@ def test_a_short_soak_prints_its_table_and_passes(soaked: tuple[Path, subprocess
     app = info["app"]
     assert 0.0 <= app["tick_max_at_s"] <= HOURS * 3600.0 and app["tick_max_state"]
     assert 0.0 <= app["tick_max_send_ms"] <= app["tick_max_ms"] and app["ticks_long"] >= 0
+    # its CPU beside its wall time (read only past the read threshold: None under it), never more than the wall
+    cpu = app["tick_max_cpu_ms"]
+    assert (cpu is None and app["tick_max_ms"] <= 1e3 * TICK_CPU_READ_S + 1e-3) or 0.0 <= cpu <= app["tick_max_ms"]
+    assert app["tick_cpu_max_ms"] >= 0.0 and ", CPU " in proc.stdout and "most CPU in a step" in proc.stdout
     assert info["nav_error_m"]["final"] < 30.0
     assert len(info["samples"]["rss"]) >= mem["samples"]
 

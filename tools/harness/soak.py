@@ -62,7 +62,7 @@ import numpy as np
 
 from app.config import load_config
 from app.mission_files import MissionPlan, waypoint, write_mission
-from app.services.nav import TICK_LONG_S
+from app.services.nav import TICK_CPU_READ_S, TICK_LONG_S
 from drivers.mavlink_extra import mavlink as mav2
 from drivers.tlog import ARRAY_NAV, ARRAY_NAV2, COMP_NAV_FIRST
 from drivers.tlogscan import TlogScan, message_dtype, scan_tlog
@@ -445,7 +445,8 @@ def figures(opts: SoakOptions, out: Path, s: Samples, wall_s: float) -> dict[str
                    "samples": a.get("samples"), "tick_max_ms": a.get("tick_max_ms"), "cpu_s": a.get("cpu_s"),
                    "tick_max_at_s": a.get("tick_max_at_s"), "tick_max_state": a.get("tick_max_state"),
                    "tick_max_send_ms": a.get("tick_max_send_ms"), "send_max_ms": a.get("send_max_ms"),
-                   "ticks_long": a.get("ticks_long"),
+                   "ticks_long": a.get("ticks_long"), "tick_max_cpu_ms": a.get("tick_max_cpu_ms"),
+                   "tick_cpu_max_ms": a.get("tick_cpu_max_ms"),
                    "exit_status": a.get("status")}
     tlog = out / "app" / "run.tlog"
     if tlog.is_file():
@@ -548,6 +549,14 @@ def _fmt(v: Any, unit: str = "") -> str:
     return f"{v}{unit}"
 
 
+def _cpu_ms(v: Any) -> str:
+    """A step's CPU time as the app read it: only for steps longer than TICK_CPU_READ_S in wall time (None or 0:
+    under that threshold)."""
+    if v is None:
+        return f"under {1e3 * TICK_CPU_READ_S:g} ms"
+    return f"{v:g} ms"
+
+
 def table(info: dict[str, Any]) -> str:
     mem, lat, cov = info["memory"], info["latency"], info.get("covariance", {})
     rows: list[tuple[str, str]] = [
@@ -594,7 +603,8 @@ def table(info: dict[str, Any]) -> str:
         # woke the SITL, on a busy machine), beside the count of steps over the bound
         rows.append(("app longest step", f"{_fmt(app.get('tick_max_ms'))} ms at {_fmt(app.get('tick_max_at_s'))} s "
                      f"({app.get('tick_max_state')}), of which the command's send {_fmt(app.get('tick_max_send_ms'))}"
-                     f" ms; longest send {_fmt(app.get('send_max_ms'))} ms; steps over "
+                     f" ms, CPU {_cpu_ms(app.get('tick_max_cpu_ms'))}; longest send {_fmt(app.get('send_max_ms'))} ms;"
+                     f" most CPU in a step {_cpu_ms(app.get('tick_cpu_max_ms') or None)}; steps over "
                      f"{1e3 * TICK_LONG_S:g} ms: {_fmt(app.get('ticks_long'))}"))
     rows.append(("tlog", f"{_fmt(info.get('tlog_mib'))} MiB (scanned in {_fmt(cov.get('scan_s'))} s, "
                  f"{_fmt(cov.get('skipped_bytes'))} bytes skipped)"))
