@@ -72,12 +72,10 @@ from app.nav.heading_cal import (
 )
 from app.nav.strategy import make_strategy
 from app.pilot import Pilot
+from app.placement import PLACEMENT_TOL_S  # re-exported: the rule is declared in app.placement
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, MissionItem, NavEstimate
 
-# A fix or depth reading goes with the first AHRS sample whose t_s is at least its own, less this (the
-# sensors' clocks are sampled on the same 10 kHz timeline; this absorbs float rounding of k * dT).
-PLACEMENT_TOL_S = 1e-9
 LEG_COLUMNS = 7  # a straight-leg row: t, heading, u, v, GPS vN, vE, the filtered rate
 EST_CHUNK = 256  # estimate rows allocated at a time (a sample's rows stay valid as long as its output is held)
 # the input row's columns as plain ints: the step writes them through a memoryview (a numpy item set costs 3x)

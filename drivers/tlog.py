@@ -344,11 +344,11 @@ def _times(q: list[_Queued]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return us, ((us - TLOG_EPOCH_US) // 1000) % 2**32, stamp
 
 
-def _fields(q: list[_Queued], *names: str) -> np.ndarray:
-    """The samples' fields, one attribute fetch per sample: (n,) for one scalar field, (n, k) for k scalar
+def _fields(objs: Sequence[Any], *names: str) -> np.ndarray:
+    """The objects' fields, one attribute fetch per object: (n,) for one scalar field, (n, k) for k scalar
     fields or one vector field, (n, k, m) for k vector fields of length m."""
     get = attrgetter(*names)
-    return np.array([get(e.sample) for e in q], dtype=np.float64)
+    return np.array([get(o) for o in objs], dtype=np.float64)
 
 
 def _frames_of(q: list[_Queued], rows: list[tuple[Any, np.ndarray, np.ndarray]], n_rows: int,
@@ -356,6 +356,18 @@ def _frames_of(q: list[_Queued], rows: list[tuple[Any, np.ndarray, np.ndarray]],
     """The records of the queued entries: ``rows`` (message class, payload records, their row numbers) laid out
     in ``n_rows`` rows, entry e's from ``row_of_entry[e]`` to ``last_row[e]``; returns the bytes and where each
     entry's records end."""
+    entry = np.repeat(np.arange(len(q)), np.diff(np.append(row_of_entry, n_rows)))
+    seq = np.array([e.seq for e in q], dtype=np.int64)[entry] + (np.arange(n_rows) - row_of_entry[entry])
+    comp = np.array([e.comp for e in q], dtype=np.int64)[entry]
+    buf, ends = _records(rows, n_rows, seq, comp, stamp[entry])
+    return buf, ends[last_row]
+
+
+def _records(rows: list[tuple[Any, np.ndarray, np.ndarray]], n_rows: int, seq: np.ndarray, comp: np.ndarray,
+             stamp: np.ndarray) -> tuple[bytes, np.ndarray]:
+    """The records of ``rows`` (message class, payload records, their row numbers) laid out in ``n_rows`` rows,
+    row r sent with sequence number ``seq[r]`` from ``comp[r]``, stamped ``stamp[r]``; the bytes and where each
+    row's record ends."""
     width = max(cls.unpacker.size for cls, _, _ in rows)
     payload = np.zeros((n_rows, width), dtype=np.uint8)
     # each row's message size, id and CRC extra, set per message class (not per row: a pack is thousands of rows)
@@ -363,11 +375,7 @@ def _frames_of(q: list[_Queued], rows: list[tuple[Any, np.ndarray, np.ndarray]],
     for cls, arr, at in rows:
         payload[at, :arr.dtype.itemsize] = arr.view(np.uint8).reshape(len(arr), -1)
         size[at], ids[at], extra[at] = cls.unpacker.size, cls.id, cls.crc_extra
-    entry = np.repeat(np.arange(len(q)), np.diff(np.append(row_of_entry, n_rows)))
-    seq = np.array([e.seq for e in q], dtype=np.int64)[entry] + (np.arange(n_rows) - row_of_entry[entry])
-    comp = np.array([e.comp for e in q], dtype=np.int64)[entry]
-    buf, ends = tlog_records_of(payload, size, ids, extra, seq, TLOG_SYSID, comp, stamp[entry])
-    return buf, ends[last_row]
+    return tlog_records_of(payload, size, ids, extra, seq, TLOG_SYSID, comp, stamp)
 
 
 def _dfa_rows(n: int, stamp: np.ndarray, name: bytes, array_id: int, data: np.ndarray) -> np.ndarray:
@@ -377,17 +385,91 @@ def _dfa_rows(n: int, stamp: np.ndarray, name: bytes, array_id: int, data: np.nd
     return d
 
 
-def _pack_imu(q: list[_Queued]) -> tuple[bytes, np.ndarray]:
-    """HIGHRES_IMU, ATTITUDE, DEBUG_FLOAT_ARRAY "mti", ATTITUDE_QUATERNION of each sample (``write_imu``)."""
-    n = len(q)
-    us, ms, stamp = _times(q)
-    scal = _fields(q, "t_s", "roll_rad", "pitch_rad", "heading_rad").reshape(n, 4)
-    t, rpy = scal[:, 0], scal[:, 1:]
-    vecs = _fields(q, "accel_frd_mps2", "gyro_frd_radps", "mag_frd", "free_accel_ned_mps2").reshape(n, 4, 3)
-    acc, gyr, mag, free = vecs[:, 0], vecs[:, 1], vecs[:, 2], vecs[:, 3]
-    quat = _fields(q, "quat_wxyz").reshape(n, 4)
-    get_ints = attrgetter("status_word", "packet_counter", "sample_time_fine")
-    ints = np.array([get_ints(e.sample) for e in q], dtype=np.int64).reshape(n, 3)
+@dataclass(frozen=True, eq=False)
+class ImuColumns(Sequence[ImuSample]):
+    """AHRS samples as numpy columns, one row a sample, the fields of ``ImuSample`` by the same names (float64;
+    the three integers int64): what a bulk reader (the sea-trial import's) holds instead of an object per
+    sample, and what ``TlogWriter.write_ticks`` packs. A sequence of ``ImuSample``: an item is built when
+    asked for (the same values: each column holds the float a sample's field would), a slice or an index
+    array is the columns' rows."""
+
+    t_s: np.ndarray  # (n,)
+    quat_wxyz: np.ndarray  # (n, 4)
+    roll_rad: np.ndarray
+    pitch_rad: np.ndarray
+    heading_rad: np.ndarray
+    gyro_frd_radps: np.ndarray  # (n, 3)
+    accel_frd_mps2: np.ndarray
+    free_accel_ned_mps2: np.ndarray
+    mag_frd: np.ndarray
+    status_word: np.ndarray  # (n,) int64
+    packet_counter: np.ndarray
+    sample_time_fine: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    def __getitem__(self, i: Any) -> Any:
+        if isinstance(i, (int, np.integer)):
+            return next(iter(self.take(np.array([range(len(self))[i]]))))
+        return self.take(i)
+
+    def __iter__(self) -> Any:
+        vec = [list(map(tuple, getattr(self, f).tolist())) for f in _COL_VECS]
+        return map(ImuSample, self.t_s.tolist(), vec[0], self.roll_rad.tolist(), self.pitch_rad.tolist(),
+                   self.heading_rad.tolist(), vec[1], vec[2], vec[3], vec[4], self.status_word.tolist(),
+                   self.packet_counter.tolist(), self.sample_time_fine.tolist())
+
+    def take(self, rows: Any) -> ImuColumns:
+        """The rows ``rows`` (a slice, an index or a boolean array)."""
+        return ImuColumns(*(getattr(self, f)[rows] for f in _COL_FIELDS))
+
+    @classmethod
+    def of(cls, samples: Sequence[ImuSample]) -> ImuColumns:
+        """The columns of ``samples`` (itself when it is columns), one attribute fetch per sample."""
+        if isinstance(samples, ImuColumns):
+            return samples
+        n = len(samples)
+        scal = _fields(samples, "t_s", "roll_rad", "pitch_rad", "heading_rad").reshape(n, 4)
+        vecs = _fields(samples, "quat_wxyz").reshape(n, 4)
+        v3 = _fields(samples, "gyro_frd_radps", "accel_frd_mps2", "free_accel_ned_mps2", "mag_frd").reshape(n, 4, 3)
+        get_ints = attrgetter("status_word", "packet_counter", "sample_time_fine")
+        ints = np.array([get_ints(s) for s in samples], dtype=np.int64).reshape(n, 3)
+        return cls(scal[:, 0], vecs, scal[:, 1], scal[:, 2], scal[:, 3], v3[:, 0], v3[:, 1], v3[:, 2], v3[:, 3],
+                   ints[:, 0], ints[:, 1], ints[:, 2])
+
+    @classmethod
+    def concat(cls, parts: Sequence[ImuColumns]) -> ImuColumns:
+        return cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in _COL_FIELDS))
+
+
+_COL_FIELDS = ("t_s", "quat_wxyz", "roll_rad", "pitch_rad", "heading_rad", "gyro_frd_radps", "accel_frd_mps2",
+               "free_accel_ned_mps2", "mag_frd", "status_word", "packet_counter", "sample_time_fine")
+_COL_VECS = ("quat_wxyz", "gyro_frd_radps", "accel_frd_mps2", "free_accel_ned_mps2", "mag_frd")
+
+
+@dataclass(frozen=True)
+class CommandColumns:
+    """Actuator commands as columns (``ActuatorCommand``'s fields but the time: ``write_ticks`` logs each at
+    its sample's)."""
+
+    rudder_rad: np.ndarray
+    stern_plane_rad: np.ndarray
+    thruster_rpm: np.ndarray
+    thruster_on: np.ndarray  # bool
+
+    @classmethod
+    def of(cls, commands: Sequence[ActuatorCommand]) -> CommandColumns:
+        c = _fields(commands, "rudder_rad", "stern_plane_rad", "thruster_rpm", "thruster_on").reshape(len(commands), 4)
+        return cls(c[:, 0], c[:, 1], c[:, 2], c[:, 3] != 0.0)
+
+
+def _imu_payloads(c: ImuColumns, us: np.ndarray, ms: np.ndarray, stamp: np.ndarray) -> list[tuple[Any, np.ndarray]]:
+    """HIGHRES_IMU, ATTITUDE, DEBUG_FLOAT_ARRAY "mti", ATTITUDE_QUATERNION payloads of each sample."""
+    n = len(c)
+    t = c.t_s
+    rpy = np.stack([c.roll_rad, c.pitch_rad, c.heading_rad], axis=1)
+    acc, gyr, mag, free, quat = c.accel_frd_mps2, c.gyro_frd_radps, c.mag_frd, c.free_accel_ned_mps2, c.quat_wxyz
     hr = np.zeros(n, dtype=message_dtype(mav2.MAVLINK_MSG_ID_HIGHRES_IMU))
     hr["time_usec"] = stamp
     for k, ax in enumerate("xyz"):
@@ -396,9 +478,9 @@ def _pack_imu(q: list[_Queued]) -> tuple[bytes, np.ndarray]:
     att = np.zeros(n, dtype=message_dtype(mav2.MAVLINK_MSG_ID_ATTITUDE))
     att["time_boot_ms"], att["roll"], att["pitch"], att["yaw"] = ms, rpy[:, 0], rpy[:, 1], rpy[:, 2]
     att["rollspeed"], att["pitchspeed"], att["yawspeed"] = gyr[:, 0], gyr[:, 1], gyr[:, 2]
-    status, stf = ints[:, 0] & 0xFFFFFFFF, ints[:, 2] & 0xFFFFFFFF
+    status, stf = c.status_word & 0xFFFFFFFF, c.sample_time_fine & 0xFFFFFFFF
     t_rest = _split3_arr(t - (us - TLOG_EPOCH_US) / 1e6)
-    data = np.concatenate([free, np.stack([status >> 16, status & 0xFFFF, ints[:, 1] & 0xFFFF, stf >> 16,
+    data = np.concatenate([free, np.stack([status >> 16, status & 0xFFFF, c.packet_counter & 0xFFFF, stf >> 16,
                                            stf & 0xFFFF], axis=1).astype(np.float64),
                            _rests_arr(np.concatenate([rpy, quat], axis=1)), t_rest], axis=1)
     dfa = _dfa_rows(n, stamp, b"mti", ARRAY_MTI2, data)
@@ -406,10 +488,17 @@ def _pack_imu(q: list[_Queued]) -> tuple[bytes, np.ndarray]:
     aq["time_boot_ms"] = ms
     aq["q1"], aq["q2"], aq["q3"], aq["q4"] = quat[:, 0], quat[:, 1], quat[:, 2], quat[:, 3]
     aq["rollspeed"], aq["pitchspeed"], aq["yawspeed"] = gyr[:, 0], gyr[:, 1], gyr[:, 2]
+    return [(mav2.MAVLink_highres_imu_message, hr), (mav2.MAVLink_attitude_message, att),
+            (mav2.MAVLink_debug_float_array_message, dfa), (mav2.MAVLink_attitude_quaternion_message, aq)]
+
+
+def _pack_imu(q: list[_Queued]) -> tuple[bytes, np.ndarray]:
+    """HIGHRES_IMU, ATTITUDE, DEBUG_FLOAT_ARRAY "mti", ATTITUDE_QUATERNION of each sample (``write_imu``)."""
+    n = len(q)
+    us, ms, stamp = _times(q)
     first = 4 * np.arange(n)
-    rows = [(mav2.MAVLink_highres_imu_message, hr, first), (mav2.MAVLink_attitude_message, att, first + 1),
-            (mav2.MAVLink_debug_float_array_message, dfa, first + 2),
-            (mav2.MAVLink_attitude_quaternion_message, aq, first + 3)]
+    rows = [(cls, arr, first + k) for k, (cls, arr) in
+            enumerate(_imu_payloads(ImuColumns.of([e.sample for e in q]), us, ms, stamp))]
     return _frames_of(q, rows, 4 * n, first, stamp, first + 3)
 
 
@@ -418,24 +507,29 @@ def _pack_depth(q: list[_Queued]) -> tuple[bytes, np.ndarray]:
     n = len(q)
     _, ms, stamp = _times(q)
     sp = np.zeros(n, dtype=message_dtype(mav2.MAVLINK_MSG_ID_SCALED_PRESSURE))
-    sp["time_boot_ms"], sp["press_abs"] = ms, depth_to_press_abs_hpa(_fields(q, "depth_m"))
+    sp["time_boot_ms"], sp["press_abs"] = ms, depth_to_press_abs_hpa(_fields([e.sample for e in q], "depth_m"))
     first = np.arange(n)
     return _frames_of(q, [(mav2.MAVLink_scaled_pressure_message, sp, first)], n, first, stamp, first)
+
+
+def _command_payloads(c: CommandColumns, stamp: np.ndarray) -> list[tuple[Any, np.ndarray]]:
+    """DEBUG_FLOAT_ARRAY "cmd" and ACTUATOR_CONTROL_TARGET payloads of each command."""
+    n = len(stamp)
+    v = np.stack([c.rudder_rad, c.stern_plane_rad, c.thruster_rpm, np.where(c.thruster_on, 1.0, 0.0)], axis=1)
+    dfa = _dfa_rows(n, stamp, b"cmd", ARRAY_CMD, _rests_arr(v[:, :3]))
+    act = np.zeros(n, dtype=message_dtype(mav2.MAVLINK_MSG_ID_ACTUATOR_CONTROL_TARGET))
+    act["time_usec"] = stamp
+    act["controls"][:, :4] = v  # the float32 controls are the doubles' top parts
+    return [(mav2.MAVLink_debug_float_array_message, dfa), (mav2.MAVLink_actuator_control_target_message, act)]
 
 
 def _pack_commands(q: list[_Queued]) -> tuple[bytes, np.ndarray]:
     """DEBUG_FLOAT_ARRAY "cmd" and ACTUATOR_CONTROL_TARGET of each command (``write_command``)."""
     n = len(q)
     _, _, stamp = _times(q)
-    c = _fields(q, "rudder_rad", "stern_plane_rad", "thruster_rpm", "thruster_on").reshape(n, 4)
-    c[:, 3] = np.where(c[:, 3] != 0.0, 1.0, 0.0)
-    dfa = _dfa_rows(n, stamp, b"cmd", ARRAY_CMD, _rests_arr(c[:, :3]))
-    act = np.zeros(n, dtype=message_dtype(mav2.MAVLINK_MSG_ID_ACTUATOR_CONTROL_TARGET))
-    act["time_usec"] = stamp
-    act["controls"][:, :4] = c  # the float32 controls are the doubles' top parts
     first = 2 * np.arange(n)
-    rows = [(mav2.MAVLink_debug_float_array_message, dfa, first),
-            (mav2.MAVLink_actuator_control_target_message, act, first + 1)]
+    rows = [(cls, arr, first + k) for k, (cls, arr) in
+            enumerate(_command_payloads(CommandColumns.of([e.sample for e in q]), stamp))]
     return _frames_of(q, rows, 2 * n, first, stamp, first + 1)
 
 
@@ -450,8 +544,8 @@ def _pack_nav(q: list[_Queued]) -> tuple[bytes, np.ndarray]:
     first = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
     dfa_at = first + 2 * full
     lpn_at = dfa_at + 1 + gpi
-    f = _fields(q, "north_m", "east_m", "down_m", "u_mps", "v_mps", "r_radps", "heading_rad", "std_north_m",
-                "std_east_m", "health", "current_speed_mps", "current_dir_rad").reshape(n, 12)
+    f = _fields([e.sample for e in q], "north_m", "east_m", "down_m", "u_mps", "v_mps", "r_radps", "heading_rad",
+                "std_north_m", "std_east_m", "health", "current_speed_mps", "current_dir_rad").reshape(n, 12)
     north, east, down, u, v, hdg, vc, beta = f[:, 0], f[:, 1], f[:, 2], f[:, 3], f[:, 4], f[:, 6], f[:, 10], f[:, 11]
     x, y = _f32a(north), _f32a(east)
     # float32 holds north/east to ~0.1 mm at km; the remainders restore them to ~1e-11 m for replay checks
@@ -495,6 +589,16 @@ _PACK_KIND = {_IMU: _pack_imu, _DEPTH: _pack_depth, _CMD: _pack_commands, _NAV: 
 # --------------------------------------------------------------------------------------------------
 # Writer
 # --------------------------------------------------------------------------------------------------
+
+
+TICKS_PER_PACK = 8192  # samples packed together by write_ticks (6 records each: about 12 MB of payload rows)
+
+
+def _packer(msg_class: Any) -> FramePacker:
+    packer = _PACKERS.get(msg_class)
+    if packer is None:
+        packer = _PACKERS[msg_class] = FramePacker(msg_class)
+    return packer
 
 
 class TlogWriter:
@@ -689,6 +793,10 @@ class TlogWriter:
                 self._pack()
 
     def write_gps(self, fix: GpsFix) -> None:
+        self._queue_put(self._gps_records(fix, self._reserve(COMP_SAMPLES, 2)))
+
+    def _gps_records(self, fix: GpsFix, seq: int) -> bytes:
+        """DEBUG_FLOAT_ARRAY "gps" and GPS_RAW_INT of a fix, sequence numbers ``seq`` and the next."""
         us = t_s_to_tlog_us(fix.t_s)
         fix_type = _GGA_TO_FIX_TYPE.get(int(fix.fix_quality),
                                         mav2.GPS_FIX_TYPE_3D_FIX if fix.fix_quality > 0 else mav2.GPS_FIX_TYPE_NO_FIX)
@@ -696,12 +804,80 @@ class TlogWriter:
         cog = round(fix.course_deg * 100.0) % 36000 if math.isfinite(fix.course_deg) else _UINT16_UNKNOWN
         sats = _SATS_UNKNOWN if fix.num_sats < 0 else min(int(fix.num_sats), 254)
         alt_mm = round(fix.alt_m * 1e3) if math.isfinite(fix.alt_m) else 0
-        self._emit(us, COMP_SAMPLES, mav2.MAVLink_debug_float_array_message, us + self._shift_us, b"gps", ARRAY_GPS,
-                   _dfa((*_split3(fix.lat_deg), *_split3(fix.lon_deg), *_t_rest(fix.t_s, us))))
-        self._emit(us, COMP_SAMPLES, mav2.MAVLink_gps_raw_int_message,
-                   utc_us, fix_type, _deg_e7(fix.lat_deg), _deg_e7(fix.lon_deg), alt_mm,
-                   _u16_or_unknown(fix.hdop, 100.0), _UINT16_UNKNOWN, _u16_or_unknown(fix.speed_mps, 100.0),
-                   cog, sats)
+        stamp = _US.pack(us + self._shift_us)
+        return (stamp + _packer(mav2.MAVLink_debug_float_array_message).pack(
+                    seq, TLOG_SYSID, COMP_SAMPLES, us + self._shift_us, b"gps", ARRAY_GPS,
+                    _dfa((*_split3(fix.lat_deg), *_split3(fix.lon_deg), *_t_rest(fix.t_s, us))))
+                + stamp + _packer(mav2.MAVLink_gps_raw_int_message).pack(
+                    (seq + 1) % 256, TLOG_SYSID, COMP_SAMPLES, utc_us, fix_type, _deg_e7(fix.lat_deg),
+                    _deg_e7(fix.lon_deg), alt_mm, _u16_or_unknown(fix.hdop, 100.0), _UINT16_UNKNOWN,
+                    _u16_or_unknown(fix.speed_mps, 100.0), cog, sats))
+
+    def write_ticks(self, imu: ImuColumns, commands: CommandColumns, fixes: Sequence[GpsFix],
+                    fix_at: np.ndarray) -> None:
+        """A run of ticks as the recorder logs them, from columns: before sample k, the fixes whose ``fix_at``
+        is k (``len(imu)``: after the last), then ``write_imu`` of sample k and ``write_command`` of command k
+        logged at the sample's time. The same bytes as those calls in that order (a fix placed before an
+        earlier one's place goes where the earlier went, as calls in fix order put it), packed
+        ``TICKS_PER_PACK`` samples at a time with no object per sample: a sea-trial import writes an hour of
+        samples at once. A time that is not finite or out of range raises as ``write_imu`` does."""
+        n = len(imu)
+        if len(commands.thruster_rpm) != n or len(fix_at) != len(fixes):
+            raise ValueError(f"write_ticks: {n} samples, {len(commands.thruster_rpm)} commands, {len(fixes)} fixes "
+                             f"and {len(fix_at)} places")
+        t = imu.t_s
+        q = TLOG_TIME_QUANTUM_US
+        with np.errstate(invalid="ignore", over="ignore"):
+            steps = np.round(t * 1e6 / q)  # round half to even, as t_s_to_tlog_us's round
+        bad = ~(np.isfinite(t) & (np.abs(steps) < 2**52))
+        if bad.any():
+            t_s_to_tlog_us(float(t[np.argmax(bad)]))  # raises what write_imu raises
+        us_all = TLOG_EPOCH_US + steps.astype(np.int64) * q
+        if n and not (int(us_all.min()) >= 0 and int(us_all.max()) < 2**64):
+            raise ValueError(f"t_s={float(t[int(np.argmin(t))])!r} is outside what a tlog timestamp can hold")
+        self._pack()  # what is queued goes first
+        comp, s0 = COMP_SAMPLES, self._seq.get(COMP_SAMPLES, 0)
+        pos = np.maximum.accumulate(np.minimum(np.asarray(fix_at, dtype=np.int64), n)) if len(fixes) else \
+            np.zeros(0, dtype=np.int64)
+        # sample k's first sequence number: 6 per sample and 2 per fix before it
+        before = np.searchsorted(pos, np.arange(n), side="right")
+        seq_sample = s0 + 6 * np.arange(n, dtype=np.int64) + 2 * before
+        seq_fix = s0 + 6 * pos + 2 * np.arange(len(fixes), dtype=np.int64)
+        gps = [self._gps_records(f, int(sq) % 256) for f, sq in zip(fixes, seq_fix.tolist(), strict=True)]
+        fix_k = 0
+        offsets = np.arange(6, dtype=np.int64)
+        for a in range(0, max(n, 1), TICKS_PER_PACK):
+            b = min(a + TICKS_PER_PACK, n)
+            m = b - a
+            pieces: list[Any] = []
+            if m:
+                us = us_all[a:b]
+                stamp = us + self._shift_us
+                ms = ((us - TLOG_EPOCH_US) // 1000) % 2**32
+                first = 6 * np.arange(m)
+                c = CommandColumns(*(getattr(commands, f)[a:b] for f in
+                                     ("rudder_rad", "stern_plane_rad", "thruster_rpm", "thruster_on")))
+                rows = [(cls, arr, first + k) for k, (cls, arr) in
+                        enumerate(_imu_payloads(imu.take(slice(a, b)), us, ms, stamp)
+                                  + _command_payloads(c, stamp))]
+                seq = (seq_sample[a:b, None] + offsets).reshape(-1)
+                buf, ends = _records(rows, 6 * m, seq, np.full(6 * m, comp, dtype=np.int64), np.repeat(stamp, 6))
+                view = memoryview(buf)
+                sample_end = ends[first + 5].tolist()
+                start = 0
+                while fix_k < len(fixes) and pos[fix_k] < b:
+                    k = int(pos[fix_k]) - a
+                    cut = sample_end[k - 1] if k > 0 else 0
+                    pieces += [view[start:cut], gps[fix_k]]
+                    start = cut
+                    fix_k += 1
+                pieces.append(view[start:])
+            if b == n:
+                pieces += gps[fix_k:]
+                fix_k = len(fixes)
+            self._f.write(b"".join(pieces))
+        self._seq[comp] = int((s0 + 6 * n + 2 * len(fixes)) % 256)
+        self.records += 6 * n + 2 * len(fixes)
 
     def write_depth(self, s: DepthSample) -> None:
         us = t_s_to_tlog_us(s.t_s)

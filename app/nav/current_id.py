@@ -54,8 +54,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import curve_fit
-from scipy.signal import lfilter
 
 from app.config import CurrentIdConfig
 
@@ -82,6 +80,8 @@ class NoiseModel:
             return out
         dts = np.diff(t)
         if dts.size and np.allclose(dts, dts[0], rtol=1e-9, atol=0.0):
+            from scipy.signal import lfilter  # scipy: not at import (the app, hrc-auv import: a second's load)
+
             a = math.exp(-dts[0] / self.gm_time_s)
             fwd = lfilter([1.0], [1.0, -a], u, axis=0)
             bwd = lfilter([1.0], [1.0, -a], u[::-1], axis=0)[::-1]
@@ -332,6 +332,8 @@ def fit_noise_model(t: np.ndarray, r: np.ndarray) -> NoiseModel:
 
     def model(k: np.ndarray, w: float, g: float, tau: float) -> np.ndarray:
         return w + g * (1.0 - np.exp(-k * step / tau))
+
+    from scipy.optimize import curve_fit  # scipy: not at import (as lfilter above)
 
     p0 = [float(vario[0]), max(float(vario[-1] - vario[0]), 1e-9 * var), 0.25 * tau_max]
     try:

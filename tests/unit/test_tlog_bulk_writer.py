@@ -4,6 +4,7 @@ holding what was recorded; and the recorder's log of a run reads back to the sam
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 from pathlib import Path
@@ -14,9 +15,19 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
+import drivers.tlog as tlog
 from app.services.bus import Bus
 from app.services.recorder import Recorder
-from drivers.tlog import COMP_NAV_FIRST, COMP_SAMPLES, QUEUED_ENTRIES, TLOG_EPOCH_US, TlogWriter, read_tlog
+from drivers.tlog import (
+    COMP_NAV_FIRST,
+    COMP_SAMPLES,
+    QUEUED_ENTRIES,
+    TLOG_EPOCH_US,
+    CommandColumns,
+    ImuColumns,
+    TlogWriter,
+    read_tlog,
+)
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import ActuatorCommand, DepthSample, GpsFix, ImuSample, NavEstimate
 
@@ -211,3 +222,43 @@ def test_imu_with_commands_in_batches_writes_the_per_call_bytes(tmp_path: Path) 
                     gyro_frd_radps=(0.0, 0.0, 0.0), accel_frd_mps2=(0.0, 0.0, 0.0))
     with TlogWriter(tmp_path / "c.tlog") as w, pytest.raises(ValueError, match="t_s must be finite"):
         w.write_imu_with_commands([steps[0].imu, bad], in_force[:2])
+
+
+@pytest.mark.parametrize("pack", [7, 8192])
+def test_ticks_from_columns_write_the_per_call_bytes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                     pack: int) -> None:
+    """GIVEN samples, the commands in force and fixes placed among them (before the first sample, two before one
+    sample, one placed before an earlier one's place, after the last) WHEN written by write_ticks from columns
+    (packed a few samples at a time and in one pack) and by write_gps / write_imu / write_command per call
+    THEN the files are the same bytes, records and sequence numbers after them included; ImuColumns iterates
+    to the samples it was made of; a time that is not finite is refused as write_imu refuses it."""
+    monkeypatch.setattr(tlog, "TICKS_PER_PACK", pack)
+    steps = samples(700, seed=5, jitter_s=1e-6)
+    imu = [s.imu for s in steps]
+    cmds = [steps[max(k - k % 5, 0)].out.command for k in range(len(steps))]
+    places = [0, 0, 3, 3, 120, 100, 699, 700]  # 100 after 120: goes where the 120 went
+    fixes = [g for s in steps for g in s.gps][:len(places)]
+    assert len(fixes) == len(places)
+    per_call, columns = tmp_path / "a.tlog", tmp_path / "b.tlog"
+    with TlogWriter(per_call, origin=ORIGIN) as w:
+        w.write_text(0.0, 6, "before")
+        start = 0
+        for k, at in enumerate([*places, len(imu)]):
+            for s, c in zip(imu[start:at], cmds[start:at], strict=True):
+                w.write_imu(s)
+                w.write_command(ActuatorCommand(t_s=s.t_s, thruster_rpm=c.thruster_rpm, rudder_rad=c.rudder_rad,
+                                                stern_plane_rad=c.stern_plane_rad, thruster_on=c.thruster_on))
+            start = max(start, at)
+            if k < len(fixes):
+                w.write_gps(fixes[k])
+        w.write_text(9.0, 6, "after")
+    cols = ImuColumns.of(imu)
+    assert list(cols) == imu and cols[3] == imu[3] and list(cols[10:20]) == imu[10:20]
+    with TlogWriter(columns, origin=ORIGIN) as w:
+        w.write_text(0.0, 6, "before")
+        w.write_ticks(cols, CommandColumns.of(cmds), fixes, np.array(places))
+        w.write_text(9.0, 6, "after")
+    assert per_call.read_bytes() == columns.read_bytes()
+    bad = ImuColumns.of([imu[0], dataclasses.replace(imu[1], t_s=math.nan)])
+    with TlogWriter(tmp_path / "c.tlog") as w, pytest.raises(ValueError, match="t_s must be finite"):
+        w.write_ticks(bad, CommandColumns.of(cmds[:2]), [], np.zeros(0, dtype=np.int64))

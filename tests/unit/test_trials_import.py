@@ -439,3 +439,52 @@ def test_split_capture_finds_the_frames_the_stream_decoder_finds_on_damaged_capt
                 b[i:i] = b[j:j + rng.randint(1, 500)]
         data = bytes(b)
         assert _split_view(data) == _decoder_view(data)
+
+
+def test_a_clean_tlog_through_the_scan_reads_as_through_pymavlink(tmp_path: Path,
+                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """GIVEN a ground station's tlog with the autopilot's SERVO_OUTPUT_RAW (some without a mapped channel),
+    ATTITUDE and ACTUATOR_OUTPUT_STATUS, another system's, and other traffic WHEN read through the compiled scan
+    and through pymavlink's reader THEN the same commands, yaw, counts and source; a damaged copy is not the
+    scan's to read (pymavlink's reader counts what it skips)."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+    from app.config import load_config
+    from drivers.autopilot import command_to_pwm
+    from tests.support.trial_recordings import DAY
+    from tools.trials import readers
+
+    ap = load_config().links.autopilot
+    mine = mav2.MAVLink(None, srcSystem=ap.target_sysid, srcComponent=1)
+    other = mav2.MAVLink(None, srcSystem=ap.target_sysid + 1, srcComponent=1)
+    rec = bytearray()
+    for k in range(400):
+        us = round((DAY.timestamp() + UTC0_S + 0.05 * k) * 1e6) + (k % 4)  # the link bits set too
+        pwm = [0] * 16
+        pwm[ap.thruster.channel - 1] = command_to_pwm(300.0 + k, ap.thruster)
+        pwm[ap.rudder.channel - 1] = command_to_pwm(0.3 * math.sin(k / 30), ap.rudder)
+        pwm[ap.stern_plane.channel - 1] = 0 if k % 37 == 0 else command_to_pwm(-0.1, ap.stern_plane)
+        msgs = [mav2.MAVLink_servo_output_raw_message(us & 0xFFFFFFFF, 0, *pwm), mav2.MAVLink_heartbeat_message(
+            12, 3, 0, 0, 4, 3)]
+        if k % 2:
+            msgs.append(mav2.MAVLink_attitude_message(k, 0.01, -0.02, math.remainder(k / 50, 2 * math.pi),
+                                                      0.0, 0.0, 0.1))
+        if k % 3 == 0:
+            act = [float(p) for p in pwm] + [0.0] * 16
+            msgs.append(mav2.MAVLink_actuator_output_status_message(us, 0xFF, act))
+        for m in msgs:
+            rec += struct.pack(">Q", us) + m.pack(mine)
+        rec += struct.pack(">Q", us) + mav2.MAVLink_servo_output_raw_message(0, 0, *([1500] * 16)).pack(other)
+    clean = tmp_path / "gcs.tlog"
+    clean.write_bytes(bytes(rec))
+    fast = readers._tlog_clean_scan(clean, bytes(rec), ap)
+    monkeypatch.setattr(readers, "_tlog_clean_scan", lambda *_a: None)
+    slow = readers.read_autopilot_tlog(clean, ap)
+    assert fast is not None and len(fast.commands) == 400 - 11 and len(fast.yaw_t_s) == 200
+    for f in ("commands", "yaw_t_s", "yaw_rad", "skipped", "source"):
+        assert getattr(fast, f) == getattr(slow, f), f
+    assert fast.skipped == {"autopilot: SERVO_OUTPUT_RAW without the mapped channels": 11,
+                            "autopilot: ACTUATOR_OUTPUT_STATUS without the mapped channels": 4,
+                            "autopilot: ACTUATOR_OUTPUT_STATUS (SERVO_OUTPUT_RAW used)": 130}
+    damaged = bytes(rec[:5000]) + b"\x00garbage\xfd" + bytes(rec[5000:])
+    assert readers._tlog_clean_scan(clean, damaged, ap) is None

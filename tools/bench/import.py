@@ -8,15 +8,22 @@ head), the GPS emulator's NMEA at 1 Hz, and a ground-station tlog of SERVO_OUTPU
 reference, ``drivers.tlog.read_tlog(run.tlog, steps=True)``: what the replay reads of a run the app
 recorded, the same samples, fixes and commands. The figure is the import's time over the reference's
 (the median of ``--repeats`` each), with the seconds beside it: wall and this process's CPU (the CPU
-figures hold on a loaded machine, where the wall clock also counts the other processes' turns).
+figures hold on a loaded machine, where the wall clock also counts the other processes' turns). And what a user
+waits for: ``hrc-auv import`` on the same files as a process of its own (``python -m tools.cli import``: the
+interpreter's start, the imports, the compiled kernels' load from numba's cache, the import itself), its wall
+and CPU seconds, against the goal of an hour of recordings in at most ``GOAL_S``.
 """
 
 # ruff: noqa: N999  (the bench is named as its subcommand, ``bench import``; loaded by importlib)
 from __future__ import annotations
 
 import math
+import os
+import resource
 import statistics
 import struct
+import subprocess
+import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -37,6 +44,9 @@ from tools.bench import BenchError, Say, option
 from tools.trials.importer import import_run
 from tools.trials.readers import read_autopilot_log, read_mti_capture, read_nmea_log
 
+REPO = Path(__file__).resolve().parents[2]
+GOAL_S = 10.0  # issue 27: an hour of 100 Hz MTi data and 1 Hz NMEA imported in at most this, on this machine
+GOAL_DURATION_S = 3600.0
 DAY = date(2024, 6, 1)
 UTC0_S = 36000.0  # the MTi's first sample at 10:00 UTC
 MTI_T0_S = 1000.0  # its clock then
@@ -99,6 +109,24 @@ def _median(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
     return statistics.median(wall), statistics.median(cpu)
 
 
+def _cli_median(args: list[str], repeats: int) -> tuple[float, float]:
+    """The median wall and CPU (the child's user and system) seconds of ``repeats`` runs of ``hrc-auv`` with
+    ``args`` as a process of its own."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    wall, cpu = [], []
+    for _ in range(repeats):
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "tools.cli", *args], capture_output=True, text=True, env=env,
+                              timeout=600, check=False)
+        wall.append(time.perf_counter() - t0)
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
+        if proc.returncode != 0:
+            raise BenchError(f"hrc-auv {' '.join(args)}: exit {proc.returncode}: {proc.stderr[-2000:]}")
+    return statistics.median(wall), statistics.median(cpu)
+
+
 def run(opts: Options, say: Say, note: Say) -> int:
     if not opts.duration_s >= 10.0:
         raise BenchError(f"duration_s {opts.duration_s!r}: 10 s or more expected")
@@ -131,4 +159,15 @@ def run(opts: Options, say: Say, note: Say) -> int:
         rest_w, rest_c = wall - sum(w for w, _ in parts.values()), cpu - sum(c for _, c in parts.values())
         say(f"  align and write run.tlog (the rest): {rest_w:.2f} s wall, {rest_c:.2f} s CPU "
             f"({rest_c / ref_cpu:.2f} of the reference's CPU)")
+        note("timing hrc-auv import as a process")
+        cli_wall, cli_cpu = _cli_median(["import", "--mti", str(mti), "--gps", str(gps), "--autopilot", str(tlog),
+                                         "-o", str(d / "run-cli")], opts.repeats)
+        if (d / "run-cli" / "run.tlog").read_bytes() != res.log_path.read_bytes():
+            raise BenchError("hrc-auv import as a process wrote another run.tlog than import_run")
+        goal = ""
+        if opts.duration_s == GOAL_DURATION_S:
+            goal = f"; goal {GOAL_S:g} s: {'met' if cli_wall <= GOAL_S else 'missed'}"
+        say(f"hrc-auv import as a process (start-up, imports, kernels' load included), median of {opts.repeats}: "
+            f"{cli_wall:.2f} s wall, {cli_cpu:.2f} s CPU; ratio {cli_wall / ref_wall:.2f} wall, "
+            f"{cli_cpu / ref_cpu:.2f} CPU to the reference{goal}")
     return 0

@@ -36,11 +36,11 @@ from typing import Any
 import numpy as np
 
 from app.config import Config, ConfigError, load_config
+from app.placement import PLACEMENT_TOL_S as TOL
 from app.replay import CONFIG_FILE
-from app.vehicle import PLACEMENT_TOL_S as TOL
-from drivers.tlog import TlogWriter
+from drivers.tlog import CommandColumns, ImuColumns, TlogWriter
 from drivers.vocab.geo import Origin
-from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample
+from drivers.vocab.messages import ActuatorCommand, GpsFix
 from tools.trials.mt_manager import read_mti
 from tools.trials.offset import OffsetEstimate, estimate_shift
 from tools.trials.readers import (
@@ -88,16 +88,17 @@ def _config(config: str | Path | None) -> Config:
 
 def utc_offset_s(mti: MtiCapture) -> float | None:
     """The UTC of day at the MTi's clock zero, from its UtcTime packets (None without them)."""
-    d = [u - s.t_s for s, u in zip(mti.samples, mti.utc_of_day_s, strict=True) if math.isfinite(u)]
-    return statistics.median(d) if d else None
+    u = np.asarray(mti.utc_of_day_s, dtype=np.float64)
+    d = (u - ImuColumns.of(mti.samples).t_s)[np.isfinite(u)]
+    return statistics.median(d.tolist()) if len(d) else None
 
 
 def estimate_offset(mti: MtiCapture, nmea: NmeaLog, ap: AutopilotLog | None, *,
                     gps_latency_s: float = 0.0) -> tuple[float, OffsetEstimate]:
     """The offset (the UTC of day at the MTi's clock zero) from the heading turns (module docstring), and
     the estimate it came from."""
-    t = np.array([s.t_s for s in mti.samples])
-    psi = np.array([s.heading_rad for s in mti.samples])
+    cols = ImuColumns.of(mti.samples)
+    t, psi = cols.t_s, cols.heading_rad
     if ap is not None and len(ap.yaw_t_s) >= MIN_YAW_RECORDS:
         yaw = "ATT" if ap.source == "RCOU" else "ATTITUDE"  # a DataFlash log's, a tlog's
         est = estimate_shift(t, psi, np.array(ap.yaw_t_s), np.array(ap.yaw_rad),
@@ -182,21 +183,20 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
     skipped: Counter[str] = Counter()
     skipped.update(mti.skipped)
     skipped.update(nmea.skipped)
-    samples: list[ImuSample] = mti.samples
+    samples = ImuColumns.of(mti.samples)
     fixes = _on_timeline(nmea.fixes, offset_s, cfg.links.gps.latency_s)
-    commands: list[ActuatorCommand] = []
+    cmd_t = np.zeros(0)
     notes: list[str] = []
     if ap is not None:
         skipped.update(ap.skipped)
-        commands = [ActuatorCommand(t_s=c.t_s - offset_s, thruster_rpm=c.thruster_rpm, rudder_rad=c.rudder_rad,
-                                    stern_plane_rad=c.stern_plane_rad, thruster_on=c.thruster_on)
-                    for c in ap.commands]
-        first = commands[0].t_s - TOL
-        before = sum(s.t_s < first for s in samples)
+        cmd_t = np.array([c.t_s for c in ap.commands], dtype=np.float64) - offset_s
+        first = float(cmd_t[0]) - TOL
+        keep = samples.t_s >= first
+        before = int(np.count_nonzero(~keep))
         if before:
             skipped["mti: sample before the autopilot's first output"] = before
-            samples = [s for s in samples if s.t_s >= first]
-        if not samples:
+            samples = samples.take(keep)
+        if not len(samples):
             raise TrialInputError(f"{ap.path}: the autopilot's outputs start after the MTi's last sample with "
                                   f"offset_s = {offset_s:.3f}: the streams do not overlap")
     else:
@@ -204,7 +204,8 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
                      + ", ".join(COMMAND_FREE) + "): the model-aided strategies (" + ", ".join(MODEL_AIDED)
                      + ") reject every unknown command and keep their GPS aiding only (each estimate flagged "
                      "REJECTED_INPUT)")
-    t0, t1 = samples[0].t_s, samples[-1].t_s
+    t_samples = samples.t_s
+    t0, t1 = float(t_samples[0]), float(t_samples[-1])
     n_before = sum(f.t_s < t0 - TOL for f in fixes)
     n_after = sum(f.t_s > t1 + TOL for f in fixes)
     if n_before:
@@ -223,25 +224,22 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
     out.mkdir(parents=True, exist_ok=True)
     log = out / LOG_FILE
     # per sample, as the app's recorder logs a tick: the fixes placed up to it, the sample, the command in force
-    # (the last output at or before it); written a stretch between two fixes at a time (write_imu_with_commands)
-    t_samples = np.array([s.t_s for s in samples])
+    # (the last output at or before it); from columns, without an object per sample (TlogWriter.write_ticks)
     # fix k goes before sample fix_at[k]: the first at or after it, within the tick's tolerance (a UTC less the
     # offset lands 1e-11 s either side of its sample's time; one sample late otherwise, as the round trip saw)
     fix_at = _positions([f.t_s - TOL for f in fixes], t_samples, side="left")
-    if commands:
-        in_force = np.maximum(_positions((t_samples + TOL).tolist(), np.array([c.t_s for c in commands]), side="right")
-                              - 1, 0)
-        logged = [commands[k] for k in in_force.tolist()]
+    n = len(samples)
+    if ap is not None:
+        in_force = np.maximum(_positions((t_samples + TOL).tolist(), cmd_t, side="right") - 1, 0)
+        cmds = CommandColumns.of(ap.commands)
+        logged = CommandColumns(cmds.rudder_rad[in_force], cmds.stern_plane_rad[in_force],
+                                cmds.thruster_rpm[in_force], cmds.thruster_on[in_force])
     else:
-        logged = [UNKNOWN_COMMAND] * len(samples)
-    n_cmd = len(samples) if commands else 0
+        nan = np.full(n, math.nan)
+        logged = CommandColumns(nan, nan, nan, np.zeros(n, dtype=bool))  # UNKNOWN_COMMAND's values
+    n_cmd = n if ap is not None else 0
     with TlogWriter(log, origin=origin) as w:
-        start = 0
-        for k, at in enumerate([*fix_at.tolist(), len(samples)]):
-            w.write_imu_with_commands(samples[start:at], logged[start:at])
-            start = max(start, at)
-            if k < len(fixes):
-                w.write_gps(fixes[k])
+        w.write_ticks(samples, logged, fixes, fix_at)
     (out / CONFIG_FILE).write_text(cfg.model_dump_json(indent=2) + "\n")
     summary = {
         "sources": {"mti": str(mti.path), "gps": str(nmea.path), "autopilot": str(ap.path) if ap else None,
@@ -262,8 +260,8 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
                      "intervals": estimate.intervals, "searched_s": list(estimate.searched_s)}},
         "origin": {"lat_deg": origin.lat_deg, "lon_deg": origin.lon_deg, "alt_m": origin.alt_m},
         "written": {"samples": len(samples), "fixes": len(fixes), "commands": n_cmd,
-                    "commands_unknown": 0 if commands else len(samples)},
-        "strategies": list(STRATEGY_ORDER) if commands else list(COMMAND_FREE),
+                    "commands_unknown": 0 if ap is not None else n},
+        "strategies": list(STRATEGY_ORDER) if ap is not None else list(COMMAND_FREE),
         "skipped": dict(sorted(skipped.items())),
         "notes": notes,
     }

@@ -27,7 +27,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import correlate, correlation_lags
 
 from tools.trials.readers import TrialInputError
 
@@ -131,6 +130,7 @@ def estimate_shift(mti_t_s: np.ndarray, mti_heading_rad: np.ndarray, ref_t_s: np
     w[j[nom]] = 1.0
     yw[j[nom]] = y[nom]
     vm = v * m
+    from scipy.signal import correlate, correlation_lags  # scipy: only for an estimate (hrc-auv import's load)
 
     def xc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return correlate(a, b, mode="full", method="fft")

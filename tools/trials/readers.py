@@ -30,15 +30,19 @@ import os
 import re
 import struct
 from collections import Counter
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 from datetime import UTC, date, datetime
 from pathlib import Path
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as apm
 
 from drivers.autopilot import pwm_to_command
+from drivers.mavlink_extra import mavlink as scan_dialect  # the dialect the tlog scan checks CRCs with
 from drivers.nmea import decode_fixes, parse_sentence
+from drivers.tlog import ImuColumns
+from drivers.tlogscan import scan_tlog
 from drivers.vocab.link_settings import AutopilotLinkConfig
 from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample
 from drivers.xbus import (
@@ -69,7 +73,7 @@ class TrialInputError(InputError):
 @dataclass
 class MtiCapture:
     path: Path
-    samples: list[ImuSample]
+    samples: Sequence[ImuSample]  # a raw capture's as columns (``drivers.tlog.ImuColumns``), an export's a list
     rate_hz: float
     rate_source: str  # "capture" (its SetOutputConfiguration), "export" (its Update Rate line) or "config"
     output_config: list[tuple[int, int]]  # (XDI, rate) as configured, empty when the capture lacks it
@@ -161,9 +165,13 @@ def read_mti_capture(path: str | Path, *, rate_hz: float) -> MtiCapture:
     # the rows of the configured layout in bulk (tools.trials.xbus_bulk: the driver's values to the bit), the
     # other payloads one by one through the driver's generic decoder; every sample placed in stream order
     bulk = bulk_samples(cap.payloads, cap.template) if len(cap.payloads) else None
-    rows = bulk.row.tolist() if bulk is not None else None
     day0: int | None = None  # the first valid UtcTime's day (days since 0001-01-01)
-    samples, utcs = out.samples, out.utc_of_day_s
+    # the samples in stream order, as columns: each bulk stretch's rows, and the runs of samples the generic
+    # decoder gave between them (``one``, turned into columns when a stretch comes)
+    parts: list[ImuColumns] = []
+    utc_parts: list[np.ndarray] = []
+    one: list[ImuSample] = []
+    one_utc: list[float] = []
 
     def utc_of_day(day: int, tod: float) -> float:
         nonlocal day0
@@ -172,10 +180,21 @@ def read_mti_capture(path: str | Path, *, rate_hz: float) -> MtiCapture:
             out.utc_date = date.fromordinal(day).isoformat()
         return (day - day0) * _DAY_S + tod
 
+    def flush_one() -> None:
+        if one:
+            parts.append(ImuColumns.of(one))
+            utc_parts.append(np.array(one_utc, dtype=np.float64))
+            one.clear()
+            one_utc.clear()
+
     mt = cap.mt
     # each MTData2 message's bulk row (-1: the generic decoder's), stretches of bulk rows taken at once
-    item_rows = np.array([rows[m] if type(m) is int else -1 for m in mt] if rows is not None else [-1] * len(mt),
-                         dtype=np.int64)
+    item_rows = (np.array([m if type(m) is int else -1 for m in mt], dtype=np.int64) if mt else
+                 np.zeros(0, dtype=np.int64))
+    if bulk is not None:
+        item_rows = np.where(item_rows >= 0, bulk.row[np.maximum(item_rows, 0)], -1)
+    else:
+        item_rows[:] = -1
     bulk_at = item_rows >= 0
     edges = np.flatnonzero(np.diff(np.concatenate(([False], bulk_at, [False])).astype(np.int8)))
     stretch_end = dict(zip(edges[0::2].tolist(), edges[1::2].tolist(), strict=True))
@@ -189,29 +208,23 @@ def read_mti_capture(path: str | Path, *, rate_hz: float) -> MtiCapture:
             assert b is not None
             seg = item_rows[i:end]
             r0 = int(seg[0])
-            if int(seg[-1]) - r0 == len(seg) - 1:  # consecutive rows (always, from split_capture): slices
-                def pick(col: list, r0: int = r0, r1: int = r0 + len(seg)) -> list:
-                    return col[r0:r1]
-            else:
-                idx = seg.tolist()
-
-                def pick(col: list, idx: list = idx) -> list:  # type: ignore[misc]
-                    return [col[k] for k in idx]
-            stf, counters = pick(b.sample_time_fine), pick(b.counter)
-            times = unwrapper.unwrap_many(stf, None if counters[0] is None else counters)
-            samples.extend(map(ImuSample, times, pick(b.quat), pick(b.roll), pick(b.pitch), pick(b.heading),
-                               pick(b.gyro), pick(b.acc), pick(b.free), pick(b.mag), pick(b.status),
-                               [0] * len(seg) if counters[0] is None else counters, stf))
+            rows_of: slice | np.ndarray = (slice(r0, r0 + len(seg)) if int(seg[-1]) - r0 == len(seg) - 1
+                                           else seg)  # consecutive rows (always, from split_capture): a slice
+            cols = b.imu.take(rows_of)
+            stf = cols.sample_time_fine
+            times = unwrapper.unwrap_many(stf.tolist(), None if b.counter is None else b.counter[rows_of].tolist())
+            flush_one()
+            parts.append(replace(cols, t_s=np.array(times, dtype=np.float64)))
             if b.utc_ordinal is None:
-                utcs.extend([math.nan] * len(seg))
+                utc_parts.append(np.full(len(seg), math.nan))
             else:
-                day = np.array(pick(b.utc_ordinal), dtype=np.int64)
+                day = b.utc_ordinal[rows_of]
                 valid = day >= 0
                 if day0 is None and valid.any():
                     utc_of_day(int(day[np.argmax(valid)]), 0.0)  # sets day0 and the date
-                tod = np.array(pick(b.utc_time_of_day_s))
-                u = np.where(valid, (day - (day0 if day0 is not None else 0)) * _DAY_S + tod, math.nan)
-                utcs.extend(u.tolist())
+                tod = b.utc_time_of_day_s[rows_of]  # type: ignore[index]
+                utc_parts.append(np.where(valid, (day - (day0 if day0 is not None else 0)) * _DAY_S + tod,
+                                          math.nan))
             i = end
             continue
         i += 1
@@ -220,7 +233,7 @@ def read_mti_capture(path: str | Path, *, rate_hz: float) -> MtiCapture:
                                                               offset=int(cap.row_offsets[item]))
         try:
             packets = decode_mtdata2(f.data)
-            samples.append(imu_sample_from_mtdata2(packets, unwrapper))
+            one.append(imu_sample_from_mtdata2(packets, unwrapper))
         except XbusError:
             out.skipped["mti: MTData2 payload without a usable sample"] += 1
             if len(out.rejects) < MAX_REJECTS_KEPT:
@@ -228,7 +241,11 @@ def read_mti_capture(path: str | Path, *, rate_hz: float) -> MtiCapture:
             continue
         raw = next((pk.value for pk in packets if pk.xdi & XDI_TYPE_MASK == UTC_TIME_XDI), None)
         got = _utc_of(raw) if isinstance(raw, bytes) else None
-        utcs.append(math.nan if got is None else utc_of_day(*got))
+        one_utc.append(math.nan if got is None else utc_of_day(*got))
+    flush_one()
+    if parts:
+        out.samples = ImuColumns.concat(parts)
+        out.utc_of_day_s = np.concatenate(utc_parts).tolist()
     if cap.bad_checksum:
         out.skipped["mti: frame with a bad checksum"] = cap.bad_checksum
     if cap.truncated:
@@ -321,20 +338,102 @@ def _command(t_s: float, pwm_of: Callable[[int], int], pwm: AutopilotLinkConfig)
                            stern_plane_rad=pwm_to_command(sp, pwm.stern_plane), thruster_on=rpm != 0.0)
 
 
+_PYMAVLINK_RESCAN_S = 3 * 24 * 3600.0  # pymavlink's tlog reader looks for another timestamp past a jump this long
+
+
+def _tlog_clean_scan(p: Path, data: bytes, pwm: AutopilotLinkConfig) -> AutopilotLog | None:
+    """``read_autopilot_tlog``'s result through the compiled tlog scan (``drivers.tlogscan``), without a Python
+    object per record, when the file is one where pymavlink's reader and the scan read the same records: every
+    byte in a record that checks (no damaged stretch, no record cut off), every message id one of pymavlink's
+    ardupilotmega dialect's with its CRC extra (pymavlink's BAD_DATA otherwise), the timestamps within
+    ``_PYMAVLINK_RESCAN_S`` of each other (pymavlink rescans past a longer jump). None otherwise: the caller
+    reads it with pymavlink. The commands, yaw and counts are those of the pymavlink loop (a test holds them
+    equal): the timestamps as pymavlink computes them (the 8 bytes times 1e-6), PWM through the same
+    ``pwm_to_command``, once per distinct value."""
+    scan = scan_tlog(data)
+    if scan.bad_stretches or scan.stop != len(data) or scan.ends_in_garbage or not len(scan):
+        return None
+    ids = np.unique(scan.msgid).tolist()
+    if any(i not in apm.mavlink_map or apm.mavlink_map[i].crc_extra != scan_dialect.mavlink_map[i].crc_extra
+           for i in ids):
+        return None
+    t_all = scan.time_us().astype(np.float64) * 1.0e-6  # pymavlink: tusec * 1.0e-6 (tusec below 2**53)
+    if float(t_all.max() - t_all.min()) > _PYMAVLINK_RESCAN_S:
+        return None
+    names = {apm.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: "SERVO_OUTPUT_RAW", apm.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE",
+             apm.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: "ACTUATOR_OUTPUT_STATUS"}
+    mine = scan.sysid == pwm.target_sysid
+    rows = {k: np.flatnonzero((scan.msgid == k) & mine) for k in names}
+    wanted = np.concatenate(list(rows.values()))
+    out = AutopilotLog(path=p, commands=[])
+    if not len(wanted):
+        return out  # nothing of the autopilot's: the caller's refusal, with pymavlink's counts
+    day0 = math.floor(float(t_all[int(wanted.min())]) / _DAY_S) * _DAY_S
+
+    def times(msgid: int) -> list[float]:
+        return (t_all[rows[msgid]] - day0).tolist()  # ts - day0, as the loop's
+
+    att = rows[apm.MAVLINK_MSG_ID_ATTITUDE]
+    if len(att):
+        out.yaw_t_s = times(apm.MAVLINK_MSG_ID_ATTITUDE)
+        out.yaw_rad = scan.table(apm.MAVLINK_MSG_ID_ATTITUDE, att)["yaw"].astype(np.float64).tolist()
+    chans = (pwm.thruster.channel, pwm.rudder.channel, pwm.stern_plane.channel)
+    maps = (pwm.thruster, pwm.rudder, pwm.stern_plane)
+
+    def commands(t: list[float], v: np.ndarray, mtype: str) -> list[ActuatorCommand]:
+        """Commands of the PWM columns ``v`` (records, 3), as ``_command`` makes them."""
+        ok = (v != 0).all(axis=1)
+        if not ok.all():
+            out.skipped[f"autopilot: {mtype} without the mapped channels"] += int(np.count_nonzero(~ok))
+        conv = [{u: pwm_to_command(u, a) for u in np.unique(v[:, k]).tolist()} for k, a in enumerate(maps)]
+        got = []
+        for tk, (th, ru, sp) in zip(np.array(t)[ok].tolist(), v[ok].tolist(), strict=True):
+            rpm = conv[0][th]
+            got.append(ActuatorCommand(t_s=tk, thruster_rpm=rpm, rudder_rad=conv[1][ru],
+                                       stern_plane_rad=conv[2][sp], thruster_on=rpm != 0.0))
+        return got
+
+    servo = rows[apm.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW]
+    if len(servo):
+        tab = scan.table(apm.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, servo)
+        fields = tab.dtype.names or ()
+        v = np.stack([tab[f"servo{n}_raw"].astype(np.int64) if f"servo{n}_raw" in fields
+                      else np.zeros(len(servo), dtype=np.int64) for n in chans], axis=1)
+        out.commands = commands(times(apm.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW), v, "SERVO_OUTPUT_RAW")
+    status = rows[apm.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS]
+    if len(status):
+        act = scan.table(apm.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, status)["actuator"].astype(np.float64).tolist()
+        v = np.array([[round(a[n - 1]) if 0 < n <= len(a) and math.isfinite(a[n - 1]) else 0 for n in chans]
+                      for a in act], dtype=np.int64).reshape(-1, 3)
+        from_status = commands(times(apm.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS), v, "ACTUATOR_OUTPUT_STATUS")
+        if not out.commands and from_status:
+            out.commands = from_status
+            out.source = "ACTUATOR_OUTPUT_STATUS"
+        elif from_status:
+            out.skipped["autopilot: ACTUATOR_OUTPUT_STATUS (SERVO_OUTPUT_RAW used)"] += len(from_status)
+    return out
+
+
 def read_autopilot_tlog(path: str | Path, pwm: AutopilotLinkConfig) -> AutopilotLog:
     """The actuator commands of a ground-station tlog: each SERVO_OUTPUT_RAW of the autopilot (its system id
     ``pwm.target_sysid``) at its record's UTC, PWM turned into rpm and angles by ``pwm``'s maps; without any
     SERVO_OUTPUT_RAW, its ACTUATOR_OUTPUT_STATUS (the outputs, in PWM microseconds, channel n at index n - 1).
-    The ATTITUDE yaw is kept for the offset."""
+    The ATTITUDE yaw is kept for the offset. A clean file goes through the compiled scan
+    (``_tlog_clean_scan``: the same result, a tenth of the time), any other through pymavlink's reader."""
     from pymavlink import mavutil  # drivers (imported above) set MAVLINK20 first
 
     p = Path(path)
     if not p.is_file():
         raise TrialInputError(f"{p}: no such autopilot log")
-    head = p.read_bytes()[:16]
+    with open(p, "rb") as f:
+        head = f.read(16)
     if _looks_like_text(head) or head[:1] == b"\xfa":
         raise TrialInputError(f"{p}: byte 0: expected a ground-station tlog (8-byte time, MAVLink frame); the file "
                               "looks like text or an Xbus capture")
+    data = p.read_bytes()
+    fast = _tlog_clean_scan(p, data, pwm)
+    if fast is not None and fast.commands:
+        return fast
     out = AutopilotLog(path=p, commands=[])
     from_status: list[ActuatorCommand] = []
     # the tlog reader itself: mavlink_connection would pick a reader by the file's name (.bin, .log)

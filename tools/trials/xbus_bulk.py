@@ -7,9 +7,10 @@ Here every payload of the layout the device was configured with (the first MTDat
 headers checked row by row, and the conversions done as ``ImuFrameDecoder`` does them: the same arithmetic
 on float64 columns (IEEE operations, each rounded as Python rounds it) and the functions that are not plain
 arithmetic (atan2, asin, ``ssa``) called from ``math`` per value, so each value is the driver's to the bit
-(``tests/unit/test_trials_import.py`` holds the samples equal). SampleTimeFine is not unwrapped here: the
-reader places every sample with the driver's ``SampleTimeUnwrapper``, in stream order, payloads of another
-layout (decoded by the generic path) included.
+(``tests/unit/test_trials_import.py`` holds the samples equal); the values stay numpy columns
+(``drivers.tlog.ImuColumns``) down to the tlog writer, without an object per sample. SampleTimeFine is not
+unwrapped here: the reader places every sample with the driver's ``SampleTimeUnwrapper``, in stream order,
+payloads of another layout (decoded by the generic path) included.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from datetime import UTC, datetime
 
 import numpy as np
 
+from drivers.tlog import ImuColumns
 from drivers.vocab.messages import ssa
 from drivers.xbus import (
     FLOAT_COMPONENTS,
@@ -48,28 +50,17 @@ _S2 = math.sqrt(0.5)  # as drivers.xbus's
 @dataclass
 class BulkSamples:
     """The columns of the payloads of the configured layout; ``row[i]``: payload i's row, -1 for a payload the
-    generic decoder takes (its packet headers differ). Values as Python lists, ready for ``ImuSample``."""
+    generic decoder takes (its packet headers differ). ``imu``: every field of ``ImuSample`` but ``t_s`` (NaN
+    there: the reader places the samples), as ``drivers.tlog.ImuColumns``; ``counter`` None when the layout
+    has no PacketCounter (``imu``'s is then 0, as the driver's sample holds)."""
 
     row: np.ndarray
-    sample_time_fine: list[int]
-    counter: list[int | None]
-    quat: list[tuple[float, float, float, float]]
-    roll: list[float]
-    pitch: list[float]
-    heading: list[float]
-    gyro: list[tuple[float, float, float]]
-    acc: list[tuple[float, float, float]]
-    free: list[tuple[float, float, float]]
-    mag: list[tuple[float, float, float]]
-    status: list[int]
+    imu: ImuColumns
+    counter: np.ndarray | None
     # UtcTime, when the layout carries it: the days since 0001-01-01 (-1: no valid time of day, or no valid date)
     # and the time of day (s)
-    utc_ordinal: list[int] | None
-    utc_time_of_day_s: list[float] | None
-
-
-def _vec3(a: np.ndarray) -> list[tuple[float, float, float]]:
-    return list(zip(*(a[:, k].tolist() for k in range(3)), strict=True))
+    utc_ordinal: np.ndarray | None
+    utc_time_of_day_s: np.ndarray | None
 
 
 def utc_time_of_day_s(hour: object, minute: object, second: object, ns: object) -> object:
@@ -175,27 +166,28 @@ def bulk_samples(payloads: np.ndarray, template: bytes) -> BulkSamples | None:
     roll = list(map(math.atan2, (2.0 * (w * x + y * z)).tolist(), (1.0 - 2.0 * (x * x + y * y)).tolist()))
     pitch = list(map(math.asin, _clip1(2.0 * (w * y - z * x)).tolist()))
     heading = list(map(ssa, map(math.atan2, (2.0 * (w * z + x * y)).tolist(), (1.0 - 2.0 * (y * y + z * z)).tolist())))
-    nan3 = [(math.nan, math.nan, math.nan)] * n_rows
-    zero3 = [(0.0, 0.0, 0.0)] * n_rows
+    nan3 = np.full((n_rows, 3), math.nan)
+    zero3 = np.zeros((n_rows, 3))
     gyro, acc, mag, free = (col(DataId.RATE_OF_TURN), col(DataId.ACCELERATION), col(DataId.MAGNETIC_FIELD),
                             col(DataId.FREE_ACCELERATION))
 
-    def ints(t: DataId) -> list[int] | None:
+    def ints(t: DataId) -> np.ndarray | None:
         name = f"t{int(t):04x}"
-        return rec[name].astype(np.int64).tolist() if name in rec.dtype.names else None  # type: ignore[operator]
+        return rec[name].astype(np.int64) if name in rec.dtype.names else None  # type: ignore[operator]
 
     counter, status = ints(DataId.PACKET_COUNTER), ints(DataId.STATUS_WORD)
-    out = BulkSamples(
-        row=row, sample_time_fine=ints(DataId.SAMPLE_TIME_FINE),  # type: ignore[arg-type]
-        counter=counter if counter is not None else [None] * n_rows,  # type: ignore[arg-type]
-        quat=list(zip(*(q[:, k].tolist() for k in range(4)), strict=True)),
-        roll=roll, pitch=pitch, heading=heading,
-        gyro=_vec3(_s_to_frd(gyro)) if gyro is not None else nan3,
-        acc=_vec3(_s_to_frd(acc)) if acc is not None else nan3,
-        free=_vec3(_vec_to_ned(free, coord[DataId.FREE_ACCELERATION])) if free is not None else zero3,
-        mag=_vec3(_s_to_frd(mag)) if mag is not None else zero3,
-        status=status if status is not None else [0] * n_rows,
-        utc_ordinal=None, utc_time_of_day_s=None)
+    zeros = np.zeros(n_rows, dtype=np.int64)
+    imu = ImuColumns(
+        t_s=np.full(n_rows, math.nan), quat_wxyz=np.ascontiguousarray(q), roll_rad=np.array(roll, dtype=np.float64),
+        pitch_rad=np.array(pitch, dtype=np.float64), heading_rad=np.array(heading, dtype=np.float64),
+        gyro_frd_radps=_s_to_frd(gyro) if gyro is not None else nan3,
+        accel_frd_mps2=_s_to_frd(acc) if acc is not None else nan3,
+        free_accel_ned_mps2=_vec_to_ned(free, coord[DataId.FREE_ACCELERATION]) if free is not None else zero3,
+        mag_frd=_s_to_frd(mag) if mag is not None else zero3,
+        status_word=status if status is not None else zeros,
+        packet_counter=counter if counter is not None else zeros,
+        sample_time_fine=ints(DataId.SAMPLE_TIME_FINE))  # type: ignore[arg-type]
+    out = BulkSamples(row=row, imu=imu, counter=counter, utc_ordinal=None, utc_time_of_day_s=None)
     if "utc_ns" in rec.dtype.names:  # type: ignore[operator]
         ordinal = np.full(n_rows, -1, dtype=np.int64)
         dates = (rec["utc_year"].astype(np.int64) * 10000 + rec["utc_month"].astype(np.int64) * 100
@@ -207,11 +199,11 @@ def bulk_samples(payloads: np.ndarray, template: bytes) -> BulkSamples | None:
             except ValueError:
                 continue  # not a date: no UTC for these samples, as the per-payload reading gives
             ordinal[valid & (dates == ymd)] = o
-        out.utc_ordinal = ordinal.tolist()
+        out.utc_ordinal = ordinal
         f64 = np.float64
         out.utc_time_of_day_s = utc_time_of_day_s(rec["utc_hour"].astype(f64), rec["utc_minute"].astype(f64),
                                                   rec["utc_second"].astype(f64),
-                                                  rec["utc_ns"].astype(f64)).tolist()  # type: ignore[union-attr]
+                                                  rec["utc_ns"].astype(f64))  # type: ignore[assignment]
     return out
 
 
