@@ -97,12 +97,13 @@ def write_trial(tmp_path: Path) -> dict[str, Any]:
 
 
 def turning_trial(tmp_path: Path, seed: int, offset_s: float, *, duration_s: float = 600.0,
-                  course_noise_deg: float = 0.5, attitude: bool = False) -> dict[str, Any]:
+                  course_noise_deg: float = 0.5, attitude: bool = False,
+                  autopilot_clock_ahead_s: float = 0.0) -> dict[str, Any]:
     """A trial of legs and turns (random, seeded) and no UtcTime, the clocks ``offset_s`` apart (the UTC of day
     at the MTi's zero): mti.bin (100 Hz from ``MTI_T0_S``), gps.nmea (1 Hz on whole UTC seconds, from 20 s
     before the MTi to 20 s after, course noise ``course_noise_deg`` rms), gcs.tlog (SERVO_OUTPUT_RAW at 10 Hz;
     with ``attitude``, ATTITUDE at 10 Hz too, its yaw 0.05 rad off the MTi's, the records 0..5 ms late as a
-    ground station stamps them)."""
+    ground station stamps them; the ground station's clock ``autopilot_clock_ahead_s`` ahead of UTC)."""
     from pymavlink.dialects.v20 import ardupilotmega as mav2  # as in servo_tlog
 
     rng = np.random.default_rng(seed)
@@ -164,7 +165,7 @@ def turning_trial(tmp_path: Path, seed: int, offset_s: float, *, duration_s: flo
     pwm[ap.stern_plane.channel - 1] = command_to_pwm(0.0, ap.stern_plane)
     with open(tmp_path / "gcs.tlog", "wb") as f:
         for u in np.arange(u_fix[0], u_fix[-1], 0.1):
-            us = round((DAY.timestamp() + u) * 1e6)
+            us = round((DAY.timestamp() + u + autopilot_clock_ahead_s) * 1e6)
             f.write(struct.pack(">Q", us) + mav2.MAVLink_servo_output_raw_message(0, 0, *pwm).pack(mav))
             if attitude:
                 yaw = math.remainder(float(heading(np.array([u - offset_s]))[0]) + 0.05, 2 * math.pi)

@@ -4,6 +4,7 @@ refused with exit status 2 and its message."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -57,3 +58,17 @@ def test_import_refuses_a_bad_offset(tmp_path: Path, capsys: pytest.CaptureFixtu
     rc = main(["import", "--mti", "m", "--gps", "g", "--offset-s", "soon", "-o", str(tmp_path / "run")])
     assert rc == EXIT_USAGE
     assert "'soon': seconds (a finite number) or 'auto' expected" in capsys.readouterr().err
+
+
+def test_import_with_a_second_clock_for_the_autopilot_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from tests.support.trial_recordings import turning_trial
+
+    turning_trial(tmp_path, 4, OFFSET_S + 3.1, duration_s=200.0, attitude=True, autopilot_clock_ahead_s=-61.5)
+    rc = main(["import", "--mti", str(tmp_path / "mti.bin"), "--gps", str(tmp_path / "gps.nmea"), "--autopilot",
+               str(tmp_path / "gcs.tlog"), "--offset-s", str(OFFSET_S + 3.1), "--autopilot-offset-s", "auto",
+               "-o", str(tmp_path / "run")])
+    out = capsys.readouterr().out
+    assert rc == EXIT_OK, out
+    got = re.search(r"the autopilot log on its own clock: offset [\d.]+ s \(([-+.\d]+) s from the GPS's, auto\)", out)
+    assert got is not None and abs(float(got.group(1)) + 61.5) < 0.01, out  # the stamping delay: 2.5 ms
+    assert "(ATTITUDE yaw) against" in out

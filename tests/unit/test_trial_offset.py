@@ -18,7 +18,7 @@ from app.config import load_config
 from tests.support.trial_recordings import OFFSET_S, turning_trial
 from tools.trials.importer import estimate_offset, import_run
 from tools.trials.offset import OffsetError, estimate_shift
-from tools.trials.readers import read_autopilot_tlog, read_mti_capture, read_nmea_log
+from tools.trials.readers import TrialInputError, read_autopilot_tlog, read_mti_capture, read_nmea_log
 
 
 def _true_offset(seed: int) -> float:
@@ -89,3 +89,58 @@ def test_unrelated_headings_are_refused() -> None:
     ref = np.cumsum(rng.normal(0, 0.1, len(u)))
     with pytest.raises(OffsetError, match=r"gps: (no clear correlation|the correlation is ambiguous)"):
         estimate_shift(t, psi, u, ref, source="gps")
+
+
+# -- a second clock: the autopilot log's own (a ground station's computer, an autopilot's) ---------------------
+
+AHEAD_S = 37.25  # the ground station's clock ahead of UTC
+
+
+def test_the_autopilot_log_on_a_clock_of_its_own(tmp_path: Path) -> None:
+    """GIVEN a trial whose ground station's clock runs AHEAD_S ahead of UTC (its ATTITUDE logged) WHEN imported
+    with the GPS's offset alone THEN the commands land AHEAD_S late (1700 samples before the first output
+    skipped); with ``autopilot_offset_s`` given none is; with ``"auto"`` it is estimated from the ATTITUDE yaw
+    within 5 ms of the true one plus the 2.5 ms mean stamping delay (measured 0.83 ms off on this seed,
+    0.07-0.83 ms on seeds 0-4, standard error 1.2-1.5 ms), and both the GPS course (``offset_s="auto"``) and the yaw at once recover
+    each clock."""
+    true = _true_offset(2)
+    turning_trial(tmp_path, 2, true, duration_s=300.0, attitude=True, autopilot_clock_ahead_s=AHEAD_S)
+    d = tmp_path
+    one = import_run(d / "mti.bin", d / "gps.nmea", d / "one", autopilot_path=d / "gcs.tlog", offset_s=true)
+    # 37.25 s late less the 20 s the tlog starts before the MTi, to its whole UTC second: 17.25..18.25 s
+    assert 1725 <= one.skipped["mti: sample before the autopilot's first output"] <= 1825
+    given = import_run(d / "mti.bin", d / "gps.nmea", d / "given", autopilot_path=d / "gcs.tlog", offset_s=true,
+                       autopilot_offset_s=true + AHEAD_S)
+    assert "mti: sample before the autopilot's first output" not in given.skipped
+    assert given.autopilot_alignment == "offset" and given.commands == given.samples == 30000
+    auto = import_run(d / "mti.bin", d / "gps.nmea", d / "auto", autopilot_path=d / "gcs.tlog", offset_s=true,
+                      autopilot_offset_s="auto")
+    assert auto.autopilot_alignment == "auto" and auto.autopilot_estimate is not None
+    assert abs(auto.autopilot_offset_s - (true + AHEAD_S + 0.0025)) < 0.005  # type: ignore[operator]
+    s = json.loads((d / "auto" / "summary.json").read_text())["time"]["autopilot"]
+    assert s["alignment"] == "auto" and s["offset_s"] == auto.autopilot_offset_s
+    assert abs(s["less_gps_offset_s"] - AHEAD_S) < 0.01 and "ATTITUDE yaw" in s["estimate"]["source"]
+    both = import_run(d / "mti.bin", d / "gps.nmea", d / "both", autopilot_path=d / "gcs.tlog", offset_s="auto",
+                      autopilot_offset_s="auto")
+    assert both.estimate is not None and "GPS course" in both.estimate.source  # not the autopilot's yaw
+    assert abs(both.offset_s - true) < 0.02
+    assert abs(both.autopilot_offset_s - (true + AHEAD_S + 0.0025)) < 0.005  # type: ignore[operator]
+    # the one-clock import's summary says so
+    assert json.loads((d / "one" / "summary.json").read_text())["time"]["autopilot"]["alignment"] == "gps"
+
+
+def test_an_autopilot_offset_it_cannot_estimate_is_refused(tmp_path: Path) -> None:
+    """Without ATTITUDE in the tlog, or without an autopilot log at all, ``autopilot_offset_s="auto"`` is refused
+    naming the file and what would do."""
+    true = _true_offset(0)
+    turning_trial(tmp_path, 0, true, duration_s=120.0)
+    d = tmp_path
+    with pytest.raises(TrialInputError, match=r"gcs\.tlog: 0 ATTITUDE records with a yaw \(100 needed\).*"
+                                              r"give autopilot_offset_s in seconds"):
+        import_run(d / "mti.bin", d / "gps.nmea", d / "r", autopilot_path=d / "gcs.tlog", offset_s=true,
+                   autopilot_offset_s="auto")
+    with pytest.raises(TrialInputError, match="autopilot_offset_s 'auto': given without an autopilot log"):
+        import_run(d / "mti.bin", d / "gps.nmea", d / "r", offset_s=true, autopilot_offset_s="auto")
+    with pytest.raises(TrialInputError, match=r"autopilot_offset_s nan: a finite number of seconds or 'auto'"):
+        import_run(d / "mti.bin", d / "gps.nmea", d / "r", autopilot_path=d / "gcs.tlog", offset_s=true,
+                   autopilot_offset_s=float("nan"))

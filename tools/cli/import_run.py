@@ -8,7 +8,10 @@ docs: "Your own sea-trial data").
 The MTi's clock is the timeline. The GPS and the autopilot are put on it by UTC when the MTi sent UtcTime,
 else by ``--offset-s``: the UTC time of day, in seconds, at which the MTi's SampleTimeFine read zero, or
 ``auto``: estimated by matching the MTi's heading turns with the autopilot's ATTITUDE yaw (when its tlog
-has it) or the GPS course (printed with its standard error; refused when the match is not clear).
+has it) or the GPS course (printed with its standard error; refused when the match is not clear). When the
+autopilot log keeps a clock of its own (a ground station's computer, an autopilot's), ``--autopilot-offset-s``
+gives its time of day at the MTi's clock zero, or ``auto``: estimated from its logged yaw (ATTITUDE, ATT)
+against the MTi's heading; ``--offset-s auto`` then takes the GPS course alone.
 Prints what was written and what was skipped (also in RUN_DIR/summary.json). Exit status 2: a file refused.
 """
 
@@ -47,6 +50,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--offset-s", type=_offset, default=None, metavar="S|auto",
                    help="UTC time of day (s) at the MTi's clock zero (needed when the capture has no UtcTime), "
                         "or auto: estimated from the heading turns")
+    p.add_argument("--autopilot-offset-s", type=_offset, default=None, metavar="S|auto",
+                   help="the autopilot log's time of day (s) at the MTi's clock zero, when its clock is not the "
+                        "GPS's; or auto: estimated from its ATTITUDE/ATT yaw (default: --offset-s serves both)")
     p.add_argument("--config", default=None, help="vehicle TOML: the rate, the PWM maps (default config/hrc_auv.toml)")
     p.add_argument("-o", "--out", required=True, metavar="RUN_DIR", help="the run folder to write")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -55,7 +61,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     res = import_run(args.mti, args.gps, args.out, autopilot_path=args.autopilot, offset_s=args.offset_s,
-                     config=args.config, pwm_map=args.pwm_map)
+                     autopilot_offset_s=args.autopilot_offset_s, config=args.config, pwm_map=args.pwm_map)
     if args.json:
         print(json.dumps(res.summary))
         return 0
@@ -63,6 +69,12 @@ def run(args: argparse.Namespace) -> int:
           f"(aligned by {res.alignment}, offset {res.offset_s:.3f} s)")
     if (e := res.estimate) is not None:
         print(f"  offset estimated from {e.source}: +/- {e.std_error_s * 1e3:.1f} ms (standard error), "
+              f"correlation {e.correlation:.3f} over {e.intervals} intervals, next best peak {e.runner_up:.2f}")
+    if res.autopilot_alignment in ("offset", "auto"):
+        print(f"  the autopilot log on its own clock: offset {res.autopilot_offset_s:.3f} s "
+              f"({res.autopilot_offset_s - res.offset_s:+.3f} s from the GPS's, {res.autopilot_alignment})")
+    if (e := res.autopilot_estimate) is not None:
+        print(f"  its offset estimated from {e.source}: +/- {e.std_error_s * 1e3:.1f} ms (standard error), "
               f"correlation {e.correlation:.3f} over {e.intervals} intervals, next best peak {e.runner_up:.2f}")
     for reason, n in sorted(res.skipped.items()):
         print(f"  skipped {n}: {reason}")

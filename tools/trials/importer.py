@@ -77,6 +77,9 @@ class ImportResult:
     skipped: Counter[str] = field(default_factory=Counter)
     notes: list[str] = field(default_factory=list)
     summary: dict[str, Any] = field(default_factory=dict)
+    autopilot_offset_s: float | None = None  # the autopilot log's (None: no log)
+    autopilot_alignment: str | None = None  # "gps" (offset_s serves it), "offset" (given) or "auto" (estimated)
+    autopilot_estimate: OffsetEstimate | None = None
 
 
 def _config(config: str | Path | None) -> Config:
@@ -112,6 +115,33 @@ def estimate_offset(mti: MtiCapture, nmea: NmeaLog, ap: AutopilotLog | None, *,
     return est.shift_s - gps_latency_s, est
 
 
+def estimate_autopilot_offset(mti: MtiCapture, ap: AutopilotLog) -> tuple[float, OffsetEstimate]:
+    """The autopilot log's clock offset on its own (its time of day at the MTi's clock zero), from its logged yaw
+    (ATTITUDE in a tlog, ATT in a DataFlash log) against the MTi's heading; refused without ``MIN_YAW_RECORDS``
+    of them (a CSV of commands has none)."""
+    yaw = "ATT" if ap.source == "RCOU" else "ATTITUDE"
+    if len(ap.yaw_t_s) < MIN_YAW_RECORDS:
+        raise TrialInputError(f"{ap.path}: {len(ap.yaw_t_s)} {yaw} records with a yaw ({MIN_YAW_RECORDS} needed): "
+                              "the autopilot's clock offset is estimated from its logged yaw (ATTITUDE in a tlog, "
+                              "ATT in a DataFlash log); give autopilot_offset_s in seconds")
+    cols = ImuColumns.of(mti.samples)
+    est = estimate_shift(cols.t_s, cols.heading_rad, np.array(ap.yaw_t_s), np.array(ap.yaw_rad),
+                         source=f"{ap.path} ({yaw} yaw) against {mti.path}")
+    return est.shift_s, est
+
+
+def _estimate_summary(e: OffsetEstimate | None) -> dict[str, Any] | None:
+    return None if e is None else {
+        "source": e.source, "shift_s": e.shift_s, "std_error_s": e.std_error_s, "correlation": e.correlation,
+        "runner_up": e.runner_up, "intervals": e.intervals, "searched_s": list(e.searched_s)}
+
+
+def _finite_offset(name: str, value: float | str) -> float:
+    if isinstance(value, str) or not math.isfinite(value):
+        raise TrialInputError(f"{name} {value!r}: a finite number of seconds or {AUTO!r} is expected")
+    return float(value)
+
+
 def _with_origin(cfg: Config, origin: Origin) -> Config:
     """The config with the mission origin at ``origin``: the run's NED plane (the replay takes it from the
     config when the log holds no GPS_GLOBAL_ORIGIN, as a log of samples only does)."""
@@ -140,14 +170,22 @@ def _positions(values: list[float], sorted_times: np.ndarray, *, side: str) -> n
 
 def import_run(mti_path: str | Path, gps_path: str | Path, out_dir: str | Path, *,
                autopilot_path: str | Path | None = None, offset_s: float | str | None = None,
+               autopilot_offset_s: float | str | None = None,
                config: str | Path | None = None, pwm_map: str | Path | None = None,
                progress: Callable[[str], None] | None = None) -> ImportResult:
     """Read the recordings, align them, write the run folder (module docstring). ``offset_s``: the UTC of day
     (s) at the MTi's clock zero, needed when the MTi capture holds no UtcTime (and then taken over it), or
-    ``"auto"``: estimated from the heading turns. ``pwm_map``: a vehicle file whose ``links.autopilot`` PWM
-    maps turn the autopilot's PWM into commands (default: ``config``'s)."""
+    ``"auto"``: estimated from the heading turns. ``autopilot_offset_s``: the autopilot log's own time of day
+    at the MTi's clock zero, when its clock (a ground station's, the autopilot's) is not the GPS's, or
+    ``"auto"``: estimated from its logged yaw; None: the autopilot log is on the GPS's clock (``offset_s``
+    serves both). ``pwm_map``: a vehicle file whose ``links.autopilot`` PWM maps turn the autopilot's PWM
+    into commands (default: ``config``'s)."""
     say = progress or (lambda _m: None)
     cfg = _config(config)
+    if autopilot_offset_s is not None and autopilot_path is None:
+        raise TrialInputError(f"autopilot_offset_s {autopilot_offset_s!r}: given without an autopilot log")
+    ap_off_given = None if autopilot_offset_s in (None, AUTO) else _finite_offset("autopilot_offset_s",
+                                                                                  autopilot_offset_s)  # type: ignore[arg-type]
     say(f"reading the MTi recording {mti_path}")
     mti = read_mti(mti_path, rate_hz=cfg.sensors.ahrs.rate_hz)  # a raw Xbus capture or MT Manager's export
     say(f"reading the NMEA log {gps_path}")
@@ -160,26 +198,39 @@ def import_run(mti_path: str | Path, gps_path: str | Path, out_dir: str | Path, 
     estimate: OffsetEstimate | None = None
     if offset_s == AUTO:
         say("estimating the clock offset from the heading turns")
-        off, estimate = estimate_offset(mti, nmea, ap, gps_latency_s=cfg.links.gps.latency_s)
+        # with a clock of its own, the autopilot's yaw says nothing of the GPS's: the GPS course alone
+        off, estimate = estimate_offset(mti, nmea, ap if autopilot_offset_s is None else None,
+                                        gps_latency_s=cfg.links.gps.latency_s)
         alignment = "auto"
     elif offset_s is not None:
-        if isinstance(offset_s, str) or not math.isfinite(offset_s):
-            raise TrialInputError(f"offset_s {offset_s!r}: a finite number of seconds or {AUTO!r} is expected")
-        off, alignment = float(offset_s), "offset"
+        off, alignment = _finite_offset("offset_s", offset_s), "offset"
     else:
         got = utc_offset_s(mti)
         if got is None:
             raise TrialInputError(f"{mti.path}: the MTi capture holds no UtcTime, so its clock cannot be put on UTC: "
                                   "give offset_s, the UTC of day (s) at which the MTi's SampleTimeFine read zero")
         off, alignment = got, "utc"
+    ap_estimate: OffsetEstimate | None = None
+    if autopilot_offset_s == AUTO:
+        assert ap is not None
+        say("estimating the autopilot log's clock offset from its yaw")
+        ap_off, ap_estimate = estimate_autopilot_offset(mti, ap)
+        ap_alignment = "auto"
+    elif ap_off_given is not None:
+        ap_off, ap_alignment = ap_off_given, "offset"
+    else:
+        ap_off, ap_alignment = off, "gps"  # one clock: the GPS's offset serves the autopilot log
     return write_run(Path(out_dir), cfg, mti, nmea, ap, off, alignment, config_source=str(config or "default"),
-                     estimate=estimate, pwm_source=str(pwm_map or config or "default"))
+                     estimate=estimate, pwm_source=str(pwm_map or config or "default"),
+                     autopilot_offset_s=ap_off, autopilot_alignment=ap_alignment, autopilot_estimate=ap_estimate)
 
 
 def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: AutopilotLog | None, offset_s: float,
               alignment: str, *, config_source: str = "", estimate: OffsetEstimate | None = None,
-              pwm_source: str = "") -> ImportResult:
-    """The run folder from streams already read (``import_run``)."""
+              pwm_source: str = "", autopilot_offset_s: float | None = None, autopilot_alignment: str = "gps",
+              autopilot_estimate: OffsetEstimate | None = None) -> ImportResult:
+    """The run folder from streams already read (``import_run``); ``autopilot_offset_s`` None: ``offset_s``."""
+    ap_off = offset_s if autopilot_offset_s is None else autopilot_offset_s
     skipped: Counter[str] = Counter()
     skipped.update(mti.skipped)
     skipped.update(nmea.skipped)
@@ -189,7 +240,7 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
     notes: list[str] = []
     if ap is not None:
         skipped.update(ap.skipped)
-        cmd_t = np.array([c.t_s for c in ap.commands], dtype=np.float64) - offset_s
+        cmd_t = np.array([c.t_s for c in ap.commands], dtype=np.float64) - ap_off
         first = float(cmd_t[0]) - TOL
         keep = samples.t_s >= first
         before = int(np.count_nonzero(~keep))
@@ -198,7 +249,7 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
             samples = samples.take(keep)
         if not len(samples):
             raise TrialInputError(f"{ap.path}: the autopilot's outputs start after the MTi's last sample with "
-                                  f"offset_s = {offset_s:.3f}: the streams do not overlap")
+                                  f"its offset {ap_off:.3f} s: the streams do not overlap")
     else:
         notes.append("no autopilot log: the commands are unknown (logged as NaN); replay the INS ("
                      + ", ".join(COMMAND_FREE) + "): the model-aided strategies (" + ", ".join(MODEL_AIDED)
@@ -253,11 +304,10 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
                 "output_config": [[f"0x{x:04X}", r] for x, r in mti.output_config], "utc_date": mti.utc_date,
                 "rejects": [[k, o] for k, o in mti.rejects]},
         "time": {"alignment": alignment, "offset_s": offset_s, "t_first_s": t0, "t_last_s": t1,
-                 "utc_offset_s": utc_offset_s(mti),
-                 "estimate": None if estimate is None else {
-                     "source": estimate.source, "shift_s": estimate.shift_s, "std_error_s": estimate.std_error_s,
-                     "correlation": estimate.correlation, "runner_up": estimate.runner_up,
-                     "intervals": estimate.intervals, "searched_s": list(estimate.searched_s)}},
+                 "utc_offset_s": utc_offset_s(mti), "estimate": _estimate_summary(estimate),
+                 "autopilot": None if ap is None else {
+                     "alignment": autopilot_alignment, "offset_s": ap_off, "less_gps_offset_s": ap_off - offset_s,
+                     "estimate": _estimate_summary(autopilot_estimate)}},
         "origin": {"lat_deg": origin.lat_deg, "lon_deg": origin.lon_deg, "alt_m": origin.alt_m},
         "written": {"samples": len(samples), "fixes": len(fixes), "commands": n_cmd,
                     "commands_unknown": 0 if ap is not None else n},
@@ -268,4 +318,6 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
     (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
     return ImportResult(out_dir=out, log_path=log, samples=len(samples), fixes=len(fixes), commands=n_cmd,
                         offset_s=offset_s, alignment=alignment, estimate=estimate, skipped=skipped, notes=notes,
-                        summary=summary)
+                        summary=summary, autopilot_offset_s=ap_off if ap is not None else None,
+                        autopilot_alignment=autopilot_alignment if ap is not None else None,
+                        autopilot_estimate=autopilot_estimate)
