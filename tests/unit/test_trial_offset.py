@@ -101,8 +101,8 @@ def test_the_autopilot_log_on_a_clock_of_its_own(tmp_path: Path) -> None:
     with the GPS's offset alone THEN the commands land AHEAD_S late (1700 samples before the first output
     skipped); with ``autopilot_offset_s`` given none is; with ``"auto"`` it is estimated from the ATTITUDE yaw
     within 5 ms of the true one plus the 2.5 ms mean stamping delay (measured 0.83 ms off on this seed,
-    0.07-0.83 ms on seeds 0-4, standard error 1.2-1.5 ms), and both the GPS course (``offset_s="auto"``) and the yaw at once recover
-    each clock."""
+    0.07-0.83 ms on seeds 0-4, standard error 1.2-1.5 ms), and both the GPS course (``offset_s="auto"``) and
+    the yaw at once recover each clock."""
     true = _true_offset(2)
     turning_trial(tmp_path, 2, true, duration_s=300.0, attitude=True, autopilot_clock_ahead_s=AHEAD_S)
     d = tmp_path

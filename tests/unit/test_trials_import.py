@@ -8,8 +8,10 @@ to 0.01 s and positions to 1e-5 arc minute (1.7e-7 deg, 2 cm)."""
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import math
+import re
 import struct
 from pathlib import Path
 from typing import Any
@@ -107,8 +109,14 @@ def test_real_nmea_logs_decode_as_the_driver_does(log: Path) -> None:
     want.extend(dev.on_loss())
     try:
         got = read_nmea_log(log)
-    except TrialInputError as e:  # a log with no timed fix at all: the driver has none either
-        assert not [f for f in want if math.isfinite(f.utc_time_s)], e
+    except TrialInputError as e:
+        timed = [f.utc_time_s for f in want if math.isfinite(f.utc_time_s)]
+        if "steps back" in str(e):  # a clock that steps back with valid fixes on both sides (gpsd's logs of two
+            # sessions, bt451 and humminbird-M37): refused naming the line; the driver's fixes do step back
+            assert re.match(rf"{re.escape(str(log))}: line \d+: the GPS's UTC time of day steps back", str(e))
+            assert any(b < a - 10.0 and a - b < 43200.0 for a, b in itertools.pairwise(timed)), e
+            return
+        assert not timed, e  # a log with no timed fix at all: the driver has none either
         return
     by_utc: dict[float, Any] = {}
     for f in want:
@@ -117,8 +125,14 @@ def test_real_nmea_logs_decode_as_the_driver_does(log: Path) -> None:
     for f in got.fixes:
         d = by_utc[f.utc_time_s]
         assert repr([getattr(f, k) for k in fields]) == repr([getattr(d, k) for k in fields])
-    skipped = got.skipped["gps: fix without a UTC time"] + got.skipped["gps: fix repeated or out of order"]
+    skipped = sum(n for k, n in got.skipped.items() if k in TIME_SKIPS)
     assert len(got.fixes) + skipped == len(want)
+
+
+TIME_SKIPS = ("gps: fix without a UTC time", "gps: fix repeated or out of order",
+              "gps: fix off the log's clock (its time jumped and came back)",
+              "gps: fix before the clock stepped back (no valid fix on that clock)",
+              "gps: fix after the clock stepped back (no valid fix on that clock)")
 
 
 # -- a round trip: emulator bytes, import, replay ------------------------------------------------------------------

@@ -78,6 +78,13 @@ def run(args: argparse.Namespace) -> int:
               f"correlation {e.correlation:.3f} over {e.intervals} intervals, next best peak {e.runner_up:.2f}")
     for reason, n in sorted(res.skipped.items()):
         print(f"  skipped {n}: {reason}")
+    gps_steps = res.summary["gps"]["clock_steps"]
+    ap_steps = (res.summary["autopilot"] or {}).get("clock_steps", [])
+    for where, step in gps_steps:
+        print(f"  GPS clock step at {where}: {step:+.2f} s (placed as it reads)")
+    for where, step in ap_steps:
+        print(f"  autopilot log clock step at {res.summary['autopilot']['where_unit']} {where}: {step:+.3f} s "
+              "(a gap, or its clock set ahead: placed as it reads)")
     for note in res.notes:
         print(f"  note: {note}")
     print(f"next: hrc-auv replay {res.log_path} --strategy {','.join(res.summary['strategies'])}")

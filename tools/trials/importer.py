@@ -297,8 +297,10 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
                     "config": config_source},
         "autopilot": None if ap is None else {
             "commands_from": ap.source, "pwm_maps": None if ap.source == "CSV" else pwm_source,
-            "attitude_records": len(ap.yaw_t_s), "rejects": [[k, n] for k, n in ap.rejects]},
-        "gps": {"receive_time_lines": nmea.receive_time_lines},
+            "attitude_records": len(ap.yaw_t_s), "rejects": [[k, n] for k, n in ap.rejects],
+            "where_unit": ap.at_unit, "clock_steps": [[w, d] for w, d in ap.clock_steps]},
+        "gps": {"receive_time_lines": nmea.receive_time_lines, "midnight_rollovers": nmea.midnight_rollovers,
+                "clock_steps": [[w, d] for w, d in nmea.clock_steps], "rejects": [[k, w] for k, w in nmea.rejects]},
         "mti": {"format": mti.source, "rate_hz": mti.rate_hz, "rate_from": mti.rate_source,
                 "ignored_columns": mti.ignored_columns,
                 "output_config": [[f"0x{x:04X}", r] for x, r in mti.output_config], "utc_date": mti.utc_date,

@@ -59,6 +59,7 @@ from drivers.xbus import (
     imu_sample_from_mtdata2,
 )
 from tools.errors import InputError
+from tools.trials.clock import OK, ORDER, OUTLIER, follow_clock
 from tools.trials.xbus_bulk import UTC_TIME_XDI, bulk_samples, split_capture, utc_time_of_day_s
 
 _UTC_TIME = struct.Struct(">IHBBBBBB")
@@ -92,6 +93,9 @@ class NmeaLog:
     fixes: list[GpsFix]  # t_s = UTC seconds from midnight of the first fix's day (unwrapped)
     skipped: Counter[str] = field(default_factory=Counter)
     receive_time_lines: int = 0  # lines that began with a receive time (dropped: fixes go by their UTC)
+    rejects: list[tuple[str, str]] = field(default_factory=list)  # (reason, where), the first few
+    clock_steps: list[tuple[str, float]] = field(default_factory=list)  # (where, seconds) forward steps kept
+    midnight_rollovers: int = 0
 
 
 @dataclass
@@ -103,6 +107,10 @@ class AutopilotLog:
     yaw_rad: list[float] = field(default_factory=list)  # their yaw (NED, clockwise from north)
     source: str = "SERVO_OUTPUT_RAW"  # what the commands came from
     rejects: list[tuple[str, int]] = field(default_factory=list)  # (reason, line), the first few (CSV)
+    at: list[int] = field(default_factory=list)  # per command: where it is in the file (``at_unit``)
+    at_unit: str = "byte"  # "byte" (where a tlog's or DataFlash log's record starts) or "line" (CSV)
+    clock_steps: list[tuple[int, float]] = field(default_factory=list)  # (where, seconds) forward steps kept
+    times_of_day: bool = False  # the times are UTC times of day (a CSV's utc_s): they wrap at midnight
 
 
 def _looks_like_text(data: bytes) -> bool:
@@ -286,10 +294,40 @@ def strip_receive_times(data: bytes) -> tuple[bytes, int]:
     return _RX_COLUMN.subn(b"", data)
 
 
+GPS_CLOCK_JUMP_S = 10.0  # a fix's time this far from the last one's, either way, is a jump (a receiver at >= 1 Hz)
+_NMEA_TIMED = re.compile(rb"^[$!][A-Z]{2}(?:GGA|RMC),(\d\d)(\d\d)(\d\d(?:\.\d*)?),")
+
+
+def _hms(utc_of_day_s: float) -> str:
+    h, rem = divmod(utc_of_day_s % _DAY_S, 3600.0)
+    m, sec = divmod(rem, 60.0)
+    return f"{int(h):02d}:{int(m):02d}:{sec:05.2f}"
+
+
+def _fix_lines(data: bytes, utc_of_day_s: list[float]) -> list[int | None]:
+    """The line (1-based) of each fix's first GGA or RMC, found in order by its UTC time of day (for messages:
+    the driver's decoder gives fixes, not lines)."""
+    found: list[int | None] = []
+    lines = data.splitlines()
+    at = 0
+    for u in utc_of_day_s:
+        got = None
+        for k in range(at, len(lines)):
+            m = _NMEA_TIMED.match(lines[k].lstrip())
+            if m and abs(int(m[1]) * 3600 + int(m[2]) * 60 + float(m[3]) - u) < 1e-6:
+                got, at = k + 1, k + 1
+                break
+        found.append(got)
+    return found
+
+
 def read_nmea_log(path: str | Path) -> NmeaLog:
     """The fixes of an NMEA 0183 log, decoded as the driver decodes its port; ``t_s`` = UTC of day (unwrapped
     across midnight from the first fix's day). Fixes without a UTC time, repeated or out of order are skipped
-    and counted. A receive-time column before the sentences (``strip_receive_times``) is dropped."""
+    and counted; so is a fix whose time jumps more than ``GPS_CLOCK_JUMP_S`` and comes back; a jump forward
+    that runs on (a gap) is placed as it reads and listed (``clock_steps``); one back that runs on is refused,
+    naming its line (``tools.trials.clock``). A receive-time column before the sentences
+    (``strip_receive_times``) is dropped."""
     p = Path(path)
     try:
         data = p.read_bytes()
@@ -308,22 +346,63 @@ def read_nmea_log(path: str | Path) -> NmeaLog:
         line, why = _first_bad_line(data)
         where = f"line {line}: {why}" if line else "no GGA or RMC sentence with a position"
         raise TrialInputError(f"{p}: {where}: expected NMEA 0183 sentences with fixes (GGA, RMC)")
-    day = 0.0
-    last = math.nan
-    for fx in fixes:
-        if not math.isfinite(fx.utc_time_s):
-            out.skipped["gps: fix without a UTC time"] += 1
+    timed = [fx for fx in fixes if math.isfinite(fx.utc_time_s)]
+    if len(timed) < len(fixes):
+        out.skipped["gps: fix without a UTC time"] += len(fixes) - len(timed)
+    # the UTC time of day followed through midnight, lines out of order and clock jumps (tools.trials.clock)
+    lines: list[int | None] | None = None
+
+    def line_of(k: int) -> str:
+        nonlocal lines
+        if lines is None:
+            lines = _fix_lines(data, [fx.utc_time_s for fx in timed])
+        got = lines[k]
+        return f"line {got}" if got is not None else f"fix {k + 1} (its line not found)"
+
+    # a step back that runs on: the side of it without a valid fix is a receiver's clock before (or after) it
+    # had GPS time, dropped and counted; with valid fixes on both sides the log is refused
+    start = 0
+    steps_back: list[tuple[int, float]] = []
+    while True:
+        track = follow_clock([fx.utc_time_s for fx in timed[start:]], jump_s=GPS_CLOCK_JUMP_S, day_s=_DAY_S)
+        if track.back is None:
+            break
+        i, j, back = (track.back[0] + start, track.back[1] + start, track.back[2])
+        valid_before, valid_after = any(f.valid for f in timed[start:i]), any(f.valid for f in timed[i:])
+        where = (f"the GPS's UTC time of day steps back {back:.2f} s, from {_hms(timed[j].utc_time_s)} "
+                 f"({line_of(j)}) to {_hms(timed[i].utc_time_s)}, and runs on from there")
+        if valid_before and valid_after:
+            raise TrialInputError(
+                f"{p}: {line_of(i)}: {where}: not a midnight roll-over nor a line out of order (up to "
+                f"{GPS_CLOCK_JUMP_S:g} s), with valid fixes on both sides: the fixes after it cannot be placed by "
+                "their UTC; expected a clock that runs forward (the log cut before that line imports the part "
+                "before it, the part from it another run)")
+        steps_back.append((i, -back))
+        if not valid_before:
+            out.skipped["gps: fix before the clock stepped back (no valid fix on that clock)"] += i - start
+            start = i
             continue
-        if math.isfinite(last) and fx.utc_time_s + day < last - _DAY_S / 2:
-            day += _DAY_S  # past midnight
-        t = fx.utc_time_s + day
-        if math.isfinite(last) and t <= last:
+        out.skipped["gps: fix after the clock stepped back (no valid fix on that clock)"] += len(timed) - i
+        timed = timed[:i]
+        track = follow_clock([fx.utc_time_s for fx in timed[start:]], jump_s=GPS_CLOCK_JUMP_S, day_s=_DAY_S)
+        break
+    if steps_back and len(out.rejects) < MAX_REJECTS_KEPT:
+        out.rejects += [("clock stepped back", line_of(k)) for k, _ in steps_back]
+    track.steps = [(k + start, d) for k, d in track.steps]
+    for k, (fx, status, t) in enumerate(zip(timed[start:], track.status, track.placed, strict=True), start):
+        if status == ORDER:
             out.skipped["gps: fix repeated or out of order"] += 1
             continue
-        last = t
+        if status == OUTLIER:
+            out.skipped["gps: fix off the log's clock (its time jumped and came back)"] += 1
+            if len(out.rejects) < MAX_REJECTS_KEPT:
+                out.rejects.append(("time jumped and came back", line_of(k)))
+            continue
         out.fixes.append(GpsFix(t_s=t, lat_deg=fx.lat_deg, lon_deg=fx.lon_deg, alt_m=fx.alt_m,
                                 fix_quality=fx.fix_quality, num_sats=fx.num_sats, hdop=fx.hdop,
                                 speed_mps=fx.speed_mps, course_deg=fx.course_deg, utc_time_s=fx.utc_time_s))
+    out.clock_steps = [(line_of(k), step) for k, step in sorted([*track.steps, *steps_back])]
+    out.midnight_rollovers = len(track.rollovers)
     if not out.fixes:
         raise TrialInputError(f"{p}: {len(fixes)} fix(es) but none with a UTC time: fixes are placed by their UTC")
     return out
@@ -379,10 +458,13 @@ def _tlog_clean_scan(p: Path, data: bytes, pwm: AutopilotLinkConfig) -> Autopilo
         out.yaw_rad = scan.table(apm.MAVLINK_MSG_ID_ATTITUDE, att)["yaw"].astype(np.float64).tolist()
     chans = (pwm.thruster.channel, pwm.rudder.channel, pwm.stern_plane.channel)
     maps = (pwm.thruster, pwm.rudder, pwm.stern_plane)
+    at: list[list[int]] = []
 
-    def commands(t: list[float], v: np.ndarray, mtype: str) -> list[ActuatorCommand]:
-        """Commands of the PWM columns ``v`` (records, 3), as ``_command`` makes them."""
+    def commands(t: list[float], v: np.ndarray, mtype: str, rows: np.ndarray) -> list[ActuatorCommand]:
+        """Commands of the PWM columns ``v`` (records, 3), as ``_command`` makes them; their records' starts
+        in ``at``."""
         ok = (v != 0).all(axis=1)
+        at.append(scan.start[rows[ok]].tolist())
         if not ok.all():
             out.skipped[f"autopilot: {mtype} without the mapped channels"] += int(np.count_nonzero(~ok))
         conv = [{u: pwm_to_command(u, a) for u in np.unique(v[:, k]).tolist()} for k, a in enumerate(maps)]
@@ -399,15 +481,16 @@ def _tlog_clean_scan(p: Path, data: bytes, pwm: AutopilotLinkConfig) -> Autopilo
         fields = tab.dtype.names or ()
         v = np.stack([tab[f"servo{n}_raw"].astype(np.int64) if f"servo{n}_raw" in fields
                       else np.zeros(len(servo), dtype=np.int64) for n in chans], axis=1)
-        out.commands = commands(times(apm.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW), v, "SERVO_OUTPUT_RAW")
+        out.commands = commands(times(apm.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW), v, "SERVO_OUTPUT_RAW", servo)
+        out.at = at[-1]
     status = rows[apm.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS]
     if len(status):
         act = scan.table(apm.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, status)["actuator"].astype(np.float64).tolist()
         v = np.array([[round(a[n - 1]) if 0 < n <= len(a) and math.isfinite(a[n - 1]) else 0 for n in chans]
                       for a in act], dtype=np.int64).reshape(-1, 3)
-        from_status = commands(times(apm.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS), v, "ACTUATOR_OUTPUT_STATUS")
+        from_status = commands(times(apm.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS), v, "ACTUATOR_OUTPUT_STATUS", status)
         if not out.commands and from_status:
-            out.commands = from_status
+            out.commands, out.at = from_status, at[-1]
             out.source = "ACTUATOR_OUTPUT_STATUS"
         elif from_status:
             out.skipped["autopilot: ACTUATOR_OUTPUT_STATUS (SERVO_OUTPUT_RAW used)"] += len(from_status)
@@ -436,6 +519,7 @@ def read_autopilot_tlog(path: str | Path, pwm: AutopilotLinkConfig) -> Autopilot
         return fast
     out = AutopilotLog(path=p, commands=[])
     from_status: list[ActuatorCommand] = []
+    status_at: list[int] = []
     # the tlog reader itself: mavlink_connection would pick a reader by the file's name (.bin, .log)
     mavutil.set_dialect("ardupilotmega")
     conn = mavutil.mavlogfile(str(p))
@@ -472,12 +556,14 @@ def read_autopilot_tlog(path: str | Path, pwm: AutopilotLinkConfig) -> Autopilot
                 out.skipped[f"autopilot: {mtype} without the mapped channels"] += 1
             elif mtype == "SERVO_OUTPUT_RAW":
                 out.commands.append(c)
+                out.at.append(conn.f.tell() - 8 - len(m.get_msgbuf()))  # the record's start
             else:
                 from_status.append(c)
+                status_at.append(conn.f.tell() - 8 - len(m.get_msgbuf()))
     finally:
         conn.close()
     if not out.commands and from_status:
-        out.commands = from_status
+        out.commands, out.at = from_status, status_at
         out.source = "ACTUATOR_OUTPUT_STATUS"
     elif from_status:
         out.skipped["autopilot: ACTUATOR_OUTPUT_STATUS (SERVO_OUTPUT_RAW used)"] += len(from_status)
@@ -532,9 +618,8 @@ def read_autopilot_csv(path: str | Path) -> AutopilotLog:
         raise TrialInputError(f"{p}: line {line}: the header ({', '.join(names)}) lacks {', '.join(what)}: "
                               "expected a CSV of the commands")
     on_col = col("thruster_on")
-    out = AutopilotLog(path=p, commands=[], source="CSV")
+    out = AutopilotLog(path=p, commands=[], source="CSV", at_unit="line", times_of_day=tcol[1] == "utc_s")
     day0: float | None = None
-    last = -math.inf
     for k, r in enumerate(rows[header_at + 1:], header_at + 2):
         if not r or not any(c.strip() for c in r) or r[0].lstrip().startswith("#"):
             continue
@@ -559,14 +644,9 @@ def read_autopilot_csv(path: str | Path) -> AutopilotLog:
             if day0 is None:
                 day0 = math.floor(ts / _DAY_S) * _DAY_S
             t = ts - day0
-        if t <= last:
-            out.skipped["autopilot: CSV row repeated or out of order"] += 1
-            if len(out.rejects) < MAX_REJECTS_KEPT:
-                out.rejects.append(("out of order", k))
-            continue
-        last = t
         out.commands.append(ActuatorCommand(t_s=t, thruster_rpm=vals["rpm"], rudder_rad=vals["rudder"],
                                             stern_plane_rad=vals["stern_plane"], thruster_on=on))
+        out.at.append(k)
     if not out.commands:
         raise TrialInputError(f"{p}: line {line + 1}: no readable command row after the header")
     return out
@@ -645,6 +725,7 @@ def read_autopilot_dataflash(path: str | Path, pwm: AutopilotLinkConfig) -> Auto
                     out.skipped["autopilot: RCOU without the mapped channels"] += 1
                 else:
                     out.commands.append(c)
+                    out.at.append(int(dfr.offset) - int(m.fmt.len))  # DFReader stands after the record
     finally:
         dfr.filehandle.close()
     bad = said.getvalue().count("bad header")
@@ -662,8 +743,65 @@ def read_autopilot_dataflash(path: str | Path, pwm: AutopilotLinkConfig) -> Auto
     return out
 
 
+AP_CLOCK_JUMP_S = 1.0  # an output this far from the last one's, either way, is a clock jump (outputs at >= 1 Hz)
+
+
+def follow_autopilot_clock(log: AutopilotLog) -> AutopilotLog:
+    """The log's commands through ``tools.trials.clock``: repeated or out of order (back by up to
+    ``AP_CLOCK_JUMP_S``; a CSV's, back by any) and clock jumps that come back skipped and counted; a forward
+    jump that runs on (a gap in the log, or its clock set ahead) kept and listed in ``clock_steps``; a jump
+    back that runs on (a ground station's clock set back, two logs joined) refused, naming where. Its yaw
+    records likewise (skipped and counted; a step back among them refused)."""
+    where = f"{log.at_unit} "
+    kind = "CSV row" if log.source == "CSV" else f"{log.source} record"
+    # a CSV's rows are commands as they change, not outputs at a rate: no jump in their spacing, any row back
+    # is out of order (and its utc_s are times of day)
+    csv_rows = log.source == "CSV"
+    track = follow_clock([c.t_s for c in log.commands], jump_s=math.inf if csv_rows else AP_CLOCK_JUMP_S,
+                         day_s=_DAY_S if log.times_of_day else None)
+    at = log.at if len(log.at) == len(log.commands) else [-1] * len(log.commands)
+    if track.back is not None:
+        i, j, back = track.back
+        raise TrialInputError(
+            f"{log.path}: {where}{at[i]}: the log's clock steps back {back:.3f} s from its {kind} at {where}{at[j]} "
+            f"and runs on from there (not a {kind} out of order: up to {AP_CLOCK_JUMP_S:g} s): a clock set back or "
+            "two logs joined: the outputs after it cannot be placed by their time; expected a clock that runs "
+            f"forward (the log cut before {where}{at[i]} imports the part before it)")
+    keep = []
+    for k, (c, status, t) in enumerate(zip(log.commands, track.status, track.placed, strict=True)):
+        if status == ORDER:
+            log.skipped[f"autopilot: {kind} repeated or out of order"] += 1
+            if len(log.rejects) < MAX_REJECTS_KEPT:
+                log.rejects.append(("out of order", at[k]))
+            continue
+        if status == OUTLIER:
+            log.skipped[f"autopilot: {kind} off the log's clock (its time jumped and came back)"] += 1
+            if len(log.rejects) < MAX_REJECTS_KEPT:
+                log.rejects.append(("time jumped and came back", at[k]))
+            continue
+        keep.append(k)
+        if t != c.t_s:
+            log.commands[k] = replace(c, t_s=t)  # a CSV of times of day past midnight
+    if len(keep) < len(log.commands):
+        log.commands = [log.commands[k] for k in keep]
+        log.at = [at[k] for k in keep]
+    log.clock_steps = [(at[k], d) for k, d in track.steps]
+    if log.yaw_t_s:
+        yt = follow_clock(log.yaw_t_s, jump_s=AP_CLOCK_JUMP_S)
+        if yt.back is not None:
+            raise TrialInputError(f"{log.path}: its yaw records' clock steps back {yt.back[2]:.3f} s and runs on "
+                                  f"(at its record {yt.back[0] + 1}): expected a clock that runs forward")
+        ok = [k for k, st in enumerate(yt.status) if st == OK]
+        if len(ok) < len(log.yaw_t_s):
+            log.skipped["autopilot: yaw record out of order or off the log's clock"] += len(log.yaw_t_s) - len(ok)
+            log.yaw_t_s = [log.yaw_t_s[k] for k in ok]
+            log.yaw_rad = [log.yaw_rad[k] for k in ok]
+    return log
+
+
 def read_autopilot_log(path: str | Path, pwm: AutopilotLinkConfig) -> AutopilotLog:
-    """The autopilot's commands from a tlog, a DataFlash .bin or a CSV (told apart by their content)."""
+    """The autopilot's commands from a tlog, a DataFlash .bin or a CSV (told apart by their content), through
+    ``follow_autopilot_clock``."""
     p = Path(path)
     try:
         with open(p, "rb") as f:
@@ -671,7 +809,7 @@ def read_autopilot_log(path: str | Path, pwm: AutopilotLinkConfig) -> AutopilotL
     except OSError as e:
         raise TrialInputError(f"{p}: cannot read the autopilot log: {e.strerror}") from None
     if head.startswith(DATAFLASH_HEAD):
-        return read_autopilot_dataflash(p, pwm)
+        return follow_autopilot_clock(read_autopilot_dataflash(p, pwm))
     if _looks_like_text(head) and not head.lstrip().startswith(b"$"):
-        return read_autopilot_csv(p)
-    return read_autopilot_tlog(p, pwm)
+        return follow_autopilot_clock(read_autopilot_csv(p))
+    return follow_autopilot_clock(read_autopilot_tlog(p, pwm))
