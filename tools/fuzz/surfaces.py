@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import atexit
 import copy
+import itertools
 import json
 import logging
 import lzma
@@ -1444,6 +1445,183 @@ def gen_trial_autopilot(rng: random.Random) -> bytes:
     return mutate(rng, data, trial_autopilot_seeds())
 
 
+def run_trial_tlog_scan(data: bytes) -> Outcome:
+    """A ground station's tlog through ``read_autopilot_tlog``; when the compiled scan takes it (a clean file),
+    its commands, yaw, counts, source and record offsets must be those of pymavlink's reader on it."""
+    from tools.trials import readers  # the module, for its two tlog paths
+
+    path = _scratch("trial-scan.tlog")
+    path.write_bytes(data)
+    pwm = load_config().links.autopilot
+    fast = readers._tlog_clean_scan(path, data, pwm) if len(data) else None
+    out = _trial_outcome(lambda p: readers.read_autopilot_tlog(p, pwm), data, "trial-scan.tlog")
+    if fast is not None and fast.commands:
+        slow_read = readers._tlog_clean_scan
+        readers._tlog_clean_scan = lambda *_a: None  # type: ignore[assignment]
+        try:
+            slow = readers.read_autopilot_tlog(path, pwm)
+        finally:
+            readers._tlog_clean_scan = slow_read  # type: ignore[assignment]
+        for f in ("commands", "yaw_t_s", "yaw_rad", "skipped", "source", "at"):
+            if repr(getattr(fast, f)) != repr(getattr(slow, f)):
+                raise ContractError(f"the tlog scan's {f} differ from pymavlink's on a file the scan took as clean")
+    return out
+
+
+def _rising(values: Sequence[float], what: str) -> None:
+    if any(b <= a for a, b in itertools.pairwise(values)):
+        raise ContractError(f"{what} placed out of order after the clock was followed")
+
+
+def run_trial_gps_clock(data: bytes) -> Outcome:
+    """An NMEA log whose epochs' times jump (forward, back, across midnight, a reset) through ``read_nmea_log``:
+    refused naming the file and line, or fixes placed in order, every one of the log's timed fixes either
+    placed or counted, every listed step at a line of the file."""
+    got: list[Any] = []
+
+    def read(p: Path) -> Any:
+        got.append(read_nmea_log(p))
+        return got[-1]
+
+    out = _trial_outcome(read, data, "trial-clock.nmea")
+    if got:
+        log = got[0]
+        _rising([f.t_s for f in log.fixes], "fixes")
+        n_lines = len(data.splitlines())
+        for where, _ in [*log.clock_steps, *[(w, 0) for _, w in log.rejects]]:
+            m = re.fullmatch(r"line (\d+)", where)
+            if m is not None and not 1 <= int(m[1]) <= n_lines:
+                raise ContractError(f"a clock step named at {where} of a {n_lines}-line log")
+    return out
+
+
+def run_trial_ap_clock(data: bytes) -> Outcome:
+    """A tlog whose records' times jump through ``read_autopilot_log``: refused naming the file and byte, or
+    commands in order, each at a byte where a record starts (its 8-byte time, then a MAVLink start byte)."""
+    got: list[Any] = []
+
+    def read(p: Path) -> Any:
+        got.append(read_autopilot_log(p, load_config().links.autopilot))
+        return got[-1]
+
+    out = _trial_outcome(read, data, "trial-clock.tlog")
+    if got:
+        log = got[0]
+        _rising([c.t_s for c in log.commands], "commands")
+        for at in [*log.at, *[w for w, _ in log.clock_steps]]:
+            if not (at >= 0 and at + 8 < len(data) and data[at + 8] in (0xFD, 0xFE)):
+                raise ContractError(f"a command or clock step said at byte {at}, where no record starts")
+    return out
+
+
+@cache
+def trial_tlog_scan_seeds() -> list[bytes]:
+    """A ground station's tlog: SERVO_OUTPUT_RAW (one without a mapped channel), ATTITUDE, ACTUATOR_OUTPUT_STATUS,
+    another system's outputs and a HEARTBEAT, MAVLink 2 and 1; and one of ACTUATOR_OUTPUT_STATUS alone."""
+    ap = load_config().links.autopilot
+    mine = mavlink.MAVLink(None, srcSystem=ap.target_sysid, srcComponent=1)
+    other = mavlink.MAVLink(None, srcSystem=ap.target_sysid + 1, srcComponent=1)
+    v1 = mavlink.MAVLink(None, srcSystem=ap.target_sysid, srcComponent=1)
+    v1.WIRE_PROTOCOL_VERSION = "1.0"
+    full, status = bytearray(), bytearray()
+    for k in range(8):
+        us = 1_717_236_000_000_000 + 100_000 * k
+        pwm = [1500 + 10 * k] * 16
+        if k == 3:
+            pwm[ap.rudder.channel - 1] = 0
+        head = struct.pack(">Q", us)
+        full += head + mavlink.MAVLink_servo_output_raw_message(k, 0, *pwm).pack(v1 if k == 5 else mine)
+        full += head + mavlink.MAVLink_attitude_message(k, 0.0, 0.0, 0.1 * k, 0.0, 0.0, 0.05).pack(mine)
+        full += head + mavlink.MAVLink_heartbeat_message(12, 3, 0, 0, 4, 3).pack(other)
+        act = [float(x) for x in pwm] + [0.0] * 16
+        full += head + mavlink.MAVLink_actuator_output_status_message(us, 0xFF, act).pack(mine)
+        status += head + mavlink.MAVLink_actuator_output_status_message(us, 0xFF, act).pack(mine)
+    return [bytes(full), bytes(status)]
+
+
+@cache
+def trial_gps_clock_seeds() -> list[bytes]:
+    """NMEA logs at 1 Hz: across midnight; a receiver's own clock before its fixes; a glitch an hour back."""
+    def epochs(utc0: float, n: int, valid: bool = True) -> bytes:
+        out = b""
+        for k in range(n):
+            fix = GpsFix(t_s=0.0, lat_deg=43.1 + 1e-5 * k, lon_deg=5.9, fix_quality=1 if valid else 0, num_sats=9,
+                         hdop=0.9, speed_mps=1.5, course_deg=45.0, utc_time_s=(utc0 + k) % 86400.0)
+            out += format_gga(fix) + format_rmc(fix, date(2024, 6, 1))
+        return out
+
+    return [epochs(86395.0, 10), epochs(54965.0, 3, valid=False) + epochs(36000.0, 6),
+            epochs(36000.0, 4) + epochs(32400.0, 1) + epochs(36004.0, 4)]
+
+
+@cache
+def trial_ap_clock_seeds() -> list[bytes]:
+    """Tlogs of SERVO_OUTPUT_RAW at 10 Hz: steady; with a 20 s gap; with one record an hour ahead."""
+    ap = load_config().links.autopilot
+    mav = mavlink.MAVLink(None, srcSystem=ap.target_sysid, srcComponent=1)
+
+    def tlog(times_s: list[float]) -> bytes:
+        return b"".join(struct.pack(">Q", round((1_717_236_000.0 + t) * 1e6))
+                        + mavlink.MAVLink_servo_output_raw_message(k, 0, *([1500 + k] * 8)).pack(mav)
+                        for k, t in enumerate(times_s))
+
+    steady = [0.1 * k for k in range(12)]
+    return [tlog(steady), tlog([t + (20.0 if k >= 6 else 0.0) for k, t in enumerate(steady)]),
+            tlog([t + (3600.0 if k == 4 else 0.0) for k, t in enumerate(steady)])]
+
+
+def _shift_nmea_times(rng: random.Random, data: bytes) -> bytes:
+    """Epochs' UTC times moved: from an epoch on by a jump (seconds to hours, either way), one epoch alone, or
+    set to a receiver's reset (00:00:00 on); checksums put right."""
+    lines = data.splitlines(keepends=True)
+    at = rng.randrange(len(lines))
+    jump = rng.choice((rng.uniform(-20.0, 20.0), rng.uniform(-43200.0, 43200.0), 86400.0 - 2.0, -1.0))
+    alone = rng.random() < 0.4
+    reset = rng.random() < 0.15
+    out = []
+    for k, ln in enumerate(lines):
+        m = re.match(rb"(\$[A-Z]{2}(?:GGA|RMC),)(\d\d)(\d\d)(\d\d(?:\.\d+)?)(,.*)", ln, re.S)
+        if m and k >= at and (not alone or k == at):
+            u = int(m[2]) * 3600 + int(m[3]) * 60 + float(m[4])
+            u = (float(k - at) if reset else u + jump) % 86400.0
+            h, rem = divmod(u, 3600.0)
+            mi, sec = divmod(rem, 60.0)
+            ln = m[1] + b"%02d%02d%05.2f" % (int(h), int(mi), sec) + m[5]
+        out.append(ln)
+    return fix_nmea_checksums(b"".join(out))
+
+
+def gen_trial_tlog_scan(rng: random.Random) -> bytes:
+    """A seed tlog with bytes mutated, records spliced, cut or repeated; CRCs not put right (the scan and
+    pymavlink must agree on which records check)."""
+    return mutate(rng, rng.choice(trial_tlog_scan_seeds()), trial_tlog_scan_seeds())
+
+
+def gen_trial_gps_clock(rng: random.Random) -> bytes:
+    """A seed log with its times jumped (once or twice), sometimes mutated besides."""
+    data = _shift_nmea_times(rng, rng.choice(trial_gps_clock_seeds()))
+    if rng.random() < 0.5:
+        data = _shift_nmea_times(rng, data)
+    return mutate(rng, data, trial_gps_clock_seeds()) if rng.random() < 0.2 else data
+
+
+def gen_trial_ap_clock(rng: random.Random) -> bytes:
+    """A seed tlog whose records' 8-byte times are moved: from a record on or one alone, by milliseconds to
+    days either way."""
+    data = bytearray(rng.choice(trial_ap_clock_seeds()))
+    starts = [m.start() for m in re.finditer(rb"\x00\x06.{6}\xfd", bytes(data), re.S)]  # 2024's stamps, then STX
+    if not starts:
+        return bytes(data)
+    at = rng.randrange(len(starts))
+    jump = rng.choice((rng.uniform(-2.0, 2.0), rng.uniform(-3600.0, 3600.0), rng.uniform(-4e5, 4e5)))
+    alone = rng.random() < 0.4
+    for k, o in enumerate(starts):
+        if k >= at and (not alone or k == at):
+            us = struct.unpack(">Q", data[o:o + 8])[0] + round(jump * 1e6)
+            data[o:o + 8] = struct.pack(">Q", max(us, 0))
+    return bytes(data)
+
+
 # --------------------------------------------------------------------------------------------------
 # The table of surfaces
 # --------------------------------------------------------------------------------------------------
@@ -1481,5 +1659,8 @@ SURFACES: tuple[Surface, ...] = (
     Surface("trial-mti-text", run_trial_mti_text, gen_trial_mti_text, trial_mti_text_seeds, 6_000, "txt"),
     Surface("trial-nmea", run_trial_nmea, gen_trial_nmea, trial_nmea_seeds, 8_000, "nmea"),
     Surface("trial-autopilot", run_trial_autopilot, gen_trial_autopilot, trial_autopilot_seeds, 6_000, "log"),
+    Surface("trial-tlog-scan", run_trial_tlog_scan, gen_trial_tlog_scan, trial_tlog_scan_seeds, 4_000, "tlog"),
+    Surface("trial-gps-clock", run_trial_gps_clock, gen_trial_gps_clock, trial_gps_clock_seeds, 6_000, "nmea"),
+    Surface("trial-ap-clock", run_trial_ap_clock, gen_trial_ap_clock, trial_ap_clock_seeds, 4_000, "tlog"),
 )
 BY_NAME = {s.name: s for s in SURFACES}

@@ -17,7 +17,10 @@
   pymavlink's DFReader; or a CSV of time, rpm and angles (``read_autopilot_csv``).
 
 Each reader refuses a file it cannot use with a ``TrialInputError`` naming the file, where (byte or line)
-and what was expected; what it skips inside a usable file is counted by reason (``skipped``).
+and what was expected; what it skips inside a usable file is counted by reason (``skipped``). The NMEA
+log's and the autopilot log's clocks are followed through midnight, lines out of order and clock jumps by
+``tools.trials.clock`` (``read_nmea_log``, ``follow_autopilot_clock``); a clean tlog is read through the
+compiled tlog scan (``_tlog_clean_scan``), the same records as pymavlink's reader in a tenth of the time.
 """
 
 from __future__ import annotations
