@@ -9,6 +9,9 @@ otherwise the caller gives it, or asks for it to be estimated (``offset_s="auto"
 turns are matched with the autopilot's logged yaw (its ATTITUDE, when the tlog holds at least
 ``MIN_YAW_RECORDS``) or else with the GPS course over ground at speed (``tools.trials.offset``). The GPS
 course's estimate gives ``offset_s`` less the GPS latency, so the fixes land where their course matches.
+When the autopilot log keeps a clock of its own (a ground station's computer, an autopilot's), it takes
+``autopilot_offset_s`` instead: its own time of day at the MTi's clock zero, given or estimated from its
+yaw alone (``estimate_autopilot_offset``); ``offset_s="auto"`` then matches the GPS course alone.
 
 The run folder, as the app's recorder writes it (``drivers.tlog``): ``run.tlog`` with, per MTi sample, the
 fixes placed up to it, the sample, and the autopilot's command in force (the last servo output before it);
