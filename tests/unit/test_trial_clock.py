@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import struct
 from pathlib import Path
 
 import pytest
@@ -181,6 +182,30 @@ def test_tlog_record_off_its_clock_is_skipped_and_a_gap_kept(tmp_path: Path) -> 
     assert got.skipped == {"autopilot: SERVO_OUTPUT_RAW record off the log's clock (its time jumped and came back)": 1}
     assert got.rejects == [("time jumped and came back", _byte_of(tmp_path, times, 10))]
     assert [(w, round(d, 6)) for w, d in got.clock_steps] == [(_byte_of(tmp_path, times, 40), 20.1)]
+
+
+def test_tlog_yaw_record_off_its_clock_is_skipped_naming_its_byte(tmp_path: Path) -> None:
+    """An ATTITUDE record stamped an hour ahead among steady ones: skipped and counted, its record's byte among
+    the rejects (an ATTITUDE frame starts there); the commands untouched."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+    from tests.support.trial_recordings import DAY
+
+    ap = load_config().links.autopilot
+    mav = mav2.MAVLink(None, srcSystem=ap.target_sysid, srcComponent=1)
+    data = bytearray()
+    for k in range(40):
+        us = round((DAY.timestamp() + UTC0_S + 0.1 * k) * 1e6)
+        data += struct.pack(">Q", us) + mav2.MAVLink_servo_output_raw_message(k, 0, *([1500] * 8)).pack(mav)
+        late = 3600_000_000 if k == 20 else 0
+        data += struct.pack(">Q", us + late) + mav2.MAVLink_attitude_message(k, 0.0, 0.0, 0.01 * k, 0.0, 0.0,
+                                                                             0.0).pack(mav)
+    (tmp_path / "gcs.tlog").write_bytes(bytes(data))
+    got = read_autopilot_log(tmp_path / "gcs.tlog", ap)
+    assert len(got.commands) == 40 and len(got.yaw_t_s) == 39
+    assert got.skipped == {"autopilot: yaw record out of order or off the log's clock": 1}
+    (what, at), = got.rejects
+    assert what == "yaw record off its clock" and data[at + 8] == 0xFD and data[at + 15] == 30  # ATTITUDE's id
 
 
 def test_dataflash_clock_step_back_is_refused_naming_the_byte(tmp_path: Path) -> None:

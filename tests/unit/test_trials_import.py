@@ -495,7 +495,7 @@ def test_a_clean_tlog_through_the_scan_reads_as_through_pymavlink(tmp_path: Path
     monkeypatch.setattr(readers, "_tlog_clean_scan", lambda *_a: None)
     slow = readers.read_autopilot_tlog(clean, ap)
     assert fast is not None and len(fast.commands) == 400 - 11 and len(fast.yaw_t_s) == 200
-    for f in ("commands", "yaw_t_s", "yaw_rad", "skipped", "source"):
+    for f in ("commands", "yaw_t_s", "yaw_rad", "skipped", "source", "at", "yaw_at"):
         assert getattr(fast, f) == getattr(slow, f), f
     assert fast.skipped == {"autopilot: SERVO_OUTPUT_RAW without the mapped channels": 11,
                             "autopilot: ACTUATOR_OUTPUT_STATUS without the mapped channels": 4,

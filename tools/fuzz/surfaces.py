@@ -1462,7 +1462,7 @@ def run_trial_tlog_scan(data: bytes) -> Outcome:
             slow = readers.read_autopilot_tlog(path, pwm)
         finally:
             readers._tlog_clean_scan = slow_read  # type: ignore[assignment]
-        for f in ("commands", "yaw_t_s", "yaw_rad", "skipped", "source", "at"):
+        for f in ("commands", "yaw_t_s", "yaw_rad", "skipped", "source", "at", "yaw_at"):
             if repr(getattr(fast, f)) != repr(getattr(slow, f)):
                 raise ContractError(f"the tlog scan's {f} differ from pymavlink's on a file the scan took as clean")
     return out

@@ -111,6 +111,7 @@ class AutopilotLog:
     source: str = "SERVO_OUTPUT_RAW"  # what the commands came from
     rejects: list[tuple[str, int]] = field(default_factory=list)  # (reason, line), the first few (CSV)
     at: list[int] = field(default_factory=list)  # per command: where it is in the file (``at_unit``)
+    yaw_at: list[int] = field(default_factory=list)  # per yaw record: where its record starts (byte)
     at_unit: str = "byte"  # "byte" (where a tlog's or DataFlash log's record starts) or "line" (CSV)
     clock_steps: list[tuple[int, float]] = field(default_factory=list)  # (where, seconds) forward steps kept
     times_of_day: bool = False  # the times are UTC times of day (a CSV's utc_s): they wrap at midnight
@@ -458,6 +459,7 @@ def _tlog_clean_scan(p: Path, data: bytes, pwm: AutopilotLinkConfig) -> Autopilo
     att = rows[apm.MAVLINK_MSG_ID_ATTITUDE]
     if len(att):
         out.yaw_t_s = times(apm.MAVLINK_MSG_ID_ATTITUDE)
+        out.yaw_at = scan.start[att].tolist()
         out.yaw_rad = scan.table(apm.MAVLINK_MSG_ID_ATTITUDE, att)["yaw"].astype(np.float64).tolist()
     chans = (pwm.thruster.channel, pwm.rudder.channel, pwm.stern_plane.channel)
     maps = (pwm.thruster, pwm.rudder, pwm.stern_plane)
@@ -548,6 +550,7 @@ def read_autopilot_tlog(path: str | Path, pwm: AutopilotLinkConfig) -> Autopilot
             if mtype == "ATTITUDE":
                 out.yaw_t_s.append(t)
                 out.yaw_rad.append(float(m.yaw))
+                out.yaw_at.append(conn.f.tell() - 8 - len(m.get_msgbuf()))
                 continue
             if mtype == "SERVO_OUTPUT_RAW":
                 c = _command(t, lambda n, m=m: int(getattr(m, f"servo{n}_raw", 0) or 0), pwm)
@@ -722,6 +725,7 @@ def read_autopilot_dataflash(path: str | Path, pwm: AutopilotLinkConfig) -> Auto
                     if math.isfinite(yaw):
                         out.yaw_t_s.append(t)
                         out.yaw_rad.append(yaw)
+                        out.yaw_at.append(int(dfr.offset) - int(m.fmt.len))
                     continue
                 c = _command(t, lambda n, v=values: v[n], pwm)
                 if c is None:
@@ -791,13 +795,20 @@ def follow_autopilot_clock(log: AutopilotLog) -> AutopilotLog:
     log.clock_steps = [(at[k], d) for k, d in track.steps]
     if log.yaw_t_s:
         yt = follow_clock(log.yaw_t_s, jump_s=AP_CLOCK_JUMP_S)
+        yat = log.yaw_at if len(log.yaw_at) == len(log.yaw_t_s) else [-1] * len(log.yaw_t_s)
         if yt.back is not None:
-            raise TrialInputError(f"{log.path}: its yaw records' clock steps back {yt.back[2]:.3f} s and runs on "
-                                  f"(at its record {yt.back[0] + 1}): expected a clock that runs forward")
+            i, j, back = yt.back
+            raise TrialInputError(
+                f"{log.path}: byte {yat[i]}: the log's clock steps back {back:.3f} s from its yaw record at byte "
+                f"{yat[j]} and runs on from there: a clock set back or two logs joined; expected a clock that runs "
+                f"forward (the log cut before byte {yat[i]} imports the part before it)")
         ok = [k for k, st in enumerate(yt.status) if st == OK]
         if len(ok) < len(log.yaw_t_s):
             log.skipped["autopilot: yaw record out of order or off the log's clock"] += len(log.yaw_t_s) - len(ok)
+            log.rejects += [("yaw record off its clock", yat[k]) for k, st in enumerate(yt.status)
+                            if st != OK][:max(MAX_REJECTS_KEPT - len(log.rejects), 0)]
             log.yaw_t_s = [log.yaw_t_s[k] for k in ok]
+            log.yaw_at = [yat[k] for k in ok]
             log.yaw_rad = [log.yaw_rad[k] for k in ok]
     return log
 
