@@ -205,7 +205,8 @@ def test_tlog_yaw_record_off_its_clock_is_skipped_naming_its_byte(tmp_path: Path
     assert len(got.commands) == 40 and len(got.yaw_t_s) == 39
     assert got.skipped == {"autopilot: yaw record out of order or off the log's clock": 1}
     (what, at), = got.rejects
-    assert what == "yaw record off its clock" and data[at + 8] == 0xFD and data[at + 15] == 30  # ATTITUDE's id
+    assert what == "yaw record off its clock" and data[at + 8] == mav2.PROTOCOL_MARKER_V2
+    assert data[at + 15] == mav2.MAVLINK_MSG_ID_ATTITUDE  # the frame's message id (its low byte)
 
 
 def test_dataflash_clock_step_back_is_refused_naming_the_byte(tmp_path: Path) -> None:

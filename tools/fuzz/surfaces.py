@@ -1509,7 +1509,8 @@ def run_trial_ap_clock(data: bytes) -> Outcome:
         log = got[0]
         _rising([c.t_s for c in log.commands], "commands")
         for at in [*log.at, *[w for w, _ in log.clock_steps]]:
-            if not (at >= 0 and at + 8 < len(data) and data[at + 8] in (0xFD, 0xFE)):
+            if not (at >= 0 and at + 8 < len(data)
+                    and data[at + 8] in (mavlink.PROTOCOL_MARKER_V2, mavlink.PROTOCOL_MARKER_V1)):
                 raise ContractError(f"a command or clock step said at byte {at}, where no record starts")
     return out
 
@@ -1609,7 +1610,8 @@ def gen_trial_ap_clock(rng: random.Random) -> bytes:
     """A seed tlog whose records' 8-byte times are moved: from a record on or one alone, by milliseconds to
     days either way."""
     data = bytearray(rng.choice(trial_ap_clock_seeds()))
-    starts = [m.start() for m in re.finditer(rb"\x00\x06.{6}\xfd", bytes(data), re.S)]  # 2024's stamps, then STX
+    stx = re.escape(bytes((mavlink.PROTOCOL_MARKER_V2,)))
+    starts = [m.start() for m in re.finditer(rb"\x00\x06.{6}" + stx, bytes(data), re.S)]  # 2024's stamps, then STX
     if not starts:
         return bytes(data)
     at = rng.randrange(len(starts))

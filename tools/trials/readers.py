@@ -45,6 +45,7 @@ from drivers.autopilot import pwm_to_command
 from drivers.mavlink_extra import mavlink as scan_dialect  # the dialect the tlog scan checks CRCs with
 from drivers.nmea import decode_fixes, parse_sentence
 from drivers.tlog import ImuColumns
+from drivers.tlogscan import TIME_LEN as TLOG_TIME_LEN  # a tlog record's 8-byte time
 from drivers.tlogscan import scan_tlog
 from drivers.vocab.link_settings import AutopilotLinkConfig
 from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample
@@ -550,7 +551,7 @@ def read_autopilot_tlog(path: str | Path, pwm: AutopilotLinkConfig) -> Autopilot
             if mtype == "ATTITUDE":
                 out.yaw_t_s.append(t)
                 out.yaw_rad.append(float(m.yaw))
-                out.yaw_at.append(conn.f.tell() - 8 - len(m.get_msgbuf()))
+                out.yaw_at.append(conn.f.tell() - TLOG_TIME_LEN - len(m.get_msgbuf()))
                 continue
             if mtype == "SERVO_OUTPUT_RAW":
                 c = _command(t, lambda n, m=m: int(getattr(m, f"servo{n}_raw", 0) or 0), pwm)
@@ -562,10 +563,10 @@ def read_autopilot_tlog(path: str | Path, pwm: AutopilotLinkConfig) -> Autopilot
                 out.skipped[f"autopilot: {mtype} without the mapped channels"] += 1
             elif mtype == "SERVO_OUTPUT_RAW":
                 out.commands.append(c)
-                out.at.append(conn.f.tell() - 8 - len(m.get_msgbuf()))  # the record's start
+                out.at.append(conn.f.tell() - TLOG_TIME_LEN - len(m.get_msgbuf()))  # the record's start
             else:
                 from_status.append(c)
-                status_at.append(conn.f.tell() - 8 - len(m.get_msgbuf()))
+                status_at.append(conn.f.tell() - TLOG_TIME_LEN - len(m.get_msgbuf()))
     finally:
         conn.close()
     if not out.commands and from_status:
