@@ -9,6 +9,9 @@ otherwise the caller gives it, or asks for it to be estimated (``offset_s="auto"
 turns are matched with the autopilot's logged yaw (its ATTITUDE, when the tlog holds at least
 ``MIN_YAW_RECORDS``) or else with the GPS course over ground at speed (``tools.trials.offset``). The GPS
 course's estimate gives ``offset_s`` less the GPS latency, so the fixes land where their course matches.
+When the autopilot log keeps a clock of its own (a ground station's computer, an autopilot's), it takes
+``autopilot_offset_s`` instead: its own time of day at the MTi's clock zero, given or estimated from its
+yaw alone (``estimate_autopilot_offset``); ``offset_s="auto"`` then matches the GPS course alone.
 
 The run folder, as the app's recorder writes it (``drivers.tlog``): ``run.tlog`` with, per MTi sample, the
 fixes placed up to it, the sample, and the autopilot's command in force (the last servo output before it);
@@ -36,11 +39,11 @@ from typing import Any
 import numpy as np
 
 from app.config import Config, ConfigError, load_config
+from app.placement import PLACEMENT_TOL_S as TOL
 from app.replay import CONFIG_FILE
-from app.vehicle import PLACEMENT_TOL_S as TOL
-from drivers.tlog import TlogWriter
+from drivers.tlog import CommandColumns, ImuColumns, TlogWriter
 from drivers.vocab.geo import Origin
-from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample
+from drivers.vocab.messages import ActuatorCommand, GpsFix
 from tools.trials.mt_manager import read_mti
 from tools.trials.offset import OffsetEstimate, estimate_shift
 from tools.trials.readers import (
@@ -77,6 +80,9 @@ class ImportResult:
     skipped: Counter[str] = field(default_factory=Counter)
     notes: list[str] = field(default_factory=list)
     summary: dict[str, Any] = field(default_factory=dict)
+    autopilot_offset_s: float | None = None  # the autopilot log's (None: no log)
+    autopilot_alignment: str | None = None  # "gps" (offset_s serves it), "offset" (given) or "auto" (estimated)
+    autopilot_estimate: OffsetEstimate | None = None
 
 
 def _config(config: str | Path | None) -> Config:
@@ -88,16 +94,17 @@ def _config(config: str | Path | None) -> Config:
 
 def utc_offset_s(mti: MtiCapture) -> float | None:
     """The UTC of day at the MTi's clock zero, from its UtcTime packets (None without them)."""
-    d = [u - s.t_s for s, u in zip(mti.samples, mti.utc_of_day_s, strict=True) if math.isfinite(u)]
-    return statistics.median(d) if d else None
+    u = np.asarray(mti.utc_of_day_s, dtype=np.float64)
+    d = (u - ImuColumns.of(mti.samples).t_s)[np.isfinite(u)]
+    return statistics.median(d.tolist()) if len(d) else None
 
 
 def estimate_offset(mti: MtiCapture, nmea: NmeaLog, ap: AutopilotLog | None, *,
                     gps_latency_s: float = 0.0) -> tuple[float, OffsetEstimate]:
     """The offset (the UTC of day at the MTi's clock zero) from the heading turns (module docstring), and
     the estimate it came from."""
-    t = np.array([s.t_s for s in mti.samples])
-    psi = np.array([s.heading_rad for s in mti.samples])
+    cols = ImuColumns.of(mti.samples)
+    t, psi = cols.t_s, cols.heading_rad
     if ap is not None and len(ap.yaw_t_s) >= MIN_YAW_RECORDS:
         yaw = "ATT" if ap.source == "RCOU" else "ATTITUDE"  # a DataFlash log's, a tlog's
         est = estimate_shift(t, psi, np.array(ap.yaw_t_s), np.array(ap.yaw_rad),
@@ -109,6 +116,33 @@ def estimate_offset(mti: MtiCapture, nmea: NmeaLog, ap: AutopilotLog | None, *,
     est = estimate_shift(t, psi, np.array([f.t_s for f in fx]), course, ref_ok=ok,
                          source=f"{nmea.path} (GPS course) against {mti.path}")
     return est.shift_s - gps_latency_s, est
+
+
+def estimate_autopilot_offset(mti: MtiCapture, ap: AutopilotLog) -> tuple[float, OffsetEstimate]:
+    """The autopilot log's clock offset on its own (its time of day at the MTi's clock zero), from its logged yaw
+    (ATTITUDE in a tlog, ATT in a DataFlash log) against the MTi's heading; refused without ``MIN_YAW_RECORDS``
+    of them (a CSV of commands has none)."""
+    yaw = "ATT" if ap.source == "RCOU" else "ATTITUDE"
+    if len(ap.yaw_t_s) < MIN_YAW_RECORDS:
+        raise TrialInputError(f"{ap.path}: {len(ap.yaw_t_s)} {yaw} records with a yaw ({MIN_YAW_RECORDS} needed): "
+                              "the autopilot's clock offset is estimated from its logged yaw (ATTITUDE in a tlog, "
+                              "ATT in a DataFlash log); give autopilot_offset_s in seconds")
+    cols = ImuColumns.of(mti.samples)
+    est = estimate_shift(cols.t_s, cols.heading_rad, np.array(ap.yaw_t_s), np.array(ap.yaw_rad),
+                         source=f"{ap.path} ({yaw} yaw) against {mti.path}")
+    return est.shift_s, est
+
+
+def _estimate_summary(e: OffsetEstimate | None) -> dict[str, Any] | None:
+    return None if e is None else {
+        "source": e.source, "shift_s": e.shift_s, "std_error_s": e.std_error_s, "correlation": e.correlation,
+        "runner_up": e.runner_up, "intervals": e.intervals, "searched_s": list(e.searched_s)}
+
+
+def _finite_offset(name: str, value: float | str) -> float:
+    if isinstance(value, str) or not math.isfinite(value):
+        raise TrialInputError(f"{name} {value!r}: a finite number of seconds or {AUTO!r} is expected")
+    return float(value)
 
 
 def _with_origin(cfg: Config, origin: Origin) -> Config:
@@ -139,14 +173,22 @@ def _positions(values: list[float], sorted_times: np.ndarray, *, side: str) -> n
 
 def import_run(mti_path: str | Path, gps_path: str | Path, out_dir: str | Path, *,
                autopilot_path: str | Path | None = None, offset_s: float | str | None = None,
+               autopilot_offset_s: float | str | None = None,
                config: str | Path | None = None, pwm_map: str | Path | None = None,
                progress: Callable[[str], None] | None = None) -> ImportResult:
     """Read the recordings, align them, write the run folder (module docstring). ``offset_s``: the UTC of day
     (s) at the MTi's clock zero, needed when the MTi capture holds no UtcTime (and then taken over it), or
-    ``"auto"``: estimated from the heading turns. ``pwm_map``: a vehicle file whose ``links.autopilot`` PWM
-    maps turn the autopilot's PWM into commands (default: ``config``'s)."""
+    ``"auto"``: estimated from the heading turns. ``autopilot_offset_s``: the autopilot log's own time of day
+    at the MTi's clock zero, when its clock (a ground station's, the autopilot's) is not the GPS's, or
+    ``"auto"``: estimated from its logged yaw; None: the autopilot log is on the GPS's clock (``offset_s``
+    serves both). ``pwm_map``: a vehicle file whose ``links.autopilot`` PWM maps turn the autopilot's PWM
+    into commands (default: ``config``'s)."""
     say = progress or (lambda _m: None)
     cfg = _config(config)
+    if autopilot_offset_s is not None and autopilot_path is None:
+        raise TrialInputError(f"autopilot_offset_s {autopilot_offset_s!r}: given without an autopilot log")
+    ap_off_given = None if autopilot_offset_s in (None, AUTO) else _finite_offset("autopilot_offset_s",
+                                                                                  autopilot_offset_s)  # type: ignore[arg-type]
     say(f"reading the MTi recording {mti_path}")
     mti = read_mti(mti_path, rate_hz=cfg.sensors.ahrs.rate_hz)  # a raw Xbus capture or MT Manager's export
     say(f"reading the NMEA log {gps_path}")
@@ -159,52 +201,65 @@ def import_run(mti_path: str | Path, gps_path: str | Path, out_dir: str | Path, 
     estimate: OffsetEstimate | None = None
     if offset_s == AUTO:
         say("estimating the clock offset from the heading turns")
-        off, estimate = estimate_offset(mti, nmea, ap, gps_latency_s=cfg.links.gps.latency_s)
+        # with a clock of its own, the autopilot's yaw says nothing of the GPS's: the GPS course alone
+        off, estimate = estimate_offset(mti, nmea, ap if autopilot_offset_s is None else None,
+                                        gps_latency_s=cfg.links.gps.latency_s)
         alignment = "auto"
     elif offset_s is not None:
-        if isinstance(offset_s, str) or not math.isfinite(offset_s):
-            raise TrialInputError(f"offset_s {offset_s!r}: a finite number of seconds or {AUTO!r} is expected")
-        off, alignment = float(offset_s), "offset"
+        off, alignment = _finite_offset("offset_s", offset_s), "offset"
     else:
         got = utc_offset_s(mti)
         if got is None:
             raise TrialInputError(f"{mti.path}: the MTi capture holds no UtcTime, so its clock cannot be put on UTC: "
                                   "give offset_s, the UTC of day (s) at which the MTi's SampleTimeFine read zero")
         off, alignment = got, "utc"
+    ap_estimate: OffsetEstimate | None = None
+    if autopilot_offset_s == AUTO:
+        assert ap is not None
+        say("estimating the autopilot log's clock offset from its yaw")
+        ap_off, ap_estimate = estimate_autopilot_offset(mti, ap)
+        ap_alignment = "auto"
+    elif ap_off_given is not None:
+        ap_off, ap_alignment = ap_off_given, "offset"
+    else:
+        ap_off, ap_alignment = off, "gps"  # one clock: the GPS's offset serves the autopilot log
     return write_run(Path(out_dir), cfg, mti, nmea, ap, off, alignment, config_source=str(config or "default"),
-                     estimate=estimate, pwm_source=str(pwm_map or config or "default"))
+                     estimate=estimate, pwm_source=str(pwm_map or config or "default"),
+                     autopilot_offset_s=ap_off, autopilot_alignment=ap_alignment, autopilot_estimate=ap_estimate)
 
 
 def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: AutopilotLog | None, offset_s: float,
               alignment: str, *, config_source: str = "", estimate: OffsetEstimate | None = None,
-              pwm_source: str = "") -> ImportResult:
-    """The run folder from streams already read (``import_run``)."""
+              pwm_source: str = "", autopilot_offset_s: float | None = None, autopilot_alignment: str = "gps",
+              autopilot_estimate: OffsetEstimate | None = None) -> ImportResult:
+    """The run folder from streams already read (``import_run``); ``autopilot_offset_s`` None: ``offset_s``."""
+    ap_off = offset_s if autopilot_offset_s is None else autopilot_offset_s
     skipped: Counter[str] = Counter()
     skipped.update(mti.skipped)
     skipped.update(nmea.skipped)
-    samples: list[ImuSample] = mti.samples
+    samples = ImuColumns.of(mti.samples)
     fixes = _on_timeline(nmea.fixes, offset_s, cfg.links.gps.latency_s)
-    commands: list[ActuatorCommand] = []
+    cmd_t = np.zeros(0)
     notes: list[str] = []
     if ap is not None:
         skipped.update(ap.skipped)
-        commands = [ActuatorCommand(t_s=c.t_s - offset_s, thruster_rpm=c.thruster_rpm, rudder_rad=c.rudder_rad,
-                                    stern_plane_rad=c.stern_plane_rad, thruster_on=c.thruster_on)
-                    for c in ap.commands]
-        first = commands[0].t_s - TOL
-        before = sum(s.t_s < first for s in samples)
+        cmd_t = np.array([c.t_s for c in ap.commands], dtype=np.float64) - ap_off
+        first = float(cmd_t[0]) - TOL
+        keep = samples.t_s >= first
+        before = int(np.count_nonzero(~keep))
         if before:
             skipped["mti: sample before the autopilot's first output"] = before
-            samples = [s for s in samples if s.t_s >= first]
-        if not samples:
+            samples = samples.take(keep)
+        if not len(samples):
             raise TrialInputError(f"{ap.path}: the autopilot's outputs start after the MTi's last sample with "
-                                  f"offset_s = {offset_s:.3f}: the streams do not overlap")
+                                  f"its offset {ap_off:.3f} s: the streams do not overlap")
     else:
         notes.append("no autopilot log: the commands are unknown (logged as NaN); replay the INS ("
                      + ", ".join(COMMAND_FREE) + "): the model-aided strategies (" + ", ".join(MODEL_AIDED)
                      + ") reject every unknown command and keep their GPS aiding only (each estimate flagged "
                      "REJECTED_INPUT)")
-    t0, t1 = samples[0].t_s, samples[-1].t_s
+    t_samples = samples.t_s
+    t0, t1 = float(t_samples[0]), float(t_samples[-1])
     n_before = sum(f.t_s < t0 - TOL for f in fixes)
     n_after = sum(f.t_s > t1 + TOL for f in fixes)
     if n_before:
@@ -223,51 +278,51 @@ def write_run(out: Path, cfg: Config, mti: MtiCapture, nmea: NmeaLog, ap: Autopi
     out.mkdir(parents=True, exist_ok=True)
     log = out / LOG_FILE
     # per sample, as the app's recorder logs a tick: the fixes placed up to it, the sample, the command in force
-    # (the last output at or before it); written a stretch between two fixes at a time (write_imu_with_commands)
-    t_samples = np.array([s.t_s for s in samples])
+    # (the last output at or before it); from columns, without an object per sample (TlogWriter.write_ticks)
     # fix k goes before sample fix_at[k]: the first at or after it, within the tick's tolerance (a UTC less the
     # offset lands 1e-11 s either side of its sample's time; one sample late otherwise, as the round trip saw)
     fix_at = _positions([f.t_s - TOL for f in fixes], t_samples, side="left")
-    if commands:
-        in_force = np.maximum(_positions((t_samples + TOL).tolist(), np.array([c.t_s for c in commands]), side="right")
-                              - 1, 0)
-        logged = [commands[k] for k in in_force.tolist()]
+    n = len(samples)
+    if ap is not None:
+        in_force = np.maximum(_positions((t_samples + TOL).tolist(), cmd_t, side="right") - 1, 0)
+        cmds = CommandColumns.of(ap.commands)
+        logged = CommandColumns(cmds.rudder_rad[in_force], cmds.stern_plane_rad[in_force],
+                                cmds.thruster_rpm[in_force], cmds.thruster_on[in_force])
     else:
-        logged = [UNKNOWN_COMMAND] * len(samples)
-    n_cmd = len(samples) if commands else 0
+        nan = np.full(n, math.nan)
+        logged = CommandColumns(nan, nan, nan, np.zeros(n, dtype=bool))  # UNKNOWN_COMMAND's values
+    n_cmd = n if ap is not None else 0
     with TlogWriter(log, origin=origin) as w:
-        start = 0
-        for k, at in enumerate([*fix_at.tolist(), len(samples)]):
-            w.write_imu_with_commands(samples[start:at], logged[start:at])
-            start = max(start, at)
-            if k < len(fixes):
-                w.write_gps(fixes[k])
+        w.write_ticks(samples, logged, fixes, fix_at)
     (out / CONFIG_FILE).write_text(cfg.model_dump_json(indent=2) + "\n")
     summary = {
         "sources": {"mti": str(mti.path), "gps": str(nmea.path), "autopilot": str(ap.path) if ap else None,
                     "config": config_source},
         "autopilot": None if ap is None else {
             "commands_from": ap.source, "pwm_maps": None if ap.source == "CSV" else pwm_source,
-            "attitude_records": len(ap.yaw_t_s), "rejects": [[k, n] for k, n in ap.rejects]},
-        "gps": {"receive_time_lines": nmea.receive_time_lines},
+            "attitude_records": len(ap.yaw_t_s), "rejects": [[k, n] for k, n in ap.rejects],
+            "where_unit": ap.at_unit, "clock_steps": [[w, d] for w, d in ap.clock_steps]},
+        "gps": {"receive_time_lines": nmea.receive_time_lines, "midnight_rollovers": nmea.midnight_rollovers,
+                "clock_steps": [[w, d] for w, d in nmea.clock_steps], "rejects": [[k, w] for k, w in nmea.rejects]},
         "mti": {"format": mti.source, "rate_hz": mti.rate_hz, "rate_from": mti.rate_source,
                 "ignored_columns": mti.ignored_columns,
                 "output_config": [[f"0x{x:04X}", r] for x, r in mti.output_config], "utc_date": mti.utc_date,
                 "rejects": [[k, o] for k, o in mti.rejects]},
         "time": {"alignment": alignment, "offset_s": offset_s, "t_first_s": t0, "t_last_s": t1,
-                 "utc_offset_s": utc_offset_s(mti),
-                 "estimate": None if estimate is None else {
-                     "source": estimate.source, "shift_s": estimate.shift_s, "std_error_s": estimate.std_error_s,
-                     "correlation": estimate.correlation, "runner_up": estimate.runner_up,
-                     "intervals": estimate.intervals, "searched_s": list(estimate.searched_s)}},
+                 "utc_offset_s": utc_offset_s(mti), "estimate": _estimate_summary(estimate),
+                 "autopilot": None if ap is None else {
+                     "alignment": autopilot_alignment, "offset_s": ap_off, "less_gps_offset_s": ap_off - offset_s,
+                     "estimate": _estimate_summary(autopilot_estimate)}},
         "origin": {"lat_deg": origin.lat_deg, "lon_deg": origin.lon_deg, "alt_m": origin.alt_m},
         "written": {"samples": len(samples), "fixes": len(fixes), "commands": n_cmd,
-                    "commands_unknown": 0 if commands else len(samples)},
-        "strategies": list(STRATEGY_ORDER) if commands else list(COMMAND_FREE),
+                    "commands_unknown": 0 if ap is not None else n},
+        "strategies": list(STRATEGY_ORDER) if ap is not None else list(COMMAND_FREE),
         "skipped": dict(sorted(skipped.items())),
         "notes": notes,
     }
     (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
     return ImportResult(out_dir=out, log_path=log, samples=len(samples), fixes=len(fixes), commands=n_cmd,
                         offset_s=offset_s, alignment=alignment, estimate=estimate, skipped=skipped, notes=notes,
-                        summary=summary)
+                        summary=summary, autopilot_offset_s=ap_off if ap is not None else None,
+                        autopilot_alignment=autopilot_alignment if ap is not None else None,
+                        autopilot_estimate=autopilot_estimate)

@@ -17,7 +17,10 @@
   pymavlink's DFReader; or a CSV of time, rpm and angles (``read_autopilot_csv``).
 
 Each reader refuses a file it cannot use with a ``TrialInputError`` naming the file, where (byte or line)
-and what was expected; what it skips inside a usable file is counted by reason (``skipped``).
+and what was expected; what it skips inside a usable file is counted by reason (``skipped``). The NMEA
+log's and the autopilot log's clocks are followed through midnight, lines out of order and clock jumps by
+``tools.trials.clock`` (``read_nmea_log``, ``follow_autopilot_clock``); a clean tlog is read through the
+compiled tlog scan (``_tlog_clean_scan``), the same records as pymavlink's reader in a tenth of the time.
 """
 
 from __future__ import annotations
@@ -30,15 +33,20 @@ import os
 import re
 import struct
 from collections import Counter
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 from datetime import UTC, date, datetime
 from pathlib import Path
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as apm
 
 from drivers.autopilot import pwm_to_command
+from drivers.mavlink_extra import mavlink as scan_dialect  # the dialect the tlog scan checks CRCs with
 from drivers.nmea import decode_fixes, parse_sentence
+from drivers.tlog import ImuColumns
+from drivers.tlogscan import TIME_LEN as TLOG_TIME_LEN  # a tlog record's 8-byte time
+from drivers.tlogscan import scan_tlog
 from drivers.vocab.link_settings import AutopilotLinkConfig
 from drivers.vocab.messages import ActuatorCommand, GpsFix, ImuSample
 from drivers.xbus import (
@@ -55,6 +63,7 @@ from drivers.xbus import (
     imu_sample_from_mtdata2,
 )
 from tools.errors import InputError
+from tools.trials.clock import OK, ORDER, OUTLIER, follow_clock
 from tools.trials.xbus_bulk import UTC_TIME_XDI, bulk_samples, split_capture, utc_time_of_day_s
 
 _UTC_TIME = struct.Struct(">IHBBBBBB")
@@ -69,7 +78,7 @@ class TrialInputError(InputError):
 @dataclass
 class MtiCapture:
     path: Path
-    samples: list[ImuSample]
+    samples: Sequence[ImuSample]  # a raw capture's as columns (``drivers.tlog.ImuColumns``), an export's a list
     rate_hz: float
     rate_source: str  # "capture" (its SetOutputConfiguration), "export" (its Update Rate line) or "config"
     output_config: list[tuple[int, int]]  # (XDI, rate) as configured, empty when the capture lacks it
@@ -88,6 +97,9 @@ class NmeaLog:
     fixes: list[GpsFix]  # t_s = UTC seconds from midnight of the first fix's day (unwrapped)
     skipped: Counter[str] = field(default_factory=Counter)
     receive_time_lines: int = 0  # lines that began with a receive time (dropped: fixes go by their UTC)
+    rejects: list[tuple[str, str]] = field(default_factory=list)  # (reason, where), the first few
+    clock_steps: list[tuple[str, float]] = field(default_factory=list)  # (where, seconds) forward steps kept
+    midnight_rollovers: int = 0
 
 
 @dataclass
@@ -99,6 +111,11 @@ class AutopilotLog:
     yaw_rad: list[float] = field(default_factory=list)  # their yaw (NED, clockwise from north)
     source: str = "SERVO_OUTPUT_RAW"  # what the commands came from
     rejects: list[tuple[str, int]] = field(default_factory=list)  # (reason, line), the first few (CSV)
+    at: list[int] = field(default_factory=list)  # per command: where it is in the file (``at_unit``)
+    yaw_at: list[int] = field(default_factory=list)  # per yaw record: where its record starts (byte)
+    at_unit: str = "byte"  # "byte" (where a tlog's or DataFlash log's record starts) or "line" (CSV)
+    clock_steps: list[tuple[int, float]] = field(default_factory=list)  # (where, seconds) forward steps kept
+    times_of_day: bool = False  # the times are UTC times of day (a CSV's utc_s): they wrap at midnight
 
 
 def _looks_like_text(data: bytes) -> bool:
@@ -161,9 +178,13 @@ def read_mti_capture(path: str | Path, *, rate_hz: float) -> MtiCapture:
     # the rows of the configured layout in bulk (tools.trials.xbus_bulk: the driver's values to the bit), the
     # other payloads one by one through the driver's generic decoder; every sample placed in stream order
     bulk = bulk_samples(cap.payloads, cap.template) if len(cap.payloads) else None
-    rows = bulk.row.tolist() if bulk is not None else None
     day0: int | None = None  # the first valid UtcTime's day (days since 0001-01-01)
-    samples, utcs = out.samples, out.utc_of_day_s
+    # the samples in stream order, as columns: each bulk stretch's rows, and the runs of samples the generic
+    # decoder gave between them (``one``, turned into columns when a stretch comes)
+    parts: list[ImuColumns] = []
+    utc_parts: list[np.ndarray] = []
+    one: list[ImuSample] = []
+    one_utc: list[float] = []
 
     def utc_of_day(day: int, tod: float) -> float:
         nonlocal day0
@@ -172,10 +193,21 @@ def read_mti_capture(path: str | Path, *, rate_hz: float) -> MtiCapture:
             out.utc_date = date.fromordinal(day).isoformat()
         return (day - day0) * _DAY_S + tod
 
+    def flush_one() -> None:
+        if one:
+            parts.append(ImuColumns.of(one))
+            utc_parts.append(np.array(one_utc, dtype=np.float64))
+            one.clear()
+            one_utc.clear()
+
     mt = cap.mt
     # each MTData2 message's bulk row (-1: the generic decoder's), stretches of bulk rows taken at once
-    item_rows = np.array([rows[m] if type(m) is int else -1 for m in mt] if rows is not None else [-1] * len(mt),
-                         dtype=np.int64)
+    item_rows = (np.array([m if type(m) is int else -1 for m in mt], dtype=np.int64) if mt else
+                 np.zeros(0, dtype=np.int64))
+    if bulk is not None:
+        item_rows = np.where(item_rows >= 0, bulk.row[np.maximum(item_rows, 0)], -1)
+    else:
+        item_rows[:] = -1
     bulk_at = item_rows >= 0
     edges = np.flatnonzero(np.diff(np.concatenate(([False], bulk_at, [False])).astype(np.int8)))
     stretch_end = dict(zip(edges[0::2].tolist(), edges[1::2].tolist(), strict=True))
@@ -189,29 +221,23 @@ def read_mti_capture(path: str | Path, *, rate_hz: float) -> MtiCapture:
             assert b is not None
             seg = item_rows[i:end]
             r0 = int(seg[0])
-            if int(seg[-1]) - r0 == len(seg) - 1:  # consecutive rows (always, from split_capture): slices
-                def pick(col: list, r0: int = r0, r1: int = r0 + len(seg)) -> list:
-                    return col[r0:r1]
-            else:
-                idx = seg.tolist()
-
-                def pick(col: list, idx: list = idx) -> list:  # type: ignore[misc]
-                    return [col[k] for k in idx]
-            stf, counters = pick(b.sample_time_fine), pick(b.counter)
-            times = unwrapper.unwrap_many(stf, None if counters[0] is None else counters)
-            samples.extend(map(ImuSample, times, pick(b.quat), pick(b.roll), pick(b.pitch), pick(b.heading),
-                               pick(b.gyro), pick(b.acc), pick(b.free), pick(b.mag), pick(b.status),
-                               [0] * len(seg) if counters[0] is None else counters, stf))
+            rows_of: slice | np.ndarray = (slice(r0, r0 + len(seg)) if int(seg[-1]) - r0 == len(seg) - 1
+                                           else seg)  # consecutive rows (always, from split_capture): a slice
+            cols = b.imu.take(rows_of)
+            stf = cols.sample_time_fine
+            times = unwrapper.unwrap_many(stf.tolist(), None if b.counter is None else b.counter[rows_of].tolist())
+            flush_one()
+            parts.append(replace(cols, t_s=np.array(times, dtype=np.float64)))
             if b.utc_ordinal is None:
-                utcs.extend([math.nan] * len(seg))
+                utc_parts.append(np.full(len(seg), math.nan))
             else:
-                day = np.array(pick(b.utc_ordinal), dtype=np.int64)
+                day = b.utc_ordinal[rows_of]
                 valid = day >= 0
                 if day0 is None and valid.any():
                     utc_of_day(int(day[np.argmax(valid)]), 0.0)  # sets day0 and the date
-                tod = np.array(pick(b.utc_time_of_day_s))
-                u = np.where(valid, (day - (day0 if day0 is not None else 0)) * _DAY_S + tod, math.nan)
-                utcs.extend(u.tolist())
+                tod = b.utc_time_of_day_s[rows_of]  # type: ignore[index]
+                utc_parts.append(np.where(valid, (day - (day0 if day0 is not None else 0)) * _DAY_S + tod,
+                                          math.nan))
             i = end
             continue
         i += 1
@@ -220,7 +246,7 @@ def read_mti_capture(path: str | Path, *, rate_hz: float) -> MtiCapture:
                                                               offset=int(cap.row_offsets[item]))
         try:
             packets = decode_mtdata2(f.data)
-            samples.append(imu_sample_from_mtdata2(packets, unwrapper))
+            one.append(imu_sample_from_mtdata2(packets, unwrapper))
         except XbusError:
             out.skipped["mti: MTData2 payload without a usable sample"] += 1
             if len(out.rejects) < MAX_REJECTS_KEPT:
@@ -228,7 +254,11 @@ def read_mti_capture(path: str | Path, *, rate_hz: float) -> MtiCapture:
             continue
         raw = next((pk.value for pk in packets if pk.xdi & XDI_TYPE_MASK == UTC_TIME_XDI), None)
         got = _utc_of(raw) if isinstance(raw, bytes) else None
-        utcs.append(math.nan if got is None else utc_of_day(*got))
+        one_utc.append(math.nan if got is None else utc_of_day(*got))
+    flush_one()
+    if parts:
+        out.samples = ImuColumns.concat(parts)
+        out.utc_of_day_s = np.concatenate(utc_parts).tolist()
     if cap.bad_checksum:
         out.skipped["mti: frame with a bad checksum"] = cap.bad_checksum
     if cap.truncated:
@@ -269,10 +299,40 @@ def strip_receive_times(data: bytes) -> tuple[bytes, int]:
     return _RX_COLUMN.subn(b"", data)
 
 
+GPS_CLOCK_JUMP_S = 10.0  # a fix's time this far from the last one's, either way, is a jump (a receiver at >= 1 Hz)
+_NMEA_TIMED = re.compile(rb"^[$!][A-Z]{2}(?:GGA|RMC),(\d\d)(\d\d)(\d\d(?:\.\d*)?),")
+
+
+def _hms(utc_of_day_s: float) -> str:
+    h, rem = divmod(utc_of_day_s % _DAY_S, 3600.0)
+    m, sec = divmod(rem, 60.0)
+    return f"{int(h):02d}:{int(m):02d}:{sec:05.2f}"
+
+
+def _fix_lines(data: bytes, utc_of_day_s: list[float]) -> list[int | None]:
+    """The line (1-based) of each fix's first GGA or RMC, found in order by its UTC time of day (for messages:
+    the driver's decoder gives fixes, not lines)."""
+    found: list[int | None] = []
+    lines = data.splitlines()
+    at = 0
+    for u in utc_of_day_s:
+        got = None
+        for k in range(at, len(lines)):
+            m = _NMEA_TIMED.match(lines[k].lstrip())
+            if m and abs(int(m[1]) * 3600 + int(m[2]) * 60 + float(m[3]) - u) < 1e-6:
+                got, at = k + 1, k + 1
+                break
+        found.append(got)
+    return found
+
+
 def read_nmea_log(path: str | Path) -> NmeaLog:
     """The fixes of an NMEA 0183 log, decoded as the driver decodes its port; ``t_s`` = UTC of day (unwrapped
     across midnight from the first fix's day). Fixes without a UTC time, repeated or out of order are skipped
-    and counted. A receive-time column before the sentences (``strip_receive_times``) is dropped."""
+    and counted; so is a fix whose time jumps more than ``GPS_CLOCK_JUMP_S`` and comes back; a jump forward
+    that runs on (a gap) is placed as it reads and listed (``clock_steps``); one back that runs on is refused,
+    naming its line (``tools.trials.clock``). A receive-time column before the sentences
+    (``strip_receive_times``) is dropped."""
     p = Path(path)
     try:
         data = p.read_bytes()
@@ -291,22 +351,63 @@ def read_nmea_log(path: str | Path) -> NmeaLog:
         line, why = _first_bad_line(data)
         where = f"line {line}: {why}" if line else "no GGA or RMC sentence with a position"
         raise TrialInputError(f"{p}: {where}: expected NMEA 0183 sentences with fixes (GGA, RMC)")
-    day = 0.0
-    last = math.nan
-    for fx in fixes:
-        if not math.isfinite(fx.utc_time_s):
-            out.skipped["gps: fix without a UTC time"] += 1
+    timed = [fx for fx in fixes if math.isfinite(fx.utc_time_s)]
+    if len(timed) < len(fixes):
+        out.skipped["gps: fix without a UTC time"] += len(fixes) - len(timed)
+    # the UTC time of day followed through midnight, lines out of order and clock jumps (tools.trials.clock)
+    lines: list[int | None] | None = None
+
+    def line_of(k: int) -> str:
+        nonlocal lines
+        if lines is None:
+            lines = _fix_lines(data, [fx.utc_time_s for fx in timed])
+        got = lines[k]
+        return f"line {got}" if got is not None else f"fix {k + 1} (its line not found)"
+
+    # a step back that runs on: the side of it without a valid fix is a receiver's clock before (or after) it
+    # had GPS time, dropped and counted; with valid fixes on both sides the log is refused
+    start = 0
+    steps_back: list[tuple[int, float]] = []
+    while True:
+        track = follow_clock([fx.utc_time_s for fx in timed[start:]], jump_s=GPS_CLOCK_JUMP_S, day_s=_DAY_S)
+        if track.back is None:
+            break
+        i, j, back = (track.back[0] + start, track.back[1] + start, track.back[2])
+        valid_before, valid_after = any(f.valid for f in timed[start:i]), any(f.valid for f in timed[i:])
+        where = (f"the GPS's UTC time of day steps back {back:.2f} s, from {_hms(timed[j].utc_time_s)} "
+                 f"({line_of(j)}) to {_hms(timed[i].utc_time_s)}, and runs on from there")
+        if valid_before and valid_after:
+            raise TrialInputError(
+                f"{p}: {line_of(i)}: {where}: not a midnight roll-over nor a line out of order (up to "
+                f"{GPS_CLOCK_JUMP_S:g} s), with valid fixes on both sides: the fixes after it cannot be placed by "
+                "their UTC; expected a clock that runs forward (the log cut before that line imports the part "
+                "before it, the part from it another run)")
+        steps_back.append((i, -back))
+        if not valid_before:
+            out.skipped["gps: fix before the clock stepped back (no valid fix on that clock)"] += i - start
+            start = i
             continue
-        if math.isfinite(last) and fx.utc_time_s + day < last - _DAY_S / 2:
-            day += _DAY_S  # past midnight
-        t = fx.utc_time_s + day
-        if math.isfinite(last) and t <= last:
+        out.skipped["gps: fix after the clock stepped back (no valid fix on that clock)"] += len(timed) - i
+        timed = timed[:i]
+        track = follow_clock([fx.utc_time_s for fx in timed[start:]], jump_s=GPS_CLOCK_JUMP_S, day_s=_DAY_S)
+        break
+    if steps_back and len(out.rejects) < MAX_REJECTS_KEPT:
+        out.rejects += [("clock stepped back", line_of(k)) for k, _ in steps_back]
+    track.steps = [(k + start, d) for k, d in track.steps]
+    for k, (fx, status, t) in enumerate(zip(timed[start:], track.status, track.placed, strict=True), start):
+        if status == ORDER:
             out.skipped["gps: fix repeated or out of order"] += 1
             continue
-        last = t
+        if status == OUTLIER:
+            out.skipped["gps: fix off the log's clock (its time jumped and came back)"] += 1
+            if len(out.rejects) < MAX_REJECTS_KEPT:
+                out.rejects.append(("time jumped and came back", line_of(k)))
+            continue
         out.fixes.append(GpsFix(t_s=t, lat_deg=fx.lat_deg, lon_deg=fx.lon_deg, alt_m=fx.alt_m,
                                 fix_quality=fx.fix_quality, num_sats=fx.num_sats, hdop=fx.hdop,
                                 speed_mps=fx.speed_mps, course_deg=fx.course_deg, utc_time_s=fx.utc_time_s))
+    out.clock_steps = [(line_of(k), step) for k, step in sorted([*track.steps, *steps_back])]
+    out.midnight_rollovers = len(track.rollovers)
     if not out.fixes:
         raise TrialInputError(f"{p}: {len(fixes)} fix(es) but none with a UTC time: fixes are placed by their UTC")
     return out
@@ -321,22 +422,110 @@ def _command(t_s: float, pwm_of: Callable[[int], int], pwm: AutopilotLinkConfig)
                            stern_plane_rad=pwm_to_command(sp, pwm.stern_plane), thruster_on=rpm != 0.0)
 
 
+_PYMAVLINK_RESCAN_S = 3 * 24 * 3600.0  # pymavlink's tlog reader looks for another timestamp past a jump this long
+
+
+def _tlog_clean_scan(p: Path, data: bytes, pwm: AutopilotLinkConfig) -> AutopilotLog | None:
+    """``read_autopilot_tlog``'s result through the compiled tlog scan (``drivers.tlogscan``), without a Python
+    object per record, when the file is one where pymavlink's reader and the scan read the same records: every
+    byte in a record that checks (no damaged stretch, no record cut off), every message id one of pymavlink's
+    ardupilotmega dialect's with its CRC extra (pymavlink's BAD_DATA otherwise), the timestamps within
+    ``_PYMAVLINK_RESCAN_S`` of each other (pymavlink rescans past a longer jump). None otherwise: the caller
+    reads it with pymavlink. The commands, yaw and counts are those of the pymavlink loop (a test holds them
+    equal): the timestamps as pymavlink computes them (the 8 bytes times 1e-6), PWM through the same
+    ``pwm_to_command``, once per distinct value."""
+    scan = scan_tlog(data)
+    if scan.bad_stretches or scan.stop != len(data) or scan.ends_in_garbage or not len(scan):
+        return None
+    ids = np.unique(scan.msgid).tolist()
+    if any(i not in apm.mavlink_map or apm.mavlink_map[i].crc_extra != scan_dialect.mavlink_map[i].crc_extra
+           for i in ids):
+        return None
+    t_all = scan.time_us().astype(np.float64) * 1.0e-6  # pymavlink: tusec * 1.0e-6 (tusec below 2**53)
+    if float(t_all.max() - t_all.min()) > _PYMAVLINK_RESCAN_S:
+        return None
+    names = {apm.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: "SERVO_OUTPUT_RAW", apm.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE",
+             apm.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: "ACTUATOR_OUTPUT_STATUS"}
+    mine = scan.sysid == pwm.target_sysid
+    rows = {k: np.flatnonzero((scan.msgid == k) & mine) for k in names}
+    wanted = np.concatenate(list(rows.values()))
+    out = AutopilotLog(path=p, commands=[])
+    if not len(wanted):
+        return out  # nothing of the autopilot's: the caller's refusal, with pymavlink's counts
+    day0 = math.floor(float(t_all[int(wanted.min())]) / _DAY_S) * _DAY_S
+
+    def times(msgid: int) -> list[float]:
+        return (t_all[rows[msgid]] - day0).tolist()  # ts - day0, as the loop's
+
+    att = rows[apm.MAVLINK_MSG_ID_ATTITUDE]
+    if len(att):
+        out.yaw_t_s = times(apm.MAVLINK_MSG_ID_ATTITUDE)
+        out.yaw_at = scan.start[att].tolist()
+        out.yaw_rad = scan.table(apm.MAVLINK_MSG_ID_ATTITUDE, att)["yaw"].astype(np.float64).tolist()
+    chans = (pwm.thruster.channel, pwm.rudder.channel, pwm.stern_plane.channel)
+    maps = (pwm.thruster, pwm.rudder, pwm.stern_plane)
+    at: list[list[int]] = []
+
+    def commands(t: list[float], v: np.ndarray, mtype: str, rows: np.ndarray) -> list[ActuatorCommand]:
+        """Commands of the PWM columns ``v`` (records, 3), as ``_command`` makes them; their records' starts
+        in ``at``."""
+        ok = (v != 0).all(axis=1)
+        at.append(scan.start[rows[ok]].tolist())
+        if not ok.all():
+            out.skipped[f"autopilot: {mtype} without the mapped channels"] += int(np.count_nonzero(~ok))
+        conv = [{u: pwm_to_command(u, a) for u in np.unique(v[:, k]).tolist()} for k, a in enumerate(maps)]
+        got = []
+        for tk, (th, ru, sp) in zip(np.array(t)[ok].tolist(), v[ok].tolist(), strict=True):
+            rpm = conv[0][th]
+            got.append(ActuatorCommand(t_s=tk, thruster_rpm=rpm, rudder_rad=conv[1][ru],
+                                       stern_plane_rad=conv[2][sp], thruster_on=rpm != 0.0))
+        return got
+
+    servo = rows[apm.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW]
+    if len(servo):
+        tab = scan.table(apm.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, servo)
+        fields = tab.dtype.names or ()
+        v = np.stack([tab[f"servo{n}_raw"].astype(np.int64) if f"servo{n}_raw" in fields
+                      else np.zeros(len(servo), dtype=np.int64) for n in chans], axis=1)
+        out.commands = commands(times(apm.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW), v, "SERVO_OUTPUT_RAW", servo)
+        out.at = at[-1]
+    status = rows[apm.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS]
+    if len(status):
+        act = scan.table(apm.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, status)["actuator"].astype(np.float64).tolist()
+        v = np.array([[round(a[n - 1]) if 0 < n <= len(a) and math.isfinite(a[n - 1]) else 0 for n in chans]
+                      for a in act], dtype=np.int64).reshape(-1, 3)
+        from_status = commands(times(apm.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS), v, "ACTUATOR_OUTPUT_STATUS", status)
+        if not out.commands and from_status:
+            out.commands, out.at = from_status, at[-1]
+            out.source = "ACTUATOR_OUTPUT_STATUS"
+        elif from_status:
+            out.skipped["autopilot: ACTUATOR_OUTPUT_STATUS (SERVO_OUTPUT_RAW used)"] += len(from_status)
+    return out
+
+
 def read_autopilot_tlog(path: str | Path, pwm: AutopilotLinkConfig) -> AutopilotLog:
     """The actuator commands of a ground-station tlog: each SERVO_OUTPUT_RAW of the autopilot (its system id
     ``pwm.target_sysid``) at its record's UTC, PWM turned into rpm and angles by ``pwm``'s maps; without any
     SERVO_OUTPUT_RAW, its ACTUATOR_OUTPUT_STATUS (the outputs, in PWM microseconds, channel n at index n - 1).
-    The ATTITUDE yaw is kept for the offset."""
+    The ATTITUDE yaw is kept for the offset. A clean file goes through the compiled scan
+    (``_tlog_clean_scan``: the same result, a tenth of the time), any other through pymavlink's reader."""
     from pymavlink import mavutil  # drivers (imported above) set MAVLINK20 first
 
     p = Path(path)
     if not p.is_file():
         raise TrialInputError(f"{p}: no such autopilot log")
-    head = p.read_bytes()[:16]
+    with open(p, "rb") as f:
+        head = f.read(16)
     if _looks_like_text(head) or head[:1] == b"\xfa":
         raise TrialInputError(f"{p}: byte 0: expected a ground-station tlog (8-byte time, MAVLink frame); the file "
                               "looks like text or an Xbus capture")
+    data = p.read_bytes()
+    fast = _tlog_clean_scan(p, data, pwm)
+    if fast is not None and fast.commands:
+        return fast
     out = AutopilotLog(path=p, commands=[])
     from_status: list[ActuatorCommand] = []
+    status_at: list[int] = []
     # the tlog reader itself: mavlink_connection would pick a reader by the file's name (.bin, .log)
     mavutil.set_dialect("ardupilotmega")
     conn = mavutil.mavlogfile(str(p))
@@ -362,6 +551,7 @@ def read_autopilot_tlog(path: str | Path, pwm: AutopilotLinkConfig) -> Autopilot
             if mtype == "ATTITUDE":
                 out.yaw_t_s.append(t)
                 out.yaw_rad.append(float(m.yaw))
+                out.yaw_at.append(conn.f.tell() - TLOG_TIME_LEN - len(m.get_msgbuf()))
                 continue
             if mtype == "SERVO_OUTPUT_RAW":
                 c = _command(t, lambda n, m=m: int(getattr(m, f"servo{n}_raw", 0) or 0), pwm)
@@ -373,12 +563,14 @@ def read_autopilot_tlog(path: str | Path, pwm: AutopilotLinkConfig) -> Autopilot
                 out.skipped[f"autopilot: {mtype} without the mapped channels"] += 1
             elif mtype == "SERVO_OUTPUT_RAW":
                 out.commands.append(c)
+                out.at.append(conn.f.tell() - TLOG_TIME_LEN - len(m.get_msgbuf()))  # the record's start
             else:
                 from_status.append(c)
+                status_at.append(conn.f.tell() - TLOG_TIME_LEN - len(m.get_msgbuf()))
     finally:
         conn.close()
     if not out.commands and from_status:
-        out.commands = from_status
+        out.commands, out.at = from_status, status_at
         out.source = "ACTUATOR_OUTPUT_STATUS"
     elif from_status:
         out.skipped["autopilot: ACTUATOR_OUTPUT_STATUS (SERVO_OUTPUT_RAW used)"] += len(from_status)
@@ -433,9 +625,8 @@ def read_autopilot_csv(path: str | Path) -> AutopilotLog:
         raise TrialInputError(f"{p}: line {line}: the header ({', '.join(names)}) lacks {', '.join(what)}: "
                               "expected a CSV of the commands")
     on_col = col("thruster_on")
-    out = AutopilotLog(path=p, commands=[], source="CSV")
+    out = AutopilotLog(path=p, commands=[], source="CSV", at_unit="line", times_of_day=tcol[1] == "utc_s")
     day0: float | None = None
-    last = -math.inf
     for k, r in enumerate(rows[header_at + 1:], header_at + 2):
         if not r or not any(c.strip() for c in r) or r[0].lstrip().startswith("#"):
             continue
@@ -460,14 +651,9 @@ def read_autopilot_csv(path: str | Path) -> AutopilotLog:
             if day0 is None:
                 day0 = math.floor(ts / _DAY_S) * _DAY_S
             t = ts - day0
-        if t <= last:
-            out.skipped["autopilot: CSV row repeated or out of order"] += 1
-            if len(out.rejects) < MAX_REJECTS_KEPT:
-                out.rejects.append(("out of order", k))
-            continue
-        last = t
         out.commands.append(ActuatorCommand(t_s=t, thruster_rpm=vals["rpm"], rudder_rad=vals["rudder"],
                                             stern_plane_rad=vals["stern_plane"], thruster_on=on))
+        out.at.append(k)
     if not out.commands:
         raise TrialInputError(f"{p}: line {line + 1}: no readable command row after the header")
     return out
@@ -540,12 +726,14 @@ def read_autopilot_dataflash(path: str | Path, pwm: AutopilotLinkConfig) -> Auto
                     if math.isfinite(yaw):
                         out.yaw_t_s.append(t)
                         out.yaw_rad.append(yaw)
+                        out.yaw_at.append(int(dfr.offset) - int(m.fmt.len))
                     continue
                 c = _command(t, lambda n, v=values: v[n], pwm)
                 if c is None:
                     out.skipped["autopilot: RCOU without the mapped channels"] += 1
                 else:
                     out.commands.append(c)
+                    out.at.append(int(dfr.offset) - int(m.fmt.len))  # DFReader stands after the record
     finally:
         dfr.filehandle.close()
     bad = said.getvalue().count("bad header")
@@ -563,8 +751,72 @@ def read_autopilot_dataflash(path: str | Path, pwm: AutopilotLinkConfig) -> Auto
     return out
 
 
+AP_CLOCK_JUMP_S = 1.0  # an output this far from the last one's, either way, is a clock jump (outputs at >= 1 Hz)
+
+
+def follow_autopilot_clock(log: AutopilotLog) -> AutopilotLog:
+    """The log's commands through ``tools.trials.clock``: repeated or out of order (back by up to
+    ``AP_CLOCK_JUMP_S``; a CSV's, back by any) and clock jumps that come back skipped and counted; a forward
+    jump that runs on (a gap in the log, or its clock set ahead) kept and listed in ``clock_steps``; a jump
+    back that runs on (a ground station's clock set back, two logs joined) refused, naming where. Its yaw
+    records likewise (skipped and counted; a step back among them refused)."""
+    where = f"{log.at_unit} "
+    kind = "CSV row" if log.source == "CSV" else f"{log.source} record"
+    # a CSV's rows are commands as they change, not outputs at a rate: no jump in their spacing, any row back
+    # is out of order (and its utc_s are times of day)
+    csv_rows = log.source == "CSV"
+    track = follow_clock([c.t_s for c in log.commands], jump_s=math.inf if csv_rows else AP_CLOCK_JUMP_S,
+                         day_s=_DAY_S if log.times_of_day else None)
+    at = log.at if len(log.at) == len(log.commands) else [-1] * len(log.commands)
+    if track.back is not None:
+        i, j, back = track.back
+        raise TrialInputError(
+            f"{log.path}: {where}{at[i]}: the log's clock steps back {back:.3f} s from its {kind} at {where}{at[j]} "
+            f"and runs on from there (not a {kind} out of order: up to {AP_CLOCK_JUMP_S:g} s): a clock set back or "
+            "two logs joined: the outputs after it cannot be placed by their time; expected a clock that runs "
+            f"forward (the log cut before {where}{at[i]} imports the part before it)")
+    keep = []
+    for k, (c, status, t) in enumerate(zip(log.commands, track.status, track.placed, strict=True)):
+        if status == ORDER:
+            log.skipped[f"autopilot: {kind} repeated or out of order"] += 1
+            if len(log.rejects) < MAX_REJECTS_KEPT:
+                log.rejects.append(("out of order", at[k]))
+            continue
+        if status == OUTLIER:
+            log.skipped[f"autopilot: {kind} off the log's clock (its time jumped and came back)"] += 1
+            if len(log.rejects) < MAX_REJECTS_KEPT:
+                log.rejects.append(("time jumped and came back", at[k]))
+            continue
+        keep.append(k)
+        if t != c.t_s:
+            log.commands[k] = replace(c, t_s=t)  # a CSV of times of day past midnight
+    if len(keep) < len(log.commands):
+        log.commands = [log.commands[k] for k in keep]
+        log.at = [at[k] for k in keep]
+    log.clock_steps = [(at[k], d) for k, d in track.steps]
+    if log.yaw_t_s:
+        yt = follow_clock(log.yaw_t_s, jump_s=AP_CLOCK_JUMP_S)
+        yat = log.yaw_at if len(log.yaw_at) == len(log.yaw_t_s) else [-1] * len(log.yaw_t_s)
+        if yt.back is not None:
+            i, j, back = yt.back
+            raise TrialInputError(
+                f"{log.path}: byte {yat[i]}: the log's clock steps back {back:.3f} s from its yaw record at byte "
+                f"{yat[j]} and runs on from there: a clock set back or two logs joined; expected a clock that runs "
+                f"forward (the log cut before byte {yat[i]} imports the part before it)")
+        ok = [k for k, st in enumerate(yt.status) if st == OK]
+        if len(ok) < len(log.yaw_t_s):
+            log.skipped["autopilot: yaw record out of order or off the log's clock"] += len(log.yaw_t_s) - len(ok)
+            log.rejects += [("yaw record off its clock", yat[k]) for k, st in enumerate(yt.status)
+                            if st != OK][:max(MAX_REJECTS_KEPT - len(log.rejects), 0)]
+            log.yaw_t_s = [log.yaw_t_s[k] for k in ok]
+            log.yaw_at = [yat[k] for k in ok]
+            log.yaw_rad = [log.yaw_rad[k] for k in ok]
+    return log
+
+
 def read_autopilot_log(path: str | Path, pwm: AutopilotLinkConfig) -> AutopilotLog:
-    """The autopilot's commands from a tlog, a DataFlash .bin or a CSV (told apart by their content)."""
+    """The autopilot's commands from a tlog, a DataFlash .bin or a CSV (told apart by their content), through
+    ``follow_autopilot_clock``."""
     p = Path(path)
     try:
         with open(p, "rb") as f:
@@ -572,7 +824,7 @@ def read_autopilot_log(path: str | Path, pwm: AutopilotLinkConfig) -> AutopilotL
     except OSError as e:
         raise TrialInputError(f"{p}: cannot read the autopilot log: {e.strerror}") from None
     if head.startswith(DATAFLASH_HEAD):
-        return read_autopilot_dataflash(p, pwm)
+        return follow_autopilot_clock(read_autopilot_dataflash(p, pwm))
     if _looks_like_text(head) and not head.lstrip().startswith(b"$"):
-        return read_autopilot_csv(p)
-    return read_autopilot_tlog(p, pwm)
+        return follow_autopilot_clock(read_autopilot_csv(p))
+    return follow_autopilot_clock(read_autopilot_tlog(p, pwm))
