@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 
 from app.config import Config, replace
 from app.nav.base import StrategyInit
+from app.nav.calibration_io import ErrorStates
 from app.nav.mains import MainsFilter, MainsStrategy
 from app.nav.vdnm import N_Z, DiscreteVdnm, Vdnm, pack_model
 from drivers.vocab.geo import Origin
@@ -79,14 +80,25 @@ class FilterNoise:
     r_diag: NDArray[np.float64]  # (6,) variances of the six measurements (vdnm.Meas order), NaN: config's
     gps_variance_m2: float | None = None
     dv_ins_std_mps: float | None = None  # INS velocity increment std (with feedback)
+    error_states: ErrorStates | None = None  # EM of the 13-state model: the error states' parameters
 
     def config(self, cfg: Config) -> Config:
-        """``cfg`` with the calibrated GPS variance and INS increment std (the filter reads them there), on the
-        paper's nine-state filter: EM calibrates that model's white Q and R, and the error states
-        (``nav.bias_states``) model as correlated what its R takes for white."""
-        nav: dict[str, object] = {"bias_states": False}
+        """``cfg`` with the calibrated GPS variance and INS increment std (the filter reads them there).
+
+        A calibration of the 13-state model the vehicle flies (``error_states``) sets the error states'
+        Gauss-Markov parameters too (the heading error's std into the key of the case the log was: with a learnt
+        curve or without) and flies the error states; one of the paper's nine-state model (a version 1 file)
+        flies that filter, whose white Q and R it is: the error states would model as correlated what its R
+        takes for white."""
+        es = self.error_states
+        nav: dict[str, object] = {"bias_states": es is not None}
         if self.gps_variance_m2 is not None:
             nav["gps_variance_m2"] = self.gps_variance_m2
+        if es is not None:
+            key = "heading_bias_std_deg" if es.heading_curve else "heading_bias_uncalibrated_std_deg"
+            nav |= {key: es.heading_bias_std_deg, "heading_bias_time_s": es.heading_bias_time_s,
+                    "gps_correlated_fraction": es.gps_correlated_fraction,
+                    "gps_correlation_time_s": es.gps_correlation_time_s, "gps_variance_m2": es.gps_variance_m2}
         if self.dv_ins_std_mps is not None:
             nav["noise"] = {"r_du_ins_mps": self.dv_ins_std_mps, "r_dv_ins_mps": self.dv_ins_std_mps}
         return replace(cfg, {"nav": nav})
@@ -97,14 +109,15 @@ class FilterNoise:
 
 
 def filter_noise(Q: np.ndarray, R: np.ndarray, measurement_names: Sequence[str] | None = None, *,
-                 use_increments: bool = True) -> FilterNoise:
+                 use_increments: bool = True, error_states: ErrorStates | None = None) -> FilterNoise:
     """The filter's noise from a calibrated ``Q`` (9 x 9, or larger with the copies of the previous step after
     the VDNM's) and ``R`` over the rows ``measurement_names`` (default ``MEASUREMENT_NAMES``, or its first
     ``len(R)``).
 
     ``R``'s diagonal is used (the filter's updates are scalar). Rows not named keep the config's values.
     The INS increment rows set the increment std of the fed-back INS (mean of the two NED variances: the
-    body ones are the same rotated) unless ``use_increments`` is False.
+    body ones are the same rotated) unless ``use_increments`` is False. ``error_states``: the 13-state model's
+    Gauss-Markov parameters (``FilterNoise.config``); the GPS variance is then theirs (white part and error state).
     """
     Qa = np.asarray(Q, dtype=float)
     Ra = np.asarray(R, dtype=float)
@@ -134,7 +147,8 @@ def filter_noise(Q: np.ndarray, R: np.ndarray, measurement_names: Sequence[str] 
     gps = [d[k] for k in ("x_gps", "y_gps") if k in d]
     dv = [d[k] for k in ("dvn_ins", "dve_ins") if k in d]
     return FilterNoise(qd=qd, r_diag=r6, gps_variance_m2=float(np.mean(gps)) if gps else None,
-                       dv_ins_std_mps=math.sqrt(float(np.mean(dv))) if dv and use_increments else None)
+                       dv_ins_std_mps=math.sqrt(float(np.mean(dv))) if dv and use_increments else None,
+                       error_states=error_states)
 
 
 class CalibratedVdnm(Vdnm):
@@ -195,6 +209,6 @@ def load_filter_noise(path: str | Path, *, use_increments: bool = True) -> Filte
         raise CalibrationError(f"{path}: state_names {list(cal.state_names)} are not the VDNM's "
                                f"{list(STATE_NAMES)}")
     try:
-        return filter_noise(cal.Q, cal.R, names, use_increments=use_increments)
+        return filter_noise(cal.Q, cal.R, names, use_increments=use_increments, error_states=cal.error_states)
     except ValueError as e:
         raise CalibrationError(f"{path}: {e}") from None

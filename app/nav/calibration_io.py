@@ -9,7 +9,7 @@ becomes a ``Calibration`` offline (``app.nav.offline.em_problem.calibration_from
 Layout (a diagonal is written as ``diagonal``, a full matrix as ``matrix``; a reader accepts either)::
 
     format = "hrc-auv-noise-calibration"
-    version = 1
+    version = 2                            # 1: no [error_states] (still read)
     [meta]
     source_log = "runs/s2_seed3.tlog"
     date = "2025-06-01T12:00:00Z"
@@ -23,6 +23,17 @@ Layout (a diagonal is written as ``diagonal``, a full matrix as ``matrix``; a re
     diagonal = [1e-4, ...]
     [R]
     matrix = [[...], ...]
+    [error_states]                        # optional (version 2): EM's Gauss-Markov parameters of the filter's
+    heading_curve = false                 # error states; heading_curve: the log's AHRS was corrected by a learnt
+    heading_bias_std_deg = 1.1            # curve, so the std is nav.heading_bias_std_deg's (else
+    heading_bias_time_s = 300.0           # nav.heading_bias_uncalibrated_std_deg's)
+    gps_correlated_fraction = 0.8
+    gps_correlation_time_s = 60.0
+    gps_variance_m2 = 5.26
+    bounds = ["heading: time at its upper bound 1e+06 s"]   # the declared bounds that bind, if any
+
+The names in ``[error_states]`` are the ``nav`` parameters they replace (``app/config.py``); a reader checks them
+against those parameters' bounds when the filter is configured with them.
 """
 
 from __future__ import annotations
@@ -39,11 +50,32 @@ from numpy.typing import NDArray
 from app.nav.heading_cal import DeviationCurve, HeadingCalError, format_heading_cal, parse_heading_cal
 
 FORMAT_NAME = "hrc-auv-noise-calibration"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READ_VERSIONS = (1, 2)  # version 1 files (Q and R only) load as before
+ERROR_STATE_KEYS: tuple[str, ...] = ("heading_bias_std_deg", "heading_bias_time_s", "gps_correlated_fraction",
+                                     "gps_correlation_time_s", "gps_variance_m2")
 
 
 class CalibrationError(ValueError):
     """A calibration file that cannot be used: names the file, the key and what is wrong."""
+
+
+@dataclass(frozen=True)
+class ErrorStates:
+    """EM's parameters of the filter's error states (``nav.bias_states``), named as the nav parameters they set.
+
+    ``heading_curve``: the log's AHRS heading was corrected by a learnt curve; ``heading_bias_std_deg`` is then the
+    std of ``nav.heading_bias_std_deg``, else of ``nav.heading_bias_uncalibrated_std_deg`` (the filter sizes
+    ``b_psi`` by whichever case it flies). ``gps_variance_m2`` is the fix's whole variance (white part plus the
+    error state's), as ``nav.gps_variance_m2``."""
+
+    heading_curve: bool
+    heading_bias_std_deg: float
+    heading_bias_time_s: float
+    gps_correlated_fraction: float
+    gps_correlation_time_s: float
+    gps_variance_m2: float
+    bounds: tuple[str, ...] = ()  # the declared bounds EM's result was clamped to
 
 
 @dataclass(frozen=True)
@@ -62,6 +94,7 @@ class Calibration:
     mode: str = ""
     state_names: tuple[str, ...] | None = None
     measurement_names: tuple[str, ...] | None = None
+    error_states: ErrorStates | None = None  # version 2: the error states' Gauss-Markov parameters
 
 
 def _toml_str(s: str) -> str:
@@ -138,7 +171,31 @@ def format_calibration(cal: Calibration) -> str:
             for row in mat:
                 lines.append("  [" + ", ".join(_toml_float(v) for v in row) + "],")
             lines.append("]")
+    es = cal.error_states
+    if es is not None:
+        lines += ["", "[error_states]", f"heading_curve = {'true' if es.heading_curve else 'false'}"]
+        lines += [f"{k} = {_toml_float(getattr(es, k))}" for k in ERROR_STATE_KEYS]
+        lines.append("bounds = [" + ", ".join(_toml_str(b) for b in es.bounds) + "]")
     return "\n".join(lines) + "\n"
+
+
+def _read_error_states(doc: dict[str, Any], source: str) -> ErrorStates | None:
+    tbl = doc.get("error_states")
+    if tbl is None:
+        return None
+    if not isinstance(tbl, dict):
+        raise CalibrationError(f"{source}: [error_states] must be a table")
+    vals = {}
+    for k in ERROR_STATE_KEYS:
+        v = float(_get(tbl, k, (float, int), source, "error_states."))
+        if not (math.isfinite(v) and v >= 0.0):
+            raise CalibrationError(f"{source}: error_states.{k} = {v!r}, expected a finite value >= 0")
+        vals[k] = v
+    bounds = tbl.get("bounds", [])
+    if not (isinstance(bounds, list) and all(isinstance(b, str) for b in bounds)):
+        raise CalibrationError(f"{source}: error_states.bounds must be a list of strings")
+    return ErrorStates(heading_curve=_get(tbl, "heading_curve", bool, source, "error_states."), bounds=tuple(bounds),
+                       **vals)
 
 
 def _get(table: dict[str, Any], key: str, kind: type | tuple[type, ...], source: str, where: str) -> Any:
@@ -186,8 +243,9 @@ def parse_calibration(text: str, source: str = "<calibration>") -> Calibration:
     if fmt != FORMAT_NAME:
         raise CalibrationError(f"{source}: format = {fmt!r}, expected {FORMAT_NAME!r}")
     ver = doc.get("version")
-    if ver != FORMAT_VERSION:
-        raise CalibrationError(f"{source}: version = {ver!r}, this reader knows version {FORMAT_VERSION}")
+    if isinstance(ver, bool) or ver not in READ_VERSIONS:
+        raise CalibrationError(f"{source}: version = {ver!r}, this reader knows versions "
+                               f"{', '.join(map(str, READ_VERSIONS))}")
     meta = doc.get("meta")
     if not isinstance(meta, dict):
         raise CalibrationError(f"{source}: missing table [meta]")
@@ -212,7 +270,8 @@ def parse_calibration(text: str, source: str = "<calibration>") -> Calibration:
                        converged=_get(meta, "converged", bool, source, "meta."),
                        final_loglik=float(final_ll), mode=str(meta.get("mode", "")),
                        state_names=names("state_names", Q.shape[0]),
-                       measurement_names=names("measurement_names", R.shape[0]))
+                       measurement_names=names("measurement_names", R.shape[0]),
+                       error_states=_read_error_states(doc, source) if ver >= 2 else None)
 
 
 def _write_whole(path: str | Path, text: str) -> None:

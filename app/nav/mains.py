@@ -802,6 +802,77 @@ class BatchResult:
     counters: dict[str, int]
 
 
+def error_state_parameters(cfg: Config, heading_calibrated: bool) -> tuple[np.ndarray, np.ndarray, float]:
+    """The error states' Gauss-Markov parameters as the config declares them: (stationary variances of ``b_psi``,
+    ``b_n``, ``b_e``; their one-step factors ``a = exp(-dT / tau)``; the white part of the fix's variance, which
+    is what the GPS update keeps). ``heading_calibrated``: a learnt curve corrects the AHRS (``StrategyInit``),
+    so ``b_psi`` is the sensor's slow error, not the whole uncorrected curve."""
+    nav = cfg.nav
+    f = nav.gps_correlated_fraction
+    sd = math.radians(nav.heading_bias_std_deg if heading_calibrated else nav.heading_bias_uncalibrated_std_deg)
+    var = np.array([sd * sd, f * nav.gps_variance_m2, f * nav.gps_variance_m2])
+    a = np.exp(-nav.dt_s / np.array([nav.heading_bias_time_s, nav.gps_correlation_time_s,
+                                     nav.gps_correlation_time_s]))
+    return var, a, nav.gps_variance_m2 * (1.0 - f)
+
+
+def error_state_matrices(model: DiscreteVdnm, bias_var: np.ndarray, bias_a: np.ndarray, dt_s: float
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The filter's model with the error states appended, in the compiled kernel's layout (``M``, ``hidx``,
+    ``hv``): ``b_psi``, ``b_n``, ``b_e`` each a discrete first-order Gauss-Markov, ``x_k+1 = a x_k + w``,
+    ``var w = sigma^2 (1 - a^2)``; the AHRS heading row measures ``psi + xh2 + b_psi``; the current across
+    ``beta_c``. This is the one definition of the vehicle's 13-state model: the filter runs it and EM's problem
+    (``app.nav.offline.em_problem``) is built from it (``dense_error_state_model``)."""
+    n = N_XA
+    M = np.zeros((len(Mdl), n, n))
+    M[:, :N_X, :N_X] = model.M
+    for i in range(3):
+        k = N_X + i
+        ai = bias_a[i]
+        M[Mdl.PHI, k, k] = ai
+        M[Mdl.Q, k, k] = bias_var[i] * (1.0 - ai * ai)
+    # the current across beta_c moves the position (and, open loop, the INS velocity rows) like V_c does
+    # along it, turned by 90 deg; it wanders as V_c does (its Gauss-Markov rate and process noise)
+    cb, sb = math.cos(model.beta_c_rad), math.sin(model.beta_c_rad)
+    M[Mdl.PHI, S.X, VCX], M[Mdl.PHI, S.Y, VCX] = -sb * dt_s, cb * dt_s
+    M[Mdl.PHI, VCX, VCX] = model.M[Mdl.PHI, S.VC, S.VC]
+    M[Mdl.Q, VCX, VCX] = model.M[Mdl.Q, S.VC, S.VC]
+    M[Mdl.PHI_T] = M[Mdl.PHI].T
+    w = model.hidx.shape[1]
+    hidx = np.zeros((N_Z, w + 1), dtype=np.int64)
+    hv = np.zeros((N_Z, w))
+    for r in range(N_Z):
+        c = int(model.hidx[r, w - 1])
+        hidx[r, :c] = model.hidx[r, :c]
+        hv[r, :c] = model.hv[r, :c]
+        hidx[r, w] = c
+    a = model.beta_c_rad - model.psi0_rad
+    for r, k, v in ((Meas.PSI_AHRS, BPSI, 1.0), (Meas.U_INS, VCX, -math.sin(a)), (Meas.V_INS, VCX, math.cos(a))):
+        c = int(hidx[r, w])
+        hidx[r, c], hv[r, c] = k, v
+        hidx[r, w] = c + 1
+    return M, hidx, hv
+
+
+def dense_rows(hidx: np.ndarray, hv: np.ndarray, n: int) -> np.ndarray:
+    """The sparse rows of the kernel's layout (state indices with their count last, values) as a dense matrix."""
+    w = hidx.shape[1] - 1
+    H = np.zeros((hidx.shape[0], n))
+    for r in range(hidx.shape[0]):
+        for c in range(int(hidx[r, w])):
+            H[r, int(hidx[r, c])] += hv[r, c]
+    return H
+
+
+def dense_error_state_model(model: DiscreteVdnm, bias_var: np.ndarray, bias_a: np.ndarray, dt_s: float
+                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The 13-state model the filter flies, dense: (Phi, Q_d, the six measurement rows, the two GPS rows), from
+    ``error_state_matrices`` and the GPS update's rows (a fix measures the position plus the GPS error)."""
+    M, hidx, hv = error_state_matrices(model, bias_var, bias_a, dt_s)
+    return (M[Mdl.PHI].copy(), M[Mdl.Q].copy(), dense_rows(hidx, hv, N_XA),
+            dense_rows(_GPS_IDX_BIAS, _GPS_HV_BIAS, N_XA))
+
+
 def initial_covariance(cfg: Config, vdnm: Vdnm, vc_std_mps: float | None = None) -> np.ndarray:
     """P0: the config's initial stds; the wave states at their stationary variance; the current speed's std
     from the identification when it is known (``vc_std_mps``), else the config's guess."""
@@ -853,17 +924,11 @@ class MainsFilter:
         gps_var = nav.gps_variance_m2
         if self.bias_states:
             # the error states start at their stationary variance; the fix's white part is what is left
-            f = nav.gps_correlated_fraction
-            sd = math.radians(nav.heading_bias_std_deg if init.heading_calibrated
-                              else nav.heading_bias_uncalibrated_std_deg)
-            self._bias_var = np.array([sd * sd, f * gps_var, f * gps_var])
-            self._bias_a = np.exp(-nav.dt_s / np.array([nav.heading_bias_time_s, nav.gps_correlation_time_s,
-                                                        nav.gps_correlation_time_s]))
+            self._bias_var, self._bias_a, gps_var = error_state_parameters(cfg, init.heading_calibrated)
             for i in range(3):
                 self.P[N_X + i, N_X + i] = self._bias_var[i]
             # the current across beta_c: as uncertain as its speed along (the identification's std)
             self.P[VCX, VCX] = self.P[S.VC, S.VC]
-            gps_var *= 1.0 - f
         self._mats: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         feedback = nav.ins_feedback if ins_feedback is None else ins_feedback
         if feedback:
@@ -915,43 +980,14 @@ class MainsFilter:
         self.kernel_args = (self._fbuf, self._ibuf, self.M, self.hidx, self.hv, self.model.psi0_rad)
 
     def _matrices(self, model: DiscreteVdnm) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The kernel's matrices for ``model``: its own, or with the error states appended (each a discrete
-        first-order Gauss-Markov, ``x_k+1 = a x_k + w``, ``var w = sigma^2 (1 - a^2)``; the AHRS heading row
-        measures ``psi + xh2 + b_psi``). Cached by operating point (720 at most on the 0.5 deg grid)."""
+        """The kernel's matrices for ``model``: its own, or with the error states appended
+        (``error_state_matrices``). Cached by operating point (720 at most on the 0.5 deg grid)."""
         if not self.bias_states:
             return model.M, model.hidx, model.hv
         hit = self._mats.get(model.psi0_rad)
         if hit is not None:
             return hit
-        n = N_XA
-        M = np.zeros((len(Mdl), n, n))
-        M[:, :N_X, :N_X] = model.M
-        for i in range(3):
-            k = N_X + i
-            ai = self._bias_a[i]
-            M[Mdl.PHI, k, k] = ai
-            M[Mdl.Q, k, k] = self._bias_var[i] * (1.0 - ai * ai)
-        # the current across beta_c moves the position (and, open loop, the INS velocity rows) like V_c does
-        # along it, turned by 90 deg; it wanders as V_c does (its Gauss-Markov rate and process noise)
-        cb, sb = math.cos(model.beta_c_rad), math.sin(model.beta_c_rad)
-        M[Mdl.PHI, S.X, VCX], M[Mdl.PHI, S.Y, VCX] = -sb * self.cfg.nav.dt_s, cb * self.cfg.nav.dt_s
-        M[Mdl.PHI, VCX, VCX] = model.M[Mdl.PHI, S.VC, S.VC]
-        M[Mdl.Q, VCX, VCX] = model.M[Mdl.Q, S.VC, S.VC]
-        M[Mdl.PHI_T] = M[Mdl.PHI].T
-        w = model.hidx.shape[1]
-        hidx = np.zeros((N_Z, w + 1), dtype=np.int64)
-        hv = np.zeros((N_Z, w))
-        for r in range(N_Z):
-            c = int(model.hidx[r, w - 1])
-            hidx[r, :c] = model.hidx[r, :c]
-            hv[r, :c] = model.hv[r, :c]
-            hidx[r, w] = c
-        a = model.beta_c_rad - model.psi0_rad
-        for r, k, v in ((Meas.PSI_AHRS, BPSI, 1.0), (Meas.U_INS, VCX, -math.sin(a)), (Meas.V_INS, VCX, math.cos(a))):
-            c = int(hidx[r, w])
-            hidx[r, c], hv[r, c] = k, v
-            hidx[r, w] = c + 1
-        out = (M, hidx, hv)
+        out = error_state_matrices(model, self._bias_var, self._bias_a, self.cfg.nav.dt_s)
         self._mats[model.psi0_rad] = out
         return out
 

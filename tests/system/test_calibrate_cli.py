@@ -67,17 +67,44 @@ def test_calibrate_writes_a_file_the_filter_loads(calibrated: tuple[Path, dict[s
     assert [MEASUREMENT_NAMES[i] for i in np.flatnonzero(seen)] == list(observed)
     assert np.array_equal(after[~seen], before[~seen]) and not np.allclose(after[seen], before[seen])
 
+    # the 13-state model the vehicle flies: EM's error states are in the file, and the filter flies them
+    es = cal.error_states
+    assert es is not None and info["error_states"]["bounds"] == list(es.bounds)
+    assert {k: v for k, v in info["error_states"].items() if k != "bounds"} == pytest.approx(
+        {k: v for k, v in vars(es).items() if k != "bounds"})
+    assert not es.heading_curve  # no --heading-cal: the uncorrected compass's case
+    white = float(np.mean(after[6:8]))  # the fix's white part (its rows of R)
+    assert es.gps_variance_m2 == pytest.approx(white / (1.0 - es.gps_correlated_fraction))
     noise = load_calibration(out)
-    assert np.allclose(noise.qd, cal.Q) and noise.gps_variance_m2 == pytest.approx(np.mean(after[6:8]))
+    assert np.allclose(noise.qd, cal.Q) and noise.gps_variance_m2 == pytest.approx(white)
+    assert noise.error_states == es
     assert np.allclose(noise.r_diag[[2, 5]], after[[2, 5]]) and np.all(np.isnan(noise.r_diag[[0, 1, 3, 4]]))
     cfg = load_config()
     init = strategy_init(get_scenario("S1", cfg))
     st = calibrated_strategy(cfg, Origin(0.0, 0.0), init, noise)
+    nav = st.filter.cfg.nav
+    assert st.filter.n_x == 13 and nav.heading_bias_uncalibrated_std_deg == pytest.approx(es.heading_bias_std_deg)
+    assert (nav.heading_bias_time_s, nav.gps_correlated_fraction, nav.gps_correlation_time_s,
+            nav.gps_variance_m2) == pytest.approx((es.heading_bias_time_s, es.gps_correlated_fraction,
+                                                   es.gps_correlation_time_s, es.gps_variance_m2))
     tl = read_tlog(run_tlog)
     est = None
     for imu, cmd in zip(tl.imu[:300], tl.commands[:300], strict=True):
         est = st.step(imu, cmd, None)
     assert est is not None and math.isfinite(est.north_m) and abs(est.heading_rad) < 0.2
+
+
+def test_nine_state_calibration_flies_the_nine_state_filter(run_tlog: Path, tmp_path: Path) -> None:
+    # GIVEN --nine-state WHEN calibrated THEN the file has no error states and the filter loaded from it is the
+    # paper's nine-state one, whose white Q and R they are
+    out = tmp_path / "nine.toml"
+    assert main(["calibrate", str(run_tlog), "-o", str(out), "--iterations", "2", "--nine-state", "--no-plot",
+                 "--quiet"]) == 0
+    cal = read_calibration(out)
+    assert cal.error_states is None and "no error states" in out.read_text()
+    cfg = load_config()
+    st = calibrated_strategy(cfg, Origin(0.0, 0.0), strategy_init(get_scenario("S1", cfg)), load_calibration(out))
+    assert st.filter.n_x == 9
 
 
 def test_truncated_tlog_is_refused_naming_where(run_tlog: Path, tmp_path: Path,

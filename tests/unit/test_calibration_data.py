@@ -46,7 +46,39 @@ def circle(cfg):
 def problem(cfg, circle):
     sc = circle.scenario
     return build_em_problem(cfg, circle.imu, circle.commands, circle.gps, circle.origin, ins="increments",
-                            beta_c_rad=math.radians(sc.current_dir_deg), current_speed_mps=sc.current_speed_mps)
+                            beta_c_rad=math.radians(sc.current_dir_deg), current_speed_mps=sc.current_speed_mps,
+                            error_states=False)
+
+
+def test_the_error_state_problem_is_the_filters_model(cfg, circle):
+    """The default problem is the 13-state model the vehicle flies, from the filter's own builder: its Phi, Q_d and
+    rows at each operating point, the GPS rows on the position plus the GPS error with the fix's white variance,
+    the error states started as the filter starts them; with the INS increments the current across beta_c moves
+    the ground velocity too."""
+    from app.nav.mains import BGE, BGN, BPSI, VCX, MainsFilter, dense_error_state_model, error_state_parameters
+
+    sc = circle.scenario
+    pb = build_em_problem(cfg, circle.imu, circle.commands, circle.gps, circle.origin, ins="increments",
+                          beta_c_rad=math.radians(sc.current_dir_deg), current_speed_mps=sc.current_speed_mps)
+    nb = 13
+    n = nb + len(PREV_STATES) + 1
+    assert pb.error_states and pb.n_states == n and pb.q_fixed == tuple(range(nb, n))
+    assert pb.state_names[N_X:nb] == ("b_psi", "b_gps_n", "b_gps_e", "vc_cross")
+    assert [g.states for g in pb.gauss_markov] == [(BPSI,), (BGN, BGE)] and pb.q_tied == ((S.VC, VCX),)
+    var, a, white = error_state_parameters(cfg, False)
+    vd = Vdnm(cfg, pb.beta_c_rad)
+    for k in (0, pb.n_operating_points - 1):
+        phi, _qd, H6, Hg = dense_error_state_model(vd.build(float(pb.psi0_rad[k])), var, a, cfg.nav.dt_s)
+        np.testing.assert_array_equal(pb.model.A[k][:nb, :nb], phi)
+        np.testing.assert_array_equal(pb.model.H[k][:6, :nb], H6)
+        np.testing.assert_array_equal(pb.model.H[k][Row.X_GPS:Row.Y_GPS + 1, :nb], Hg)
+        L = pb.model.H[k][Row.DVN_INS:, :nb]
+        assert L[:, VCX] == pytest.approx([-math.sin(pb.beta_c_rad), math.cos(pb.beta_c_rad)])
+    assert pb.model.H[0][Row.PSI_AHRS, BPSI] == 1.0 and pb.model.H[0][Row.X_GPS, BGN] == 1.0
+    assert pb.R0[Row.X_GPS, Row.X_GPS] == pytest.approx(white)
+    f = MainsFilter(cfg, replace(pb.init, t_s=0.0))
+    for i in (BPSI, BGN, BGE, VCX):
+        assert pb.model.P0[i, i] == pytest.approx(f.P[i, i])
 
 
 def test_shapes_of_the_increment_problem(problem):
@@ -188,10 +220,11 @@ def test_smoother_over_the_problem_lands_on_the_truth(problem, circle):
 
 
 def test_levels_and_none_modes(cfg, circle):
-    lv = build_em_problem(cfg, circle.imu, circle.commands, circle.gps, circle.origin, ins="levels")
+    lv = build_em_problem(cfg, circle.imu, circle.commands, circle.gps, circle.origin, ins="levels",
+                          error_states=False)
     assert lv.n_states == N_X and lv.n_steps == 7500 and lv.q_fixed == ()
     assert lv.observed_rows() == ("u_ins", "v_ins", "r_gyro", "x_ins", "y_ins", "psi_ahrs", "x_gps", "y_gps")
-    no = build_em_problem(cfg, circle.imu, circle.commands, circle.gps, circle.origin)
+    no = build_em_problem(cfg, circle.imu, circle.commands, circle.gps, circle.origin, error_states=False)
     assert no.ins == "none" and no.n_states == N_X and no.n_steps == 7500
     assert no.observed_rows() == ("r_gyro", "psi_ahrs", "x_gps", "y_gps")
     with pytest.raises(CalibrationDataError, match="ins="):

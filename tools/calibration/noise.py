@@ -27,7 +27,12 @@ from app.nav.calibration_data import (
 )
 from app.nav.calibration_io import Calibration, format_calibration
 from app.nav.offline.em import EmError, em
-from app.nav.offline.em_problem import CalibrationDataError, EmProblem, build_em_problem
+from app.nav.offline.em_problem import (
+    CalibrationDataError,
+    EmProblem,
+    build_em_problem,
+    error_states_from_result,
+)
 from drivers.tlog import TlogError, read_tlog
 from drivers.vocab.geo import Origin
 from tools.errors import InputError
@@ -58,12 +63,24 @@ def run_origin(contents: Any) -> Any:
 
 
 def problem_from_tlog(contents: Any, cfg: Config, *, ins: str = "none", beta_c_deg: float | None = None,
-                      current_speed_mps: float | None = None, use_gps: bool | None = None) -> EmProblem:
+                      current_speed_mps: float | None = None, use_gps: bool | None = None,
+                      error_states: bool | None = None, heading_curve: Any = None,
+                      learn_times: bool = True) -> EmProblem:
+    """The EM problem of a tlog; ``heading_curve`` (a ``DeviationCurve``): correct the AHRS samples by it first, as
+    the vehicle's tick does (the heading error state is then the learnt curve's case)."""
     beta = math.radians(beta_c_deg) if beta_c_deg is not None else None
+    imu = contents.imu
+    calibrated = False
+    if heading_curve is not None:
+        from app.nav.heading_cal import correct_imu  # only when a curve is given
+
+        imu = [correct_imu(s, heading_curve) for s in imu]
+        calibrated = bool(heading_curve.corrects_turns)
     try:
-        return build_em_problem(cfg, contents.imu, contents.commands, contents.gps, run_origin(contents),
+        return build_em_problem(cfg, imu, contents.commands, contents.gps, run_origin(contents),
                                 ins=ins, beta_c_rad=beta, current_speed_mps=current_speed_mps,  # type: ignore[arg-type]
-                                use_gps=use_gps)
+                                use_gps=use_gps, error_states=error_states, heading_calibrated=calibrated,
+                                learn_times=learn_times)
     except CalibrationDataError as e:
         raise CalibrateError(f"{contents.path}: {e}") from None
 
@@ -88,7 +105,8 @@ def run_em(pb: EmProblem, *, iterations: int, tolerance: float, diagonal: bool, 
     t0 = time.perf_counter()
     try:
         res = em(pb.model, pb.z, pb.Q0, pb.R0, mask=pb.mask, max_iter=iterations, tol=tolerance,
-                 q_structure=structure, r_structure=structure, mode=mode, q_fixed=pb.q_fixed, callback=progress)
+                 q_structure=structure, r_structure=structure, mode=mode, q_fixed=pb.q_fixed,
+                 gauss_markov=pb.gauss_markov, q_tied=pb.q_tied, callback=progress)
     except EmError as e:
         raise CalibrateError(f"EM refused the run: {e}") from None
     return Calibrated(problem=pb, result=res, wall_s=time.perf_counter() - t0)
@@ -109,7 +127,8 @@ def calibration_text(c: Calibrated, source_log: str, mode: str, date: str, cfg_n
     cal = Calibration(Q=0.5 * (Q + Q.T), R=0.5 * (R + R.T), q_diagonal=is_diag, r_diagonal=is_diag,
                       source_log=source_log, date=date, iterations=r.iterations, converged=r.converged,
                       final_loglik=r.final_loglik, mode=mode, state_names=STATE_NAMES,
-                      measurement_names=tuple(MEASUREMENT_NAMES[i] for i in rows))
+                      measurement_names=tuple(MEASUREMENT_NAMES[i] for i in rows),
+                      error_states=error_states_from_result(r, pb))
     observed = ", ".join(pb.observed_rows())
     head = [
         f"# EM over {pb.n_steps} steps of {pb.dt_s:g} s ({pb.duration_s:.1f} s), {pb.n_operating_points} operating "
@@ -118,6 +137,8 @@ def calibration_text(c: Calibrated, source_log: str, mode: str, date: str, cfg_n
         "values for the others",
         f"# VDNM built with beta_c = {math.degrees(pb.beta_c_rad):.2f} deg; {cfg_note}",
         "# Q is the discrete process noise per step of the period above; the filter uses the diagonal of R",
+        ("# the 13-state model the vehicle flies: [error_states] are EM's Gauss-Markov parameters, the GPS rows of R "
+         "the fix's white part" if pb.error_states else "# the paper's nine-state model: no error states"),
     ]
     return "\n".join(head) + "\n" + format_calibration(cal)
 
@@ -173,7 +194,31 @@ def summary_table(c: Calibrated) -> str:
         seen = int(r.n_observed[i])
         tail = f"   {seen} obs" if seen else "   not observed: kept"
         rows.append(f"  {name:<8} {a:12.4g} {b:12.4g} {b / a:13.3g}{tail}")
+    es = error_states_from_result(r, pb)
+    if es is not None:
+        nav = pb_config_values(pb)
+        rows.append("error states (Gauss-Markov)")
+        for key in ("heading_bias_std_deg", "heading_bias_time_s", "gps_correlated_fraction", "gps_correlation_time_s",
+                    "gps_variance_m2"):
+            a, b = nav[key], getattr(es, key)
+            rows.append(f"  {key:<24} {a:12.4g} {b:12.4g} {b / a if a > 0 else math.nan:13.3g}")
+        rows += [f"  bound: {b}" for b in es.bounds] or ["  no bound binds"]
     return "\n".join(rows)
+
+
+def pb_config_values(pb: EmProblem) -> dict[str, float]:
+    """The error states' data-sheet parameters EM started from (its problem's ``A``, ``Q``, ``R``)."""
+    out = {}
+    A, Q0, R0 = np.asarray(pb.model.A), pb.Q0, pb.R0
+    for g in pb.gauss_markov:
+        i = g.states[0]
+        phi, q = float(A[0, i, i]), float(Q0[i, i])
+        out[g.name] = (-g.dt_s / math.log(phi), math.sqrt(q / (1.0 - phi * phi)))
+    (ht, hs), (gt, gs) = out["heading"], out["gps"]
+    white = float(R0[6, 6])
+    return {"heading_bias_std_deg": math.degrees(hs), "heading_bias_time_s": ht,
+            "gps_correlated_fraction": gs**2 / (gs**2 + white), "gps_correlation_time_s": gt,
+            "gps_variance_m2": gs**2 + white}
 
 
 def load_calibration(path: str | Path, *, use_increments: bool = True) -> FilterNoise:

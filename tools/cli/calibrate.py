@@ -1,4 +1,6 @@
-"""``hrc-auv calibrate LOG.tlog``: EM calibration of the MA-INS's Q and R from a recorded run (docs/mathematics.md).
+"""``hrc-auv calibrate LOG.tlog``: EM calibration of the MA-INS from a recorded run (docs/mathematics.md): the
+13-state filter the vehicle flies, its Q and R and its error states' Gauss-Markov parameters (``--nine-state``:
+the paper's nine-state model's white Q and R only).
 
 Reads the AHRS samples (HIGHRES_IMU + ATTITUDE_QUATERNION), the actuator commands
 (ACTUATOR_CONTROL_TARGET) and the GPS fixes (GPS_RAW_INT, optional) of the tlog, builds the EM problem of
@@ -6,8 +8,10 @@ the VDNM as the filter sees it (``app/nav/offline/em_problem.py``: operating poi
 commands through the actuator lags, GPS rows masked where no fix came; the INS rows only with ``--ins``),
 runs EM from the config's data-sheet Q and R (``app/nav/offline/em.py``) and writes:
 
-- the calibration file (``-o``, default ``calibration.toml``; ``app/nav/calibration_io.py`` format: Q over
-  the VDNM's nine states, R over the measurement rows EM observed, named), which the filter loads with
+- the calibration file (``-o``, default ``calibration.toml``; ``app/nav/calibration_io.py`` format, version 2:
+  Q over the VDNM's nine states, R over the measurement rows EM observed, named, and ``[error_states]``: the
+  heading error's and the GPS error's std and correlation time under the nav parameters' names, each within
+  its declared bounds, the bounds that bind listed), which the filter loads with
   ``tools.calibration.noise.load_calibration(path)`` -> ``FilterNoise`` and
   ``app.nav.calibration_data.calibrated_strategy(cfg, origin, init, noise)``;
 - ``<output stem>_loglik.png`` beside it: the log-likelihood per iteration.
@@ -19,6 +23,7 @@ messages needed, or a run too short to fit is refused with exit status 2.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -31,7 +36,7 @@ from app.nav.calibration_data import (
     MEASUREMENT_NAMES,
     STATE_NAMES,
 )
-from app.nav.offline.em_problem import INS_MODES
+from app.nav.offline.em_problem import INS_MODES, error_states_from_result
 from tools.calibration.noise import (
     MAX_ITERATIONS,
     calibration_text,
@@ -70,6 +75,16 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="INS rows in the likelihood (default none; increments and levels are for study: "
                         "see app/nav/offline/em_problem.py)")
     p.add_argument("--no-gps", action="store_true", help="leave the GPS fixes out of the likelihood")
+    p.add_argument("--nine-state", action="store_true",
+                   help="calibrate the paper's nine-state model (white Q and R only) instead of the 13-state one the "
+                        "vehicle flies (nav.bias_states), whose error states' Gauss-Markov parameters EM learns too")
+    p.add_argument("--hold-times", action="store_true",
+                   help="hold the error states' correlation times at the config's and learn only their stds (on S2 "
+                        "the times alone are not identified: docs/figures.md, em-eval)")
+    p.add_argument("--heading-cal", default=None, metavar="FILE",
+                   help="the vehicle's heading calibration (hrc-auv calibrate-heading): the AHRS samples are corrected "
+                        "by it first, as the tick does, and the heading error's std is written for that case "
+                        "(nav.heading_bias_std_deg; without: nav.heading_bias_uncalibrated_std_deg)")
     p.add_argument("--config", default=None, help="vehicle TOML (default config/hrc_auv.toml)")
     p.add_argument("--profile", action="append", default=[], help="config profile to layer (repeatable)")
     p.add_argument("--no-plot", action="store_true", help="skip the log-likelihood PNG")
@@ -97,8 +112,21 @@ def run(args: argparse.Namespace) -> int:
     contents = read_run(args.log)
     for w in contents.warnings:
         print(f"warning: {w}", file=sys.stderr)
+    curve = None
+    if args.heading_cal is not None:
+        from app.nav.calibration_io import read_heading_calibration
+        from app.nav.heading_cal import HeadingCalError
+
+        try:
+            curve = read_heading_calibration(args.heading_cal)
+        except HeadingCalError as e:
+            raise ToolError(f"--heading-cal {args.heading_cal}: {e}") from None
     pb = problem_from_tlog(contents, cfg, ins=args.ins, beta_c_deg=args.beta_c_deg,
-                           current_speed_mps=args.current_speed_mps, use_gps=False if args.no_gps else None)
+                           current_speed_mps=args.current_speed_mps, use_gps=False if args.no_gps else None,
+                           error_states=False if args.nine_state else None, heading_curve=curve,
+                           learn_times=not args.hold_times)
+    if pb.error_states and args.structure == "full":
+        raise ToolError("--full: the error states' Gauss-Markov M-step needs a diagonal Q (or give --nine-state)")
     quiet = args.quiet or args.json
     if not quiet:
         print(f"{args.log}: {pb.n_steps} steps ({pb.duration_s:.1f} s), {pb.n_operating_points} operating points, "
@@ -128,7 +156,8 @@ def run(args: argparse.Namespace) -> int:
             "state_names": list(STATE_NAMES), "q_diag_before": np.diag(pb.Q0)[:n].tolist(),
             "q_diag_after": np.diag(r.Q)[:n].tolist(), "measurement_names": list(MEASUREMENT_NAMES),
             "r_diag_before": np.diag(pb.R0).tolist(), "r_diag_after": np.diag(r.R).tolist(),
-            "r_observed": r.n_observed.tolist(), "notes": list(pb.notes),
+            "r_observed": r.n_observed.tolist(), "notes": list(pb.notes), "error_states": (
+                None if (es := error_states_from_result(r, pb)) is None else dataclasses.asdict(es)),
         }))
         return 0
     print(f"EM {mode}: {r.iterations} iterations in {c.wall_s:.1f} s ({c.wall_s / max(r.iterations, 1):.2f} s each), "

@@ -40,6 +40,12 @@ M-steps (Shumway and Stoffer 1982; Ghahramani and Hinton 1996)::
   cannot decrease the likelihood.
 - ``q_fixed`` states (e.g. deterministic kinematics) keep their rows and columns of Q; their initial
   cross-covariances with the free states must be zero, which makes the block update exact.
+- ``gauss_markov`` groups (first-order Gauss-Markov error states, ``x_t+1 = phi x_t + w``): their ``phi`` (a
+  diagonal entry of every ``A``) and ``q`` are learnt too, in closed form from the smoother's second moments
+  (``S00 = sum E[x_t^2]``, ``S10 = sum E[x_t+1 x_t]``, ``S11 = sum E[x_t+1^2]``; the smoothed means' part
+  accumulated beside the covariance sums): ``phi = S10 / S00``, ``q = (S11 - 2 phi S10 + phi^2 S00) / N``, held
+  to bounds on the correlation time and the stationary std (``_m_step_gm``: a generalised M-step when a bound
+  binds). ``q_tied`` groups share one variance (the mean of their updates, the exact maximiser).
 
 Modes: ``joint`` (Q and R from the same E-step, as pykalman), ``staged`` (R with Q fixed, then Q with R
 fixed: the paper's second step; ``max_iter`` per stage), ``r_only``, ``q_only``. The initial state
@@ -119,6 +125,47 @@ class EmProgress:
 
 
 @dataclass(frozen=True)
+class GaussMarkov:
+    """States that are first-order Gauss-Markov processes whose parameters EM learns: ``x_t+1 = phi x_t + w``,
+    ``var w = q``, one ``phi`` and one ``q`` for the whole group (the GPS error north and east share them, as the
+    filter's model does). ``phi`` is the diagonal entry of these states in every ``A`` (their rows must have no
+    other entry and no offset ``b``), ``q`` their diagonal entry of ``Q`` (no cross-covariances).
+
+    Bounds, as the parameters are declared: the correlation time ``tau = -dt / ln(phi)`` in ``time_s_bounds``
+    and the stationary std ``sqrt(q / (1 - phi^2))`` in ``std_bounds`` (the state's unit)."""
+
+    name: str
+    states: tuple[int, ...]
+    dt_s: float
+    time_s_bounds: tuple[float, float]
+    std_bounds: tuple[float, float]
+    learn_time: bool = True  # False: phi (the correlation time) is held where A has it and only q is learnt
+
+    def phi_bounds(self) -> tuple[float, float]:
+        lo, hi = self.time_s_bounds
+        return math.exp(-self.dt_s / lo), math.exp(-self.dt_s / hi)
+
+
+@dataclass(frozen=True)
+class GaussMarkovEstimate:
+    """A Gauss-Markov group's parameters after EM; ``bound``: which bound binds ('' when none)."""
+
+    name: str
+    phi: float
+    q: float
+    dt_s: float
+    bound: str = ""
+
+    @property
+    def time_s(self) -> float:
+        return -self.dt_s / math.log(self.phi) if 0.0 < self.phi < 1.0 else math.inf
+
+    @property
+    def std(self) -> float:
+        return math.sqrt(self.q / (1.0 - self.phi * self.phi)) if self.phi < 1.0 else math.inf
+
+
+@dataclass(frozen=True)
 class EmResult:
     """Calibrated covariances and the record of how they were reached."""
 
@@ -131,6 +178,7 @@ class EmResult:
     stages: tuple[str, ...]
     n_steps: int
     n_observed: NDArray[np.int64] = field(repr=False)  # per measurement row: steps where observed
+    gauss_markov: tuple[GaussMarkovEstimate, ...] = ()  # learnt error-state parameters (``em(gauss_markov=)``)
 
     @property
     def final_loglik(self) -> float:
@@ -191,7 +239,8 @@ class _Track(NamedTuple):
 
 
 class _Sums(NamedTuple):
-    """The M-step sums the smoother accumulates (``_Stats``; ``Srr``, ``SPpat`` per pattern)."""
+    """The M-step sums the smoother accumulates (``_Stats``; ``Srr``, ``SPpat`` per pattern; ``Sm0``, ``Sm10``,
+    ``Sm1`` the smoothed means' own second moments per state, which the Gauss-Markov M-step needs)."""
 
     SP0: np.ndarray
     SL: np.ndarray
@@ -199,6 +248,9 @@ class _Sums(NamedTuple):
     See: np.ndarray
     Srr: np.ndarray
     SPpat: np.ndarray
+    Sm0: np.ndarray
+    Sm10: np.ndarray
+    Sm1: np.ndarray
 
 
 class _Stored(NamedTuple):
@@ -436,6 +488,9 @@ def _accumulate_q(t, tr, sums, store, out, L, G, xs_next, Ps_next, xs, Ps, e):  
             sp0[i, j] += Ps[i, j]
             sums.SP1[i, j] += Ps_next[i, j]
             sums.See[i, j] += e[i] * e[j]
+        sums.Sm0[i] += xs[i] * xs[i]
+        sums.Sm10[i] += xs_next[i] * xs[i]
+        sums.Sm1[i] += xs_next[i] * xs_next[i]
 
 
 @numba.njit(cache=True, fastmath=True)
@@ -720,6 +775,9 @@ class _Stats:
     SP1: np.ndarray  # (n, n) sum of P_t+1|N, t = 0..T-2
     See: np.ndarray  # (n, n) sum of e e^T
     S_pat: list[np.ndarray]  # per pattern: (m_p, m_p) sum of residual outer products + H P H^T
+    M0: np.ndarray  # (n,) sum of E[x_t,i^2 | all], t = 0..T-2
+    M10: np.ndarray  # (n,) sum of E[x_t+1,i x_t,i | all]
+    M1: np.ndarray  # (n,) sum of E[x_t+1,i^2 | all]
 
 
 def _run_smoother(pb: _Problem, ws: _Workspace, store: bool = False
@@ -733,6 +791,7 @@ def _run_smoother(pb: _Problem, ws: _Workspace, store: bool = False
     See = np.zeros((n, n))
     Srr = np.zeros((n_pat, m, m))
     SPpat = np.zeros((n_pat, n, n))
+    Sm0, Sm10, Sm1 = np.zeros(n), np.zeros(n), np.zeros(n)
     if store:
         xs_out = np.empty((pb.T, n))
         Ps_out = np.empty((pb.T, n * (n + 1) // 2))
@@ -742,7 +801,8 @@ def _run_smoother(pb: _Problem, ws: _Workspace, store: bool = False
         Ps_out = np.empty((1, n * (n + 1) // 2))
         Plag_out = np.empty((1, n, n))
     bad = _smoother_kernel(_trans(pb), pb.H_stack, _pats(pb), pb.zf, _Track(ws.xp, ws.Pp, ws.xf, ws.Pf),
-                           _Sums(SP0, SL, SP1, See, Srr, SPpat), store, _Stored(xs_out, Ps_out, Plag_out))
+                           _Sums(SP0, SL, SP1, See, Srr, SPpat, Sm0, Sm10, Sm1), store,
+                           _Stored(xs_out, Ps_out, Plag_out))
     if bad:
         raise EmError(f"predicted covariance P_t|t-1 at step {bad} is not positive definite: "
                       "the smoother cannot invert it (Q too small for an unobserved state, or P0 singular)")
@@ -752,7 +812,8 @@ def _run_smoother(pb: _Problem, ws: _Workspace, store: bool = False
         rows = pb.idx_pat[p, :mp]
         Ho = pb.H_stack[pb.h_pat[p]][rows, :]
         S_pat.append(Srr[p, :mp, :mp] + Ho @ SPpat[p] @ Ho.T)
-    stats = _Stats(SP0=SP0, SL=SL, SP1=SP1, See=See, S_pat=S_pat)
+    stats = _Stats(SP0=SP0, SL=SL, SP1=SP1, See=See, S_pat=S_pat,
+                   M0=Sm0 + np.einsum("kii->i", SP0), M10=Sm10 + np.einsum("kii->i", SL), M1=Sm1 + np.diag(SP1))
     return stats, ((xs_out, Ps_out, Plag_out) if store else None)
 
 
@@ -776,6 +837,97 @@ def _m_step_q(pb: _Problem, st: _Stats, Q_old: np.ndarray, structure: Structure,
         out = Q_old.copy()
         out[np.ix_(free, free)] = Qn[np.ix_(free, free)]
         Qn = out
+    return Qn
+
+
+_GM_GRID = 97  # profile points over the allowed range of log tau, when a bound binds
+
+
+def _gm_ell(phi: float, q: float, n: float, s00: float, s10: float, s11: float) -> float:
+    """A Gauss-Markov group's term of EM's expected complete-data log-likelihood (constants dropped)."""
+    c = max(s11 - 2.0 * phi * s10 + phi * phi * s00, 0.0)
+    return -0.5 * n * math.log(q) - 0.5 * c / q
+
+
+def _m_step_gm(pb: _Problem, st: _Stats, g: GaussMarkov, phi_old: float, q_old: float
+               ) -> tuple[float, float, str]:
+    """The M-step of one Gauss-Markov group: the AR(1) maximiser ``phi = sum E[x_t+1 x_t] / sum E[x_t^2]``,
+    ``q = mean E[(x_t+1 - phi x_t)^2]`` (the expected complete-data log-likelihood's terms of these states are
+    ``-N/2 log q - c(phi) / 2q``, ``c`` the quadratic of the sums), within the bounds.
+
+    For fixed ``q`` the term is a concave quadratic in ``phi`` and for fixed ``phi`` unimodal in ``q``; when
+    either bound binds the maximiser is searched on the profile over the allowed ``log tau`` (``_GM_GRID``
+    points and the clamped closed form), and the old parameters are kept if they are better (a generalised
+    M-step: the likelihood still cannot fall). Returns (phi, q, the bound that binds or '')."""
+    idx = list(g.states)
+    n = float(len(idx) * (pb.T - 1))
+    s00, s10, s11 = (float(np.sum(a[idx])) for a in (st.M0, st.M10, st.M1))
+    plo, phi_hi = g.phi_bounds()
+    vlo, vhi = g.std_bounds[0] ** 2, g.std_bounds[1] ** 2
+
+    def best_q(phi: float) -> tuple[float, bool]:
+        c = max(s11 - 2.0 * phi * s10 + phi * phi * s00, 0.0)
+        w = 1.0 - phi * phi
+        q = c / n
+        qc = min(max(q, vlo * w), vhi * w)
+        return max(qc, 1e-300), qc != q
+
+    free = s10 / s00 if s00 > 0.0 and g.learn_time else phi_old
+    phi = min(max(free, plo), phi_hi)
+    q, q_bound = best_q(phi)
+    cands = [(phi, q)]
+    if g.learn_time and (phi != free or q_bound):
+        tlo, thi = g.time_s_bounds
+        for tau in np.exp(np.linspace(math.log(tlo), math.log(thi), _GM_GRID)):
+            ph = math.exp(-g.dt_s / float(tau))
+            cands.append((ph, best_q(ph)[0]))
+    cands.append((phi_old, q_old))
+    phi, q = max(cands, key=lambda c: _gm_ell(c[0], c[1], n, s00, s10, s11))
+    bound = []
+    w = 1.0 - phi * phi
+    if g.learn_time and (math.isclose(phi, plo, rel_tol=1e-12) or math.isclose(phi, phi_hi, rel_tol=1e-12)):
+        bound.append(f"time at its {'lower' if math.isclose(phi, plo, rel_tol=1e-12) else 'upper'} bound "
+                     f"{g.time_s_bounds[0 if math.isclose(phi, plo, rel_tol=1e-12) else 1]:g} s")
+    if math.isclose(q, vlo * w, rel_tol=1e-9) or math.isclose(q, vhi * w, rel_tol=1e-9):
+        lower = math.isclose(q, vlo * w, rel_tol=1e-9)
+        bound.append(f"std at its {'lower' if lower else 'upper'} bound {g.std_bounds[0 if lower else 1]:g}")
+    return phi, q, "; ".join(bound)
+
+
+def _check_gauss_markov(pb: _Problem, groups: Sequence[GaussMarkov], fixed: np.ndarray
+                        ) -> list[tuple[float, float]]:
+    """Refuse groups the closed form does not apply to; their phi at the start (the diagonal entry of the first A;
+    q is set from the initial Q by the caller)."""
+    seen: set[int] = set()
+    out = []
+    for g in groups:
+        if not g.states or any(not 0 <= i < pb.n for i in g.states):
+            raise EmError(f"gauss_markov {g.name}: states {g.states}, expected indices in [0, {pb.n - 1}]")
+        if seen & set(g.states) or np.any(fixed[list(g.states)]):
+            raise EmError(f"gauss_markov {g.name}: a state in two groups or in q_fixed")
+        seen |= set(g.states)
+        lo, hi = g.time_s_bounds
+        if not (0.0 < lo <= hi and g.dt_s > 0.0 and 0.0 <= g.std_bounds[0] <= g.std_bounds[1]
+                and g.std_bounds[1] > 0.0):
+            raise EmError(f"gauss_markov {g.name}: bounds time {g.time_s_bounds} s, std {g.std_bounds}: "
+                          "expected 0 < lo <= hi")
+        phi0 = float(pb.A_stack[0, g.states[0], g.states[0]])
+        for i in g.states:
+            rows = pb.A_stack[:, i, :].copy()
+            rows[:, i] = 0.0
+            if np.any(rows != 0.0) or np.any(pb.A_stack[:, i, i] != phi0) or np.any(pb.b[:, i] != 0.0):
+                raise EmError(f"gauss_markov {g.name}: state {i}'s rows of A must be phi on the diagonal only, the "
+                              "same in every A, and its offset b zero")
+        out.append((phi0, 0.0))
+    return out
+
+
+def _apply_ties(Qn: np.ndarray, ties: Sequence[Sequence[int]]) -> np.ndarray:
+    """States whose process-noise variances are one parameter (the filter's current across beta_c takes the
+    current speed's): the exact maximiser of a diagonal Q under the tie is the mean of their updates."""
+    for grp in ties:
+        idx = list(grp)
+        Qn[idx, idx] = float(np.mean(np.diag(Qn)[idx]))
     return Qn
 
 
@@ -979,12 +1131,17 @@ def em(model: StateSpaceModel, z: ArrayLike, Q0: ArrayLike, R0: ArrayLike, *,
        mask: ArrayLike | None = None, max_iter: int = 20, tol: float = 1e-3,
        q_structure: Structure = "full", r_structure: Structure = "full", mode: Mode = "joint",
        q_fixed: Sequence[int] | NDArray[np.bool_] | None = None,
+       gauss_markov: Sequence[GaussMarkov] = (), q_tied: Sequence[Sequence[int]] = (),
        callback: Callable[[EmProgress], None] | None = None) -> EmResult:
     """Calibrate Q and R by EM over one recorded run.
 
     ``z``: ``(T, m)`` measurements, NaN where missing; ``mask``: optional ``(T, m)`` bool, True where
     observed. ``max_iter``: M-steps per stage. ``tol``: a stage stops when one M-step gains less than
     ``tol`` nats of log-likelihood. ``callback`` gets an ``EmProgress`` after every evaluation.
+
+    ``gauss_markov``: groups of first-order Gauss-Markov states whose ``phi`` (in ``A``) and ``q`` (in ``Q``) are
+    learnt with ``Q`` (``_m_step_gm``; with the Q stage); ``q_tied``: groups of states whose ``Q`` variances are
+    one parameter. Both need a diagonal ``Q``.
     """
     if q_structure not in ("full", "diagonal"):
         raise EmError(f"q_structure: {q_structure!r}, expected 'full' or 'diagonal'")
@@ -1000,6 +1157,24 @@ def em(model: StateSpaceModel, z: ArrayLike, Q0: ArrayLike, R0: ArrayLike, *,
     pb = _prepare(model, z, mask)
     fixed = _fixed_mask(q_fixed, pb.n)
     Q, R = _initial_covariances(pb, Q0, R0, q_structure, r_structure, fixed)
+    if (gauss_markov or q_tied) and q_structure != "diagonal":
+        raise EmError("gauss_markov and q_tied need q_structure='diagonal' (the filter's error states have no "
+                      "cross-covariances)")
+    gm_state = _check_gauss_markov(pb, gauss_markov, fixed)
+    if gauss_markov:
+        pb.A_stack = pb.A_stack.copy()  # its Gauss-Markov diagonal is a parameter now: never the caller's array
+    for k, g in enumerate(gauss_markov):
+        # the start held to the bounds (before the first E-step, so the likelihood is that of a feasible point)
+        lo, hi = g.phi_bounds()
+        phi = min(max(gm_state[k][0], lo), hi) if g.learn_time else gm_state[k][0]
+        w = 1.0 - phi * phi
+        q = min(max(float(np.mean(np.diag(Q)[list(g.states)])), g.std_bounds[0] ** 2 * w), g.std_bounds[1] ** 2 * w)
+        gm_state[k] = (phi, q)
+        for i in g.states:
+            pb.A_stack[:, i, i] = phi
+            Q[i, i] = q
+    Q = _apply_ties(Q, q_tied)
+    gm_bound = [""] * len(gauss_markov)
     stages = stages_of[mode]
     ws = _workspace(pb)
 
@@ -1033,6 +1208,14 @@ def em(model: StateSpaceModel, z: ArrayLike, Q0: ArrayLike, R0: ArrayLike, *,
         stage = stages[si]
         R_new = _m_step_r(pb, stats, R, r_structure) if "R" in stage else R
         Q_new = _m_step_q(pb, stats, Q, q_structure, fixed) if "Q" in stage else Q
+        if "Q" in stage:
+            Q_new = _apply_ties(Q_new, q_tied)
+            for k, g in enumerate(gauss_markov):
+                phi, q, gm_bound[k] = _m_step_gm(pb, stats, g, *gm_state[k])
+                gm_state[k] = (phi, q)
+                for i in g.states:
+                    pb.A_stack[:, i, i] = phi
+                    Q_new[i, i] = q
         Q, R = Q_new, R_new
         stage_start_ll = ll
         stage_iters[si] += 1
@@ -1041,4 +1224,6 @@ def em(model: StateSpaceModel, z: ArrayLike, Q0: ArrayLike, R0: ArrayLike, *,
     n_observed = pb.obs.sum(axis=0).astype(np.int64)
     return EmResult(Q=Q, R=R, loglik_history=tuple(history), iterations=total,
                     converged=all(stage_converged), stage_iterations=tuple(stage_iters), stages=stages,
-                    n_steps=pb.T, n_observed=n_observed)
+                    n_steps=pb.T, n_observed=n_observed,
+                    gauss_markov=tuple(GaussMarkovEstimate(name=g.name, phi=p, q=q, dt_s=g.dt_s, bound=b)
+                                       for g, (p, q), b in zip(gauss_markov, gm_state, gm_bound, strict=True)))

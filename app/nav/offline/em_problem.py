@@ -6,6 +6,14 @@ gives them) ``build_em_problem`` builds the linear Gaussian model that ``app.nav
     x_{t+1} = Phi_k x_t + b_t + w_t,   b_t = Gamma_k [n, delta]_t + c_k,   w_t ~ N(0, Q)
     z_t     = H_k x_t + v_t,           v_t ~ N(0, R)
 
+With the error states (``error_states``, default ``nav.bias_states``: the filter the vehicle flies) the state
+is the MA-INS's thirteen, ``Phi``, ``Q_d`` and the rows built by the filter's own ``mains.error_state_matrices``
+(``dense_error_state_model``), not a copy: the AHRS row measures ``psi + xh2 + b_psi``, a fix ``x + b_n``,
+``y + b_e`` with the fix's white variance as its ``R``, and the current across ``beta_c`` moves the position.
+``EmProblem.gauss_markov`` names the error states whose Gauss-Markov parameters EM learns, with the bounds the
+config declares for the parameters they become (``gauss_markov_groups``), and ``error_states_from_result``
+turns EM's estimates into those parameters for the calibration file.
+
 Measurements (``Row``; missing entries masked): ``[u_ins, v_ins, r_gyro, x_ins, y_ins, psi_ahrs, x_gps,
 y_gps, dvn_ins, dve_ins]``.
 
@@ -66,14 +74,14 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from app.config import Config
+from app.config import Config, NavConfig, field_bounds
 from app.nav.base import StrategyInit
 from app.nav.calibration_data import MEASUREMENT_NAMES, N_MEAS, STATE_NAMES, Row, data_sheet_r
-from app.nav.calibration_io import Calibration
+from app.nav.calibration_io import Calibration, ErrorStates
 from app.nav.ins import INS_REJECTED, InsIdx, StrapdownIns
-from app.nav.mains import initial_covariance
+from app.nav.mains import BGE, BGN, BPSI, N_XA, VCX, dense_error_state_model, error_state_parameters, initial_covariance
 from app.nav.model3dof import actuator_step, pack3
-from app.nav.offline.em import EmResult, StateSpaceModel
+from app.nav.offline.em import EmResult, GaussMarkov, StateSpaceModel
 from app.nav.vdnm import N_Z, Vdnm
 from app.vehicle_model import steady_surge_speed_mps
 from drivers.vocab.geo import Origin
@@ -85,6 +93,9 @@ InsMode = Literal["none", "increments", "levels"]
 INS_MODES: tuple[str, ...] = ("none", "increments", "levels")
 PREV_STATES: tuple[int, ...] = (S.U, S.V, S.PSI, S.VC)  # what the INS velocity increment depends on
 PREV_STATE_NAMES: tuple[str, ...] = tuple(f"{NavState(i).name.lower()}_prev" for i in PREV_STATES)
+# the error states of the filter the vehicle flies (``app.nav.mains``: nav.bias_states), after the VDNM's nine
+ERROR_STATE_NAMES: tuple[str, ...] = ("b_psi", "b_gps_n", "b_gps_e", "vc_cross")
+GM_HEADING, GM_GPS = "heading", "gps"  # the Gauss-Markov groups EM learns (EmProblem.gauss_markov)
 _LEVEL_ROWS = (Row.U_INS, Row.V_INS, Row.X_INS, Row.Y_INS)
 _INCREMENT_ROWS = (Row.DVN_INS, Row.DVE_INS)
 MIN_DURATION_S = 60.0  # shorter logs cannot separate process from measurement noise (a few wave periods)
@@ -116,6 +127,10 @@ class EmProblem:
     ins: str
     state_names: tuple[str, ...]
     notes: tuple[str, ...] = field(default=())  # what was dropped or assumed, for the tool's report
+    error_states: bool = False  # the 13-state model the vehicle flies (nav.bias_states), not the paper's nine
+    heading_calibrated: bool = False  # the AHRS samples were corrected by a learnt curve (which b_psi std applies)
+    gauss_markov: tuple[GaussMarkov, ...] = ()  # the error states' parameters EM learns (em(gauss_markov=))
+    q_tied: tuple[tuple[int, ...], ...] = ()  # states sharing one process-noise variance (em(q_tied=))
 
     @property
     def n_steps(self) -> int:
@@ -263,13 +278,45 @@ def _fill_nan(a: np.ndarray) -> np.ndarray:
     return out
 
 
+def _declared(key: str, scale: float = 1.0) -> tuple[float, float]:
+    """A nav parameter's declared bounds (``app.config``), times ``scale``; an open bound is moved inside by a
+    relative 1e-9 (a lower bound of 0 to 1e-6 of the upper)."""
+    lo, lo_open, hi, hi_open = field_bounds(NavConfig.model_fields[key])
+    lo, hi = float(lo) * scale, float(hi) * scale
+    if lo_open:
+        lo = lo * (1.0 + 1e-9) if lo > 0.0 else 1e-6 * hi
+    if hi_open:
+        hi *= 1.0 - 1e-9
+    return lo, hi
+
+
+def gauss_markov_groups(cfg: Config, heading_calibrated: bool, learn_times: bool = True) -> tuple[GaussMarkov, ...]:
+    """The error states' Gauss-Markov groups with the declared bounds of the parameters they become: ``b_psi``
+    (``heading_bias_time_s``; ``heading_bias_std_deg`` or, without a learnt curve,
+    ``heading_bias_uncalibrated_std_deg``) and the GPS error north and east, one group as the filter has one time
+    and one share for both (``gps_correlation_time_s``; its std within ``gps_variance_m2``'s bound, so that the
+    share ``gps_correlated_fraction`` stays in [0, 1)). ``learn_times`` False: the correlation times are held at
+    the config's and only the stds are learnt."""
+    dt = cfg.nav.dt_s
+    std_key = "heading_bias_std_deg" if heading_calibrated else "heading_bias_uncalibrated_std_deg"
+    gps_hi = math.sqrt(_declared("gps_variance_m2")[1])
+    return (GaussMarkov(GM_HEADING, (BPSI,), dt, _declared("heading_bias_time_s"), _declared(std_key, math.pi / 180),
+                        learn_time=learn_times),
+            GaussMarkov(GM_GPS, (BGN, BGE), dt, _declared("gps_correlation_time_s"), (0.0, gps_hi),
+                        learn_time=learn_times))
+
+
 def build_em_problem(cfg: Config, imus: Sequence[ImuSample], commands: Sequence[ActuatorCommand],
                      gps: Sequence[GpsFix], origin: Origin, *, ins: InsMode = "none",
                      beta_c_rad: float | None = None, current_speed_mps: float | None = None,
-                     use_gps: bool | None = None, min_duration_s: float = MIN_DURATION_S) -> EmProblem:
+                     use_gps: bool | None = None, min_duration_s: float = MIN_DURATION_S,
+                     error_states: bool | None = None, heading_calibrated: bool = False,
+                     learn_times: bool = True) -> EmProblem:
     """The EM problem of one run (module docstring). ``beta_c_rad``/``current_speed_mps`` default to the
     config's ``nav.current_direction_deg``/``nav.current_speed0_mps`` (what the filter would start with),
-    ``use_gps`` to ``nav.use_gps``."""
+    ``use_gps`` to ``nav.use_gps``, ``error_states`` to ``nav.bias_states`` (the 13-state model the vehicle
+    flies); ``heading_calibrated``: the AHRS samples given are corrected by a learnt curve; ``learn_times`` False:
+    the error states' correlation times are held at the config's (only their stds learnt)."""
     if ins not in INS_MODES:
         raise CalibrationDataError(f"ins={ins!r}: expected one of {', '.join(INS_MODES)}")
     nav = cfg.nav
@@ -369,45 +416,75 @@ def build_em_problem(cfg: Config, imus: Sequence[ImuSample], commands: Sequence[
         mask[:, list(_INCREMENT_ROWS)] = False
 
     aug = ins == "increments"
-    n = N_X + (len(PREV_STATES) if aug else 0)
+    es = cfg.nav.bias_states if error_states is None else bool(error_states)
+    nb = N_XA if es else N_X  # the filter's own states; the copies of the previous step follow
+    prev = PREV_STATES + ((VCX,) if es else ())  # the ground velocity also moves with the current across beta_c
+    n = nb + (len(prev) if aug else 0)
     K = len(models)
     A_stack = np.zeros((K, n, n))
     H_stack = np.zeros((K, N_MEAS, n))
-    for k, (m, L) in enumerate(zip(models, ground_rows, strict=True)):
-        A_stack[k, :N_X, :N_X] = m.phi
-        H_stack[k, :N_Z, :N_X] = m.H
-        H_stack[k, Row.X_GPS, S.X] = 1.0
-        H_stack[k, Row.Y_GPS, S.Y] = 1.0
+    qds = np.zeros((K, nb, nb))
+    if es:
+        bias_var, bias_a, gps_white_m2 = error_state_parameters(cfg, heading_calibrated)
+    cb, sb = math.cos(beta_c), math.sin(beta_c)
+    for k, (m, L9) in enumerate(zip(models, ground_rows, strict=True)):
+        L = np.zeros((2, nb))
+        L[:, :N_X] = L9
+        if es:
+            # the vehicle's 13-state model, from the filter's own builder (app.nav.mains), not a copy of it
+            phi, qd13, H6, Hg = dense_error_state_model(m, bias_var, bias_a, dt)
+            A_stack[k, :nb, :nb] = phi
+            qds[k] = qd13
+            H_stack[k, :N_Z, :nb] = H6
+            H_stack[k, Row.X_GPS:Row.Y_GPS + 1, :nb] = Hg
+            L[:, VCX] = (-sb, cb)
+        else:
+            A_stack[k, :N_X, :N_X] = m.phi
+            qds[k] = m.qd
+            H_stack[k, :N_Z, :N_X] = m.H
+            H_stack[k, Row.X_GPS, S.X] = 1.0
+            H_stack[k, Row.Y_GPS, S.Y] = 1.0
         if aug:
-            for j, s in enumerate(PREV_STATES):
-                A_stack[k, N_X + j, s] = 1.0
-            H_stack[k, Row.DVN_INS:Row.DVE_INS + 1, :N_X] = L
-            H_stack[k, Row.DVN_INS:Row.DVE_INS + 1, N_X:] = -L[:, list(PREV_STATES)]
+            for j, s in enumerate(prev):
+                A_stack[k, nb + j, s] = 1.0
+            H_stack[k, Row.DVN_INS:Row.DVE_INS + 1, :nb] = L
+            H_stack[k, Row.DVN_INS:Row.DVE_INS + 1, nb:] = -L[:, list(prev)]
     A_index = op_index[1:].copy()
     gam = np.stack([m.gamma for m in models])
     cd = np.stack([m.cd for m in models])
     b = np.zeros((t.size - 1, n))
     b[:, :N_X] = np.einsum("tij,tj->ti", gam[A_index], u) + cd[A_index]
     counts = np.bincount(A_index, minlength=K).astype(float)
-    qd = np.einsum("k,kij->ij", counts / counts.sum(), np.stack([m.qd for m in models]))
+    qd = np.einsum("k,kij->ij", counts / counts.sum(), qds)
     Q0 = np.zeros((n, n))
-    Q0[:N_X, :N_X] = 0.5 * (qd + qd.T)
+    Q0[:nb, :nb] = 0.5 * (qd + qd.T)
 
     x0 = np.zeros(n)
     x0[S.U], x0[S.X], x0[S.Y], x0[S.PSI], x0[S.VC] = init.u_mps, init.north_m, init.east_m, psi_track[0], vc0
     P0 = np.zeros((n, n))
     P0[:N_X, :N_X] = initial_covariance(cfg, vdnm)
+    R0 = data_sheet_r(cfg)
+    if es:
+        # as the filter starts (MainsFilter): the error states at their stationary variance, the current across
+        # beta_c as uncertain as along it; the fix's variance is its white part
+        for i, k in enumerate((BPSI, BGN, BGE)):
+            P0[k, k] = bias_var[i]
+        P0[VCX, VCX] = P0[S.VC, S.VC]
+        R0[Row.X_GPS, Row.X_GPS] = R0[Row.Y_GPS, Row.Y_GPS] = gps_white_m2
     if aug:
         # the copies at the first sample are never measured (no increment before it): any prior will do
-        sel = list(PREV_STATES)
-        x0[N_X:] = x0[sel]
-        P0[N_X:, N_X:] = P0[np.ix_(sel, sel)]
+        sel = list(prev)
+        x0[nb:] = x0[sel]
+        P0[nb:, nb:] = P0[np.ix_(sel, sel)]
     model = StateSpaceModel(A=A_stack, H=H_stack, x0=x0, P0=P0, b=b, A_index=A_index, H_index=op_index.copy())
-    q_fixed = tuple(range(N_X, n))
-    names = STATE_NAMES + (PREV_STATE_NAMES if aug else ())
-    return EmProblem(model=model, z=z, mask=mask, Q0=Q0, R0=data_sheet_r(cfg), q_fixed=q_fixed, t_s=t,
+    q_fixed = tuple(range(nb, n))
+    names = (STATE_NAMES + (ERROR_STATE_NAMES if es else ())
+             + ((PREV_STATE_NAMES + (("vc_cross_prev",) if es else ())) if aug else ()))
+    return EmProblem(model=model, z=z, mask=mask, Q0=Q0, R0=R0, q_fixed=q_fixed, t_s=t,
                      op_index=op_index, psi0_rad=psi0s, inputs=u, beta_c_rad=beta_c, init=init, dt_s=dt, ins=ins,
-                     state_names=names, notes=tuple(notes))
+                     state_names=names, notes=tuple(notes), error_states=es, heading_calibrated=heading_calibrated,
+                     gauss_markov=gauss_markov_groups(cfg, heading_calibrated, learn_times) if es else (),
+                     q_tied=((S.VC, VCX),) if es else ())
 
 
 # ----------------------------------------------------------------------------------------------
@@ -417,8 +494,10 @@ def build_em_problem(cfg: Config, imus: Sequence[ImuSample], commands: Sequence[
 def calibration_from_result(result: EmResult, *, source_log: str, date: str, mode: str = "",
                             q_diagonal: bool | None = None, r_diagonal: bool | None = None,
                             state_names: tuple[str, ...] | None = None,
-                            measurement_names: tuple[str, ...] | None = None) -> Calibration:
-    """Wrap an ``EmResult``; diagonal flags default to 'the matrix has no off-diagonal entries'."""
+                            measurement_names: tuple[str, ...] | None = None,
+                            error_states: ErrorStates | None = None) -> Calibration:
+    """Wrap an ``EmResult``; diagonal flags default to 'the matrix has no off-diagonal entries';
+    ``error_states``: ``error_states_from_result``'s."""
 
     def is_diag(a: np.ndarray) -> bool:
         return bool(np.all(a == np.diag(np.diag(a))))
@@ -428,4 +507,33 @@ def calibration_from_result(result: EmResult, *, source_log: str, date: str, mod
                        r_diagonal=is_diag(result.R) if r_diagonal is None else r_diagonal,
                        source_log=source_log, date=date, iterations=result.iterations,
                        converged=result.converged, final_loglik=result.final_loglik, mode=mode,
-                       state_names=state_names, measurement_names=measurement_names)
+                       state_names=state_names, measurement_names=measurement_names, error_states=error_states)
+
+
+def error_states_from_result(result: EmResult, pb: EmProblem) -> ErrorStates | None:
+    """EM's Gauss-Markov estimates as the nav parameters they set (``calibration_io.ErrorStates``), or None for
+    the nine-state model. The GPS error's variance and the fix's white variance (the mean of EM's two GPS rows)
+    give ``gps_variance_m2`` and its share ``gps_correlated_fraction``; the bounds that bound EM's result are
+    named, and those two are held to their own declared bounds too (named when they bind)."""
+    if not pb.error_states:
+        return None
+    gm = {g.name: g for g in result.gauss_markov}
+    h, g = gm[GM_HEADING], gm[GM_GPS]
+    notes = [f"{e.name}: {e.bound}" for e in (h, g) if e.bound]
+    white = 0.5 * float(result.R[Row.X_GPS, Row.X_GPS] + result.R[Row.Y_GPS, Row.Y_GPS])
+    s2 = g.std**2
+    total = white + s2
+    lo, hi = _declared("gps_variance_m2")
+    if not lo <= total <= hi:
+        notes.append(f"gps_variance_m2 {total:.6g} m^2 held to its bounds [{lo:g}, {hi:g}]")
+        s2 *= min(max(total, lo), hi) / total
+        white *= min(max(total, lo), hi) / total
+        total = white + s2
+    frac = s2 / total
+    flo, fhi = _declared("gps_correlated_fraction")
+    if not flo <= frac <= fhi:
+        notes.append(f"gps_correlated_fraction {frac:.6g} held to its bounds [{flo:g}, {fhi:g}]")
+        frac = min(max(frac, flo), fhi)
+    return ErrorStates(heading_curve=pb.heading_calibrated, heading_bias_std_deg=math.degrees(h.std),
+                       heading_bias_time_s=h.time_s, gps_correlated_fraction=frac, gps_correlation_time_s=g.time_s,
+                       gps_variance_m2=total, bounds=tuple(notes))
