@@ -73,6 +73,11 @@ def test_calibrate_writes_a_file_the_filter_loads(calibrated: tuple[Path, dict[s
     assert {k: v for k, v in info["error_states"].items() if k != "bounds"} == pytest.approx(
         {k: v for k, v in vars(es).items() if k != "bounds"})
     assert not es.heading_curve  # no --heading-cal: the uncorrected compass's case
+    # by default the correlation times are held at the config's (a run does not identify them) and the stds learnt
+    cfg0 = load_config()
+    assert es.heading_bias_time_s == pytest.approx(cfg0.nav.heading_bias_time_s)
+    assert es.gps_correlation_time_s == pytest.approx(cfg0.nav.gps_correlation_time_s)
+    assert es.heading_bias_std_deg != pytest.approx(cfg0.nav.heading_bias_uncalibrated_std_deg, rel=1e-6)
     white = float(np.mean(after[6:8]))  # the fix's white part (its rows of R)
     assert es.gps_variance_m2 == pytest.approx(white / (1.0 - es.gps_correlated_fraction))
     noise = load_calibration(out)

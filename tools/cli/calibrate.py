@@ -78,9 +78,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--nine-state", action="store_true",
                    help="calibrate the paper's nine-state model (white Q and R only) instead of the 13-state one the "
                         "vehicle flies (nav.bias_states), whose error states' Gauss-Markov parameters EM learns too")
-    p.add_argument("--hold-times", action="store_true",
-                   help="hold the error states' correlation times at the config's and learn only their stds (on S2 "
-                        "the times alone are not identified: docs/figures.md, em-eval)")
+    p.add_argument("--learn-times", action="store_true",
+                   help="learn the error states' correlation times too (default: held at the config's, their stds "
+                        "learnt; on S2 a run's own data does not identify the times, and learning them made the "
+                        "filter worse: docs/figures.md, em-eval)")
     p.add_argument("--heading-cal", default=None, metavar="FILE",
                    help="the vehicle's heading calibration (hrc-auv calibrate-heading): the AHRS samples are corrected "
                         "by it first, as the tick does, and the heading error's std is written for that case "
@@ -124,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
     pb = problem_from_tlog(contents, cfg, ins=args.ins, beta_c_deg=args.beta_c_deg,
                            current_speed_mps=args.current_speed_mps, use_gps=False if args.no_gps else None,
                            error_states=False if args.nine_state else None, heading_curve=curve,
-                           learn_times=not args.hold_times)
+                           learn_times=args.learn_times)
     if pb.error_states and args.structure == "full":
         raise ToolError("--full: the error states' Gauss-Markov M-step needs a diagonal Q (or give --nine-state)")
     quiet = args.quiet or args.json

@@ -14,8 +14,9 @@
    the AHRS by the simulator's own deviation curve first (training and held-out runs; the filters told so).
 3. Prints, per seed, the RMS horizontal position error against the truth of each, the goals' ratios (medians of
    the per-seed ratios) and the position NEES with GPS against its 95 % band; writes ``em_eval.png``,
-   ``em_eval.json`` and the calibrations (``calibration.toml``: the 13-state one, the vehicle's;
-   ``calibration_nine_state.toml``) into ``--out``.
+   ``em_eval.json`` and the calibrations (``calibration.toml``: the 13-state one with the times held, as
+   ``hrc-auv calibrate`` writes it by default; ``calibration_times_learnt.toml``; ``calibration_nine_state.toml``)
+   into ``--out``.
 4. With ``--oracle-tune``, what no calibration can beat: the default filter's noise and its error states'
    parameters tuned on the held-out runs themselves (``oracle_tune``: each of ``ORACLE_KEYS`` and
    ``ORACLE_GM_KEYS`` scaled by 0.1-10 in turn, a change kept when the median RMS ratio with GPS falls,
@@ -167,8 +168,9 @@ def run(args: argparse.Namespace) -> int:
     src = f"{sc.name} seeds {','.join(map(str, train))} (in-process, curve {args.curve})"
     cals = {k: pooled_calibration(models[k], *pooled_qr[k], full=False, staged=args.staged, ins=args.ins,
                                   source_log=src) for k in models}
-    write_calibration(out / "calibration.toml", cals["em-default"])
-    write_calibration(out / "calibration_times_held.toml", cals["em-default-held"])
+    # calibration.toml as hrc-auv calibrate writes it by default (the times held); the one with them learnt beside
+    write_calibration(out / "calibration.toml", cals["em-default-held"])
+    write_calibration(out / "calibration_times_learnt.toml", cals["em-default"])
     write_calibration(out / "calibration_nine_state.toml", cals["em"])
     n = len(STATE_NAMES)
     m = summary(results, oracle)
@@ -221,6 +223,6 @@ def run(args: argparse.Namespace) -> int:
               f"x{max(ORACLE_FACTORS):g} in turn, {args.oracle_passes} passes, {oracle.replays} replays, "
               f"{oracle.refused} refused by the bounds)")
         print("  factors on the data sheet: " + ", ".join(f"{k} x{v:g}" for k, v in oracle.factors.items() if v != 1))
-    print(f"wrote {out}/ (calibration.toml, calibration_nine_state.toml, em_eval.json"
+    print(f"wrote {out}/ (calibration.toml, calibration_times_learnt.toml, calibration_nine_state.toml, em_eval.json"
           + ("" if args.no_plot else ", em_eval.png") + ")")
     return 0
