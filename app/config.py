@@ -357,6 +357,9 @@ class GuidanceConfig(Section):
     fillet_turns: bool = Field(True, description="each corner flown through as an arc of the turn radius the "
                                "heading-rate limit allows, reached at the arc's midpoint; off: each leg a line "
                                "to the point, reached within the acceptance radius")
+    loop_turns: bool = Field(True, description="with fillet_turns, a crossing too short for the fillets at its "
+                             "two corners (turning the same way) flown as one loop of the full turn radius outside "
+                             "the pattern (app/guidance/loop.py); off: its two fillets shrunk to share the leg")
     turn_speed_mps: float = P(1.9, "m/s", "speed through the water the turn radius is planned for when no faster "
                               "speed is estimated or commanded (the paper's cruise)", gt=0.1, le=5.0)
     turn_radius_margin: float = P(1.1, "-", "fillet radius over the smallest the rate limit allows: headroom for "

@@ -32,8 +32,17 @@ passed (its square line crossed: "missed", with the closest approach). With ``gu
 waypoint passed through (no stop, another point after it) is flown as an arc of the turn radius the
 heading-rate limit allows for the speed and the current (``app.guidance.fillet``); such a corner is reached
 when the arc's midpoint line is passed: "reached" if the vehicle came within the acceptance radius of the
-midpoint, else "missed" by its closest approach to it. The arcs flown are kept in ``Mission.fillets``. The
-current enters the LOS law per ``guidance.current_feedforward`` and ``integral_los``
+midpoint, else "missed" by its closest approach to it. The arcs flown are kept in ``Mission.fillets``.
+
+Loops (``guidance.loop_turns``, with fillets): a crossing between two corners turning the same way, too short for
+their two fillets (a lawnmower's), is flown as one loop of the full radius outside the pattern
+(``app.guidance.loop``), decided when the leg before it begins (the flow then) and built for the flow when it
+begins. The line into the crossing is flown to its end: its corner is reached as a waypoint (within the
+acceptance radius, or its square line passed), with no fillet. The crossing's item is reached when the loop's
+last arc ends, on the next line at its course: "reached" if the vehicle came within the acceptance radius of the
+item's point (the loop ends on it), else "missed" by its closest approach; MISSION_ITEM_REACHED either way. The
+next line begins at that point, straight. The loops flown are kept in ``Mission.loops`` (by the item each ends
+at), their arcs logged (``arc_text(..., loop=True)``). The current enters the LOS law per ``guidance.current_feedforward`` and ``integral_los``
 (``app.guidance.current``), from the ``flow`` given to ``step``.
 
 Pure: events in (``arm``, ``start``, ``abort``, ... with ``t_s``), ``step(nav, t_s) -> MissionOutput``
@@ -43,6 +52,7 @@ out; no wall clock, no I/O.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from dataclasses import replace as dc_replace
 from enum import IntEnum
@@ -52,8 +62,9 @@ from app.config import Config, ControlConfig, GuidanceConfig, MissionConfig
 from app.control.autopilot import ActuatorOverride
 from app.guidance.current import CurrentCompensation, FlowEstimate
 from app.guidance.fillet import Fillet, FilletLeg, leg_start_m, make_fillet, turn_of, turn_radius_m
+from app.guidance.loop import LoopLeg, UTurn, plan_uturn
 from app.guidance.los import LegStatus, LineOfSight
-from app.guidance.plan_check import LegShortfall, PathNode, leg_shortfalls
+from app.guidance.plan_check import LegShortfall, LoopPlan, PathNode, leg_shortfalls, plan_loops
 from app.guidance.rate_limiter import DepthReference, HeadingRateLimiter
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import GuidanceReference, MissionCommand, MissionItem, ssa
@@ -260,7 +271,18 @@ def fillet_shortfalls(items: tuple[MissionItem, ...] | list[MissionItem], cfg: G
     nodes = plan_nodes(items, origin, home_ne, cfg.turn_speed_mps)
     return leg_shortfalls(nodes, cfg.heading_rate_limit_degps, cfg.turn_radius_margin,
                           current_ne_mps=current_ne_mps, current_any_mps=cfg.plan_current_mps,
-                          restart_straight_m=cfg.restart_straight_m)
+                          restart_straight_m=cfg.restart_straight_m, loops=cfg.loop_turns)
+
+
+def fillet_loops(items: tuple[MissionItem, ...] | list[MissionItem], cfg: GuidanceConfig, origin: Origin,
+                 home_ne: tuple[float, float] | None = None,
+                 current_ne_mps: tuple[float, float] | None = None) -> list[LoopPlan]:
+    """The crossings too short for their two fillets that the guidance flies as loops (``guidance.loop_turns``;
+    ``app.guidance.plan_check.plan_loops``), for the plan-file check; the current as in ``fillet_shortfalls``."""
+    if not cfg.loop_turns:
+        return []
+    return plan_loops(plan_nodes(items, origin, home_ne, cfg.turn_speed_mps), cfg.heading_rate_limit_degps,
+                      cfg.turn_radius_margin, current_ne_mps=current_ne_mps, current_any_mps=cfg.plan_current_mps)
 
 
 def validate_mission(items: tuple[MissionItem, ...] | list[MissionItem], cfg: GuidanceConfig, origin: Origin,
@@ -315,6 +337,7 @@ class ItemReport:
     closest_m: float = math.nan  # to the point aimed at: the waypoint, or its fillet's midpoint
     acceptance_radius_m: float = math.nan
     arc: Fillet | None = None  # the arc flown at the item's corner (fillet mode), logged for the per-leg figures
+    loop: UTurn | None = None  # the loop flown to the item from the corner before (a crossing too short for fillets)
 
     @property
     def miss_m(self) -> float:
@@ -367,6 +390,7 @@ class MissionOutput(NamedTuple):
     reports: tuple[ItemReport, ...] = ()  # items finished at this step (MISSION_ITEM_REACHED)
 
 
+Point = tuple[float, float]
 _REACHED, _TRACKING = LegStatus.REACHED, LegStatus.TRACKING
 _DO_CHANGE_SPEED = MissionCommand.DO_CHANGE_SPEED
 _FINS_CENTRED_THRUSTER_OFF = ActuatorOverride(rudder_rad=0.0, stern_plane_rad=0.0, thruster_on=False)
@@ -386,7 +410,12 @@ class _Run:
     launch_ne: tuple[float, float] = (0.0, 0.0)
     depth_target_m: float = 0.0
     entry_fillet: Fillet | None = None  # the arc of the corner the present leg starts at (its second half)
-    path: FilletLeg | None = None  # fillet mode: the present leg's path
+    path: FilletLeg | LoopLeg | None = None  # fillet mode: the present leg's path
+    # fillet mode: the loop planned for the next leg (a crossing too short for its fillets, app.guidance.loop),
+    # decided when the present leg began (no fillet at its end then), and the present leg's start for its rebuild
+    loop_next: UTurn | None = None
+    loop_prev_ne: tuple[float, float] = (0.0, 0.0)
+    loop_index: int = 0
     closest_aim_m: float = math.inf  # fillet mode: closest approach to the exit arc's midpoint on this leg
     segment: str = ""  # fillet mode: the path segment at the previous step
     target_ne: tuple[float, float] | None = None  # the point of the leg being flown (set with the leg)
@@ -422,6 +451,7 @@ class Mission:
         self.compensation = _compensation(guidance)
         self.flow: FlowEstimate | None = None
         self.fillets: dict[int, Fillet] = {}  # the arcs flown (fillet mode), by item seq
+        self.loops: dict[int, UTurn] = {}  # the loops flown (fillet mode), by the seq of the item each ends at
         self._t_guidance_s = math.nan
         self.heading_ref = HeadingRateLimiter.from_config(guidance)
         self.depth_ref = DepthReference.from_config(guidance)
@@ -488,6 +518,7 @@ class Mission:
             raise CommandRefusedError("mission start refused: no mission loaded")
         self._run = _Run()
         self.fillets = {}
+        self.loops = {}
         return self._go(t_s, MissionState.RUNNING, f"{reason}: {len(self.items)} items")
 
     def start_current_id(self, t_s: float, then_start: bool = False,
@@ -593,6 +624,7 @@ class Mission:
             if c.then_start:
                 self._run = _Run()
                 self.fillets = {}
+                self.loops = {}
                 self._go(t_s, MissionState.RUNNING, reason + "; mission start")
                 return self._step_running(north, east, down, psi, t_s)
             self._go(t_s, MissionState.ARMED, reason)
@@ -634,8 +666,8 @@ class Mission:
         return 0.0
 
     def _finish_item(self, it: MissionItem, t_s: float, outcome: str, closest_m: float = math.nan,
-                     radius_m: float = math.nan, arc: Fillet | None = None) -> None:
-        rep = ItemReport(t_s, it.seq, it.command, outcome, closest_m, radius_m, arc)
+                     radius_m: float = math.nan, arc: Fillet | None = None, loop: UTurn | None = None) -> None:
+        rep = ItemReport(t_s, it.seq, it.command, outcome, closest_m, radius_m, arc, loop)
         self._new_reports.append(rep)
         self.reports.append(rep)
         r = self._run
@@ -681,23 +713,36 @@ class Mission:
                 self.compensation.reset()
                 r.path = None
                 if self.gcfg.fillet_turns:
-                    exit_fillet = self._exit_fillet(r.leg_start_ne, target)
-                    if exit_fillet is not None:
-                        self.fillets[it.seq] = exit_fillet
-                    r.path = FilletLeg(r.leg_start_ne, target, r.entry_fillet, exit_fillet)
+                    loop = r.loop_next
+                    if loop is not None and loop.end_ne == target and loop.start_ne == r.leg_start_ne:
+                        # the loop decided a leg ago, its radius for the flow now (kept if it no longer builds)
+                        r.loop_next = None
+                        loop = self._uturn_after(r.loop_prev_ne, r.loop_index, force=True) or loop
+                        self.loops[it.seq] = loop
+                        r.path = LoopLeg(loop)
+                    else:
+                        r.loop_next = self._uturn_after(r.leg_start_ne, r.index)
+                        r.loop_prev_ne, r.loop_index = r.leg_start_ne, r.index
+                        # a loop next: the line is flown to its end, no fillet there
+                        exit_fillet = self._exit_fillet(r.leg_start_ne, target) if r.loop_next is None else None
+                        if exit_fillet is not None:
+                            self.fillets[it.seq] = exit_fillet
+                        r.path = FilletLeg(r.leg_start_ne, target, r.entry_fillet, exit_fillet)
                     r.closest_aim_m = math.inf
                     r.segment = ""
             los_heading, _s, cross_track, leg_length, dist, status = self.los.track(north, east)
             heading, corner_reached = self._guidance_heading(los_heading, cross_track, leg_length, north, east, t_s)
-            if corner_reached:  # a fillet's midpoint line passed (fillet mode)
-                assert r.path is not None and r.path.exit is not None
+            if corner_reached:  # a fillet's midpoint line passed, or a loop's last arc ended (fillet mode)
+                path = r.path
+                assert path is not None and path.reach_on_path
                 outcome = "reached" if r.closest_aim_m <= self.los.radius_m else "missed"
                 r.leg_start_ne = target
-                r.entry_fillet = r.path.exit
+                r.entry_fillet = path.exit  # a loop ends on the next leg's line: no arc to begin it
                 r.from_rest = False
-                self._finish_item(it, t_s, outcome, r.closest_aim_m, self.los.radius_m, r.path.exit)
+                self._finish_item(it, t_s, outcome, r.closest_aim_m, self.los.radius_m, path.exit,
+                                  path.uturn if isinstance(path, LoopLeg) else None)
                 continue
-            if status is _TRACKING or (self.gcfg.fillet_turns and r.path is not None and r.path.exit is not None):
+            if status is _TRACKING or (self.gcfg.fillet_turns and r.path is not None and r.path.reach_on_path):
                 return self._running_output(it, t_s, heading, thruster_on=True, dist=dist)
             outcome = "reached" if status is _REACHED else "missed"
             r.leg_start_ne = target  # the next leg is the planned line from this point
@@ -766,6 +811,45 @@ class Mission:
             return self._run.launch_ne
         return (nxt.north_m, nxt.east_m) if item_has_position(nxt) else None
 
+    def _radii(self) -> tuple[Callable[[Point, Point, Point], float], Callable[[float, float], float]]:
+        """The turn radius for the present flow: at the corner of three points (its arc's courses), and over the
+        courses from a course through a signed turn (a loop's). Without a usable current estimate,
+        ``guidance.plan_current_mps`` in any direction (the downstream worst case, the same for every course)."""
+        g = self.gcfg
+        u = self._turn_speed_mps()
+        flow = self.flow if self.flow is not None and self.flow.usable(g.current_std_max_mps) else None
+
+        def over(course_from_rad: float, turn_rad: float) -> float:
+            if flow is None:
+                return turn_radius_m(u, g.heading_rate_limit_degps, current_north_mps=g.plan_current_mps,
+                                     margin=g.turn_radius_margin)
+            return turn_radius_m(u, g.heading_rate_limit_degps, current_north_mps=flow.current_north_mps,
+                                 current_east_mps=flow.current_east_mps, course_from_rad=course_from_rad,
+                                 turn_rad=turn_rad, margin=g.turn_radius_margin)
+
+        def radius(a: Point, c: Point, b: Point) -> float:
+            return over(math.atan2(c[1] - a[1], c[0] - a[0]), turn_of(a, c, b))
+
+        return radius, over
+
+    def _uturn_after(self, start_ne: Point, index: int, force: bool = False) -> UTurn | None:
+        """The loop for the leg after item ``index``'s (from its point to the next point), when that leg is a
+        crossing too short for the fillets at its two corners (``app.guidance.loop.plan_uturn``); else None.
+        ``start_ne``: where the leg to item ``index`` began. ``force``: the loop already decided, built for the flow
+        now even where the fillets would now fit."""
+        if not (self.gcfg.loop_turns or force):
+            return None
+        a = self._target_of(self.items[index])
+        b = self._next_point(index)
+        if a is None or b is None:
+            return None
+        j = self._next_index(index)
+        nxt = self._next_point(j) if j < len(self.items) else None
+        if nxt is None:
+            return None
+        radius, over = self._radii()
+        return plan_uturn(start_ne, a, b, nxt, radius(start_ne, a, b), radius(a, b, nxt), over, force=force)
+
     def _exit_fillet(self, start_ne: tuple[float, float], corner_ne: tuple[float, float]) -> Fillet | None:
         """The arc at the present item's point, for the present flow; its tangent within what the legs leave:
         the leg in less the entry arc's tangent (from rest: less ``guidance.restart_straight_m``, so the arc does
@@ -774,17 +858,7 @@ class Mission:
         if nxt is None:
             return None
         g, r = self.gcfg, self._run
-        u = self._turn_speed_mps()
-        flow = self.flow if self.flow is not None and self.flow.usable(g.current_std_max_mps) else None
-
-        def radius(a: tuple[float, float], c: tuple[float, float], b: tuple[float, float]) -> float:
-            if flow is None:
-                return turn_radius_m(u, g.heading_rate_limit_degps, current_north_mps=g.plan_current_mps,
-                                     margin=g.turn_radius_margin)
-            return turn_radius_m(u, g.heading_rate_limit_degps, current_north_mps=flow.current_north_mps,
-                                 current_east_mps=flow.current_east_mps, course_from_rad=math.atan2(
-                                     c[1] - a[1], c[0] - a[0]), turn_rad=turn_of(a, c, b),
-                                 margin=g.turn_radius_margin)
+        radius, _ = self._radii()
 
         def tangent(a: tuple[float, float], c: tuple[float, float], b: tuple[float, float]) -> float:
             delta = abs(turn_of(a, c, b))

@@ -68,6 +68,7 @@ _TABLE: tuple[tuple[str, str, float, str], ...] = (
     ("DEPTH_RATE_MPS", "guidance.depth_rate_limit_mps", 1.0, ""),
     # corners flown as fillets, the current in guidance (0/1 switches, then their settings)
     ("WP_FILLET", "guidance.fillet_turns", 1.0, ""),
+    ("WP_LOOP", "guidance.loop_turns", 1.0, ""),
     ("TURN_MARGIN", "guidance.turn_radius_margin", 1.0, ""),
     ("TURN_SPD_MPS", "guidance.turn_speed_mps", 1.0, ""),
     ("TURN_RESTART_M", "guidance.restart_straight_m", 1.0, ""),

@@ -4,7 +4,8 @@ the estimates against the truth or the GPS fixes, the 2D KS test of the estimate
 
 The texts are the recorder's STATUSTEXT lines (app/services/recorder.py): ``mission: t=... A -> B: reason``,
 ``mission: item N reached at t=... s, closest ... m``, ``mission: item N arc R ... m corner N,E in N,E out N,E``
-(the arc flown at the item's corner, after its outcome; ``app.guidance.fillet.arc_text``),
+(the arc flown at the item's corner, after its outcome; ``app.guidance.fillet.arc_text``), ``mission: item N loop
+arc R ...`` (one per arc of the loop flown to the item, in order: its ``loop_arcs``),
 ``current identified: ...``, and every notice of the vehicle and its drivers with its MAVLink severity. No
 printing; numpy only (no plotting).
 """
@@ -59,7 +60,10 @@ def mission_outcome(texts: Sequence[tuple[float, int, str]]) -> MissionOutcome:
                 seq, a = arc
                 for it in reversed(out.items):
                     if it["seq"] == seq:
-                        it["arc"] = a
+                        if a.pop("loop", False):
+                            it.setdefault("loop_arcs", []).append(a)  # the loop flown to the item, arc by arc
+                        else:
+                            it["arc"] = a
                         break
                 continue
             m = _ITEM.match(text)

@@ -163,27 +163,34 @@ def make_fillet(prev_ne: tuple[float, float], corner_ne: tuple[float, float], ne
 
 
 _NUM = r"(-?[\d.]+)"
-_ARC_TEXT = re.compile(rf"^mission: item (\d+) arc R {_NUM} m corner {_NUM},{_NUM} in {_NUM},{_NUM} "
+_ARC_TEXT = re.compile(rf"^mission: item (\d+) (loop )?arc R {_NUM} m corner {_NUM},{_NUM} in {_NUM},{_NUM} "
                        rf"out {_NUM},{_NUM}$")
 
 
-def arc_text(seq: int, arc: Fillet) -> str:
+def arc_text(seq: int, arc: Fillet, *, loop: bool = False) -> str:
     """The log's line for the arc flown at item ``seq``'s corner (the recorder writes it after the item's outcome):
     its radius and its corner, tangent point in and tangent point out (north, east m on the mission's tangent
     plane), to the centimetre. ``parse_arc_text`` reads it back; the corner's legs through the tangent points with
-    the radius give the same arc again (``tools.analysis.legs.logged_arcs``)."""
+    the radius give the same arc again (``tools.analysis.legs.logged_arcs``). ``loop``: one arc of the loop flown
+    to item ``seq`` (``app.guidance.loop``; one line per arc, in order, its corner where the arc's end tangents
+    meet), ``mission: item N loop arc R ...``."""
     (cn, ce), (i_n, i_e), (o_n, o_e) = arc.corner_ne, arc.in_ne, arc.out_ne
-    return (f"mission: item {seq} arc R {arc.radius_m:.2f} m corner {cn:.2f},{ce:.2f} in {i_n:.2f},{i_e:.2f} "
+    kind = "loop arc" if loop else "arc"
+    return (f"mission: item {seq} {kind} R {arc.radius_m:.2f} m corner {cn:.2f},{ce:.2f} in {i_n:.2f},{i_e:.2f} "
             f"out {o_n:.2f},{o_e:.2f}")
 
 
 def parse_arc_text(text: str) -> tuple[int, dict[str, Any]] | None:
-    """``arc_text``'s line back: (seq, {radius_m, corner_ne, in_ne, out_ne}); None for any other text."""
+    """``arc_text``'s line back: (seq, {radius_m, corner_ne, in_ne, out_ne}, and ``loop: True`` for a loop's
+    arc); None for any other text."""
     m = _ARC_TEXT.match(text)
     if m is None:
         return None
-    v = [float(x) for x in m.groups()[1:]]
-    return int(m.group(1)), {"radius_m": v[0], "corner_ne": v[1:3], "in_ne": v[3:5], "out_ne": v[5:7]}
+    v = [float(x) for x in m.groups()[2:]]
+    out: dict[str, Any] = {"radius_m": v[0], "corner_ne": v[1:3], "in_ne": v[3:5], "out_ne": v[5:7]}
+    if m.group(2):
+        out["loop"] = True
+    return int(m.group(1)), out
 
 
 class PathPoint(NamedTuple):
@@ -239,6 +246,7 @@ class FilletLeg:
         self.line_from_ne = entry.out_ne if entry is not None else start_ne
         self.line_to_ne = exit.in_ne if exit is not None else waypoint_ne
         self.segment = "entry_arc" if entry is not None else "straight"
+        self.reach_on_path = exit is not None  # the leg ends at its exit arc's midpoint line, not at the waypoint
         n0, e0 = self.line_from_ne
         n1, e1 = self.line_to_ne
         self._n0, self._e0 = n0, e0

@@ -11,16 +11,22 @@ before its end's arc (``guidance.restart_straight_m``), so ``L >= restart_straig
 
 The radius at each corner: ``turn_radius_m`` for the node's planned speed through the water and the current,
 either a known vector (the arc's own courses) or a speed in an unknown direction (the downstream worst case).
-Pure.
+
+With ``loops``, a crossing too short for the fillets at its two corners, both turning the same way, is flown as
+one loop of the full radius outside the pattern (``app.guidance.loop``): no shortfall for it, and no fillet at
+either corner, so the legs beside it need no tangent there (``plan_loops``, in item order, never two in a row:
+a loop's end corner does not start the next). A crossing even the loop cannot fly (corners turning opposite
+ways, or a loop that would turn out more than 90 deg) is still a shortfall. Pure.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from app.guidance.fillet import course_rad, leg_start_m, tangent_length_m, turn_of, turn_radius_m
+from app.guidance.loop import UTurn, plan_uturn
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,6 +66,24 @@ class LegShortfall:
                 f"({start}, {self.tangent_end_m:.0f} m before the one at its end)")
 
 
+@dataclass(frozen=True, slots=True)
+class LoopPlan:
+    """The crossing from item ``from_seq`` to item ``seq`` flown as a loop (``uturn``): its two fillets would need
+    ``fillets_m`` of its ``leg_m``."""
+
+    seq: int
+    from_seq: int
+    leg_m: float
+    fillets_m: float
+    uturn: UTurn
+
+    def text(self) -> str:
+        u = self.uturn
+        return (f"the leg from item {self.from_seq} is {self.leg_m:.0f} m, shorter than the {self.fillets_m:.0f} m "
+                f"its two fillets need: flown as a loop of radius {u.radius_m:.0f} m outside it ({u.length_m:.0f} m "
+                f"long, out to {u.offset_from_plan_m:.0f} m from the plan)")
+
+
 def corner_plans(nodes: Sequence[PathNode], rate_limit_degps: float, margin: float, *,
                  current_ne_mps: tuple[float, float] | None = None, current_any_mps: float = 0.0
                  ) -> list[CornerPlan | None]:
@@ -82,15 +106,59 @@ def corner_plans(nodes: Sequence[PathNode], rate_limit_degps: float, margin: flo
     return out
 
 
-def leg_shortfalls(nodes: Sequence[PathNode], rate_limit_degps: float, margin: float, *,
-                   current_ne_mps: tuple[float, float] | None = None, current_any_mps: float = 0.0,
-                   restart_straight_m: float = 0.0) -> list[LegShortfall]:
-    """Every leg shorter than the tangents at its two ends, or than the straight from rest and the tangent at its
-    end (module docstring), in item order."""
+def _radius_over(speed_mps: float, rate_limit_degps: float, margin: float,
+                 current_ne_mps: tuple[float, float] | None, current_any_mps: float) -> Callable[[float, float], float]:
+    def over(course_from_rad: float, turn_rad: float) -> float:
+        if current_ne_mps is None:
+            return turn_radius_m(speed_mps, rate_limit_degps, current_north_mps=current_any_mps, margin=margin)
+        return turn_radius_m(speed_mps, rate_limit_degps, current_north_mps=current_ne_mps[0],
+                             current_east_mps=current_ne_mps[1], course_from_rad=course_from_rad, turn_rad=turn_rad,
+                             margin=margin)
+    return over
+
+
+def plan_loops(nodes: Sequence[PathNode], rate_limit_degps: float, margin: float, *,
+               current_ne_mps: tuple[float, float] | None = None, current_any_mps: float = 0.0) -> list[LoopPlan]:
+    """The crossings flown as loops (module docstring), in item order; each loop's radius for its courses in the
+    current (known) or the downstream worst case (a speed in any direction)."""
     plans = corner_plans(nodes, rate_limit_degps, margin, current_ne_mps=current_ne_mps,
                          current_any_mps=current_any_mps)
+    out: list[LoopPlan] = []
+    last_end = -1
+    for i in range(1, len(nodes) - 2):
+        pa, pb = plans[i], plans[i + 1]
+        if pa is None or pb is None or i == last_end:
+            continue
+        p = [(nd.north_m, nd.east_m) for nd in nodes[i - 1:i + 3]]
+        over = _radius_over(nodes[i].speed_mps, rate_limit_degps, margin, current_ne_mps, current_any_mps)
+        u = plan_uturn(p[0], p[1], p[2], p[3], pa.radius_m, pb.radius_m, over)
+        if u is not None:
+            out.append(LoopPlan(nodes[i + 1].seq, nodes[i].seq, math.dist(p[1], p[2]), pa.tangent_m + pb.tangent_m,
+                                u))
+            last_end = i + 1
+    return out
+
+
+def leg_shortfalls(nodes: Sequence[PathNode], rate_limit_degps: float, margin: float, *,
+                   current_ne_mps: tuple[float, float] | None = None, current_any_mps: float = 0.0,
+                   restart_straight_m: float = 0.0, loops: bool = False) -> list[LegShortfall]:
+    """Every leg shorter than the tangents at its two ends, or than the straight from rest and the tangent at its
+    end (module docstring), in item order. With ``loops``, the crossings ``plan_loops`` flies as loops are not
+    shortfalls, and their corners need no tangent on the legs beside them."""
+    plans: list[CornerPlan | None] = corner_plans(nodes, rate_limit_degps, margin, current_ne_mps=current_ne_mps,
+                                                  current_any_mps=current_any_mps)
+    looped: set[int] = set()  # the index of each loop's end node
+    if loops:
+        ends = {lp.seq for lp in plan_loops(nodes, rate_limit_degps, margin, current_ne_mps=current_ne_mps,
+                                             current_any_mps=current_any_mps)}
+        for i, nd in enumerate(nodes):
+            if i > 0 and nd.seq in ends:
+                looped.add(i)
+                plans[i - 1] = plans[i] = None  # no fillet at either corner: the loop begins and ends on the legs
     out = []
     for i in range(1, len(nodes)):
+        if i in looped:
+            continue
         a, b = nodes[i - 1], nodes[i]
         tb = plans[i].tangent_m if plans[i] is not None else 0.0  # type: ignore[union-attr]
         from_rest = not a.through and tb > 0.0  # no arc at its start: a stop or the launch, then a turn

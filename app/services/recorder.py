@@ -275,6 +275,9 @@ class Recorder:
                 w.write_text(t, 6, f"mission: item {rep.seq} {rep.outcome} at t={rep.t_s:.2f} s{closest}")
                 if rep.arc is not None:
                     w.write_text(t, 6, arc_text(rep.seq, rep.arc))
+                if rep.loop is not None:
+                    for f in rep.loop.arcs:
+                        w.write_text(t, 6, arc_text(rep.seq, f, loop=True))
         if out.current_id is not None:
             c = out.current_id
             w.write_text(t, 5, f"current identified: {c.V_c_mps:.4f} m/s to {c.beta_c_deg:.2f} deg "

@@ -11,14 +11,30 @@ from tools.cli import main
 MISSIONS = Path(__file__).resolve().parents[2] / "config" / "missions"
 
 
-def test_the_lawnmower_crossovers_are_too_short_for_their_fillets(capsys: pytest.CaptureFixture[str]) -> None:
-    """GIVEN the 6-line survey (800 m lines, 300 m apart) WHEN checked in the planning current THEN exit 1, a
-    line per corner and one per 300 m crossover naming the shortest leg that works."""
-    assert main(["check-plan", str(MISSIONS / "lawnmower.plan")]) == 1
+def test_the_lawnmower_crossovers_are_flown_as_loops(capsys: pytest.CaptureFixture[str]) -> None:
+    """GIVEN the 6-line survey (800 m lines, 300 m apart) WHEN checked in the planning current THEN exit 0: a line
+    per corner, and one per 300 m crossover, too short for its two 183 m fillets, flown as a loop of the full
+    radius (its length and its reach beyond the lines' ends)."""
+    assert main(["check-plan", str(MISSIONS / "lawnmower.plan")]) == 0
+    out = capsys.readouterr().out.splitlines()
+    loops = [line for line in out if "flown as a loop" in line]
+    assert len(loops) == 5 and loops[0] == ("item 2: the leg from item 1 is 300 m, shorter than the 366 m its two "
+                                            "fillets need: flown as a loop of radius 183 m outside it (887 m long, "
+                                            "out to 334 m from the plan)")
+    assert sum("fillet radius" in line for line in out) == 10 and not any("make it at least" in line for line in out)
+    assert out[-1] == "every leg long enough for its fillets (10 corners, 5 crossings flown as loops)"
+
+
+def test_without_loops_the_lawnmower_crossovers_are_too_short(tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    """GIVEN loops off (a profile with guidance.loop_turns false) THEN exit 1, one line per 300 m crossover
+    naming the shortest leg that works."""
+    prof = tmp_path / "no_loops.toml"
+    prof.write_text("[guidance]\nloop_turns = false\n")
+    assert main(["check-plan", str(MISSIONS / "lawnmower.plan"), "--profile", str(prof)]) == 1
     out = capsys.readouterr().out.splitlines()
     short = [line for line in out if "make it at least" in line]
     assert len(short) == 5 and short[0].startswith("item 2: the leg from item 1 is 300 m")
-    assert sum("fillet radius" in line for line in out) == 10
     assert out[-1] == "5 leg(s) too short for their fillets"
 
 

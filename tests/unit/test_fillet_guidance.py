@@ -202,8 +202,10 @@ def _kinematic_flight(cfg: Config, plan: Path | str, current_ne: tuple[float, fl
 
 
 def test_the_lawnmower_flown_with_fillets_keeps_to_its_arcs_and_reaches_every_corner() -> None:
-    # GIVEN fillet mode with crab + ILOS, a 0.2 m/s current to the east, known to the guidance
-    cfg = replace(Config(), {"guidance": {"fillet_turns": True, "current_feedforward": True, "integral_los": True}})
+    # GIVEN fillet mode with crab + ILOS, a 0.2 m/s current to the east, known to the guidance, the crossings'
+    # fillets shrunk to share them (no loops: guidance.loop_turns off)
+    cfg = replace(Config(), {"guidance": {"fillet_turns": True, "current_feedforward": True, "integral_los": True,
+                                          "loop_turns": False}})
     flow = FlowEstimate(U, 0.0, 0.2, 0.02, identified=True)
     m, track = _kinematic_flight(cfg, LAWNMOWER, (0.0, 0.2), flow)
     # THEN every item is reported, in order
@@ -311,7 +313,8 @@ def test_a_leg_after_a_stop_keeps_its_straight_before_the_arc() -> None:
 
 
 def test_the_plan_check_names_the_short_legs_and_the_shortest_that_works() -> None:
-    cfg = replace(Config(), {"guidance": {"fillet_turns": True}}).guidance
+    # (the crossings' fillets shrunk to share them: no loops)
+    cfg = replace(Config(), {"guidance": {"fillet_turns": True, "loop_turns": False}}).guidance
     items = read_mission(LAWNMOWER).items
     short = fillet_shortfalls(items, cfg, ORIGIN)
     # the five 300 m crossings; each needs two tangents of (U + 0.2)^2 / (U omega) * 1.1 at 90 deg
@@ -353,20 +356,22 @@ def test_a_missed_item_is_said_with_its_miss_distance_the_way_ardupilot_words_it
 def test_the_plan_file_check_before_a_dive(tmp_path: Path) -> None:
     from tools.analysis.plan_turns import PlanTurnsInputError, check_plan_file
 
-    r = check_plan_file(LAWNMOWER, Config())
+    no_loops = replace(Config(), {"guidance": {"loop_turns": False}})
+    r = check_plan_file(LAWNMOWER, no_loops)
     assert [c.seq for c in r.corners] == list(range(1, 11))
-    assert [s.seq for s in r.short_legs] == [2, 4, 6, 8, 10]
+    assert [s.seq for s in r.short_legs] == [2, 4, 6, 8, 10] and r.loops == []
     assert "make it at least 366 m" in r.lines()[-1]
     # an identified current along the lines (north): the crossings' arcs need less than the any-direction case
-    along = check_plan_file(LAWNMOWER, Config(), current_ne_mps=(0.2, 0.0))
+    along = check_plan_file(LAWNMOWER, no_loops, current_ne_mps=(0.2, 0.0))
     assert all(s.shortest_m < r.short_legs[0].shortest_m for s in along.short_legs)
     with pytest.raises(PlanTurnsInputError, match=r"nope\.plan"):
         check_plan_file(tmp_path / "nope.plan", Config())
 
 
 def test_the_upload_check_uses_the_current_once_identified() -> None:
-    # GIVEN a mission in fillet mode that knows the current flows along the lawnmower's lines (north)
-    cfg = replace(Config(), {"guidance": {"fillet_turns": True}})
+    # GIVEN a mission in fillet mode that knows the current flows along the lawnmower's lines (north), its
+    # crossings' fillets shrunk to share them (no loops)
+    cfg = replace(Config(), {"guidance": {"fillet_turns": True, "loop_turns": False}})
     m = Mission.from_config(cfg)
     items = read_mission(LAWNMOWER).items
     unknown = [w for w in m.load(items) if w.rule == "fillet leg"]
@@ -472,8 +477,10 @@ def _per_sample_law(c: CurrentCompensation, y_int: float, course: float, y: floa
 def test_the_leg_geometry_kept_per_leg_steers_as_the_per_sample_formulas_bit_for_bit(
         monkeypatch: pytest.MonkeyPatch) -> None:
     # GIVEN the lawnmower flown with fillets, crab + ILOS, in a current the guidance knows (every segment kind,
-    # corners both ways, the straights' integral), its flow changing at every sample as the estimate's does
-    cfg = replace(Config(), {"guidance": {"fillet_turns": True, "current_feedforward": True, "integral_los": True}})
+    # corners both ways, the straights' integral), its flow changing at every sample as the estimate's does; its
+    # crossings' fillets shrunk to share them, as when this was written (guidance.loop_turns off)
+    cfg = replace(Config(), {"guidance": {"fillet_turns": True, "current_feedforward": True, "integral_los": True,
+                                          "loop_turns": False}})
     located: list[tuple[FilletLeg, float, float, PathPoint]] = []
     laws: list[tuple[CurrentCompensation, float, tuple[object, ...], float, float]] = []
     locate, law = FilletLeg.locate, CurrentCompensation.heading_rad

@@ -337,10 +337,11 @@ def corners_150m(lat0: float = ORIGIN[0] + 0.003) -> list[Any]:
 
 def test_a_plan_too_short_for_its_fillets_is_refused_with_the_leg_that_works() -> None:
     """GIVEN fillet turns on and short_leg_policy "refuse" WHEN a plan whose 150 m legs cannot hold the
-    fillets of their 90 deg corners is uploaded THEN MISSION_ACK MAV_MISSION_INVALID and a STATUSTEXT naming
-    the item and the shortest leg that works; nothing is held."""
+    fillets of their 90 deg corners is uploaded (its 300 m crossing not flown as a loop) THEN MISSION_ACK
+    MAV_MISSION_INVALID and a STATUSTEXT naming the item and the shortest leg that works; nothing is held."""
     cfg = load_config(overrides={"links": {"gcs": {"heartbeat_rate_hz": 10.0}},
-                                 "guidance": {"fillet_turns": True, "short_leg_policy": "refuse"}})
+                                 "guidance": {"fillet_turns": True, "loop_turns": False,
+                                              "short_leg_policy": "refuse"}})
 
     async def scenario() -> None:
         s = Stack(cfg, mission_item_timeout_s=TIMEOUT_S)
@@ -360,7 +361,8 @@ def test_a_plan_too_short_for_its_fillets_is_warned_about_and_taken() -> None:
     """GIVEN fillet turns on and short_leg_policy "warn" WHEN the same plan is uploaded THEN MISSION_ACK
     ACCEPTED and a WARNING STATUSTEXT per short leg with the shortest that works."""
     cfg = load_config(overrides={"links": {"gcs": {"heartbeat_rate_hz": 10.0}},
-                                 "guidance": {"fillet_turns": True, "short_leg_policy": "warn"}})
+                                 "guidance": {"fillet_turns": True, "loop_turns": False,
+                                              "short_leg_policy": "warn"}})
 
     async def scenario() -> None:
         s = Stack(cfg, mission_item_timeout_s=TIMEOUT_S)
@@ -372,6 +374,34 @@ def test_a_plan_too_short_for_its_fillets_is_warned_about_and_taken() -> None:
             assert "make it at least 366 m" in text
             warned = [m for m in gcs.matching("STATUSTEXT", start=0) if m.text.startswith("mission: item")]
             assert warned and all(m.severity == mavlink.MAV_SEVERITY_WARNING for m in warned)
+        s.close()
+
+    run(scenario)
+
+
+def test_a_crossing_flown_as_a_loop_is_taken_and_one_even_the_loop_cannot_fly_refused() -> None:
+    """GIVEN fillet turns and loops on and short_leg_policy "refuse" WHEN the same plan is uploaded (its 300 m
+    crossing between two right turns flown as one loop, no fillet at its corners) THEN MISSION_ACK ACCEPTED and no
+    fillet-leg STATUSTEXT; WHEN its last point is moved so that the second corner turns the other way (an S-bend:
+    no loop) THEN MAV_MISSION_INVALID naming the first leg, too short for the first corner's fillet."""
+    cfg = load_config(overrides={"links": {"gcs": {"heartbeat_rate_hz": 10.0}},
+                                 "guidance": {"fillet_turns": True, "loop_turns": True, "short_leg_policy": "refuse"}})
+
+    async def scenario() -> None:
+        s = Stack(cfg, mission_item_timeout_s=TIMEOUT_S)
+        gcs = s.gcs[0]
+        async with serving(s.service):
+            ack = await upload(gcs, corners_150m())
+            assert ack.type == mavlink.MAV_MISSION_ACCEPTED and len(s.vehicle.mission_items) == 4
+            assert not [t for t in gcs.texts(0) if "fillet leg" in t]
+            items = corners_150m()
+            d = 0.00135
+            items[3] = mission_item_int(3, ORIGIN[0] + 0.003 + 2 * d, ORIGIN[1] + 2 * d, 2.0)  # north again
+            start = len(gcs.received)
+            ack = await upload(gcs, items)
+            assert ack.type == mavlink.MAV_MISSION_INVALID
+            text = await gcs.expect_text(lambda t: "fillet leg" in t, start=start)
+            assert "item 1" in text
         s.close()
 
     run(scenario)

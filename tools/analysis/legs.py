@@ -10,8 +10,11 @@ fillets, the arcs (``app.mission.Mission.fillets``, keyed by the index of the co
   of the leg's;
 - ``max_from_plan_m``: the largest distance from the planned polyline over the leg;
 - ``max_from_path_m``, ``rms_from_path_m``: the largest and the RMS distance from the path the guidance
-  meant to fly (the polyline with its fillets; without fillets, the polyline);
+  meant to fly (the polyline with its fillets, and a crossing flown as a loop replaced by the loop's arcs,
+  ``app.guidance.loop``; without them, the polyline);
 - ``time_s``: the leg's duration.
+
+A leg flown as a loop has no steady part (it is all turn: its mean and RMS cross-track are NaN).
 
 A library: no printing; ``format_table`` gives the text.
 """
@@ -57,13 +60,20 @@ class Segment:
     arc: Fillet | None = None
 
 
-def fillet_path(points: Sequence[Point], fillets: Mapping[int, Fillet] | None = None) -> list[Segment]:
+def fillet_path(points: Sequence[Point], fillets: Mapping[int, Fillet] | None = None,
+                loops: Mapping[int, Sequence[Fillet]] | None = None) -> list[Segment]:
     """The path meant to be flown: lines between the points, cut back to each fillet's tangent points and
-    joined by its arc (``fillets`` by point index)."""
+    joined by its arc (``fillets`` by point index); the leg to a point in ``loops`` (by point index: the arcs of
+    the loop flown to it from the point before, in order) is the loop's arcs instead of its line."""
     fillets = fillets or {}
+    loops = loops or {}
     out: list[Segment] = []
     start = points[0] if points else (0.0, 0.0)
     for i in range(1, len(points)):
+        if i in loops:  # the loop begins at the point before and ends at this one (no fillet at either)
+            out.extend(Segment(f.in_ne, f.out_ne, f) for f in loops[i])
+            start = points[i]
+            continue
         f = fillets.get(i)
         end = f.in_ne if f is not None else points[i]
         out.append(Segment(start, end))
@@ -120,11 +130,13 @@ class LegFigures:
 
 def leg_figures(track: np.ndarray | Sequence[Sequence[float]], points: Sequence[MaybePoint],
                 leg_end_times_s: Sequence[float], fillets: Mapping[int, Fillet] | None = None, *,
-                settle_m: float = 80.0, steady_course_deg: float = 5.0) -> list[LegFigures]:
+                settle_m: float = 80.0, steady_course_deg: float = 5.0,
+                loops: Mapping[int, Sequence[Fillet]] | None = None) -> list[LegFigures]:
     """The figures of each leg (module docstring). ``leg_end_times_s[k]`` is when the leg to point ``k``
     ended (the mission's report of item k); the leg to point 0 (from the start) is included when its time
     is given. Legs without samples get NaN figures. ``points`` holds None for items without a point (no
-    figures for them; the next leg starts at the point before)."""
+    figures for them; the next leg starts at the point before). ``loops``: the arcs of the loops flown, by the
+    index of the point each ends at (``fillet_path``)."""
     tr = np.asarray(track, dtype=float)
     if tr.ndim != 2 or tr.shape[1] < 3:
         raise LegsInputError(f"track must be rows of (t_s, north_m, east_m), got shape {tr.shape}")
@@ -133,11 +145,13 @@ def leg_figures(track: np.ndarray | Sequence[Sequence[float]], points: Sequence[
     if not (settle_m >= 0.0 and 0.0 < steady_course_deg <= 90.0):
         raise LegsInputError(f"settle_m {settle_m} must be >= 0 and steady_course_deg {steady_course_deg} in (0, 90]")
     fillets = fillets or {}
+    loops = loops or {}
     t, n, e = tr[:, 0], tr[:, 1], tr[:, 2]
     idx = [i for i, p in enumerate(points) if p is not None]
     pts: list[Point] = [p for p in points if p is not None]
     plan = fillet_path(pts)
-    path = fillet_path(pts, {idx.index(k): f for k, f in fillets.items() if k in idx})
+    path = fillet_path(pts, {idx.index(k): f for k, f in fillets.items() if k in idx},
+                       {idx.index(k): arcs for k, arcs in loops.items() if k in idx})
     d_plan = distance_to_path_m(plan, n, e)
     d_path = distance_to_path_m(path, n, e)
     cog = np.arctan2(np.gradient(e), np.gradient(n)) if len(t) > 1 else np.zeros_like(t)
@@ -159,6 +173,8 @@ def leg_figures(track: np.ndarray | Sequence[Sequence[float]], points: Sequence[
         t_out = fillets[k].tangent_m if k in fillets else 0.0
         dcog = np.abs(np.mod(cog - alpha + math.pi, 2.0 * math.pi) - math.pi)
         steady = sel & (s >= t_in + settle_m) & (s <= length - t_out) & (dcog <= math.radians(steady_course_deg))
+        if k in loops:
+            steady &= False  # all turn: the loop's top crosses the leg's course far off its line
         ys = y[steady]
         nan = math.nan
         out.append(LegFigures(
@@ -190,14 +206,16 @@ def format_table(rows: Sequence[LegFigures], title: str = "") -> str:
 
 def mission_legs(track: np.ndarray | Sequence[Sequence[float]], items: Sequence[MissionItem],
                  reached_t_s: Mapping[int, float], launch_ne: Point, fillets: Mapping[int, Fillet] | None = None,
-                 **kw: Any) -> list[LegFigures]:
+                 loops: Mapping[int, Sequence[Fillet]] | None = None, **kw: Any) -> list[LegFigures]:
     """``leg_figures`` of a flown mission: ``items`` the mission's (``drivers.vocab.messages.MissionItem``: a
     point where it has one, the launch point for a return to launch), ``reached_t_s`` when each item (by seq)
     was finished, ``fillets`` the arcs flown (by item seq), ``launch_ne`` where the mission started (the first
-    leg's start). The legs up to the first item not finished."""
+    leg's start), ``loops`` the arcs of the loops flown (by the seq of the item each ends at). The legs up to the
+    first item not finished."""
     points: list[MaybePoint] = []
     ends: list[float] = []
     by_index: dict[int, Fillet] = {}
+    loops_by_index: dict[int, Sequence[Fillet]] = {}
     for i, it in enumerate(items):
         if it.seq not in reached_t_s:
             break
@@ -208,12 +226,15 @@ def mission_legs(track: np.ndarray | Sequence[Sequence[float]], items: Sequence[
         ends.append(float(reached_t_s[it.seq]))
         if fillets and it.seq in fillets:
             by_index[i] = fillets[it.seq]
+        if loops and it.seq in loops:
+            loops_by_index[i] = loops[it.seq]
     if not points:
         return []
     # the launch point heads the polyline, so the first leg's distance from the plan is from the leg flown
     tr = np.asarray(track, dtype=float)
     t0 = float(tr[0, 0]) if tr.ndim == 2 and len(tr) else 0.0
-    rows = leg_figures(track, [launch_ne, *points], [t0, *ends], {i + 1: f for i, f in by_index.items()}, **kw)
+    rows = leg_figures(track, [launch_ne, *points], [t0, *ends], {i + 1: f for i, f in by_index.items()},
+                       loops={i + 1: a for i, a in loops_by_index.items()}, **kw)
     return [dc_replace(r, leg=r.leg - 1) for r in rows[1:]]
 
 
@@ -246,7 +267,7 @@ def leg_tracks(res: RunResult, mc: MissionController) -> dict[str, list[LegFigur
         tr = tr[(tr[:, 0] >= started[0]) & np.isfinite(tr[:, 1]) & np.isfinite(tr[:, 2])]
         if len(tr):
             out[name] = mission_legs(tr, mc.mission.items, reached, (float(tr[0, 1]), float(tr[0, 2])),
-                                     mc.mission.fillets)
+                                     mc.mission.fillets, {seq: u.arcs for seq, u in mc.mission.loops.items()})
     return out
 
 
@@ -280,6 +301,7 @@ def folder_legs(folder: Path, items: Sequence[MissionItem], origin: Origin, miss
             it = dc_replace(it, north_m=n, east_m=e)
         planned.append(it)
     arcs = logged_arcs(mission)
+    loops = logged_loops(mission)
     truth = np.loadtxt(folder / "truth.csv", delimiter=",", skiprows=1, ndmin=2)
     tracks = {"truth": truth[:, [TC["t_s"], TC["north_m"], TC["east_m"]]]}
     nav_path = folder / "nav.csv"
@@ -294,7 +316,8 @@ def folder_legs(folder: Path, items: Sequence[MissionItem], origin: Origin, miss
     for name, tr in tracks.items():
         tr = tr[(tr[:, 0] >= starts[0]) & np.isfinite(tr[:, 1]) & np.isfinite(tr[:, 2])]
         if len(tr):
-            out[name] = mission_legs(tr, planned, reached, (float(tr[0, 1]), float(tr[0, 2])), arcs or None)
+            out[name] = mission_legs(tr, planned, reached, (float(tr[0, 1]), float(tr[0, 2])), arcs or None,
+                                     loops or None)
     return out
 
 
@@ -312,4 +335,21 @@ def logged_arcs(mission: Mapping[str, Any]) -> dict[int, Fillet]:
                         (cn + 2.0 * (o_n - cn), ce + 2.0 * (o_e - ce)), float(a["radius_m"]))
         if f is not None:
             out[int(it["seq"])] = f
+    return out
+
+
+def _rebuilt(a: Mapping[str, Any]) -> Fillet | None:
+    (cn, ce), (i_n, i_e), (o_n, o_e) = a["corner_ne"], a["in_ne"], a["out_ne"]
+    return make_fillet((cn + 2.0 * (i_n - cn), ce + 2.0 * (i_e - ce)), (cn, ce),
+                       (cn + 2.0 * (o_n - cn), ce + 2.0 * (o_e - ce)), float(a["radius_m"]))
+
+
+def logged_loops(mission: Mapping[str, Any]) -> dict[int, tuple[Fillet, ...]]:
+    """The loops flown, by the seq of the item each ends at, rebuilt arc by arc from the logged loop arc lines as
+    ``logged_arcs`` rebuilds a fillet (an arc under 1 deg is not rebuilt: it is under 1 % of the radius long)."""
+    out: dict[int, tuple[Fillet, ...]] = {}
+    for it in mission.get("items", []):
+        arcs = [f for a in it.get("loop_arcs", ()) if (f := _rebuilt(a)) is not None]
+        if arcs:
+            out[int(it["seq"])] = tuple(arcs)
     return out

@@ -7,7 +7,9 @@ each flown in-process with the app's guidance (fillets, crab feed-forward, integ
 - ``path_rms``: the RMS distance from the vehicle's own path (its fillets; plain LOS: the polyline) at most
   ``PATH_RMS_GOAL_M`` on every leg;
 - ``plan_max``: the largest distance from the planned polyline at most what the fillets need (the largest arc's
-  offset from its legs, ``Fillet.offset_from_legs_m``: 0.29 R at a 90 deg corner) plus ``PLAN_MAX_MARGIN_M``;
+  offset from its legs, ``Fillet.offset_from_legs_m``: 0.29 R at a 90 deg corner), or a crossing flown as a loop
+  needs (the loop's largest distance from the polyline, ``UTurn.offset_from_plan_m``: 1.83 R beyond the line ends
+  of a lawnmower's 300 m crossing at R = 183 m), plus ``PLAN_MAX_MARGIN_M``;
 - ``time``: the mission no longer than with plain LOS (the same plan, current and seed).
 
 ``fly_case`` flies one case (a ``GridRow``); ``grid_cases`` enumerates a size; ``summarise`` and ``format_table``
@@ -147,7 +149,8 @@ def _row(case: GridCase, res: RunResult, mc: MissionController, t0: float) -> Gr
     truth = legs.get("truth", [])
     done = [tr.t_s for tr in mc.log.transitions if tr.to_state.name == "COMPLETE"]
     start = [tr.t_s for tr in mc.log.transitions if tr.to_state.name == "RUNNING"]
-    need = max((f.offset_from_legs_m for f in mc.mission.fillets.values()), default=0.0)
+    need = max([f.offset_from_legs_m for f in mc.mission.fillets.values()]
+               + [u.offset_from_plan_m for u in mc.mission.loops.values()], default=0.0)
     return GridRow(case=case, complete=bool(done), mission_s=done[0] - start[0] if done and start else math.nan,
                    legs=sum(1 for r in est if r.steady_samples > 0),
                    mean_xt_worst_m=_worst(est, "mean_xt_m"), mean_xt_worst_truth_m=_worst(truth, "mean_xt_m"),
@@ -158,8 +161,8 @@ def _row(case: GridCase, res: RunResult, mc: MissionController, t0: float) -> Gr
 @dataclass(frozen=True)
 class CaseTrack:
     """One case as flown, for the figure: its figures, the plan's points (the launch point first, NED m), the
-    arcs flown (the app's guidance) and the tracks (time s, north m, east m) of the truth and of the estimate
-    steered on (None: steered on truth)."""
+    arcs flown (the app's guidance: its fillets and its loops' arcs) and the tracks (time s, north m, east m) of
+    the truth and of the estimate steered on (None: steered on truth)."""
 
     row: GridRow
     plan_ne: list[tuple[float, float]]
@@ -184,7 +187,8 @@ def fly_track(cfg: Config, case: GridCase) -> CaseTrack:
         est = est[keep]
     launch = (float(truth[0, 1]), float(truth[0, 2])) if len(truth) else (0.0, 0.0)
     pts = [launch] + [(it.north_m, it.east_m) for it in mc.mission.items if item_has_position(it)]
-    return CaseTrack(row, pts, list(mc.mission.fillets.values()), truth, est)
+    arcs = list(mc.mission.fillets.values()) + [f for u in mc.mission.loops.values() for f in u.arcs]
+    return CaseTrack(row, pts, arcs, truth, est)
 
 
 def arc_points(f: Fillet, n: int = 40) -> np.ndarray:

@@ -3,18 +3,20 @@
 The same check as at upload (``app.mission.fillet_shortfalls``): each corner flown through needs its
 fillet's tangent length at both sides, from the heading-rate limit, the planned speed and the current (the
 identified one when given, else ``guidance.plan_current_mps`` in any direction); the plan's home, when it has
-one, is the launch point. A library: returns the corners and the short legs, prints nothing.
+one, is the launch point. A crossing too short for its two fillets that the guidance flies as a loop
+(``guidance.loop_turns``, ``app.guidance.loop``) is listed with the loop's radius, length and reach, not as
+short. A library: returns the corners, the loops and the short legs, prints nothing.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from app.config import Config
-from app.guidance.plan_check import CornerPlan, LegShortfall, corner_plans
-from app.mission import fillet_shortfalls, plan_nodes
+from app.guidance.plan_check import CornerPlan, LegShortfall, LoopPlan, corner_plans
+from app.mission import fillet_loops, fillet_shortfalls, plan_nodes
 from app.mission_files import read_mission
 from drivers.vocab.geo import Origin
 from tools.errors import InputError
@@ -28,11 +30,14 @@ class PlanTurnsInputError(InputError):
 class PlanTurns:
     corners: list[CornerPlan]
     short_legs: list[LegShortfall]
+    loops: list[LoopPlan] = field(default_factory=list)
 
     def lines(self) -> list[str]:
-        """One line per corner (radius, tangent) and per short leg (the shortest that works)."""
+        """One line per corner (radius, tangent), per crossing flown as a loop, and per short leg (the shortest
+        that works)."""
         out = [f"item {c.seq}: turn {math.degrees(c.turn_rad):+.0f} deg, fillet radius {c.radius_m:.0f} m, "
                f"tangent {c.tangent_m:.0f} m" for c in self.corners]
+        out += [f"item {lp.seq}: {lp.text()}" for lp in self.loops]
         out += [f"item {s.seq}: {s.text()}: make it at least {s.shortest_m:.0f} m" for s in self.short_legs]
         return out
 
@@ -51,4 +56,5 @@ def check_plan_file(path: str | Path, cfg: Config, current_ne_mps: tuple[float, 
     corners = [c for c in corner_plans(nodes, g.heading_rate_limit_degps, g.turn_radius_margin,
                                        current_ne_mps=current_ne_mps, current_any_mps=g.plan_current_mps)
                if c is not None and abs(c.turn_rad) > 0.0]
-    return PlanTurns(corners, fillet_shortfalls(plan.items, g, origin, home, current_ne_mps))
+    return PlanTurns(corners, fillet_shortfalls(plan.items, g, origin, home, current_ne_mps),
+                     fillet_loops(plan.items, g, origin, home, current_ne_mps))

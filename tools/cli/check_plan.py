@@ -4,7 +4,9 @@ Each corner flown through needs its fillet's tangent length on both legs, from t
 (``guidance.heading_rate_limit_degps``), the planned speed (``guidance.turn_speed_mps``) and the current:
 ``--current-speed-mps`` and ``--current-dir-deg`` (where it flows to) when known, else
 ``guidance.plan_current_mps`` in any direction. The same check as at upload with ``guidance.fillet_turns``
-on. Prints one line per corner and per leg too short, with the shortest leg that works.
+on. Prints one line per corner, per crossing too short for its two fillets that is flown as a loop of the full
+radius instead (``guidance.loop_turns``: its radius, length and largest distance from the plan), and per leg
+too short, with the shortest leg that works.
 
 Exit status: 0 every leg long enough, 1 some leg too short, 2 bad input (the plan, the config, the options).
 """
@@ -49,5 +51,6 @@ def run(args: argparse.Namespace) -> int:
     if res.short_legs:
         print(f"{len(res.short_legs)} leg(s) too short for their fillets")
         return EXIT_FINDING
-    print(f"every leg long enough for its fillets ({len(res.corners)} corners)")
+    loops = f", {len(res.loops)} crossings flown as loops" if res.loops else ""
+    print(f"every leg long enough for its fillets ({len(res.corners)} corners{loops})")
     return EXIT_OK

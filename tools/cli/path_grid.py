@@ -90,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
     except PathGridInputError as e:
         raise ToolError(str(e)) from None
     if args.figure is not None:
-        return _figure(cfg, cases, args.figure)
+        return _figure(cfg, cases, args.figure, args.jsonl)
     print(f"{len(cases)} cases")
     rows: list[GridRow] = []
 
@@ -117,8 +117,9 @@ def run(args: argparse.Namespace) -> int:
     return _verdict(rows)
 
 
-def _figure(cfg: Config, cases: list, path: Path) -> int:
-    """``--figure``: the first case of the selection, each guidance asked for, flown and drawn."""
+def _figure(cfg: Config, cases: list, path: Path, jsonl: Path | None = None) -> int:
+    """``--figure``: the first case of the selection, each guidance asked for, flown and drawn (its rows
+    appended to ``--jsonl`` too, so the figure's flights join a grid run in parts)."""
     first = cases[0]
     same = [c for c in cases if replace(c, guidance=first.guidance) == first]
     print(f"{len(same)} cases for the figure: {Path(first.plan).stem}, V_c {first.current_mps:g} m/s to "
@@ -128,6 +129,9 @@ def _figure(cfg: Config, cases: list, path: Path) -> int:
         tr = fly_track(cfg, c)
         print(f"  {c.guidance}: flown in {tr.row.wall_s:.0f} s", flush=True)
         tracks.append(tr)
+        if jsonl is not None:
+            with jsonl.open("a") as f:
+                f.write(json.dumps(row_json(tr.row)) + "\n")
     print(f"figure: {plot_tracks(tracks, path)}")
     return _verdict([tr.row for tr in tracks])
 
