@@ -466,6 +466,11 @@ class Mission:
         self._surfaced = False
         self._nav_bad_since_s = math.nan
 
+    @property
+    def launch_ne(self) -> tuple[float, float]:
+        """Where the present (or last) mission's first leg began: the position steered on at its first step."""
+        return self._run.launch_ne
+
     @classmethod
     def from_config(cls, cfg: Config) -> Mission:
         gps = cfg.sensors.gps

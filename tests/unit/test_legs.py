@@ -158,3 +158,29 @@ def test_an_arc_logged_as_text_is_rebuilt_as_the_vehicle_flew_it(prev, corner, n
         assert math.dist(a, b) < 0.05, (a, b)
     assert g.turn_rad == pytest.approx(f.turn_rad, abs=1e-4)
     assert logged_arcs({"items": [{"seq": 1, "t_s": 3.0}]}) == {}
+
+
+def test_the_first_leg_is_measured_from_where_the_mission_began_it_not_the_estimates_first_update() -> None:
+    """GIVEN an estimate whose first recorded sample is 2 m east of where the mission began its first leg (its
+    first update moved by the first fix), flown along the mission's own line WHEN leg_tracks measures it THEN the
+    first leg's steady mean offset is 0, not the tilt of a line from that first sample."""
+    from types import SimpleNamespace
+
+    from app.mission import MissionState, Transition
+    from tools.analysis.legs import leg_tracks
+
+    t = np.arange(0.0, 500.0, 1.0)
+    north, east = 2.0 * t, np.zeros_like(t)
+    est_east = east.copy()
+    est_east[0] = 2.0  # the estimate's first update, before the guidance steered on it
+    cols = {"t_s": t, "north_m": north, "east_m": east}
+    res = SimpleNamespace(truth=t, column=cols.__getitem__, nav={"mains": None},
+                          nav_array=lambda name, c: {"north_m": north, "east_m": est_east}[c])
+    item = MissionItem(seq=0, command=int(MissionCommand.NAV_WAYPOINT), lat_deg=0.0, lon_deg=0.0, north_m=998.0,
+                       east_m=0.0)
+    mission = SimpleNamespace(items=(item,), fillets={}, loops={}, launch_ne=(0.0, 0.0))
+    log = SimpleNamespace(transitions=[Transition(0.0, MissionState.ARMED, MissionState.RUNNING, "start")],
+                          reports=[SimpleNamespace(seq=0, t_s=499.0)])
+    legs = leg_tracks(res, SimpleNamespace(log=log, mission=mission, steer_on="mains"))  # type: ignore[arg-type]
+    assert legs["mains"][0].mean_xt_m == pytest.approx(0.0, abs=1e-9)
+    assert legs["truth"][0].mean_xt_m == pytest.approx(0.0, abs=1e-9)

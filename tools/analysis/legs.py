@@ -252,7 +252,10 @@ def legs_json(rows: Sequence[LegFigures]) -> list[dict[str, float | int | None]]
 
 def leg_tracks(res: RunResult, mc: MissionController) -> dict[str, list[LegFigures]]:
     """The per-leg figures of the mission flown, from its start: of the truth track, and of the estimate's
-    (what the vehicle believed it flew: the strategy steered on, else the first one run)."""
+    (what the vehicle believed it flew: the strategy steered on, else the first one run). The first leg from
+    where the mission began it (``Mission.launch_ne``: the position steered on at its first step), the line the
+    guidance flew: not the track's first sample, which for an estimate is its first update, already moved by the
+    first fix (1.7 m on the demo plan at seed 1, which read as 0.9 m of mean offset on its 400 m first leg)."""
     started = [tr.t_s for tr in mc.log.transitions if tr.to_state == MissionState.RUNNING]
     if not started or not len(res.truth):
         return {}
@@ -266,8 +269,8 @@ def leg_tracks(res: RunResult, mc: MissionController) -> dict[str, list[LegFigur
     for name, tr in tracks.items():
         tr = tr[(tr[:, 0] >= started[0]) & np.isfinite(tr[:, 1]) & np.isfinite(tr[:, 2])]
         if len(tr):
-            out[name] = mission_legs(tr, mc.mission.items, reached, (float(tr[0, 1]), float(tr[0, 2])),
-                                     mc.mission.fillets, {seq: u.arcs for seq, u in mc.mission.loops.items()})
+            out[name] = mission_legs(tr, mc.mission.items, reached, mc.mission.launch_ne, mc.mission.fillets,
+                                     {seq: u.arcs for seq, u in mc.mission.loops.items()})
     return out
 
 
