@@ -42,8 +42,10 @@ acceptance radius, or its square line passed), with no fillet. The crossing's it
 last arc ends, on the next line at its course: "reached" if the vehicle came within the acceptance radius of the
 item's point (the loop ends on it), else "missed" by its closest approach; MISSION_ITEM_REACHED either way. The
 next line begins at that point, straight. The loops flown are kept in ``Mission.loops`` (by the item each ends
-at), their arcs logged (``arc_text(..., loop=True)``). The current enters the LOS law per ``guidance.current_feedforward`` and ``integral_los``
-(``app.guidance.current``), from the ``flow`` given to ``step``.
+at), their arcs logged (``arc_text(..., loop=True)``).
+
+The current enters the LOS law per ``guidance.current_feedforward`` and ``integral_los`` (``app.guidance.current``),
+from the ``flow`` given to ``step``.
 
 Pure: events in (``arm``, ``start``, ``abort``, ... with ``t_s``), ``step(nav, t_s) -> MissionOutput``
 out; no wall clock, no I/O.

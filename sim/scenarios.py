@@ -18,7 +18,7 @@ import numpy as np
 
 from app.config import CONFIG_DIR, Config, profile_path, read_toml
 from app.config import replace as config_replace
-from app.mission import MissionError, MissionResult, validate_mission
+from app.mission import MissionError, MissionResult, fillet_loops, validate_mission
 from app.vehicle_model import steady_surge_speed_mps
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import MissionItem
@@ -319,7 +319,9 @@ def get_scenario(name: str, cfg: Config) -> Scenario:
 
 def plan_scenario(base: Scenario, path: str | Path, cfg: Config) -> Scenario:
     """``base``'s environment flying the plan at ``path``: it starts at the plan's home (else its first item),
-    heading down the first leg, and lasts the planned path at cruise speed with margin, plus the stops.
+    heading down the first leg, and lasts the planned path at cruise speed with margin, plus the stops; a
+    crossing the guidance flies as a loop (``app.mission.fillet_loops``: the planning current's radius) counts
+    the loop's length instead of the crossing's (the lawnmower's five: 888 m each for 300 m).
     The one rule for ``hrc-auv simulate --mission`` and the SITL's ``--mission``, so both fly the same run.
     A user's plan flies the app's guidance: the base's profiles (the paper's guidance of S1..S5) are dropped.
     ``MissionError`` (a ValueError) names a refused plan or item."""
@@ -335,6 +337,8 @@ def plan_scenario(base: Scenario, path: str | Path, cfg: Config) -> Scenario:
     nxt = next((q for q in pts if math.dist(q, start) > 1.0), pts[0])
     heading = math.degrees(math.atan2(nxt[1] - start[1], nxt[0] - start[0]))
     length = sum(math.dist(a, b) for a, b in zip([start, *pts], pts, strict=False))
+    if cfg.guidance.fillet_turns:
+        length += sum(lp.uturn.length_m - lp.leg_m for lp in fillet_loops(plan.items, cfg.guidance, origin, start))
     duration = 1.4 * length / cfg.nav.u0_mps + sum(it.hold_s for it in items) + 300.0
     name = Path(path).name
     return replace(base, name=f"mission:{name}", description=f"{name} flown in {base.name}'s environment",

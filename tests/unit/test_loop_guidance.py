@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.config import Config
+from app.config import Config, replace
 from app.guidance.current import FlowEstimate
 from app.guidance.fillet import arc_text, turn_radius_m
 from app.guidance.loop import LoopLeg, UTurn, loop_courses, make_uturn, plan_uturn
@@ -222,3 +222,16 @@ def test_the_loop_arcs_in_the_log_give_back_the_loop() -> None:
     top = (800.0 + u.offset_from_plan_m, 0.5 * D)
     assert distance_to_path_m(path, *top) < 0.1
     assert distance_to_path_m(path, 800.0, 0.5 * D) > 100.0  # the planned crossing is not the path
+
+
+def test_a_plan_flown_with_loops_lasts_the_loops_not_the_crossings() -> None:
+    # the run's length counts each loop's 888 m instead of its 300 m crossing (the harness flies the whole length:
+    # without it the lawnmower's app-guidance run at 0.3 m/s ended before its last item)
+    from app.config import CONFIG_DIR
+    from sim.scenarios import get_scenario, plan_scenario
+
+    cfg = Config()
+    lawn = CONFIG_DIR / "missions" / "lawnmower.plan"
+    with_loops = plan_scenario(get_scenario("S2", cfg), lawn, cfg).duration_s
+    without = plan_scenario(get_scenario("S2", cfg), lawn, replace(cfg, {"guidance": {"loop_turns": False}}))
+    assert with_loops - without.duration_s == pytest.approx(1.4 * 5 * (888.1 - 300.0) / cfg.nav.u0_mps, rel=5e-3)

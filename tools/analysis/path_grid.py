@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from app.config import CONFIG_DIR, Config
+from app.config import replace as replace_config
 from app.guidance.fillet import Fillet
 from app.mission import item_has_position
 from sim.harness import Harness, MissionController, RunResult
@@ -125,8 +126,10 @@ def _worst(rows: Sequence[LegFigures], attr: str) -> float:
 
 
 def _fly(cfg: Config, case: GridCase) -> tuple[RunResult, MissionController]:
-    """One case flown in-process in S2's sea (sea state 2) with the case's current."""
-    sc = plan_scenario(get_scenario("S2", cfg), plan_path(case.plan), cfg)
+    """One case flown in-process in S2's sea (sea state 2) with the case's current. Its length is the plan's for
+    the guidance flown (plain LOS: no loops, so not the app's longer run; the harness flies the whole length)."""
+    plan_cfg = cfg if case.guidance == "app" else replace_config(cfg, {"guidance": {"fillet_turns": False}})
+    sc = plan_scenario(get_scenario("S2", cfg), plan_path(case.plan), plan_cfg)
     sc = sc.with_overrides(current_speed_mps=case.current_mps, current_dir_deg=case.dir_deg,
                            duration_s=case.duration_s)
     if case.guidance == "paper":
