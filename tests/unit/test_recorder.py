@@ -225,3 +225,35 @@ def test_a_clock_never_set_leaves_the_fixed_epoch_until_the_gps(tmp_path: Path) 
     assert (st[0].time_unix_usec - 1000 * st[0].time_boot_ms) % 86_400_000_000 == (36_000 - 6) * 1_000_000
     assert hr[2] == pytest.approx(1_704_067_200.0 + 36000.0 + 1.0, abs=1e-5)  # 10:00:01, on the fixed epoch's day
     assert [g.t_s for g in read_tlog(path).gps] == [6.0]
+
+
+def test_a_loop_flown_is_logged_arc_by_arc_after_its_items_outcome(tmp_path: Path) -> None:
+    """GIVEN an item reached at the end of a loop (a crossing too short for its fillets) WHEN the recorder logs
+    the mission's report THEN its outcome line and then one loop arc line per arc, which the run log reads back
+    into the item's loop_arcs (the per-leg figures' loop)."""
+    from app.guidance.fillet import arc_text
+    from app.guidance.loop import make_uturn
+    from app.mission import ItemReport, MissionOutput, MissionState
+    from app.runlog import mission_outcome
+    from drivers.vocab.messages import GuidanceReference, MissionCommand
+
+    u = make_uturn((0.0, 0.0), (800.0, 0.0), (800.0, 300.0), (0.0, 300.0), 183.0)
+    assert u is not None
+    rep = ItemReport(12.0, 2, int(MissionCommand.NAV_WAYPOINT), "reached", 0.4, 10.0, None, u)
+    ref = GuidanceReference(t_s=12.0, heading_ref_rad=0.0, depth_ref_m=0.0, thruster_on=True)
+    mission = MissionOutput(12.0, MissionState.RUNNING, ref, None, 3, (), (rep,))
+    bus = Bus()
+    path = tmp_path / "run.tlog"
+    rec = Recorder(bus, path, ORIGIN)
+    out = TickOutput(t_s=12.0, command=ActuatorCommand(t_s=12.0, thruster_rpm=0.0, rudder_rad=0.0,
+                                                       stern_plane_rad=0.0), nav={}, mission=mission, gps=None,
+                     depth_m=math.nan)
+    bus.publish(Topic.RECORD, TickRecord(imu=imu(12.0), gps=(), depth=(), out=out))
+    bus.publish(Topic.MISSION, out)  # (the tick's output, as the vehicle service publishes it)
+    step(bus, 12.01)
+    rec.close()
+    texts = [x[2] for x in read_tlog(path).texts if x[2].startswith("mission: item 2")]
+    assert texts == ["mission: item 2 reached at t=12.00 s, closest 0.4 m",
+                     *(arc_text(2, f, loop=True) for f in u.arcs)]
+    item = mission_outcome(read_tlog(path).texts).items[0]
+    assert item["seq"] == 2 and len(item["loop_arcs"]) == 4 and "arc" not in item
