@@ -45,7 +45,7 @@ from tools.trials.importer import import_run
 from tools.trials.readers import read_autopilot_log, read_mti_capture, read_nmea_log
 
 REPO = Path(__file__).resolve().parents[2]
-GOAL_S = 10.0  # issue 27: an hour of 100 Hz MTi data and 1 Hz NMEA imported in at most this, on this machine
+GOAL_S = 10.0  # the budget: an hour of 100 Hz MTi data and 1 Hz NMEA imported in at most this, 2 cores
 GOAL_DURATION_S = 3600.0
 DAY = date(2024, 6, 1)
 UTC0_S = 36000.0  # the MTi's first sample at 10:00 UTC
