@@ -30,6 +30,7 @@ from app.nav.calibration_data import (
     filter_noise,
 )
 from app.nav.calibration_io import Calibration, ErrorStates
+from app.nav.heading_cal import DeviationCurve, correct_imu
 from app.nav.mains import MainsFilter, inputs_from_samples
 from app.nav.metrics import nees_band, position_nees
 from app.nav.offline.em_problem import CalibrationDataError, EmProblem, build_em_problem, error_states_from_result
@@ -73,8 +74,6 @@ def samples(res: Any, curve: str = "none") -> tuple[list[Any], bool]:
         return list(res.imu), False
     if curve != "true":
         raise EmEvalError(f"curve {curve!r}: expected one of {', '.join(CURVES)}")
-    from app.nav.heading_cal import DeviationCurve, correct_imu
-
     c = DeviationCurve(coeffs_rad=tuple(float(v) for v in res.deviation_coeffs_rad),  # type: ignore[arg-type]
                        se_rad=(0.0,) * 5, identified=(True,) * 5)
     return [correct_imu(s, c) for s in res.imu], True

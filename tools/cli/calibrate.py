@@ -36,6 +36,8 @@ from app.nav.calibration_data import (
     MEASUREMENT_NAMES,
     STATE_NAMES,
 )
+from app.nav.calibration_io import read_heading_calibration
+from app.nav.heading_cal import HeadingCalError
 from app.nav.offline.em_problem import INS_MODES, error_states_from_result
 from tools.calibration.noise import (
     MAX_ITERATIONS,
@@ -115,9 +117,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"warning: {w}", file=sys.stderr)
     curve = None
     if args.heading_cal is not None:
-        from app.nav.calibration_io import read_heading_calibration
-        from app.nav.heading_cal import HeadingCalError
-
         try:
             curve = read_heading_calibration(args.heading_cal)
         except HeadingCalError as e:
