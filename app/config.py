@@ -218,6 +218,10 @@ class HeadingCalConfig(Section):
     leg_max_rate_degps: float = P(0.3, "deg/s", "a straight leg turns slower than this", gt=0.0, le=10.0)
     leg_min_s: float = P(60.0, "s", "shortest straight leg used (its first third dropped: the settling)",
                          ge=10.0, le=3600.0)
+    offset_prior_std_deg: float = P(0.41, "deg", "std of the heading offset A before any straight leg (the compass's "
+                                    "mounting): a transit's one-heading fit is combined with it (A shrunk towards 0 "
+                                    "by prior^2 / (prior^2 + se^2)), so a leg whose current is poorly known corrects "
+                                    "less", gt=0.0, le=20.0)
 
 
 class MainsNoiseConfig(Section):
@@ -418,6 +422,10 @@ class MissionConfig(Section):
                                      "about 30 min at 0.1 m/s with the sensor model's GPS error)", gt=10.0, le=7200.0)
     current_id_turns: float = P(0.0, "turns", "end the circle manoeuvre after this many turns; 0: duration",
                                 ge=0.0, le=100.0)
+    transit_s: float = P(0.0, "s", "the mission's first seconds flown at the surface whatever its items' depths "
+                         "(a straight transit with GPS before the dive); at their end the vehicle learns the heading "
+                         "offset A from them against the circle's current (nav.heading_cal) and corrects from then "
+                         "on; 0: none", ge=0.0, le=3600.0)
     abort_stern_plane_rad: float = P(-0.5236, "rad", "stern plane held on ABORT (negative: nose up, rise)",
                                      ge=-0.5236, le=0.0)
     surface_depth_m: float = P(0.5, "m", "COMPLETE drives up on the thruster until shallower than this",

@@ -7,7 +7,9 @@ States and their outputs (every change is a ``Transition`` with its time and rea
     CURRENT_ID  the paper's circle manoeuvre: the rudder held at ``current_id_rudder_rad``,
                 the thruster at ``current_id_rpm``, the planes holding the depth; it ends after
                 ``current_id_turns`` turns (heading change unwrapped) or ``current_id_duration_s``
-    RUNNING     the items in order: LOS legs (app.guidance) to each waypoint, timed stops, speed changes
+    RUNNING     the items in order: LOS legs (app.guidance) to each waypoint, timed stops, speed changes;
+                its first ``transit_s`` seconds at the surface whatever the items' depths (the transit
+                before a dive, whose GPS gives the heading offset A: ``app.vehicle``)
     COMPLETE    the last item done: drive up to the surface on the thruster if deeper than
                 ``surface_depth_m``, then thruster off, fins centred
     ABORT       any failsafe: thruster off, rudder centred, stern plane at ``abort_stern_plane_rad`` (rise)
@@ -394,6 +396,7 @@ class _Run:
     # guidance.restart_straight_m along it (0 by default: measured, the straight costs more than it gives on a
     # leg too short for its arc, config/hrc_auv.toml)
     from_rest: bool = True
+    t_start_s: float = math.nan  # when RUNNING began (the transit's surface hold counts from it)
 
 
 @dataclass
@@ -646,6 +649,7 @@ class Mission:
     def _step_running(self, north: float, east: float, down: float, psi: float, t_s: float) -> MissionOutput:
         r = self._run
         if r.phase == "start":  # the first leg starts where the vehicle is
+            r.t_start_s = t_s
             r.launch_ne = r.leg_start_ne = (north, east)
             self.heading_ref.reset(psi, t_s)
             self.depth_ref.reset(max(0.0, down), t_s)
@@ -810,7 +814,9 @@ class Mission:
         # Stopped, the reference holds still (rate 0) and the rudder is centred; it moves on from there at
         # the limited rate when the thruster restarts, so the reference never jumps while RUNNING.
         heading, rate = self.heading_ref.update(heading_target if thruster_on else self.heading_ref.heading_rad, t_s)
-        depth_ref, _ = self.depth_ref.update(r.depth_target_m, t_s)
+        # the transit (mission.transit_s): the first seconds at the surface, with GPS, whatever the item's depth
+        depth_target = 0.0 if t_s < r.t_start_s + self.mcfg.transit_s else r.depth_target_m
+        depth_ref, _ = self.depth_ref.update(depth_target, t_s)
         # by position (t_s, heading_ref_rad, depth_ref_m, thruster_on, heading_ref_rate_radps, active_waypoint,
         # distance_to_waypoint_m, thruster_rpm_setpoint): keywords cost half as much again, at every sample
         ref = GuidanceReference(t_s, heading, depth_ref, thruster_on, rate, it.seq, dist, r.speed_setpoint_rpm)

@@ -88,6 +88,8 @@ _TABLE: tuple[tuple[str, str, float, str], ...] = (
     ("CID_RUDDER_DEG", "mission.current_id_rudder_rad", DEG_PER_RAD, "deg"),
     ("CID_RPM", "mission.current_id_rpm", 1.0, ""),
     ("CID_SETTLE_S", "nav.current_id.settle_s", 1.0, ""),
+    # the surface transit after the circle, before the dive (the heading offset A learnt at its end)
+    ("TRANSIT_S", "mission.transit_s", 1.0, ""),
     # mission ending, stops and failsafes
     ("SURF_DEPTH_M", "mission.surface_depth_m", 1.0, ""),
     ("LOITER_DEF_S", "mission.default_loiter_s", 1.0, ""),

@@ -343,6 +343,7 @@ class _PendingFits:
     turn: FitHandle | None = None  # fit_turn
     legs: FitHandle | None = None  # fit_leg_rows
     legs_base: DeviationCurve | None = None  # the curve the legs were flown on
+    legs_known_current: bool = False  # the legs' fit took the circle's current as known (one heading)
 
 
 class _NavPoint(NamedTuple):
@@ -388,6 +389,11 @@ class VehicleTick:
         # tuple of floats took ~300: a long mission's soak reads the list's growth in the app's RSS)
         self._legs = array("d")
         self._legs_state_was_running = False
+        # the transit before the dive (mission.transit_s): when RUNNING began, and whether its A was asked for
+        self._running_since_s = math.nan
+        self._transit_done = False
+        # every A applied: (t_s it acts from, A rad, its std error rad, what it was learnt from), for the logs
+        self.offsets_learnt: list[tuple[float, float, float, str]] = []
         gps = cfg.sensors.gps
         self.origin = origin or Origin(gps.origin_lat_deg, gps.origin_lon_deg)
         self.pilot: Pilot | None = pilot if isinstance(pilot, Pilot) else (Pilot(cfg) if pilot else None)
@@ -783,10 +789,24 @@ class VehicleTick:
                 self._legs.extend((t, imu.heading_rad, est.u_mps, est.v_mps, fix.speed_mps * math.cos(c),
                                    fix.speed_mps * math.sin(c), est.r_radps))  # the filtered rate: a raw
                 # gyro sample has 0.3 deg/s of noise at 100 Hz, the straight-leg threshold's size
-        if self._legs and state is not None and state != _RUNNING and self._legs_state_was_running:
+        running = state == _RUNNING
+        if running and not self._legs_state_was_running:
+            self._running_since_s, self._transit_done = t, False
+        transit_s = self.cfg.mission.transit_s
+        if running and transit_s > 0.0 and not self._transit_done and t >= self._running_since_s + transit_s:
+            # the transit's end, the dive next: A from its one heading against the circle's current, applied now
+            self._transit_done = True
+            if hc.learn_offset:
+                if self._legs:
+                    self._learn_offset(t, self.heading_curve, current=self.current_id, what="the transit leg")
+                else:
+                    self.notice(Severity.WARNING, "heading offset A not learnt at the transit's end: no GPS fix "
+                                "under way on it")
+                self._legs = array("d")
+        if self._legs and state is not None and not running and self._legs_state_was_running:
             self._learn_offset(t, self.heading_curve)
             self._legs = array("d")
-        self._legs_state_was_running = state == _RUNNING
+        self._legs_state_was_running = running
         identified: CurrentIdResult | None = None
         learnt: DeviationCurve | None = None
         if self._pending and t >= self._pending[0].due_t_s - PLACEMENT_TOL_S:
@@ -795,6 +815,15 @@ class VehicleTick:
         self.last_imu = imu
         self.last_nav = estimates
         if learnt is not None:
+            if identified is None and self.estimators:
+                # no restart: the strategies carry on with the AHRS heading moved by the change of A (a
+                # straight-leg fit), their heading error states relabelled with it (shift_heading_reference)
+                delta = learnt.coeffs_rad[0] - self._heading_curve.coeffs_rad[0]
+                if delta != 0.0:
+                    for est in self.estimators.values():
+                        shift = getattr(est, "shift_heading_reference", None)
+                        if shift is not None:
+                            shift(delta)
             self.heading_curve = learnt
         if identified is not None:
             self._restart_with_current(t, identified, heading_rad=self.heading_curve.true_heading_rad(raw.heading_rad)
@@ -868,45 +897,69 @@ class VehicleTick:
             if p.turn is not None:
                 learnt = self._learnt_heading(p.turn, learnt or self.heading_curve) or learnt
             if p.legs is not None and p.legs_base is not None:
-                learnt = self._learnt_offset(p.legs, p.legs_base, learnt or self.heading_curve) or learnt
+                learnt = self._learnt_offset(p.legs, p.legs_base, learnt or self.heading_curve, p.what,
+                                             p.legs_known_current) or learnt
         return identified, learnt
 
-    def _learn_offset(self, t: float, base: DeviationCurve) -> None:
+    def _learn_offset(self, t: float, base: DeviationCurve, *, current: CurrentIdResult | None = None,
+                      what: str = "straight legs") -> None:
         """A from the straight legs the mission just flew at the surface (the GPS velocity against the heading,
         corrected for B..E by ``base``, the curve in use): handed to the fit runner, acting from
-        ``nav.fit_apply_delay_s`` on (``_learnt_offset``); said when the legs cannot give it."""
+        ``nav.fit_apply_delay_s`` on (``_learnt_offset``); said when the legs cannot give it. ``current``: the
+        circle's identified current, taken as known with its standard errors (``fit_legs``: one heading is
+        then enough, the transit before a dive)."""
         hc = self.cfg.nav.heading_cal
         if not all(base.identified[1:]):  # B..E uncorrected would read as A on each leg's heading
-            self.notice(Severity.INFO, "heading offset A not learnt on this mission: the deviation's B..E are not "
+            self.notice(Severity.INFO, f"heading offset A not learnt from {what}: the deviation's B..E are not "
                         "calibrated yet (the circle manoeuvre learns them)")
             return
         rows = np.array(self._legs, dtype=float)  # a copy: the worker's, the tick's buffer starts again
+        known: dict[str, Any] = {}
+        if current is not None:
+            b, v = math.radians(current.beta_c_deg), current.V_c_mps
+            jac = np.array([[math.cos(b), -v * math.sin(b)], [math.sin(b), v * math.cos(b)]])
+            cov = jac @ np.diag([current.V_c_se_mps ** 2, math.radians(current.beta_c_se_deg) ** 2]) @ jac.T
+            known = {"current_ne_mps": (v * math.cos(b), v * math.sin(b)), "current_cov_m2ps2": cov}
         handle = self.fits.submit(fit_leg_rows, rows, LEG_COLUMNS, max_rate_radps=math.radians(hc.leg_max_rate_degps),
-                                  min_leg_s=hc.leg_min_s)
-        self._pending.append(_PendingFits(due_t_s=t + self.cfg.nav.fit_apply_delay_s, what="straight legs",
-                                          legs=handle, legs_base=base))
+                                  min_leg_s=hc.leg_min_s, **known)
+        self._pending.append(_PendingFits(due_t_s=t + self.cfg.nav.fit_apply_delay_s, what=what,
+                                          legs=handle, legs_base=base, legs_known_current=bool(known)))
 
-    def _learnt_offset(self, handle: FitHandle, base: DeviationCurve, curve: DeviationCurve) -> DeviationCurve | None:
+    def _learnt_offset(self, handle: FitHandle, base: DeviationCurve, curve: DeviationCurve,
+                       what: str = "straight legs", one_heading: bool = False) -> DeviationCurve | None:
         """The straight legs' A, added to ``base``'s (the legs saw the heading as corrected then), laid over
-        ``curve``; None, said, when the fit failed or is not good enough."""
+        ``curve``; None, said, when the fit failed or is not good enough (``nav.heading_cal.max_se_deg``).
+        ``one_heading`` (the transit, the current given): the fit combined with A's prior
+        (``offset_prior_std_deg``) instead of the threshold, so a poorly known current corrects less."""
         hc = self.cfg.nav.heading_cal
         try:
             fit, n_legs = handle.result()
         except HeadingCalError as e:
-            self.notice(Severity.INFO, f"heading offset A not learnt on this mission: {e}")
+            self.notice(Severity.INFO, f"heading offset A not learnt from {what}: {e}")
             return None
         a, se = fit.curve.coeffs_rad[0], fit.curve.se_rad[0]
-        if not se <= math.radians(hc.max_se_deg):
+        shrunk = ""
+        if one_heading:
+            # one heading: A and the current across it are told apart only by the circle's current, whose error
+            # reads as A (0.30 deg per 0.01 m/s at 1.9 m/s); the fit is combined with A's prior, always applied
+            prior = math.radians(hc.offset_prior_std_deg)
+            k = prior * prior / (prior * prior + se * se)
+            shrunk = (f" (the leg's fit {math.degrees(a):+.2f} +- {math.degrees(se):.2f} deg with the prior "
+                      f"{hc.offset_prior_std_deg:g} deg)")
+            a, se = k * a, math.sqrt(k) * se
+        elif not se <= math.radians(hc.max_se_deg):
             self.notice(Severity.WARNING, f"heading offset A not applied: {math.degrees(a):+.2f} deg with std error "
                         f"{math.degrees(se):.2f} deg above nav.heading_cal.max_se_deg {hc.max_se_deg:g}")
             return None
-        total = DeviationCurve(coeffs_rad=(base.coeffs_rad[0] + a, 0.0, 0.0, 0.0, 0.0), se_rad=fit.curve.se_rad,
-                               identified=fit.curve.identified, sources=fit.curve.sources,
+        total = DeviationCurve(coeffs_rad=(base.coeffs_rad[0] + a, 0.0, 0.0, 0.0, 0.0),
+                               se_rad=(se, *fit.curve.se_rad[1:]), identified=fit.curve.identified,
+                               sources=fit.curve.sources,
                                residual_rms_rad=base.residual_rms_rad, n_samples=fit.n_fixes)
-        self.notice(Severity.INFO, f"heading offset A learnt from {n_legs} straight legs "
-                    f"({', '.join(f'{h:.0f}' for h in fit.headings_deg)} deg): {math.degrees(total.coeffs_rad[0]):+.2f}"
+        self.notice(Severity.INFO, f"heading offset A learnt from {what} ({n_legs} straight, headings "
+                    f"{', '.join(f'{h:.0f}' for h in fit.headings_deg)} deg): {math.degrees(total.coeffs_rad[0]):+.2f}"
                     f" +- {math.degrees(se):.2f} deg (current {fit.current_north_mps:+.3f}, "
-                    f"{fit.current_east_mps:+.3f} m/s N, E)")
+                    f"{fit.current_east_mps:+.3f} m/s N, E){shrunk}, corrected from now on")
+        self.offsets_learnt.append((self.t_s, total.coeffs_rad[0], se, what))
         return curve.merged(total)
 
     def _learn_heading(self) -> FitHandle | None:

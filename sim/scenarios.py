@@ -18,7 +18,7 @@ import numpy as np
 
 from app.config import CONFIG_DIR, Config, profile_path, read_toml
 from app.config import replace as config_replace
-from app.mission import MissionError, MissionResult, validate_mission
+from app.mission import MissionError, MissionResult, project, validate_mission
 from app.vehicle_model import steady_surge_speed_mps
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import MissionItem
@@ -276,6 +276,27 @@ def s5_submerged(cfg: Config) -> Scenario:
     return replace(base, name="S5", description="submerged: S2 at 5 m depth, GPS only at the start and the end",
                    depth_m=5.0, waypoints=mission_items(A_TO_E_PLAN, depth_m=5.0), duration_s=2800.0,
                    paper="beyond the paper")
+
+
+def with_transit(sc: Scenario, transit_s: float, cfg: Config) -> Scenario:
+    """``sc`` (a mission) flown as a dive is flown: a straight surface transit of ``transit_s`` at cruise speed
+    (``nav.u0_mps``) before the plan's first point, on the first leg's course, so the dive after it is the plan's
+    own (S5: A-B-C-D-E at 5 m, unchanged). The start (and the circle, when one is flown) moves back along the
+    first leg by ``u0 transit_s``; the run is ``transit_s`` longer. The mission holds the surface for it
+    (``mission.transit_s``, set by the caller from the same value) and the vehicle learns A at its end."""
+    origin = Origin(cfg.sensors.gps.origin_lat_deg, cfg.sensors.gps.origin_lon_deg)
+    pts = [(it.north_m, it.east_m) for it in project(sc.waypoints, origin) if math.isfinite(it.north_m)]
+    if sc.schedule is not None or len(pts) < 2:
+        raise ValueError(f"scenario {sc.name}: a transit needs a mission of at least two points")
+    (n0, e0), nxt = pts[0], next((q for q in pts[1:] if math.dist(q, pts[0]) > 1.0), None)
+    if nxt is None:
+        raise ValueError(f"scenario {sc.name}: its points do not leave the first one")
+    course = math.atan2(nxt[1] - e0, nxt[0] - n0)
+    back = cfg.nav.u0_mps * transit_s
+    start = replace(sc.initial, north_m=n0 - back * math.cos(course), east_m=e0 - back * math.sin(course),
+                    heading_deg=math.degrees(course))
+    return replace(sc, initial=start, duration_s=sc.duration_s + transit_s,
+                   description=f"{sc.description}; a {transit_s:g} s surface transit before the dive")
 
 
 SCENARIOS: dict[str, Callable[..., Scenario]] = {

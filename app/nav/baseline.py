@@ -552,6 +552,12 @@ class BaselineStrategy:
         (``app.nav.base.RowStrategy``)."""
         baseline_online_row(self._fbuf, self._ibuf, self._strip_x, self._strip_w, row, out, slot, j)
 
+    def shift_heading_reference(self, delta_rad: float) -> None:
+        """The AHRS heading reads ``delta_rad`` less from the next sample on (a heading offset A learnt and applied
+        by the tick): the fed-back heading correction moves with it, so the INS heading (the AHRS's less the
+        correction) is what it was (as ``MainsStrategy.shift_heading_reference``)."""
+        self.ins[InsIdx.HCORR] -= delta_rad
+
     def estimate(self, t_s: float, flags: int = 0) -> NavEstimate:
         """The estimate of the present state (after ``step_raw``), ``flags`` its step's."""
         baseline_estimate_row(self._fbuf, self._ibuf, self._strip_x, self._strip_w, t_s, flags, self._own[0, 0])

@@ -438,14 +438,22 @@ def straight_legs(t_s: NDArray[np.float64], rate_radps: NDArray[np.float64], *,
 
 def fit_legs(t_s: Any, heading_rad: Any, u_mps: Any, v_mps: Any, gps_vn_mps: Any, gps_ve_mps: Any,
              legs: list[tuple[int, int]], *, hac_lag: int = 300, min_heading_spread_deg: float = 60.0,
-             source: str = "straight legs (GPS velocity)") -> LegFit:
+             source: str = "straight legs (GPS velocity)", current_ne_mps: tuple[float, float] | None = None,
+             current_cov_m2ps2: Any = None) -> LegFit:
     """A from straight legs: per GPS fix, ``v_gps = R(psi - A) [u, v] + v_c + s R(psi) [u, v]`` linearised in
     A, with ``psi`` the heading corrected for B..E, ``[u, v]`` the estimator's speed through the water, the
     current ``v_c`` (constant over the legs) and a speed scale ``s`` fitted alongside. Legs on headings less
     than ``min_heading_spread_deg`` apart cannot tell A from the current across them: refused, saying so.
     Standard error by Newey-West over ``hac_lag`` fixes: the current wanders (Gauss-Markov, 600 s) and
     along one leg its change across the track reads as A; over two S2 runs A came out 0.13 and 0.19 deg
-    from the truth, about twice a 60-fix lag's standard error, so the lag is half the current's time."""
+    from the truth, about twice a 60-fix lag's standard error, so the lag is half the current's time.
+
+    ``current_ne_mps``: the current known from elsewhere (the circle manoeuvre's identification, north and east),
+    so one heading is enough (a transit leg before a dive): only A and the speed scale are fitted, against the
+    GPS velocity less that current. The current's error across the legs then reads as A, ``dA = dc_across / u``
+    (at 1.9 m/s, 0.30 deg per 0.01 m/s); along them it goes into the speed scale. ``current_cov_m2ps2`` (2 x 2,
+    north-east) is that error's covariance, carried into A's standard error through the fit's sensitivity to the
+    current (``dbeta/dc = -(X'X)^-1 X' J``)."""
     arrays = [np.asarray(a, dtype=np.float64) for a in (t_s, heading_rad, u_mps, v_mps, gps_vn_mps, gps_ve_mps)]
     idx = np.concatenate([np.arange(a, b) for a, b in legs]) if legs else np.zeros(0, dtype=np.int64)
     t, psi, u, v, vn, ve = (a[idx] for a in arrays)
@@ -464,7 +472,7 @@ def fit_legs(t_s: Any, heading_rad: Any, u_mps: Any, v_mps: Any, gps_vn_mps: Any
         for b in leg_headings[i + 1:]:
             d = abs((a - b + 180.0) % 360.0 - 180.0)
             spread = max(spread, min(d, 180.0 - d) if d > 90.0 else d)
-    if spread < min_heading_spread_deg:
+    if current_ne_mps is None and spread < min_heading_spread_deg:
         raise HeadingCalError(f"the straight legs' headings ({', '.join(f'{h:.0f}' for h in leg_headings)} deg) "
                               f"are within {spread:.0f} deg of parallel: legs at least {min_heading_spread_deg:g} "
                               "deg apart are needed to tell A from the current")
@@ -473,27 +481,48 @@ def fit_legs(t_s: Any, heading_rad: Any, u_mps: Any, v_mps: Any, gps_vn_mps: Any
     # -A J R(psi)[u, v] = -A [-we, wn] = A [we, -wn]
     n = t.size
     y = np.concatenate((vn - wn, ve - we))
-    X = np.zeros((2 * n, 4))
-    X[:n, 0], X[n:, 0] = we, -wn  # A
-    X[:n, 1] = 1.0  # current north
-    X[n:, 2] = 1.0  # current east
-    X[:n, 3], X[n:, 3] = wn, we  # speed scale
+    if current_ne_mps is None:
+        X = np.zeros((2 * n, 4))
+        X[:n, 0], X[n:, 0] = we, -wn  # A
+        X[:n, 1] = 1.0  # current north
+        X[n:, 2] = 1.0  # current east
+        X[:n, 3], X[n:, 3] = wn, we  # speed scale
+    else:  # the current given: A and the speed scale alone
+        y[:n] -= current_ne_mps[0]
+        y[n:] -= current_ne_mps[1]
+        X = np.zeros((2 * n, 2))
+        X[:n, 0], X[n:, 0] = we, -wn  # A
+        X[:n, 1], X[n:, 1] = wn, we  # speed scale
     beta, *_ = np.linalg.lstsq(X, y, rcond=None)
     e = y - X @ beta
     cov = _hac_cov(X, e, hac_lag, blocks=(slice(0, n), slice(n, 2 * n)))
+    if current_ne_mps is not None and current_cov_m2ps2 is not None:
+        # y = y0 - J c with J the current's columns: beta moves by -(X'X)^-1 X' J per unit of current error
+        J = np.zeros((2 * n, 2))
+        J[:n, 0], J[n:, 1] = 1.0, 1.0
+        G = -np.linalg.solve(X.T @ X, X.T @ J)
+        cov = cov + G @ np.asarray(current_cov_m2ps2, dtype=np.float64) @ G.T
     se_a = float(math.sqrt(max(cov[0, 0], 0.0)))
+    if current_ne_mps is None:
+        cn, ce, scale = float(beta[1]), float(beta[2]), float(beta[3])
+    else:
+        cn, ce, scale = float(current_ne_mps[0]), float(current_ne_mps[1]), float(beta[1])
     curve = DeviationCurve(coeffs_rad=(float(beta[0]), 0.0, 0.0, 0.0, 0.0), se_rad=(se_a,) + (math.inf,) * 4,
                            identified=(True, False, False, False, False), sources=(source, "", "", "", ""),
                            residual_rms_rad=math.nan, n_samples=int(n))
-    return LegFit(curve=curve, current_north_mps=float(beta[1]), current_east_mps=float(beta[2]),
-                  speed_scale=float(beta[3]), headings_deg=tuple(leg_headings),
+    return LegFit(curve=curve, current_north_mps=cn, current_east_mps=ce,
+                  speed_scale=scale, headings_deg=tuple(leg_headings),
                   residual_rms_mps=float(np.sqrt(np.mean(e ** 2))), n_fixes=int(n))
 
 
-def fit_leg_rows(rows: Any, columns: int, *, max_rate_radps: float, min_leg_s: float) -> tuple[LegFit, int]:
+def fit_leg_rows(rows: Any, columns: int, *, max_rate_radps: float, min_leg_s: float,
+                 current_ne_mps: tuple[float, float] | None = None,
+                 current_cov_m2ps2: Any = None) -> tuple[LegFit, int]:
     """``fit_legs`` on the rows the vehicle kept per fix while the mission ran (flat, ``columns`` a row: t,
     heading, u, v, GPS vN, vE, the filtered turn rate), its straight legs found first; the fit and the number of
-    legs. One call, so the vehicle can hand it to a worker and keep its sample path short."""
+    legs. One call, so the vehicle can hand it to a worker and keep its sample path short. ``current_ne_mps``,
+    ``current_cov_m2ps2``: a known current (``fit_legs``; one heading is then enough)."""
     t, psi, u, v, vn, ve, r = np.asarray(rows, dtype=np.float64).reshape(-1, columns).T
     legs = straight_legs(t, r, max_rate_radps=max_rate_radps, min_leg_s=min_leg_s)
-    return fit_legs(t, psi, u, v, vn, ve, legs), len(legs)
+    return fit_legs(t, psi, u, v, vn, ve, legs, current_ne_mps=current_ne_mps,
+                    current_cov_m2ps2=current_cov_m2ps2), len(legs)

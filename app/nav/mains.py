@@ -1159,6 +1159,17 @@ class MainsStrategy:
             f._rebuild()
             out[slot, j, Est.PSI] = f.x[S.PSI]  # the rebuild re-expresses the heading near the new psi0
 
+    def shift_heading_reference(self, delta_rad: float) -> None:
+        """The AHRS heading this filter is fed reads ``delta_rad`` less from the next sample on (a heading offset
+        A learnt and applied by the tick): the heading error state moves with it, so the filter's belief about
+        the true heading, and the AHRS row's innovation, stay what they were. Nothing is learnt twice: whatever
+        of A the state had taken in goes with the relabelling, and it decays towards the corrected compass's
+        residual as the Gauss-Markov state does. Without the error states there is nothing to move (the heading
+        state follows the AHRS rows)."""
+        f = self.filter
+        if int(f.prm[Prm.NX]) > BPSI:
+            f.x[BPSI] -= delta_rad
+
     def estimate(self, t_s: float, flags: int = 0) -> NavEstimate:
         """The estimate of the filter's present state (after ``filter.step_raw``), ``flags`` its step's."""
         f = self.filter

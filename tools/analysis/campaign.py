@@ -31,7 +31,18 @@ from app.config import Config
 from app.nav.calibration_data import FilterNoise, load_filter_noise
 from app.nav.calibration_io import CalibrationError
 from sim.scenarios import get_scenario
-from tools.analysis.evaluation import CSV_COLUMNS, GAP_MIN_S, SeedJob, aggregate, aggregate_rows, csv_rows, run_seed
+from tools.analysis.evaluation import (
+    CSV_COLUMNS,
+    GAP_MIN_S,
+    HEADING_CAL_MODES,
+    SeedJob,
+    aggregate,
+    aggregate_rows,
+    csv_rows,
+    goals,
+    offset_summary,
+    run_seed,
+)
 from tools.analysis.parallel import Progress
 from tools.analysis.seeds import SeedListError, parse_seed_list
 from tools.analysis.tables import fmt, text_table
@@ -48,16 +59,21 @@ class CampaignError(InputError):
 
 RESULTS = "results.csv"
 STATUS_OK, STATUS_ERROR = "ok", "error"
-SPEC_KEYS = ("name", "scenarios", "seeds", "strategies", "steer_on", "duration_s", "gap_min_s", "grid")
+SPEC_KEYS = ("name", "scenarios", "seeds", "strategies", "steer_on", "duration_s", "gap_min_s", "circle_s",
+             "heading_cal", "transit_s", "grid")
 GRID_KEYS = ("current_speed_mps", "current_dir_deg", "sea_state", "calibration")
 SEA_STATES = (0, 4)  # Douglas, environment.waves.sea_state
 MAX_RUNS = 100_000
 # the run's parameters, then the evaluate metrics (tools.analysis.evaluation.CSV_COLUMNS without seed and strategy)
 PARAM_COLUMNS = ("run_id", "status", "error", "scenario", "seed", "duration_s", "current_speed_mps",
-                 "current_dir_deg", "sea_state", "calibration", "strategy")
-EXTRA_COLUMNS = ("ks_reject_ff", "distance_m", "worst_closest_m", "run_wall_s", "host")
-STR_COLUMNS = frozenset({"run_id", "status", "error", "scenario", "calibration", "strategy", "final_state",
-                         "figure", "host"})
+                 "current_dir_deg", "sea_state", "calibration", "circle_s", "heading_cal", "transit_s", "strategy")
+# the NEES series (the goal on its band needs every seed's) and the heading calibration's record (A learnt at the
+# transit's end against the simulator's), each as JSON text
+EXTRA_COLUMNS = ("ks_reject_ff", "distance_m", "worst_closest_m", "run_wall_s", "host", "nees_series",
+                 "heading_cal_record")
+JSON_COLUMNS = frozenset({"nees_series", "heading_cal_record"})
+STR_COLUMNS = frozenset({"run_id", "status", "error", "scenario", "calibration", "heading_cal", "strategy",
+                         "final_state", "figure", "host"})
 INT_COLUMNS = frozenset({"seed", "sea_state", "items_reached", "items_total"})
 
 
@@ -84,10 +100,21 @@ class Cell:
     current_dir_deg: float
     sea_state: int
     calibration: str  # "none" or the file as the spec names it
+    # the manoeuvres before the mission (evaluate's --circle-s, --heading-cal, --transit-s)
+    circle_s: float | None = None
+    heading_cal: str = "paper"
+    transit_s: float = 0.0
 
     def label(self) -> str:
-        return (f"{self.scenario} {self.duration_s:g} s, current {self.current_speed_mps:g} m/s to "
+        text = (f"{self.scenario} {self.duration_s:g} s, current {self.current_speed_mps:g} m/s to "
                 f"{self.current_dir_deg:g} deg, sea state {self.sea_state}, calibration {self.calibration}")
+        if self.circle_s is not None:
+            text += f", circle {self.circle_s:g} s"
+        if self.heading_cal != "paper":
+            text += f", heading curve {self.heading_cal}"
+        if self.transit_s:
+            text += f", transit {self.transit_s:g} s"
+        return text
 
 
 @dataclass(frozen=True)
@@ -165,6 +192,10 @@ def run_id(cell: Cell, seed: int, strategies: Sequence[str], steer_on: str, gap_
     """A stable id of one run: the same parameters and seed give the same id on any machine and day."""
     key = asdict(cell) | {"calibration": calibration_digest, "seed": seed, "strategies": list(strategies),
                           "steer_on": steer_on, "gap_min_s": gap_min_s}
+    # the manoeuvres enter the id only when flown: a campaign without them keeps the ids it had (--resume)
+    for k, default in (("circle_s", None), ("heading_cal", "paper"), ("transit_s", 0.0)):
+        if key[k] == default:
+            del key[k]
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -213,6 +244,17 @@ def load_spec(path: str | Path, cfg: Config) -> Spec:
         gap_min_s = raw.get("gap_min_s", GAP_MIN_S)
         if not _is_num(gap_min_s) or not gap_min_s > 0.0:
             raise CampaignError(f"gap_min_s = {gap_min_s!r}: more than 0 s")
+        circle_s = raw.get("circle_s")
+        if circle_s is not None and (not _is_num(circle_s) or not 60.0 <= circle_s <= 3600.0):
+            raise CampaignError(f"circle_s = {circle_s!r}: allowed [60, 3600] s (evaluate --circle-s)")
+        heading_cal = raw.get("heading_cal", "paper")
+        if heading_cal not in HEADING_CAL_MODES:
+            raise CampaignError(f"heading_cal = {heading_cal!r}: one of {', '.join(HEADING_CAL_MODES)}")
+        if heading_cal == "learn" and circle_s is None:
+            raise CampaignError("heading_cal = \"learn\": the curve is learnt in the circle manoeuvre: give circle_s")
+        transit_s = raw.get("transit_s", 0.0)
+        if not _is_num(transit_s) or not 0.0 <= transit_s <= 3600.0:
+            raise CampaignError(f"transit_s = {transit_s!r}: allowed [0, 3600] s (mission.transit_s)")
         scenarios = []
         for i, s in enumerate(_list(raw, "scenarios", "")):
             try:
@@ -223,6 +265,8 @@ def load_spec(path: str | Path, cfg: Config) -> Spec:
                 raise CampaignError(f"scenarios[{i}] = {s!r}: a scenario name")
             if steer_on != "truth" and sc.schedule is not None:
                 raise CampaignError(f"steer_on = {steer_on!r}: scenario {sc.name} is open loop, nothing steers")
+            if (circle_s is not None or transit_s) and sc.schedule is not None:
+                raise CampaignError(f"circle_s, transit_s: scenario {sc.name} is open loop (no mission to fly them in)")
             scenarios.append(sc.with_overrides(duration_s=float(duration) if duration is not None else None))
         vmax = cfg.environment.current.max_speed_mps
         speeds: list[float | None] = [None]
@@ -260,12 +304,15 @@ def load_spec(path: str | Path, cfg: Config) -> Spec:
             sc = replace(sc, sea_state=ss)
         cell = Cell(scenario=sc.name, duration_s=sc.duration_s, current_speed_mps=sc.current_speed_mps,
                     current_dir_deg=sc.current_dir_deg, sea_state=sc.sea_state,
-                    calibration=cal.label if cal else "none")
+                    calibration=cal.label if cal else "none",
+                    circle_s=None if circle_s is None else float(circle_s), heading_cal=str(heading_cal),
+                    transit_s=float(transit_s))
         if cell in cells:  # e.g. "S2" and "a-to-e": the same scenario named twice
             raise CampaignError(f"{where}the grid holds {cell.label()} twice (a scenario named twice?)")
         cells.append(cell)
         for seed in seeds:
-            job = SeedJob(cfg=cfg, scenario=sc, seed=seed, nav=names, steer_on=steer_on, gap_min_s=float(gap_min_s))
+            job = SeedJob(cfg=cfg, scenario=sc, seed=seed, nav=names, steer_on=steer_on, gap_min_s=float(gap_min_s),
+                          circle_s=cell.circle_s, heading_cal=cell.heading_cal, transit_s=cell.transit_s)
             tasks.append(CampaignTask(run_id=run_id(cell, seed, names, steer_on, float(gap_min_s),
                                                     cal.digest if cal else None),
                                       cell=cell, job=job, noise=cal.noise if cal else None))
@@ -306,9 +353,12 @@ def result_rows(task: CampaignTask, result: dict[str, Any]) -> list[dict[str, An
         strat = ev.pop("strategy")
         ev.pop("seed")
         ks = (s["strategies"].get(strat) or {}).get("ks") if strat != "truth" else s.get("ks_truth")
+        nees = (s["strategies"].get(strat) or {}).get("nees_series") if strat != "truth" else None
         rows.append(_cell_values(task) | {"status": STATUS_OK, "error": None, "strategy": strat} | ev | {
             "ks_reject_ff": ks.get("reject_ff") if ks else None, "distance_m": s["distance_m"],
-            "worst_closest_m": worst, "run_wall_s": result["run_wall_s"], "host": result["host"]})
+            "worst_closest_m": worst, "run_wall_s": result["run_wall_s"], "host": result["host"],
+            "nees_series": json.dumps(nees) if nees is not None else None,
+            "heading_cal_record": json.dumps(s["heading_cal"]) if strat == "mains" and s.get("heading_cal") else None})
     return rows
 
 
@@ -356,6 +406,8 @@ def _parse(col: str, text: str) -> Any:
         return None
     if col in STR_COLUMNS:
         return text
+    if col in JSON_COLUMNS:
+        return json.loads(text)
     if text in ("True", "False"):
         return text == "True"
     if col in INT_COLUMNS:
@@ -461,7 +513,9 @@ def per_seed_records(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             continue
         s["strategies"][r["strategy"]] = {c: r[c] for c in ("figure_m", "figure_pct_distance", "figure_distance_m",
                                                             "final_error_m", "rms_error_m", "max_error_m")} | {
-            "ks": ks(r)}
+            "ks": ks(r), "nees_series": r.get("nees_series")}
+        if r.get("heading_cal_record"):
+            s["heading_cal"] = r["heading_cal_record"]
         if r["strategy"] == "mains":
             s["mains_beats_baseline"], s["ins_over_mains"] = r["mains_beats_baseline"], r["ins_over_mains"]
         if r["final_state"] is not None:
@@ -471,14 +525,17 @@ def per_seed_records(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return sorted(by_run.values(), key=lambda s: s["seed"])
 
 
-CELL_FIELDS = ("scenario", "duration_s", "current_speed_mps", "current_dir_deg", "sea_state", "calibration")
+CELL_FIELDS = ("scenario", "duration_s", "current_speed_mps", "current_dir_deg", "sea_state", "calibration",
+               "circle_s", "heading_cal", "transit_s")
 
 
 def summarize(rows: Sequence[dict[str, Any]], strategies: Sequence[str]) -> list[dict[str, Any]]:
     """Per cell of the table: its parameters, run and error counts, ``tools.analysis.evaluation.aggregate``."""
     cells: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
     for r in rows:
-        cells.setdefault(tuple(r[c] for c in CELL_FIELDS), []).append(r)
+        # a table written before the manoeuvres were columns: their defaults
+        vals = r | {k: v for k, v in (("heading_cal", "paper"), ("transit_s", 0.0)) if r.get(k) is None}
+        cells.setdefault(tuple(vals.get(c) for c in CELL_FIELDS), []).append(r)
     out = []
     for key, rs in cells.items():
         per_seed = per_seed_records(rs)
@@ -488,7 +545,8 @@ def summarize(rows: Sequence[dict[str, Any]], strategies: Sequence[str]) -> list
                     "errors": [{"run_id": i, "seed": next(r["seed"] for r in rs if r["run_id"] == i), "error": e}
                                for i, e in errors],
                     "figures": sorted({r["figure"] for r in rs if r.get("figure")}),
-                    "aggregate": aggregate(per_seed, names)})
+                    "aggregate": aggregate(per_seed, names),
+                    "heading_offset": offset_summary({"per_seed": per_seed})})
     return out
 
 
@@ -521,6 +579,21 @@ def format_summary(name: str, cells: Sequence[dict[str, Any]]) -> str:
         lines += ["", Cell(**p).label() + f": {c['runs']} runs"]
         if c["aggregate"]["strategies"]:
             lines.append(text_table(aggregate_rows({"aggregate": c["aggregate"]})))
+            has_gap = any("surfacing" in f or "gap" in f for f in c["figures"])
+            for g in goals(c["aggregate"], has_gap):
+                extra = "".join(f", {k} {fmt(v, '{:.4g}')}" for k, v in g.items()
+                                if k not in ("goal", "measured", "met"))
+                lines.append(f"  [{'met' if g['met'] else 'NOT met'}] {g['goal']}: measured "
+                             f"{fmt(g['measured'], '{:.4g}')}{extra}")
+            r = c["aggregate"]["ins_over_mains"]
+            if r is not None:
+                lines.append(f"  INS alone / MA-INS: median {r['median']:.0f}x, smallest {r['min']:.0f}x")
+        off = c.get("heading_offset")
+        if off is not None:
+            lines.append(f"  heading offset A learnt at the transit's end on {off['learnt']}/{off['seeds']} seeds: "
+                         f"error RMS {off['err_rms_deg']:.3f} deg, worst {off['err_worst_deg']:.3f} deg, the fit's "
+                         f"std error median {off['se_median_deg']:.3f} deg, |z| <= 2 on {off['z_within_2']}, "
+                         f"RMS z {off['z_rms']:.2f}")
         for e in c["errors"]:
             lines.append(f"  seed {e['seed']} failed (run {e['run_id']}): {e['error']}")
     return "\n".join(lines)

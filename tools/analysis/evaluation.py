@@ -33,7 +33,7 @@ from app.nav.offline.ks2d import Ks2dError, ks2d_test
 from app.runlog import decorrelation_time_s, thin_indices
 from drivers.vocab.messages import NavState
 from sim.harness import Harness, MissionController, RunResult
-from sim.scenarios import Scenario
+from sim.scenarios import Scenario, with_transit
 from tools.analysis.current_bound import ideal_current_bound, ideal_on_run_errors, run_heading_error_rad
 from tools.analysis.page import Section, write_page
 from tools.analysis.parallel import Progress, run_in_processes, run_on_dask
@@ -84,6 +84,9 @@ class SeedJob:
     # curve not corrected / learnt in this mission's circle / from a circle of an earlier run of it)
     circle_s: float | None = None
     heading_cal: str = "paper"
+    # the surface transit after the circle, before the dive (s; 0: none): the start moved back along the first
+    # leg (sim.scenarios.with_transit), mission.transit_s set, the heading offset A learnt at its end
+    transit_s: float = 0.0
     earlier_circle_s: float = 600.0
     nav_noise: Any = None  # an EM calibration for the MA-INS (app.nav.calibration_data.FilterNoise), or None
     # S4's goals judged: draws of the ideal estimator of the current speed on this seed's trajectory
@@ -251,6 +254,9 @@ def _seed_config(job: SeedJob) -> tuple[Config, Scenario, Any]:
     if job.circle_s is not None:
         cfg = replace(cfg, {"mission": {"current_id_duration_s": float(job.circle_s), "current_id_turns": 0.0}})
         sc = sc.with_overrides(duration_s=sc.duration_s + float(job.circle_s))
+    if job.transit_s > 0.0:
+        cfg = replace(cfg, {"mission": {"transit_s": float(job.transit_s)}})
+        sc = with_transit(sc, float(job.transit_s), cfg)
     return cfg, sc, curve
 
 
@@ -305,7 +311,10 @@ def run_seed(job: SeedJob) -> SeedResult:
     out = evaluate_run(res, controller, gap_min_s=job.gap_min_s)
     used = harness.tick.heading_curve
     out.summary["heading_cal"] = {
-        "mode": job.heading_cal, "circle_s": job.circle_s,
+        "mode": job.heading_cal, "circle_s": job.circle_s, "transit_s": job.transit_s,
+        # each A applied during the run: when it acted, its value and std error (deg), what it came from
+        "offsets": [{"t_s": ta, "A_deg": math.degrees(a), "se_deg": math.degrees(se), "from": what}
+                    for ta, a, se, what in harness.tick.offsets_learnt],
         "true_deg": [math.degrees(v) for v in harness.world.sensors.ahrs.deviation_coeffs_rad],
         "used_deg": [math.degrees(v) if used.identified[i] else None for i, v in enumerate(used.coeffs_rad)],
         "std_err_deg": [math.degrees(v) if used.identified[i] else None for i, v in enumerate(used.se_rad)],
@@ -812,6 +821,14 @@ def format_report(report: dict[str, Any]) -> str:
         ratio_line = ideal_ratio_line(report)
         if ratio_line is not None:
             lines.append(ratio_line)
+    off = offset_summary(report)
+    if off is not None:
+        lines += ["", "heading offset A learnt onboard (against the simulator's A; z: the error in the fit's own std "
+                  "error):", text_table(offset_rows(report)),
+                  f"A's error over {off['seeds']} seeds: RMS {off['err_rms_deg']:.3f} deg, worst "
+                  f"{off['err_worst_deg']:.3f} deg; the fit's std error median {off['se_median_deg']:.3f} deg; "
+                  f"|z| <= 2 on {off['z_within_2']}/{off['seeds']}, RMS z {off['z_rms']:.2f}; not learnt on "
+                  f"{off['not_learnt']} seeds"]
     if report["goals"]:
         lines += ["", "goals:"]
         for g in report["goals"]:
@@ -819,6 +836,50 @@ def format_report(report: dict[str, Any]) -> str:
             lines.append(f"  [{'met' if g['met'] else 'NOT met'}] {g['goal']}: measured {fmt(g['measured'], '{:.4g}')}"
                          f"{extra}")
     return "\n".join(lines)
+
+
+def _first_offset(s: dict[str, Any]) -> tuple[float, dict[str, Any] | None] | None:
+    """A seed's true A (deg) and the first A applied during its run (None: none was), or None for a seed whose
+    run did not learn its own curve."""
+    hc = s.get("heading_cal") or {}
+    if not hc.get("transit_s") or not hc.get("true_deg"):
+        return None
+    offs = hc.get("offsets") or []
+    return float(hc["true_deg"][0]), (offs[0] if offs else None)
+
+
+def offset_rows(report: dict[str, Any]) -> list[list[str]]:
+    """Per seed flown with a transit: the simulator's A, the A learnt at the transit's end, its std error, the
+    error and its z, and when it was applied."""
+    rows = [["seed", "true A deg", "learnt A deg", "std err deg", "error deg", "z", "applied at s"]]
+    for s in report["per_seed"]:
+        got = _first_offset(s)
+        if got is None:
+            continue
+        true_a, o = got
+        if o is None:
+            rows.append([str(s["seed"]), f"{true_a:+.3f}", "-", "-", "-", "-", "not learnt"])
+            continue
+        err = o["A_deg"] - true_a
+        rows.append([str(s["seed"]), f"{true_a:+.3f}", f"{o['A_deg']:+.3f}", f"{o['se_deg']:.3f}", f"{err:+.3f}",
+                     f"{err / o['se_deg']:+.2f}" if o["se_deg"] > 0 else "-", f"{o['t_s']:.0f}"])
+    return rows
+
+
+def offset_summary(report: dict[str, Any]) -> dict[str, Any] | None:
+    """A learnt at the transit's end against the simulator's, over the seeds (None: no seed flew a transit)."""
+    got = [g for s in report["per_seed"] if (g := _first_offset(s)) is not None]
+    if not got:
+        return None
+    learnt = [(o["A_deg"] - a, o["se_deg"]) for a, o in got if o is not None]
+    err = np.array([e for e, _ in learnt], float)
+    se = np.array([x for _, x in learnt], float)
+    z = err / se if err.size else err
+    return {"seeds": len(got), "learnt": len(learnt), "not_learnt": len(got) - len(learnt),
+            "err_rms_deg": float(np.sqrt(np.mean(err ** 2))) if err.size else math.nan,
+            "err_worst_deg": float(np.max(np.abs(err))) if err.size else math.nan,
+            "se_median_deg": _median(se), "z_within_2": int(np.sum(np.abs(z) <= 2.0)),
+            "z_rms": float(np.sqrt(np.mean(z ** 2))) if z.size else math.nan}
 
 
 def csv_rows(report: dict[str, Any]) -> list[list[str]]:

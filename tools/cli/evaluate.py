@@ -77,6 +77,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--circle-s", type=float, default=None,
                    help="fly the circle manoeuvre for this long before the mission (the current identified and "
                         "the heading curve learnt onboard); default: none, the filters are told the current")
+    p.add_argument("--transit-s", type=float, default=0.0,
+                   help="after the circle, a straight surface transit of this long before the dive (the plan's start "
+                        "moved back along its first leg; mission.transit_s): the heading offset A learnt onboard at "
+                        "its end against the circle's current and corrected from then on (default 0: none)")
     p.add_argument("--heading-cal", choices=HEADING_CAL_MODES, default="paper",
                    help="AHRS heading deviation: paper (a new curve per run, never corrected; default), off "
                         "(one vehicle per seed, not corrected), learn (learnt in this mission's --circle-s), "
@@ -140,6 +144,11 @@ def run(args: argparse.Namespace) -> int:
                             "--heading-cal earlier-run calibrates it from an earlier run")
         if not 60.0 <= args.circle_s <= 3600.0:
             raise ToolError(f"--circle-s {args.circle_s}: allowed [60, 3600] s")
+    if args.transit_s != 0.0:
+        if sc.schedule is not None:
+            raise ToolError(f"--transit-s: scenario {sc.name} is open loop (no mission to fly a transit in)")
+        if not 0.0 < args.transit_s <= 3600.0:
+            raise ToolError(f"--transit-s {args.transit_s}: allowed (0, 3600] s (mission.transit_s)")
     if args.heading_cal == "learn" and args.circle_s is None:
         raise ToolError("--heading-cal learn: the curve is learnt in the circle manoeuvre: give --circle-s")
     if not 60.0 <= args.earlier_circle_s <= 3600.0:
@@ -151,7 +160,7 @@ def run(args: argparse.Namespace) -> int:
     jobs = [SeedJob(cfg=cfg, scenario=sc, seed=s, steer_on=args.steer_on, gap_min_s=args.gap_min_s,
                     nav=tuple(n for n in names if n != "ins" or s in ins_seeds),
                     nav_vc0_mps=args.nav_vc0_mps, nav_beta_c_deg=args.nav_beta_c_deg, circle_s=args.circle_s,
-                    heading_cal=args.heading_cal, earlier_circle_s=args.earlier_circle_s,
+                    heading_cal=args.heading_cal, earlier_circle_s=args.earlier_circle_s, transit_s=args.transit_s,
                     current_bound_draws=args.bound_draws if current_goals else 0) for s in seeds]
     t0 = time.perf_counter()
     with Bar(total=len(jobs), unit="seed", desc=f"{sc.name} x {len(jobs)} seeds", quiet=args.quiet) as bar:
