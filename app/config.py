@@ -422,10 +422,12 @@ class MissionConfig(Section):
                                      "about 30 min at 0.1 m/s with the sensor model's GPS error)", gt=10.0, le=7200.0)
     current_id_turns: float = P(0.0, "turns", "end the circle manoeuvre after this many turns; 0: duration",
                                 ge=0.0, le=100.0)
-    transit_s: float = P(0.0, "s", "the mission's first seconds flown at the surface whatever its items' depths "
-                         "(a straight transit with GPS before the dive); at their end the vehicle learns the heading "
-                         "offset A from them against the circle's current (nav.heading_cal) and corrects from then "
-                         "on; 0: none", ge=0.0, le=3600.0)
+    transit_s: float = P(0.0, "s", "straight surface leg the mission flies first, whatever its items' depths (a "
+                         "transit with GPS before the dive; the turn onto it not counted): once the GPS rows hold this "
+                         "much straight leg the vehicle learns the heading offset A from them against the circle's "
+                         "current (nav.heading_cal), corrects from then on and dives; 0: none", ge=0.0, le=3600.0)
+    transit_max_s: float = P(1200.0, "s", "the transit ends at the latest this long after the mission starts, "
+                             "straight or not (A then learnt from what it has)", gt=0.0, le=7200.0)
     abort_stern_plane_rad: float = P(-0.5236, "rad", "stern plane held on ABORT (negative: nose up, rise)",
                                      ge=-0.5236, le=0.0)
     surface_depth_m: float = P(0.5, "m", "COMPLETE drives up on the thruster until shallower than this",

@@ -8,8 +8,9 @@ States and their outputs (every change is a ``Transition`` with its time and rea
                 the thruster at ``current_id_rpm``, the planes holding the depth; it ends after
                 ``current_id_turns`` turns (heading change unwrapped) or ``current_id_duration_s``
     RUNNING     the items in order: LOS legs (app.guidance) to each waypoint, timed stops, speed changes;
-                its first ``transit_s`` seconds at the surface whatever the items' depths (the transit
-                before a dive, whose GPS gives the heading offset A: ``app.vehicle``)
+                first at the surface whatever the items' depths until released (``release_transit``: the
+                transit before a dive, ``transit_s`` of straight leg whose GPS gives the heading offset A,
+                counted by ``app.vehicle``) or for ``transit_max_s`` at most
     COMPLETE    the last item done: drive up to the surface on the thruster if deeper than
                 ``surface_depth_m``, then thruster off, fins centred
     ABORT       any failsafe: thruster off, rudder centred, stern plane at ``abort_stern_plane_rad`` (rise)
@@ -396,7 +397,8 @@ class _Run:
     # guidance.restart_straight_m along it (0 by default: measured, the straight costs more than it gives on a
     # leg too short for its arc, config/hrc_auv.toml)
     from_rest: bool = True
-    t_start_s: float = math.nan  # when RUNNING began (the transit's surface hold counts from it)
+    t_start_s: float = math.nan  # when RUNNING began
+    surface_hold: bool = False  # the transit (mission.transit_s): at the surface until released or transit_max_s
 
 
 @dataclass
@@ -512,6 +514,16 @@ class Mission:
         if self.state not in (MissionState.RUNNING, MissionState.CURRENT_ID):
             return None
         return self._go(t_s, MissionState.COMPLETE, reason)
+
+    def release_transit(self) -> None:
+        """The transit's straight leg is flown (the vehicle tick counts it on the GPS rows, as the fit of A
+        uses them): the items' depths from the next step on."""
+        self._run.surface_hold = False
+
+    @property
+    def in_transit(self) -> bool:
+        """RUNNING and still holding the surface for the transit."""
+        return self.state == MissionState.RUNNING and self._run.surface_hold
 
     def configure(self, guidance: GuidanceConfig, mission: MissionConfig, control: ControlConfig) -> None:
         """New settings in flight (ground-station parameters): the leg being flown keeps its radius, the next
@@ -650,6 +662,7 @@ class Mission:
         r = self._run
         if r.phase == "start":  # the first leg starts where the vehicle is
             r.t_start_s = t_s
+            r.surface_hold = self.mcfg.transit_s > 0.0
             r.launch_ne = r.leg_start_ne = (north, east)
             self.heading_ref.reset(psi, t_s)
             self.depth_ref.reset(max(0.0, down), t_s)
@@ -814,8 +827,11 @@ class Mission:
         # Stopped, the reference holds still (rate 0) and the rudder is centred; it moves on from there at
         # the limited rate when the thruster restarts, so the reference never jumps while RUNNING.
         heading, rate = self.heading_ref.update(heading_target if thruster_on else self.heading_ref.heading_rad, t_s)
-        # the transit (mission.transit_s): the first seconds at the surface, with GPS, whatever the item's depth
-        depth_target = 0.0 if t_s < r.t_start_s + self.mcfg.transit_s else r.depth_target_m
+        # the transit (mission.transit_s): at the surface, with GPS, whatever the item's depth, until the vehicle
+        # has had its straight leg (release_transit) or for transit_max_s at most
+        if r.surface_hold and t_s >= r.t_start_s + self.mcfg.transit_max_s:
+            r.surface_hold = False
+        depth_target = 0.0 if r.surface_hold else r.depth_target_m
         depth_ref, _ = self.depth_ref.update(depth_target, t_s)
         # by position (t_s, heading_ref_rad, depth_ref_m, thruster_on, heading_ref_rate_radps, active_waypoint,
         # distance_to_waypoint_m, thruster_rpm_setpoint): keywords cost half as much again, at every sample

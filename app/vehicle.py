@@ -68,6 +68,7 @@ from app.nav.heading_cal import (
     correct_imu,
     fit_leg_rows,
     fit_turn,
+    straight_legs,
     turn_start_s,
 )
 from app.nav.strategy import make_strategy
@@ -392,7 +393,8 @@ class VehicleTick:
         # the transit before the dive (mission.transit_s): when RUNNING began, and whether its A was asked for
         self._running_since_s = math.nan
         self._transit_done = False
-        # every A applied: (t_s it acts from, A rad, its std error rad, what it was learnt from), for the logs
+        # every A applied: (the sample it was learnt at, acting from the next; A rad, its std error rad, what it
+        # was learnt from), for the logs
         self.offsets_learnt: list[tuple[float, float, float, str]] = []
         gps = cfg.sensors.gps
         self.origin = origin or Origin(gps.origin_lat_deg, gps.origin_lon_deg)
@@ -792,10 +794,13 @@ class VehicleTick:
         running = state == _RUNNING
         if running and not self._legs_state_was_running:
             self._running_since_s, self._transit_done = t, False
-        transit_s = self.cfg.mission.transit_s
-        if running and transit_s > 0.0 and not self._transit_done and t >= self._running_since_s + transit_s:
+        mc = self.cfg.mission
+        if running and mc.transit_s > 0.0 and not self._transit_done and (
+                t >= self._running_since_s + mc.transit_max_s or (fix is not None and self._transit_flown(hc))):
             # the transit's end, the dive next: A from its one heading against the circle's current, applied now
             self._transit_done = True
+            if self.pilot is not None:
+                self.pilot.mission.release_transit()
             if hc.learn_offset:
                 if self._legs:
                     self._learn_offset(t, self.heading_curve, current=self.current_id, what="the transit leg")
@@ -897,9 +902,19 @@ class VehicleTick:
             if p.turn is not None:
                 learnt = self._learnt_heading(p.turn, learnt or self.heading_curve) or learnt
             if p.legs is not None and p.legs_base is not None:
-                learnt = self._learnt_offset(p.legs, p.legs_base, learnt or self.heading_curve, p.what,
+                learnt = self._learnt_offset(t, p.legs, p.legs_base, learnt or self.heading_curve, p.what,
                                              p.legs_known_current) or learnt
         return identified, learnt
+
+    def _transit_flown(self, hc: Any) -> bool:
+        """The GPS rows kept since the mission started hold ``mission.transit_s`` of straight leg, as the fit of A
+        finds its legs (``straight_legs``: the turn out of the circle and each leg's settling not counted)."""
+        if len(self._legs) < 2 * LEG_COLUMNS:
+            return False
+        rows = np.frombuffer(self._legs, dtype=float).reshape(-1, LEG_COLUMNS)
+        t, r = rows[:, 0], rows[:, 6]
+        legs = straight_legs(t, r, max_rate_radps=math.radians(hc.leg_max_rate_degps), min_leg_s=hc.leg_min_s)
+        return sum(float(t[b - 1] - t[a]) for a, b in legs) >= self.cfg.mission.transit_s
 
     def _learn_offset(self, t: float, base: DeviationCurve, *, current: CurrentIdResult | None = None,
                       what: str = "straight legs") -> None:
@@ -925,10 +940,10 @@ class VehicleTick:
         self._pending.append(_PendingFits(due_t_s=t + self.cfg.nav.fit_apply_delay_s, what=what,
                                           legs=handle, legs_base=base, legs_known_current=bool(known)))
 
-    def _learnt_offset(self, handle: FitHandle, base: DeviationCurve, curve: DeviationCurve,
+    def _learnt_offset(self, t: float, handle: FitHandle, base: DeviationCurve, curve: DeviationCurve,
                        what: str = "straight legs", one_heading: bool = False) -> DeviationCurve | None:
         """The straight legs' A, added to ``base``'s (the legs saw the heading as corrected then), laid over
-        ``curve``; None, said, when the fit failed or is not good enough (``nav.heading_cal.max_se_deg``).
+        ``curve`` at sample ``t``; None, said, when the fit failed or is not good enough (``max_se_deg``).
         ``one_heading`` (the transit, the current given): the fit combined with A's prior
         (``offset_prior_std_deg``) instead of the threshold, so a poorly known current corrects less."""
         hc = self.cfg.nav.heading_cal
@@ -959,7 +974,7 @@ class VehicleTick:
                     f"{', '.join(f'{h:.0f}' for h in fit.headings_deg)} deg): {math.degrees(total.coeffs_rad[0]):+.2f}"
                     f" +- {math.degrees(se):.2f} deg (current {fit.current_north_mps:+.3f}, "
                     f"{fit.current_east_mps:+.3f} m/s N, E){shrunk}, corrected from now on")
-        self.offsets_learnt.append((self.t_s, total.coeffs_rad[0], se, what))
+        self.offsets_learnt.append((t, total.coeffs_rad[0], se, what))
         return curve.merged(total)
 
     def _learn_heading(self) -> FitHandle | None:

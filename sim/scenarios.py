@@ -278,12 +278,19 @@ def s5_submerged(cfg: Config) -> Scenario:
                    paper="beyond the paper")
 
 
+# the run's time added beyond the transit itself: the turn onto its leg (about 200 s after the circle, measured on
+# S5 seeds 1 and 3: the heading-rate limit's 0.8 deg/s and plain LOS's overshoot onto the line), with margin
+TRANSIT_TURN_S = 300.0
+
+
 def with_transit(sc: Scenario, transit_s: float, cfg: Config) -> Scenario:
     """``sc`` (a mission) flown as a dive is flown: a straight surface transit of ``transit_s`` at cruise speed
     (``nav.u0_mps``) before the plan's first point, on the first leg's course, so the dive after it is the plan's
-    own (S5: A-B-C-D-E at 5 m, unchanged). The start (and the circle, when one is flown) moves back along the
-    first leg by ``u0 transit_s``; the run is ``transit_s`` longer. The mission holds the surface for it
-    (``mission.transit_s``, set by the caller from the same value) and the vehicle learns A at its end."""
+    own (S5: A-B-C-D-E at 5 m). The start (and the circle, when one is flown) moves back along the first leg by
+    ``u0 transit_s``; the run is ``transit_s + TRANSIT_TURN_S`` longer. The mission holds the surface for it
+    (``mission.transit_s``, set by the caller from the same value: straight leg, the turn onto it not counted) and
+    the vehicle learns A at its end; after a circle the turn onto the leg takes about 200 s with the paper's
+    guidance, so the vehicle passes A at the surface and dives that much later on the first leg."""
     origin = Origin(cfg.sensors.gps.origin_lat_deg, cfg.sensors.gps.origin_lon_deg)
     pts = [(it.north_m, it.east_m) for it in project(sc.waypoints, origin) if math.isfinite(it.north_m)]
     if sc.schedule is not None or len(pts) < 2:
@@ -295,7 +302,7 @@ def with_transit(sc: Scenario, transit_s: float, cfg: Config) -> Scenario:
     back = cfg.nav.u0_mps * transit_s
     start = replace(sc.initial, north_m=n0 - back * math.cos(course), east_m=e0 - back * math.sin(course),
                     heading_deg=math.degrees(course))
-    return replace(sc, initial=start, duration_s=sc.duration_s + transit_s,
+    return replace(sc, initial=start, duration_s=sc.duration_s + transit_s + TRANSIT_TURN_S,
                    description=f"{sc.description}; a {transit_s:g} s surface transit before the dive")
 
 

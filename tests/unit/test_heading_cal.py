@@ -213,3 +213,37 @@ def test_parallel_legs_cannot_tell_a_from_the_current_and_say_so() -> None:
     legs = straight_legs(t, rate, max_rate_radps=0.005, min_leg_s=60.0)
     with pytest.raises(HeadingCalError, match="within 0 deg of parallel"):
         fit_legs(t, psi, u, v, vn, ve, legs)
+
+
+def test_one_heading_gives_a_against_a_known_current_and_the_current_s_error_reads_as_a() -> None:
+    from app.nav.heading_cal import fit_leg_rows
+
+    # GIVEN a single 300 s straight leg to the north (a transit), the compass 0.4 deg high, the current 0.2 m/s
+    # across the track
+    rng = np.random.default_rng(5)
+    t, psi, u, v, vn, ve, rate = _box(rng, math.radians(0.4), (0.0,), leg_s=300, vc=(0.0, 0.2))
+    rows = np.column_stack((t, psi, u, v, vn, ve, rate)).ravel()
+    kw = {"max_rate_radps": 0.005, "min_leg_s": 60.0}
+    # THEN without the current the fit refuses (one heading cannot tell A from the current across it) ...
+    with pytest.raises(HeadingCalError, match="of parallel"):
+        fit_leg_rows(rows, 7, **kw)
+    # ... and with it exact, A comes out to the GPS velocity's white noise: 0.05 m/s a fix across the track over
+    # the leg's 280 fixes after its settling, 0.05 / (1.9 sqrt(280)) rad = 0.09 deg; 4 of those: a false failure
+    # 6e-5 of the time for a draw (seeded: 0.352 deg, 0.05 off). The Newey-West std error at the fit's 300-fix lag
+    # says 0.031 deg: a lag as long as the leg takes most of the residual's own sum out (biased low)
+    fit, n_legs = fit_leg_rows(rows, 7, current_ne_mps=(0.0, 0.2), **kw)
+    a, se = fit.curve.coeffs_rad[0], fit.curve.se_rad[0]
+    white = 0.05 / (1.9 * math.sqrt(fit.n_fixes / 2))
+    assert n_legs == 1 and fit.curve.identified == (True, False, False, False, False)
+    assert 0.0 < se < white
+    assert abs(a - math.radians(0.4)) < 4 * white
+    assert fit.speed_scale == pytest.approx(-0.02, abs=0.005)  # the model's 2 % along the track is the scale's
+    # WHEN the current given is 0.01 m/s too strong across the track (east, the leg north), with that std error
+    off, _ = fit_leg_rows(rows, 7, current_ne_mps=(0.0, 0.21), current_cov_m2ps2=np.diag([1e-4, 1e-4]), **kw)
+    # THEN A moves by dc / u (0.30 deg), and its std error says so: the current's 0.01 m/s carried through the fit
+    moved = off.curve.coeffs_rad[0] - a
+    assert moved == pytest.approx(0.01 / 1.9, rel=0.05)
+    assert off.curve.se_rad[0] == pytest.approx(math.hypot(se, 0.01 / 1.9), rel=0.05)
+    # while the current along the track goes into the speed scale, not into A
+    along, _ = fit_leg_rows(rows, 7, current_ne_mps=(0.01, 0.2), **kw)
+    assert along.curve.coeffs_rad[0] == pytest.approx(a, abs=math.radians(0.01))
