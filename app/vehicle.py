@@ -934,6 +934,11 @@ class VehicleTick:
             b, v = math.radians(current.beta_c_deg), current.V_c_mps
             jac = np.array([[math.cos(b), -v * math.sin(b)], [math.sin(b), v * math.cos(b)]])
             cov = jac @ np.diag([current.V_c_se_mps ** 2, math.radians(current.beta_c_se_deg) ** 2]) @ jac.T
+            # and its wander since the circle's centres (their reference time) to the leg's middle, as the filters
+            # model the current: a random walk of nav.noise.q_vc_mps_rthz per component (the error states carry
+            # the current across beta_c as the speed along it)
+            lag_s = max(0.0, t - 0.5 * self.cfg.mission.transit_s - current.t_ref_s)
+            cov = cov + (self.cfg.nav.noise.q_vc_mps_rthz ** 2 * lag_s) * np.eye(2)
             known = {"current_ne_mps": (v * math.cos(b), v * math.sin(b)), "current_cov_m2ps2": cov}
         handle = self.fits.submit(fit_leg_rows, rows, LEG_COLUMNS, max_rate_radps=math.radians(hc.leg_max_rate_degps),
                                   min_leg_s=hc.leg_min_s, **known)

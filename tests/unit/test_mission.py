@@ -346,3 +346,39 @@ def test_complete_at_depth_drives_up_then_stops_for_good() -> None:
     assert out.override is not None and out.override.thruster_on is False
     out = m.step(Unicycle(north_m=v.north_m, down_m=0.7), 1041.0)
     assert out.override is not None and out.override.thruster_on is False
+
+
+def test_the_transit_holds_the_surface_until_released_or_for_transit_max_s_at_most() -> None:
+    # GIVEN a dive (items at 5 m after the start) with a transit before it
+    cfg = cfg_replace(CFG, {"mission": {"transit_s": 300.0, "transit_max_s": 100.0}})
+    items = [at(0, 0, 0), at(1, 2000, 0, depth_m=5.0)]
+    for release_at_s in (40.0, None):
+        m = _mission(cfg)
+        m.load(items)
+        m.arm(0.0)
+        m.start(0.0)
+        v = Unicycle()
+        depths = []
+        t = 0.0
+        while t < 150.0:
+            if release_at_s is not None and abs(t - release_at_s) < 1e-6:
+                assert m.in_transit
+                m.release_transit()  # the vehicle tick: its straight leg flown
+            out = m.step(v, t)
+            depths.append((t, out.reference.depth_ref_m))
+            v.move(out.reference.heading_ref_rad, True, 0.5)
+            t = round(t + 0.5, 6)
+        end = release_at_s if release_at_s is not None else 100.0
+        # THEN the depth reference stays at the surface through the transit, whatever the leg's depth ...
+        assert all(d == 0.0 for tt, d in depths if tt < end)
+        # ... and goes down from its end (released by the tick, or at transit_max_s after the start)
+        assert all(d > 0.0 for tt, d in depths if tt > end + 1.0)
+        assert not m.in_transit
+    # and without a transit the dive starts at once
+    m = _mission()
+    m.load(items)
+    m.arm(0.0)
+    m.start(0.0)
+    v = Unicycle()
+    m.step(v, 0.0)
+    assert not m.in_transit and m.step(v, 5.0).reference.depth_ref_m > 0.0

@@ -357,8 +357,7 @@ def result_rows(task: CampaignTask, result: dict[str, Any]) -> list[dict[str, An
         rows.append(_cell_values(task) | {"status": STATUS_OK, "error": None, "strategy": strat} | ev | {
             "ks_reject_ff": ks.get("reject_ff") if ks else None, "distance_m": s["distance_m"],
             "worst_closest_m": worst, "run_wall_s": result["run_wall_s"], "host": result["host"],
-            "nees_series": json.dumps(nees) if nees is not None else None,
-            "heading_cal_record": json.dumps(s["heading_cal"]) if strat == "mains" and s.get("heading_cal") else None})
+            "nees_series": nees, "heading_cal_record": s.get("heading_cal") if strat == "mains" else None})
     return rows
 
 
@@ -368,6 +367,8 @@ def error_row(task: CampaignTask, exc: BaseException) -> dict[str, Any]:
 
 
 def _cell_text(v: Any) -> str:
+    if isinstance(v, list | dict):  # the JSON columns (floats repr-exact there too)
+        return json.dumps(v)
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return ""
     return repr(v) if isinstance(v, float) else str(v)
