@@ -75,8 +75,9 @@ def test_a_is_learnt_at_the_transit_s_end_within_its_std_error_and_corrected_fro
     assert what == "the transit leg" and a == after.coeffs_rad[0]
     # A within 3 of its std error of the simulator's: the leg's fit (the circle's current error carried in)
     # combined with A's prior, so the std error is the posterior's; were it honest, 3 of it fails 0.27 % of the
-    # seeds (it leaves out the current's wander between the circle and the leg: docs/figures.md measures how
-    # often it holds over seeds 1-50)
+    # seeds; over seeds 1-18 the error was within 2 of it on 16 and its RMS z 1.06 (docs/figures.md; it leaves out
+    # the compass's slow error averaged over the leg). Seeded: the simulator's +0.48 deg, learnt -0.01 +- 0.24
+    # (z -2.1: this seed's circle saw the current 0.008 m/s weaker than the leg had it)
     assert abs(a - true_a) <= 3.0 * se
     assert math.radians(0.05) < se < math.radians(0.41)  # better than the prior, not better than the data allow
     # and the vehicle says so, with A and its std error
