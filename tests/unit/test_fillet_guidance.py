@@ -40,6 +40,7 @@ from app.mission_files import (
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import GuidanceReference, MissionCommand, MissionItem, ssa
 from sim.scenarios import PAPER_GUIDANCE
+from tests.support.kinematic import U_MPS, kinematic_flight
 
 OMEGA = math.radians(0.8)
 U = 1.9
@@ -174,31 +175,8 @@ def test_fillet_leg_segments_and_the_reached_line() -> None:
 def _kinematic_flight(cfg: Config, plan: Path | str, current_ne: tuple[float, float], flow: FlowEstimate | None,
                       t_end_s: float = 6000.0) -> tuple[Mission, list[tuple[float, float, float]]]:
     """The mission flown by the kinematic vehicle (module docstring); the track (t, north, east)."""
-    m = Mission.from_config(cfg)
-    m.load(read_mission(plan).items)
-    m.arm(0.0)
-    m.start(0.0)
-
-    @dataclass
-    class Nav:
-        north_m: float
-        east_m: float
-        down_m: float
-        heading_rad: float
-
-    nav = Nav(0.0, 0.0, 0.0, 0.0)
-    track, dt = [], 0.5
-    for k in range(int(t_end_s / dt)):
-        t = k * dt
-        out = m.step(nav, t, flow)
-        if out.state.name != "RUNNING":
-            break
-        psi = out.reference.heading_ref_rad
-        nav.heading_rad = psi
-        nav.north_m += dt * (U * math.cos(psi) + current_ne[0])
-        nav.east_m += dt * (U * math.sin(psi) + current_ne[1])
-        track.append((t, nav.north_m, nav.east_m))
-    return m, track
+    assert U == U_MPS  # the tests' speed is the kinematic vehicle's
+    return kinematic_flight(cfg, plan, current_ne, flow, t_end_s)
 
 
 def test_the_lawnmower_flown_with_fillets_keeps_to_its_arcs_and_reaches_every_corner() -> None:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +24,7 @@ from app.mission_files import MissionPlan, read_mission, waypoint, write_mission
 from app.runlog import mission_outcome
 from drivers.vocab.geo import Origin
 from drivers.vocab.messages import ssa
+from tests.support.kinematic import U_MPS, kinematic_flight
 from tools.analysis.legs import distance_to_path_m, fillet_path, logged_loops, mission_legs
 
 U = 1.9
@@ -129,29 +129,10 @@ def _short_crossings(tmp_path: Path) -> Path:
 
 
 def _fly(cfg: Config, plan: Path, current_ne: tuple[float, float]) -> tuple[Mission, np.ndarray]:
-    m = Mission.from_config(cfg)
-    m.load(read_mission(plan).items)
-    m.arm(0.0)
-    m.start(0.0)
-
-    @dataclass
-    class Nav:
-        north_m: float
-        east_m: float
-        down_m: float
-        heading_rad: float
-
-    nav, flow = Nav(0.0, 0.0, 0.0, 0.0), FlowEstimate(U, current_ne[0], current_ne[1], 0.02, identified=True)
-    track, dt = [], 0.5
-    for k in range(int(4000.0 / dt)):
-        out = m.step(nav, k * dt, flow)
-        if out.state.name != "RUNNING":
-            break
-        psi = out.reference.heading_ref_rad
-        nav.heading_rad = psi
-        nav.north_m += dt * (U * math.cos(psi) + current_ne[0])
-        nav.east_m += dt * (U * math.sin(psi) + current_ne[1])
-        track.append((k * dt, nav.north_m, nav.east_m))
+    """The plan flown by the kinematic vehicle in a current the guidance knows; the track (t, north, east)."""
+    assert U == U_MPS
+    flow = FlowEstimate(U, current_ne[0], current_ne[1], 0.02, identified=True)
+    m, track = kinematic_flight(cfg, plan, current_ne, flow, t_end_s=4000.0)
     return m, np.array(track)
 
 
