@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.device_events import LATE_BYTES_WAIT_S
 from drivers.mti import MtiDevice, MtiEvent, MtiEventKind
 from drivers.vocab.link_settings import MtiLinkConfig
 from drivers.vocab.messages import ImuSample
@@ -275,17 +276,32 @@ def test_a_device_silent_for_many_stale_timeouts_is_one_loss_and_one_return(tmp_
 
 def test_the_apps_own_stall_past_the_stale_timeout_is_not_the_devices_silence(tmp_path: Path) -> None:
     """GIVEN a measuring device (stale_timeout_s 0.5 s) and its feeder in the app's loop WHEN the app blocks its
-    loop for 1.5 s (a long step: the feeder is held too, so nothing is sent meanwhile) THEN the stale timer,
-    firing a second late, restarts the clock instead of declaring the device lost (``app_stalls`` 1, no
-    "lost", no reconfiguration), and the samples flow on in order. Without the rule the driver declared "no
-    MTData2 for 0.5 s" and configured the device again (a lockstep SITL run then lost samples to it)."""
+    loop for 1.5 s (a long step: the feeder is held too, so nothing is sent meanwhile, nor just before and just
+    after) THEN the stale timer, firing a second late, restarts the clock instead of declaring the device lost
+    (``app_stalls`` 1, no "lost", no reconfiguration), and the samples flow on in order. Without the rule the
+    driver declared "no MTData2 for 0.5 s" and configured the device again (a lockstep SITL run then lost samples
+    to it)."""
     async def run() -> Rig:
         rig = Rig(tmp_path, seed=5)
         await rig.emu.start()
         feeder = asyncio.create_task(rig.feed())
         consumer = asyncio.create_task(rig.consume())
         await rig.until(lambda: len(rig.got) >= 50)
+        # The device silent from before the stall until a while after it: bytes that reach the port within
+        # LATE_BYTES_WAIT_S of the late timer (a frame in flight when the loop blocked, or the feeder's first send
+        # after it) are taken first and restart the clock (rightly: the device was not silent), and the stall goes
+        # unseen (0 app_stalls: CI once, and 1 run in 3 here with the feeder free). So the feeder holds until every
+        # frame sent has arrived (the count still over 3 periods), through the stall, and for 0.1 s after it: far
+        # past the 10 ms late wait, far inside the 0.5 s stale clock that restarts with the stall
+        rig.hold = True
+        n = -1
+        while n != len(rig.got):
+            n = len(rig.got)
+            await asyncio.sleep(3.0 / RATE_HZ)
         time.sleep(1.5)  # the app's own stall: the whole loop blocked
+        await asyncio.sleep(0.1)
+        assert LATE_BYTES_WAIT_S < 0.1 < rig.dev.cfg.stale_timeout_s - 0.1
+        rig.hold = False
         n = len(rig.got)
         await rig.until(lambda: len(rig.got) >= n + 50)
         rig.dev.close()
