@@ -909,7 +909,10 @@ class VehicleTick:
         finds its legs (``straight_legs``: the turn out of the circle and each leg's settling not counted)."""
         if len(self._legs) < 2 * LEG_COLUMNS:
             return False
-        rows = np.frombuffer(self._legs, dtype=float).reshape(-1, LEG_COLUMNS)
+        # a copy, not a view: a view exports the buffer the next fix's row resizes, and anything that keeps this
+        # frame a moment (a sampling profiler: Dask's workers run one) keeps the export, and the tick's extend
+        # raises BufferError (seen in a campaign: two S5 runs of 32 died so); 1 Hz of a few thousand floats
+        rows = np.array(self._legs, dtype=float).reshape(-1, LEG_COLUMNS)
         t, r = rows[:, 0], rows[:, 6]
         legs = straight_legs(t, r, max_rate_radps=math.radians(hc.leg_max_rate_degps), min_leg_s=hc.leg_min_s)
         return sum(float(t[b - 1] - t[a]) for a, b in legs) >= self.cfg.mission.transit_s
